@@ -1,0 +1,1 @@
+"""Pure numerics of the hydraulic valve timing system model (no ROS imports)."""

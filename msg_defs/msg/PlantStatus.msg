@@ -1,0 +1,14 @@
+# Progress report of one plant, used by crank_node in lockstep mode and by the
+# bench to count samples and deadlines.
+
+std_msgs/Header header         # stamp: sim time the plant has integrated up to
+string valve_id                # valve, e.g. "cyl1_intake1"
+float64 sim_time               # time up to which the plant has integrated [s]
+uint64 samples_published       # state samples published so far [1]
+uint64 batches_published       # ValveState messages published so far [1]
+uint64 events_published        # ValveEvent messages published so far [1]
+uint64 commands_applied        # solenoid commands applied so far [1]
+uint64 missed_deadlines        # commands that arrived after their execution time [1]
+uint64 rejected_commands       # commands rejected as invalid (NaN time, wrong valve, out of order) [1]
+uint8 level                    # diagnostic_msgs/DiagnosticStatus level: 0 OK, 1 WARN, 2 ERROR [1]
+string message                 # human-readable health summary

@@ -1,0 +1,16 @@
+# A switching command for the 4/3 distributor of one valve, sent ahead of time.
+# The plant applies it exactly at execution_time (it splits its integration step
+# there); a command that arrives after execution_time is applied at once and
+# counted as a missed deadline.
+
+uint8 HOLD=0               # spool centred: ports closed, the valve stays where it is
+uint8 OPEN=1               # P->A, B->T: the valve opens
+uint8 CLOSE=2              # P->B, A->T: the valve closes onto its seat
+
+std_msgs/Header header     # stamp: sim time at which the ECU issued the command
+string valve_id            # valve addressed, e.g. "cyl1_intake1"
+uint8 command              # HOLD, OPEN or CLOSE
+float64 execution_time     # sim time at which the command takes effect [s]
+uint64 sequence            # per-valve command counter, strictly increasing [1]
+uint64 cycle               # engine cycle the command belongs to [1]
+float64 target_angle       # crank angle the resulting event is aimed at (opening or closing) [rad]

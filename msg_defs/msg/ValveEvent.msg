@@ -1,0 +1,22 @@
+# One actuation of one valve (open, then seated again), published by its plant
+# when the valve has come back to its seat. Times are sim times; angles are
+# crank angles within the 720 deg cycle, measured at the timing lift threshold.
+
+std_msgs/Header header         # stamp: sim time at which the valve seated
+string valve_id                # valve, e.g. "cyl1_intake1"
+uint64 cycle                   # engine cycle of the opening command [1]
+float64 open_command_time      # execution time of the OPEN command [s]
+float64 close_command_time     # execution time of the CLOSE command [s]
+float64 opening_time           # lift rose through the timing threshold [s]
+float64 closing_time           # lift fell through the timing threshold [s]
+float64 seating_time           # valve reached its seat [s]
+float64 opening_angle          # crank angle at opening_time [rad]
+float64 closing_angle          # crank angle at closing_time [rad]
+float64 target_opening_angle   # opening angle the ECU aimed at [rad]
+float64 target_closing_angle   # closing angle the ECU aimed at [rad]
+float64 timing_threshold       # lift at which opening/closing are measured [m]
+float64 peak_lift              # largest lift of this actuation [m]
+float64 peak_velocity          # largest |velocity| of this actuation [m/s]
+float64 seating_velocity       # |velocity| when the valve reached its seat [m/s]
+float64 time_area              # integral of lift over time, seat to seat [m*s]
+float64 supply_energy          # hydraulic energy drawn from the supply during the actuation [J]
