@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export NUMBA_CACHE_DIR := $(CURDIR)/$(VENV)/numba-cache
+export HVTS_NUMBA_CACHE := $(CURDIR)/$(VENV)/numba-cache
 
 .PHONY: setup bench test benchmarks figures clean
 

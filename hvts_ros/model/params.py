@@ -1,0 +1,370 @@
+"""Parameters of one electro-hydraulic valve: one typed, documented set in SI units.
+
+Every parameter has a unit, a valid range and the source of its default. The
+defaults describe the paper's case: a Toyota Yaris SI 1.3 l intake valve driven
+by a single-rod actuator through a 4/3 zero-overlap distributor at 15 MPa supply
+pressure, 10 mm piston, 3.5 ms switching ("re-steering") time. Where the paper
+gives no number, the default is a textbook value (Jelali & Kroll, "Hydraulic
+servo-systems", the paper's ref. [6]) or is sized from a stated requirement; the
+``source`` of each entry says which.
+
+``ValveParams.validate()`` rejects anything outside its range, non-finite or
+inconsistent (rod not smaller than piston, dt beyond the stability limit) with a
+``ParameterError`` that names the parameter, the value and the allowed range.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+
+class ParameterError(ValueError):
+    """A parameter value outside its allowed range, of the wrong type or inconsistent."""
+
+    def __init__(self, name: str, value: Any, allowed: str, reason: str = ''):
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        msg = f'parameter {name!r} = {value!r} is invalid: allowed {allowed}'
+        if reason:
+            msg += f' ({reason})'
+        super().__init__(msg)
+
+
+def _p(default: float, unit: str, lo: float, hi: float, description: str, source: str,
+       lo_open: bool = False, integer: bool = False):
+    return field(default=default, metadata=dict(
+        unit=unit, lo=lo, hi=hi, lo_open=lo_open, integer=integer,
+        description=description, source=source))
+
+
+@dataclass(frozen=True)
+class ValveParams:
+    """Physical and numerical parameters of one valve plant (SI units)."""
+
+    # --- supply and oil -------------------------------------------------------
+    supply_pressure: float = _p(
+        15e6, 'Pa', 1e6, 50e6, 'regulated supply pressure set point p_s (absolute)',
+        'paper section 4: 15 MPa')
+    tank_pressure: float = _p(
+        1e5, 'Pa', 0.0, 2e6, 'return (tank) line pressure p_T (absolute)', 'atmospheric return')
+    bulk_modulus: float = _p(
+        1.6e9, 'Pa', 1e8, 3e9, 'nominal bulk modulus E_0 of eq. (3)',
+        'mineral hydraulic oil, Jelali & Kroll [6]: 1.4-1.8 GPa', lo_open=True)
+    bulk_modulus_reference_pressure: float = _p(
+        20e6, 'Pa', 1e5, 1e8, 'reference pressure p_odn of eq. (3): E(p_odn) = E_0',
+        'Milecki [14] form; chosen so that E(15 MPa) = 1.5 GPa')
+    pressure_floor: float = _p(
+        1e4, 'Pa', 1.0, 1e5, 'E(p) of eq. (3) is evaluated at max(p, pressure_floor); '
+        'regularises E -> 0 at p -> 0', 'numerical regularisation (about vapour pressure)')
+    oil_density: float = _p(
+        850.0, 'kg/m^3', 600.0, 1200.0, 'oil density rho at 90 degC',
+        'ISO VG 46 mineral oil at 90 degC')
+    discharge_coefficient: float = _p(
+        0.65, '1', 0.1, 1.0, 'orifice discharge coefficient C_d of the spool lands',
+        'sharp-edged orifice, Jelali & Kroll [6]')
+    spool_port_width: float = _p(
+        6e-3, 'm', 1e-4, 0.05, 'port width (area gradient) w: orifice area = w * x',
+        'sized for about 4 m/s peak valve velocity at 15 MPa', lo_open=True)
+    laminar_transition_pressure: float = _p(
+        1e5, 'Pa', 1.0, 2e6, 'pressure drop below which orifice flow turns linear '
+        '(regularises sqrt(|dp|) of eqs. (4)-(5))', 'numerical regularisation, 0.7 % of p_s')
+    leakage_coefficient: float = _p(
+        5e-15, 'm^3/(s*Pa)', 0.0, 1e-11, 'piston leakage coefficient K_v of eq. (11), A to B',
+        'Hagen-Poiseuille annulus: 5 um gap, 8 mm seal, 10 mm bore, 10 cSt')
+    supply_capacitance: float = _p(
+        2e-12, 'm^3/Pa', 1e-15, 1e-8, 'hydraulic capacitance C_s of the supply line and '
+        'accumulator at the distributor', 'sized for a 2 % pressure dip per opening', lo_open=True)
+    supply_conductance: float = _p(
+        1e-9, 'm^3/(s*Pa)', 1e-14, 1e-6, 'conductance G_s of the regulated pump: '
+        'Q_pump = G_s (p_set - p_s)', 'recovery time constant C_s/G_s = 2 ms', lo_open=True)
+
+    # --- distributor spool (paper section 3.1) --------------------------------
+    spool_mass: float = _p(
+        0.02, 'kg', 1e-4, 1.0, 'moving mass of the spool and solenoid armatures',
+        'fast 4/3 servo-solenoid valve', lo_open=True)
+    spool_stroke: float = _p(
+        0.5e-3, 'm', 1e-5, 5e-3, 'spool travel from centre to either stop x_max',
+        'typical proportional spool stroke', lo_open=True)
+    solenoid_force: float = _p(
+        80.0, 'N', 0.1, 1e4, 'solenoid force at full coil current',
+        'fast switching solenoid: spool crosses in about 0.5 ms',
+        lo_open=True)
+    coil_time_constant: float = _p(
+        0.3e-3, 's', 1e-6, 0.05, 'first-order lag L/R of the coil current', 'fast solenoid coil',
+        lo_open=True)
+    spool_spring_stiffness: float = _p(
+        2e4, 'N/m', 0.0, 1e7, 'centring spring stiffness of the spool', '10 N at full stroke')
+    spool_damping: float = _p(
+        28.0, 'N*s/m', 0.0, 1e5, 'viscous damping of the spool',
+        'damping ratio 0.7 with the centring spring')
+    spool_stop_stiffness: float = _p(
+        1e7, 'N/m', 1e3, 1e9, 'contact stiffness of the spool stroke stops', 'steel stop',
+        lo_open=True)
+    spool_stop_damping: float = _p(
+        200.0, 'N*s/m', 0.0, 1e6, 'contact damping of the spool stroke stops',
+        'damping ratio 0.22 with the stop stiffness')
+
+    # --- actuator and valve (paper section 3.4) -------------------------------
+    piston_diameter: float = _p(
+        10e-3, 'm', 1e-3, 0.1, 'actuator piston diameter D (chamber A area A_1 = pi D^2/4)',
+        'paper section 4: 10 mm', lo_open=True)
+    rod_diameter: float = _p(
+        6e-3, 'm', 0.0, 0.1, 'piston rod diameter d on the chamber B side (A_2 = pi (D^2-d^2)/4)',
+        'valve stem side; gives the paper\'s slower return (smaller area)')
+    valve_stroke: float = _p(
+        8e-3, 'm', 1e-3, 0.03, 'full valve lift: distance from seat to stroke end stop',
+        'Yaris 1.3 l intake valve lift about 8 mm', lo_open=True)
+    dead_volume_a: float = _p(
+        2e-6, 'm^3', 1e-9, 1e-3, 'oil volume of chamber A and its line at zero lift',
+        'short drilled channel to the distributor (paper: small inlet volume)', lo_open=True)
+    dead_volume_b: float = _p(
+        2e-6, 'm^3', 1e-9, 1e-3, 'oil volume of chamber B and its line at full lift',
+        'short drilled channel to the distributor', lo_open=True)
+    valve_mass: float = _p(
+        0.045, 'kg', 1e-3, 1.0, 'poppet valve with retainer', 'small SI intake valve', lo_open=True)
+    piston_mass: float = _p(
+        0.02, 'kg', 0.0, 1.0, 'actuator piston and rod', 'steel piston, 10 mm bore')
+    viscous_friction: float = _p(
+        20.0, 'N*s/m', 0.0, 1e5, 'viscous friction coefficient sigma of eq. (2)',
+        'seal friction, Jelali & Kroll [6]')
+    coulomb_friction: float = _p(
+        10.0, 'N', 0.0, 1e4, 'Coulomb friction F_c0 of eq. (2)', 'seal and stem guide')
+    static_friction: float = _p(
+        5.0, 'N', 0.0, 1e4, 'static (breakaway) excess friction F_s0 of eq. (2)',
+        'seal and stem guide')
+    stribeck_velocity: float = _p(
+        0.02, 'm/s', 1e-5, 10.0, 'Stribeck velocity c_s of eq. (2)', 'Jelali & Kroll [6]',
+        lo_open=True)
+    friction_smoothing_velocity: float = _p(
+        5e-3, 'm/s', 1e-6, 1.0, 'sign(v) of eq. (2) is replaced by tanh(v / this)',
+        'numerical regularisation', lo_open=True)
+    safety_spring_stiffness: float = _p(
+        5e3, 'N/m', 0.0, 1e7, 'safety spring that holds the valve on its seat unpressurised',
+        'paper section 3.4 safety spring')
+    safety_spring_preload: float = _p(
+        30.0, 'N', 0.0, 1e4, 'safety spring force at zero lift', 'paper section 3.4')
+    seat_stiffness: float = _p(
+        5e7, 'N/m', 1e4, 1e10, 'contact stiffness of the valve seat', 'steel valve on its seat',
+        lo_open=True)
+    seat_damping: float = _p(
+        1000.0, 'N*s/m', 0.0, 1e7, 'contact damping of the valve seat',
+        'damping ratio 0.27 at the seat')
+    end_stop_stiffness: float = _p(
+        5e7, 'N/m', 1e4, 1e10, 'contact stiffness of the stroke end stop', 'steel stop',
+        lo_open=True)
+    end_stop_damping: float = _p(
+        1000.0, 'N*s/m', 0.0, 1e7, 'contact damping of the stroke end stop', 'as the seat')
+    cushion_length: float = _p(
+        0.5e-3, 'm', 0.0, 0.01, 'length of the hydraulic cushions (valve braking) before '
+        'the seat and before the stroke end', 'paper section 3.4 and conclusion 5')
+    cushion_damping: float = _p(
+        3500.0, 'N*s/m', 0.0, 1e6, 'damping of the cushions at the very end of the stroke '
+        '(rises smoothly from 0 over cushion_length)',
+        'sized for about 0.2 m/s seating velocity at 15 MPa (< 0.3 m/s required)')
+    external_force: float = _p(
+        0.0, 'N', -1e5, 1e5, 'constant external load F_zew of eq. (7) on the valve, positive '
+        'toward the seat (cylinder gas force); the plant can override it per segment',
+        'zero: valve opening into a cylinder at port pressure')
+
+    # --- numerics and measurement ---------------------------------------------
+    dt: float = _p(
+        4e-6, 's', 1e-8, 1e-3, 'fixed RK4 step', 'lift within 1 um, pressures within 0.1 % of '
+        'a tight reference (see README)', lo_open=True)
+    timing_lift_threshold: float = _p(
+        0.5e-3, 'm', 1e-6, 0.01, 'lift at which opening and closing are timed',
+        'usual valve-timing convention (0.5-1 mm)', lo_open=True)
+
+    # ------------------------------------------------------------------------
+    @classmethod
+    def spec(cls) -> dict[str, dict]:
+        """name -> metadata (unit, lo, hi, description, source, default)."""
+        out = {}
+        for f in dataclasses.fields(cls):
+            out[f.name] = dict(f.metadata, default=f.default)
+        return out
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def replace(self, **changes) -> 'ValveParams':
+        unknown = set(changes) - set(self.names())
+        if unknown:
+            name = sorted(unknown)[0]
+            raise ParameterError(name, changes[name], 'one of the ValveParams names',
+                                 'unknown parameter')
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], base: 'ValveParams | None' = None,
+                     validate: bool = True) -> 'ValveParams':
+        base = base or cls()
+        conv = {}
+        for name, value in values.items():
+            if name not in cls.spec():
+                raise ParameterError(name, value, 'one of the ValveParams names',
+                                     'unknown parameter')
+            conv[name] = _to_float(name, value, cls.spec()[name])
+        p = base.replace(**conv)
+        if validate:
+            p.validate()
+        return p
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, node: str = 'plant_node') -> 'ValveParams':
+        """Load from a ROS parameter YAML: merges `/**` and `<node>` sections'
+        ros__parameters, keeping only valve parameters (others are node settings)."""
+        values = load_ros_params_yaml(path, node)
+        known = {k: v for k, v in values.items() if k in cls.spec()}
+        return cls.from_mapping(known)
+
+    def validate(self) -> 'ValveParams':
+        spec = self.spec()
+        for name in self.names():
+            value = getattr(self, name)
+            m = spec[name]
+            _check_range(name, value, m)
+        if self.rod_diameter >= self.piston_diameter:
+            raise ParameterError('rod_diameter', self.rod_diameter,
+                                 f'0 <= rod_diameter < piston_diameter = {self.piston_diameter} m',
+                                 'rod not smaller than piston')
+        if 2 * self.cushion_length > self.valve_stroke:
+            raise ParameterError('cushion_length', self.cushion_length,
+                                 f'0 <= cushion_length <= valve_stroke/2 = {self.valve_stroke / 2} m')
+        if self.timing_lift_threshold >= self.valve_stroke:
+            raise ParameterError('timing_lift_threshold', self.timing_lift_threshold,
+                                 f'< valve_stroke = {self.valve_stroke} m')
+        limit = stable_dt_limit(self)
+        if self.dt > limit:
+            raise ParameterError('dt', self.dt, f'0 < dt <= {limit:.3g} s',
+                                 'beyond the RK4 stability limit for these parameters')
+        return self
+
+    # derived quantities --------------------------------------------------------
+    @property
+    def area_a(self) -> float:
+        """A_1: piston area on the opening side, chamber A [m^2]."""
+        return math.pi / 4 * self.piston_diameter ** 2
+
+    @property
+    def area_b(self) -> float:
+        """A_2: annulus area on the rod (closing) side, chamber B [m^2]."""
+        return math.pi / 4 * (self.piston_diameter ** 2 - self.rod_diameter ** 2)
+
+    @property
+    def moving_mass(self) -> float:
+        """Eq. (1): valve + piston + the oil that moves with them [kg].
+
+        The oil share is the oil of both chambers at mid-stroke (dead volumes and
+        swept volumes), as the paper asks for ("moving mass ... increased of mass medium").
+        """
+        v_oil = (self.dead_volume_a + self.dead_volume_b
+                 + (self.area_a + self.area_b) * self.valve_stroke / 2)
+        return self.valve_mass + self.piston_mass + self.oil_density * v_oil
+
+    @property
+    def flow_gain(self) -> float:
+        """C_d sqrt(2/rho): orifice flow per unit area per sqrt(Pa) [m/(s*Pa^0.5)].
+
+        The paper's flow factor c_v of eqs. (4)-(5) is flow_gain * w (per metre of spool travel).
+        """
+        return self.discharge_coefficient * math.sqrt(2.0 / self.oil_density)
+
+
+def _to_float(name, value, meta):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                raise ParameterError(name, value, _range_text(meta), 'not a number') from None
+        else:
+            raise ParameterError(name, value, _range_text(meta),
+                                 f'wrong type {type(value).__name__}, expected a number')
+    return float(value)
+
+
+def _range_text(m) -> str:
+    lo = '(' if m.get('lo_open') else '['
+    return f"{lo}{m['lo']:g}, {m['hi']:g}] {m['unit']}"
+
+
+def _check_range(name, value, m):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(name, value, _range_text(m), 'not a number')
+    if not math.isfinite(value):
+        raise ParameterError(name, value, _range_text(m), 'not finite')
+    lo, hi = m['lo'], m['hi']
+    if value > hi or value < lo or (m.get('lo_open') and value == lo):
+        raise ParameterError(name, value, _range_text(m), 'out of range')
+
+
+def bulk_modulus_at(p: float, params: ValveParams) -> float:
+    """Eq. (3): E(p) = 0.5 E_0 log10(99 p / p_odn + 1), with p floored at pressure_floor."""
+    pe = max(p, params.pressure_floor)
+    return 0.5 * params.bulk_modulus * math.log10(99.0 * pe / params.bulk_modulus_reference_pressure + 1.0)
+
+
+# RK4's stability region reaches -2.785 on the real axis and +-2.828i on the
+# imaginary axis; 2.5 leaves a margin for the combined modes.
+RK4_STABILITY_MARGIN = 2.5
+
+
+def stiffest_rates(params: ValveParams) -> dict[str, float]:
+    """Estimates of the fastest eigenvalue magnitudes [1/s] of the model's linearisation.
+
+    Used for the dt check; benchmarks/bench_rk4.py measures the real limit.
+    """
+    p = params
+    e_s = bulk_modulus_at(p.supply_pressure, p)
+    g_lam = p.flow_gain * p.spool_port_width * p.spool_stroke / math.sqrt(p.laminar_transition_pressure)
+    m = p.moving_mass
+    v_min = min(p.dead_volume_a, p.dead_volume_b)
+    return {
+        'laminar orifice into the smallest chamber': e_s / v_min * g_lam,
+        'laminar orifice into the supply line': g_lam / p.supply_capacitance,
+        'hydraulic spring': math.sqrt(e_s * (p.area_a ** 2 / p.dead_volume_a
+                                             + p.area_b ** 2 / p.dead_volume_b) / m),
+        'valve seat contact': math.sqrt(p.seat_stiffness / m) + p.seat_damping / m,
+        'stroke end stop contact': math.sqrt(p.end_stop_stiffness / m) + p.end_stop_damping / m,
+        'spool stop contact': math.sqrt(p.spool_stop_stiffness / p.spool_mass)
+        + p.spool_stop_damping / p.spool_mass,
+        'cushion damping': p.cushion_damping / m,
+        'friction near zero velocity': (p.viscous_friction + (p.coulomb_friction + p.static_friction)
+                                        / p.friction_smoothing_velocity) / m,
+        'coil current': 1.0 / p.coil_time_constant,
+    }
+
+
+def stable_dt_limit(params: ValveParams) -> float:
+    """Largest dt accepted by validate(): RK4_STABILITY_MARGIN / fastest rate [s]."""
+    return RK4_STABILITY_MARGIN / max(stiffest_rates(params).values())
+
+
+def load_ros_params_yaml(path: str | Path, node: str) -> dict[str, Any]:
+    """ros__parameters of `/**` merged with those of `node` (or `/node`, `*/node`)."""
+    import yaml
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise ParameterError('params_file', str(path), 'an existing YAML file', 'file not found') from None
+    except yaml.YAMLError as exc:
+        raise ParameterError('params_file', str(path), 'valid YAML', str(exc).splitlines()[0]) from None
+    if not isinstance(data, dict):
+        raise ParameterError('params_file', str(path), 'a mapping of node names to ros__parameters')
+    out: dict[str, Any] = {}
+    for key in ('/**', '**', node, '/' + node):
+        sect = data.get(key)
+        if isinstance(sect, dict):
+            rp = sect.get('ros__parameters', {})
+            if not isinstance(rp, dict):
+                raise ParameterError(f'{key}.ros__parameters', rp, 'a mapping')
+            out.update(rp)
+    return out
