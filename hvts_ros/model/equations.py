@@ -175,6 +175,27 @@ def cushion_force(y, v, pv):
     return -pv[P_CCUSH] * (1.0 - sd) * v
 
 
+CONTACT_DEPTH = 2e-6  # [m] penetration over which a contact stiffens and damps
+
+
+@njit(**_JIT)
+def contact_force(penetration, approach_speed, k, c):
+    """Push-only contact of a stop or seat [N], continuous with a continuous slope.
+
+    Over the first CONTACT_DEPTH (delta = 2 um) of penetration d the stiffness rises
+    linearly from 0 to k and the damping from 0 to c (elastic force k d^2/(2 delta),
+    then k (d - delta/2)). A plain Kelvin-Voigt k d + c d' jumps at first touch,
+    which costs RK4 its convergence (errors that depend on where a step lands).
+    The force never pulls (clamped at 0).
+    """
+    if penetration < CONTACT_DEPTH:
+        r = penetration / CONTACT_DEPTH
+        f = r * (0.5 * k * penetration + c * approach_speed)
+    else:
+        f = k * (penetration - 0.5 * CONTACT_DEPTH) + c * approach_speed
+    return f if f > 0.0 else 0.0
+
+
 @njit(**_JIT)
 def stribeck_friction(v, pv):
     """Eq. (2): F_t = sigma v + sign(v) [F_c0 + F_s0 exp(-|v|/c_s)] with sign -> tanh [N]."""
@@ -233,15 +254,11 @@ def valve_forces(y, v, pa, pb, pv, f_ext):
     """
     f = pv[P_A1] * pa - pv[P_A2] * pb - stribeck_friction(v, pv) - f_ext + cushion_force(y, v, pv)
     f -= pv[P_KSAFE] * y + pv[P_FSAFE]
-    if y < 0.0:  # valve seat: compressive only
-        fc = -pv[P_KSEAT] * y - pv[P_CSEAT] * v
-        if fc > 0.0:
-            f += fc
+    if y < 0.0:  # valve seat
+        f += contact_force(-y, -v, pv[P_KSEAT], pv[P_CSEAT])
     over = y - pv[P_STROKE]
     if over > 0.0:  # stroke end stop
-        fc = pv[P_KEND] * over + pv[P_CEND] * v
-        if fc > 0.0:
-            f -= fc
+        f -= contact_force(over, v, pv[P_KEND], pv[P_CEND])
     return f
 
 
@@ -262,13 +279,9 @@ def rhs(s, pv, f_ext, ds, q):
     fs = pv[P_FSOL] * s[S_COIL] - pv[P_KSP] * x - pv[P_CSP] * vx
     xmax = pv[P_XMAX]
     if x > xmax:
-        fc = pv[P_KSTOP] * (x - xmax) + pv[P_CSTOP] * vx
-        if fc > 0.0:
-            fs -= fc
+        fs -= contact_force(x - xmax, vx, pv[P_KSTOP], pv[P_CSTOP])
     elif x < -xmax:
-        fc = pv[P_KSTOP] * (-xmax - x) - pv[P_CSTOP] * vx
-        if fc > 0.0:
-            fs += fc
+        fs += contact_force(-xmax - x, -vx, pv[P_KSTOP], pv[P_CSTOP])
     ds[S_X] = vx
     ds[S_VX] = fs / pv[P_MS]
     # distributor flows (4)-(6), leakage (11)
@@ -295,7 +308,7 @@ def rest_state(params: ValveParams, command: float = U_CLOSE) -> np.ndarray:
 
     Spool against its close stop, chamber A at tank pressure, seat compressed by
     the net closing force. This is the equilibrium of rhs() up to the steady
-    piston leakage B -> A, which shifts p_A, p_B and p_s by under 100 Pa (tested).
+    piston leakage B -> A, which shifts p_A, p_B and p_s by under 500 Pa (tested).
     """
     p = params
     s = np.zeros(N_STATE)
@@ -304,14 +317,14 @@ def rest_state(params: ValveParams, command: float = U_CLOSE) -> np.ndarray:
     # spool: F_sol i - k x + stop = 0 on the stop side
     if command != 0.0:
         sgn = 1.0 if command > 0 else -1.0
-        # F_sol*sgn - k x - k_stop (x - sgn xmax) = 0
-        s[S_X] = (p.solenoid_force * sgn + p.spool_stop_stiffness * sgn * p.spool_stroke) / (
+        # F_sol sgn - k x - sgn k_stop (|x| - xmax - delta/2) = 0
+        s[S_X] = sgn * (p.solenoid_force + p.spool_stop_stiffness * (p.spool_stroke + 0.5 * CONTACT_DEPTH)) / (
             p.spool_spring_stiffness + p.spool_stop_stiffness)
     s[S_PS] = p.supply_pressure
     s[S_PA] = p.tank_pressure
     s[S_PB] = p.supply_pressure
-    # seat: A1 pa - A2 pb - F_pre - k_safe y - F_ext - k_seat y = 0
+    # seat: A1 pa - A2 pb - F_pre - k_safe y - F_ext + k_seat (-y - delta/2) = 0
     f = p.area_a * p.tank_pressure - p.area_b * p.supply_pressure - p.safety_spring_preload \
         - p.external_force
-    s[S_Y] = f / (p.seat_stiffness + p.safety_spring_stiffness)
+    s[S_Y] = (f - 0.5 * p.seat_stiffness * CONTACT_DEPTH) / (p.seat_stiffness + p.safety_spring_stiffness)
     return s

@@ -1,0 +1,29 @@
+"""Test isolation for real rclpy: a fresh Context and a unique domain id per test,
+discovery limited to localhost."""
+import itertools
+import os
+import sys
+
+import pytest
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+
+_domains = itertools.count(10 + (os.getpid() % 50) * 3)
+
+
+@pytest.fixture
+def domain_id():
+    return next(_domains) % 200 + 1
+
+
+@pytest.fixture
+def ros_context(domain_id):
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    try:
+        yield ctx
+    finally:
+        ctx.try_shutdown()

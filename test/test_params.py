@@ -1,0 +1,62 @@
+"""Each invalid parameter is rejected with a message naming parameter, value and range."""
+import math
+
+import pytest
+
+from hvts_ros.model.params import ParameterError, ValveParams, stable_dt_limit
+
+BAD = [
+    ('piston_diameter', 0.0), ('piston_diameter', -0.01), ('rod_diameter', -1e-3),
+    ('rod_diameter', 0.01), ('rod_diameter', 0.012), ('supply_pressure', math.nan),
+    ('supply_pressure', math.inf), ('supply_pressure', -1e6), ('bulk_modulus', 0.0),
+    ('dt', 1e-3), ('dt', 0.0), ('valve_mass', 0.0), ('spool_stroke', -1e-4),
+    ('oil_density', 1e5), ('discharge_coefficient', 1.5), ('cushion_length', 0.005),
+    ('timing_lift_threshold', 0.01), ('coil_time_constant', 0.0),
+]
+
+
+@pytest.mark.parametrize('name,value', BAD)
+def test_invalid_value_is_rejected_with_name_value_range(name, value):
+    with pytest.raises(ParameterError) as ei:
+        ValveParams.from_mapping({name: value})
+    msg = str(ei.value)
+    assert repr(name) in msg
+    assert 'allowed' in msg
+    assert ei.value.name == name
+    assert str(value) in msg or repr(value) in msg
+
+
+def test_wrong_type_and_unknown_name():
+    with pytest.raises(ParameterError, match="'supply_pressure'.*not a number"):
+        ValveParams.from_mapping({'supply_pressure': 'fifteen'})
+    with pytest.raises(ParameterError, match="'supply_pressure'.*wrong type"):
+        ValveParams.from_mapping({'supply_pressure': [1, 2]})
+    with pytest.raises(ParameterError, match="'no_such_thing'.*unknown"):
+        ValveParams.from_mapping({'no_such_thing': 1.0})
+
+
+def test_defaults_are_valid_and_documented():
+    p = ValveParams().validate()
+    assert p.supply_pressure == 15e6 and p.piston_diameter == 0.01
+    for name, meta in ValveParams.spec().items():
+        assert meta['unit'] and meta['description'] and meta['source'], name
+        assert meta['lo'] <= meta['default'] <= meta['hi'], name
+    assert p.dt < stable_dt_limit(p)
+
+
+def test_dt_limit_tracks_parameters():
+    stiff = ValveParams(dead_volume_a=2e-7, dead_volume_b=2e-7)
+    assert stable_dt_limit(stiff) < stable_dt_limit(ValveParams())
+
+
+def test_yaml_loading(tmp_path):
+    f = tmp_path / 'p.yaml'
+    f.write_text('/**:\n  ros__parameters:\n    supply_pressure: 1.2e7\n'
+                 'plant_node:\n  ros__parameters:\n    piston_diameter: 0.012\n    use_sim_time: true\n')
+    p = ValveParams.from_yaml(f)
+    assert p.supply_pressure == 1.2e7 and p.piston_diameter == 0.012
+    f.write_text('plant_node:\n  ros__parameters:\n    rod_diameter: 0.02\n')
+    with pytest.raises(ParameterError, match='rod_diameter'):
+        ValveParams.from_yaml(f)
+    with pytest.raises(ParameterError, match='params_file'):
+        ValveParams.from_yaml(tmp_path / 'missing.yaml')

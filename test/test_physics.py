@@ -1,0 +1,229 @@
+"""The valve model and its RK4 core against known solutions, scipy, conservation and the paper."""
+import math
+import time
+
+import numpy as np
+import pytest
+from scipy.integrate import cumulative_trapezoid, solve_ivp
+
+from hvts_ros.model.equations import (N_INTEGRATED, N_STATE, S_CMD, S_COIL, S_PA, S_PB, S_PS, S_X,
+                                      S_Y, flows, pack, rest_state, rhs)
+from hvts_ros.model.integrator import C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T
+from hvts_ros.model.params import ValveParams
+from hvts_ros.model.simulate import simulate, summary
+from hvts_ros.model.valve import IntegrationError, Valve
+
+
+def test_rk4_fourth_order_on_coil_current_exact_solution():
+    """The coil current obeys di/dt = (u - i)/tau: exact i(t) = u + (i0 - u) exp(-t/tau)."""
+    errs = []
+    for dt in (8e-6, 4e-6, 2e-6):
+        p = ValveParams(dt=dt)
+        v = Valve(p)
+        v.command(0.0, 'open')
+        v.advance_to(1e-3)
+        exact = 1.0 - 2.0 * math.exp(-1e-3 / p.coil_time_constant)
+        errs.append(abs(v.state[S_COIL] - exact))
+    r1, r2 = errs[0] / errs[1], errs[1] / errs[2]
+    assert 13.0 < r1 < 19.0 and 13.0 < r2 < 19.0, (errs, r1, r2)
+
+
+def _lift_on(dt, duration=0.012, grid=40e-6):
+    s = simulate(ValveParams(dt=dt), duration=duration).samples
+    step = int(round(grid / dt))
+    return s[step - 1::step]
+
+
+def test_full_model_converges_under_dt_halving():
+    ref = _lift_on(0.25e-6)
+    errs = {}
+    for dt in (8e-6, 4e-6, 2e-6, 1e-6):
+        s = _lift_on(dt)
+        n = min(len(s), len(ref))
+        np.testing.assert_allclose(s[:n, C_T], ref[:n, C_T], rtol=0, atol=1e-12)
+        errs[dt] = np.abs(s[:n, C_LIFT] - ref[:n, C_LIFT]).max()
+    assert errs[8e-6] > errs[4e-6] > errs[2e-6] > errs[1e-6], errs
+    assert errs[1e-6] < 0.1e-6
+
+
+def test_default_dt_meets_accuracy_spec():
+    """Default dt: lift within 1 um and pressures within 0.1 % of p_s of dt = 0.25 us."""
+    p = ValveParams()
+    ref = _lift_on(0.25e-6)
+    s = _lift_on(p.dt)
+    n = min(len(s), len(ref))
+    assert np.abs(s[:n, C_LIFT] - ref[:n, C_LIFT]).max() < 1e-6
+    for c in (C_PA, C_PB, C_PS):
+        assert np.abs(s[:n, c] - ref[:n, c]).max() < 1e-3 * p.supply_pressure
+
+
+def _radau_reference(params, t_cmds, duration, t_eval):
+    """scipy Radau on the same right-hand side (rhs.py_func), one segment per command."""
+    pv = pack(params)
+    state = rest_state(params)
+    q = np.empty(8)
+    ds = np.empty(N_STATE)
+    s = state.copy()
+
+    def f(t, y):
+        s[:N_INTEGRATED] = y
+        rhs.py_func(s, pv, params.external_force, ds, q)
+        return ds[:N_INTEGRATED].copy()
+
+    bounds = [0.0] + [t for t, _ in t_cmds] + [duration]
+    cmds = [state[S_CMD]] + [u for _, u in t_cmds]
+    y = state[:N_INTEGRATED].copy()
+    out = []
+    scale = np.array([1, 1e-3, 1, 1e-3, 1, 1e7, 1e7, 1e7, 10.0])
+    for (a, b), u in zip(zip(bounds[:-1], bounds[1:]), cmds):
+        s[S_CMD] = u
+        te = t_eval[(t_eval > a) & (t_eval <= b)]
+        sol = solve_ivp(f, (a, b), y, method='Radau', t_eval=te, rtol=1e-9, atol=1e-11 * scale)
+        assert sol.success, sol.message
+        out.append(sol.y.T)
+        y = sol.y[:, -1] if len(te) and te[-1] == b else solve_ivp(
+            f, (a, b), y, method='Radau', rtol=1e-9, atol=1e-11 * scale).y[:, -1]
+    return np.vstack(out)
+
+
+def test_agrees_with_scipy_radau_reference():
+    """Tolerances asserted: lift 1 um, spool 1 um, pressures 0.1 % of p_s (15 kPa)."""
+    p = ValveParams()
+    duration = 0.0105
+    run = simulate(p, duration=duration)
+    step = int(round(50e-6 / p.dt))
+    s = run.samples[step - 1::step]
+    ref = _radau_reference(p, [(1e-3, 1.0), (4.5e-3, -1.0)], duration, s[:, C_T])
+    assert ref.shape[0] == s.shape[0]
+    assert np.abs(s[:, C_LIFT] - ref[:, S_Y]).max() < 1e-6
+    assert np.abs(s[:, C_SPOOL] - ref[:, S_X]).max() < 1e-6
+    for c, k in ((C_PA, S_PA), (C_PB, S_PB), (C_PS, S_PS)):
+        assert np.abs(s[:, c] - ref[:, k]).max() < 1e-3 * p.supply_pressure
+
+
+def _density_table(p, pmax=40e6):
+    """ln(rho/rho0) = int dp / E(p), with eq. (3) written out independently here."""
+    pg = np.linspace(0.0, pmax, 400001)
+    e = 0.5 * p.bulk_modulus * np.log10(99.0 * np.maximum(pg, p.pressure_floor)
+                                        / p.bulk_modulus_reference_pressure + 1.0)
+    return pg, cumulative_trapezoid(1.0 / e, pg, initial=0.0)
+
+
+def test_oil_volume_balance_of_each_chamber_closes():
+    """d(rho V)/dt = rho (Q_in - Q_leak): compression + absorption = flow - leakage, integrated."""
+    p = ValveParams(dt=1e-6)
+    run = simulate(p, duration=0.012)
+    sm = run.samples
+    pv = pack(p)
+    n = len(sm)
+    q = np.empty((n, 8))
+    s = np.zeros(N_STATE)
+    for i in range(n):
+        s[S_X], s[S_Y], s[S_PA], s[S_PB], s[S_PS] = sm[i, C_SPOOL], sm[i, C_LIFT], sm[i, C_PA], \
+            sm[i, C_PB], sm[i, C_PS]
+        flows(s, pv, q[i])
+    pg, lnr = _density_table(p)
+    t = sm[:, C_T]
+    y = sm[:, C_LIFT]
+    for chamber, col, vol, qin in (
+            ('A', C_PA, p.dead_volume_a + p.area_a * y, q[:, 4] - q[:, 6]),
+            ('B', C_PB, p.dead_volume_b + p.area_b * (p.valve_stroke - y), q[:, 5] + q[:, 6])):
+        rho = np.exp(np.interp(sm[:, col], pg, lnr))
+        mass = rho * vol
+        inflow = cumulative_trapezoid(rho * qin, t, initial=0.0)
+        throughput = np.trapezoid(rho * np.abs(qin), t)
+        assert throughput > 1e-7, chamber  # a real actuation moved oil
+        imbalance = np.abs((mass - mass[0]) - inflow).max()
+        assert imbalance < 1e-3 * throughput, (chamber, imbalance, throughput)
+
+
+def test_rest_state_is_steady():
+    p = ValveParams()
+    v = Valve(p)
+    s0 = v.state.copy()
+    v.advance_to(0.01)
+    assert abs(v.state[S_Y] - s0[S_Y]) < 1e-8
+    for k in (S_PA, S_PB, S_PS):
+        assert abs(v.state[k] - s0[k]) < 500.0
+
+
+def test_commands_take_effect_at_their_exact_time():
+    """Starting from rest, shifting the commands by a fraction of dt shifts the whole response."""
+    p = ValveParams(dt=1e-6)  # small dt: the RK4 error itself is far below the shifts
+    base = simulate(p, duration=0.012, open_at=1e-3).events[0]
+    for frac in (0.3, 0.71):
+        shifted = simulate(p, duration=0.012, open_at=1e-3 + frac * p.dt).events[0]
+        assert abs((shifted['t_open'] - base['t_open']) - frac * p.dt) < 0.02 * p.dt, frac
+        for k in ('t_close', 't_seat'):  # after contacts: within the RK4 error (0.1 us)
+            assert abs((shifted[k] - base[k]) - frac * p.dt) < 0.1e-6, (k, frac)
+
+
+def test_higher_supply_pressure_opens_faster():
+    times = [summary(simulate(ValveParams(supply_pressure=ps)))['opening_at_threshold_s']
+             for ps in (10e6, 15e6, 20e6)]
+    t90 = [summary(simulate(ValveParams(supply_pressure=ps)))['opening_time_s'] for ps in (15e6, 20e6)]
+    assert times[0] > times[1] > times[2]
+    assert t90[0] > t90[1]
+
+
+def test_too_small_piston_misses_full_lift_before_switching():
+    """Against a gas load of 250 N (5 bar on a 25 mm valve head) a 6 mm piston is too weak."""
+    small = summary(simulate(ValveParams(piston_diameter=6e-3, rod_diameter=3.6e-3,
+                                         external_force=250.0)))
+    nominal = summary(simulate(ValveParams(external_force=250.0)))
+    assert nominal['reached_full_lift'] and not small['reached_full_lift']
+
+
+def test_switching_time_moves_closing_not_opening():
+    runs = {st: simulate(ValveParams(), switching_time=st) for st in (3.0e-3, 3.5e-3, 4.0e-3)}
+    n_open = int((1e-3 + 3.0e-3) / ValveParams().dt)
+    a, b, c = (runs[k].samples for k in sorted(runs))
+    np.testing.assert_array_equal(a[:n_open], b[:n_open])
+    np.testing.assert_array_equal(b[:n_open], c[:n_open])
+    closes = [runs[k].events[0]['t_close'] for k in sorted(runs)]
+    assert abs((closes[1] - closes[0]) - 0.5e-3) < 0.1e-3
+    assert abs((closes[2] - closes[1]) - 0.5e-3) < 0.1e-3
+
+
+def test_lift_is_trapezoidal_with_unequal_slopes_and_soft_seating():
+    p = ValveParams()
+    run = simulate(p)
+    t, y = run.samples[:, C_T], run.samples[:, C_LIFT]
+    top = y > 0.95 * p.valve_stroke
+    assert (t[top][-1] - t[top][0]) > 0.5e-3  # a plateau at full lift
+    lo, hi = 0.2 * p.valve_stroke, 0.8 * p.valve_stroke
+    up = t[np.argmax(y > hi)] - t[np.argmax(y > lo)]
+    after = np.argmax(y)
+    down = t[after + np.argmax(y[after:] < lo)] - t[after + np.argmax(y[after:] < hi)]
+    assert down > 1.1 * up  # return is slower: the rod-side area A_2 < A_1
+    s = summary(run)
+    assert s['seating_velocity_m_s'] < 0.3
+    assert 2.0 < s['peak_velocity_m_s'] < 6.0
+
+
+def test_diverging_integrator_is_caught():
+    p = ValveParams()
+    bad = p.replace(dt=2e-4)  # far beyond the stability limit; bypass validation
+    v = Valve(bad, validate=False)
+    v.command(1e-3, 'open')
+    v.command(4.5e-3, 'close')
+    with pytest.raises(IntegrationError) as ei:
+        v.advance_to(0.02)
+    assert ei.value.status != 0
+    assert np.all(np.isfinite(ei.value.state))  # the last good state is kept
+
+
+def test_batched_entry_point_matches_single_valve():
+    from hvts_ros.model.valve import ValveBank
+    ps = [ValveParams(supply_pressure=x) for x in (12e6, 15e6, 18e6)]
+    bank = ValveBank(ps)
+    for i in range(3):
+        bank.command(i, 1e-3, 'open')
+        bank.command(i, 4.5e-3, 'close')
+    n = int(0.012 / ps[0].dt)
+    samples, events = bank.advance_steps(n)
+    for i, p in enumerate(ps):
+        single = simulate(p, duration=0.012)
+        np.testing.assert_allclose(samples[i][:len(single.samples)], single.samples, rtol=1e-9,
+                                   atol=1e-12)
+        assert len(events[i]) == 1
