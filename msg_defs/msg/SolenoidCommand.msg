@@ -9,7 +9,7 @@ uint8 CLOSE=2              # P->B, A->T: the valve closes onto its seat
 
 std_msgs/Header header     # stamp: sim time at which the ECU issued the command
 string valve_id            # valve addressed, e.g. "cyl1_intake1"
-uint8 command              # HOLD, OPEN or CLOSE
+uint8 command              # HOLD, OPEN or CLOSE [1]
 float64 execution_time     # sim time at which the command takes effect [s]
 uint64 sequence            # per-valve command counter, strictly increasing [1]
 uint64 cycle               # engine cycle the command belongs to [1]

@@ -1,0 +1,29 @@
+# hvts_ros parameters for the default 4-cylinder, 16-valve engine.
+# Valve parameters (SI units) may be set for all plants under /** or plant_node.
+/**:
+  ros__parameters:
+    use_sim_time: true
+
+crank_node:
+  ros__parameters:
+    engine_speed_rpm: 3000.0       # [rpm] engine speed set point
+    speed_ramp_rpm_per_s: 2000.0   # [rpm/s] ramp toward a new set point
+    mode: lockstep                 # lockstep | realtime
+    real_time_factor: 1.0          # [1] sim seconds per wall second in realtime mode
+    tick_period: 0.0005            # [s] sim time between clock ticks
+
+ecu_node:
+  ros__parameters:
+    cylinders: 4
+    intake_open_deg: 10.0          # [deg CA] intake opening, after TDC of the intake stroke
+    intake_close_deg: 230.0        # [deg CA] intake closing
+    exhaust_open_deg: 490.0        # [deg CA] exhaust opening (cycle-relative to cylinder TDC)
+    exhaust_close_deg: 710.0       # [deg CA] exhaust closing
+    closed_loop: true
+    lead_time: 0.004               # [s] commands are sent this far ahead of execution
+
+plant_node:
+  ros__parameters:
+    supply_pressure: 15.0e6        # [Pa]
+    piston_diameter: 0.010         # [m]
+    sample_decimation: 10          # publish every 10th RK4 step (40 us at dt = 4 us)

@@ -1,0 +1,94 @@
+"""Generated messages round-trip through real rclpy; executables sit where `ros2 run` looks."""
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _sample_messages():
+    from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommand, ValveEvent, ValveState
+    c = CrankState(angle=1.25, speed=314.159, speed_setpoint=320.0, cycle=7, cycle_start_time=0.5)
+    cmd = SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.OPEN,
+                          execution_time=0.123456789, sequence=42, cycle=3, target_angle=0.1)
+    st = ValveState(valve_id='cyl2_exhaust1', first_sample=100, sample_period=4e-6,
+                    time=[0.1, 0.2], lift=[1e-3, 2e-3], velocity=[1.0, -1.0],
+                    spool_position=[5e-4, -5e-4], p_a=[1e7, 2e7], p_b=[3e6, 4e6],
+                    p_supply=[1.5e7, 1.49e7], supply_energy=[0.5, 0.6])
+    ev = ValveEvent(valve_id='cyl3_intake2', cycle=9, opening_time=0.01, closing_time=0.02,
+                    peak_lift=8e-3, seating_velocity=0.2, time_area=3e-5)
+    ps = PlantStatus(valve_id='cyl4_exhaust2', sim_time=1.5, samples_published=1000,
+                     missed_deadlines=1, level=1, message='warn')
+    return [c, cmd, st, ev, ps]
+
+
+def test_message_types_round_trip_through_rclpy(ros_context):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    node = rclpy.create_node('roundtrip', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    msgs = _sample_messages()
+    got = {}
+    pubs = []
+    for i, m in enumerate(msgs):
+        t = type(m)
+        node.create_subscription(t, f'rt{i}', lambda msg, i=i: got.setdefault(i, msg), 10)
+        pubs.append(node.create_publisher(t, f'rt{i}', 10))
+    deadline = time.monotonic() + 15.0
+    while len(got) < len(msgs) and time.monotonic() < deadline:
+        for p, m in zip(pubs, msgs):
+            p.publish(m)
+        ex.spin_once(timeout_sec=0.05)
+    try:
+        assert len(got) == len(msgs)
+        for i, m in enumerate(msgs):
+            assert got[i] == m, type(m).__name__
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+def test_units_on_every_message_field():
+    for f in (ROOT / 'msg_defs' / 'msg').glob('*.msg'):
+        for line in f.read_text().splitlines():
+            s = line.strip()
+            if not s or s.startswith('#'):
+                continue
+            assert '#' in s, f'{f.name}: field without a comment: {s}'
+            assert '[' in s.split('#', 1)[1] or 'Header' in s or 'string' in s or '=' in s, \
+                f'{f.name}: no [unit] in comment: {s}'
+
+
+def test_colcon_install_puts_executables_where_ros2_run_finds_them(tmp_path):
+    ws = tmp_path / 'ws'
+    (ws / 'src').mkdir(parents=True)
+    src = ws / 'src' / 'hvts_ros'
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns('.venv', 'build', 'install', 'log',
+                                                              '.git', 'out', '__pycache__',
+                                                              'msg_defs', '*.egg-info'))
+    env = dict(os.environ)
+    colcon = os.path.join(os.path.dirname(sys.executable), 'colcon')
+    r = subprocess.run([colcon, 'build', '--packages-select', 'hvts_ros'], cwd=ws, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    probe = (
+        'from ament_index_python.packages import get_package_prefix, get_package_share_directory\n'
+        'import os\n'
+        'prefix = get_package_prefix("hvts_ros")\n'
+        'print(prefix)\n'
+        'for exe in ("crank_node", "ecu_node", "plant_node", "recorder_node", "hvts"):\n'
+        '    p = os.path.join(prefix, "lib", "hvts_ros", exe)\n'
+        '    assert os.path.isfile(p) and os.access(p, os.X_OK), p\n'
+        'assert os.path.isfile(os.path.join(get_package_share_directory("hvts_ros"), "config", "engine.yaml"))\n'
+    )
+    env['AMENT_PREFIX_PATH'] = f'{ws / "install" / "hvts_ros"}:{sys.prefix}'
+    r = subprocess.run([sys.executable, '-c', probe], env=env, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(ws / 'install' / 'hvts_ros')
