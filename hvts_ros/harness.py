@@ -1,0 +1,187 @@
+"""Launch-free harness: the whole graph in one process (one executor) or one OS process per node.
+
+    with EngineGraph(cylinders=4, rpm=3000, processes=False) as g:
+        g.run_cycles(5)
+        print(g.events)
+
+In-process, every node shares one rclpy Context (its own, with its own domain id)
+and one SingleThreadedExecutor. With processes=True, crank, ECU and every plant
+are started as `python -m hvts_ros.nodes.<node> --ros-args ...` (what `ros2 run`
+would start) and this process only observes. Either way close() (also on an
+exception inside the with-block) stops every node and process it started.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from .engine import valve_ids
+from .nodes.common import RELIABLE
+
+
+@dataclass
+class Observed:
+    events: list = field(default_factory=list)
+    status: dict = field(default_factory=dict)
+    crank: object = None
+    batches: dict = field(default_factory=dict)
+    samples: dict = field(default_factory=dict)
+
+
+class EngineGraph:
+    def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
+                 processes=False, domain_id=None, plant_params=None, tick_period=0.0005,
+                 real_time_factor=1.0, keep_samples=False, params_file=None):
+        self.ids = valve_ids(cylinders, valves_per_cylinder)
+        self.processes = processes
+        self.procs: list[subprocess.Popen] = []
+        self.nodes = []
+        self.obs = Observed()
+        self.keep_samples = keep_samples
+        self.domain_id = domain_id if domain_id is not None else (os.getpid() % 100) + 100
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=self.domain_id)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
+                   'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor)}
+        ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
+        plant_p = dict(plant_params or {})
+        try:
+            self._observer()
+            if processes:
+                self._spawn('crank_node', crank_p, params_file)
+                self._spawn('ecu_node', ecu_p, params_file)
+                for vid in self.ids:
+                    self._spawn('plant_node', dict(plant_p, valve_id=vid), params_file, ns=vid)
+                self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=60.0)
+            else:
+                from .nodes.crank_node import CrankNode
+                from .nodes.ecu_node import EcuNode
+                from .nodes.plant_node import PlantNode
+                self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid,
+                                         parameter_overrides=_params(dict(plant_p, valve_id=vid)))
+                               for vid in self.ids]
+                self.ecu = EcuNode(context=self.ctx, parameter_overrides=_params(ecu_p))
+                self.crank = CrankNode(context=self.ctx, parameter_overrides=_params(crank_p))
+                for n in self.plants + [self.ecu, self.crank]:
+                    self._add(n)
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------
+    def _add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+
+    def _observer(self):
+        from hvts_msgs.msg import CrankState, PlantStatus, ValveEvent, ValveState
+        n = rclpy.create_node('hvts_harness', context=self.ctx)
+        n.create_subscription(ValveEvent, '/hvts/valve_events', self.obs.events.append, RELIABLE)
+        n.create_subscription(PlantStatus, '/hvts/plant_status',
+                              lambda m: self.obs.status.__setitem__(m.valve_id, m), RELIABLE)
+        n.create_subscription(CrankState, '/crank_state', lambda m: setattr(self.obs, 'crank', m), RELIABLE)
+        for vid in self.ids:
+            n.create_subscription(ValveState, f'/hvts/{vid}/state', self._on_state, RELIABLE)
+        self._add(n)
+
+    def _on_state(self, m):
+        self.obs.batches[m.valve_id] = self.obs.batches.get(m.valve_id, 0) + 1
+        self.obs.samples[m.valve_id] = self.obs.samples.get(m.valve_id, 0) + len(m.time)
+        if self.keep_samples:
+            self.obs.__dict__.setdefault('lift', {}).setdefault(m.valve_id, []).extend(m.lift)
+
+    def _spawn(self, exe, params, params_file=None, ns=None):
+        cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', '--ros-args']
+        if params_file:
+            cmd += ['--params-file', str(params_file)]
+        for k, v in params.items():
+            val = ('true' if v else 'false') if isinstance(v, bool) else repr(v) if isinstance(v, float) else str(v)
+            cmd += ['-p', f'{k}:={val}']
+        if ns:
+            cmd += ['-r', f'__ns:=/{ns}']
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
+        self.procs.append(subprocess.Popen(cmd, env=env, start_new_session=True,
+                                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+
+    # ------------------------------------------------------------------
+    def spin_for(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def wait_for(self, pred, timeout=60.0, progress=None):
+        end = time.monotonic() + timeout
+        last = 0.0
+        while not pred():
+            if time.monotonic() > end:
+                raise TimeoutError(f'harness: condition not met within {timeout} s')
+            for p in self.procs:
+                if p.poll() is not None:
+                    err = p.stderr.read().decode(errors='replace')[-2000:] if p.stderr else ''
+                    raise RuntimeError(f'node process exited with {p.returncode}: {err}')
+            self.executor.spin_once(timeout_sec=0.01)
+            if progress and time.monotonic() - last > 1.0:
+                last = time.monotonic()
+                progress(self)
+
+    def sim_time(self):
+        c = self.obs.crank
+        return 0.0 if c is None else c.header.stamp.sec + c.header.stamp.nanosec * 1e-9
+
+    def cycles(self):
+        return 0 if self.obs.crank is None else self.obs.crank.cycle
+
+    def run_cycles(self, n, timeout=600.0, progress=None):
+        target = self.cycles() + n
+        self.wait_for(lambda: self.cycles() >= target, timeout, progress)
+
+    def set_params(self, node, **values):
+        """Set parameters of an in-process node; returns the SetParametersResult list."""
+        return node.set_parameters(_params(values))
+
+    def close(self):
+        for p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+        for n in getattr(self, 'plants', []):
+            n.finish()
+        if self.nodes:
+            try:
+                self.spin_for(0.2)
+            except Exception:
+                pass
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.nodes = []
+        self.executor.shutdown()
+        self.ctx.try_shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _params(d):
+    return [Parameter(k, value=v) for k, v in d.items()]

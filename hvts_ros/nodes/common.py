@@ -1,0 +1,74 @@
+"""Shared ROS plumbing: QoS profiles, time conversion, declared parameters, a clean main()."""
+from __future__ import annotations
+
+import math
+import sys
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                       reliability=ReliabilityPolicy.RELIABLE)
+
+
+def stamp_to_s(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def s_to_stamp(t: float, msg_type=None):
+    from builtin_interfaces.msg import Time
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def declare(node, name, default, description, lo=None, hi=None, unit=''):
+    """Declare a parameter with a descriptor (description with unit, and range)."""
+    d = ParameterDescriptor(description=f'{description}' + (f' [{unit}]' if unit else ''))
+    if lo is not None and isinstance(default, float):
+        d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
+    elif lo is not None and isinstance(default, int) and not isinstance(default, bool):
+        d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi))]
+    return node.declare_parameter(name, default, d).value
+
+
+def check_range(name, value, lo, hi, unit=''):
+    """None if lo <= value <= hi and finite, else the rejection reason."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"parameter '{name}' = {value!r} is invalid: allowed a number in [{lo}, {hi}] {unit}"
+    if not math.isfinite(value) or not lo <= value <= hi:
+        return f"parameter '{name}' = {value!r} is invalid: allowed [{lo}, {hi}] {unit}"
+    return None
+
+
+def result(reason):
+    return SetParametersResult(successful=reason is None, reason=reason or '')
+
+
+def run_node(factory, args=None):
+    """main() body in the style of the ROS 2 demos: init, spin, destroy, try_shutdown.
+
+    A ParameterError (bad YAML or --ros-args value) ends the process with exit code 2
+    and one line naming the parameter, the value and the allowed range.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from ..model.params import ParameterError
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterError, ValueError) as exc:
+        print(f'{getattr(factory, "__name__", "node")}: error: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,169 @@
+"""crank_node: the one time source. Publishes /clock and /crank_state.
+
+Modes:
+* lockstep: the clock advances by tick_period only when every plant listed in
+  lockstep_plants (a count) has reported on /hvts/plant_status that it has
+  integrated up to the current time. Deterministic; as fast as the machine allows.
+* realtime: the clock is paced by the wall clock at real_time_factor; a tick that
+  comes late is counted as an overrun (the clock then catches up in one step).
+
+Engine speed follows engine_speed_rpm with a ramp of speed_ramp_rpm_per_s; both can
+be set at run time. The crank angle integrates the speed with the trapezoidal rule.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from hvts_msgs.msg import CrankState, PlantStatus
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from ..engine import CYCLE, rpm_to_rad_s
+from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp
+
+RANGES = {
+    'engine_speed_rpm': (0.0, 9000.0, 'rpm'),
+    'speed_ramp_rpm_per_s': (1.0, 1e6, 'rpm/s'),
+    'real_time_factor': (1e-3, 100.0, '1'),
+    'tick_period': (1e-5, 0.01, 's'),
+}
+
+
+class CrankNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('crank_node', **kwargs)
+        self.rpm = declare(self, 'engine_speed_rpm', 3000.0, 'engine speed set point', 0.0, 9000.0, 'rpm')
+        self.ramp = declare(self, 'speed_ramp_rpm_per_s', 2000.0, 'speed ramp rate', 1.0, 1e6, 'rpm/s')
+        self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime')
+        self.rtf = declare(self, 'real_time_factor', 1.0, 'sim seconds per wall second (realtime)',
+                           1e-3, 100.0, '1')
+        self.tick = declare(self, 'tick_period', 0.0005, 'sim time between clock ticks', 1e-5, 0.01, 's')
+        self.n_plants = declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000)
+        self.stop_after_cycles = declare(self, 'stop_after_cycles', 0,
+                                         'stop advancing after this many cycles (0: never)', 0, 10**9)
+        for name, (lo, hi, unit) in RANGES.items():
+            reason = check_range(name, getattr(self, {'engine_speed_rpm': 'rpm', 'speed_ramp_rpm_per_s': 'ramp',
+                                                       'real_time_factor': 'rtf', 'tick_period': 'tick'}[name]),
+                                 lo, hi, unit)
+            if reason:
+                raise ValueError(reason)
+        if self.mode not in ('lockstep', 'realtime'):
+            raise ValueError(f"parameter 'mode' = {self.mode!r} is invalid: allowed 'lockstep' or 'realtime'")
+        self.add_on_set_parameters_callback(self._on_set)
+        self.k = 0  # tick counter: sim time = k * tick (exact)
+        self.angle = 0.0
+        self.speed = rpm_to_rad_s(self.rpm)
+        self.cycle = 0
+        self.cycle_start = 0.0
+        self.overruns = 0
+        self.plant_time: dict[str, float] = {}
+        self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
+        self.state_pub = self.create_publisher(CrankState, '/crank_state', RELIABLE)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(PlantStatus, '/hvts/plant_status', self._on_status, RELIABLE)
+        self.wall0 = None
+        self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
+                                       self._on_timer)
+        self.diag_timer = self.create_timer(1.0, self._diagnostics)
+        self._publish()
+
+    @property
+    def t(self) -> float:
+        return self.k * self.tick
+
+    def _on_set(self, params):
+        for p in params:
+            if p.name in RANGES:
+                lo, hi, unit = RANGES[p.name]
+                reason = check_range(p.name, p.value, lo, hi, unit)
+                if reason:
+                    return result(reason)
+            if p.name == 'mode' and p.value not in ('lockstep', 'realtime'):
+                return result(f"parameter 'mode' = {p.value!r} is invalid: allowed 'lockstep' or 'realtime'")
+            if p.name == 'tick_period':
+                return result("parameter 'tick_period' cannot change at run time: allowed at start only")
+        for p in params:
+            if p.name == 'engine_speed_rpm':
+                self.rpm = float(p.value)
+            elif p.name == 'speed_ramp_rpm_per_s':
+                self.ramp = float(p.value)
+            elif p.name == 'real_time_factor':
+                self.rtf = float(p.value)
+                self.wall0 = None
+        return result(None)
+
+    def _on_status(self, msg: PlantStatus):
+        self.plant_time[msg.valve_id] = msg.sim_time
+
+    def _caught_up(self) -> bool:
+        if len(self.plant_time) < self.n_plants:
+            return False
+        t = self.t - 1e-12
+        return all(v >= t for v in self.plant_time.values())
+
+    def _step(self):
+        target = rpm_to_rad_s(self.rpm)
+        dmax = rpm_to_rad_s(self.ramp) * self.tick
+        w0 = self.speed
+        self.speed = w0 + max(-dmax, min(dmax, target - w0))
+        self.angle += 0.5 * (w0 + self.speed) * self.tick
+        self.k += 1
+        if self.angle >= CYCLE:
+            self.angle -= CYCLE
+            self.cycle += 1
+            frac = self.angle / max(self.speed, 1e-9)
+            self.cycle_start = self.t - frac
+        self._publish()
+
+    def _publish(self):
+        stamp = s_to_stamp(self.t)
+        self.clock_pub.publish(Clock(clock=stamp))
+        m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
+                       cycle=self.cycle, cycle_start_time=self.cycle_start)
+        m.header.stamp = stamp
+        self.state_pub.publish(m)
+
+    def _done(self):
+        return self.stop_after_cycles and self.cycle >= self.stop_after_cycles
+
+    def _on_timer(self):
+        if self._done():
+            return
+        if self.mode == 'lockstep':
+            for _ in range(64):  # several ticks per timer call when plants keep up
+                if not self._caught_up() or self._done():
+                    break
+                self._step()
+            return
+        now = time.monotonic()
+        if self.wall0 is None:
+            self.wall0 = (now, self.t)
+        due = self.wall0[1] + (now - self.wall0[0]) * self.rtf
+        behind = int((due - self.t) / self.tick)
+        if behind > 1:
+            self.overruns += behind - 1
+        for _ in range(min(behind, 1000)):
+            self._step()
+
+    def _diagnostics(self):
+        st = DiagnosticStatus(name='hvts/crank_node', hardware_id='crank',
+                              level=DiagnosticStatus.OK if self.overruns == 0 else DiagnosticStatus.WARN,
+                              message=f'{self.mode}, {self.speed * 60 / 2 / math.pi:.0f} rpm')
+        st.values = [KeyValue(key='sim_time', value=f'{self.t:.6f}'),
+                     KeyValue(key='overruns', value=str(self.overruns)),
+                     KeyValue(key='cycle', value=str(self.cycle))]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = s_to_stamp(self.t)
+        self.diag_pub.publish(arr)
+
+
+def main(args=None):
+    from .common import run_node
+    return run_node(CrankNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
