@@ -20,10 +20,11 @@ test: setup
 
 benchmarks: setup
 	$(PY) benchmarks/bench_rk4.py
-	$(PY) benchmarks/bench_engine.py
+	$(PY) -m hvts_ros.cli bench --cycles 10 --rpm 3000 --out out/bench3000
+	$(PY) -m hvts_ros.cli bench --cycles 10 --rpm 7000 --out out/bench7000
 
 figures: setup
-	$(PY) -m hvts_ros.cli figures --out out/figures
+	@echo "hvts figures is not implemented yet"; false
 
 clean:
 	rm -rf $(VENV) build out

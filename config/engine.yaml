@@ -10,7 +10,7 @@ crank_node:
     speed_ramp_rpm_per_s: 2000.0   # [rpm/s] ramp toward a new set point
     mode: lockstep                 # lockstep | realtime
     real_time_factor: 1.0          # [1] sim seconds per wall second in realtime mode
-    tick_period: 0.0005            # [s] sim time between clock ticks
+    tick_period: 0.002             # [s] sim time between clock ticks
 
 ecu_node:
   ros__parameters:

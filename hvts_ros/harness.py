@@ -39,7 +39,7 @@ class Observed:
 
 class EngineGraph:
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
-                 processes=False, domain_id=None, plant_params=None, tick_period=0.0005,
+                 processes=False, domain_id=None, plant_params=None, tick_period=0.002,
                  real_time_factor=1.0, keep_samples=False, params_file=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes

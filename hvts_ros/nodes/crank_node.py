@@ -40,7 +40,7 @@ class CrankNode(Node):
         self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime')
         self.rtf = declare(self, 'real_time_factor', 1.0, 'sim seconds per wall second (realtime)',
                            1e-3, 100.0, '1')
-        self.tick = declare(self, 'tick_period', 0.0005, 'sim time between clock ticks', 1e-5, 0.01, 's')
+        self.tick = declare(self, 'tick_period', 0.002, 'sim time between clock ticks', 1e-5, 0.01, 's')
         self.n_plants = declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000)
         self.stop_after_cycles = declare(self, 'stop_after_cycles', 0,
                                          'stop advancing after this many cycles (0: never)', 0, 10**9)
@@ -65,6 +65,7 @@ class CrankNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(PlantStatus, '/hvts/plant_status', self._on_status, RELIABLE)
         self.wall0 = None
+        self._last_repeat = 0.0
         self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
                                        self._on_timer)
         self.diag_timer = self.create_timer(1.0, self._diagnostics)
@@ -131,6 +132,14 @@ class CrankNode(Node):
 
     def _on_timer(self):
         if self._done():
+            return
+        if len(self.plant_time) < self.n_plants:
+            # start gate (both modes): hold t = 0 and repeat the clock until every plant
+            # has answered, so that late-joining subscribers do not miss the start
+            now = time.monotonic()
+            if now - self._last_repeat > 0.1:
+                self._last_repeat = now
+                self._publish()
             return
         if self.mode == 'lockstep':
             for _ in range(64):  # several ticks per timer call when plants keep up

@@ -1,0 +1,79 @@
+"""The node suite on real rclpy: in process (one executor) and as one OS process per node."""
+import math
+
+import pytest
+from rcl_interfaces.msg import SetParametersResult
+
+from hvts_ros.engine import angle_error
+from hvts_ros.harness import EngineGraph
+
+
+def test_end_to_end_valves_open_close_and_ecu_hits_targets(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id) as g:
+        g.run_cycles(5, timeout=180)
+        g.spin_for(0.2)
+        events = list(g.obs.events)
+        status = dict(g.obs.status)
+    assert {e.valve_id for e in events} == {'cyl1_intake1', 'cyl1_exhaust1'}
+    assert all(s.missed_deadlines == 0 and s.rejected_commands == 0 for s in status.values())
+    for e in events:
+        assert e.opening_time > e.open_command_time  # opens after its command
+        assert e.peak_lift > 0.95 * 8e-3  # full lift at 3000 rpm
+        assert e.seating_time > e.closing_time > e.opening_time
+        assert e.seating_velocity < 0.3
+    late = [e for e in events if e.cycle >= 2]
+    assert late
+    for e in late:
+        assert abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) < 1.0
+        assert abs(math.degrees(angle_error(e.closing_angle, e.target_closing_angle))) < 1.0
+
+
+def _lift_trace(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=4000, domain_id=domain_id,
+                     keep_samples=True) as g:
+        g.run_cycles(3, timeout=180)
+        for p in g.plants:
+            p.finish()
+        g.spin_for(0.3)
+        return {k: list(v) for k, v in g.obs.lift.items()}
+
+
+def test_lockstep_runs_are_deterministic(domain_id):
+    a = _lift_trace(domain_id)
+    b = _lift_trace(domain_id + 1)
+    assert set(a) == {'cyl1_intake1', 'cyl1_exhaust1'}
+    for k in a:
+        n = min(len(a[k]), len(b[k]))
+        assert n > 1000
+        assert a[k][:n] == b[k][:n]
+
+
+def test_run_time_speed_change_followed_and_invalid_rejected(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id) as g:
+        g.run_cycles(1, timeout=120)
+        ok = g.set_params(g.crank, engine_speed_rpm=5000.0, speed_ramp_rpm_per_s=1e5)
+        assert ok[0].successful
+        bad = g.set_params(g.crank, engine_speed_rpm=-10.0)
+        assert not bad[0].successful and 'engine_speed_rpm' in bad[0].reason and '-10' in bad[0].reason
+        bad2 = g.set_params(g.plants[0], rod_diameter=0.02)
+        assert not bad2[0].successful and 'rod_diameter' in bad2[0].reason
+        assert g.plants[0].params.rod_diameter == 0.006  # unchanged
+        g.run_cycles(3, timeout=180)
+        rpm = g.obs.crank.speed * 60 / (2 * math.pi)
+        assert abs(rpm - 5000.0) < 1.0
+        assert g.crank.get_parameter('engine_speed_rpm').value == 5000.0
+
+
+def test_multiprocess_realtime_short_run(domain_id):
+    g = EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, mode='realtime',
+                    processes=True, domain_id=domain_id)
+    try:
+        g.spin_for(0.3)
+        g.run_cycles(3, timeout=120)
+        g.spin_for(0.3)
+        assert len(g.obs.events) >= 2
+        assert all(s.missed_deadlines == 0 for s in g.obs.status.values())
+        procs = list(g.procs)
+    finally:
+        g.close()
+    assert procs and all(p.returncode is not None for p in procs)
