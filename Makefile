@@ -7,7 +7,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export HVTS_NUMBA_CACHE := $(CURDIR)/$(VENV)/numba-cache
 
-.PHONY: setup bench test benchmarks figures clean
+.PHONY: setup bench test benchmarks clean
 
 setup:
 	@bash scripts/setup_env.sh
@@ -22,9 +22,6 @@ benchmarks: setup
 	$(PY) benchmarks/bench_rk4.py
 	$(PY) -m hvts_ros.cli bench --cycles 10 --rpm 3000 --out out/bench3000
 	$(PY) -m hvts_ros.cli bench --cycles 10 --rpm 7000 --out out/bench7000
-
-figures: setup
-	@echo "hvts figures is not implemented yet"; false
 
 clean:
 	rm -rf $(VENV) build out

@@ -1,4 +1,4 @@
-"""`hvts` command line: simulate, figures, bench, analyze.
+"""`hvts` command line: simulate (one valve offline) and bench (the node suite).
 
 Errors in the arguments or parameters end the command with exit code 2 and one
 line `hvts: error: parameter 'NAME' = VALUE is invalid: allowed RANGE (...)`.
@@ -50,22 +50,9 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def cmd_figures(args) -> int:
-    from .figures import make_figures
-    make_figures(Path(args.out), _load_params(args))
-    return 0
-
-
 def cmd_bench(args) -> int:
     from .bench import run_bench
     return run_bench(args)
-
-
-def cmd_analyze(args) -> int:
-    from .analysis import analyze_bag
-    out = analyze_bag(Path(args.bag), Path(args.out) if args.out else None)
-    print(json.dumps(out['summary']))
-    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -88,11 +75,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--summary', action='store_true', help='print one JSON summary line')
     s.set_defaults(func=cmd_simulate)
 
-    f = sub.add_parser('figures', help='reproduce the paper\'s Fig. 9-14 as PNG + JSON')
-    add_params(f)
-    f.add_argument('--out', required=True, help='output folder')
-    f.set_defaults(func=cmd_figures)
-
     b = sub.add_parser('bench', help='the simulated engine bench (ROS 2 node suite)')
     b.add_argument('--params', help='ROS parameter YAML for all nodes')
     b.add_argument('--cylinders', type=int, default=4)
@@ -107,10 +89,6 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--domain-id', type=int, default=None)
     b.set_defaults(func=cmd_bench)
 
-    a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag')
-    a.add_argument('bag')
-    a.add_argument('--out')
-    a.set_defaults(func=cmd_analyze)
     return ap
 
 
