@@ -73,5 +73,8 @@ h=$(hash_of setup.py setup.cfg package.xml)
 if ! stamp_ok hvts_ros "$h"; then
   echo "[setup] installing hvts_ros (editable)"
   "$VPY" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e . 2>&1 | { grep -v "is ignored: it is neither" || true; }
+  # setup.cfg puts the executables in lib/hvts_ros (the ros2 run layout); link them
+  # into the venv's bin/ as well so that .venv/bin/hvts works
+  for exe in "$VENV"/lib/hvts_ros/*; do ln -sf "$exe" "$VENV/bin/$(basename "$exe")"; done
   stamp_set hvts_ros "$h"
 fi
