@@ -9,6 +9,14 @@ and one SingleThreadedExecutor. With processes=True, crank, ECU and every plant
 are started as `python -m hvts_ros.nodes.<node> --ros-args ...` (what `ros2 run`
 would start) and this process only observes. Either way close() (also on an
 exception inside the with-block) stops every node and process it started.
+
+record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank is
+started last and its start gate (start_gate_subscribers) holds t = 0 until the
+recorder, the observer, the ECU and every plant subscribe to /crank_state, and
+the harness first waits until the recorder has subscribed to every plant's state
+topic, the event topic and the command topics: nothing is published before the
+recorder is listening. On close the crank, ECU and plants stop first and the
+recorder last, after a drain, so the bag holds everything they published.
 """
 from __future__ import annotations
 
@@ -40,7 +48,8 @@ class Observed:
 class EngineGraph:
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
                  processes=False, domain_id=None, plant_params=None, tick_period=0.002,
-                 real_time_factor=1.0, keep_samples=False, params_file=None):
+                 real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
+                 crank_params=None, ecu_params=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
         self.procs: list[subprocess.Popen] = []
@@ -51,17 +60,34 @@ class EngineGraph:
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=self.domain_id)
         self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.record = str(record) if record else None
+        # subscribers of /crank_state: every plant, the ECU, the observer, the recorder
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
-                   'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor)}
+                   'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
+                   'start_gate_subscribers': len(self.ids) + 2 + bool(record)}
+        crank_p.update(crank_params or {})
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
+        ecu_p.update(ecu_params or {})
         plant_p = dict(plant_params or {})
+        self.plant_p, self.params_file = plant_p, params_file
+        self.recorder = None
+        self.recorder_proc = None
+        self.recorded_topics = ({f'/hvts/{v}/state' for v in self.ids} | {'/hvts/valve_events'}
+                                | {f'/{v.split("_")[0]}/solenoid_command' for v in self.ids})
         try:
             self._observer()
             if processes:
-                self._spawn('crank_node', crank_p, params_file)
                 self._spawn('ecu_node', ecu_p, params_file)
                 for vid in self.ids:
-                    self._spawn('plant_node', dict(plant_p, valve_id=vid), params_file, ns=vid)
+                    self._spawn_plant(vid)
+                if record:
+                    self.recorder_proc = self._spawn('recorder_node', {'bag_path': self.record})
+                    self.wait_for(lambda: all(self.observer.count_subscribers(t) >= 2
+                                              for t in self.recorded_topics), timeout=60.0)
+                # the observer must see every plant before the clock starts
+                self.wait_for(lambda: all(s.get_publisher_count() > 0 for s in self.state_subs),
+                              timeout=60.0)
+                self._spawn('crank_node', crank_p, params_file)
                 self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=60.0)
             else:
                 from .nodes.crank_node import CrankNode
@@ -71,9 +97,18 @@ class EngineGraph:
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)))
                                for vid in self.ids]
                 self.ecu = EcuNode(context=self.ctx, parameter_overrides=_params(ecu_p))
-                self.crank = CrankNode(context=self.ctx, parameter_overrides=_params(crank_p))
-                for n in self.plants + [self.ecu, self.crank]:
+                for n in self.plants + [self.ecu]:
                     self._add(n)
+                if record:
+                    from .nodes.recorder_node import RecorderNode
+                    self.recorder = RecorderNode(context=self.ctx,
+                                                 parameter_overrides=_params({'bag_path': self.record}))
+                    self._add(self.recorder)
+                    self.wait_for(lambda: self.recorded_topics <= self.recorder.subscribed_topics()
+                                  and all(s.get_publisher_count() > 0 for s in self.recorder.subs.values()
+                                          if s is not None), timeout=60.0)
+                self.crank = CrankNode(context=self.ctx, parameter_overrides=_params(crank_p))
+                self._add(self.crank)
         except BaseException:
             self.close()
             raise
@@ -85,13 +120,13 @@ class EngineGraph:
 
     def _observer(self):
         from hvts_msgs.msg import CrankState, PlantStatus, ValveEvent, ValveState
-        n = rclpy.create_node('hvts_harness', context=self.ctx)
+        n = self.observer = rclpy.create_node('hvts_harness', context=self.ctx)
         n.create_subscription(ValveEvent, '/hvts/valve_events', self.obs.events.append, RELIABLE)
         n.create_subscription(PlantStatus, '/hvts/plant_status',
                               lambda m: self.obs.status.__setitem__(m.valve_id, m), RELIABLE)
         n.create_subscription(CrankState, '/crank_state', lambda m: setattr(self.obs, 'crank', m), RELIABLE)
-        for vid in self.ids:
-            n.create_subscription(ValveState, f'/hvts/{vid}/state', self._on_state, RELIABLE)
+        self.state_subs = [n.create_subscription(ValveState, f'/hvts/{vid}/state', self._on_state, RELIABLE)
+                           for vid in self.ids]
         self._add(n)
 
     def _on_state(self, m):
@@ -99,6 +134,9 @@ class EngineGraph:
         self.obs.samples[m.valve_id] = self.obs.samples.get(m.valve_id, 0) + len(m.time)
         if self.keep_samples:
             self.obs.__dict__.setdefault('lift', {}).setdefault(m.valve_id, []).extend(m.lift)
+
+    def _spawn_plant(self, vid):
+        return self._spawn('plant_node', dict(self.plant_p, valve_id=vid), self.params_file, ns=vid)
 
     def _spawn(self, exe, params, params_file=None, ns=None):
         cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', '--ros-args']
@@ -110,8 +148,12 @@ class EngineGraph:
         if ns:
             cmd += ['-r', f'__ns:=/{ns}']
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
-        self.procs.append(subprocess.Popen(cmd, env=env, start_new_session=True,
-                                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        p = subprocess.Popen(cmd, env=env, start_new_session=True,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        p.hvts_exe = exe
+        p.hvts_ns = ns
+        self.procs.append(p)
+        return p
 
     # ------------------------------------------------------------------
     def spin_for(self, seconds):
@@ -150,25 +192,23 @@ class EngineGraph:
         return node.set_parameters(_params(values))
 
     def close(self):
-        for p in self.procs:
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(timeout=5)
+        if getattr(self, 'crank', None) is not None:
+            self.crank.stop()
+        _stop([p for p in self.procs if p.hvts_exe == 'crank_node'])  # the clock first
+        _stop([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
         for n in getattr(self, 'plants', []):
             n.finish()
         if self.nodes:
             try:
-                self.spin_for(0.2)
+                self.spin_for(0.3)  # let the observer and the recorder drain
             except Exception:
                 pass
+        if self.recorder_proc is not None:
+            time.sleep(0.3)
+            _stop([self.recorder_proc])
+        _stop(self.procs)
+        if self.recorder is not None:
+            self.recorder.close()
         for n in self.nodes:
             self.executor.remove_node(n)
             n.destroy_node()
@@ -181,6 +221,22 @@ class EngineGraph:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _stop(procs, timeout=10.0):
+    """SIGINT each process group, then SIGKILL what has not exited within timeout."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=5)
 
 
 def _params(d):

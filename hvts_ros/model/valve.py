@@ -65,6 +65,16 @@ class Valve:
     def t(self) -> float:
         return self.k * self.dt
 
+    def set_params(self, params: ValveParams) -> None:
+        """Change the parameters mid-run; the state carries over. dt cannot change (grid)."""
+        params.validate()
+        if params.dt != self.dt:
+            raise ValueError(f"parameter 'dt' = {params.dt} is invalid: allowed only {self.dt} s "
+                             'at run time (the sample grid is fixed at start)')
+        self.params = params
+        self.pv = pack(params)
+        self.f_ext = params.external_force
+
     def command(self, execution_time: float, command: float | str) -> None:
         """Queue a solenoid command (OPEN +1, CLOSE -1, HOLD 0 or the names) at its time."""
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
@@ -100,6 +110,12 @@ class Valve:
         if out.status != STATUS_OK and raise_on_error:
             raise IntegrationError(out.status, self.t, self.state)
         return out
+
+
+def warm_up(params: ValveParams | None = None) -> None:
+    """Load (or compile) the numba kernels now, on a throwaway valve, so that the first
+    real clock tick of a plant is not delayed by seconds of JIT loading."""
+    Valve(params, validate=False).advance_steps(2)
 
 
 class ValveBank:

@@ -42,6 +42,10 @@ class CrankNode(Node):
                            1e-3, 100.0, '1')
         self.tick = declare(self, 'tick_period', 0.002, 'sim time between clock ticks', 1e-5, 0.01, 's')
         self.n_plants = declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000)
+        self.gate_subscribers = declare(self, 'start_gate_subscribers', 0,
+                                        'also hold t = 0 until /crank_state has this many subscriptions '
+                                        '(a harness counts its plants, ECU, observer and recorder)',
+                                        0, 10000)
         self.stop_after_cycles = declare(self, 'stop_after_cycles', 0,
                                          'stop advancing after this many cycles (0: never)', 0, 10**9)
         for name, (lo, hi, unit) in RANGES.items():
@@ -65,6 +69,7 @@ class CrankNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(PlantStatus, '/hvts/plant_status', self._on_status, RELIABLE)
         self.wall0 = None
+        self.stopped = False
         self._last_repeat = 0.0
         self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
                                        self._on_timer)
@@ -128,14 +133,20 @@ class CrankNode(Node):
         self.state_pub.publish(m)
 
     def _done(self):
-        return self.stop_after_cycles and self.cycle >= self.stop_after_cycles
+        return self.stopped or (self.stop_after_cycles and self.cycle >= self.stop_after_cycles)
+
+    def stop(self):
+        """Hold the clock where it is (a harness calls this before draining the graph)."""
+        self.stopped = True
 
     def _on_timer(self):
         if self._done():
             return
-        if len(self.plant_time) < self.n_plants:
+        if self.k == 0 and (len(self.plant_time) < self.n_plants
+                            or self.count_subscribers('/crank_state') < self.gate_subscribers):
             # start gate (both modes): hold t = 0 and repeat the clock until every plant
-            # has answered, so that late-joining subscribers do not miss the start
+            # has answered (and every expected subscriber, e.g. a recorder, is there),
+            # so that late-joining subscribers do not miss the start
             now = time.monotonic()
             if now - self._last_repeat > 0.1:
                 self._last_repeat = now

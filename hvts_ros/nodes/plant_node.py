@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock
 from ..engine import angle_at, parse_valve_id
 from ..model.integrator import (C_ENERGY, C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T, C_VEL)
 from ..model.params import ParameterError, ValveParams
-from ..model.valve import IntegrationError, Valve
+from ..model.valve import IntegrationError, Valve, warm_up
 from .common import CLOCK_QOS, RELIABLE, declare, result, s_to_stamp, stamp_to_s
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic levels as ints (DiagnosticStatus uses bytes)
@@ -46,6 +46,7 @@ class PlantNode(Node):
                                    meta['lo'], meta['hi'], meta['unit'])
         self.params = ValveParams.from_mapping(values)  # raises ParameterError
         self.valve = Valve(self.params, decimation=self.decimation)
+        warm_up(self.params)
         self.add_on_set_parameters_callback(self._on_set)
         cyl = self.valve_id.split('_')[0]
         self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
@@ -78,12 +79,11 @@ class PlantNode(Node):
                 new = ValveParams.from_mapping(changes, base=self.params)
             except ParameterError as exc:
                 return result(str(exc))
+            try:
+                self.valve.set_params(new)  # the state carries over
+            except (ParameterError, ValueError) as exc:
+                return result(str(exc))
             self.params = new
-            # rebuild the packed parameters; the state carries over
-            from ..model.equations import pack
-            self.valve.params = new
-            self.valve.pv = pack(new)
-            self.valve.f_ext = new.external_force
         return result(None)
 
     # inputs ---------------------------------------------------------------------

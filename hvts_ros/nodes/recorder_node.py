@@ -1,0 +1,164 @@
+"""recorder_node: writes the hvts topics into a rosbag2 bag with MCAP storage.
+
+The bag is what `ros2 bag record -s mcap` would write: a folder with
+metadata.yaml and one .mcap file, every connection carrying its full message
+definition (ros2msg, dependencies included) and its offered QoS, so that
+`ros2 bag info` / `ros2 bag play`, Foxglove, PlotJuggler and any MCAP reader
+accept it. It is written with the pure-Python `rosbags` library (no rosbag2_py
+wheel exists); subscriptions are raw (`raw=True`), so the CDR bytes go into the
+bag as they came off the wire, never decoded.
+
+Which topics: `topics` (explicit names) or, if that is empty, every topic that
+appears in the graph except `exclude_topics` (by default /clock, which
+`ros2 bag play --clock` regenerates; /hvts/plant_status, the per-tick lockstep
+handshake; /rosout and /parameter_events). The graph is polled every
+`discovery_period` seconds; like `ros2 bag record`, a topic is recorded from the
+moment its first publisher is discovered. `subscribed_topics()` tells a harness
+what is already covered, so that it can start the clock only after that.
+
+Timestamps: each message is logged at its receive time on the node clock, the
+system clock unless use_sim_time is true (the same rule as `ros2 bag record`
+with and without --use-sim-time). The bag's custom data says which one
+(`hvts.log_time_clock` = system | sim).
+
+SIGINT and SIGTERM end the node through rclpy's shutdown; destroy_node() closes
+the bag, which writes the MCAP summary and metadata.yaml, so the bag is readable.
+"""
+from __future__ import annotations
+
+import importlib
+import re
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .common import declare
+
+DEFAULT_EXCLUDE = ['/clock', '/hvts/plant_status', '/rosout', '/parameter_events']
+_PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+               'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
+
+
+class RecorderError(ValueError):
+    pass
+
+
+def register_type(typestore, msgtype: str):
+    """Make `msgtype` ('pkg/msg/Name') and what it depends on known to the rosbags typestore.
+
+    Types missing from the Jazzy store (our hvts_msgs) are read from the installed
+    .msg files (ament index share/<pkg>/msg/<Name>.msg).
+    """
+    from ament_index_python.packages import get_package_share_directory
+    from rosbags.typesys import get_types_from_msg
+    if msgtype in typestore.types:
+        return
+    pkg, _, name = msgtype.split('/')
+    text = (Path(get_package_share_directory(pkg)) / 'msg' / f'{name}.msg').read_text()
+    for line in text.splitlines():
+        parts = line.split('#', 1)[0].split()
+        if len(parts) < 2 or '=' in parts[1]:  # blank, comment or constant (NAME=value)
+            continue
+        ftype = re.sub(r'(\[.*\]|<=\d+)$', '', parts[0])
+        if ftype in _PRIMITIVES or re.match(r'w?string<=', ftype):
+            continue
+        dep = ftype.split('/')
+        register_type(typestore, f'{dep[0]}/msg/{dep[1]}' if len(dep) == 2 else f'{pkg}/msg/{dep[0]}')
+    typestore.register(get_types_from_msg(text, msgtype))
+
+
+def message_class(msgtype: str):
+    pkg, sub, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{sub}'), name)
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('recorder_node', **kwargs)
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+        path = declare(self, 'bag_path', '', 'output bag folder; empty: hvts_bag_<date>_<time> in the '
+                       'working directory; must not exist yet')
+        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY)
+        self.declare_parameter('exclude_topics', DEFAULT_EXCLUDE)
+        self.discovery_period = declare(self, 'discovery_period', 0.2,
+                                        'wall time between graph polls for new topics', 0.01, 10.0, 's')
+        self.topics = list(self.get_parameter_or('topics', Parameter('topics', value=[])).value or [])
+        self.exclude = set(self.get_parameter('exclude_topics').value or [])
+        if not path:
+            path = time.strftime('hvts_bag_%Y%m%d_%H%M%S')
+        self.path = Path(path)
+        if self.path.exists():
+            raise RecorderError(f"parameter 'bag_path' = '{path}' is invalid: allowed a folder that "
+                                'does not exist yet (rosbag2 never overwrites a bag)')
+        self.typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        self.writer.set_custom_data('hvts.log_time_clock',
+                                    'sim' if self.get_parameter('use_sim_time').value else 'system')
+        self.subs = {}
+        self.counts: dict[str, int] = {}
+        self.closed = False
+        self._discover()
+        self.create_timer(self.discovery_period, self._discover)
+        self.get_logger().info(f'recording into {self.path}')
+
+    def wanted(self, topic: str) -> bool:
+        return topic in self.topics if self.topics else topic not in self.exclude
+
+    def _discover(self):
+        if self.closed:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subs or not self.wanted(topic):
+                continue
+            msgtype = types[0]
+            pubs = self.get_publishers_info_by_topic(topic)
+            if not pubs:
+                continue
+            best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in pubs)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                             reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+            try:
+                register_type(self.typestore, msgtype)
+                cls = message_class(msgtype)
+            except Exception as exc:  # an unknown type is reported, the others still recorded
+                self.get_logger().error(f'cannot record {topic} ({msgtype}): {exc}')
+                self.subs[topic] = None
+                continue
+            conn = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+            self.counts[topic] = 0
+            self.subs[topic] = self.create_subscription(
+                cls, topic, lambda data, c=conn, t=topic: self._write(c, t, data), qos, raw=True)
+
+    def _write(self, conn, topic, data: bytes):
+        if self.closed:
+            return
+        self.writer.write(conn, self.get_clock().now().nanoseconds, data)
+        self.counts[topic] += 1
+
+    def subscribed_topics(self) -> set[str]:
+        return {t for t, s in self.subs.items() if s is not None}
+
+    def close(self):
+        if not self.closed:
+            self.closed = True
+            self.writer.close()
+            self.get_logger().info(f'bag closed: {self.path} ({sum(self.counts.values())} messages)')
+
+    def destroy_node(self):
+        self.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    from .common import run_node
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
