@@ -1,4 +1,4 @@
-"""`hvts` command line: simulate (one valve offline) and bench (the node suite).
+"""`hvts` command line: simulate (one valve offline), bench (the node suite), analyze (a bag).
 
 Errors in the arguments or parameters end the command with exit code 2 and one
 line `hvts: error: parameter 'NAME' = VALUE is invalid: allowed RANGE (...)`.
@@ -55,6 +55,19 @@ def cmd_bench(args) -> int:
     return run_bench(args)
 
 
+def cmd_analyze(args) -> int:
+    from .analysis import _json_safe, analyze
+    out = args.out or str(Path(args.bag).resolve()) + '_analysis'
+    try:
+        summary = analyze(args.bag, out, make_plots=not args.no_plots)
+    except FileNotFoundError as exc:
+        print(f'hvts: error: {exc}', file=sys.stderr)
+        return 2
+    print(f'events.csv, summary.json and plots in {out}')
+    print(json.dumps(_json_safe(summary)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='hvts', description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest='command', required=True)
@@ -88,6 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--no-record', action='store_true')
     b.add_argument('--domain-id', type=int, default=None)
     b.set_defaults(func=cmd_bench)
+
+    a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag')
+    a.add_argument('bag', help='rosbag2 folder written by recorder_node or hvts bench')
+    a.add_argument('--out', help='output folder (default: <bag>_analysis)')
+    a.add_argument('--no-plots', action='store_true')
+    a.set_defaults(func=cmd_analyze)
 
     return ap
 

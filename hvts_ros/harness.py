@@ -104,7 +104,8 @@ class EngineGraph:
                     self.recorder = RecorderNode(context=self.ctx,
                                                  parameter_overrides=_params({'bag_path': self.record}))
                     self._add(self.recorder)
-                    self.wait_for(lambda: self.recorded_topics <= self.recorder.subscribed_topics()
+                    self.wait_for(lambda: self._recorder_failed() or
+                                  self.recorded_topics <= self.recorder.subscribed_topics()
                                   and all(s.get_publisher_count() > 0 for s in self.recorder.subs.values()
                                           if s is not None), timeout=60.0)
                 self.crank = CrankNode(context=self.ctx, parameter_overrides=_params(crank_p))
@@ -135,6 +136,17 @@ class EngineGraph:
         if self.keep_samples:
             self.obs.__dict__.setdefault('lift', {}).setdefault(m.valve_id, []).extend(m.lift)
 
+    def _recorder_failed(self):
+        if self.recorder.errors:
+            raise RuntimeError(f'recorder cannot record: {self.recorder.errors}')
+        return False
+
+    def interrupt(self, proc, sig=signal.SIGINT, timeout=30.0) -> int:
+        """Send `sig` to one node process on purpose and wait for it; returns its exit code."""
+        proc.hvts_ended = True
+        os.killpg(proc.pid, sig)
+        return proc.wait(timeout=timeout)
+
     def _spawn_plant(self, vid):
         return self._spawn('plant_node', dict(self.plant_p, valve_id=vid), self.params_file, ns=vid)
 
@@ -152,6 +164,7 @@ class EngineGraph:
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         p.hvts_exe = exe
         p.hvts_ns = ns
+        p.hvts_ended = False  # set when the harness ends it on purpose
         self.procs.append(p)
         return p
 
@@ -168,7 +181,7 @@ class EngineGraph:
             if time.monotonic() > end:
                 raise TimeoutError(f'harness: condition not met within {timeout} s')
             for p in self.procs:
-                if p.poll() is not None:
+                if not p.hvts_ended and p.poll() is not None:
                     err = p.stderr.read().decode(errors='replace')[-2000:] if p.stderr else ''
                     raise RuntimeError(f'node process exited with {p.returncode}: {err}')
             self.executor.spin_once(timeout_sec=0.01)

@@ -66,7 +66,7 @@ class PlantNode(Node):
         self.missed = 0
         self.rejected = 0
         self.last_seq = -1
-        self.cmd_meta = {'open': (0.0, 0.0, 0), 'close': (0.0, 0.0)}
+        self.cmd_meta = {'open': (0.0, 0.0, 0, self.params.valve_stroke), 'close': (0.0, 0.0)}
         self.fault = ''
         self.level = OK
         self.create_timer(1.0, self._diagnostics)
@@ -108,7 +108,8 @@ class PlantNode(Node):
         self.valve.command(t, COMMAND_TO_U[msg.command])
         self.commands_applied += 1
         if msg.command == SolenoidCommand.OPEN:
-            self.cmd_meta['open'] = (msg.execution_time, msg.target_angle, msg.cycle)
+            self.cmd_meta['open'] = (msg.execution_time, msg.target_angle, msg.cycle,
+                                     msg.target_lift if msg.target_lift > 0 else self.params.valve_stroke)
         elif msg.command == SolenoidCommand.CLOSE:
             self.cmd_meta['close'] = (msg.execution_time, msg.target_angle)
 
@@ -155,7 +156,7 @@ class PlantNode(Node):
         self.batches += 1
 
     def _publish_event(self, e):
-        t_open_cmd, target_open, cycle = self.cmd_meta['open']
+        t_open_cmd, target_open, cycle, target_lift = self.cmd_meta['open']
         t_close_cmd, target_close = self.cmd_meta['close']
         m = ValveEvent(valve_id=self.valve_id, cycle=int(cycle), open_command_time=t_open_cmd,
                        close_command_time=t_close_cmd, opening_time=e['t_open'],
@@ -163,7 +164,8 @@ class PlantNode(Node):
                        opening_angle=self._angle(e['t_open']) if math.isfinite(e['t_open']) else math.nan,
                        closing_angle=self._angle(e['t_close']) if math.isfinite(e['t_close']) else math.nan,
                        target_opening_angle=target_open, target_closing_angle=target_close,
-                       timing_threshold=self.params.timing_lift_threshold, peak_lift=e['peak_lift'],
+                       timing_threshold=self.params.timing_lift_threshold, target_lift=target_lift,
+                       peak_lift=e['peak_lift'],
                        peak_velocity=e['peak_velocity'], seating_velocity=e['seating_velocity'],
                        time_area=e['time_area'], supply_energy=e['supply_energy'])
         m.header.stamp = s_to_stamp(e['t_seat'])

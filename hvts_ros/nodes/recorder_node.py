@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import importlib
 import re
+import sys
 import time
 from pathlib import Path
 
@@ -52,12 +53,11 @@ def register_type(typestore, msgtype: str):
     Types missing from the Jazzy store (our hvts_msgs) are read from the installed
     .msg files (ament index share/<pkg>/msg/<Name>.msg).
     """
-    from ament_index_python.packages import get_package_share_directory
     from rosbags.typesys import get_types_from_msg
     if msgtype in typestore.types:
         return
     pkg, _, name = msgtype.split('/')
-    text = (Path(get_package_share_directory(pkg)) / 'msg' / f'{name}.msg').read_text()
+    text = _msg_file(pkg, name).read_text()
     for line in text.splitlines():
         parts = line.split('#', 1)[0].split()
         if len(parts) < 2 or '=' in parts[1]:  # blank, comment or constant (NAME=value)
@@ -68,6 +68,23 @@ def register_type(typestore, msgtype: str):
         dep = ftype.split('/')
         register_type(typestore, f'{dep[0]}/msg/{dep[1]}' if len(dep) == 2 else f'{pkg}/msg/{dep[0]}')
     typestore.register(get_types_from_msg(text, msgtype))
+
+
+def _msg_file(pkg: str, name: str) -> Path:
+    """The installed .msg of pkg/msg/name: ament index first, then this interpreter's prefix."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+    candidates = []
+    try:
+        candidates.append(Path(get_package_share_directory(pkg)))
+    except (PackageNotFoundError, EnvironmentError, ValueError, KeyError):
+        pass
+    candidates.append(Path(sys.prefix) / 'share' / pkg)
+    for share in candidates:
+        f = share / 'msg' / f'{name}.msg'
+        if f.exists():
+            return f
+    raise FileNotFoundError(f'{pkg}/msg/{name}.msg not found in {[str(c) for c in candidates]} '
+                            '(is AMENT_PREFIX_PATH set?)')
 
 
 def message_class(msgtype: str):
@@ -101,6 +118,7 @@ class RecorderNode(Node):
                                     'sim' if self.get_parameter('use_sim_time').value else 'system')
         self.subs = {}
         self.counts: dict[str, int] = {}
+        self.errors: dict[str, str] = {}  # topic -> why it cannot be recorded
         self.closed = False
         self._discover()
         self.create_timer(self.discovery_period, self._discover)
@@ -128,6 +146,7 @@ class RecorderNode(Node):
                 cls = message_class(msgtype)
             except Exception as exc:  # an unknown type is reported, the others still recorded
                 self.get_logger().error(f'cannot record {topic} ({msgtype}): {exc}')
+                self.errors[topic] = f'{msgtype}: {exc}'
                 self.subs[topic] = None
                 continue
             conn = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
@@ -148,7 +167,11 @@ class RecorderNode(Node):
         if not self.closed:
             self.closed = True
             self.writer.close()
-            self.get_logger().info(f'bag closed: {self.path} ({sum(self.counts.values())} messages)')
+            text = f'bag closed: {self.path} ({sum(self.counts.values())} messages)'
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:  # after SIGINT/SIGTERM the context is gone, and /rosout with it
+                print(f'[recorder_node] {text}', file=sys.stderr, flush=True)
 
     def destroy_node(self):
         self.close()

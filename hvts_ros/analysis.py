@@ -1,0 +1,337 @@
+"""`hvts analyze BAG`: valve events, plots and headline figures from a recorded bag.
+
+The bag is read with rosbags' AnyReader, which takes the message definitions from
+the bag itself, so no ROS install and no hvts_msgs build is needed to analyse one.
+
+Two sources are combined and cross-checked:
+* the plants' own ValveEvent messages (/hvts/valve_events): commanded and actual
+  crank angles, peak lift, seating velocity, time-area, supply energy;
+* the recorded lift samples (/hvts/<valve>/state) and crank states
+  (/crank_state), from which every actuation is measured again, independently:
+  threshold crossings (linear interpolation between samples) converted to crank
+  angle with the crank state in force at that time, peak lift, opening time (OPEN
+  command to 90 % of the target lift), time-area over time and over crank angle.
+  The columns `*_from_samples` hold those values, so the two can be compared.
+
+Outputs (in --out): events.csv (one row per valve and cycle), summary.json,
+lift_vs_crank_angle.png, pressures.png, timing_error.png.
+
+Definitions: timing error = actual - commanded angle [deg CA], wrapped to
+(-360, 360]; lift error = peak lift - target lift [m]; closing time = CLOSE command
+to seat contact [s]; supply energy = integral of p_s * Q_s dt over the actuation [J].
+"worst" figures are taken from cycle `adapted_from_cycle` (2) on, when the ECU's
+closed loop has adapted.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .engine import CYCLE
+
+ADAPTED_FROM_CYCLE = 2
+STATE_FIELDS = ('time', 'lift', 'velocity', 'spool_position', 'p_a', 'p_b', 'p_supply', 'supply_energy')
+EVENT_FIELDS = ('valve_id', 'cycle', 'open_command_time', 'close_command_time', 'opening_time',
+                'closing_time', 'seating_time', 'opening_angle', 'closing_angle',
+                'target_opening_angle', 'target_closing_angle', 'timing_threshold', 'target_lift',
+                'peak_lift', 'peak_velocity', 'seating_velocity', 'time_area', 'supply_energy')
+
+
+@dataclass
+class Recording:
+    """What a bag holds, as plain arrays (SI units)."""
+    events: list = field(default_factory=list)          # dicts of EVENT_FIELDS
+    samples: dict = field(default_factory=dict)         # valve -> {field: np.ndarray}
+    batches: dict = field(default_factory=dict)         # valve -> [(first_sample, n)]
+    crank: dict = field(default_factory=dict)           # t, angle, speed, cycle, log_ns arrays
+    commands: list = field(default_factory=list)        # (valve, command, execution_time, log_ns)
+    diagnostics: dict = field(default_factory=dict)     # status name -> {key: value} (last one)
+    counts: dict = field(default_factory=dict)          # topic -> messages
+    types: dict = field(default_factory=dict)           # topic -> msgtype
+    log_time_clock: str = 'system'
+
+
+def msg_fields(msg, names):
+    return {n: _plain(getattr(msg, n)) for n in names}
+
+
+def _plain(v):
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    return v
+
+
+def _stamp(h):
+    return h.stamp.sec + h.stamp.nanosec * 1e-9
+
+
+def read_bag(path) -> Recording:
+    """Read an hvts bag (rosbag2, MCAP or sqlite3) into a Recording."""
+    from rosbags.highlevel import AnyReader
+    path = Path(path)
+    if not (path / 'metadata.yaml').exists():
+        raise FileNotFoundError(f"bag '{path}' is invalid: allowed a rosbag2 folder with metadata.yaml")
+    rec = Recording()
+    try:
+        import yaml
+        meta = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        rec.log_time_clock = (meta.get('custom_data') or {}).get('hvts.log_time_clock', 'system')
+    except Exception:
+        pass
+    parts: dict[str, list] = {}
+    crank = []
+    with AnyReader([path]) as reader:
+        for c in reader.connections:
+            rec.types[c.topic] = c.msgtype
+            rec.counts[c.topic] = 0
+        for conn, log_ns, raw in reader.messages():
+            rec.counts[conn.topic] += 1
+            t = conn.msgtype
+            if t not in ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent',
+                         'hvts_msgs/msg/CrankState', 'hvts_msgs/msg/SolenoidCommand',
+                         'diagnostic_msgs/msg/DiagnosticArray'):
+                continue
+            m = reader.deserialize(raw, t)
+            if t == 'hvts_msgs/msg/ValveState':
+                parts.setdefault(m.valve_id, []).append(m)
+            elif t == 'hvts_msgs/msg/ValveEvent':
+                rec.events.append(msg_fields(m, EVENT_FIELDS))
+            elif t == 'hvts_msgs/msg/CrankState':
+                crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns))
+            elif t == 'hvts_msgs/msg/SolenoidCommand':
+                rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
+            else:
+                for st in m.status:
+                    rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
+                                                    level=int(st.level), message=st.message)
+    for vid, msgs in parts.items():
+        msgs.sort(key=lambda m: m.first_sample)
+        rec.batches[vid] = [(int(m.first_sample), len(m.time)) for m in msgs]
+        rec.samples[vid] = {f: np.concatenate([np.asarray(getattr(m, f), float) for m in msgs])
+                            for f in STATE_FIELDS}
+    if crank:
+        a = np.array(crank, dtype=float)
+        order = np.argsort(a[:, 0], kind='stable')
+        a = a[order]
+        rec.crank = dict(t=a[:, 0], angle=a[:, 1], speed=a[:, 2], cycle=a[:, 3].astype(int),
+                         log_ns=a[:, 4])
+    return rec
+
+
+def crank_angle(rec: Recording, t):
+    """Crank angle [rad, 0..4 pi) at sim time(s) t from the crank state in force then."""
+    c = rec.crank
+    t = np.asarray(t, float)
+    i = np.clip(np.searchsorted(c['t'], t, side='right') - 1, 0, len(c['t']) - 1)
+    return (c['angle'][i] + c['speed'][i] * (t - c['t'][i])) % CYCLE
+
+
+def _wrap_deg(d):
+    d = d % 720.0
+    return d - 720.0 if d > 360.0 else d
+
+
+def _crossings(t, y, level):
+    """Times where y crosses level upward and downward (linear interpolation)."""
+    above = y >= level
+    i = np.nonzero(above[1:] != above[:-1])[0]
+    tc = t[i] + (level - y[i]) * (t[i + 1] - t[i]) / (y[i + 1] - y[i])
+    return tc[above[i + 1]], tc[~above[i + 1]]
+
+
+def _from_samples(rec: Recording, ev: dict) -> dict:
+    """Measure one actuation again from the recorded samples."""
+    out = dict(opening_time_from_samples=math.nan, closing_time_from_samples=math.nan,
+               opening_angle_from_samples=math.nan, closing_angle_from_samples=math.nan,
+               peak_lift_from_samples=math.nan, time_area_from_samples=math.nan,
+               crank_angle_area_from_samples=math.nan, opening_duration_s=math.nan)
+    s = rec.samples.get(ev['valve_id'])
+    if s is None or not rec.crank:
+        return out
+    t, y = s['time'], s['lift']
+    lo = np.searchsorted(t, ev['open_command_time'])
+    hi = np.searchsorted(t, ev['seating_time'], side='right') + 1
+    if hi - lo < 3:
+        return out
+    tw, yw = t[lo:hi], y[lo:hi]
+    up, down = _crossings(tw, yw, ev['timing_threshold'])
+    if len(up):
+        out['opening_time_from_samples'] = float(up[0])
+        out['opening_angle_from_samples'] = float(crank_angle(rec, up[0]))
+    if len(down):
+        out['closing_time_from_samples'] = float(down[-1])
+        out['closing_angle_from_samples'] = float(crank_angle(rec, down[-1]))
+    out['peak_lift_from_samples'] = float(yw.max())
+    yp = np.clip(yw, 0.0, None)
+    dt = np.diff(tw)
+    out['time_area_from_samples'] = float(np.sum(0.5 * (yp[1:] + yp[:-1]) * dt))
+    w = np.interp(tw, rec.crank['t'], rec.crank['speed'])
+    out['crank_angle_area_from_samples'] = float(np.sum(0.5 * (yp[1:] * w[1:] + yp[:-1] * w[:-1]) * dt))
+    up90, _ = _crossings(tw, yw, 0.9 * ev['target_lift'])
+    if len(up90):
+        out['opening_duration_s'] = float(up90[0] - ev['open_command_time'])
+    return out
+
+
+def event_rows(rec: Recording) -> list[dict]:
+    rows = []
+    for ev in sorted(rec.events, key=lambda e: (e['valve_id'], e['cycle'], e['opening_time'])):
+        d = math.degrees
+        r = dict(valve_id=ev['valve_id'], cycle=ev['cycle'],
+                 commanded_opening_deg=d(ev['target_opening_angle']),
+                 actual_opening_deg=d(ev['opening_angle']),
+                 opening_error_deg=_wrap_deg(d(ev['opening_angle'] - ev['target_opening_angle'])),
+                 commanded_closing_deg=d(ev['target_closing_angle']),
+                 actual_closing_deg=d(ev['closing_angle']),
+                 closing_error_deg=_wrap_deg(d(ev['closing_angle'] - ev['target_closing_angle'])),
+                 target_lift_m=ev['target_lift'], peak_lift_m=ev['peak_lift'],
+                 lift_error_m=ev['peak_lift'] - ev['target_lift'],
+                 opening_delay_s=ev['opening_time'] - ev['open_command_time'],
+                 closing_time_s=ev['seating_time'] - ev['close_command_time'],
+                 peak_velocity_m_s=ev['peak_velocity'], seating_velocity_m_s=ev['seating_velocity'],
+                 time_area_m_s=ev['time_area'], supply_energy_j=ev['supply_energy'],
+                 open_command_time_s=ev['open_command_time'], opening_time_s=ev['opening_time'],
+                 closing_time_at_threshold_s=ev['closing_time'], seating_time_s=ev['seating_time'])
+        fs = _from_samples(rec, ev)
+        r['opening_time_to_90pct_s'] = fs.pop('opening_duration_s')
+        r['crank_angle_area_m_rad'] = fs['crank_angle_area_from_samples']
+        r.update(fs)
+        rows.append(r)
+    return rows
+
+
+def summarize(rec: Recording, rows: list[dict]) -> dict:
+    late = [r for r in rows if r['cycle'] >= ADAPTED_FROM_CYCLE]
+
+    def worst(rs, f):
+        vals = [f(r) for r in rs if math.isfinite(f(r))]
+        return max(vals) if vals else None
+
+    samples_recorded = sum(len(s['time']) for s in rec.samples.values())
+    samples_expected = sum(b[-1][0] + b[-1][1] for b in rec.batches.values() if b)
+    gaps = sum(sum(1 for (f0, n0), (f1, _) in zip(b, b[1:]) if f1 != f0 + n0) for b in rec.batches.values())
+    rtf = None
+    c = rec.crank
+    if c and rec.log_time_clock == 'system' and len(c['t']) > 1 and c['log_ns'][-1] > c['log_ns'][0]:
+        rtf = float((c['t'][-1] - c['t'][0]) / ((c['log_ns'][-1] - c['log_ns'][0]) * 1e-9))
+    missed = [int(v.get('missed_deadlines', 0)) for k, v in rec.diagnostics.items() if k.startswith('hvts/plant/')]
+    return dict(
+        valves=len(rec.samples), events=len(rows), cycles=int(c['cycle'][-1]) if c else 0,
+        sim_time_s=float(c['t'][-1] - c['t'][0]) if c else 0.0,
+        adapted_from_cycle=ADAPTED_FROM_CYCLE,
+        worst_timing_error_deg=worst(late, lambda r: max(abs(r['opening_error_deg']), abs(r['closing_error_deg']))),
+        worst_seating_velocity_m_s=worst(rows, lambda r: r['seating_velocity_m_s']),
+        worst_lift_error_m=worst(rows, lambda r: abs(r['lift_error_m'])),
+        real_time_factor=rtf,
+        missed_deadlines_last_diagnostics=sum(missed) if missed else None,
+        samples_recorded=samples_recorded, samples_expected=samples_expected, batch_gaps=gaps,
+        messages=dict(rec.counts))
+
+
+def plot(rec: Recording, rows: list[dict], out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    files = []
+    c = rec.crank
+    if not c or not rec.samples:
+        return files
+    # the last complete cycle: the newest cycle number that is followed by another
+    full = sorted(set(c['cycle'][:-1]) & set(c['cycle'] - 1)) if len(c['cycle']) else []
+    cyc = full[-1] if full else int(c['cycle'][0])
+    t0 = c['t'][c['cycle'] == cyc][0]
+    t1 = c['t'][c['cycle'] == cyc + 1][0] if (c['cycle'] == cyc + 1).any() else c['t'][-1]
+
+    fig, ax = plt.subplots(figsize=(11, 5))
+    for vid, s in sorted(rec.samples.items()):
+        m = (s['time'] >= t0) & (s['time'] < t1)
+        a = np.degrees(np.unwrap(crank_angle(rec, s['time'][m]), period=CYCLE))
+        ax.plot(a % 720.0, s['lift'][m] * 1e3, '.', ms=1.5, label=vid)
+    ax.set_xlim(0, 720)
+    ax.set_xlabel('crank angle [deg] (0 = intake TDC of cylinder 1)')
+    ax.set_ylabel('valve lift [mm]')
+    ax.set_title(f'valve lift over engine cycle {cyc}')
+    ax.legend(fontsize=6, ncol=4, markerscale=6)
+    ax.grid(alpha=0.3)
+    files.append(_save(fig, out / 'lift_vs_crank_angle.png'))
+
+    vid = sorted(rec.samples)[0]
+    s = rec.samples[vid]
+    m = (s['time'] >= t0) & (s['time'] < t1)
+    fig, ax = plt.subplots(figsize=(11, 5))
+    ax.plot(s['time'][m] * 1e3, s['p_a'][m] / 1e6, label='p_A (opening chamber)')
+    ax.plot(s['time'][m] * 1e3, s['p_b'][m] / 1e6, label='p_B (closing chamber)')
+    ax.plot(s['time'][m] * 1e3, s['p_supply'][m] / 1e6, label='p_s (supply)')
+    ax2 = ax.twinx()
+    ax2.plot(s['time'][m] * 1e3, s['lift'][m] * 1e3, 'k--', lw=0.8, label='lift')
+    ax2.set_ylabel('lift [mm]')
+    ax.set_xlabel('sim time [ms]')
+    ax.set_ylabel('pressure [MPa]')
+    ax.set_title(f'{vid}: chamber and supply pressures, cycle {cyc}')
+    ax.legend(loc='upper left')
+    ax.grid(alpha=0.3)
+    files.append(_save(fig, out / 'pressures.png'))
+
+    fig, ax = plt.subplots(figsize=(11, 5))
+    for vid in sorted({r['valve_id'] for r in rows}):
+        rs = [r for r in rows if r['valve_id'] == vid]
+        ax.plot([r['cycle'] for r in rs], [r['opening_error_deg'] for r in rs], 'o-', ms=3, lw=0.8)
+        ax.plot([r['cycle'] for r in rs], [r['closing_error_deg'] for r in rs], 's--', ms=3, lw=0.8)
+    ax.axhspan(-1, 1, color='g', alpha=0.1, label='+-1 deg (Lotus AVT accuracy)')
+    ax.set_xlabel('engine cycle')
+    ax.set_ylabel('timing error [deg CA] (o opening, s closing)')
+    ax.set_title('ECU closed-loop adaptation: actual - commanded crank angle')
+    ax.legend()
+    ax.grid(alpha=0.3)
+    files.append(_save(fig, out / 'timing_error.png'))
+    return files
+
+
+def _save(fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return path
+
+
+def write_csv(rows, path):
+    if not rows:
+        Path(path).write_text('')
+        return
+    with open(path, 'w', newline='') as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def analyze(bag, out, make_plots=True) -> dict:
+    """Read `bag`, write events.csv, summary.json and the plots into `out`; return the summary."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rec = read_bag(bag)
+    rows = event_rows(rec)
+    write_csv(rows, out / 'events.csv')
+    summary = summarize(rec, rows)
+    summary['bag'] = str(bag)
+    if make_plots:
+        summary['plots'] = [str(p) for p in plot(rec, rows, out)]
+    (out / 'summary.json').write_text(json.dumps(_json_safe(summary), indent=2))
+    return summary
+
+
+def _json_safe(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    return v

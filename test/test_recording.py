@@ -1,0 +1,159 @@
+"""Recording (rosbag2 MCAP via recorder_node) and analysis, on real rclpy nodes.
+
+A bag written by a short bench run is read back by two independent readers
+(rosbags, and the mcap + mcap-ros2-support packages); the analysis of the recorded
+samples is compared with the plants' own event messages; a recorder process
+interrupted with SIGINT or SIGTERM mid-run leaves a readable bag.
+"""
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hvts_ros.analysis import analyze, event_rows, read_bag
+from hvts_ros.harness import EngineGraph
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    """A 1-cylinder, 4-valve lockstep run of 5 cycles, recorded in process."""
+    bag = tmp_path_factory.mktemp('rec') / 'bag'
+    domain = 150 + os.getpid() % 40
+    with EngineGraph(cylinders=1, valves_per_cylinder=4, rpm=3000, domain_id=domain, record=bag,
+                     crank_params={'stop_after_cycles': 5}) as g:
+        g.run_cycles(5, timeout=300)
+        g.spin_for(0.3)
+    # close() has flushed the plants, drained the graph and closed the bag
+    obs = g.obs
+    return bag, obs
+
+
+def _mcap_file(bag: Path) -> Path:
+    files = list(bag.glob('*.mcap'))
+    assert len(files) == 1
+    return files[0]
+
+
+def test_bag_read_by_rosbags_and_mcap_with_every_message(recorded):
+    bag, obs = recorded
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as r:
+        by_rosbags = {c.topic: (c.msgtype, c.msgcount) for c in r.connections}
+        assert all(c.msgdef for c in r.connections)  # definitions are in the bag
+    vids = sorted(obs.status)
+    assert len(vids) == 4
+    for vid in vids:
+        st = obs.status[vid]
+        # nothing lost: every batch the observer saw (it saw the final flush too) is in
+        # the bag, and at least as many as the plant's last status reports
+        assert by_rosbags[f'/hvts/{vid}/state'] == ('hvts_msgs/msg/ValveState', obs.batches[vid])
+        assert obs.batches[vid] >= st.batches_published > 0
+    assert by_rosbags['/hvts/valve_events'] == ('hvts_msgs/msg/ValveEvent', len(obs.events))
+    assert len(obs.events) >= 4 * 3
+    assert by_rosbags['/crank_state'][0] == 'hvts_msgs/msg/CrankState'
+    assert by_rosbags['/cyl1/solenoid_command'][0] == 'hvts_msgs/msg/SolenoidCommand'
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    counts, schemas, decoded = {}, {}, {}
+    with open(_mcap_file(bag), 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, _message, msg in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            schemas[channel.topic] = (schema.name, schema.encoding)
+            decoded.setdefault(channel.topic, msg)
+    assert {t: (schemas[t][0], counts[t]) for t in counts} == \
+        {t: v for t, v in by_rosbags.items() if v[1] > 0}
+    assert all(enc == 'ros2msg' for _, enc in schemas.values())
+    vs = decoded[f'/hvts/{vids[0]}/state']
+    assert vs.valve_id == vids[0] and len(vs.lift) == len(vs.time) > 0
+    ev = decoded['/hvts/valve_events']
+    assert ev.peak_lift > 7e-3 and ev.target_lift == pytest.approx(8e-3)
+
+
+def test_samples_contiguous_and_counted(recorded):
+    bag, obs = recorded
+    rec = read_bag(bag)
+    for vid, batches in rec.batches.items():
+        nxt = 0
+        for first, n in batches:
+            assert first == nxt  # no batch missing between two recorded ones
+            nxt = first + n
+        assert nxt == obs.samples[vid] == len(rec.samples[vid]['time'])
+        t = rec.samples[vid]['time']
+        assert np.all(np.diff(t) > 0)
+        assert np.allclose(np.diff(t), 40e-6, rtol=1e-6)  # dt 4 us x decimation 10
+
+
+def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
+    bag, obs = recorded
+    summary = analyze(bag, tmp_path)
+    rows = event_rows(read_bag(bag))
+    assert len(rows) == len(obs.events)
+    assert summary['samples_recorded'] == summary['samples_expected'] == sum(obs.samples.values())
+    assert summary['batch_gaps'] == 0
+    for name in ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png',
+                 'timing_error.png'):
+        assert (tmp_path / name).stat().st_size > 0
+    for r in rows:
+        # crank angle of the threshold crossing measured from the 40 us samples versus
+        # the plant's own measurement on every 4 us step: 3000 rpm is 0.72 deg per
+        # sample, so the interpolation must do much better than one sample
+        da = math.degrees(r['opening_angle_from_samples']) - r['actual_opening_deg']
+        dc = math.degrees(r['closing_angle_from_samples']) - r['actual_closing_deg']
+        assert abs(da) < 0.02 and abs(dc) < 0.02, (r['valve_id'], da, dc)
+        assert r['peak_lift_from_samples'] == pytest.approx(r['peak_lift_m'], abs=0.2e-6)
+        assert r['time_area_from_samples'] == pytest.approx(r['time_area_m_s'], rel=2e-3)
+        # integral over crank angle = integral over time x crank speed (constant speed)
+        w = 3000 * 2 * math.pi / 60
+        assert r['crank_angle_area_m_rad'] == pytest.approx(r['time_area_m_s'] * w, rel=2e-3)
+        assert 0 < r['opening_time_to_90pct_s'] < 5e-3
+        assert r['supply_energy_j'] > 0
+    late = [r for r in rows if r['cycle'] >= 2]
+    assert summary['worst_timing_error_deg'] == pytest.approx(
+        max(max(abs(r['opening_error_deg']), abs(r['closing_error_deg'])) for r in late))
+    assert summary['worst_timing_error_deg'] < 1.0
+
+
+def test_hvts_analyze_cli(recorded, tmp_path):
+    bag, _ = recorded
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'analyze', str(bag), '--out',
+                        str(tmp_path / 'a'), '--no-plots'], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    import json
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s['events'] > 0 and s['batch_gaps'] == 0
+    bad = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'analyze', str(tmp_path / 'nope')],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and 'metadata.yaml' in bad.stderr
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, sig):
+    bag = tmp_path / 'bag'
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, processes=True,
+                     domain_id=domain_id, record=bag) as g:
+        g.run_cycles(2, timeout=180)
+        rec = g.recorder_proc
+        code = g.interrupt(rec, sig)  # mid-run: the crank keeps going
+        err = rec.stderr.read().decode()
+        assert code == 0, err[-2000:]
+        assert 'bag closed' in err and 'Traceback' not in err
+        g.run_cycles(1, timeout=180)  # the rest of the graph is unaffected
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as r:
+        n_rosbags = {c.topic: c.msgcount for c in r.connections}
+        states = [r.deserialize(raw, c.msgtype) for c, _, raw in
+                  r.messages(connections=[c for c in r.connections if c.topic.endswith('/state')])]
+    assert n_rosbags['/hvts/valve_events'] >= 2
+    assert len(states) > 10
+    from mcap.reader import make_reader
+    with open(_mcap_file(bag), 'rb') as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items()}
+    assert counts == {t: n for t, n in n_rosbags.items() if n > 0}
