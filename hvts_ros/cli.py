@@ -1,4 +1,5 @@
-"""`hvts` command line: simulate (one valve offline), bench (the node suite), analyze (a bag).
+"""`hvts` command line: simulate (one valve offline), figures (the paper's Fig. 9-14),
+bench (the node suite), analyze (a recorded bag).
 
 Errors in the arguments or parameters end the command with exit code 2 and one
 line `hvts: error: parameter 'NAME' = VALUE is invalid: allowed RANGE (...)`.
@@ -55,6 +56,14 @@ def cmd_bench(args) -> int:
     return run_bench(args)
 
 
+def cmd_figures(args) -> int:
+    from .figures import make_figures
+    numbers = make_figures(args.out, _load_params(args))
+    for key, fig in numbers['figures'].items():
+        print(f'{args.out}/{fig["png"]}  {fig["title"]}')
+    return 0
+
+
 def cmd_analyze(args) -> int:
     from .analysis import _json_safe, analyze
     out = args.out or str(Path(args.bag).resolve()) + '_analysis'
@@ -101,6 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--no-record', action='store_true')
     b.add_argument('--domain-id', type=int, default=None)
     b.set_defaults(func=cmd_bench)
+
+    f = sub.add_parser('figures', help="the paper's Fig. 9-14 (PNG, CSV, figures.json)")
+    add_params(f)
+    f.add_argument('--out', default='out/figures', help='output folder')
+    f.set_defaults(func=cmd_figures)
 
     a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag')
     a.add_argument('bag', help='rosbag2 folder written by recorder_node or hvts bench')

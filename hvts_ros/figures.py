@@ -1,0 +1,126 @@
+"""`hvts figures --out DIR`: the paper's Fig. 9-14 reproduced with the model, and their numbers.
+
+Every curve is one offline `simulate()` run with the paper's command profile
+(OPEN at 1 ms, CLOSE after the switching time), from the same base parameters
+(defaults, or --params/--set). The sweeps follow paper section 4:
+
+* Fig. 9  valve (piston rod) lift, base case: p_s 15 MPa, D 10 mm, switching 3.5 ms;
+* Fig. 10 pressure in a) chamber A and b) chamber B (supply pressure added);
+* Fig. 11 slider (spool) displacement at switching times 2.5 ... 4.5 ms;
+* Fig. 12 the lift at those switching times;
+* Fig. 13 lift at piston diameters 6 ... 12 mm (rod 0.6 D), p_s 15 MPa, 3.5 ms,
+  against a gas load of FIG13_GAS_LOAD = 250 N (5 bar on a 25 mm valve head):
+  the paper's point, that a too-small piston does not reach full lift before the
+  switching, needs a load to push against; with none, even 6 mm gets there;
+* Fig. 14 lift at supply pressures 10 ... 20 MPa, D 10 mm, 3.5 ms.
+
+For each figure: figNN_<name>.png, figNN_<name>.csv (time [s] and one column per
+curve, every 10th RK4 step), and figures.json with each curve's summary
+(max lift, opening and closing times, seating velocity, time-area, ...).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .model.integrator import C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T
+from .model.params import ValveParams
+from .model.simulate import simulate, summary
+
+SWITCHING_TIMES = (2.5e-3, 3.0e-3, 3.5e-3, 4.0e-3, 4.5e-3)
+PISTON_DIAMETERS = (6e-3, 8e-3, 10e-3, 12e-3)
+SUPPLY_PRESSURES = (10e6, 12.5e6, 15e6, 17.5e6, 20e6)
+FIG13_GAS_LOAD = 250.0  # [N]
+DURATION = 0.012  # [s]
+OPEN_AT = 1e-3  # [s]
+EVERY = 10  # CSV rows: every 10th step
+
+
+def _runs(base: ValveParams):
+    """figure key -> (title, x column, y column, unit scale, [(label, Run)])"""
+    st0 = 3.5e-3
+    sims = {}
+    sims['fig09_lift'] = ('Fig. 9 valve lift (p_s 15 MPa, D 10 mm, switching 3.5 ms)', C_LIFT, 1e3, 'lift [mm]',
+                          [('base', simulate(base, DURATION, OPEN_AT, st0))])
+    base_run = sims['fig09_lift'][4][0][1]
+    sims['fig10_pressures'] = ('Fig. 10 chamber pressures', None, 1e-6, 'pressure [MPa]',
+                               [('p_a', base_run), ('p_b', base_run), ('p_supply', base_run)])
+    sw = [(f'{st * 1e3:.1f} ms', simulate(base, DURATION, OPEN_AT, st)) for st in SWITCHING_TIMES]
+    sims['fig11_spool_switching_time'] = ('Fig. 11 slider displacement at several switching times',
+                                          C_SPOOL, 1e3, 'spool position [mm]', sw)
+    sims['fig12_lift_switching_time'] = ('Fig. 12 valve lift at several switching times', C_LIFT, 1e3,
+                                         'lift [mm]', sw)
+    sims['fig13_lift_piston_diameter'] = (
+        f'Fig. 13 valve lift at several piston diameters (rod 0.6 D, gas load {FIG13_GAS_LOAD:.0f} N)',
+        C_LIFT, 1e3, 'lift [mm]',
+        [(f'D {d * 1e3:.0f} mm', simulate(replace(base, piston_diameter=d, rod_diameter=0.6 * d,
+                                                  external_force=FIG13_GAS_LOAD), DURATION, OPEN_AT, st0))
+         for d in PISTON_DIAMETERS])
+    sims['fig14_lift_supply_pressure'] = (
+        'Fig. 14 valve lift at several supply pressures (D 10 mm, switching 3.5 ms)', C_LIFT, 1e3, 'lift [mm]',
+        [(f'{ps / 1e6:g} MPa', simulate(replace(base, supply_pressure=ps), DURATION, OPEN_AT, st0))
+         for ps in SUPPLY_PRESSURES])
+    return sims
+
+
+def make_figures(out, base: ValveParams | None = None) -> dict:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = (base or ValveParams()).validate()
+    cols = {'p_a': C_PA, 'p_b': C_PB, 'p_supply': C_PS}
+    numbers = {'open_at_s': OPEN_AT, 'duration_s': DURATION, 'dt_s': base.dt, 'figures': {}}
+    for key, (title, col, scale, ylabel, curves) in _runs(base).items():
+        t = curves[0][1].samples[::EVERY, C_T]
+        table = {'t': t}
+        if key == 'fig10_pressures':
+            fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+            for ax, name, label in ((axes[0], 'p_a', 'a) chamber A'), (axes[1], 'p_b', 'b) chamber B')):
+                s = curves[0][1].samples
+                ax.plot(s[:, C_T] * 1e3, s[:, cols[name]] * scale, label=label)
+                ax.plot(s[:, C_T] * 1e3, s[:, C_PS] * scale, ':', label='supply p_s')
+                ax.set_ylabel(ylabel)
+                ax.legend()
+                ax.grid(alpha=0.3)
+            axes[0].set_title(title)
+            axes[1].set_xlabel('time [ms]')
+            for name, c in cols.items():
+                table[name] = curves[0][1].samples[::EVERY, c]
+        else:
+            fig, ax = plt.subplots(figsize=(9, 5))
+            for label, run in curves:
+                ax.plot(run.samples[:, C_T] * 1e3, run.samples[:, col] * scale, label=label)
+                table[label] = run.samples[::EVERY, col]
+            ax.set_title(title)
+            ax.set_xlabel('time [ms]')
+            ax.set_ylabel(ylabel)
+            ax.legend()
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / f'{key}.png', dpi=110)
+        plt.close(fig)
+        names = list(table)
+        np.savetxt(out / f'{key}.csv', np.column_stack([table[n] for n in names]), delimiter=',',
+                   header=','.join(names), comments='', fmt='%.9g')
+        numbers['figures'][key] = {
+            'title': title, 'png': f'{key}.png', 'csv': f'{key}.csv',
+            'curves': {label: summary(run) for label, run in curves} if key != 'fig10_pressures' else
+            {'peak_p_a_pa': float(curves[0][1].samples[:, C_PA].max()),
+             'peak_p_b_pa': float(curves[0][1].samples[:, C_PB].max()),
+             'min_p_supply_pa': float(curves[0][1].samples[:, C_PS].min())}}
+    (out / 'figures.json').write_text(json.dumps(_clean(numbers), indent=2))
+    return numbers
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    return v

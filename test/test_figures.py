@@ -1,0 +1,81 @@
+"""`hvts figures`: the paper's Fig. 9-14, checked from the CSV numbers written next to the PNGs."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hvts_ros.figures import PISTON_DIAMETERS, SUPPLY_PRESSURES, SWITCHING_TIMES, make_figures
+
+KEYS = ('fig09_lift', 'fig10_pressures', 'fig11_spool_switching_time', 'fig12_lift_switching_time',
+        'fig13_lift_piston_diameter', 'fig14_lift_supply_pressure')
+
+
+@pytest.fixture(scope='module')
+def figs(tmp_path_factory):
+    out = tmp_path_factory.mktemp('figs')
+    make_figures(out)
+    return out
+
+
+def _csv(path):
+    with open(path) as f:
+        names = f.readline().strip().split(',')
+    data = np.loadtxt(path, delimiter=',', skiprows=1)
+    return {n: data[:, i] for i, n in enumerate(names)}
+
+
+def _first_up(t, y, level):
+    return t[np.argmax(y >= level)] if (y >= level).any() else np.inf
+
+
+def test_every_figure_has_png_and_csv(figs):
+    for k in KEYS:
+        png = (figs / f'{k}.png').read_bytes()
+        assert png[:8] == b'\x89PNG\r\n\x1a\n' and len(png) > 10_000
+        assert len(_csv(figs / f'{k}.csv')['t']) > 100
+    numbers = json.loads((figs / 'figures.json').read_text())
+    assert set(numbers['figures']) == set(KEYS)
+
+
+def test_fig10_pressure_rises_in_one_chamber_while_it_falls_in_the_other(figs):
+    d = _csv(figs / 'fig10_pressures.csv')
+    t, pa, pb = d['t'], d['p_a'], d['p_b']
+    opening = (t > 1.2e-3) & (t < 3.0e-3)  # after OPEN at 1 ms, before CLOSE at 4.5 ms
+    assert pa[opening].max() > 0.5 * 15e6 and pb[opening].min() < 0.1 * 15e6
+    before = t < 0.9e-3
+    assert pb[before].min() > 0.9 * 15e6 and pa[before].max() < 0.1 * 15e6
+
+
+def test_fig12_switching_time_moves_closing_only(figs):
+    d = _csv(figs / 'fig12_lift_switching_time.csv')
+    t = d['t']
+    labels = [f'{st * 1e3:.1f} ms' for st in SWITCHING_TIMES]
+    early = t < 1e-3 + SWITCHING_TIMES[0]
+    for lab in labels[1:]:
+        np.testing.assert_array_equal(d[lab][early], d[labels[0]][early])
+    closes = [t[np.nonzero(d[lab] > 0.5e-3)[0][-1]] for lab in labels]
+    assert np.all(np.diff(closes) > 0.3e-3)
+    s = _csv(figs / 'fig11_spool_switching_time.csv')
+    for lab, st in zip(labels, SWITCHING_TIMES):  # the spool reverses after its switching time
+        after = t > 1e-3 + st + 1.5e-3
+        assert s[lab][after].max() < 0
+
+
+def test_fig13_too_small_piston_misses_full_lift(figs):
+    d = _csv(figs / 'fig13_lift_piston_diameter.csv')
+    peaks = {D: d[f'D {D * 1e3:.0f} mm'].max() for D in PISTON_DIAMETERS}
+    assert peaks[6e-3] < 0.95 * 8e-3 < peaks[10e-3]
+
+
+def test_fig14_higher_supply_pressure_opens_faster(figs):
+    d = _csv(figs / 'fig14_lift_supply_pressure.csv')
+    ups = [_first_up(d['t'], d[f'{ps / 1e6:g} MPa'], 0.9 * 8e-3) for ps in SUPPLY_PRESSURES]
+    assert np.all(np.diff(ups) < 0)
+
+
+def test_cli_figures_with_a_bad_parameter_names_it(tmp_path):
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'figures', '--out', str(tmp_path),
+                        '--set', 'supply_pressure=-1'], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "'supply_pressure'" in p.stderr and 'Traceback' not in p.stderr
