@@ -24,13 +24,32 @@ def s_to_stamp(t: float, msg_type=None):
 
 
 def declare(node, name, default, description, lo=None, hi=None, unit=''):
-    """Declare a parameter with a descriptor (description with unit, and range)."""
+    """Declare a parameter with a descriptor (description with unit, and range).
+
+    A start-up value (YAML or -p) of the wrong type or outside the range raises
+    ParameterError naming the parameter, the value and the allowed range, instead
+    of rclpy's exception.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    from ..model.params import ParameterError
     d = ParameterDescriptor(description=f'{description}' + (f' [{unit}]' if unit else ''))
     if lo is not None and isinstance(default, float):
         d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
     elif lo is not None and isinstance(default, int) and not isinstance(default, bool):
         d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi))]
-    return node.declare_parameter(name, default, d).value
+    kind = ('true or false' if isinstance(default, bool) else 'an integer' if isinstance(default, int)
+            else 'a floating-point number' if isinstance(default, float) else 'a string'
+            if isinstance(default, str) else f'a {type(default).__name__}')
+    allowed = kind + (f' in [{lo}, {hi}]' if lo is not None else '') + (f' {unit}' if unit else '')
+    try:
+        value = node.declare_parameter(name, default, d).value
+    except (InvalidParameterTypeException, InvalidParameterValueException):
+        given = getattr(node, '_parameter_overrides', {}).get(name)
+        raise ParameterError(name, given.value if given is not None else '?', allowed) from None
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ParameterError(name, value, allowed)
+    return value
 
 
 def check_range(name, value, lo, hi, unit=''):
@@ -56,7 +75,14 @@ def run_node(factory, args=None):
     from rclpy.executors import ExternalShutdownException
 
     from ..model.params import ParameterError
-    rclpy.init(args=args)
+    from rclpy.exceptions import ParameterException
+    import re
+    name = re.sub(r'(?<!^)(?=[A-Z])', '_', getattr(factory, '__name__', 'node')).lower()
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # e.g. a params file that is not valid YAML
+        print(f'{name}: error: {exc}', file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:
@@ -64,8 +90,8 @@ def run_node(factory, args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ParameterError, ValueError) as exc:
-        print(f'{getattr(factory, "__name__", "node")}: error: {exc}', file=sys.stderr)
+    except (ParameterError, ParameterException, ValueError) as exc:
+        print(f'{name}: error: {exc}', file=sys.stderr)
         code = 2
     finally:
         if node is not None:

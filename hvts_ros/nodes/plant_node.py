@@ -2,12 +2,40 @@
 
 Solenoid commands arrive on /<cylinder>/solenoid_command (e.g. /cyl1/solenoid_command)
 with their execution time; each is applied exactly at that time inside the step
-sequence. A command whose time has already passed is applied at once and counted as
-a missed deadline; a command with a non-finite time or a sequence number that does
-not increase is rejected and counted. Samples (every sample_decimation-th RK4 step)
-are published in batches on /hvts/<valve_id>/state every publish_period of sim
-time; one ValveEvent per actuation on /hvts/valve_events; progress on
-/hvts/plant_status after every clock tick; health on /diagnostics.
+sequence. Samples (every sample_decimation-th RK4 step) are published in batches
+on /hvts/<valve_id>/state every publish_period of sim time; one ValveEvent per
+actuation on /hvts/valve_events; progress on /hvts/plant_status after every clock
+tick; health on /diagnostics (every second of wall time and at once on a fault).
+
+Bad commands never stop the plant. Each is counted by reason, reported on
+/diagnostics (level WARN) and in PlantStatus.rejected_commands:
+  nonfinite_time   execution_time NaN or inf;
+  unknown_valve    a valve_id that is malformed or not of this cylinder (commands
+                   for the other valves of the same cylinder are simply not ours);
+  unknown_command  command not HOLD, OPEN or CLOSE;
+  out_of_order     sequence not greater than the last accepted one;
+  too_far_ahead    execution_time more than max_command_horizon after the plant time;
+  valve_fault      an OPEN or HOLD while the plant is in its safe state.
+A command whose time has passed is applied at once and counted as a missed
+deadline (not a rejection).
+
+Numerical guard: a non-finite state, a negative absolute pressure or a lift far
+past the stroke (the integrator's status) puts the plant in its safe state: the
+state is replaced by the valve at rest on its seat with the spool held at CLOSE,
+only CLOSE commands are accepted from then on, integration (and the lockstep
+handshake) go on, and /diagnostics reports ERROR with the cause until the node is
+restarted.
+
+Fault injection (parameter `fault`, for testing the ECU's monitoring):
+  none            normal valve;
+  supply_loss     the pump's pressure set point falls to 40 % (failing regulator);
+  slow_spool      the solenoid force falls to 30 % (weak coil): the spool moves late;
+  stuck_spool     the spool stays where it is: commands are received but have no effect;
+  nonfinite_state a NaN is written into chamber pressure p_A (trips the guard).
+
+Restart: a plant that starts while the clock is already running joins at the
+first clock time it receives, at rest on its seat, and follows the commands from
+there.
 
 Every valve parameter of ValveParams can be given as a ROS parameter (same name,
 SI units); invalid values are rejected with the parameter, value and range.
@@ -22,13 +50,20 @@ from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommand, ValveEvent, 
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from dataclasses import replace
+
 from ..engine import angle_at, parse_valve_id
+from ..model.equations import S_PA, rest_state
+from ..model.integrator import new_monitor
 from ..model.integrator import (C_ENERGY, C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T, C_VEL)
 from ..model.params import ParameterError, ValveParams
 from ..model.valve import IntegrationError, Valve, warm_up
 from .common import CLOCK_QOS, RELIABLE, declare, result, s_to_stamp, stamp_to_s
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic levels as ints (DiagnosticStatus uses bytes)
+FAULTS = ('none', 'supply_loss', 'slow_spool', 'stuck_spool', 'nonfinite_state')
+REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'out_of_order',
+                  'too_far_ahead', 'valve_fault')
 COMMAND_TO_U = {SolenoidCommand.OPEN: 1.0, SolenoidCommand.CLOSE: -1.0, SolenoidCommand.HOLD: 0.0}
 
 
@@ -36,7 +71,12 @@ class PlantNode(Node):
     def __init__(self, valve_id: str | None = None, **kwargs):
         super().__init__('plant_node', **kwargs)
         self.valve_id = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant')
-        parse_valve_id(self.valve_id)
+        self.cylinder = parse_valve_id(self.valve_id)[0]
+        self.horizon = declare(self, 'max_command_horizon', 1.0,
+                               'commands further ahead of the plant time are rejected', 1e-3, 100.0, 's')
+        self.fault_mode = declare(self, 'fault', 'none', 'fault injection: ' + ', '.join(FAULTS))
+        if self.fault_mode not in FAULTS:
+            raise ParameterError('fault', self.fault_mode, ', '.join(FAULTS))
         self.decimation = declare(self, 'sample_decimation', 10, 'publish every n-th RK4 step', 1, 100000)
         self.publish_period = declare(self, 'publish_period', 0.005, 'sim time between state batches',
                                       1e-4, 1.0, 's')
@@ -45,8 +85,10 @@ class PlantNode(Node):
             values[name] = declare(self, name, float(meta['default']), meta['description'],
                                    meta['lo'], meta['hi'], meta['unit'])
         self.params = ValveParams.from_mapping(values)  # raises ParameterError
-        self.valve = Valve(self.params, decimation=self.decimation)
+        self.valve = Valve(self._faulty(self.params), decimation=self.decimation)
         warm_up(self.params)
+        if self.fault_mode == 'nonfinite_state':
+            self.valve.state[S_PA] = math.nan
         self.add_on_set_parameters_callback(self._on_set)
         cyl = self.valve_id.split('_')[0]
         self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
@@ -64,26 +106,59 @@ class PlantNode(Node):
         self.events_published = 0
         self.commands_applied = 0
         self.missed = 0
-        self.rejected = 0
+        self.rejected_by = dict.fromkeys(REJECT_REASONS, 0)
+        self.ignored_stuck = 0
         self.last_seq = -1
+        self.joined = False
+        self.min_ps = math.inf
         self.cmd_meta = {'open': (0.0, 0.0, 0, self.params.valve_stroke), 'close': (0.0, 0.0)}
         self.fault = ''
         self.level = OK
         self.create_timer(1.0, self._diagnostics)
 
+    @property
+    def rejected(self) -> int:
+        return sum(self.rejected_by.values())
+
     # parameters ---------------------------------------------------------------
+    def _faulty(self, params: ValveParams) -> ValveParams:
+        """The parameters the integrator runs with under the injected fault."""
+        if self.fault_mode == 'supply_loss':
+            return replace(params, supply_pressure=max(0.4 * params.supply_pressure, 1e6))
+        if self.fault_mode == 'slow_spool':
+            return replace(params, solenoid_force=0.3 * params.solenoid_force)
+        return params
+
     def _on_set(self, params):
         changes = {p.name: p.value for p in params if p.name in ValveParams.spec()}
-        if changes:
+        fault = self.fault_mode
+        for p in params:
+            if p.name == 'fault':
+                if p.value not in FAULTS:
+                    return result(str(ParameterError('fault', p.value, ', '.join(FAULTS))))
+                fault = p.value
+            elif p.name in ('valve_id', 'sample_decimation'):
+                return result(f"parameter '{p.name}' cannot change at run time: allowed at start only")
+            elif p.name == 'max_command_horizon':
+                if not (isinstance(p.value, float) and math.isfinite(p.value) and 1e-3 <= p.value <= 100.0):
+                    return result(f"parameter 'max_command_horizon' = {p.value!r} is invalid: "
+                                  'allowed [0.001, 100.0] s')
+        try:
+            new = ValveParams.from_mapping(changes, base=self.params) if changes else self.params
+            old_fault, self.fault_mode = self.fault_mode, fault
             try:
-                new = ValveParams.from_mapping(changes, base=self.params)
-            except ParameterError as exc:
-                return result(str(exc))
-            try:
-                self.valve.set_params(new)  # the state carries over
-            except (ParameterError, ValueError) as exc:
-                return result(str(exc))
-            self.params = new
+                self.valve.set_params(self._faulty(new))  # the state carries over
+            except (ParameterError, ValueError):
+                self.fault_mode = old_fault
+                raise
+        except (ParameterError, ValueError) as exc:
+            return result(str(exc))
+        self.params = new
+        for p in params:
+            if p.name == 'max_command_horizon':
+                self.horizon = p.value
+        if fault == 'nonfinite_state':
+            self.valve.state[S_PA] = math.nan  # the guard trips on the next step
         return result(None)
 
     # inputs ---------------------------------------------------------------------
@@ -94,14 +169,37 @@ class PlantNode(Node):
         t0, a0, w = self.crank
         return angle_at(t, t0, a0, w)
 
+    def _reject(self, reason, msg):
+        self.rejected_by[reason] += 1
+        self.get_logger().warning(f'{self.valve_id}: command rejected ({reason}): valve_id '
+                                  f'{msg.valve_id!r}, command {msg.command}, execution_time '
+                                  f'{msg.execution_time!r}, sequence {msg.sequence}',
+                                  throttle_duration_sec=1.0)
+
     def _on_command(self, msg: SolenoidCommand):
         if msg.valve_id != self.valve_id:
-            return
+            try:
+                ours = parse_valve_id(msg.valve_id)[0] == self.cylinder
+            except ValueError:
+                ours = False
+            if not ours:
+                self._reject('unknown_valve', msg)
+            return  # a valve of the same cylinder: not ours
         t = msg.execution_time
-        if not math.isfinite(t) or msg.command not in COMMAND_TO_U or msg.sequence <= self.last_seq:
-            self.rejected += 1
-            return
+        if not math.isfinite(t):
+            return self._reject('nonfinite_time', msg)
+        if msg.command not in COMMAND_TO_U:
+            return self._reject('unknown_command', msg)
+        if msg.sequence <= self.last_seq:
+            return self._reject('out_of_order', msg)
+        if t > self.valve.t + self.horizon:
+            return self._reject('too_far_ahead', msg)
+        if self.fault and msg.command != SolenoidCommand.CLOSE:
+            return self._reject('valve_fault', msg)
         self.last_seq = msg.sequence
+        if self.fault_mode == 'stuck_spool':
+            self.ignored_stuck += 1
+            return
         if t < self.valve.t:
             self.missed += 1
             t = self.valve.t
@@ -115,17 +213,20 @@ class PlantNode(Node):
 
     def _on_clock(self, msg: Clock):
         t = stamp_to_s(msg.clock)
-        if self.fault:
-            self._status(t)
-            return
+        if not self.joined:
+            self.joined = True
+            if t > 0.0:  # started (or restarted) while the engine runs: join at rest, now
+                self.valve.k = int(math.floor(t / self.valve.dt + 1e-9))
+                self.next_publish = self.valve.t + self.publish_period
+                self.get_logger().info(f'{self.valve_id}: joined the running clock at t = {t:.6f} s')
         try:
             adv = self.valve.advance_to(t)
         except IntegrationError as exc:
             self._safe_state(str(exc))
-            self._status(t)
-            return
+            adv = self.valve.advance_to(t)  # from the safe state up to the clock
         if len(adv.samples):
             self.pending.append(adv.samples)
+            self.min_ps = min(self.min_ps, float(adv.samples[:, C_PS].min()))
         for e in adv.events:
             self._publish_event(e)
         if self.valve.t >= self.next_publish - 1e-12:
@@ -167,27 +268,34 @@ class PlantNode(Node):
                        timing_threshold=self.params.timing_lift_threshold, target_lift=target_lift,
                        peak_lift=e['peak_lift'],
                        peak_velocity=e['peak_velocity'], seating_velocity=e['seating_velocity'],
-                       time_area=e['time_area'], supply_energy=e['supply_energy'])
+                       time_area=e['time_area'], supply_energy=e['supply_energy'],
+                       min_supply_pressure=self.min_ps if math.isfinite(self.min_ps) else math.nan)
         m.header.stamp = s_to_stamp(e['t_seat'])
         self.event_pub.publish(m)
         self.events_published += 1
+        self.min_ps = math.inf
 
     def _safe_state(self, cause: str):
-        """Numerical guard tripped: stop integrating, report ERROR (the valve is commanded closed)."""
-        self.fault = cause
+        """Numerical guard tripped: the valve at rest on its seat, spool held at CLOSE; ERROR."""
+        self.fault = f'numerical guard: {cause}; valve in safe state (seated, CLOSE held)'
         self.level = ERROR
-        self.get_logger().error(f'{self.valve_id}: {cause}; plant stopped in safe state')
+        k = self.valve.k
+        self.valve.state[:] = rest_state(self.valve.params)
+        self.valve.monitor[:] = new_monitor(self.valve.state)
+        self.valve.k = k
+        self.valve._cmd_t.clear()
+        self.valve._cmd_u.clear()
+        self.get_logger().error(f'{self.valve_id}: {self.fault}')
         self._diagnostics()
 
     def _status(self, t):
-        m = PlantStatus(valve_id=self.valve_id, sim_time=max(self.valve.t, t if self.fault else self.valve.t),
+        # lockstep: the plant has reached the clock when it sits on the last grid point before it
+        reached = t if t - self.valve.t < self.valve.dt else self.valve.t
+        m = PlantStatus(valve_id=self.valve_id, sim_time=reached,
                         samples_published=self.samples_published, batches_published=self.batches,
                         events_published=self.events_published, commands_applied=self.commands_applied,
                         missed_deadlines=self.missed, rejected_commands=self.rejected,
-                        level=self.level, message=self.fault or 'ok')
-        # lockstep: the plant has reached the clock when it sits on the last grid point before it
-        if not self.fault and t - self.valve.t < self.params.dt:
-            m.sim_time = t
+                        level=self._level(), message=self._message())
         m.header.stamp = s_to_stamp(self.valve.t)
         self.status_pub.publish(m)
 
@@ -195,14 +303,31 @@ class PlantNode(Node):
         """Flush the samples not yet published (call before shutdown)."""
         self._publish_batch()
 
+    def _level(self):
+        return ERROR if self.fault else WARN if (self.missed or self.rejected or self.fault_mode != 'none') else OK
+
+    def _message(self):
+        if self.fault:
+            return self.fault
+        parts = []
+        if self.fault_mode != 'none':
+            parts.append(f'injected fault {self.fault_mode}')
+        if self.missed:
+            parts.append(f'{self.missed} missed deadlines')
+        if self.rejected:
+            parts.append(f'{self.rejected} rejected commands (' + ', '.join(
+                f'{k} {v}' for k, v in self.rejected_by.items() if v) + ')')
+        return '; '.join(parts) or 'ok'
+
     def _diagnostics(self):
-        lvl = self.level if self.fault else (WARN if self.missed or self.rejected else OK)
         st = DiagnosticStatus(name=f'hvts/plant/{self.valve_id}', hardware_id=self.valve_id,
-                              level=bytes([lvl]),
-                              message=self.fault or ('missed deadlines' if self.missed else 'ok'))
+                              level=bytes([self._level()]), message=self._message())
         st.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ('sim_time', f'{self.valve.t:.6f}'), ('missed_deadlines', self.missed),
-            ('rejected_commands', self.rejected), ('samples_published', self.samples_published),
+            ('rejected_commands', self.rejected),
+            *((f'rejected_{k}', v) for k, v in self.rejected_by.items()),
+            ('commands_ignored_stuck_spool', self.ignored_stuck), ('fault', self.fault_mode),
+            ('samples_published', self.samples_published),
             ('events_published', self.events_published))]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(self.valve.t)
