@@ -15,10 +15,14 @@ crank_node:
 ecu_node:
   ros__parameters:
     cylinders: 4
-    intake_open_deg: 10.0          # [deg CA] intake opening, after TDC of the intake stroke
-    intake_close_deg: 230.0        # [deg CA] intake closing
-    exhaust_open_deg: 490.0        # [deg CA] exhaust opening (cycle-relative to cylinder TDC)
-    exhaust_close_deg: 710.0       # [deg CA] exhaust closing
+    # timing map over engine speed, interpolated; angles [deg CA] of each cylinder's own
+    # cycle (0 = TDC of its gas exchange), measured at the timing lift threshold
+    timing_map_rpm: [1000.0, 3000.0, 5000.0, 7000.0]    # [rpm]
+    intake_open_deg: [10.0, 10.0, 9.0, 8.0]             # [deg CA]
+    intake_close_deg: [215.0, 230.0, 240.0, 250.0]      # [deg CA]
+    exhaust_open_deg: [500.0, 490.0, 480.0, 470.0]      # [deg CA]
+    exhaust_close_deg: [710.0, 710.0, 711.0, 712.0]     # [deg CA]
+    supply_pressure_min: 12.0e6    # [Pa] supply_pressure_low below this
     closed_loop: true
     lead_time: 0.004               # [s] commands are sent this far ahead of execution
 

@@ -112,7 +112,9 @@ def read_bag(path) -> Recording:
                     rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
                                                     level=int(st.level), message=st.message)
     for vid, msgs in parts.items():
-        msgs.sort(key=lambda m: m.first_sample)
+        # in sim-time order; a plant restarted mid-run counts its samples from 0 again
+        msgs = [m for m in msgs if len(m.time)]
+        msgs.sort(key=lambda m: m.time[0])
         rec.batches[vid] = [(int(m.first_sample), len(m.time)) for m in msgs]
         rec.samples[vid] = {f: np.concatenate([np.asarray(getattr(m, f), float) for m in msgs])
                             for f in STATE_FIELDS}
@@ -215,8 +217,19 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
         return max(vals) if vals else None
 
     samples_recorded = sum(len(s['time']) for s in rec.samples.values())
-    samples_expected = sum(b[-1][0] + b[-1][1] for b in rec.batches.values() if b)
-    gaps = sum(sum(1 for (f0, n0), (f1, _) in zip(b, b[1:]) if f1 != f0 + n0) for b in rec.batches.values())
+    samples_expected, gaps, restarts = 0, 0, 0
+    for b in rec.batches.values():
+        # segments: runs of one plant process (first_sample back to 0 = a restart)
+        seg_start = b[0][0] if b else 0
+        for (f0, n0), (f1, _) in zip(b, b[1:]):
+            if f1 == 0 and f0 + n0 != 0:
+                restarts += 1
+                samples_expected += f0 + n0 - seg_start
+                seg_start = 0
+            elif f1 != f0 + n0:
+                gaps += 1
+        if b:
+            samples_expected += b[-1][0] + b[-1][1] - seg_start
     rtf = None
     c = rec.crank
     if c and rec.log_time_clock == 'system' and len(c['t']) > 1 and c['log_ns'][-1] > c['log_ns'][0]:
@@ -232,6 +245,7 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
         real_time_factor=rtf,
         missed_deadlines_last_diagnostics=sum(missed) if missed else None,
         samples_recorded=samples_recorded, samples_expected=samples_expected, batch_gaps=gaps,
+        plant_restarts=restarts,
         messages=dict(rec.counts))
 
 

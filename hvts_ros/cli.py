@@ -53,6 +53,11 @@ def cmd_simulate(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
+    for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles, 1, 10**6),
+                                ('--rpm', args.rpm, 100.0, 9000.0),
+                                ('--valves-per-cylinder', args.valves_per_cylinder, 2, 4)):
+        if not (lo <= value <= hi):
+            raise ParameterError(name, value, f'[{lo}, {hi}]')
     return run_bench(args)
 
 
@@ -130,7 +135,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except ParameterError as exc:
+    except (ParameterError, ValueError) as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
 

@@ -43,6 +43,7 @@ class Observed:
     crank: object = None
     batches: dict = field(default_factory=dict)
     samples: dict = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)  # status name -> last DiagnosticStatus
 
 
 class EngineGraph:
@@ -68,7 +69,8 @@ class EngineGraph:
         crank_p.update(crank_params or {})
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
         ecu_p.update(ecu_params or {})
-        plant_p = dict(plant_params or {})
+        # a plant joins the clock only once the observer (and the recorder) hear it
+        plant_p = dict({'start_gate_subscribers': 1 + bool(record)}, **(plant_params or {}))
         self.plant_p, self.params_file = plant_p, params_file
         self.recorder = None
         self.recorder_proc = None
@@ -126,9 +128,23 @@ class EngineGraph:
         n.create_subscription(PlantStatus, '/hvts/plant_status',
                               lambda m: self.obs.status.__setitem__(m.valve_id, m), RELIABLE)
         n.create_subscription(CrankState, '/crank_state', lambda m: setattr(self.obs, 'crank', m), RELIABLE)
+        from diagnostic_msgs.msg import DiagnosticArray
+        n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
         self.state_subs = [n.create_subscription(ValveState, f'/hvts/{vid}/state', self._on_state, RELIABLE)
                            for vid in self.ids]
         self._add(n)
+
+    def _on_diag(self, arr):
+        for st in arr.status:
+            self.obs.diagnostics[st.name] = st
+
+    def diagnostic(self, name):
+        """(level int, message, {key: value}) of the last /diagnostics status `name`, or None."""
+        st = self.obs.diagnostics.get(name)
+        if st is None:
+            return None
+        lvl = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+        return lvl, st.message, {kv.key: kv.value for kv in st.values}
 
     def _on_state(self, m):
         self.obs.batches[m.valve_id] = self.obs.batches.get(m.valve_id, 0) + 1
@@ -146,6 +162,21 @@ class EngineGraph:
         proc.hvts_ended = True
         os.killpg(proc.pid, sig)
         return proc.wait(timeout=timeout)
+
+    def plant_process(self, vid):
+        """The live OS process of plant `vid` (processes=True)."""
+        live = [p for p in self.procs if p.hvts_exe == 'plant_node' and p.hvts_ns == vid and not p.hvts_ended]
+        if not live:
+            raise KeyError(f'no running plant process for {vid!r}')
+        return live[-1]
+
+    def kill_plant(self, vid):
+        """SIGKILL one plant process (a crash: no clean-up, nothing flushed)."""
+        return self.interrupt(self.plant_process(vid), signal.SIGKILL)
+
+    def restart_plant(self, vid):
+        """Start plant `vid` again; it joins the running clock at rest."""
+        return self._spawn_plant(vid)
 
     def _spawn_plant(self, vid):
         return self._spawn('plant_node', dict(self.plant_p, valve_id=vid), self.params_file, ns=vid)

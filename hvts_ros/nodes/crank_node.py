@@ -4,8 +4,17 @@ Modes:
 * lockstep: the clock advances by tick_period only when every plant listed in
   lockstep_plants (a count) has reported on /hvts/plant_status that it has
   integrated up to the current time. Deterministic; as fast as the machine allows.
+  With lockstep_ecu the ECU is waited for as well: it reports on /hvts/ecu_reached
+  (rosgraph_msgs/Clock) the stamp of each crank state it has acted on, so no
+  command is computed from a crank state that the engine has already left behind
+  (while crank_signal is false there is nothing for the ECU to act on, and it is
+  not waited for). A participant silent for lockstep_timeout seconds of wall time (killed, hung) is left
+  out of the handshake, and reported on /diagnostics, until it reports again;
+  the engine goes on without it instead of stalling.
 * realtime: the clock is paced by the wall clock at real_time_factor; a tick that
   comes late is counted as an overrun (the clock then catches up in one step).
+
+crank_signal = false injects a crank sensor loss: /crank_state stops, /clock goes on.
 
 Engine speed follows engine_speed_rpm with a ramp of speed_ramp_rpm_per_s; both can
 be set at run time. The crank angle integrates the speed with the trapezoidal rule.
@@ -22,13 +31,14 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from ..engine import CYCLE, rpm_to_rad_s
-from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp
+from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
 
 RANGES = {
     'engine_speed_rpm': (0.0, 9000.0, 'rpm'),
     'speed_ramp_rpm_per_s': (1.0, 1e6, 'rpm/s'),
     'real_time_factor': (1e-3, 100.0, '1'),
     'tick_period': (1e-5, 0.01, 's'),
+    'lockstep_timeout': (0.01, 3600.0, 's'),
 }
 
 
@@ -42,16 +52,21 @@ class CrankNode(Node):
                            1e-3, 100.0, '1')
         self.tick = declare(self, 'tick_period', 0.002, 'sim time between clock ticks', 1e-5, 0.01, 's')
         self.n_plants = declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000)
+        self.lockstep_ecu = declare(self, 'lockstep_ecu', True,
+                                    'lockstep also waits for the ECU (/hvts/ecu_reached)')
+        self.lockstep_timeout = declare(self, 'lockstep_timeout', 3.0,
+                                        'wall time after which a silent plant is left out of the lockstep',
+                                        0.01, 3600.0, 's')
         self.gate_subscribers = declare(self, 'start_gate_subscribers', 0,
                                         'also hold t = 0 until /crank_state has this many subscriptions '
                                         '(a harness counts its plants, ECU, observer and recorder)',
                                         0, 10000)
         self.stop_after_cycles = declare(self, 'stop_after_cycles', 0,
                                          'stop advancing after this many cycles (0: never)', 0, 10**9)
+        self.crank_signal = declare(self, 'crank_signal', True,
+                                    'publish /crank_state (false: injected crank sensor loss; /clock goes on)')
         for name, (lo, hi, unit) in RANGES.items():
-            reason = check_range(name, getattr(self, {'engine_speed_rpm': 'rpm', 'speed_ramp_rpm_per_s': 'ramp',
-                                                       'real_time_factor': 'rtf', 'tick_period': 'tick'}[name]),
-                                 lo, hi, unit)
+            reason = check_range(name, self.get_parameter(name).value, lo, hi, unit)
             if reason:
                 raise ValueError(reason)
         if self.mode not in ('lockstep', 'realtime'):
@@ -64,10 +79,15 @@ class CrankNode(Node):
         self.cycle_start = 0.0
         self.overruns = 0
         self.plant_time: dict[str, float] = {}
+        self.plant_wall: dict[str, float] = {}
+        self.dropped: set[str] = set()
+        self._last_timer = time.monotonic()
+        self.tick_wall = time.monotonic()  # wall time at which the current tick was published
         self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.state_pub = self.create_publisher(CrankState, '/crank_state', RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(PlantStatus, '/hvts/plant_status', self._on_status, RELIABLE)
+        self.create_subscription(Clock, '/hvts/ecu_reached', self._on_ecu, CLOCK_QOS)
         self.wall0 = None
         self.stopped = False
         self._last_repeat = 0.0
@@ -99,16 +119,46 @@ class CrankNode(Node):
             elif p.name == 'real_time_factor':
                 self.rtf = float(p.value)
                 self.wall0 = None
+            elif p.name == 'lockstep_timeout':
+                self.lockstep_timeout = float(p.value)
+            elif p.name == 'crank_signal':
+                self.crank_signal = bool(p.value)
         return result(None)
 
     def _on_status(self, msg: PlantStatus):
-        self.plant_time[msg.valve_id] = msg.sim_time
+        self._reached(msg.valve_id, msg.sim_time)
+
+    def _on_ecu(self, msg: Clock):
+        self._reached('ecu', stamp_to_s(msg.clock))
+
+    def _reached(self, who, t):
+        self.plant_time[who] = t
+        self.plant_wall[who] = time.monotonic()
+        if who in self.dropped:
+            self.dropped.discard(who)
+            self.get_logger().info(f'{who} reports again: back in the lockstep')
+
+    def _waiting_for_ecu(self) -> bool:
+        return self.lockstep_ecu and self.crank_signal and self.mode == 'lockstep'
 
     def _caught_up(self) -> bool:
-        if len(self.plant_time) < self.n_plants:
+        n_ecu = 'ecu' in self.plant_time
+        if len(self.plant_time) - n_ecu < self.n_plants:
+            return False
+        if self._waiting_for_ecu() and not n_ecu:
             return False
         t = self.t - 1e-12
-        return all(v >= t for v in self.plant_time.values())
+        behind = [k for k, v in self.plant_time.items() if v < t
+                  and (k != 'ecu' or self._waiting_for_ecu())]
+        if not behind:
+            return True
+        waited = time.monotonic() - self.tick_wall  # how long this tick has been waiting
+        for k in behind:
+            if k not in self.dropped and waited > self.lockstep_timeout:
+                self.dropped.add(k)
+                self.get_logger().warning(f'{k} has not reached t = {self.t:.6f} s within {waited:.2f} s: '
+                                          'left out of the lockstep')
+        return all(k in self.dropped for k in behind)
 
     def _step(self):
         target = rpm_to_rad_s(self.rpm)
@@ -125,12 +175,14 @@ class CrankNode(Node):
         self._publish()
 
     def _publish(self):
+        self.tick_wall = time.monotonic()
         stamp = s_to_stamp(self.t)
         self.clock_pub.publish(Clock(clock=stamp))
         m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
                        cycle=self.cycle, cycle_start_time=self.cycle_start)
         m.header.stamp = stamp
-        self.state_pub.publish(m)
+        if self.crank_signal:
+            self.state_pub.publish(m)
 
     def _done(self):
         return self.stopped or (self.stop_after_cycles and self.cycle >= self.stop_after_cycles)
@@ -140,9 +192,15 @@ class CrankNode(Node):
         self.stopped = True
 
     def _on_timer(self):
+        now = time.monotonic()
+        if now - self._last_timer > 0.5 * self.lockstep_timeout:
+            # this process itself was paused: the plants' silence is no evidence
+            self.tick_wall = now
+        self._last_timer = now
         if self._done():
             return
-        if self.k == 0 and (len(self.plant_time) < self.n_plants
+        if self.k == 0 and (len(self.plant_time) - ('ecu' in self.plant_time) < self.n_plants
+                            or (self._waiting_for_ecu() and 'ecu' not in self.plant_time)
                             or self.count_subscribers('/crank_state') < self.gate_subscribers):
             # start gate (both modes): hold t = 0 and repeat the clock until every plant
             # has answered (and every expected subscriber, e.g. a recorder, is there),
@@ -174,7 +232,11 @@ class CrankNode(Node):
                               message=f'{self.mode}, {self.speed * 60 / 2 / math.pi:.0f} rpm')
         st.values = [KeyValue(key='sim_time', value=f'{self.t:.6f}'),
                      KeyValue(key='overruns', value=str(self.overruns)),
-                     KeyValue(key='cycle', value=str(self.cycle))]
+                     KeyValue(key='cycle', value=str(self.cycle)),
+                     KeyValue(key='plants_left_out_of_lockstep', value=','.join(sorted(self.dropped)))]
+        if self.dropped:
+            st.level = DiagnosticStatus.WARN
+            st.message += f'; left out of the lockstep: {", ".join(sorted(self.dropped))}'
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(self.t)
         self.diag_pub.publish(arr)

@@ -1,28 +1,77 @@
-"""ecu_node: valve timing for every valve, sent ahead of time, corrected in closed loop.
+"""ecu_node: valve timing for every valve, sent ahead of time, corrected in closed loop,
+and the monitoring of the valve train.
 
-Targets are crank angles of each cylinder's own cycle (0 = its intake TDC), for the
-timing lift threshold crossing: intake_open_deg / intake_close_deg and
-exhaust_open_deg / exhaust_close_deg; cylinders are offset by the firing order
-1-3-4-2. For each valve the ECU keeps the hydraulic delay from command to threshold
-crossing, d_open and d_close (initialised from an offline run of the physics core),
-and sends a command with execution_time = t_target - d as soon as that time is less
-than lead_time ahead. t_target is predicted from the current crank angle and speed.
-Closed loop: every ValveEvent gives the measured delays; d <- d + gain (measured - d).
-Because the delays are hydraulic (in seconds), not crank angles, they carry over
-a speed change; the residual error after a step comes from speed prediction.
+Timing map. Targets are crank angles of each cylinder's own cycle (0 = its intake
+TDC, the TDC of the gas exchange), for the timing lift threshold crossing. They
+come from a map over engine speed: `timing_map_rpm` and, for each of
+intake_open_deg, intake_close_deg, exhaust_open_deg and exhaust_close_deg, an array
+of the same length, interpolated linearly in the current speed (held constant
+outside the map). A one-point map is a fixed timing. Opening must come before
+closing at every map point, within the 0..720 deg cycle (a closing after the
+next TDC is not representable and is rejected). Cylinders are offset by the
+firing order 1-3-4-2.
+
+Commands. For each valve the ECU keeps the hydraulic delay from command to
+threshold crossing, d_open and d_close (initialised from an offline run of the
+physics core), and sends a command with execution_time = t_target - d as soon as
+that time is less than lead_time ahead. t_target is predicted from the current
+crank angle and speed. Closed loop: every ValveEvent gives the measured delays;
+d <- d + loop_gain (measured - d). The delays are hydraulic (seconds), so they
+carry over a speed change.
+
+Lockstep: after acting on each crank state the ECU publishes its stamp on
+/hvts/ecu_reached (rosgraph_msgs/Clock); the crank waits for it.
+
+Monitoring (reported on /diagnostics as hvts/ecu, and kept in `faults`):
+  crank_signal_lost   crank_timeout_ticks /clock messages in a row without a /crank_state
+                      (counted, not timed, so that an ECU lagging behind a fast lockstep
+                      does not mistake its own lag for a loss), or no /crank_state for
+                      crank_timeout_wall of wall time: the ECU stops scheduling
+                      and commands every valve CLOSE at once (ERROR); scheduling
+                      resumes when the crank state comes back;
+  supply_pressure_low an event reports a supply pressure below supply_pressure_min (ERROR);
+  slow_spool          a measured opening delay above slow_spool_factor x nominal (WARN);
+  no_valve_events     a valve commanded OPEN has sent no event for event_timeout_cycles
+                      engine cycles: stuck spool or lost valve signal (ERROR);
+  clash_risk          a valve above the timing threshold within clash_margin_deg of the
+                      TDC of the gas exchange of its cylinder (ERROR).
+A fault clears when the condition is gone (a normal event, the crank back).
 """
 from __future__ import annotations
 
 import math
+import time
 
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 
 from ..engine import CYCLE, angle_error, cylinder_offset, parse_valve_id, valve_ids
 from ..model.params import ValveParams
-from .common import RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
+from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
 
 TIMING = ('intake_open_deg', 'intake_close_deg', 'exhaust_open_deg', 'exhaust_close_deg')
+# default map: later intake closing and earlier exhaust opening at speed (gas dynamics);
+# 3000 rpm gives the classic 10 / 230 / 490 / 710 deg
+DEFAULT_MAP = {'timing_map_rpm': [1000.0, 3000.0, 5000.0, 7000.0],
+               'intake_open_deg': [10.0, 10.0, 9.0, 8.0],
+               'intake_close_deg': [215.0, 230.0, 240.0, 250.0],
+               'exhaust_open_deg': [500.0, 490.0, 480.0, 470.0],
+               'exhaust_close_deg': [710.0, 710.0, 711.0, 712.0]}
+MONITOR = {  # name: (default, lo, hi, unit, description)
+    'supply_pressure_min': (12e6, 1e5, 1e8, 'Pa', 'supply pressure below which supply_pressure_low is raised'),
+    'slow_spool_factor': (1.25, 1.0, 100.0, '1', 'measured / nominal opening delay that raises slow_spool'),
+    'event_timeout_cycles': (2.0, 0.5, 1000.0, 'cycles', 'engine cycles without an event after an OPEN '
+                             'that raise no_valve_events'),
+    'crank_timeout_ticks': (10.0, 2.0, 1e6, 'ticks', '/clock messages in a row without a /crank_state '
+                            'that raise crank_signal_lost'),
+    'crank_timeout_wall': (2.0, 0.05, 600.0, 's', 'wall time without /crank_state that raises crank_signal_lost'),
+    'clash_margin_deg': (5.0, 0.0, 90.0, 'deg', 'a valve must be below the timing threshold within '
+                         'this many degrees of the gas-exchange TDC'),
+}
+ERROR_FAULTS = {'crank_signal_lost', 'supply_pressure_low', 'no_valve_events', 'clash_risk'}
 
 
 def nominal_delays(params: ValveParams | None = None) -> tuple[float, float]:
@@ -33,21 +82,55 @@ def nominal_delays(params: ValveParams | None = None) -> tuple[float, float]:
     return e['t_open'] - 1e-3, e['t_close'] - 5e-3
 
 
+def check_timing_map(m: dict) -> str | None:
+    """None if the map is valid, else the reason (naming parameter, value and range)."""
+    rpm = m['timing_map_rpm']
+    if not isinstance(rpm, (list, tuple)) or not 1 <= len(rpm) <= 64:
+        return f"parameter 'timing_map_rpm' = {rpm!r} is invalid: allowed 1 to 64 speeds [rpm]"
+    for i, r in enumerate(rpm):
+        reason = check_range(f'timing_map_rpm[{i}]', r, 0.0, 9000.0, 'rpm')
+        if reason:
+            return reason
+        if i and not r > rpm[i - 1]:
+            return (f"parameter 'timing_map_rpm' = {list(rpm)} is invalid: allowed strictly "
+                    'increasing speeds [rpm]')
+    for k in TIMING:
+        v = m[k]
+        if not isinstance(v, (list, tuple)) or len(v) != len(rpm):
+            return (f"parameter '{k}' = {v!r} is invalid: allowed {len(rpm)} angles in [0, 720] deg "
+                    f'(one per timing_map_rpm entry)')
+        for i, a in enumerate(v):
+            reason = check_range(f'{k}[{i}]', a, 0.0, 720.0, 'deg')
+            if reason:
+                return reason
+    for kind in ('intake', 'exhaust'):
+        for i, (o, c) in enumerate(zip(m[f'{kind}_open_deg'], m[f'{kind}_close_deg'])):
+            if not o < c:
+                return (f"parameter '{kind}_close_deg[{i}]' = {c} is invalid: allowed ({o}, 720] deg "
+                        f'(after {kind}_open_deg[{i}] at {rpm[i]} rpm)')
+    return None
+
+
 class ValveSchedule:
     """Bookkeeping of one valve (no ROS): targets, delays, what has been sent."""
 
-    def __init__(self, valve_id, n_cyl, open_deg, close_deg, d_open, d_close):
+    def __init__(self, valve_id, n_cyl, d_open, d_close):
         self.valve_id = valve_id
         c, kind, _ = parse_valve_id(valve_id)
         self.cylinder = c
-        off = cylinder_offset(c, n_cyl)
-        self.target_open = (off + math.radians(open_deg)) % CYCLE
-        self.target_close = (off + math.radians(close_deg)) % CYCLE
+        self.kind = kind
+        self.offset = cylinder_offset(c, n_cyl)
+        self.target_open = self.target_close = 0.0
         self.d_open, self.d_close = d_open, d_close
         self.sent_open_for = -math.inf   # target time of the last OPEN sent
         self.sent_close_for = -math.inf
+        self.unanswered_open = math.inf  # execution time of the first OPEN not followed by an event
         self.seq = 0
         self.errors_deg: list[tuple[float, float]] = []
+
+    def set_targets(self, open_deg, close_deg):
+        self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
+        self.target_close = (self.offset + math.radians(close_deg)) % CYCLE
 
 
 class EcuNode(Node):
@@ -55,62 +138,159 @@ class EcuNode(Node):
         super().__init__('ecu_node', **kwargs)
         self.n_cyl = declare(self, 'cylinders', 4, 'number of cylinders', 1, 16)
         self.vpc = declare(self, 'valves_per_cylinder', 4, 'valves per cylinder (2 or 4)', 2, 4)
-        self.timing = {k: declare(self, k, v, f'target crank angle, {k}', 0.0, 720.0, 'deg')
-                       for k, v in zip(TIMING, (10.0, 230.0, 490.0, 710.0))}
+        self.map = {k: list(declare(self, k, v, f'timing map: {k} at each timing_map_rpm'
+                                    if k != 'timing_map_rpm' else 'engine speeds of the timing map',
+                                    unit='rpm' if k == 'timing_map_rpm' else 'deg'))
+                    for k, v in DEFAULT_MAP.items()}
+        reason = check_timing_map(self.map)
+        if reason:
+            raise ValueError(reason)
         self.closed_loop = declare(self, 'closed_loop', True, 'correct delays from valve events')
         self.gain = declare(self, 'loop_gain', 0.8, 'closed-loop gain on the delay error', 0.0, 1.0, '1')
         self.lead = declare(self, 'lead_time', 0.004, 'commands are sent this far ahead', 1e-4, 0.1, 's')
-        for a, b in (('intake_open_deg', 'intake_close_deg'), ('exhaust_open_deg', 'exhaust_close_deg')):
-            if self.timing[a] >= self.timing[b]:
-                raise ValueError(f"parameter '{b}' = {self.timing[b]} is invalid: allowed "
-                                 f"({self.timing[a]}, 720] deg (after {a})")
-        d_open, d_close = nominal_delays()
-        self.valves = {}
-        for vid in valve_ids(self.n_cyl, self.vpc):
-            kind = parse_valve_id(vid)[1]
-            self.valves[vid] = ValveSchedule(vid, self.n_cyl, self.timing[f'{kind}_open_deg'],
-                                             self.timing[f'{kind}_close_deg'], d_open, d_close)
+        self.mon = {k: declare(self, k, d, desc, lo, hi, unit) for k, (d, lo, hi, unit, desc) in MONITOR.items()}
+        self.d_open0, self.d_close0 = nominal_delays()
+        self.valves = {vid: ValveSchedule(vid, self.n_cyl, self.d_open0, self.d_close0)
+                       for vid in valve_ids(self.n_cyl, self.vpc)}
+        self._apply_map(0.0)
         self.pubs = {c: self.create_publisher(SolenoidCommand, f'/cyl{c}/solenoid_command', RELIABLE)
                      for c in range(1, self.n_cyl + 1)}
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.reached_pub = self.create_publisher(Clock, '/hvts/ecu_reached', CLOCK_QOS)
         self.create_subscription(CrankState, '/crank_state', self._on_crank, RELIABLE)
         self.create_subscription(ValveEvent, '/hvts/valve_events', self._on_event, RELIABLE)
+        self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
         self.add_on_set_parameters_callback(self._on_set)
         self.cycle = 0
+        self.speed = 0.0
+        self.last_crank_t = None     # sim time of the last crank state
+        self.last_crank_wall = None  # wall time it arrived
+        self.last_clock = 0.0
+        self.clocks_without_crank = 0
+        self.crank_lost = False
+        self.faults: dict[str, dict[str, str]] = {}   # kind -> {valve or 'crank': message}
+        self.fault_counts: dict[str, int] = {}        # kind -> times raised
+        self._last_watch = time.monotonic()
+        self.create_timer(0.1, self._watchdog)
+        self.create_timer(1.0, self._diagnostics)
+
+    # parameters ---------------------------------------------------------------
+    def _apply_map(self, rpm):
+        r = self.map['timing_map_rpm']
+        ang = {k: float(np.interp(rpm, r, self.map[k])) for k in TIMING}
+        for v in self.valves.values():
+            v.set_targets(ang[f'{v.kind}_open_deg'], ang[f'{v.kind}_close_deg'])
 
     def _on_set(self, params):
-        new = dict(self.timing)
+        new = dict(self.map)
+        mon = dict(self.mon)
         for p in params:
-            if p.name in TIMING:
-                reason = check_range(p.name, p.value, 0.0, 720.0, 'deg')
+            if p.name in new:
+                new[p.name] = list(p.value) if isinstance(p.value, (list, tuple)) or hasattr(p.value, 'tolist') \
+                    else p.value
+            elif p.name in MONITOR:
+                _, lo, hi, unit, _ = MONITOR[p.name]
+                reason = check_range(p.name, p.value, lo, hi, unit)
                 if reason:
                     return result(reason)
-                new[p.name] = float(p.value)
-        for a, b in (('intake_open_deg', 'intake_close_deg'), ('exhaust_open_deg', 'exhaust_close_deg')):
-            if new[a] >= new[b]:
-                return result(f"parameter '{b}' = {new[b]} is invalid: allowed ({new[a]}, 720] deg")
-        self.timing = new
-        for v in self.valves.values():
-            kind = parse_valve_id(v.valve_id)[1]
-            off = cylinder_offset(v.cylinder, self.n_cyl)
-            v.target_open = (off + math.radians(new[f'{kind}_open_deg'])) % CYCLE
-            v.target_close = (off + math.radians(new[f'{kind}_close_deg'])) % CYCLE
+                mon[p.name] = float(p.value)
+            elif p.name in ('cylinders', 'valves_per_cylinder'):
+                return result(f"parameter '{p.name}' cannot change at run time: allowed at start only")
+        reason = check_timing_map(new)
+        if reason:
+            return result(reason)
+        self.map, self.mon = new, mon
+        self._apply_map(self.speed * 60 / (2 * math.pi))
         return result(None)
 
+    # faults ---------------------------------------------------------------------
+    def _raise(self, kind, key, message):
+        d = self.faults.setdefault(kind, {})
+        if d.get(key) != message:
+            new = key not in d
+            d[key] = message
+            if new:
+                self.fault_counts[kind] = self.fault_counts.get(kind, 0) + 1
+                if kind in ERROR_FAULTS:  # (rclpy wants one severity per call site)
+                    self.get_logger().error(f'{kind}: {key}: {message}')
+                else:
+                    self.get_logger().warning(f'{kind}: {key}: {message}')
+                self._diagnostics()
+
+    def _clear(self, kind, key):
+        d = self.faults.get(kind)
+        if d and key in d:
+            del d[key]
+            if not d:
+                del self.faults[kind]
+            self.get_logger().info(f'{kind} cleared: {key}')
+            self._diagnostics()
+
+    def _crank_lost(self, why):
+        if self.crank_lost:
+            return
+        self.crank_lost = True
+        self._raise('crank_signal_lost', 'crank', why + '; every valve commanded CLOSE, scheduling stopped')
+        for v in self.valves.values():
+            self._send(v, SolenoidCommand.CLOSE, self.last_clock, v.target_close, self.last_clock)
+            v.sent_open_for = v.sent_close_for = -math.inf
+            v.unanswered_open = math.inf
+
+    def _on_clock(self, msg: Clock):
+        self.last_clock = stamp_to_s(msg.clock)
+        if self.last_crank_t is None:
+            return
+        self.clocks_without_crank += 1
+        if self.clocks_without_crank > self.mon['crank_timeout_ticks']:
+            self._crank_lost(f'{self.clocks_without_crank} clock ticks (to t = {self.last_clock:.4f} s) '
+                             f'without a crank state since t = {self.last_crank_t:.4f} s')
+
+    def _watchdog(self):
+        now = time.monotonic()
+        gap, self._last_watch = now - self._last_watch, now
+        if gap > 0.5 * self.mon['crank_timeout_wall']:
+            return  # this process itself was paused: no evidence about the crank
+        if self.last_crank_wall is not None and now - self.last_crank_wall > self.mon['crank_timeout_wall']:
+            self._crank_lost(f'no crank state for {now - self.last_crank_wall:.2f} s of wall time '
+                             f'(limit {self.mon["crank_timeout_wall"]} s)')
+
+    # scheduling -----------------------------------------------------------------
     def _time_to(self, target, angle, speed):
         return ((target - angle) % CYCLE) / speed
 
     def _on_crank(self, msg: CrankState):
         t = stamp_to_s(msg.header.stamp)
+        self.last_crank_t, self.last_crank_wall = t, time.monotonic()
+        self.clocks_without_crank = 0
+        self.last_clock = max(self.last_clock, t)
+        if self.crank_lost:
+            self.crank_lost = False
+            self._clear('crank_signal_lost', 'crank')
+        try:
+            self._schedule(msg, t)
+        finally:  # lockstep: this crank state has been acted on
+            self.reached_pub.publish(Clock(clock=msg.header.stamp))
+
+    def _schedule(self, msg: CrankState, t: float):
         w = msg.speed
         self.cycle = msg.cycle
         if w <= 1.0:
             return
+        if abs(w - self.speed) > 1e-9:
+            self.speed = w
+            self._apply_map(w * 60 / (2 * math.pi))
+        timeout = self.mon['event_timeout_cycles'] * CYCLE / w
         for v in self.valves.values():
+            if t - v.unanswered_open > timeout:
+                self._raise('no_valve_events', v.valve_id,
+                            f'no event {t - v.unanswered_open:.4f} s after the OPEN at {v.unanswered_open:.4f} s '
+                            '(stuck spool or lost valve signal)')
             t_open = t + self._time_to(v.target_open, msg.angle, w)
             exec_open = t_open - v.d_open
             if exec_open >= t and exec_open - t <= self.lead and t_open > v.sent_open_for + 0.5 * CYCLE / w:
                 self._send(v, SolenoidCommand.OPEN, exec_open, v.target_open, t)
                 v.sent_open_for = t_open
+                v.unanswered_open = min(v.unanswered_open, exec_open)
             t_close = t + self._time_to(v.target_close, msg.angle, w)
             exec_close = t_close - v.d_close
             if (exec_close >= t and exec_close - t <= self.lead and v.sent_open_for < t_close
@@ -126,15 +306,60 @@ class EcuNode(Node):
         m.header.stamp = s_to_stamp(now)
         self.pubs[v.cylinder].publish(m)
 
+    # events ---------------------------------------------------------------------
     def _on_event(self, e: ValveEvent):
         v = self.valves.get(e.valve_id)
         if v is None or not (math.isfinite(e.opening_time) and math.isfinite(e.closing_time)):
             return
+        v.unanswered_open = math.inf
+        self._clear('no_valve_events', v.valve_id)
+        d_open = e.opening_time - e.open_command_time
+        d_close = e.closing_time - e.close_command_time
         v.errors_deg.append((math.degrees(angle_error(e.opening_angle, e.target_opening_angle)),
                              math.degrees(angle_error(e.closing_angle, e.target_closing_angle))))
+        if math.isfinite(e.min_supply_pressure) and e.min_supply_pressure < self.mon['supply_pressure_min']:
+            self._raise('supply_pressure_low', v.valve_id,
+                        f'supply pressure fell to {e.min_supply_pressure / 1e6:.2f} MPa '
+                        f'(limit {self.mon["supply_pressure_min"] / 1e6:.2f} MPa)')
+        else:
+            self._clear('supply_pressure_low', v.valve_id)
+        if d_open > self.mon['slow_spool_factor'] * self.d_open0:
+            self._raise('slow_spool', v.valve_id, f'opening delay {d_open * 1e3:.3f} ms, nominal '
+                        f'{self.d_open0 * 1e3:.3f} ms (limit x{self.mon["slow_spool_factor"]})')
+        else:
+            self._clear('slow_spool', v.valve_id)
+        if self._near_tdc(v, e.opening_angle, e.closing_angle):
+            self._raise('clash_risk', v.valve_id,
+                        f'open from {math.degrees(e.opening_angle):.1f} to {math.degrees(e.closing_angle):.1f} '
+                        f'deg, within {self.mon["clash_margin_deg"]} deg of the gas-exchange TDC at '
+                        f'{math.degrees(v.offset):.0f} deg')
+        else:
+            self._clear('clash_risk', v.valve_id)
         if self.closed_loop:
-            v.d_open += self.gain * ((e.opening_time - e.open_command_time) - v.d_open)
-            v.d_close += self.gain * ((e.closing_time - e.close_command_time) - v.d_close)
+            v.d_open += self.gain * (d_open - v.d_open)
+            v.d_close += self.gain * (d_close - v.d_close)
+
+    def _near_tdc(self, v, opening, closing) -> bool:
+        """True if [TDC - margin, TDC + margin] meets the open window [opening, closing]."""
+        m = math.radians(self.mon['clash_margin_deg'])
+        length = (closing - opening) % CYCLE
+        d = (v.offset - m - opening) % CYCLE
+        return d <= length or d >= CYCLE - 2 * m
+
+    def _diagnostics(self):
+        lvl = (DiagnosticStatus.ERROR if ERROR_FAULTS & set(self.faults) else
+               DiagnosticStatus.WARN if self.faults else DiagnosticStatus.OK)
+        msg = '; '.join(f'{k}: {", ".join(sorted(d))}' for k, d in sorted(self.faults.items())) or 'ok'
+        st = DiagnosticStatus(name='hvts/ecu', hardware_id='ecu', level=lvl, message=msg)
+        worst = max((max(abs(a), abs(b)) for v in self.valves.values() for a, b in v.errors_deg[-1:]),
+                    default=math.nan)
+        st.values = [KeyValue(key='worst_last_timing_error_deg', value=f'{worst:.4f}'),
+                     KeyValue(key='crank_signal', value='lost' if self.crank_lost else 'ok')]
+        st.values += [KeyValue(key=f'{k}/{key}', value=text) for k, d in sorted(self.faults.items())
+                      for key, text in sorted(d.items())]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = s_to_stamp(self.last_clock)
+        self.diag_pub.publish(arr)
 
 
 def main(args=None):

@@ -30,12 +30,15 @@ Fault injection (parameter `fault`, for testing the ECU's monitoring):
   none            normal valve;
   supply_loss     the pump's pressure set point falls to 40 % (failing regulator);
   slow_spool      the solenoid force falls to 30 % (weak coil): the spool moves late;
-  stuck_spool     the spool stays where it is: commands are received but have no effect;
+  stuck_spool     the spool seizes at its last commanded stop: commands are received but
+                  have no effect;
   nonfinite_state a NaN is written into chamber pressure p_A (trips the guard).
 
 Restart: a plant that starts while the clock is already running joins at the
 first clock time it receives, at rest on its seat, and follows the commands from
-there.
+there. With start_gate_subscribers = n it joins only once its state and event
+topics have n subscriptions each and its command topic a publisher (the ECU), so that a recorder and an observer, which must
+discover the new process first, miss none of its messages.
 
 Every valve parameter of ValveParams can be given as a ROS parameter (same name,
 SI units); invalid values are rejected with the parameter, value and range.
@@ -74,6 +77,10 @@ class PlantNode(Node):
         self.cylinder = parse_valve_id(self.valve_id)[0]
         self.horizon = declare(self, 'max_command_horizon', 1.0,
                                'commands further ahead of the plant time are rejected', 1e-3, 100.0, 's')
+        self.gate_subscribers = declare(self, 'start_gate_subscribers', 0,
+                                        'wait, before joining the clock, until the state and event '
+                                        'topics each have this many subscriptions (observer, recorder)',
+                                        0, 1000)
         self.fault_mode = declare(self, 'fault', 'none', 'fault injection: ' + ', '.join(FAULTS))
         if self.fault_mode not in FAULTS:
             raise ParameterError('fault', self.fault_mode, ', '.join(FAULTS))
@@ -93,7 +100,8 @@ class PlantNode(Node):
         cyl = self.valve_id.split('_')[0]
         self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
         self.create_subscription(CrankState, '/crank_state', self._on_crank, RELIABLE)
-        self.create_subscription(SolenoidCommand, f'/{cyl}/solenoid_command', self._on_command, RELIABLE)
+        self.cmd_sub = self.create_subscription(SolenoidCommand, f'/{cyl}/solenoid_command',
+                                                self._on_command, RELIABLE)
         self.state_pub = self.create_publisher(ValveState, f'/hvts/{self.valve_id}/state', RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, '/hvts/valve_events', RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, '/hvts/plant_status', RELIABLE)
@@ -214,6 +222,10 @@ class PlantNode(Node):
     def _on_clock(self, msg: Clock):
         t = stamp_to_s(msg.clock)
         if not self.joined:
+            if self.gate_subscribers and (self.state_pub.get_subscription_count() < self.gate_subscribers
+                                          or self.event_pub.get_subscription_count() < self.gate_subscribers
+                                          or self.cmd_sub.get_publisher_count() < 1):
+                return  # not yet heard: do not join (the lockstep goes on without this plant)
             self.joined = True
             if t > 0.0:  # started (or restarted) while the engine runs: join at rest, now
                 self.valve.k = int(math.floor(t / self.valve.dt + 1e-9))

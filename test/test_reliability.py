@@ -1,0 +1,279 @@
+"""Reliability: bad input, injected faults and restarts, with real nodes.
+
+Bad inputs tried here: BAD_YAML (node start-up), BAD_RUNTIME (set_parameters),
+BAD_COMMANDS (solenoid commands on the wire), BAD_CLI (hvts arguments).
+Faults injected: supply loss, slow spool, stuck spool, crank signal loss, clash
+risk (timing map), non-finite plant state, a plant process killed and restarted.
+"""
+import math
+import subprocess
+import sys
+
+import pytest
+from hvts_msgs.msg import SolenoidCommand
+
+from hvts_ros.harness import EngineGraph
+from hvts_ros.model.equations import S_Y
+from hvts_ros.nodes.common import RELIABLE
+
+NAN, INF = math.nan, math.inf
+
+# (node, YAML body under ros__parameters, words the one-line error must contain)
+BAD_YAML = [
+    ('plant_node', 'piston_diameter: -0.01', ["'piston_diameter'", '-0.01', '[0.001, 0.1] m']),
+    ('plant_node', 'piston_diameter: "ten"', ["'piston_diameter'", "'ten'", 'floating-point']),
+    ('plant_node', 'rod_diameter: 0.012', ["'rod_diameter'", '0.012', 'piston_diameter']),
+    ('plant_node', 'dt: 5.0e-5', ["'dt'", '5e-05', 'stab']),
+    ('plant_node', 'supply_pressure: .nan', ["'supply_pressure'", 'nan']),
+    ('plant_node', 'valve_stroke: .inf', ["'valve_stroke'", 'inf']),
+    ('plant_node', 'fault: explode', ["'fault'", 'explode', 'supply_loss']),
+    ('plant_node', 'valve_id: cylX_piston', ['valve_id', 'cylX_piston', 'cyl<N>_intake<M>']),
+    ('ecu_node', 'intake_close_deg: [5.0, 5.0, 5.0, 5.0]', ["'intake_close_deg[0]'", '5.0', '(10.0, 720]']),
+    ('ecu_node', 'timing_map_rpm: [3000.0, 1000.0, 5000.0, 7000.0]', ["'timing_map_rpm'", 'increasing']),
+    ('ecu_node', 'exhaust_open_deg: [490.0]', ["'exhaust_open_deg'", '4 angles']),
+    ('ecu_node', 'exhaust_close_deg: [710.0, 710.0, 730.0, 900.0]', ["'exhaust_close_deg[2]'", '730.0', '720']),
+    ('crank_node', 'engine_speed_rpm: 12000.0', ["'engine_speed_rpm'", '12000.0', '9000.0']),
+    ('crank_node', 'mode: turbo', ["'mode'", 'turbo', 'lockstep']),
+    ('crank_node', 'tick_period: 0.0', ["'tick_period'", '0.0', '1e-05']),
+    ('plant_node', 'piston_diameter: [1,', ['params file']),  # not YAML at all
+]
+
+
+@pytest.mark.parametrize('node,body,words', BAD_YAML, ids=[f'{n}:{b[:24]}' for n, b, _ in BAD_YAML])
+def test_bad_yaml_exits_2_with_one_line_naming_the_parameter(tmp_path, node, body, words, domain_id):
+    f = tmp_path / 'bad.yaml'
+    f.write_text(f'{node}:\n  ros__parameters:\n    {body}\n')
+    import os
+    p = subprocess.run([sys.executable, '-m', f'hvts_ros.nodes.{node}', '--ros-args', '--params-file', str(f)],
+                       capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)))
+    assert p.returncode == 2, p.stderr
+    assert 'Traceback' not in p.stderr
+    line = [ln for ln in p.stderr.splitlines() if f'{node}: error:' in ln]
+    assert line, p.stderr
+    for w in words:
+        assert w in line[0], (w, line[0])
+
+
+BAD_CLI = [
+    (['bench', '--rpm', '-5'], "'--rpm'"),
+    (['bench', '--cycles', '0'], "'--cycles'"),
+    (['bench', '--cylinders', 'nan'], 'invalid int'),
+    (['simulate', '--set', 'piston_diameter=nan'], "'piston_diameter'"),
+    (['simulate', '--set', 'rod_diameter=0.02'], "'rod_diameter'"),
+    (['simulate', '--set', 'no_such_parameter=1'], "'no_such_parameter'"),
+    (['simulate', '--dt', '1e-3'], "'dt'"),
+]
+
+
+@pytest.mark.parametrize('argv,word', BAD_CLI, ids=[' '.join(a) for a, _ in BAD_CLI])
+def test_bad_cli_arguments_exit_2(argv, word):
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', *argv], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and word in p.stderr and 'Traceback' not in p.stderr, p.stderr
+
+
+def _plant(g, vid):
+    return next(p for p in g.plants if p.valve_id == vid)
+
+
+def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+        g.run_cycles(1, timeout=120)
+        plant = _plant(g, 'cyl1_intake1')
+        before = (plant.params, plant.fault_mode)
+        bad_plant = [dict(piston_diameter=NAN), dict(piston_diameter=INF), dict(rod_diameter=0.02),
+                     dict(supply_pressure=-1.0), dict(fault='explode'), dict(sample_decimation=3),
+                     dict(valve_stroke=0.0), dict(timing_lift_threshold=0.02)]
+        for values in bad_plant:
+            (r,) = g.set_params(plant, **values)
+            assert not r.successful and list(values)[0] in r.reason, (values, r.reason)
+        assert (plant.params, plant.fault_mode) == before
+        ecu_map = dict(g.ecu.map)
+        bad_ecu = [dict(intake_close_deg=[5.0, 5.0, 5.0, 5.0]), dict(timing_map_rpm=[1.0, 1.0, 2.0, 3.0]),
+                   dict(exhaust_open_deg=[NAN, 490.0, 480.0, 470.0]), dict(supply_pressure_min=-1.0),
+                   dict(cylinders=2)]
+        for values in bad_ecu:
+            (r,) = g.set_params(g.ecu, **values)
+            assert not r.successful and list(values)[0].split('[')[0] in r.reason, (values, r.reason)
+        assert g.ecu.map == ecu_map
+        rpm = g.crank.rpm
+        for values in (dict(engine_speed_rpm=NAN), dict(engine_speed_rpm=-5.0), dict(mode='turbo'),
+                       dict(tick_period=0.001), dict(real_time_factor=0.0)):
+            (r,) = g.set_params(g.crank, **values)
+            assert not r.successful and list(values)[0] in r.reason, (values, r.reason)
+        assert g.crank.rpm == rpm
+        c0 = g.cycles()
+        g.run_cycles(1, timeout=120)  # still running
+        assert g.cycles() > c0
+
+
+def test_bad_commands_are_rejected_counted_and_reported(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+        g.run_cycles(2, timeout=120)
+        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1/solenoid_command', RELIABLE)
+        g.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=30)
+        t = g.sim_time()
+        O = SolenoidCommand.OPEN
+        bad = [('cyl1_intake1', O, NAN, 10**6), ('cyl1_intake1', O, INF, 10**6),
+               ('cyl1_intake1', O, -INF, 10**6), ('cyl2_intake1', O, t + 1e-3, 10**6),
+               ('bogus', O, t + 1e-3, 10**6), ('cyl1_intake1', 7, t + 1e-3, 10**6),
+               ('cyl1_intake1', O, t + 1e-3, 0), ('cyl1_intake1', O, t + 1e6, 10**6)]
+        for vid, cmd, et, seq in bad:
+            pub.publish(SolenoidCommand(valve_id=vid, command=cmd, execution_time=et, sequence=seq))
+        expected = {'nonfinite_time': 3, 'unknown_valve': 2, 'unknown_command': 1, 'out_of_order': 1,
+                    'too_far_ahead': 1}
+        intake, exhaust = _plant(g, 'cyl1_intake1'), _plant(g, 'cyl1_exhaust1')
+        g.wait_for(lambda: intake.rejected == 8 and exhaust.rejected == 2, timeout=30)
+        assert {k: v for k, v in intake.rejected_by.items() if v} == expected
+        assert {k: v for k, v in exhaust.rejected_by.items() if v} == {'unknown_valve': 2}
+        c_bad = g.cycles()
+        g.run_cycles(2, timeout=120)
+        g.wait_for(lambda: (g.diagnostic('hvts/plant/cyl1_intake1') or (0,))[0] == 1
+                   and g.diagnostic('hvts/plant/cyl1_intake1')[2]['rejected_commands'] == '8', timeout=30)
+        lvl, msg, kv = g.diagnostic('hvts/plant/cyl1_intake1')
+        assert 'rejected' in msg and kv['rejected_nonfinite_time'] == '3' and kv['rejected_too_far_ahead'] == '1'
+        assert g.obs.status['cyl1_intake1'].rejected_commands == 8
+        # the plant kept running: actuations after the bad commands, on time
+        later = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle > c_bad]
+        assert later and all(e.peak_lift > 7.5e-3 for e in later)
+        # a command whose time has passed is applied at once and counted as a missed deadline
+        missed = intake.missed
+        pub.publish(SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.CLOSE,
+                                    execution_time=0.0, sequence=10**9))
+        g.wait_for(lambda: intake.missed == missed + 1, timeout=30)
+
+
+def test_numerical_guard_puts_the_plant_in_its_safe_state_and_the_graph_runs_on(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+        g.run_cycles(2, timeout=120)
+        plant = _plant(g, 'cyl1_intake1')
+        (r,) = g.set_params(plant, fault='nonfinite_state')
+        assert r.successful
+        c0 = g.cycles()
+        g.run_cycles(2, timeout=120)
+        assert 'numerical guard' in plant.fault and 'non-finite' in plant.fault.lower()
+        assert all(math.isfinite(x) for x in plant.valve.state)
+        assert plant.valve.state[S_Y] < 1e-4  # lift: seated
+        assert plant.rejected_by['valve_fault'] >= 1  # the next OPEN was refused
+        g.wait_for(lambda: (g.diagnostic('hvts/plant/cyl1_intake1') or (0,))[0] == 2, timeout=30)
+        assert 'numerical guard' in g.diagnostic('hvts/plant/cyl1_intake1')[1]
+        assert g.obs.status['cyl1_intake1'].level == 2
+        other = [e for e in g.obs.events if e.valve_id == 'cyl1_exhaust1' and e.cycle >= c0]
+        assert other  # the other valve, and the engine, went on
+
+
+def _run_with_fault(domain_id, setup, cycles=4, **graph):
+    g = EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, **graph)
+    try:
+        g.run_cycles(2, timeout=120)
+        setup(g)
+        g.run_cycles(cycles, timeout=180)
+    except BaseException:
+        g.close()
+        raise
+    return g
+
+
+def _ecu_diag(g):
+    g.wait_for(lambda: g.diagnostic('hvts/ecu') is not None and g.ecu.faults
+               and all(k in g.diagnostic('hvts/ecu')[1] for k in g.ecu.faults), timeout=30)
+    return g.diagnostic('hvts/ecu')
+
+
+def test_ecu_detects_supply_pressure_loss(domain_id):
+    g = _run_with_fault(domain_id, lambda g: g.set_params(_plant(g, 'cyl1_intake1'), fault='supply_loss'))
+    try:
+        assert set(g.ecu.faults) == {'supply_pressure_low'}
+        assert set(g.ecu.faults['supply_pressure_low']) == {'cyl1_intake1'}
+        lvl, msg, kv = _ecu_diag(g)
+        assert lvl == 2 and 'supply_pressure_low' in msg and 'MPa' in kv['supply_pressure_low/cyl1_intake1']
+    finally:
+        g.close()
+
+
+def test_ecu_detects_slow_spool_and_still_hits_timing(domain_id):
+    g = _run_with_fault(domain_id, lambda g: g.set_params(_plant(g, 'cyl1_exhaust1'), fault='slow_spool'),
+                        cycles=5)
+    try:
+        assert set(g.ecu.faults) == {'slow_spool'} and set(g.ecu.faults['slow_spool']) == {'cyl1_exhaust1'}
+        lvl, msg, _ = _ecu_diag(g)
+        assert lvl == 1 and 'slow_spool' in msg
+        last = [e for e in g.obs.events if e.valve_id == 'cyl1_exhaust1'][-1]
+        from hvts_ros.engine import angle_error
+        assert abs(math.degrees(angle_error(last.opening_angle, last.target_opening_angle))) < 1.0
+    finally:
+        g.close()
+
+
+def test_ecu_detects_stuck_spool(domain_id):
+    g = _run_with_fault(domain_id, lambda g: g.set_params(_plant(g, 'cyl1_intake1'), fault='stuck_spool'))
+    try:
+        assert set(g.ecu.faults) == {'no_valve_events'}
+        assert set(g.ecu.faults['no_valve_events']) == {'cyl1_intake1'}
+        assert _ecu_diag(g)[0] == 2
+    finally:
+        g.close()
+
+
+def test_ecu_detects_clash_risk(domain_id):
+    g = _run_with_fault(domain_id, lambda g: g.set_params(g.ecu, exhaust_close_deg=[718.0] * 4))
+    try:
+        assert set(g.ecu.faults) == {'clash_risk'} and set(g.ecu.faults['clash_risk']) == {'cyl1_exhaust1'}
+        assert _ecu_diag(g)[0] == 2
+        # back to a safe map: the fault clears with the next clean event
+        g.set_params(g.ecu, exhaust_close_deg=[710.0] * 4)
+        g.run_cycles(3, timeout=180)
+        assert 'clash_risk' not in g.ecu.faults
+    finally:
+        g.close()
+
+
+def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id) as g:
+        g.run_cycles(2, timeout=120)
+        # lose the crank while the intake valve is open (60-130 deg into the intake stroke)
+        g.wait_for(lambda: 60 < math.degrees(g.obs.crank.angle) < 130, timeout=60)  # 36 deg per tick
+        (r,) = g.set_params(g.crank, crank_signal=False)
+        assert r.successful
+        g.wait_for(lambda: 'crank_signal_lost' in g.ecu.faults, timeout=30)
+        assert _ecu_diag(g)[0] == 2
+        t_lost = g.crank.t
+        g.wait_for(lambda: g.crank.t > t_lost + 0.01, timeout=120)  # the CLOSE commands are applied
+        applied = {p.valve_id: p.commands_applied for p in g.plants}
+        g.wait_for(lambda: g.crank.t > t_lost + 0.06, timeout=120)  # 50 ms more, no crank state
+        for p in g.plants:
+            assert p.valve.state[S_Y] < 1e-4, p.valve_id  # every valve back on its seat
+            assert p.commands_applied == applied[p.valve_id]  # nothing scheduled meanwhile
+        (r,) = g.set_params(g.crank, crank_signal=True)
+        g.wait_for(lambda: 'crank_signal_lost' not in g.ecu.faults, timeout=30)
+        n, c = len(g.obs.events), g.crank.cycle
+        g.wait_for(lambda: g.crank.cycle >= c + 3, timeout=120)
+        assert len(g.obs.events) >= n + 4  # scheduling resumed: both valves, two cycles
+
+
+def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(domain_id, tmp_path):
+    bag = tmp_path / 'bag'
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, domain_id=domain_id,
+                     record=bag, crank_params={'lockstep_timeout': 1.0}) as g:
+        g.run_cycles(2, timeout=180)
+        g.kill_plant('cyl1_intake1')
+        c_kill = g.cycles()
+        g.run_cycles(1, timeout=180)  # lockstep goes on without the dead plant
+        t_restart = g.sim_time()
+        g.restart_plant('cyl1_intake1')
+        g.wait_for(lambda: g.obs.status['cyl1_intake1'].sim_time > t_restart, timeout=120)  # joined
+        c_restart = g.cycles()
+        g.run_cycles(3, timeout=180)
+        events = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle >= c_restart]
+        assert events and events[0].cycle <= c_restart + 1
+        assert all(e.peak_lift > 7.5e-3 for e in events)
+        assert c_restart > c_kill
+    from hvts_ros.analysis import event_rows, read_bag, summarize
+    rec = read_bag(bag)
+    s = summarize(rec, event_rows(rec))
+    assert s['plant_restarts'] == 1 and s['batch_gaps'] == 0
+    assert s['samples_recorded'] == s['samples_expected']
+    from mcap.reader import make_reader
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        assert sum(make_reader(f).get_summary().statistics.channel_message_counts.values()) > 100
