@@ -70,7 +70,9 @@ class EngineGraph:
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
         ecu_p.update(ecu_params or {})
         # a plant joins the clock only once the observer (and the recorder) hear it
-        plant_p = dict({'start_gate_subscribers': 1 + bool(record)}, **(plant_params or {}))
+        plant_p = dict({'start_gate_subscribers': 1 + bool(record),
+                        # in real time the crank needs no per-tick handshake
+                        'status_period': 0.0 if mode == 'lockstep' else 0.05}, **(plant_params or {}))
         self.plant_p, self.params_file = plant_p, params_file
         self.recorder = None
         self.recorder_proc = None

@@ -79,3 +79,29 @@ def test_multiprocess_realtime_short_run(domain_id):
     finally:
         g.close()
     assert procs and all(p.returncode is not None for p in procs)
+
+
+def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg(domain_id):
+    """A step from 3000 to 7000 rpm (ramp 1e5 rpm/s: about one cycle); the timing map
+    moves the targets with the speed and the ECU holds them within 1 deg CA."""
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id,
+                     crank_params={'speed_ramp_rpm_per_s': 1e5}) as g:
+        g.run_cycles(3, timeout=120)
+        c_step = g.crank.cycle
+        (r,) = g.set_params(g.crank, engine_speed_rpm=7000.0)
+        assert r.successful
+        g.wait_for(lambda: g.crank.cycle >= c_step + 8, timeout=300)
+        g.spin_for(0.2)
+        assert abs(g.crank.speed * 60 / (2 * math.pi) - 7000.0) < 1e-6
+        after = [e for e in g.obs.events if e.cycle >= c_step + 2]
+        assert len(after) >= 10
+        for e in after:
+            assert abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) < 1.0
+            assert abs(math.degrees(angle_error(e.closing_angle, e.target_closing_angle))) < 1.0
+            assert e.peak_lift > 0.95 * 8e-3
+        # the map's 7000 rpm targets (intake closes at 250 deg, exhaust opens at 470 deg)
+        last_in = [e for e in after if e.valve_id == 'cyl1_intake1'][-1]
+        last_ex = [e for e in after if e.valve_id == 'cyl1_exhaust1'][-1]
+        assert math.degrees(last_in.target_closing_angle) == pytest.approx(250.0)
+        assert math.degrees(last_ex.target_opening_angle) == pytest.approx(470.0)
+        assert all(s.missed_deadlines == 0 for s in g.obs.status.values())

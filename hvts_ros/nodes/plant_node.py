@@ -5,7 +5,8 @@ with their execution time; each is applied exactly at that time inside the step
 sequence. Samples (every sample_decimation-th RK4 step) are published in batches
 on /hvts/<valve_id>/state every publish_period of sim time; one ValveEvent per
 actuation on /hvts/valve_events; progress on /hvts/plant_status after every clock
-tick; health on /diagnostics (every second of wall time and at once on a fault).
+tick (or every status_period of sim time, and after each event, when the crank runs
+in real time and needs no handshake); health on /diagnostics (every second of wall time and at once on a fault).
 
 Bad commands never stop the plant. Each is counted by reason, reported on
 /diagnostics (level WARN) and in PlantStatus.rejected_commands:
@@ -81,6 +82,11 @@ class PlantNode(Node):
                                         'wait, before joining the clock, until the state and event '
                                         'topics each have this many subscriptions (observer, recorder)',
                                         0, 1000)
+        self.status_period = declare(self, 'status_period', 0.0,
+                                     'sim time between PlantStatus messages; 0: after every clock tick '
+                                     '(what the lockstep needs)', 0.0, 10.0, 's')
+        self.next_status = 0.0
+        self._events_at_status = -1
         self.fault_mode = declare(self, 'fault', 'none', 'fault injection: ' + ', '.join(FAULTS))
         if self.fault_mode not in FAULTS:
             raise ParameterError('fault', self.fault_mode, ', '.join(FAULTS))
@@ -301,6 +307,11 @@ class PlantNode(Node):
         self._diagnostics()
 
     def _status(self, t):
+        if self.status_period > 0.0:
+            if t < self.next_status and self.events_published == self._events_at_status:
+                return
+            self.next_status = t + self.status_period
+            self._events_at_status = self.events_published
         # lockstep: the plant has reached the clock when it sits on the last grid point before it
         reached = t if t - self.valve.t < self.valve.dt else self.valve.t
         m = PlantStatus(valve_id=self.valve_id, sim_time=reached,
