@@ -1,0 +1,74 @@
+"""Node-suite benchmark: the 16-valve engine at 3000 and 7000 rpm.
+
+For each speed it runs
+  * lockstep, all nodes in one process (one executor): real-time factor achieved;
+  * lockstep, one OS process per node: real-time factor achieved;
+  * real time (real_time_factor 1), one OS process per node: whether it keeps up,
+    i.e. the sim time reached per wall second, the crank's overruns and the
+    plants' missed deadlines.
+and prints one table. Not a test: the figures depend on the machine's load.
+
+    .venv/bin/python benchmarks/bench_nodes.py [--cycles 5] [--seconds 5] [--rpm 3000 7000]
+"""
+import argparse
+import json
+import math
+import os
+import time
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+from hvts_ros.harness import EngineGraph  # noqa: E402
+
+
+def lockstep(rpm, cycles, processes, domain):
+    with EngineGraph(cylinders=4, valves_per_cylinder=4, rpm=rpm, mode='lockstep', processes=processes,
+                     domain_id=domain, crank_params={'stop_after_cycles': cycles + 1}) as g:
+        g.run_cycles(1, timeout=600)  # warm-up cycle, not measured
+        t0, s0 = time.monotonic(), g.sim_time()
+        g.run_cycles(cycles, timeout=3600)
+        wall, sim = time.monotonic() - t0, g.sim_time() - s0
+        g.spin_for(0.3)
+        missed = sum(s.missed_deadlines for s in g.obs.status.values())
+    return dict(rtf=sim / wall, missed=missed, overruns=None, sim_s=sim, wall_s=wall)
+
+
+def realtime(rpm, seconds, processes, domain, vpc=4):
+    with EngineGraph(cylinders=4, valves_per_cylinder=vpc, rpm=rpm, mode='realtime', processes=processes,
+                     domain_id=domain) as g:
+        g.spin_for(1.0)  # let the start-up settle
+        t0, s0 = time.monotonic(), g.sim_time()
+        g.spin_for(seconds)
+        wall, sim = time.monotonic() - t0, g.sim_time() - s0
+        g.wait_for(lambda: g.diagnostic('hvts/crank_node') is not None, timeout=10)
+        overruns = int(g.diagnostic('hvts/crank_node')[2]['overruns'])
+        missed = sum(s.missed_deadlines for s in g.obs.status.values())
+    return dict(rtf=sim / wall, missed=missed, overruns=overruns, sim_s=sim, wall_s=wall)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--cycles', type=int, default=5)
+    ap.add_argument('--seconds', type=float, default=5.0)
+    ap.add_argument('--rpm', type=float, nargs='+', default=[3000.0, 7000.0])
+    a = ap.parse_args()
+    rows = []
+    domain = 120 + os.getpid() % 60
+    for rpm in a.rpm:
+        for name, fn in (('lockstep, one process', lambda: lockstep(rpm, a.cycles, False, domain)),
+                         ('lockstep, process per node', lambda: lockstep(rpm, a.cycles, True, domain)),
+                         ('realtime, process per node', lambda: realtime(rpm, a.seconds, True, domain)),
+                         ('realtime, 8 valves (1+1/cyl)', lambda: realtime(rpm, a.seconds, True, domain, 2))):
+            r = fn()
+            r.update(rpm=rpm, setup=name)
+            rows.append(r)
+            print(json.dumps(r), flush=True)
+    print('\n4 cylinders x 4 valves = 16 plants unless stated; dt 4 us, tick 2 ms')
+    print(f'{"rpm":>6s}  {"set-up":28s} {"RTF":>7s} {"overruns":>9s} {"missed":>7s}')
+    for r in rows:
+        ov = '-' if r['overruns'] is None else str(r['overruns'])
+        print(f'{r["rpm"]:6.0f}  {r["setup"]:28s} {r["rtf"]:7.3f} {ov:>9s} {r["missed"]:7d}')
+
+
+if __name__ == '__main__':
+    main()
