@@ -65,6 +65,11 @@ def result(reason):
     return SetParametersResult(successful=reason is None, reason=reason or '')
 
 
+def _rclpy_error():
+    from rclpy._rclpy_pybind11 import RCLError
+    return RCLError
+
+
 def run_node(factory, args=None):
     """main() body in the style of the ROS 2 demos: init, spin, destroy, try_shutdown.
 
@@ -90,6 +95,12 @@ def run_node(factory, args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy_error() as exc:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while the executor built its wait set:
+        # that is an ordinary shutdown, not a failure
+        del exc
     except (ParameterError, ParameterException, ValueError) as exc:
         print(f'{name}: error: {exc}', file=sys.stderr)
         code = 2
