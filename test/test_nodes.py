@@ -57,7 +57,7 @@ def test_run_time_speed_change_followed_and_invalid_rejected(domain_id):
         assert not bad[0].successful and 'engine_speed_rpm' in bad[0].reason and '-10' in bad[0].reason
         bad2 = g.set_params(g.plants[0], rod_diameter=0.02)
         assert not bad2[0].successful and 'rod_diameter' in bad2[0].reason
-        assert g.plants[0].params.rod_diameter == 0.006  # unchanged
+        assert g.plants[0].plant.params.rod_diameter == 0.006  # unchanged
         g.run_cycles(3, timeout=180)
         rpm = g.obs.crank.speed * 60 / (2 * math.pi)
         assert abs(rpm - 5000.0) < 1.0

@@ -73,20 +73,24 @@ def test_bad_cli_arguments_exit_2(argv, word):
     assert p.returncode == 2 and word in p.stderr and 'Traceback' not in p.stderr, p.stderr
 
 
-def _plant(g, vid):
+def _node(g, vid):
     return next(p for p in g.plants if p.valve_id == vid)
+
+
+def _plant(g, vid):
+    return _node(g, vid).plant
 
 
 def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(1, timeout=120)
-        plant = _plant(g, 'cyl1_intake1')
+        node, plant = _node(g, 'cyl1_intake1'), _plant(g, 'cyl1_intake1')
         before = (plant.params, plant.fault_mode)
         bad_plant = [dict(piston_diameter=NAN), dict(piston_diameter=INF), dict(rod_diameter=0.02),
                      dict(supply_pressure=-1.0), dict(fault='explode'), dict(sample_decimation=3),
                      dict(valve_stroke=0.0), dict(timing_lift_threshold=0.02)]
         for values in bad_plant:
-            (r,) = g.set_params(plant, **values)
+            (r,) = g.set_params(node, **values)
             assert not r.successful and list(values)[0] in r.reason, (values, r.reason)
         assert (plant.params, plant.fault_mode) == before
         ecu_map = dict(g.ecu.map)
@@ -148,7 +152,7 @@ def test_numerical_guard_puts_the_plant_in_its_safe_state_and_the_graph_runs_on(
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
         plant = _plant(g, 'cyl1_intake1')
-        (r,) = g.set_params(plant, fault='nonfinite_state')
+        (r,) = g.set_params(_node(g, 'cyl1_intake1'), fault='nonfinite_state')
         assert r.successful
         c0 = g.cycles()
         g.run_cycles(2, timeout=120)
@@ -182,7 +186,7 @@ def _ecu_diag(g):
 
 
 def test_ecu_detects_supply_pressure_loss(domain_id):
-    g = _run_with_fault(domain_id, lambda g: g.set_params(_plant(g, 'cyl1_intake1'), fault='supply_loss'))
+    g = _run_with_fault(domain_id, lambda g: g.set_params(_node(g, 'cyl1_intake1'), fault='supply_loss'))
     try:
         assert set(g.ecu.faults) == {'supply_pressure_low'}
         assert set(g.ecu.faults['supply_pressure_low']) == {'cyl1_intake1'}
@@ -193,7 +197,7 @@ def test_ecu_detects_supply_pressure_loss(domain_id):
 
 
 def test_ecu_detects_slow_spool_and_still_hits_timing(domain_id):
-    g = _run_with_fault(domain_id, lambda g: g.set_params(_plant(g, 'cyl1_exhaust1'), fault='slow_spool'),
+    g = _run_with_fault(domain_id, lambda g: g.set_params(_node(g, 'cyl1_exhaust1'), fault='slow_spool'),
                         cycles=5)
     try:
         assert set(g.ecu.faults) == {'slow_spool'} and set(g.ecu.faults['slow_spool']) == {'cyl1_exhaust1'}
@@ -207,7 +211,7 @@ def test_ecu_detects_slow_spool_and_still_hits_timing(domain_id):
 
 
 def test_ecu_detects_stuck_spool(domain_id):
-    g = _run_with_fault(domain_id, lambda g: g.set_params(_plant(g, 'cyl1_intake1'), fault='stuck_spool'))
+    g = _run_with_fault(domain_id, lambda g: g.set_params(_node(g, 'cyl1_intake1'), fault='stuck_spool'))
     try:
         assert set(g.ecu.faults) == {'no_valve_events'}
         assert set(g.ecu.faults['no_valve_events']) == {'cyl1_intake1'}
@@ -240,11 +244,11 @@ def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
         assert _ecu_diag(g)[0] == 2
         t_lost = g.crank.t
         g.wait_for(lambda: g.crank.t > t_lost + 0.01, timeout=120)  # the CLOSE commands are applied
-        applied = {p.valve_id: p.commands_applied for p in g.plants}
+        applied = {p.valve_id: p.plant.commands_applied for p in g.plants}
         g.wait_for(lambda: g.crank.t > t_lost + 0.06, timeout=120)  # 50 ms more, no crank state
         for p in g.plants:
-            assert p.valve.state[S_Y] < 1e-4, p.valve_id  # every valve back on its seat
-            assert p.commands_applied == applied[p.valve_id]  # nothing scheduled meanwhile
+            assert p.plant.valve.state[S_Y] < 1e-4, p.valve_id  # every valve back on its seat
+            assert p.plant.commands_applied == applied[p.valve_id]  # nothing scheduled meanwhile
         (r,) = g.set_params(g.crank, crank_signal=True)
         g.wait_for(lambda: 'crank_signal_lost' not in g.ecu.faults, timeout=30)
         n, c = len(g.obs.events), g.crank.cycle

@@ -16,7 +16,8 @@ threshold crossing, d_open and d_close (initialised from an offline run of the
 physics core), and sends a command with execution_time = t_target - d as soon as
 that time is less than lead_time ahead. t_target is predicted from the current
 crank angle and speed. Closed loop: every ValveEvent gives the measured delays;
-d <- d + loop_gain (measured - d). The delays are hydraulic (seconds), so they
+d <- d + loop_gain (measured - d), for delays between 0 and 4x their nominal value
+(others come from actuations cut short or begun before a plant joined). The delays are hydraulic (seconds), so they
 carry over a speed change.
 
 Lockstep: after acting on each crank state the ECU publishes its stamp on
@@ -335,7 +336,9 @@ class EcuNode(Node):
                         f'{math.degrees(v.offset):.0f} deg')
         else:
             self._clear('clash_risk', v.valve_id)
-        if self.closed_loop:
+        # adapt only on plausible delays: an actuation that began before a plant (re)joined,
+        # or was cut short by a forced CLOSE, says nothing about the hydraulic delay
+        if self.closed_loop and 0.0 < d_open < 4 * self.d_open0 and 0.0 < d_close < 4 * self.d_close0:
             v.d_open += self.gain * (d_open - v.d_open)
             v.d_close += self.gain * (d_close - v.d_close)
 

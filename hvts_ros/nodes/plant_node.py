@@ -37,7 +37,8 @@ Fault injection (parameter `fault`, for testing the ECU's monitoring):
 
 Restart: a plant that starts while the clock is already running joins at the
 first clock time it receives, at rest on its seat, and follows the commands from
-there. With start_gate_subscribers = n it joins only once its state and event
+there (commands that arrive before it has joined are ignored and counted as
+commands_ignored_before_join). With start_gate_subscribers = n it joins only once its state and event
 topics have n subscriptions each and its command topic a publisher (the ECU), so that a recorder and an observer, which must
 discover the new process first, miss none of its messages.
 
@@ -71,47 +72,33 @@ REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'out_of_
 COMMAND_TO_U = {SolenoidCommand.OPEN: 1.0, SolenoidCommand.CLOSE: -1.0, SolenoidCommand.HOLD: 0.0}
 
 
-class PlantNode(Node):
-    def __init__(self, valve_id: str | None = None, **kwargs):
-        super().__init__('plant_node', **kwargs)
-        self.valve_id = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant')
-        self.cylinder = parse_valve_id(self.valve_id)[0]
-        self.horizon = declare(self, 'max_command_horizon', 1.0,
-                               'commands further ahead of the plant time are rejected', 1e-3, 100.0, 's')
-        self.gate_subscribers = declare(self, 'start_gate_subscribers', 0,
-                                        'wait, before joining the clock, until the state and event '
-                                        'topics each have this many subscriptions (observer, recorder)',
-                                        0, 1000)
-        self.status_period = declare(self, 'status_period', 0.0,
-                                     'sim time between PlantStatus messages; 0: after every clock tick '
-                                     '(what the lockstep needs)', 0.0, 10.0, 's')
-        self.next_status = 0.0
-        self._events_at_status = -1
-        self.fault_mode = declare(self, 'fault', 'none', 'fault injection: ' + ', '.join(FAULTS))
+class ValvePlant:
+    """One valve's plant logic (no subscriptions of its own): commands, integration,
+    outputs, guard and faults. A PlantNode holds one; a PlantBankNode many."""
+
+    def __init__(self, node, valve_id, params: ValveParams, settings: dict, publishers: dict):
+        self.node = node
+        self.valve_id = valve_id
+        self.cylinder = parse_valve_id(valve_id)[0]
+        self.horizon = settings['max_command_horizon']
+        self.gate_subscribers = settings['start_gate_subscribers']
+        self.status_period = settings['status_period']
+        self.decimation = settings['sample_decimation']
+        self.publish_period = settings['publish_period']
+        self.fault_mode = settings.get('fault', 'none')
         if self.fault_mode not in FAULTS:
             raise ParameterError('fault', self.fault_mode, ', '.join(FAULTS))
-        self.decimation = declare(self, 'sample_decimation', 10, 'publish every n-th RK4 step', 1, 100000)
-        self.publish_period = declare(self, 'publish_period', 0.005, 'sim time between state batches',
-                                      1e-4, 1.0, 's')
-        values = {}
-        for name, meta in ValveParams.spec().items():
-            values[name] = declare(self, name, float(meta['default']), meta['description'],
-                                   meta['lo'], meta['hi'], meta['unit'])
-        self.params = ValveParams.from_mapping(values)  # raises ParameterError
+        self.next_status = 0.0
+        self._events_at_status = -1
+        self.params = params
         self.valve = Valve(self._faulty(self.params), decimation=self.decimation)
-        warm_up(self.params)
         if self.fault_mode == 'nonfinite_state':
             self.valve.state[S_PA] = math.nan
-        self.add_on_set_parameters_callback(self._on_set)
-        cyl = self.valve_id.split('_')[0]
-        self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
-        self.create_subscription(CrankState, '/crank_state', self._on_crank, RELIABLE)
-        self.cmd_sub = self.create_subscription(SolenoidCommand, f'/{cyl}/solenoid_command',
-                                                self._on_command, RELIABLE)
-        self.state_pub = self.create_publisher(ValveState, f'/hvts/{self.valve_id}/state', RELIABLE)
-        self.event_pub = self.create_publisher(ValveEvent, '/hvts/valve_events', RELIABLE)
-        self.status_pub = self.create_publisher(PlantStatus, '/hvts/plant_status', RELIABLE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.state_pub = publishers['state']
+        self.event_pub = publishers['event']
+        self.status_pub = publishers['status']
+        self.diag_pub = publishers['diagnostics']
+        self.has_commander = publishers['has_commander']  # () -> bool: a command publisher is matched
         self.crank = (0.0, 0.0, 0.0)  # (t, angle, speed)
         self.pending: list[np.ndarray] = []
         self.next_publish = self.publish_period
@@ -122,13 +109,14 @@ class PlantNode(Node):
         self.missed = 0
         self.rejected_by = dict.fromkeys(REJECT_REASONS, 0)
         self.ignored_stuck = 0
+        self.ignored_before_join = 0
         self.last_seq = -1
         self.joined = False
         self.min_ps = math.inf
         self.cmd_meta = {'open': (0.0, 0.0, 0, self.params.valve_stroke), 'close': (0.0, 0.0)}
         self.fault = ''
         self.level = OK
-        self.create_timer(1.0, self._diagnostics)
+        self.adv = None
 
     @property
     def rejected(self) -> int:
@@ -143,40 +131,42 @@ class PlantNode(Node):
             return replace(params, solenoid_force=0.3 * params.solenoid_force)
         return params
 
-    def _on_set(self, params):
+    def check_set(self, params):
+        """(new ValveParams, fault) for a set_parameters request, or raise ParameterError/ValueError."""
         changes = {p.name: p.value for p in params if p.name in ValveParams.spec()}
         fault = self.fault_mode
         for p in params:
             if p.name == 'fault':
                 if p.value not in FAULTS:
-                    return result(str(ParameterError('fault', p.value, ', '.join(FAULTS))))
+                    raise ParameterError('fault', p.value, ', '.join(FAULTS))
                 fault = p.value
-            elif p.name in ('valve_id', 'sample_decimation'):
-                return result(f"parameter '{p.name}' cannot change at run time: allowed at start only")
+            elif p.name in ('valve_id', 'valve_ids', 'sample_decimation'):
+                raise ValueError(f"parameter '{p.name}' cannot change at run time: allowed at start only")
             elif p.name == 'max_command_horizon':
                 if not (isinstance(p.value, float) and math.isfinite(p.value) and 1e-3 <= p.value <= 100.0):
-                    return result(f"parameter 'max_command_horizon' = {p.value!r} is invalid: "
-                                  'allowed [0.001, 100.0] s')
-        try:
-            new = ValveParams.from_mapping(changes, base=self.params) if changes else self.params
-            old_fault, self.fault_mode = self.fault_mode, fault
-            try:
-                self.valve.set_params(self._faulty(new))  # the state carries over
-            except (ParameterError, ValueError):
-                self.fault_mode = old_fault
-                raise
-        except (ParameterError, ValueError) as exc:
-            return result(str(exc))
+                    raise ParameterError('max_command_horizon', p.value, '[0.001, 100.0] s')
+        new = ValveParams.from_mapping(changes, base=self.params) if changes else self.params
+        new.validate()
+        if new.dt != self.valve.dt:
+            raise ValueError(f"parameter 'dt' = {new.dt} is invalid: allowed only {self.valve.dt} s at "
+                             'run time (the sample grid is fixed at start)')
+        return new, fault
+
+    def apply_set(self, params, new, fault):
+        """Apply what check_set() accepted; the state carries over."""
+        self.fault_mode = fault
+        self.valve.set_params(self._faulty(new))
         self.params = new
         for p in params:
             if p.name == 'max_command_horizon':
                 self.horizon = p.value
+            elif p.name == 'status_period':
+                self.status_period = p.value
         if fault == 'nonfinite_state':
             self.valve.state[S_PA] = math.nan  # the guard trips on the next step
-        return result(None)
 
     # inputs ---------------------------------------------------------------------
-    def _on_crank(self, msg: CrankState):
+    def on_crank(self, msg: CrankState):
         self.crank = (stamp_to_s(msg.header.stamp), msg.angle, msg.speed)
 
     def _angle(self, t):
@@ -185,12 +175,12 @@ class PlantNode(Node):
 
     def _reject(self, reason, msg):
         self.rejected_by[reason] += 1
-        self.get_logger().warning(f'{self.valve_id}: command rejected ({reason}): valve_id '
+        self.node.get_logger().warning(f'{self.valve_id}: command rejected ({reason}): valve_id '
                                   f'{msg.valve_id!r}, command {msg.command}, execution_time '
                                   f'{msg.execution_time!r}, sequence {msg.sequence}',
                                   throttle_duration_sec=1.0)
 
-    def _on_command(self, msg: SolenoidCommand):
+    def on_command(self, msg: SolenoidCommand):
         if msg.valve_id != self.valve_id:
             try:
                 ours = parse_valve_id(msg.valve_id)[0] == self.cylinder
@@ -199,6 +189,9 @@ class PlantNode(Node):
             if not ours:
                 self._reject('unknown_valve', msg)
             return  # a valve of the same cylinder: not ours
+        if not self.joined:
+            self.ignored_before_join += 1  # not running yet: the engine's commands are not for us
+            return
         t = msg.execution_time
         if not math.isfinite(t):
             return self._reject('nonfinite_time', msg)
@@ -225,22 +218,32 @@ class PlantNode(Node):
         elif msg.command == SolenoidCommand.CLOSE:
             self.cmd_meta['close'] = (msg.execution_time, msg.target_angle)
 
-    def _on_clock(self, msg: Clock):
-        t = stamp_to_s(msg.clock)
+    def begin_tick(self, t) -> bool:
+        """Before advancing to clock time t: False while the plant waits to join."""
         if not self.joined:
             if self.gate_subscribers and (self.state_pub.get_subscription_count() < self.gate_subscribers
                                           or self.event_pub.get_subscription_count() < self.gate_subscribers
-                                          or self.cmd_sub.get_publisher_count() < 1):
-                return  # not yet heard: do not join (the lockstep goes on without this plant)
+                                          or not self.has_commander()):
+                return False  # not yet heard: do not join (the lockstep goes on without this plant)
             self.joined = True
             if t > 0.0:  # started (or restarted) while the engine runs: join at rest, now
                 self.valve.k = int(math.floor(t / self.valve.dt + 1e-9))
                 self.next_publish = self.valve.t + self.publish_period
-                self.get_logger().info(f'{self.valve_id}: joined the running clock at t = {t:.6f} s')
+                self.node.get_logger().info(f'{self.valve_id}: joined the running clock at t = {t:.6f} s')
+        return True
+
+    def advance(self, t):
+        """The integration to t (compiled, releases the GIL: a bank runs these in threads)."""
         try:
-            adv = self.valve.advance_to(t)
+            self.adv = self.valve.advance_to(t)
         except IntegrationError as exc:
-            self._safe_state(str(exc))
+            self.adv = exc
+
+    def end_tick(self, t):
+        """After advance(): guard, samples, events, batches and status (publishes)."""
+        adv, self.adv = self.adv, None
+        if isinstance(adv, IntegrationError):
+            self._safe_state(str(adv))
             adv = self.valve.advance_to(t)  # from the safe state up to the clock
         if len(adv.samples):
             self.pending.append(adv.samples)
@@ -303,8 +306,8 @@ class PlantNode(Node):
         self.valve.k = k
         self.valve._cmd_t.clear()
         self.valve._cmd_u.clear()
-        self.get_logger().error(f'{self.valve_id}: {self.fault}')
-        self._diagnostics()
+        self.node.get_logger().error(f'{self.valve_id}: {self.fault}')
+        self.diagnostics()
 
     def _status(self, t):
         if self.status_period > 0.0:
@@ -342,19 +345,98 @@ class PlantNode(Node):
                 f'{k} {v}' for k, v in self.rejected_by.items() if v) + ')')
         return '; '.join(parts) or 'ok'
 
-    def _diagnostics(self):
+    def diagnostics(self):
         st = DiagnosticStatus(name=f'hvts/plant/{self.valve_id}', hardware_id=self.valve_id,
                               level=bytes([self._level()]), message=self._message())
         st.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ('sim_time', f'{self.valve.t:.6f}'), ('missed_deadlines', self.missed),
             ('rejected_commands', self.rejected),
             *((f'rejected_{k}', v) for k, v in self.rejected_by.items()),
-            ('commands_ignored_stuck_spool', self.ignored_stuck), ('fault', self.fault_mode),
+            ('commands_ignored_stuck_spool', self.ignored_stuck),
+            ('commands_ignored_before_join', self.ignored_before_join), ('fault', self.fault_mode),
             ('samples_published', self.samples_published),
             ('events_published', self.events_published))]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(self.valve.t)
         self.diag_pub.publish(arr)
+
+
+class PlantNode(Node):
+    """ROS plumbing of one ValvePlant: parameters, subscriptions, publishers, timer."""
+
+    def __init__(self, valve_id: str | None = None, **kwargs):
+        super().__init__('plant_node', **kwargs)
+        vid = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant')
+        parse_valve_id(vid)
+        settings = declare_plant_settings(self)
+        params = declare_valve_params(self)
+        warm_up(params)
+        cyl = vid.split('_')[0]
+        self.cmd_sub = self.create_subscription(SolenoidCommand, f'/{cyl}/solenoid_command',
+                                                self._on_command, RELIABLE)
+        self.plant = ValvePlant(self, vid, params, settings, plant_publishers(self, vid, self.cmd_sub))
+        self.valve_id = vid
+        self.add_on_set_parameters_callback(self._on_set)
+        self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
+        self.create_subscription(CrankState, '/crank_state', self.plant.on_crank, RELIABLE)
+        self.create_timer(1.0, self.plant.diagnostics)
+
+    def _on_command(self, msg):
+        self.plant.on_command(msg)
+
+    def _on_clock(self, msg: Clock):
+        t = stamp_to_s(msg.clock)
+        if self.plant.begin_tick(t):
+            self.plant.advance(t)
+            self.plant.end_tick(t)
+
+    def _on_set(self, params):
+        try:
+            new, fault = self.plant.check_set(params)
+        except (ParameterError, ValueError) as exc:
+            return result(str(exc))
+        self.plant.apply_set(params, new, fault)
+        return result(None)
+
+    def finish(self):
+        """Flush the samples not yet published (call before shutdown)."""
+        self.plant.finish()
+
+
+def declare_plant_settings(node) -> dict:
+    """Declare the plant settings shared by plant_node and plant_bank_node."""
+    s = dict(
+        max_command_horizon=declare(node, 'max_command_horizon', 1.0,
+                                    'commands further ahead of the plant time are rejected', 1e-3, 100.0, 's'),
+        start_gate_subscribers=declare(node, 'start_gate_subscribers', 0,
+                                       'wait, before joining the clock, until the state and event '
+                                       'topics each have this many subscriptions (observer, recorder)',
+                                       0, 1000),
+        status_period=declare(node, 'status_period', 0.0,
+                              'sim time between PlantStatus messages; 0: after every clock tick '
+                              '(what the lockstep needs)', 0.0, 10.0, 's'),
+        fault=declare(node, 'fault', 'none', 'fault injection: ' + ', '.join(FAULTS)),
+        sample_decimation=declare(node, 'sample_decimation', 10, 'publish every n-th RK4 step', 1, 100000),
+        publish_period=declare(node, 'publish_period', 0.005, 'sim time between state batches', 1e-4, 1.0, 's'))
+    if s['fault'] not in FAULTS:
+        raise ParameterError('fault', s['fault'], ', '.join(FAULTS))
+    return s
+
+
+def declare_valve_params(node) -> ValveParams:
+    """Every ValveParams field as a ROS parameter (same name, SI units, range); validated."""
+    values = {name: declare(node, name, float(meta['default']), meta['description'],
+                            meta['lo'], meta['hi'], meta['unit'])
+              for name, meta in ValveParams.spec().items()}
+    return ValveParams.from_mapping(values)  # raises ParameterError
+
+
+def plant_publishers(node, vid, cmd_sub) -> dict:
+    return dict(state=node.create_publisher(ValveState, f'/hvts/{vid}/state', RELIABLE),
+                event=node.create_publisher(ValveEvent, '/hvts/valve_events', RELIABLE),
+                status=node.create_publisher(PlantStatus, '/hvts/plant_status', RELIABLE),
+                diagnostics=node.create_publisher(DiagnosticArray, '/diagnostics', 10),
+                has_commander=lambda: cmd_sub.get_publisher_count() > 0)
 
 
 def main(args=None):
