@@ -5,10 +5,13 @@
         print(g.events)
 
 In-process, every node shares one rclpy Context (its own, with its own domain id)
-and one SingleThreadedExecutor. With processes=True, crank, ECU and every plant
+and one executor (rclpy's EventsExecutor, see nodes.common.make_executor). With processes=True, crank, ECU and every plant
 are started as `python -m hvts_ros.nodes.<node> --ros-args ...` (what `ros2 run`
 would start) and this process only observes. Either way close() (also on an
 exception inside the with-block) stops every node and process it started.
+
+plant_bank=True hosts all valves in one plant_bank_node (integrated on all cores)
+instead of one plant_node per valve; the topics are the same.
 
 record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank is
 started last and its start gate (start_gate_subscribers) holds t = 0 until the
@@ -29,11 +32,10 @@ from dataclasses import dataclass, field
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from .engine import valve_ids
-from .nodes.common import RELIABLE
+from .nodes.common import RELIABLE, make_executor
 
 
 @dataclass
@@ -50,7 +52,7 @@ class EngineGraph:
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
                  processes=False, domain_id=None, plant_params=None, tick_period=0.002,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
-                 crank_params=None, ecu_params=None):
+                 crank_params=None, ecu_params=None, plant_bank=False):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
         self.procs: list[subprocess.Popen] = []
@@ -60,12 +62,12 @@ class EngineGraph:
         self.domain_id = domain_id if domain_id is not None else (os.getpid() % 100) + 100
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=self.domain_id)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor = make_executor(self.ctx)
         self.record = str(record) if record else None
         # subscribers of /crank_state: every plant, the ECU, the observer, the recorder
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
                    'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
-                   'start_gate_subscribers': len(self.ids) + 2 + bool(record)}
+                   'start_gate_subscribers': (1 if plant_bank else len(self.ids)) + 2 + bool(record)}
         crank_p.update(crank_params or {})
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
         ecu_p.update(ecu_params or {})
@@ -82,8 +84,11 @@ class EngineGraph:
             self._observer()
             if processes:
                 self._spawn('ecu_node', ecu_p, params_file)
-                for vid in self.ids:
-                    self._spawn_plant(vid)
+                if plant_bank:
+                    self._spawn('plant_bank_node', dict(plant_p, valve_ids=list(self.ids)), params_file)
+                else:
+                    for vid in self.ids:
+                        self._spawn_plant(vid)
                 if record:
                     self.recorder_proc = self._spawn('recorder_node', {'bag_path': self.record})
                     self.wait_for(lambda: all(self.observer.count_subscribers(t) >= 2
@@ -97,9 +102,14 @@ class EngineGraph:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
                 from .nodes.plant_node import PlantNode
-                self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid,
-                                         parameter_overrides=_params(dict(plant_p, valve_id=vid)))
-                               for vid in self.ids]
+                if plant_bank:
+                    from .nodes.plant_bank_node import PlantBankNode
+                    self.plants = [PlantBankNode(context=self.ctx, parameter_overrides=_params(
+                        dict(plant_p, valve_ids=list(self.ids))))]
+                else:
+                    self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid,
+                                             parameter_overrides=_params(dict(plant_p, valve_id=vid)))
+                                   for vid in self.ids]
                 self.ecu = EcuNode(context=self.ctx, parameter_overrides=_params(ecu_p))
                 for n in self.plants + [self.ecu]:
                     self._add(n)

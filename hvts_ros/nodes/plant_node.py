@@ -431,12 +431,17 @@ def declare_valve_params(node) -> ValveParams:
     return ValveParams.from_mapping(values)  # raises ParameterError
 
 
-def plant_publishers(node, vid, cmd_sub) -> dict:
-    return dict(state=node.create_publisher(ValveState, f'/hvts/{vid}/state', RELIABLE),
-                event=node.create_publisher(ValveEvent, '/hvts/valve_events', RELIABLE),
-                status=node.create_publisher(PlantStatus, '/hvts/plant_status', RELIABLE),
-                diagnostics=node.create_publisher(DiagnosticArray, '/diagnostics', 10),
+def plant_publishers(node, vid, cmd_sub, shared=None) -> dict:
+    """Publishers of one valve plant; `shared` (event, status, diagnostics) may come from a bank."""
+    shared = shared or shared_publishers(node)
+    return dict(shared, state=node.create_publisher(ValveState, f'/hvts/{vid}/state', RELIABLE),
                 has_commander=lambda: cmd_sub.get_publisher_count() > 0)
+
+
+def shared_publishers(node) -> dict:
+    return dict(event=node.create_publisher(ValveEvent, '/hvts/valve_events', RELIABLE),
+                status=node.create_publisher(PlantStatus, '/hvts/plant_status', RELIABLE),
+                diagnostics=node.create_publisher(DiagnosticArray, '/diagnostics', 10))
 
 
 def main(args=None):
