@@ -10,9 +10,6 @@ are started as `python -m hvts_ros.nodes.<node> --ros-args ...` (what `ros2 run`
 would start) and this process only observes. Either way close() (also on an
 exception inside the with-block) stops every node and process it started.
 
-plant_bank=True hosts all valves in one plant_bank_node (integrated on all cores)
-instead of one plant_node per valve; the topics are the same.
-
 record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank is
 started last and its start gate (start_gate_subscribers) holds t = 0 until the
 recorder, the observer, the ECU and every plant subscribe to /crank_state, and
@@ -52,7 +49,7 @@ class EngineGraph:
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
                  processes=False, domain_id=None, plant_params=None, tick_period=0.002,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
-                 crank_params=None, ecu_params=None, plant_bank=False):
+                 crank_params=None, ecu_params=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
         self.procs: list[subprocess.Popen] = []
@@ -67,7 +64,7 @@ class EngineGraph:
         # subscribers of /crank_state: every plant, the ECU, the observer, the recorder
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
                    'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
-                   'start_gate_subscribers': (1 if plant_bank else len(self.ids)) + 2 + bool(record)}
+                   'start_gate_subscribers': len(self.ids) + 2 + bool(record)}
         crank_p.update(crank_params or {})
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
         ecu_p.update(ecu_params or {})
@@ -84,11 +81,8 @@ class EngineGraph:
             self._observer()
             if processes:
                 self._spawn('ecu_node', ecu_p, params_file)
-                if plant_bank:
-                    self._spawn('plant_bank_node', dict(plant_p, valve_ids=list(self.ids)), params_file)
-                else:
-                    for vid in self.ids:
-                        self._spawn_plant(vid)
+                for vid in self.ids:
+                    self._spawn_plant(vid)
                 if record:
                     self.recorder_proc = self._spawn('recorder_node', {'bag_path': self.record})
                     self.wait_for(lambda: all(self.observer.count_subscribers(t) >= 2
@@ -102,14 +96,9 @@ class EngineGraph:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
                 from .nodes.plant_node import PlantNode
-                if plant_bank:
-                    from .nodes.plant_bank_node import PlantBankNode
-                    self.plants = [PlantBankNode(context=self.ctx, parameter_overrides=_params(
-                        dict(plant_p, valve_ids=list(self.ids))))]
-                else:
-                    self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid,
-                                             parameter_overrides=_params(dict(plant_p, valve_id=vid)))
-                                   for vid in self.ids]
+                self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid,
+                                         parameter_overrides=_params(dict(plant_p, valve_id=vid)))
+                               for vid in self.ids]
                 self.ecu = EcuNode(context=self.ctx, parameter_overrides=_params(ecu_p))
                 for n in self.plants + [self.ecu]:
                     self._add(n)

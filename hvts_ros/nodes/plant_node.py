@@ -74,7 +74,9 @@ COMMAND_TO_U = {SolenoidCommand.OPEN: 1.0, SolenoidCommand.CLOSE: -1.0, Solenoid
 
 class ValvePlant:
     """One valve's plant logic (no subscriptions of its own): commands, integration,
-    outputs, guard and faults. A PlantNode holds one; a PlantBankNode many."""
+    outputs, guard and faults; PlantNode is its ROS plumbing. (A node hosting many
+    ValvePlants and integrating them in threads was tried and measured slower than
+    one process per plant: the per-valve Python work holds the GIL.)"""
 
     def __init__(self, node, valve_id, params: ValveParams, settings: dict, publishers: dict):
         self.node = node
@@ -233,7 +235,7 @@ class ValvePlant:
         return True
 
     def advance(self, t):
-        """The integration to t (compiled, releases the GIL: a bank runs these in threads)."""
+        """The integration to t (the compiled RK4 releases the GIL)."""
         try:
             self.adv = self.valve.advance_to(t)
         except IntegrationError as exc:
@@ -404,7 +406,7 @@ class PlantNode(Node):
 
 
 def declare_plant_settings(node) -> dict:
-    """Declare the plant settings shared by plant_node and plant_bank_node."""
+    """Declare the plant settings (everything but the valve parameters)."""
     s = dict(
         max_command_horizon=declare(node, 'max_command_horizon', 1.0,
                                     'commands further ahead of the plant time are rejected', 1e-3, 100.0, 's'),
@@ -432,7 +434,7 @@ def declare_valve_params(node) -> ValveParams:
 
 
 def plant_publishers(node, vid, cmd_sub, shared=None) -> dict:
-    """Publishers of one valve plant; `shared` (event, status, diagnostics) may come from a bank."""
+    """Publishers of one valve plant; `shared` (event, status, diagnostics) may be reused."""
     shared = shared or shared_publishers(node)
     return dict(shared, state=node.create_publisher(ValveState, f'/hvts/{vid}/state', RELIABLE),
                 has_commander=lambda: cmd_sub.get_publisher_count() > 0)
