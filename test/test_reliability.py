@@ -256,7 +256,12 @@ def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
         assert len(g.obs.events) >= n + 4  # scheduling resumed: both valves, two cycles
 
 
-def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(domain_id, tmp_path):
+def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(domain_id, tmp_path,
+                                                                               monkeypatch):
+    # a SIGKILLed Fast DDS participant leaves its shared-memory port locked, and a
+    # process started after it may fail to open it ("open_and_lock_file failed") and
+    # then hear nothing: this test runs the graph on UDP over loopback only
+    monkeypatch.setenv('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
     bag = tmp_path / 'bag'
     with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, domain_id=domain_id,
                      record=bag, crank_params={'lockstep_timeout': 1.0}) as g:
@@ -270,7 +275,11 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(d
         c_restart = g.cycles()
         g.run_cycles(3, timeout=180)
         events = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle >= c_restart]
-        assert events and events[0].cycle <= c_restart + 1
+        st = g.obs.status['cyl1_intake1']
+        assert events and events[0].cycle <= c_restart + 1, (
+            c_kill, c_restart, g.cycles(), st.sim_time, st.commands_applied, st.events_published,
+            st.rejected_commands, st.missed_deadlines, (g.diagnostic('hvts/plant/cyl1_intake1') or [0, 0, 0])[2],
+            [(e.valve_id, e.cycle) for e in g.obs.events][-6:])
         assert all(e.peak_lift > 7.5e-3 for e in events)
         assert c_restart > c_kill
     from hvts_ros.analysis import event_rows, read_bag, summarize
