@@ -73,6 +73,21 @@ def test_bad_cli_arguments_exit_2(argv, word):
     assert p.returncode == 2 and word in p.stderr and 'Traceback' not in p.stderr, p.stderr
 
 
+UDP_ONLY_PROFILE = '''<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor><transport_id>udp_only</transport_id><type>UDPv4</type></transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="udp_only" is_default_profile="true">
+    <rtps>
+      <userTransports><transport_id>udp_only</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+'''
+
+
 def _node(g, vid):
     return next(p for p in g.plants if p.valve_id == vid)
 
@@ -256,32 +271,26 @@ def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
         assert len(g.obs.events) >= n + 4  # scheduling resumed: both valves, two cycles
 
 
-def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(domain_id, tmp_path,
-                                                                               monkeypatch):
-    # a SIGKILLed Fast DDS participant leaves its shared-memory port locked, and a
-    # process started after it may fail to open it ("open_and_lock_file failed") and
-    # then hear nothing: this test runs the graph on UDP over loopback only
-    monkeypatch.setenv('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(domain_id, tmp_path):
+    """The scenario (test/restart_scenario.py) runs in a fresh interpreter: a SIGKILLed Fast
+    DDS participant leaves its shared-memory port locked, and a participant created after it
+    may fail to open it ("open_and_lock_file failed") and hear nothing. There every
+    participant, the observer's included, reads a UDP-loopback-only profile at creation."""
+    import json
+    import os
+    profile = tmp_path / 'udp_only.xml'
+    profile.write_text(UDP_ONLY_PROFILE)
     bag = tmp_path / 'bag'
-    with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, domain_id=domain_id,
-                     record=bag, crank_params={'lockstep_timeout': 1.0}) as g:
-        g.run_cycles(2, timeout=180)
-        g.kill_plant('cyl1_intake1')
-        c_kill = g.cycles()
-        g.run_cycles(1, timeout=180)  # lockstep goes on without the dead plant
-        t_restart = g.sim_time()
-        g.restart_plant('cyl1_intake1')
-        g.wait_for(lambda: g.obs.status['cyl1_intake1'].sim_time > t_restart, timeout=120)  # joined
-        c_restart = g.cycles()
-        g.run_cycles(3, timeout=180)
-        events = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle >= c_restart]
-        st = g.obs.status['cyl1_intake1']
-        assert events and events[0].cycle <= c_restart + 1, (
-            c_kill, c_restart, g.cycles(), st.sim_time, st.commands_applied, st.events_published,
-            st.rejected_commands, st.missed_deadlines, (g.diagnostic('hvts/plant/cyl1_intake1') or [0, 0, 0])[2],
-            [(e.valve_id, e.cycle) for e in g.obs.events][-6:])
-        assert all(e.peak_lift > 7.5e-3 for e in events)
-        assert c_restart > c_kill
+    script = os.path.join(os.path.dirname(__file__), 'restart_scenario.py')
+    p = subprocess.run([sys.executable, script, str(bag), str(domain_id)], capture_output=True, text=True,
+                       timeout=600, env=dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile)))
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r['c_restart'] > r['c_kill']
+    assert r['intake_events_after_restart'], r  # the restarted valve works again ...
+    assert r['intake_events_after_restart'][0]['cycle'] <= r['c_restart'] + 1, r  # ... within a cycle
+    assert all(e['peak_lift'] > 7.5e-3 for e in r['intake_events_after_restart'])
+    assert r['exhaust_events_while_dead'] > 0  # the rest of the engine went on
     from hvts_ros.analysis import event_rows, read_bag, summarize
     rec = read_bag(bag)
     s = summarize(rec, event_rows(rec))

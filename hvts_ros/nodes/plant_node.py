@@ -38,8 +38,10 @@ Fault injection (parameter `fault`, for testing the ECU's monitoring):
 Restart: a plant that starts while the clock is already running joins at the
 first clock time it receives, at rest on its seat, and follows the commands from
 there (commands that arrive before it has joined are ignored and counted as
-commands_ignored_before_join). With start_gate_subscribers = n it joins only once its state and event
-topics have n subscriptions each and its command topic a publisher (the ECU), so that a recorder and an observer, which must
+commands_ignored_before_join). With start_gate_subscribers = n it joins only once its state
+topic has n subscriptions, its event topic n + 1 (the same n and the ECU) and, when it
+joins a running clock, a command from the ECU has reached it (a matched publisher is not
+enough: the ECU's side of the match can come later), so that a recorder and an observer, which must
 discover the new process first, miss none of its messages.
 
 Every valve parameter of ValveParams can be given as a ROS parameter (same name,
@@ -112,6 +114,7 @@ class ValvePlant:
         self.rejected_by = dict.fromkeys(REJECT_REASONS, 0)
         self.ignored_stuck = 0
         self.ignored_before_join = 0
+        self.heard_commander = False
         self.last_seq = -1
         self.joined = False
         self.min_ps = math.inf
@@ -193,6 +196,7 @@ class ValvePlant:
             return  # a valve of the same cylinder: not ours
         if not self.joined:
             self.ignored_before_join += 1  # not running yet: the engine's commands are not for us
+            self.heard_commander = True    # ... but the ECU's commands do reach us
             return
         t = msg.execution_time
         if not math.isfinite(t):
@@ -224,8 +228,8 @@ class ValvePlant:
         """Before advancing to clock time t: False while the plant waits to join."""
         if not self.joined:
             if self.gate_subscribers and (self.state_pub.get_subscription_count() < self.gate_subscribers
-                                          or self.event_pub.get_subscription_count() < self.gate_subscribers
-                                          or not self.has_commander()):
+                                          or self.event_pub.get_subscription_count() < self.gate_subscribers + 1
+                                          or (t > 0.0 and not self.heard_commander)):
                 return False  # not yet heard: do not join (the lockstep goes on without this plant)
             self.joined = True
             if t > 0.0:  # started (or restarted) while the engine runs: join at rest, now
@@ -411,8 +415,9 @@ def declare_plant_settings(node) -> dict:
         max_command_horizon=declare(node, 'max_command_horizon', 1.0,
                                     'commands further ahead of the plant time are rejected', 1e-3, 100.0, 's'),
         start_gate_subscribers=declare(node, 'start_gate_subscribers', 0,
-                                       'wait, before joining the clock, until the state and event '
-                                       'topics each have this many subscriptions (observer, recorder)',
+                                       'wait, before joining the clock, until the state topic has '
+                                       'this many subscriptions (observer, recorder) and the event '
+                                       'topic one more (the ECU); 0: do not wait',
                                        0, 1000),
         status_period=declare(node, 'status_period', 0.0,
                               'sim time between PlantStatus messages; 0: after every clock tick '
