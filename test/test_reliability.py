@@ -1,7 +1,7 @@
 """Reliability: bad input, injected faults and restarts, with real nodes.
 
-Bad inputs tried here: BAD_YAML (node start-up), BAD_RUNTIME (set_parameters),
-BAD_COMMANDS (solenoid commands on the wire), BAD_CLI (hvts arguments).
+Bad inputs tried here: BAD_YAML (node start-up, 16), BAD_CLI (hvts arguments, 7), 18
+run-time set_parameters values, and 8 bad solenoid commands on the wire.
 Faults injected: supply loss, slow spool, stuck spool, crank signal loss, clash
 risk (timing map), non-finite plant state, a plant process killed and restarted.
 """
@@ -271,7 +271,7 @@ def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
         assert len(g.obs.events) >= n + 4  # scheduling resumed: both valves, two cycles
 
 
-def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(domain_id, tmp_path):
+def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(tmp_path):
     """The scenario (test/restart_scenario.py) runs in a fresh interpreter: a SIGKILLed Fast
     DDS participant leaves its shared-memory port locked, and a participant created after it
     may fail to open it ("open_and_lock_file failed") and hear nothing. There every
@@ -282,6 +282,7 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_bag_stays_readable(d
     profile.write_text(UDP_ONLY_PROFILE)
     bag = tmp_path / 'bag'
     script = os.path.join(os.path.dirname(__file__), 'restart_scenario.py')
+    domain_id = 201 + os.getpid() % 30  # a domain no other test uses (the fixture's stay <= 200)
     p = subprocess.run([sys.executable, script, str(bag), str(domain_id)], capture_output=True, text=True,
                        timeout=600, env=dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile)))
     assert p.returncode == 0, p.stderr[-3000:]
