@@ -1,6 +1,10 @@
 """Kill one plant process mid-run, start it again, report what happened (one JSON line).
 
-Run by test_reliability.py in a fresh interpreter: python restart_scenario.py BAG DOMAIN_ID
+    .venv/bin/python scripts/restart_scenario.py BAG DOMAIN_ID
+
+Known problem (why this is not in the test suite yet): in about one run in three the
+restarted plant joins the clock, has heard the ECU's commands before joining, and then
+applies none (commands_applied stays 0), so `intake_events_after_restart` is empty.
 """
 import json
 import sys
