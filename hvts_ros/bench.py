@@ -85,7 +85,8 @@ def run_bench(args) -> int:
           f'worst timing error (cycle >= {summary["adapted_from_cycle"]}) '
           f'{"n/a" if w is None else f"{w:.3f}"} deg')
     if bag is not None:
-        print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_published"]} '
-              f'published; bag {bag}; tables and plots in {out}')
+        print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
+              f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
+              f'bag {bag}; tables and plots in {out}')
     print(json.dumps(_json_safe(summary)))
     return 0
