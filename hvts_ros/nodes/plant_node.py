@@ -102,7 +102,6 @@ class ValvePlant:
         self.event_pub = publishers['event']
         self.status_pub = publishers['status']
         self.diag_pub = publishers['diagnostics']
-        self.has_commander = publishers['has_commander']  # () -> bool: a command publisher is matched
         self.crank = (0.0, 0.0, 0.0)  # (t, angle, speed)
         self.pending: list[np.ndarray] = []
         self.next_publish = self.publish_period
@@ -120,7 +119,6 @@ class ValvePlant:
         self.min_ps = math.inf
         self.cmd_meta = {'open': (0.0, 0.0, 0, self.params.valve_stroke), 'close': (0.0, 0.0)}
         self.fault = ''
-        self.level = OK
         self.adv = None
 
     @property
@@ -145,7 +143,7 @@ class ValvePlant:
                 if p.value not in FAULTS:
                     raise ParameterError('fault', p.value, ', '.join(FAULTS))
                 fault = p.value
-            elif p.name in ('valve_id', 'valve_ids', 'sample_decimation'):
+            elif p.name in ('valve_id', 'sample_decimation'):
                 raise ValueError(f"parameter '{p.name}' cannot change at run time: allowed at start only")
             elif p.name == 'max_command_horizon':
                 if not (isinstance(p.value, float) and math.isfinite(p.value) and 1e-3 <= p.value <= 100.0):
@@ -305,7 +303,6 @@ class ValvePlant:
     def _safe_state(self, cause: str):
         """Numerical guard tripped: the valve at rest on its seat, spool held at CLOSE; ERROR."""
         self.fault = f'numerical guard: {cause}; valve in safe state (seated, CLOSE held)'
-        self.level = ERROR
         k = self.valve.k
         self.valve.state[:] = rest_state(self.valve.params)
         self.valve.monitor[:] = new_monitor(self.valve.state)
@@ -378,17 +375,13 @@ class PlantNode(Node):
         params = declare_valve_params(self)
         warm_up(params)
         cyl = vid.split('_')[0]
-        self.cmd_sub = self.create_subscription(SolenoidCommand, f'/{cyl}/solenoid_command',
-                                                self._on_command, RELIABLE)
-        self.plant = ValvePlant(self, vid, params, settings, plant_publishers(self, vid, self.cmd_sub))
+        self.plant = ValvePlant(self, vid, params, settings, plant_publishers(self, vid))
+        self.create_subscription(SolenoidCommand, f'/{cyl}/solenoid_command', self.plant.on_command, RELIABLE)
         self.valve_id = vid
         self.add_on_set_parameters_callback(self._on_set)
         self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
         self.create_subscription(CrankState, '/crank_state', self.plant.on_crank, RELIABLE)
         self.create_timer(1.0, self.plant.diagnostics)
-
-    def _on_command(self, msg):
-        self.plant.on_command(msg)
 
     def _on_clock(self, msg: Clock):
         t = stamp_to_s(msg.clock)
@@ -438,15 +431,10 @@ def declare_valve_params(node) -> ValveParams:
     return ValveParams.from_mapping(values)  # raises ParameterError
 
 
-def plant_publishers(node, vid, cmd_sub, shared=None) -> dict:
-    """Publishers of one valve plant; `shared` (event, status, diagnostics) may be reused."""
-    shared = shared or shared_publishers(node)
-    return dict(shared, state=node.create_publisher(ValveState, f'/hvts/{vid}/state', RELIABLE),
-                has_commander=lambda: cmd_sub.get_publisher_count() > 0)
-
-
-def shared_publishers(node) -> dict:
-    return dict(event=node.create_publisher(ValveEvent, '/hvts/valve_events', RELIABLE),
+def plant_publishers(node, vid) -> dict:
+    """The publishers of one valve plant."""
+    return dict(state=node.create_publisher(ValveState, f'/hvts/{vid}/state', RELIABLE),
+                event=node.create_publisher(ValveEvent, '/hvts/valve_events', RELIABLE),
                 status=node.create_publisher(PlantStatus, '/hvts/plant_status', RELIABLE),
                 diagnostics=node.create_publisher(DiagnosticArray, '/diagnostics', 10))
 
