@@ -326,8 +326,10 @@ def write_csv(rows, path):
         w.writerows(rows)
 
 
-def analyze(bag, out, make_plots=True) -> dict:
-    """Read `bag`, write events.csv, summary.json and the plots into `out`; return the summary."""
+def analyze(bag, out, make_plots=True) -> tuple[dict, list[dict]]:
+    """Read `bag`, write events.csv, summary.json and the plots into `out`.
+
+    Returns (summary, event rows)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rec = read_bag(bag)
@@ -337,15 +339,16 @@ def analyze(bag, out, make_plots=True) -> dict:
     summary['bag'] = str(bag)
     if make_plots:
         summary['plots'] = [str(p) for p in plot(rec, rows, out)]
-    (out / 'summary.json').write_text(json.dumps(_json_safe(summary), indent=2))
-    return summary
+    (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
+    return summary, rows
 
 
-def _json_safe(v):
+def json_safe(v):
+    """v with NaN/inf replaced by None, through dicts, lists and tuples (for JSON)."""
     if isinstance(v, float) and not math.isfinite(v):
         return None
     if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
+        return {k: json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
+        return [json_safe(x) for x in v]
     return v

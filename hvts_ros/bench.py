@@ -16,7 +16,7 @@ import shutil
 import time
 from pathlib import Path
 
-from .analysis import Recording, analyze, event_rows, msg_fields, summarize, write_csv, EVENT_FIELDS
+from .analysis import EVENT_FIELDS, Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
 
 
 def run_bench(args) -> int:
@@ -54,9 +54,7 @@ def run_bench(args) -> int:
     missed = sum(s.missed_deadlines for s in status.values())
     rejected = sum(s.rejected_commands for s in status.values())
     if bag is not None:
-        summary = analyze(bag, out)
-        from .analysis import read_bag
-        rows = event_rows(read_bag(bag))
+        summary, rows = analyze(bag, out)
     else:
         rows = event_rows(Recording(events=observed))
         write_csv(rows, out / 'events.csv')
@@ -68,8 +66,7 @@ def run_bench(args) -> int:
         rejected_commands=rejected, events_observed=len(observed),
         samples_published=sum(s.samples_published for s in status.values()),
         samples_observed=sum(samples_seen.values()))
-    from .analysis import _json_safe
-    (out / 'summary.json').write_text(json.dumps(_json_safe(summary), indent=2))
+    (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
     last = {}
     for r in rows:
         last[r['valve_id']] = r
@@ -88,5 +85,5 @@ def run_bench(args) -> int:
         print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
               f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
               f'bag {bag}; tables and plots in {out}')
-    print(json.dumps(_json_safe(summary)))
+    print(json.dumps(json_safe(summary)))
     return 0

@@ -70,15 +70,15 @@ def cmd_figures(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from .analysis import _json_safe, analyze
+    from .analysis import analyze, json_safe
     out = args.out or str(Path(args.bag).resolve()) + '_analysis'
     try:
-        summary = analyze(args.bag, out, make_plots=not args.no_plots)
+        summary, _ = analyze(args.bag, out, make_plots=not args.no_plots)
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
     print(f'events.csv, summary.json and plots in {out}')
-    print(json.dumps(_json_safe(summary)))
+    print(json.dumps(json_safe(summary)))
     return 0
 
 

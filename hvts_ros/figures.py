@@ -21,12 +21,12 @@ curve, every 10th RK4 step), and figures.json with each curve's summary
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from .analysis import json_safe
 from .model.integrator import C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T
 from .model.params import ValveParams
 from .model.simulate import simulate, summary
@@ -114,13 +114,5 @@ def make_figures(out, base: ValveParams | None = None) -> dict:
             {'peak_p_a_pa': float(curves[0][1].samples[:, C_PA].max()),
              'peak_p_b_pa': float(curves[0][1].samples[:, C_PB].max()),
              'min_p_supply_pa': float(curves[0][1].samples[:, C_PS].min())}}
-    (out / 'figures.json').write_text(json.dumps(_clean(numbers), indent=2))
+    (out / 'figures.json').write_text(json.dumps(json_safe(numbers), indent=2))
     return numbers
-
-
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    return v

@@ -92,7 +92,7 @@ def test_samples_contiguous_and_counted(recorded):
 
 def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
     bag, obs = recorded
-    summary = analyze(bag, tmp_path)
+    summary, _ = analyze(bag, tmp_path)
     rows = event_rows(read_bag(bag))
     assert len(rows) == len(obs.events)
     assert summary['samples_recorded'] == summary['samples_expected'] == sum(obs.samples.values())
