@@ -17,13 +17,29 @@ the harness first waits until the recorder has subscribed to every plant's state
 topic, the event topic and the command topics: nothing is published before the
 recorder is listening. On close the crank, ECU and plants stop first and the
 recorder last, after a drain, so the bag holds everything they published.
+
+Transport: node processes are started with Fast DDS's UDP transport only
+(FASTDDS_BUILTIN_TRANSPORTS=UDPv4, on loopback; a value already in the environment
+wins). With the default shared-memory transport a SIGKILLed process leaves its
+shared-memory port locked, and the streams into the process that replaces it
+stall for hundreds of milliseconds at a time: a restarted plant then missed 3 to 16
+command deadlines and made its first actuation 0.14 to 0.33 s after joining in 4
+runs of 6, and the restart test failed 1 run in 6 even with the plant's join gate;
+over UDP it passed 18 runs of 18. The same setting is advised for a graph started
+with ros2 run in which plants may be restarted.
+
+Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
+nobody reads would block a chatty node once full); the tail is shown when a
+process dies unexpectedly.
 """
 from __future__ import annotations
 
 import os
 import signal
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -53,6 +69,7 @@ class EngineGraph:
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
         self.procs: list[subprocess.Popen] = []
+        self.log_dir = None  # stderr of each node process (removed on close unless HVTS_KEEP_LOGS)
         self.nodes = []
         self.obs = Observed()
         self.keep_samples = keep_samples
@@ -192,8 +209,13 @@ class EngineGraph:
         if ns:
             cmd += ['-r', f'__ns:=/{ns}']
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
-        p = subprocess.Popen(cmd, env=env, start_new_session=True,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+        if self.log_dir is None:
+            self.log_dir = tempfile.mkdtemp(prefix='hvts_logs_')
+        log = open(os.path.join(self.log_dir, f'{ns or exe}.{len(self.procs)}.log'), 'wb')
+        p = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log)
+        log.close()  # the child has its own copy
+        p.hvts_log = log.name
         p.hvts_exe = exe
         p.hvts_ns = ns
         p.hvts_ended = False  # set when the harness ends it on purpose
@@ -214,12 +236,20 @@ class EngineGraph:
                 raise TimeoutError(f'harness: condition not met within {timeout} s')
             for p in self.procs:
                 if not p.hvts_ended and p.poll() is not None:
-                    err = p.stderr.read().decode(errors='replace')[-2000:] if p.stderr else ''
-                    raise RuntimeError(f'node process exited with {p.returncode}: {err}')
+                    raise RuntimeError(f'node process {p.hvts_ns or p.hvts_exe} exited with '
+                                       f'{p.returncode}: {self.log_tail(p)}')
             self.executor.spin_once(timeout_sec=0.01)
             if progress and time.monotonic() - last > 1.0:
                 last = time.monotonic()
                 progress(self)
+
+    def log_tail(self, p, n=2000):
+        """The last n characters a node process wrote to stderr."""
+        try:
+            with open(p.hvts_log, 'rb') as f:
+                return f.read().decode(errors='replace')[-n:]
+        except OSError:
+            return ''
 
     def sim_time(self):
         c = self.obs.crank
@@ -260,6 +290,8 @@ class EngineGraph:
         self.nodes = []
         self.executor.shutdown()
         self.ctx.try_shutdown()
+        if self.log_dir is not None and not os.environ.get('HVTS_KEEP_LOGS'):
+            shutil.rmtree(self.log_dir, ignore_errors=True)
 
     def __enter__(self):
         return self

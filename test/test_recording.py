@@ -141,7 +141,7 @@ def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, s
         g.run_cycles(2, timeout=180)
         rec = g.recorder_proc
         code = g.interrupt(rec, sig)  # mid-run: the crank keeps going
-        err = rec.stderr.read().decode()
+        err = g.log_tail(rec, 100000)
         assert code == 0, err[-2000:]
         assert 'bag closed' in err and 'Traceback' not in err
         g.run_cycles(1, timeout=180)  # the rest of the graph is unaffected

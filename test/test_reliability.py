@@ -3,9 +3,8 @@
 Bad inputs tried here: BAD_YAML (node start-up, 16), BAD_CLI (hvts arguments, 7), 18
 run-time set_parameters values, and 8 bad solenoid commands on the wire.
 Faults injected: supply loss, slow spool, stuck spool, crank signal loss, clash
-risk (timing map), non-finite plant state. (A killed and restarted plant process is
-reproduced by scripts/restart_scenario.py; it is not a test yet because about one
-restart in three receives no command after it has joined: see the README.)
+risk (timing map), non-finite plant state, and a plant process killed (SIGKILL) and
+restarted mid-run.
 """
 import math
 import subprocess
@@ -256,3 +255,45 @@ def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
         n, c = len(g.obs.events), g.crank.cycle
         g.wait_for(lambda: g.crank.cycle >= c + 3, timeout=120)
         assert len(g.obs.events) >= n + 4  # scheduling resumed: both valves, two cycles
+
+
+def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readable(domain_id, tmp_path):
+    """SIGKILL one plant mid-run (lockstep, recorded), start it again: the engine runs on
+    without it, the new process joins the running clock and makes its next actuation
+    within one engine cycle, on time and with no missed deadline; the bag holds both
+    processes' samples, each run contiguous."""
+    from hvts_ros.analysis import read_bag, summarize, event_rows
+    bag = tmp_path / 'bag'
+    vid, other = 'cyl1_intake1', 'cyl1_exhaust1'
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, domain_id=domain_id,
+                     record=bag, crank_params={'lockstep_timeout': 1.0}) as g:
+        g.run_cycles(2, timeout=180)
+        g.kill_plant(vid)
+        c_kill = g.cycles()
+        g.run_cycles(3, timeout=180)  # the lockstep goes on without the dead plant
+        t_restart = g.sim_time()
+        g.restart_plant(vid)
+        g.wait_for(lambda: g.obs.status[vid].sim_time > t_restart, timeout=120)
+        t_join = g.obs.status[vid].sim_time
+        c_join = g.cycles()
+        g.run_cycles(3, timeout=180)
+        period = 4 * math.pi / g.obs.crank.speed  # one engine cycle [s]
+        st = g.obs.status[vid]
+        after = [e for e in g.obs.events if e.valve_id == vid and e.opening_time > t_join]
+        while_dead = [e for e in g.obs.events if e.valve_id == other and c_kill < e.cycle < c_join]
+    assert len(while_dead) >= 3                     # the rest of the engine ran on
+    assert len(after) >= 2, [e.opening_time for e in after]
+    assert after[0].open_command_time - t_join < period  # resumed within one engine cycle
+    assert st.missed_deadlines == 0 and st.rejected_commands == 0
+    for e in after:
+        assert e.peak_lift > 0.95 * e.target_lift
+        assert abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0
+        assert abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0
+    rec = read_bag(bag)                             # readable across the kill
+    summary = summarize(rec, event_rows(rec))
+    assert summary['plant_restarts'] == 1 and summary['batch_gaps'] == 0, summary
+    t = rec.samples[vid]['time']
+    jumps = t[1:][(t[1:] - t[:-1]) > 1.5e-4]
+    assert len(jumps) == 1 and abs(jumps[0] - t_join) < 2e-3  # one hole: the dead span
+    assert max(abs(e['opening_time'] - a.opening_time) for e, a in zip(
+        [e for e in rec.events if e['valve_id'] == vid and e['opening_time'] > t_join], after)) == 0.0

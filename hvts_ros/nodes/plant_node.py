@@ -35,14 +35,22 @@ Fault injection (parameter `fault`, for testing the ECU's monitoring):
                   have no effect;
   nonfinite_state a NaN is written into chamber pressure p_A (trips the guard).
 
-Restart: a plant that starts while the clock is already running joins at the
-first clock time it receives, at rest on its seat, and follows the commands from
-there (commands that arrive before it has joined are ignored and counted as
-commands_ignored_before_join). With start_gate_subscribers = n it joins only once its state
-topic has n subscriptions, its event topic n + 1 (the same n and the ECU) and, when it
-joins a running clock, a command from the ECU has reached it (a matched publisher is not
-enough: the ECU's side of the match can come later), so that a recorder and an observer, which must
-discover the new process first, miss none of its messages.
+Restart: a plant that starts while the clock is already running joins it at rest on
+its seat and follows the commands from there. With start_gate_subscribers = n it
+joins only once its state topic has n subscriptions and its event topic n + 1 (the
+same n and the ECU), so that a recorder and an observer, which must discover the new
+process first, miss none of its messages. On a running clock (t > 0) it joins only
+once its streams agree: the newest command heard for its cylinder (any valve) and
+the newest crank state were sent within two clock ticks of the clock time t. It
+then starts at the previous clock time t_join (one tick back), so that a command due
+within the current tick is applied on time. A matched publisher is not enough: a reliable DDS
+reader that matched a writer late holds back that writer's samples until the ones
+sent before the match are repaired, so for a while after a start one stream runs
+ahead of another (by up to 0.6 s of sim time, measured); a plant that joined then
+missed up to 16 commands, or made no actuation for 8 engine cycles. Commands heard
+before the join are kept (the last 64) and replayed at the join; those for a time
+before t_join, and any backlog that arrives later for such a time, are counted as
+commands_ignored_before_join.
 
 Every valve parameter of ValveParams can be given as a ROS parameter (same name,
 SI units); invalid values are rejected with the parameter, value and range.
@@ -50,6 +58,7 @@ SI units); invalid values are rejected with the parameter, value and range.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -113,9 +122,13 @@ class ValvePlant:
         self.rejected_by = dict.fromkeys(REJECT_REASONS, 0)
         self.ignored_stuck = 0
         self.ignored_before_join = 0
-        self.heard_commander = False
+        self.last_command_stamp = -math.inf  # newest send stamp heard on the cylinder's topic [s]
+        self.before_join: deque = deque(maxlen=64)  # commands heard before joining
+        self.prev_clock = math.nan  # the clock time before the current one (before joining) [s]
+        self.clock_tick = math.inf  # shortest step seen between clock times (before joining) [s]
         self.last_seq = -1
         self.joined = False
+        self.t_join = 0.0
         self.min_ps = math.inf
         self.cmd_meta = {'open': (0.0, 0.0, 0, self.params.valve_stroke), 'close': (0.0, 0.0)}
         self.fault = ''
@@ -184,6 +197,9 @@ class ValvePlant:
                                   throttle_duration_sec=1.0)
 
     def on_command(self, msg: SolenoidCommand):
+        stamp = stamp_to_s(msg.header.stamp)
+        if math.isfinite(stamp):
+            self.last_command_stamp = max(self.last_command_stamp, stamp)
         if msg.valve_id != self.valve_id:
             try:
                 ours = parse_valve_id(msg.valve_id)[0] == self.cylinder
@@ -193,12 +209,14 @@ class ValvePlant:
                 self._reject('unknown_valve', msg)
             return  # a valve of the same cylinder: not ours
         if not self.joined:
-            self.ignored_before_join += 1  # not running yet: the engine's commands are not for us
-            self.heard_commander = True    # ... but the ECU's commands do reach us
+            self.before_join.append(msg)  # replayed at the join
             return
         t = msg.execution_time
         if not math.isfinite(t):
             return self._reject('nonfinite_time', msg)
+        if t < self.t_join:
+            self.ignored_before_join += 1  # for a time before this plant ran: not for us
+            return
         if msg.command not in COMMAND_TO_U:
             return self._reject('unknown_command', msg)
         if msg.sequence <= self.last_seq:
@@ -225,16 +243,35 @@ class ValvePlant:
     def begin_tick(self, t) -> bool:
         """Before advancing to clock time t: False while the plant waits to join."""
         if not self.joined:
+            if t > self.prev_clock:
+                self.clock_tick = min(self.clock_tick, t - self.prev_clock)
+            t_prev, self.prev_clock = self.prev_clock, t
             if self.gate_subscribers and (self.state_pub.get_subscription_count() < self.gate_subscribers
-                                          or self.event_pub.get_subscription_count() < self.gate_subscribers + 1
-                                          or (t > 0.0 and not self.heard_commander)):
+                                          or self.event_pub.get_subscription_count() < self.gate_subscribers + 1):
                 return False  # not yet heard: do not join (the lockstep goes on without this plant)
+            if t > 0.0 and not (t - t_prev < 1.5 * self.clock_tick and self._streams_agree(t)):
+                self.node.get_logger().info(f'{self.valve_id}: waiting to join the running clock (t = {t:.4f} s) '
+                                            'until its command and crank streams agree with it',
+                                            throttle_duration_sec=2.0)
+                return False
             self.joined = True
-            if t > 0.0:  # started (or restarted) while the engine runs: join at rest, now
-                self.valve.k = int(math.floor(t / self.valve.dt + 1e-9))
+            if t > 0.0:  # started (or restarted) while the engine runs: join at rest, at the
+                # previous clock time, so that a command due within this tick is not missed
+                self.valve.k = int(math.floor(t_prev / self.valve.dt + 1e-9))
+                self.t_join = self.valve.t
                 self.next_publish = self.valve.t + self.publish_period
-                self.node.get_logger().info(f'{self.valve_id}: joined the running clock at t = {t:.6f} s')
+                self.node.get_logger().info(f'{self.valve_id}: joined the running clock at t = {self.t_join:.6f} s')
+            for msg in self.before_join:
+                self.on_command(msg)
+            self.before_join.clear()
         return True
+
+    def _streams_agree(self, t) -> bool:
+        """True when the cylinder's command stream, the crank state and the clock agree: the
+        newest command heard and the newest crank state were sent within two clock ticks (the
+        shortest step seen between clock times) of t: no stream is held back."""
+        tol = 2.0 * self.clock_tick + 1e-9
+        return abs(self.last_command_stamp - t) <= tol and abs(self.crank[0] - t) <= tol
 
     def advance(self, t):
         """The integration to t (the compiled RK4 releases the GIL)."""
