@@ -47,9 +47,41 @@ def wrap(angle: float) -> float:
     return angle % CYCLE
 
 
-def angle_at(t: float, t0: float, angle0: float, speed: float) -> float:
-    """Crank angle at time t extrapolated from (t0, angle0) at constant speed [rad]."""
-    return wrap(angle0 + speed * (t - t0))
+def angle_at(t: float, t0: float, angle0: float, speed: float, accel: float = 0.0,
+             setpoint: float | None = None) -> float:
+    """Crank angle at time t [rad], extrapolated from the crank state (t0, angle0, speed)
+    with the crank's speed model (see crank_turn)."""
+    return wrap(angle0 + crank_turn(t - t0, speed, accel, speed if setpoint is None else setpoint))
+
+
+def _ramp_time(speed: float, accel: float, setpoint: float) -> float:
+    """How long the speed keeps ramping at accel before it reaches the set point [s]."""
+    if accel != 0.0 and (setpoint - speed) * accel > 0.0:
+        return (setpoint - speed) / accel
+    return 0.0
+
+
+def crank_turn(tau: float, speed: float, accel: float, setpoint: float) -> float:
+    """Angle the crank turns in tau seconds [rad]: the speed ramps at accel [rad/s^2] until it
+    reaches the set point [rad/s], then stays there (the crank node's model: a ramp at
+    speed_ramp_rpm_per_s toward engine_speed_rpm). For tau < 0 (the past) the ramp is taken
+    to have gone on at the same rate."""
+    if tau <= 0.0:
+        return speed * tau + 0.5 * accel * tau * tau
+    tr = _ramp_time(speed, accel, setpoint)
+    if tau <= tr:
+        return speed * tau + 0.5 * accel * tau * tau
+    return speed * tr + 0.5 * accel * tr * tr + (speed + accel * tr) * (tau - tr)
+
+
+def crank_time_to(dtheta: float, speed: float, accel: float, setpoint: float) -> float:
+    """Time [s] for the crank to turn dtheta >= 0 [rad], with crank_turn's speed model
+    (speed > 0)."""
+    tr = _ramp_time(speed, accel, setpoint)
+    turned = speed * tr + 0.5 * accel * tr * tr
+    if dtheta <= turned:  # within the ramp: 0.5 a tau^2 + w tau = dtheta (stable root)
+        return 2.0 * dtheta / (speed + math.sqrt(max(speed * speed + 2.0 * accel * dtheta, 0.0)))
+    return tr + (dtheta - turned) / (speed + accel * tr)
 
 
 def angle_error(actual: float, target: float) -> float:

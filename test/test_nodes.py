@@ -107,3 +107,43 @@ def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg(domain_id):
         assert math.degrees(last_in.target_closing_angle) == pytest.approx(250.0)
         assert math.degrees(last_ex.target_opening_angle) == pytest.approx(470.0)
         assert all(s.missed_deadlines == 0 for s in g.obs.status.values())
+
+
+def test_crank_model_time_to_angle_matches_a_fine_simulation_of_the_ramp():
+    """engine.crank_time_to / crank_turn against the crank's speed ramp integrated with
+    a 1 us trapezoidal rule (independent of the closed forms)."""
+    from hvts_ros.engine import crank_time_to, crank_turn, rpm_to_rad_s
+    w0, w_set, accel = rpm_to_rad_s(3000), rpm_to_rad_s(3100), rpm_to_rad_s(2000)  # ramp ends at 50 ms
+    h = 1e-6
+    t = [0.0]
+    ang = [0.0]
+    w = w0
+    while t[-1] < 0.2:
+        w1 = min(w + accel * h, w_set)
+        ang.append(ang[-1] + 0.5 * (w + w1) * h)
+        t.append(t[-1] + h)
+        w = w1
+    for tau in (0.004, 0.03, 0.05, 0.07, 0.15):
+        i = round(tau / h)
+        assert crank_turn(tau, w0, accel, w_set) == pytest.approx(ang[i], rel=1e-7, abs=1e-9)
+        assert crank_time_to(ang[i], w0, accel, w_set) == pytest.approx(t[i], abs=1e-8)
+    assert crank_time_to(1.0, w0, 0.0, w0) == pytest.approx(1.0 / w0)
+
+
+def test_ecu_holds_timing_during_a_speed_ramp(domain_id):
+    """A 2000 rpm/s ramp from 3000 to 7000 rpm (the default ramp rate, about 80 cycles):
+    every event from 2 cycles after the step on within 0.5 deg CA (the ECU predicts
+    along the ramp; at constant speed it was 0.85 deg off during the ramp)."""
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id) as g:
+        g.run_cycles(3, timeout=120)
+        c_step = g.crank.cycle
+        (r,) = g.set_params(g.crank, engine_speed_rpm=7000.0)
+        assert r.successful
+        g.wait_for(lambda: g.crank.speed * 60 / (2 * math.pi) > 6999.0, timeout=300)
+        c_end = g.crank.cycle
+        g.run_cycles(2, timeout=120)
+        during = [e for e in g.obs.events if c_step + 2 <= e.cycle <= c_end + 2]
+    assert len(during) >= 40
+    for e in during:
+        assert abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) < 0.5
+        assert abs(math.degrees(angle_error(e.closing_angle, e.target_closing_angle))) < 0.5

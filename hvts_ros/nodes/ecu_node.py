@@ -15,7 +15,9 @@ Commands. For each valve the ECU keeps the hydraulic delay from command to
 threshold crossing, d_open and d_close (initialised from an offline run of the
 physics core), and sends a command with execution_time = t_target - d as soon as
 that time is less than lead_time ahead. t_target is predicted from the current
-crank angle and speed. Closed loop: every ValveEvent gives the measured delays;
+crank angle and speed and the speed ramp (the acceleration between the last two crank
+states, up to the speed set point: engine.crank_time_to), so that the lead does not
+cost accuracy while the engine speeds up. Closed loop: every ValveEvent gives the measured delays;
 d <- d + loop_gain (measured - d), for delays between 0 and 4x their nominal value
 (others come from actuations cut short or begun before a plant joined). The delays are hydraulic (seconds), so they
 carry over a speed change.
@@ -49,7 +51,7 @@ from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from ..engine import CYCLE, angle_error, cylinder_offset, parse_valve_id, valve_ids
+from ..engine import CYCLE, angle_error, crank_time_to, cylinder_offset, parse_valve_id, valve_ids
 from ..model.params import ValveParams
 from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
 
@@ -165,6 +167,7 @@ class EcuNode(Node):
         self.cycle = 0
         self.speed = 0.0
         self.last_crank_t = None     # sim time of the last crank state
+        self.prev_crank = (math.inf, 0.0)  # (t, speed) of the last crank state acted on
         self.last_crank_wall = None  # wall time it arrived
         self.last_clock = 0.0
         self.clocks_without_crank = 0
@@ -256,8 +259,9 @@ class EcuNode(Node):
                              f'(limit {self.mon["crank_timeout_wall"]} s)')
 
     # scheduling -----------------------------------------------------------------
-    def _time_to(self, target, angle, speed):
-        return ((target - angle) % CYCLE) / speed
+    def _time_to(self, target, angle, speed, accel, setpoint):
+        """Time until the crank reaches `target` [s], following the speed ramp."""
+        return crank_time_to((target - angle) % CYCLE, speed, accel, setpoint)
 
     def _on_crank(self, msg: CrankState):
         t = stamp_to_s(msg.header.stamp)
@@ -275,6 +279,9 @@ class EcuNode(Node):
     def _schedule(self, msg: CrankState, t: float):
         w = msg.speed
         self.cycle = msg.cycle
+        t_prev, w_prev = self.prev_crank
+        self.prev_crank = (t, w)
+        accel = (w - w_prev) / (t - t_prev) if t > t_prev else 0.0  # the crank's ramp [rad/s^2]
         if w <= 1.0:
             return
         if abs(w - self.speed) > 1e-9:
@@ -286,13 +293,13 @@ class EcuNode(Node):
                 self._raise('no_valve_events', v.valve_id,
                             f'no event {t - v.unanswered_open:.4f} s after the OPEN at {v.unanswered_open:.4f} s '
                             '(stuck spool or lost valve signal)')
-            t_open = t + self._time_to(v.target_open, msg.angle, w)
+            t_open = t + self._time_to(v.target_open, msg.angle, w, accel, msg.speed_setpoint)
             exec_open = t_open - v.d_open
             if exec_open >= t and exec_open - t <= self.lead and t_open > v.sent_open_for + 0.5 * CYCLE / w:
                 self._send(v, SolenoidCommand.OPEN, exec_open, v.target_open, t)
                 v.sent_open_for = t_open
                 v.unanswered_open = min(v.unanswered_open, exec_open)
-            t_close = t + self._time_to(v.target_close, msg.angle, w)
+            t_close = t + self._time_to(v.target_close, msg.angle, w, accel, msg.speed_setpoint)
             exec_close = t_close - v.d_close
             if (exec_close >= t and exec_close - t <= self.lead and v.sent_open_for < t_close
                     and t_close > v.sent_close_for + 0.5 * CYCLE / w

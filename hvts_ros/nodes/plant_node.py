@@ -57,6 +57,7 @@ SI units); invalid values are rejected with the parameter, value and range.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 
@@ -111,7 +112,9 @@ class ValvePlant:
         self.event_pub = publishers['event']
         self.status_pub = publishers['status']
         self.diag_pub = publishers['diagnostics']
-        self.crank = (0.0, 0.0, 0.0)  # (t, angle, speed)
+        self.crank = (0.0, 0.0, 0.0, 0.0, 0.0)  # (t, angle, speed, accel, speed set point)
+        self._crank_prev = (math.inf, 0.0)  # (t, speed) of the last crank state
+        self.crank_history: deque = deque(maxlen=512)  # recent crank states, oldest first
         self.pending: list[np.ndarray] = []
         self.next_publish = self.publish_period
         self.samples_published = 0
@@ -183,11 +186,24 @@ class ValvePlant:
 
     # inputs ---------------------------------------------------------------------
     def on_crank(self, msg: CrankState):
-        self.crank = (stamp_to_s(msg.header.stamp), msg.angle, msg.speed)
+        t, (t_prev, w_prev) = stamp_to_s(msg.header.stamp), self._crank_prev
+        accel = (msg.speed - w_prev) / (t - t_prev) if t > t_prev else 0.0  # the crank's ramp
+        self._crank_prev = (t, msg.speed)
+        self.crank = (t, msg.angle, msg.speed, accel, msg.speed_setpoint)
+        if self.crank_history and t < self.crank_history[-1][0]:
+            self.crank_history.clear()  # the clock went back (a new run)
+        self.crank_history.append(self.crank)
 
     def _angle(self, t):
-        t0, a0, w = self.crank
-        return angle_at(t, t0, a0, w)
+        """Crank angle at sim time t [rad]: from the crank state in force at t (the last one
+        at or before t, of the recent ones kept) and its speed ramp. An opening crossing lies
+        up to a cycle before the event is published; extrapolating from the newest state
+        instead was 0.9 deg off during a 2000 rpm/s ramp."""
+        h = self.crank_history
+        if not h:
+            return angle_at(t, *self.crank)
+        i = bisect.bisect_right(h, t, key=lambda c: c[0]) - 1
+        return angle_at(t, *h[max(i, 0)])
 
     def _reject(self, reason, msg):
         self.rejected_by[reason] += 1
