@@ -225,10 +225,21 @@ def flows(s, pv, out):
     ps = s[S_PS]
     pt = pv[P_PT]
     y = s[S_Y]
-    q1 = k * w * sg(x) * orifice_root(ps - pa, dpt)
-    q2 = k * w * sg(-x) * orifice_root(pa - pt, dpt)
-    q3 = k * w * sg(-x) * orifice_root(ps - pb, dpt)
-    q4 = k * w * sg(x) * orifice_root(pb - pt, dpt)
+    # zero overlap: for x > 0 only P->A and B->T are open, for x < 0 only A->T and P->B
+    # (sg(x) or sg(-x) is 0), so only the two open orifices are evaluated
+    kw = k * w
+    if x > 0.0:
+        q1 = kw * x * orifice_root(ps - pa, dpt)
+        q4 = kw * x * orifice_root(pb - pt, dpt)
+        q2 = 0.0
+        q3 = 0.0
+    elif x < 0.0:
+        q2 = kw * -x * orifice_root(pa - pt, dpt)
+        q3 = kw * -x * orifice_root(ps - pb, dpt)
+        q1 = 0.0
+        q4 = 0.0
+    else:
+        q1 = q2 = q3 = q4 = 0.0
     out[0] = q1
     out[1] = q2
     out[2] = q3
