@@ -10,7 +10,7 @@ crank_node:
     speed_ramp_rpm_per_s: 2000.0   # [rpm/s] ramp toward a new set point
     mode: lockstep                 # lockstep | realtime
     real_time_factor: 1.0          # [1] sim seconds per wall second in realtime mode
-    tick_period: 0.002             # [s] sim time between clock ticks
+    tick_period: 0.005             # [s] sim time between clock ticks (below lead_time)
 
 ecu_node:
   ros__parameters:
@@ -24,7 +24,7 @@ ecu_node:
     exhaust_close_deg: [710.0, 710.0, 711.0, 712.0]     # [deg CA]
     supply_pressure_min: 12.0e6    # [Pa] supply_pressure_low below this
     closed_loop: true
-    lead_time: 0.004               # [s] commands are sent this far ahead of execution
+    lead_time: 0.012               # [s] commands are sent this far ahead of execution (over tick_period)
 
 plant_node:
   ros__parameters:

@@ -63,7 +63,7 @@ class Observed:
 
 class EngineGraph:
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
-                 processes=False, domain_id=None, plant_params=None, tick_period=0.002,
+                 processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)

@@ -294,6 +294,7 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readab
     assert summary['plant_restarts'] == 1 and summary['batch_gaps'] == 0, summary
     t = rec.samples[vid]['time']
     jumps = t[1:][(t[1:] - t[:-1]) > 1.5e-4]
-    assert len(jumps) == 1 and abs(jumps[0] - t_join) < 2e-3  # one hole: the dead span
+    # one hole, the dead span; the new run starts one clock tick (5 ms) before its first status
+    assert len(jumps) == 1 and -5.1e-3 < jumps[0] - t_join <= 0.0, (jumps, t_join)
     assert max(abs(e['opening_time'] - a.opening_time) for e, a in zip(
         [e for e in rec.events if e['valve_id'] == vid and e['opening_time'] > t_join], after)) == 0.0

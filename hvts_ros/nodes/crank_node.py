@@ -50,7 +50,7 @@ class CrankNode(Node):
         self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime')
         self.rtf = declare(self, 'real_time_factor', 1.0, 'sim seconds per wall second (realtime)',
                            1e-3, 100.0, '1')
-        self.tick = declare(self, 'tick_period', 0.002, 'sim time between clock ticks', 1e-5, 0.01, 's')
+        self.tick = declare(self, 'tick_period', 0.005, 'sim time between clock ticks', 1e-5, 0.01, 's')
         self.n_plants = declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000)
         self.lockstep_ecu = declare(self, 'lockstep_ecu', True,
                                     'lockstep also waits for the ECU (/hvts/ecu_reached)')
@@ -231,6 +231,7 @@ class CrankNode(Node):
                               level=DiagnosticStatus.OK if self.overruns == 0 else DiagnosticStatus.WARN,
                               message=f'{self.mode}, {self.speed * 60 / 2 / math.pi:.0f} rpm')
         st.values = [KeyValue(key='sim_time', value=f'{self.t:.6f}'),
+                     KeyValue(key='wall_time', value=f'{time.monotonic():.6f}'),  # CLOCK_MONOTONIC [s]
                      KeyValue(key='overruns', value=str(self.overruns)),
                      KeyValue(key='cycle', value=str(self.cycle)),
                      KeyValue(key='plants_left_out_of_lockstep', value=','.join(sorted(self.dropped)))]

@@ -150,7 +150,7 @@ class EcuNode(Node):
             raise ValueError(reason)
         self.closed_loop = declare(self, 'closed_loop', True, 'correct delays from valve events')
         self.gain = declare(self, 'loop_gain', 0.8, 'closed-loop gain on the delay error', 0.0, 1.0, '1')
-        self.lead = declare(self, 'lead_time', 0.004, 'commands are sent this far ahead', 1e-4, 0.1, 's')
+        self.lead = declare(self, 'lead_time', 0.012, 'commands are sent this far ahead (more than the crank tick_period plus the latency)', 1e-4, 0.1, 's')
         self.mon = {k: declare(self, k, d, desc, lo, hi, unit) for k, (d, lo, hi, unit, desc) in MONITOR.items()}
         self.d_open0, self.d_close0 = nominal_delays()
         self.valves = {vid: ValveSchedule(vid, self.n_cyl, self.d_open0, self.d_close0)
