@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -190,8 +191,10 @@ class EcuNode(Node):
         mon = dict(self.mon)
         for p in params:
             if p.name in new:
-                new[p.name] = list(p.value) if isinstance(p.value, (list, tuple)) or hasattr(p.value, 'tolist') \
-                    else p.value
+                # an array parameter arrives as a list or an array.array; a wrong type stays
+                # as it is, for check_timing_map to name
+                array_value = isinstance(p.value, Sequence) and not isinstance(p.value, str)
+                new[p.name] = list(p.value) if array_value else p.value
             elif p.name in MONITOR:
                 _, lo, hi, unit, _ = MONITOR[p.name]
                 reason = check_range(p.name, p.value, lo, hi, unit)
