@@ -25,7 +25,7 @@ shared-memory port locked, and the streams into the process that replaces it
 stall for hundreds of milliseconds at a time: a restarted plant then missed 3 to 16
 command deadlines and made its first actuation 0.14 to 0.33 s after joining in 4
 runs of 6, and the restart test failed 1 run in 6 even with the plant's join gate;
-over UDP it passed 18 runs of 18. The same setting is advised for a graph started
+over UDP it passed 30 runs of 30. The same setting is advised for a graph started
 with ros2 run in which plants may be restarted.
 
 Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
