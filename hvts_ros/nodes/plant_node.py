@@ -112,9 +112,8 @@ class ValvePlant:
         self.event_pub = publishers['event']
         self.status_pub = publishers['status']
         self.diag_pub = publishers['diagnostics']
-        self.crank = (0.0, 0.0, 0.0, 0.0, 0.0)  # (t, angle, speed, accel, speed set point)
-        self._crank_prev = (math.inf, 0.0)  # (t, speed) of the last crank state
-        self.crank_history: deque = deque(maxlen=512)  # recent crank states, oldest first
+        # recent crank states (t, angle, speed, accel, speed set point), oldest first
+        self.crank_history: deque = deque(maxlen=512)
         self.pending: list[np.ndarray] = []
         self.next_publish = self.publish_period
         self.samples_published = 0
@@ -186,13 +185,12 @@ class ValvePlant:
 
     # inputs ---------------------------------------------------------------------
     def on_crank(self, msg: CrankState):
-        t, (t_prev, w_prev) = stamp_to_s(msg.header.stamp), self._crank_prev
-        accel = (msg.speed - w_prev) / (t - t_prev) if t > t_prev else 0.0  # the crank's ramp
-        self._crank_prev = (t, msg.speed)
-        self.crank = (t, msg.angle, msg.speed, accel, msg.speed_setpoint)
-        if self.crank_history and t < self.crank_history[-1][0]:
-            self.crank_history.clear()  # the clock went back (a new run)
-        self.crank_history.append(self.crank)
+        h, t = self.crank_history, stamp_to_s(msg.header.stamp)
+        if h and t < h[-1][0]:
+            h.clear()  # the clock went back (a new run)
+        # the crank's ramp: the acceleration since the last crank state
+        accel = (msg.speed - h[-1][2]) / (t - h[-1][0]) if h and t > h[-1][0] else 0.0
+        h.append((t, msg.angle, msg.speed, accel, msg.speed_setpoint))
 
     def _angle(self, t):
         """Crank angle at sim time t [rad]: from the crank state in force at t (the last one
@@ -201,7 +199,7 @@ class ValvePlant:
         instead was 0.9 deg off during a 2000 rpm/s ramp."""
         h = self.crank_history
         if not h:
-            return angle_at(t, *self.crank)
+            return 0.0  # no crank state yet
         i = bisect.bisect_right(h, t, key=lambda c: c[0]) - 1
         return angle_at(t, *h[max(i, 0)])
 
@@ -287,7 +285,8 @@ class ValvePlant:
         newest command heard and the newest crank state were sent within two clock ticks (the
         shortest step seen between clock times) of t: no stream is held back."""
         tol = 2.0 * self.clock_tick + 1e-9
-        return abs(self.last_command_stamp - t) <= tol and abs(self.crank[0] - t) <= tol
+        h = self.crank_history
+        return abs(self.last_command_stamp - t) <= tol and bool(h) and abs(h[-1][0] - t) <= tol
 
     def advance(self, t):
         """The integration to t (the compiled RK4 releases the GIL)."""
