@@ -14,7 +14,9 @@ Modes:
 * realtime: the clock is paced by the wall clock at real_time_factor; a tick that
   comes late is counted as an overrun (the clock then catches up in one step).
 
-crank_signal = false injects a crank sensor loss: /crank_state stops, /clock goes on.
+crank_signal = false injects a crank sensor loss: the crank states go on (they are the
+simulated truth and the plants' time base) with crank_signal false, which the ECU
+must treat as no signal.
 
 Engine speed follows engine_speed_rpm with a ramp of speed_ramp_rpm_per_s; both can
 be set at run time. The crank angle integrates the speed with the trapezoidal rule.
@@ -64,7 +66,8 @@ class CrankNode(Node):
         self.stop_after_cycles = declare(self, 'stop_after_cycles', 0,
                                          'stop advancing after this many cycles (0: never)', 0, 10**9)
         self.crank_signal = declare(self, 'crank_signal', True,
-                                    'publish /crank_state (false: injected crank sensor loss; /clock goes on)')
+                                    'crank sensor signal present (false: injected crank sensor loss; the crank '
+                                    'states go on, flagged crank_signal false)')
         for name, (lo, hi, unit) in RANGES.items():
             reason = check_range(name, self.get_parameter(name).value, lo, hi, unit)
             if reason:
@@ -179,10 +182,9 @@ class CrankNode(Node):
         stamp = s_to_stamp(self.t)
         self.clock_pub.publish(Clock(clock=stamp))
         m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
-                       cycle=self.cycle, cycle_start_time=self.cycle_start)
+                       cycle=self.cycle, cycle_start_time=self.cycle_start, crank_signal=self.crank_signal)
         m.header.stamp = stamp
-        if self.crank_signal:
-            self.state_pub.publish(m)
+        self.state_pub.publish(m)
 
     def _done(self):
         return self.stopped or (self.stop_after_cycles and self.cycle >= self.stop_after_cycles)

@@ -26,10 +26,11 @@ Lockstep: after acting on each crank state the ECU publishes its stamp on
 /hvts/ecu_reached (rosgraph_msgs/Clock); the crank waits for it.
 
 Monitoring (reported on /diagnostics as hvts/ecu, and kept in `faults`):
-  crank_signal_lost   crank_timeout_ticks /clock messages in a row without a /crank_state
-                      (counted, not timed, so that an ECU lagging behind a fast lockstep
-                      does not mistake its own lag for a loss), or no /crank_state for
-                      crank_timeout_wall of wall time: the ECU stops scheduling
+  crank_signal_lost   crank_timeout_ticks crank states in a row flagged crank_signal
+                      false (the sensor signal lost; counted, not timed, so that an ECU
+                      lagging behind a fast lockstep does not mistake its own lag for a
+                      loss), or no /crank_state at all for crank_timeout_wall of wall
+                      time (the crank node gone): the ECU stops scheduling
                       and commands every valve CLOSE at once (ERROR); scheduling
                       resumes when the crank state comes back;
   supply_pressure_low an event reports a supply pressure below supply_pressure_min (ERROR);
@@ -69,7 +70,7 @@ MONITOR = {  # name: (default, lo, hi, unit, description)
     'slow_spool_factor': (1.25, 1.0, 100.0, '1', 'measured / nominal opening delay that raises slow_spool'),
     'event_timeout_cycles': (2.0, 0.5, 1000.0, 'cycles', 'engine cycles without an event after an OPEN '
                              'that raise no_valve_events'),
-    'crank_timeout_ticks': (10.0, 2.0, 1e6, 'ticks', '/clock messages in a row without a /crank_state '
+    'crank_timeout_ticks': (10.0, 2.0, 1e6, 'ticks', 'crank states in a row without the crank signal '
                             'that raise crank_signal_lost'),
     'crank_timeout_wall': (2.0, 0.05, 600.0, 's', 'wall time without /crank_state that raises crank_signal_lost'),
     'clash_margin_deg': (5.0, 0.0, 90.0, 'deg', 'a valve must be below the timing threshold within '
@@ -163,7 +164,6 @@ class EcuNode(Node):
         self.reached_pub = self.create_publisher(Clock, '/hvts/ecu_reached', CLOCK_QOS)
         self.create_subscription(CrankState, '/crank_state', self._on_crank, RELIABLE)
         self.create_subscription(ValveEvent, '/hvts/valve_events', self._on_event, RELIABLE)
-        self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
         self.add_on_set_parameters_callback(self._on_set)
         self.cycle = 0
         self.speed = 0.0
@@ -171,7 +171,7 @@ class EcuNode(Node):
         self.prev_crank = (math.inf, 0.0)  # (t, speed) of the last crank state acted on
         self.last_crank_wall = None  # wall time it arrived
         self.last_clock = 0.0
-        self.clocks_without_crank = 0
+        self.ticks_without_signal = 0
         self.crank_lost = False
         self.faults: dict[str, dict[str, str]] = {}   # kind -> {valve or 'crank': message}
         self.fault_counts: dict[str, int] = {}        # kind -> times raised
@@ -243,14 +243,12 @@ class EcuNode(Node):
             v.sent_open_for = v.sent_close_for = -math.inf
             v.unanswered_open = math.inf
 
-    def _on_clock(self, msg: Clock):
-        self.last_clock = stamp_to_s(msg.clock)
-        if self.last_crank_t is None:
-            return
-        self.clocks_without_crank += 1
-        if self.clocks_without_crank > self.mon['crank_timeout_ticks']:
-            self._crank_lost(f'{self.clocks_without_crank} clock ticks (to t = {self.last_clock:.4f} s) '
-                             f'without a crank state since t = {self.last_crank_t:.4f} s')
+    def _no_signal(self, t):
+        """A crank state flagged crank_signal false: a tick without the sensor signal."""
+        self.ticks_without_signal += 1
+        if self.last_crank_t is not None and self.ticks_without_signal > self.mon['crank_timeout_ticks']:
+            self._crank_lost(f'{self.ticks_without_signal} clock ticks (to t = {t:.4f} s) '
+                             f'without the crank signal since t = {self.last_crank_t:.4f} s')
 
     def _watchdog(self):
         now = time.monotonic()
@@ -268,13 +266,17 @@ class EcuNode(Node):
 
     def _on_crank(self, msg: CrankState):
         t = stamp_to_s(msg.header.stamp)
-        self.last_crank_t, self.last_crank_wall = t, time.monotonic()
-        self.clocks_without_crank = 0
+        self.last_crank_wall = time.monotonic()  # the crank node is alive
         self.last_clock = max(self.last_clock, t)
-        if self.crank_lost:
-            self.crank_lost = False
-            self._clear('crank_signal_lost', 'crank')
         try:
+            if not msg.crank_signal:
+                self._no_signal(t)
+                return
+            self.last_crank_t = t
+            self.ticks_without_signal = 0
+            if self.crank_lost:
+                self.crank_lost = False
+                self._clear('crank_signal_lost', 'crank')
             self._schedule(msg, t)
         finally:  # lockstep: this crank state has been acted on
             self.reached_pub.publish(Clock(clock=msg.header.stamp))

@@ -1,4 +1,10 @@
-"""plant_node: one valve. Integrates the physics core up to each /clock time.
+"""plant_node: one valve. Integrates the physics core up to the time of each crank state.
+
+Time base: the crank states on /crank_state (one per clock tick, stamped with the
+clock time, and carrying the crank angle at it, which the events are measured
+against). /clock carries the same times for every other ROS node; a plant does not
+subscribe to it, which halves the messages it takes per tick (measured: the
+plant's ROS work fell from 0.048 to 0.022 cores at 3000 rpm in real time).
 
 Solenoid commands arrive on /<cylinder>/solenoid_command (e.g. /cyl1/solenoid_command)
 with their execution time; each is applied exactly at that time inside the step
@@ -40,8 +46,8 @@ its seat and follows the commands from there. With start_gate_subscribers = n it
 joins only once its state topic has n subscriptions and its event topic n + 1 (the
 same n and the ECU), so that a recorder and an observer, which must discover the new
 process first, miss none of its messages. On a running clock (t > 0) it joins only
-once its streams agree: the newest command heard for its cylinder (any valve) and
-the newest crank state were sent within two clock ticks of the clock time t. It
+once its streams agree: the newest command heard for its cylinder (any valve) was
+sent within two clock ticks of the time t of the crank state in hand. It
 then starts at the previous clock time t_join (one tick back), so that a command due
 within the current tick is applied on time. A matched publisher is not enough: a reliable DDS
 reader that matched a writer late holds back that writer's samples until the ones
@@ -65,7 +71,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommand, ValveEvent, ValveState
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 
 from dataclasses import replace
 
@@ -75,7 +80,7 @@ from ..model.integrator import new_monitor
 from ..model.integrator import (C_ENERGY, C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T, C_VEL)
 from ..model.params import ParameterError, ValveParams
 from ..model.valve import IntegrationError, Valve, warm_up
-from .common import CLOCK_QOS, RELIABLE, declare, result, s_to_stamp, stamp_to_s
+from .common import RELIABLE, declare, result, s_to_stamp, stamp_to_s
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic levels as ints (DiagnosticStatus uses bytes)
 FAULTS = ('none', 'supply_loss', 'slow_spool', 'stuck_spool', 'nonfinite_state')
@@ -126,8 +131,8 @@ class ValvePlant:
         self.ignored_before_join = 0
         self.last_command_stamp = -math.inf  # newest send stamp heard on the cylinder's topic [s]
         self.before_join: deque = deque(maxlen=64)  # commands heard before joining
-        self.prev_clock = math.nan  # the clock time before the current one (before joining) [s]
-        self.clock_tick = math.inf  # shortest step seen between clock times (before joining) [s]
+        self.prev_clock = math.nan  # the crank state time before the current one (before joining) [s]
+        self.clock_tick = math.inf  # shortest step seen between crank state times (before joining) [s]
         self.last_seq = -1
         self.joined = False
         self.t_join = 0.0
@@ -184,13 +189,15 @@ class ValvePlant:
             self.valve.state[S_PA] = math.nan  # the guard trips on the next step
 
     # inputs ---------------------------------------------------------------------
-    def on_crank(self, msg: CrankState):
+    def on_crank(self, msg: CrankState) -> float:
+        """Keep the crank state; returns its time [s] (the clock time to integrate to)."""
         h, t = self.crank_history, stamp_to_s(msg.header.stamp)
         if h and t < h[-1][0]:
             h.clear()  # the clock went back (a new run)
         # the crank's ramp: the acceleration since the last crank state
         accel = (msg.speed - h[-1][2]) / (t - h[-1][0]) if h and t > h[-1][0] else 0.0
         h.append((t, msg.angle, msg.speed, accel, msg.speed_setpoint))
+        return t
 
     def _angle(self, t):
         """Crank angle at sim time t [rad]: from the crank state in force at t (the last one
@@ -281,12 +288,10 @@ class ValvePlant:
         return True
 
     def _streams_agree(self, t) -> bool:
-        """True when the cylinder's command stream, the crank state and the clock agree: the
-        newest command heard and the newest crank state were sent within two clock ticks (the
-        shortest step seen between clock times) of t: no stream is held back."""
-        tol = 2.0 * self.clock_tick + 1e-9
-        h = self.crank_history
-        return abs(self.last_command_stamp - t) <= tol and bool(h) and abs(h[-1][0] - t) <= tol
+        """True when the cylinder's command stream and the crank states agree: the newest
+        command heard was sent within two clock ticks (the shortest step seen between crank
+        states) of t, the time of the crank state in hand: neither stream is held back."""
+        return abs(self.last_command_stamp - t) <= 2.0 * self.clock_tick + 1e-9
 
     def advance(self, t):
         """The integration to t (the compiled RK4 releases the GIL)."""
@@ -431,12 +436,11 @@ class PlantNode(Node):
         self.create_subscription(SolenoidCommand, f'/{cyl}/solenoid_command', self.plant.on_command, RELIABLE)
         self.valve_id = vid
         self.add_on_set_parameters_callback(self._on_set)
-        self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
-        self.create_subscription(CrankState, '/crank_state', self.plant.on_crank, RELIABLE)
+        self.create_subscription(CrankState, '/crank_state', self._on_crank, RELIABLE)
         self.create_timer(1.0, self.plant.diagnostics)
 
-    def _on_clock(self, msg: Clock):
-        t = stamp_to_s(msg.clock)
+    def _on_crank(self, msg: CrankState):
+        t = self.plant.on_crank(msg)
         if self.plant.begin_tick(t):
             self.plant.advance(t)
             self.plant.end_tick(t)
