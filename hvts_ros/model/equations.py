@@ -72,8 +72,10 @@ U_HOLD = 0.0
  P_MS, P_XMAX, P_FSOL, P_TAU, P_KSP, P_CSP, P_KSTOP, P_CSTOP,
  P_A1, P_A2, P_STROKE, P_VA0, P_VB0, P_M, P_SIGMA, P_FC0, P_FS0, P_CSTRIB, P_VEPS,
  P_KSAFE, P_FSAFE, P_KSEAT, P_CSEAT, P_KEND, P_CEND, P_LCUSH, P_CCUSH,
- P_FEXT) = range(39)
-N_PARAMS = 39
+ P_FEXT,
+ # derived: reciprocals and products, so that the right-hand side multiplies instead of divides
+ P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB) = range(47)
+N_PARAMS = 47
 
 
 def pack(params: ValveParams) -> np.ndarray:
@@ -119,6 +121,14 @@ def pack(params: ValveParams) -> np.ndarray:
     v[P_LCUSH] = p.cushion_length
     v[P_CCUSH] = p.cushion_damping
     v[P_FEXT] = p.external_force
+    v[P_INV_TAU] = 1.0 / p.coil_time_constant
+    v[P_INV_MS] = 1.0 / p.spool_mass
+    v[P_INV_M] = 1.0 / p.moving_mass
+    v[P_INV_CS] = 1.0 / p.supply_capacitance
+    v[P_E_SLOPE] = 99.0 / p.bulk_modulus_reference_pressure
+    v[P_HALF_E0] = 0.5 * p.bulk_modulus
+    v[P_INV_VEPS] = 1.0 / p.friction_smoothing_velocity
+    v[P_INV_CSTRIB] = 1.0 / p.stribeck_velocity
     return v
 
 
@@ -131,7 +141,7 @@ _JIT = dict(nogil=True, cache=True, error_model='numpy',
 def bulk_modulus(p, pv):
     """Eq. (3): E(p) = 1/2 E_0 log10(99 p / p_odn + 1), p floored at pressure_floor [Pa]."""
     pe = p if p > pv[P_PFLOOR] else pv[P_PFLOOR]
-    return 0.5 * pv[P_E0] * math.log10(99.0 * pe / pv[P_PREF] + 1.0)
+    return pv[P_HALF_E0] * math.log10(pv[P_E_SLOPE] * pe + 1.0)
 
 
 @njit(**_JIT)
@@ -199,8 +209,8 @@ def contact_force(penetration, approach_speed, k, c):
 @njit(**_JIT)
 def stribeck_friction(v, pv):
     """Eq. (2): F_t = sigma v + sign(v) [F_c0 + F_s0 exp(-|v|/c_s)] with sign -> tanh [N]."""
-    return pv[P_SIGMA] * v + math.tanh(v / pv[P_VEPS]) * (
-        pv[P_FC0] + pv[P_FS0] * math.exp(-abs(v) / pv[P_CSTRIB]))
+    return pv[P_SIGMA] * v + math.tanh(v * pv[P_INV_VEPS]) * (
+        pv[P_FC0] + pv[P_FS0] * math.exp(-abs(v) * pv[P_INV_CSTRIB]))
 
 
 @njit(**_JIT)
@@ -284,7 +294,7 @@ def rhs(s, pv, f_ext, ds, q):
     G_s (p_set - p_s) - Q_supply.
     """
     # spool mechanics (3.1)
-    ds[S_COIL] = (s[S_CMD] - s[S_COIL]) / pv[P_TAU]
+    ds[S_COIL] = (s[S_CMD] - s[S_COIL]) * pv[P_INV_TAU]
     x = s[S_X]
     vx = s[S_VX]
     fs = pv[P_FSOL] * s[S_COIL] - pv[P_KSP] * x - pv[P_CSP] * vx
@@ -294,7 +304,7 @@ def rhs(s, pv, f_ext, ds, q):
     elif x < -xmax:
         fs += contact_force(-xmax - x, -vx, pv[P_KSTOP], pv[P_CSTOP])
     ds[S_X] = vx
-    ds[S_VX] = fs / pv[P_MS]
+    ds[S_VX] = fs * pv[P_INV_MS]
     # distributor flows (4)-(6), leakage (11)
     flows(s, pv, q)
     y = s[S_Y]
@@ -306,11 +316,11 @@ def rhs(s, pv, f_ext, ds, q):
     ds[S_PA] = bulk_modulus(pa, pv) / va * (q[4] - pv[P_A1] * v - q[6])
     ds[S_PB] = bulk_modulus(pb, pv) / vb * (q[5] + pv[P_A2] * v + q[6])
     # supply line
-    ds[S_PS] = (pv[P_GS] * (pv[P_PS_SET] - s[S_PS]) - q[7]) / pv[P_CS]
+    ds[S_PS] = (pv[P_GS] * (pv[P_PS_SET] - s[S_PS]) - q[7]) * pv[P_INV_CS]
     ds[S_ENERGY] = s[S_PS] * q[7]
     # actuator motion (7) with the moving mass of (1)
     ds[S_Y] = v
-    ds[S_V] = valve_forces(y, v, pa, pb, pv, f_ext) / pv[P_M]
+    ds[S_V] = valve_forces(y, v, pa, pb, pv, f_ext) * pv[P_INV_M]
     ds[S_CMD] = 0.0
 
 
