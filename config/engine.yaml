@@ -22,6 +22,10 @@ ecu_node:
     intake_close_deg: [215.0, 230.0, 240.0, 250.0]      # [deg CA]
     exhaust_open_deg: [500.0, 490.0, 480.0, 470.0]      # [deg CA]
     exhaust_close_deg: [710.0, 710.0, 711.0, 712.0]     # [deg CA]
+    # partial lift through the HOLD command: peak lift aimed at per map speed [m];
+    # 0 = full lift (no HOLD); otherwise every entry in [0.0015, 0.03] m
+    intake_lift: [0.0, 0.0, 0.0, 0.0]                   # [m]
+    exhaust_lift: [0.0, 0.0, 0.0, 0.0]                  # [m]
     supply_pressure_min: 12.0e6    # [Pa] supply_pressure_low below this
     closed_loop: true
     lead_time: 0.012               # [s] commands are sent this far ahead of execution (over tick_period)

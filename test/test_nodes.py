@@ -101,6 +101,10 @@ def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg(domain_id):
             assert abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) < 1.0
             assert abs(math.degrees(angle_error(e.closing_angle, e.target_closing_angle))) < 1.0
             assert e.peak_lift > 0.95 * 8e-3
+            # each event names the commands that moved the valve, not the next cycle's OPEN
+            # (heard before this actuation seats at 7000 rpm): the delays are hydraulic ones
+            assert 0.9 < (e.opening_time - e.open_command_time) / g.ecu.d_open0 < 1.1
+            assert 0.9 < (e.closing_time - e.close_command_time) / g.ecu.d_close0 < 1.1
         # the map's 7000 rpm targets (intake closes at 250 deg, exhaust opens at 470 deg)
         last_in = [e for e in after if e.valve_id == 'cyl1_intake1'][-1]
         last_ex = [e for e in after if e.valve_id == 'cyl1_exhaust1'][-1]
@@ -147,3 +151,34 @@ def test_ecu_holds_timing_during_a_speed_ramp(domain_id):
     for e in during:
         assert abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) < 0.5
         assert abs(math.degrees(angle_error(e.closing_angle, e.target_closing_angle))) < 0.5
+
+
+def test_partial_lift_through_hold_reaches_its_target_after_adaptation(domain_id):
+    """intake_lift 4 mm: the ECU sends a HOLD after each intake OPEN and learns its delay;
+    after a few cycles the peak lift is within 0.1 mm of 4 mm, the timing within 1 deg, and
+    the exhaust valve (no partial lift) still opens fully. A lift below the allowed range,
+    or a 0 mixed with a lift, is rejected and changes nothing."""
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id,
+                     ecu_params={'intake_lift': [4e-3] * 4}) as g:
+        g.run_cycles(8, timeout=240)
+        g.spin_for(0.2)
+        events = list(g.obs.events)
+        status = dict(g.obs.status)
+        bad = g.set_params(g.ecu, intake_lift=[0.5e-3] * 4)[0]
+        mixed = g.set_params(g.ecu, intake_lift=[0.0, 4e-3, 4e-3, 4e-3])[0]
+        held = g.ecu.valves['cyl1_intake1'].target_lift
+    assert not bad.successful and 'intake_lift[0]' in bad.reason and '0.0015' in bad.reason
+    assert not mixed.successful and 'intake_lift' in mixed.reason
+    assert held == 4e-3
+    assert all(s.missed_deadlines == 0 and s.rejected_commands == 0 for s in status.values())
+    intake = [e for e in events if e.valve_id == 'cyl1_intake1']
+    exhaust = [e for e in events if e.valve_id == 'cyl1_exhaust1']
+    assert len(intake) >= 7 and len(exhaust) >= 7
+    assert all(e.target_lift == 4e-3 for e in intake)
+    assert all(e.peak_lift > 0.95 * 8e-3 for e in exhaust)
+    # the first actuation (from the offline HOLD delay) is already near; the loop closes the rest
+    for e in intake[-3:]:
+        assert abs(e.peak_lift - 4e-3) < 0.1e-3, e.peak_lift
+        assert abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) < 1.0
+        assert abs(math.degrees(angle_error(e.closing_angle, e.target_closing_angle))) < 1.0
+    assert abs(intake[-1].peak_lift - 4e-3) < abs(intake[0].peak_lift - 4e-3)  # the loop corrected it

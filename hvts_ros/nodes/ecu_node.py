@@ -11,6 +11,20 @@ closing at every map point, within the 0..720 deg cycle (a closing after the
 next TDC is not representable and is rejected). Cylinders are offset by the
 firing order 1-3-4-2.
 
+Partial lift (through the HOLD command). intake_lift and exhaust_lift give, per map
+speed, the peak lift aimed at [m]; 0 means full lift (no HOLD). For a partial lift the
+ECU sends, with each OPEN, a HOLD at d_hold after it: the spool re-centres, the ports
+close and the oil trapped in the chambers stops the valve. d_hold starts from an
+offline run of the physics core (the HOLD delay whose peak lift is the target, by
+bisection) and is corrected from every event: d_hold <- d_used + loop_gain (target - peak) /
+(d peak / d d_hold), where d_used is the delay sent with that actuation's OPEN (at speed
+the next OPEN goes out before the event is in) and the slope comes from the same
+offline runs. The spool takes
+about 1 ms to close the ports, so the HOLD goes out well before the target is reached,
+and a held valve sags by about 0.15 mm per ms (piston leakage against the safety spring):
+targets are allowed from 1.5 mm (the timing threshold must stay crossed until CLOSE). A
+0 and a lift cannot be mixed in one array (the interpolation between them means nothing).
+
 Commands. For each valve the ECU keeps the hydraulic delay from command to
 threshold crossing, d_open and d_close (initialised from an offline run of the
 physics core), and sends a command with execution_time = t_target - d as soon as
@@ -43,6 +57,7 @@ A fault clears when the condition is gone (a normal event, the crank back).
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -64,7 +79,11 @@ DEFAULT_MAP = {'timing_map_rpm': [1000.0, 3000.0, 5000.0, 7000.0],
                'intake_open_deg': [10.0, 10.0, 9.0, 8.0],
                'intake_close_deg': [215.0, 230.0, 240.0, 250.0],
                'exhaust_open_deg': [500.0, 490.0, 480.0, 470.0],
-               'exhaust_close_deg': [710.0, 710.0, 711.0, 712.0]}
+               'exhaust_close_deg': [710.0, 710.0, 711.0, 712.0],
+               'intake_lift': [0.0, 0.0, 0.0, 0.0],
+               'exhaust_lift': [0.0, 0.0, 0.0, 0.0]}
+LIFTS = ('intake_lift', 'exhaust_lift')
+LIFT_MIN, LIFT_MAX = 1.5e-3, 0.03  # [m] partial-lift targets allowed (0: full lift)
 MONITOR = {  # name: (default, lo, hi, unit, description)
     'supply_pressure_min': (12e6, 1e5, 1e8, 'Pa', 'supply pressure below which supply_pressure_low is raised'),
     'slow_spool_factor': (1.25, 1.0, 100.0, '1', 'measured / nominal opening delay that raises slow_spool'),
@@ -85,6 +104,31 @@ def nominal_delays(params: ValveParams | None = None) -> tuple[float, float]:
     run = simulate(params or ValveParams(), duration=0.015, open_at=1e-3, switching_time=4e-3)
     e = run.events[0]
     return e['t_open'] - 1e-3, e['t_close'] - 5e-3
+
+
+@functools.lru_cache(maxsize=64)
+def hold_delay(target_lift: float, params: ValveParams | None = None):
+    """(d_hold, slope): the delay from OPEN to HOLD whose peak lift is target_lift [s], and
+    d peak / d d_hold there [m/s], from offline runs of the physics core (bisection); None
+    if the target is not below the full-lift peak (no HOLD needed)."""
+    from ..model.valve import Valve
+    p = params or ValveParams()
+
+    def peak(d):
+        v = Valve(p, decimation=5)
+        v.command(1e-3, 'open')
+        v.command(1e-3 + d, 'hold')
+        return float(v.advance_to(1e-3 + d + 6e-3).samples[:, 1].max())
+
+    lo, hi = 0.0, 4e-3
+    if peak(hi) <= target_lift:
+        return None
+    for _ in range(30):  # to 4 ns
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if peak(mid) < target_lift else (lo, mid)
+    d = 0.5 * (lo + hi)
+    h = 20e-6
+    return d, (peak(d + h) - peak(max(d - h, 0.0))) / (d + h - max(d - h, 0.0))
 
 
 def check_timing_map(m: dict) -> str | None:
@@ -108,6 +152,20 @@ def check_timing_map(m: dict) -> str | None:
             reason = check_range(f'{k}[{i}]', a, 0.0, 720.0, 'deg')
             if reason:
                 return reason
+    for k in LIFTS:
+        v = m[k]
+        if not isinstance(v, (list, tuple)) or len(v) != len(rpm):
+            return (f"parameter '{k}' = {v!r} is invalid: allowed {len(rpm)} lifts, each 0 (full lift) "
+                    f'or in [{LIFT_MIN}, {LIFT_MAX}] m (one per timing_map_rpm entry)')
+        for i, a in enumerate(v):
+            if isinstance(a, (int, float)) and not isinstance(a, bool) and a == 0.0:
+                continue
+            reason = check_range(f'{k}[{i}]', a, LIFT_MIN, LIFT_MAX, 'm (or 0 for full lift)')
+            if reason:
+                return reason
+        if 0.0 in v and any(a != 0.0 for a in v):
+            return (f"parameter '{k}' = {list(v)} is invalid: allowed all 0 (full lift) or all in "
+                    f'[{LIFT_MIN}, {LIFT_MAX}] m (a 0 and a lift cannot be interpolated)')
     for kind in ('intake', 'exhaust'):
         for i, (o, c) in enumerate(zip(m[f'{kind}_open_deg'], m[f'{kind}_close_deg'])):
             if not o < c:
@@ -132,10 +190,16 @@ class ValveSchedule:
         self.unanswered_open = math.inf  # execution time of the first OPEN not followed by an event
         self.seq = 0
         self.errors_deg: list[tuple[float, float]] = []
+        self.target_lift = 0.0   # peak lift aimed at [m]; 0: full lift
+        self.hold = None         # (d_hold [s], d peak / d d_hold [m/s]) for a partial lift
+        self.hold_used: dict[float, float] = {}  # OPEN execution time -> the d_hold sent with it
 
-    def set_targets(self, open_deg, close_deg):
+    def set_targets(self, open_deg, close_deg, lift=0.0):
         self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
         self.target_close = (self.offset + math.radians(close_deg)) % CYCLE
+        if abs(lift - self.target_lift) > 1e-6 or (lift > 0.0) != (self.hold is not None):
+            self.hold = hold_delay(round(lift, 6)) if lift > 0.0 else None
+        self.target_lift = lift if self.hold is not None else 0.0
 
 
 class EcuNode(Node):
@@ -182,9 +246,9 @@ class EcuNode(Node):
     # parameters ---------------------------------------------------------------
     def _apply_map(self, rpm):
         r = self.map['timing_map_rpm']
-        ang = {k: float(np.interp(rpm, r, self.map[k])) for k in TIMING}
+        ang = {k: float(np.interp(rpm, r, self.map[k])) for k in TIMING + LIFTS}
         for v in self.valves.values():
-            v.set_targets(ang[f'{v.kind}_open_deg'], ang[f'{v.kind}_close_deg'])
+            v.set_targets(ang[f'{v.kind}_open_deg'], ang[f'{v.kind}_close_deg'], ang[f'{v.kind}_lift'])
 
     def _on_set(self, params):
         new = dict(self.map)
@@ -301,7 +365,12 @@ class EcuNode(Node):
             t_open = t + self._time_to(v.target_open, msg.angle, w, accel, msg.speed_setpoint)
             exec_open = t_open - v.d_open
             if exec_open >= t and exec_open - t <= self.lead and t_open > v.sent_open_for + 0.5 * CYCLE / w:
-                self._send(v, SolenoidCommand.OPEN, exec_open, v.target_open, t)
+                self._send(v, SolenoidCommand.OPEN, exec_open, v.target_open, t, v.target_lift)
+                if v.hold is not None:  # partial lift: the HOLD that stops the valve at its target
+                    self._send(v, SolenoidCommand.HOLD, exec_open + v.hold[0], v.target_open, t, v.target_lift)
+                    v.hold_used[exec_open] = v.hold[0]
+                    while len(v.hold_used) > 8:
+                        del v.hold_used[next(iter(v.hold_used))]
                 v.sent_open_for = t_open
                 v.unanswered_open = min(v.unanswered_open, exec_open)
             t_close = t + self._time_to(v.target_close, msg.angle, w, accel, msg.speed_setpoint)
@@ -312,10 +381,10 @@ class EcuNode(Node):
                 self._send(v, SolenoidCommand.CLOSE, exec_close, v.target_close, t)
                 v.sent_close_for = t_close
 
-    def _send(self, v, command, exec_time, target, now):
+    def _send(self, v, command, exec_time, target, now, target_lift=0.0):
         v.seq += 1
         m = SolenoidCommand(valve_id=v.valve_id, command=command, execution_time=exec_time,
-                            sequence=v.seq, cycle=self.cycle, target_angle=target)
+                            sequence=v.seq, cycle=self.cycle, target_angle=target, target_lift=target_lift)
         m.header.stamp = s_to_stamp(now)
         self.pubs[v.cylinder].publish(m)
 
@@ -353,6 +422,14 @@ class EcuNode(Node):
         if self.closed_loop and 0.0 < d_open < 4 * self.d_open0 and 0.0 < d_close < 4 * self.d_close0:
             v.d_open += self.gain * (d_open - v.d_open)
             v.d_close += self.gain * (d_close - v.d_close)
+            d_used = v.hold_used.pop(e.open_command_time, None)
+            if (v.hold is not None and d_used is not None and abs(e.target_lift - v.target_lift) < 1e-9
+                    and math.isfinite(e.peak_lift)):
+                # from the HOLD delay that produced this peak, not the newest one: at speed the
+                # next OPEN and HOLD are sent before this event arrives, and correcting the newest
+                # delay again would count the last correction twice (the loop then oscillates)
+                d_hold = d_used + self.gain * (v.target_lift - e.peak_lift) / v.hold[1]
+                v.hold = (min(max(d_hold, 0.0), 4 * self.d_open0), v.hold[1])
 
     def _near_tdc(self, v, opening, closing) -> bool:
         """True if [TDC - margin, TDC + margin] meets the open window [opening, closing]."""

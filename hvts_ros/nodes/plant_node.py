@@ -137,7 +137,9 @@ class ValvePlant:
         self.joined = False
         self.t_join = 0.0
         self.min_ps = math.inf
-        self.cmd_meta = {'open': (0.0, 0.0, 0, self.params.valve_stroke), 'close': (0.0, 0.0)}
+        # the OPEN and CLOSE commands accepted, oldest first: (execution time, command, target
+        # angle, cycle, target lift); an event is matched to the ones in force at its times
+        self.commands_in_force: deque = deque(maxlen=64)
         self.fault = ''
         self.adv = None
 
@@ -255,11 +257,9 @@ class ValvePlant:
             t = self.valve.t
         self.valve.command(t, COMMAND_TO_U[msg.command])
         self.commands_applied += 1
-        if msg.command == SolenoidCommand.OPEN:
-            self.cmd_meta['open'] = (msg.execution_time, msg.target_angle, msg.cycle,
-                                     msg.target_lift if msg.target_lift > 0 else self.params.valve_stroke)
-        elif msg.command == SolenoidCommand.CLOSE:
-            self.cmd_meta['close'] = (msg.execution_time, msg.target_angle)
+        if msg.command in (SolenoidCommand.OPEN, SolenoidCommand.CLOSE):
+            self.commands_in_force.append((msg.execution_time, msg.command, msg.target_angle, msg.cycle,
+                                           msg.target_lift))
 
     def begin_tick(self, t) -> bool:
         """Before advancing to clock time t: False while the plant waits to join."""
@@ -338,9 +338,23 @@ class ValvePlant:
         self.samples_published += len(s)
         self.batches += 1
 
+    def _in_force(self, command, t):
+        """The last accepted `command` (OPEN or CLOSE) due at or before sim time t, or None.
+        Commands arrive up to lead_time ahead: at 7000 rpm the next cycle's OPEN is heard
+        before the current actuation has seated, so the newest one heard is not the one
+        that moved the valve."""
+        for c in reversed(self.commands_in_force):
+            if c[1] == command and c[0] <= t + 1e-12:
+                return c
+        return None
+
     def _publish_event(self, e):
-        t_open_cmd, target_open, cycle, target_lift = self.cmd_meta['open']
-        t_close_cmd, target_close = self.cmd_meta['close']
+        t_end = e['t_close'] if math.isfinite(e['t_close']) else e['t_seat']
+        o = self._in_force(SolenoidCommand.OPEN, e['t_liftoff'])
+        c = self._in_force(SolenoidCommand.CLOSE, t_end)
+        t_open_cmd, _, target_open, cycle, target_lift = o or (math.nan, 0, math.nan, 0, 0.0)
+        t_close_cmd, _, target_close, _, _ = c or (math.nan, 0, math.nan, 0, 0.0)
+        target_lift = target_lift if target_lift > 0 else self.params.valve_stroke
         m = ValveEvent(valve_id=self.valve_id, cycle=int(cycle), open_command_time=t_open_cmd,
                        close_command_time=t_close_cmd, opening_time=e['t_open'],
                        closing_time=e['t_close'], seating_time=e['t_seat'],
