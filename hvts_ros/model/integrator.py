@@ -58,6 +58,9 @@ EVENT_FIELDS = ('t_liftoff', 't_open', 't_close', 't_seat', 'peak_lift', 'peak_v
 N_MONITOR = 8
 
 _JIT = dict(nogil=True, cache=True, fastmath=False, error_model='numpy')
+# the step, the guard and the event monitor are inlined into advance() (numba IR inlining):
+# 2.75 -> 2.86 M steps/s; inlining rhs() as well was slower (2.76), so it stays a call
+_INLINE = dict(_JIT, inline='always')
 
 
 def new_monitor(state: np.ndarray) -> np.ndarray:
@@ -69,7 +72,7 @@ def new_monitor(state: np.ndarray) -> np.ndarray:
     return m
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def rk4_step(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q):
     """One classical RK4 step of size h, in place on s (Butcher tableau 0,1/2,1/2,1; 1/6,1/3,1/3,1/6)."""
     rhs(s, pv, f_ext, k1, q)
@@ -88,7 +91,7 @@ def rk4_step(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q):
         s[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _check(s, pv):
     for i in range(N_INTEGRATED):
         if not math.isfinite(s[i]):
@@ -102,7 +105,7 @@ def _check(s, pv):
     return STATUS_OK
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _monitor(mon, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
     """Update the event monitor for one (sub)step; returns the new event count."""
     if mon[M_PHASE] == 0.0:

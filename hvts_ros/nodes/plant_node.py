@@ -63,6 +63,7 @@ SI units); invalid values are rejected with the parameter, value and range.
 """
 from __future__ import annotations
 
+import array
 import bisect
 import math
 from collections import deque
@@ -87,6 +88,13 @@ FAULTS = ('none', 'supply_loss', 'slow_spool', 'stuck_spool', 'nonfinite_state')
 REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'out_of_order',
                   'too_far_ahead', 'valve_fault')
 COMMAND_TO_U = {SolenoidCommand.OPEN: 1.0, SolenoidCommand.CLOSE: -1.0, SolenoidCommand.HOLD: 0.0}
+
+
+def _doubles(row: np.ndarray) -> array.array:
+    """A contiguous float64 row as array.array('d')."""
+    a = array.array('d')
+    a.frombytes(row.tobytes())
+    return a
 
 
 class ValvePlant:
@@ -326,14 +334,16 @@ class ValvePlant:
         m = ValveState(valve_id=self.valve_id, first_sample=self.samples_published,
                        sample_period=self.params.dt * self.decimation)
         m.header.stamp = s_to_stamp(float(s[-1, C_T]))
-        m.time = s[:, C_T].tolist()
-        m.lift = s[:, C_LIFT].tolist()
-        m.velocity = s[:, C_VEL].tolist()
-        m.spool_position = s[:, C_SPOOL].tolist()
-        m.p_a = s[:, C_PA].tolist()
-        m.p_b = s[:, C_PB].tolist()
-        m.p_supply = s[:, C_PS].tolist()
-        m.supply_energy = s[:, C_ENERGY].tolist()
+        # array.array('d') is the generated setters' fast path (a list is checked element by element)
+        cols = np.ascontiguousarray(s.T)
+        m.time = _doubles(cols[C_T])
+        m.lift = _doubles(cols[C_LIFT])
+        m.velocity = _doubles(cols[C_VEL])
+        m.spool_position = _doubles(cols[C_SPOOL])
+        m.p_a = _doubles(cols[C_PA])
+        m.p_b = _doubles(cols[C_PB])
+        m.p_supply = _doubles(cols[C_PS])
+        m.supply_energy = _doubles(cols[C_ENERGY])
         self.state_pub.publish(m)
         self.samples_published += len(s)
         self.batches += 1
