@@ -26,6 +26,7 @@ setup(
             'crank_node = hvts_ros.nodes.crank_node:main',
             'ecu_node = hvts_ros.nodes.ecu_node:main',
             'plant_node = hvts_ros.nodes.plant_node:main',
+            'plant_container = hvts_ros.nodes.plant_container:main',
             'recorder_node = hvts_ros.nodes.recorder_node:main',
             'hvts = hvts_ros.cli:main',
         ],

@@ -3,7 +3,8 @@
 For each speed it runs
   * lockstep, all nodes in one process (one executor): real-time factor achieved;
   * lockstep, one OS process per node: real-time factor achieved;
-  * real time (real_time_factor 1), one OS process per node: whether it keeps up,
+  * real time (real_time_factor 1), one OS process per node, and with the 4 plants of a
+    cylinder in one plant_container process (composition): whether it keeps up,
     i.e. the sim time reached per wall second, the crank's overruns, the
     plants' missed deadlines, and the CPU the plant processes use (and, from it,
     the cores one valve needs to run in real time: integration plus ROS work).
@@ -53,11 +54,12 @@ def crank_time(g):
     return float(kv['wall_time']), float(kv['sim_time'])
 
 
-def realtime(rpm, seconds, processes, domain, vpc=4):
+def realtime(rpm, seconds, processes, domain, vpc=4, per_process=1):
     with EngineGraph(cylinders=4, valves_per_cylinder=vpc, rpm=rpm, mode='realtime', processes=processes,
-                     domain_id=domain) as g:
+                     domain_id=domain, plants_per_process=per_process) as g:
         g.spin_for(1.0)  # let the start-up settle
-        plants = [p.pid for p in g.procs if p.hvts_exe == 'plant_node']
+        plants = [p.pid for p in g.procs if p.hvts_exe in ('plant_node', 'plant_container')]
+        n_valves = len(g.ids)
         c0, w0 = sum(cpu_seconds(p) for p in plants), time.monotonic()
         t0, s0 = crank_time(g)
         g.spin_for(seconds)
@@ -68,7 +70,7 @@ def realtime(rpm, seconds, processes, domain, vpc=4):
         overruns = int(g.diagnostic('hvts/crank_node')[2]['overruns'])
         missed = sum(s.missed_deadlines for s in g.obs.status.values())
     return dict(rtf=sim / wall, missed=missed, overruns=overruns, sim_s=sim, wall_s=wall,
-                plant_cores=plant_cores, plant_cores_per_valve_rt=plant_cores / max(sim / wall, 1e-9) / len(plants))
+                plant_cores=plant_cores, plant_cores_per_valve_rt=plant_cores / max(sim / wall, 1e-9) / n_valves)
 
 
 def main():
@@ -83,6 +85,8 @@ def main():
         for name, fn in (('lockstep, one process', lambda: lockstep(rpm, a.cycles, False, domain)),
                          ('lockstep, process per node', lambda: lockstep(rpm, a.cycles, True, domain)),
                          ('realtime, process per node', lambda: realtime(rpm, a.seconds, True, domain)),
+                         ('realtime, process per cylinder', lambda: realtime(rpm, a.seconds, True, domain,
+                                                                             per_process=4)),
                          ('realtime, 8 valves (1+1/cyl)', lambda: realtime(rpm, a.seconds, True, domain, 2))):
             r = fn()
             r.update(rpm=rpm, setup=name)
@@ -90,13 +94,13 @@ def main():
             print(json.dumps(r), flush=True)
     print('\n4 cylinders x 4 valves = 16 plants unless stated; dt 4 us, tick 5 ms, lead 12 ms')
     print('plant cores: CPU of all plant processes; per valve at RT: cores one valve needs for real time')
-    print(f'{"rpm":>6s}  {"set-up":28s} {"RTF":>7s} {"overruns":>9s} {"missed":>7s} {"plant cores":>12s} '
+    print(f'{"rpm":>6s}  {"set-up":30s} {"RTF":>7s} {"overruns":>9s} {"missed":>7s} {"plant cores":>12s} '
           f'{"per valve at RT":>16s}')
     for r in rows:
         ov = '-' if r['overruns'] is None else str(r['overruns'])
         pc = f'{r["plant_cores"]:.2f}' if 'plant_cores' in r else '-'
         pv = f'{r["plant_cores_per_valve_rt"]:.3f}' if 'plant_cores' in r else '-'
-        print(f'{r["rpm"]:6.0f}  {r["setup"]:28s} {r["rtf"]:7.3f} {ov:>9s} {r["missed"]:7d} {pc:>12s} {pv:>16s}')
+        print(f'{r["rpm"]:6.0f}  {r["setup"]:30s} {r["rtf"]:7.3f} {ov:>9s} {r["missed"]:7d} {pc:>12s} {pv:>16s}')
 
 
 if __name__ == '__main__':

@@ -7,7 +7,9 @@
 In-process, every node shares one rclpy Context (its own, with its own domain id)
 and one executor (rclpy's EventsExecutor, see nodes.common.make_executor). With processes=True, crank, ECU and every plant
 are started as `python -m hvts_ros.nodes.<node> --ros-args ...` (what `ros2 run`
-would start) and this process only observes. Either way close() (also on an
+would start) and this process only observes; plants_per_process = n > 1 starts the
+plants n to a plant_container process instead (composition: one node per valve, one
+process, participant and executor per n valves). Either way close() (also on an
 exception inside the with-block) stops every node and process it started.
 
 record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank is
@@ -65,9 +67,13 @@ class EngineGraph:
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
                  processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
-                 crank_params=None, ecu_params=None):
+                 crank_params=None, ecu_params=None, plants_per_process=1):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
+        if not (isinstance(plants_per_process, int) and 1 <= plants_per_process <= len(self.ids)):
+            raise ValueError(f'plants_per_process = {plants_per_process!r} is invalid: allowed an integer '
+                             f'in [1, {len(self.ids)}]')
+        self.plants_per_process = plants_per_process
         self.procs: list[subprocess.Popen] = []
         self.log_dir = None  # stderr of each node process (removed on close unless HVTS_KEEP_LOGS)
         self.nodes = []
@@ -98,8 +104,14 @@ class EngineGraph:
             self._observer()
             if processes:
                 self._spawn('ecu_node', ecu_p, params_file)
-                for vid in self.ids:
-                    self._spawn_plant(vid)
+                if plants_per_process == 1:
+                    for vid in self.ids:
+                        self._spawn_plant(vid)
+                else:  # composition: plant_container processes of plants_per_process valves each
+                    for i in range(0, len(self.ids), plants_per_process):
+                        group = self.ids[i:i + plants_per_process]
+                        p = self._spawn('plant_container', dict(plant_p, valve_ids=group), params_file)
+                        p.hvts_valves = group
                 if record:
                     self.recorder_proc = self._spawn('recorder_node', {'bag_path': self.record})
                     self.wait_for(lambda: all(self.observer.count_subscribers(t) >= 2
@@ -182,8 +194,10 @@ class EngineGraph:
         return proc.wait(timeout=timeout)
 
     def plant_process(self, vid):
-        """The live OS process of plant `vid` (processes=True)."""
-        live = [p for p in self.procs if p.hvts_exe == 'plant_node' and p.hvts_ns == vid and not p.hvts_ended]
+        """The live OS process of plant `vid` (processes=True; with plants_per_process > 1, the
+        plant_container that hosts it)."""
+        live = [p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')
+                and vid in p.hvts_valves and not p.hvts_ended]
         if not live:
             raise KeyError(f'no running plant process for {vid!r}')
         return live[-1]
@@ -194,6 +208,8 @@ class EngineGraph:
 
     def restart_plant(self, vid):
         """Start plant `vid` again; it joins the running clock at rest."""
+        if self.plants_per_process != 1:
+            raise ValueError(f'restart_plant needs plants_per_process = 1 (now {self.plants_per_process})')
         return self._spawn_plant(vid)
 
     def _spawn_plant(self, vid):
@@ -218,6 +234,7 @@ class EngineGraph:
         p.hvts_log = log.name
         p.hvts_exe = exe
         p.hvts_ns = ns
+        p.hvts_valves = [ns] if exe == 'plant_node' else []
         p.hvts_ended = False  # set when the harness ends it on purpose
         self.procs.append(p)
         return p

@@ -82,7 +82,7 @@ def test_colcon_install_puts_executables_where_ros2_run_finds_them(tmp_path):
         'import os\n'
         'prefix = get_package_prefix("hvts_ros")\n'
         'print(prefix)\n'
-        'for exe in ("crank_node", "ecu_node", "plant_node", "recorder_node", "hvts"):\n'
+        'for exe in ("crank_node", "ecu_node", "plant_node", "plant_container", "recorder_node", "hvts"):\n'
         '    p = os.path.join(prefix, "lib", "hvts_ros", exe)\n'
         '    assert os.path.isfile(p) and os.access(p, os.X_OK), p\n'
         'assert os.path.isfile(os.path.join(get_package_share_directory("hvts_ros"), "config", "engine.yaml"))\n'

@@ -64,9 +64,11 @@ def test_run_time_speed_change_followed_and_invalid_rejected(domain_id):
         assert g.crank.get_parameter('engine_speed_rpm').value == 5000.0
 
 
-def test_multiprocess_realtime_short_run(domain_id):
+@pytest.mark.parametrize('plants_per_process', [1, 2])
+def test_multiprocess_realtime_short_run(domain_id, plants_per_process):
+    """One process per node, and (2) both plants composed in one plant_container process."""
     g = EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, mode='realtime',
-                    processes=True, domain_id=domain_id)
+                    processes=True, domain_id=domain_id, plants_per_process=plants_per_process)
     try:
         g.spin_for(0.3)
         g.run_cycles(3, timeout=120)
@@ -77,7 +79,9 @@ def test_multiprocess_realtime_short_run(domain_id):
         # missed deadlines in real time depend on the load of this shared machine: they are
         # measured by benchmarks/, here only reported
         assert set(g.obs.status) == {'cyl1_intake1', 'cyl1_exhaust1'}
+        assert {e.valve_id for e in g.obs.events} == {'cyl1_intake1', 'cyl1_exhaust1'}
         procs = list(g.procs)
+        assert len([p for p in procs if p.hvts_valves]) == 2 // plants_per_process
     finally:
         g.close()
     assert procs and all(p.returncode is not None for p in procs)

@@ -37,6 +37,9 @@ BAD_YAML = [
     ('crank_node', 'mode: turbo', ["'mode'", 'turbo', 'lockstep']),
     ('crank_node', 'tick_period: 0.0', ["'tick_period'", '0.0', '1e-05']),
     ('plant_node', 'piston_diameter: [1,', ['params file']),  # not YAML at all
+    ('plant_container', 'valve_ids: [cyl1_intake1, cyl1_intake1]', ["'valve_ids'", 'distinct']),
+    ('plant_container', 'valve_ids: [cyl1_intake1, cyl1_piston]', ['valve_id', 'cyl1_piston', 'cyl<N>_intake<M>']),
+    ('ecu_node', 'intake_lift: [0.0005, 0.004, 0.004, 0.004]', ["'intake_lift[0]'", '0.0005', '0.0015']),
 ]
 
 

@@ -82,6 +82,9 @@ def _rclpy_error():
 def run_node(factory, args=None):
     """main() body in the style of the ROS 2 demos: init, spin, destroy, try_shutdown.
 
+    factory() returns the node, or a list of nodes that share the process and its
+    executor (composition, as plant_container does).
+
     A ParameterError (bad YAML or --ros-args value) ends the process with exit code 2
     and one line naming the parameter, the value and the allowed range.
     """
@@ -97,12 +100,14 @@ def run_node(factory, args=None):
     except Exception as exc:  # e.g. a params file that is not valid YAML
         print(f'{name}: error: {exc}', file=sys.stderr)
         return 2
-    node = None
+    nodes = []
     code = 0
     try:
-        node = factory()
+        made = factory()
+        nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         executor = make_executor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         # spin_once with a timeout: in this rclpy the EventsExecutor's spin() and a
         # spin_once() without timeout never run the timers
         while rclpy.ok():
@@ -119,7 +124,7 @@ def run_node(factory, args=None):
         print(f'{name}: error: {exc}', file=sys.stderr)
         code = 2
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
