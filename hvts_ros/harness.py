@@ -287,9 +287,12 @@ class EngineGraph:
         if getattr(self, 'crank', None) is not None:
             self.crank.stop()
         _stop([p for p in self.procs if p.hvts_exe == 'crank_node'])  # the clock first
+        # then the plants, while the ECU (a subscriber of their events) still acknowledges
+        # their last samples (a plant waits up to 1 s for that), then the rest
+        _stop([p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')])
         _stop([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
         for n in getattr(self, 'plants', []):
-            n.finish()
+            n.finish(0.0)  # the executor spins below; no need to wait for acknowledgements
         if self.nodes:
             try:
                 self.spin_for(0.3)  # let the observer and the recorder drain

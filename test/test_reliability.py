@@ -301,3 +301,21 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readab
     assert len(jumps) == 1 and -5.1e-3 < jumps[0] - t_join <= 0.0, (jumps, t_join)
     assert max(abs(e['opening_time'] - a.opening_time) for e, a in zip(
         [e for e in rec.events if e['valve_id'] == vid and e['opening_time'] > t_join], after)) == 0.0
+
+
+def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
+    """One process per node, batches every 15 ms of sim time, and a crank that stops between
+    two batch times: on SIGINT each plant publishes the samples it still holds before its
+    context goes down, so the observer has every sample up to the last clock time (rclpy's
+    own SIGINT handler shut the context down first, and the last batch was lost)."""
+    g = EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, processes=True, domain_id=domain_id,
+                    plant_params={'publish_period': 0.015}, crank_params={'stop_after_cycles': 1})
+    try:
+        g.run_cycles(1, timeout=120)
+        g.spin_for(0.5)
+        t_end = g.sim_time()
+    finally:
+        g.close()
+    assert abs(t_end / 0.015 - round(t_end / 0.015)) > 0.1, t_end  # the stop is between batch times
+    for vid in ('cyl1_intake1', 'cyl1_exhaust1'):
+        assert g.obs.samples[vid] == int(round(t_end / 40e-6)), (vid, g.obs.samples[vid], t_end)

@@ -85,6 +85,12 @@ def run_node(factory, args=None):
     factory() returns the node, or a list of nodes that share the process and its
     executor (composition, as plant_container does).
 
+    SIGINT and SIGTERM end the spin loop between two callbacks (a handler of our own
+    instead of rclpy's, which shuts the context down at once): each node that has a
+    finish() method is then asked to flush what it holds (a plant publishes the samples
+    of its last, partial batch and waits up to 1 s for them to be acknowledged) while
+    the context is still up, and only then are the nodes destroyed.
+
     A ParameterError (bad YAML or --ros-args value) ends the process with exit code 2
     and one line naming the parameter, the value and the allowed range.
     """
@@ -95,8 +101,13 @@ def run_node(factory, args=None):
     from rclpy.exceptions import ParameterException
     import re
     name = re.sub(r'(?<!^)(?=[A-Z])', '_', getattr(factory, '__name__', 'node')).lower()
+    import signal
+    from rclpy.signals import SignalHandlerOptions
+    stop = []
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: stop.append(signum))
     except Exception as exc:  # e.g. a params file that is not valid YAML
         print(f'{name}: error: {exc}', file=sys.stderr)
         return 2
@@ -110,8 +121,11 @@ def run_node(factory, args=None):
             executor.add_node(node)
         # spin_once with a timeout: in this rclpy the EventsExecutor's spin() and a
         # spin_once() without timeout never run the timers
-        while rclpy.ok():
+        while rclpy.ok() and not stop:
             executor.spin_once(timeout_sec=0.1)
+        for node in nodes:
+            if hasattr(node, 'finish') and rclpy.ok():
+                node.finish()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except _rclpy_error() as exc:

@@ -409,9 +409,14 @@ class ValvePlant:
         m.header.stamp = s_to_stamp(self.valve.t)
         self.status_pub.publish(m)
 
-    def finish(self):
-        """Flush the samples not yet published (call before shutdown)."""
+    def finish(self, ack_timeout: float = 0.0):
+        """Flush the samples not yet published (call before shutdown); with ack_timeout > 0,
+        wait up to that long [s] for the subscribers to acknowledge them."""
         self._publish_batch()
+        if ack_timeout > 0.0:
+            from rclpy.duration import Duration
+            for pub in (self.state_pub, self.event_pub):
+                pub.wait_for_all_acked(Duration(seconds=ack_timeout))
 
     def _level(self):
         return ERROR if self.fault else WARN if (self.missed or self.rejected or self.fault_mode != 'none') else OK
@@ -477,9 +482,10 @@ class PlantNode(Node):
         self.plant.apply_set(params, new, fault)
         return result(None)
 
-    def finish(self):
-        """Flush the samples not yet published (call before shutdown)."""
-        self.plant.finish()
+    def finish(self, ack_timeout: float = 1.0):
+        """Flush the samples not yet published (call before shutdown) and wait up to
+        ack_timeout [s] for their acknowledgement."""
+        self.plant.finish(ack_timeout)
 
 
 def declare_plant_settings(node) -> dict:
