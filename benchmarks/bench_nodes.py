@@ -92,7 +92,7 @@ def main():
             r.update(rpm=rpm, setup=name)
             rows.append(r)
             print(json.dumps(r), flush=True)
-    print('\n4 cylinders x 4 valves = 16 plants unless stated; dt 4 us, tick 5 ms, lead 12 ms')
+    print('\n4 cylinders x 4 valves = 16 plants unless stated; dt 4 us, tick 5 ms, lead 25 ms, batches every 20 ms')
     print('plant cores: CPU of all plant processes; per valve at RT: cores one valve needs for real time')
     print(f'{"rpm":>6s}  {"set-up":30s} {"RTF":>7s} {"overruns":>9s} {"missed":>7s} {"plant cores":>12s} '
           f'{"per valve at RT":>16s}')

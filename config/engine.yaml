@@ -28,10 +28,11 @@ ecu_node:
     exhaust_lift: [0.0, 0.0, 0.0, 0.0]                  # [m]
     supply_pressure_min: 12.0e6    # [Pa] supply_pressure_low below this
     closed_loop: true
-    lead_time: 0.012               # [s] commands are sent this far ahead of execution (over tick_period)
+    lead_time: 0.025               # [s] commands are sent this far ahead of execution (over tick_period)
 
 plant_node:
   ros__parameters:
     supply_pressure: 15.0e6        # [Pa]
     piston_diameter: 0.010         # [m]
     sample_decimation: 10          # publish every 10th RK4 step (40 us at dt = 4 us)
+    publish_period: 0.02           # [s] a state batch (500 samples) every 20 ms of sim time

@@ -151,7 +151,7 @@ def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, s
         states = [r.deserialize(raw, c.msgtype) for c, _, raw in
                   r.messages(connections=[c for c in r.connections if c.topic.endswith('/state')])]
     assert n_rosbags['/hvts/valve_events'] >= 2
-    assert len(states) > 10
+    assert sum(len(s.time) for s in states) >= 2 * 0.05 / 40e-6  # 2 valves, 50 ms of 40 us samples
     from mcap.reader import make_reader
     with open(_mcap_file(bag), 'rb') as f:
         summary = make_reader(f).get_summary()

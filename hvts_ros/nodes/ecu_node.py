@@ -187,12 +187,23 @@ class ValveSchedule:
         self.d_open, self.d_close = d_open, d_close
         self.sent_open_for = -math.inf   # target time of the last OPEN sent
         self.sent_close_for = -math.inf
-        self.unanswered_open = math.inf  # execution time of the first OPEN not followed by an event
+        # execution times of the OPENs sent that no event has answered yet, oldest first (with
+        # the lead, the next OPEN goes out before the event of the last one is in)
+        self.unanswered: list[float] = []
         self.seq = 0
         self.errors_deg: list[tuple[float, float]] = []
         self.target_lift = 0.0   # peak lift aimed at [m]; 0: full lift
         self.hold = None         # (d_hold [s], d peak / d d_hold [m/s]) for a partial lift
         self.hold_used: dict[float, float] = {}  # OPEN execution time -> the d_hold sent with it
+
+    @property
+    def unanswered_open(self) -> float:
+        """Execution time of the oldest OPEN not answered by an event [s] (inf: none)."""
+        return self.unanswered[0] if self.unanswered else math.inf
+
+    def answered(self, open_command_time: float):
+        """An event for the OPEN executed at open_command_time answers it and every earlier one."""
+        self.unanswered = [t for t in self.unanswered if t > open_command_time + 1e-12]
 
     def set_targets(self, open_deg, close_deg, lift=0.0):
         self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
@@ -216,7 +227,7 @@ class EcuNode(Node):
             raise ValueError(reason)
         self.closed_loop = declare(self, 'closed_loop', True, 'correct delays from valve events')
         self.gain = declare(self, 'loop_gain', 0.8, 'closed-loop gain on the delay error', 0.0, 1.0, '1')
-        self.lead = declare(self, 'lead_time', 0.012, 'commands are sent this far ahead (more than the crank tick_period plus the latency)', 1e-4, 0.1, 's')
+        self.lead = declare(self, 'lead_time', 0.025, 'commands are sent this far ahead (more than the crank tick_period plus the latency)', 1e-4, 0.1, 's')
         self.mon = {k: declare(self, k, d, desc, lo, hi, unit) for k, (d, lo, hi, unit, desc) in MONITOR.items()}
         self.d_open0, self.d_close0 = nominal_delays()
         self.valves = {vid: ValveSchedule(vid, self.n_cyl, self.d_open0, self.d_close0)
@@ -305,7 +316,7 @@ class EcuNode(Node):
         for v in self.valves.values():
             self._send(v, SolenoidCommand.CLOSE, self.last_clock, v.target_close, self.last_clock)
             v.sent_open_for = v.sent_close_for = -math.inf
-            v.unanswered_open = math.inf
+            v.unanswered.clear()
 
     def _no_signal(self, t):
         """A crank state flagged crank_signal false: a tick without the sensor signal."""
@@ -372,7 +383,8 @@ class EcuNode(Node):
                     while len(v.hold_used) > 8:
                         del v.hold_used[next(iter(v.hold_used))]
                 v.sent_open_for = t_open
-                v.unanswered_open = min(v.unanswered_open, exec_open)
+                if len(v.unanswered) < 64:  # (a stuck valve: the oldest is what counts)
+                    v.unanswered.append(exec_open)
             t_close = t + self._time_to(v.target_close, msg.angle, w, accel, msg.speed_setpoint)
             exec_close = t_close - v.d_close
             if (exec_close >= t and exec_close - t <= self.lead and v.sent_open_for < t_close
@@ -393,7 +405,8 @@ class EcuNode(Node):
         v = self.valves.get(e.valve_id)
         if v is None or not (math.isfinite(e.opening_time) and math.isfinite(e.closing_time)):
             return
-        v.unanswered_open = math.inf
+        if math.isfinite(e.open_command_time):
+            v.answered(e.open_command_time)
         self._clear('no_valve_events', v.valve_id)
         d_open = e.opening_time - e.open_command_time
         d_close = e.closing_time - e.close_command_time

@@ -277,6 +277,11 @@ class ValvePlant:
             t_prev, self.prev_clock = self.prev_clock, t
             if self.gate_subscribers and (self.state_pub.get_subscription_count() < self.gate_subscribers
                                           or self.event_pub.get_subscription_count() < self.gate_subscribers + 1):
+                self.node.get_logger().info(
+                    f'{self.valve_id}: waiting to join until its topics are heard: state topic '
+                    f'{self.state_pub.get_subscription_count()} of {self.gate_subscribers} subscriptions, '
+                    f'event topic {self.event_pub.get_subscription_count()} of {self.gate_subscribers + 1}',
+                    throttle_duration_sec=2.0)
                 return False  # not yet heard: do not join (the lockstep goes on without this plant)
             if t > 0.0 and not (t - t_prev < 1.5 * self.clock_tick and self._streams_agree(t)):
                 self.node.get_logger().info(f'{self.valve_id}: waiting to join the running clock (t = {t:.4f} s) '
@@ -503,7 +508,8 @@ def declare_plant_settings(node) -> dict:
                               '(what the lockstep needs)', 0.0, 10.0, 's'),
         fault=declare(node, 'fault', 'none', 'fault injection: ' + ', '.join(FAULTS)),
         sample_decimation=declare(node, 'sample_decimation', 10, 'publish every n-th RK4 step', 1, 100000),
-        publish_period=declare(node, 'publish_period', 0.005, 'sim time between state batches', 1e-4, 1.0, 's'))
+        publish_period=declare(node, 'publish_period', 0.02, 'sim time between state batches (50 Hz: each '
+                               'message costs every subscriber, whatever its size)', 1e-4, 1.0, 's'))
     if s['fault'] not in FAULTS:
         raise ParameterError('fault', s['fault'], ', '.join(FAULTS))
     return s
