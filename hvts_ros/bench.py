@@ -38,15 +38,20 @@ def run_bench(args) -> int:
 
     with EngineGraph(cylinders=args.cylinders, valves_per_cylinder=args.valves_per_cylinder,
                      rpm=args.rpm, mode=args.mode, processes=args.processes,
+                     plants_per_process=getattr(args, 'plants_per_process', 1),
                      domain_id=args.domain_id, params_file=args.params, record=bag,
                      crank_params={'stop_after_cycles': args.cycles}) as g:
         print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, '
-              f'{"one process per node" if args.processes else "one process"}; '
+              f'{"one process" if not args.processes else "one process per node" if g.plants_per_process == 1 else f"{g.plants_per_process} plants per process"}; '
               f'recording into {bag}' if bag else '; not recording', flush=True)
-        t_start = time.monotonic()
+        # the real-time factor counts from the clock's start: the start gate holds t = 0 until
+        # every node is there (seconds, with one process per node), which is not the engine's pace
+        g.wait_for(lambda: g.sim_time() > 0.0, timeout=600.0, progress=progress)
+        t_start, s_start = time.monotonic(), g.sim_time()
         g.run_cycles(args.cycles, timeout=3600.0, progress=progress)
         wall = time.monotonic() - t_start
         sim = g.sim_time()
+        sim_run = sim - s_start
         g.spin_for(0.3)
         observed = [msg_fields(e, EVENT_FIELDS) for e in g.obs.events]
         status = dict(g.obs.status)
@@ -61,8 +66,9 @@ def run_bench(args) -> int:
         summary = summarize(Recording(events=observed), rows)
     summary.update(
         mode=args.mode, rpm=args.rpm, processes=bool(args.processes), cycles=args.cycles,
+        plants_per_process=g.plants_per_process,
         valves=len(status), sim_time_s=sim, wall_time_s=wall,
-        real_time_factor=sim / wall if wall > 0 else None, missed_deadlines=missed,
+        real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
         rejected_commands=rejected, events_observed=len(observed),
         samples_published=sum(s.samples_published for s in status.values()),
         samples_observed=sum(samples_seen.values()))

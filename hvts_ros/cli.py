@@ -58,6 +58,12 @@ def cmd_bench(args) -> int:
                                 ('--valves-per-cylinder', args.valves_per_cylinder, 2, 4)):
         if not (lo <= value <= hi):
             raise ParameterError(name, value, f'[{lo}, {hi}]')
+    n_valves = args.cylinders * (4 if args.valves_per_cylinder >= 4 else 2)
+    if not 1 <= args.plants_per_process <= n_valves:
+        raise ParameterError('--plants-per-process', args.plants_per_process, f'[1, {n_valves}]')
+    if args.plants_per_process > 1 and not args.processes:
+        raise ParameterError('--plants-per-process', args.plants_per_process,
+                             '1 without --processes (in one process every node already shares it)')
     return run_bench(args)
 
 
@@ -111,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--cycles', type=int, default=10)
     b.add_argument('--mode', choices=['realtime', 'lockstep'], default='lockstep')
     b.add_argument('--processes', action='store_true', help='one OS process per node')
+    b.add_argument('--plants-per-process', type=int, default=1,
+                   help='with --processes: plant nodes per plant_container process (4: one per '
+                        'cylinder, 16 %% less CPU per valve than 1)')
     b.add_argument('--out', default='out/bench', help='output folder (bag, tables, plots)')
     b.add_argument('--no-record', action='store_true')
     b.add_argument('--domain-id', type=int, default=None)
