@@ -80,7 +80,7 @@ def main():
     ap.add_argument('--rpm', type=float, nargs='+', default=[3000.0, 7000.0])
     a = ap.parse_args()
     rows = []
-    domain = 120 + os.getpid() % 60
+    domain = 10 + os.getpid() % 90  # (ids above 101 map to ephemeral UDP ports on Linux)
     for rpm in a.rpm:
         for name, fn in (('lockstep, one process', lambda: lockstep(rpm, a.cycles, False, domain)),
                          ('lockstep, process per node', lambda: lockstep(rpm, a.cycles, True, domain)),

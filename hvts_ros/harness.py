@@ -79,7 +79,9 @@ class EngineGraph:
         self.nodes = []
         self.obs = Observed()
         self.keep_samples = keep_samples
-        self.domain_id = domain_id if domain_id is not None else (os.getpid() % 100) + 100
+        # ROS 2 domain ids above 101 map to UDP ports in Linux's ephemeral range, which any
+        # socket may already hold (ROS 2 docs, About Domain ID): stay within 10..99
+        self.domain_id = domain_id if domain_id is not None else (os.getpid() % 90) + 10
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=self.domain_id)
         self.executor = make_executor(self.ctx)

@@ -14,7 +14,7 @@ _domains = itertools.count(10 + (os.getpid() % 50) * 3)
 
 @pytest.fixture
 def domain_id():
-    return next(_domains) % 200 + 1
+    return next(_domains) % 101 + 1  # 1..101: higher ids map to ephemeral UDP ports on Linux
 
 
 @pytest.fixture

@@ -23,7 +23,7 @@ from hvts_ros.harness import EngineGraph
 def recorded(tmp_path_factory):
     """A 1-cylinder, 4-valve lockstep run of 5 cycles, recorded in process."""
     bag = tmp_path_factory.mktemp('rec') / 'bag'
-    domain = 150 + os.getpid() % 40
+    domain = 1 + os.getpid() % 101  # (ids above 101 map to ephemeral UDP ports on Linux)
     with EngineGraph(cylinders=1, valves_per_cylinder=4, rpm=3000, domain_id=domain, record=bag,
                      crank_params={'stop_after_cycles': 5}) as g:
         g.run_cycles(5, timeout=300)

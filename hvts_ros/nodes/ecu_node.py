@@ -143,26 +143,22 @@ def check_timing_map(m: dict) -> str | None:
         if i and not r > rpm[i - 1]:
             return (f"parameter 'timing_map_rpm' = {list(rpm)} is invalid: allowed strictly "
                     'increasing speeds [rpm]')
-    for k in TIMING:
+    for k in TIMING + LIFTS:
+        lift = k in LIFTS
+        lo, hi, unit = (LIFT_MIN, LIFT_MAX, 'm') if lift else (0.0, 720.0, 'deg')
         v = m[k]
         if not isinstance(v, (list, tuple)) or len(v) != len(rpm):
-            return (f"parameter '{k}' = {v!r} is invalid: allowed {len(rpm)} angles in [0, 720] deg "
-                    f'(one per timing_map_rpm entry)')
+            return (f"parameter '{k}' = {v!r} is invalid: allowed {len(rpm)} "
+                    f"{'lifts, each 0 (full lift) or' if lift else 'angles'} in [{lo}, {hi}] {unit} "
+                    '(one per timing_map_rpm entry)')
         for i, a in enumerate(v):
-            reason = check_range(f'{k}[{i}]', a, 0.0, 720.0, 'deg')
+            if lift and isinstance(a, (int, float)) and not isinstance(a, bool) and a == 0.0:
+                continue  # full lift
+            reason = check_range(f'{k}[{i}]', a, lo, hi, unit + (' (or 0 for full lift)' if lift else ''))
             if reason:
                 return reason
     for k in LIFTS:
         v = m[k]
-        if not isinstance(v, (list, tuple)) or len(v) != len(rpm):
-            return (f"parameter '{k}' = {v!r} is invalid: allowed {len(rpm)} lifts, each 0 (full lift) "
-                    f'or in [{LIFT_MIN}, {LIFT_MAX}] m (one per timing_map_rpm entry)')
-        for i, a in enumerate(v):
-            if isinstance(a, (int, float)) and not isinstance(a, bool) and a == 0.0:
-                continue
-            reason = check_range(f'{k}[{i}]', a, LIFT_MIN, LIFT_MAX, 'm (or 0 for full lift)')
-            if reason:
-                return reason
         if 0.0 in v and any(a != 0.0 for a in v):
             return (f"parameter '{k}' = {list(v)} is invalid: allowed all 0 (full lift) or all in "
                     f'[{LIFT_MIN}, {LIFT_MAX}] m (a 0 and a lift cannot be interpolated)')

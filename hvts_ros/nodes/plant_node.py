@@ -3,8 +3,8 @@
 Time base: the crank states on /crank_state (one per clock tick, stamped with the
 clock time, and carrying the crank angle at it, which the events are measured
 against). /clock carries the same times for every other ROS node; a plant does not
-subscribe to it, which halves the messages it takes per tick (measured: the
-plant's ROS work fell from 0.048 to 0.022 cores at 3000 rpm in real time).
+subscribe to it, which halves the messages it takes per tick (measured, 4 valves of
+one cylinder at 3000 rpm in real time: 0.154 to 0.147 cores per plant process).
 
 Solenoid commands arrive on /<cylinder>/solenoid_command (e.g. /cyl1/solenoid_command)
 with their execution time; each is applied exactly at that time inside the step
