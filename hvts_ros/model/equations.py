@@ -151,12 +151,6 @@ def orifice_root(dp, dpt):
 
 
 @njit(**_JIT)
-def sg(x):
-    """Eq. (6): sg(x) = x for x >= 0, 0 for x < 0."""
-    return x if x > 0.0 else 0.0
-
-
-@njit(**_JIT)
 def cushion_force(y, v, pv):
     """Cushioning (valve braking) at both ends of the stroke [N], positive opening.
 
@@ -219,7 +213,8 @@ def flows(s, pv, out):
 
     Q_1: P->A, Q_2: A->T, Q_3: P->B, Q_4: B->T; Q_A = Q_1 - Q_2 and Q_B = Q_3 - Q_4 are the
     flows into the chambers; Q_v = K_v (p_A - p_B) the piston leakage from A to B;
-    Q_supply = Q_1 + Q_3 is drawn from the supply.
+    Q_supply = Q_1 + Q_3 is drawn from the supply. Eq. (6), sg(x) = x for x >= 0 and 0 for
+    x < 0, gives the opening of each land: Q_1 and Q_4 carry sg(x), Q_2 and Q_3 sg(-x).
     """
     xmax = pv[P_XMAX]
     x = s[S_X]
@@ -234,7 +229,6 @@ def flows(s, pv, out):
     pb = s[S_PB]
     ps = s[S_PS]
     pt = pv[P_PT]
-    y = s[S_Y]
     # zero overlap: for x > 0 only P->A and B->T are open, for x < 0 only A->T and P->B
     # (sg(x) or sg(-x) is 0), so only the two open orifices are evaluated
     kw = k * w
