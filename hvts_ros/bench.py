@@ -41,8 +41,9 @@ def run_bench(args) -> int:
                      plants_per_process=getattr(args, 'plants_per_process', 1),
                      domain_id=args.domain_id, params_file=args.params, record=bag,
                      crank_params={'stop_after_cycles': args.cycles}) as g:
-        print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, '
-              f'{"one process" if not args.processes else "one process per node" if g.plants_per_process == 1 else f"{g.plants_per_process} plants per process"}; '
+        hosting = ('one process' if not args.processes else 'one process per node'
+                   if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
+        print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {hosting}; '
               f'recording into {bag}' if bag else '; not recording', flush=True)
         # the real-time factor counts from the clock's start: the start gate holds t = 0 until
         # every node is there (seconds, with one process per node), which is not the engine's pace

@@ -58,7 +58,8 @@ def cmd_bench(args) -> int:
                                 ('--valves-per-cylinder', args.valves_per_cylinder, 2, 4)):
         if not (lo <= value <= hi):
             raise ParameterError(name, value, f'[{lo}, {hi}]')
-    n_valves = args.cylinders * (4 if args.valves_per_cylinder >= 4 else 2)
+    from .engine import valve_ids
+    n_valves = len(valve_ids(args.cylinders, args.valves_per_cylinder))
     if not 1 <= args.plants_per_process <= n_valves:
         raise ParameterError('--plants-per-process', args.plants_per_process, f'[1, {n_valves}]')
     if args.plants_per_process > 1 and not args.processes:

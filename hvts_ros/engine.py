@@ -47,6 +47,12 @@ def wrap(angle: float) -> float:
     return angle % CYCLE
 
 
+def ramp_rate(t0: float, speed0: float, t1: float, speed1: float) -> float:
+    """The crank's acceleration between two crank states (t0, speed0) and (t1, speed1)
+    [rad/s^2]; 0 unless t1 > t0."""
+    return (speed1 - speed0) / (t1 - t0) if t1 > t0 else 0.0
+
+
 def angle_at(t: float, t0: float, angle0: float, speed: float, accel: float = 0.0,
              setpoint: float | None = None) -> float:
     """Crank angle at time t [rad], extrapolated from the crank state (t0, angle0, speed)

@@ -68,7 +68,7 @@ from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from ..engine import CYCLE, angle_error, crank_time_to, cylinder_offset, parse_valve_id, valve_ids
+from ..engine import CYCLE, angle_error, crank_time_to, cylinder_offset, parse_valve_id, ramp_rate, valve_ids
 from ..model.params import ValveParams
 from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
 
@@ -357,7 +357,7 @@ class EcuNode(Node):
         self.cycle = msg.cycle
         t_prev, w_prev = self.prev_crank
         self.prev_crank = (t, w)
-        accel = (w - w_prev) / (t - t_prev) if t > t_prev else 0.0  # the crank's ramp [rad/s^2]
+        accel = ramp_rate(t_prev, w_prev, t, w)
         if w <= 1.0:
             return
         if abs(w - self.speed) > 1e-9:

@@ -75,7 +75,7 @@ from rclpy.node import Node
 
 from dataclasses import replace
 
-from ..engine import angle_at, parse_valve_id
+from ..engine import angle_at, parse_valve_id, ramp_rate
 from ..model.equations import S_PA, rest_state
 from ..model.integrator import new_monitor
 from ..model.integrator import (C_ENERGY, C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T, C_VEL)
@@ -205,7 +205,7 @@ class ValvePlant:
         if h and t < h[-1][0]:
             h.clear()  # the clock went back (a new run)
         # the crank's ramp: the acceleration since the last crank state
-        accel = (msg.speed - h[-1][2]) / (t - h[-1][0]) if h and t > h[-1][0] else 0.0
+        accel = ramp_rate(h[-1][0], h[-1][2], t, msg.speed) if h else 0.0
         h.append((t, msg.angle, msg.speed, accel, msg.speed_setpoint))
         return t
 
