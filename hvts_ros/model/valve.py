@@ -111,6 +111,29 @@ class Valve:
             raise IntegrationError(out.status, self.t, self.state)
         return out
 
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """Replace the state (default: at rest on the seat, CLOSE held) and restart the event
+        monitor from it; every queued command is dropped and the time t is kept (a plant's
+        safe state)."""
+        self.state[:] = rest_state(self.params) if state is None else np.asarray(state, float)
+        self.monitor[:] = new_monitor(self.state)
+        self.clear_commands()
+
+    def clear_commands(self) -> None:
+        """Drop every queued solenoid command."""
+        self._cmd_t.clear()
+        self._cmd_u.clear()
+
+    def jump_to(self, t: float) -> None:
+        """Move to the last grid point at or before t [s] without integrating; the state is
+        kept (a plant joining a running clock at rest)."""
+        self.k = int(math.floor(t / self.dt + 1e-9))
+
+    @property
+    def queued_commands(self) -> int:
+        """Solenoid commands queued and not yet applied."""
+        return len(self._cmd_t)
+
 
 def warm_up(params: ValveParams | None = None) -> None:
     """Load (or compile) the numba kernels now, on a throwaway valve, so that the first
