@@ -1,12 +1,13 @@
 """`hvts figures --out DIR`: the paper's Fig. 9-14 reproduced with the model, and their numbers.
 
 Every curve is one offline `simulate()` run with the paper's command profile
-(OPEN at 1 ms, CLOSE after the switching time), from the same base parameters
+(OPEN at 1 ms, CLOSE after the switching time), from the same valve parameters
 (defaults, or --params/--set). The sweeps follow paper section 4:
 
-* Fig. 9  valve (piston rod) lift, base case: p_s 15 MPa, D 10 mm, switching 3.5 ms;
+* Fig. 9  valve (piston rod) lift at the paper's operating point: p_s 15 MPa, D 10 mm,
+  switching 3.5 ms;
 * Fig. 10 pressure in a) chamber A and b) chamber B (supply pressure added);
-* Fig. 11 slider (spool) displacement at switching times 2.5 ... 4.5 ms;
+* Fig. 11 spool displacement at switching times 2.5 ... 4.5 ms;
 * Fig. 12 the lift at those switching times;
 * Fig. 13 lift at piston diameters 6 ... 12 mm (rod 0.6 D), p_s 15 MPa, 3.5 ms,
   against a gas load of FIG13_GAS_LOAD = 250 N (5 bar on a 25 mm valve head):
@@ -14,9 +15,10 @@ Every curve is one offline `simulate()` run with the paper's command profile
   switching, needs a load to push against; with none, even 6 mm gets there;
 * Fig. 14 lift at supply pressures 10 ... 20 MPa, D 10 mm, 3.5 ms.
 
-For each figure: figNN_<name>.png, figNN_<name>.csv (time [s] and one column per
-curve, every 10th RK4 step), and figures.json with each curve's summary
-(max lift, opening and closing times, seating velocity, time-area, ...).
+For each figure: figNN_<name>.png (with the OPEN and CLOSE command times marked),
+figNN_<name>.csv (time [s] and one column per curve, every 10th RK4 step), and
+figures.json with each curve's summary (max lift, opening and closing times, seating
+velocity, time-area, ...).
 """
 from __future__ import annotations
 
@@ -40,69 +42,86 @@ OPEN_AT = 1e-3  # [s]
 EVERY = 10  # CSV rows: every 10th step
 
 
-def _runs(base: ValveParams):
-    """figure key -> (title, x column, y column, unit scale, [(label, Run)])"""
+def _runs(params: ValveParams):
+    """figure key -> (title, y column, unit scale, y label, [(label, Run, switching time [s])])"""
     st0 = 3.5e-3
     sims = {}
-    sims['fig09_lift'] = ('Fig. 9 valve lift (p_s 15 MPa, D 10 mm, switching 3.5 ms)', C_LIFT, 1e3, 'lift [mm]',
-                          [('base', simulate(base, DURATION, OPEN_AT, st0))])
-    base_run = sims['fig09_lift'][4][0][1]
-    sims['fig10_pressures'] = ('Fig. 10 chamber pressures', None, 1e-6, 'pressure [MPa]',
-                               [('p_a', base_run), ('p_b', base_run), ('p_supply', base_run)])
-    sw = [(f'{st * 1e3:.1f} ms', simulate(base, DURATION, OPEN_AT, st)) for st in SWITCHING_TIMES]
-    sims['fig11_spool_switching_time'] = ('Fig. 11 slider displacement at several switching times',
+    point = (f'p_s {params.supply_pressure / 1e6:g} MPa, D {params.piston_diameter * 1e3:g} mm, '
+             f'switching {st0 * 1e3:g} ms')
+    sims['fig09_lift'] = (f'Fig. 9 valve lift ({point})', C_LIFT, 1e3, 'lift [mm]',
+                          [('lift', simulate(params, DURATION, OPEN_AT, st0), st0)])
+    run = sims['fig09_lift'][4][0][1]
+    sims['fig10_pressures'] = (f'Fig. 10 chamber pressures ({point})', None, 1e-6, 'pressure [MPa]',
+                               [('p_a', run, st0), ('p_b', run, st0), ('p_supply', run, st0)])
+    sw = [(f'{st * 1e3:.1f} ms', simulate(params, DURATION, OPEN_AT, st), st) for st in SWITCHING_TIMES]
+    sims['fig11_spool_switching_time'] = ('Fig. 11 spool displacement at several switching times',
                                           C_SPOOL, 1e3, 'spool position [mm]', sw)
     sims['fig12_lift_switching_time'] = ('Fig. 12 valve lift at several switching times', C_LIFT, 1e3,
                                          'lift [mm]', sw)
     sims['fig13_lift_piston_diameter'] = (
         f'Fig. 13 valve lift at several piston diameters (rod 0.6 D, gas load {FIG13_GAS_LOAD:.0f} N)',
         C_LIFT, 1e3, 'lift [mm]',
-        [(f'D {d * 1e3:.0f} mm', simulate(replace(base, piston_diameter=d, rod_diameter=0.6 * d,
-                                                  external_force=FIG13_GAS_LOAD), DURATION, OPEN_AT, st0))
+        [(f'D {d * 1e3:.0f} mm', simulate(replace(params, piston_diameter=d, rod_diameter=0.6 * d,
+                                                  external_force=FIG13_GAS_LOAD), DURATION, OPEN_AT, st0), st0)
          for d in PISTON_DIAMETERS])
     sims['fig14_lift_supply_pressure'] = (
-        'Fig. 14 valve lift at several supply pressures (D 10 mm, switching 3.5 ms)', C_LIFT, 1e3, 'lift [mm]',
-        [(f'{ps / 1e6:g} MPa', simulate(replace(base, supply_pressure=ps), DURATION, OPEN_AT, st0))
+        f'Fig. 14 valve lift at several supply pressures (D {params.piston_diameter * 1e3:g} mm, '
+        f'switching {st0 * 1e3:g} ms)', C_LIFT, 1e3, 'lift [mm]',
+        [(f'{ps / 1e6:g} MPa', simulate(replace(params, supply_pressure=ps), DURATION, OPEN_AT, st0), st0)
          for ps in SUPPLY_PRESSURES])
     return sims
 
 
-def make_figures(out, base: ValveParams | None = None) -> dict:
+def _command_markers(ax, curves, colours=None):
+    """Dotted lines at the OPEN command and at each curve's CLOSE command (OPEN + switching
+    time), in the curve's colour when the switching times differ."""
+    ax.axvline(OPEN_AT * 1e3, color='tab:green', ls=':', lw=1.2, label='OPEN command')
+    closes = sorted({st for _, _, st in curves})
+    for i, st in enumerate(closes):
+        colour = colours[i] if colours and len(closes) > 1 else 'tab:orange'
+        ax.axvline((OPEN_AT + st) * 1e3, color=colour, ls=':', lw=1.2,
+                   label='CLOSE command' if len(closes) == 1 else f'CLOSE command, {st * 1e3:.1f} ms')
+
+
+def make_figures(out, params: ValveParams | None = None) -> dict:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    base = (base or ValveParams()).validate()
+    params = (params or ValveParams()).validate()
     cols = {'p_a': C_PA, 'p_b': C_PB, 'p_supply': C_PS}
-    numbers = {'open_at_s': OPEN_AT, 'duration_s': DURATION, 'dt_s': base.dt, 'figures': {}}
-    for key, (title, col, scale, ylabel, curves) in _runs(base).items():
+    numbers = {'open_at_s': OPEN_AT, 'duration_s': DURATION, 'dt_s': params.dt, 'figures': {}}
+    for key, (title, col, scale, ylabel, curves) in _runs(params).items():
         t = curves[0][1].samples[::EVERY, C_T]
         table = {'t': t}
         if key == 'fig10_pressures':
-            fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+            fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True, layout='constrained')
+            s = curves[0][1].samples
             for ax, name, label in ((axes[0], 'p_a', 'a) chamber A'), (axes[1], 'p_b', 'b) chamber B')):
-                s = curves[0][1].samples
                 ax.plot(s[:, C_T] * 1e3, s[:, cols[name]] * scale, label=label)
-                ax.plot(s[:, C_T] * 1e3, s[:, C_PS] * scale, ':', label='supply p_s')
+                ax.plot(s[:, C_T] * 1e3, s[:, C_PS] * scale, '--', color='0.4', label='supply p_s')
+                _command_markers(ax, curves)
                 ax.set_ylabel(ylabel)
-                ax.legend()
+                ax.legend(loc='center left', bbox_to_anchor=(1.01, 0.5), fontsize=9)
                 ax.grid(alpha=0.3)
             axes[0].set_title(title)
             axes[1].set_xlabel('time [ms]')
             for name, c in cols.items():
                 table[name] = curves[0][1].samples[::EVERY, c]
         else:
-            fig, ax = plt.subplots(figsize=(9, 5))
-            for label, run in curves:
-                ax.plot(run.samples[:, C_T] * 1e3, run.samples[:, col] * scale, label=label)
+            fig, ax = plt.subplots(figsize=(10, 5), layout='constrained')
+            colours = []
+            for label, run, _ in curves:
+                line, = ax.plot(run.samples[:, C_T] * 1e3, run.samples[:, col] * scale, label=label)
+                colours.append(line.get_color())
                 table[label] = run.samples[::EVERY, col]
+            _command_markers(ax, curves, colours)
             ax.set_title(title)
             ax.set_xlabel('time [ms]')
             ax.set_ylabel(ylabel)
-            ax.legend()
+            ax.legend(loc='center left', bbox_to_anchor=(1.01, 0.5), fontsize=9)
             ax.grid(alpha=0.3)
-        fig.tight_layout()
         fig.savefig(out / f'{key}.png', dpi=110)
         plt.close(fig)
         names = list(table)
@@ -110,7 +129,7 @@ def make_figures(out, base: ValveParams | None = None) -> dict:
                    header=','.join(names), comments='', fmt='%.9g')
         numbers['figures'][key] = {
             'title': title, 'png': f'{key}.png', 'csv': f'{key}.csv',
-            'curves': {label: summary(run) for label, run in curves} if key != 'fig10_pressures' else
+            'curves': {label: summary(run) for label, run, _ in curves} if key != 'fig10_pressures' else
             {'peak_p_a_pa': float(curves[0][1].samples[:, C_PA].max()),
              'peak_p_b_pa': float(curves[0][1].samples[:, C_PB].max()),
              'min_p_supply_pa': float(curves[0][1].samples[:, C_PS].min())}}

@@ -79,3 +79,26 @@ def test_cli_figures_with_a_bad_parameter_names_it(tmp_path):
     p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'figures', '--out', str(tmp_path),
                         '--set', 'supply_pressure=-1'], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "'supply_pressure'" in p.stderr and 'Traceback' not in p.stderr
+
+
+def test_one_vocabulary_in_titles_and_labels(figs):
+    numbers = json.loads((figs / 'figures.json').read_text())
+    words = ' '.join([f['title'] for f in numbers['figures'].values()]
+                     + [c for f in numbers['figures'].values() for c in f['curves']]).lower()
+    assert 'spool' in words and 'slider' not in words and 'base' not in words
+    assert list(_csv(figs / 'fig09_lift.csv')) == ['t', 'lift']
+
+
+def test_command_markers_at_open_and_each_close():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from hvts_ros.figures import OPEN_AT, _command_markers
+    fig, ax = plt.subplots()
+    curves = [(f'{st}', None, st) for st in SWITCHING_TIMES]
+    _command_markers(ax, curves, colours=['C0'] * len(SWITCHING_TIMES))
+    xs = sorted(line.get_xdata()[0] for line in ax.get_lines())
+    plt.close(fig)
+    # OPEN at 1 ms, then CLOSE after each switching time (paper section 4) [ms]
+    assert xs == pytest.approx([1.0] + [1.0 + st * 1e3 for st in SWITCHING_TIMES])
+    assert OPEN_AT == 1e-3
