@@ -48,12 +48,13 @@ class Recording:
     events: list = field(default_factory=list)          # dicts of EVENT_FIELDS
     samples: dict = field(default_factory=dict)         # valve -> {field: np.ndarray}
     batches: dict = field(default_factory=dict)         # valve -> [(first_sample, n)]
-    crank: dict = field(default_factory=dict)           # t, angle, speed, cycle, log_ns arrays
+    crank: dict = field(default_factory=dict)           # t, angle, speed, cycle, log_ns, cycle_start arrays
     commands: list = field(default_factory=list)        # (valve, command, execution_time, log_ns)
     diagnostics: dict = field(default_factory=dict)     # status name -> {key: value} (last one)
     counts: dict = field(default_factory=dict)          # topic -> messages
     types: dict = field(default_factory=dict)           # topic -> msgtype
     log_time_clock: str = 'system'
+    recovered: list | None = None                       # read_bag of a cut bag: what was recovered
 
 
 def msg_fields(msg, names):
@@ -72,45 +73,121 @@ def _stamp(h):
     return h.stamp.sec + h.stamp.nanosec * 1e-9
 
 
-def read_bag(path) -> Recording:
-    """Read an hvts bag (rosbag2, MCAP or sqlite3) into a Recording."""
+_WANTED = ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent', 'hvts_msgs/msg/CrankState',
+           'hvts_msgs/msg/SolenoidCommand', 'diagnostic_msgs/msg/DiagnosticArray')
+
+
+def _read_rosbag2(rec: Recording, path: Path):
+    """(topic, msgtype, log_ns, raw, deserialize) of every message of a complete rosbag2 bag."""
     from rosbags.highlevel import AnyReader
-    path = Path(path)
-    if not (path / 'metadata.yaml').exists():
-        raise FileNotFoundError(f"bag '{path}' is invalid: allowed a rosbag2 folder with metadata.yaml")
-    rec = Recording()
     try:
         import yaml
         meta = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
         rec.log_time_clock = (meta.get('custom_data') or {}).get('hvts.log_time_clock', 'system')
     except Exception:
         pass
-    parts: dict[str, list] = {}
-    crank = []
     with AnyReader([path]) as reader:
         for c in reader.connections:
             rec.types[c.topic] = c.msgtype
             rec.counts[c.topic] = 0
         for conn, log_ns, raw in reader.messages():
-            rec.counts[conn.topic] += 1
-            t = conn.msgtype
-            if t not in ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent',
-                         'hvts_msgs/msg/CrankState', 'hvts_msgs/msg/SolenoidCommand',
-                         'diagnostic_msgs/msg/DiagnosticArray'):
-                continue
-            m = reader.deserialize(raw, t)
-            if t == 'hvts_msgs/msg/ValveState':
-                parts.setdefault(m.valve_id, []).append(m)
-            elif t == 'hvts_msgs/msg/ValveEvent':
-                rec.events.append(msg_fields(m, EVENT_FIELDS))
-            elif t == 'hvts_msgs/msg/CrankState':
-                crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns))
-            elif t == 'hvts_msgs/msg/SolenoidCommand':
-                rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
-            else:
-                for st in m.status:
-                    rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
-                                                    level=int(st.level), message=st.message)
+            yield conn.topic, conn.msgtype, log_ns, raw, reader.deserialize
+
+
+def _recover_mcap(rec: Recording, files):
+    """(topic, msgtype, log_ns, raw, deserialize) of every complete message of .mcap files that
+    may have been cut short, read from the start with mcap's non-seeking StreamReader; the
+    message definitions come from the files' own schema records (rosbags typestore)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    store = get_typestore(Stores.EMPTY)
+    rec.log_time_clock = 'unknown'  # the bag's custom data is in the metadata, written at close
+    rec.recovered = []
+    for f in files:
+        size = f.stat().st_size
+        if size == 0:
+            raise BagError(f"bag '{f}' is invalid: allowed an MCAP file with at least one complete chunk "
+                           '(this one is empty: the recorder wrote nothing)')
+        schemas, channels, n, complete, cut = {}, {}, 0, False, None
+        with open(f, 'rb') as fh:
+            reader = StreamReader(fh, validate_crcs=False, record_size_limit=size)
+            try:
+                for r in reader.records:
+                    if isinstance(r, Schema):
+                        schemas[r.id] = r
+                        if r.name not in store.types and r.encoding == 'ros2msg':
+                            store.register(get_types_from_msg(r.data.decode(), r.name))
+                    elif isinstance(r, Channel):
+                        channels[r.id] = (r.topic, schemas[r.schema_id].name)
+                        rec.types[r.topic] = schemas[r.schema_id].name
+                        rec.counts.setdefault(r.topic, 0)
+                    elif isinstance(r, Message) and r.channel_id in channels:
+                        topic, msgtype = channels[r.channel_id]
+                        n += 1
+                        yield topic, msgtype, r.log_time, r.data, store.deserialize_cdr
+                    elif isinstance(r, Metadata) and r.name == 'rosbag2':
+                        try:
+                            import yaml
+                            meta = yaml.safe_load(r.metadata.get('serialized_metadata', '')) or {}
+                            rec.log_time_clock = (meta.get('custom_data') or {}).get(
+                                'hvts.log_time_clock', rec.log_time_clock)
+                        except Exception:
+                            pass
+                complete = True
+            except (McapError, EOFError, ValueError, KeyError) as exc:  # cut inside a record
+                cut = f'{type(exc).__name__} at byte {fh.tell()} of {size}'
+        rec.recovered.append(dict(file=str(f), bytes=size, messages=n, complete=complete, cut=cut))
+        if n == 0 and not complete:
+            raise BagError(f"bag '{f}' is invalid: allowed an MCAP file with at least one complete chunk "
+                           f'(no complete message in {size} bytes; {cut})')
+
+
+class BagError(ValueError):
+    """A bag that cannot be read at all (hvts analyze: one line, exit code 2)."""
+
+
+def read_bag(path) -> Recording:
+    """Read an hvts bag (rosbag2, MCAP or sqlite3) into a Recording.
+
+    A rosbag2 folder with metadata.yaml is read with rosbags' AnyReader. A folder
+    without metadata.yaml (a recorder killed by SIGKILL, or a power cut) or a bare
+    .mcap file is recovered with mcap's non-seeking StreamReader, record by record
+    from the start, up to the first incomplete record: every complete chunk is
+    recovered, the chunk being written when the recorder died is lost.
+    rec.recovered then says what was read (file, messages, whether the file was
+    complete, where it was cut). An empty or unreadable file raises BagError.
+    """
+    path = Path(path)
+    rec = Recording()
+    parts: dict[str, list] = {}
+    crank = []
+    if path.is_dir() and (path / 'metadata.yaml').exists():
+        source = _read_rosbag2(rec, path)
+    else:
+        files = [path] if path.is_file() else sorted(path.glob('*.mcap')) if path.is_dir() else []
+        if not files:
+            raise FileNotFoundError(f"bag '{path}' is invalid: allowed a rosbag2 folder with metadata.yaml, "
+                                    'or an .mcap file or a folder holding one (recovered without metadata)')
+        source = _recover_mcap(rec, files)
+    for topic, t, log_ns, raw, deserialize in source:
+        rec.counts[topic] += 1
+        if t not in _WANTED:
+            continue
+        m = deserialize(raw, t)
+        if t == 'hvts_msgs/msg/ValveState':
+            parts.setdefault(m.valve_id, []).append(m)
+        elif t == 'hvts_msgs/msg/ValveEvent':
+            rec.events.append(msg_fields(m, EVENT_FIELDS))
+        elif t == 'hvts_msgs/msg/CrankState':
+            crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns, m.cycle_start_time))
+        elif t == 'hvts_msgs/msg/SolenoidCommand':
+            rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
+        else:
+            for st in m.status:
+                rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
+                                                level=int(st.level), message=st.message)
     for vid, msgs in parts.items():
         # in sim-time order; a plant restarted mid-run counts its samples from 0 again
         msgs = [m for m in msgs if len(m.time)]
@@ -123,7 +200,7 @@ def read_bag(path) -> Recording:
         order = np.argsort(a[:, 0], kind='stable')
         a = a[order]
         rec.crank = dict(t=a[:, 0], angle=a[:, 1], speed=a[:, 2], cycle=a[:, 3].astype(int),
-                         log_ns=a[:, 4])
+                         log_ns=a[:, 4], cycle_start=a[:, 5])
     return rec
 
 
@@ -249,71 +326,10 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
         messages=dict(rec.counts))
 
 
-def plot(rec: Recording, rows: list[dict], out: Path) -> list[Path]:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    files = []
-    c = rec.crank
-    if not c or not rec.samples:
-        return files
-    # the last complete cycle: the newest cycle number that is followed by another
-    full = sorted(set(c['cycle'][:-1]) & set(c['cycle'] - 1)) if len(c['cycle']) else []
-    cyc = full[-1] if full else int(c['cycle'][0])
-    t0 = c['t'][c['cycle'] == cyc][0]
-    t1 = c['t'][c['cycle'] == cyc + 1][0] if (c['cycle'] == cyc + 1).any() else c['t'][-1]
-
-    fig, ax = plt.subplots(figsize=(11, 5))
-    for vid, s in sorted(rec.samples.items()):
-        m = (s['time'] >= t0) & (s['time'] < t1)
-        a = np.degrees(np.unwrap(crank_angle(rec, s['time'][m]), period=CYCLE))
-        ax.plot(a % 720.0, s['lift'][m] * 1e3, '.', ms=1.5, label=vid)
-    ax.set_xlim(0, 720)
-    ax.set_xlabel('crank angle [deg] (0 = intake TDC of cylinder 1)')
-    ax.set_ylabel('valve lift [mm]')
-    ax.set_title(f'valve lift over engine cycle {cyc}')
-    ax.legend(fontsize=6, ncol=4, markerscale=6)
-    ax.grid(alpha=0.3)
-    files.append(_save(fig, out / 'lift_vs_crank_angle.png'))
-
-    vid = sorted(rec.samples)[0]
-    s = rec.samples[vid]
-    m = (s['time'] >= t0) & (s['time'] < t1)
-    fig, ax = plt.subplots(figsize=(11, 5))
-    ax.plot(s['time'][m] * 1e3, s['p_a'][m] / 1e6, label='p_A (opening chamber)')
-    ax.plot(s['time'][m] * 1e3, s['p_b'][m] / 1e6, label='p_B (closing chamber)')
-    ax.plot(s['time'][m] * 1e3, s['p_supply'][m] / 1e6, label='p_s (supply)')
-    ax2 = ax.twinx()
-    ax2.plot(s['time'][m] * 1e3, s['lift'][m] * 1e3, 'k--', lw=0.8, label='lift')
-    ax2.set_ylabel('lift [mm]')
-    ax.set_xlabel('sim time [ms]')
-    ax.set_ylabel('pressure [MPa]')
-    ax.set_title(f'{vid}: chamber and supply pressures, cycle {cyc}')
-    ax.legend(loc='upper left')
-    ax.grid(alpha=0.3)
-    files.append(_save(fig, out / 'pressures.png'))
-
-    fig, ax = plt.subplots(figsize=(11, 5))
-    for vid in sorted({r['valve_id'] for r in rows}):
-        rs = [r for r in rows if r['valve_id'] == vid]
-        ax.plot([r['cycle'] for r in rs], [r['opening_error_deg'] for r in rs], 'o-', ms=3, lw=0.8)
-        ax.plot([r['cycle'] for r in rs], [r['closing_error_deg'] for r in rs], 's--', ms=3, lw=0.8)
-    ax.axhspan(-1, 1, color='g', alpha=0.1, label='+-1 deg (Lotus AVT accuracy)')
-    ax.set_xlabel('engine cycle')
-    ax.set_ylabel('timing error [deg CA] (o opening, s closing)')
-    ax.set_title('ECU closed-loop adaptation: actual - commanded crank angle')
-    ax.legend()
-    ax.grid(alpha=0.3)
-    files.append(_save(fig, out / 'timing_error.png'))
-    return files
-
-
-def _save(fig, path):
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    import matplotlib.pyplot as plt
-    plt.close(fig)
-    return path
+def plot(rec: Recording, rows: list[dict], out: Path, valve: str | None = None) -> list[Path]:
+    """lift_vs_crank_angle.png, pressures.png (of `valve`) and timing_error.png: see plots.py."""
+    from . import plots
+    return plots.plot(rec, rows, out, valve=valve, adapted_from_cycle=ADAPTED_FROM_CYCLE)
 
 
 def write_csv(rows, path):
@@ -326,8 +342,9 @@ def write_csv(rows, path):
         w.writerows(rows)
 
 
-def analyze(bag, out, make_plots=True) -> tuple[dict, list[dict]]:
-    """Read `bag`, write events.csv, summary.json and the plots into `out`.
+def analyze(bag, out, make_plots=True, valve=None) -> tuple[dict, list[dict]]:
+    """Read `bag`, write events.csv, summary.json and the plots into `out`; `valve` selects
+    the valve of pressures.png (default: the first intake valve).
 
     Returns (summary, event rows)."""
     out = Path(out)
@@ -337,8 +354,10 @@ def analyze(bag, out, make_plots=True) -> tuple[dict, list[dict]]:
     write_csv(rows, out / 'events.csv')
     summary = summarize(rec, rows)
     summary['bag'] = str(bag)
+    if rec.recovered is not None:  # a cut bag: what read_bag could read of it
+        summary['recovered'] = rec.recovered
     if make_plots:
-        summary['plots'] = [str(p) for p in plot(rec, rows, out)]
+        summary['plots'] = [str(p) for p in plot(rec, rows, out, valve)]
     (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
     return summary, rows
 

@@ -1,0 +1,322 @@
+"""Plots of a recorded run, written by `hvts analyze` and `hvts bench`.
+
+* lift_vs_crank_angle.png: the lift of every valve over the last complete engine cycle,
+  0-720 deg, one panel per cylinder; intake and exhaust in their own colours, the valves
+  of a pair told apart by line style; the commanded opening and closing angles marked at
+  the timing threshold, each cylinder's gas-exchange and firing TDC marked;
+* pressures.png: p_A, p_B and p_s of one valve (`valve`, default the first intake
+  valve) over one whole actuation, with its lift and its commands;
+* timing_error.png: actual minus commanded opening and closing angle per cycle and valve.
+
+The cycle shown starts and ends at the crank's own cycle start times (CrankState
+cycle_start_time), which fall between clock ticks.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .engine import cylinder_offset, parse_valve_id
+from .model.params import ParameterError
+
+KIND_COLOURS = {'intake': 'tab:blue', 'exhaust': 'tab:red'}
+# valve 1, 2, ... of a kind in one cylinder: the paired valves move alike, so the first is
+# drawn wide and pale, the second thin and dashed on top of it, and both stay visible
+PAIR_STYLES = (dict(ls='-', lw=3.2, alpha=0.45), dict(ls='--', lw=1.3), dict(ls=':', lw=1.3),
+               dict(ls='-.', lw=1.3))
+COMMAND_NAMES = {0: 'HOLD', 1: 'OPEN', 2: 'CLOSE'}  # SolenoidCommand constants
+COMMAND_COLOURS = {0: 'tab:purple', 1: 'tab:green', 2: 'tab:orange'}
+
+
+def valve_style(valve_id: str) -> dict:
+    """A line style of its own for each valve of up to 5 cylinders (timing-error plot):
+    one hue per cylinder and kind, a dark and a light shade for the two valves of a pair,
+    circles and solid lines for intake, squares and dashed lines for exhaust."""
+    import matplotlib
+    try:
+        c, kind, j = parse_valve_id(valve_id)
+    except ValueError:
+        return dict(color='k', ls='-', marker='.')
+    hue = (2 * (c - 1) + (kind == 'exhaust')) % 10
+    colour = matplotlib.colormaps['tab20'](2 * hue + (j - 1) % 2)
+    return dict(color=colour, ls='-' if kind == 'intake' else '--',
+                marker='o' if kind == 'intake' else 's')
+
+
+def cycle_starts(rec) -> dict[int, float]:
+    """Engine cycle number -> sim time at which it began [s], from the crank states."""
+    c = rec.crank
+    starts = {}
+    for n, t in zip(c['cycle'], c['cycle_start']):
+        starts.setdefault(int(n), float(t))
+    return starts
+
+
+def cycle_window(rec, cycle: int | None = None) -> tuple[int, float, float, bool]:
+    """(cycle, t0, t1, complete): the engine cycle to plot and its start and end [s].
+
+    The newest cycle whose start and end (the next cycle's start) both lie within the
+    crank states and every valve's samples, or `cycle` if given. Without one,
+    the whole recording, with complete False."""
+    c = rec.crank
+    starts = cycle_starts(rec)
+    lo = float(c['t'][0])
+    hi = float(c['t'][-1])
+    for s in rec.samples.values():
+        if len(s['time']):
+            lo, hi = max(lo, float(s['time'][0])), min(hi, float(s['time'][-1]))
+    eps = 1e-9
+    ok = [n for n in sorted(starts) if n + 1 in starts
+          and starts[n] >= lo - eps and starts[n + 1] <= hi + eps]
+    if cycle is not None:
+        if cycle not in ok:
+            raise ParameterError('cycle', cycle, f'a complete recorded cycle, {ok[0]} to {ok[-1]}' if ok
+                                 else 'a complete recorded cycle (the recording holds none)')
+        return cycle, starts[cycle], starts[cycle + 1], True
+    if ok:
+        return ok[-1], starts[ok[-1]], starts[ok[-1] + 1], True
+    return int(c['cycle'][0]), lo, hi, False
+
+
+def cycle_angle_deg(rec, t, t0: float, t1: float):
+    """Crank angle [deg] of sim times t within the cycle [t0, t1), in 0..720 without wraps:
+    near the cycle's ends the crank state in force can put a sample a hair across 0/720."""
+    from .analysis import crank_angle
+    t = np.asarray(t, float)
+    deg = np.degrees(crank_angle(rec, t))
+    expected = 720.0 * (t - t0) / max(t1 - t0, 1e-12)  # rough position within the cycle
+    deg = np.where(deg - expected > 360.0, deg - 720.0, deg)
+    return np.where(expected - deg > 360.0, deg + 720.0, deg)
+
+
+def _cylinders(valves) -> dict[int, list[str]]:
+    out: dict[int, list[str]] = {}
+    for vid in sorted(valves):
+        try:
+            c, _, _ = parse_valve_id(vid)
+        except ValueError:
+            c = 0
+        out.setdefault(c, []).append(vid)
+    return dict(sorted(out.items()))
+
+
+def plot_lift(rec, path: Path, window) -> Path:
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    cyc, t0, t1, complete = window
+    cyls = _cylinders(rec.samples)
+    n_cyl = max(max(cyls), 1)
+    fig, axes = plt.subplots(len(cyls), 1, figsize=(12, 1.0 + 2.1 * len(cyls)), sharex=True,
+                             squeeze=False, layout='constrained')
+    events = {}
+    for ev in rec.events:
+        events.setdefault(ev['valve_id'], []).append(ev)
+    for ax, (c, vids) in zip(axes[:, 0], cyls.items()):
+        if c >= 1:
+            tdc = math.degrees(cylinder_offset(c, n_cyl)) % 720.0
+            for a in (tdc, tdc + 720.0) if tdc < 1e-9 else (tdc,):  # 0 and 720 are one TDC
+                ax.axvline(a, color='0.35', lw=1.2, ls='-')
+            ax.axvline((tdc + 360.0) % 720.0, color='0.35', lw=1.2, ls=':')
+        for vid in vids:
+            s = rec.samples[vid]
+            m = (s['time'] >= t0) & (s['time'] <= t1)
+            try:
+                _, kind, j = parse_valve_id(vid)
+            except ValueError:
+                kind, j = 'intake', 1
+            colour = KIND_COLOURS[kind]
+            ax.plot(cycle_angle_deg(rec, s['time'][m], t0, t1), s['lift'][m] * 1e3,
+                    color=colour, **PAIR_STYLES[(j - 1) % len(PAIR_STYLES)])
+            for ev in events.get(vid, []):
+                thr = ev['timing_threshold'] * 1e3
+                if t0 <= ev['opening_time'] < t1:
+                    ax.plot(math.degrees(ev['target_opening_angle']) % 720.0, thr, '^', color=colour,
+                            mec='k', ms=7, zorder=5)
+                if t0 <= ev['closing_time'] < t1:
+                    ax.plot(math.degrees(ev['target_closing_angle']) % 720.0, thr, 'v', color=colour,
+                            mec='k', ms=7, zorder=5)
+        ax.set_ylabel(f'cylinder {c}\nlift [mm]' if c >= 1 else 'lift [mm]')
+        ax.set_xlim(-5.0, 725.0)  # a TDC at 0 and 720 stays visible off the frame
+        ax.set_xticks(np.arange(0.0, 721.0, 90.0))
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel('crank angle [deg] (0 = TDC of cylinder 1 at the start of its intake stroke)')
+    title = f'valve lift over engine cycle {cyc}' if complete else 'valve lift (no complete cycle recorded)'
+    fig.suptitle(f'{title}, t = {t0:.4f} to {t1:.4f} s')
+    kinds = sorted({k for vids in cyls.values() for k in _kinds(vids)},
+                   key=lambda k: (k[0] != 'intake', k[1]))
+    handles = [Line2D([], [], color=KIND_COLOURS[k], label=f'{k} valve {j}',
+                      **PAIR_STYLES[(j - 1) % len(PAIR_STYLES)])
+               for k, j in kinds]
+    handles += [Line2D([], [], ls='', marker='^', color='w', mec='k', ms=7,
+                       label='commanded opening angle\n(at the timing threshold)'),
+                Line2D([], [], ls='', marker='v', color='w', mec='k', ms=7,
+                       label='commanded closing angle\n(at the timing threshold)'),
+                Line2D([], [], color='0.35', lw=1.2, label='TDC, gas exchange'),
+                Line2D([], [], color='0.35', lw=1.2, ls=':', label='TDC, firing')]
+    fig.legend(handles=handles, loc='outside right center', fontsize=8)
+    return _save(fig, path)
+
+
+def _kinds(vids):
+    for vid in vids:
+        try:
+            _, kind, j = parse_valve_id(vid)
+        except ValueError:
+            kind, j = 'intake', 1
+        yield kind, j
+
+
+def default_valve(valves) -> str:
+    """The first intake valve of the lowest cylinder, else the first valve id."""
+    cyls = _cylinders(valves)
+    for vids in cyls.values():
+        for vid in vids:
+            if 'intake' in vid:
+                return vid
+    return sorted(valves)[0]
+
+
+def pressure_window(rec, valve: str, window) -> tuple[float, float, dict | None]:
+    """(ta, tb, event): one whole actuation of `valve` with a margin on both sides: the last
+    event that opened within the plotted cycle (else the last one inside the samples);
+    the plotted cycle when the valve has no recorded event."""
+    s = rec.samples[valve]
+    t_first, t_last = float(s['time'][0]), float(s['time'][-1])
+    _, t0, t1, _ = window
+    spans = []
+    for ev in rec.events:
+        if ev['valve_id'] != valve:
+            continue
+        margin = max(1e-3, 0.15 * (ev['seating_time'] - ev['open_command_time']))
+        ta, tb = ev['open_command_time'] - margin, ev['seating_time'] + margin
+        if ta >= t_first and tb <= t_last:
+            spans.append((t0 <= ev['opening_time'] < t1, ev['opening_time'], ta, tb, ev))
+    if not spans:
+        return t0, t1, None
+    _, _, ta, tb, ev = max(spans, key=lambda x: (x[0], x[1]))
+    return ta, tb, ev
+
+
+SPLIT_PRESSURES_ABOVE = 12e-3  # [s] OPEN to CLOSE: longer, and the two transients get a panel each
+
+
+def plot_pressures(rec, path: Path, window, valve: str | None = None) -> Path:
+    import matplotlib.pyplot as plt
+    if valve is None:
+        valve = default_valve(rec.samples)
+    elif valve not in rec.samples:
+        raise ParameterError('--valve', valve, 'a recorded valve: ' + ', '.join(sorted(rec.samples)))
+    ta, tb, ev = pressure_window(rec, valve, window)
+    if ev is None:
+        panels = [(ta, tb, ta, f'time from t = {ta:.6f} s [ms]')]
+    elif ev['close_command_time'] - ev['open_command_time'] > SPLIT_PRESSURES_ABOVE:
+        t_open, t_close = ev['open_command_time'], ev['close_command_time']
+        panels = [(max(ta, t_open - 1e-3), t_open + 6e-3, t_open,
+                   f'time from the OPEN command at t = {t_open:.6f} s [ms]'),
+                  (t_close - 1e-3, min(tb, ev['seating_time'] + 2e-3), t_close,
+                   f'time from the CLOSE command at t = {t_close:.6f} s [ms]')]
+    else:
+        t_open = ev['open_command_time']
+        panels = [(ta, tb, t_open, f'time from the OPEN command at t = {t_open:.6f} s [ms]')]
+    s = rec.samples[valve]
+    fig, axes = plt.subplots(1, len(panels), figsize=(12, 5.5), sharey=True, squeeze=False,
+                             layout='constrained')
+    lift_axes = []
+    for k, (ax, (a, b, t_ref, xlabel)) in enumerate(zip(axes[0], panels)):
+        m = (s['time'] >= a) & (s['time'] <= b)
+        x = (s['time'][m] - t_ref) * 1e3
+        h = ax.plot(x, s['p_a'][m] / 1e6, color='tab:blue', label='p_A, opening chamber')
+        h += ax.plot(x, s['p_b'][m] / 1e6, color='tab:red', label='p_B, closing chamber')
+        h += ax.plot(x, s['p_supply'][m] / 1e6, color='tab:green', label='p_s, supply')
+        ax2 = ax.twinx()
+        if lift_axes:
+            ax2.sharey(lift_axes[0])
+        lift_axes.append(ax2)
+        h += ax2.plot(x, s['lift'][m] * 1e3, 'k--', lw=1.0, label='lift (right axis)')
+        shown = set()
+        for vid, code, t_exec, _ in rec.commands:
+            if vid == valve and a <= t_exec <= b and code not in shown:
+                shown.add(code)
+                h.append(ax.axvline((t_exec - t_ref) * 1e3, color=COMMAND_COLOURS.get(code, 'k'), lw=1.0,
+                                    ls=':', label=f'{COMMAND_NAMES.get(code, code)} command'))
+            elif vid == valve and a <= t_exec <= b:
+                ax.axvline((t_exec - t_ref) * 1e3, color=COMMAND_COLOURS.get(code, 'k'), lw=1.0, ls=':')
+        for x_ax in (ax, ax2):
+            x_ax.ticklabel_format(axis='both', useOffset=False, style='plain')
+        if k == 0:
+            ax.set_ylabel('pressure [MPa]')
+            handles = {hh.get_label(): hh for hh in h}
+        else:
+            handles.update({hh.get_label(): hh for hh in h})
+        if k == len(panels) - 1:
+            ax2.set_ylabel('lift [mm]')
+        else:
+            ax2.tick_params(labelright=False)
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    what = f'the actuation opening at t = {ev["opening_time"]:.6f} s' if ev else 'no complete actuation recorded'
+    fig.suptitle(f'{valve}: chamber and supply pressures and lift, {what}')
+    fig.legend(handles=list(handles.values()), loc='outside lower center', ncol=len(handles), fontsize=9)
+    return _save(fig, path)
+
+
+def plot_timing_error(rows, path: Path, adapted_from_cycle: int) -> Path:
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True, layout='constrained')
+    vids = sorted({r['valve_id'] for r in rows})
+    worst = 0.0
+    for i, vid in enumerate(vids):
+        rs = sorted((r for r in rows if r['valve_id'] == vid), key=lambda r: r['cycle'])
+        st = valve_style(vid)
+        # each valve a little to the side of its cycle: paired valves have nearly equal errors
+        dodge = 0.3 * (i / max(len(vids) - 1, 1) - 0.5)
+        for ax, key in zip(axes, ('opening_error_deg', 'closing_error_deg')):
+            y = np.array([r[key] for r in rs], float)
+            if np.isfinite(y).any():
+                worst = max(worst, float(np.nanmax(np.abs(y))))
+            ax.plot([r['cycle'] + dodge for r in rs], y, ms=4, lw=0.9,
+                    label=vid if key.startswith('opening') else None, **st)
+    cycles = [r['cycle'] for r in rows]
+    for ax, what in zip(axes, ('opening', 'closing')):
+        if worst >= 0.5:  # the accuracy band only when the errors come near it
+            ax.axhspan(-1.0, 1.0, color='g', alpha=0.08, label='+-1 deg (Lotus AVT)' if what == 'opening' else None)
+        if cycles and min(cycles) < adapted_from_cycle:
+            ax.axvspan(min(cycles) - 0.5, adapted_from_cycle - 0.5, color='0.5', alpha=0.12,
+                       label=f'cycles before {adapted_from_cycle}: adapting, not in the worst figure'
+                       if what == 'opening' else None)
+        ax.axhline(0.0, color='k', lw=0.6)
+        ax.set_ylabel(f'{what} error [deg CA]')
+        ax.ticklabel_format(axis='y', useOffset=False, style='plain')
+        ax.grid(alpha=0.3)
+    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[-1].set_xlabel('engine cycle')
+    axes[0].set_title('ECU closed loop: actual - commanded crank angle at the timing threshold '
+                      '(Lotus AVT accuracy: 1 deg)')
+    fig.legend(loc='outside right center', fontsize=8)
+    return _save(fig, path)
+
+
+def plot(rec, rows: list[dict], out: Path, valve: str | None = None,
+         adapted_from_cycle: int = 2) -> list[Path]:
+    """Write the three plots into `out`; `valve` selects the valve of pressures.png."""
+    import matplotlib
+    matplotlib.use('Agg')
+    out = Path(out)
+    if not rec.crank or not rec.samples:
+        return []
+    window = cycle_window(rec)
+    return [plot_lift(rec, out / 'lift_vs_crank_angle.png', window),
+            plot_pressures(rec, out / 'pressures.png', window, valve),
+            plot_timing_error(rows, out / 'timing_error.png', adapted_from_cycle)]
+
+
+def _save(fig, path):
+    import matplotlib.pyplot as plt
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
