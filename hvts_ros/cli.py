@@ -80,7 +80,7 @@ def cmd_analyze(args) -> int:
     from .analysis import analyze, json_safe
     out = args.out or str(Path(args.bag).resolve()) + '_analysis'
     try:
-        summary, _ = analyze(args.bag, out, make_plots=not args.no_plots)
+        summary, _ = analyze(args.bag, out, make_plots=not args.no_plots, valve=args.valve)
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
@@ -135,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument('bag', help='rosbag2 folder written by recorder_node or hvts bench')
     a.add_argument('--out', help='output folder (default: <bag>_analysis)')
     a.add_argument('--no-plots', action='store_true')
+    a.add_argument('--valve', help='valve of pressures.png, e.g. cyl2_exhaust1 (default: the first intake valve)')
     a.set_defaults(func=cmd_analyze)
 
     return ap
