@@ -13,8 +13,6 @@ from hvts_ros.analysis import event_rows, read_bag
 from hvts_ros.harness import EngineGraph
 from hvts_ros.model.params import ParameterError
 
-SAMPLE_PERIOD = 40e-6  # [s] dt 4 us x sample_decimation 10 (config defaults)
-
 
 @pytest.fixture(scope='module', params=[1000.0, 5000.0, 7000.0], ids=lambda r: f'{r:.0f}rpm')
 def recording(request, tmp_path_factory):
@@ -35,8 +33,8 @@ def test_plotted_cycle_covers_0_to_720_deg(recording):
     assert complete and cyc == 2  # the newest cycle with a recorded end
     w = rpm * 2 * math.pi / 60
     assert t1 - t0 == pytest.approx(4 * math.pi / w, abs=1e-7)  # one whole cycle at constant speed
-    step_deg = math.degrees(w * SAMPLE_PERIOD)
     for vid, s in rec.samples.items():
+        step_deg = math.degrees(w * np.median(np.diff(s['time'])))  # crank angle per sample
         m = (s['time'] >= t0) & (s['time'] <= t1)
         deg = plots.cycle_angle_deg(rec, s['time'][m], t0, t1)
         assert deg.min() < 1.01 * step_deg and deg.max() > 720.0 - 1.01 * step_deg, vid
