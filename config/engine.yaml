@@ -1,10 +1,15 @@
 # hvts_ros parameters for the default 4-cylinder, 16-valve engine.
-# Valve parameters (SI units) may be set for all plants under /** or plant_node.
+# Sections are `/**/<node name>:` so that they reach the node in any namespace: every
+# plant (/<valve_id>/plant_node, alone, in a plant_container or in process) reads
+# `/**/plant_node:`; a section for one valve is `/cyl1_intake1/plant_node:`.
+# Precedence (rcl): for one node, a later section or a later --params-file wins;
+# `-p NAME:=VALUE` on the command line loses to any file section that names the node.
+# Valve parameters (SI units) may be set for all plants under /**/plant_node.
 /**:
   ros__parameters:
-    use_sim_time: true
+    use_sim_time: true             # every node on engine time; crank_node, the time source, forces it off
 
-crank_node:
+/**/crank_node:
   ros__parameters:
     engine_speed_rpm: 3000.0       # [rpm] engine speed set point
     speed_ramp_rpm_per_s: 2000.0   # [rpm/s] ramp toward a new set point
@@ -12,7 +17,7 @@ crank_node:
     real_time_factor: 1.0          # [1] sim seconds per wall second in realtime mode
     tick_period: 0.005             # [s] sim time between clock ticks (below lead_time)
 
-ecu_node:
+/**/ecu_node:
   ros__parameters:
     cylinders: 4
     # timing map over engine speed, interpolated; angles [deg CA] of each cylinder's own
@@ -30,9 +35,14 @@ ecu_node:
     closed_loop: true
     lead_time: 0.025               # [s] commands are sent this far ahead of execution (over tick_period)
 
-plant_node:
+/**/plant_node:
   ros__parameters:
     supply_pressure: 15.0e6        # [Pa]
     piston_diameter: 0.010         # [m]
     sample_decimation: 10          # publish every 10th RK4 step (40 us at dt = 4 us)
     publish_period: 0.02           # [s] a state batch (500 samples) every 20 ms of sim time
+
+/**/recorder_node:
+  ros__parameters:
+    log_time: sim                  # sim | system: the clock of the bag's log times
+    compression: zstd              # zstd | none: MCAP chunk compression

@@ -18,6 +18,17 @@ crank_signal = false injects a crank sensor loss: the crank states go on (they a
 simulated truth and the plants' time base) with crank_signal false, which the ECU
 must treat as no signal.
 
+Time: the crank is the time source, so it never runs on sim time itself: a
+use_sim_time true that reaches it (e.g. a params file's `/**` section, as in
+config/engine.yaml) is forced to false at start with one WARN line, and refused at
+run time. Its timers (ticks, lockstep timeout, diagnostics) run on the steady clock.
+
+Falling behind (realtime): each tick that comes late is an overrun, logged at WARN
+(at most once a second) and counted on /diagnostics: WARN while overruns occur,
+ERROR when more than 10 % of the ticks of the last diagnostics period were late.
+The diagnostics go out once a second and once more when stop_after_cycles is reached,
+so that the last status holds the final count.
+
 Engine speed follows engine_speed_rpm with a ramp of speed_ramp_rpm_per_s; both can
 be set at run time. The crank angle integrates the speed with the trapezoidal rule.
 """
@@ -27,6 +38,8 @@ import math
 import time
 
 import rclpy
+from rclpy.clock import Clock as RosClock, ClockType
+from rclpy.parameter import Parameter
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, PlantStatus
 from rclpy.node import Node
@@ -47,6 +60,10 @@ RANGES = {
 class CrankNode(Node):
     def __init__(self, **kwargs):
         super().__init__('crank_node', **kwargs)
+        if self.get_parameter('use_sim_time').value:
+            self.set_parameters([Parameter('use_sim_time', value=False)])
+            self.get_logger().warning('use_sim_time forced to false: crank_node is the time source '
+                                      '(it publishes /clock) and cannot wait on its own clock')
         self.rpm = declare(self, 'engine_speed_rpm', 3000.0, 'engine speed set point', 0.0, 9000.0, 'rpm')
         self.ramp = declare(self, 'speed_ramp_rpm_per_s', 2000.0, 'speed ramp rate', 1.0, 1e6, 'rpm/s')
         self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime')
@@ -94,10 +111,26 @@ class CrankNode(Node):
         self.wall0 = None
         self.stopped = False
         self._last_repeat = 0.0
+        self._overruns_reported = 0
+        self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
+        self._done_reported = False
+        self._gate_open = False
+        self.finished = False
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
-                                       self._on_timer)
-        self.diag_timer = self.create_timer(1.0, self._diagnostics)
+                                       self._on_timer, clock=steady)
+        self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=steady)
         self._publish()
+        waits = [f'{self.n_plants} plant(s) report on /hvts/plant_status'] if self.n_plants else []
+        if self._waiting_for_ecu():
+            waits.append('the ECU reports on /hvts/ecu_reached')
+        if self.gate_subscribers:
+            waits.append(f'/crank_state has {self.gate_subscribers} subscriptions')
+        self.get_logger().info(
+            f'ready: {self.mode}, {self.rpm:.0f} rpm, tick {self.tick * 1e3:g} ms'
+            + (f', real-time factor {self.rtf:g}' if self.mode == 'realtime' else '')
+            + (f', stop after {self.stop_after_cycles} cycles' if self.stop_after_cycles else '')
+            + ('; holding t = 0 until ' + ' and '.join(waits) if waits else '; clock running'))
 
     @property
     def t(self) -> float:
@@ -114,6 +147,9 @@ class CrankNode(Node):
                 return result(f"parameter 'mode' = {p.value!r} is invalid: allowed 'lockstep' or 'realtime'")
             if p.name == 'tick_period':
                 return result("parameter 'tick_period' cannot change at run time: allowed at start only")
+            if p.name == 'use_sim_time' and p.value:
+                return result("parameter 'use_sim_time' = True is invalid: allowed false (crank_node is "
+                              'the time source: it publishes /clock)')
         for p in params:
             if p.name == 'engine_speed_rpm':
                 self.rpm = float(p.value)
@@ -192,6 +228,18 @@ class CrankNode(Node):
     def stop(self):
         """Hold the clock where it is (a harness calls this before draining the graph)."""
         self.stopped = True
+        self.finish()
+
+    def finish(self, timeout=None):
+        """Log the stop and publish the final diagnostics (run_node calls this on SIGINT/SIGTERM)."""
+        if self.finished:
+            return
+        self.finished = True
+        self.stopped = True
+        if self.context.ok():
+            self._diagnostics()
+            self.get_logger().info(f'stopping: clock held at t = {self.t:.6f} s, cycle {self.cycle}, '
+                                   f'{self.overruns} overrun(s)')
 
     def _on_timer(self):
         now = time.monotonic()
@@ -200,6 +248,11 @@ class CrankNode(Node):
             self.tick_wall = now
         self._last_timer = now
         if self._done():
+            if not self._done_reported and not self.stopped:
+                self._done_reported = True
+                self._diagnostics()
+                self.get_logger().info(f'stopped after {self.cycle} cycles at t = {self.t:.6f} s, '
+                                       f'{self.overruns} overrun(s)')
             return
         if self.k == 0 and (len(self.plant_time) - ('ecu' in self.plant_time) < self.n_plants
                             or (self._waiting_for_ecu() and 'ecu' not in self.plant_time)
@@ -212,6 +265,11 @@ class CrankNode(Node):
                 self._last_repeat = now
                 self._publish()
             return
+        if not self._gate_open:
+            self._gate_open = True
+            self.get_logger().info(f'start gate open: {len(self.plant_time) - ("ecu" in self.plant_time)} '
+                                   f'plant(s), {self.count_subscribers("/crank_state")} /crank_state '
+                                   'subscriptions; clock running')
         if self.mode == 'lockstep':
             for _ in range(64):  # several ticks per timer call when plants keep up
                 if not self._caught_up() or self._done():
@@ -225,20 +283,31 @@ class CrankNode(Node):
         behind = int((due - self.t) / self.tick)
         if behind > 1:
             self.overruns += behind - 1
+            self.get_logger().warning(f'falling behind real time: {self.overruns} overrun tick(s) so far '
+                                      f'(t = {self.t:.3f} s)', throttle_duration_sec=1.0)
         for _ in range(min(behind, 1000)):
+            if self._done():
+                break
             self._step()
 
     def _diagnostics(self):
-        st = DiagnosticStatus(name='hvts/crank_node', hardware_id='crank',
-                              level=DiagnosticStatus.OK if self.overruns == 0 else DiagnosticStatus.WARN,
-                              message=f'{self.mode}, {self.speed * 60 / 2 / math.pi:.0f} rpm')
+        k0, o0 = self._diag_last
+        self._diag_last = (self.k, self.overruns)
+        late = self.overruns - o0
+        level = (DiagnosticStatus.OK if late == 0 else
+                 DiagnosticStatus.ERROR if late > 0.1 * max(self.k - k0, 1) else DiagnosticStatus.WARN)
+        st = DiagnosticStatus(name='hvts/crank_node', hardware_id='crank', level=level,
+                              message=f'{self.mode}, {self.speed * 60 / 2 / math.pi:.0f} rpm'
+                              + (f'; {late} overrun tick(s) of {self.k - k0} since the last status' if late else ''))
         st.values = [KeyValue(key='sim_time', value=f'{self.t:.6f}'),
                      KeyValue(key='wall_time', value=f'{time.monotonic():.6f}'),  # CLOCK_MONOTONIC [s]
                      KeyValue(key='overruns', value=str(self.overruns)),
+                     KeyValue(key='overruns_last_period', value=str(late)),
+                     KeyValue(key='stopped', value=str(bool(self._done())).lower()),
                      KeyValue(key='cycle', value=str(self.cycle)),
                      KeyValue(key='plants_left_out_of_lockstep', value=','.join(sorted(self.dropped)))]
         if self.dropped:
-            st.level = DiagnosticStatus.WARN
+            st.level = max(st.level, DiagnosticStatus.WARN)
             st.message += f'; left out of the lockstep: {", ".join(sorted(self.dropped))}'
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(self.t)

@@ -16,13 +16,25 @@ handshake; /rosout and /parameter_events). The graph is polled every
 moment its first publisher is discovered. `subscribed_topics()` tells a harness
 what is already covered, so that it can start the clock only after that.
 
-Timestamps: each message is logged at its receive time on the node clock, the
-system clock unless use_sim_time is true (the same rule as `ros2 bag record`
-with and without --use-sim-time). The bag's custom data says which one
-(`hvts.log_time_clock` = system | sim).
+Timestamps: `log_time` (read-only) = sim (default): each message is logged at the
+sim time of the newest /clock the recorder has heard (the crank publishes /clock
+before the crank state of the same tick), so the bag's timeline is the engine's and
+`ros2 bag play --clock` replays it at the engine's pace; = system: at its receive
+time on the system clock (what `ros2 bag record` does without --use-sim-time). The
+bag's custom data says which one (`hvts.log_time_clock` = sim | system).
 
-SIGINT and SIGTERM end the node through rclpy's shutdown; destroy_node() closes
-the bag, which writes the MCAP summary and metadata.yaml, so the bag is readable.
+The bag: metadata.yaml with `ros_distro: jazzy`, each topic's offered QoS profiles
+(those of its publishers when the topic was discovered, as `ros2 bag record` stores
+them, so that `ros2 bag play` offers the same), and MCAP chunks compressed with
+zstd (`compression` = zstd, the default, or none; read-only). Each full chunk (1 MiB
+of messages) is flushed to the file as it is written: a recorder killed by SIGKILL
+leaves a file without summary and without metadata.yaml, of which `hvts analyze`
+recovers every complete chunk.
+
+SIGINT and SIGTERM end the node through run_node's handler; finish() and
+destroy_node() close the bag, which writes the MCAP summary and metadata.yaml, so
+the bag is readable. The node logs one INFO line when it is ready (where, which
+topics) and one when it closes the bag.
 """
 from __future__ import annotations
 
@@ -36,7 +48,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .common import declare
+from .common import CLOCK_QOS, declare
 
 DEFAULT_EXCLUDE = ['/clock', '/hvts/plant_status', '/rosout', '/parameter_events']
 _PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
@@ -95,14 +107,28 @@ def message_class(msgtype: str):
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__('recorder_node', **kwargs)
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rclpy.clock import Clock as RosClock, ClockType
+        from rcl_interfaces.msg import ParameterDescriptor
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
+        from rosgraph_msgs.msg import Clock
         path = declare(self, 'bag_path', '', 'output bag folder; empty: hvts_bag_<date>_<time> in the '
                        'working directory; must not exist yet')
         self.declare_parameter('topics', Parameter.Type.STRING_ARRAY)
         self.declare_parameter('exclude_topics', DEFAULT_EXCLUDE)
         self.discovery_period = declare(self, 'discovery_period', 0.2,
                                         'wall time between graph polls for new topics', 0.01, 10.0, 's')
+        self.log_time = self.declare_parameter(
+            'log_time', 'sim', ParameterDescriptor(read_only=True, description=(
+                'clock of the bag\'s log times: sim (the newest /clock) or system'))).value
+        self.compression = self.declare_parameter(
+            'compression', 'zstd', ParameterDescriptor(read_only=True, description=(
+                'MCAP chunk compression: zstd or none'))).value
+        for name, value, allowed in (('log_time', self.log_time, ('sim', 'system')),
+                                     ('compression', self.compression, ('zstd', 'none'))):
+            if value not in allowed:
+                raise RecorderError(f"parameter '{name}' = {value!r} is invalid: allowed "
+                                    + ' or '.join(repr(a) for a in allowed))
         self.topics = list(self.get_parameter_or('topics', Parameter('topics', value=[])).value or [])
         self.exclude = set(self.get_parameter('exclude_topics').value or [])
         if not path:
@@ -113,16 +139,37 @@ class RecorderNode(Node):
                                 'does not exist yet (rosbag2 never overwrites a bag)')
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.writer.open()
-        self.writer.set_custom_data('hvts.log_time_clock',
-                                    'sim' if self.get_parameter('use_sim_time').value else 'system')
+        if self.compression == 'zstd':
+            self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        try:
+            self.writer.open()
+        except OSError as exc:
+            raise RecorderError(f"parameter 'bag_path' = '{path}' is invalid: allowed a folder that can "
+                                f'be created ({exc.strerror})') from None
+        storage = self.writer.storage
+        self._storage, self._chunks_flushed = storage, 0
+        close = storage.close
+        # rosbags names itself as the distro; the bag is Jazzy's (in the file's metadata record too)
+        storage.close = lambda version, meta: close(version, meta.replace('ros_distro: rosbags',
+                                                                          'ros_distro: jazzy'))
+        self.writer.set_custom_data('hvts.log_time_clock', self.log_time)
+        self.sim_ns = 0  # newest /clock heard [ns]
+        if self.log_time == 'sim':
+            self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
         self.subs = {}
         self.counts: dict[str, int] = {}
         self.errors: dict[str, str] = {}  # topic -> why it cannot be recorded
         self.closed = False
         self._discover()
-        self.create_timer(self.discovery_period, self._discover)
-        self.get_logger().info(f'recording into {self.path}')
+        self.create_timer(self.discovery_period, self._discover,
+                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        which = (', '.join(self.topics) if self.topics else
+                 'every topic except ' + ', '.join(sorted(self.exclude)))
+        self.get_logger().info(f'ready: recording into {self.path} (MCAP, {self.compression} chunks, '
+                               f'{self.log_time} log time): {which}, each from its first publisher on')
+
+    def _on_clock(self, msg):
+        self.sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
 
     def wanted(self, topic: str) -> bool:
         return topic in self.topics if self.topics else topic not in self.exclude
@@ -137,6 +184,7 @@ class RecorderNode(Node):
             pubs = self.get_publishers_info_by_topic(topic)
             if not pubs:
                 continue
+            offered = [_bag_qos(p.qos_profile) for p in pubs]
             best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in pubs)
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                              reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
@@ -149,7 +197,8 @@ class RecorderNode(Node):
                 self.errors[topic] = f'{msgtype}: {exc}'
                 self.subs[topic] = None
                 continue
-            conn = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+            conn = self.writer.add_connection(topic, msgtype, typestore=self.typestore,
+                                              offered_qos_profiles=offered)
             self.counts[topic] = 0
             self.subs[topic] = self.create_subscription(
                 cls, topic, lambda data, c=conn, t=topic: self._write(c, t, data), qos, raw=True)
@@ -157,16 +206,28 @@ class RecorderNode(Node):
     def _write(self, conn, topic, data: bytes):
         if self.closed:
             return
-        self.writer.write(conn, self.get_clock().now().nanoseconds, data)
+        t = self.sim_ns if self.log_time == 'sim' else time.time_ns()
+        self.writer.write(conn, t, data)
         self.counts[topic] += 1
+        if len(self._storage.chunks) != self._chunks_flushed:  # a chunk went to the file
+            self._chunks_flushed = len(self._storage.chunks)
+            self._storage.bio.flush()
 
     def subscribed_topics(self) -> set[str]:
         return {t for t, s in self.subs.items() if s is not None}
+
+    def finish(self, timeout=None):
+        """Close the bag while the context is up (run_node calls this on SIGINT/SIGTERM)."""
+        self.close()
 
     def close(self):
         if not self.closed:
             self.closed = True
             self.writer.close()
+            meta = self.path / 'metadata.yaml'
+            tmp = meta.with_suffix('.yaml.tmp')
+            tmp.write_text(meta.read_text().replace('ros_distro: rosbags', 'ros_distro: jazzy'))
+            tmp.replace(meta)
             text = f'bag closed: {self.path} ({sum(self.counts.values())} messages)'
             if self.context.ok():
                 self.get_logger().info(text)
@@ -176,6 +237,21 @@ class RecorderNode(Node):
     def destroy_node(self):
         self.close()
         return super().destroy_node()
+
+
+def _bag_qos(q):
+    """rclpy QoSProfile -> rosbags Qos (the offered_qos_profiles entry of metadata.yaml)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    def dur(d):
+        ns = max(0, min(d.nanoseconds, 2**63 - 1))  # 2^63 - 1 ns: RMW_DURATION_INFINITE
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+    return Qos(history=QosHistory(int(q.history)), depth=int(q.depth),
+               reliability=QosReliability(int(q.reliability)), durability=QosDurability(int(q.durability)),
+               deadline=dur(q.deadline), lifespan=dur(q.lifespan),
+               liveliness=QosLiveliness(int(q.liveliness)),
+               liveliness_lease_duration=dur(q.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(q.avoid_ros_namespace_conventions))
 
 
 def main(args=None):
