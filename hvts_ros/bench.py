@@ -1,4 +1,4 @@
-"""`hvts bench`: the simulated engine bench, recorded, analysed, ended by a per-valve table.
+"""`hvts bench`: the simulated engine bench, recorded, analysed, judged, ended by a per-valve table.
 
 Runs the node suite (in one process by default, or --processes), shows progress
 once a second, records every hvts topic into --out/bag (rosbag2, MCAP) with
@@ -7,26 +7,179 @@ recorder_node, and at the end analyses the bag exactly as `hvts analyze` does
 --cycles engine cycles (stop_after_cycles), so every figure covers exactly those
 cycles. With --no-record the table and summary come from the events the harness
 observed (no bag, no plots, no sample-based columns).
+
+Verdict: the run ends with one line `verdict: PASS` or `verdict: FAIL: <reasons>`
+against these thresholds (see verdict()): missed command deadlines <= --max-missed;
+crank overruns <= --max-overruns; worst timing error from cycle 2 on <=
+--max-timing-error [deg CA]; every valve actuating exactly once in each complete
+engine cycle (cycles 1 .. N-2 of N: the first cannot be commanded within the ECU's
+lead time, the last is cut by the stop); in realtime mode, a real-time factor >=
+--min-rtf x --real-time-factor; and a recorder that lived to the end. FAIL is
+logged at ERROR on stderr, written to summary.json (`verdict`, `verdict_reasons`,
+`thresholds`) and ends the command with exit code 1.
+
+The output folder is held by one bench at a time (an flock on --out/.hvts_bench.lock;
+a second bench is refused with exit code 2, naming the holder's pid). The previous
+run's outputs (bag, events.csv, summary.json, plots) are removed before a run, except
+a bag that some process still has open (it is recording there: refused, exit 2). The
+ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; a
+domain on which another engine publishes /crank_state is refused (exit 2).
+
+Signals: SIGINT and SIGTERM stop the run between two steps (never inside a callback):
+the graph is stopped as at the end of a run (the clock first, the recorder last),
+the bag is closed and complete (metadata.yaml written), and the command ends with
+exit code 128 + signal number (130 for SIGINT, 143 for SIGTERM) and one line saying
+where the run stopped, without a traceback and without analysing the partial run
+(`hvts analyze BAG` does that). Node processes (--processes) die with the bench
+even when it is killed by SIGKILL (they get SIGTERM from the kernel and close
+cleanly; the recorder closes its bag).
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import math
+import os
 import shutil
+import signal
+import sys
 import time
 from pathlib import Path
 
 from .analysis import EVENT_FIELDS, Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
 
+LOCK_NAME = '.hvts_bench.lock'
+# what a run writes into --out besides the bag (removed before the next run)
+OUTPUT_FILES = ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png')
+
+
+class BenchError(Exception):
+    """A bench that cannot start (exit code 2, one line)."""
+
+
+def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[str]]:
+    """(passed, reasons) of a finished run against `limits` (keys max_missed, max_overruns,
+    max_timing_error_deg, min_rtf, real_time_factor). summary needs mode, cycles, valve_ids,
+    missed_deadlines, crank_overruns, worst_timing_error_deg, real_time_factor and
+    recorder_lost; rows are events.csv's rows (one per actuation)."""
+    reasons = []
+    if summary['missed_deadlines'] > limits['max_missed']:
+        reasons.append(f'{summary["missed_deadlines"]} missed command deadlines (--max-missed '
+                       f'{limits["max_missed"]})')
+    over = summary.get('crank_overruns')
+    if over is None and summary['mode'] == 'realtime':
+        reasons.append('crank overruns unknown (no crank diagnostics received)')
+    elif over is not None and over > limits['max_overruns']:
+        reasons.append(f'{over} crank overruns (--max-overruns {limits["max_overruns"]})')
+    w = summary.get('worst_timing_error_deg')
+    if summary['cycles'] > 2:
+        if w is None:
+            reasons.append('no actuation from cycle 2 on to measure the timing error')
+        elif w > limits['max_timing_error_deg']:
+            reasons.append(f'worst timing error {w:.3f} deg CA from cycle 2 on (--max-timing-error '
+                           f'{limits["max_timing_error_deg"]:g})')
+    got, want = summary['actuations'], summary['actuations_expected']
+    if got != want or summary['actuation_faults']:
+        faults = summary['actuation_faults']
+        reasons.append(f'{got} of {want} actuations in cycles 1..{summary["cycles"] - 2} (one per valve and '
+                       f'cycle): {", ".join(faults[:4])}{" ..." if len(faults) > 4 else ""}')
+    if summary['mode'] == 'realtime':
+        rtf, floor = summary.get('real_time_factor'), limits['min_rtf'] * limits['real_time_factor']
+        if rtf is None or rtf < floor:
+            reasons.append(f'real-time factor {"n/a" if rtf is None else f"{rtf:.3f}"} below {floor:.3f} '
+                           f'(--min-rtf {limits["min_rtf"]:g} x --real-time-factor {limits["real_time_factor"]:g})')
+    if summary.get('recorder_lost') is not None:
+        reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut)')
+    return not reasons, reasons
+
+
+def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int, list[str]]:
+    """(actuations, expected, faults) over the complete cycles 1 .. cycles-2: one per valve and cycle."""
+    full = range(1, cycles - 1)
+    per = {}
+    for r in rows:
+        if r['cycle'] in full:
+            per[(r['valve_id'], r['cycle'])] = per.get((r['valve_id'], r['cycle']), 0) + 1
+    faults = []
+    for vid in valve_ids:
+        missing = [c for c in full if (vid, c) not in per]
+        extra = [c for c in full if per.get((vid, c), 0) > 1]
+        if missing:
+            faults.append(f'{vid} missing in {len(missing)} cycle(s) (first {missing[0]})')
+        if extra:
+            faults.append(f'{vid} twice in {len(extra)} cycle(s) (first {extra[0]})')
+    return sum(min(n, 1) for n in per.values()), len(valve_ids) * len(full), faults
+
+
+def _lock(out: Path):
+    """Hold --out for this bench (flock, released by the kernel when the process ends)."""
+    f = open(out / LOCK_NAME, 'a+')
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or '?'
+        f.close()
+        raise BenchError(f"--out '{out}' is in use by another hvts bench (pid {holder}, lock "
+                         f'{out / LOCK_NAME}): allowed a folder no other bench writes into') from None
+    f.seek(0)
+    f.truncate()
+    f.write(f'{os.getpid()}\n')
+    f.flush()
+    return f
+
+
+def _open_by(path: Path) -> list[int]:
+    """Pids of other processes that have a file under `path` open (Linux /proc)."""
+    root = str(path.resolve())
+    pids = []
+    for d in Path('/proc').iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            for fd in (d / 'fd').iterdir():
+                try:
+                    if os.readlink(fd).startswith(root + '/'):
+                        pids.append(int(d.name))
+                        break
+                except OSError:
+                    continue
+        except OSError:
+            continue
+    return pids
+
+
+def _clear_outputs(out: Path, bag: Path):
+    old_bag = out / 'bag'
+    if old_bag.exists():
+        pids = _open_by(old_bag)
+        if pids:
+            raise BenchError(f"bag '{old_bag}' is being written by process(es) {pids}: allowed an --out "
+                             'whose bag no process is recording')
+        print(f'[bench] removing the previous bag {old_bag}', flush=True)
+        shutil.rmtree(old_bag)
+    for name in OUTPUT_FILES:
+        (out / name).unlink(missing_ok=True)
+
 
 def run_bench(args) -> int:
-    from .harness import EngineGraph
+    from .harness import DomainBusy, EngineGraph, Interrupted
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    bag = None if args.no_record else out / 'bag'
-    if bag is not None and bag.exists():
-        print(f'[bench] removing the previous bag {bag}')
-        shutil.rmtree(bag)
+    try:
+        lock = _lock(out)
+        bag = None if args.no_record else out / 'bag'
+        _clear_outputs(out, bag)
+    except BenchError as exc:
+        print(f'hvts: error: {exc}', file=sys.stderr)
+        return 2
+    try:
+        return _run(args, out, bag, EngineGraph, Interrupted, DomainBusy)
+    finally:
+        lock.close()
+
+
+def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     t0 = time.monotonic()
 
     def progress(g):
@@ -36,43 +189,83 @@ def run_bench(args) -> int:
               f'{rpm:6.0f} rpm  events {len(g.obs.events):5d}  wall {time.monotonic() - t0:6.1f} s',
               flush=True)
 
-    with EngineGraph(cylinders=args.cylinders, valves_per_cylinder=args.valves_per_cylinder,
-                     rpm=args.rpm, mode=args.mode, processes=args.processes,
-                     plants_per_process=getattr(args, 'plants_per_process', 1),
-                     domain_id=args.domain_id, params_file=args.params, record=bag,
-                     crank_params={'stop_after_cycles': args.cycles}) as g:
-        hosting = ('one process' if not args.processes else 'one process per node'
-                   if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
-        print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {hosting}; '
-              f'recording into {bag}' if bag else '; not recording', flush=True)
-        # the real-time factor counts from the clock's start: the start gate holds t = 0 until
-        # every node is there (seconds, with one process per node), which is not the engine's pace
-        g.wait_for(lambda: g.sim_time() > 0.0, timeout=600.0, progress=progress)
-        t_start, s_start = time.monotonic(), g.sim_time()
-        g.run_cycles(args.cycles, timeout=3600.0, progress=progress)
-        wall = time.monotonic() - t_start
-        sim = g.sim_time()
-        sim_run = sim - s_start
-        g.spin_for(0.3)
-        observed = [msg_fields(e, EVENT_FIELDS) for e in g.obs.events]
-        status = dict(g.obs.status)
-        samples_seen = dict(g.obs.samples)
+    g = None
+    try:
+        with EngineGraph(cylinders=args.cylinders, valves_per_cylinder=args.valves_per_cylinder,
+                         rpm=args.rpm, mode=args.mode, processes=args.processes,
+                         plants_per_process=args.plants_per_process,
+                         real_time_factor=args.real_time_factor,
+                         domain_id=args.domain_id, params_file=args.params, record=bag,
+                         crank_params={'stop_after_cycles': args.cycles},
+                         handle_signals=True, exclusive_domain=True) as g:
+            hosting = ('one process' if not args.processes else 'one process per node'
+                       if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
+            print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '
+                  f'{hosting}, ROS domain {g.domain_id}; '
+                  + (f'recording into {bag}' if bag else 'not recording'), flush=True)
+            # the real-time factor counts from the clock's start: the start gate holds t = 0 until
+            # every node is there (seconds, with one process per node), which is not the engine's pace
+            g.wait_for(lambda: g.sim_time() > 0.0, timeout=600.0, progress=progress)
+            t_start, s_start = time.monotonic(), g.sim_time()
+            g.run_cycles(args.cycles, timeout=3600.0, progress=progress)
+            wall = time.monotonic() - t_start
+            sim = g.sim_time()
+            sim_run = sim - s_start
+            g.spin_for(0.3)
+            observed = [msg_fields(e, EVENT_FIELDS) for e in g.obs.events]
+            status = dict(g.obs.status)
+            samples_seen = dict(g.obs.samples)
+            crank = getattr(g, 'crank', None)
+            if crank is not None:
+                overruns = crank.overruns
+            else:
+                d = g.diagnostic('hvts/crank_node')
+                overruns = int(d[2]['overruns']) if d and 'overruns' in d[2] else None
+    except Interrupted as exc:
+        where = (f'at sim time {g.sim_time():.3f} s, cycle {g.cycles()} of {args.cycles}' if g is not None
+                 else 'before the clock started')
+        print(f'[bench] {exc} {where}: graph stopped'
+              + (f', bag {bag} closed (complete; `hvts analyze {bag}` reads it)' if bag and bag.exists() else ''),
+              file=sys.stderr, flush=True)
+        return 128 + exc.signum
+    except DomainBusy as exc:
+        print(f'hvts: error: {exc}', file=sys.stderr)
+        return 2
+    except (RuntimeError, TimeoutError) as exc:  # a node process died, the graph stalled
+        print(f'[bench] ERROR: verdict FAIL: {exc}', file=sys.stderr, flush=True)
+        print('verdict: FAIL', flush=True)
+        return 1
     missed = sum(s.missed_deadlines for s in status.values())
     rejected = sum(s.rejected_commands for s in status.values())
+    bag_error = None
     if bag is not None:
-        summary, rows = analyze(bag, out)
-    else:
+        try:
+            summary, rows = analyze(bag, out)
+        except (ValueError, FileNotFoundError) as exc:  # a recorder that died before its first chunk
+            bag_error = str(exc)
+            print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the events '
+                  'the bench observed', file=sys.stderr, flush=True)
+            bag = None
+    if bag is None:
         rows = event_rows(Recording(events=observed))
         write_csv(rows, out / 'events.csv')
         summary = summarize(Recording(events=observed), rows)
+    actuations, expected, faults = count_actuations(rows, g.ids, args.cycles)
     summary.update(
         mode=args.mode, rpm=args.rpm, processes=bool(args.processes), cycles=args.cycles,
-        plants_per_process=g.plants_per_process,
-        valves=len(status), sim_time_s=sim, wall_time_s=wall,
+        plants_per_process=g.plants_per_process, domain_id=g.domain_id, valve_ids=list(g.ids),
+        valves=len(g.ids), sim_time_s=sim, wall_time_s=wall,
         real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
-        rejected_commands=rejected, events_observed=len(observed),
+        crank_overruns=overruns, rejected_commands=rejected, events_observed=len(observed),
+        actuations=actuations, actuations_expected=expected, actuation_faults=faults,
+        recorder_lost=g.recorder_lost, bag_error=bag_error,
         samples_published=sum(s.samples_published for s in status.values()),
         samples_observed=sum(samples_seen.values()))
+    limits = dict(max_missed=args.max_missed, max_overruns=args.max_overruns,
+                  max_timing_error_deg=args.max_timing_error, min_rtf=args.min_rtf,
+                  real_time_factor=args.real_time_factor)
+    passed, reasons = verdict(summary, rows, limits)
+    summary.update(verdict='PASS' if passed else 'FAIL', verdict_reasons=reasons, thresholds=limits)
     (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
     last = {}
     for r in rows:
@@ -86,11 +279,17 @@ def run_bench(args) -> int:
               f'{r["peak_lift_m"] * 1e3:8.3f} {r["seating_velocity_m_s"]:8.3f}')
     w = summary.get('worst_timing_error_deg')
     print(f'\nreal-time factor {summary["real_time_factor"]:.3f}  missed deadlines {missed}  '
-          f'worst timing error (cycle >= {summary["adapted_from_cycle"]}) '
+          f'crank overruns {"n/a" if overruns is None else overruns}  '
+          f'actuations {actuations} of {expected}  worst timing error (cycle >= {summary["adapted_from_cycle"]}) '
           f'{"n/a" if w is None else f"{w:.3f}"} deg')
     if bag is not None:
         print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
               f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
               f'bag {bag}; tables and plots in {out}')
     print(json.dumps(json_safe(summary)))
-    return 0
+    if passed:
+        print('verdict: PASS', flush=True)
+        return 0
+    print(f'[bench] ERROR: verdict FAIL: {"; ".join(reasons)}', file=sys.stderr, flush=True)
+    print(f'verdict: FAIL: {"; ".join(reasons)}', flush=True)
+    return 1

@@ -55,9 +55,17 @@ def cmd_bench(args) -> int:
     from .bench import run_bench
     for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles, 1, 10**6),
                                 ('--rpm', args.rpm, 100.0, 9000.0),
-                                ('--valves-per-cylinder', args.valves_per_cylinder, 2, 4)):
-        if not (lo <= value <= hi):
+                                ('--real-time-factor', args.real_time_factor, 1e-3, 100.0),
+                                ('--max-missed', args.max_missed, 0, 10**9),
+                                ('--max-overruns', args.max_overruns, 0, 10**9),
+                                ('--max-timing-error', args.max_timing_error, 0.0, 720.0),
+                                ('--min-rtf', args.min_rtf, 0.0, 1.0),
+                                ('--domain-id', 0 if args.domain_id is None else args.domain_id, 0, 101)):
+        if not (lo <= value <= hi):  # (NaN fails every comparison)
             raise ParameterError(name, value, f'[{lo}, {hi}]')
+    if args.valves_per_cylinder not in (2, 4):
+        raise ParameterError('--valves-per-cylinder', args.valves_per_cylinder,
+                             '2 (1 intake + 1 exhaust) or 4 (2 + 2)')
     from .engine import valve_ids
     n_valves = len(valve_ids(args.cylinders, args.valves_per_cylinder))
     if not 1 <= args.plants_per_process <= n_valves:
@@ -84,13 +92,18 @@ def cmd_analyze(args) -> int:
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
+    for r in summary.get('recovered') or []:
+        how = 'complete file' if r['complete'] else f'cut short ({r["cut"]})'
+        print(f'hvts: warning: no metadata.yaml: recovered {r["messages"]} messages from {r["file"]}, '
+              f'{how}; the chunk being written when the recorder stopped is lost', file=sys.stderr)
     print(f'events.csv, summary.json and plots in {out}')
     print(json.dumps(json_safe(summary)))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='hvts', description=__doc__.splitlines()[0])
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    ap = argparse.ArgumentParser(prog='hvts', description=__doc__.splitlines()[0], formatter_class=fmt)
     sub = ap.add_subparsers(dest='command', required=True)
 
     def add_params(p):
@@ -98,7 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument('--set', action='append', metavar='NAME=VALUE',
                        help='override any valve parameter by name, SI units (repeatable)')
 
-    s = sub.add_parser('simulate', help='one valve, offline, with the paper\'s command profile')
+    s = sub.add_parser('simulate', help='one valve, offline, with the paper\'s command profile',
+                       formatter_class=fmt)
     add_params(s)
     s.add_argument('--dt', type=float, help='RK4 step [s]')
     s.add_argument('--duration', type=float, default=0.02, help='simulated time [s]')
@@ -109,32 +123,56 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--summary', action='store_true', help='print one JSON summary line')
     s.set_defaults(func=cmd_simulate)
 
-    b = sub.add_parser('bench', help='the simulated engine bench (ROS 2 node suite)')
-    b.add_argument('--params', help='ROS parameter YAML for all nodes')
-    b.add_argument('--cylinders', type=int, default=4)
-    b.add_argument('--valves-per-cylinder', type=int, default=4,
-                   help='2 intake + 2 exhaust (4) or 1 + 1 (2)')
-    b.add_argument('--rpm', type=float, default=3000.0)
-    b.add_argument('--cycles', type=int, default=10)
-    b.add_argument('--mode', choices=['realtime', 'lockstep'], default='lockstep')
+    b = sub.add_parser('bench', help='the simulated engine bench (ROS 2 node suite), ended by a PASS/FAIL '
+                       'verdict (exit code 1 on FAIL)', formatter_class=fmt,
+                       description='Runs the engine for --cycles engine cycles, records it, analyses it and '
+                       'ends with "verdict: PASS" or "verdict: FAIL: <reasons>" (exit code 1) against the '
+                       'thresholds below. Exit code 2: bad arguments, an --out held by another bench, a '
+                       'ROS domain that already runs an engine. SIGINT/SIGTERM: the graph stops, the bag is '
+                       'closed complete, exit code 130/143.')
+    b.add_argument('--params', metavar='YAML', help='ROS parameter YAML for every node (e.g. '
+                   'config/engine.yaml); the bench\'s own flags beat its values')
+    b.add_argument('--cylinders', type=int, default=4, help='cylinders, in [1, 16]')
+    b.add_argument('--valves-per-cylinder', type=int, default=4, choices=[2, 4],
+                   help='4: 2 intake + 2 exhaust; 2: 1 + 1')
+    b.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm], in [100, 9000]')
+    b.add_argument('--cycles', type=int, default=10, help='engine cycles to run (720 deg CA each)')
+    b.add_argument('--mode', choices=['realtime', 'lockstep'], default='lockstep',
+                   help='lockstep: the clock waits for every plant (deterministic); realtime: paced by the '
+                   'wall clock')
+    b.add_argument('--real-time-factor', type=float, default=1.0,
+                   help='realtime mode: sim seconds per wall second [1], in [0.001, 100]')
     b.add_argument('--processes', action='store_true', help='one OS process per node')
     b.add_argument('--plants-per-process', type=int, default=1,
                    help='with --processes: plant nodes per plant_container process (4: one per '
                         'cylinder, 16 %% less CPU per valve than 1)')
-    b.add_argument('--out', default='out/bench', help='output folder (bag, tables, plots)')
-    b.add_argument('--no-record', action='store_true')
-    b.add_argument('--domain-id', type=int, default=None)
+    b.add_argument('--out', default='out/bench', help='output folder (bag, tables, plots); held by one '
+                   'bench at a time')
+    b.add_argument('--no-record', action='store_true',
+                   help='no bag and no plots: the table and summary come from the observed events')
+    b.add_argument('--domain-id', type=int, default=None,
+                   help='ROS domain id in [0, 101] (default: ROS_DOMAIN_ID if set, else 10 + pid %% 90)')
+    v = b.add_argument_group('verdict thresholds (FAIL, exit code 1, when one is exceeded)')
+    v.add_argument('--max-missed', type=int, default=0,
+                   help='missed command deadlines, summed over the plants')
+    v.add_argument('--max-overruns', type=int, default=0, help='crank ticks that came late (realtime)')
+    v.add_argument('--max-timing-error', type=float, default=1.0,
+                   help='worst |actual - commanded| opening or closing angle from cycle 2 on [deg CA]')
+    v.add_argument('--min-rtf', type=float, default=0.99,
+                   help='realtime mode: measured real-time factor at least this fraction of '
+                   '--real-time-factor [1]')
     b.set_defaults(func=cmd_bench)
 
-    f = sub.add_parser('figures', help="the paper's Fig. 9-14 (PNG, CSV, figures.json)")
+    f = sub.add_parser('figures', help="the paper's Fig. 9-14 (PNG, CSV, figures.json)", formatter_class=fmt)
     add_params(f)
     f.add_argument('--out', default='out/figures', help='output folder')
     f.set_defaults(func=cmd_figures)
 
-    a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag')
-    a.add_argument('bag', help='rosbag2 folder written by recorder_node or hvts bench')
+    a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag', formatter_class=fmt)
+    a.add_argument('bag', help='rosbag2 folder written by recorder_node or hvts bench; a folder without '
+                   'metadata.yaml or a bare .mcap file (a recorder killed by SIGKILL) is recovered')
     a.add_argument('--out', help='output folder (default: <bag>_analysis)')
-    a.add_argument('--no-plots', action='store_true')
+    a.add_argument('--no-plots', action='store_true', help='events.csv and summary.json only')
     a.add_argument('--valve', help='valve of pressures.png, e.g. cyl2_exhaust1 (default: the first intake valve)')
     a.set_defaults(func=cmd_analyze)
 
@@ -149,6 +187,9 @@ def main(argv=None) -> int:
     except (ParameterError, ValueError) as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C outside a graph (e.g. while analysing): no traceback
+        print('hvts: interrupted (SIGINT)', file=sys.stderr)
+        return 130
 
 
 if __name__ == '__main__':

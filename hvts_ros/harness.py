@@ -30,18 +30,41 @@ runs of 6, and the restart test failed 1 run in 6 even with the plant's join gat
 over UDP it passed 30 runs of 30. The same setting is advised for a graph started
 with ros2 run in which plants may be restarted.
 
+Parameters: params_file (a ROS parameter YAML, e.g. config/engine.yaml) reaches every
+node, in process too (as the node's own --params-file argument); what the harness
+sets itself (cylinders, rpm, mode, the start gates, plant_params, crank_params,
+ecu_params) beats the file: node processes get it in a generated YAML given after
+params_file (a later file wins for the same node), in-process nodes as parameter
+overrides.
+
+Domain: domain_id, else ROS_DOMAIN_ID from the environment, else 10 + pid % 90.
+exclusive_domain=True (what `hvts bench` uses) first listens for 1 s and refuses a
+domain on which /crank_state already has a publisher (another engine), and raises
+while running if a second crank appears.
+
+Children: every node process gets PR_SET_PDEATHSIG = SIGTERM (prctl, in its
+preexec_fn), so that it ends cleanly, closing its bag, when the process that
+started it dies, even by SIGKILL. handle_signals=True (what `hvts bench` uses)
+turns SIGINT and SIGTERM into an Interrupted exception raised from the next
+wait_for()/spin_for() step (never from inside a callback); the with-block then
+closes the graph as usual. A recorder process that dies during the run is logged
+at ERROR once and recorded in recorder_lost (its exit code); the run goes on
+(the bag is then cut: `hvts analyze` recovers what it holds).
+
 Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
 nobody reads would block a chatty node once full); the tail is shown when a
 process dies unexpectedly.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -51,6 +74,47 @@ from rclpy.parameter import Parameter
 
 from .engine import valve_ids
 from .nodes.common import RELIABLE, make_executor
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached a graph created with handle_signals=True."""
+
+    def __init__(self, signum):
+        super().__init__(f'stopped by {signal.Signals(signum).name}')
+        self.signum = signum
+
+
+class DomainBusy(RuntimeError):
+    """Another engine publishes /crank_state on the domain."""
+
+
+def default_domain_id() -> int:
+    """ROS_DOMAIN_ID if set (0..101), else 10 + pid % 90."""
+    env = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    if env:
+        try:
+            d = int(env)
+        except ValueError:
+            d = -1
+        if not 0 <= d <= 101:
+            raise ValueError(f"ROS_DOMAIN_ID = {env!r} is invalid: allowed an integer in [0, 101]")
+        return d
+    # ROS 2 domain ids above 101 map to UDP ports in Linux's ephemeral range, which any
+    # socket may already hold (ROS 2 docs, About Domain ID): stay within 10..99
+    return (os.getpid() % 90) + 10
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent_pid):
+    """preexec_fn of every node process: SIGTERM when the parent dies (even by SIGKILL)."""
+    def fn():
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent_pid:  # the parent died before prctl took effect
+            os._exit(1)
+    return fn
 
 
 @dataclass
@@ -67,7 +131,8 @@ class EngineGraph:
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
                  processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
-                 crank_params=None, ecu_params=None, plants_per_process=1):
+                 crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
+                 exclusive_domain=False):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
         if not (isinstance(plants_per_process, int) and 1 <= plants_per_process <= len(self.ids)):
@@ -79,9 +144,16 @@ class EngineGraph:
         self.nodes = []
         self.obs = Observed()
         self.keep_samples = keep_samples
-        # ROS 2 domain ids above 101 map to UDP ports in Linux's ephemeral range, which any
-        # socket may already hold (ROS 2 docs, About Domain ID): stay within 10..99
-        self.domain_id = domain_id if domain_id is not None else (os.getpid() % 90) + 10
+        self.recorder_lost = None  # exit code of a recorder process that died during the run
+        self.exclusive_domain = exclusive_domain
+        self._stop_signal = None
+        self._old_handlers = {}
+        self._last_domain_check = 0.0
+        self._gen_files = []
+        if handle_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        self.domain_id = domain_id if domain_id is not None else default_domain_id()
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=self.domain_id)
         self.executor = make_executor(self.ctx)
@@ -104,6 +176,8 @@ class EngineGraph:
                                 | {f'/{v.split("_")[0]}/solenoid_command' for v in self.ids})
         try:
             self._observer()
+            if exclusive_domain:
+                self._check_domain_free(wait=1.0)
             if processes:
                 self._spawn('ecu_node', ecu_p, params_file)
                 if plants_per_process == 1:
@@ -115,7 +189,7 @@ class EngineGraph:
                         p = self._spawn('plant_container', dict(plant_p, valve_ids=group), params_file)
                         p.hvts_valves = group
                 if record:
-                    self.recorder_proc = self._spawn('recorder_node', {'bag_path': self.record})
+                    self.recorder_proc = self._spawn('recorder_node', {'bag_path': self.record}, params_file)
                     self.wait_for(lambda: all(self.observer.count_subscribers(t) >= 2
                                               for t in self.recorded_topics), timeout=60.0)
                 # the observer must see every plant before the clock starts
@@ -127,22 +201,23 @@ class EngineGraph:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
                 from .nodes.plant_node import PlantNode
-                self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid,
+                cli = ['--ros-args', '--params-file', str(params_file)] if params_file else None
+                self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid, cli_args=cli,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)))
                                for vid in self.ids]
-                self.ecu = EcuNode(context=self.ctx, parameter_overrides=_params(ecu_p))
+                self.ecu = EcuNode(context=self.ctx, cli_args=cli, parameter_overrides=_params(ecu_p))
                 for n in self.plants + [self.ecu]:
                     self._add(n)
                 if record:
                     from .nodes.recorder_node import RecorderNode
-                    self.recorder = RecorderNode(context=self.ctx,
+                    self.recorder = RecorderNode(context=self.ctx, cli_args=cli,
                                                  parameter_overrides=_params({'bag_path': self.record}))
                     self._add(self.recorder)
                     self.wait_for(lambda: self._recorder_failed() or
                                   self.recorded_topics <= self.recorder.subscribed_topics()
                                   and all(s.get_publisher_count() > 0 for s in self.recorder.subs.values()
                                           if s is not None), timeout=60.0)
-                self.crank = CrankNode(context=self.ctx, parameter_overrides=_params(crank_p))
+                self.crank = CrankNode(context=self.ctx, cli_args=cli, parameter_overrides=_params(crank_p))
                 self._add(self.crank)
         except BaseException:
             self.close()
@@ -165,6 +240,29 @@ class EngineGraph:
         self.state_subs = [n.create_subscription(ValveState, f'/hvts/{vid}/state', self._on_state, RELIABLE)
                            for vid in self.ids]
         self._add(n)
+
+    def _on_signal(self, signum, frame):
+        if self._stop_signal is None:
+            self._stop_signal = signum
+
+    def _check_interrupt(self):
+        if self._stop_signal is not None:
+            raise Interrupted(self._stop_signal)
+
+    def _check_domain_free(self, wait=0.0):
+        """Raise DomainBusy if /crank_state has a publisher not of this graph."""
+        end = time.monotonic() + wait
+        while True:
+            mine = int(getattr(self, 'crank', None) is not None) + sum(
+                1 for p in self.procs if p.hvts_exe == 'crank_node' and not p.hvts_ended)
+            n = self.observer.count_publishers('/crank_state')
+            if n > mine:
+                raise DomainBusy(f'ROS domain {self.domain_id} already runs an engine ({n - mine} other '
+                                 f'/crank_state publisher(s)): choose another --domain-id or ROS_DOMAIN_ID')
+            if time.monotonic() >= end:
+                return
+            self.executor.spin_once(timeout_sec=0.02)
+            self._check_interrupt()
 
     def _on_diag(self, arr):
         for st in arr.status:
@@ -221,17 +319,29 @@ class EngineGraph:
         cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', '--ros-args']
         if params_file:
             cmd += ['--params-file', str(params_file)]
-        for k, v in params.items():
-            val = ('true' if v else 'false') if isinstance(v, bool) else repr(v) if isinstance(v, float) else str(v)
-            cmd += ['-p', f'{k}:={val}']
+        if self.log_dir is None:
+            self.log_dir = tempfile.mkdtemp(prefix='hvts_logs_')
+        # the harness's own values in a YAML after params_file: for one node a later file
+        # wins, while -p (a /** entry) would lose to the file's node entries
+        node = 'plant_node' if exe == 'plant_node' else exe
+        key = f'/{ns}/{node}' if ns else f'/**/{node}'
+        sections = {key: {'ros__parameters': dict(params)}}
+        if exe == 'plant_container':  # valve_ids for the container, the rest for its plants
+            rest = {k: v for k, v in params.items() if k != 'valve_ids'}
+            sections = {'/**/plant_container': {'ros__parameters': {'valve_ids': list(params['valve_ids'])}},
+                        '/**/plant_node': {'ros__parameters': rest}}
+        gen = os.path.join(self.log_dir, f'{ns or exe}.{len(self.procs)}.params.yaml')
+        import yaml
+        with open(gen, 'w') as f:
+            yaml.safe_dump(sections, f)
+        cmd += ['--params-file', gen]
         if ns:
             cmd += ['-r', f'__ns:=/{ns}']
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
         env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
-        if self.log_dir is None:
-            self.log_dir = tempfile.mkdtemp(prefix='hvts_logs_')
         log = open(os.path.join(self.log_dir, f'{ns or exe}.{len(self.procs)}.log'), 'wb')
-        p = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log)
+        p = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log,
+                             preexec_fn=_die_with_parent(os.getpid()))
         log.close()  # the child has its own copy
         p.hvts_log = log.name
         p.hvts_exe = exe
@@ -246,6 +356,21 @@ class EngineGraph:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.01)
+            self._check_interrupt()
+
+    def _check_processes(self):
+        for p in self.procs:
+            if not p.hvts_ended and p.poll() is not None:
+                if p is self.recorder_proc:
+                    # the bag is cut, the engine is not: go on, and say so once
+                    p.hvts_ended = True
+                    self.recorder_lost = p.returncode
+                    print(f'[harness] ERROR: recorder_node exited with {p.returncode} at sim time '
+                          f'{self.sim_time():.3f} s: the bag {self.record} is cut there (hvts analyze '
+                          'recovers what it holds)', file=sys.stderr, flush=True)
+                    continue
+                raise RuntimeError(f'node process {p.hvts_ns or p.hvts_exe} exited with '
+                                   f'{p.returncode}: {self.log_tail(p)}')
 
     def wait_for(self, pred, timeout=60.0, progress=None):
         end = time.monotonic() + timeout
@@ -253,10 +378,11 @@ class EngineGraph:
         while not pred():
             if time.monotonic() > end:
                 raise TimeoutError(f'harness: condition not met within {timeout} s')
-            for p in self.procs:
-                if not p.hvts_ended and p.poll() is not None:
-                    raise RuntimeError(f'node process {p.hvts_ns or p.hvts_exe} exited with '
-                                       f'{p.returncode}: {self.log_tail(p)}')
+            self._check_processes()
+            self._check_interrupt()
+            if self.exclusive_domain and time.monotonic() - self._last_domain_check > 1.0:
+                self._last_domain_check = time.monotonic()
+                self._check_domain_free()
             self.executor.spin_once(timeout_sec=0.01)
             if progress and time.monotonic() - last > 1.0:
                 last = time.monotonic()
@@ -286,6 +412,17 @@ class EngineGraph:
         return node.set_parameters(_params(values))
 
     def close(self):
+        if getattr(self, '_closed', False):
+            return
+        self._closed = True
+        try:
+            self._close()
+        finally:
+            for sig, h in self._old_handlers.items():
+                signal.signal(sig, h)
+            self._old_handlers = {}
+
+    def _close(self):
         if getattr(self, 'crank', None) is not None:
             self.crank.stop()
         _stop([p for p in self.procs if p.hvts_exe == 'crank_node'])  # the clock first
@@ -297,7 +434,9 @@ class EngineGraph:
             n.finish(0.0)  # the executor spins below; no need to wait for acknowledgements
         if self.nodes:
             try:
-                self.spin_for(0.3)  # let the observer and the recorder drain
+                end = time.monotonic() + 0.3  # let the observer and the recorder drain
+                while time.monotonic() < end:
+                    self.executor.spin_once(timeout_sec=0.01)
             except Exception:
                 pass
         if self.recorder_proc is not None:

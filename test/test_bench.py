@@ -1,0 +1,235 @@
+"""`hvts bench` as a user runs it (a subprocess, real nodes): its verdict, its output folder,
+its domain, its signals and its children."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hvts_ros.bench import count_actuations, verdict
+
+HVTS = [sys.executable, '-m', 'hvts_ros.cli']
+
+
+def bench(*argv, timeout=300):
+    return subprocess.run([*HVTS, 'bench', *map(str, argv)], capture_output=True, text=True, timeout=timeout)
+
+
+def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_cleared(domain_id, tmp_path):
+    out = tmp_path / 'out'
+    (out / 'bag').mkdir(parents=True)  # an earlier recorded run (nobody records there any more)
+    (out / 'bag' / 'bag.mcap').write_bytes(b'old')
+    (out / 'lift_vs_crank_angle.png').write_bytes(b'old')
+    p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 4, '--no-record', '--out', out,
+              '--domain-id', domain_id)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    lines = p.stdout.strip().splitlines()
+    assert lines[-1] == 'verdict: PASS'
+    header = next(line for line in lines if line.startswith('[bench] 2 valves'))
+    assert 'lockstep' in header and 'not recording' in header and f'ROS domain {domain_id}' in header
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['verdict'] == 'PASS' and s['verdict_reasons'] == []
+    assert s['actuations'] == s['actuations_expected'] == 2 * 2  # 2 valves, complete cycles 1 and 2
+    assert s['thresholds']['max_missed'] == 0 and s['thresholds']['max_timing_error_deg'] == 1.0
+    # --no-record leaves no older bag or plots beside the new tables
+    assert not (out / 'bag').exists() and not (out / 'lift_vs_crank_angle.png').exists()
+    assert (out / 'events.csv').stat().st_size > 0
+
+
+def test_a_run_that_falls_behind_fails_loudly(domain_id, tmp_path):
+    """Real time at 100 x: no machine keeps that pace, the crank overruns and the valves miss
+    their cycles; the bench must say FAIL, log it at ERROR and exit 1 (it exited 0)."""
+    out = tmp_path / 'out'
+    p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 20, '--mode', 'realtime',
+              '--real-time-factor', 100, '--no-record', '--out', out, '--domain-id', domain_id)
+    assert p.returncode == 1, p.stdout[-3000:] + p.stderr[-3000:]
+    assert p.stdout.strip().splitlines()[-1].startswith('verdict: FAIL: ')
+    assert '[bench] ERROR: verdict FAIL' in p.stderr and 'Traceback' not in p.stderr
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['verdict'] == 'FAIL' and s['crank_overruns'] > 0
+    assert any('crank overruns' in r for r in s['verdict_reasons'])
+    assert any('real-time factor' in r for r in s['verdict_reasons'])
+
+
+def test_verdict_thresholds():
+    limits = dict(max_missed=0, max_overruns=0, max_timing_error_deg=1.0, min_rtf=0.99, real_time_factor=1.0)
+    ids = ['cyl1_intake1', 'cyl1_exhaust1']
+    rows = [dict(valve_id=v, cycle=c) for v in ids for c in range(5)]
+    n, want, faults = count_actuations(rows, ids, 5)
+    assert (n, want, faults) == (6, 6, [])
+    base = dict(mode='realtime', cycles=5, missed_deadlines=0, crank_overruns=0, worst_timing_error_deg=0.2,
+                real_time_factor=0.995, recorder_lost=None, actuations=n, actuations_expected=want,
+                actuation_faults=faults)
+    assert verdict(base, rows, limits) == (True, [])
+    for change, word in ((dict(missed_deadlines=1), 'missed'), (dict(crank_overruns=3), 'overruns'),
+                         (dict(worst_timing_error_deg=1.5), 'timing error'),
+                         (dict(worst_timing_error_deg=None), 'timing error'),
+                         (dict(real_time_factor=0.9), 'real-time factor'),
+                         (dict(recorder_lost=-9), 'recorder_node')):
+        ok, reasons = verdict(dict(base, **change), rows, limits)
+        assert not ok and len(reasons) == 1 and word in reasons[0], (change, reasons)
+    assert verdict(dict(base, mode='lockstep', real_time_factor=0.3), rows, limits)[0]  # no RTF in lockstep
+    n, want, faults = count_actuations([r for r in rows if (r['valve_id'], r['cycle']) != (ids[0], 1)]
+                                      + [dict(valve_id=ids[1], cycle=2)], ids, 5)
+    assert (n, want) == (5, 6) and len(faults) == 2  # cyl1_intake1 missing in cycle 1, exhaust twice in 2
+    ok, reasons = verdict(dict(base, actuations=n, actuation_faults=faults), rows, limits)
+    assert not ok and '5 of 6 actuations' in reasons[0]
+
+
+def test_bad_options_are_refused_and_every_option_has_help_with_its_default():
+    p = bench('--valves-per-cylinder', 3, '--cycles', 1)  # it ran 2 per cylinder
+    assert p.returncode == 2 and '--valves-per-cylinder' in p.stderr and 'Traceback' not in p.stderr
+    p = bench('--max-timing-error', 'nan')
+    assert p.returncode == 2 and "'--max-timing-error'" in p.stderr
+    from hvts_ros.cli import build_parser
+    ap = build_parser()
+    subs = next(a for a in ap._actions if a.__class__.__name__ == '_SubParsersAction')
+    for name, sp in subs.choices.items():
+        text = ' '.join(sp.format_help().split())
+        for a in sp._actions:
+            if a.dest == 'help':
+                continue
+            assert a.help, (name, a.dest)
+            if a.option_strings and a.default is not None:
+                assert f'(default: {a.default})' in text, (name, a.dest)
+            if a.choices:
+                assert '{' + ','.join(map(str, a.choices)) + '}' in text, (name, a.dest)
+    help_text = ' '.join(subs.choices['bench'].format_help().split())
+    for opt in ('--domain-id', '--max-missed', '--max-timing-error', '--min-rtf', '--max-overruns'):
+        assert opt in help_text
+    assert 'ROS_DOMAIN_ID' in help_text and '(default: 0)' in help_text and '(default: 1.0)' in help_text
+
+
+def _children(pid):
+    """Pids whose parent is pid (from /proc)."""
+    kids = []
+    for d in Path('/proc').iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / 'stat').read_text().rsplit(')', 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                kids.append(int(d.name))
+    return kids
+
+
+def _alive(pid):
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'
+
+
+def _cmdline(pid):
+    try:
+        return Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
+    except OSError:
+        return ''
+
+
+def _start_long_bench(out, domain_id, *extra):
+    p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '100000',
+                          '--mode', 'realtime', '--out', str(out), '--domain-id', str(domain_id), *extra],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 120
+    for line in p.stdout:  # progress lines once a second, from the clock's start
+        if line.startswith('[bench] sim') and float(line.split()[2]) > 0.2:
+            return p
+        assert time.monotonic() < end, 'the bench did not start its clock'
+    raise AssertionError(f'bench ended early: {p.wait()} {p.stderr.read()[-3000:]}')
+
+
+def _read_bag_counts(bag):
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as r:
+        return {c.topic: c.msgcount for c in r.connections}
+
+
+def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(domain_id, tmp_path):
+    first = _start_long_bench(tmp_path / 'a', domain_id)
+    try:
+        # the same folder: refused, and the first bench's bag is left alone (it was deleted)
+        p = bench('--cylinders', 1, '--cycles', 2, '--out', tmp_path / 'a', '--domain-id', domain_id + 1, timeout=60)
+        assert p.returncode == 2 and 'in use by another hvts bench' in p.stderr, p.stderr
+        assert f'pid {first.pid}' in p.stderr
+        assert (tmp_path / 'a' / 'bag').is_dir()
+        # the same domain: refused
+        p = bench('--cylinders', 1, '--cycles', 2, '--out', tmp_path / 'b', '--domain-id', domain_id, timeout=60)
+        assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
+        # ROS_DOMAIN_ID is honoured as well
+        p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '2', '--out', str(tmp_path / 'c')],
+                           env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)), capture_output=True, text=True,
+                           timeout=60)
+        assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
+        assert first.poll() is None  # the first bench runs on
+    finally:
+        first.send_signal(signal.SIGTERM)
+        code = first.wait(timeout=60)
+        err = first.stderr.read()
+    assert code == 143, err[-3000:]
+    assert 'Traceback' not in err and 'stopped by SIGTERM' in err, err[-3000:]
+    bag = tmp_path / 'a' / 'bag'
+    assert (bag / 'metadata.yaml').exists()
+    counts = _read_bag_counts(bag)
+    assert counts['/crank_state'] > 10 and counts['/hvts/valve_events'] > 0
+
+
+def test_sigint_to_an_in_process_bench_exits_130_with_a_complete_bag(domain_id, tmp_path):
+    p = _start_long_bench(tmp_path / 'a', domain_id)
+    p.send_signal(signal.SIGINT)
+    code = p.wait(timeout=60)
+    err = p.stderr.read()
+    assert code == 130 and 'Traceback' not in err and 'stopped by SIGINT' in err, err[-3000:]
+    assert _read_bag_counts(tmp_path / 'a' / 'bag')['/crank_state'] > 10
+
+
+def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_bag(domain_id, tmp_path):
+    p = _start_long_bench(tmp_path / 'a', domain_id, '--processes')
+    kids = _children(p.pid)
+    names = ' '.join(_cmdline(k) for k in kids)
+    assert len(kids) == 5 and 'recorder_node' in names and 'crank_node' in names, names
+    p.kill()
+    p.wait(timeout=30)
+    end = time.monotonic() + 30
+    while any(_alive(k) for k in kids) and time.monotonic() < end:
+        time.sleep(0.2)
+    assert not [k for k in kids if _alive(k)], [_cmdline(k) for k in kids if _alive(k)]
+    # the recorder got SIGTERM from the kernel and closed the bag: complete and readable
+    assert _read_bag_counts(tmp_path / 'a' / 'bag')['/crank_state'] > 10
+
+
+def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_path):
+    """The bench runs to its end, says FAIL (the bag is cut) and analyses what the cut bag
+    holds, recovered without metadata.yaml (it died with a traceback and an unreadable bag)."""
+    out = tmp_path / 'a'
+    p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '60',
+                          '--processes', '--out', str(out), '--domain-id', str(domain_id)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in p.stdout:
+            if line.startswith('[bench] sim') and float(line.split()[2]) > 1.0:  # > 1 MiB chunk
+                break
+        rec = [k for k in _children(p.pid) if 'recorder_node' in _cmdline(k)]
+        assert len(rec) == 1
+        os.kill(rec[0], signal.SIGKILL)
+        stdout = p.stdout.read()
+        code = p.wait(timeout=600)
+        err = p.stderr.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert code == 1, err[-3000:]
+    assert 'Traceback' not in err and 'recorder_node exited with -9' in err, err[-3000:]
+    assert stdout.strip().splitlines()[-1].startswith('verdict: FAIL: ') and 'recorder_node exited' in stdout
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['recorder_lost'] == -9 and s['verdict'] == 'FAIL'
+    assert s['cycles'] == 60  # the engine ran to its end
+    assert not (out / 'bag' / 'metadata.yaml').exists()
+    (r,) = s['recovered']
+    assert r['messages'] > 0 and not r['complete'] and s['events'] > 0
