@@ -168,10 +168,12 @@ def test_higher_supply_pressure_opens_faster():
 
 def test_too_small_piston_misses_full_lift_before_switching():
     """Against a gas load of 250 N (5 bar on a 25 mm valve head) a 6 mm piston is too weak."""
-    small = summary(simulate(ValveParams(piston_diameter=6e-3, rod_diameter=3.6e-3,
-                                         external_force=250.0)))
-    nominal = summary(simulate(ValveParams(external_force=250.0)))
-    assert nominal['reached_full_lift'] and not small['reached_full_lift']
+    p = ValveParams()
+    small = summary(simulate(p.replace(piston_diameter=6e-3, rod_diameter=3.6e-3,
+                                       external_force=250.0)))
+    nominal = summary(simulate(p.replace(external_force=250.0)))
+    assert nominal['max_lift_m'] > 0.99 * p.valve_stroke
+    assert small['max_lift_m'] < 0.9 * p.valve_stroke
 
 
 def test_switching_time_moves_closing_not_opening():

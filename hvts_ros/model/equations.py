@@ -72,10 +72,10 @@ U_HOLD = 0.0
  P_MS, P_XMAX, P_FSOL, P_TAU, P_KSP, P_CSP, P_KSTOP, P_CSTOP,
  P_A1, P_A2, P_STROKE, P_VA0, P_VB0, P_M, P_SIGMA, P_FC0, P_FS0, P_CSTRIB, P_VEPS,
  P_KSAFE, P_FSAFE, P_KSEAT, P_CSEAT, P_KEND, P_CEND, P_LCUSH, P_CCUSH,
- P_FEXT,
+ P_FEXT, P_KFF, P_FROD,
  # derived: reciprocals and products, so that the right-hand side multiplies instead of divides
- P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB) = range(47)
-N_PARAMS = 47
+ P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB) = range(49)
+N_PARAMS = 49
 
 
 def pack(params: ValveParams) -> np.ndarray:
@@ -121,6 +121,10 @@ def pack(params: ValveParams) -> np.ndarray:
     v[P_LCUSH] = p.cushion_length
     v[P_CCUSH] = p.cushion_damping
     v[P_FEXT] = p.external_force
+    # flow force gain 2 C_d w cos(theta) [N/(m*Pa)]; cos(pi/2) is 6e-17, so switch off exactly
+    v[P_KFF] = 0.0 if p.flow_force_jet_angle >= math.pi / 2 else \
+        2.0 * p.discharge_coefficient * p.spool_port_width * math.cos(p.flow_force_jet_angle)
+    v[P_FROD] = p.area_rod * p.ambient_pressure
     v[P_INV_TAU] = 1.0 / p.coil_time_constant
     v[P_INV_MS] = 1.0 / p.spool_mass
     v[P_INV_M] = 1.0 / p.moving_mass
@@ -139,8 +143,14 @@ _JIT = dict(nogil=True, cache=True, error_model='numpy',
 
 @njit(**_JIT)
 def bulk_modulus(p, pv):
-    """Eq. (3): E(p) = 1/2 E_0 log10(99 p / p_odn + 1), p floored at pressure_floor [Pa]."""
-    pe = p if p > pv[P_PFLOOR] else pv[P_PFLOOR]
+    """Eq. (3): E(p) = 1/2 E_0 log10(99 p / p_odn + 1), p floored at pressure_floor [Pa].
+
+    The floor is a smooth maximum, p_e = (p + sqrt(p^2 + 4 p_f^2)) / 2 (p_e = p_f at p = 0,
+    p_e - p < p_f^2 / p above): a hard max(p, p_f) has a kink that costs RK4 its order
+    wherever a chamber drains to the floor (HOLD at part lift).
+    """
+    pf = pv[P_PFLOOR]
+    pe = 0.5 * (p + math.sqrt(p * p + 4.0 * pf * pf))
     return pv[P_HALF_E0] * math.log10(pv[P_E_SLOPE] * pe + 1.0)
 
 
@@ -179,24 +189,17 @@ def cushion_force(y, v, pv):
     return -pv[P_CCUSH] * (1.0 - sd) * v
 
 
-CONTACT_DEPTH = 2e-6  # [m] penetration over which a contact stiffens and damps
-
-
 @njit(**_JIT)
-def contact_force(penetration, approach_speed, k, c):
-    """Push-only contact of a stop or seat [N], continuous with a continuous slope.
+def contact_force(penetration, approach_speed, k, lam):
+    """Push-only Hunt-Crossley contact of a stop or seat [N]: F = d (k + lambda d').
 
-    Over the first CONTACT_DEPTH (delta = 2 um) of penetration d the stiffness rises
-    linearly from 0 to k and the damping from 0 to c (elastic force k d^2/(2 delta),
-    then k (d - delta/2)). A plain Kelvin-Voigt k d + c d' jumps at first touch,
-    which costs RK4 its convergence (errors that depend on where a step lands).
-    The force never pulls (clamped at 0).
+    d = penetration > 0, d' = approach_speed. The force rises from 0 at first touch
+    (no jump, unlike Kelvin-Voigt k d + c d'), and the damping lambda d makes the
+    restitution e = 1 - 2 lambda v / (3 k) at impact speed v (Hunt & Crossley, J. Appl.
+    Mech. 42, 1975). Its only non-smooth point is d = 0, which the integrator locates
+    inside the step (integrator.py, contact onsets). Clamped at 0: it never pulls.
     """
-    if penetration < CONTACT_DEPTH:
-        r = penetration / CONTACT_DEPTH
-        f = r * (0.5 * k * penetration + c * approach_speed)
-    else:
-        f = k * (penetration - 0.5 * CONTACT_DEPTH) + c * approach_speed
+    f = penetration * (k + lam * approach_speed)
     return f if f > 0.0 else 0.0
 
 
@@ -264,10 +267,12 @@ def chamber_volumes(y, pv):
 def valve_forces(y, v, pa, pb, pv, f_ext):
     """Net force on the moving valve assembly of eq. (7) [N], positive opening.
 
-    A_1 p_A - A_2 p_B - F_t(v) - F_zew - safety spring + cushions + seat contact
-    + end stop.
+    A_1 p_A - A_2 p_B - A_rod p_amb - F_t(v) - F_zew - safety spring + cushions + seat
+    contact + end stop. Pressures are absolute: the rod's outer end carries the ambient
+    pressure, so a uniform pressure everywhere gives no force.
     """
-    f = pv[P_A1] * pa - pv[P_A2] * pb - stribeck_friction(v, pv) - f_ext + cushion_force(y, v, pv)
+    f = pv[P_A1] * pa - pv[P_A2] * pb - pv[P_FROD] - stribeck_friction(v, pv) - f_ext \
+        + cushion_force(y, v, pv)
     f -= pv[P_KSAFE] * y + pv[P_FSAFE]
     if y < 0.0:  # valve seat
         f += contact_force(-y, -v, pv[P_KSEAT], pv[P_CSEAT])
@@ -278,11 +283,31 @@ def valve_forces(y, v, pa, pb, pv, f_ext):
 
 
 @njit(**_JIT)
+def spool_flow_force(x, pa, pb, ps, pv):
+    """Steady-state flow ("hydrodynamic", paper section 2.1) force on the spool [N].
+
+    Each open land carries a jet at angle theta whose reaction 2 C_d w |x| dp cos(theta)
+    pulls the spool toward centre: for x > 0 the lands P->A and B->T, for x < 0 A->T and
+    P->B. The pressure drops use the spool clamped to its stroke, as flows() does.
+    """
+    xmax = pv[P_XMAX]
+    if x > xmax:
+        x = xmax
+    elif x < -xmax:
+        x = -xmax
+    if x > 0.0:
+        return -pv[P_KFF] * x * ((ps - pa) + (pb - pv[P_PT]))
+    if x < 0.0:
+        return -pv[P_KFF] * x * ((pa - pv[P_PT]) + (ps - pb))
+    return 0.0
+
+
+@njit(**_JIT)
 def rhs(s, pv, f_ext, ds, q):
     """ds = ds/dt of the state s (see module docstring); q is scratch for flows().
 
     Spool (section 3.1): coil lag di/dt = (u - i)/tau; m_s x'' = F_sol i - k x - c x'
-    + stop contact. Actuator (7) with the moving mass of (1); chambers by
+    + flow force (section 2.1) + stop contact. Actuator (7) with the moving mass of (1); chambers by
     continuity (8): Q = Q_s + Q_h + Q_v, i.e. V/E(p) dp/dt = Q - A dy/dt - Q_v, with
     absorption (9) Q_h = A dy/dt and leakage (11). Supply line: C_s dp_s/dt =
     G_s (p_set - p_s) - Q_supply.
@@ -297,14 +322,15 @@ def rhs(s, pv, f_ext, ds, q):
         fs -= contact_force(x - xmax, vx, pv[P_KSTOP], pv[P_CSTOP])
     elif x < -xmax:
         fs += contact_force(-xmax - x, -vx, pv[P_KSTOP], pv[P_CSTOP])
-    ds[S_X] = vx
-    ds[S_VX] = fs * pv[P_INV_MS]
     # distributor flows (4)-(6), leakage (11)
     flows(s, pv, q)
     y = s[S_Y]
     v = s[S_V]
     pa = s[S_PA]
     pb = s[S_PB]
+    fs += spool_flow_force(x, pa, pb, s[S_PS], pv)
+    ds[S_X] = vx
+    ds[S_VX] = fs * pv[P_INV_MS]
     va, vb = chamber_volumes(y, pv)
     # continuity (8)-(10) per chamber with absorption (9)
     ds[S_PA] = bulk_modulus(pa, pv) / va * (q[4] - pv[P_A1] * v - q[6])
@@ -332,14 +358,14 @@ def rest_state(params: ValveParams, command: float = U_CLOSE) -> np.ndarray:
     # spool: F_sol i - k x + stop = 0 on the stop side
     if command != 0.0:
         sgn = 1.0 if command > 0 else -1.0
-        # F_sol sgn - k x - sgn k_stop (|x| - xmax - delta/2) = 0
-        s[S_X] = sgn * (p.solenoid_force + p.spool_stop_stiffness * (p.spool_stroke + 0.5 * CONTACT_DEPTH)) / (
+        # F_sol sgn - k x - sgn k_stop (|x| - xmax) = 0 (no flow force: no flow at rest)
+        s[S_X] = sgn * (p.solenoid_force + p.spool_stop_stiffness * p.spool_stroke) / (
             p.spool_spring_stiffness + p.spool_stop_stiffness)
     s[S_PS] = p.supply_pressure
     s[S_PA] = p.tank_pressure
     s[S_PB] = p.supply_pressure
-    # seat: A1 pa - A2 pb - F_pre - k_safe y - F_ext + k_seat (-y - delta/2) = 0
-    f = p.area_a * p.tank_pressure - p.area_b * p.supply_pressure - p.safety_spring_preload \
-        - p.external_force
-    s[S_Y] = (f - 0.5 * p.seat_stiffness * CONTACT_DEPTH) / (p.seat_stiffness + p.safety_spring_stiffness)
+    # seat: A1 pa - A2 pb - A_rod p_amb - F_pre - k_safe y - F_ext + k_seat (-y) = 0
+    f = p.area_a * p.tank_pressure - p.area_b * p.supply_pressure \
+        - p.area_rod * p.ambient_pressure - p.safety_spring_preload - p.external_force
+    s[S_Y] = f / (p.seat_stiffness + p.safety_spring_stiffness)
     return s

@@ -53,6 +53,10 @@ class ValveParams:
         'paper section 4: 15 MPa')
     tank_pressure: float = _p(
         1e5, 'Pa', 0.0, 2e6, 'return (tank) line pressure p_T (absolute)', 'atmospheric return')
+    ambient_pressure: float = _p(
+        1e5, 'Pa', 0.0, 2e6, 'pressure on the outer end of the piston rod (absolute): pressures '
+        'are absolute, so the rod cross-section pi d^2/4 carries it as a closing force',
+        'atmospheric (the rod end sits in the vented valve gallery)')
     bulk_modulus: float = _p(
         1.6e9, 'Pa', 1e8, 3e9, 'nominal bulk modulus E_0 of eq. (3)',
         'mineral hydraulic oil, Jelali & Kroll [6]: 1.4-1.8 GPa', lo_open=True)
@@ -60,7 +64,7 @@ class ValveParams:
         20e6, 'Pa', 1e5, 1e8, 'reference pressure p_odn of eq. (3): E(p_odn) = E_0',
         'Milecki [14] form; chosen so that E(15 MPa) = 1.5 GPa')
     pressure_floor: float = _p(
-        1e4, 'Pa', 1.0, 1e5, 'E(p) of eq. (3) is evaluated at max(p, pressure_floor); '
+        1e4, 'Pa', 1.0, 1e5, 'E(p) of eq. (3) is evaluated at a smooth max(p, pressure_floor); '
         'regularises E -> 0 at p -> 0', 'numerical regularisation (about vapour pressure)')
     oil_density: float = _p(
         850.0, 'kg/m^3', 600.0, 1200.0, 'oil density rho at 90 degC',
@@ -104,11 +108,22 @@ class ValveParams:
         28.0, 'N*s/m', 0.0, 1e5, 'viscous damping of the spool',
         'damping ratio 0.7 with the centring spring')
     spool_stop_stiffness: float = _p(
-        1e7, 'N/m', 1e3, 1e9, 'contact stiffness of the spool stroke stops', 'steel stop',
+        2e7, 'N/m', 1e3, 1e10, 'contact stiffness k of the spool stroke stops (Hunt-Crossley '
+        'contact, see spool_stop_damping)', 'Hertz contact of a crowned steel spool end '
+        '(R = 10 mm, E = 210 GPa) on a flat stop, linearised at the 70 N holding load: '
+        'k = 1.5 F / delta = 1.8e7 N/m (K. L. Johnson, Contact Mechanics, 1985, ch. 4)',
         lo_open=True)
     spool_stop_damping: float = _p(
-        200.0, 'N*s/m', 0.0, 1e6, 'contact damping of the spool stroke stops',
-        'damping ratio 0.22 with the stop stiffness')
+        2.1e7, 'N*s/m^2', 0.0, 1e12, 'Hunt-Crossley damping factor lambda of the spool stops: '
+        'contact force = k d + lambda d dd/dt at penetration d',
+        'Hunt & Crossley (1975), lambda = 3 k (1 - e) / (2 v): restitution e = 0.3 at an '
+        'impact speed v = 1 m/s (an oil film makes wet steel impacts far less elastic than '
+        'dry ones, Joseph et al., J. Fluid Mech. 433, 2001)')
+    flow_force_jet_angle: float = _p(
+        1.2043, 'rad', 0.0, math.pi / 2, 'jet angle theta of the steady-state flow force '
+        '2 C_d w |x| dp cos(theta) on each open spool land (paper section 2.1 "hydrodynamic '
+        'forces"; pi/2 switches it off)', 'von Mises jet angle of a sharp-edged spool port: '
+        '69 deg (Merritt, Hydraulic Control Systems, 1967, ch. 5)')
 
     # --- actuator and valve (paper section 3.4) -------------------------------
     piston_diameter: float = _p(
@@ -126,6 +141,13 @@ class ValveParams:
     dead_volume_b: float = _p(
         2e-6, 'm^3', 1e-9, 1e-3, 'oil volume of chamber B and its line at full lift',
         'short drilled channel to the distributor', lo_open=True)
+    line_length: float = _p(
+        0.1, 'm', 0.0, 2.0, 'length of the line from the distributor to each chamber; its oil '
+        'is part of the moving mass of eq. (1) (see moving_mass)',
+        'distributor on the cylinder head, 0.1 m of drilling to each chamber')
+    line_bore: float = _p(
+        4e-3, 'm', 5e-4, 0.05, 'bore of the lines from the distributor to the chambers',
+        '4 mm drilling: 1.3 cm^3 per line, inside the 2 cm^3 dead volumes', lo_open=True)
     valve_mass: float = _p(
         0.045, 'kg', 1e-3, 1.0, 'poppet valve with retainer', 'small SI intake valve', lo_open=True)
     piston_mass: float = _p(
@@ -153,13 +175,16 @@ class ValveParams:
         5e7, 'N/m', 1e4, 1e10, 'contact stiffness of the valve seat', 'steel valve on its seat',
         lo_open=True)
     seat_damping: float = _p(
-        1000.0, 'N*s/m', 0.0, 1e7, 'contact damping of the valve seat',
-        'damping ratio 0.27 at the seat')
+        1.75e8, 'N*s/m^2', 0.0, 1e12, 'Hunt-Crossley damping factor lambda of the valve seat: '
+        'contact force = k d + lambda d dd/dt at penetration d',
+        'Hunt & Crossley (1975), lambda = 3 k (1 - e) / (2 v): restitution e = 0.3 at a '
+        'seating speed v = 0.3 m/s')
     end_stop_stiffness: float = _p(
         5e7, 'N/m', 1e4, 1e10, 'contact stiffness of the stroke end stop', 'steel stop',
         lo_open=True)
     end_stop_damping: float = _p(
-        1000.0, 'N*s/m', 0.0, 1e7, 'contact damping of the stroke end stop', 'as the seat')
+        1.75e8, 'N*s/m^2', 0.0, 1e12, 'Hunt-Crossley damping factor lambda of the stroke end '
+        'stop: contact force = k d + lambda d dd/dt at penetration d', 'as the seat')
     cushion_length: float = _p(
         0.5e-3, 'm', 0.0, 0.01, 'length of the hydraulic cushions (valve braking) before '
         'the seat and before the stroke end', 'paper section 3.4 and conclusion 5')
@@ -174,8 +199,9 @@ class ValveParams:
 
     # --- numerics and measurement ---------------------------------------------
     dt: float = _p(
-        4e-6, 's', 1e-8, 1e-3, 'fixed RK4 step', 'lift within 1 um, pressures within 0.1 % of '
-        'a tight reference (see README)', lo_open=True)
+        10e-6, 's', 1e-8, 1e-3, 'fixed RK4 step', 'over 40 command phases: lift within 1 um, '
+        'pressures within 0.1 % of p_s and valve timing within 0.5 us of a converged reference '
+        '(docs/performance.md, benchmarks/bench_rk4.py)', lo_open=True)
     timing_lift_threshold: float = _p(
         0.5e-3, 'm', 1e-6, 0.01, 'lift at which opening and closing are timed',
         'usual valve-timing convention (0.5-1 mm)', lo_open=True)
@@ -240,6 +266,11 @@ class ValveParams:
         if self.timing_lift_threshold >= self.valve_stroke:
             raise ParameterError('timing_lift_threshold', self.timing_lift_threshold,
                                  f'< valve_stroke = {self.valve_stroke} m')
+        for name in ('dead_volume_a', 'dead_volume_b'):
+            if self.line_volume > getattr(self, name):
+                raise ParameterError(name, getattr(self, name),
+                                     f'>= the line volume pi line_bore^2/4 line_length = '
+                                     f'{self.line_volume:.3g} m^3', 'the line is part of it')
         limit = stable_dt_limit(self)
         if self.dt > limit:
             raise ParameterError('dt', self.dt, f'0 < dt <= {limit:.3g} s',
@@ -258,15 +289,46 @@ class ValveParams:
         return math.pi / 4 * (self.piston_diameter ** 2 - self.rod_diameter ** 2)
 
     @property
+    def area_rod(self) -> float:
+        """Rod cross-section pi d^2/4, whose outer end sees ambient_pressure [m^2]."""
+        return math.pi / 4 * self.rod_diameter ** 2
+
+    @property
+    def line_area(self) -> float:
+        """Cross-section of each line from the distributor to a chamber [m^2]."""
+        return math.pi / 4 * self.line_bore ** 2
+
+    @property
+    def line_volume(self) -> float:
+        """Oil volume of one line [m^3] (part of that chamber's dead volume)."""
+        return self.line_area * self.line_length
+
+    @property
+    def oil_mass_chambers(self) -> float:
+        """Oil that moves at piston speed: both chambers at mid-stroke, lines excluded [kg]."""
+        v = (self.dead_volume_a + self.dead_volume_b - 2.0 * self.line_volume
+             + (self.area_a + self.area_b) * self.valve_stroke / 2)
+        return self.oil_density * v
+
+    @property
+    def oil_mass_lines(self) -> float:
+        """Effective inertia of the oil in the two lines, referred to the piston [kg].
+
+        Line oil moves at A_chamber / A_line times the piston speed, so its kinetic energy
+        is that of a mass rho L A_chamber^2 / A_line at piston speed (for each line).
+        """
+        return self.oil_density * self.line_length * (self.area_a ** 2 + self.area_b ** 2) \
+            / self.line_area
+
+    @property
     def moving_mass(self) -> float:
         """Eq. (1): valve + piston + the oil that moves with them [kg].
 
-        The oil share is the oil of both chambers at mid-stroke (dead volumes and
-        swept volumes), as the paper asks for ("moving mass ... increased of mass medium").
+        The paper's moving mass is "increased of mass medium": the oil in the chambers
+        (at mid-stroke, moving at piston speed) and the effective inertia of the oil in
+        the lines (``oil_mass_lines``), which dominates because line oil moves faster.
         """
-        v_oil = (self.dead_volume_a + self.dead_volume_b
-                 + (self.area_a + self.area_b) * self.valve_stroke / 2)
-        return self.valve_mass + self.piston_mass + self.oil_density * v_oil
+        return self.valve_mass + self.piston_mass + self.oil_mass_chambers + self.oil_mass_lines
 
     @property
     def flow_gain(self) -> float:
@@ -306,8 +368,10 @@ def _check_range(name, value, m):
 
 
 def bulk_modulus_at(p: float, params: ValveParams) -> float:
-    """Eq. (3): E(p) = 0.5 E_0 log10(99 p / p_odn + 1), with p floored at pressure_floor."""
-    pe = max(p, params.pressure_floor)
+    """Eq. (3): E(p) = 0.5 E_0 log10(99 p / p_odn + 1), p smoothly floored at pressure_floor
+    (the smooth maximum of equations.bulk_modulus)."""
+    pf = params.pressure_floor
+    pe = 0.5 * (p + math.sqrt(p * p + 4.0 * pf * pf))
     return 0.5 * params.bulk_modulus * math.log10(99.0 * pe / params.bulk_modulus_reference_pressure + 1.0)
 
 
@@ -319,22 +383,32 @@ RK4_STABILITY_MARGIN = 2.5
 def stiffest_rates(params: ValveParams) -> dict[str, float]:
     """Estimates of the fastest eigenvalue magnitudes [1/s] of the model's linearisation.
 
-    Used for the dt check; benchmarks/bench_rk4.py measures the real limit.
+    The fastest is the laminar orifice (dp < laminar_transition_pressure) into a chamber
+    that sits at supply pressure with its land fully open: chamber B at rest on the
+    seat (V_B(0) = V_B0 + A_2 stroke) or chamber A at full lift (V_A0 + A_1 stroke).
+    Hunt-Crossley contacts are rated at the penetration of their largest static load.
+    benchmarks/bench_rk4.py measures the real limit (pressure error, rest residual).
     """
     p = params
     e_s = bulk_modulus_at(p.supply_pressure, p)
     g_lam = p.flow_gain * p.spool_port_width * p.spool_stroke / math.sqrt(p.laminar_transition_pressure)
     m = p.moving_mass
-    v_min = min(p.dead_volume_a, p.dead_volume_b)
+    v_rest = min(p.dead_volume_a + p.area_a * p.valve_stroke, p.dead_volume_b + p.area_b * p.valve_stroke)
+    f_valve = p.area_a * p.supply_pressure + p.safety_spring_preload + abs(p.external_force)
+
+    def contact(k, lam, mass, force):
+        d = force / k
+        return math.sqrt(k / mass) + lam * d / mass
+
     return {
-        'laminar orifice into the smallest chamber': e_s / v_min * g_lam,
+        'laminar orifice into a chamber at supply pressure': e_s / v_rest * g_lam,
         'laminar orifice into the supply line': g_lam / p.supply_capacitance,
         'hydraulic spring': math.sqrt(e_s * (p.area_a ** 2 / p.dead_volume_a
                                              + p.area_b ** 2 / p.dead_volume_b) / m),
-        'valve seat contact': math.sqrt(p.seat_stiffness / m) + p.seat_damping / m,
-        'stroke end stop contact': math.sqrt(p.end_stop_stiffness / m) + p.end_stop_damping / m,
-        'spool stop contact': math.sqrt(p.spool_stop_stiffness / p.spool_mass)
-        + p.spool_stop_damping / p.spool_mass,
+        'valve seat contact': contact(p.seat_stiffness, p.seat_damping, m, f_valve),
+        'stroke end stop contact': contact(p.end_stop_stiffness, p.end_stop_damping, m, f_valve),
+        'spool stop contact': contact(p.spool_stop_stiffness, p.spool_stop_damping, p.spool_mass,
+                                      p.solenoid_force),
         'cushion damping': p.cushion_damping / m,
         'friction near zero velocity': (p.viscous_friction + (p.coulomb_friction + p.static_friction)
                                         / p.friction_smoothing_velocity) / m,
