@@ -157,3 +157,69 @@ def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, s
         summary = make_reader(f).get_summary()
     counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items()}
     assert counts == {t: n for t, n in n_rosbags.items() if n > 0}
+
+
+def test_bag_replays_as_jazzy_with_qos_zstd_chunks_and_sim_log_times(recorded):
+    """What `ros2 bag play` needs: the distro, the offered QoS of each topic, and a timeline in
+    sim time (the bag's log times were the system clock: 1.67 s of bag for 0.4 s of sim)."""
+    bag, obs = recorded
+    import yaml
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['ros_distro'] == 'jazzy'
+    assert meta['custom_data']['hvts.log_time_clock'] == 'sim'
+    for t in meta['topics_with_message_count']:
+        qos = t['topic_metadata']['offered_qos_profiles']
+        assert qos and all(q['reliability'] in ('reliable', 'best_effort') for q in qos), t
+        if t['topic_metadata']['name'].endswith('/state'):
+            assert qos[0]['reliability'] == 'reliable' and qos[0]['durability'] == 'volatile'
+    from mcap.reader import make_reader
+    with open(_mcap_file(bag), 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary.chunk_indexes and all(c.compression == 'zstd' for c in summary.chunk_indexes)
+    assert sum(c.compressed_size for c in summary.chunk_indexes) < \
+        0.7 * sum(c.uncompressed_size for c in summary.chunk_indexes)
+    from rosbags.highlevel import AnyReader
+    tick = 5e-3
+    with AnyReader([bag]) as r:
+        conns = [c for c in r.connections if c.topic == '/crank_state']
+        stamps = [(log_ns * 1e-9, _stamp_s(r.deserialize(raw, c.msgtype))) for c, log_ns, raw in r.messages(conns)]
+    sim_span = stamps[-1][1] - stamps[0][1]
+    assert sim_span >= 5 * 0.04 - tick  # 5 cycles at 3000 rpm
+    # each crank state is logged at the newest /clock: its own tick or the one before
+    assert all(-tick - 1e-9 <= log - stamp <= 1e-9 for log, stamp in stamps if stamp > 0), stamps[:5]
+    assert meta['duration']['nanoseconds'] * 1e-9 <= sim_span + 2 * tick
+
+
+def _stamp_s(m):
+    return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+
+def test_hvts_analyze_recovers_a_cut_bag_and_refuses_an_empty_one(recorded, tmp_path):
+    """A recorder killed by SIGKILL leaves an .mcap without summary and no metadata.yaml (a
+    traceback before); an empty .mcap is one line and exit code 2."""
+    bag, _ = recorded
+    data = _mcap_file(bag).read_bytes()
+    from mcap.reader import make_reader
+    with open(_mcap_file(bag), 'rb') as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 2  # (1 MiB of messages per chunk)
+    cut = tmp_path / 'cut'
+    cut.mkdir()  # cut in the middle of the second chunk, as a SIGKILL while it was written
+    (cut / 'cut.mcap').write_bytes(data[:chunks[1].chunk_start_offset + chunks[1].chunk_length // 2])
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'analyze', str(cut), '--out', str(tmp_path / 'a'),
+                        '--no-plots'], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert 'recovered' in p.stderr and 'cut short' in p.stderr and 'Traceback' not in p.stderr
+    import json
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    (r,) = s['recovered']
+    total = sum(read_bag(bag).counts.values())
+    assert 0 < r['messages'] < total and not r['complete']
+    assert s['samples_recorded'] > 0
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    (empty / 'empty.mcap').write_bytes(b'')
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'analyze', str(empty)], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and 'Traceback' not in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and 'empty' in p.stderr
