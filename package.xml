@@ -4,8 +4,8 @@
   <name>hvts_ros</name>
   <version>0.1.0</version>
   <description>ROS 2 emulation of an ECU-driven camless electro-hydraulic valve train: crank, ECU and one plant node per valve integrating the hydraulic valve timing system model in real time.</description>
-  <maintainer email="maintainers@hvts-ros.org">hvts_ros maintainers</maintainer>
-  <license>Apache-2.0</license>
+  <maintainer email="hvts-ros-maintainers@users.noreply.github.com">hvts_ros maintainers</maintainer>
+  <license file="LICENSE">Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -13,13 +13,22 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>hvts_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
+  <!-- the RK4 kernel is compiled with numba -->
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- recorder_node writes rosbag2 MCAP bags with rosbags (PyPI: rosbags); hvts analyze reads
+       them with it and recovers cut bags with mcap (PyPI: mcap) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-mcap-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- the model's reference solution (hvts_ros.model.reference) and the second bag reader -->
+  <test_depend>python3-scipy</test_depend>
+  <test_depend>python3-mcap-ros2-support-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

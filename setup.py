@@ -11,15 +11,16 @@ setup(
     packages=find_packages(exclude=['test', 'test.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name, ['package.xml', 'LICENSE']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='hvts_ros maintainers',
-    maintainer_email='maintainers@hvts-ros.org',
+    maintainer_email='hvts-ros-maintainers@users.noreply.github.com',
     description='Camless electro-hydraulic valve train emulator for ROS 2 Jazzy',
     license='Apache-2.0',
+    license_files=['LICENSE'],
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [

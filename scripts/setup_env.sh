@@ -5,7 +5,11 @@
 #      container's /opt/python/... include paths);
 #   3. build and install the hvts_msgs interface package (msg_defs/) into the
 #      venv prefix with rosidl;
-#   4. install hvts_ros itself (editable) into the venv.
+#   4. install hvts_ros itself (editable) into the venv;
+#   5. register hvts_ros in the venv's ament index as colcon would (the editable
+#      install skips data_files): share/ament_index/resource_index/packages/hvts_ros,
+#      share/hvts_ros/package.xml and share/hvts_ros/config (links into the work tree, as
+#      `colcon build --symlink-install`), so get_package_share_directory('hvts_ros') works.
 # Each step keeps a stamp (hash of its inputs) in .venv/.hvts-stamps and is
 # skipped when its inputs have not changed, so a second run takes a few seconds.
 set -euo pipefail
@@ -78,3 +82,13 @@ if ! stamp_ok hvts_ros "$h"; then
   for exe in "$VENV"/lib/hvts_ros/*; do ln -sf "$exe" "$VENV/bin/$(basename "$exe")"; done
   stamp_set hvts_ros "$h"
 fi
+
+# step 5 runs every time (a few links): it follows a moved or re-cloned work tree
+mkdir -p "$VENV/share/ament_index/resource_index/packages" "$VENV/share/hvts_ros"
+ln -sfn "$ROOT/resource/hvts_ros" "$VENV/share/ament_index/resource_index/packages/hvts_ros"
+ln -sfn "$ROOT/package.xml" "$VENV/share/hvts_ros/package.xml"
+ln -sfn "$ROOT/LICENSE" "$VENV/share/hvts_ros/LICENSE"
+if [ -d "$VENV/share/hvts_ros/config" ] && [ ! -L "$VENV/share/hvts_ros/config" ]; then
+  rm -rf "$VENV/share/hvts_ros/config"  # a copy from a non-editable install
+fi
+ln -sfn "$ROOT/config" "$VENV/share/hvts_ros/config"
