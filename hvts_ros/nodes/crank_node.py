@@ -57,6 +57,11 @@ RANGES = {
 }
 
 
+# parameters fixed at start: set_parameters on them fails with the reason
+READ_ONLY = {'mode': 'the pacing timer and the handshake are chosen for one mode',
+             'tick_period': 'every node keeps time in whole ticks'}
+
+
 class CrankNode(Node):
     def __init__(self, **kwargs):
         super().__init__('crank_node', **kwargs)
@@ -92,6 +97,7 @@ class CrankNode(Node):
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"parameter 'mode' = {self.mode!r} is invalid: allowed 'lockstep' or 'realtime'")
         self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
         self.k = 0  # tick counter: sim time = k * tick (exact)
         self.angle = 0.0
         self.speed = rpm_to_rad_s(self.rpm)
@@ -137,19 +143,22 @@ class CrankNode(Node):
         return self.k * self.tick
 
     def _on_set(self, params):
+        """Validation only (the changes are applied in _post_set, once every callback accepted)."""
         for p in params:
             if p.name in RANGES:
                 lo, hi, unit = RANGES[p.name]
                 reason = check_range(p.name, p.value, lo, hi, unit)
                 if reason:
                     return result(reason)
-            if p.name == 'mode' and p.value not in ('lockstep', 'realtime'):
-                return result(f"parameter 'mode' = {p.value!r} is invalid: allowed 'lockstep' or 'realtime'")
-            if p.name == 'tick_period':
-                return result("parameter 'tick_period' cannot change at run time: allowed at start only")
+            if p.name in READ_ONLY:
+                return result(f"parameter '{p.name}' = {p.value!r} cannot change at run time: allowed at "
+                              f'start only ({READ_ONLY[p.name]})')
             if p.name == 'use_sim_time' and p.value:
                 return result("parameter 'use_sim_time' = True is invalid: allowed false (crank_node is "
                               'the time source: it publishes /clock)')
+        return result(None)
+
+    def _post_set(self, params):
         for p in params:
             if p.name == 'engine_speed_rpm':
                 self.rpm = float(p.value)
@@ -158,11 +167,21 @@ class CrankNode(Node):
             elif p.name == 'real_time_factor':
                 self.rtf = float(p.value)
                 self.wall0 = None
+                if self.mode == 'realtime':  # the timer runs at twice the tick rate in wall time
+                    self.timer.timer_period_ns = int(self.tick / self.rtf / 2 * 1e9)
             elif p.name == 'lockstep_timeout':
                 self.lockstep_timeout = float(p.value)
             elif p.name == 'crank_signal':
                 self.crank_signal = bool(p.value)
-        return result(None)
+            elif p.name == 'lockstep_plants':
+                self.n_plants = int(p.value)
+            elif p.name == 'lockstep_ecu':
+                self.lockstep_ecu = bool(p.value)
+            elif p.name == 'start_gate_subscribers':
+                self.gate_subscribers = int(p.value)
+            elif p.name == 'stop_after_cycles':
+                self.stop_after_cycles = int(p.value)
+                self._done_reported = False
 
     def _on_status(self, msg: PlantStatus):
         self._reached(msg.valve_id, msg.sim_time)
