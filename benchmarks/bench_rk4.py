@@ -1,98 +1,176 @@
-"""RK4 throughput (one valve, batched on all cores), solve_ivp comparison, dt stability limit.
+"""RK4 core: accuracy over command phases against the scipy reference, stability, speed.
 
-Run: make benchmarks   (or .venv/bin/python benchmarks/bench_rk4.py)
-Prints figures only; nothing here is asserted.
+Run: .venv/bin/python benchmarks/bench_rk4.py [--phases 40] [--quick] [--only phases|stability|speed]
+Prints figures only; nothing here is asserted (test/test_accuracy.py asserts the spec).
+
+(a) Phase table: for each dt and scenario (hvts_ros.model.reference.scenario_commands),
+    the worst and median over the command phases of the lift error, the p_A/p_B errors,
+    the threshold-crossing and seating time errors, and the rest-state residual (the true
+    dp_B/dt at RK4's final state minus the reference's); then the error ratio per halving
+    of dt between neighbouring dt (fourth order: 16).
+(b) Stability: one case over a dt sweep: guard status, pressure error, rest residual,
+    against the limit validate() enforces.
+(c) Speed: RK4 steps and simulated seconds per CPU second (thread CPU time for one
+    valve, process CPU time for the 16-valve bank on all cores).
+CPU times are measured on a shared machine: expect noise of some 10-20 %.
 """
+from __future__ import annotations
+
+import argparse
+import math
 import os
+import shlex
+import sys
 import time
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from hvts_ros.model.equations import N_INTEGRATED, N_STATE, S_CMD, pack, rest_state, rhs
-from hvts_ros.model.integrator import C_LIFT
+from hvts_ros.model import reference as ref
 from hvts_ros.model.params import ValveParams, stable_dt_limit
-from hvts_ros.model.simulate import simulate
 from hvts_ros.model.valve import Valve, ValveBank
 
+DTS = (2e-6, 4e-6, 8e-6, 12e-6, 16e-6)
+# (label, metric, scale to the printed unit)
+COLUMNS = (('lift um', 'lift_err_m', 1e6), ('p_A %', 'p_a_err', 100.0), ('p_B %', 'p_b_err', 100.0),
+           ('t_open us', 't_open_err_s', 1e6), ('t_close us', 't_close_err_s', 1e6),
+           ('t_seat us', 't_seat_err_s', 1e6), ('rest dpB/dt Pa/s', 'rest_dpb_dt_excess', 1.0))
+RATIO_METRICS = (('lift', 'lift_err_m'), ('p_A', 'p_a_err'), ('p_B', 'p_b_err'),
+                 ('t_seat', 't_seat_err_s'))
 
-def cycle_valve(p, duration):
+
+def _fmt(x: float) -> str:
+    if not math.isfinite(x):
+        return f'{x:>9}'
+    return f'{x:9.3g}'
+
+
+def phase_table(p: ValveParams, dts, scenarios, n_phases: int, seed: int | None) -> None:
+    print(f'(a) phase table: {n_phases} phases per step (seed {seed}), reference DOP853 rtol '
+          f'{ref.REF_RTOL:g}; worst / median over phases; rest = |dp_B/dt(RK4 end) - '
+          f'dp_B/dt(reference end)|')
+    head = f'{"scenario":8} {"dt us":>5} {"":6} ' + ' '.join(f'{c[0]:>9}' for c in COLUMNS)
+    for sc in scenarios:
+        print()
+        print(head)
+        studies = []
+        for dt in dts:
+            c0 = time.process_time()
+            st = ref.phase_study(p, dt, sc, n_phases=n_phases, seed=seed)
+            studies.append(st)
+            bad = sum(e['status'] != 0 for e in st.errors)
+            note = f'  ({bad} runs stopped by the guard)' if bad else ''
+            for kind, d in (('worst', st.worst), ('median', st.median)):
+                print(f'{sc if kind == "worst" else "":8} {dt * 1e6 if kind == "worst" else "":>5} '
+                      f'{kind:6} ' + ' '.join(_fmt(d[m] * k) for _, m, k in COLUMNS)
+                      + (note if kind == 'worst' else ''))
+            print(f'{"":8} {"":5} {"":6} reference CPU {st.ref_cpu_s / n_phases * 1e3:.0f} ms/run, '
+                  f'phase study {time.process_time() - c0:.1f} s', file=sys.stderr)
+        print(f'{"":8} ratio per halving of dt (worst; median): '
+              + '; '.join(f'{name}' for name, _ in RATIO_METRICS))
+        for a, b in zip(studies[:-1], studies[1:]):
+            halvings = math.log2(b.dt / a.dt)
+            parts = []
+            for name, m in RATIO_METRICS:
+                r = []
+                for d in ('worst', 'median'):
+                    ea, eb = getattr(a, d)[m], getattr(b, d)[m]
+                    r.append((eb / ea) ** (1.0 / halvings) if ea > 0 and math.isfinite(eb) else math.nan)
+                parts.append(f'{name} {r[0]:.1f}; {r[1]:.1f}')
+            print(f'{"":8} {a.dt * 1e6:g} -> {b.dt * 1e6:g} us: ' + ', '.join(parts))
+    print()
+
+
+def stability(p: ValveParams, dts) -> None:
+    cmds = [(1.0003e-3, 'open'), (4.5003e-3, 'close')]  # off every grid of the sweep
+    r = ref.reference_run(p, cmds, ref.T_END, t_grid=[ref.T_END])
+    print(f'(b) stability: OPEN {cmds[0][0] * 1e3:g} ms, CLOSE {cmds[1][0] * 1e3:g} ms; '
+          f'validate() accepts dt <= {stable_dt_limit(p) * 1e6:.2f} us')
+    print(f'{"dt us":>6} {"status":>28} {"lift um":>9} {"p_A %":>9} {"p_B %":>9} '
+          f'{"rest Pa/s":>9} {"final p_B %":>11}')
+    for dt in dts:
+        e = ref.compare(p.replace(dt=dt), cmds, ref.T_END, ref=r)
+        print(f'{dt * 1e6:6g} {e["status_text"][:28]:>28} {_fmt(e["lift_err_m"] * 1e6)} '
+              f'{_fmt(e["p_a_err"] * 100)} {_fmt(e["p_b_err"] * 100)} '
+              f'{_fmt(e["rest_dpb_dt_excess"])} {e["final_p_b_err"] * 100:11.3g}')
+    print()
+
+
+def _cycled_valve(p, duration, period=0.02):
     v = Valve(p)
-    period = 0.02
     for k in range(int(duration / period) + 1):
         v.command(k * period + 1e-3, 'open')
         v.command(k * period + 4.5e-3, 'close')
     return v
 
 
-def main():
+def speed(p: ValveParams, dts, duration: float, n_bank: int = 16) -> None:
+    print(f'(c) speed: the paper profile every 20 ms; one valve: thread CPU time; '
+          f'{n_bank} valves batched (ValveBank.advance_steps): process CPU time over '
+          f'{os.cpu_count()} cores')
+    for dt in dts:
+        q = p.replace(dt=dt)
+        _cycled_valve(q, 0.05).advance_to(0.05)  # compile or load the cache
+        v = _cycled_valve(q, duration)
+        c0 = time.thread_time()
+        a = v.advance_to(duration)
+        cpu = time.thread_time() - c0
+        n_grid = int(round(duration / dt))
+        print(f'  dt {dt * 1e6:g} us, one valve: {n_grid / cpu / 1e6:.2f} M grid steps/CPU s '
+              f'({a.rk4_steps / cpu / 1e6:.2f} M RK4 (sub)steps), {duration / cpu:.1f} x real time '
+              f'per CPU')
+        ValveBank([q] * n_bank).advance_steps(100)  # compile or load the cache
+        period = 0.02
+        cycles = int(duration / period) + 1
+        bank = ValveBank([q] * n_bank, max_commands=2 * cycles)
+        for i in range(n_bank):
+            for k in range(cycles):
+                bank.command(i, k * period + 1e-3 + i * 1e-3, 'open')
+                bank.command(i, k * period + 4.5e-3 + i * 1e-3, 'close')
+        chunk = int(round(period / dt))  # samples of one chunk stay a few MB
+        steps = n_grid // chunk * chunk
+        c0 = time.process_time()
+        w0 = time.perf_counter()
+        sub = 0
+        for _ in range(steps // chunk):
+            bank.advance_steps(chunk)
+            sub += int(bank.results[:, 4].sum())
+        cpu = time.process_time() - c0
+        wall = time.perf_counter() - w0
+        sim = steps * dt
+        print(f'  dt {dt * 1e6:g} us, {n_bank} valves batched: {n_bank * steps / cpu / 1e6:.2f} M '
+              f'grid steps/CPU s ({sub / cpu / 1e6:.2f} M RK4 (sub)steps), '
+              f'{n_bank * sim / cpu:.1f} x real time per valve per CPU; wall {wall:.2f} s for '
+              f'{sim:g} s simulated')
+    print()
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--phases', type=int, default=40, help='command phases per step (default 40)')
+    ap.add_argument('--seed', type=int, default=None,
+                    help='seeded random phase inside each bin (default: bin centres)')
+    ap.add_argument('--quick', action='store_true',
+                    help='8 phases, dt 4 and 8 us, 0.5 s of speed runs')
+    ap.add_argument('--only', choices=('phases', 'stability', 'speed'), default=None)
+    ap.add_argument('--scenarios', default=','.join(ref.SCENARIOS))
+    ap.add_argument('--dts', default=None, help='comma-separated dt list [us] for the phase table')
+    args = ap.parse_args(argv)
+    print('$ ' + ' '.join(shlex.quote(a) for a in [os.path.relpath(sys.executable)] + sys.argv))
     p = ValveParams()
-    cycle_valve(p, 0.05).advance_to(0.05)  # compile / load cache
-    v = cycle_valve(p, 2.0)
-    t0 = time.perf_counter()
-    a = v.advance_to(2.0)
-    el = time.perf_counter() - t0
-    single = a.rk4_steps / el
-    print(f'one valve: {single / 1e6:.2f} M RK4 steps/s on one core (dt = {p.dt * 1e6:g} us, '
-          f'{2.0 / el:.1f} x real time)')
-    n = 16
-    ValveBank([p] * n).advance_steps(1000)  # compile / load cache
-    bank = ValveBank([p] * n)
-    for i in range(n):
-        bank.command(i, 1e-3 + i * 1e-3, 'open')
-        bank.command(i, 4.5e-3 + i * 1e-3, 'close')
-    steps = int(1.0 / p.dt)
-    t0 = time.perf_counter()
-    bank.advance_steps(steps)
-    el = time.perf_counter() - t0
-    print(f'batched, {n} valves on {os.cpu_count()} cores: {n * steps / el / 1e6:.2f} M steps/s total '
-          f'({n * steps / el / 1e6 / os.cpu_count():.2f} M per core)')
-
-    # solve_ivp (Radau, same right-hand side via rhs.py_func) at matched accuracy
-    duration = 0.0105
-    ref = simulate(ValveParams(dt=0.25e-6), duration=duration).samples
-    pv = pack(p)
-    s = rest_state(p)
-    ds = np.empty(N_STATE)
-    q = np.empty(8)
-
-    def f(t, y):
-        s[:N_INTEGRATED] = y
-        rhs.py_func(s, pv, 0.0, ds, q)
-        return ds[:N_INTEGRATED].copy()
-    scale = np.array([1, 1e-3, 1, 1e-3, 1, 1e7, 1e7, 1e7, 10.0])
-    t0 = time.perf_counter()
-    y = s[:N_INTEGRATED].copy()
-    lift_err = 0.0
-    for (a_, b_), u in zip(((0, 1e-3), (1e-3, 4.5e-3), (4.5e-3, duration)), (-1.0, 1.0, -1.0)):
-        s[S_CMD] = u
-        te = ref[(ref[:, 0] > a_) & (ref[:, 0] <= b_), 0][::100]
-        sol = solve_ivp(f, (a_, b_), y, method='Radau', rtol=1e-7, atol=1e-9 * scale, t_eval=te,
-                        dense_output=True)
-        lift_err = max(lift_err, np.abs(sol.y[3] - np.interp(te, ref[:, 0], ref[:, C_LIFT])).max())
-        y = sol.sol(b_)
-    el_ivp = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(20):
-        simulate(p, duration=duration)
-    el_rk = (time.perf_counter() - t0) / 20
-    print(f'solve_ivp Radau (rtol 1e-7, lift error {lift_err * 1e6:.2f} um): {el_ivp * 1e3:.0f} ms; '
-          f'compiled RK4 dt = {p.dt * 1e6:g} us: {el_rk * 1e3:.1f} ms -> {el_ivp / el_rk:.0f} x faster')
-
-    # stability limit: largest dt whose actuation stays bounded
-    print(f'validate() limit (estimate, margin): {stable_dt_limit(p) * 1e6:.1f} us')
-    last_ok = None
-    for dt in np.arange(10e-6, 200e-6, 5e-6):
-        vv = Valve(p.replace(dt=float(dt)), validate=False)
-        vv.command(1e-3, 'open')
-        vv.command(4.5e-3, 'close')
-        r = vv.advance_to(0.02, raise_on_error=False)
-        ok = r.status == 0 and r.events and abs(r.events[0]['peak_lift'] - 8.02e-3) < 0.2e-3
-        if not ok:
-            print(f'measured stability limit: stable up to {last_ok * 1e6:.0f} us, '
-                  f'diverges or wrong at {dt * 1e6:.0f} us')
-            break
-        last_ok = dt
+    print(f'default dt {p.dt * 1e6:g} us; CPU {os.cpu_count()} cores (shared: figures are noisy)')
+    dts = DTS
+    n = args.phases
+    duration = 2.0
+    if args.quick:
+        dts, n, duration = (4e-6, 8e-6), min(n, 8), 0.5
+    if args.dts:
+        dts = tuple(float(x) * 1e-6 for x in args.dts.split(','))
+    if args.only in (None, 'phases'):
+        phase_table(p, dts, args.scenarios.split(','), n, args.seed)
+    if args.only in (None, 'stability'):
+        stability(p, [x * 1e-6 for x in (6, 8, 10, 12, 14, 15, 16, 18, 20, 25, 30, 40, 50)])
+    if args.only in (None, 'speed'):
+        speed(p, sorted({p.dt, 8e-6}), duration)
 
 
 if __name__ == '__main__':
