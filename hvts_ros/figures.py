@@ -75,11 +75,11 @@ def _runs(params: ValveParams):
 def _command_markers(ax, curves, colours=None):
     """Dotted lines at the OPEN command and at each curve's CLOSE command (OPEN + switching
     time), in the curve's colour when the switching times differ."""
-    ax.axvline(OPEN_AT * 1e3, color='tab:green', ls=':', lw=1.2, label='OPEN command')
+    ax.axvline(OPEN_AT * 1e3, color='k', ls=':', lw=1.2, label='OPEN command')
     closes = sorted({st for _, _, st in curves})
     for i, st in enumerate(closes):
-        colour = colours[i] if colours and len(closes) > 1 else 'tab:orange'
-        ax.axvline((OPEN_AT + st) * 1e3, color=colour, ls=':', lw=1.2,
+        colour = colours[i] if colours and len(closes) > 1 else '0.45'
+        ax.axvline((OPEN_AT + st) * 1e3, color=colour, ls='-.', lw=1.2,
                    label='CLOSE command' if len(closes) == 1 else f'CLOSE command, {st * 1e3:.1f} ms')
 
 
@@ -100,7 +100,7 @@ def make_figures(out, params: ValveParams | None = None) -> dict:
             s = curves[0][1].samples
             for ax, name, label in ((axes[0], 'p_a', 'a) chamber A'), (axes[1], 'p_b', 'b) chamber B')):
                 ax.plot(s[:, C_T] * 1e3, s[:, cols[name]] * scale, label=label)
-                ax.plot(s[:, C_T] * 1e3, s[:, C_PS] * scale, '--', color='0.4', label='supply p_s')
+                ax.plot(s[:, C_T] * 1e3, s[:, C_PS] * scale, '--', color='tab:green', label='supply p_s')
                 _command_markers(ax, curves)
                 ax.set_ylabel(ylabel)
                 ax.legend(loc='center left', bbox_to_anchor=(1.01, 0.5), fontsize=9)

@@ -3,7 +3,8 @@
 * lift_vs_crank_angle.png: the lift of every valve over the last complete engine cycle,
   0-720 deg, one panel per cylinder; intake and exhaust in their own colours, the valves
   of a pair told apart by line style; the commanded opening and closing angles marked at
-  the timing threshold, each cylinder's gas-exchange and firing TDC marked;
+  the timing threshold (from the recorded events: an actuation still open when the
+  recording stopped has none), each cylinder's gas-exchange and firing TDC marked;
 * pressures.png: p_A, p_B and p_s of one valve (`valve`, default the first intake
   valve) over one whole actuation, with its lift and its commands;
 * timing_error.png: actual minus commanded opening and closing angle per cycle and valve.
@@ -27,7 +28,8 @@ KIND_COLOURS = {'intake': 'tab:blue', 'exhaust': 'tab:red'}
 PAIR_STYLES = (dict(ls='-', lw=3.2, alpha=0.45), dict(ls='--', lw=1.3), dict(ls=':', lw=1.3),
                dict(ls='-.', lw=1.3))
 COMMAND_NAMES = {0: 'HOLD', 1: 'OPEN', 2: 'CLOSE'}  # SolenoidCommand constants
-COMMAND_COLOURS = {0: 'tab:purple', 1: 'tab:green', 2: 'tab:orange'}
+COMMAND_COLOURS = {0: 'tab:purple', 1: 'k', 2: '0.45'}  # apart from the p_A, p_B, p_s colours
+COMMAND_STYLES = {0: '--', 1: ':', 2: '-.'}
 
 
 def valve_style(valve_id: str) -> dict:
@@ -237,12 +239,14 @@ def plot_pressures(rec, path: Path, window, valve: str | None = None) -> Path:
         h += ax2.plot(x, s['lift'][m] * 1e3, 'k--', lw=1.0, label='lift (right axis)')
         shown = set()
         for vid, code, t_exec, _ in rec.commands:
-            if vid == valve and a <= t_exec <= b and code not in shown:
+            if vid != valve or not a <= t_exec <= b:
+                continue
+            line = ax.axvline((t_exec - t_ref) * 1e3, color=COMMAND_COLOURS.get(code, 'k'), lw=1.2,
+                              ls=COMMAND_STYLES.get(code, ':'))
+            if code not in shown:
                 shown.add(code)
-                h.append(ax.axvline((t_exec - t_ref) * 1e3, color=COMMAND_COLOURS.get(code, 'k'), lw=1.0,
-                                    ls=':', label=f'{COMMAND_NAMES.get(code, code)} command'))
-            elif vid == valve and a <= t_exec <= b:
-                ax.axvline((t_exec - t_ref) * 1e3, color=COMMAND_COLOURS.get(code, 'k'), lw=1.0, ls=':')
+                line.set_label(f'{COMMAND_NAMES.get(code, code)} command')
+                h.append(line)
         for x_ax in (ax, ax2):
             x_ax.ticklabel_format(axis='both', useOffset=False, style='plain')
         if k == 0:
