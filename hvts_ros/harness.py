@@ -132,6 +132,7 @@ class EngineGraph:
                  processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
+                 recorder_params=None,
                  exclusive_domain=False):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
@@ -170,6 +171,7 @@ class EngineGraph:
                         # in real time the crank needs no per-tick handshake
                         'status_period': 0.0 if mode == 'lockstep' else 0.05}, **(plant_params or {}))
         self.plant_p, self.params_file = plant_p, params_file
+        rec_p = dict({'bag_path': self.record}, **(recorder_params or {}))
         self.recorder = None
         self.recorder_proc = None
         self.recorded_topics = ({f'/hvts/{v}/state' for v in self.ids} | {'/hvts/valve_events'}
@@ -189,7 +191,7 @@ class EngineGraph:
                         p = self._spawn('plant_container', dict(plant_p, valve_ids=group), params_file)
                         p.hvts_valves = group
                 if record:
-                    self.recorder_proc = self._spawn('recorder_node', {'bag_path': self.record}, params_file)
+                    self.recorder_proc = self._spawn('recorder_node', rec_p, params_file)
                     self.wait_for(lambda: all(self.observer.count_subscribers(t) >= 2
                                               for t in self.recorded_topics), timeout=60.0)
                 # the observer must see every plant before the clock starts
@@ -211,7 +213,7 @@ class EngineGraph:
                 if record:
                     from .nodes.recorder_node import RecorderNode
                     self.recorder = RecorderNode(context=self.ctx, cli_args=cli,
-                                                 parameter_overrides=_params({'bag_path': self.record}))
+                                                 parameter_overrides=_params(rec_p))
                     self._add(self.recorder)
                     self.wait_for(lambda: self._recorder_failed() or
                                   self.recorded_topics <= self.recorder.subscribed_topics()

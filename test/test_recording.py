@@ -17,6 +17,9 @@ import pytest
 
 from hvts_ros.analysis import analyze, event_rows, read_bag
 from hvts_ros.harness import EngineGraph
+from hvts_ros.model.params import ValveParams
+
+SAMPLE_PERIOD = ValveParams().dt * 10  # the default dt x the default sample_decimation [s]
 
 
 @pytest.fixture(scope='module')
@@ -25,7 +28,8 @@ def recorded(tmp_path_factory):
     bag = tmp_path_factory.mktemp('rec') / 'bag'
     domain = 1 + os.getpid() % 101  # (ids above 101 map to ephemeral UDP ports on Linux)
     with EngineGraph(cylinders=1, valves_per_cylinder=4, rpm=3000, domain_id=domain, record=bag,
-                     crank_params={'stop_after_cycles': 5}) as g:
+                     crank_params={'stop_after_cycles': 5},
+                     recorder_params={'chunk_period': 0.02}) as g:  # several chunks (for the recovery)
         g.run_cycles(5, timeout=300)
         g.spin_for(0.3)
     # close() has flushed the plants, drained the graph and closed the bag
@@ -87,7 +91,7 @@ def test_samples_contiguous_and_counted(recorded):
         assert nxt == obs.samples[vid] == len(rec.samples[vid]['time'])
         t = rec.samples[vid]['time']
         assert np.all(np.diff(t) > 0)
-        assert np.allclose(np.diff(t), 40e-6, rtol=1e-6)  # dt 4 us x decimation 10
+        assert np.allclose(np.diff(t), SAMPLE_PERIOD, rtol=1e-6)
 
 
 def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
@@ -101,12 +105,13 @@ def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
                  'timing_error.png'):
         assert (tmp_path / name).stat().st_size > 0
     for r in rows:
-        # crank angle of the threshold crossing measured from the 40 us samples versus
-        # the plant's own measurement on every 4 us step: 3000 rpm is 0.72 deg per
+        # crank angle of the threshold crossing measured from the recorded samples versus
+        # the plant's own measurement on every RK4 step: 3000 rpm is 1.8 deg per 100 us
         # sample, so the interpolation must do much better than one sample
         da = math.degrees(r['opening_angle_from_samples']) - r['actual_opening_deg']
         dc = math.degrees(r['closing_angle_from_samples']) - r['actual_closing_deg']
-        assert abs(da) < 0.02 and abs(dc) < 0.02, (r['valve_id'], da, dc)
+        tol = 0.03 * math.degrees(3000 * 2 * math.pi / 60 * SAMPLE_PERIOD)  # 3 % of a sample
+        assert abs(da) < tol and abs(dc) < tol, (r['valve_id'], da, dc)
         assert r['peak_lift_from_samples'] == pytest.approx(r['peak_lift_m'], abs=0.2e-6)
         assert r['time_area_from_samples'] == pytest.approx(r['time_area_m_s'], rel=2e-3)
         # integral over crank angle = integral over time x crank speed (constant speed)
@@ -151,7 +156,7 @@ def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, s
         states = [r.deserialize(raw, c.msgtype) for c, _, raw in
                   r.messages(connections=[c for c in r.connections if c.topic.endswith('/state')])]
     assert n_rosbags['/hvts/valve_events'] >= 2
-    assert sum(len(s.time) for s in states) >= 2 * 0.05 / 40e-6  # 2 valves, 50 ms of 40 us samples
+    assert sum(len(s.time) for s in states) >= 2 * 0.05 / SAMPLE_PERIOD  # 2 valves, 50 ms of samples
     from mcap.reader import make_reader
     with open(_mcap_file(bag), 'rb') as f:
         summary = make_reader(f).get_summary()
@@ -202,10 +207,10 @@ def test_hvts_analyze_recovers_a_cut_bag_and_refuses_an_empty_one(recorded, tmp_
     from mcap.reader import make_reader
     with open(_mcap_file(bag), 'rb') as f:
         chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
-    assert len(chunks) >= 2  # (1 MiB of messages per chunk)
+    assert len(chunks) >= 2  # (a chunk per chunk_period of wall time)
     cut = tmp_path / 'cut'
-    cut.mkdir()  # cut in the middle of the second chunk, as a SIGKILL while it was written
-    (cut / 'cut.mcap').write_bytes(data[:chunks[1].chunk_start_offset + chunks[1].chunk_length // 2])
+    cut.mkdir()  # cut in the middle of the last chunk, as a SIGKILL while it was written
+    (cut / 'cut.mcap').write_bytes(data[:chunks[-1].chunk_start_offset + chunks[-1].chunk_length // 2])
     p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'analyze', str(cut), '--out', str(tmp_path / 'a'),
                         '--no-plots'], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
@@ -223,3 +228,21 @@ def test_hvts_analyze_recovers_a_cut_bag_and_refuses_an_empty_one(recorded, tmp_
                        text=True, timeout=60)
     assert p.returncode == 2 and 'Traceback' not in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and 'empty' in p.stderr
+
+
+def test_recorder_run_time_parameters(domain_id, tmp_path):
+    """exclude_topics set at run time takes effect at the next graph poll; bag_path is refused."""
+    bag = tmp_path / 'bag'
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, record=bag) as g:
+        rec = g.recorder
+        assert '/hvts/plant_status' not in rec.subscribed_topics()
+        (r,) = g.set_params(rec, bag_path=str(tmp_path / 'other'))
+        assert not r.successful and "'bag_path'" in r.reason
+        (r,) = g.set_params(rec, exclude_topics=['/clock', '/rosout', '/parameter_events'])
+        assert r.successful
+        g.wait_for(lambda: '/hvts/plant_status' in rec.subscribed_topics(), timeout=30)
+        g.run_cycles(1, timeout=120)
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as r:
+        assert {c.topic: c.msgcount for c in r.connections}['/hvts/plant_status'] > 0
+    assert not (tmp_path / 'other').exists()

@@ -12,7 +12,9 @@ Which topics: `topics` (explicit names) or, if that is empty, every topic that
 appears in the graph except `exclude_topics` (by default /clock, which
 `ros2 bag play --clock` regenerates; /hvts/plant_status, the per-tick lockstep
 handshake; /rosout and /parameter_events). The graph is polled every
-`discovery_period` seconds; like `ros2 bag record`, a topic is recorded from the
+`discovery_period` seconds (topics, exclude_topics, discovery_period and chunk_period may be set
+at run time and apply from the next poll on; bag_path, log_time and compression are
+fixed at start); like `ros2 bag record`, a topic is recorded from the
 moment its first publisher is discovered. `subscribed_topics()` tells a harness
 what is already covered, so that it can start the clock only after that.
 
@@ -26,10 +28,11 @@ bag's custom data says which one (`hvts.log_time_clock` = sim | system).
 The bag: metadata.yaml with `ros_distro: jazzy`, each topic's offered QoS profiles
 (those of its publishers when the topic was discovered, as `ros2 bag record` stores
 them, so that `ros2 bag play` offers the same), and MCAP chunks compressed with
-zstd (`compression` = zstd, the default, or none; read-only). Each full chunk (1 MiB
-of messages) is flushed to the file as it is written: a recorder killed by SIGKILL
-leaves a file without summary and without metadata.yaml, of which `hvts analyze`
-recovers every complete chunk.
+zstd (`compression` = zstd, the default, or none; read-only). A chunk is closed when
+it holds 1 MiB of messages or is `chunk_period` seconds of wall time old, and flushed to
+the file at once: a recorder killed by SIGKILL leaves a file without summary and
+without metadata.yaml, of which `hvts analyze` recovers every complete chunk, so at
+most the last chunk_period (1 s) of messages is lost.
 
 SIGINT and SIGTERM end the node through run_node's handler; finish() and
 destroy_node() close the bag, which writes the MCAP summary and metadata.yaml, so
@@ -118,6 +121,8 @@ class RecorderNode(Node):
         self.declare_parameter('exclude_topics', DEFAULT_EXCLUDE)
         self.discovery_period = declare(self, 'discovery_period', 0.2,
                                         'wall time between graph polls for new topics', 0.01, 10.0, 's')
+        self.chunk_period = declare(self, 'chunk_period', 1.0, 'wall time after which an MCAP chunk is '
+                                    'closed and flushed (what a SIGKILL can lose at most)', 0.001, 60.0, 's')
         self.log_time = self.declare_parameter(
             'log_time', 'sim', ParameterDescriptor(read_only=True, description=(
                 'clock of the bag\'s log times: sim (the newest /clock) or system'))).value
@@ -147,7 +152,7 @@ class RecorderNode(Node):
             raise RecorderError(f"parameter 'bag_path' = '{path}' is invalid: allowed a folder that can "
                                 f'be created ({exc.strerror})') from None
         storage = self.writer.storage
-        self._storage, self._chunks_flushed = storage, 0
+        self._storage, self._chunks_flushed, self._chunk_opened = storage, 0, time.monotonic()
         close = storage.close
         # rosbags names itself as the distro; the bag is Jazzy's (in the file's metadata record too)
         storage.close = lambda version, meta: close(version, meta.replace('ros_distro: rosbags',
@@ -161,8 +166,10 @@ class RecorderNode(Node):
         self.errors: dict[str, str] = {}  # topic -> why it cannot be recorded
         self.closed = False
         self._discover()
-        self.create_timer(self.discovery_period, self._discover,
-                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self.discovery_timer = self.create_timer(self.discovery_period, self._discover,
+                                                 clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
         which = (', '.join(self.topics) if self.topics else
                  'every topic except ' + ', '.join(sorted(self.exclude)))
         self.get_logger().info(f'ready: recording into {self.path} (MCAP, {self.compression} chunks, '
@@ -170,6 +177,33 @@ class RecorderNode(Node):
 
     def _on_clock(self, msg):
         self.sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def _on_set(self, params):
+        from .common import check_range, result
+        for p in params:
+            if p.name == 'bag_path':
+                return result(f"parameter 'bag_path' = {p.value!r} cannot change at run time: allowed at "
+                              'start only (one recorder writes one bag)')
+            for name, lo, hi in (('discovery_period', 0.01, 10.0), ('chunk_period', 0.001, 60.0)):
+                if p.name == name:
+                    reason = check_range(p.name, p.value, lo, hi, 's')
+                    if reason:
+                        return result(reason)
+        return result(None)
+
+    def _post_set(self, params):
+        """topics and exclude_topics apply from the next graph poll on (topics already recorded
+        stay recorded: a bag's connections cannot be removed)."""
+        for p in params:
+            if p.name == 'topics':
+                self.topics = list(p.value or [])
+            elif p.name == 'exclude_topics':
+                self.exclude = set(p.value or [])
+            elif p.name == 'chunk_period':
+                self.chunk_period = float(p.value)
+            elif p.name == 'discovery_period':
+                self.discovery_period = float(p.value)
+                self.discovery_timer.timer_period_ns = int(self.discovery_period * 1e9)
 
     def wanted(self, topic: str) -> bool:
         return topic in self.topics if self.topics else topic not in self.exclude
@@ -209,9 +243,13 @@ class RecorderNode(Node):
         t = self.sim_ns if self.log_time == 'sim' else time.time_ns()
         self.writer.write(conn, t, data)
         self.counts[topic] += 1
-        if len(self._storage.chunks) != self._chunks_flushed:  # a chunk went to the file
-            self._chunks_flushed = len(self._storage.chunks)
-            self._storage.bio.flush()
+        st = self._storage
+        if len(st.chunks) == self._chunks_flushed and time.monotonic() - self._chunk_opened > self.chunk_period:
+            st.close_chunk()
+        if len(st.chunks) != self._chunks_flushed:  # a chunk went to the file
+            self._chunks_flushed = len(st.chunks)
+            self._chunk_opened = time.monotonic()
+            st.bio.flush()
 
     def subscribed_topics(self) -> set[str]:
         return {t for t, s in self.subs.items() if s is not None}
