@@ -76,7 +76,7 @@ def phase_table(p: ValveParams, dts, scenarios, n_phases: int, seed: int | None)
                     ea, eb = getattr(a, d)[m], getattr(b, d)[m]
                     r.append((eb / ea) ** (1.0 / halvings) if ea > 0 and math.isfinite(eb) else math.nan)
                 parts.append(f'{name} {r[0]:.1f}; {r[1]:.1f}')
-            print(f'{"":8} {a.dt * 1e6:g} -> {b.dt * 1e6:g} us: ' + ', '.join(parts))
+            print(f'{"":8} {b.dt * 1e6:g} -> {a.dt * 1e6:g} us: ' + ', '.join(parts))
     print()
 
 
@@ -85,13 +85,13 @@ def stability(p: ValveParams, dts) -> None:
     r = ref.reference_run(p, cmds, ref.T_END, t_grid=[ref.T_END])
     print(f'(b) stability: OPEN {cmds[0][0] * 1e3:g} ms, CLOSE {cmds[1][0] * 1e3:g} ms; '
           f'validate() accepts dt <= {stable_dt_limit(p) * 1e6:.2f} us')
-    print(f'{"dt us":>6} {"status":>28} {"lift um":>9} {"p_A %":>9} {"p_B %":>9} '
-          f'{"rest Pa/s":>9} {"final p_B %":>11}')
+    print(f'{"dt us":>6} {"lift um":>9} {"p_A %":>9} {"p_B %":>9} {"rest Pa/s":>9} '
+          f'{"end p_B %":>9}  guard status')
     for dt in dts:
         e = ref.compare(p.replace(dt=dt), cmds, ref.T_END, ref=r)
-        print(f'{dt * 1e6:6g} {e["status_text"][:28]:>28} {_fmt(e["lift_err_m"] * 1e6)} '
-              f'{_fmt(e["p_a_err"] * 100)} {_fmt(e["p_b_err"] * 100)} '
-              f'{_fmt(e["rest_dpb_dt_excess"])} {e["final_p_b_err"] * 100:11.3g}')
+        print(f'{dt * 1e6:6g} {_fmt(e["lift_err_m"] * 1e6)} {_fmt(e["p_a_err"] * 100)} '
+              f'{_fmt(e["p_b_err"] * 100)} {_fmt(e["rest_dpb_dt_excess"])} '
+              f'{_fmt(e["final_p_b_err"] * 100)}  {e["status_text"]}')
     print()
 
 

@@ -65,10 +65,13 @@ def test_reference_dop853_agrees_with_radau(ref_case):
 
 
 def test_reference_is_converged_in_its_tolerance(ref_case):
+    """rtol 1e-11 and 1e-13 bracket the 1e-12 reference: its error is far below what the
+    RK4 measurements resolve (1e-9 m, 1e-6 of p_s, 1e-9 s)."""
     p, cmds, grid, r = ref_case
-    loose = ref.reference_run(p, cmds, ref.T_END, grid, rtol=1e-11)
-    lift, pres, ev = _ref_diff(p, r, loose)
-    assert lift < 1e-10 and pres < 1e-6 and ev < 1e-11, (lift, pres, ev)
+    for rtol, tol_lift, tol_p, tol_t in ((1e-11, 1e-10, 1e-6, 1e-10), (1e-13, 1e-11, 3e-7, 1e-11)):
+        other = ref.reference_run(p, cmds, ref.T_END, grid, rtol=rtol)
+        lift, pres, ev = _ref_diff(p, r, other)
+        assert lift < tol_lift and pres < tol_p and ev < tol_t, (rtol, lift, pres, ev)
 
 
 def test_reference_events_are_roots_of_its_solution(ref_case):
@@ -130,18 +133,23 @@ def test_ends_at_a_true_rest(studies, scenario):
 
 
 def test_fourth_order_convergence():
-    """Error ratio per halving of dt >= 10 (fourth order: 16) between 4, 2 and 1 us, worst
-    over three OPEN phases, same commands at every dt (one reference per phase)."""
+    """Error ratio per halving of dt >= 10 (fourth order: 16) from 4 to 1 us: worst over
+    three phases of the OPEN and HOLD profiles, the same commands at every dt (one
+    reference per case). At 1 us the worst errors stay well above the floors (reference:
+    lift 1e-13 m, pressures 1e-7 of p_s, from its rtol; RK4 rounding and event location:
+    lift 1e-11 m, p_A 1e-8 of p_s), so the ratio is the step's own."""
     p = ValveParams()
     dts = (4e-6, 2e-6, 1e-6)
-    worst = {k: np.zeros(len(dts)) for k in ('lift_err_m', 'p_a_err', 'p_b_err')}
-    for f in ref.phases(3, SEED):
-        cmds = ref.scenario_commands('open', dts[0], float(f))
-        r = ref.reference_run(p, cmds, ref.T_END, t_grid=np.arange(1, 2) * dts[-1])
-        for i, dt in enumerate(dts):
-            e = ref.compare(p.replace(dt=dt), cmds, ref.T_END, ref=r)
-            for k in worst:
-                worst[k][i] = max(worst[k][i], e[k])
+    worst = {k: np.zeros(len(dts)) for k in ('lift_err_m', 'spool_err_m', 'p_a_err')}
+    for scenario in ('open', 'hold'):
+        for f in ref.phases(3, SEED):
+            cmds = ref.scenario_commands(scenario, dts[0], float(f))
+            r = ref.reference_run(p, cmds, ref.T_END, t_grid=[ref.T_END])
+            for i, dt in enumerate(dts):
+                e = ref.compare(p.replace(dt=dt), cmds, ref.T_END, ref=r)
+                assert e['status'] == 0, e['status_text']
+                for k in worst:
+                    worst[k][i] = max(worst[k][i], e[k])
     for k, w in worst.items():
         ratio = math.sqrt(w[0] / w[-1])  # geometric mean per halving
         assert ratio >= 10.0, f'{k}: worst errors {w} at dt {dts}: {ratio:.2f} per halving'

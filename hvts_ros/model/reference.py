@@ -247,6 +247,7 @@ class Rk4Run:
     samples: np.ndarray
     events: list
     final_state: np.ndarray
+    t_final: float            # grid time of final_state: the last t_k <= t_end [s]
     rk4_steps: int
     status: int
     cpu_s: float
@@ -264,7 +265,7 @@ def rk4_run(params: ValveParams, commands, t_end: float = T_END, validate: bool 
     c0 = time.process_time()
     a = v.advance_to(t_end, raise_on_error=False)
     cpu = time.process_time() - c0
-    return Rk4Run(params, a.samples, a.events, v.state.copy(), a.rk4_steps, a.status, cpu)
+    return Rk4Run(params, a.samples, a.events, v.state.copy(), v.t, a.rk4_steps, a.status, cpu)
 
 
 def rest_residual(params: ValveParams, state: np.ndarray) -> np.ndarray:
@@ -324,15 +325,17 @@ def _errors(params, rk: Rk4Run, ref: RefRun) -> dict:
             out[k + '_err_s'] = math.inf  # one side lacks the event: a failure, not 0
         else:
             out[k + '_err_s'] = abs(e_rk[k] - e_ref[k])
+    # both at RK4's final grid time (t_end itself need not be on the grid)
+    ref_final = ref.state_at([rk.t_final])[0] if rk.t_final < ref.t_end else ref.final_state
     d = rest_residual(params, rk.final_state)
-    dref = rest_residual(params, ref.final_state)
+    dref = rest_residual(params, ref_final)
     out['rest_deriv'] = d
     out['rest_dpb_dt'] = abs(float(d[eq.S_PB]))
     out['rest_dp_dt'] = float(np.abs(d[[eq.S_PA, eq.S_PB, eq.S_PS]]).max())
     out['rest_dpb_dt_ref'] = abs(float(dref[eq.S_PB]))
     out['rest_dpb_dt_excess'] = abs(float(d[eq.S_PB] - dref[eq.S_PB]))
-    out['ref_seated'] = bool(ref.final_state[eq.S_Y] <= 0.0)
-    out['final_p_b_err'] = abs(float(rk.final_state[eq.S_PB] - ref.final_state[eq.S_PB])) / ps
+    out['ref_seated'] = bool(ref_final[eq.S_Y] <= 0.0)
+    out['final_p_b_err'] = abs(float(rk.final_state[eq.S_PB] - ref_final[eq.S_PB])) / ps
     return out
 
 
