@@ -6,7 +6,15 @@ offset by 180 deg each: cylinder 1 at 0, 3 at 180, 4 at 360, 2 at 540 deg.
 """
 from __future__ import annotations
 
+import bisect
 import math
+import re
+from collections import deque
+from typing import NamedTuple
+
+import numpy as np
+
+from .model.params import ParameterError
 
 CYCLE = 4.0 * math.pi  # [rad] one four-stroke cycle
 FIRING_ORDER_4 = (1, 3, 4, 2)
@@ -28,19 +36,20 @@ def valve_ids(n_cylinders: int = 4, valves_per_cylinder: int = 4) -> list[str]:
             for kind in ('intake', 'exhaust') for j in range(1, per_kind + 1)]
 
 
-def parse_valve_id(valve_id: str) -> tuple[int, str, int]:
-    """'cyl3_exhaust2' -> (3, 'exhaust', 2); ValueError on anything else."""
-    try:
-        cyl, rest = valve_id.split('_', 1)
-        c = int(cyl[3:]) if cyl.startswith('cyl') else -1
-        kind = 'intake' if rest.startswith('intake') else 'exhaust' if rest.startswith('exhaust') else ''
-        j = int(rest[len(kind):])
-        if c < 1 or not kind or j < 1:
-            raise ValueError
-        return c, kind, j
-    except (ValueError, IndexError):
-        raise ValueError(f'valve_id = {valve_id!r} is invalid: allowed cyl<N>_intake<M> or '
-                         f'cyl<N>_exhaust<M>') from None
+MAX_CYLINDERS = 16
+MAX_PER_KIND = 2  # valves of one kind per cylinder (valves_per_cylinder 2 or 4)
+_VALVE_ID = re.compile(r'cyl([1-9][0-9]?)_(intake|exhaust)([1-9])')
+VALVE_ID_ALLOWED = (f'cyl<N>_intake<M> or cyl<N>_exhaust<M> with N in 1..{MAX_CYLINDERS} and '
+                    f'M in 1..{MAX_PER_KIND}, nothing before or after')
+
+
+def parse_valve_id(valve_id: str, name: str = 'valve_id') -> tuple[int, str, int]:
+    """'cyl3_exhaust2' -> (3, 'exhaust', 2); ParameterError (a ValueError) naming `name`
+    on anything else, including surrounding spaces, signs and indices out of range."""
+    m = _VALVE_ID.fullmatch(valve_id) if isinstance(valve_id, str) else None
+    if m is None or int(m[1]) > MAX_CYLINDERS or int(m[3]) > MAX_PER_KIND:
+        raise ParameterError(name, valve_id, VALVE_ID_ALLOWED)
+    return int(m[1]), m[2], int(m[3])
 
 
 def wrap(angle: float) -> float:
@@ -94,3 +103,76 @@ def angle_error(actual: float, target: float) -> float:
     """actual - target wrapped into (-2 pi, 2 pi] [rad]."""
     d = (actual - target) % CYCLE
     return d - CYCLE if d > CYCLE / 2 else d
+
+
+def crank_turns(tau, speed, accel, setpoint) -> np.ndarray:
+    """crank_turn over arrays (numpy broadcasting) [rad]."""
+    tau, speed, accel, setpoint = np.broadcast_arrays(*(np.asarray(a, float) for a in
+                                                        (tau, speed, accel, setpoint)))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        tr = np.where((accel != 0.0) & ((setpoint - speed) * accel > 0.0), (setpoint - speed) / accel, 0.0)
+    ramp = speed * tau + 0.5 * accel * tau * tau
+    after = speed * tr + 0.5 * accel * tr * tr + (speed + accel * tr) * (tau - tr)
+    return np.where((tau <= 0.0) | (tau <= tr), ramp, after)
+
+
+class CrankSample(NamedTuple):
+    """One crank state as the time model uses it."""
+    t: float         # sim time [s]
+    angle: float     # crank angle in the cycle [rad]
+    speed: float     # [rad/s]
+    accel: float     # the ramp since the previous state (ramp_rate) [rad/s^2]
+    setpoint: float  # speed the ramp heads for [rad/s]
+
+
+class CrankTrack:
+    """The time <-> crank angle model of the nodes: the recent crank states, and between
+    them the crank's own speed model (crank_turn: a ramp at the acceleration seen between
+    the last two states, up to the speed set point). The ECU predicts from the newest
+    state; the plant measures an event against the state in force at its time (an
+    opening crossing lies up to a cycle before its event is published; extrapolating
+    from the newest state instead was 0.9 deg off during a 2000 rpm/s ramp).
+    crank_angles() is the same model over the arrays of a recording."""
+
+    def __init__(self, maxlen: int = 512):
+        self.states: deque[CrankSample] = deque(maxlen=maxlen)
+
+    @property
+    def latest(self) -> CrankSample | None:
+        return self.states[-1] if self.states else None
+
+    def add(self, t: float, angle: float, speed: float, setpoint: float) -> CrankSample:
+        """Keep one crank state; a time before the last one starts a new run (history dropped)."""
+        h = self.states
+        if h and t < h[-1].t:
+            h.clear()
+        s = CrankSample(t, angle, speed, ramp_rate(h[-1].t, h[-1].speed, t, speed) if h else 0.0, setpoint)
+        h.append(s)
+        return s
+
+    def angle_at(self, t: float) -> float:
+        """Crank angle at sim time t [rad] from the state in force at t (0 before any state)."""
+        h = self.states
+        if not h:
+            return 0.0
+        i = bisect.bisect_right(h, t, key=lambda c: c.t) - 1
+        return angle_at(t, *h[max(i, 0)])
+
+    def time_to(self, target: float) -> float:
+        """Time from the newest state until the crank next reaches angle `target` [s]
+        (speed > 0)."""
+        s = self.states[-1]
+        return crank_time_to((target - s.angle) % CYCLE, s.speed, s.accel, s.setpoint)
+
+
+def crank_angles(t, crank_t, crank_angle, crank_speed, crank_setpoint=None) -> np.ndarray:
+    """CrankTrack.angle_at over arrays: the crank angle [rad, 0..4 pi) at sim times t from
+    recorded crank states (times ascending). Without set points the speed is held after
+    each state (no ramp)."""
+    t = np.asarray(t, float)
+    ct, ca, cw = (np.asarray(a, float) for a in (crank_t, crank_angle, crank_speed))
+    cs = cw if crank_setpoint is None else np.asarray(crank_setpoint, float)
+    dt = np.diff(ct)
+    acc = np.concatenate([[0.0], np.where(dt > 0, np.diff(cw) / np.where(dt > 0, dt, 1.0), 0.0)])
+    i = np.clip(np.searchsorted(ct, t, side='right') - 1, 0, len(ct) - 1)
+    return (ca[i] + crank_turns(t - ct[i], cw[i], acc[i], cs[i])) % CYCLE

@@ -107,8 +107,8 @@ def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg(domain_id):
             assert e.peak_lift > 0.95 * 8e-3
             # each event names the commands that moved the valve, not the next cycle's OPEN
             # (heard before this actuation seats at 7000 rpm): the delays are hydraulic ones
-            assert 0.9 < (e.opening_time - e.open_command_time) / g.ecu.d_open0 < 1.1
-            assert 0.9 < (e.closing_time - e.close_command_time) / g.ecu.d_close0 < 1.1
+            assert 0.9 < (e.opening_time - e.open_command_time) / g.ecu.valves[e.valve_id].d_open0 < 1.1
+            assert 0.9 < (e.closing_time - e.close_command_time) / g.ecu.valves[e.valve_id].d_close0 < 1.1
         # the map's 7000 rpm targets (intake closes at 250 deg, exhaust opens at 470 deg)
         last_in = [e for e in after if e.valve_id == 'cyl1_intake1'][-1]
         last_ex = [e for e in after if e.valve_id == 'cyl1_exhaust1'][-1]

@@ -15,6 +15,7 @@ from hvts_msgs.msg import SolenoidCommand
 
 from hvts_ros.harness import EngineGraph
 from hvts_ros.model.equations import S_Y
+from hvts_ros.model.params import ValveParams
 from hvts_ros.nodes.common import RELIABLE
 
 NAN, INF = math.nan, math.inf
@@ -123,32 +124,34 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
         g.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=30)
         t = g.sim_time()
         O = SolenoidCommand.OPEN
-        bad = [('cyl1_intake1', O, NAN, 10**6), ('cyl1_intake1', O, INF, 10**6),
-               ('cyl1_intake1', O, -INF, 10**6), ('cyl2_intake1', O, t + 1e-3, 10**6),
-               ('bogus', O, t + 1e-3, 10**6), ('cyl1_intake1', 7, t + 1e-3, 10**6),
-               ('cyl1_intake1', O, t + 1e-3, 0), ('cyl1_intake1', O, t + 1e6, 10**6)]
-        for vid, cmd, et, seq in bad:
-            pub.publish(SolenoidCommand(valve_id=vid, command=cmd, execution_time=et, sequence=seq))
+        ep = g.ecu.core.epoch
+        bad = [('cyl1_intake1', O, NAN, 1000, ep), ('cyl1_intake1', O, INF, 1000, ep),
+               ('cyl1_intake1', O, -INF, 1000, ep), ('cyl2_intake1', O, t + 1e-3, 1000, ep),
+               ('bogus', O, t + 1e-3, 1000, ep), ('cyl1_intake1', 7, t + 1e-3, 1000, ep),
+               ('cyl1_intake1', O, t + 1e-3, 0, ep), ('cyl1_intake1', O, t + 1e6, 1000, ep),
+               ('cyl1_intake1', O, t + 1e-3, 2**64 - 1, ep), ('cyl1_intake1', O, t + 1e-3, 1000, 1)]
+        for vid, cmd, et, seq, epoch in bad:
+            pub.publish(SolenoidCommand(valve_id=vid, command=cmd, execution_time=et, sequence=seq, ecu_epoch=epoch))
         expected = {'nonfinite_time': 3, 'unknown_valve': 2, 'unknown_command': 1, 'out_of_order': 1,
-                    'too_far_ahead': 1}
+                    'too_far_ahead': 1, 'sequence_jump': 1, 'stale_sender': 1}
         intake, exhaust = _plant(g, 'cyl1_intake1'), _plant(g, 'cyl1_exhaust1')
-        g.wait_for(lambda: intake.rejected == 8 and exhaust.rejected == 2, timeout=30)
+        g.wait_for(lambda: intake.rejected == 10 and exhaust.rejected == 2, timeout=30)
         assert {k: v for k, v in intake.rejected_by.items() if v} == expected
         assert {k: v for k, v in exhaust.rejected_by.items() if v} == {'unknown_valve': 2}
         c_bad = g.cycles()
         g.run_cycles(2, timeout=120)
         g.wait_for(lambda: (g.diagnostic('hvts/plant/cyl1_intake1') or (0,))[0] == 1
-                   and g.diagnostic('hvts/plant/cyl1_intake1')[2]['rejected_commands'] == '8', timeout=30)
+                   and g.diagnostic('hvts/plant/cyl1_intake1')[2]['rejected_commands'] == '10', timeout=30)
         lvl, msg, kv = g.diagnostic('hvts/plant/cyl1_intake1')
         assert 'rejected' in msg and kv['rejected_nonfinite_time'] == '3' and kv['rejected_too_far_ahead'] == '1'
-        assert g.obs.status['cyl1_intake1'].rejected_commands == 8
+        assert g.obs.status['cyl1_intake1'].rejected_commands == 10
         # the plant kept running: actuations after the bad commands, on time
         later = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle > c_bad]
         assert later and all(e.peak_lift > 7.5e-3 for e in later)
         # a command whose time has passed is applied at once and counted as a missed deadline
         missed = intake.missed
         pub.publish(SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.CLOSE,
-                                    execution_time=0.0, sequence=10**9))
+                                    execution_time=0.0, sequence=intake.last_seq + 1, ecu_epoch=ep))
         g.wait_for(lambda: intake.missed == missed + 1, timeout=30)
 
 
@@ -317,5 +320,6 @@ def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
     finally:
         g.close()
     assert abs(t_end / 0.015 - round(t_end / 0.015)) > 0.1, t_end  # the stop is between batch times
+    period = ValveParams().dt * 10  # sample_decimation 10
     for vid in ('cyl1_intake1', 'cyl1_exhaust1'):
-        assert g.obs.samples[vid] == int(round(t_end / 40e-6)), (vid, g.obs.samples[vid], t_end)
+        assert g.obs.samples[vid] == int(round(t_end / period)), (vid, g.obs.samples[vid], t_end)

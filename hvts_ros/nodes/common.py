@@ -7,23 +7,30 @@ import sys
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..model.params import ParameterError
+from ..schema import check_number, s_to_sec_nanosec, stamp_to_s  # noqa: F401 (stamp_to_s: for the nodes)
+
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE)
 
 
-def stamp_to_s(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 def s_to_stamp(t: float, msg_type=None):
+    """Seconds -> builtin_interfaces/Time."""
     from builtin_interfaces.msg import Time
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    sec, nanosec = s_to_sec_nanosec(t)
+    return Time(sec=sec, nanosec=nanosec)
 
 
-def declare(node, name, default, description, lo=None, hi=None, unit=''):
+def steady_clock():
+    """A steady clock for timers that must fire whatever the ROS time does (a watchdog
+    on sim time stops with the clock it watches)."""
+    from rclpy.clock import Clock, ClockType
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def declare(node, name, default, description, lo=None, hi=None, unit='', read_only=False):
     """Declare a parameter with a descriptor (description with unit, and range).
 
     A start-up value (YAML or -p) of the wrong type or outside the range raises
@@ -32,8 +39,8 @@ def declare(node, name, default, description, lo=None, hi=None, unit=''):
     """
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
-    from ..model.params import ParameterError
-    d = ParameterDescriptor(description=f'{description}' + (f' [{unit}]' if unit else ''))
+    d = ParameterDescriptor(description=f'{description}' + (f' [{unit}]' if unit else '')
+                            + (' (read-only: set at start)' if read_only else ''), read_only=read_only)
     if lo is not None and isinstance(default, float):
         d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
     elif lo is not None and isinstance(default, int) and not isinstance(default, bool):
@@ -53,11 +60,11 @@ def declare(node, name, default, description, lo=None, hi=None, unit=''):
 
 
 def check_range(name, value, lo, hi, unit=''):
-    """None if lo <= value <= hi and finite, else the rejection reason."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return f"parameter '{name}' = {value!r} is invalid: allowed a number in [{lo}, {hi}] {unit}"
-    if not math.isfinite(value) or not lo <= value <= hi:
-        return f"parameter '{name}' = {value!r} is invalid: allowed [{lo}, {hi}] {unit}"
+    """None if lo <= value <= hi and finite, else the rejection reason (ParameterError's text)."""
+    try:
+        check_number(name, value, lo, hi, unit)
+    except ParameterError as exc:
+        return str(exc)
     return None
 
 
@@ -91,13 +98,13 @@ def run_node(factory, args=None):
     of its last, partial batch and waits up to 1 s for them to be acknowledged) while
     the context is still up, and only then are the nodes destroyed.
 
-    A ParameterError (bad YAML or --ros-args value) ends the process with exit code 2
-    and one line naming the parameter, the value and the allowed range.
+    A ParameterError raised while the nodes are made (bad YAML or --ros-args value) ends
+    the process with exit code 2 and one line naming the parameter, the value and the
+    allowed range; an exception in a callback is a bug and ends it with its traceback.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from ..model.params import ParameterError
     from rclpy.exceptions import ParameterException
     import re
     name = re.sub(r'(?<!^)(?=[A-Z])', '_', getattr(factory, '__name__', 'node')).lower()
@@ -114,7 +121,12 @@ def run_node(factory, args=None):
     nodes = []
     code = 0
     try:
-        made = factory()
+        try:
+            made = factory()
+        except (ParameterException, ValueError) as exc:  # start-up configuration (ParameterError is one)
+            print(f'{name}: error: {exc}', file=sys.stderr)
+            rclpy.try_shutdown()
+            return 2
         nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         executor = make_executor()
         for node in nodes:
@@ -134,9 +146,6 @@ def run_node(factory, args=None):
         # SIGINT/SIGTERM shut the context down while the executor built its wait set:
         # that is an ordinary shutdown, not a failure
         del exc
-    except (ParameterError, ParameterException, ValueError) as exc:
-        print(f'{name}: error: {exc}', file=sys.stderr)
-        code = 2
     finally:
         for node in nodes:
             node.destroy_node()

@@ -21,6 +21,7 @@ from __future__ import annotations
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from ..model.params import ParameterError
 from .common import declare
 from .plant_node import PlantNode
 
@@ -31,8 +32,8 @@ def plant_container():
     ids = list(declare(boot, 'valve_ids', ['cyl1_intake1'], 'valves hosted in this process, one plant node each'))
     if not ids or len(set(ids)) != len(ids):
         boot.destroy_node()
-        raise ValueError(f"parameter 'valve_ids' = {ids!r} is invalid: allowed a non-empty list of "
-                         'distinct valve ids (cyl<N>_intake<M> or cyl<N>_exhaust<M>)')
+        raise ParameterError('valve_ids', ids, 'a non-empty list of distinct valve ids (cyl<N>_intake<M> '
+                             'or cyl<N>_exhaust<M>)')
     nodes = [boot]
     try:
         for vid in ids:

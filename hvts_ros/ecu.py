@@ -1,0 +1,679 @@
+"""ECU core (no ROS): valve timing for every valve, sent ahead of time, corrected in
+closed loop, and the monitoring of the valve train. ecu_node is its ROS adapter.
+
+    core = EcuCore(cylinders=4, valves_per_cylinder=4)
+    out = core.on_crank(t, angle, speed, setpoint, cycle)    # -> EcuOutput(commands, faults)
+    faults = core.on_event(event)                            # -> [FaultChange]
+    out = core.watchdog(now)                                 # wall-clock crank watchdog
+
+Timing map. Targets are crank angles of each cylinder's own cycle (0 = its intake TDC,
+the TDC of the gas exchange), for the timing lift threshold crossing. They come from a
+map over engine speed: `timing_map_rpm` and, for each of intake_open_deg,
+intake_close_deg, exhaust_open_deg and exhaust_close_deg, an array of the same length,
+interpolated linearly in the current speed (held constant outside the map). A one-point
+map is a fixed timing. Opening must come before closing at every map point, within the
+0..720 deg cycle (a closing after the next TDC is not representable and is rejected).
+Cylinders are offset by the firing order 1-3-4-2.
+
+Partial lift (through the HOLD command). intake_lift and exhaust_lift give, per map
+speed, the peak lift aimed at [m]; 0 means full lift (no HOLD). For a partial lift the
+ECU sends, with each OPEN, a HOLD at d_hold after it: the spool re-centres, the ports
+close and the oil trapped in the chambers stops the valve. d_hold is kept per map
+point, interpolated in the speed like the targets. Each point starts from offline runs
+of the physics core with the valve's parameters (the delay whose peak lift is the
+point's target, by bisection, and the slope d peak / d d_hold there) and is corrected
+from every event: the delay wanted at the event's speed is d_used + loop_gain (target -
+peak) / slope, where d_used is the delay sent with that actuation's OPEN (at speed the
+next OPEN goes out before the event is in), and the difference to the interpolated
+value is spread over the map points in proportion to their interpolation weights. A
+target moved by up to HOLD_KEEP shifts the learned delay by the slope instead of
+re-running the bisection. The spool takes about 1 ms to close the ports, and a held
+valve sags by about 0.15 mm per ms (piston leakage against the safety spring): targets
+are allowed from 1.5 mm (the timing threshold must stay crossed until CLOSE). A 0 and a
+lift cannot be mixed in one array (the interpolation between them means nothing).
+
+Commands. For each valve the ECU keeps the hydraulic delay from command to threshold
+crossing, d_open and d_close: a feed-forward (offline runs of the physics core with the
+valve's parameters, the plant's own once set_valve_params has them, else the defaults;
+the closing delay tabulated over the time from OPEN to CLOSE, since a valve closed
+before it has settled at full lift closes with another delay) plus a learned bias,
+and sends a command with execution_time = t_target - d as soon as that time is less
+than lead_time ahead. t_target is predicted with engine.CrankTrack (the crank's speed
+ramp up to its set point), so that the lead does not cost accuracy while the engine
+speeds up. Closed loop: every event gives the measured delays; bias <- bias + loop_gain
+(measured - d), for delays between 0 and 4x their nominal value (others come from
+actuations cut short or begun before a plant joined). The delays are hydraulic
+(seconds), so they carry over a speed change. Every command carries the ECU's epoch
+(its start time), which identifies the command stream: a restarted ECU has a later
+epoch and takes the valves over.
+
+Monitoring (kept in `faults`, reported by the adapter):
+  crank_signal_lost   crank_timeout_ticks crank states in a row flagged crank_signal
+                      false (counted, not timed, so that an ECU lagging behind a fast
+                      lockstep does not mistake its own lag for a loss), or no crank state
+                      at all for crank_timeout_wall of wall time (the crank gone; longer
+                      than the crank's lockstep_timeout, 3 s by default, for which a
+                      lockstep crank waits on a dead plant): the ECU stops scheduling and
+                      commands every valve CLOSE at once (ERROR); scheduling resumes when
+                      the crank state comes back;
+  supply_pressure_low an event reports a supply pressure below supply_pressure_min (ERROR);
+  slow_spool          a measured opening delay above slow_spool_factor x nominal (WARN);
+  no_valve_events     a valve commanded OPEN has sent no event for event_timeout_cycles
+                      engine cycles: stuck spool or lost valve signal (ERROR);
+  clash_risk          a valve above the timing threshold within clash_margin_deg of the
+                      TDC of the gas exchange of its cylinder (ERROR);
+  lead_time_short     lead_time shorter than the crank's tick: an execution time could
+                      fall between two ticks and its command never be sent; the ECU
+                      schedules with two ticks instead until lead_time is set (ERROR);
+  crank_time_jump     a crank state more than max_crank_step after the last one: refused
+                      and counted (WARN).
+A fault clears when the condition is gone (a normal event, the crank back).
+"""
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .engine import CYCLE, CrankTrack, angle_error, cylinder_offset, parse_valve_id, valve_ids
+from .model.params import ParameterError, ValveParams
+from .schema import ERROR, OK, WARN, Command, check_number
+
+TIMING = ('intake_open_deg', 'intake_close_deg', 'exhaust_open_deg', 'exhaust_close_deg')
+LIFTS = ('intake_lift', 'exhaust_lift')
+# default map: later intake closing and earlier exhaust opening at speed (gas dynamics);
+# 3000 rpm gives the classic 10 / 230 / 490 / 710 deg
+DEFAULT_MAP = {'timing_map_rpm': [1000.0, 3000.0, 5000.0, 7000.0],
+               'intake_open_deg': [10.0, 10.0, 9.0, 8.0],
+               'intake_close_deg': [215.0, 230.0, 240.0, 250.0],
+               'exhaust_open_deg': [500.0, 490.0, 480.0, 470.0],
+               'exhaust_close_deg': [710.0, 710.0, 711.0, 712.0],
+               'intake_lift': [0.0, 0.0, 0.0, 0.0],
+               'exhaust_lift': [0.0, 0.0, 0.0, 0.0]}
+LIFT_MIN, LIFT_MAX = 1.5e-3, 0.03  # [m] partial-lift targets allowed (0: full lift)
+HOLD_KEEP = 0.5e-3  # [m] a lift target moved by up to this keeps its learned HOLD delay
+MONITOR = {  # name: (default, lo, hi, unit, description)
+    'supply_pressure_min': (12e6, 1e5, 1e8, 'Pa', 'supply pressure below which supply_pressure_low is raised'),
+    'slow_spool_factor': (1.25, 1.0, 100.0, '1', 'measured / nominal opening delay that raises slow_spool'),
+    'event_timeout_cycles': (2.0, 0.5, 1000.0, 'cycles', 'engine cycles without an event after an OPEN '
+                             'that raise no_valve_events'),
+    'crank_timeout_ticks': (10.0, 2.0, 1e6, 'ticks', 'crank states in a row without the crank signal '
+                            'that raise crank_signal_lost'),
+    'crank_timeout_wall': (5.0, 0.05, 600.0, 's', 'wall time without a crank state that raises '
+                           'crank_signal_lost (longer than the crank\'s lockstep_timeout)'),
+    'clash_margin_deg': (5.0, 0.0, 90.0, 'deg', 'a valve must be below the timing threshold within '
+                         'this many degrees of the gas-exchange TDC'),
+    'max_crank_step': (0.5, 1e-4, 100.0, 's', 'crank states further ahead of the last one are refused'),
+}
+LOOP = {  # name: (default, lo, hi, unit, description)
+    'loop_gain': (0.8, 0.0, 1.0, '1', 'closed-loop gain on the delay error'),
+    'lead_time': (0.025, 1e-4, 0.1, 's', 'commands are sent this far ahead (more than the crank '
+                  'tick_period plus the latency)'),
+}
+ERROR_FAULTS = {'crank_signal_lost', 'supply_pressure_low', 'no_valve_events', 'clash_risk',
+                'lead_time_short'}
+HISTORY = 64  # timing errors kept per valve
+
+
+@dataclass(frozen=True)
+class EcuCommand:
+    """One solenoid command to send (the fields of hvts_msgs/SolenoidCommand)."""
+    valve_id: str
+    cylinder: int
+    command: Command
+    execution_time: float   # [s]
+    sequence: int           # per valve and epoch, from 1 [1]
+    ecu_epoch: int          # the sending ECU's start time [ns since the Unix epoch]
+    cycle: int              # engine cycle [1]
+    target_angle: float     # [rad]
+    target_lift: float      # [m], 0: full lift
+    stamp: float            # sim time of sending [s]
+
+
+@dataclass(frozen=True)
+class FaultChange:
+    """A fault raised (message set) or cleared (message None)."""
+    kind: str
+    key: str                # valve id, or 'crank'
+    message: str | None
+    level: int              # ERROR, WARN (raised) or OK (cleared)
+
+    @property
+    def raised(self) -> bool:
+        return self.message is not None
+
+
+@dataclass
+class EcuOutput:
+    commands: list
+    faults: list
+
+
+@dataclass
+class HoldPoint:
+    """HOLD delay of one valve at one map point."""
+    lift: float    # peak lift aimed at [m]
+    delay: float   # OPEN -> HOLD [s]
+    slope: float   # d peak / d delay [m/s]
+
+
+@functools.lru_cache(maxsize=512)
+def nominal_delays(params: ValveParams | None = None, switching_time: float = 4e-3) -> tuple[float, float]:
+    """(OPEN command -> lift up through threshold, CLOSE command -> lift down through it) [s],
+    from an offline run of the physics core with the CLOSE switching_time [s] after the OPEN
+    (the closing delay depends on how far the valve has come when the CLOSE goes out)."""
+    from .model.simulate import simulate
+    run = simulate(params or ValveParams(), duration=switching_time + 0.012, open_at=1e-3,
+                   switching_time=switching_time)
+    e = run.events[0]
+    return e['t_open'] - 1e-3, e['t_close'] - 1e-3 - switching_time
+
+
+SWITCHING_GRID = (1.0e-3, 1.5e-3, 2.0e-3, 2.5e-3, 2.75e-3, 3.0e-3, 3.25e-3, 3.5e-3, 3.75e-3, 4.0e-3, 5.0e-3,
+                  6.0e-3, 8.0e-3, 0.012, 0.02, 0.05, 0.1)  # [s] OPEN -> CLOSE intervals of the table
+
+
+@functools.lru_cache(maxsize=64)
+def delay_table(params: ValveParams | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+    """(opening delay [s], OPEN -> CLOSE intervals [s], closing delay after each [s]): a valve
+    closed before it has settled at full lift closes with another delay (at 7000 rpm the
+    exhaust is commanded CLOSE 3.5 ms after its OPEN, 0.1 ms from where the delay falls off)."""
+    rows = [nominal_delays(params, sw) for sw in SWITCHING_GRID]
+    return rows[-1][0], np.array(SWITCHING_GRID), np.array([r[1] for r in rows])
+
+
+@functools.lru_cache(maxsize=256)
+def hold_delay(target_lift: float, params: ValveParams | None = None) -> HoldPoint | None:
+    """The delay from OPEN to HOLD whose peak lift is target_lift [s], and d peak / d delay
+    there [m/s], from offline runs of the physics core (bisection, to 4 ns); None if the
+    target is not below the full-lift peak (no HOLD needed)."""
+    from .model.valve import Valve
+    p = params or ValveParams()
+
+    def peak(d):
+        v = Valve(p, decimation=5)
+        v.command(1e-3, 'open')
+        v.command(1e-3 + d, 'hold')
+        return float(v.advance_to(1e-3 + d + 6e-3).samples[:, 1].max())
+
+    lo, hi = 0.0, 4e-3
+    if peak(hi) <= target_lift:
+        return None
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if peak(mid) < target_lift else (lo, mid)
+    d = 0.5 * (lo + hi)
+    h = 20e-6
+    return HoldPoint(target_lift, d, (peak(d + h) - peak(max(d - h, 0.0))) / (d + h - max(d - h, 0.0)))
+
+
+def validate_timing_map(m: dict) -> dict:
+    """The map with float lists, or ParameterError naming parameter, value and range."""
+    rpm = m['timing_map_rpm']
+    if isinstance(rpm, (str, bytes)) or not hasattr(rpm, '__len__') or not 1 <= len(rpm) <= 64:
+        raise ParameterError('timing_map_rpm', rpm, '1 to 64 speeds [rpm]')
+    rpm = list(rpm)
+    for i, r in enumerate(rpm):
+        check_number(f'timing_map_rpm[{i}]', r, 0.0, 9000.0, 'rpm')
+        if i and not r > rpm[i - 1]:
+            raise ParameterError('timing_map_rpm', rpm, 'strictly increasing speeds [rpm]')
+    out = {'timing_map_rpm': [float(r) for r in rpm]}
+    for k in TIMING + LIFTS:
+        lift = k in LIFTS
+        lo, hi, unit = (LIFT_MIN, LIFT_MAX, 'm') if lift else (0.0, 720.0, 'deg')
+        v = m[k]
+        if isinstance(v, (str, bytes)) or not hasattr(v, '__len__') or len(v) != len(rpm):
+            raise ParameterError(k, v, f"{len(rpm)} {'lifts, each 0 (full lift) or' if lift else 'angles'} "
+                                 f'in [{lo}, {hi}] {unit} (one per timing_map_rpm entry)')
+        v = list(v)
+        for i, a in enumerate(v):
+            if lift and isinstance(a, (int, float)) and not isinstance(a, bool) and a == 0.0:
+                continue  # full lift
+            check_number(f'{k}[{i}]', a, lo, hi, unit + (' (or 0 for full lift)' if lift else ''))
+        if lift and 0.0 in v and any(a != 0.0 for a in v):
+            raise ParameterError(k, v, f'all 0 (full lift) or all in [{LIFT_MIN}, {LIFT_MAX}] m',
+                                 'a 0 and a lift cannot be interpolated')
+        out[k] = [float(a) for a in v]
+    for kind in ('intake', 'exhaust'):
+        for i, (o, c) in enumerate(zip(out[f'{kind}_open_deg'], out[f'{kind}_close_deg'])):
+            if not o < c:
+                raise ParameterError(f'{kind}_close_deg[{i}]', c, f'({o}, 720] deg',
+                                     f'after {kind}_open_deg[{i}] at {rpm[i]} rpm')
+    return out
+
+
+def map_weights(rpm: float, map_rpm) -> list[tuple[int, float]]:
+    """Linear-interpolation weights (map index, weight) of speed rpm over map_rpm (held
+    constant outside it), as np.interp uses them."""
+    n = len(map_rpm)
+    if rpm <= map_rpm[0] or n == 1:
+        return [(0, 1.0)]
+    if rpm >= map_rpm[-1]:
+        return [(n - 1, 1.0)]
+    j = int(np.searchsorted(map_rpm, rpm, side='right'))
+    w = (rpm - map_rpm[j - 1]) / (map_rpm[j] - map_rpm[j - 1])
+    return [(j - 1, 1.0 - w), (j, w)]
+
+
+class ValveSchedule:
+    """Bookkeeping of one valve: targets, delays, HOLD delays, what has been sent."""
+
+    def __init__(self, valve_id: str, n_cyl: int, tmap: dict, params: ValveParams | None = None):
+        self.valve_id = valve_id
+        self.cylinder, self.kind, _ = parse_valve_id(valve_id)
+        self.offset = cylinder_offset(self.cylinder, n_cyl)
+        self.target_open = self.target_close = 0.0
+        self.params = params or ValveParams()
+        self.table = delay_table(params)           # feed-forward delays
+        self.bias_open = self.bias_close = 0.0     # learned: measured - feed-forward [s]
+        self.open_exec = -math.inf                 # execution time of the last OPEN sent [s]
+        self.sent_open_for = -math.inf   # target time of the last OPEN sent
+        self.sent_close_for = -math.inf
+        # execution times of the OPENs sent that no event has answered yet, oldest first (with
+        # the lead, the next OPEN goes out before the event of the last one is in)
+        self.unanswered: deque[float] = deque(maxlen=64)
+        self.seq = 0
+        self.errors_deg: deque[tuple[float, float]] = deque(maxlen=HISTORY)  # (opening, closing)
+        self.target_lift = 0.0   # peak lift aimed at now [m]; 0: full lift
+        self.hold_points: list[HoldPoint | None] | None = None  # per map point; None: full lift
+        self.weights: list[tuple[int, float]] = [(0, 1.0)]
+        # OPEN execution time -> (HOLD delay sent with it [s], map weights then)
+        self.hold_used: OrderedDict[float, tuple[float, list]] = OrderedDict()
+
+    @property
+    def d_open0(self) -> float:
+        """Feed-forward opening delay [s]."""
+        return self.table[0]
+
+    @property
+    def d_close0(self) -> float:
+        """Feed-forward closing delay of a valve settled at full lift [s]."""
+        return float(self.table[2][-1])
+
+    def close_delay0(self, open_for: float) -> float:
+        """Feed-forward closing delay for a CLOSE open_for [s] after the OPEN."""
+        return float(np.interp(open_for, self.table[1], self.table[2]))
+
+    def close_delay(self, t_close: float) -> float:
+        """The closing delay to schedule for a closing (threshold crossing) at t_close [s]
+        after the last OPEN sent (the delay and the CLOSE time depend on each other: two
+        fixed-point steps, each far below a microsecond off at the table's steepest)."""
+        d = self.d_close
+        if math.isfinite(self.open_exec):
+            for _ in range(2):
+                d = self.close_delay0(t_close - d - self.open_exec) + self.bias_close
+        return d
+
+    @property
+    def d_open(self) -> float:
+        """OPEN command -> threshold crossing, as scheduled [s]."""
+        return self.d_open0 + self.bias_open
+
+    @property
+    def d_close(self) -> float:
+        return self.d_close0 + self.bias_close
+
+    @property
+    def unanswered_open(self) -> float:
+        """Execution time of the oldest OPEN not answered by an event [s] (inf: none)."""
+        return self.unanswered[0] if self.unanswered else math.inf
+
+    def answered(self, open_command_time: float):
+        """An event for the OPEN executed at open_command_time answers it and every earlier one."""
+        while self.unanswered and self.unanswered[0] <= open_command_time + 1e-12:
+            self.unanswered.popleft()
+
+    def forget_sent(self):
+        self.sent_open_for = self.sent_close_for = -math.inf
+        self.unanswered.clear()
+
+    def set_lift_map(self, lifts: list[float]):
+        """Per-map-point lift targets; a point whose target moved by up to HOLD_KEEP keeps
+        its learned delay (shifted along its slope), others are found offline."""
+        if not any(lifts):
+            self.hold_points = None
+            return
+        old = self.hold_points or []
+        pts = []
+        for i, lift in enumerate(lifts):
+            p = old[i] if i < len(old) else None
+            if p is not None and abs(lift - p.lift) <= HOLD_KEEP:
+                pts.append(HoldPoint(lift, min(max(p.delay + (lift - p.lift) / p.slope, 0.0), 4 * self.d_open0),
+                                     p.slope))
+            else:
+                found = hold_delay(round(lift, 7), self.params)
+                pts.append(None if found is None else replace(found))  # (the cached one stays as found)
+        self.hold_points = pts
+
+    @property
+    def hold(self) -> HoldPoint | None:
+        """The HOLD delay at the current speed (None: full lift)."""
+        if self.hold_points is None or any(self.hold_points[i] is None for i, _ in self.weights):
+            return None
+        pts = [(self.hold_points[i], w) for i, w in self.weights]
+        return HoldPoint(sum(p.lift * w for p, w in pts), sum(p.delay * w for p, w in pts),
+                         sum(p.slope * w for p, w in pts))
+
+    def learn_hold(self, d_used: float, weights, target: float, peak: float, gain: float):
+        """Correct the map points of one actuation from its peak lift."""
+        pts = self.hold_points
+        if pts is None or any(pts[i] is None for i, _ in weights):
+            return
+        slope = sum(pts[i].slope * w for i, w in weights)
+        here = sum(pts[i].delay * w for i, w in weights)
+        lift_now = sum(pts[i].lift * w for i, w in weights)  # (the map may have moved since)
+        e = d_used + (gain * (target - peak) + lift_now - target) / slope - here
+        norm = sum(w * w for _, w in weights)
+        for i, w in weights:
+            pts[i].delay = min(max(pts[i].delay + w * e / norm, 0.0), 4 * self.d_open0)
+
+    def set_targets(self, open_deg: float, close_deg: float, weights):
+        self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
+        self.target_close = (self.offset + math.radians(close_deg)) % CYCLE
+        self.weights = weights
+        h = self.hold
+        self.target_lift = h.lift if h is not None else 0.0
+
+    def set_params(self, params: ValveParams, tmap: dict):
+        """Feed-forward from the plant's parameters: nominal delays (the closed loop starts
+        over) and HOLD delays found anew."""
+        if params == self.params:
+            return
+        self.params = params
+        self.table = delay_table(params)
+        self.bias_open = self.bias_close = 0.0
+        self.hold_points = None
+        self.set_lift_map(tmap[f'{self.kind}_lift'])
+
+
+class EcuCore:
+    """The ECU's logic over plain values; see the module docstring."""
+
+    def __init__(self, cylinders: int = 4, valves_per_cylinder: int = 4, timing_map: dict | None = None,
+                 closed_loop: bool = True, loop_gain: float = 0.8, lead_time: float = 0.025,
+                 monitor: dict | None = None, epoch: int | None = None):
+        check_number('cylinders', cylinders, 1, 16, '', integer=True)
+        check_number('valves_per_cylinder', valves_per_cylinder, 2, 4, '', integer=True)
+        self.n_cyl = cylinders
+        self.map = validate_timing_map(dict(DEFAULT_MAP, **(timing_map or {})))
+        self.closed_loop = bool(closed_loop)
+        self.gain = check_number('loop_gain', loop_gain, *LOOP['loop_gain'][1:4])
+        self.lead = check_number('lead_time', lead_time, *LOOP['lead_time'][1:4])
+        self.mon = {k: d for k, (d, *_rest) in MONITOR.items()}
+        for k, v in (monitor or {}).items():
+            self.set_monitor(k, v)
+        self.epoch = time.time_ns() if epoch is None else int(epoch)
+        self.valves = {vid: ValveSchedule(vid, cylinders, self.map)
+                       for vid in valve_ids(cylinders, valves_per_cylinder)}
+        self.crank = CrankTrack(maxlen=2)
+        self.cycle = 0
+        self.speed = 0.0
+        self.rpm = 0.0
+        self.last_crank_t = None       # sim time of the last crank state with the signal
+        self.last_clock = -math.inf    # sim time of the last crank state accepted
+        self.last_crank_wall = None    # wall time it arrived
+        self.tick = math.inf           # shortest step seen between crank states [s]
+        self.ticks_without_signal = 0
+        self.crank_lost = False
+        self.crank_states_refused = 0
+        self.faults: dict[str, dict[str, str]] = {}   # kind -> {valve or 'crank': message}
+        self.fault_counts: dict[str, int] = {}        # kind -> times raised
+        self._last_watch = None
+        for v in self.valves.values():
+            v.set_lift_map(self.map[f'{v.kind}_lift'])
+        self._apply_map(0.0)
+
+    # configuration --------------------------------------------------------------
+    def _apply_map(self, rpm: float):
+        r = self.map['timing_map_rpm']
+        ang = {k: float(np.interp(rpm, r, self.map[k])) for k in TIMING}
+        w = map_weights(rpm, r)
+        for v in self.valves.values():
+            v.set_targets(ang[f'{v.kind}_open_deg'], ang[f'{v.kind}_close_deg'], w)
+
+    def set_timing_map(self, changes: dict):
+        """Change map entries (ParameterError if the resulting map is invalid; then nothing changes)."""
+        new = validate_timing_map(dict(self.map, **changes))
+        old, self.map = self.map, new
+        w = map_weights(self.rpm, new['timing_map_rpm'])
+        for v in self.valves.values():
+            v.weights = w
+            lifts = f'{v.kind}_lift'
+            if new[lifts] != old[lifts] or len(new['timing_map_rpm']) != len(old['timing_map_rpm']):
+                v.set_lift_map(new[lifts])
+        self._apply_map(self.rpm)
+
+    def set_monitor(self, name: str, value: float):
+        _, lo, hi, unit, _ = MONITOR[name]
+        self.mon[name] = check_number(name, value, lo, hi, unit)
+
+    def set_loop(self, name: str, value: float):
+        """loop_gain or lead_time (a lead_time shorter than the crank's tick is refused)."""
+        _, lo, hi, unit, _ = LOOP[name]
+        value = check_number(name, value, lo, hi, unit)
+        if name == 'lead_time':
+            if math.isfinite(self.tick) and value < self.tick:
+                raise ParameterError(name, value, f'[{self.tick:g}, {hi}] {unit}',
+                                     'not shorter than the crank tick, or commands fall between ticks')
+            self.lead = value
+        else:
+            self.gain = value
+
+    def check_loop(self, name: str, value: float):
+        """ParameterError if set_loop(name, value) would refuse it (nothing changes)."""
+        saved = self.lead, self.gain
+        try:
+            self.set_loop(name, value)
+        finally:
+            self.lead, self.gain = saved
+
+    def set_valve_params(self, valve_id: str, params: ValveParams):
+        """The parameters of the plant of one valve: its feed-forward is computed from them."""
+        v = self.valves[valve_id]
+        v.set_params(params.validate(), self.map)
+        v.set_targets(*(float(np.interp(self.rpm, self.map['timing_map_rpm'], self.map[f'{v.kind}_{e}_deg']))
+                        for e in ('open', 'close')), v.weights)
+
+    # faults -----------------------------------------------------------------------
+    def _raise(self, out: list, kind: str, key: str, message: str):
+        d = self.faults.setdefault(kind, {})
+        if d.get(key) != message:
+            if key not in d:
+                self.fault_counts[kind] = self.fault_counts.get(kind, 0) + 1
+                out.append(FaultChange(kind, key, message, ERROR if kind in ERROR_FAULTS else WARN))
+            d[key] = message
+
+    def _clear(self, out: list, kind: str, key: str):
+        d = self.faults.get(kind)
+        if d and key in d:
+            del d[key]
+            if not d:
+                del self.faults[kind]
+            out.append(FaultChange(kind, key, None, OK))
+
+    def _crank_lost(self, out: EcuOutput, why: str):
+        if self.crank_lost:
+            return
+        self.crank_lost = True
+        self._raise(out.faults, 'crank_signal_lost', 'crank', why + '; every valve commanded CLOSE, scheduling stopped')
+        t = self.last_clock if math.isfinite(self.last_clock) else 0.0
+        for v in self.valves.values():
+            out.commands.append(self._command(v, Command.CLOSE, t, v.target_close, t))
+            v.forget_sent()
+
+    def watchdog(self, now: float | None = None) -> EcuOutput:
+        """Call periodically (on a steady clock): crank_signal_lost after crank_timeout_wall
+        of wall time `now` [s, monotonic] without a crank state."""
+        now = time.monotonic() if now is None else now
+        out = EcuOutput([], [])
+        last, self._last_watch = self._last_watch, now
+        if last is not None and now - last > 0.5 * self.mon['crank_timeout_wall']:
+            return out  # this process itself was paused: no evidence about the crank
+        if self.last_crank_wall is not None and now - self.last_crank_wall > self.mon['crank_timeout_wall']:
+            self._crank_lost(out, f'no crank state for {now - self.last_crank_wall:.2f} s of wall time '
+                                  f'(limit {self.mon["crank_timeout_wall"]} s)')
+        return out
+
+    # scheduling -------------------------------------------------------------------
+    def on_crank(self, t: float, angle: float, speed: float, setpoint: float, cycle: int = 0,
+                 crank_signal: bool = True, now: float | None = None) -> EcuOutput:
+        """One crank state (sim time t [s], angle [rad], speed and its set point [rad/s]);
+        now: wall time of arrival [s, monotonic]. Returns the commands to send."""
+        out = EcuOutput([], [])
+        self.last_crank_wall = time.monotonic() if now is None else now
+        if not math.isfinite(t):
+            self.crank_states_refused += 1
+            return out
+        if t < self.last_clock - 1e-9:  # the clock went back: a new run
+            for v in self.valves.values():
+                v.forget_sent()
+            self.crank = CrankTrack(maxlen=2)
+            self.last_clock = -math.inf
+            self.last_crank_t = None
+        elif math.isfinite(self.last_clock) and t - self.last_clock > self.mon['max_crank_step']:
+            self.crank_states_refused += 1
+            self._raise(out.faults, 'crank_time_jump', 'crank',
+                        f'{self.crank_states_refused} crank states refused: t = {t:.6g} s is '
+                        f'{t - self.last_clock:.6g} s after the last one (limit max_crank_step '
+                        f'{self.mon["max_crank_step"]} s)')
+            return out
+        if math.isfinite(self.last_clock) and t > self.last_clock:
+            self.tick = min(self.tick, t - self.last_clock)
+        self.last_clock = max(self.last_clock, t)
+        if not crank_signal:
+            self.ticks_without_signal += 1
+            if self.last_crank_t is not None and self.ticks_without_signal > self.mon['crank_timeout_ticks']:
+                self._crank_lost(out, f'{self.ticks_without_signal} clock ticks (to t = {t:.4f} s) '
+                                      f'without the crank signal since t = {self.last_crank_t:.4f} s')
+            return out
+        self.last_crank_t = t
+        self.ticks_without_signal = 0
+        if self.crank_lost:
+            self.crank_lost = False
+            self._clear(out.faults, 'crank_signal_lost', 'crank')
+        self._schedule(out, t, angle, speed, setpoint, cycle)
+        return out
+
+    def effective_lead(self, out: list) -> float:
+        if not math.isfinite(self.tick) or self.lead >= self.tick:
+            self._clear(out, 'lead_time_short', 'ecu')
+            return self.lead
+        self._raise(out, 'lead_time_short', 'ecu',
+                    f'lead_time {self.lead:g} s is shorter than the crank tick {self.tick:g} s: an '
+                    f'execution time between two ticks would never be sent; scheduling with '
+                    f'{2 * self.tick:g} s until lead_time is set')
+        return 2.0 * self.tick
+
+    def _schedule(self, out: EcuOutput, t, angle, w, setpoint, cycle):
+        self.cycle = cycle
+        self.crank.add(t, angle, w, setpoint)
+        if w <= 1.0:
+            return
+        if abs(w - self.speed) > 1e-9:
+            self.speed = w
+            self.rpm = w * 60 / (2 * math.pi)
+            self._apply_map(self.rpm)
+        lead = self.effective_lead(out.faults)
+        timeout = self.mon['event_timeout_cycles'] * CYCLE / w
+        half = 0.5 * CYCLE / w
+        for v in self.valves.values():
+            if t - v.unanswered_open > timeout:
+                self._raise(out.faults, 'no_valve_events', v.valve_id,
+                            f'no event {t - v.unanswered_open:.4f} s after the OPEN at {v.unanswered_open:.4f} s '
+                            '(stuck spool or lost valve signal)')
+            t_open = t + self.crank.time_to(v.target_open)
+            exec_open = t_open - v.d_open
+            if exec_open >= t and exec_open - t <= lead and t_open > v.sent_open_for + half:
+                out.commands.append(self._command(v, Command.OPEN, exec_open, v.target_open, t, v.target_lift))
+                h = v.hold
+                if h is not None:  # partial lift: the HOLD that stops the valve at its target
+                    out.commands.append(self._command(v, Command.HOLD, exec_open + h.delay, v.target_open, t,
+                                                      v.target_lift))
+                    v.hold_used[exec_open] = (h.delay, list(v.weights))
+                    while len(v.hold_used) > 8:
+                        v.hold_used.popitem(last=False)
+                v.sent_open_for = t_open
+                v.open_exec = exec_open
+                v.unanswered.append(exec_open)  # (bounded: a stuck valve's oldest is what counts)
+            t_close = t + self.crank.time_to(v.target_close)
+            exec_close = t_close - v.close_delay(t_close)
+            if (exec_close >= t and exec_close - t <= lead and v.sent_open_for < t_close
+                    and t_close > v.sent_close_for + half and exec_close > v.sent_open_for - v.d_open):
+                out.commands.append(self._command(v, Command.CLOSE, exec_close, v.target_close, t))
+                v.sent_close_for = t_close
+
+    def _command(self, v: ValveSchedule, command, exec_time, target, now, target_lift=0.0) -> EcuCommand:
+        v.seq += 1
+        return EcuCommand(v.valve_id, v.cylinder, Command(command), exec_time, v.seq, self.epoch, self.cycle,
+                          target, target_lift, now)
+
+    # events -----------------------------------------------------------------------
+    def on_event(self, e) -> list[FaultChange]:
+        """One valve event (a ValveEvent, or anything with its fields); returns the fault changes."""
+        out: list[FaultChange] = []
+        v = self.valves.get(e.valve_id)
+        if v is None or not (math.isfinite(e.opening_time) and math.isfinite(e.closing_time)):
+            return out
+        if math.isfinite(e.open_command_time):
+            v.answered(e.open_command_time)
+        self._clear(out, 'no_valve_events', v.valve_id)
+        d_open = e.opening_time - e.open_command_time
+        d_close = e.closing_time - e.close_command_time
+        v.errors_deg.append((math.degrees(angle_error(e.opening_angle, e.target_opening_angle)),
+                             math.degrees(angle_error(e.closing_angle, e.target_closing_angle))))
+        if math.isfinite(e.min_supply_pressure) and e.min_supply_pressure < self.mon['supply_pressure_min']:
+            self._raise(out, 'supply_pressure_low', v.valve_id,
+                        f'supply pressure fell to {e.min_supply_pressure / 1e6:.2f} MPa '
+                        f'(limit {self.mon["supply_pressure_min"] / 1e6:.2f} MPa)')
+        else:
+            self._clear(out, 'supply_pressure_low', v.valve_id)
+        if d_open > self.mon['slow_spool_factor'] * v.d_open0:
+            self._raise(out, 'slow_spool', v.valve_id, f'opening delay {d_open * 1e3:.3f} ms, nominal '
+                        f'{v.d_open0 * 1e3:.3f} ms (limit x{self.mon["slow_spool_factor"]})')
+        else:
+            self._clear(out, 'slow_spool', v.valve_id)
+        if self.near_tdc(v, e.opening_angle, e.closing_angle):
+            self._raise(out, 'clash_risk', v.valve_id,
+                        f'open from {math.degrees(e.opening_angle):.1f} to {math.degrees(e.closing_angle):.1f} '
+                        f'deg, within {self.mon["clash_margin_deg"]} deg of the gas-exchange TDC at '
+                        f'{math.degrees(v.offset):.0f} deg')
+        else:
+            self._clear(out, 'clash_risk', v.valve_id)
+        # adapt only on plausible delays: an actuation that began before a plant (re)joined,
+        # or was cut short by a forced CLOSE, says nothing about the hydraulic delay
+        if self.closed_loop and 0.0 < d_open < 4 * v.d_open0 and 0.0 < d_close < 4 * v.d_close0:
+            v.bias_open += self.gain * (d_open - v.d_open)
+            v.bias_close += self.gain * (d_close - v.close_delay0(e.close_command_time - e.open_command_time)
+                                         - v.bias_close)
+            used = v.hold_used.pop(e.open_command_time, None)
+            if used is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
+                # from the HOLD delay that produced this peak, not the newest one: at speed the
+                # next OPEN and HOLD are sent before this event arrives, and correcting the newest
+                # delay again would count the last correction twice (the loop then oscillates)
+                v.learn_hold(used[0], used[1], e.target_lift, e.peak_lift, self.gain)
+        return out
+
+    def near_tdc(self, v: ValveSchedule, opening: float, closing: float) -> bool:
+        """True if [TDC - margin, TDC + margin] meets the open window [opening, closing]."""
+        m = math.radians(self.mon['clash_margin_deg'])
+        length = (closing - opening) % CYCLE
+        d = (v.offset - m - opening) % CYCLE
+        return d <= length or d >= CYCLE - 2 * m
+
+    # reporting --------------------------------------------------------------------
+    def health(self) -> tuple[int, str, list[tuple[str, str]]]:
+        """(level, message, [(key, value)]) for hvts/ecu on /diagnostics."""
+        lvl = ERROR if ERROR_FAULTS & set(self.faults) else WARN if self.faults else OK
+        msg = '; '.join(f'{k}: {", ".join(sorted(d))}' for k, d in sorted(self.faults.items())) or 'ok'
+        worst = max((max(abs(a), abs(b)) for v in self.valves.values() for a, b in list(v.errors_deg)[-1:]),
+                    default=math.nan)
+        values = [('worst_last_timing_error_deg', f'{worst:.4f}'),
+                  ('crank_signal', 'lost' if self.crank_lost else 'ok'),
+                  ('crank_states_refused', str(self.crank_states_refused)),
+                  ('ecu_epoch', str(self.epoch))]
+        values += [(f'{k}/{key}', text) for k, d in sorted(self.faults.items()) for key, text in sorted(d.items())]
+        return lvl, msg, values

@@ -1,0 +1,506 @@
+"""Plant core (no ROS): one valve's solenoid commands, join, integration, events, faults.
+plant_node is its ROS adapter.
+
+    core = PlantCore('cyl1_intake1', ValveParams())
+    verdict = core.on_command(cmd, stamp)            # None (accepted) or why not
+    tick = core.on_crank(t, angle, speed, setpoint)  # -> Tick(batch, events, status, logs, alarm)
+
+Time base: the crank states (one per clock tick); the core integrates the physics core
+(hvts_ros.model.valve.Valve) up to the time of each, and measures events against the
+crank angle of engine.CrankTrack.
+
+Commands are applied exactly at their execution time inside the step sequence. Bad
+commands never stop the plant; each is counted by reason (REJECT_REASONS):
+  unknown_valve    a valve_id that is malformed or not of this cylinder (commands for
+                   the other valves of the same cylinder are simply not ours);
+  nonfinite_time   execution_time NaN or inf;
+  unknown_command  command not HOLD, OPEN or CLOSE;
+  bad_target_lift  target_lift not finite, negative, or between 0 and LIFT_MIN;
+  stale_sender     ecu_epoch older than the command stream the plant follows;
+  bad_sender       ecu_epoch more than a day ahead of the plant's wall clock (no ECU
+                   started then: a stray peer that would otherwise take the valve over);
+  out_of_order     sequence not greater than the last accepted one of the same epoch;
+  sequence_jump    sequence more than SEQUENCE_WINDOW past the last accepted one (a stray
+                   number that would lock every later real command out);
+  too_far_ahead    execution_time more than max_command_horizon after the plant time;
+  valve_fault      an OPEN or HOLD while the plant is in its safe state.
+The command stream is identified by its ecu_epoch (the sending ECU's start time): a
+later epoch takes the valve over (a restarted ECU starts again at sequence 1). A
+command whose time has passed is applied at once and counted as a missed deadline.
+
+Solenoid-driver watchdog (driver_watchdog [s], as real drivers do on a bus timeout):
+when the last command in force is OPEN or HOLD and no command has come for
+driver_watchdog of sim time after it (longer than any plausible opening), the driver
+falls back to CLOSE at that time; reported at ERROR until the next command arrives.
+
+Crank states further than max_crank_step [s] ahead of the plant time are refused and
+counted (a stray stamp would otherwise make the plant integrate, allocate and publish
+for the whole gap); a time before the plant's is a new run of the clock.
+
+Numerical guard: a non-finite state, a negative absolute pressure or a lift far past
+the stroke (the integrator's status) puts the plant in its safe state: the valve at
+rest on its seat with the spool held at CLOSE, only CLOSE commands accepted from then
+on, integration going on, ERROR with the cause.
+
+Fault injection (FAULTS, for testing the ECU's monitoring):
+  none            normal valve;
+  supply_loss     the pump's pressure set point falls to 40 % (failing regulator);
+  slow_spool      the solenoid force falls to 30 % (weak coil): the spool moves late;
+  stuck_spool     the spool seizes at its last commanded stop: commands are received but
+                  have no effect;
+  nonfinite_state a NaN is written into chamber pressure p_A (trips the guard).
+
+Join: a plant that starts while the clock is already running joins it at rest on its
+seat. With a start gate (the adapter's `gate` argument: why the plant's topics are not
+yet heard) it waits for its listeners. On a running clock (t > 0) it joins only once
+its streams agree: the newest command heard for its cylinder was sent within two clock
+ticks of the time t of the crank state in hand. It then starts at the previous clock
+time (one tick back), so that a command due within the current tick is applied on
+time. (A reliable DDS reader that matched a writer late holds back that writer's
+samples until the earlier ones are repaired, so for a while after a start one stream
+runs ahead of another, by up to 0.6 s of sim time.) Commands heard before the join are
+kept (the last 64) and replayed at the join; those for a time before the join, and any
+backlog that arrives later for such a time, are counted as ignored_before_join.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .engine import CrankTrack, parse_valve_id
+from .model.equations import S_PA
+from .model.integrator import C_PS, C_T
+from .model.params import ParameterError, ValveParams
+from .model.valve import IntegrationError, Valve
+from .schema import COMMAND_U, ERROR, OK, WARN, Command, PlantStatusData, ValveEventData, check_number
+
+FAULTS = ('none', 'supply_loss', 'slow_spool', 'stuck_spool', 'nonfinite_state')
+REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'bad_target_lift', 'stale_sender',
+                  'bad_sender', 'out_of_order', 'sequence_jump', 'too_far_ahead', 'valve_fault')
+LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
+SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
+EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
+SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at run time
+    'max_command_horizon': (1.0, 1e-3, 100.0, 's', 'commands further ahead of the plant time are rejected'),
+    'status_period': (0.0, 0.0, 10.0, 's', 'sim time between PlantStatus messages; 0: after every '
+                      'clock tick (what the lockstep needs)'),
+    'publish_period': (0.02, 1e-4, 1.0, 's', 'sim time between state batches (50 Hz: each message '
+                       'costs every subscriber, whatever its size)'),
+    'driver_watchdog': (0.5, 1e-3, 100.0, 's', 'sim time without a command after an OPEN or HOLD after '
+                        'which the solenoid driver falls back to CLOSE'),
+    'max_crank_step': (0.5, 1e-4, 100.0, 's', 'crank states further ahead of the plant time are refused'),
+}
+
+
+@dataclass
+class Batch:
+    """Samples for one ValveState message."""
+    first_sample: int
+    sample_period: float    # [s]
+    samples: np.ndarray     # (n, 8) integrator sample columns (schema.SAMPLE_COLUMN)
+
+    @property
+    def stamp(self) -> float:
+        return float(self.samples[-1, C_T])
+
+
+@dataclass
+class Log:
+    level: int       # OK (info), WARN or ERROR
+    text: str
+    throttle: float = 0.0   # [s] of wall time between repeats (0: every time)
+
+
+@dataclass
+class Tick:
+    """What one crank state produced."""
+    joined: bool = False                 # the plant runs on the clock (integrated this tick)
+    batch: Batch | None = None
+    events: list = field(default_factory=list)    # ValveEventData
+    status: PlantStatusData | None = None
+    logs: list = field(default_factory=list)      # Log
+    alarm: bool = False                  # health changed to ERROR: report at once
+
+
+@dataclass(frozen=True)
+class InForce:
+    """An accepted OPEN or CLOSE, for matching events to the commands that moved the valve."""
+    execution_time: float
+    command: int
+    target_angle: float
+    cycle: int
+    target_lift: float
+
+
+class PlantCore:
+    """One valve plant over plain values; see the module docstring."""
+
+    def __init__(self, valve_id: str, params: ValveParams | None = None, sample_decimation: int = 10,
+                 fault: str = 'none', **settings):
+        self.valve_id = valve_id
+        self.cylinder = parse_valve_id(valve_id)[0]
+        self.decimation = check_number('sample_decimation', sample_decimation, 1, 100000, '', integer=True)
+        self.settings = {k: d for k, (d, *_r) in SETTINGS.items()}
+        for k, v in settings.items():
+            if k not in SETTINGS:
+                raise ParameterError(k, v, 'one of ' + ', '.join(SETTINGS), 'unknown plant setting')
+            self.settings[k] = check_number(k, v, *SETTINGS[k][1:4])
+        if fault not in FAULTS:
+            raise ParameterError('fault', fault, ', '.join(FAULTS))
+        self.fault_mode = fault
+        self.params = (params or ValveParams()).validate()
+        self.valve = Valve(self._faulty(self.params), decimation=self.decimation)
+        if fault == 'nonfinite_state':
+            self.valve.state[S_PA] = math.nan
+        self.crank = CrankTrack()
+        self.pending: list[np.ndarray] = []
+        self.next_publish = self.settings['publish_period']
+        self.next_status = 0.0
+        self._events_at_status = -1
+        self.samples_published = 0
+        self.batches = 0
+        self.events_published = 0
+        self.commands_applied = 0
+        self.missed = 0
+        self.rejected_by = dict.fromkeys(REJECT_REASONS, 0)
+        self.ignored_stuck = 0
+        self.ignored_before_join = 0
+        self.crank_states_refused = 0
+        self.watchdog_closes = 0
+        self.takeovers = 0
+        self.last_command_stamp = -math.inf  # newest send stamp heard on the cylinder's topic [s]
+        self.before_join: deque = deque(maxlen=64)  # (command, stamp) heard before joining
+        self.prev_clock = math.nan   # the crank state time before the current one (before joining) [s]
+        self.clock_tick = math.inf   # shortest step seen between crank state times (before joining) [s]
+        self.epoch = None            # ecu_epoch of the command stream followed
+        self.last_seq = -1
+        self.joined = False
+        self.t_join = 0.0
+        self.min_ps = math.inf
+        self.commands_in_force: deque[InForce] = deque(maxlen=64)
+        self.driver = (0.0, Command.CLOSE)  # (execution time, command) of the newest command in force
+        self.fault = ''            # the safe state's cause ('' while healthy)
+        self.watchdog_fault = ''   # the driver watchdog's last fallback ('' once a command came)
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.rejected_by.values())
+
+    # configuration ----------------------------------------------------------------
+    def _faulty(self, params: ValveParams) -> ValveParams:
+        """The parameters the integrator runs with under the injected fault."""
+        if self.fault_mode == 'supply_loss':
+            return replace(params, supply_pressure=max(0.4 * params.supply_pressure, 1e6))
+        if self.fault_mode == 'slow_spool':
+            return replace(params, solenoid_force=0.3 * params.solenoid_force)
+        return params
+
+    def configure(self, changes: dict, apply: bool = True) -> ValveParams:
+        """Check (and with apply, apply) run-time changes: ValveParams fields, fault and
+        SETTINGS; ParameterError and nothing changed if any is invalid. Returns the new
+        ValveParams; the state carries over."""
+        spec = ValveParams.spec()
+        fault = changes.get('fault', self.fault_mode)
+        if fault not in FAULTS:
+            raise ParameterError('fault', fault, ', '.join(FAULTS))
+        settings = dict(self.settings)
+        for k, v in changes.items():
+            if k in SETTINGS:
+                settings[k] = check_number(k, v, *SETTINGS[k][1:4])
+            elif k not in spec and k != 'fault':
+                raise ParameterError(k, v, 'set at start only' if k in ('valve_id', 'sample_decimation')
+                                     else 'a ValveParams field, fault or ' + ', '.join(SETTINGS))
+        vp = {k: v for k, v in changes.items() if k in spec}
+        new = ValveParams.from_mapping(vp, base=self.params) if vp else self.params
+        new.validate()
+        if new.dt != self.valve.dt:
+            raise ParameterError('dt', new.dt, f'only {self.valve.dt} s at run time',
+                                 'the sample grid is fixed at start')
+        if apply:
+            self.fault_mode, self.settings = fault, settings
+            self.next_publish = min(self.next_publish, self.valve.t + settings['publish_period'])
+            self.next_status = min(self.next_status, self.valve.t + settings['status_period'])
+            self.valve.set_params(self._faulty(new))
+            self.params = new
+            if fault == 'nonfinite_state':
+                self.valve.state[S_PA] = math.nan  # the guard trips on the next step
+        return new
+
+    # commands ---------------------------------------------------------------------
+    def on_command(self, cmd, stamp: float = math.nan, wall_ns: int | None = None) -> str | None:
+        """One SolenoidCommand (or anything with its fields), sent at sim time `stamp` [s].
+        Returns None if accepted, else one of REJECT_REASONS, 'not_ours', 'before_join'
+        (kept for the join), 'ignored_before_join' or 'stuck_spool'."""
+        if math.isfinite(stamp):
+            self.last_command_stamp = max(self.last_command_stamp, stamp)
+        if cmd.valve_id != self.valve_id:
+            try:
+                ours = parse_valve_id(cmd.valve_id)[0] == self.cylinder
+            except ValueError:
+                ours = False
+            return 'not_ours' if ours else self._reject('unknown_valve')
+        if not self.joined:
+            self.before_join.append((cmd, stamp))  # replayed at the join
+            return 'before_join'
+        t = cmd.execution_time
+        if not math.isfinite(t):
+            return self._reject('nonfinite_time')
+        if t < self.t_join:
+            self.ignored_before_join += 1  # for a time before this plant ran: not for us
+            return 'ignored_before_join'
+        if cmd.command not in COMMAND_U:
+            return self._reject('unknown_command')
+        lift = cmd.target_lift
+        if not (math.isfinite(lift) and (lift == 0.0 or LIFT_MIN <= lift)):
+            return self._reject('bad_target_lift')
+        epoch = int(getattr(cmd, 'ecu_epoch', 0))
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        if epoch > wall_ns + EPOCH_AHEAD_NS:
+            return self._reject('bad_sender')
+        if self.epoch is not None and epoch < self.epoch:
+            return self._reject('stale_sender')
+        same = self.epoch is not None and epoch == self.epoch
+        if same and cmd.sequence <= self.last_seq:
+            return self._reject('out_of_order')
+        if same and cmd.sequence > self.last_seq + SEQUENCE_WINDOW:
+            return self._reject('sequence_jump')
+        if t > self.valve.t + self.settings['max_command_horizon']:
+            return self._reject('too_far_ahead')
+        if self.fault and cmd.command != Command.CLOSE:
+            return self._reject('valve_fault')
+        if not same:
+            self.takeovers += self.epoch is not None
+            self.epoch = epoch
+        self.last_seq = cmd.sequence
+        self.watchdog_fault = ''
+        if self.fault_mode == 'stuck_spool':
+            self.ignored_stuck += 1
+            return 'stuck_spool'
+        if t < self.valve.t:
+            self.missed += 1
+            t = self.valve.t
+        self.valve.command(t, COMMAND_U[cmd.command])
+        self.commands_applied += 1
+        if t >= self.driver[0]:
+            self.driver = (t, Command(cmd.command))
+        if cmd.command != Command.HOLD:
+            self.commands_in_force.append(InForce(cmd.execution_time, cmd.command, cmd.target_angle, cmd.cycle,
+                                                  cmd.target_lift))
+        return None
+
+    def _reject(self, reason: str) -> str:
+        self.rejected_by[reason] += 1
+        return reason
+
+    # clock ------------------------------------------------------------------------
+    def on_crank(self, t: float, angle: float = 0.0, speed: float = 0.0, setpoint: float = 0.0,
+                 gate: str | None = None) -> Tick:
+        """One crank state at sim time t [s]; gate: why the plant's listeners are not all
+        there yet (None: they are, or no gate). Integrates up to t once joined."""
+        out = Tick()
+        if not math.isfinite(t):
+            self.crank_states_refused += 1
+            return out
+        if self.joined and t < self.valve.t - self.valve.dt:
+            # the clock went back: a new run (the crank restarted); join it afresh
+            self._new_run(out, t)
+        if self.joined and t - self.valve.t > self.settings['max_crank_step']:
+            self.crank_states_refused += 1
+            out.logs.append(Log(WARN, f'{self.valve_id}: crank state refused: t = {t:.6g} s is '
+                                      f'{t - self.valve.t:.6g} s ahead of the plant (limit max_crank_step '
+                                      f'{self.settings["max_crank_step"]} s); {self.crank_states_refused} refused',
+                                1.0))
+            out.status = self._status_data(self.valve.t, force=True)
+            return out
+        self.crank.add(t, angle, speed, setpoint)
+        if not self._begin(out, t, gate):
+            return out
+        out.joined = True
+        was_error = self._level() == ERROR
+        self._driver_watchdog(out, t)
+        try:
+            adv = self.valve.advance_to(t)
+        except IntegrationError as exc:
+            self._safe_state(out, str(exc))
+            adv = self.valve.advance_to(t)  # from the safe state up to the clock
+        if len(adv.samples):
+            self.pending.append(adv.samples)
+            self.min_ps = min(self.min_ps, float(adv.samples[:, C_PS].min()))
+        out.events = [self._event(e) for e in adv.events]
+        if self.valve.t >= self.next_publish - 1e-12:
+            out.batch = self.take_batch()
+            while self.next_publish <= self.valve.t + 1e-12:
+                self.next_publish += self.settings['publish_period']
+        out.status = self._status_data(t)
+        out.alarm = out.alarm or (self._level() == ERROR and not was_error)
+        return out
+
+    def _new_run(self, out: Tick, t: float):
+        out.logs.append(Log(OK, f'{self.valve_id}: the clock went back to t = {t:.6f} s: '
+                                'joining the new run at rest'))
+        self.joined = False
+        self.prev_clock = math.nan
+        self.valve.jump_to(t)
+        self.valve.reset()
+        self.t_join = self.valve.t
+        self.next_publish = self.valve.t + self.settings['publish_period']
+        self.next_status = self.valve.t
+        self.commands_in_force.clear()
+        self.driver = (0.0, Command.CLOSE)
+        self.epoch, self.last_seq = None, -1
+        self.last_command_stamp = -math.inf
+
+    def _begin(self, out: Tick, t: float, gate: str | None) -> bool:
+        """False while the plant waits to join."""
+        if self.joined:
+            return True
+        if t > self.prev_clock:
+            self.clock_tick = min(self.clock_tick, t - self.prev_clock)
+        t_prev, self.prev_clock = self.prev_clock, t
+        if gate:
+            out.logs.append(Log(OK, f'{self.valve_id}: waiting to join until its topics are heard: {gate}', 2.0))
+            return False  # not yet heard: do not join (the lockstep goes on without this plant)
+        if t > 0.0 and not (0.0 < t - t_prev < 1.5 * self.clock_tick and self.streams_agree(t)):
+            out.logs.append(Log(OK, f'{self.valve_id}: waiting to join the running clock (t = {t:.4f} s) '
+                                    'until its command and crank streams agree with it', 2.0))
+            return False
+        self.joined = True
+        if t > 0.0:  # started (or restarted) while the engine runs: join at rest, at the
+            # previous clock time, so that a command due within this tick is not missed
+            self.valve.jump_to(t_prev)
+            self.t_join = self.valve.t
+            self.driver = (self.t_join, Command.CLOSE)
+            self.next_publish = self.valve.t + self.settings['publish_period']
+            out.logs.append(Log(OK, f'{self.valve_id}: joined the running clock at t = {self.t_join:.6f} s'))
+        for cmd, stamp in self.before_join:
+            self.on_command(cmd, stamp)
+        self.before_join.clear()
+        return True
+
+    def streams_agree(self, t: float) -> bool:
+        """True when the cylinder's command stream and the crank states agree: the newest
+        command heard was sent within two clock ticks (the shortest step seen between crank
+        states) of t, the time of the crank state in hand: neither stream is held back."""
+        return abs(self.last_command_stamp - t) <= 2.0 * self.clock_tick + 1e-9
+
+    def _driver_watchdog(self, out: Tick, t: float):
+        """CLOSE at driver_watchdog after the last OPEN or HOLD in force, if no command came."""
+        t_cmd, command = self.driver
+        limit = self.settings['driver_watchdog']
+        if command == Command.CLOSE or t <= t_cmd + limit or self.fault_mode == 'stuck_spool':
+            return
+        t_close = max(t_cmd + limit, self.valve.t)
+        self.valve.command(t_close, COMMAND_U[Command.CLOSE])
+        self.driver = (t_close, Command.CLOSE)
+        self.watchdog_closes += 1
+        self.watchdog_fault = (f'driver watchdog: no command for {limit} s after the {command.name} at '
+                               f'{t_cmd:.6f} s; CLOSE applied at {t_close:.6f} s (ECU silent)')
+        out.logs.append(Log(ERROR, f'{self.valve_id}: {self.watchdog_fault}'))
+        out.alarm = True
+
+    def _safe_state(self, out: Tick, cause: str):
+        """Numerical guard tripped: the valve at rest on its seat, spool held at CLOSE; ERROR."""
+        self.fault = f'numerical guard: {cause}; valve in safe state (seated, CLOSE held)'
+        self.valve.reset()
+        self.driver = (self.valve.t, Command.CLOSE)
+        out.logs.append(Log(ERROR, f'{self.valve_id}: {self.fault}'))
+        out.alarm = True
+
+    # outputs ----------------------------------------------------------------------
+    def take_batch(self) -> Batch | None:
+        """The samples not yet published, as one batch (None if there are none)."""
+        if not self.pending:
+            return None
+        s = np.concatenate(self.pending)
+        self.pending = []
+        b = Batch(self.samples_published, self.params.dt * self.decimation, s)
+        self.samples_published += len(s)
+        self.batches += 1
+        return b
+
+    def in_force(self, command: int, t: float) -> InForce | None:
+        """The last accepted `command` (OPEN or CLOSE) due at or before sim time t, or None.
+        Commands arrive up to lead_time ahead: at 7000 rpm the next cycle's OPEN is heard
+        before the current actuation has seated, so the newest one heard is not the one
+        that moved the valve."""
+        for c in reversed(self.commands_in_force):
+            if c.command == command and c.execution_time <= t + 1e-12:
+                return c
+        return None
+
+    def _event(self, e: dict) -> ValveEventData:
+        t_end = e['t_close'] if math.isfinite(e['t_close']) else e['t_seat']
+        o = self.in_force(Command.OPEN, e['t_liftoff'])
+        c = self.in_force(Command.CLOSE, t_end)
+        lift = o.target_lift if o is not None and o.target_lift > 0 else self.params.valve_stroke
+        ev = ValveEventData(
+            valve_id=self.valve_id, cycle=int(o.cycle) if o else 0,
+            open_command_time=o.execution_time if o else math.nan,
+            close_command_time=c.execution_time if c else math.nan,
+            opening_time=e['t_open'], closing_time=e['t_close'], seating_time=e['t_seat'],
+            opening_angle=self.crank.angle_at(e['t_open']) if math.isfinite(e['t_open']) else math.nan,
+            closing_angle=self.crank.angle_at(e['t_close']) if math.isfinite(e['t_close']) else math.nan,
+            target_opening_angle=o.target_angle if o else math.nan,
+            target_closing_angle=c.target_angle if c else math.nan,
+            timing_threshold=self.params.timing_lift_threshold, target_lift=lift, peak_lift=e['peak_lift'],
+            peak_velocity=e['peak_velocity'], seating_velocity=e['seating_velocity'],
+            time_area=e['time_area'], supply_energy=e['supply_energy'],
+            min_supply_pressure=self.min_ps if math.isfinite(self.min_ps) else math.nan)
+        self.events_published += 1
+        self.min_ps = math.inf
+        return ev
+
+    def _status_data(self, t: float, force: bool = False) -> PlantStatusData | None:
+        period = self.settings['status_period']
+        if period > 0.0 and not force:
+            if t < self.next_status and self.events_published == self._events_at_status:
+                return None
+            self.next_status = t + period
+            self._events_at_status = self.events_published
+        # lockstep: the plant has reached the clock when it sits on the last grid point before it
+        reached = t if t - self.valve.t < self.valve.dt else self.valve.t
+        return PlantStatusData(valve_id=self.valve_id, sim_time=reached,
+                               samples_published=self.samples_published, batches_published=self.batches,
+                               events_published=self.events_published, commands_applied=self.commands_applied,
+                               missed_deadlines=self.missed, rejected_commands=self.rejected,
+                               level=self._level(), message=self.message())
+
+    def _level(self) -> int:
+        if self.fault or self.watchdog_fault:
+            return ERROR
+        return WARN if (self.missed or self.rejected or self.crank_states_refused
+                        or self.fault_mode != 'none') else OK
+
+    def message(self) -> str:
+        if self.fault:
+            return self.fault
+        parts = [self.watchdog_fault] if self.watchdog_fault else []
+        if self.fault_mode != 'none':
+            parts.append(f'injected fault {self.fault_mode}')
+        if self.missed:
+            parts.append(f'{self.missed} missed deadlines')
+        if self.rejected:
+            parts.append(f'{self.rejected} rejected commands (' + ', '.join(
+                f'{k} {v}' for k, v in self.rejected_by.items() if v) + ')')
+        if self.crank_states_refused:
+            parts.append(f'{self.crank_states_refused} crank states refused')
+        return '; '.join(parts) or 'ok'
+
+    def health(self) -> tuple[int, str, list[tuple[str, str]]]:
+        """(level, message, [(key, value)]) for hvts/plant/<valve_id> on /diagnostics."""
+        values = [('sim_time', f'{self.valve.t:.6f}'), ('missed_deadlines', self.missed),
+                  ('rejected_commands', self.rejected),
+                  *((f'rejected_{k}', v) for k, v in self.rejected_by.items()),
+                  ('commands_ignored_stuck_spool', self.ignored_stuck),
+                  ('commands_ignored_before_join', self.ignored_before_join),
+                  ('crank_states_refused', self.crank_states_refused),
+                  ('driver_watchdog_closes', self.watchdog_closes),
+                  ('command_stream_takeovers', self.takeovers),
+                  ('ecu_epoch', self.epoch if self.epoch is not None else 'none'),
+                  ('fault', self.fault_mode), ('samples_published', self.samples_published),
+                  ('events_published', self.events_published)]
+        return self._level(), self.message(), [(k, str(v)) for k, v in values]

@@ -1,0 +1,339 @@
+"""EcuCore without DDS: timing map, scheduling, closed loop, partial-lift learning, monitors,
+bounded history, feed-forward from the plants' parameters, impossible timing refused."""
+import math
+from dataclasses import replace
+
+import pytest
+
+from core_loop import CoreEngine, deg_err
+from hvts_ros import ecu as ecu_mod
+from hvts_ros.ecu import (DEFAULT_MAP, HISTORY, MONITOR, EcuCore, delay_table, map_weights, nominal_delays,
+                          validate_timing_map)
+from hvts_ros.engine import CYCLE, cylinder_offset, rpm_to_rad_s
+from hvts_ros.model.params import ParameterError, ValveParams
+from hvts_ros.plant import PlantCore
+from hvts_ros.schema import Command
+
+pytestmark = pytest.mark.unit
+
+BAD_MAPS = [  # (entries, words of the error)
+    ({'intake_close_deg': [5.0, 5.0, 5.0, 5.0]}, ["'intake_close_deg[0]'", '5.0', '(10.0, 720]']),
+    ({'timing_map_rpm': [3000.0, 1000.0, 5000.0, 7000.0]}, ["'timing_map_rpm'", 'increasing']),
+    ({'exhaust_open_deg': [490.0]}, ["'exhaust_open_deg'", '4 angles']),
+    ({'exhaust_close_deg': [710.0, 710.0, 730.0, 900.0]}, ["'exhaust_close_deg[2]'", '730.0', '720']),
+    ({'intake_lift': [0.0005, 0.004, 0.004, 0.004]}, ["'intake_lift[0]'", '0.0005', '0.0015']),
+    ({'intake_lift': [0.0, 0.004, 0.004, 0.004]}, ["'intake_lift'", 'cannot be interpolated']),
+    ({'timing_map_rpm': []}, ["'timing_map_rpm'", '1 to 64']),
+    ({'timing_map_rpm': [1000.0, math.nan, 5000.0, 7000.0]}, ["'timing_map_rpm[1]'", 'nan']),
+    ({'intake_open_deg': [10.0, 'x', 9.0, 8.0]}, ["'intake_open_deg[1]'", "'x'"]),
+]
+
+
+@pytest.mark.parametrize('entries,words', BAD_MAPS, ids=[next(iter(e)) + str(i) for i, (e, _) in enumerate(BAD_MAPS)])
+def test_invalid_timing_map_is_refused_naming_parameter_value_and_range(entries, words):
+    with pytest.raises(ParameterError) as ei:
+        validate_timing_map(dict(DEFAULT_MAP, **entries))
+    for w in words:
+        assert w in str(ei.value), (w, str(ei.value))
+    core = EcuCore(1, 2)
+    before = dict(core.map)
+    with pytest.raises(ParameterError):
+        core.set_timing_map(entries)
+    assert core.map == before
+
+
+def test_map_weights_interpolate_like_np_interp():
+    assert map_weights(500.0, [1000.0, 3000.0]) == [(0, 1.0)]
+    assert map_weights(9000.0, [1000.0, 3000.0]) == [(1, 1.0)]
+    assert map_weights(2500.0, [1000.0, 3000.0, 5000.0]) == [(0, 0.25), (1, 0.75)]
+
+
+def test_commands_are_sent_within_the_lead_for_the_targets_of_each_cylinder():
+    """4 cylinders at constant speed: each valve gets one OPEN and one CLOSE per cycle, sent
+    at most lead_time ahead, executed d_open (d_close) before the crank reaches the target,
+    the targets offset by the firing order."""
+    core = EcuCore(4, 2)
+    eng = CoreEngine(core, rpm=3000)
+    eng.run_cycles(3)
+    w = rpm_to_rad_s(3000)
+    for vid, v in core.valves.items():
+        mine = [c for c in eng.commands if c.valve_id == vid]
+        opens = [c for c in mine if c.command == Command.OPEN]
+        closes = [c for c in mine if c.command == Command.CLOSE]
+        assert 3 <= len(opens) <= 4 and 3 <= len(closes) <= 4, vid
+        assert all(0.0 <= c.execution_time - c.stamp <= core.lead for c in mine)
+        assert [c.sequence for c in mine] == list(range(1, len(mine) + 1))
+        kind = v.kind
+        assert v.target_open == pytest.approx((cylinder_offset(v.cylinder, 4)
+                                               + math.radians(DEFAULT_MAP[f'{kind}_open_deg'][1])) % CYCLE)
+        for a, b in zip(opens, opens[1:]):
+            assert b.execution_time - a.execution_time == pytest.approx(CYCLE / w, abs=1e-4)
+    # every actuation of every valve on target (the plants follow the schedule)
+    late = [e for e in eng.events if e.cycle >= 1]
+    assert len(late) >= 8
+    assert all(abs(deg_err(e.opening_angle, e.target_opening_angle)) < 0.1 for e in late)
+
+
+def test_closed_loop_corrects_the_delay_from_each_event():
+    """A plant slower than the feed-forward (lower supply pressure, not known to the ECU):
+    the first events are late; the loop moves d_open toward the measured delay by loop_gain
+    per event and the timing error falls below 0.05 deg."""
+    params = ValveParams(supply_pressure=12.5e6)
+    eng = CoreEngine(rpm=3000, plants={v: PlantCore(v, params) for v in ('cyl1_intake1', 'cyl1_exhaust1')})
+    v = eng.ecu.valves['cyl1_intake1']
+    d0 = v.d_open
+    eng.run_cycles(2)
+    first = eng.events_of('cyl1_intake1')[0]
+    measured = first.opening_time - first.open_command_time
+    assert measured > 1.02 * d0
+    assert abs(deg_err(first.opening_angle, first.target_opening_angle)) > 0.3
+    assert len(eng.events_of('cyl1_intake1')) == 1
+    assert v.d_open == pytest.approx(d0 + 0.8 * (measured - d0), rel=1e-9)
+    eng.run_cycles(5)
+    last = eng.events_of('cyl1_intake1')[-1]
+    assert abs(deg_err(last.opening_angle, last.target_opening_angle)) < 0.05
+    assert abs(deg_err(last.closing_angle, last.target_closing_angle)) < 0.05
+
+
+def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg_from_the_second_cycle():
+    """3000 -> 7000 rpm in about one cycle (1e5 rpm/s): the targets follow the map, and the
+    closing delay follows the time from OPEN to CLOSE (at 7000 rpm the exhaust is commanded
+    CLOSE before it has settled at full lift, where the delay falls off)."""
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(3)
+    c = eng.cycle
+    eng.set_speed(7000, 1e5)
+    eng.run_cycles(8)
+    after = [e for e in eng.events if e.cycle >= c + 2]
+    assert len(after) >= 10
+    for e in after:
+        assert abs(deg_err(e.opening_angle, e.target_opening_angle)) < 1.0
+        assert abs(deg_err(e.closing_angle, e.target_closing_angle)) < 1.0, e
+    assert max(abs(deg_err(e.closing_angle, e.target_closing_angle)) for e in after[-4:]) < 0.05
+    v = eng.ecu.valves['cyl1_exhaust1']
+    assert v.close_delay0(3.2e-3) < v.close_delay0(10e-3) - 30e-6  # (what the table is for)
+
+
+def test_open_loop_keeps_the_feed_forward():
+    eng = CoreEngine(rpm=3000, closed_loop=False,
+                     plants={v: PlantCore(v, ValveParams(supply_pressure=12.5e6)) for v in ('cyl1_intake1', 'cyl1_exhaust1')})
+    d0 = eng.ecu.valves['cyl1_intake1'].d_open
+    eng.run_cycles(3)
+    assert eng.ecu.valves['cyl1_intake1'].d_open == d0
+
+
+def test_feed_forward_from_the_plants_parameters():
+    """set_valve_params: the nominal delays come from the plant's own parameters, and the
+    first actuation is already on time."""
+    params = ValveParams(supply_pressure=12.5e6)
+    core = EcuCore(1, 2)
+    for vid in core.valves:
+        core.set_valve_params(vid, params)
+    v = core.valves['cyl1_intake1']
+    assert v.table is delay_table(params) and v.table[2][-1] != delay_table(None)[2][-1]
+    assert v.d_open0 == nominal_delays(params)[0] != nominal_delays(None)[0]
+    eng = CoreEngine(core, plants={vid: PlantCore(vid, params) for vid in core.valves})
+    eng.run_cycles(2)
+    first = eng.events_of('cyl1_intake1')[0]
+    assert abs(deg_err(first.opening_angle, first.target_opening_angle)) < 0.02
+
+
+def test_partial_lift_is_learned_per_map_point_and_kept_across_small_target_changes():
+    """intake_lift 4 mm: within 0.02 mm after 6 cycles, exhaust at full lift. A target moved
+    by 0.2 mm shifts the learned HOLD delay along its slope (no new bisection) and is met
+    within 0.1 mm on the next actuation."""
+    eng = CoreEngine(rpm=3000, timing_map={'intake_lift': [4e-3] * 4})
+    eng.run_cycles(6)
+    intake = eng.events_of('cyl1_intake1')
+    assert len(intake) >= 5 and all(e.target_lift == 4e-3 for e in intake)
+    assert abs(intake[-1].peak_lift - 4e-3) < 0.02e-3
+    assert abs(intake[-1].peak_lift - 4e-3) < abs(intake[0].peak_lift - 4e-3)
+    assert all(e.peak_lift > 0.95 * 8e-3 for e in eng.events_of('cyl1_exhaust1'))
+    v = eng.ecu.valves['cyl1_intake1']
+    learned = v.hold_points[1].delay
+    misses = ecu_mod.hold_delay.cache_info().misses
+    eng.ecu.set_timing_map({'intake_lift': [4.2e-3] * 4})
+    assert ecu_mod.hold_delay.cache_info().misses == misses  # kept, not re-bisected
+    assert v.hold_points[1].delay == pytest.approx(learned + 0.2e-3 / v.hold_points[1].slope)
+    t_change = eng.t
+    eng.run_cycles(3)
+    nxt = [e for e in eng.events_of('cyl1_intake1') if e.open_command_time > t_change + eng.ecu.lead]
+    assert len(nxt) >= 2 and abs(nxt[0].peak_lift - 4.2e-3) < 0.05e-3, [e.peak_lift for e in nxt]
+    assert abs(nxt[-1].peak_lift - 4.2e-3) < 0.01e-3
+
+
+def test_partial_lift_target_is_interpolated_over_speed():
+    """A lift map 3 mm at 1000 rpm and 5 mm at 5000 rpm: at 3000 rpm the target is 4 mm and
+    the HOLD delay the mean of the two map points' (each found offline)."""
+    m = dict(timing_map_rpm=[1000.0, 5000.0], intake_open_deg=[10.0, 10.0], intake_close_deg=[230.0, 230.0],
+             exhaust_open_deg=[490.0, 490.0], exhaust_close_deg=[710.0, 710.0], intake_lift=[3e-3, 5e-3],
+             exhaust_lift=[0.0, 0.0])
+    eng = CoreEngine(rpm=3000, timing_map=m)
+    eng.run_cycles(5)
+    v = eng.ecu.valves['cyl1_intake1']
+    assert v.target_lift == pytest.approx(4e-3)
+    last = eng.events_of('cyl1_intake1')[-1]
+    assert last.target_lift == pytest.approx(4e-3) and abs(last.peak_lift - 4e-3) < 0.05e-3
+
+
+def test_timing_errors_are_a_bounded_window():
+    eng = CoreEngine(rpm=7000)
+    eng.run_cycles(HISTORY + 6)
+    v = eng.ecu.valves['cyl1_intake1']
+    assert len(eng.events_of('cyl1_intake1')) > HISTORY
+    assert len(v.errors_deg) == HISTORY
+    assert len(v.unanswered) <= 2 and len(v.hold_used) == 0
+
+
+def _faults(eng):
+    return {k: set(d) for k, d in eng.ecu.faults.items()}
+
+
+def test_supply_pressure_loss_is_an_error_of_that_valve():
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(1)
+    eng.plants['cyl1_intake1'].configure({'fault': 'supply_loss'})
+    eng.run_cycles(3)
+    assert _faults(eng) == {'supply_pressure_low': {'cyl1_intake1'}}
+    assert 'MPa' in eng.ecu.faults['supply_pressure_low']['cyl1_intake1']
+    assert eng.ecu.health()[0] == 2
+
+
+def test_slow_spool_is_a_warning_and_the_loop_keeps_the_timing():
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(1)
+    eng.plants['cyl1_exhaust1'].configure({'fault': 'slow_spool'})
+    eng.run_cycles(5)
+    assert _faults(eng) == {'slow_spool': {'cyl1_exhaust1'}}
+    assert eng.ecu.health()[0] == 1
+    last = eng.events_of('cyl1_exhaust1')[-1]
+    assert abs(deg_err(last.opening_angle, last.target_opening_angle)) < 1.0
+
+
+def test_stuck_spool_raises_no_valve_events():
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(1)
+    eng.plants['cyl1_intake1'].configure({'fault': 'stuck_spool'})
+    eng.run_cycles(4)
+    assert _faults(eng) == {'no_valve_events': {'cyl1_intake1'}}
+    assert eng.ecu.health()[0] == 2
+
+
+def test_clash_risk_raised_and_cleared_with_the_map():
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(1)
+    eng.ecu.set_timing_map({'exhaust_close_deg': [718.0] * 4})
+    eng.run_cycles(3)
+    assert _faults(eng) == {'clash_risk': {'cyl1_exhaust1'}}
+    eng.ecu.set_timing_map({'exhaust_close_deg': [710.0] * 4})
+    eng.run_cycles(3)
+    assert _faults(eng) == {}
+    assert [f.message is None for f in eng.faults if f.kind == 'clash_risk'] == [False, True]
+
+
+def test_crank_signal_loss_closes_every_valve_stops_scheduling_and_recovers():
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(2)
+    while not 60 < math.degrees(eng.angle) < 130:  # the intake valve open
+        eng.step()
+    eng.crank_signal = False
+    n = len(eng.commands)
+    for _ in range(int(MONITOR['crank_timeout_ticks'][0]) + 1):
+        eng.step()
+    closes = eng.commands[n:]
+    assert {c.valve_id for c in closes} == {'cyl1_intake1', 'cyl1_exhaust1'}
+    assert all(c.command == Command.CLOSE for c in closes)
+    assert _faults(eng) == {'crank_signal_lost': {'crank'}}
+    n = len(eng.commands)
+    eng.run_for(0.06)
+    assert len(eng.commands) == n  # nothing scheduled while blind
+    assert all(p.valve.state[3] < 1e-4 for p in eng.plants.values())  # S_Y: every valve seated
+    eng.crank_signal = True
+    eng.step()
+    # (the exhaust OPEN sent just before the loss held the valve open over TDC until the
+    # forced CLOSE: a true clash risk)
+    assert set(_faults(eng)) <= {'clash_risk'}
+    ev = len(eng.events)
+    eng.run_cycles(3)
+    assert len(eng.events) >= ev + 4
+
+
+def test_crank_wall_timeout_is_longer_than_the_cranks_lockstep_timeout_and_ignores_own_pauses():
+    """No crank state for crank_timeout_wall of wall time: crank_signal_lost and CLOSE for
+    every valve. The default (5 s) exceeds crank_node's lockstep_timeout (3 s), for which a
+    lockstep crank waits on a dead plant. A watchdog call after a long pause of the ECU's
+    own process says nothing about the crank."""
+    core = EcuCore(1, 2)
+    assert core.mon['crank_timeout_wall'] > 3.0
+    w = rpm_to_rad_s(3000)
+    core.on_crank(0.0, 0.0, w, w, now=100.0)
+    for now in (100.1, 101.0, 103.0, 103.1, 104.9):
+        out = core.watchdog(now)
+        assert out.commands == [] and not core.faults, now
+    assert core.watchdog(110.0).commands == []  # a pause of 5.1 s: this process was stopped
+    out = core.watchdog(110.1)
+    assert {c.valve_id for c in out.commands} == set(core.valves)
+    assert [f.kind for f in out.faults] == ['crank_signal_lost']
+    assert core.on_crank(0.005, 0.1, w, w, now=110.2).faults[0].message is None  # back
+
+
+def test_lead_time_shorter_than_the_tick_is_refused():
+    """lead_time 1 ms with a 5 ms tick: an execution time between two ticks would never be sent.
+    Found at the first ticks: ERROR lead_time_short, scheduling with two ticks so that every
+    valve is still commanded; once the tick is known, setting it is refused."""
+    eng = CoreEngine(rpm=3000, lead_time=0.001)
+    eng.run_cycles(3)
+    assert 'lead_time_short' in eng.ecu.faults and eng.ecu.health()[0] == 2
+    assert {e.valve_id for e in eng.events} == {'cyl1_intake1', 'cyl1_exhaust1'}
+    assert len(eng.events_of('cyl1_intake1')) >= 2
+    with pytest.raises(ParameterError, match="'lead_time'.*0.002.*crank tick"):
+        eng.ecu.set_loop('lead_time', 0.002)
+    eng.ecu.set_loop('lead_time', 0.025)
+    eng.step()
+    assert 'lead_time_short' not in eng.ecu.faults
+
+
+def test_crank_state_far_ahead_is_refused_and_counted():
+    core = EcuCore(1, 2)
+    w = rpm_to_rad_s(3000)
+    for k in range(4):
+        core.on_crank(k * 0.005, k * 0.005 * w, w, w)
+    out = core.on_crank(1e6, 0.0, w, w)
+    assert out.commands == [] and core.crank_states_refused == 1 and 'crank_time_jump' in core.faults
+    assert core.last_clock == pytest.approx(0.015)
+    core.on_crank(0.02, 0.02 * w, w, w)
+    assert core.last_clock == pytest.approx(0.02)
+
+
+def test_a_crank_restarted_at_zero_is_a_new_run():
+    """The clock going back (the crank restarted): the schedule starts over instead of
+    waiting for the new clock to pass the old one."""
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(3)
+    eng.k, eng.angle, eng.cycle = 0, 0.0, 0
+    for p in eng.plants.values():
+        p.valve.reset()
+    n = len(eng.events)
+    eng.run_cycles(2)
+    assert len(eng.events) >= n + 2
+
+
+def test_each_command_carries_the_epoch_and_a_per_valve_sequence():
+    a, b = EcuCore(1, 2, epoch=5), EcuCore(1, 2)
+    assert b.epoch > 10**18  # ns since the Unix epoch
+    eng = CoreEngine(a)
+    eng.run_cycles(1)
+    assert {c.ecu_epoch for c in eng.commands} == {5}
+
+
+def test_monitor_and_loop_settings_are_range_checked():
+    core = EcuCore(1, 2)
+    with pytest.raises(ParameterError, match="'slow_spool_factor'.*0.5"):
+        core.set_monitor('slow_spool_factor', 0.5)
+    with pytest.raises(ParameterError, match="'loop_gain'.*nan"):
+        core.check_loop('loop_gain', math.nan)
+    core.check_loop('loop_gain', 0.5)
+    assert core.gain == 0.8
+    with pytest.raises(ParameterError, match="'cylinders'"):
+        EcuCore(0, 2)
+    assert replace  # (dataclasses.replace used by the cores' users)

@@ -1,0 +1,286 @@
+"""PlantCore without DDS: command validation and ordering, the command stream's sender,
+join, events, batches, safe state, the solenoid-driver watchdog, implausible crank
+states, run-time configuration."""
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hvts_ros.engine import parse_valve_id
+from hvts_ros.model.equations import S_Y
+from hvts_ros.model.params import ParameterError, ValveParams
+from hvts_ros.model.simulate import simulate
+from hvts_ros.plant import SETTINGS, PlantCore
+from hvts_ros.schema import ERROR, OK, WARN, Command
+
+pytestmark = pytest.mark.unit
+
+OPEN, CLOSE, HOLD = Command.OPEN, Command.CLOSE, Command.HOLD
+EPOCH = 1_700_000_000 * 10**9
+W = 2 * math.pi * 50.0  # 3000 rpm [rad/s]
+
+
+def cmd(command, t, seq, vid='cyl1_intake1', epoch=EPOCH, lift=0.0, target=0.0, cycle=0):
+    return SimpleNamespace(valve_id=vid, command=command, execution_time=t, sequence=seq, ecu_epoch=epoch,
+                           target_lift=lift, target_angle=target, cycle=cycle)
+
+
+def joined(vid='cyl1_intake1', **kw):
+    p = PlantCore(vid, **kw)
+    assert p.on_crank(0.0, 0.0, W, W).joined
+    return p
+
+
+def run(p, t_end, tick=0.005):
+    """Crank states every tick up to t_end; returns the events."""
+    events = []
+    t = p.valve.t
+    while t < t_end - 1e-12:
+        t = min(t + tick, t_end)
+        events += p.on_crank(t, (W * t) % (4 * math.pi), W, W).events
+    return events
+
+
+@pytest.mark.parametrize('vid', ['cyl1_intake9', 'cyl1_intake1 ', 'cyl1_intake+1', ' cyl1_intake1', 'cyl0_intake1',
+                                 'cyl17_exhaust1', 'cyl1_exhaust0', 'cyl1_piston1', 'cyl01_intake1', ''])
+def test_malformed_valve_ids_are_refused_naming_the_parameter(vid):
+    with pytest.raises(ParameterError, match="'valve_id'"):
+        parse_valve_id(vid)
+    with pytest.raises(ParameterError):
+        PlantCore(vid)
+
+
+def test_every_bad_command_is_refused_by_reason_and_the_plant_runs_on():
+    p = joined()
+    run(p, 0.01)
+    assert p.on_command(cmd(OPEN, 0.02, 1)) is None
+    bad = [(cmd(OPEN, 0.02, 2, vid='cyl2_intake1'), 'unknown_valve'),
+           (cmd(OPEN, 0.02, 2, vid='bogus'), 'unknown_valve'),
+           (cmd(OPEN, 0.02, 2, vid='cyl1_intake9'), 'unknown_valve'),
+           (cmd(OPEN, 0.02, 2, vid='cyl1_intake1 '), 'unknown_valve'),
+           (cmd(OPEN, math.nan, 2), 'nonfinite_time'), (cmd(OPEN, math.inf, 2), 'nonfinite_time'),
+           (cmd(OPEN, -math.inf, 2), 'nonfinite_time'), (cmd(7, 0.02, 2), 'unknown_command'),
+           (cmd(OPEN, 0.02, 2, lift=math.nan), 'bad_target_lift'), (cmd(OPEN, 0.02, 2, lift=-1.0), 'bad_target_lift'),
+           (cmd(OPEN, 0.02, 2, lift=math.inf), 'bad_target_lift'), (cmd(OPEN, 0.02, 2, lift=0.5e-3), 'bad_target_lift'),
+           (cmd(OPEN, 0.02, 2, epoch=EPOCH - 1), 'stale_sender'),
+           (cmd(OPEN, 0.02, 2, epoch=2**64 - 1), 'bad_sender'),
+           (cmd(OPEN, 0.02, 1), 'out_of_order'), (cmd(OPEN, 0.02, 2**64 - 1), 'sequence_jump'),
+           (cmd(OPEN, 1e6, 2), 'too_far_ahead')]
+    for c, reason in bad:
+        assert p.on_command(c) == reason, (c, reason)
+    assert p.on_command(cmd(OPEN, 0.02, 2, vid='cyl1_exhaust1')) == 'not_ours'  # same cylinder: silent
+    expected = {}
+    for _, r in bad:
+        expected[r] = expected.get(r, 0) + 1
+    assert {k: v for k, v in p.rejected_by.items() if v} == expected
+    assert p.rejected == len(bad) and p.health()[0] == WARN and 'rejected' in p.health()[1]
+    assert p.on_command(cmd(CLOSE, 0.03, 2)) is None  # the stream goes on
+    events = run(p, 0.05)
+    assert len(events) == 1 and events[0].peak_lift > 7.5e-3
+
+
+def test_a_stray_sequence_number_cannot_lock_the_valve_out_and_a_restarted_ecu_takes_over():
+    """A stray CLOSE with sequence 2^64-1 in the ECU's epoch is refused (the old rule, 'greater
+    than the last accepted', would have made every later real command out_of_order); a
+    restarted ECU (later epoch) starting again at sequence 1 takes the valve over, and the
+    old epoch is refused from then on."""
+    p = joined()
+    assert p.on_command(cmd(OPEN, 0.01, 1)) is None
+    assert p.on_command(cmd(CLOSE, 0.011, 2**64 - 1)) == 'sequence_jump'
+    assert p.on_command(cmd(CLOSE, 0.02, 2)) is None
+    run(p, 0.05)
+    assert p.on_command(cmd(OPEN, 0.06, 1, epoch=EPOCH + 10**9)) is None  # the restarted ECU
+    assert p.takeovers == 1 and p.epoch == EPOCH + 10**9
+    assert p.on_command(cmd(CLOSE, 0.065, 3)) == 'stale_sender'
+    assert p.on_command(cmd(CLOSE, 0.07, 2, epoch=EPOCH + 10**9)) is None
+    assert len(run(p, 0.1)) == 1
+
+
+def test_commands_are_applied_at_their_execution_times_between_ticks():
+    """An OPEN at 1 ms and a CLOSE 4 ms later, ticks of 5 ms: the event equals the offline
+    run's (commands applied inside the step sequence, not at ticks)."""
+    p = joined()
+    p.on_command(cmd(OPEN, 1e-3, 1, target=0.5))
+    p.on_command(cmd(CLOSE, 5e-3, 2, target=4.0, cycle=0))
+    (e,) = run(p, 0.02)
+    ref = simulate(ValveParams(), duration=0.02, open_at=1e-3, switching_time=4e-3).events[0]
+    assert e.opening_time == pytest.approx(ref['t_open'], abs=1e-9)
+    assert e.closing_time == pytest.approx(ref['t_close'], abs=1e-9)
+    assert (e.open_command_time, e.close_command_time) == (1e-3, 5e-3)
+    assert (e.target_opening_angle, e.target_closing_angle) == (0.5, 4.0)
+    assert e.target_lift == ValveParams().valve_stroke  # full lift
+    assert e.opening_angle == pytest.approx(W * e.opening_time, rel=1e-12)
+    assert e.min_supply_pressure < ValveParams().supply_pressure
+
+
+def test_a_command_whose_time_has_passed_is_applied_at_once_as_a_missed_deadline():
+    p = joined()
+    run(p, 0.01)
+    assert p.on_command(cmd(OPEN, 0.002, 1)) is None
+    assert p.missed == 1 and p.commands_applied == 1
+    p.on_command(cmd(CLOSE, 0.016, 2))
+    (e,) = run(p, 0.04)
+    assert e.open_command_time == 0.002 and e.opening_time > 0.01
+
+
+def test_an_event_names_the_commands_that_moved_the_valve_not_the_next_cycles_open():
+    """At 7000 rpm the next OPEN is heard before the valve seats: the event still names the
+    OPEN and CLOSE in force at its lift-off and closing."""
+    p = joined()
+    p.on_command(cmd(OPEN, 1e-3, 1, target=1.0, cycle=3))
+    p.on_command(cmd(CLOSE, 5e-3, 2, target=2.0, cycle=3))
+    p.on_command(cmd(OPEN, 9e-3, 3, target=3.0, cycle=4))
+    events = run(p, 0.008)
+    p.on_command(cmd(CLOSE, 13e-3, 4, target=4.0, cycle=4))
+    events += run(p, 0.03)
+    assert [(e.cycle, e.open_command_time, e.close_command_time) for e in events] == [(3, 1e-3, 5e-3), (4, 9e-3, 13e-3)]
+
+
+def test_partial_lift_target_is_reported_and_hold_stops_the_valve():
+    p = joined()
+    p.on_command(cmd(OPEN, 1e-3, 1, lift=4e-3))
+    p.on_command(cmd(HOLD, 2.3e-3, 2, lift=4e-3))
+    p.on_command(cmd(CLOSE, 8e-3, 3))
+    (e,) = run(p, 0.03)
+    assert e.target_lift == 4e-3 and 2e-3 < e.peak_lift < 6e-3
+
+
+def test_join_at_t0_replays_the_commands_heard_before():
+    p = PlantCore('cyl1_intake1')
+    assert p.on_command(cmd(OPEN, 1e-3, 1), stamp=0.0) == 'before_join'
+    tick = p.on_crank(0.0, gate='state topic 0 of 1 subscriptions')
+    assert not tick.joined and 'waiting to join until its topics are heard' in tick.logs[0].text
+    assert p.on_crank(0.0).joined
+    assert p.commands_applied == 1
+
+
+def test_join_of_a_running_clock_waits_for_the_streams_and_starts_one_tick_back():
+    p = PlantCore('cyl1_intake1')
+    assert not p.on_crank(1.0, 0.0, W, W).joined  # one tick seen: the tick length unknown
+    p.on_command(cmd(OPEN, 0.9, 40), stamp=0.88)   # an old backlog: not for us
+    assert not p.on_crank(1.005, 0.0, W, W).joined  # command stream behind the crank
+    p.on_command(cmd(OPEN, 1.012, 41), stamp=1.005)
+    tick = p.on_crank(1.01, 0.0, W, W)
+    assert tick.joined and p.t_join == pytest.approx(1.005) and 'joined the running clock' in tick.logs[-1].text
+    assert p.ignored_before_join == 1 and p.commands_applied == 1
+    assert p.on_command(cmd(CLOSE, 1.0, 42)) == 'ignored_before_join'
+    assert tick.status.sim_time == pytest.approx(1.01)
+
+
+def test_numerical_guard_puts_the_valve_in_its_safe_state():
+    p = joined()
+    p.on_command(cmd(OPEN, 1e-3, 1))
+    run(p, 0.005)
+    p.configure({'fault': 'nonfinite_state'})
+    tick = p.on_crank(0.01, 0.0, W, W)
+    assert tick.alarm and 'numerical guard' in p.fault and p.health()[0] == ERROR
+    assert tick.status.level == ERROR
+    assert np.isfinite(p.valve.state).all() and p.valve.state[S_Y] < 1e-6
+    assert p.on_command(cmd(OPEN, 0.02, 2)) == 'valve_fault'
+    assert p.on_command(cmd(CLOSE, 0.02, 3)) is None
+    run(p, 0.05)
+    assert p.valve.t == pytest.approx(0.05, abs=p.valve.dt)  # integration goes on
+
+
+def test_solenoid_driver_watchdog_closes_a_valve_left_open_by_a_silent_ecu():
+    """OPEN, then the ECU dies: driver_watchdog after the OPEN the driver falls back to
+    CLOSE, the valve seats, ERROR until the next command."""
+    p = joined()
+    limit = SETTINGS['driver_watchdog'][0]
+    assert 0.1 < limit < 1.0  # longer than an opening at 300 rpm, far shorter than forever
+    p.on_command(cmd(OPEN, 0.01, 1))
+    logs = []
+    t = 0.0
+    while t < 0.01 + limit + 0.1:
+        t += 0.005
+        tick = p.on_crank(t, 0.0, W, W)
+        logs += tick.logs
+        if 0.02 < t < 0.01 + limit - 0.005:
+            assert p.health()[0] == OK and p.valve.state[S_Y] > 7e-3, t
+    assert p.watchdog_closes == 1 and p.valve.state[S_Y] < 1e-5
+    assert [g.level for g in logs] == [ERROR] and 'driver watchdog' in logs[0].text
+    assert p.health()[0] == ERROR and 'ECU silent' in p.health()[1]
+    assert p.on_command(cmd(OPEN, t + 0.01, 2)) is None
+    assert p.health()[0] == OK
+
+
+def test_partial_lift_held_open_also_falls_back_to_close():
+    p = joined()
+    p.on_command(cmd(OPEN, 0.01, 1, lift=4e-3))
+    p.on_command(cmd(HOLD, 0.0113, 2, lift=4e-3))
+    run(p, 0.0113 + SETTINGS['driver_watchdog'][0] + 0.05)
+    assert p.watchdog_closes == 1 and p.valve.state[S_Y] < 1e-5
+
+
+def test_a_crank_state_far_ahead_is_refused_and_counted():
+    """A crank state 1e6 s ahead: refused (no integration, no allocation), counted, WARN;
+    the next plausible state goes on."""
+    p = joined()
+    run(p, 0.02)
+    tick = p.on_crank(1e6, 0.0, W, W)
+    assert not tick.joined and tick.batch is None and tick.events == []
+    assert p.crank_states_refused == 1 and p.valve.t == pytest.approx(0.02) and 'refused' in tick.logs[0].text
+    assert tick.status.sim_time == pytest.approx(0.02)
+    assert p.health()[0] == WARN and dict(p.health()[2])['crank_states_refused'] == '1'
+    assert p.on_crank(0.025, 0.0, W, W).joined and p.valve.t == pytest.approx(0.025)
+
+
+def test_a_crank_restarted_at_zero_is_joined_afresh():
+    p = joined()
+    p.on_command(cmd(OPEN, 0.01, 5))
+    run(p, 0.03)
+    tick = p.on_crank(0.0, 0.0, W, W)
+    assert 'clock went back' in tick.logs[0].text and p.valve.t == 0.0 and abs(p.valve.state[S_Y]) < 1e-4
+    assert p.on_command(cmd(OPEN, 0.01, 1, epoch=EPOCH)) is None  # a new stream of the same ECU
+    assert p.on_command(cmd(CLOSE, 0.02, 2, epoch=EPOCH)) is None
+    assert len(run(p, 0.05)) == 1
+
+
+def test_batches_every_publish_period_contiguous_and_the_rest_on_request():
+    p = joined(publish_period=0.02)
+    first, n = [], 0
+    t = 0.0
+    for _ in range(9):
+        t += 0.005
+        b = p.on_crank(t, 0.0, W, W).batch
+        if b is not None:
+            first.append(b.first_sample)
+            n += len(b.samples)
+            assert b.sample_period == pytest.approx(p.params.dt * 10)
+    assert first == [0, n // 2] and n == round(0.04 / (p.params.dt * 10))
+    rest = p.take_batch()
+    assert rest.first_sample == n and rest.stamp == pytest.approx(0.045)
+    assert p.take_batch() is None
+
+
+def test_status_every_tick_or_every_status_period_and_after_events():
+    p = joined(status_period=0.02)
+    statuses = [p.on_crank(0.005 * k, 0.0, W, W).status for k in range(1, 9)]
+    assert [s is not None for s in statuses] == [False, False, False, True, False, False, False, True]
+    q = joined()
+    assert all(q.on_crank(0.005 * k, 0.0, W, W).status is not None for k in range(1, 5))
+
+
+BAD_SETS = [dict(piston_diameter=math.nan), dict(piston_diameter=math.inf), dict(rod_diameter=0.02),
+            dict(supply_pressure=-1.0), dict(fault='explode'), dict(sample_decimation=3), dict(valve_stroke=0.0),
+            dict(timing_lift_threshold=0.02), dict(dt=5e-6), dict(max_command_horizon=0.0),
+            dict(publish_period=math.nan), dict(driver_watchdog=-1.0)]
+
+
+@pytest.mark.parametrize('values', BAD_SETS, ids=[next(iter(v)) for v in BAD_SETS])
+def test_a_bad_run_time_setting_is_refused_and_changes_nothing(values):
+    p = joined()
+    before = (p.params, p.fault_mode, dict(p.settings))
+    with pytest.raises(ParameterError) as ei:
+        p.configure(values)
+    assert repr(next(iter(values))) in str(ei.value) and 'allowed' in str(ei.value)
+    assert (p.params, p.fault_mode, p.settings) == before
+
+
+def test_run_time_settings_take_effect():
+    p = joined()
+    p.configure({'supply_pressure': 12e6, 'max_command_horizon': 0.01, 'publish_period': 0.005})
+    assert p.params.supply_pressure == 12e6 and p.valve.params.supply_pressure == 12e6
+    assert p.on_command(cmd(OPEN, 0.02, 1)) == 'too_far_ahead'
+    assert p.on_crank(0.005, 0.0, W, W).batch is not None
