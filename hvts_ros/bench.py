@@ -165,8 +165,12 @@ def _clear_outputs(out: Path, bag: Path):
 def run_bench(args) -> int:
     from .harness import DomainBusy, EngineGraph, Interrupted
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     try:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BenchError(f"parameter '--out' = '{out}' is invalid: allowed a folder that can be created "
+                             f'({exc.strerror})') from None
         lock = _lock(out)
         bag = None if args.no_record else out / 'bag'
         _clear_outputs(out, bag)
@@ -186,7 +190,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         c = g.obs.crank
         rpm = c.speed * 60 / (2 * math.pi) if c else 0.0
         print(f'[bench] sim {g.sim_time():7.3f} s  cycle {g.cycles():4d}/{args.cycles}  '
-              f'{rpm:6.0f} rpm  events {len(g.obs.events):5d}  wall {time.monotonic() - t0:6.1f} s',
+              f'{rpm:6.0f} rpm  events {g.obs.n_events:5d}  wall {time.monotonic() - t0:6.1f} s',
               flush=True)
 
     g = None
@@ -197,7 +201,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          real_time_factor=args.real_time_factor,
                          domain_id=args.domain_id, params_file=args.params, record=bag,
                          crank_params={'stop_after_cycles': args.cycles},
-                         handle_signals=True, exclusive_domain=True) as g:
+                         handle_signals=True, exclusive_domain=True,
+                         # with a bag the table comes from it: keep only the newest events
+                         max_events=None if bag is None else 1000) as g:
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
             print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '
@@ -213,6 +219,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             sim_run = sim - s_start
             g.spin_for(0.3)
             observed = [msg_fields(e, EVENT_FIELDS) for e in g.obs.events]
+            n_events = g.obs.n_events
             status = dict(g.obs.status)
             samples_seen = dict(g.obs.samples)
             crank = getattr(g, 'crank', None)
@@ -243,7 +250,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             summary, rows = analyze(bag, out)
         except (ValueError, FileNotFoundError) as exc:  # a recorder that died before its first chunk
             bag_error = str(exc)
-            print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the events '
+            print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the newest events '
                   'the bench observed', file=sys.stderr, flush=True)
             bag = None
     if bag is None:
@@ -256,7 +263,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         plants_per_process=g.plants_per_process, domain_id=g.domain_id, valve_ids=list(g.ids),
         valves=len(g.ids), sim_time_s=sim, wall_time_s=wall,
         real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
-        crank_overruns=overruns, rejected_commands=rejected, events_observed=len(observed),
+        crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         recorder_lost=g.recorder_lost, bag_error=bag_error,
         samples_published=sum(s.samples_published for s in status.values()),

@@ -51,6 +51,11 @@ closes the graph as usual. A recorder process that dies during the run is logged
 at ERROR once and recorded in recorder_lost (its exit code); the run goes on
 (the bag is then cut: `hvts analyze` recovers what it holds).
 
+Memory: the observer keeps the last crank state, plant status and diagnostics per name,
+counts of batches and samples, and the events: all of them by default (tests read
+them), the newest max_events when given (a long run that records a bag: n_events still
+counts them all).
+
 Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
 nobody reads would block a chatty node once full); the tail is shown when a
 process dies unexpectedly.
@@ -119,7 +124,8 @@ def _die_with_parent(parent_pid):
 
 @dataclass
 class Observed:
-    events: list = field(default_factory=list)
+    events: list = field(default_factory=list)  # a deque(maxlen=max_events) when bounded
+    n_events: int = 0  # every event heard, kept or not
     status: dict = field(default_factory=dict)
     crank: object = None
     batches: dict = field(default_factory=dict)
@@ -132,7 +138,7 @@ class EngineGraph:
                  processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
-                 recorder_params=None,
+                 recorder_params=None, max_events=None,
                  exclusive_domain=False):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
@@ -144,6 +150,9 @@ class EngineGraph:
         self.log_dir = None  # stderr of each node process (removed on close unless HVTS_KEEP_LOGS)
         self.nodes = []
         self.obs = Observed()
+        if max_events is not None:  # a long run: the newest events only (the bag has them all)
+            from collections import deque
+            self.obs.events = deque(maxlen=max_events)
         self.keep_samples = keep_samples
         self.recorder_lost = None  # exit code of a recorder process that died during the run
         self.exclusive_domain = exclusive_domain
@@ -233,7 +242,7 @@ class EngineGraph:
     def _observer(self):
         from hvts_msgs.msg import CrankState, PlantStatus, ValveEvent, ValveState
         n = self.observer = rclpy.create_node('hvts_harness', context=self.ctx)
-        n.create_subscription(ValveEvent, '/hvts/valve_events', self.obs.events.append, RELIABLE)
+        n.create_subscription(ValveEvent, '/hvts/valve_events', self._on_event, RELIABLE)
         n.create_subscription(PlantStatus, '/hvts/plant_status',
                               lambda m: self.obs.status.__setitem__(m.valve_id, m), RELIABLE)
         n.create_subscription(CrankState, '/crank_state', lambda m: setattr(self.obs, 'crank', m), RELIABLE)
@@ -265,6 +274,10 @@ class EngineGraph:
                 return
             self.executor.spin_once(timeout_sec=0.02)
             self._check_interrupt()
+
+    def _on_event(self, m):
+        self.obs.n_events += 1
+        self.obs.events.append(m)
 
     def _on_diag(self, arr):
         for st in arr.status:
@@ -427,9 +440,11 @@ class EngineGraph:
     def _close(self):
         if getattr(self, 'crank', None) is not None:
             self.crank.stop()
-        _stop([p for p in self.procs if p.hvts_exe == 'crank_node'])  # the clock first
-        # then the plants, while the ECU (a subscriber of their events) still acknowledges
-        # their last samples (a plant waits up to 1 s for that), then the rest
+        # the clock and the ECU first, together: an ECU left running without the clock for
+        # longer than its crank timeout reports a false crank_signal_lost and commands every
+        # valve CLOSE into the bag; then the plants (each publishes its last partial batch and
+        # waits up to 1 s for the recorder's and the observer's acknowledgement), then the rest
+        _stop([p for p in self.procs if p.hvts_exe in ('crank_node', 'ecu_node')])
         _stop([p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')])
         _stop([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
         for n in getattr(self, 'plants', []):

@@ -246,3 +246,19 @@ def test_recorder_run_time_parameters(domain_id, tmp_path):
     with AnyReader([bag]) as r:
         assert {c.topic: c.msgcount for c in r.connections}['/hvts/plant_status'] > 0
     assert not (tmp_path / 'other').exists()
+
+
+def test_unwritable_bag_path_and_out_folder_are_one_line_errors(tmp_path, domain_id):
+    ro = tmp_path / 'ro'
+    ro.mkdir()
+    ro.chmod(0o500)
+    if os.access(ro / 'x', os.W_OK) or os.geteuid() == 0:
+        ro = Path('/proc/hvts_no_such_dir')  # root writes anywhere a mode allows: use /proc
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.nodes.recorder_node', '--ros-args', '-p',
+                        f'bag_path:={ro}/bag'], capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)))
+    assert p.returncode == 2 and 'Traceback' not in p.stderr, p.stderr
+    assert "'bag_path'" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'bench', '--out', f'{ro}/out', '--cycles', '1'],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and 'Traceback' not in p.stderr and "'--out'" in p.stderr, p.stderr

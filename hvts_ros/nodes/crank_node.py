@@ -57,6 +57,8 @@ RANGES = {
 }
 
 
+GATE_WARN_AFTER = 5.0  # [s] of wall time at the start gate before a WARN (then every 5 s)
+
 # parameters fixed at start: set_parameters on them fails with the reason
 READ_ONLY = {'mode': 'the pacing timer and the handshake are chosen for one mode',
              'tick_period': 'every node keeps time in whole ticks'}
@@ -121,6 +123,7 @@ class CrankNode(Node):
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
         self._done_reported = False
         self._gate_open = False
+        self._gate_since = self._gate_warned = time.monotonic()
         self.finished = False
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
@@ -218,6 +221,19 @@ class CrankNode(Node):
                                           'left out of the lockstep')
         return all(k in self.dropped for k in behind)
 
+    def _gate_missing(self) -> list[str]:
+        """What the start gate still waits for (empty: the clock may start)."""
+        missing = []
+        n = len(self.plant_time) - ('ecu' in self.plant_time)
+        if n < self.n_plants:
+            missing.append(f'{self.n_plants - n} of {self.n_plants} plant(s) on /hvts/plant_status')
+        if self._waiting_for_ecu() and 'ecu' not in self.plant_time:
+            missing.append('the ECU on /hvts/ecu_reached')
+        subs = self.count_subscribers('/crank_state')
+        if subs < self.gate_subscribers:
+            missing.append(f'{self.gate_subscribers - subs} of {self.gate_subscribers} /crank_state subscription(s)')
+        return missing
+
     def _step(self):
         target = rpm_to_rad_s(self.rpm)
         dmax = rpm_to_rad_s(self.ramp) * self.tick
@@ -273,9 +289,7 @@ class CrankNode(Node):
                 self.get_logger().info(f'stopped after {self.cycle} cycles at t = {self.t:.6f} s, '
                                        f'{self.overruns} overrun(s)')
             return
-        if self.k == 0 and (len(self.plant_time) - ('ecu' in self.plant_time) < self.n_plants
-                            or (self._waiting_for_ecu() and 'ecu' not in self.plant_time)
-                            or self.count_subscribers('/crank_state') < self.gate_subscribers):
+        if self.k == 0 and self._gate_missing():
             # start gate (both modes): hold t = 0 and repeat the clock until every plant
             # has answered (and every expected subscriber, e.g. a recorder, is there),
             # so that late-joining subscribers do not miss the start
@@ -283,6 +297,10 @@ class CrankNode(Node):
             if now - self._last_repeat > 0.1:
                 self._last_repeat = now
                 self._publish()
+            if now - self._gate_warned > GATE_WARN_AFTER:  # a participant that never comes is loud
+                self._gate_warned = now
+                self.get_logger().warning(f'holding t = 0 for {now - self._gate_since:.0f} s at the start '
+                                          f'gate: still waiting for {"; ".join(self._gate_missing())}')
             return
         if not self._gate_open:
             self._gate_open = True
@@ -325,6 +343,11 @@ class CrankNode(Node):
                      KeyValue(key='stopped', value=str(bool(self._done())).lower()),
                      KeyValue(key='cycle', value=str(self.cycle)),
                      KeyValue(key='plants_left_out_of_lockstep', value=','.join(sorted(self.dropped)))]
+        if self.k == 0 and time.monotonic() - self._gate_since > GATE_WARN_AFTER:
+            missing = self._gate_missing()
+            if missing:
+                st.level = max(st.level, DiagnosticStatus.WARN)
+                st.message += f'; holding t = 0 at the start gate, waiting for {"; ".join(missing)}'
         if self.dropped:
             st.level = max(st.level, DiagnosticStatus.WARN)
             st.message += f'; left out of the lockstep: {", ".join(sorted(self.dropped))}'
