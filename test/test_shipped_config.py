@@ -12,13 +12,29 @@ from hvts_ros.harness import EngineGraph
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'engine.yaml'
 
 
+def _remote_param(g, node, name):
+    """A parameter of a node in another process, through its parameter service."""
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(g.observer, node)
+    assert client.wait_for_services(timeout_sec=30.0), node
+    fut = client.get_parameters([name])
+    g.wait_for(fut.done, timeout=30)
+    (v,) = fut.result().values
+    return v.double_value
+
+
 @pytest.mark.parametrize('plants_per_process', [1, 2])
 def test_every_node_process_runs_from_the_shipped_config(domain_id, tmp_path, plants_per_process):
     bag = tmp_path / 'bag'
+    cfg = tmp_path / 'engine.yaml'  # the shipped file, one valve value changed to read it back
+    cfg.write_text(CONFIG.read_text().replace('piston_diameter: 0.010', 'piston_diameter: 0.011'))
     with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, domain_id=domain_id,
-                     params_file=CONFIG, record=bag, plants_per_process=plants_per_process) as g:
+                     params_file=cfg, record=bag, plants_per_process=plants_per_process) as g:
         g.run_cycles(3, timeout=180)
         events = list(g.obs.events)
+        # the file's /**/plant_node section reaches namespaced plants, alone or in a container
+        for vid in ('cyl1_intake1', 'cyl1_exhaust1'):
+            assert _remote_param(g, f'/{vid}/plant_node', 'piston_diameter') == 0.011
         crank = next(p for p in g.procs if p.hvts_exe == 'crank_node')
         log = g.log_tail(crank, 100000)
         exes = sorted(p.hvts_exe for p in g.procs)
