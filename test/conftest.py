@@ -27,3 +27,13 @@ def ros_context(domain_id):
         yield ctx
     finally:
         ctx.try_shutdown()
+
+
+def pytest_collection_modifyitems(items):
+    """A test without a unit or graph marker is a graph test if it asks for a domain id or
+    a ROS context (it starts nodes), else a unit test."""
+    for item in items:
+        if item.get_closest_marker('unit') or item.get_closest_marker('graph'):
+            continue
+        graph = {'domain_id', 'ros_context'} & set(getattr(item, 'fixturenames', ()))
+        item.add_marker(pytest.mark.graph if graph else pytest.mark.unit)

@@ -1,10 +1,13 @@
-"""Reliability: bad input, injected faults and restarts, with real nodes.
+"""Reliability with real nodes: bad input, faults and restarts that only a graph shows.
 
-Bad inputs tried here: BAD_YAML (node start-up, 16), BAD_CLI (hvts arguments, 7), 18
-run-time set_parameters values, and 8 bad solenoid commands on the wire.
-Faults injected: supply loss, slow spool, stuck spool, crank signal loss, clash
-risk (timing map), non-finite plant state, and a plant process killed (SIGKILL) and
-restarted mid-run.
+Bad inputs tried here: BAD_YAML (node start-up, 19: in-process through each node's main(),
+3 of them also as a process), BAD_CLI (hvts arguments, 7), run-time set_parameters values
+over the parameter services, and bad solenoid commands on the wire. Faults: crank
+signal loss, a dead ECU (the plants' driver watchdog, a restarted ECU taking over), a
+lockstep crank waiting on a dead plant, the ECU's watchdog on a steady clock while sim
+time stops, a plant process killed (SIGKILL) and restarted mid-run. What the cores decide
+(monitors, validation, ordering, safe state) is tested without DDS in test_ecu_core.py
+and test_plant_core.py.
 """
 import math
 import subprocess
@@ -44,8 +47,48 @@ BAD_YAML = [
 ]
 
 
+def _words(err, node, words):
+    assert 'Traceback' not in err, err
+    line = [ln for ln in err.splitlines() if f'{node}: error:' in ln]
+    assert line, err
+    for w in words:
+        assert w in line[0], (w, line[0])
+
+
+@pytest.fixture
+def node_main(monkeypatch, domain_id, capsys):
+    """Run a node's main() in this process; returns (exit code, stderr)."""
+    import importlib
+    import signal
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def run(node, args):
+        try:
+            code = importlib.import_module(f'hvts_ros.nodes.{node}').main([node, *args])
+        finally:
+            for sig, handler in saved.items():
+                signal.signal(sig, handler)
+        return code, capsys.readouterr().err
+    return run
+
+
+@pytest.mark.graph
 @pytest.mark.parametrize('node,body,words', BAD_YAML, ids=[f'{n}:{b[:24]}' for n, b, _ in BAD_YAML])
-def test_bad_yaml_exits_2_with_one_line_naming_the_parameter(tmp_path, node, body, words, domain_id):
+def test_bad_yaml_exits_2_with_one_line_naming_the_parameter(tmp_path, node, body, words, node_main):
+    f = tmp_path / 'bad.yaml'
+    f.write_text(f'{node}:\n  ros__parameters:\n    {body}\n')
+    code, err = node_main(node, ['--ros-args', '--params-file', str(f)])
+    assert code == 2, err
+    _words(err, node, words)
+
+
+SMOKE = [BAD_YAML[0], BAD_YAML[8], BAD_YAML[15]]
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('node,body,words', SMOKE, ids=[f'{n}:{b[:24]}' for n, b, _ in SMOKE])
+def test_bad_yaml_in_a_node_process_exits_2_with_one_line(tmp_path, node, body, words, domain_id):
     f = tmp_path / 'bad.yaml'
     f.write_text(f'{node}:\n  ros__parameters:\n    {body}\n')
     import os
@@ -53,11 +96,35 @@ def test_bad_yaml_exits_2_with_one_line_naming_the_parameter(tmp_path, node, bod
                        capture_output=True, text=True, timeout=120,
                        env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)))
     assert p.returncode == 2, p.stderr
-    assert 'Traceback' not in p.stderr
-    line = [ln for ln in p.stderr.splitlines() if f'{node}: error:' in ln]
-    assert line, p.stderr
-    for w in words:
-        assert w in line[0], (w, line[0])
+    _words(p.stderr, node, words)
+
+
+@pytest.mark.graph
+def test_an_error_in_a_callback_is_not_reported_as_a_configuration_error(node_main, monkeypatch):
+    """run_node maps start-up configuration errors to exit 2; a ValueError raised later (in
+    a callback: a bug) comes out with its traceback."""
+    from hvts_ros.nodes import common
+
+    class Boom:
+        def __init__(self):
+            self.calls = 0
+
+        def __call__(self):
+            import rclpy
+            node = rclpy.create_node('boom')
+            node.create_timer(0.01, self._fail)
+            return node
+
+        def _fail(self):
+            raise ValueError('a bug in a callback')
+    import signal
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with pytest.raises(ValueError, match='a bug in a callback'):
+            common.run_node(Boom(), ['boom'])
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
 
 
 BAD_CLI = [
@@ -71,6 +138,7 @@ BAD_CLI = [
 ]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize('argv,word', BAD_CLI, ids=[' '.join(a) for a, _ in BAD_CLI])
 def test_bad_cli_arguments_exit_2(argv, word):
     p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', *argv], capture_output=True, text=True,
@@ -86,6 +154,7 @@ def _plant(g, vid):
     return _node(g, vid).plant
 
 
+@pytest.mark.graph
 def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(1, timeout=120)
@@ -101,7 +170,7 @@ def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
         ecu_map = dict(g.ecu.map)
         bad_ecu = [dict(intake_close_deg=[5.0, 5.0, 5.0, 5.0]), dict(timing_map_rpm=[1.0, 1.0, 2.0, 3.0]),
                    dict(exhaust_open_deg=[NAN, 490.0, 480.0, 470.0]), dict(supply_pressure_min=-1.0),
-                   dict(cylinders=2)]
+                   dict(cylinders=2), dict(intake_lift=[0.5e-3] * 4), dict(lead_time=0.001)]
         for values in bad_ecu:
             (r,) = g.set_params(g.ecu, **values)
             assert not r.successful and list(values)[0].split('[')[0] in r.reason, (values, r.reason)
@@ -117,6 +186,7 @@ def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
         assert g.cycles() > c0
 
 
+@pytest.mark.graph
 def test_bad_commands_are_rejected_counted_and_reported(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
@@ -155,91 +225,13 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
         g.wait_for(lambda: intake.missed == missed + 1, timeout=30)
 
 
-def test_numerical_guard_puts_the_plant_in_its_safe_state_and_the_graph_runs_on(domain_id):
-    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
-        g.run_cycles(2, timeout=120)
-        plant = _plant(g, 'cyl1_intake1')
-        (r,) = g.set_params(_node(g, 'cyl1_intake1'), fault='nonfinite_state')
-        assert r.successful
-        c0 = g.cycles()
-        g.run_cycles(2, timeout=120)
-        assert 'numerical guard' in plant.fault and 'non-finite' in plant.fault.lower()
-        assert all(math.isfinite(x) for x in plant.valve.state)
-        assert plant.valve.state[S_Y] < 1e-4  # lift: seated
-        assert plant.rejected_by['valve_fault'] >= 1  # the next OPEN was refused
-        g.wait_for(lambda: (g.diagnostic('hvts/plant/cyl1_intake1') or (0,))[0] == 2, timeout=30)
-        assert 'numerical guard' in g.diagnostic('hvts/plant/cyl1_intake1')[1]
-        assert g.obs.status['cyl1_intake1'].level == 2
-        other = [e for e in g.obs.events if e.valve_id == 'cyl1_exhaust1' and e.cycle >= c0]
-        assert other  # the other valve, and the engine, went on
-
-
-def _run_with_fault(domain_id, setup, cycles=4, **graph):
-    g = EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, **graph)
-    try:
-        g.run_cycles(2, timeout=120)
-        setup(g)
-        g.run_cycles(cycles, timeout=180)
-    except BaseException:
-        g.close()
-        raise
-    return g
-
-
 def _ecu_diag(g):
     g.wait_for(lambda: g.diagnostic('hvts/ecu') is not None and g.ecu.faults
                and all(k in g.diagnostic('hvts/ecu')[1] for k in g.ecu.faults), timeout=30)
     return g.diagnostic('hvts/ecu')
 
 
-def test_ecu_detects_supply_pressure_loss(domain_id):
-    g = _run_with_fault(domain_id, lambda g: g.set_params(_node(g, 'cyl1_intake1'), fault='supply_loss'))
-    try:
-        assert set(g.ecu.faults) == {'supply_pressure_low'}
-        assert set(g.ecu.faults['supply_pressure_low']) == {'cyl1_intake1'}
-        lvl, msg, kv = _ecu_diag(g)
-        assert lvl == 2 and 'supply_pressure_low' in msg and 'MPa' in kv['supply_pressure_low/cyl1_intake1']
-    finally:
-        g.close()
-
-
-def test_ecu_detects_slow_spool_and_still_hits_timing(domain_id):
-    g = _run_with_fault(domain_id, lambda g: g.set_params(_node(g, 'cyl1_exhaust1'), fault='slow_spool'),
-                        cycles=5)
-    try:
-        assert set(g.ecu.faults) == {'slow_spool'} and set(g.ecu.faults['slow_spool']) == {'cyl1_exhaust1'}
-        lvl, msg, _ = _ecu_diag(g)
-        assert lvl == 1 and 'slow_spool' in msg
-        last = [e for e in g.obs.events if e.valve_id == 'cyl1_exhaust1'][-1]
-        from hvts_ros.engine import angle_error
-        assert abs(math.degrees(angle_error(last.opening_angle, last.target_opening_angle))) < 1.0
-    finally:
-        g.close()
-
-
-def test_ecu_detects_stuck_spool(domain_id):
-    g = _run_with_fault(domain_id, lambda g: g.set_params(_node(g, 'cyl1_intake1'), fault='stuck_spool'))
-    try:
-        assert set(g.ecu.faults) == {'no_valve_events'}
-        assert set(g.ecu.faults['no_valve_events']) == {'cyl1_intake1'}
-        assert _ecu_diag(g)[0] == 2
-    finally:
-        g.close()
-
-
-def test_ecu_detects_clash_risk(domain_id):
-    g = _run_with_fault(domain_id, lambda g: g.set_params(g.ecu, exhaust_close_deg=[718.0] * 4))
-    try:
-        assert set(g.ecu.faults) == {'clash_risk'} and set(g.ecu.faults['clash_risk']) == {'cyl1_exhaust1'}
-        assert _ecu_diag(g)[0] == 2
-        # back to a safe map: the fault clears with the next clean event
-        g.set_params(g.ecu, exhaust_close_deg=[710.0] * 4)
-        g.run_cycles(3, timeout=180)
-        assert 'clash_risk' not in g.ecu.faults
-    finally:
-        g.close()
-
-
+@pytest.mark.graph
 def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
@@ -263,6 +255,8 @@ def test_crank_signal_loss_closes_every_valve_and_recovers(domain_id):
         assert len(g.obs.events) >= n + 4  # scheduling resumed: both valves, two cycles
 
 
+@pytest.mark.graph
+@pytest.mark.slow
 def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readable(domain_id, tmp_path):
     """SIGKILL one plant mid-run (lockstep, recorded), start it again: the engine runs on
     without it, the new process joins the running clock and makes its next actuation
@@ -306,6 +300,8 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readab
         [e for e in rec.events if e['valve_id'] == vid and e['opening_time'] > t_join], after)) == 0.0
 
 
+@pytest.mark.graph
+@pytest.mark.slow
 def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
     """One process per node, batches every 15 ms of sim time, and a crank that stops between
     two batch times: on SIGINT each plant publishes the samples it still holds before its
@@ -323,3 +319,90 @@ def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
     period = ValveParams().dt * 10  # sample_decimation 10
     for vid in ('cyl1_intake1', 'cyl1_exhaust1'):
         assert g.obs.samples[vid] == int(round(t_end / period)), (vid, g.obs.samples[vid], t_end)
+
+
+@pytest.mark.graph
+def test_ecu_watchdog_runs_on_a_steady_clock_while_sim_time_stops(ros_context):
+    """use_sim_time true and no /clock: the ECU's crank watchdog still fires (a timer on ROS
+    time would wait for the clock it watches)."""
+    import rclpy
+    from hvts_msgs.msg import CrankState
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.common import make_executor
+    from hvts_ros.nodes.ecu_node import EcuNode
+    ecu = EcuNode(context=ros_context, parameter_overrides=[
+        Parameter('use_sim_time', value=True), Parameter('crank_timeout_wall', value=0.3),
+        Parameter('cylinders', value=1), Parameter('valves_per_cylinder', value=2)])
+    feeder = rclpy.create_node('feeder', context=ros_context)
+    pub = feeder.create_publisher(CrankState, '/crank_state', RELIABLE)
+    ex = make_executor(ros_context)
+    for n in (ecu, feeder):
+        ex.add_node(n)
+    import time
+    try:
+        end = time.monotonic() + 30
+        while pub.get_subscription_count() < 1 and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+        pub.publish(CrankState(angle=0.1, speed=314.0, speed_setpoint=314.0, crank_signal=True))
+        end = time.monotonic() + 10
+        while 'crank_signal_lost' not in ecu.faults and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+        assert 'crank_signal_lost' in ecu.faults and 'wall time' in ecu.faults['crank_signal_lost']['crank']
+    finally:
+        ex.shutdown()
+        ecu.destroy_node()
+        feeder.destroy_node()
+
+
+@pytest.mark.graph
+def test_a_lockstep_crank_waiting_on_a_dead_plant_is_no_crank_loss_for_the_ecu(domain_id):
+    """A plant stops answering in lockstep: the crank waits its lockstep_timeout (3 s of wall
+    time) before it leaves the plant out; the ECU, which hears no crank state meanwhile,
+    must not call that a crank loss (it commanded every valve CLOSE and closed a healthy
+    exhaust 104 deg early)."""
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+        g.run_cycles(2, timeout=120)
+        dead = _node(g, 'cyl1_intake1')
+        g.executor.remove_node(dead)
+        try:
+            c = g.cycles()
+            g.run_cycles(3, timeout=120)
+            later = [e for e in g.obs.events if e.valve_id == 'cyl1_exhaust1' and e.cycle > c]
+        finally:
+            g.executor.add_node(dead)
+        assert 'crank_signal_lost' not in g.ecu.core.fault_counts, g.ecu.faults
+        assert later and all(abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0 for e in later)
+
+
+@pytest.mark.graph
+def test_a_dead_ecu_leaves_no_valve_open_and_a_restarted_ecu_takes_over(domain_id):
+    """The ECU dies between a valve's OPEN and its CLOSE: the plant's driver watchdog closes
+    the valve driver_watchdog after the OPEN and reports ERROR. A new ECU (a later epoch,
+    sequence from 1 again) takes the valves over: actuations resume, no command refused."""
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.ecu_node import EcuNode
+    from hvts_ros.plant import SETTINGS
+    from hvts_ros.schema import Command
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id,
+                     crank_params={'lockstep_ecu': False}) as g:
+        g.run_cycles(2, timeout=120)
+        plant = _plant(g, 'cyl1_intake1')
+        g.wait_for(lambda: plant.driver[1] == Command.OPEN, timeout=60)  # OPEN heard, CLOSE not yet
+        old = g.ecu
+        g.executor.remove_node(old)
+        g.nodes.remove(old)
+        old.destroy_node()
+        t_open = plant.driver[0]
+        g.wait_for(lambda: g.sim_time() > t_open + SETTINGS['driver_watchdog'][0] + 0.05, timeout=120)
+        assert plant.watchdog_closes == 1 and plant.valve.state[S_Y] < 1e-4
+        g.wait_for(lambda: (g.diagnostic('hvts/plant/cyl1_intake1') or (0,))[0] == 2, timeout=30)
+        assert 'driver watchdog' in g.diagnostic('hvts/plant/cyl1_intake1')[1]
+        n = len(g.obs.events)
+        g.ecu = EcuNode(context=g.ctx, parameter_overrides=[Parameter('cylinders', value=1),
+                                                             Parameter('valves_per_cylinder', value=2)])
+        g._add(g.ecu)
+        g.wait_for(lambda: len([e for e in g.obs.events[n:] if e.valve_id == 'cyl1_intake1']) >= 2, timeout=120)
+        assert plant.epoch == g.ecu.core.epoch and plant.takeovers == 1
+        assert plant.rejected == 0 and plant.health()[0] != 2
