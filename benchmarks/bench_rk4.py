@@ -25,10 +25,12 @@ import time
 
 import numpy as np
 
+from hvts_ros.model import integrator
 from hvts_ros.model import reference as ref
 from hvts_ros.model.params import ValveParams, stable_dt_limit
 from hvts_ros.model.valve import Valve, ValveBank
 
+R_RK4 = getattr(integrator, 'R_RK4', 4)  # results column: RK4 (sub)steps taken
 DTS = (2e-6, 4e-6, 8e-6, 12e-6, 16e-6)
 # (label, metric, scale to the printed unit)
 COLUMNS = (('lift um', 'lift_err_m', 1e6), ('p_A %', 'p_a_err', 100.0), ('p_B %', 'p_b_err', 100.0),
@@ -133,7 +135,7 @@ def speed(p: ValveParams, dts, duration: float, n_bank: int = 16) -> None:
         sub = 0
         for _ in range(steps // chunk):
             bank.advance_steps(chunk)
-            sub += int(bank.results[:, 4].sum())
+            sub += int(bank.results[:, R_RK4].sum())
         cpu = time.process_time() - c0
         wall = time.perf_counter() - w0
         sim = steps * dt
