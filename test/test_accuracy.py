@@ -140,16 +140,23 @@ def test_fourth_order_convergence():
     lift 1e-11 m, p_A 1e-8 of p_s), so the ratio is the step's own."""
     p = ValveParams()
     dts = (4e-6, 2e-6, 1e-6)
-    worst = {k: np.zeros(len(dts)) for k in ('lift_err_m', 'spool_err_m', 'p_a_err')}
+    keys = ('lift_err_m', 'spool_err_m', 'p_a_err')
+    rows = []  # (scenario, phase, {metric: errors per dt})
     for scenario in ('open', 'hold'):
         for f in ref.phases(3, SEED):
             cmds = ref.scenario_commands(scenario, dts[0], float(f))
             r = ref.reference_run(p, cmds, ref.T_END, t_grid=[ref.T_END])
-            for i, dt in enumerate(dts):
+            errs = {k: [] for k in keys}
+            for dt in dts:
                 e = ref.compare(p.replace(dt=dt), cmds, ref.T_END, ref=r)
                 assert e['status'] == 0, e['status_text']
-                for k in worst:
-                    worst[k][i] = max(worst[k][i], e[k])
-    for k, w in worst.items():
+                for k in keys:
+                    errs[k].append(e[k])
+            rows.append((scenario, f, errs))
+    for k in keys:
+        w = np.max([row[2][k] for row in rows], axis=0)
         ratio = math.sqrt(w[0] / w[-1])  # geometric mean per halving
-        assert ratio >= 10.0, f'{k}: worst errors {w} at dt {dts}: {ratio:.2f} per halving'
+        detail = '\n'.join(f'  {sc} phase {f:.3f}: ' + ' '.join(f'{x:.3g}' for x in errs[k])
+                           for sc, f, errs in rows)
+        assert ratio >= 10.0, (f'{k}: worst errors {w} at dt {dts}: {ratio:.2f} per halving\n'
+                               + detail)
