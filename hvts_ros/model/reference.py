@@ -12,12 +12,19 @@ Because it shares the right-hand side, the reference measures the integrator's e
 only (step size, non-smooth points, event interpolation, rest-state fixed points), not
 the model's. scipy is imported inside the functions: the package itself does not need it.
 
+Cost: one 14 ms run takes about 1300 DOP853 steps, 26 000 calls of the compiled rhs,
+0.12-0.16 s of CPU; the Radau cross-check about 20 times more. Its own error, from
+rtol 1e-11/1e-13 and Radau (test/test_accuracy.py): lift about 1e-13 m, pressures
+about 3e-8 of p_s (in the fast P->B transient as the spool leaves its stop), event
+times about 1e-13 s.
+
 Functions:
   reference_run(params, commands, t_end, t_grid)   the converged solution
   rk4_run(params, commands, t_end)                 the same case through ``Valve``
   compare(params, commands, t_end)                 errors of the second against the first
   scenario_commands(scenario, dt, phase)           the paper's profile with a command phase
   phase_study(params, dt, scenario, n_phases)      compare() over command phases in one step
+  rest_residual(params, state)                     the true ds/dt at a state
 """
 from __future__ import annotations
 
@@ -83,7 +90,7 @@ class RefRun:
     crossings: list           # [(t, kind, direction)] every root found; kind 'seat' | 'threshold'
     final_state: np.ndarray   # (N_STATE,) at t_end
     n_rhs: int                # right-hand side evaluations
-    n_steps: int              # accepted solver steps (DOP853: approximated by nfev / 12)
+    n_steps: int              # accepted solver steps
     cpu_s: float              # process CPU time of the integration [s]
 
     def state_at(self, t) -> np.ndarray:
