@@ -1,7 +1,6 @@
 """EcuCore without DDS: timing map, scheduling, closed loop, partial-lift learning, monitors,
 bounded history, feed-forward from the plants' parameters, impossible timing refused."""
 import math
-from dataclasses import replace
 
 import pytest
 
@@ -10,6 +9,7 @@ from hvts_ros import ecu as ecu_mod
 from hvts_ros.ecu import (DEFAULT_MAP, HISTORY, MONITOR, EcuCore, delay_table, map_weights, nominal_delays,
                           validate_timing_map)
 from hvts_ros.engine import CYCLE, cylinder_offset, rpm_to_rad_s
+from hvts_ros.model.equations import S_Y
 from hvts_ros.model.params import ParameterError, ValveParams
 from hvts_ros.plant import PlantCore
 from hvts_ros.schema import Command
@@ -247,7 +247,7 @@ def test_crank_signal_loss_closes_every_valve_stops_scheduling_and_recovers():
     n = len(eng.commands)
     eng.run_for(0.06)
     assert len(eng.commands) == n  # nothing scheduled while blind
-    assert all(p.valve.state[3] < 1e-4 for p in eng.plants.values())  # S_Y: every valve seated
+    assert all(p.valve.state[S_Y] < 1e-4 for p in eng.plants.values())  # every valve seated
     eng.crank_signal = True
     eng.step()
     # (the exhaust OPEN sent just before the loss held the valve open over TDC until the
@@ -336,4 +336,3 @@ def test_monitor_and_loop_settings_are_range_checked():
     assert core.gain == 0.8
     with pytest.raises(ParameterError, match="'cylinders'"):
         EcuCore(0, 2)
-    assert replace  # (dataclasses.replace used by the cores' users)

@@ -100,10 +100,11 @@ def test_bad_yaml_in_a_node_process_exits_2_with_one_line(tmp_path, node, body, 
 
 
 @pytest.mark.graph
-def test_an_error_in_a_callback_is_not_reported_as_a_configuration_error(node_main, monkeypatch):
+def test_an_error_in_a_callback_is_not_reported_as_a_configuration_error(domain_id, monkeypatch):
     """run_node maps start-up configuration errors to exit 2; a ValueError raised later (in
     a callback: a bug) comes out with its traceback."""
     from hvts_ros.nodes import common
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
 
     class Boom:
         def __init__(self):
