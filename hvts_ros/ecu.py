@@ -66,7 +66,10 @@ Monitoring (kept in `faults`, reported by the adapter):
                       fall between two ticks and its command never be sent; the ECU
                       schedules with two ticks instead until lead_time is set (ERROR);
   crank_time_jump     a crank state more than max_crank_step after the last one: refused
-                      and counted (WARN).
+                      and counted (WARN);
+  duplicate_valve_events  a second event answering the same OPEN: two plants simulate one
+                      valve (ERROR; the duplicate is not used; cleared after DUPLICATE_CLEAR
+                      events in a row without one).
 A fault clears when the condition is gone (a normal event, the crank back).
 """
 from __future__ import annotations
@@ -115,8 +118,9 @@ LOOP = {  # name: (default, lo, hi, unit, description)
                   'tick_period plus the latency)'),
 }
 ERROR_FAULTS = {'crank_signal_lost', 'supply_pressure_low', 'no_valve_events', 'clash_risk',
-                'lead_time_short'}
+                'lead_time_short', 'duplicate_valve_events'}
 HISTORY = 64  # timing errors kept per valve
+DUPLICATE_CLEAR = 4  # events in a row without a duplicate that clear duplicate_valve_events
 
 
 @dataclass(frozen=True)
@@ -276,6 +280,8 @@ class ValveSchedule:
         # execution times of the OPENs sent that no event has answered yet, oldest first (with
         # the lead, the next OPEN goes out before the event of the last one is in)
         self.unanswered: deque[float] = deque(maxlen=64)
+        self.last_answered = math.nan  # OPEN execution time of the last event [s]
+        self.clean_events = 0          # events in a row that answered an OPEN of their own
         self.seq = 0
         self.errors_deg: deque[tuple[float, float]] = deque(maxlen=HISTORY)  # (opening, closing)
         self.target_lift = 0.0   # peak lift aimed at now [m]; 0: full lift
@@ -621,6 +627,16 @@ class EcuCore:
         if math.isfinite(e.open_command_time):
             v.answered(e.open_command_time)
         self._clear(out, 'no_valve_events', v.valve_id)
+        if e.open_command_time == v.last_answered:
+            v.clean_events = 0
+            self._raise(out, 'duplicate_valve_events', v.valve_id,
+                        f'two events answer the OPEN at {e.open_command_time:.6f} s: a second plant '
+                        'simulates this valve')
+            return out
+        v.last_answered = e.open_command_time
+        v.clean_events += 1
+        if v.clean_events >= DUPLICATE_CLEAR:
+            self._clear(out, 'duplicate_valve_events', v.valve_id)
         d_open = e.opening_time - e.open_command_time
         d_close = e.closing_time - e.close_command_time
         v.errors_deg.append((math.degrees(angle_error(e.opening_angle, e.target_opening_angle)),

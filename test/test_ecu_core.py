@@ -336,3 +336,30 @@ def test_monitor_and_loop_settings_are_range_checked():
     assert core.gain == 0.8
     with pytest.raises(ParameterError, match="'cylinders'"):
         EcuCore(0, 2)
+
+
+def test_a_second_plant_for_a_valve_is_an_error_and_its_events_are_not_used():
+    """Two plants for cyl1_intake1 (each answers the same commands): duplicate_valve_events
+    (ERROR), the loop keeps the delays of one; it clears once the second plant is gone."""
+    eng = CoreEngine(rpm=3000)
+    twin = PlantCore('cyl1_intake1')
+    real_deliver = eng.deliver
+
+    def deliver(out):
+        real_deliver(out)
+        for c in out.commands:
+            if c.valve_id == 'cyl1_intake1':
+                twin.on_command(c, c.stamp)
+    eng.deliver = deliver
+    real_step = eng.step
+
+    def step():
+        real_step()
+        for e in twin.on_crank((eng.k - 1) * eng.tick, eng.angle, eng.speed, eng.setpoint).events:
+            eng.faults += eng.ecu.on_event(e)
+    eng.step = step
+    eng.run_cycles(3)
+    assert _faults(eng) == {'duplicate_valve_events': {'cyl1_intake1'}} and eng.ecu.health()[0] == 2
+    eng.step = real_step
+    eng.run_cycles(6)
+    assert _faults(eng) == {}
