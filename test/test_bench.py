@@ -233,3 +233,15 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
     assert not (out / 'bag' / 'metadata.yaml').exists()
     (r,) = s['recovered']
     assert r['messages'] > 0 and not r['complete'] and s['events'] > 0
+
+
+def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
+    out = tmp_path / 'out'
+    (out / 'bag').mkdir(parents=True)
+    with open(out / 'bag' / 'bag.mcap', 'wb') as f:  # as a recorder started by hand would hold it
+        f.write(b'\x89MCAP0\r\n')
+        f.flush()
+        p = bench('--cylinders', 1, '--cycles', 2, '--out', out, timeout=60)
+        assert p.returncode == 2 and 'is being written by process' in p.stderr and str(os.getpid()) in p.stderr, \
+            p.stderr
+        assert (out / 'bag' / 'bag.mcap').exists()
