@@ -27,10 +27,10 @@ Corrections to the paper's equations, needed for an explicit fixed-step integrat
 (each constant is a documented parameter of ``ValveParams``):
 
 * (2) Stribeck friction: the paper writes exp(-v/c_s); it must be exp(-|v|/c_s)
-  (otherwise the force explodes for negative v). sign(v) is replaced by
-  tanh(v / friction_smoothing_velocity).
+  (otherwise the force explodes for negative v). sign(v) is replaced by the
+  sigmoid v / sqrt(v^2 + v_e^2), v_e = friction_smoothing_velocity.
 * (3) bulk modulus: log is log10 (so that E(p_odn) = E_0); E -> 0 as p -> 0, so
-  pressures are absolute and E is evaluated at max(p, pressure_floor).
+  pressures are absolute and E is evaluated at a smooth max(p, pressure_floor).
 * (4)-(5) orifice flow: sign(dp) sqrt(|dp|) has an infinite slope at dp = 0; it is
   replaced by dp / (dp^2 + dp_t^2)^(1/4) (laminar below dp_t =
   laminar_transition_pressure, turbulent above; the relative error is below
@@ -41,9 +41,16 @@ Corrections to the paper's equations, needed for an explicit fixed-step integrat
 * (7) single-rod actuator: A_1 p_A - A_2 p_B with A_2 < A_1 (the paper's unequal
   lift and return slopes).
 
-Everything in this module is compiled with numba (``nopython``, ``nogil``,
-cached); ``rhs.py_func`` is the same code as plain Python, used by the
-independent scipy reference in the tests and benchmarks.
+Non-smooth points that remain (contact onsets, the spool centre) are located inside
+the step by the integrator. Added to the paper's forces, each a parameter: the
+steady-state flow force on the spool lands (section 2.1's "hydrodynamic forces"),
+the ambient pressure on the rod cross-section, and the line oil's inertia in the
+moving mass of eq. (1) (``ValveParams.moving_mass``).
+
+Everything in this module is compiled with numba (``nopython``, ``nogil``, cached),
+branch-free and in strict IEEE arithmetic; ``rhs_range`` is the one implementation of
+the right-hand side, used by the batched kernel for many valves (SIMD lanes) and,
+through ``rhs()``, by the independent scipy reference in the tests and benchmarks.
 """
 from __future__ import annotations
 
@@ -74,8 +81,8 @@ U_HOLD = 0.0
  P_KSAFE, P_FSAFE, P_KSEAT, P_CSEAT, P_KEND, P_CEND, P_LCUSH, P_CCUSH,
  P_FEXT, P_KFF, P_FROD,
  # derived: reciprocals and products, so that the right-hand side multiplies instead of divides
- P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB) = range(49)
-N_PARAMS = 49
+ P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB, P_INV_LCUSH, P_CCUSH_ON, P_THR) = range(52)
+N_PARAMS = 52
 
 
 def pack(params: ValveParams) -> np.ndarray:
@@ -133,25 +140,84 @@ def pack(params: ValveParams) -> np.ndarray:
     v[P_HALF_E0] = 0.5 * p.bulk_modulus
     v[P_INV_VEPS] = 1.0 / p.friction_smoothing_velocity
     v[P_INV_CSTRIB] = 1.0 / p.stribeck_velocity
+    v[P_INV_LCUSH] = 1.0 / p.cushion_length if p.cushion_length > 0.0 else 0.0
+    v[P_CCUSH_ON] = p.cushion_damping if p.cushion_length > 0.0 else 0.0
+    v[P_THR] = p.timing_lift_threshold
     return v
 
 
-# fast-math without 'nnan'/'ninf', so that the NaN/inf guard keeps working
-_JIT = dict(nogil=True, cache=True, error_model='numpy',
-            fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
+# Strict IEEE arithmetic (no fast-math): the batched kernel evaluates many valves in SIMD
+# lanes and single valves in scalar code; both give bit-identical results only without
+# reassociation, contraction or approximate functions. The model functions are
+# branch-free (min/max/select) and call no libm function but sqrt, so that LLVM
+# vectorises the loop over valves.
+_JIT = dict(nogil=True, cache=True, error_model='numpy')
+_INLINE = dict(_JIT, inline='always')
+
+LN10 = math.log(10.0)
 
 
 @njit(**_JIT)
-def bulk_modulus(p, pv):
-    """Eq. (3): E(p) = 1/2 E_0 log10(99 p / p_odn + 1), p floored at pressure_floor [Pa].
+def ln(z):
+    """Natural logarithm for 1 <= z <= 2^32, from square roots and a series [1].
 
-    The floor is a smooth maximum, p_e = (p + sqrt(p^2 + 4 p_f^2)) / 2 (p_e = p_f at p = 0,
-    p_e - p < p_f^2 / p above): a hard max(p, p_f) has a kink that costs RK4 its order
-    wherever a chamber drains to the floor (HOLD at part lift).
+    y = z^(1/16) (four square roots) lies in [1, 4]; ln z = 32 atanh((y-1)/(y+1)) with the
+    atanh series to the 21st power: relative error below 1e-12 for z <= 1e4 (tested
+    against math.log; z = 1 + 99 p / p_odn stays below 1e4 up to 2 GPa). Written out so
+    that it vectorises (llvmlite from PyPI has no vector libm).
     """
-    pf = pv[P_PFLOOR]
-    pe = 0.5 * (p + math.sqrt(p * p + 4.0 * pf * pf))
-    return pv[P_HALF_E0] * math.log10(pv[P_E_SLOPE] * pe + 1.0)
+    y = math.sqrt(math.sqrt(math.sqrt(math.sqrt(z))))
+    w = (y - 1.0) / (y + 1.0)
+    w2 = w * w
+    s = 1.0 / 21.0
+    s = s * w2 + 1.0 / 19.0
+    s = s * w2 + 1.0 / 17.0
+    s = s * w2 + 1.0 / 15.0
+    s = s * w2 + 1.0 / 13.0
+    s = s * w2 + 1.0 / 11.0
+    s = s * w2 + 1.0 / 9.0
+    s = s * w2 + 1.0 / 7.0
+    s = s * w2 + 1.0 / 5.0
+    s = s * w2 + 1.0 / 3.0
+    s = s * w2 + 1.0
+    return 32.0 * w * s
+
+
+@njit(**_JIT)
+def exp_neg(u):
+    """exp(-u) for u >= 0 [1]: (Taylor series of exp(-u/128) to the 10th power)^128.
+
+    u is clamped at 40 (exp(-40) = 4e-18). Relative error below 1e-9 (tested against
+    math.exp); vectorisable like ln().
+    """
+    u = min(u, 40.0)
+    a = u * (-1.0 / 128.0)
+    e = 1.0 / 3628800.0
+    e = e * a + 1.0 / 362880.0
+    e = e * a + 1.0 / 40320.0
+    e = e * a + 1.0 / 5040.0
+    e = e * a + 1.0 / 720.0
+    e = e * a + 1.0 / 120.0
+    e = e * a + 1.0 / 24.0
+    e = e * a + 1.0 / 6.0
+    e = e * a + 0.5
+    e = e * a + 1.0
+    e = e * a + 1.0
+    for _ in range(7):
+        e = e * e
+    return e
+
+
+@njit(**_JIT)
+def bulk_modulus(p, p_floor, e_slope, half_e0):
+    """Eq. (3): E(p) = 1/2 E_0 log10(99 p / p_odn + 1), p smoothly floored at p_floor [Pa].
+
+    e_slope = 99 / p_odn, half_e0 = E_0 / 2. The floor is a smooth maximum,
+    p_e = (p + sqrt(p^2 + 4 p_f^2)) / 2 (p_e = p_f at p = 0, p_e - p < p_f^2 / p above): a
+    hard max(p, p_f) has a kink that costs RK4 its order where a chamber drains to the floor.
+    """
+    pe = 0.5 * (p + math.sqrt(p * p + 4.0 * p_floor * p_floor))
+    return half_e0 * (ln(e_slope * pe + 1.0) * (1.0 / LN10))
 
 
 @njit(**_JIT)
@@ -161,7 +227,32 @@ def orifice_root(dp, dpt):
 
 
 @njit(**_JIT)
-def cushion_force(y, v, pv):
+def contact_force(penetration, approach_speed, k, lam):
+    """Push-only Hunt-Crossley contact of a stop or seat [N]: F = d (k + lambda d').
+
+    d = penetration (no force for d <= 0), d' = approach_speed. The force rises from 0 at
+    first touch (no jump, unlike Kelvin-Voigt k d + c d'), and the damping lambda d gives
+    the restitution e = 1 - 2 lambda v / (3 k) at impact speed v (Hunt & Crossley, J. Appl.
+    Mech. 42, 1975). Its only non-smooth point is d = 0, which the integrator locates
+    inside the step (integrator.py, contact onsets). Clamped at 0: it never pulls.
+    """
+    d = max(penetration, 0.0)
+    return max(d * (k + lam * approach_speed), 0.0)
+
+
+@njit(**_JIT)
+def stribeck_friction(v, sigma, fc0, fs0, inv_veps, inv_cs):
+    """Eq. (2): F_t = sigma v + sign(v) [F_c0 + F_s0 exp(-|v|/c_s)] [N].
+
+    sign(v) is regularised as v / sqrt(v^2 + v_e^2) (v_e = friction_smoothing_velocity), a
+    smooth sigmoid like tanh(v / v_e) that costs one square root.
+    """
+    z = v * inv_veps
+    return sigma * v + z / math.sqrt(1.0 + z * z) * (fc0 + fs0 * exp_neg(abs(v) * inv_cs))
+
+
+@njit(**_JIT)
+def cushion_force(y, v, stroke, lc_inv, c_cush):
     """Cushioning (valve braking) at both ends of the stroke [N], positive opening.
 
     Paper section 3.4: the mechanical module of the actuator simulates "amortizations
@@ -170,178 +261,126 @@ def cushion_force(y, v, pv):
     coefficient rises smoothly (smoothstep) from 0 at cushion_length from an end to
     cushion_damping at the end, acting only while the valve moves toward that end
     (a check valve frees the way out). F = -c(d) v, continuous at v = 0.
+    lc_inv = 1 / cushion_length (c_cush = 0 when there is no cushion).
     """
-    lc = pv[P_LCUSH]
-    if lc <= 0.0:
-        return 0.0
-    if v < 0.0:
-        d = y
-    elif v > 0.0:
-        d = pv[P_STROKE] - y
-    else:
-        return 0.0
-    if d >= lc:
-        return 0.0
-    if d <= 0.0:
-        return -pv[P_CCUSH] * v
-    sd = d / lc
-    sd = sd * sd * (3.0 - 2.0 * sd)
-    return -pv[P_CCUSH] * (1.0 - sd) * v
+    d = y if v < 0.0 else stroke - y
+    r = min(max(d * lc_inv, 0.0), 1.0)
+    return -c_cush * (1.0 - r * r * (3.0 - 2.0 * r)) * v
 
 
 @njit(**_JIT)
-def contact_force(penetration, approach_speed, k, lam):
-    """Push-only Hunt-Crossley contact of a stop or seat [N]: F = d (k + lambda d').
+def rhs_range(S, P, FE, D, Q, j0, j1):
+    """ds/dt of valves j0..j1-1: columns of S (N_STATE, n) into D; flows of eqs. (4)-(6), (11) into Q.
 
-    d = penetration > 0, d' = approach_speed. The force rises from 0 at first touch
-    (no jump, unlike Kelvin-Voigt k d + c d'), and the damping lambda d makes the
-    restitution e = 1 - 2 lambda v / (3 k) at impact speed v (Hunt & Crossley, J. Appl.
-    Mech. 42, 1975). Its only non-smooth point is d = 0, which the integrator locates
-    inside the step (integrator.py, contact onsets). Clamped at 0: it never pulls.
+    The loop over valves is in this function, so that LLVM vectorises it (SIMD lanes);
+    one valve is the range (j, j + 1) through the same code.
+
+    Q[:, j] = [Q_1, Q_2, Q_3, Q_4, Q_A, Q_B, Q_v, Q_supply] [m^3/s]: Q_1 P->A, Q_2 A->T,
+    Q_3 P->B, Q_4 B->T; Q_A = Q_1 - Q_2 and Q_B = Q_3 - Q_4 into the chambers; Q_v =
+    K_v (p_A - p_B) the piston leakage A->B; Q_supply = Q_1 + Q_3 drawn from the supply.
+    Eq. (6), sg(x) = x for x >= 0 and 0 below, opens Q_1 and Q_4 with sg(x) and Q_2 and
+    Q_3 with sg(-x) (zero overlap), the spool clamped to its stroke.
+
+    Spool (section 3.1): coil lag di/dt = (u - i)/tau; m_s x'' = F_sol i - k x - c x'
+    + flow force (section 2.1) + stop contacts. Actuator (7) with the moving mass of (1);
+    chambers by continuity (8): V/E(p) dp/dt = Q - A dy/dt - Q_v with absorption (9)
+    Q_h = A dy/dt and leakage (11). Supply line: C_s dp_s/dt = G_s (p_set - p_s) - Q_supply.
     """
-    f = penetration * (k + lam * approach_speed)
-    return f if f > 0.0 else 0.0
-
-
-@njit(**_JIT)
-def stribeck_friction(v, pv):
-    """Eq. (2): F_t = sigma v + sign(v) [F_c0 + F_s0 exp(-|v|/c_s)] with sign -> tanh [N]."""
-    return pv[P_SIGMA] * v + math.tanh(v * pv[P_INV_VEPS]) * (
-        pv[P_FC0] + pv[P_FS0] * math.exp(-abs(v) * pv[P_INV_CSTRIB]))
-
-
-@njit(**_JIT)
-def flows(s, pv, out):
-    """Eqs. (4)-(6) and (11): out = [Q_1, Q_2, Q_3, Q_4, Q_A, Q_B, Q_v, Q_supply] [m^3/s].
-
-    Q_1: P->A, Q_2: A->T, Q_3: P->B, Q_4: B->T; Q_A = Q_1 - Q_2 and Q_B = Q_3 - Q_4 are the
-    flows into the chambers; Q_v = K_v (p_A - p_B) the piston leakage from A to B;
-    Q_supply = Q_1 + Q_3 is drawn from the supply. Eq. (6), sg(x) = x for x >= 0 and 0 for
-    x < 0, gives the opening of each land: Q_1 and Q_4 carry sg(x), Q_2 and Q_3 sg(-x).
-    """
-    xmax = pv[P_XMAX]
-    x = s[S_X]
-    if x > xmax:
-        x = xmax
-    elif x < -xmax:
-        x = -xmax
-    k = pv[P_FLOWGAIN]
-    w = pv[P_W]
-    dpt = pv[P_DPT]
-    pa = s[S_PA]
-    pb = s[S_PB]
-    ps = s[S_PS]
-    pt = pv[P_PT]
-    # zero overlap: for x > 0 only P->A and B->T are open, for x < 0 only A->T and P->B
-    # (sg(x) or sg(-x) is 0), so only the two open orifices are evaluated
-    kw = k * w
-    if x > 0.0:
-        q1 = kw * x * orifice_root(ps - pa, dpt)
-        q4 = kw * x * orifice_root(pb - pt, dpt)
-        q2 = 0.0
-        q3 = 0.0
-    elif x < 0.0:
-        q2 = kw * -x * orifice_root(pa - pt, dpt)
-        q3 = kw * -x * orifice_root(ps - pb, dpt)
-        q1 = 0.0
-        q4 = 0.0
-    else:
-        q1 = q2 = q3 = q4 = 0.0
-    out[0] = q1
-    out[1] = q2
-    out[2] = q3
-    out[3] = q4
-    out[4] = q1 - q2
-    out[5] = q3 - q4
-    out[6] = pv[P_KV] * (pa - pb)
-    out[7] = q1 + q3
-
-
-@njit(**_JIT)
-def chamber_volumes(y, pv):
-    """V_A(y) = V_A0 + A_1 y and V_B(y) = V_B0 + A_2 (stroke - y) [m^3]."""
-    return pv[P_VA0] + pv[P_A1] * y, pv[P_VB0] + pv[P_A2] * (pv[P_STROKE] - y)
-
-
-@njit(**_JIT)
-def valve_forces(y, v, pa, pb, pv, f_ext):
-    """Net force on the moving valve assembly of eq. (7) [N], positive opening.
-
-    A_1 p_A - A_2 p_B - A_rod p_amb - F_t(v) - F_zew - safety spring + cushions + seat
-    contact + end stop. Pressures are absolute: the rod's outer end carries the ambient
-    pressure, so a uniform pressure everywhere gives no force.
-    """
-    f = pv[P_A1] * pa - pv[P_A2] * pb - pv[P_FROD] - stribeck_friction(v, pv) - f_ext \
-        + cushion_force(y, v, pv)
-    f -= pv[P_KSAFE] * y + pv[P_FSAFE]
-    if y < 0.0:  # valve seat
-        f += contact_force(-y, -v, pv[P_KSEAT], pv[P_CSEAT])
-    over = y - pv[P_STROKE]
-    if over > 0.0:  # stroke end stop
-        f -= contact_force(over, v, pv[P_KEND], pv[P_CEND])
-    return f
-
-
-@njit(**_JIT)
-def spool_flow_force(x, pa, pb, ps, pv):
-    """Steady-state flow ("hydrodynamic", paper section 2.1) force on the spool [N].
-
-    Each open land carries a jet at angle theta whose reaction 2 C_d w |x| dp cos(theta)
-    pulls the spool toward centre: for x > 0 the lands P->A and B->T, for x < 0 A->T and
-    P->B. The pressure drops use the spool clamped to its stroke, as flows() does.
-    """
-    xmax = pv[P_XMAX]
-    if x > xmax:
-        x = xmax
-    elif x < -xmax:
-        x = -xmax
-    if x > 0.0:
-        return -pv[P_KFF] * x * ((ps - pa) + (pb - pv[P_PT]))
-    if x < 0.0:
-        return -pv[P_KFF] * x * ((pa - pv[P_PT]) + (ps - pb))
-    return 0.0
+    for jj in range(j1 - j0):
+        # an unsigned index: numba then skips negative-index wraparound, whose selects
+        # make the addresses opaque to LLVM's dependence analysis (no vectorisation)
+        j = np.uint64(j0 + jj)
+        coil = S[S_COIL, j]
+        x = S[S_X, j]
+        vx = S[S_VX, j]
+        y = S[S_Y, j]
+        v = S[S_V, j]
+        pa = S[S_PA, j]
+        pb = S[S_PB, j]
+        ps = S[S_PS, j]
+        pt = P[P_PT, j]
+        xmax = P[P_XMAX, j]
+        # distributor flows (4)-(6), leakage (11)
+        xc = min(max(x, -xmax), xmax)
+        xp = max(xc, 0.0)
+        xn = max(-xc, 0.0)
+        kw = P[P_FLOWGAIN, j] * P[P_W, j]
+        dpt = P[P_DPT, j]
+        # zero overlap: only two lands are open, so only two orifice roots are evaluated,
+        # on the pressure drops of the open lands (selected, not branched)
+        opening = x > 0.0
+        r_a = orifice_root(ps - pa if opening else pa - pt, dpt)
+        r_b = orifice_root(pb - pt if opening else ps - pb, dpt)
+        q1 = kw * xp * r_a
+        q2 = kw * xn * r_a
+        q3 = kw * xn * r_b
+        q4 = kw * xp * r_b
+        qv = P[P_KV, j] * (pa - pb)
+        qa = q1 - q2
+        qb = q3 - q4
+        qs = q1 + q3
+        Q[0, j] = q1
+        Q[1, j] = q2
+        Q[2, j] = q3
+        Q[3, j] = q4
+        Q[4, j] = qa
+        Q[5, j] = qb
+        Q[6, j] = qv
+        Q[7, j] = qs
+        # spool mechanics (3.1) with the steady-state flow force of each open land (2.1): the
+        # jet reaction 2 C_d w |x| dp cos(theta) pulls the spool toward centre
+        fs = P[P_FSOL, j] * coil - P[P_KSP, j] * x - P[P_CSP, j] * vx
+        fs -= P[P_KFF, j] * (xp * ((ps - pa) + (pb - pt)) - xn * ((pa - pt) + (ps - pb)))
+        kst = P[P_KSTOP, j]
+        lst = P[P_CSTOP, j]
+        fs -= contact_force(x - xmax, vx, kst, lst)
+        fs += contact_force(-xmax - x, -vx, kst, lst)
+        D[S_COIL, j] = (S[S_CMD, j] - coil) * P[P_INV_TAU, j]
+        D[S_X, j] = vx
+        D[S_VX, j] = fs * P[P_INV_MS, j]
+        # continuity (8)-(10) per chamber with absorption (9): V_A = V_A0 + A_1 y,
+        # V_B = V_B0 + A_2 (stroke - y)
+        a1 = P[P_A1, j]
+        a2 = P[P_A2, j]
+        stroke = P[P_STROKE, j]
+        pf = P[P_PFLOOR, j]
+        es = P[P_E_SLOPE, j]
+        he = P[P_HALF_E0, j]
+        va = P[P_VA0, j] + a1 * y
+        vb = P[P_VB0, j] + a2 * (stroke - y)
+        D[S_PA, j] = bulk_modulus(pa, pf, es, he) / va * (qa - a1 * v - qv)
+        D[S_PB, j] = bulk_modulus(pb, pf, es, he) / vb * (qb + a2 * v + qv)
+        D[S_PS, j] = (P[P_GS, j] * (P[P_PS_SET, j] - ps) - qs) * P[P_INV_CS, j]
+        D[S_ENERGY, j] = ps * qs
+        # actuator motion (7) with the moving mass of (1): A_1 p_A - A_2 p_B - A_rod p_amb
+        # - F_t - F_zew - safety spring + cushions + seat - end stop (pressures are absolute:
+        # the rod's outer end carries the ambient pressure)
+        f = a1 * pa - a2 * pb - P[P_FROD, j] - FE[j]
+        f -= stribeck_friction(v, P[P_SIGMA, j], P[P_FC0, j], P[P_FS0, j], P[P_INV_VEPS, j],
+                               P[P_INV_CSTRIB, j])
+        f += cushion_force(y, v, stroke, P[P_INV_LCUSH, j], P[P_CCUSH_ON, j])
+        f -= P[P_KSAFE, j] * y + P[P_FSAFE, j]
+        f += contact_force(-y, -v, P[P_KSEAT, j], P[P_CSEAT, j])
+        f -= contact_force(y - stroke, v, P[P_KEND, j], P[P_CEND, j])
+        D[S_Y, j] = v
+        D[S_V, j] = f * P[P_INV_M, j]
+        D[S_CMD, j] = 0.0
 
 
 @njit(**_JIT)
 def rhs(s, pv, f_ext, ds, q):
-    """ds = ds/dt of the state s (see module docstring); q is scratch for flows().
+    """ds = ds/dt of one valve's state s (see module docstring); q <- its flows (rhs_range)."""
+    fe = np.empty(1)
+    fe[0] = f_ext
+    rhs_range(s.reshape((N_STATE, 1)), pv.reshape((N_PARAMS, 1)), fe, ds.reshape((N_STATE, 1)),
+              q.reshape((8, 1)), 0, 1)
 
-    Spool (section 3.1): coil lag di/dt = (u - i)/tau; m_s x'' = F_sol i - k x - c x'
-    + flow force (section 2.1) + stop contact. Actuator (7) with the moving mass of (1); chambers by
-    continuity (8): Q = Q_s + Q_h + Q_v, i.e. V/E(p) dp/dt = Q - A dy/dt - Q_v, with
-    absorption (9) Q_h = A dy/dt and leakage (11). Supply line: C_s dp_s/dt =
-    G_s (p_set - p_s) - Q_supply.
-    """
-    # spool mechanics (3.1)
-    ds[S_COIL] = (s[S_CMD] - s[S_COIL]) * pv[P_INV_TAU]
-    x = s[S_X]
-    vx = s[S_VX]
-    fs = pv[P_FSOL] * s[S_COIL] - pv[P_KSP] * x - pv[P_CSP] * vx
-    xmax = pv[P_XMAX]
-    if x > xmax:
-        fs -= contact_force(x - xmax, vx, pv[P_KSTOP], pv[P_CSTOP])
-    elif x < -xmax:
-        fs += contact_force(-xmax - x, -vx, pv[P_KSTOP], pv[P_CSTOP])
-    # distributor flows (4)-(6), leakage (11)
-    flows(s, pv, q)
-    y = s[S_Y]
-    v = s[S_V]
-    pa = s[S_PA]
-    pb = s[S_PB]
-    fs += spool_flow_force(x, pa, pb, s[S_PS], pv)
-    ds[S_X] = vx
-    ds[S_VX] = fs * pv[P_INV_MS]
-    va, vb = chamber_volumes(y, pv)
-    # continuity (8)-(10) per chamber with absorption (9)
-    ds[S_PA] = bulk_modulus(pa, pv) / va * (q[4] - pv[P_A1] * v - q[6])
-    ds[S_PB] = bulk_modulus(pb, pv) / vb * (q[5] + pv[P_A2] * v + q[6])
-    # supply line
-    ds[S_PS] = (pv[P_GS] * (pv[P_PS_SET] - s[S_PS]) - q[7]) * pv[P_INV_CS]
-    ds[S_ENERGY] = s[S_PS] * q[7]
-    # actuator motion (7) with the moving mass of (1)
-    ds[S_Y] = v
-    ds[S_V] = valve_forces(y, v, pa, pb, pv, f_ext) * pv[P_INV_M]
-    ds[S_CMD] = 0.0
+
+@njit(**_JIT)
+def flows(s, pv, q):
+    """Eqs. (4)-(6) and (11) for one valve: q = [Q_1, Q_2, Q_3, Q_4, Q_A, Q_B, Q_v, Q_supply]."""
+    ds = np.empty(N_STATE)
+    rhs(s, pv, pv[P_FEXT], ds, q)
 
 
 def rest_state(params: ValveParams, command: float = U_CLOSE) -> np.ndarray:

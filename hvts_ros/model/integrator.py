@@ -29,10 +29,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .equations import (N_INTEGRATED, N_STATE, P_PS_SET, P_STROKE, P_XMAX, S_CMD, S_ENERGY, S_PA,
-                        S_PB, S_PS, S_V, S_VX, S_X, S_Y, rhs)
+from .equations import (N_INTEGRATED, N_STATE, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX, S_CMD, S_ENERGY,
+                        S_PA, S_PB, S_PS, S_V, S_X, S_Y, rhs_range)
 
 # status codes returned by advance()
 STATUS_OK = 0
@@ -76,9 +76,14 @@ STALL_PRESSURE = 1e-3
 STALL_STEPS = 4
 
 _JIT = dict(nogil=True, cache=True, fastmath=False, error_model='numpy')
-# the step, the guard and the event monitor are inlined into advance() (numba IR inlining):
-# 2.75 -> 2.86 M steps/s; inlining rhs() as well was slower (2.76), so it stays a call
+# the per-valve bookkeeping is inlined into advance_bank (numba IR inlining: a call passing
+# numba arrays costs more than the work); rhs_range and _rk4_all are not, because IR
+# inlining keeps LLVM from vectorising their loops over the valves
 _INLINE = dict(_JIT, inline='always')
+
+# per-valve result slots of advance_bank()
+(R_DONE, R_SAMPLES, R_EVENTS, R_APPLIED, R_RK4, R_STATUS) = range(6)
+N_RESULT = 6
 
 
 def new_monitor(state: np.ndarray) -> np.ndarray:
@@ -91,63 +96,118 @@ def new_monitor(state: np.ndarray) -> np.ndarray:
 
 
 @njit(**_INLINE)
-def rk4_step(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q):
-    """One classical RK4 step of size h, in place on s (Butcher tableau 0,1/2,1/2,1; 1/6,1/3,1/3,1/6)."""
-    rhs(s, pv, f_ext, k1, q)
+def _rk4_col(S, j, h, P, FE, K1, K2, K3, K4, T, Q):
+    """One classical RK4 step of size h on valve j, in place on S[:, j].
+
+    Butcher tableau 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6. The same operations, in the
+    same order, as _rk4_all, so that a valve stepped alone and in a bank agree to the bit.
+    """
+    hh = 0.5 * h
+    rhs_range(S, P, FE, K1, Q, j, j + 1)
     for i in range(N_INTEGRATED):
-        tmp[i] = s[i] + 0.5 * h * k1[i]
-    tmp[S_CMD] = s[S_CMD]
-    rhs(tmp, pv, f_ext, k2, q)
+        T[i, j] = S[i, j] + hh * K1[i, j]
+    T[S_CMD, j] = S[S_CMD, j]
+    rhs_range(T, P, FE, K2, Q, j, j + 1)
     for i in range(N_INTEGRATED):
-        tmp[i] = s[i] + 0.5 * h * k2[i]
-    rhs(tmp, pv, f_ext, k3, q)
+        T[i, j] = S[i, j] + hh * K2[i, j]
+    rhs_range(T, P, FE, K3, Q, j, j + 1)
     for i in range(N_INTEGRATED):
-        tmp[i] = s[i] + h * k3[i]
-    rhs(tmp, pv, f_ext, k4, q)
+        T[i, j] = S[i, j] + h * K3[i, j]
+    rhs_range(T, P, FE, K4, Q, j, j + 1)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
-        s[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        S[i, j] += h6 * (K1[i, j] + 2.0 * K2[i, j] + 2.0 * K3[i, j] + K4[i, j])
 
 
-# contact onsets: switching functions g_i(s), > 0 in contact (see _switches)
-N_SWITCH = 5
+@njit(**_JIT)
+def _rk4_all(S, n, h, P, FE, K1, K2, K3, K4, T, Q):
+    """_rk4_col for valves 0..n-1 at once: loops over the valves innermost (SIMD lanes)."""
+    hh = 0.5 * h
+    rhs_range(S, P, FE, K1, Q, 0, n)
+    for i in range(N_INTEGRATED):
+        for j in range(n):
+            T[i, j] = S[i, j] + hh * K1[i, j]
+    for j in range(n):
+        T[S_CMD, j] = S[S_CMD, j]
+    rhs_range(T, P, FE, K2, Q, 0, n)
+    for i in range(N_INTEGRATED):
+        for j in range(n):
+            T[i, j] = S[i, j] + hh * K2[i, j]
+    rhs_range(T, P, FE, K3, Q, 0, n)
+    for i in range(N_INTEGRATED):
+        for j in range(n):
+            T[i, j] = S[i, j] + h * K3[i, j]
+    rhs_range(T, P, FE, K4, Q, 0, n)
+    h6 = h / 6.0
+    for i in range(N_INTEGRATED):
+        for j in range(n):
+            S[i, j] += h6 * (K1[i, j] + 2.0 * K2[i, j] + 2.0 * K3[i, j] + K4[i, j])
+
+
+# contact onsets: switching functions g_i(s), > 0 on one side (see _switches)
+N_SWITCH = 8
 SWITCH_NAMES = ('spool open stop', 'spool close stop', 'valve seat', 'valve end stop',
-                'spool centre')
+                'spool centre', 'valve reversal', 'seat cushion entry', 'end cushion entry')
 SWITCH_TOL = 1e-13  # [s] a located onset is bracketed to this width of time
 MAX_LOCATIONS = 16  # onsets located per grid step; more (a chatter) are stepped through
 
 
 @njit(**_INLINE)
-def _switches(s, pv, g):
-    """The model's non-smooth points as switching functions of the state [m].
+def _switches(S, j, P, G):
+    """The model's non-smooth points as switching functions of valve j's state.
 
     Spool stops (x = +-x_max) and valve seat and end stop (y = 0, y = stroke), where a
-    contact force sets in, and the spool centre (x = 0), where the distributor's flows
-    and flow forces change lands. Each is a position, so its time derivative is a
-    velocity of the state, which the secant search below does not need.
+    contact force sets in; the spool centre (x = 0), where the distributor's flows and
+    flow forces change lands; the valve's reversal (v = 0), where the cushion acting
+    changes ends; the cushion entries (y = l_c, y = stroke - l_c), where the cushion's
+    smoothstep starts. G[:, j] <- the functions [m, m/s].
     """
-    x = s[S_X]
-    xmax = pv[P_XMAX]
-    y = s[S_Y]
-    g[0] = x - xmax
-    g[1] = -xmax - x
-    g[2] = -y
-    g[3] = y - pv[P_STROKE]
-    g[4] = x
+    x = S[S_X, j]
+    xmax = P[P_XMAX, j]
+    y = S[S_Y, j]
+    stroke = P[P_STROKE, j]
+    lc = P[P_LCUSH, j]
+    G[0, j] = x - xmax
+    G[1, j] = -xmax - x
+    G[2, j] = -y
+    G[3, j] = y - stroke
+    G[4, j] = x
+    G[5, j] = S[S_V, j]
+    G[6, j] = lc - y
+    G[7, j] = y - (stroke - lc)
 
 
 @njit(**_INLINE)
-def _check(s, pv):
+def _sides_changed(G0, G1, j):
+    for i in range(N_SWITCH):
+        if (G1[i, j] > 0.0) != (G0[i, j] > 0.0):
+            return True
+    return False
+
+
+@njit(**_INLINE)
+def _check(S, j, P):
     for i in range(N_INTEGRATED):
-        if not math.isfinite(s[i]):
+        if not math.isfinite(S[i, j]):
             return STATUS_NONFINITE
-    pmax = 20.0 * pv[P_PS_SET]
+    pmax = 20.0 * P[P_PS_SET, j]
     for i in (S_PA, S_PB, S_PS):
-        if s[i] < -1e6 or s[i] > pmax:
+        if S[i, j] < -1e6 or S[i, j] > pmax:
             return STATUS_PRESSURE_BOUND
-    if s[S_Y] < -1e-3 or s[S_Y] > 1.5 * pv[P_STROKE]:
+    if S[S_Y, j] < -1e-3 or S[S_Y, j] > 1.5 * P[P_STROKE, j]:
         return STATUS_LIFT_BOUND
     return STATUS_OK
+
+
+@njit(**_INLINE)
+def _stall(S, S0, K1, j, h, P, mon):
+    """Count grid steps in a row on which a pressure stood still against a large h f(s)."""
+    stalled = False
+    for i in (S_PA, S_PB, S_PS):
+        f = h * K1[i, j]
+        if abs(f) > STALL_PRESSURE * P[P_PS_SET, j] and abs(S[i, j] - S0[i, j]) < STALL_RATIO * abs(f):
+            stalled = True
+    mon[M_STALLED] = mon[M_STALLED] + 1.0 if stalled else 0.0
 
 
 @njit(**_INLINE)
@@ -197,42 +257,41 @@ def _monitor(mon, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
 
 
 @njit(**_INLINE)
-def _step_located(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q, s0, g0, g1):
-    """One RK4 (sub)step of at most h from s that stops at the first contact onset inside.
+def _step_located(S, j, h, P, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
+    """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
-    s0 <- s (the start) is kept. Returns the length actually stepped. If the full step
-    changes the side of a switching function (g_i changes sign), the crossing is found
-    by regula falsi (Illinois) on the length of a single RK4 step from s0 and the step
-    ends just past it: every RK4 step then sees a smooth right-hand side, as at a
-    solenoid command, and RK4 keeps its fourth order (onsets otherwise inject
-    first- or second-order errors wherever a step happens to land). Landing past the
-    crossing (by at most SWITCH_TOL) puts the state on its new side, so the sides are
-    read from the state alone. g0 holds the switching functions at s on entry and at
-    the new s on return.
+    X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
+    the side of a switching function (g_i changes sign), the crossing is found by regula
+    falsi (Illinois) on the length of a single RK4 step from the start, and the step ends
+    just past it: every RK4 step then sees a smooth right-hand side, as at a solenoid
+    command, and RK4 keeps its fourth order (onsets otherwise inject first- or
+    second-order errors wherever a step happens to land). Landing past the crossing (by
+    at most SWITCH_TOL) puts the state on its new side, so the sides are read from the
+    state alone. G0[:, j] holds the switching functions at the start on entry and at the
+    new state on return.
     """
     for i in range(N_STATE):
-        s0[i] = s[i]
-    rk4_step(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q)
-    _switches(s, pv, g1)
+        X0[i, j] = S[i, j]
+    _rk4_col(S, j, h, P, FE, K1, K2, K3, K4, T, Q)
+    _switches(S, j, P, G1)
     first = -1
     f_first = 2.0
     for i in range(N_SWITCH):
-        if (g1[i] > 0.0) != (g0[i] > 0.0):
-            # estimate of the crossing's fraction of the step (linear in g)
-            den = g0[i] - g1[i]
-            f = g0[i] / den if den != 0.0 else 0.5
+        if (G1[i, j] > 0.0) != (G0[i, j] > 0.0):
+            den = G0[i, j] - G1[i, j]  # linear estimate of the crossing's fraction of the step
+            f = G0[i, j] / den if den != 0.0 else 0.5
             if f < f_first:
                 f_first = f
                 first = i
     if first < 0:
         for i in range(N_SWITCH):
-            g0[i] = g1[i]
+            G0[i, j] = G1[i, j]
         return h
     # bracket [a, b] in step length, ga on the start side, gb past it
     a = 0.0
     b = h
-    ga = g0[first]
-    gb = g1[first]
+    ga = G0[first, j]
+    gb = G1[first, j]
     kept = 0
     hc = h
     for _ in range(60):
@@ -243,10 +302,10 @@ def _step_located(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q, s0, g0, g1):
         if not (a < hc < b):
             hc = 0.5 * (a + b)
         for i in range(N_STATE):
-            s[i] = s0[i]
-        rk4_step(s, hc, pv, f_ext, k1, k2, k3, k4, tmp, q)
-        _switches(s, pv, g1)
-        gc = g1[first]
+            S[i, j] = X0[i, j]
+        _rk4_col(S, j, hc, P, FE, K1, K2, K3, K4, T, Q)
+        _switches(S, j, P, G1)
+        gc = G1[first, j]
         if (gc > 0.0) == (gb > 0.0):
             b = hc
             gb = gc
@@ -261,130 +320,144 @@ def _step_located(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q, s0, g0, g1):
             kept = 1
     if hc != b:
         for i in range(N_STATE):
-            s[i] = s0[i]
-        rk4_step(s, b, pv, f_ext, k1, k2, k3, k4, tmp, q)
-        _switches(s, pv, g1)
+            S[i, j] = X0[i, j]
+        _rk4_col(S, j, b, P, FE, K1, K2, K3, K4, T, Q)
+        _switches(S, j, P, G1)
     for i in range(N_SWITCH):
-        g0[i] = g1[i]
+        G0[i, j] = G1[i, j]
     return b
 
 
 @njit(**_JIT)
-def advance(s, k0, n_steps, dt, pv, f_ext, cmd_t, cmd_u, n_cmd, decim, thr,
-            samples, mon, events, result):
-    """Integrate one valve from grid point k0 over n_steps steps of dt.
+def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, samples, mons,
+                 events, results):
+    """Integrate valves 0..n-1 of a bank from grid point k0 over n_steps steps of dt.
 
-    s: state (N_STATE), modified in place. cmd_t/cmd_u: the first n_cmd commands,
-    sorted by execution time; those at or before k0*dt are applied at the start.
-    Samples (SAMPLE_COLUMNS) are written at every grid point k in (k0, k0+n_steps]
-    with k % decim == 0; events (EVENT_FIELDS) as actuations complete.
-    Each grid step is split at the solenoid commands inside it and at the contact
-    onsets inside it (_step_located); the split points are found from the state alone,
-    so a run is bit-identical whatever the chunking of its calls.
-    result <- [grid steps done, samples written, events written, commands applied,
-    RK4 (sub)steps taken, status]. The number of samples and events must fit
-    their arrays (the caller sizes them; overflowing events are dropped and
-    counted as written = capacity).
+    S (N_STATE, N) states and P (N_PARAMS, N) packed parameters, one column per valve
+    (structure of arrays), modified in place; FE (N) external forces. cmd_t/cmd_u (N, K):
+    valve j's first n_cmd[j] commands, sorted by execution time; those at or before
+    k0*dt are applied at the start. Samples (SAMPLE_COLUMNS) of valve j go to
+    samples[j] at every grid point k in (k0, k0+n_steps] with k % decim == 0; events
+    (EVENT_FIELDS) to events[j] as actuations complete; mons (N, N_MONITOR).
+
+    Each grid step is one RK4 step of all valves at once (_rk4_all, vectorised over the
+    valves). A valve with a solenoid command inside the step, or whose step crossed a
+    contact onset, is then stepped again from the step's start on its own: split at
+    each command and each onset (_step_located). The split points follow from the
+    valve's own state and commands, so a valve gives bit-identical results alone, in
+    any bank and whatever the chunking of the calls.
+
+    results[j] <- [grid steps done, samples written, events written, commands applied,
+    RK4 (sub)steps taken, status] (R_*). A valve whose guard trips is left at its last
+    good state and not stepped further in this call; the others go on. The caller
+    sizes samples and events (overflowing events are dropped, counted as capacity).
     """
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
-    q = np.empty(8)
-    s0 = np.empty(N_STATE)
-    g0 = np.empty(N_SWITCH)
-    g1 = np.empty(N_SWITCH)
-    last = s.copy()
-    n_s = 0
-    n_ev = 0
-    ic = 0
-    n_rk = 0
-    status = STATUS_OK
-    t = k0 * dt
-    while ic < n_cmd and cmd_t[ic] <= t:
-        s[S_CMD] = cmd_u[ic]
-        ic += 1
-    _switches(s, pv, g0)
-    done = 0
-    while done < n_steps:
-        k = k0 + done + 1
+    N = S.shape[1]
+    K1 = np.empty((N_STATE, N))
+    K2 = np.empty((N_STATE, N))
+    K3 = np.empty((N_STATE, N))
+    K4 = np.empty((N_STATE, N))
+    T = np.empty((N_STATE, N))
+    Q = np.empty((8, N))
+    S0 = np.empty((N_STATE, N))
+    X0 = np.empty((N_STATE, N))
+    G0 = np.empty((N_SWITCH, N))
+    G1 = np.empty((N_SWITCH, N))
+    ic = np.zeros(N, np.int64)
+    t_start = k0 * dt
+    for j in range(n):
+        for r in range(N_RESULT):
+            results[j, r] = 0
+        while ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_start:
+            S[S_CMD, j] = cmd_u[j, ic[j]]
+            ic[j] += 1
+        _switches(S, j, P, G0)
+    for step in range(n_steps):
+        k = k0 + step + 1
+        t_prev = (k - 1) * dt
         t_next = k * dt
-        tcur = (k - 1) * dt
+        h = t_next - t_prev
         for i in range(N_STATE):
-            last[i] = s[i]
-        n_loc = 0
-        while True:
-            if ic < n_cmd and cmd_t[ic] < t_next:
-                t_to = cmd_t[ic]
+            for j in range(n):
+                S0[i, j] = S[i, j]
+        _rk4_all(S, n, h, P, FE, K1, K2, K3, K4, T, Q)
+        for j in range(n):
+            res = results[j]
+            if res[R_STATUS] != STATUS_OK:
+                for i in range(N_STATE):
+                    S[i, j] = S0[i, j]
+                continue
+            mon = mons[j]
+            thr = P[P_THR, j]
+            n_ev = res[R_EVENTS]
+            alone = ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next
+            if not alone:
+                _switches(S, j, P, G1)
+                alone = _sides_changed(G0, G1, j)
+            if not alone:
+                res[R_RK4] += 1
+                _stall(S, S0, K1, j, h, P, mon)
+                n_ev = _monitor(mon, t_prev, S0[S_Y, j], S0[S_V, j], t_next, S[S_Y, j],
+                                S[S_V, j], S[S_ENERGY, j], thr, events[j], n_ev)
+                for i in range(N_SWITCH):
+                    G0[i, j] = G1[i, j]
             else:
-                t_to = t_next
-            while tcur < t_to:
-                h = t_to - tcur
-                y0 = s[S_Y]
-                v0 = s[S_V]
-                if n_loc < MAX_LOCATIONS:
-                    hs = _step_located(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q, s0, g0, g1)
-                else:
-                    rk4_step(s, h, pv, f_ext, k1, k2, k3, k4, tmp, q)
-                    _switches(s, pv, g0)
-                    hs = h
-                n_rk += 1
-                t1 = t_to if hs >= h else tcur + hs
-                if hs < h:
-                    n_loc += 1
-                elif h > 0.99 * dt:  # a whole grid step (t_next - t_prev is dt to rounding)
-                    stalled = False
-                    for i in (S_PA, S_PB, S_PS):
-                        f = h * k1[i]
-                        if abs(f) > STALL_PRESSURE * pv[P_PS_SET] and \
-                                abs(s[i] - s0[i]) < STALL_RATIO * abs(f):
-                            stalled = True
-                    mon[M_STALLED] = mon[M_STALLED] + 1.0 if stalled else 0.0
-                n_ev = _monitor(mon, tcur, y0, v0, t1, s[S_Y], s[S_V], s[S_ENERGY], thr,
-                                events, n_ev)
-                tcur = t1
-            if t_to == t_next:
-                break
-            s[S_CMD] = cmd_u[ic]
-            ic += 1
-        status = _check(s, pv)
-        if status == STATUS_OK and mon[M_STALLED] >= STALL_STEPS:
-            status = STATUS_SPURIOUS_REST
-        if status != STATUS_OK:
-            for i in range(N_STATE):
-                s[i] = last[i]
-            break
-        done += 1
-        if k % decim == 0 and n_s < samples.shape[0]:
-            row = samples[n_s]
-            row[C_T] = t_next
-            row[C_LIFT] = s[S_Y]
-            row[C_VEL] = s[S_V]
-            row[C_SPOOL] = s[S_X]
-            row[C_PA] = s[S_PA]
-            row[C_PB] = s[S_PB]
-            row[C_PS] = s[S_PS]
-            row[C_ENERGY] = s[S_ENERGY]
-            n_s += 1
-    result[0] = done
-    result[1] = n_s
-    result[2] = n_ev
-    result[3] = ic
-    result[4] = n_rk
-    result[5] = status
-
-
-@njit(parallel=True, nogil=True, cache=True, error_model='numpy')
-def advance_many(states, k0, n_steps, dt, pvs, f_ext, cmd_t, cmd_u, n_cmd, decim, thr,
-                 samples, mons, events, results):
-    """advance() for many valves (or parameter sets) at once, spread over all cores.
-
-    Row i of each array is valve i: states (n, N_STATE), pvs (n, N_PARAMS),
-    f_ext (n), cmd_t/cmd_u (n, K), n_cmd (n), samples (n, S, 8), mons (n, N_MONITOR),
-    events (n, E, N_EVENT_FIELDS), results (n, 6). All valves share the time grid.
-    """
-    n = states.shape[0]
-    for i in prange(n):
-        advance(states[i], k0, n_steps, dt, pvs[i], f_ext[i], cmd_t[i], cmd_u[i], n_cmd[i],
-                decim, thr, samples[i], mons[i], events[i], results[i])
+                for i in range(N_STATE):
+                    S[i, j] = S0[i, j]
+                tcur = t_prev
+                n_loc = 0
+                while True:
+                    if ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next:
+                        t_to = cmd_t[j, ic[j]]
+                    else:
+                        t_to = t_next
+                    while tcur < t_to:
+                        hs_max = t_to - tcur
+                        y0 = S[S_Y, j]
+                        v0 = S[S_V, j]
+                        if n_loc < MAX_LOCATIONS:
+                            hs = _step_located(S, j, hs_max, P, FE, K1, K2, K3, K4, T, Q, X0, G0, G1)
+                        else:
+                            for i in range(N_STATE):
+                                X0[i, j] = S[i, j]
+                            _rk4_col(S, j, hs_max, P, FE, K1, K2, K3, K4, T, Q)
+                            _switches(S, j, P, G0)
+                            hs = hs_max
+                        res[R_RK4] += 1
+                        if hs < hs_max:
+                            t1 = tcur + hs
+                            n_loc += 1
+                        else:
+                            t1 = t_to
+                            if hs_max > 0.99 * dt:  # a whole grid step
+                                _stall(S, X0, K1, j, hs_max, P, mon)
+                        n_ev = _monitor(mon, tcur, y0, v0, t1, S[S_Y, j], S[S_V, j],
+                                        S[S_ENERGY, j], thr, events[j], n_ev)
+                        tcur = t1
+                    if t_to == t_next:
+                        break
+                    S[S_CMD, j] = cmd_u[j, ic[j]]
+                    ic[j] += 1
+            res[R_EVENTS] = n_ev
+            status = _check(S, j, P)
+            if status == STATUS_OK and mon[M_STALLED] >= STALL_STEPS:
+                status = STATUS_SPURIOUS_REST
+            if status != STATUS_OK:
+                for i in range(N_STATE):
+                    S[i, j] = S0[i, j]
+                res[R_STATUS] = status
+                continue
+            res[R_DONE] += 1
+            if k % decim == 0 and res[R_SAMPLES] < samples.shape[1]:
+                row = samples[j, res[R_SAMPLES]]
+                row[C_T] = t_next
+                row[C_LIFT] = S[S_Y, j]
+                row[C_VEL] = S[S_V, j]
+                row[C_SPOOL] = S[S_X, j]
+                row[C_PA] = S[S_PA, j]
+                row[C_PB] = S[S_PB, j]
+                row[C_PS] = S[S_PS, j]
+                row[C_ENERGY] = S[S_ENERGY, j]
+                res[R_SAMPLES] += 1
+    for j in range(n):
+        results[j, R_APPLIED] = ic[j]

@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equations import N_STATE, U_CLOSE, U_HOLD, U_OPEN, pack, rest_state
-from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_SAMPLE_COLS, STATUS_OK, STATUS_TEXT,
-                         advance, advance_many, new_monitor)
+from .equations import N_PARAMS, N_STATE, U_CLOSE, U_HOLD, U_OPEN, pack, rest_state
+from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS,
+                         R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_OK,
+                         STATUS_TEXT, advance_bank, new_monitor)
 from .params import ValveParams
 
 COMMAND_U = {'hold': U_HOLD, 'open': U_OPEN, 'close': U_CLOSE}
@@ -41,25 +42,56 @@ class Advance:
 
 
 class Valve:
-    """One valve plant on the grid t_k = k dt, starting at rest (CLOSE held) at t = t0."""
+    """One valve plant on the grid t_k = k dt, starting at rest (CLOSE held) at t = t0.
+
+    A bank of one (advance_bank): its results are bit-identical to the same valve in a
+    ValveBank.
+    """
 
     def __init__(self, params: ValveParams | None = None, t0: float = 0.0, decimation: int = 1,
                  state: np.ndarray | None = None, validate: bool = True):
         self.params = params or ValveParams()
         if validate:
             self.params.validate()
-        if decimation < 1:
-            raise ValueError(f'decimation = {decimation} is invalid: allowed integers >= 1')
-        self.pv = pack(self.params)
+        if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
+                or decimation < 1:
+            raise ValueError(f"parameter 'decimation' = {decimation!r} is invalid: allowed "
+                             'integers >= 1')
+        self.P = np.ascontiguousarray(pack(self.params).reshape(N_PARAMS, 1))
         self.dt = self.params.dt
         self.k = int(round(t0 / self.dt))
         self.decimation = int(decimation)
-        self.state = rest_state(self.params) if state is None else np.array(state, float)
-        self.monitor = new_monitor(self.state)
+        self.S = np.empty((N_STATE, 1))
+        self.S[:, 0] = rest_state(self.params) if state is None else np.array(state, float)
+        self.mons = new_monitor(self.state).reshape(1, N_MONITOR)
         self._cmd_t: list[float] = []
         self._cmd_u: list[float] = []
-        self.f_ext = self.params.external_force
-        self.result = np.zeros(6, np.int64)
+        self.FE = np.array([self.params.external_force])
+        self.results = np.zeros((1, N_RESULT), np.int64)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state vector (N_STATE, equations.S_*), a view: item assignment changes it."""
+        return self.S[:, 0]
+
+    @property
+    def monitor(self) -> np.ndarray:
+        """The event monitor (integrator.M_*), a view."""
+        return self.mons[0]
+
+    @property
+    def pv(self) -> np.ndarray:
+        """The packed parameters (equations.P_*), a view."""
+        return self.P[:, 0]
+
+    @property
+    def f_ext(self) -> float:
+        """External force on the valve [N], positive toward the seat."""
+        return float(self.FE[0])
+
+    @f_ext.setter
+    def f_ext(self, value: float) -> None:
+        self.FE[0] = value
 
     @property
     def t(self) -> float:
@@ -72,14 +104,15 @@ class Valve:
             raise ValueError(f"parameter 'dt' = {params.dt} is invalid: allowed only {self.dt} s "
                              'at run time (the sample grid is fixed at start)')
         self.params = params
-        self.pv = pack(params)
-        self.f_ext = params.external_force
+        self.P[:, 0] = pack(params)
+        self.FE[0] = params.external_force
 
     def command(self, execution_time: float, command: float | str) -> None:
         """Queue a solenoid command (OPEN +1, CLOSE -1, HOLD 0 or the names) at its time."""
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
         if not math.isfinite(execution_time):
-            raise ValueError(f'execution_time = {execution_time} is invalid: allowed finite times')
+            raise ValueError(f"parameter 'execution_time' = {execution_time} is invalid: "
+                             'allowed finite times [s]')
         i = bisect.bisect_right(self._cmd_t, execution_time)
         self._cmd_t.insert(i, float(execution_time))
         self._cmd_u.insert(i, u)
@@ -92,21 +125,22 @@ class Valve:
     def advance_steps(self, n: int, raise_on_error: bool = True) -> Advance:
         t_end = (self.k + n) * self.dt
         n_cmd = bisect.bisect_right(self._cmd_t, t_end)
-        cmd_t = np.array(self._cmd_t[:max(n_cmd, 1)] or [np.inf])
-        cmd_u = np.array(self._cmd_u[:max(n_cmd, 1)] or [0.0])
+        cmd_t = np.array([self._cmd_t[:max(n_cmd, 1)] or [np.inf]])
+        cmd_u = np.array([self._cmd_u[:max(n_cmd, 1)] or [0.0]])
         n_samples = (self.k + n) // self.decimation - self.k // self.decimation
-        samples = np.empty((max(n_samples, 0), N_SAMPLE_COLS))
-        events = np.empty((8 + int(n * self.dt / 1e-3), N_EVENT_FIELDS))
-        r = self.result
-        advance(self.state, self.k, n, self.dt, self.pv, self.f_ext, cmd_t, cmd_u, n_cmd,
-                self.decimation, self.params.timing_lift_threshold, samples, self.monitor,
-                events, r)
-        self.k += int(r[0])
-        applied = int(r[3])
+        samples = np.empty((1, max(n_samples, 0), N_SAMPLE_COLS))
+        events = np.empty((1, 8 + int(n * self.dt / 1e-3), N_EVENT_FIELDS))
+        r = self.results
+        advance_bank(self.S, 1, self.k, n, self.dt, self.P, self.FE, cmd_t, cmd_u,
+                     np.array([n_cmd], np.int64), self.decimation, samples, self.mons, events, r)
+        r = r[0]
+        self.k += int(r[R_DONE])
+        applied = int(r[R_APPLIED])
         del self._cmd_t[:applied]
         del self._cmd_u[:applied]
-        out = Advance(samples[:r[1]], [dict(zip(EVENT_FIELDS, map(float, e)))
-                                        for e in events[:r[2]]], int(r[4]), applied, int(r[5]))
+        out = Advance(samples[0, :r[R_SAMPLES]],
+                      [dict(zip(EVENT_FIELDS, map(float, e))) for e in events[0, :r[R_EVENTS]]],
+                      int(r[R_RK4]), applied, int(r[R_STATUS]))
         if out.status != STATUS_OK and raise_on_error:
             raise IntegrationError(out.status, self.t, self.state)
         return out
@@ -142,30 +176,41 @@ def warm_up(params: ValveParams | None = None) -> None:
 
 
 class ValveBank:
-    """Many valves (or parameter sets) advanced together on all cores (advance_many)."""
+    """Many valves (or parameter sets) on one grid, advanced together in one kernel call.
+
+    States and parameters are held as structure of arrays, one column per valve
+    (``S`` (N_STATE, n), ``P`` (N_PARAMS, n)), so that advance_bank steps them in SIMD
+    lanes. Each valve's results are bit-identical to the same valve alone (``Valve``).
+    """
 
     def __init__(self, params_list: list[ValveParams], decimation: int = 1, max_commands: int = 16):
         if not params_list:
-            raise ValueError('params_list is empty: allowed at least one ValveParams')
+            raise ValueError("parameter 'params_list' = [] is invalid: allowed at least one "
+                             'ValveParams')
         dts = {p.dt for p in params_list}
         if len(dts) != 1:
-            raise ValueError(f'dt = {sorted(dts)} is invalid: a bank needs one common dt')
+            raise ValueError(f"parameter 'dt' = {sorted(dts)} is invalid: a bank needs one "
+                             'common dt')
         for p in params_list:
             p.validate()
         self.params = list(params_list)
         self.dt = dts.pop()
         self.n = len(params_list)
-        self.pvs = np.stack([pack(p) for p in params_list])
-        self.states = np.stack([rest_state(p) for p in params_list])
-        self.mons = np.stack([new_monitor(s) for s in self.states])
-        self.f_ext = np.array([p.external_force for p in params_list])
-        self.thr = params_list[0].timing_lift_threshold
+        self.P = np.ascontiguousarray(np.stack([pack(p) for p in params_list], axis=1))
+        self.S = np.ascontiguousarray(np.stack([rest_state(p) for p in params_list], axis=1))
+        self.mons = np.stack([new_monitor(self.S[:, i]) for i in range(self.n)])
+        self.FE = np.array([p.external_force for p in params_list])
         self.decimation = decimation
         self.k = 0
         self.cmd_t = np.full((self.n, max_commands), np.inf)
         self.cmd_u = np.zeros((self.n, max_commands))
         self.n_cmd = np.zeros(self.n, np.int64)
-        self.results = np.zeros((self.n, 6), np.int64)
+        self.results = np.zeros((self.n, N_RESULT), np.int64)
+
+    @property
+    def states(self) -> np.ndarray:
+        """(n, N_STATE) view of the states."""
+        return self.S.T
 
     def command(self, i: int, execution_time: float, command: float | str) -> None:
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
@@ -184,15 +229,15 @@ class ValveBank:
         n_samples = (self.k + n) // self.decimation - self.k // self.decimation
         samples = np.empty((self.n, max(n_samples, 0), N_SAMPLE_COLS))
         events = np.empty((self.n, 8 + int(n * self.dt / 1e-3), N_EVENT_FIELDS))
-        advance_many(self.states, self.k, n, self.dt, self.pvs, self.f_ext, self.cmd_t, self.cmd_u,
-                     self.n_cmd, self.decimation, self.thr, samples, self.mons, events, self.results)
-        bad = np.nonzero(self.results[:, 5] != STATUS_OK)[0]
+        advance_bank(self.S, self.n, self.k, n, self.dt, self.P, self.FE, self.cmd_t, self.cmd_u,
+                     self.n_cmd, self.decimation, samples, self.mons, events, self.results)
+        bad = np.nonzero(self.results[:, R_STATUS] != STATUS_OK)[0]
         if len(bad):
             i = int(bad[0])
-            raise IntegrationError(int(self.results[i, 5]), (self.k + self.results[i, 0]) * self.dt,
-                                   self.states[i])
+            raise IntegrationError(int(self.results[i, R_STATUS]),
+                                   (self.k + self.results[i, R_DONE]) * self.dt, self.S[:, i])
         for i in range(self.n):
-            a = int(self.results[i, 3])
+            a = int(self.results[i, R_APPLIED])
             if a:
                 m = int(self.n_cmd[i])
                 self.cmd_t[i, :m - a] = self.cmd_t[i, a:m]
@@ -200,6 +245,6 @@ class ValveBank:
                 self.cmd_t[i, m - a:] = np.inf
                 self.n_cmd[i] = m - a
         self.k += n
-        evs = [[dict(zip(EVENT_FIELDS, map(float, e))) for e in events[i, :self.results[i, 2]]]
+        evs = [[dict(zip(EVENT_FIELDS, map(float, e))) for e in events[i, :self.results[i, R_EVENTS]]]
                for i in range(self.n)]
         return samples, evs
