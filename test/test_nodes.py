@@ -107,8 +107,11 @@ def test_plant_parameters_reach_the_ecu_feed_forward(domain_id):
         g.wait_for(lambda: v.params.supply_pressure == 12.5e6, timeout=30)
         assert v.table is delay_table(ValveParams(supply_pressure=12.5e6))
         t_known = g.sim_time()
-        g.run_cycles(2, timeout=120)
-        first = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.open_command_time > t_known + 0.03][0]
+
+        def after():
+            return [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.open_command_time > t_known + 0.03]
+        g.wait_for(after, timeout=120)
+        first = after()[0]
         assert abs(math.degrees(angle_error(first.opening_angle, first.target_opening_angle))) < 0.05
         (r,) = g.set_params(g.plants[0], supply_pressure=14e6)
         assert r.successful

@@ -72,6 +72,40 @@ def result(reason):
     return SetParametersResult(successful=reason is None, reason=reason or '')
 
 
+class NodeParameters:
+    """Follow some parameters of other nodes: read them once each node's parameter service is
+    up (asked on a steady 0.5 s timer), then every change on /parameter_events.
+    on_values(key, {name: value}) is called with the names among `names` that it got."""
+
+    def __init__(self, node, keys: dict, names: list, on_values):
+        from rcl_interfaces.msg import ParameterEvent
+        from rcl_interfaces.srv import GetParameters
+        self.node, self.keys, self.names, self.on_values = node, keys, list(names), on_values
+        self.clients = {k: node.create_client(GetParameters, f'{fqn}/get_parameters') for fqn, k in keys.items()}
+        self.asked: dict = {}
+        self.request = GetParameters.Request(names=self.names)
+        node.create_subscription(ParameterEvent, '/parameter_events', self._on_event, 100)
+        self.timer = node.create_timer(0.5, self._ask, clock=steady_clock())
+
+    def _ask(self):
+        for k, client in self.clients.items():
+            if k not in self.asked and client.service_is_ready():
+                self.asked[k] = fut = client.call_async(self.request)
+                fut.add_done_callback(lambda f, k=k: self._got(k, zip(self.names, f.result().values)))
+
+    def _got(self, k, pairs):
+        from rclpy.parameter import parameter_value_to_python
+        values = {n: parameter_value_to_python(v) for n, v in pairs if n in self.names}
+        values = {n: v for n, v in values.items() if v is not None}  # (not declared there)
+        if values:
+            self.on_values(k, values)
+
+    def _on_event(self, ev):
+        k = self.keys.get(ev.node)
+        if k is not None and k in self.asked:
+            self._got(k, [(p.name, p.value) for p in (*ev.new_parameters, *ev.changed_parameters)])
+
+
 def make_executor(context=None):
     """rclpy's EventsExecutor (C++, rclpy.experimental): per message it costs a fraction of
     the SingleThreadedExecutor, which rebuilds its wait set from every publisher,

@@ -16,17 +16,14 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
-from rcl_interfaces.msg import ParameterEvent
-from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
-from rclpy.parameter import parameter_value_to_python
 from rosgraph_msgs.msg import Clock
 
 from ..ecu import DEFAULT_MAP, LOOP, MONITOR, EcuCore, validate_timing_map
 from ..model.params import ParameterError, ValveParams
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, VALVE_EVENTS_TOPIC, check_number,
                       command_topic, plant_node_name)
-from .common import CLOCK_QOS, RELIABLE, declare, result, s_to_stamp, stamp_to_s, steady_clock
+from .common import CLOCK_QOS, RELIABLE, NodeParameters, declare, result, s_to_stamp, stamp_to_s, steady_clock
 
 
 class EcuNode(Node):
@@ -51,14 +48,10 @@ class EcuNode(Node):
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         # the plants' parameters, for the feed-forward
-        self.plant_names = {plant_node_name(v): v for v in self.core.valves}
-        self.param_clients = {v: self.create_client(GetParameters, f'{n}/get_parameters')
-                              for n, v in self.plant_names.items()}
-        self.param_requests: dict[str, object] = {}
-        self.create_subscription(ParameterEvent, '/parameter_events', self._on_parameter_event, 100)
+        self.plants = NodeParameters(self, {plant_node_name(v): v for v in self.core.valves},
+                                     list(ValveParams.spec()), self._plant_params)
         self.create_timer(0.1, self._watchdog, clock=steady_clock())
         self.create_timer(1.0, self._diagnostics, clock=steady_clock())
-        self.create_timer(0.5, self._ask_plants, clock=steady_clock())
         self.get_logger().info(f'ECU of {len(self.core.valves)} valves ready (ecu_epoch {self.core.epoch}); '
                                f'waiting for {CRANK_STATE_TOPIC}')
 
@@ -133,27 +126,10 @@ class EcuNode(Node):
         arr.header.stamp = s_to_stamp(max(self.core.last_clock, 0.0))
         self.diag_pub.publish(arr)
 
-    # feed-forward from the plants' parameters ---------------------------------------
-    def _ask_plants(self):
-        for vid, client in self.param_clients.items():
-            if vid not in self.param_requests and client.service_is_ready():
-                fut = client.call_async(GetParameters.Request(names=list(ValveParams.spec())))
-                self.param_requests[vid] = fut
-                fut.add_done_callback(lambda f, vid=vid: self._plant_params(vid, {
-                    n: parameter_value_to_python(v) for n, v in zip(ValveParams.spec(), f.result().values)}))
-
-    def _on_parameter_event(self, ev: ParameterEvent):
-        vid = self.plant_names.get(ev.node)
-        if vid is not None and vid in self.param_requests:
-            self._plant_params(vid, {p.name: parameter_value_to_python(p.value)
-                                     for p in list(ev.new_parameters) + list(ev.changed_parameters)})
-
     def _plant_params(self, vid, values):
+        """Feed-forward from a plant's parameters (as read, and on every change)."""
         try:
-            v = self.core.valves[vid]
-            params = ValveParams.from_mapping({k: x for k, x in values.items() if k in ValveParams.spec()},
-                                              base=v.params)
-            self.core.set_valve_params(vid, params)
+            self.core.set_valve_params(vid, ValveParams.from_mapping(values, base=self.core.valves[vid].params))
         except (ParameterError, ValueError) as exc:  # a plant that has not all of them declared yet
             self.get_logger().warning(f'{vid}: plant parameters not used for the feed-forward: {exc}')
 
