@@ -44,7 +44,8 @@ while running if a second crank appears.
 
 Children: every node process gets PR_SET_PDEATHSIG = SIGTERM (prctl, in its
 preexec_fn), so that it ends cleanly, closing its bag, when the process that
-started it dies, even by SIGKILL. handle_signals=True (what `hvts bench` uses)
+started it dies, even by SIGKILL (the kernel sends it when the thread that started the
+process ends: create a graph in a thread that lives as long as the graph). handle_signals=True (what `hvts bench` uses)
 turns SIGINT and SIGTERM into an Interrupted exception raised from the next
 wait_for()/spin_for() step (never from inside a callback); the with-block then
 closes the graph as usual. A recorder process that dies during the run is logged
@@ -110,13 +111,15 @@ def default_domain_id() -> int:
 
 
 _PR_SET_PDEATHSIG = 1
+# looked up here, in the parent: between fork and exec the child only calls it (a dlopen
+# there could wait for a lock that another thread of the parent held at the fork)
+_prctl = ctypes.CDLL(None, use_errno=True).prctl
 
 
 def _die_with_parent(parent_pid):
     """preexec_fn of every node process: SIGTERM when the parent dies (even by SIGKILL)."""
     def fn():
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
         if os.getppid() != parent_pid:  # the parent died before prctl took effect
             os._exit(1)
     return fn
