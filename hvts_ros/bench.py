@@ -18,6 +18,10 @@ lead time, the last is cut by the stop); in realtime mode, a real-time factor >=
 logged at ERROR on stderr, written to summary.json (`verdict`, `verdict_reasons`,
 `thresholds`) and ends the command with exit code 1.
 
+CPU: the cores each process used over the run (CPU seconds of all its threads per wall
+second, from /proc), the bench's own (the observer, or every node in process) included,
+in summary.json `cpu_cores` and one printed line.
+
 The output folder is held by one bench at a time (an flock on --out/.hvts_bench.lock;
 a second bench is refused with exit code 2, naming the holder's pid). The previous
 run's outputs (bag, events.csv, summary.json, plots) are removed before a run, except
@@ -109,6 +113,26 @@ def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int
         if extra:
             faults.append(f'{vid} twice in {len(extra)} cycle(s) (first {extra[0]})')
     return sum(min(n, 1) for n in per.values()), len(valve_ids) * len(full), faults
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a process, all its threads [s] (Linux /proc), None if gone."""
+    try:
+        rest = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(rest[11]) + int(rest[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _processes(g) -> dict[str, int]:
+    """label -> pid of this bench and of every node process it started."""
+    procs = {'bench' + (' (observer)' if g.processes else ' (every node)'): os.getpid()}
+    for p in g.procs:
+        if not p.hvts_ended:
+            label = p.hvts_exe + (f' {p.hvts_ns}' if p.hvts_ns else
+                                  f' {",".join(p.hvts_valves)}' if p.hvts_exe == 'plant_container' else '')
+            procs[label] = p.pid
+    return procs
 
 
 def _lock(out: Path):
@@ -213,8 +237,13 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             # every node is there (seconds, with one process per node), which is not the engine's pace
             g.wait_for(lambda: g.sim_time() > 0.0, timeout=600.0, progress=progress)
             t_start, s_start = time.monotonic(), g.sim_time()
+            cpu0 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
             g.run_cycles(args.cycles, timeout=3600.0, progress=progress)
             wall = time.monotonic() - t_start
+            cpu1 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
+            # cores per process over the run (CPU seconds per wall second)
+            cpu = {k: round((cpu1[k] - cpu0[k]) / wall, 3) for k in cpu1
+                   if wall > 0 and cpu1[k] is not None and cpu0.get(k) is not None}
             sim = g.sim_time()
             sim_run = sim - s_start
             g.spin_for(0.3)
@@ -266,6 +295,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         recorder_lost=g.recorder_lost, bag_error=bag_error,
+        cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
         samples_published=sum(s.samples_published for s in status.values()),
         samples_observed=sum(samples_seen.values()))
     limits = dict(max_missed=args.max_missed, max_overruns=args.max_overruns,
@@ -289,6 +319,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
           f'crank overruns {"n/a" if overruns is None else overruns}  '
           f'actuations {actuations} of {expected}  worst timing error (cycle >= {summary["adapted_from_cycle"]}) '
           f'{"n/a" if w is None else f"{w:.3f}"} deg')
+    print(f'CPU [cores] over the run: total {summary["cpu_cores_total"]:.2f}; '
+          + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items()))
     if bag is not None:
         print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
               f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
