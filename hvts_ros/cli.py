@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--no-record', action='store_true',
                    help='no bag and no plots: the table and summary come from the observed events')
     b.add_argument('--domain-id', type=int, default=None,
-                   help='ROS domain id in [0, 101] (default: ROS_DOMAIN_ID if set, else 10 + pid %% 90)')
+                   help='ROS domain id in [0, 101]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
     v = b.add_argument_group('verdict thresholds (FAIL, exit code 1, when one is exceeded)')
     v.add_argument('--max-missed', type=int, default=0,
                    help='missed command deadlines, summed over the plants')
