@@ -12,11 +12,11 @@ from pathlib import Path
 import llvmlite.binding as _llvm
 import numba
 
-# The batched right-hand side (equations.rhs_range) reads and writes some 40 rows of its
-# structure-of-arrays per valve; LLVM's loop vectorizer needs a runtime overlap check per
-# pair of them and gives up past 8 by default (then the valves run one at a time, 2-4x
-# slower). The checks are cheap next to the loop body. Options are global to LLVM in this
-# process and only widen what LLVM may vectorise; they do not change results.
+# The batched right-hand side (equations.rhs_range) reads and writes its structure-of-arrays
+# blocks through several arrays; LLVM's loop vectorizer needs a runtime overlap check per
+# pair of them and gives up past 8 by default (then the valves run one at a time). The
+# checks are cheap next to the loop body. The options are global to LLVM in this process
+# and only change what LLVM may vectorise, not results (strict IEEE, no fast-math).
 _llvm.set_option('', '-runtime-memory-check-threshold=4096')
 _llvm.set_option('', '-vectorize-memory-check-threshold=4096')
 

@@ -65,6 +65,10 @@ from .params import ValveParams
 S_COIL, S_X, S_VX, S_Y, S_V, S_PA, S_PB, S_PS, S_ENERGY, S_CMD = range(10)
 N_STATE = 10
 N_INTEGRATED = 9  # S_CMD is held constant between commands
+N_FLOWS = 8  # rows of the flows output of rhs_range (Q_1 .. Q_supply)
+# valves per bank: the column count of every structure-of-arrays block (row r of valve j
+# at r * NB + j); a compile-time constant, see rhs_range. Larger engines use more banks.
+NB = 32
 
 STATE_NAMES = ('coil', 'spool_position', 'spool_velocity', 'lift', 'velocity',
                'p_a', 'p_b', 'p_supply', 'supply_energy', 'command')
@@ -272,8 +276,11 @@ def cushion_force(y, v, stroke, lc_inv, c_cush):
 def rhs_range(S, P, FE, D, Q, j0, j1):
     """ds/dt of valves j0..j1-1: columns of S (N_STATE, n) into D; flows of eqs. (4)-(6), (11) into Q.
 
-    The loop over valves is in this function, so that LLVM vectorises it (SIMD lanes);
-    one valve is the range (j, j + 1) through the same code.
+    S, P, D, Q are flat views of (rows, NB) arrays: row r of valve j at r * NB + j. With
+    the row stride NB a compile-time constant, LLVM sees every row of an array as one
+    object at constant offsets and vectorises the loop over valves (SIMD lanes) with a
+    handful of runtime alias checks; one valve is the range (j, j + 1) through the same
+    code.
 
     Q[:, j] = [Q_1, Q_2, Q_3, Q_4, Q_A, Q_B, Q_v, Q_supply] [m^3/s]: Q_1 P->A, Q_2 A->T,
     Q_3 P->B, Q_4 B->T; Q_A = Q_1 - Q_2 and Q_B = Q_3 - Q_4 into the chambers; Q_v =
@@ -290,22 +297,22 @@ def rhs_range(S, P, FE, D, Q, j0, j1):
         # an unsigned index: numba then skips negative-index wraparound, whose selects
         # make the addresses opaque to LLVM's dependence analysis (no vectorisation)
         j = np.uint64(j0 + jj)
-        coil = S[S_COIL, j]
-        x = S[S_X, j]
-        vx = S[S_VX, j]
-        y = S[S_Y, j]
-        v = S[S_V, j]
-        pa = S[S_PA, j]
-        pb = S[S_PB, j]
-        ps = S[S_PS, j]
-        pt = P[P_PT, j]
-        xmax = P[P_XMAX, j]
+        coil = S[np.uint64(S_COIL * NB) + j]
+        x = S[np.uint64(S_X * NB) + j]
+        vx = S[np.uint64(S_VX * NB) + j]
+        y = S[np.uint64(S_Y * NB) + j]
+        v = S[np.uint64(S_V * NB) + j]
+        pa = S[np.uint64(S_PA * NB) + j]
+        pb = S[np.uint64(S_PB * NB) + j]
+        ps = S[np.uint64(S_PS * NB) + j]
+        pt = P[np.uint64(P_PT * NB) + j]
+        xmax = P[np.uint64(P_XMAX * NB) + j]
         # distributor flows (4)-(6), leakage (11)
         xc = min(max(x, -xmax), xmax)
         xp = max(xc, 0.0)
         xn = max(-xc, 0.0)
-        kw = P[P_FLOWGAIN, j] * P[P_W, j]
-        dpt = P[P_DPT, j]
+        kw = P[np.uint64(P_FLOWGAIN * NB) + j] * P[np.uint64(P_W * NB) + j]
+        dpt = P[np.uint64(P_DPT * NB) + j]
         # zero overlap: only two lands are open, so only two orifice roots are evaluated,
         # on the pressure drops of the open lands (selected, not branched)
         opening = x > 0.0
@@ -315,65 +322,76 @@ def rhs_range(S, P, FE, D, Q, j0, j1):
         q2 = kw * xn * r_a
         q3 = kw * xn * r_b
         q4 = kw * xp * r_b
-        qv = P[P_KV, j] * (pa - pb)
+        qv = P[np.uint64(P_KV * NB) + j] * (pa - pb)
         qa = q1 - q2
         qb = q3 - q4
         qs = q1 + q3
-        Q[0, j] = q1
-        Q[1, j] = q2
-        Q[2, j] = q3
-        Q[3, j] = q4
-        Q[4, j] = qa
-        Q[5, j] = qb
-        Q[6, j] = qv
-        Q[7, j] = qs
+        Q[np.uint64(0 * NB) + j] = q1
+        Q[np.uint64(1 * NB) + j] = q2
+        Q[np.uint64(2 * NB) + j] = q3
+        Q[np.uint64(3 * NB) + j] = q4
+        Q[np.uint64(4 * NB) + j] = qa
+        Q[np.uint64(5 * NB) + j] = qb
+        Q[np.uint64(6 * NB) + j] = qv
+        Q[np.uint64(7 * NB) + j] = qs
         # spool mechanics (3.1) with the steady-state flow force of each open land (2.1): the
         # jet reaction 2 C_d w |x| dp cos(theta) pulls the spool toward centre
-        fs = P[P_FSOL, j] * coil - P[P_KSP, j] * x - P[P_CSP, j] * vx
-        fs -= P[P_KFF, j] * (xp * ((ps - pa) + (pb - pt)) - xn * ((pa - pt) + (ps - pb)))
-        kst = P[P_KSTOP, j]
-        lst = P[P_CSTOP, j]
+        fs = P[np.uint64(P_FSOL * NB) + j] * coil - P[np.uint64(P_KSP * NB) + j] * x - P[np.uint64(P_CSP * NB) + j] * vx
+        fs -= P[np.uint64(P_KFF * NB) + j] * (xp * ((ps - pa) + (pb - pt)) - xn * ((pa - pt) + (ps - pb)))
+        kst = P[np.uint64(P_KSTOP * NB) + j]
+        lst = P[np.uint64(P_CSTOP * NB) + j]
         fs -= contact_force(x - xmax, vx, kst, lst)
         fs += contact_force(-xmax - x, -vx, kst, lst)
-        D[S_COIL, j] = (S[S_CMD, j] - coil) * P[P_INV_TAU, j]
-        D[S_X, j] = vx
-        D[S_VX, j] = fs * P[P_INV_MS, j]
+        D[np.uint64(S_COIL * NB) + j] = (S[np.uint64(S_CMD * NB) + j] - coil) * P[np.uint64(P_INV_TAU * NB) + j]
+        D[np.uint64(S_X * NB) + j] = vx
+        D[np.uint64(S_VX * NB) + j] = fs * P[np.uint64(P_INV_MS * NB) + j]
         # continuity (8)-(10) per chamber with absorption (9): V_A = V_A0 + A_1 y,
         # V_B = V_B0 + A_2 (stroke - y)
-        a1 = P[P_A1, j]
-        a2 = P[P_A2, j]
-        stroke = P[P_STROKE, j]
-        pf = P[P_PFLOOR, j]
-        es = P[P_E_SLOPE, j]
-        he = P[P_HALF_E0, j]
-        va = P[P_VA0, j] + a1 * y
-        vb = P[P_VB0, j] + a2 * (stroke - y)
-        D[S_PA, j] = bulk_modulus(pa, pf, es, he) / va * (qa - a1 * v - qv)
-        D[S_PB, j] = bulk_modulus(pb, pf, es, he) / vb * (qb + a2 * v + qv)
-        D[S_PS, j] = (P[P_GS, j] * (P[P_PS_SET, j] - ps) - qs) * P[P_INV_CS, j]
-        D[S_ENERGY, j] = ps * qs
+        a1 = P[np.uint64(P_A1 * NB) + j]
+        a2 = P[np.uint64(P_A2 * NB) + j]
+        stroke = P[np.uint64(P_STROKE * NB) + j]
+        pf = P[np.uint64(P_PFLOOR * NB) + j]
+        es = P[np.uint64(P_E_SLOPE * NB) + j]
+        he = P[np.uint64(P_HALF_E0 * NB) + j]
+        va = P[np.uint64(P_VA0 * NB) + j] + a1 * y
+        vb = P[np.uint64(P_VB0 * NB) + j] + a2 * (stroke - y)
+        D[np.uint64(S_PA * NB) + j] = bulk_modulus(pa, pf, es, he) / va * (qa - a1 * v - qv)
+        D[np.uint64(S_PB * NB) + j] = bulk_modulus(pb, pf, es, he) / vb * (qb + a2 * v + qv)
+        D[np.uint64(S_PS * NB) + j] = (P[np.uint64(P_GS * NB) + j] * (P[np.uint64(P_PS_SET * NB) + j] - ps) - qs) * P[np.uint64(P_INV_CS * NB) + j]
+        D[np.uint64(S_ENERGY * NB) + j] = ps * qs
         # actuator motion (7) with the moving mass of (1): A_1 p_A - A_2 p_B - A_rod p_amb
         # - F_t - F_zew - safety spring + cushions + seat - end stop (pressures are absolute:
         # the rod's outer end carries the ambient pressure)
-        f = a1 * pa - a2 * pb - P[P_FROD, j] - FE[j]
-        f -= stribeck_friction(v, P[P_SIGMA, j], P[P_FC0, j], P[P_FS0, j], P[P_INV_VEPS, j],
-                               P[P_INV_CSTRIB, j])
-        f += cushion_force(y, v, stroke, P[P_INV_LCUSH, j], P[P_CCUSH_ON, j])
-        f -= P[P_KSAFE, j] * y + P[P_FSAFE, j]
-        f += contact_force(-y, -v, P[P_KSEAT, j], P[P_CSEAT, j])
-        f -= contact_force(y - stroke, v, P[P_KEND, j], P[P_CEND, j])
-        D[S_Y, j] = v
-        D[S_V, j] = f * P[P_INV_M, j]
-        D[S_CMD, j] = 0.0
+        f = a1 * pa - a2 * pb - P[np.uint64(P_FROD * NB) + j] - FE[j]
+        f -= stribeck_friction(v, P[np.uint64(P_SIGMA * NB) + j], P[np.uint64(P_FC0 * NB) + j], P[np.uint64(P_FS0 * NB) + j], P[np.uint64(P_INV_VEPS * NB) + j],
+                               P[np.uint64(P_INV_CSTRIB * NB) + j])
+        f += cushion_force(y, v, stroke, P[np.uint64(P_INV_LCUSH * NB) + j], P[np.uint64(P_CCUSH_ON * NB) + j])
+        f -= P[np.uint64(P_KSAFE * NB) + j] * y + P[np.uint64(P_FSAFE * NB) + j]
+        f += contact_force(-y, -v, P[np.uint64(P_KSEAT * NB) + j], P[np.uint64(P_CSEAT * NB) + j])
+        f -= contact_force(y - stroke, v, P[np.uint64(P_KEND * NB) + j], P[np.uint64(P_CEND * NB) + j])
+        D[np.uint64(S_Y * NB) + j] = v
+        D[np.uint64(S_V * NB) + j] = f * P[np.uint64(P_INV_M * NB) + j]
+        D[np.uint64(S_CMD * NB) + j] = 0.0
 
 
 @njit(**_JIT)
 def rhs(s, pv, f_ext, ds, q):
     """ds = ds/dt of one valve's state s (see module docstring); q <- its flows (rhs_range)."""
-    fe = np.empty(1)
+    S = np.zeros(N_STATE * NB)
+    P = np.ones(N_PARAMS * NB)
+    D = np.empty(N_STATE * NB)
+    Q = np.empty(N_FLOWS * NB)
+    fe = np.zeros(NB)
     fe[0] = f_ext
-    rhs_range(s.reshape((N_STATE, 1)), pv.reshape((N_PARAMS, 1)), fe, ds.reshape((N_STATE, 1)),
-              q.reshape((8, 1)), 0, 1)
+    for i in range(N_STATE):
+        S[i * NB] = s[i]
+    for i in range(N_PARAMS):
+        P[i * NB] = pv[i]
+    rhs_range(S, P, fe, D, Q, 0, 1)
+    for i in range(N_STATE):
+        ds[i] = D[i * NB]
+    for i in range(N_FLOWS):
+        q[i] = Q[i * NB]
 
 
 @njit(**_JIT)

@@ -31,7 +31,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .equations import (N_INTEGRATED, N_STATE, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX, S_CMD, S_ENERGY,
+from .equations import (N_FLOWS, N_INTEGRATED, N_STATE, NB, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX, S_CMD, S_ENERGY,
                         S_PA, S_PB, S_PS, S_V, S_X, S_Y, rhs_range)
 
 # status codes returned by advance()
@@ -97,51 +97,63 @@ def new_monitor(state: np.ndarray) -> np.ndarray:
 
 @njit(**_INLINE)
 def _rk4_col(S, j, h, P, FE, K1, K2, K3, K4, T, Q):
-    """One classical RK4 step of size h on valve j, in place on S[:, j].
+    """One classical RK4 step of size h on valve j, in place on its column of S.
 
-    Butcher tableau 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6. The same operations, in the
-    same order, as _rk4_all, so that a valve stepped alone and in a bank agree to the bit.
+    Butcher tableau 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6. Arrays are the flat
+    (rows x NB) views of rhs_range. The same operations, in the same order, as _rk4_all,
+    so that a valve stepped alone and in a bank agree to the bit.
     """
     hh = 0.5 * h
+    jj = np.uint64(j)
     rhs_range(S, P, FE, K1, Q, j, j + 1)
     for i in range(N_INTEGRATED):
-        T[i, j] = S[i, j] + hh * K1[i, j]
-    T[S_CMD, j] = S[S_CMD, j]
+        r = np.uint64(i * NB) + jj
+        T[r] = S[r] + hh * K1[r]
+    T[np.uint64(S_CMD * NB) + jj] = S[np.uint64(S_CMD * NB) + jj]
     rhs_range(T, P, FE, K2, Q, j, j + 1)
     for i in range(N_INTEGRATED):
-        T[i, j] = S[i, j] + hh * K2[i, j]
+        r = np.uint64(i * NB) + jj
+        T[r] = S[r] + hh * K2[r]
     rhs_range(T, P, FE, K3, Q, j, j + 1)
     for i in range(N_INTEGRATED):
-        T[i, j] = S[i, j] + h * K3[i, j]
+        r = np.uint64(i * NB) + jj
+        T[r] = S[r] + h * K3[r]
     rhs_range(T, P, FE, K4, Q, j, j + 1)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
-        S[i, j] += h6 * (K1[i, j] + 2.0 * K2[i, j] + 2.0 * K3[i, j] + K4[i, j])
+        r = np.uint64(i * NB) + jj
+        S[r] += h6 * (K1[r] + 2.0 * K2[r] + 2.0 * K3[r] + K4[r])
 
 
 @njit(**_JIT)
 def _rk4_all(S, n, h, P, FE, K1, K2, K3, K4, T, Q):
     """_rk4_col for valves 0..n-1 at once: loops over the valves innermost (SIMD lanes)."""
     hh = 0.5 * h
+    m = np.uint64(n)
     rhs_range(S, P, FE, K1, Q, 0, n)
     for i in range(N_INTEGRATED):
-        for j in range(n):
-            T[i, j] = S[i, j] + hh * K1[i, j]
-    for j in range(n):
-        T[S_CMD, j] = S[S_CMD, j]
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            T[b + jj] = S[b + jj] + hh * K1[b + jj]
+    b = np.uint64(S_CMD * NB)
+    for jj in range(m):
+        T[b + jj] = S[b + jj]
     rhs_range(T, P, FE, K2, Q, 0, n)
     for i in range(N_INTEGRATED):
-        for j in range(n):
-            T[i, j] = S[i, j] + hh * K2[i, j]
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            T[b + jj] = S[b + jj] + hh * K2[b + jj]
     rhs_range(T, P, FE, K3, Q, 0, n)
     for i in range(N_INTEGRATED):
-        for j in range(n):
-            T[i, j] = S[i, j] + h * K3[i, j]
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            T[b + jj] = S[b + jj] + h * K3[b + jj]
     rhs_range(T, P, FE, K4, Q, 0, n)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
-        for j in range(n):
-            S[i, j] += h6 * (K1[i, j] + 2.0 * K2[i, j] + 2.0 * K3[i, j] + K4[i, j])
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            S[b + jj] += h6 * (K1[b + jj] + 2.0 * K2[b + jj] + 2.0 * K3[b + jj] + K4[b + jj])
 
 
 # contact onsets: switching functions g_i(s), > 0 on one side (see _switches)
@@ -200,64 +212,67 @@ def _check(S, j, P):
 
 
 @njit(**_INLINE)
-def _stall(S, S0, K1, j, h, P, mon):
+def _stall(S, S0, K1, j, h, P, mons):
     """Count grid steps in a row on which a pressure stood still against a large h f(s)."""
     stalled = False
     for i in (S_PA, S_PB, S_PS):
         f = h * K1[i, j]
         if abs(f) > STALL_PRESSURE * P[P_PS_SET, j] and abs(S[i, j] - S0[i, j]) < STALL_RATIO * abs(f):
             stalled = True
-    mon[M_STALLED] = mon[M_STALLED] + 1.0 if stalled else 0.0
+    mons[j, M_STALLED] = mons[j, M_STALLED] + 1.0 if stalled else 0.0
 
 
 @njit(**_INLINE)
-def _monitor(mon, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
-    """Update the event monitor for one (sub)step; returns the new event count."""
-    if mon[M_PHASE] == 0.0:
+def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
+    """Update valve j's event monitor mons[j] for one (sub)step; returns its new event count.
+
+    Indexes mons and events (N, E, N_EVENT_FIELDS) in place: views of rows would cost more
+    than the check itself.
+    """
+    if mons[j, M_PHASE] == 0.0:
         if y0 <= 0.0 < y1:
             f = -y0 / (y1 - y0)
-            mon[M_PHASE] = 1.0
-            mon[M_T_LIFTOFF] = t0 + f * (t1 - t0)
-            mon[M_T_OPEN] = np.nan
-            mon[M_T_CLOSE] = np.nan
-            mon[M_PEAK_LIFT] = y1
-            mon[M_PEAK_VEL] = abs(v1)
-            mon[M_TIME_AREA] = 0.5 * y1 * (1.0 - f) * (t1 - t0)
+            mons[j, M_PHASE] = 1.0
+            mons[j, M_T_LIFTOFF] = t0 + f * (t1 - t0)
+            mons[j, M_T_OPEN] = np.nan
+            mons[j, M_T_CLOSE] = np.nan
+            mons[j, M_PEAK_LIFT] = y1
+            mons[j, M_PEAK_VEL] = abs(v1)
+            mons[j, M_TIME_AREA] = 0.5 * y1 * (1.0 - f) * (t1 - t0)
         return n_ev
     # lifted
     ya = y0 if y0 > 0.0 else 0.0
     yb = y1 if y1 > 0.0 else 0.0
-    mon[M_TIME_AREA] += 0.5 * (ya + yb) * (t1 - t0)
-    if y1 > mon[M_PEAK_LIFT]:
-        mon[M_PEAK_LIFT] = y1
-    if abs(v1) > mon[M_PEAK_VEL]:
-        mon[M_PEAK_VEL] = abs(v1)
-    if y0 < thr <= y1 and math.isnan(mon[M_T_OPEN]):
-        mon[M_T_OPEN] = t0 + (thr - y0) / (y1 - y0) * (t1 - t0)
+    mons[j, M_TIME_AREA] += 0.5 * (ya + yb) * (t1 - t0)
+    if y1 > mons[j, M_PEAK_LIFT]:
+        mons[j, M_PEAK_LIFT] = y1
+    if abs(v1) > mons[j, M_PEAK_VEL]:
+        mons[j, M_PEAK_VEL] = abs(v1)
+    if y0 < thr <= y1 and math.isnan(mons[j, M_T_OPEN]):
+        mons[j, M_T_OPEN] = t0 + (thr - y0) / (y1 - y0) * (t1 - t0)
     if y0 >= thr > y1:
-        mon[M_T_CLOSE] = t0 + (y0 - thr) / (y0 - y1) * (t1 - t0)
+        mons[j, M_T_CLOSE] = t0 + (y0 - thr) / (y0 - y1) * (t1 - t0)
     if y0 > 0.0 >= y1:
         f = y0 / (y0 - y1)
         t_seat = t0 + f * (t1 - t0)
-        mon[M_PHASE] = 0.0
-        if mon[M_PEAK_LIFT] >= thr and n_ev < events.shape[0]:
-            e = events[n_ev]
-            e[EV_T_LIFTOFF] = mon[M_T_LIFTOFF]
-            e[EV_T_OPEN] = mon[M_T_OPEN]
-            e[EV_T_CLOSE] = mon[M_T_CLOSE]
-            e[EV_T_SEAT] = t_seat
-            e[EV_PEAK_LIFT] = mon[M_PEAK_LIFT]
-            e[EV_PEAK_VEL] = mon[M_PEAK_VEL]
-            e[EV_SEAT_VEL] = abs(v0 + f * (v1 - v0))
-            e[EV_TIME_AREA] = mon[M_TIME_AREA]
-            e[EV_ENERGY] = energy - mon[M_E_LAST_SEAT]
-            mon[M_E_LAST_SEAT] = energy
+        mons[j, M_PHASE] = 0.0
+        if mons[j, M_PEAK_LIFT] >= thr and n_ev < events.shape[1]:
+            events[j, n_ev, EV_T_LIFTOFF] = mons[j, M_T_LIFTOFF]
+            events[j, n_ev, EV_T_OPEN] = mons[j, M_T_OPEN]
+            events[j, n_ev, EV_T_CLOSE] = mons[j, M_T_CLOSE]
+            events[j, n_ev, EV_T_SEAT] = t_seat
+            events[j, n_ev, EV_PEAK_LIFT] = mons[j, M_PEAK_LIFT]
+            events[j, n_ev, EV_PEAK_VEL] = mons[j, M_PEAK_VEL]
+            events[j, n_ev, EV_SEAT_VEL] = abs(v0 + f * (v1 - v0))
+            events[j, n_ev, EV_TIME_AREA] = mons[j, M_TIME_AREA]
+            events[j, n_ev, EV_ENERGY] = energy - mons[j, M_E_LAST_SEAT]
+            mons[j, M_E_LAST_SEAT] = energy
             n_ev += 1
     return n_ev
 
 
 @njit(**_INLINE)
-def _step_located(S, j, h, P, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
+def _step_located(S, Sf, j, h, P, Pf, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
     X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
@@ -272,7 +287,7 @@ def _step_located(S, j, h, P, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """
     for i in range(N_STATE):
         X0[i, j] = S[i, j]
-    _rk4_col(S, j, h, P, FE, K1, K2, K3, K4, T, Q)
+    _rk4_col(Sf, j, h, Pf, FE, K1, K2, K3, K4, T, Q)
     _switches(S, j, P, G1)
     first = -1
     f_first = 2.0
@@ -303,7 +318,7 @@ def _step_located(S, j, h, P, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
             hc = 0.5 * (a + b)
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(S, j, hc, P, FE, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, hc, Pf, FE, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
         gc = G1[first, j]
         if (gc > 0.0) == (gb > 0.0):
@@ -321,7 +336,7 @@ def _step_located(S, j, h, P, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
     if hc != b:
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(S, j, b, P, FE, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, b, Pf, FE, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
     for i in range(N_SWITCH):
         G0[i, j] = G1[i, j]
@@ -333,8 +348,9 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
                  events, results):
     """Integrate valves 0..n-1 of a bank from grid point k0 over n_steps steps of dt.
 
-    S (N_STATE, N) states and P (N_PARAMS, N) packed parameters, one column per valve
-    (structure of arrays), modified in place; FE (N) external forces. cmd_t/cmd_u (N, K):
+    S (N_STATE, NB) states and P (N_PARAMS, NB) packed parameters, one column per valve
+    (structure of arrays, NB = equations.NB columns, n <= NB used), modified in place;
+    FE (NB) external forces. cmd_t/cmd_u (N, K):
     valve j's first n_cmd[j] commands, sorted by execution time; those at or before
     k0*dt are applied at the start. Samples (SAMPLE_COLUMNS) of valve j go to
     samples[j] at every grid point k in (k0, k0+n_steps] with k % decim == 0; events
@@ -352,18 +368,27 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
     good state and not stepped further in this call; the others go on. The caller
     sizes samples and events (overflowing events are dropped, counted as capacity).
     """
-    N = S.shape[1]
+    N = NB  # S, P and FE have NB columns (equations.NB): the layout rhs_range indexes
     K1 = np.empty((N_STATE, N))
     K2 = np.empty((N_STATE, N))
     K3 = np.empty((N_STATE, N))
     K4 = np.empty((N_STATE, N))
     T = np.empty((N_STATE, N))
-    Q = np.empty((8, N))
+    Q = np.empty((N_FLOWS, N))
     S0 = np.empty((N_STATE, N))
     X0 = np.empty((N_STATE, N))
     G0 = np.empty((N_SWITCH, N))
     G1 = np.empty((N_SWITCH, N))
     ic = np.zeros(N, np.int64)
+    # flat views (rows x NB) for the RK4 stages and rhs_range, made once
+    Sf = S.reshape(S.size)
+    Pf = P.reshape(P.size)
+    K1f = K1.reshape(K1.size)
+    K2f = K2.reshape(K2.size)
+    K3f = K3.reshape(K3.size)
+    K4f = K4.reshape(K4.size)
+    Tf = T.reshape(T.size)
+    Qf = Q.reshape(Q.size)
     t_start = k0 * dt
     for j in range(n):
         for r in range(N_RESULT):
@@ -380,25 +405,23 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
         for i in range(N_STATE):
             for j in range(n):
                 S0[i, j] = S[i, j]
-        _rk4_all(S, n, h, P, FE, K1, K2, K3, K4, T, Q)
+        _rk4_all(Sf, n, h, Pf, FE, K1f, K2f, K3f, K4f, Tf, Qf)
         for j in range(n):
-            res = results[j]
-            if res[R_STATUS] != STATUS_OK:
+            if results[j, R_STATUS] != STATUS_OK:
                 for i in range(N_STATE):
                     S[i, j] = S0[i, j]
                 continue
-            mon = mons[j]
             thr = P[P_THR, j]
-            n_ev = res[R_EVENTS]
+            n_ev = results[j, R_EVENTS]
             alone = ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next
             if not alone:
                 _switches(S, j, P, G1)
                 alone = _sides_changed(G0, G1, j)
             if not alone:
-                res[R_RK4] += 1
-                _stall(S, S0, K1, j, h, P, mon)
-                n_ev = _monitor(mon, t_prev, S0[S_Y, j], S0[S_V, j], t_next, S[S_Y, j],
-                                S[S_V, j], S[S_ENERGY, j], thr, events[j], n_ev)
+                results[j, R_RK4] += 1
+                _stall(S, S0, K1, j, h, P, mons)
+                n_ev = _monitor(mons, j, t_prev, S0[S_Y, j], S0[S_V, j], t_next, S[S_Y, j],
+                                S[S_V, j], S[S_ENERGY, j], thr, events, n_ev)
                 for i in range(N_SWITCH):
                     G0[i, j] = G1[i, j]
             else:
@@ -416,48 +439,49 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
                         y0 = S[S_Y, j]
                         v0 = S[S_V, j]
                         if n_loc < MAX_LOCATIONS:
-                            hs = _step_located(S, j, hs_max, P, FE, K1, K2, K3, K4, T, Q, X0, G0, G1)
+                            hs = _step_located(S, Sf, j, hs_max, P, Pf, FE, K1f, K2f, K3f, K4f, Tf, Qf,
+                                               X0, G0, G1)
                         else:
                             for i in range(N_STATE):
                                 X0[i, j] = S[i, j]
-                            _rk4_col(S, j, hs_max, P, FE, K1, K2, K3, K4, T, Q)
+                            _rk4_col(Sf, j, hs_max, Pf, FE, K1f, K2f, K3f, K4f, Tf, Qf)
                             _switches(S, j, P, G0)
                             hs = hs_max
-                        res[R_RK4] += 1
+                        results[j, R_RK4] += 1
                         if hs < hs_max:
                             t1 = tcur + hs
                             n_loc += 1
                         else:
                             t1 = t_to
                             if hs_max > 0.99 * dt:  # a whole grid step
-                                _stall(S, X0, K1, j, hs_max, P, mon)
-                        n_ev = _monitor(mon, tcur, y0, v0, t1, S[S_Y, j], S[S_V, j],
-                                        S[S_ENERGY, j], thr, events[j], n_ev)
+                                _stall(S, X0, K1, j, hs_max, P, mons)
+                        n_ev = _monitor(mons, j, tcur, y0, v0, t1, S[S_Y, j], S[S_V, j],
+                                        S[S_ENERGY, j], thr, events, n_ev)
                         tcur = t1
                     if t_to == t_next:
                         break
                     S[S_CMD, j] = cmd_u[j, ic[j]]
                     ic[j] += 1
-            res[R_EVENTS] = n_ev
+            results[j, R_EVENTS] = n_ev
             status = _check(S, j, P)
-            if status == STATUS_OK and mon[M_STALLED] >= STALL_STEPS:
+            if status == STATUS_OK and mons[j, M_STALLED] >= STALL_STEPS:
                 status = STATUS_SPURIOUS_REST
             if status != STATUS_OK:
                 for i in range(N_STATE):
                     S[i, j] = S0[i, j]
-                res[R_STATUS] = status
+                results[j, R_STATUS] = status
                 continue
-            res[R_DONE] += 1
-            if k % decim == 0 and res[R_SAMPLES] < samples.shape[1]:
-                row = samples[j, res[R_SAMPLES]]
-                row[C_T] = t_next
-                row[C_LIFT] = S[S_Y, j]
-                row[C_VEL] = S[S_V, j]
-                row[C_SPOOL] = S[S_X, j]
-                row[C_PA] = S[S_PA, j]
-                row[C_PB] = S[S_PB, j]
-                row[C_PS] = S[S_PS, j]
-                row[C_ENERGY] = S[S_ENERGY, j]
-                res[R_SAMPLES] += 1
+            results[j, R_DONE] += 1
+            ns = results[j, R_SAMPLES]
+            if k % decim == 0 and ns < samples.shape[1]:
+                samples[j, ns, C_T] = t_next
+                samples[j, ns, C_LIFT] = S[S_Y, j]
+                samples[j, ns, C_VEL] = S[S_V, j]
+                samples[j, ns, C_SPOOL] = S[S_X, j]
+                samples[j, ns, C_PA] = S[S_PA, j]
+                samples[j, ns, C_PB] = S[S_PB, j]
+                samples[j, ns, C_PS] = S[S_PS, j]
+                samples[j, ns, C_ENERGY] = S[S_ENERGY, j]
+                results[j, R_SAMPLES] = ns + 1
     for j in range(n):
         results[j, R_APPLIED] = ic[j]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equations import N_PARAMS, N_STATE, U_CLOSE, U_HOLD, U_OPEN, pack, rest_state
+from .equations import N_PARAMS, N_STATE, NB, U_CLOSE, U_HOLD, U_OPEN, pack, rest_state
 from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS,
                          R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_OK,
                          STATUS_TEXT, advance_bank, new_monitor)
@@ -57,16 +57,19 @@ class Valve:
                 or decimation < 1:
             raise ValueError(f"parameter 'decimation' = {decimation!r} is invalid: allowed "
                              'integers >= 1')
-        self.P = np.ascontiguousarray(pack(self.params).reshape(N_PARAMS, 1))
+        # column 0 of a bank's structure-of-arrays block (NB columns, equations.NB)
+        self.P = np.zeros((N_PARAMS, NB))
+        self.P[:, 0] = pack(self.params)
         self.dt = self.params.dt
         self.k = int(round(t0 / self.dt))
         self.decimation = int(decimation)
-        self.S = np.empty((N_STATE, 1))
+        self.S = np.zeros((N_STATE, NB))
         self.S[:, 0] = rest_state(self.params) if state is None else np.array(state, float)
         self.mons = new_monitor(self.state).reshape(1, N_MONITOR)
         self._cmd_t: list[float] = []
         self._cmd_u: list[float] = []
-        self.FE = np.array([self.params.external_force])
+        self.FE = np.zeros(NB)
+        self.FE[0] = self.params.external_force
         self.results = np.zeros((1, N_RESULT), np.int64)
 
     @property
@@ -191,15 +194,21 @@ class ValveBank:
         if len(dts) != 1:
             raise ValueError(f"parameter 'dt' = {sorted(dts)} is invalid: a bank needs one "
                              'common dt')
+        if len(params_list) > NB:
+            raise ValueError(f"parameter 'params_list' has {len(params_list)} valves: allowed "
+                             f'at most {NB} per bank (equations.NB); use several banks')
         for p in params_list:
             p.validate()
         self.params = list(params_list)
         self.dt = dts.pop()
-        self.n = len(params_list)
-        self.P = np.ascontiguousarray(np.stack([pack(p) for p in params_list], axis=1))
-        self.S = np.ascontiguousarray(np.stack([rest_state(p) for p in params_list], axis=1))
-        self.mons = np.stack([new_monitor(self.S[:, i]) for i in range(self.n)])
-        self.FE = np.array([p.external_force for p in params_list])
+        self.n = n = len(params_list)
+        self.P = np.zeros((N_PARAMS, NB))
+        self.P[:, :n] = np.stack([pack(p) for p in params_list], axis=1)
+        self.S = np.zeros((N_STATE, NB))
+        self.S[:, :n] = np.stack([rest_state(p) for p in params_list], axis=1)
+        self.mons = np.stack([new_monitor(self.S[:, i]) for i in range(n)])
+        self.FE = np.zeros(NB)
+        self.FE[:n] = [p.external_force for p in params_list]
         self.decimation = decimation
         self.k = 0
         self.cmd_t = np.full((self.n, max_commands), np.inf)
@@ -210,7 +219,7 @@ class ValveBank:
     @property
     def states(self) -> np.ndarray:
         """(n, N_STATE) view of the states."""
-        return self.S.T
+        return self.S[:, :self.n].T
 
     def command(self, i: int, execution_time: float, command: float | str) -> None:
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
