@@ -9,10 +9,14 @@ Every curve is one offline `simulate()` run with the paper's command profile
 * Fig. 10 pressure in a) chamber A and b) chamber B (supply pressure added);
 * Fig. 11 spool displacement at switching times 2.5 ... 4.5 ms;
 * Fig. 12 the lift at those switching times;
-* Fig. 13 lift at piston diameters 6 ... 12 mm (rod 0.6 D), p_s 15 MPa, 3.5 ms,
-  against a gas load of FIG13_GAS_LOAD = 250 N (5 bar on a 25 mm valve head):
-  the paper's point, that a too-small piston does not reach full lift before the
-  switching, needs a load to push against; with none, even 6 mm gets there;
+* Fig. 13 lift at piston diameters 6 ... 14 mm (rod 0.6 D), p_s 15 MPa, 3.5 ms,
+  against a gas load of FIG13_GAS_LOAD = 250 N (5 bar on a 25 mm valve head), and
+  the same sweep without a load (fig13b): the paper's point, that a too-small piston
+  does not reach full lift, needs a load to push against (6 mm then peaks at 6.8 mm;
+  with no load it reaches 8 mm, since its small area needs little oil). Large pistons
+  fall short in both cases for the opposite reason: the motion is flow-limited, as
+  the spool's ports pass a fixed flow and a larger area needs more of it for the same
+  velocity (14 mm peaks near 6 mm);
 * Fig. 14 lift at supply pressures 10 ... 20 MPa, D 10 mm, 3.5 ms.
 
 For each figure: figNN_<name>.png (with the OPEN and CLOSE command times marked),
@@ -34,7 +38,7 @@ from .model.params import ValveParams
 from .model.simulate import simulate, summary
 
 SWITCHING_TIMES = (2.5e-3, 3.0e-3, 3.5e-3, 4.0e-3, 4.5e-3)
-PISTON_DIAMETERS = (6e-3, 8e-3, 10e-3, 12e-3)
+PISTON_DIAMETERS = (6e-3, 8e-3, 10e-3, 12e-3, 14e-3)
 SUPPLY_PRESSURES = (10e6, 12.5e6, 15e6, 17.5e6, 20e6)
 FIG13_GAS_LOAD = 250.0  # [N]
 DURATION = 0.012  # [s]
@@ -58,12 +62,15 @@ def _runs(params: ValveParams):
                                           C_SPOOL, 1e3, 'spool position [mm]', sw)
     sims['fig12_lift_switching_time'] = ('Fig. 12 valve lift at several switching times', C_LIFT, 1e3,
                                          'lift [mm]', sw)
-    sims['fig13_lift_piston_diameter'] = (
-        f'Fig. 13 valve lift at several piston diameters (rod 0.6 D, gas load {FIG13_GAS_LOAD:.0f} N)',
-        C_LIFT, 1e3, 'lift [mm]',
-        [(f'D {d * 1e3:.0f} mm', simulate(replace(params, piston_diameter=d, rod_diameter=0.6 * d,
-                                                  external_force=FIG13_GAS_LOAD), DURATION, OPEN_AT, st0), st0)
-         for d in PISTON_DIAMETERS])
+    for key, load, what in (('fig13_lift_piston_diameter', FIG13_GAS_LOAD,
+                             f'gas load {FIG13_GAS_LOAD:.0f} N'),
+                            ('fig13b_lift_piston_diameter_no_load', 0.0, 'no gas load')):
+        sims[key] = (
+            f'Fig. 13 valve lift at several piston diameters (rod 0.6 D, {what})',
+            C_LIFT, 1e3, 'lift [mm]',
+            [(f'D {d * 1e3:.0f} mm', simulate(replace(params, piston_diameter=d, rod_diameter=0.6 * d,
+                                                      external_force=load), DURATION, OPEN_AT, st0), st0)
+             for d in PISTON_DIAMETERS])
     sims['fig14_lift_supply_pressure'] = (
         f'Fig. 14 valve lift at several supply pressures (D {params.piston_diameter * 1e3:g} mm, '
         f'switching {st0 * 1e3:g} ms)', C_LIFT, 1e3, 'lift [mm]',

@@ -9,7 +9,8 @@ import pytest
 from hvts_ros.figures import PISTON_DIAMETERS, SUPPLY_PRESSURES, SWITCHING_TIMES, make_figures
 
 KEYS = ('fig09_lift', 'fig10_pressures', 'fig11_spool_switching_time', 'fig12_lift_switching_time',
-        'fig13_lift_piston_diameter', 'fig14_lift_supply_pressure')
+        'fig13_lift_piston_diameter', 'fig13b_lift_piston_diameter_no_load',
+        'fig14_lift_supply_pressure')
 
 
 @pytest.fixture(scope='module')
@@ -63,10 +64,16 @@ def test_fig12_switching_time_moves_closing_only(figs):
         assert s[lab][after].max() < 0
 
 
-def test_fig13_too_small_piston_misses_full_lift(figs):
-    d = _csv(figs / 'fig13_lift_piston_diameter.csv')
-    peaks = {D: d[f'D {D * 1e3:.0f} mm'].max() for D in PISTON_DIAMETERS}
-    assert peaks[6e-3] < 0.95 * 8e-3 < peaks[10e-3]
+def test_fig13_too_small_piston_misses_full_lift_against_a_load_only(figs):
+    """The paper's trend needs the gas load; without one 6 mm gets there. Large pistons are
+    flow-limited with or without it."""
+    for key, small_reaches in (('fig13_lift_piston_diameter', False),
+                               ('fig13b_lift_piston_diameter_no_load', True)):
+        d = _csv(figs / f'{key}.csv')
+        peaks = {D: d[f'D {D * 1e3:.0f} mm'].max() for D in PISTON_DIAMETERS}
+        assert peaks[10e-3] > 0.99 * 8e-3, key
+        assert (peaks[6e-3] > 0.99 * 8e-3) == small_reaches, (key, peaks)
+        assert peaks[14e-3] < 0.9 * 8e-3, (key, peaks)
 
 
 def test_fig14_higher_supply_pressure_opens_faster(figs):

@@ -229,3 +229,98 @@ def test_batched_entry_point_matches_single_valve():
         np.testing.assert_allclose(samples[i][:len(single.samples)], single.samples, rtol=1e-9,
                                    atol=1e-12)
         assert len(events[i]) == 1
+
+
+def test_moving_mass_counts_line_oil_at_its_own_speed():
+    """Eq. (1) with line inertia rho L A_p^2 / A_line, computed here from its definition:
+    2 cm^3 of oil in a 4 mm line behind a 10 mm piston weighs 1.7 g but acts as 67 g."""
+    p = ValveParams(line_length=2e-6 / (math.pi / 4 * 4e-3 ** 2), line_bore=4e-3, rod_diameter=0.0,
+                    dead_volume_a=2e-6, dead_volume_b=2e-6)
+    a_piston = math.pi / 4 * 10e-3 ** 2
+    a_line = math.pi / 4 * 4e-3 ** 2
+    one_line = 850.0 * p.line_length * a_piston ** 2 / a_line
+    assert abs(one_line - 0.0664) < 0.001
+    assert p.oil_mass_lines == pytest.approx(2 * one_line, rel=1e-12)  # rod 0: A_2 = A_1
+    with pytest.raises(Exception, match='dead_volume_a'):
+        ValveParams(line_length=0.5).validate()  # a line larger than its chamber's dead volume
+
+
+def test_rod_end_carries_ambient_pressure():
+    """Uniform pressure everywhere gives no net piston force (absolute pressures)."""
+    from hvts_ros.model.equations import valve_forces_at
+    p = ValveParams(coulomb_friction=0.0, static_friction=0.0, viscous_friction=0.0,
+                    safety_spring_preload=0.0, safety_spring_stiffness=0.0)
+    y = 4e-3  # mid-stroke: no contact, no cushion
+    for pu in (1e5, 3e5):
+        f = valve_forces_at(p.replace(ambient_pressure=pu, tank_pressure=pu), y, 0.0, pu, pu)
+        assert abs(f) < 1e-9 * pu * p.area_a
+    f0 = valve_forces_at(p.replace(ambient_pressure=0.0), y, 0.0, 1e5, 1e5)
+    f1 = valve_forces_at(p.replace(ambient_pressure=1e5), y, 0.0, 1e5, 1e5)
+    assert f0 - f1 == pytest.approx(p.area_rod * 1e5, rel=1e-9)  # 2.83 N at 6 mm, 1 bar
+
+
+def test_spool_flow_force_pulls_toward_centre_on_both_sides():
+    """2 C_d w |x| dp cos(69 deg) per open land, toward x = 0; none with the jet at 90 deg."""
+    from hvts_ros.model.equations import N_STATE, S_VX, pack, rhs
+    p = ValveParams()
+    q = np.empty(8)
+    for x in (2e-4, -2e-4):
+        s = np.zeros(N_STATE)
+        s[S_X] = x
+        s[S_PA], s[S_PB], s[S_PS] = 5e6, 8e6, 15e6
+        with_ff, without = np.empty(N_STATE), np.empty(N_STATE)
+        rhs(s, pack(p), 0.0, with_ff, q)
+        rhs(s, pack(p.replace(flow_force_jet_angle=math.pi / 2)), 0.0, without, q)
+        f_flow = (with_ff[S_VX] - without[S_VX]) * p.spool_mass
+        drops = ((15e6 - 5e6) + (8e6 - 1e5)) if x > 0 else ((5e6 - 1e5) + (15e6 - 8e6))
+        expected = -2 * p.discharge_coefficient * p.spool_port_width * x * drops * math.cos(1.2043)
+        assert f_flow == pytest.approx(expected, rel=1e-9)
+        assert f_flow * x < 0
+
+
+def test_spurious_rk4_fixed_point_beyond_the_stability_limit_is_caught():
+    """Past the laminar orifice's limit RK4 settles on a false rest (p_B stands still while
+    dp_B/dt is large); the guard stops it. Below the limit nothing trips."""
+    from hvts_ros.model.integrator import STATUS_SPURIOUS_REST
+    p = ValveParams()
+    for dt, trips in ((13e-6, False), (16e-6, True)):
+        v = Valve(p.replace(dt=dt), validate=False)
+        v.command(1e-3, 'open')
+        v.command(4.5e-3, 'close')
+        a = v.advance_to(0.03, raise_on_error=False)
+        assert (a.status == STATUS_SPURIOUS_REST) == trips, (dt, a.status)
+    with pytest.raises(Exception, match="'dt'.*allowed 0 < dt <="):
+        p.replace(dt=16e-6).validate()
+
+
+def test_transcendental_replacements_match_libm():
+    """ln() and exp_neg() replace log and exp so that the right-hand side vectorises."""
+    from hvts_ros.model.equations import exp_neg, ln
+    z = np.concatenate([np.linspace(1.0, 2.0, 2001), np.geomspace(2.0, 1e4, 2001)])
+    assert max(abs(ln(v) - math.log(v)) / max(math.log(v), 1e-300) for v in z[1:]) < 1e-12
+    u = np.linspace(0.0, 40.0, 4001)
+    assert max(abs(exp_neg(v) - math.exp(-v)) / math.exp(-v) for v in u) < 1e-9
+
+
+def test_bank_and_single_valve_agree_to_the_bit_whatever_the_chunking():
+    from hvts_ros.model.valve import ValveBank
+    ps = [ValveParams(supply_pressure=x) for x in (12e6, 15e6, 18e6)]
+    cmds = [[(1e-3 + 0.37e-6 * i, 'open'), (2.5e-3 + 0.11e-6 * i, 'hold'), (4.5e-3, 'close')]
+            for i in range(3)]
+    bank = ValveBank(ps)
+    for i, c in enumerate(cmds):
+        for t, u in c:
+            bank.command(i, t, u)
+    n = 1300
+    samples, _ = bank.advance_steps(n)
+    rng = np.random.default_rng(7)
+    for i, p in enumerate(ps):
+        v = Valve(p)
+        for t, u in cmds[i]:
+            v.command(t, u)
+        rows, left = [], n
+        while left:
+            k = min(left, int(rng.integers(1, 90)))
+            rows.append(v.advance_steps(k).samples)
+            left -= k
+        np.testing.assert_array_equal(np.vstack(rows), samples[i])

@@ -401,6 +401,16 @@ def flows(s, pv, q):
     rhs(s, pv, pv[P_FEXT], ds, q)
 
 
+def valve_forces_at(params: ValveParams, y: float, v: float, p_a: float, p_b: float) -> float:
+    """Net force on the moving valve assembly of eq. (7) [N] at lift y, velocity v and chamber
+    pressures p_a, p_b (from rhs: m dv/dt)."""
+    s = rest_state(params)
+    s[S_Y], s[S_V], s[S_PA], s[S_PB] = y, v, p_a, p_b
+    ds = np.empty(N_STATE)
+    rhs(s, pack(params), params.external_force, ds, np.empty(N_FLOWS))
+    return float(ds[S_V] * params.moving_mass)
+
+
 def rest_state(params: ValveParams, command: float = U_CLOSE) -> np.ndarray:
     """The valve at rest on its seat with the CLOSE command held (chamber B at p_s).
 
