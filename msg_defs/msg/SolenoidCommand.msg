@@ -12,9 +12,9 @@ string valve_id            # valve addressed, e.g. "cyl1_intake1"
 uint8 command              # HOLD, OPEN or CLOSE [1]
 float64 execution_time     # sim time at which the command takes effect [s]
 uint64 sequence            # per-valve command counter of one ecu_epoch, strictly increasing [1]
-uint64 ecu_epoch           # identity of the command stream: the sending ECU's start time since the
-                           # Unix epoch; a later epoch takes the valve over (a restarted ECU starts
-                           # again at sequence 1), an earlier one is refused [ns]
+uint64 ecu_epoch           # sending ECU's start time since the Unix epoch [ns]: it identifies the
+                           # command stream; a later epoch takes the valve over (a restarted ECU
+                           # starts again at sequence 1), an earlier one is refused
 uint64 cycle               # engine cycle the command belongs to [1]
 float64 target_angle       # crank angle the resulting event is aimed at (opening or closing) [rad]
 float64 target_lift          # OPEN: peak lift aimed at, reached by a HOLD command; 0 = full stroke [m]
