@@ -79,10 +79,12 @@ import math
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from .engine import CYCLE, CrankTrack, angle_error, cylinder_offset, parse_valve_id, valve_ids
+from .model.integrator import C_LIFT
 from .model.params import ParameterError, ValveParams
 from .schema import ERROR, OK, WARN, Command, check_number
 
@@ -181,13 +183,19 @@ SWITCHING_GRID = (1.0e-3, 1.5e-3, 2.0e-3, 2.5e-3, 2.75e-3, 3.0e-3, 3.25e-3, 3.5e
                   6.0e-3, 8.0e-3, 0.012, 0.02, 0.05, 0.1)  # [s] OPEN -> CLOSE intervals of the table
 
 
+class DelayTable(NamedTuple):
+    d_open: float          # OPEN command -> lift up through the threshold [s]
+    open_for: np.ndarray   # OPEN -> CLOSE command intervals [s]
+    d_close: np.ndarray    # CLOSE command -> lift down through the threshold, after each [s]
+
+
 @functools.lru_cache(maxsize=64)
-def delay_table(params: ValveParams | None = None) -> tuple[float, np.ndarray, np.ndarray]:
-    """(opening delay [s], OPEN -> CLOSE intervals [s], closing delay after each [s]): a valve
+def delay_table(params: ValveParams | None = None) -> DelayTable:
+    """The feed-forward delays from offline runs of the physics core: a valve
     closed before it has settled at full lift closes with another delay (at 7000 rpm the
     exhaust is commanded CLOSE 3.5 ms after its OPEN, 0.1 ms from where the delay falls off)."""
     rows = [nominal_delays(params, sw) for sw in SWITCHING_GRID]
-    return rows[-1][0], np.array(SWITCHING_GRID), np.array([r[1] for r in rows])
+    return DelayTable(rows[-1][0], np.array(SWITCHING_GRID), np.array([d_close for _, d_close in rows]))
 
 
 @functools.lru_cache(maxsize=256)
@@ -202,7 +210,7 @@ def hold_delay(target_lift: float, params: ValveParams | None = None) -> HoldPoi
         v = Valve(p, decimation=5)
         v.command(1e-3, 'open')
         v.command(1e-3 + d, 'hold')
-        return float(v.advance_to(1e-3 + d + 6e-3).samples[:, 1].max())
+        return float(v.advance_to(1e-3 + d + 6e-3).samples[:, C_LIFT].max())
 
     lo, hi = 0.0, 4e-3
     if peak(hi) <= target_lift:
@@ -293,16 +301,16 @@ class ValveSchedule:
     @property
     def d_open0(self) -> float:
         """Feed-forward opening delay [s]."""
-        return self.table[0]
+        return self.table.d_open
 
     @property
     def d_close0(self) -> float:
         """Feed-forward closing delay of a valve settled at full lift [s]."""
-        return float(self.table[2][-1])
+        return float(self.table.d_close[-1])
 
     def close_delay0(self, open_for: float) -> float:
         """Feed-forward closing delay for a CLOSE open_for [s] after the OPEN."""
-        return float(np.interp(open_for, self.table[1], self.table[2]))
+        return float(np.interp(open_for, self.table.open_for, self.table.d_close))
 
     def close_delay(self, t_close: float) -> float:
         """The closing delay to schedule for a closing (threshold crossing) at t_close [s]

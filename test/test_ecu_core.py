@@ -130,7 +130,7 @@ def test_feed_forward_from_the_plants_parameters():
     for vid in core.valves:
         core.set_valve_params(vid, params)
     v = core.valves['cyl1_intake1']
-    assert v.table is delay_table(params) and v.table[2][-1] != delay_table(None)[2][-1]
+    assert v.table is delay_table(params) and v.table.d_close[-1] != delay_table(None).d_close[-1]
     assert v.d_open0 == nominal_delays(params)[0] != nominal_delays(None)[0]
     eng = CoreEngine(core, plants={vid: PlantCore(vid, params) for vid in core.valves})
     eng.run_cycles(2)
