@@ -324,3 +324,37 @@ def test_bank_and_single_valve_agree_to_the_bit_whatever_the_chunking():
             rows.append(v.advance_steps(k).samples)
             left -= k
         np.testing.assert_array_equal(np.vstack(rows), samples[i])
+
+
+def test_shared_bank_members_match_lone_valves_tick_by_tick():
+    """Plants of one process integrated together (SharedBank) give a lone Valve's samples and
+    events; a member that jumps or resets steps on its own and stays exact."""
+    from hvts_ros.model.valve import SharedBank
+    ps = [ValveParams(supply_pressure=x) for x in (13e6, 15e6, 17e6)]
+    bank = SharedBank(ps[0].dt)
+    members = [bank.member(p, decimation=5) for p in ps]
+    lone = [Valve(p, decimation=5) for p in ps]
+    tick = 5e-3
+    out_b, out_l = [[] for _ in ps], [[] for _ in ps]
+    for n in range(1, 7):
+        t = n * tick
+        for i, (m, v) in enumerate(zip(members, lone)):
+            if n == 1:
+                for vv in (m, v):
+                    vv.command(1.3e-3 + 0.21e-6 * i, 'open')
+                    vv.command(4.9e-3 + 0.13e-6 * i, 'close')
+            if n == 4 and i == 1:  # a safe state mid-run
+                for vv in (m, v):
+                    vv.reset()
+                    vv.command(t - tick + 0.7e-3, 'open')
+                    vv.command(t - tick + 4.1e-3, 'close')
+        for i in (2, 0, 1):  # any order of the plants' callbacks
+            for vv, out in ((members[i], out_b[i]), (lone[i], out_l[i])):
+                a = vv.advance_to(t)
+                out.append((a.samples, a.events))
+    for i in range(3):
+        np.testing.assert_array_equal(np.vstack([s for s, _ in out_b[i]]),
+                                      np.vstack([s for s, _ in out_l[i]]))
+        assert [e for _, ev in out_b[i] for e in ev] == [e for _, ev in out_l[i] for e in ev]
+        assert sum(len(ev) for _, ev in out_l[i]) >= 1
+    assert bank.kernel_calls < 6 * 3  # the members were stepped together

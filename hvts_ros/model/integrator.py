@@ -40,6 +40,7 @@ STATUS_NONFINITE = 1
 STATUS_PRESSURE_BOUND = 2
 STATUS_LIFT_BOUND = 3
 STATUS_SPURIOUS_REST = 4
+STATUS_IDLE = -1  # set by the caller: the column is left as it is (not stepped) in this call
 STATUS_TEXT = {
     STATUS_OK: 'ok',
     STATUS_NONFINITE: 'state became non-finite (integrator diverged)',
@@ -365,7 +366,9 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
 
     results[j] <- [grid steps done, samples written, events written, commands applied,
     RK4 (sub)steps taken, status] (R_*). A valve whose guard trips is left at its last
-    good state and not stepped further in this call; the others go on. The caller
+    good state and not stepped further in this call; the others go on. A column whose
+    status the caller set to STATUS_IDLE is left untouched (a member of a shared bank
+    that is at another time). The caller
     sizes samples and events (overflowing events are dropped, counted as capacity).
     """
     N = NB  # S, P and FE have NB columns (equations.NB): the layout rhs_range indexes
@@ -391,8 +394,12 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
     Qf = Q.reshape(Q.size)
     t_start = k0 * dt
     for j in range(n):
+        idle = results[j, R_STATUS] == STATUS_IDLE
         for r in range(N_RESULT):
             results[j, r] = 0
+        if idle:
+            results[j, R_STATUS] = STATUS_IDLE
+            continue
         while ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_start:
             S[S_CMD, j] = cmd_u[j, ic[j]]
             ic[j] += 1

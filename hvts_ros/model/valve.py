@@ -14,9 +14,9 @@ import numpy as np
 
 from .equations import N_PARAMS, N_STATE, NB, U_CLOSE, U_HOLD, U_OPEN, pack, rest_state
 from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS,
-                         R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_OK,
-                         STATUS_TEXT, advance_bank, new_monitor)
-from .params import ValveParams
+                         R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_IDLE,
+                         STATUS_OK, STATUS_TEXT, advance_bank, new_monitor)
+from .params import ParameterError, ValveParams
 
 COMMAND_U = {'hold': U_HOLD, 'open': U_OPEN, 'close': U_CLOSE}
 
@@ -257,3 +257,178 @@ class ValveBank:
         evs = [[dict(zip(EVENT_FIELDS, map(float, e))) for e in events[i, :self.results[i, R_EVENTS]]]
                for i in range(self.n)]
         return samples, evs
+
+
+class SharedBank:
+    """The valves of one process on one grid, integrated together, each behind a Valve API.
+
+    ``member(params, decimation)`` returns a ``BankValve``: it takes commands, parameters,
+    resets and jumps like a ``Valve``, but its ``advance_to`` steps every member that is at
+    the same grid point up to the same time in one ``advance_bank`` call (the members'
+    columns in SIMD lanes) and hands the other members their share on their own call.
+    A member's results are bit-identical to a lone Valve's. Members share dt; up to
+    equations.NB of them.
+
+    Time: a member stepped by another member's call already stands at the new time
+    (``t``), so a command for a time it has passed is seen as late by its caller.
+    """
+
+    def __init__(self, dt: float, max_members: int = NB):
+        if not (0 < max_members <= NB):
+            raise ValueError(f"parameter 'max_members' = {max_members} is invalid: allowed 1..{NB}")
+        self.dt = float(dt)
+        self.max_members = max_members
+        self.members: list[BankValve] = []
+        self.S = np.zeros((N_STATE, NB))
+        self.P = np.zeros((N_PARAMS, NB))
+        self.FE = np.zeros(NB)
+        self.mons = np.zeros((NB, N_MONITOR))
+        self.results = np.zeros((NB, N_RESULT), np.int64)
+        self.kernel_calls = 0
+
+    def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
+               validate: bool = True) -> 'BankValve':
+        if len(self.members) >= self.max_members:
+            raise ValueError(f'a shared bank holds at most {self.max_members} valves')
+        if params.dt != self.dt:
+            raise ParameterError('dt', params.dt, f'{self.dt} s, the dt of the valves this process '
+                                 'already integrates together', 'one bank, one grid')
+        m = BankValve(self, len(self.members), params, decimation, t0, validate)
+        self.members.append(m)
+        return m
+
+    def _step_group(self, k: int, n_steps: int) -> None:
+        """Advance every member at grid point k by n_steps in one kernel call."""
+        n = len(self.members)
+        group = [m for m in self.members if m.k == k and m.pending is None]
+        K = max([1] + [len(m._cmd_t) for m in group])
+        cmd_t = np.full((n, K), np.inf)
+        cmd_u = np.zeros((n, K))
+        n_cmd = np.zeros(n, np.int64)
+        t_end = (k + n_steps) * self.dt
+        for j, m in enumerate(self.members):
+            self.results[j, R_STATUS] = STATUS_IDLE
+        for m in group:
+            j = m.column
+            self.results[j, R_STATUS] = STATUS_OK
+            c = bisect.bisect_right(m._cmd_t, t_end)
+            cmd_t[j, :c] = m._cmd_t[:c]
+            cmd_u[j, :c] = m._cmd_u[:c]
+            n_cmd[j] = c
+        samples = np.empty((n, n_steps, N_SAMPLE_COLS))
+        events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
+        advance_bank(self.S, n, k, n_steps, self.dt, self.P, self.FE, cmd_t, cmd_u, n_cmd, 1,
+                     samples, self.mons, events, self.results)
+        self.kernel_calls += 1
+        for m in group:
+            j = m.column
+            r = self.results[j]
+            done = int(r[R_DONE])
+            applied = int(r[R_APPLIED])
+            del m._cmd_t[:applied]
+            del m._cmd_u[:applied]
+            rows = samples[j, :r[R_SAMPLES]]
+            ks = m.k + 1 + np.arange(len(rows))
+            m.pending = Advance(rows[ks % m.decimation == 0].copy(),
+                                [dict(zip(EVENT_FIELDS, map(float, e))) for e in events[j, :r[R_EVENTS]]],
+                                int(r[R_RK4]), applied, int(r[R_STATUS]))
+            m.k += done
+        self.results[:n, R_STATUS] = STATUS_OK
+
+
+class BankValve:
+    """One member of a SharedBank: the Valve API over its column (see SharedBank)."""
+
+    def __init__(self, bank: SharedBank, column: int, params: ValveParams, decimation: int,
+                 t0: float, validate: bool):
+        if validate:
+            params.validate()
+        if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
+                or decimation < 1:
+            raise ValueError(f"parameter 'decimation' = {decimation!r} is invalid: allowed "
+                             'integers >= 1')
+        self.bank = bank
+        self.column = column
+        self.params = params
+        self.dt = bank.dt
+        self.decimation = int(decimation)
+        self.k = int(round(t0 / self.dt))
+        self._cmd_t: list[float] = []
+        self._cmd_u: list[float] = []
+        self.pending: Advance | None = None
+        bank.P[:, column] = pack(params)
+        bank.FE[column] = params.external_force
+        self.reset()
+
+    @property
+    def state(self) -> np.ndarray:
+        return self.bank.S[:, self.column]
+
+    @property
+    def monitor(self) -> np.ndarray:
+        return self.bank.mons[self.column]
+
+    @property
+    def pv(self) -> np.ndarray:
+        return self.bank.P[:, self.column]
+
+    @property
+    def f_ext(self) -> float:
+        return float(self.bank.FE[self.column])
+
+    @f_ext.setter
+    def f_ext(self, value: float) -> None:
+        self.bank.FE[self.column] = value
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def set_params(self, params: ValveParams) -> None:
+        params.validate()
+        if params.dt != self.dt:
+            raise ValueError(f"parameter 'dt' = {params.dt} is invalid: allowed only {self.dt} s "
+                             'at run time (the sample grid is fixed at start)')
+        self.params = params
+        self.bank.P[:, self.column] = pack(params)
+        self.bank.FE[self.column] = params.external_force
+
+    def command(self, execution_time: float, command: float | str) -> None:
+        u = COMMAND_U[command] if isinstance(command, str) else float(command)
+        if not math.isfinite(execution_time):
+            raise ValueError(f"parameter 'execution_time' = {execution_time} is invalid: "
+                             'allowed finite times [s]')
+        i = bisect.bisect_right(self._cmd_t, execution_time)
+        self._cmd_t.insert(i, float(execution_time))
+        self._cmd_u.insert(i, u)
+
+    def advance_to(self, t_end: float, raise_on_error: bool = True) -> Advance:
+        k_end = int(math.floor(t_end / self.dt + 1e-9))
+        if self.pending is None and k_end > self.k:
+            self.bank._step_group(self.k, k_end - self.k)
+        out = self.pending
+        self.pending = None
+        if out is None:
+            out = Advance(np.empty((0, N_SAMPLE_COLS)), [], 0, 0, STATUS_OK)
+        if out.status != STATUS_OK and raise_on_error:
+            raise IntegrationError(out.status, self.t, self.state)
+        return out
+
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """At rest on the seat (or the given state), monitor restarted, commands dropped."""
+        self.state[:] = rest_state(self.params) if state is None else np.asarray(state, float)
+        self.monitor[:] = new_monitor(self.state)
+        self.clear_commands()
+        self.pending = None
+
+    def clear_commands(self) -> None:
+        self._cmd_t.clear()
+        self._cmd_u.clear()
+
+    def jump_to(self, t: float) -> None:
+        self.k = int(math.floor(t / self.dt + 1e-9))
+        self.pending = None
+
+    @property
+    def queued_commands(self) -> int:
+        return len(self._cmd_t)
