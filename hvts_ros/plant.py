@@ -33,6 +33,9 @@ when the last command in force is OPEN or HOLD and no command has come for
 driver_watchdog of sim time after it (longer than any plausible opening), the driver
 falls back to CLOSE at that time; reported at ERROR until the next command arrives.
 
+No command at all for SILENT_CYCLES engine cycles while the crank turns (the ECU dead or
+cut off, also with the valve closed and in real time): ERROR until a command comes.
+
 Crank states further than max_crank_step [s] ahead of the plant time are refused and
 counted (a stray stamp would otherwise make the plant integrate, allocate and publish
 for the whole gap); a time before the plant's is a new run of the clock.
@@ -84,6 +87,7 @@ REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'bad_tar
 LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
 SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
 EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
+SILENT_CYCLES = 2          # [1] engine cycles without a command, the crank turning, that raise ERROR
 SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at run time
     'max_command_horizon': (1.0, 1e-3, 100.0, 's', 'commands further ahead of the plant time are rejected'),
     'status_period': (0.0, 0.0, 10.0, 's', 'sim time between PlantStatus messages; 0: after every '
@@ -185,6 +189,8 @@ class PlantCore:
         self.driver = (0.0, Command.CLOSE)  # (execution time, command) of the newest command in force
         self.fault = ''            # the safe state's cause ('' while healthy)
         self.watchdog_fault = ''   # the driver watchdog's last fallback ('' once a command came)
+        self.last_heard = 0.0      # plant time when the last command of this valve came [s]
+        self.silent = ''           # no command for SILENT_CYCLES engine cycles ('' once one came)
 
     @property
     def rejected(self) -> int:
@@ -276,7 +282,8 @@ class PlantCore:
             self.takeovers += self.epoch is not None
             self.epoch = epoch
         self.last_seq = cmd.sequence
-        self.watchdog_fault = ''
+        self.watchdog_fault = self.silent = ''
+        self.last_heard = self.valve.t
         if self.fault_mode == 'stuck_spool':
             self.ignored_stuck += 1
             return 'stuck_spool'
@@ -322,6 +329,7 @@ class PlantCore:
         out.joined = True
         was_error = self._level() == ERROR
         self._driver_watchdog(out, t)
+        self._silence(out, t, speed)
         try:
             adv = self.valve.advance_to(t)
         except IntegrationError as exc:
@@ -402,6 +410,18 @@ class PlantCore:
         out.logs.append(Log(ERROR, f'{self.valve_id}: {self.watchdog_fault}'))
         out.alarm = True
 
+    def _silence(self, out: Tick, t: float, speed: float):
+        """ERROR when the crank turns and no command has come for SILENT_CYCLES engine cycles
+        (the ECU dead or cut off, whether or not the valve was open)."""
+        if self.silent or speed <= 1.0 or self.fault_mode == 'stuck_spool':
+            return
+        limit = SILENT_CYCLES * 4 * math.pi / speed
+        if t - max(self.last_heard, self.t_join) > limit:
+            self.silent = (f'no command for {t - max(self.last_heard, self.t_join):.3f} s ({SILENT_CYCLES} engine '
+                           f'cycles at {speed * 60 / (2 * math.pi):.0f} rpm): ECU silent')
+            out.logs.append(Log(ERROR, f'{self.valve_id}: {self.silent}'))
+            out.alarm = True
+
     def _safe_state(self, out: Tick, cause: str):
         """Numerical guard tripped: the valve at rest on its seat, spool held at CLOSE; ERROR."""
         self.fault = f'numerical guard: {cause}; valve in safe state (seated, CLOSE held)'
@@ -470,7 +490,7 @@ class PlantCore:
                                level=self._level(), message=self.message())
 
     def _level(self) -> int:
-        if self.fault or self.watchdog_fault:
+        if self.fault or self.watchdog_fault or self.silent:
             return ERROR
         return WARN if (self.missed or self.rejected or self.crank_states_refused
                         or self.fault_mode != 'none') else OK
@@ -478,7 +498,7 @@ class PlantCore:
     def message(self) -> str:
         if self.fault:
             return self.fault
-        parts = [self.watchdog_fault] if self.watchdog_fault else []
+        parts = [f for f in (self.watchdog_fault, self.silent) if f]
         if self.fault_mode != 'none':
             parts.append(f'injected fault {self.fault_mode}')
         if self.missed:

@@ -197,10 +197,11 @@ def test_solenoid_driver_watchdog_closes_a_valve_left_open_by_a_silent_ecu():
         tick = p.on_crank(t, 0.0, W, W)
         logs += tick.logs
         if 0.02 < t < 0.01 + limit - 0.005:
-            assert p.health()[0] == OK and p.valve.state[S_Y] > 7e-3, t
+            assert p.watchdog_closes == 0 and p.valve.state[S_Y] > 7e-3, t
     assert p.watchdog_closes == 1 and p.valve.state[S_Y] < 1e-5
-    assert [g.level for g in logs] == [ERROR] and 'driver watchdog' in logs[0].text
-    assert p.health()[0] == ERROR and 'ECU silent' in p.health()[1]
+    # (the silence of 2 engine cycles is reported first, the fallback to CLOSE then)
+    assert [g.level for g in logs] == [ERROR, ERROR] and 'driver watchdog' in logs[1].text
+    assert p.health()[0] == ERROR and 'CLOSE applied' in p.health()[1]
     assert p.on_command(cmd(OPEN, t + 0.01, 2)) is None
     assert p.health()[0] == OK
 
@@ -284,3 +285,19 @@ def test_run_time_settings_take_effect():
     assert p.params.supply_pressure == 12e6 and p.valve.params.supply_pressure == 12e6
     assert p.on_command(cmd(OPEN, 0.02, 1)) == 'too_far_ahead'
     assert p.on_crank(0.005, 0.0, W, W).batch is not None
+
+
+def test_a_silent_ecu_is_an_error_while_the_crank_turns():
+    """No command for 2 engine cycles with the crank turning: ERROR (also with the valve
+    closed); a stopped crank sends nothing and is no fault; the next command clears it."""
+    p = joined()
+    for k in range(1, 16):  # 75 ms < 2 cycles at 3000 rpm (80 ms)
+        p.on_crank(0.005 * k, 0.0, W, W)
+    assert p.health()[0] == OK
+    logs = p.on_crank(0.085, 0.0, W, W).logs
+    assert p.health()[0] == ERROR and 'ECU silent' in p.health()[1] and logs[0].level == ERROR
+    assert p.on_command(cmd(CLOSE, 0.09, 1)) is None and p.health()[0] == OK
+    q = joined()
+    for k in range(1, 100):
+        q.on_crank(0.005 * k, 0.0, 0.0, 0.0)
+    assert q.health()[0] == OK
