@@ -1,6 +1,6 @@
 """Reliability with real nodes: bad input, faults and restarts that only a graph shows.
 
-Bad inputs tried here: BAD_YAML (node start-up, 19: in-process through each node's main(),
+Bad inputs tried here: BAD_YAML (node start-up, 24: in-process through each node's main(),
 3 of them also as a process), BAD_CLI (hvts arguments, 7), run-time set_parameters values
 over the parameter services, and bad solenoid commands on the wire. Faults: crank
 signal loss, a dead ECU (the plants' driver watchdog, a restarted ECU taking over), a
@@ -44,6 +44,11 @@ BAD_YAML = [
     ('plant_container', 'valve_ids: [cyl1_intake1, cyl1_intake1]', ["'valve_ids'", 'distinct']),
     ('plant_container', 'valve_ids: [cyl1_intake1, cyl1_piston]', ['valve_id', 'cyl1_piston', 'cyl<N>_intake<M>']),
     ('ecu_node', 'intake_lift: [0.0005, 0.004, 0.004, 0.004]', ["'intake_lift[0]'", '0.0005', '0.0015']),
+    ('ecu_node', 'timing_map_rpm: []', ["'timing_map_rpm'"]),
+    ('plant_container', 'valve_ids: []', ["'valve_ids'"]),
+    ('plant_node', "valve_id: 'cyl1_intake1 '", ["'valve_id'", "'cyl1_intake1 '", 'nothing before or after']),
+    ('plant_node', 'valve_id: cyl1_intake9', ["'valve_id'", "'cyl1_intake9'", 'M in 1..2']),
+    ('ecu_node', 'lead_time: 0.5', ["'lead_time'", '0.5', '0.1']),
 ]
 
 

@@ -47,7 +47,8 @@ def declare(node, name, default, description, lo=None, hi=None, unit='', read_on
         d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi))]
     kind = ('true or false' if isinstance(default, bool) else 'an integer' if isinstance(default, int)
             else 'a floating-point number' if isinstance(default, float) else 'a string'
-            if isinstance(default, str) else f'a {type(default).__name__}')
+            if isinstance(default, str) else 'a non-empty list' if isinstance(default, (list, tuple))
+            else f'a {type(default).__name__}')
     allowed = kind + (f' in [{lo}, {hi}]' if lo is not None else '') + (f' {unit}' if unit else '')
     try:
         value = node.declare_parameter(name, default, d).value
@@ -56,6 +57,9 @@ def declare(node, name, default, description, lo=None, hi=None, unit='', read_on
         raise ParameterError(name, given.value if given is not None else '?', allowed) from None
     if isinstance(value, float) and not math.isfinite(value):
         raise ParameterError(name, value, allowed)
+    if value is None:  # e.g. `[]` in a params file: an empty array has no type
+        raise ParameterError(name, [] if isinstance(default, (list, tuple)) else None, allowed,
+                             'an empty array has no parameter type' if isinstance(default, (list, tuple)) else '')
     return value
 
 
