@@ -144,7 +144,7 @@ class PlantCore:
     """One valve plant over plain values; see the module docstring."""
 
     def __init__(self, valve_id: str, params: ValveParams | None = None, sample_decimation: int = 10,
-                 fault: str = 'none', **settings):
+                 fault: str = 'none', bank=None, **settings):
         self.valve_id = valve_id
         self.cylinder = parse_valve_id(valve_id)[0]
         self.decimation = check_number('sample_decimation', sample_decimation, 1, 100000, '', integer=True)
@@ -157,7 +157,10 @@ class PlantCore:
             raise ParameterError('fault', fault, ', '.join(FAULTS))
         self.fault_mode = fault
         self.params = (params or ValveParams()).validate()
-        self.valve = Valve(self._faulty(self.params), decimation=self.decimation)
+        # bank: a model.valve.SharedBank that integrates this valve with the other plants of
+        # the process in one kernel call per tick (plant_container); alone, a Valve
+        self.valve = (Valve(self._faulty(self.params), decimation=self.decimation) if bank is None
+                      else bank.member(self._faulty(self.params), decimation=self.decimation))
         if fault == 'nonfinite_state':
             self.valve.state[S_PA] = math.nan
         self.crank = CrankTrack()

@@ -3,10 +3,12 @@
 ROS 2 composition for the plants: each valve is still its own plant_node, with its
 own name (/<valve_id>/plant_node), parameters, topics, diagnostics and run-time
 parameter service, exactly as `ros2 run hvts_ros plant_node` would start it; only the
-process, the DDS participant and the executor are shared. Per valve it costs less
+process, the DDS participant, the executor and the integration are shared: the valves of
+the container are integrated together (model.valve.SharedBank), one kernel call per clock
+tick with the valves in SIMD lanes, bit-identical to one process per plant. It costs less
 CPU than one process per plant, because the crank states and the cylinder's commands
-reach one participant once instead of once per process (measured, 4 valves of one
-cylinder at 3000 rpm in real time: 0.113 instead of 0.135 cores per valve).
+reach one participant once instead of once per process and the integration is batched
+(figures in docs/performance.md).
 
     ros2 run hvts_ros plant_container --ros-args -p "valve_ids:=[cyl1_intake1, cyl1_intake2]" \\
         --params-file config/engine.yaml
@@ -22,6 +24,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..model.params import ParameterError
+from ..model.valve import SharedBank
 from .common import declare
 from .plant_node import PlantNode
 
@@ -35,9 +38,14 @@ def plant_container():
         raise ParameterError('valve_ids', ids, 'a non-empty list of distinct valve ids (cyl<N>_intake<M> '
                              'or cyl<N>_exhaust<M>)')
     nodes = [boot]
+    banks = {}
+
+    def bank_for(dt):  # one shared bank per time step: the valves of a grid step together
+        return banks.setdefault(dt, SharedBank(dt))
+
     try:
         for vid in ids:
-            nodes.append(PlantNode(valve_id=vid, namespace=vid,
+            nodes.append(PlantNode(valve_id=vid, namespace=vid, bank_for=bank_for,
                                    parameter_overrides=[Parameter('valve_id', value=vid)]))
     except BaseException:
         for n in nodes:

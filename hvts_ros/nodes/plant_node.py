@@ -42,7 +42,9 @@ def _doubles(row: np.ndarray) -> array.array:
 
 
 class PlantNode(Node):
-    def __init__(self, valve_id: str | None = None, **kwargs):
+    def __init__(self, valve_id: str | None = None, bank_for=None, **kwargs):
+        """bank_for: dt -> model.valve.SharedBank, given by plant_container so that the valves
+        of one process are integrated together (one kernel call per tick)."""
         super().__init__('plant_node', **kwargs)
         vid = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant', read_only=True)
         cyl = parse_valve_id(vid)[0]
@@ -55,7 +57,8 @@ class PlantNode(Node):
         params = ValveParams.from_mapping({n: declare(self, n, float(m['default']), m['description'], m['lo'],
                                                       m['hi'], m['unit']) for n, m in ValveParams.spec().items()})
         warm_up(params)
-        self.plant = PlantCore(vid, params, decimation, fault, **settings)
+        self.plant = PlantCore(vid, params, decimation, fault,
+                               bank=bank_for(params.dt) if bank_for else None, **settings)
         self.valve_id = vid
         self.state_pub = self.create_publisher(ValveState, state_topic(vid), RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE)
