@@ -30,6 +30,28 @@ runs of 6, and the restart test failed 1 run in 6 even with the plant's join gat
 over UDP it passed 30 runs of 30. The same setting is advised for a graph started
 with ros2 run in which plants may be restarted.
 
+The ECU under test (ecu=):
+* 'hvts' (default): the project's ecu_node (a process with processes=True);
+* a callable ecu(context) -> rclpy Node: your ECU, made in this process with the graph's
+  context and spun by the graph's executor (g.ecu is the node);
+* a command line (list of str): your ECU as a process, started with the graph's
+  ROS_DOMAIN_ID (g.ecu_proc; its stderr in the log_dir as the nodes' own);
+* None: no ECU (start one yourself on g.domain_id).
+An ECU of your own talks hvts_msgs only: it reads /crank_state (CrankState: angle, speed,
+stamp), sends SolenoidCommand on /<cylinder>/solenoid_command and subscribes to
+/hvts/valve_events (ValveEvent), where the plants answer (a plant joins the clock only
+once its event topic has the ECU's subscription too: without it the crank's start gate
+holds t = 0 and says so at WARN). The start
+gate then counts it as one /crank_state subscriber (not for None), and the lockstep
+does not wait for its /hvts/ecu_reached reports unless ecu_reports=True.
+
+    class MyEcu(rclpy.node.Node): ...
+    with EngineGraph(cylinders=1, ecu=lambda ctx: MyEcu(context=ctx)) as g:
+        g.run_cycles(5)
+        errors = g.timing_errors(from_cycle=2)         # [(valve, cycle, open, close) deg CA]
+        g.set_remote_params('/cyl1_intake1/plant_node', fault='stuck_spool')  # fault injection
+        g.wait_for(lambda: g.diagnostic('hvts/plant/cyl1_intake1')[0] > 0)
+
 Parameters: params_file (a ROS parameter YAML, e.g. config/engine.yaml) reaches every
 node, in process too (as the node's own --params-file argument); what the harness
 sets itself (cylinders, rpm, mode, the start gates, plant_params, crank_params,
@@ -141,7 +163,7 @@ class EngineGraph:
                  processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
-                 recorder_params=None, max_events=None,
+                 recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None,
                  exclusive_domain=False):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
@@ -171,10 +193,16 @@ class EngineGraph:
         rclpy.init(context=self.ctx, domain_id=self.domain_id)
         self.executor = make_executor(self.ctx)
         self.record = str(record) if record else None
+        if not (ecu in ('hvts', None) or callable(ecu) or
+                (isinstance(ecu, (list, tuple)) and ecu and all(isinstance(a, str) for a in ecu))):
+            raise ValueError(f"ecu = {ecu!r} is invalid: allowed 'hvts', None, a callable(context) -> Node "
+                             'or a command line (list of str)')
+        self.ecu, self.ecu_proc = None, None
         # subscribers of /crank_state: every plant, the ECU, the observer, the recorder
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
                    'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
-                   'start_gate_subscribers': len(self.ids) + 2 + bool(record)}
+                   'start_gate_subscribers': len(self.ids) + 1 + (ecu is not None) + bool(record),
+                   'lockstep_ecu': bool(ecu == 'hvts' if ecu_reports is None else ecu_reports)}
         crank_p.update(crank_params or {})
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
         ecu_p.update(ecu_params or {})
@@ -187,13 +215,17 @@ class EngineGraph:
         self.recorder = None
         self.recorder_proc = None
         self.recorded_topics = ({f'/hvts/{v}/state' for v in self.ids} | {'/hvts/valve_events'}
-                                | {f'/{v.split("_")[0]}/solenoid_command' for v in self.ids})
+                                | ({f'/{v.split("_")[0]}/solenoid_command' for v in self.ids}
+                                   if ecu is not None else set()))
         try:
             self._observer()
             if exclusive_domain:
                 self._check_domain_free(wait=1.0)
+            if ecu is not None and ecu != 'hvts':
+                self._user_ecu(ecu)
             if processes:
-                self._spawn('ecu_node', ecu_p, params_file)
+                if ecu == 'hvts':
+                    self._spawn('ecu_node', ecu_p, params_file)
                 if plants_per_process == 1:
                     for vid in self.ids:
                         self._spawn_plant(vid)
@@ -219,9 +251,11 @@ class EngineGraph:
                 self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid, cli_args=cli,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)))
                                for vid in self.ids]
-                self.ecu = EcuNode(context=self.ctx, cli_args=cli, parameter_overrides=_params(ecu_p))
-                for n in self.plants + [self.ecu]:
+                for n in self.plants:
                     self._add(n)
+                if ecu == 'hvts':
+                    self.ecu = EcuNode(context=self.ctx, cli_args=cli, parameter_overrides=_params(ecu_p))
+                    self._add(self.ecu)
                 if record:
                     from .nodes.recorder_node import RecorderNode
                     self.recorder = RecorderNode(context=self.ctx, cli_args=cli,
@@ -277,6 +311,44 @@ class EngineGraph:
                 return
             self.executor.spin_once(timeout_sec=0.02)
             self._check_interrupt()
+
+    def _user_ecu(self, ecu):
+        if callable(ecu):
+            self.ecu = ecu(self.ctx)
+            self._add(self.ecu)
+            return
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
+        env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+        self.log_dir = self.log_dir or tempfile.mkdtemp(prefix='hvts_logs_')
+        log = open(os.path.join(self.log_dir, f'ecu_command.{len(self.procs)}.log'), 'wb')
+        p = subprocess.Popen(list(ecu), env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log,
+                             preexec_fn=_die_with_parent(os.getpid()))
+        log.close()
+        p.hvts_log, p.hvts_exe, p.hvts_ns, p.hvts_valves, p.hvts_ended = log.name, 'ecu_command', None, [], False
+        self.procs.append(p)
+        self.ecu_proc = p
+
+    def timing_errors(self, from_cycle=2, valve=None):
+        """(valve, cycle, opening error, closing error) [deg CA] of every observed event from
+        cycle from_cycle on (actual - commanded crank angle at the timing threshold)."""
+        import math
+
+        from .engine import angle_error
+        return [(e.valve_id, int(e.cycle), math.degrees(angle_error(e.opening_angle, e.target_opening_angle)),
+                 math.degrees(angle_error(e.closing_angle, e.target_closing_angle)))
+                for e in list(self.obs.events) if e.cycle >= from_cycle and (valve is None or e.valve_id == valve)]
+
+    def set_remote_params(self, node_name, timeout=30.0, **values):
+        """Set parameters of a node in any process through its parameter service (e.g. a
+        plant's fault: set_remote_params('/cyl1_intake1/plant_node', fault='stuck_spool'));
+        returns the SetParametersResult list."""
+        from rclpy.parameter_client import AsyncParameterClient
+        client = AsyncParameterClient(self.observer, node_name)
+        if not client.wait_for_services(timeout_sec=timeout):
+            raise TimeoutError(f'no parameter service for {node_name} within {timeout} s')
+        fut = client.set_parameters(_params(values))
+        self.wait_for(fut.done, timeout=timeout)
+        return list(fut.result().results)
 
     def _on_event(self, m):
         self.obs.n_events += 1
@@ -447,7 +519,7 @@ class EngineGraph:
         # longer than its crank timeout reports a false crank_signal_lost and commands every
         # valve CLOSE into the bag; then the plants (each publishes its last partial batch and
         # waits up to 1 s for the recorder's and the observer's acknowledgement), then the rest
-        _stop([p for p in self.procs if p.hvts_exe in ('crank_node', 'ecu_node')])
+        _stop([p for p in self.procs if p.hvts_exe in ('crank_node', 'ecu_node', 'ecu_command')])
         _stop([p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')])
         _stop([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
         for n in getattr(self, 'plants', []):

@@ -1,0 +1,84 @@
+"""The harness as a user's test tool: a third-party ECU, written against hvts_msgs and rclpy
+only, tested against the simulated engine (crank, plants, observer) that the harness puts
+around it. This is the example a user copies: the ECU opens cylinder 1's intake valve
+at a fixed crank angle each cycle, open loop."""
+import math
+import time
+
+import pytest
+from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from hvts_ros.harness import EngineGraph
+
+CYCLE = 4 * math.pi  # one engine cycle, 720 deg CA [rad]
+
+
+class FixedTimingEcu(Node):
+    """Open cyl1_intake1 at OPEN_DEG and close it at CLOSE_DEG of every engine cycle.
+
+    From each CrankState (crank angle [rad] in 0..4 pi, speed [rad/s], stamp = sim time) it
+    computes when the crank reaches those angles of the next cycle at the present speed,
+    and sends the two commands ahead of time; the plant applies each exactly at its
+    execution_time. It listens to the valve events (what a closed-loop ECU learns from;
+    the plants also wait for that subscription before they join the clock)."""
+    OPEN_DEG, CLOSE_DEG, SEND_AT_DEG = 10.0, 230.0, 500.0
+
+    def __init__(self, **kwargs):
+        super().__init__('my_ecu', **kwargs)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(SolenoidCommand, '/cyl1/solenoid_command', qos)
+        self.create_subscription(CrankState, '/crank_state', self.on_crank, qos)
+        self.events = []
+        self.create_subscription(ValveEvent, '/hvts/valve_events', self.events.append, qos)
+        self.epoch = time.time_ns()  # identifies this command stream [ns]
+        self.sequence = 0
+        self.sent_for_cycle = -1
+
+    def on_crank(self, m: CrankState):
+        t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        if m.speed <= 0 or math.degrees(m.angle) < self.SEND_AT_DEG or self.sent_for_cycle >= m.cycle + 1:
+            return
+        self.sent_for_cycle = m.cycle + 1
+        for command, deg in ((SolenoidCommand.OPEN, self.OPEN_DEG), (SolenoidCommand.CLOSE, self.CLOSE_DEG)):
+            self.sequence += 1
+            c = SolenoidCommand(valve_id='cyl1_intake1', command=command, sequence=self.sequence,
+                                ecu_epoch=self.epoch, cycle=m.cycle + 1, target_angle=math.radians(deg),
+                                execution_time=t + (CYCLE - m.angle + math.radians(deg)) / m.speed)
+            c.header.stamp = m.header.stamp
+            self.pub.publish(c)
+
+
+@pytest.mark.parametrize('processes', [False, True])
+def test_a_third_party_ecu_against_the_simulated_engine(domain_id, processes):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, processes=processes,
+                     ecu=lambda context: FixedTimingEcu(context=context),
+                     crank_params={'stop_after_cycles': 4}) as g:
+        g.run_cycles(4, timeout=180)
+        g.spin_for(0.2)
+        errors = g.timing_errors(from_cycle=1, valve='cyl1_intake1')
+        status = g.obs.status['cyl1_intake1']
+        events = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1']
+        assert len(g.ecu.events) == len(events)  # the ECU heard every event
+    assert [e[1] for e in errors] == [1, 2, 3]  # one actuation per cycle from the first it could command
+    assert all(e.peak_lift > 7.5e-3 for e in events)  # full lift
+    assert status.missed_deadlines == 0 and status.rejected_commands == 0
+    # open loop: the valve crosses the timing threshold later than the angle commanded (the
+    # hydraulic delay), by the same amount every cycle at constant speed
+    opening = [e[2] for e in errors]
+    assert all(5.0 < d < 90.0 for d in opening), opening
+    assert max(opening) - min(opening) < 0.5, opening
+    assert not [e for e in g.obs.events if e.valve_id == 'cyl1_exhaust1']  # never commanded
+
+
+def test_fault_injection_through_the_parameter_service(domain_id):
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, processes=True,
+                     ecu=lambda context: FixedTimingEcu(context=context)) as g:
+        g.run_cycles(2, timeout=180)
+        (r,) = g.set_remote_params('/cyl1_intake1/plant_node', fault='stuck_spool')
+        assert r.successful, r.reason
+        c = g.cycles()
+        g.run_cycles(3, timeout=180)
+        late = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle > c + 1]
+    assert not late  # a seized spool: commands are received and have no effect
