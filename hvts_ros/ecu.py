@@ -425,6 +425,7 @@ class EcuCore:
                        for vid in valve_ids(cylinders, valves_per_cylinder)}
         self.crank = CrankTrack(maxlen=2)
         self.cycle = 0
+        self.angle = 0.0  # [rad] crank angle of the newest crank state
         self.speed = 0.0
         self.rpm = 0.0
         self.last_crank_t = None       # sim time of the last crank state with the signal
@@ -584,6 +585,7 @@ class EcuCore:
 
     def _schedule(self, out: EcuOutput, t, angle, w, setpoint, cycle):
         self.cycle = cycle
+        self.angle = angle
         self.crank.add(t, angle, w, setpoint)
         if w <= 1.0:
             return
@@ -622,7 +624,10 @@ class EcuCore:
 
     def _command(self, v: ValveSchedule, command, exec_time, target, now, target_lift=0.0) -> EcuCommand:
         v.seq += 1
-        return EcuCommand(v.valve_id, v.cylinder, Command(command), exec_time, v.seq, self.epoch, self.cycle,
+        # the engine cycle of the target angle: the next one when the target lies behind the
+        # crank (with the lead a command can be sent in the cycle before its target's)
+        cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
+        return EcuCommand(v.valve_id, v.cylinder, Command(command), exec_time, v.seq, self.epoch, cycle,
                           target, target_lift, now)
 
     # events -----------------------------------------------------------------------
