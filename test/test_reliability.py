@@ -412,3 +412,26 @@ def test_a_dead_ecu_leaves_no_valve_open_and_a_restarted_ecu_takes_over(domain_i
         g.wait_for(lambda: len([e for e in g.obs.events[n:] if e.valve_id == 'cyl1_intake1']) >= 2, timeout=120)
         assert plant.epoch == g.ecu.core.epoch and plant.takeovers == 1
         assert plant.rejected == 0 and plant.health()[0] != 2
+
+
+@pytest.mark.graph
+def test_a_crank_state_stamped_far_ahead_is_refused_by_plants_and_ecu(domain_id):
+    """A stray CrankState stamped 1e6 s ahead (it made a plant allocate 1.46 TiB and die):
+    refused and counted by every plant and the ECU; the engine runs on, on time."""
+    from hvts_msgs.msg import CrankState
+
+    from hvts_ros.nodes.common import s_to_stamp
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+        g.run_cycles(2, timeout=120)
+        pub = g.observer.create_publisher(CrankState, '/crank_state', RELIABLE)
+        g.wait_for(lambda: pub.get_subscription_count() >= 3, timeout=30)
+        stray = CrankState(angle=1.0, speed=314.0, speed_setpoint=314.0, crank_signal=True)
+        stray.header.stamp = s_to_stamp(1e6)
+        pub.publish(stray)
+        g.wait_for(lambda: all(p.plant.crank_states_refused == 1 for p in g.plants)
+                   and g.ecu.core.crank_states_refused == 1, timeout=30)
+        c = g.cycles()
+        g.run_cycles(2, timeout=120)
+        later = [e for e in g.obs.events if e.cycle > c]
+    assert later and all(abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0 for e in later)
+    assert all(p.plant.valve.t < 10.0 for p in g.plants)
