@@ -53,7 +53,8 @@ Monitoring (kept in `faults`, reported by the adapter):
                       lockstep does not mistake its own lag for a loss), or no crank state
                       at all for crank_timeout_wall of wall time (the crank gone; longer
                       than the crank's lockstep_timeout, 3 s by default, for which a
-                      lockstep crank waits on a dead plant): the ECU stops scheduling and
+                      lockstep crank waits on a dead plant, and kept 1 s longer than the
+                      crank's value once known, crank_wait): the ECU stops scheduling and
                       commands every valve CLOSE at once (ERROR); scheduling resumes when
                       the crank state comes back;
   supply_pressure_low an event reports a supply pressure below supply_pressure_min (ERROR);
@@ -435,6 +436,7 @@ class EcuCore:
         self.ticks_without_signal = 0
         self.crank_lost = False
         self.crank_states_refused = 0
+        self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
         self.faults: dict[str, dict[str, str]] = {}   # kind -> {valve or 'crank': message}
         self.fault_counts: dict[str, int] = {}        # kind -> times raised
         self._last_watch = None
@@ -526,12 +528,18 @@ class EcuCore:
         now = time.monotonic() if now is None else now
         out = EcuOutput([], [])
         last, self._last_watch = self._last_watch, now
-        if last is not None and now - last > 0.5 * self.mon['crank_timeout_wall']:
+        if last is not None and now - last > 0.5 * self.crank_timeout():
             return out  # this process itself was paused: no evidence about the crank
-        if self.last_crank_wall is not None and now - self.last_crank_wall > self.mon['crank_timeout_wall']:
+        limit = self.crank_timeout()
+        if self.last_crank_wall is not None and now - self.last_crank_wall > limit:
             self._crank_lost(out, f'no crank state for {now - self.last_crank_wall:.2f} s of wall time '
-                                  f'(limit {self.mon["crank_timeout_wall"]} s)')
+                                  f'(limit {limit:g} s)')
         return out
+
+    def crank_timeout(self) -> float:
+        """Wall time without a crank state that is a crank loss [s]: crank_timeout_wall, and at
+        least 1 s more than a lockstep crank waits on a silent plant (crank_wait)."""
+        return max(self.mon['crank_timeout_wall'], self.crank_wait + 1.0 if self.crank_wait else 0.0)
 
     # scheduling -------------------------------------------------------------------
     def on_crank(self, t: float, angle: float, speed: float, setpoint: float, cycle: int = 0,

@@ -277,6 +277,17 @@ def test_crank_wall_timeout_is_longer_than_the_cranks_lockstep_timeout_and_ignor
     assert core.on_crank(0.005, 0.1, w, w, now=110.2).faults[0].message is None  # back
 
 
+def test_crank_wall_timeout_outlasts_a_longer_lockstep_wait_of_the_crank():
+    core = EcuCore(1, 2)
+    core.crank_wait = 10.0  # the crank's lockstep_timeout, as the adapter reads it
+    w = rpm_to_rad_s(3000)
+    core.on_crank(0.0, 0.0, w, w, now=0.0)
+    for now in range(1, 12):  # past crank_timeout_wall (5 s), within the crank's wait + 1 s
+        assert core.watchdog(float(now)).commands == [] and not core.faults, now
+    assert {c.valve_id for c in core.watchdog(11.2).commands} == set(core.valves)
+    assert 'limit 11 s' in core.faults['crank_signal_lost']['crank']
+
+
 def test_lead_time_shorter_than_the_tick_is_refused():
     """lead_time 1 ms with a 5 ms tick: an execution time between two ticks would never be sent.
     Found at the first ticks: ERROR lead_time_short, scheduling with two ticks so that every

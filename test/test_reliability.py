@@ -369,6 +369,7 @@ def test_a_lockstep_crank_waiting_on_a_dead_plant_is_no_crank_loss_for_the_ecu(d
     exhaust 104 deg early)."""
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
+        g.wait_for(lambda: g.ecu.core.crank_wait == g.crank.lockstep_timeout, timeout=30)  # read from the crank
         dead = _node(g, 'cyl1_intake1')
         g.executor.remove_node(dead)
         try:

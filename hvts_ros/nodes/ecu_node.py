@@ -4,7 +4,8 @@ partial lift, monitors: see there).
 In: /crank_state, /hvts/valve_events, the parameters of each valve's plant node
 (/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
-until then). Out: /cyl<N>/solenoid_command, /diagnostics (hvts/ecu: every second and
+until then) and /crank_node's mode and lockstep_timeout (the crank watchdog outlasts
+the crank's wait on a silent plant). Out: /cyl<N>/solenoid_command, /diagnostics (hvts/ecu: every second and
 at once on a fault change), /hvts/ecu_reached (lockstep: the stamp of each crank state
 acted on). The crank watchdog and the diagnostics run on a steady clock, so that they
 fire when the sim time stops. cylinders and valves_per_cylinder are read-only; every
@@ -50,6 +51,9 @@ class EcuNode(Node):
         # the plants' parameters, for the feed-forward
         self.plants = NodeParameters(self, {plant_node_name(v): v for v in self.core.valves},
                                      list(ValveParams.spec()), self._plant_params)
+        # how long the crank waits on a silent plant in lockstep (the crank watchdog outlasts it)
+        self.crank_params = {'mode': 'lockstep', 'lockstep_timeout': 0.0}
+        self.crank = NodeParameters(self, {'/crank_node': 'crank'}, list(self.crank_params), self._crank_wait)
         self.create_timer(0.1, self._watchdog, clock=steady_clock())
         self.create_timer(1.0, self._diagnostics, clock=steady_clock())
         self.get_logger().info(f'ECU of {len(self.core.valves)} valves ready (ecu_epoch {self.core.epoch}); '
@@ -125,6 +129,11 @@ class EcuNode(Node):
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(max(self.core.last_clock, 0.0))
         self.diag_pub.publish(arr)
+
+    def _crank_wait(self, _key, values):
+        self.crank_params.update(values)
+        p = self.crank_params
+        self.core.crank_wait = float(p['lockstep_timeout']) if p['mode'] == 'lockstep' else 0.0
 
     def _plant_params(self, vid, values):
         """Feed-forward from a plant's parameters (as read, and on every change)."""
