@@ -43,7 +43,10 @@ stamp), sends SolenoidCommand on /<cylinder>/solenoid_command and subscribes to
 once its event topic has the ECU's subscription too: without it the crank's start gate
 holds t = 0 and says so at WARN). The start
 gate then counts it as one /crank_state subscriber (not for None), and the lockstep
-does not wait for its /hvts/ecu_reached reports unless ecu_reports=True.
+does not wait for its /hvts/ecu_reached reports unless ecu_reports=True: in lockstep
+the clock then runs as fast as the plants allow, which an ECU in this process keeps up
+with (one executor) but an ECU process does not: run that one in realtime mode, or make
+it report the stamp of each crank state it has acted on (rosgraph_msgs/Clock).
 
     class MyEcu(rclpy.node.Node): ...
     with EngineGraph(cylinders=1, ecu=lambda ctx: MyEcu(context=ctx)) as g:
@@ -330,6 +333,10 @@ class EngineGraph:
         p.hvts_log, p.hvts_exe, p.hvts_ns, p.hvts_valves, p.hvts_ended = log.name, 'ecu_command', None, [], False
         self.procs.append(p)
         self.ecu_proc = p
+        # commands published before the plants matched the ECU's writer would be lost: wait
+        # until its command topics have their publisher (as this graph's participant sees it)
+        topics = sorted({f'/{v.split("_")[0]}/solenoid_command' for v in self.ids})
+        self.wait_for(lambda: all(self.observer.count_publishers(t) > 0 for t in topics), timeout=60.0)
 
     def timing_errors(self, from_cycle=2, valve=None):
         """(valve, cycle, opening error, closing error) [deg CA] of every observed event from

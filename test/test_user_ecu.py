@@ -8,6 +8,7 @@ import time
 import pytest
 from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from hvts_ros.harness import EngineGraph
@@ -22,12 +23,15 @@ class FixedTimingEcu(Node):
     computes when the crank reaches those angles of the next cycle at the present speed,
     and sends the two commands ahead of time; the plant applies each exactly at its
     execution_time. It listens to the valve events (what a closed-loop ECU learns from;
-    the plants also wait for that subscription before they join the clock)."""
+    the plants also wait for that subscription before they join the clock). With report, it
+    tells the lockstep crank on /hvts/ecu_reached the stamp of each crank state it has acted
+    on, so that the clock waits for it (EngineGraph(ecu_reports=True))."""
     OPEN_DEG, CLOSE_DEG, SEND_AT_DEG = 10.0, 230.0, 500.0
 
-    def __init__(self, **kwargs):
+    def __init__(self, report=False, **kwargs):
         super().__init__('my_ecu', **kwargs)
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.reached = self.create_publisher(Clock, '/hvts/ecu_reached', qos) if report else None
         self.pub = self.create_publisher(SolenoidCommand, '/cyl1/solenoid_command', qos)
         self.create_subscription(CrankState, '/crank_state', self.on_crank, qos)
         self.events = []
@@ -37,6 +41,11 @@ class FixedTimingEcu(Node):
         self.sent_for_cycle = -1
 
     def on_crank(self, m: CrankState):
+        self.schedule(m)
+        if self.reached is not None:
+            self.reached.publish(Clock(clock=m.header.stamp))
+
+    def schedule(self, m: CrankState):
         t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
         if m.speed <= 0 or math.degrees(m.angle) < self.SEND_AT_DEG or self.sent_for_cycle >= m.cycle + 1:
             return
@@ -50,10 +59,12 @@ class FixedTimingEcu(Node):
             self.pub.publish(c)
 
 
-@pytest.mark.parametrize('processes', [False, True])
-def test_a_third_party_ecu_against_the_simulated_engine(domain_id, processes):
+# in process, one executor runs the ECU's callbacks between the crank's ticks; with plant
+# processes the ECU reports on /hvts/ecu_reached, or its commands could reach them late
+@pytest.mark.parametrize('processes,report', [(False, False), (True, True)])
+def test_a_third_party_ecu_against_the_simulated_engine(domain_id, processes, report):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, processes=processes,
-                     ecu=lambda context: FixedTimingEcu(context=context),
+                     ecu=lambda context: FixedTimingEcu(context=context, report=report), ecu_reports=report,
                      crank_params={'stop_after_cycles': 4}) as g:
         g.run_cycles(4, timeout=180)
         g.spin_for(0.2)
@@ -74,7 +85,7 @@ def test_a_third_party_ecu_against_the_simulated_engine(domain_id, processes):
 
 def test_fault_injection_through_the_parameter_service(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, processes=True,
-                     ecu=lambda context: FixedTimingEcu(context=context)) as g:
+                     ecu=lambda context: FixedTimingEcu(context=context, report=True), ecu_reports=True) as g:
         g.run_cycles(2, timeout=180)
         (r,) = g.set_remote_params('/cyl1_intake1/plant_node', fault='stuck_spool')
         assert r.successful, r.reason
@@ -82,3 +93,31 @@ def test_fault_injection_through_the_parameter_service(domain_id):
         g.run_cycles(3, timeout=180)
         late = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle > c + 1]
     assert not late  # a seized spool: commands are received and have no effect
+
+
+def test_a_third_party_ecu_as_its_own_process(domain_id):
+    """ecu= a command line: the harness starts it on the graph's domain and stops it. It reports
+    on /hvts/ecu_reached (ecu_reports=True): in lockstep the clock would not wait for it
+    otherwise, and a process of its own falls behind such a clock."""
+    import sys
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, ecu_reports=True,
+                     ecu=[sys.executable, __file__], crank_params={'stop_after_cycles': 4}) as g:
+        g.run_cycles(4, timeout=180)
+        g.spin_for(0.2)
+        cycles = [e[1] for e in g.timing_errors(from_cycle=1, valve='cyl1_intake1')]
+        proc = g.ecu_proc
+    assert cycles == [1, 2, 3]
+    assert proc.poll() is not None  # stopped with the graph
+
+
+if __name__ == '__main__':  # the ECU as a process of its own (ROS_DOMAIN_ID from the environment)
+    import rclpy
+    rclpy.init()
+    node = FixedTimingEcu(report=True)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
