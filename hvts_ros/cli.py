@@ -76,6 +76,24 @@ def cmd_bench(args) -> int:
     return run_bench(args)
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import parse_vary, sweep, write
+    params = _load_params(args)
+    try:
+        rpms = [float(r) for r in args.rpm.split(',') if r.strip()]
+    except ValueError:
+        raise ParameterError('--rpm', args.rpm, 'comma-separated speeds [rpm], e.g. 1000,3000,7000') from None
+    if not rpms:
+        raise ParameterError('--rpm', args.rpm, 'at least one speed [rpm]')
+    vary = parse_vary(args.vary) if args.vary else None
+    if vary and len(rpms) != 1:
+        raise ParameterError('--rpm', args.rpm, 'one speed with --vary')
+    rows = sweep(params, rpms, vary)
+    for path in write(rows, Path(args.out)):
+        print(path)
+    return 0
+
+
 def cmd_figures(args) -> int:
     from .figures import make_figures
     numbers = make_figures(args.out, _load_params(args))
@@ -167,6 +185,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_params(f)
     f.add_argument('--out', default='out/figures', help='output folder')
     f.set_defaults(func=cmd_figures)
+
+    w = sub.add_parser('sweep', help='the hydraulic valve against a camshaft over engine speed, or over '
+                       'one valve parameter (sweep.csv, sweep.png)', formatter_class=fmt)
+    add_params(w)
+    w.add_argument('--rpm', default='1000,2000,3000,4000,5000,6000,7000',
+                   help='comma-separated engine speeds [rpm]; one speed with --vary')
+    w.add_argument('--vary', metavar='NAME=LO:HI:N',
+                   help='sweep one valve parameter at the (one) --rpm, e.g. rod_diameter=0.003:0.008:6')
+    w.add_argument('--out', default='out/sweep', help='output folder')
+    w.set_defaults(func=cmd_sweep)
 
     a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag', formatter_class=fmt)
     a.add_argument('bag', help='rosbag2 folder written by recorder_node or hvts bench; a folder without '

@@ -1,0 +1,260 @@
+"""`hvts sweep`: the hydraulic valve against a camshaft over engine speed (the paper's
+conclusion), or over one valve parameter at a fixed speed (the abstract's claim).
+
+For each speed and valve type (intake, exhaust) one actuation is simulated offline with the
+physics core, exactly as the engine runs it at constant speed: the commands are timed by the
+ECU's feed-forward (ecu.ValveSchedule: OPEN the opening delay before the map's opening angle,
+CLOSE the closing delay before its closing angle, both angles interpolated in the timing
+map at that speed), so that the lift crosses the timing threshold at the map's angles. The
+valves of an engine do not interact in this model (each has its own supply line), so one
+valve per type is exact for the engine.
+
+The camshaft (CamProfile) is the conventional baseline: a symmetric 3-4-5 polynomial lift
+law (rise y = h (10 u^3 - 15 u^4 + 6 u^5) over half the duration, the mirror image back;
+continuous acceleration, the standard law of cam design, e.g. Norton, Cam Design and
+Manufacturing Handbook, 2009, ch. 3), with fixed timing, as a camshaft has: by default
+the timing map's 3000 rpm angles at the timing threshold, with the hydraulic valve's
+stroke as its peak lift. Its lift is fixed in crank angle, so its time-area is
+(crank-angle area) / omega: it falls exactly as 1 / rpm (tested), while the hydraulic
+valve's lift is fixed in time and its timing follows the map.
+
+Columns of sweep.csv (SI units; one row per speed or parameter value and valve type):
+  rpm, valve, parameter, value,
+  time_area_hydraulic_m_s, time_area_cam_m_s          integral of lift over time [m s]
+  crank_angle_area_hydraulic_m_rad, crank_angle_area_cam_m_rad   over crank angle [m rad]
+  opening_deg_hydraulic, closing_deg_hydraulic        where the lift crossed the timing threshold
+  opening_deg_cam, closing_deg_cam
+  peak_lift_hydraulic_m, peak_velocity_m_s, seating_velocity_m_s   (hydraulic valve)
+  peak_acceleration_hydraulic_m_s2   the largest |dv/dt| of the actuation (in the cushions)
+  peak_acceleration_hydraulic_outside_cushions_m_s2   away from both ends (driven by pressure)
+  peak_acceleration_cam_m_s2
+  supply_energy_j      hydraulic energy drawn per actuation [J]
+  hydraulic_power_w    that energy times actuations per second (rpm / 120) [W per valve]
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .ecu import DEFAULT_MAP, ValveSchedule, map_weights
+from .engine import rpm_to_rad_s
+from .model.integrator import C_LIFT, C_T, C_VEL
+from .model.params import ParameterError, ValveParams
+from .model.valve import Valve
+
+KINDS = ('intake', 'exhaust')
+COLUMNS = ('rpm', 'valve', 'parameter', 'value',
+           'time_area_hydraulic_m_s', 'time_area_cam_m_s',
+           'crank_angle_area_hydraulic_m_rad', 'crank_angle_area_cam_m_rad',
+           'opening_deg_hydraulic', 'closing_deg_hydraulic', 'opening_deg_cam', 'closing_deg_cam',
+           'peak_lift_hydraulic_m', 'peak_velocity_m_s', 'seating_velocity_m_s',
+           'peak_acceleration_hydraulic_m_s2', 'peak_acceleration_hydraulic_outside_cushions_m_s2',
+           'peak_acceleration_cam_m_s2',
+           'supply_energy_j', 'hydraulic_power_w')
+RISE_345_AT = 0.5  # the 3-4-5 rise ends at half the duration (symmetric profile)
+
+
+def _345(u):
+    """3-4-5 rise polynomial and its second derivative in u (0..1)."""
+    return 10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5, 60 * u - 180 * u ** 2 + 120 * u ** 3
+
+
+@dataclass(frozen=True)
+class CamProfile:
+    """A camshaft lobe on the crank-angle scale: lift-off at start_deg, back on the seat
+    duration_deg later, peak_lift at the middle (3-4-5 polynomial rise and return)."""
+    start_deg: float     # [deg CA] lift-off
+    duration_deg: float  # [deg CA] lift-off to seating
+    peak_lift: float     # [m]
+
+    def __post_init__(self):
+        if not (math.isfinite(self.duration_deg) and 20.0 <= self.duration_deg <= 400.0):
+            raise ParameterError('cam_duration_deg', self.duration_deg, '[20, 400] deg CA')
+        if not (math.isfinite(self.peak_lift) and 1e-3 <= self.peak_lift <= 0.03):
+            raise ParameterError('cam_peak_lift', self.peak_lift, '[0.001, 0.03] m')
+        if not math.isfinite(self.start_deg):
+            raise ParameterError('cam_start_deg', self.start_deg, 'a finite angle [deg CA]')
+
+    def lift(self, theta_deg):
+        """Lift [m] at crank angles theta_deg (array)."""
+        u = (np.asarray(theta_deg, float) - self.start_deg) / self.duration_deg
+        up = np.clip(u / RISE_345_AT, 0.0, 1.0)
+        down = np.clip((1.0 - u) / (1.0 - RISE_345_AT), 0.0, 1.0)
+        return self.peak_lift * np.where(u < RISE_345_AT, _345(up)[0], _345(down)[0])
+
+    def peak_acceleration(self, omega: float) -> float:
+        """Largest |d2y/dt2| [m/s^2] at crank speed omega [rad/s]: 5.77 h / T^2 of the 3-4-5 law,
+        T the rise time."""
+        u = np.linspace(0.0, 1.0, 20001)
+        t_rise = math.radians(self.duration_deg * RISE_345_AT) / omega
+        return float(self.peak_lift * np.abs(_345(u)[1]).max() / t_rise ** 2)
+
+    @classmethod
+    def through(cls, open_deg: float, close_deg: float, threshold: float, peak_lift: float):
+        """The lobe whose lift crosses threshold [m] at open_deg and close_deg [deg CA]."""
+        if not 0.0 < threshold < peak_lift:
+            raise ParameterError('timing_lift_threshold', threshold, f'(0, cam peak lift {peak_lift} m)')
+        # 3-4-5 rise reaches threshold / peak at u_t of the rise (bisection)
+        lo, hi, r = 0.0, 1.0, threshold / peak_lift
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _345(mid)[0] < r else (lo, mid)
+        u_t = 0.5 * (lo + hi) * RISE_345_AT  # fraction of the duration
+        duration = (close_deg - open_deg) / (1.0 - 2.0 * u_t)
+        return cls(open_deg - u_t * duration, duration, peak_lift)
+
+
+def _map_angles(tmap: dict, kind: str, rpm: float) -> tuple[float, float]:
+    w = map_weights(rpm, tmap['timing_map_rpm'])
+    return tuple(sum(wt * tmap[f'{kind}_{e}_deg'][i] for i, wt in w) for e in ('open', 'close'))
+
+
+def _crossings(theta, y, level):
+    up = np.nonzero((y[:-1] < level) & (y[1:] >= level))[0]
+    down = np.nonzero((y[:-1] >= level) & (y[1:] < level))[0]
+    if not len(up) or not len(down):
+        return math.nan, math.nan
+
+    def at(i):
+        return theta[i] + (level - y[i]) / (y[i + 1] - y[i]) * (theta[i + 1] - theta[i])
+    return at(up[0]), at(down[-1])
+
+
+def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = None,
+              cam: CamProfile | None = None) -> dict:
+    """One actuation of a `kind` valve at constant rpm: the row of sweep.csv (see module)."""
+    if kind not in KINDS:
+        raise ParameterError('valve', kind, ' or '.join(KINDS))
+    if not (math.isfinite(rpm) and 100.0 <= rpm <= 9000.0):
+        raise ParameterError('rpm', rpm, '[100, 9000] rpm')
+    tmap = tmap or DEFAULT_MAP
+    omega = rpm_to_rad_s(rpm)
+    open_deg, close_deg = _map_angles(tmap, kind, rpm)
+    if cam is None:
+        o3, c3 = _map_angles(tmap, kind, 3000.0)
+        cam = CamProfile.through(o3, c3, params.timing_lift_threshold, params.valve_stroke)
+    sched = ValveSchedule(f'cyl1_{kind}1', 1, tmap, params)
+    lead = 2e-3 + sched.d_open0  # time before the opening target at which the run starts [s]
+    t_open = lead
+    t_close = lead + math.radians(close_deg - open_deg) / omega
+    exec_open = t_open - sched.d_open0
+    sched.open_exec = exec_open
+    exec_close = t_close - sched.close_delay(t_close)
+    v = Valve(params)
+    v.command(exec_open, 'open')
+    v.command(exec_close, 'close')
+    a = v.advance_to(t_close + 0.02)
+    s = a.samples
+    t, y, vel = s[:, C_T], s[:, C_LIFT], s[:, C_VEL]
+    theta = open_deg + np.degrees((t - t_open) * omega)  # crank angle, constant speed
+    yp = np.clip(y, 0.0, None)
+    area_t = float(np.trapezoid(yp, t))
+    acc = np.abs(np.gradient(vel, t))
+    lc = params.cushion_length
+    mid = (y > lc) & (y < params.valve_stroke - lc)
+    ev = a.events[0] if a.events else {}
+    o_h, c_h = _crossings(theta, y, params.timing_lift_threshold)
+    th = np.linspace(cam.start_deg, cam.start_deg + cam.duration_deg, 4001)
+    yc = cam.lift(th)
+    o_c, c_c = _crossings(th, yc, params.timing_lift_threshold)
+    area_cam_rad = float(np.trapezoid(yc, np.radians(th)))
+    energy = float(ev.get('supply_energy', math.nan))
+    return dict(rpm=rpm, valve=kind, time_area_hydraulic_m_s=area_t, time_area_cam_m_s=area_cam_rad / omega,
+                crank_angle_area_hydraulic_m_rad=area_t * omega, crank_angle_area_cam_m_rad=area_cam_rad,
+                opening_deg_hydraulic=o_h, closing_deg_hydraulic=c_h, opening_deg_cam=o_c,
+                closing_deg_cam=c_c, peak_lift_hydraulic_m=float(y.max()),
+                peak_velocity_m_s=float(np.abs(vel).max()),
+                seating_velocity_m_s=float(ev.get('seating_velocity', math.nan)),
+                peak_acceleration_hydraulic_m_s2=float(acc.max()),
+                peak_acceleration_hydraulic_outside_cushions_m_s2=float(acc[mid].max()) if mid.any() else math.nan,
+                peak_acceleration_cam_m_s2=cam.peak_acceleration(omega),
+                supply_energy_j=energy, hydraulic_power_w=energy * rpm / 120.0)
+
+
+def parse_vary(text: str) -> tuple[str, np.ndarray]:
+    """'name=lo:hi:n' -> (name, n values from lo to hi)."""
+    try:
+        name, spec = text.split('=', 1)
+        lo, hi, n = spec.split(':')
+        values = np.linspace(float(lo), float(hi), int(n))
+    except ValueError:
+        raise ParameterError('--vary', text, 'NAME=LO:HI:N (e.g. rod_diameter=0.003:0.008:6)') from None
+    name = name.strip()
+    if name not in ValveParams.spec():
+        raise ParameterError('--vary', name, 'a ValveParams name', 'unknown parameter')
+    if not 2 <= len(values) <= 200:
+        raise ParameterError('--vary', text, 'N in [2, 200]')
+    return name, values
+
+
+def sweep(params: ValveParams, rpms=(1000, 2000, 3000, 4000, 5000, 6000, 7000), vary=None,
+          tmap: dict | None = None) -> list[dict]:
+    """Rows over the speeds, or (vary = (name, values)) over one parameter at rpms[0]."""
+    rows = []
+    if vary is None:
+        for rpm in rpms:
+            for kind in KINDS:
+                rows.append(dict(actuation(params, float(rpm), kind, tmap), parameter='', value=math.nan))
+        return rows
+    name, values = vary
+    for x in values:
+        p = ValveParams.from_mapping({name: float(x)}, base=params)
+        for kind in KINDS:
+            rows.append(dict(actuation(p, float(rpms[0]), kind, tmap), parameter=name, value=float(x)))
+    return rows
+
+
+def write(rows: list[dict], out: Path) -> list[Path]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / 'sweep.csv', 'w', newline='') as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r[k] for k in COLUMNS})
+    return [out / 'sweep.csv'] + _plots(rows, out)
+
+
+def _plots(rows, out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    varied = rows[0]['parameter']
+    xkey, xlabel = ('value', varied) if varied else ('rpm', 'engine speed [rpm]')
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.5), layout='constrained')
+    for kind, colour in zip(KINDS, ('tab:blue', 'tab:red')):
+        rs = [r for r in rows if r['valve'] == kind]
+        x = [r[xkey] for r in rs]
+        axes[0].plot(x, [r['time_area_hydraulic_m_s'] * 1e6 for r in rs], 'o-', color=colour,
+                     label=f'{kind}, hydraulic')
+        axes[0].plot(x, [r['time_area_cam_m_s'] * 1e6 for r in rs], 's--', color=colour, label=f'{kind}, cam')
+        axes[1].plot(x, [r['peak_acceleration_hydraulic_m_s2'] for r in rs], 'o-', color=colour,
+                     label=f'{kind}, hydraulic')
+        axes[1].plot(x, [r['peak_acceleration_hydraulic_outside_cushions_m_s2'] for r in rs], 'o:',
+                     color=colour, label=f'{kind}, hydraulic outside the cushions')
+        axes[1].plot(x, [r['peak_acceleration_cam_m_s2'] for r in rs], 's--', color=colour,
+                     label=f'{kind}, cam')
+        axes[2].plot(x, [r['time_area_hydraulic_m_s'] / r['time_area_cam_m_s'] for r in rs], 'o-',
+                     color=colour, label=kind, alpha=0.7, lw=3 if kind == 'intake' else 1.5)
+        axes[3].plot(x, [r['hydraulic_power_w'] for r in rs], 'o-', color=colour, label=kind,
+                     alpha=0.7, lw=3 if kind == 'intake' else 1.5)
+    axes[0].set_ylabel('time-area [mm s]')
+    axes[1].set_ylabel('peak valve acceleration [m/s^2]')
+    axes[1].set_yscale('log')
+    axes[2].set_ylabel('time-area hydraulic / cam [1]')
+    axes[2].axhline(1.0, color='k', lw=0.8)
+    axes[3].set_ylabel('hydraulic power per valve [W]')
+    for ax, title in zip(axes, ('time-area per actuation', 'peak acceleration',
+                                'time-area, hydraulic over cam', 'hydraulic power')):
+        ax.set_xlabel(xlabel)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    path = out / 'sweep.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
