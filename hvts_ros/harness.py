@@ -187,7 +187,6 @@ class EngineGraph:
         self._stop_signal = None
         self._old_handlers = {}
         self._last_domain_check = 0.0
-        self._gen_files = []
         if handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)

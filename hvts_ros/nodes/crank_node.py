@@ -37,7 +37,6 @@ from __future__ import annotations
 import math
 import time
 
-import rclpy
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.parameter import Parameter
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -119,7 +118,6 @@ class CrankNode(Node):
         self.wall0 = None
         self.stopped = False
         self._last_repeat = 0.0
-        self._overruns_reported = 0
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
         self._done_reported = False
         self._gate_open = False
