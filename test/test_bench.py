@@ -181,12 +181,17 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
     assert counts['/crank_state'] > 10 and counts['/hvts/valve_events'] > 0
 
 
-def test_sigint_to_an_in_process_bench_exits_130_with_a_complete_bag(domain_id, tmp_path):
-    p = _start_long_bench(tmp_path / 'a', domain_id)
-    p.send_signal(signal.SIGINT)
+@pytest.mark.parametrize('sig,processes', [(signal.SIGINT, False), (signal.SIGTERM, True)])
+def test_a_signalled_bench_stops_its_nodes_and_exits_128_plus_signal_with_a_complete_bag(
+        domain_id, tmp_path, sig, processes):
+    p = _start_long_bench(tmp_path / 'a', domain_id, *(['--processes'] if processes else []))
+    kids = _children(p.pid)
+    assert len(kids) == (5 if processes else 0)
+    p.send_signal(sig)
     code = p.wait(timeout=60)
     err = p.stderr.read()
-    assert code == 130 and 'Traceback' not in err and 'stopped by SIGINT' in err, err[-3000:]
+    assert code == 128 + sig and 'Traceback' not in err and f'stopped by {sig.name}' in err, err[-3000:]
+    assert not [k for k in kids if _alive(k)]  # every node process stopped before the bench ended
     assert _read_bag_counts(tmp_path / 'a' / 'bag')['/crank_state'] > 10
 
 
