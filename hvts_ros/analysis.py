@@ -77,6 +77,16 @@ _WANTED = ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent', 'hvts_msgs/ms
            'hvts_msgs/msg/SolenoidCommand', 'diagnostic_msgs/msg/DiagnosticArray')
 
 
+def _rosbag2_opens(path: Path) -> bool:
+    """Whether rosbags can open the bag (its files' summaries and indexes are intact)."""
+    from rosbags.highlevel import AnyReader
+    try:
+        with AnyReader([path]):
+            return True
+    except Exception:
+        return False
+
+
 def _read_rosbag2(rec: Recording, path: Path):
     """(topic, msgtype, log_ns, raw, deserialize) of every message of a complete rosbag2 bag."""
     from rosbags.highlevel import AnyReader
@@ -152,8 +162,9 @@ def read_bag(path) -> Recording:
     """Read an hvts bag (rosbag2, MCAP or sqlite3) into a Recording.
 
     A rosbag2 folder with metadata.yaml is read with rosbags' AnyReader. A folder
-    without metadata.yaml (a recorder killed by SIGKILL, or a power cut) or a bare
-    .mcap file is recovered with mcap's non-seeking StreamReader, record by record
+    without metadata.yaml (a recorder killed by SIGKILL, or a power cut), one whose
+    .mcap rosbags cannot open (cut or damaged after the fact), or a bare .mcap file is
+    recovered with mcap's non-seeking StreamReader, record by record
     from the start, up to the first incomplete record: every complete chunk is
     recovered, the chunk being written when the recorder died is lost.
     rec.recovered then says what was read (file, messages, whether the file was
@@ -163,9 +174,9 @@ def read_bag(path) -> Recording:
     rec = Recording()
     parts: dict[str, list] = {}
     crank = []
-    if path.is_dir() and (path / 'metadata.yaml').exists():
+    if path.is_dir() and (path / 'metadata.yaml').exists() and _rosbag2_opens(path):
         source = _read_rosbag2(rec, path)
-    else:
+    else:  # no metadata.yaml, or a file that rosbags cannot open (cut after the metadata was written)
         files = [path] if path.is_file() else sorted(path.glob('*.mcap')) if path.is_dir() else []
         if not files:
             raise FileNotFoundError(f"bag '{path}' is invalid: allowed a rosbag2 folder with metadata.yaml, "

@@ -221,6 +221,13 @@ def test_hvts_analyze_recovers_a_cut_bag_and_refuses_an_empty_one(recorded, tmp_
     total = sum(read_bag(bag).counts.values())
     assert 0 < r['messages'] < total and not r['complete']
     assert s['samples_recorded'] > 0
+    # a bag folder whose metadata.yaml is there but whose .mcap was cut afterwards
+    import shutil
+    shutil.copytree(bag, tmp_path / 'cut2')
+    _mcap_file(tmp_path / 'cut2').write_bytes((cut / 'cut.mcap').read_bytes())
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'analyze', str(tmp_path / 'cut2'), '--no-plots'],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and 'recovered' in p.stderr, p.stderr
     empty = tmp_path / 'empty'
     empty.mkdir()
     (empty / 'empty.mcap').write_bytes(b'')
