@@ -200,10 +200,13 @@ class EngineGraph:
             raise ValueError(f"ecu = {ecu!r} is invalid: allowed 'hvts', None, a callable(context) -> Node "
                              'or a command line (list of str)')
         self.ecu, self.ecu_proc = None, None
-        # subscribers of /crank_state: every plant, the ECU, the observer, the recorder
+        # subscribers of /crank_state: every plant node (a plant_container subscribes once for
+        # its plants), the ECU, the observer, the recorder
+        plant_subs = (len(self.ids) if not processes or plants_per_process == 1
+                      else -(-len(self.ids) // plants_per_process))
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
                    'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
-                   'start_gate_subscribers': len(self.ids) + 1 + (ecu is not None) + bool(record),
+                   'start_gate_subscribers': plant_subs + 1 + (ecu is not None) + bool(record),
                    'lockstep_ecu': bool(ecu == 'hvts' if ecu_reports is None else ecu_reports)}
         crank_p.update(crank_params or {})
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}

@@ -23,9 +23,12 @@ from __future__ import annotations
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from hvts_msgs.msg import CrankState
+
 from ..model.params import ParameterError
 from ..model.valve import SharedBank
-from .common import declare
+from ..schema import CRANK_STATE_TOPIC
+from .common import RELIABLE, declare
 from .plant_node import PlantNode
 
 
@@ -45,8 +48,14 @@ def plant_container():
 
     try:
         for vid in ids:
-            nodes.append(PlantNode(valve_id=vid, namespace=vid, bank_for=bank_for,
+            nodes.append(PlantNode(valve_id=vid, namespace=vid, bank_for=bank_for, crank_fanout=True,
                                    parameter_overrides=[Parameter('valve_id', value=vid)]))
+        plants = nodes[1:]
+
+        def on_crank(msg):  # one subscription for the process: each plant takes the state in turn
+            for p in plants:
+                p.on_crank(msg)
+        boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE)
     except BaseException:
         for n in nodes:
             n.destroy_node()

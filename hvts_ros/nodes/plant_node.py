@@ -42,9 +42,11 @@ def _doubles(row: np.ndarray) -> array.array:
 
 
 class PlantNode(Node):
-    def __init__(self, valve_id: str | None = None, bank_for=None, **kwargs):
+    def __init__(self, valve_id: str | None = None, bank_for=None, crank_fanout: bool = False, **kwargs):
         """bank_for: dt -> model.valve.SharedBank, given by plant_container so that the valves
-        of one process are integrated together (one kernel call per tick)."""
+        of one process are integrated together (one kernel call per tick). crank_fanout: the
+        container's one /crank_state subscription hands this node each crank state
+        (on_crank), instead of a subscription per plant node."""
         super().__init__('plant_node', **kwargs)
         vid = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant', read_only=True)
         cyl = parse_valve_id(vid)[0]
@@ -65,7 +67,8 @@ class PlantNode(Node):
         self.status_pub = self.create_publisher(PlantStatus, PLANT_STATUS_TOPIC, RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(SolenoidCommand, command_topic(cyl), self._on_command, RELIABLE)
-        self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
+        if not crank_fanout:
+            self.create_subscription(CrankState, CRANK_STATE_TOPIC, self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         self.create_timer(1.0, self.diagnostics, clock=steady_clock())
@@ -98,7 +101,7 @@ class PlantNode(Node):
             return None
         return f'state topic {s} of {n} subscriptions, event topic {e} of {n + 1}'
 
-    def _on_crank(self, msg: CrankState):
+    def on_crank(self, msg: CrankState):
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                    self._gate() if not self.plant.joined else None)
         for log in tick.logs:
