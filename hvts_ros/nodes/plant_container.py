@@ -16,7 +16,9 @@ reach one participant once instead of once per process and the integration is ba
 Parameters: valve_ids (string array) on the container node /plant_container; every
 other -p and params-file entry reaches each plant node as it would a lone plant_node
 (`plant_node:` sections and `/**` apply to all of them; `/<valve_id>/plant_node:` to one).
-Do not remap __ns: it would put every plant node in the same namespace.
+Do not remap __ns: it would put every plant node in the same namespace. The container
+subscribes to /crank_state once for all its plants: count it as one subscriber in the
+crank's start_gate_subscribers.
 """
 from __future__ import annotations
 
