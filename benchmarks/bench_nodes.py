@@ -1,107 +1,91 @@
-"""Node-suite benchmark: the 16-valve engine at 3000 and 7000 rpm.
+"""Node-suite benchmark: the 16-valve engine through `hvts bench`, one row per speed and hosting.
 
-For each speed it runs
-  * lockstep, all nodes in one process (one executor): real-time factor achieved;
-  * lockstep, one OS process per node: real-time factor achieved;
-  * real time (real_time_factor 1), one OS process per node, and with the 4 plants of a
-    cylinder in one plant_container process (composition): whether it keeps up,
-    i.e. the sim time reached per wall second, the crank's overruns, the
-    plants' missed deadlines, and the CPU the plant processes use (and, from it,
-    the cores one valve needs to run in real time: integration plus ROS work).
-and prints one table. Not a test: the figures depend on the machine's load.
+Each row is one `hvts bench --no-record` run as a user would start it (a subprocess, its
+own output folder), read back from its summary.json: real-time factor, crank overruns,
+missed command deadlines, actuations (one per valve and cycle, from cycle 1), worst timing
+error from cycle 2, the CPU of every process (cores, averaged over the run), the verdict.
 
-    .venv/bin/python benchmarks/bench_nodes.py [--cycles 5] [--seconds 5] [--rpm 3000 7000]
+    .venv/bin/python benchmarks/bench_nodes.py [--seconds 60] [--rpm 3000 7000]
+        [--hostings "lockstep" "lockstep --processes --plants-per-process 16" ...]
+        [--valves 16 24 32]
+
+--seconds is engine time per real-time row (cycles = seconds x rpm / 120); lockstep rows
+run --lockstep-cycles. --valves adds real-time rows at 3000 rpm with more cylinders (4
+valves each) in the default real-time hosting, to find how many valves still hold. Not a
+test: the figures depend on the machine's load; run it on an otherwise idle machine.
 """
 import argparse
 import json
-import math
 import os
+import shlex
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-
-from hvts_ros.harness import EngineGraph  # noqa: E402
-
-
-def lockstep(rpm, cycles, processes, domain):
-    with EngineGraph(cylinders=4, valves_per_cylinder=4, rpm=rpm, mode='lockstep', processes=processes,
-                     domain_id=domain, crank_params={'stop_after_cycles': cycles + 1}) as g:
-        g.run_cycles(1, timeout=600)  # warm-up cycle, not measured
-        t0, s0 = time.monotonic(), g.sim_time()
-        g.run_cycles(cycles, timeout=3600)
-        wall, sim = time.monotonic() - t0, g.sim_time() - s0
-        g.spin_for(0.3)
-        missed = sum(s.missed_deadlines for s in g.obs.status.values())
-    return dict(rtf=sim / wall, missed=missed, overruns=None, sim_s=sim, wall_s=wall)
+HOSTINGS = ('--mode lockstep',
+            '--mode lockstep --processes --plants-per-process 16',
+            '--mode realtime',
+            '--mode realtime --processes --plants-per-process 16',
+            '--mode realtime --processes --plants-per-process 8',
+            '--mode realtime --processes --plants-per-process 4')
 
 
-def cpu_seconds(pid):
-    """User + system CPU time of a process so far [s] (/proc/<pid>/stat)."""
+def run(args_text: str, rpm: float, cycles: int, cylinders: int = 4) -> dict:
+    out = Path(tempfile.mkdtemp(prefix='bench_nodes_'))
+    cmd = [sys.executable, '-m', 'hvts_ros.cli', 'bench', '--no-record', '--out', str(out), '--rpm', str(rpm),
+           '--cycles', str(cycles), '--cylinders', str(cylinders)] + shlex.split(args_text)
+    t0 = time.monotonic()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.monotonic() - t0
     try:
-        f = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
-        return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
-    except OSError:
-        return math.nan
-
-
-def crank_time(g):
-    """(wall time, sim time), both taken by the crank node when it sent a fresh
-    hvts/crank_node diagnostics message: the crank's own pace, not the observer's view of
-    it (which lags when the observer is busy)."""
-    seen = g.obs.diagnostics.get('hvts/crank_node')
-    g.wait_for(lambda: g.obs.diagnostics.get('hvts/crank_node') is not seen, timeout=10)
-    kv = g.diagnostic('hvts/crank_node')[2]
-    return float(kv['wall_time']), float(kv['sim_time'])
-
-
-def realtime(rpm, seconds, processes, domain, vpc=4, per_process=1):
-    with EngineGraph(cylinders=4, valves_per_cylinder=vpc, rpm=rpm, mode='realtime', processes=processes,
-                     domain_id=domain, plants_per_process=per_process) as g:
-        g.spin_for(1.0)  # let the start-up settle
-        plants = [p.pid for p in g.procs if p.hvts_exe in ('plant_node', 'plant_container')]
-        n_valves = len(g.ids)
-        c0, w0 = sum(cpu_seconds(p) for p in plants), time.monotonic()
-        t0, s0 = crank_time(g)
-        g.spin_for(seconds)
-        t1, s1 = crank_time(g)
-        plant_cores = (sum(cpu_seconds(p) for p in plants) - c0) / (time.monotonic() - w0)
-        wall, sim = t1 - t0, s1 - s0
-        g.wait_for(lambda: g.diagnostic('hvts/crank_node') is not None, timeout=10)
-        overruns = int(g.diagnostic('hvts/crank_node')[2]['overruns'])
-        missed = sum(s.missed_deadlines for s in g.obs.status.values())
-    return dict(rtf=sim / wall, missed=missed, overruns=overruns, sim_s=sim, wall_s=wall,
-                plant_cores=plant_cores, plant_cores_per_valve_rt=plant_cores / max(sim / wall, 1e-9) / n_valves)
+        s = json.loads((out / 'summary.json').read_text())
+    except (OSError, ValueError):
+        return dict(hosting=args_text, rpm=rpm, error=(p.stderr or p.stdout).strip().splitlines()[-1:],
+                    exit=p.returncode)
+    return dict(hosting=args_text, rpm=rpm, valves=len(s.get('valve_ids', [])), cycles=cycles,
+                rtf=s.get('real_time_factor'), overruns=s.get('crank_overruns'), missed=s.get('missed_deadlines'),
+                actuations=f"{s.get('actuations')}/{s.get('actuations_expected')}",
+                worst_deg=s.get('worst_timing_error_deg'), cpu=s.get('cpu_cores', {}),
+                cpu_total=s.get('cpu_cores_total'), verdict=s.get('verdict'), exit=p.returncode, wall_s=wall)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--cycles', type=int, default=5)
-    ap.add_argument('--seconds', type=float, default=5.0)
+    ap.add_argument('--seconds', type=float, default=60.0, help='engine time per real-time row [s]')
+    ap.add_argument('--lockstep-cycles', type=int, default=100)
     ap.add_argument('--rpm', type=float, nargs='+', default=[3000.0, 7000.0])
+    ap.add_argument('--hostings', nargs='+', default=list(HOSTINGS))
+    ap.add_argument('--valves', type=int, nargs='*', default=[], help='real-time rows at 3000 rpm with more valves')
     a = ap.parse_args()
+    print('$ ' + ' '.join(shlex.quote(x) for x in [sys.executable, *sys.argv]), flush=True)
     rows = []
-    domain = 10 + os.getpid() % 90  # (ids above 101 map to ephemeral UDP ports on Linux)
     for rpm in a.rpm:
-        for name, fn in (('lockstep, one process', lambda: lockstep(rpm, a.cycles, False, domain)),
-                         ('lockstep, process per node', lambda: lockstep(rpm, a.cycles, True, domain)),
-                         ('realtime, process per node', lambda: realtime(rpm, a.seconds, True, domain)),
-                         ('realtime, process per cylinder', lambda: realtime(rpm, a.seconds, True, domain,
-                                                                             per_process=4)),
-                         ('realtime, 8 valves (1+1/cyl)', lambda: realtime(rpm, a.seconds, True, domain, 2))):
-            r = fn()
-            r.update(rpm=rpm, setup=name)
-            rows.append(r)
-            print(json.dumps(r), flush=True)
-    print('\n4 cylinders x 4 valves = 16 plants unless stated; dt 4 us, tick 5 ms, lead 25 ms, batches every 20 ms')
-    print('plant cores: CPU of all plant processes; per valve at RT: cores one valve needs for real time')
-    print(f'{"rpm":>6s}  {"set-up":30s} {"RTF":>7s} {"overruns":>9s} {"missed":>7s} {"plant cores":>12s} '
-          f'{"per valve at RT":>16s}')
+        for h in a.hostings:
+            cycles = a.lockstep_cycles if 'lockstep' in h else max(2, int(round(a.seconds * rpm / 120)))
+            rows.append(run(h, rpm, cycles))
+            print(json.dumps(rows[-1]), flush=True)
+    for n in a.valves:
+        cycles = max(2, int(round(a.seconds * 3000 / 120)))
+        rows.append(run('--mode realtime', 3000.0, cycles, cylinders=n // 4))
+        print(json.dumps(rows[-1]), flush=True)
+    print(f'\n{"rpm":>5s} {"valves":>6s}  {"hosting":52s} {"RTF":>6s} {"overruns":>8s} {"missed":>6s} '
+          f'{"actuations":>11s} {"worst deg":>9s} {"cores":>5s}  verdict')
     for r in rows:
-        ov = '-' if r['overruns'] is None else str(r['overruns'])
-        pc = f'{r["plant_cores"]:.2f}' if 'plant_cores' in r else '-'
-        pv = f'{r["plant_cores_per_valve_rt"]:.3f}' if 'plant_cores' in r else '-'
-        print(f'{r["rpm"]:6.0f}  {r["setup"]:30s} {r["rtf"]:7.3f} {ov:>9s} {r["missed"]:7d} {pc:>12s} {pv:>16s}')
+        if 'error' in r:
+            print(f'{r["rpm"]:5.0f} {"":6s}  {r["hosting"]:52s} error: {r["error"]}')
+            continue
+        print(f'{r["rpm"]:5.0f} {r["valves"]:6d}  {r["hosting"]:52s} {r["rtf"]:6.3f} {r["overruns"]:8d} '
+              f'{r["missed"]:6d} {r["actuations"]:>11s} {r["worst_deg"]:9.3f} {r["cpu_total"]:5.2f}  {r["verdict"]}')
+    print('\ncores per process (averaged over each run):')
+    for r in rows:
+        if 'cpu' in r:
+            parts = ', '.join(f'{k.split(" ")[0]}{" x" + str(len(k.split(",")))  if "," in k else ""} {v:.2f}'
+                              for k, v in r['cpu'].items())
+            print(f'  {r["rpm"]:5.0f} {r["hosting"]}: {parts}')
 
 
 if __name__ == '__main__':
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     main()
