@@ -37,7 +37,7 @@ import numpy as np
 
 from . import equations as eq
 from .integrator import EVENT_FIELDS, SAMPLE_COLUMNS, STATUS_OK, STATUS_TEXT
-from .params import ValveParams
+from .params import ParameterError, ValveParams
 from .valve import COMMAND_U, Valve
 
 # The paper's profile (section 4): OPEN near 1 ms, CLOSE one switching time (3.5 ms)
@@ -70,7 +70,7 @@ def _commands(commands) -> list[tuple[float, float]]:
     for t, c in commands:
         u = COMMAND_U[c] if isinstance(c, str) else float(c)
         if not math.isfinite(t):
-            raise ValueError(f'execution_time = {t} is invalid: allowed finite times')
+            raise ParameterError('execution_time', t, 'finite times [s]')
         out.append((float(t), u))
     out.sort(key=lambda tc: tc[0])
     return out
@@ -357,9 +357,9 @@ def scenario_commands(scenario: str, dt: float, phase: float) -> list[tuple[floa
              3.5 ms after OPEN.
     """
     if scenario not in SCENARIOS:
-        raise ValueError(f'scenario = {scenario!r} is invalid: allowed {SCENARIOS}')
+        raise ParameterError('scenario', scenario, ', '.join(SCENARIOS))
     if not 0.0 <= phase < 1.0:
-        raise ValueError(f'phase = {phase} is invalid: allowed [0, 1)')
+        raise ParameterError('phase', phase, '[0, 1)')
     t0 = round(OPEN_AT / dt) * dt
     if scenario == 'close':
         tc = round((t0 + SWITCHING_TIME) / dt) * dt + phase * dt
@@ -376,7 +376,7 @@ def phases(n_phases: int, seed: int | None = None) -> np.ndarray:
     """n_phases fractions of a step spread uniformly over [0, 1): one in each of n equal
     bins, at the bin centre (seed None) or at a seeded uniform position inside it."""
     if n_phases < 1:
-        raise ValueError(f'n_phases = {n_phases} is invalid: allowed integers >= 1')
+        raise ParameterError('n_phases', n_phases, 'integers >= 1')
     j = 0.5 * np.ones(n_phases) if seed is None else np.random.default_rng(seed).random(n_phases)
     return (np.arange(n_phases) + j) / n_phases
 

@@ -55,8 +55,7 @@ class Valve:
             self.params.validate()
         if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
                 or decimation < 1:
-            raise ValueError(f"parameter 'decimation' = {decimation!r} is invalid: allowed "
-                             'integers >= 1')
+            raise ParameterError('decimation', decimation, 'integers >= 1')
         # column 0 of a bank's structure-of-arrays block (NB columns, equations.NB)
         self.P = np.zeros((N_PARAMS, NB))
         self.P[:, 0] = pack(self.params)
@@ -104,8 +103,8 @@ class Valve:
         """Change the parameters mid-run; the state carries over. dt cannot change (grid)."""
         params.validate()
         if params.dt != self.dt:
-            raise ValueError(f"parameter 'dt' = {params.dt} is invalid: allowed only {self.dt} s "
-                             'at run time (the sample grid is fixed at start)')
+            raise ParameterError('dt', params.dt, f'only {self.dt} s at run time',
+                                 'the sample grid is fixed at start')
         self.params = params
         self.P[:, 0] = pack(params)
         self.FE[0] = params.external_force
@@ -114,8 +113,7 @@ class Valve:
         """Queue a solenoid command (OPEN +1, CLOSE -1, HOLD 0 or the names) at its time."""
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
         if not math.isfinite(execution_time):
-            raise ValueError(f"parameter 'execution_time' = {execution_time} is invalid: "
-                             'allowed finite times [s]')
+            raise ParameterError('execution_time', execution_time, 'finite times [s]')
         i = bisect.bisect_right(self._cmd_t, execution_time)
         self._cmd_t.insert(i, float(execution_time))
         self._cmd_u.insert(i, u)
@@ -188,15 +186,13 @@ class ValveBank:
 
     def __init__(self, params_list: list[ValveParams], decimation: int = 1, max_commands: int = 16):
         if not params_list:
-            raise ValueError("parameter 'params_list' = [] is invalid: allowed at least one "
-                             'ValveParams')
+            raise ParameterError('params_list', [], 'at least one ValveParams')
         dts = {p.dt for p in params_list}
         if len(dts) != 1:
-            raise ValueError(f"parameter 'dt' = {sorted(dts)} is invalid: a bank needs one "
-                             'common dt')
+            raise ParameterError('dt', sorted(dts), 'one dt for every valve of a bank')
         if len(params_list) > NB:
-            raise ValueError(f"parameter 'params_list' has {len(params_list)} valves: allowed "
-                             f'at most {NB} per bank (equations.NB); use several banks')
+            raise ParameterError('params_list', f'{len(params_list)} valves', f'at most {NB} per bank',
+                                 'equations.NB; use several banks')
         for p in params_list:
             p.validate()
         self.params = list(params_list)
@@ -225,7 +221,8 @@ class ValveBank:
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
         j = int(self.n_cmd[i])
         if j >= self.cmd_t.shape[1]:
-            raise ValueError(f'too many queued commands for valve {i}: allowed {self.cmd_t.shape[1]}')
+            raise ParameterError(f'commands of valve {i}', j + 1, f'at most {self.cmd_t.shape[1]} queued',
+                                 'max_commands of the bank')
         self.cmd_t[i, j] = execution_time
         self.cmd_u[i, j] = u
         order = np.argsort(self.cmd_t[i, :j + 1], kind='stable')
@@ -275,7 +272,7 @@ class SharedBank:
 
     def __init__(self, dt: float, max_members: int = NB):
         if not (0 < max_members <= NB):
-            raise ValueError(f"parameter 'max_members' = {max_members} is invalid: allowed 1..{NB}")
+            raise ParameterError('max_members', max_members, f'[1, {NB}]')
         self.dt = float(dt)
         self.max_members = max_members
         self.members: list[BankValve] = []
@@ -289,7 +286,8 @@ class SharedBank:
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
                validate: bool = True) -> 'BankValve':
         if len(self.members) >= self.max_members:
-            raise ValueError(f'a shared bank holds at most {self.max_members} valves')
+            raise ParameterError('members of a shared bank', len(self.members) + 1,
+                                 f'at most {self.max_members}')
         if params.dt != self.dt:
             raise ParameterError('dt', params.dt, f'{self.dt} s, the dt of the valves this process '
                                  'already integrates together', 'one bank, one grid')
@@ -345,8 +343,7 @@ class BankValve:
             params.validate()
         if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
                 or decimation < 1:
-            raise ValueError(f"parameter 'decimation' = {decimation!r} is invalid: allowed "
-                             'integers >= 1')
+            raise ParameterError('decimation', decimation, 'integers >= 1')
         self.bank = bank
         self.column = column
         self.params = params
@@ -387,8 +384,8 @@ class BankValve:
     def set_params(self, params: ValveParams) -> None:
         params.validate()
         if params.dt != self.dt:
-            raise ValueError(f"parameter 'dt' = {params.dt} is invalid: allowed only {self.dt} s "
-                             'at run time (the sample grid is fixed at start)')
+            raise ParameterError('dt', params.dt, f'only {self.dt} s at run time',
+                                 'the sample grid is fixed at start')
         self.params = params
         self.bank.P[:, self.column] = pack(params)
         self.bank.FE[self.column] = params.external_force
@@ -396,8 +393,7 @@ class BankValve:
     def command(self, execution_time: float, command: float | str) -> None:
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
         if not math.isfinite(execution_time):
-            raise ValueError(f"parameter 'execution_time' = {execution_time} is invalid: "
-                             'allowed finite times [s]')
+            raise ParameterError('execution_time', execution_time, 'finite times [s]')
         i = bisect.bisect_right(self._cmd_t, execution_time)
         self._cmd_t.insert(i, float(execution_time))
         self._cmd_u.insert(i, u)
