@@ -60,3 +60,19 @@ def test_yaml_loading(tmp_path):
         ValveParams.from_yaml(f)
     with pytest.raises(ParameterError, match='params_file'):
         ValveParams.from_yaml(tmp_path / 'missing.yaml')
+
+
+def test_params_file_sections_follow_rcl_matching(tmp_path):
+    """`hvts simulate --params` reads the sections a plant node would: /**, /**/plant_node,
+    plant_node, and its own fully qualified name; a later section wins (rcl's rule)."""
+    from hvts_ros.model.params import load_ros_params_yaml
+    f = tmp_path / 'p.yaml'
+    f.write_text('/**:\n  ros__parameters:\n    supply_pressure: 11.0e+6\n'
+                 '/**/plant_node:\n  ros__parameters:\n    supply_pressure: 12.0e+6\n    valve_stroke: 0.006\n'
+                 '/cyl2_exhaust1/plant_node:\n  ros__parameters:\n    valve_stroke: 0.007\n'
+                 '/**/ecu_node:\n  ros__parameters:\n    supply_pressure: 99.0e+6\n')
+    p = ValveParams.from_yaml(f)
+    assert p.supply_pressure == 12e6 and p.valve_stroke == 0.006
+    one = load_ros_params_yaml(f, 'plant_node', fqn='/cyl2_exhaust1/plant_node')
+    assert one['valve_stroke'] == 0.007 and one['supply_pressure'] == 12e6
+    assert ValveParams.from_yaml('config/engine.yaml').piston_diameter == 0.010

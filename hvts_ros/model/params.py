@@ -421,8 +421,25 @@ def stable_dt_limit(params: ValveParams) -> float:
     return RK4_STABILITY_MARGIN / max(stiffest_rates(params).values())
 
 
-def load_ros_params_yaml(path: str | Path, node: str) -> dict[str, Any]:
-    """ros__parameters of `/**` merged with those of `node` (or `/node`, `*/node`)."""
+def _node_key_matches(key: str, fqn: str) -> bool:
+    """rcl's rule for a params-file node key: tokens between '/', '*' one token, '**' any."""
+    def match(ks, ns):
+        if not ks:
+            return not ns
+        if ks[0] == '**':
+            return any(match(ks[1:], ns[i:]) for i in range(len(ns) + 1))
+        return bool(ns) and (ks[0] == '*' or ks[0] == ns[0]) and match(ks[1:], ns[1:])
+    ks = [k for k in key.strip().split('/') if k]
+    if not key.startswith('/') and ks and ks != ['**']:
+        ks = ['**'] + ks  # a relative key ('plant_node') names the node in any namespace
+    return match(ks, [n for n in fqn.split('/') if n])
+
+
+def load_ros_params_yaml(path: str | Path, node: str, fqn: str | None = None) -> dict[str, Any]:
+    """ros__parameters of every section of a ROS params file that names the node, merged in
+    file order (a later section wins, as rcl does): `/**`, `/**/<node>`, `<node>`,
+    `/<node>` and, given the node's fully qualified name fqn (e.g. /cyl1_intake1/plant_node),
+    the sections that match it with rcl's wildcards."""
     import yaml
     path = Path(path)
     try:
@@ -433,12 +450,13 @@ def load_ros_params_yaml(path: str | Path, node: str) -> dict[str, Any]:
         raise ParameterError('params_file', str(path), 'valid YAML', str(exc).splitlines()[0]) from None
     if not isinstance(data, dict):
         raise ParameterError('params_file', str(path), 'a mapping of node names to ros__parameters')
+    fqn = fqn or '/' + node
     out: dict[str, Any] = {}
-    for key in ('/**', '**', node, '/' + node):
-        sect = data.get(key)
-        if isinstance(sect, dict):
-            rp = sect.get('ros__parameters', {})
-            if not isinstance(rp, dict):
-                raise ParameterError(f'{key}.ros__parameters', rp, 'a mapping')
-            out.update(rp)
+    for key, sect in data.items():
+        if not isinstance(key, str) or not isinstance(sect, dict) or not _node_key_matches(key, fqn):
+            continue
+        rp = sect.get('ros__parameters', {})
+        if not isinstance(rp, dict):
+            raise ParameterError(f'{key}.ros__parameters', rp, 'a mapping')
+        out.update(rp)
     return out
