@@ -27,6 +27,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,16 +37,18 @@ from .engine import CYCLE
 
 ADAPTED_FROM_CYCLE = 2
 STATE_FIELDS = ('time', 'lift', 'velocity', 'spool_position', 'p_a', 'p_b', 'p_supply', 'supply_energy')
-EVENT_FIELDS = ('valve_id', 'cycle', 'open_command_time', 'close_command_time', 'opening_time',
-                'closing_time', 'seating_time', 'opening_angle', 'closing_angle',
-                'target_opening_angle', 'target_closing_angle', 'timing_threshold', 'target_lift',
-                'peak_lift', 'peak_velocity', 'seating_velocity', 'time_area', 'supply_energy')
+# the fields of an event are those of hvts_msgs/ValveEvent as the bag defines it (msg_fields):
+# the columns of events.csv follow the message without a list kept by hand
+USED_EVENT_FIELDS = ('valve_id', 'cycle', 'open_command_time', 'close_command_time', 'opening_time',
+                     'closing_time', 'seating_time', 'opening_angle', 'closing_angle', 'target_opening_angle',
+                     'target_closing_angle', 'target_lift', 'peak_lift', 'peak_velocity', 'seating_velocity',
+                     'time_area', 'supply_energy')
 
 
 @dataclass
 class Recording:
     """What a bag holds, as plain arrays (SI units)."""
-    events: list = field(default_factory=list)          # dicts of EVENT_FIELDS
+    events: list = field(default_factory=list)          # dicts of the ValveEvent fields
     samples: dict = field(default_factory=dict)         # valve -> {field: np.ndarray}
     batches: dict = field(default_factory=dict)         # valve -> [(first_sample, n)]
     crank: dict = field(default_factory=dict)           # t, angle, speed, cycle, log_ns, cycle_start arrays
@@ -57,7 +60,14 @@ class Recording:
     recovered: list | None = None                       # read_bag of a cut bag: what was recovered
 
 
-def msg_fields(msg, names):
+def msg_fields(msg, names=None):
+    """{field: value} of a message (rosbags or rclpy), header left out; names: only those."""
+    if names is None:
+        if dataclasses.is_dataclass(msg):  # rosbags
+            names = [f.name for f in dataclasses.fields(msg)]
+        else:  # rclpy
+            names = list(msg.get_fields_and_field_types())
+        names = [n for n in names if n != 'header' and not n.startswith('_')]
     return {n: _plain(getattr(msg, n)) for n in names}
 
 
@@ -190,7 +200,7 @@ def read_bag(path) -> Recording:
         if t == 'hvts_msgs/msg/ValveState':
             parts.setdefault(m.valve_id, []).append(m)
         elif t == 'hvts_msgs/msg/ValveEvent':
-            rec.events.append(msg_fields(m, EVENT_FIELDS))
+            rec.events.append(msg_fields(m))
         elif t == 'hvts_msgs/msg/CrankState':
             crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns, m.cycle_start_time))
         elif t == 'hvts_msgs/msg/SolenoidCommand':
@@ -289,6 +299,9 @@ def event_rows(rec: Recording) -> list[dict]:
                  time_area_m_s=ev['time_area'], supply_energy_j=ev['supply_energy'],
                  open_command_time_s=ev['open_command_time'], opening_time_s=ev['opening_time'],
                  closing_time_at_threshold_s=ev['closing_time'], seating_time_s=ev['seating_time'])
+        for k, v in ev.items():  # the message's other fields, by their names and SI units
+            if k not in USED_EVENT_FIELDS:
+                r.setdefault(k, v)
         fs = _from_samples(rec, ev)
         r['opening_time_to_90pct_s'] = fs.pop('opening_duration_s')
         r['crank_angle_area_m_rad'] = fs['crank_angle_area_from_samples']

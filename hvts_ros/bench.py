@@ -49,7 +49,7 @@ import sys
 import time
 from pathlib import Path
 
-from .analysis import EVENT_FIELDS, Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
+from .analysis import Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
 
 LOCK_NAME = '.hvts_bench.lock'
 # what a run writes into --out besides the bag (removed before the next run)
@@ -246,7 +246,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             sim = g.sim_time()
             sim_run = sim - s_start
             g.spin_for(0.3)
-            observed = [msg_fields(e, EVENT_FIELDS) for e in g.obs.events]
+            observed = [msg_fields(e) for e in g.obs.events]
             n_events = g.obs.n_events
             status = dict(g.obs.status)
             samples_seen = dict(g.obs.samples)
