@@ -210,12 +210,23 @@ def test_default_dt_accuracy_holds_at_other_operating_points(case, scenario):
 
 # --- 3. the numerical guard against validate()'s dt limit -------------------------------
 
+def _largest_accepted_dt(base):
+    """The largest dt (0.25 us steps down from the stability limit) that validate() accepts."""
+    dt = math.floor(stable_dt_limit(base) * 4e6) / 4e6
+    while dt > 1e-6:
+        try:
+            return base.replace(dt=dt).validate()
+        except ParameterError:
+            dt -= 0.25e-6
+    raise AssertionError(f'validate() accepts no dt above 1 us for {base}')
+
+
 @pytest.mark.parametrize('case', [dict(supply_pressure=30e6), dict(piston_diameter=8e-3),
                                   dict(cushion_length=0.0), dict(supply_pressure=3e6)])
 def test_no_false_guard_trip_at_the_largest_accepted_dt(case):
     base = BASE.replace(**case)
-    dt = math.floor(stable_dt_limit(base) * 1e8) / 1e8
-    p = base.replace(dt=dt).validate()
+    p = _largest_accepted_dt(base)
+    dt = p.dt
     v = Valve(p)
     _repeated_actuations(v, 0.3, np.random.default_rng(1), dt)
     a = v.advance_to(0.3, raise_on_error=False)
@@ -243,10 +254,17 @@ def test_validate_accepts_no_dt_at_which_pressures_are_off_by_more_than_0p1_perc
     """Issue 12: the limit validate() applies is measured by the pressure error. At
     10 MPa supply its largest accepted dt gives 0.18 % of p_s on p_B."""
     base = BASE.replace(supply_pressure=10e6)
-    dt = math.floor(stable_dt_limit(base) * 1e8) / 1e8
-    p = base.replace(dt=dt).validate()
-    st = ref.phase_study(p, dt, 'open', n_phases=2, seed=3)
-    assert max(st.worst['p_a_err'], st.worst['p_b_err']) <= PRESSURE_TOL, (dt, st.worst)
+    accepted = []
+    for dt in (10e-6, 12e-6, 13e-6, 14e-6, math.floor(stable_dt_limit(base) * 1e8) / 1e8):
+        try:
+            p = base.replace(dt=dt).validate()
+        except ParameterError as exc:
+            assert "'dt'" in str(exc) and 'accuracy' in str(exc), str(exc)
+            continue
+        accepted.append(dt)
+        st = ref.phase_study(p, dt, 'open', n_phases=2, seed=3)
+        assert max(st.worst['p_a_err'], st.worst['p_b_err']) <= PRESSURE_TOL, (dt, st.worst)
+    assert 10e-6 in accepted and max(accepted) < stable_dt_limit(base)
 
 
 # --- 4. contact location in pathological cases ------------------------------------------

@@ -167,8 +167,9 @@ def ln(z):
 
     y = z^(1/16) (four square roots) lies in [1, 4]; ln z = 32 atanh((y-1)/(y+1)) with the
     atanh series to the 21st power: relative error below 1e-12 for z <= 1e4 (tested
-    against math.log; z = 1 + 99 p / p_odn stays below 1e4 up to 2 GPa). Written out so
-    that it vectorises (llvmlite from PyPI has no vector libm).
+    against math.log; z = 1 + 99 p / p_odn stays below 1e4 up to 2 GPa with the default
+    p_odn) and below 2e-10 up to z = 1e6 (a 0.1 MPa p_odn at the guard's 1 GPa). Written
+    out so that it vectorises (llvmlite from PyPI has no vector libm).
     """
     y = math.sqrt(math.sqrt(math.sqrt(math.sqrt(z))))
     w = (y - 1.0) / (y + 1.0)

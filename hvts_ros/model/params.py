@@ -15,6 +15,7 @@ inconsistent (rod not smaller than piston, dt beyond the stability limit) with a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -275,6 +276,13 @@ class ValveParams:
         if self.dt > limit:
             raise ParameterError('dt', self.dt, f'0 < dt <= {limit:.3g} s',
                                  'beyond the RK4 stability limit for these parameters')
+        lift_err, p_err = accuracy_estimate(self)
+        if lift_err > ACCURACY_MARGIN * ACCURACY_LIFT or p_err > ACCURACY_MARGIN * ACCURACY_PRESSURE:
+            raise ParameterError('dt', self.dt, f'a dt whose error estimate is within '
+                                 f'{ACCURACY_MARGIN * ACCURACY_LIFT * 1e6:g} um of lift and '
+                                 f'{ACCURACY_MARGIN * ACCURACY_PRESSURE * 100:g} % of p_s (this dt: '
+                                 f'{lift_err * 1e6:.3g} um, {p_err * 100:.3g} %); a smaller dt',
+                                 'beyond the accuracy of the model for these parameters')
         return self
 
     # derived quantities --------------------------------------------------------
@@ -387,7 +395,8 @@ def stiffest_rates(params: ValveParams) -> dict[str, float]:
     that sits at supply pressure with its land fully open: chamber B at rest on the
     seat (V_B(0) = V_B0 + A_2 stroke) or chamber A at full lift (V_A0 + A_1 stroke).
     Hunt-Crossley contacts are rated at the penetration of their largest static load.
-    benchmarks/bench_rk4.py measures the real limit (pressure error, rest residual).
+    benchmarks/bench_rk4.py measures the real limit (pressure error, rest residual);
+    validate() also asks for accuracy (accuracy_estimate).
     """
     p = params
     e_s = bulk_modulus_at(p.supply_pressure, p)
@@ -401,8 +410,12 @@ def stiffest_rates(params: ValveParams) -> dict[str, float]:
         return math.sqrt(k / mass) + lam * d / mass
 
     return {
-        'laminar orifice into a chamber at supply pressure': e_s / v_rest * g_lam,
-        'laminar orifice into the supply line': g_lam / p.supply_capacitance,
+        # the orifice couples the chamber with the supply line: both capacitances discharge
+        'laminar orifice between a chamber at supply pressure and the supply line':
+            g_lam * (e_s / v_rest + 1.0 / p.supply_capacitance),
+        'supply regulator': p.supply_conductance / p.supply_capacitance,
+        'spool damping': p.spool_damping / p.spool_mass,
+        'spool centring spring': math.sqrt(p.spool_spring_stiffness / p.spool_mass),
         'hydraulic spring': math.sqrt(e_s * (p.area_a ** 2 / p.dead_volume_a
                                              + p.area_b ** 2 / p.dead_volume_b) / m),
         'valve seat contact': contact(p.seat_stiffness, p.seat_damping, m, f_valve),
@@ -414,6 +427,35 @@ def stiffest_rates(params: ValveParams) -> dict[str, float]:
                                         / p.friction_smoothing_velocity) / m,
         'coil current': 1.0 / p.coil_time_constant,
     }
+
+
+# accuracy that validate() asks of dt (the specification of the default dt, docs/performance.md)
+ACCURACY_LIFT = 1e-6         # [m]
+ACCURACY_PRESSURE = 1e-3     # [1] of the supply pressure
+ACCURACY_MARGIN = 0.9        # the estimate must be within 90 % of them (measured within 10 % of the truth)
+
+
+@functools.lru_cache(maxsize=256)
+def accuracy_estimate(params: ValveParams) -> tuple[float, float]:
+    """(lift error [m], worst chamber pressure error [fraction of p_s]) of RK4 at params.dt,
+    estimated by step doubling (Richardson: 16/15 of the difference to a dt/2 run, RK4 being
+    fourth order) on the paper's profile (OPEN off the grid, CLOSE 3.5 ms later, until the
+    valve has seated). Cached per parameter set; a few milliseconds of compiled RK4."""
+    from .integrator import C_LIFT, C_PA, C_PB
+    from .valve import Valve
+    runs = []
+    for dt in (params.dt, 0.5 * params.dt):
+        v = Valve(dataclasses.replace(params, dt=dt), validate=False)
+        t_open = 1e-3 + 0.37 * params.dt
+        v.command(t_open, 'open')
+        v.command(t_open + 3.5e-3, 'close')
+        runs.append(v.advance_to(0.014, raise_on_error=False))
+    if any(r.status != 0 for r in runs):
+        return math.inf, math.inf
+    a, b = runs[0].samples, runs[1].samples[1::2]
+    n = min(len(a), len(b))
+    d = np.abs(a[:n] - b[:n]) * (16.0 / 15.0)
+    return float(d[:, C_LIFT].max()), float(max(d[:, C_PA].max(), d[:, C_PB].max()) / params.supply_pressure)
 
 
 def stable_dt_limit(params: ValveParams) -> float:

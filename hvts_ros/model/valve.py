@@ -205,7 +205,9 @@ class ValveBank:
         self.mons = np.stack([new_monitor(self.S[:, i]) for i in range(n)])
         self.FE = np.zeros(NB)
         self.FE[:n] = [p.external_force for p in params_list]
-        self.decimation = decimation
+        if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) or decimation < 1:
+            raise ParameterError('decimation', decimation, 'integers >= 1')
+        self.decimation = int(decimation)
         self.k = 0
         self.cmd_t = np.full((self.n, max_commands), np.inf)
         self.cmd_u = np.zeros((self.n, max_commands))
@@ -219,6 +221,10 @@ class ValveBank:
 
     def command(self, i: int, execution_time: float, command: float | str) -> None:
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
+        if not (isinstance(i, (int, np.integer)) and 0 <= i < self.n):
+            raise ParameterError('valve index', i, f'0 .. {self.n - 1}')
+        if not math.isfinite(execution_time):
+            raise ParameterError('execution_time', execution_time, 'finite times [s]')
         j = int(self.n_cmd[i])
         if j >= self.cmd_t.shape[1]:
             raise ParameterError(f'commands of valve {i}', j + 1, f'at most {self.cmd_t.shape[1]} queued',
@@ -237,11 +243,10 @@ class ValveBank:
         events = np.empty((self.n, 8 + int(n * self.dt / 1e-3), N_EVENT_FIELDS))
         advance_bank(self.S, self.n, self.k, n, self.dt, self.P, self.FE, self.cmd_t, self.cmd_u,
                      self.n_cmd, self.decimation, samples, self.mons, events, self.results)
-        bad = np.nonzero(self.results[:, R_STATUS] != STATUS_OK)[0]
-        if len(bad):
-            i = int(bad[0])
-            raise IntegrationError(int(self.results[i, R_STATUS]),
-                                   (self.k + self.results[i, R_DONE]) * self.dt, self.S[:, i])
+        # the bookkeeping of every valve first, so that the bank stays consistent when one
+        # valve's guard tripped: the others stand at the bank's new time, the failed one at
+        # its last good state (IntegrationError.t)
+        bad = np.nonzero(self.results[:self.n, R_STATUS] != STATUS_OK)[0]
         for i in range(self.n):
             a = int(self.results[i, R_APPLIED])
             if a:
@@ -251,6 +256,10 @@ class ValveBank:
                 self.cmd_t[i, m - a:] = np.inf
                 self.n_cmd[i] = m - a
         self.k += n
+        if len(bad):
+            i = int(bad[0])
+            raise IntegrationError(int(self.results[i, R_STATUS]),
+                                   (self.k - n + self.results[i, R_DONE]) * self.dt, self.S[:, i])
         evs = [[dict(zip(EVENT_FIELDS, map(float, e))) for e in events[i, :self.results[i, R_EVENTS]]]
                for i in range(self.n)]
         return samples, evs
@@ -260,14 +269,18 @@ class SharedBank:
     """The valves of one process on one grid, integrated together, each behind a Valve API.
 
     ``member(params, decimation)`` returns a ``BankValve``: it takes commands, parameters,
-    resets and jumps like a ``Valve``, but its ``advance_to`` steps every member that is at
-    the same grid point up to the same time in one ``advance_bank`` call (the members'
-    columns in SIMD lanes) and hands the other members their share on their own call.
-    A member's results are bit-identical to a lone Valve's. Members share dt; up to
-    equations.NB of them.
+    resets and jumps like a ``Valve``, and its ``advance_to(t)`` steps, in one
+    ``advance_bank`` call, every member that stands at the same grid point (the members'
+    columns in SIMD lanes); the others find their share precomputed on their own call.
+    Members share dt; up to equations.NB of them.
 
-    Time: a member stepped by another member's call already stands at the new time
-    (``t``), so a command for a time it has passed is seen as late by its caller.
+    Exactness: a member's precomputed share is provisional until the member consumes it
+    with advance_to for that same time. Until then the member keeps its own time (``t``)
+    and anything that would have changed the share (reset, jump_to, set_params, f_ext, a
+    command for a time before the share's end, advance_to another time, touching
+    ``state`` or ``monitor``) first rolls the member back to where it was, and the member
+    is then stepped on its own. So every member's results are bit-identical to a lone
+    Valve's, whatever the order of the members' calls (tested).
     """
 
     def __init__(self, dt: float, max_members: int = NB):
@@ -296,16 +309,16 @@ class SharedBank:
         return m
 
     def _step_group(self, k: int, n_steps: int) -> None:
-        """Advance every member at grid point k by n_steps in one kernel call."""
+        """Step every member at grid point k with no share pending by n_steps, in one call."""
         n = len(self.members)
-        group = [m for m in self.members if m.k == k and m.pending is None]
+        group = [m for m in self.members if m.k == k and m._pending is None]
         K = max([1] + [len(m._cmd_t) for m in group])
         cmd_t = np.full((n, K), np.inf)
         cmd_u = np.zeros((n, K))
         n_cmd = np.zeros(n, np.int64)
         t_end = (k + n_steps) * self.dt
-        for j, m in enumerate(self.members):
-            self.results[j, R_STATUS] = STATUS_IDLE
+        self.results[:n, R_STATUS] = STATUS_IDLE
+        undo = {}
         for m in group:
             j = m.column
             self.results[j, R_STATUS] = STATUS_OK
@@ -313,6 +326,7 @@ class SharedBank:
             cmd_t[j, :c] = m._cmd_t[:c]
             cmd_u[j, :c] = m._cmd_u[:c]
             n_cmd[j] = c
+            undo[j] = (self.S[:, j].copy(), self.mons[j].copy())
         samples = np.empty((n, n_steps, N_SAMPLE_COLS))
         events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
         advance_bank(self.S, n, k, n_steps, self.dt, self.P, self.FE, cmd_t, cmd_u, n_cmd, 1,
@@ -321,16 +335,12 @@ class SharedBank:
         for m in group:
             j = m.column
             r = self.results[j]
-            done = int(r[R_DONE])
-            applied = int(r[R_APPLIED])
-            del m._cmd_t[:applied]
-            del m._cmd_u[:applied]
             rows = samples[j, :r[R_SAMPLES]]
             ks = m.k + 1 + np.arange(len(rows))
-            m.pending = Advance(rows[ks % m.decimation == 0].copy(),
-                                [dict(zip(EVENT_FIELDS, map(float, e))) for e in events[j, :r[R_EVENTS]]],
-                                int(r[R_RK4]), applied, int(r[R_STATUS]))
-            m.k += done
+            adv = Advance(rows[ks % m.decimation == 0].copy(),
+                          [dict(zip(EVENT_FIELDS, map(float, e))) for e in events[j, :r[R_EVENTS]]],
+                          int(r[R_RK4]), int(r[R_APPLIED]), int(r[R_STATUS]))
+            m._pending = (k + n_steps, m.k + int(r[R_DONE]), adv, undo[j])
         self.results[:n, R_STATUS] = STATUS_OK
 
 
@@ -352,21 +362,33 @@ class BankValve:
         self.k = int(round(t0 / self.dt))
         self._cmd_t: list[float] = []
         self._cmd_u: list[float] = []
-        self.pending: Advance | None = None
+        # a share computed by a peer's call: (k asked, k reached, Advance, (state, monitor) before)
+        self._pending = None
         bank.P[:, column] = pack(params)
         bank.FE[column] = params.external_force
         self.reset()
 
+    def _rollback(self) -> None:
+        """Undo a share not yet consumed: the column as it was, the member on its own again."""
+        if self._pending is not None:
+            state, mon = self._pending[3]
+            self.bank.S[:, self.column] = state
+            self.bank.mons[self.column] = mon
+            self._pending = None
+
     @property
     def state(self) -> np.ndarray:
+        self._rollback()
         return self.bank.S[:, self.column]
 
     @property
     def monitor(self) -> np.ndarray:
+        self._rollback()
         return self.bank.mons[self.column]
 
     @property
     def pv(self) -> np.ndarray:
+        self._rollback()
         return self.bank.P[:, self.column]
 
     @property
@@ -375,6 +397,7 @@ class BankValve:
 
     @f_ext.setter
     def f_ext(self, value: float) -> None:
+        self._rollback()
         self.bank.FE[self.column] = value
 
     @property
@@ -386,6 +409,7 @@ class BankValve:
         if params.dt != self.dt:
             raise ParameterError('dt', params.dt, f'only {self.dt} s at run time',
                                  'the sample grid is fixed at start')
+        self._rollback()
         self.params = params
         self.bank.P[:, self.column] = pack(params)
         self.bank.FE[self.column] = params.external_force
@@ -394,36 +418,44 @@ class BankValve:
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
         if not math.isfinite(execution_time):
             raise ParameterError('execution_time', execution_time, 'finite times [s]')
+        if self._pending is not None and execution_time <= self._pending[0] * self.dt:
+            self._rollback()  # the share was computed without this command
         i = bisect.bisect_right(self._cmd_t, execution_time)
         self._cmd_t.insert(i, float(execution_time))
         self._cmd_u.insert(i, u)
 
     def advance_to(self, t_end: float, raise_on_error: bool = True) -> Advance:
         k_end = int(math.floor(t_end / self.dt + 1e-9))
-        if self.pending is None and k_end > self.k:
+        if self._pending is not None and self._pending[0] != k_end:
+            self._rollback()
+        if self._pending is None:
+            if k_end <= self.k:
+                return Advance(np.empty((0, N_SAMPLE_COLS)), [], 0, 0, STATUS_OK)
             self.bank._step_group(self.k, k_end - self.k)
-        out = self.pending
-        self.pending = None
-        if out is None:
-            out = Advance(np.empty((0, N_SAMPLE_COLS)), [], 0, 0, STATUS_OK)
+        _, k_done, out, _ = self._pending
+        self._pending = None
+        self.k = k_done
+        del self._cmd_t[:out.commands_applied]
+        del self._cmd_u[:out.commands_applied]
         if out.status != STATUS_OK and raise_on_error:
             raise IntegrationError(out.status, self.t, self.state)
         return out
 
     def reset(self, state: np.ndarray | None = None) -> None:
         """At rest on the seat (or the given state), monitor restarted, commands dropped."""
+        self._rollback()
         self.state[:] = rest_state(self.params) if state is None else np.asarray(state, float)
         self.monitor[:] = new_monitor(self.state)
         self.clear_commands()
-        self.pending = None
 
     def clear_commands(self) -> None:
+        self._rollback()
         self._cmd_t.clear()
         self._cmd_u.clear()
 
     def jump_to(self, t: float) -> None:
+        self._rollback()
         self.k = int(math.floor(t / self.dt + 1e-9))
-        self.pending = None
 
     @property
     def queued_commands(self) -> int:
