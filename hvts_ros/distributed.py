@@ -138,10 +138,11 @@ class NodeSet:
         self.procs: list[subprocess.Popen] = []
 
     def start(self, exe: str, params: dict, netns: str | None = None, ns: str | None = None,
-              name: str | None = None) -> subprocess.Popen:
+              name: str | None = None, env: dict | None = None) -> subprocess.Popen:
         """Start node executable exe (crank_node, ecu_node, plant_node, plant_container,
         recorder_node) with params, in network namespace netns; ns: the node's ROS namespace
-        (a lone plant_node's valve id)."""
+        (a lone plant_node's valve id); env: variables for this process only (e.g.
+        ROS_STATIC_PEERS, the other hosts' addresses)."""
         name = name or ns or exe
         cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', '--ros-args']
         if self.params_file:
@@ -152,20 +153,21 @@ class NodeSet:
         if netns:
             cmd = ['ip', 'netns', 'exec', netns, *cmd]  # ip execs the node: the pid is the node's
         with open(self.log_dir / f'{name}.log', 'wb') as log:
-            p = subprocess.Popen(cmd, env=self.env, start_new_session=True, stdout=subprocess.DEVNULL,
+            p = subprocess.Popen(cmd, env=dict(self.env, **(env or {})), start_new_session=True, stdout=subprocess.DEVNULL,
                                  stderr=log)
         p.hvts_exe, p.hvts_name, p.hvts_log = exe, name, self.log_dir / f'{name}.log'
         self.procs.append(p)
         return p
 
-    def wait_ready(self, valves, netns: str | None = None, recorder: bool = True, timeout: float = 60.0):
+    def wait_ready(self, valves, netns: str | None = None, recorder: bool = True, timeout: float = 60.0,
+                   env: dict | None = None):
         """Run `python -m hvts_ros.distributed ready` on host netns with this set's environment:
         return once the plants, the ECU (and the recorder) are heard there; raise if not."""
         cmd = [sys.executable, '-m', 'hvts_ros.distributed', 'ready', *valves, '--timeout', str(timeout)]
         cmd += ['--no-recorder'] if not recorder else []
         if netns:
             cmd = ['ip', 'netns', 'exec', netns, *cmd]
-        r = subprocess.run(cmd, env=self.env, capture_output=True, text=True, timeout=timeout + 60.0)
+        r = subprocess.run(cmd, env=dict(self.env, **(env or {})), capture_output=True, text=True, timeout=timeout + 60.0)
         if r.returncode != 0:
             self.check()
             raise TimeoutError(f'graph not ready on {netns or "this host"}: {r.stderr.strip()[-2000:]}')

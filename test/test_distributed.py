@@ -35,24 +35,28 @@ def hosts():
 def _on_two_hosts(net, out: Path, mode: str, cycles: int) -> dict:
     """Crank, ECU and recorder on host A, the plants on host B; returns the bag, the wire bytes
     of B's veth end (received, sent) from the opening of the start gate to the crank's stop,
-    the wall and sim seconds of that span and the exit codes."""
+    the wall and sim seconds of that span and the exit codes. Discovery by multicast on the
+    subnet (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET; with LOCALHOST, rmw_fastrtps turns shared
+    memory on whatever FASTDDS_BUILTIN_TRANSPORTS says, and that joins two namespaces of one
+    machine past the pair)."""
     nodes = NodeSet(90 + os.getpid() % 10, out / 'logs', params_file=CONFIG)
+    on_a, on_b = {'netns': net.a}, {'netns': net.b}
     bag = out / 'bag'
     try:
-        nodes.start('recorder_node', {'bag_path': str(bag)}, netns=net.a)
+        nodes.start('recorder_node', {'bag_path': str(bag)}, **on_a)
         nodes.start('ecu_node', {'cylinders': CYLINDERS, 'valves_per_cylinder': VALVES_PER_CYLINDER},
-                    netns=net.a)
+                    **on_a)
         # a plant joins once the recorder hears its state topic (and the ECU its events)
         nodes.start('plant_container', {'valve_ids': IDS, 'start_gate_subscribers': 1,
-                                        'status_period': 0.0 if mode == 'lockstep' else 0.05}, netns=net.b)
+                                        'status_period': 0.0 if mode == 'lockstep' else 0.05}, **on_b)
         # the crank last, once host A hears every plant, the ECU and the recorder (what the ECU
         # sends before a plant's subscription matches is lost)
-        nodes.wait_ready(IDS, netns=net.a, timeout=90.0)
+        nodes.wait_ready(IDS, timeout=90.0, **on_a)
         crank = nodes.start('crank_node', {
             'engine_speed_rpm': RPM, 'mode': mode, 'tick_period': TICK, 'stop_after_cycles': cycles,
             'lockstep_plants': len(IDS), 'lockstep_ecu': True,
             # /crank_state subscribers: the plant_container (one for its plants), ECU, recorder
-            'start_gate_subscribers': 3}, netns=net.a)
+            'start_gate_subscribers': 3}, **on_a)
         nodes.wait_log(crank, r'start gate open', timeout=120.0)
         c0, w0 = net.counters(net.b), time.monotonic()
         m = nodes.wait_log(crank, r'stopped after \d+ cycles at t = ([0-9.]+) s', timeout=120.0)
@@ -92,6 +96,12 @@ def _on_one_host(out: Path, domain_id: int) -> Path:
     return bag
 
 
+def _shown(request):
+    """Print past pytest's capture: the figures are the point of a run (no capsys: its stderr
+    stand-in has no fileno, which rclpy's EventsExecutor needs for faulthandler)."""
+    return request.config.pluginmanager.getplugin('capturemanager').global_and_fixture_disabled()
+
+
 def _same_span(a: dict, b: dict) -> tuple[dict, dict]:
     lo, hi = max(a['time'][0], b['time'][0]), min(a['time'][-1], b['time'][-1])
     ka = (a['time'] >= lo) & (a['time'] <= hi)
@@ -99,14 +109,11 @@ def _same_span(a: dict, b: dict) -> tuple[dict, dict]:
     return {f: v[ka] for f, v in a.items()}, {f: v[kb] for f, v in b.items()}
 
 
-@pytest.mark.graph
-@pytest.mark.slow
-def test_lockstep_lift_over_two_hosts_is_bit_identical_to_one_host(hosts, tmp_path, domain_id):
-    two = _on_two_hosts(hosts, tmp_path / 'two_hosts', 'lockstep', LOCKSTEP_CYCLES)
-    assert all(c == 0 for c in two['codes'].values()), two['codes']
-    one = read_bag(_on_one_host(tmp_path / 'one_host', domain_id))
-    rec = read_bag(two['bag'])
+def _assert_identical(rec, one) -> tuple[int, int]:
+    """Every sample field of every valve equal bit for bit over the common span, and the events
+    of the common cycles; (fewest samples compared for a valve, events compared)."""
     assert set(rec.samples) == set(one.samples) == set(IDS)
+    least = None
     for v in IDS:
         a, b = _same_span(rec.samples[v], one.samples[v])
         # the whole run but the last batch: 6 cycles at 3000 rpm are 0.24 s, 100 us a sample
@@ -116,19 +123,35 @@ def test_lockstep_lift_over_two_hosts_is_bit_identical_to_one_host(hosts, tmp_pa
         for f in STATE_FIELDS:
             assert np.array_equal(a[f], b[f]), (v, f)
         assert max(a['lift']) > 7.5e-3, v  # the valve actuated (8 mm full lift)
-    ev = lambda r: sorted((e['valve_id'], e['cycle'], e['opening_angle'], e['closing_angle'], e['peak_lift'])
-                          for e in r.events)
-    common = {(e['valve_id'], e['cycle']) for e in rec.events} & {(e['valve_id'], e['cycle']) for e in one.events}
+        least = len(a['time']) if least is None else min(least, len(a['time']))
+    key = lambda r: {(e['valve_id'], e['cycle']) for e in r.events}
+    common = key(rec) & key(one)
     assert len(common) >= len(IDS) * (LOCKSTEP_CYCLES - 2)
-    assert ([e for e in ev(rec) if e[:2] in common] == [e for e in ev(one) if e[:2] in common])
-    # the plants' samples crossed the pair: host B sent at least their serialized bytes
-    sizes = payload_by_topic(two['bag'])
-    assert two['tx'] >= sum(sizes[f'/hvts/{v}/state'][1] for v in IDS) > 0
+    ev = lambda r: sorted((e['valve_id'], e['cycle'], e['opening_angle'], e['closing_angle'], e['peak_lift'],
+                           e['seating_velocity']) for e in r.events if (e['valve_id'], e['cycle']) in common)
+    assert ev(rec) == ev(one)
+    return least, len(common)
 
 
 @pytest.mark.graph
 @pytest.mark.slow
-def test_realtime_over_two_hosts_reports_its_verdict(hosts, tmp_path, capsys):
+def test_lockstep_lift_over_two_hosts_is_bit_identical_to_one_host(hosts, tmp_path, domain_id, request):
+    two = _on_two_hosts(hosts, tmp_path / 'two_hosts', 'lockstep', LOCKSTEP_CYCLES)
+    assert all(c == 0 for c in two['codes'].values()), two['codes']
+    one = read_bag(_on_one_host(tmp_path / 'one_host', domain_id))
+    least, events = _assert_identical(read_bag(two['bag']), one)
+    # the plants' samples crossed the pair: host B sent at least their serialized bytes
+    sizes = payload_by_topic(two['bag'])
+    assert two['tx'] >= sum(sizes[f'/hvts/{v}/state'][1] for v in IDS) > 0
+    with _shown(request):
+        print(f'\n[two hosts, lockstep] {len(IDS)} valves, {RPM:.0f} rpm, {LOCKSTEP_CYCLES} cycles: all '
+              f'{len(STATE_FIELDS)} sample fields bit-identical to one host (>= {least} samples per valve), '
+              f'{events} events identical; {two["sim"]:.3f} s sim in {two["wall"]:.2f} s wall')
+
+
+@pytest.mark.graph
+@pytest.mark.slow
+def test_realtime_over_two_hosts_reports_its_verdict(hosts, tmp_path, request):
     run = _on_two_hosts(hosts, tmp_path, 'realtime', REALTIME_CYCLES)
     rec = read_bag(run['bag'])
     per_valve = {v: sorted(e['cycle'] for e in rec.events if e['valve_id'] == v) for v in IDS}
@@ -145,13 +168,13 @@ def test_realtime_over_two_hosts_reports_its_verdict(hosts, tmp_path, capsys):
     fails += [f'{overruns} crank overruns'] if overruns != 0 else []
     fails += [f'worst timing error {worst:.2f} deg'] if not worst <= 1.0 else []
     n = len(IDS)
-    with capsys.disabled():
+    with _shown(request):
         print(f'\n[two hosts, realtime] {n} valves on host B, {RPM:.0f} rpm, {REALTIME_CYCLES} cycles, '
               f'{run["sim"]:.3f} s sim in {run["wall"]:.3f} s wall')
         for v in IDS:
             print(f'  {v}: {len(per_valve[v])} events (cycles {per_valve[v][:1]}..{per_valve[v][-1:]}), '
                   f'{missed[v]} missed deadlines')
-        print(f'  crank overruns {overruns}, worst timing error from cycle 2 {worst:.3f} deg CA')
+        print(f'  crank overruns {overruns}, worst timing error from cycle 2 {worst:.3g} deg CA')
         print(f'  veth of host B: {run["rx"]} B received, {run["tx"]} B sent; per valve '
               f'{run["rx"] / run["sim"] / n:.0f} B/s in, {run["tx"] / run["sim"] / n:.0f} B/s out '
               f'(per sim second; idle {run["idle"][0]:.0f} in, {run["idle"][1]:.0f} out B/s); state payload {state / run["sim"] / n:.0f} B/s per valve')
