@@ -22,7 +22,8 @@ lost (volatile). `python -m hvts_ros.distributed ready VALVE_ID...` waits for th
 Processes get ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE (SUBNET by default: discovery
 beyond localhost, by multicast on the attached subnets) and FASTDDS_BUILTIN_TRANSPORTS=UDPv4
 (Fast DDS's shared-memory transport would join two processes of one machine past the network
-namespaces, so the traffic would not cross the pair).
+namespaces, so the traffic would not cross the pair). The variable holds with SUBNET only: with
+LOCALHOST, rmw_fastrtps maps its shared-memory ports whatever the variable says.
 """
 from __future__ import annotations
 

@@ -21,6 +21,11 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'engine.yaml'
 CYLINDERS, VALVES_PER_CYLINDER, RPM, TICK = 2, 2, 3000.0, 0.005
 IDS = valve_ids(CYLINDERS, VALVES_PER_CYLINDER)
 LOCKSTEP_CYCLES, REALTIME_CYCLES = 6, 25
+# lockstep runs with the ECU's closed loop off. With it on, each command depends on whether
+# the last event of its valve reached the ECU before the crank state the command is planned
+# from. Neither the lockstep nor DDS orders those two streams (from two processes), so a run
+# can differ from another in the last bits of an execution time (2e-12 s).
+LOCKSTEP_ECU = {'closed_loop': False}
 
 
 @pytest.fixture
@@ -32,33 +37,34 @@ def hosts():
         yield net
 
 
-def _on_two_hosts(net, out: Path, mode: str, cycles: int) -> dict:
+def _on_two_hosts(net, out: Path, mode: str, cycles: int, ecu_params=None) -> dict:
     """Crank, ECU and recorder on host A, the plants on host B; returns the bag, the wire bytes
-    of B's veth end (received, sent) from the opening of the start gate to the crank's stop,
-    the wall and sim seconds of that span and the exit codes. Discovery by multicast on the
+    of B's veth end (received, sent) from the crank's start until the link is idle after its
+    stop, and of them those before the gate was seen open (the crank's discovery), the wall
+    and sim seconds from the gate to the stop, B's idle rate and the exit codes. Discovery by multicast on the
     subnet (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET; with LOCALHOST, rmw_fastrtps turns shared
     memory on whatever FASTDDS_BUILTIN_TRANSPORTS says, and that joins two namespaces of one
     machine past the pair)."""
     nodes = NodeSet(90 + os.getpid() % 10, out / 'logs', params_file=CONFIG)
-    on_a, on_b = {'netns': net.a}, {'netns': net.b}
     bag = out / 'bag'
     try:
-        nodes.start('recorder_node', {'bag_path': str(bag)}, **on_a)
-        nodes.start('ecu_node', {'cylinders': CYLINDERS, 'valves_per_cylinder': VALVES_PER_CYLINDER},
-                    **on_a)
+        nodes.start('recorder_node', {'bag_path': str(bag)}, netns=net.a)
+        nodes.start('ecu_node', dict({'cylinders': CYLINDERS, 'valves_per_cylinder': VALVES_PER_CYLINDER},
+                                     **(ecu_params or {})), netns=net.a)
         # a plant joins once the recorder hears its state topic (and the ECU its events)
         nodes.start('plant_container', {'valve_ids': IDS, 'start_gate_subscribers': 1,
-                                        'status_period': 0.0 if mode == 'lockstep' else 0.05}, **on_b)
+                                        'status_period': 0.0 if mode == 'lockstep' else 0.05}, netns=net.b)
         # the crank last, once host A hears every plant, the ECU and the recorder (what the ECU
         # sends before a plant's subscription matches is lost)
-        nodes.wait_ready(IDS, timeout=90.0, **on_a)
+        nodes.wait_ready(IDS, netns=net.a, timeout=90.0)
+        c0 = net.counters(net.b)  # before the crank: a lockstep run can be over within 0.1 s
         crank = nodes.start('crank_node', {
             'engine_speed_rpm': RPM, 'mode': mode, 'tick_period': TICK, 'stop_after_cycles': cycles,
             'lockstep_plants': len(IDS), 'lockstep_ecu': True,
             # /crank_state subscribers: the plant_container (one for its plants), ECU, recorder
-            'start_gate_subscribers': 3}, **on_a)
+            'start_gate_subscribers': 3}, netns=net.a)
         nodes.wait_log(crank, r'start gate open', timeout=120.0)
-        c0, w0 = net.counters(net.b), time.monotonic()
+        cg, w0 = net.counters(net.b), time.monotonic()
         m = nodes.wait_log(crank, r'stopped after \d+ cycles at t = ([0-9.]+) s', timeout=120.0)
         w1 = time.monotonic()
         # plants behind the clock (a loaded CPU) still integrate and send after the crank has
@@ -70,7 +76,7 @@ def _on_two_hosts(net, out: Path, mode: str, cycles: int) -> dict:
     finally:
         codes = nodes.stop()
     return dict(bag=bag, rx=c1[0] - c0[0], tx=c1[1] - c0[1], wall=w1 - w0, sim=float(m.group(1)),
-                idle=idle, codes=codes)
+                idle=idle, codes=codes, before_gate=(cg[0] - c0[0], cg[1] - c0[1]))
 
 
 def _settled(net, ns, period=0.5, idle_rate=20e3, timeout=30.0):
@@ -91,7 +97,8 @@ def _on_one_host(out: Path, domain_id: int) -> Path:
     bag = out / 'bag'
     with EngineGraph(cylinders=CYLINDERS, valves_per_cylinder=VALVES_PER_CYLINDER, rpm=RPM, processes=True,
                      plants_per_process=len(IDS), domain_id=domain_id, params_file=CONFIG, record=bag,
-                     tick_period=TICK, crank_params={'stop_after_cycles': LOCKSTEP_CYCLES}) as g:
+                     tick_period=TICK, crank_params={'stop_after_cycles': LOCKSTEP_CYCLES},
+                     ecu_params=LOCKSTEP_ECU) as g:
         g.run_cycles(LOCKSTEP_CYCLES, timeout=180)
     return bag
 
@@ -136,7 +143,7 @@ def _assert_identical(rec, one) -> tuple[int, int]:
 @pytest.mark.graph
 @pytest.mark.slow
 def test_lockstep_lift_over_two_hosts_is_bit_identical_to_one_host(hosts, tmp_path, domain_id, request):
-    two = _on_two_hosts(hosts, tmp_path / 'two_hosts', 'lockstep', LOCKSTEP_CYCLES)
+    two = _on_two_hosts(hosts, tmp_path / 'two_hosts', 'lockstep', LOCKSTEP_CYCLES, LOCKSTEP_ECU)
     assert all(c == 0 for c in two['codes'].values()), two['codes']
     one = read_bag(_on_one_host(tmp_path / 'one_host', domain_id))
     least, events = _assert_identical(read_bag(two['bag']), one)
@@ -177,7 +184,8 @@ def test_realtime_over_two_hosts_reports_its_verdict(hosts, tmp_path, request):
         print(f'  crank overruns {overruns}, worst timing error from cycle 2 {worst:.3g} deg CA')
         print(f'  veth of host B: {run["rx"]} B received, {run["tx"]} B sent; per valve '
               f'{run["rx"] / run["sim"] / n:.0f} B/s in, {run["tx"] / run["sim"] / n:.0f} B/s out '
-              f'(per sim second; idle {run["idle"][0]:.0f} in, {run["idle"][1]:.0f} out B/s); state payload {state / run["sim"] / n:.0f} B/s per valve')
+              f'(per sim second; idle {run["idle"][0]:.0f} in, {run["idle"][1]:.0f} out B/s; before the gate '
+              f'{run["before_gate"][0]} B in, {run["before_gate"][1]} B out); state payload {state / run["sim"] / n:.0f} B/s per valve')
         for topic, (count, size) in sorted(sizes.items()):
             print(f'  bag {topic}: {count} messages, {size / max(count, 1):.0f} B each, '
                   f'{size / run["sim"]:.0f} B/s')
