@@ -66,9 +66,19 @@ def cmd_bench(args) -> int:
         raise ParameterError('--valves-per-cylinder', args.valves_per_cylinder,
                              '2 (1 intake + 1 exhaust) or 4 (2 + 2)')
     from .engine import valve_ids
+    from .model.equations import NB
     n_valves = len(valve_ids(args.cylinders, args.valves_per_cylinder))
-    if not 1 <= args.plants_per_process <= n_valves:
-        raise ParameterError('--plants-per-process', args.plants_per_process, f'[1, {n_valves}]')
+    # default hosting: one process in lockstep (deterministic, no DDS hops); in realtime the
+    # plants in plant_container processes of up to NB valves (integrated together) beside the
+    # crank, ECU, recorder and bench processes, so that the plants do not share the GIL
+    if args.processes is None:
+        args.processes = args.mode == 'realtime'
+    if args.plants_per_process is None:
+        args.plants_per_process = (-(-n_valves // -(-n_valves // NB)) if args.processes and args.mode == 'realtime'
+                                   else 1)
+    if not 1 <= args.plants_per_process <= min(n_valves, NB):
+        raise ParameterError('--plants-per-process', args.plants_per_process,
+                             f'[1, {min(n_valves, NB)}] (a plant_container integrates at most {NB} valves)')
     if args.plants_per_process > 1 and not args.processes:
         raise ParameterError('--plants-per-process', args.plants_per_process,
                              '1 without --processes (in one process every node already shares it)')
@@ -159,10 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
                    'wall clock')
     b.add_argument('--real-time-factor', type=float, default=1.0,
                    help='realtime mode: sim seconds per wall second [1], in [0.001, 100]')
-    b.add_argument('--processes', action='store_true', help='one OS process per node')
-    b.add_argument('--plants-per-process', type=int, default=1,
-                   help='with --processes: plant nodes per plant_container process (4: one per '
-                        'cylinder, 16 %% less CPU per valve than 1)')
+    b.add_argument('--processes', action=argparse.BooleanOptionalAction, default=None,
+                   help='one OS process per node (None: on in realtime mode, off in lockstep)')
+    b.add_argument('--plants-per-process', type=int, default=None,
+                   help='with --processes: plant nodes per plant_container process, whose valves are '
+                        'integrated together (None: every valve in one container in realtime, up to 32; '
+                        '1 in lockstep)')
     b.add_argument('--out', default='out/bench', help='output folder (bag, tables, plots); held by one '
                    'bench at a time')
     b.add_argument('--no-record', action='store_true',

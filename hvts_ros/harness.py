@@ -225,7 +225,7 @@ class EngineGraph:
         try:
             self._observer()
             if exclusive_domain:
-                self._check_domain_free(wait=1.0)
+                self._check_domain_free(wait=2.0)  # discovery of a multi-process engine takes 0.4-1.5 s
             if ecu is not None and ecu != 'hvts':
                 self._user_ecu(ecu)
             if processes:

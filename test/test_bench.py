@@ -184,7 +184,8 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
 @pytest.mark.parametrize('sig,processes', [(signal.SIGINT, False), (signal.SIGTERM, True)])
 def test_a_signalled_bench_stops_its_nodes_and_exits_128_plus_signal_with_a_complete_bag(
         domain_id, tmp_path, sig, processes):
-    p = _start_long_bench(tmp_path / 'a', domain_id, *(['--processes'] if processes else []))
+    p = _start_long_bench(tmp_path / 'a', domain_id,
+                          *(['--processes', '--plants-per-process', '1'] if processes else ['--no-processes']))
     kids = _children(p.pid)
     assert len(kids) == (5 if processes else 0)
     p.send_signal(sig)
@@ -196,7 +197,7 @@ def test_a_signalled_bench_stops_its_nodes_and_exits_128_plus_signal_with_a_comp
 
 
 def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_bag(domain_id, tmp_path):
-    p = _start_long_bench(tmp_path / 'a', domain_id, '--processes')
+    p = _start_long_bench(tmp_path / 'a', domain_id, '--processes', '--plants-per-process', '1')
     kids = _children(p.pid)
     names = ' '.join(_cmdline(k) for k in kids)
     assert len(kids) == 5 and 'recorder_node' in names and 'crank_node' in names, names
@@ -214,7 +215,7 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
     """The bench runs to its end, says FAIL (the bag is cut) and analyses what the cut bag
     holds, recovered without metadata.yaml (it died with a traceback and an unreadable bag)."""
     out = tmp_path / 'a'
-    p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '60',
+    p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '400',
                           '--processes', '--out', str(out), '--domain-id', str(domain_id)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -235,7 +236,7 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
     assert stdout.strip().splitlines()[-1].startswith('verdict: FAIL: ') and 'recorder_node exited' in stdout
     s = json.loads((out / 'summary.json').read_text())
     assert s['recorder_lost'] == -9 and s['verdict'] == 'FAIL'
-    assert s['cycles'] == 60  # the engine ran to its end
+    assert s['cycles'] == 400  # the engine ran to its end
     assert not (out / 'bag' / 'metadata.yaml').exists()
     (r,) = s['recovered']
     assert r['messages'] > 0 and not r['complete'] and s['events'] > 0
@@ -251,3 +252,16 @@ def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
         assert p.returncode == 2 and 'is being written by process' in p.stderr and str(os.getpid()) in p.stderr, \
             p.stderr
         assert (out / 'bag' / 'bag.mcap').exists()
+
+
+def test_realtime_hosts_the_plants_in_one_container_by_default(domain_id, tmp_path):
+    """Realtime without hosting flags: crank, ECU, recorder and one plant_container for every
+    valve, each its own process (the plants do not share a GIL with the rest)."""
+    p = _start_long_bench(tmp_path / 'a', domain_id)
+    try:
+        names = [_cmdline(k) for k in _children(p.pid)]
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=60)
+    assert sum('plant_container' in n for n in names) == 1 and not any('plant_node' in n for n in names), names
+    assert sum('crank_node' in n or 'ecu_node' in n or 'recorder_node' in n for n in names) == 3, names
