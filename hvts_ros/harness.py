@@ -252,12 +252,12 @@ class EngineGraph:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
                 from .nodes.plant_node import PlantNode
-                from .model.valve import SharedBank
+                from .model.valve import BankPool
                 cli = ['--ros-args', '--params-file', str(params_file)] if params_file else None
-                banks = {}  # the valves of this process integrated together, as in plant_container
+                pool = BankPool()  # the valves of this process integrated together, as in plant_container
                 self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid, cli_args=cli,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)),
-                                         bank_for=lambda dt: banks.setdefault(dt, SharedBank(dt)))
+                                         bank_for=lambda dt: pool)
                                for vid in self.ids]
                 for n in self.plants:
                     self._add(n)

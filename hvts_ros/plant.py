@@ -157,8 +157,8 @@ class PlantCore:
             raise ParameterError('fault', fault, ', '.join(FAULTS))
         self.fault_mode = fault
         self.params = (params or ValveParams()).validate()
-        # bank: a model.valve.SharedBank that integrates this valve with the other plants of
-        # the process in one kernel call per tick (plant_container); alone, a Valve
+        # bank: a model.valve.BankPool (or SharedBank) that integrates this valve with the other
+        # plants of the process in one kernel call per tick (plant_container); alone, a Valve
         self.valve = (Valve(self._faulty(self.params), decimation=self.decimation) if bank is None
                       else bank.member(self._faulty(self.params), decimation=self.decimation))
         if fault == 'nonfinite_state':

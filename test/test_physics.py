@@ -358,3 +358,13 @@ def test_shared_bank_members_match_lone_valves_tick_by_tick():
         assert [e for _, ev in out_b[i] for e in ev] == [e for _, ev in out_l[i] for e in ev]
         assert sum(len(ev) for _, ev in out_l[i]) >= 1
     assert bank.kernel_calls < 6 * 3  # the members were stepped together
+
+
+def test_bank_pool_opens_a_bank_per_dt_and_per_32_valves():
+    from hvts_ros.model.equations import NB
+    from hvts_ros.model.valve import BankPool
+    pool = BankPool()
+    p = ValveParams()
+    members = [pool.member(p) for _ in range(NB + 1)] + [pool.member(p.replace(dt=8e-6))]
+    assert [len(b.members) for b in pool.banks] == [NB, 1, 1]
+    assert members[NB].bank is not members[0].bank and members[-1].bank.dt == 8e-6

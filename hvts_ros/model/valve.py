@@ -460,3 +460,19 @@ class BankValve:
     @property
     def queued_commands(self) -> int:
         return len(self._cmd_t)
+
+
+class BankPool:
+    """Shared banks for any number of valves: a member goes to a bank of its dt with room,
+    a new one when all are full (equations.NB valves each)."""
+
+    def __init__(self):
+        self.banks: list[SharedBank] = []
+
+    def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
+               validate: bool = True) -> BankValve:
+        for b in self.banks:
+            if b.dt == params.dt and len(b.members) < b.max_members:
+                return b.member(params, decimation, t0, validate)
+        self.banks.append(SharedBank(params.dt))
+        return self.banks[-1].member(params, decimation, t0, validate)

@@ -28,7 +28,7 @@ from rclpy.parameter import Parameter
 from hvts_msgs.msg import CrankState
 
 from ..model.params import ParameterError
-from ..model.valve import SharedBank
+from ..model.valve import BankPool
 from ..schema import CRANK_STATE_TOPIC
 from .common import RELIABLE, declare
 from .plant_node import PlantNode
@@ -43,10 +43,10 @@ def plant_container():
         raise ParameterError('valve_ids', ids, 'a non-empty list of distinct valve ids (cyl<N>_intake<M> '
                              'or cyl<N>_exhaust<M>)')
     nodes = [boot]
-    banks = {}
+    pool = BankPool()  # shared banks: the valves of one dt integrated together, NB per bank
 
-    def bank_for(dt):  # one shared bank per time step: the valves of a grid step together
-        return banks.setdefault(dt, SharedBank(dt))
+    def bank_for(dt):
+        return pool
 
     try:
         for vid in ids:

@@ -43,8 +43,8 @@ def _doubles(row: np.ndarray) -> array.array:
 
 class PlantNode(Node):
     def __init__(self, valve_id: str | None = None, bank_for=None, crank_fanout: bool = False, **kwargs):
-        """bank_for: dt -> model.valve.SharedBank, given by plant_container so that the valves
-        of one process are integrated together (one kernel call per tick). crank_fanout: the
+        """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
+        plant_container so that the valves of one process are integrated together. crank_fanout: the
         container's one /crank_state subscription hands this node each crank state
         (on_crank), instead of a subscription per plant node."""
         super().__init__('plant_node', **kwargs)
