@@ -185,7 +185,8 @@ def test_realtime_over_two_hosts_reports_its_verdict(hosts, tmp_path, request):
         print(f'  veth of host B: {run["rx"]} B received, {run["tx"]} B sent; per valve '
               f'{run["rx"] / run["sim"] / n:.0f} B/s in, {run["tx"] / run["sim"] / n:.0f} B/s out '
               f'(per sim second; idle {run["idle"][0]:.0f} in, {run["idle"][1]:.0f} out B/s; before the gate '
-              f'{run["before_gate"][0]} B in, {run["before_gate"][1]} B out); state payload {state / run["sim"] / n:.0f} B/s per valve')
+              f'{run["before_gate"][0]} B in, {run["before_gate"][1]} B out); state payload '
+              f'{state / run["sim"] / n:.0f} B/s per valve')
         for topic, (count, size) in sorted(sizes.items()):
             print(f'  bag {topic}: {count} messages, {size / max(count, 1):.0f} B each, '
                   f'{size / run["sim"]:.0f} B/s')
