@@ -298,7 +298,9 @@ class PlantCore:
         if t >= self.driver[0]:
             self.driver = (t, Command(cmd.command))
         if cmd.command != Command.HOLD:
-            self.commands_in_force.append(InForce(cmd.execution_time, cmd.command, cmd.target_angle, cmd.cycle,
+            # the time the command took effect (later than asked when it came late): events give it
+            # as their command time, so that the ECU learns the hydraulic delay, not the lateness
+            self.commands_in_force.append(InForce(t, cmd.command, cmd.target_angle, cmd.cycle,
                                                   cmd.target_lift))
         return None
 

@@ -121,7 +121,10 @@ def test_a_command_whose_time_has_passed_is_applied_at_once_as_a_missed_deadline
     assert p.missed == 1 and p.commands_applied == 1
     p.on_command(cmd(CLOSE, 0.016, 2))
     (e,) = run(p, 0.04)
-    assert e.open_command_time == 0.002 and e.opening_time > 0.01
+    # the event gives the time the OPEN took effect, so that the ECU learns the hydraulic
+    # delay from it and not the message's lateness (it learnt 8 ms and opened 60 deg early)
+    assert e.open_command_time == pytest.approx(0.01, abs=1e-12)
+    assert 1.3e-3 < e.opening_time - e.open_command_time < 1.7e-3
 
 
 def test_an_event_names_the_commands_that_moved_the_valve_not_the_next_cycles_open():
@@ -301,3 +304,4 @@ def test_a_silent_ecu_is_an_error_while_the_crank_turns():
     for k in range(1, 100):
         q.on_crank(0.005 * k, 0.0, 0.0, 0.0)
     assert q.health()[0] == OK
+
