@@ -258,8 +258,8 @@ def payload_by_topic(bag) -> dict[str, tuple[int, int]]:
 def graph_missing(node, valves, recorder: bool = True) -> list[str]:
     """What the graph still lacks, as node's participant sees it, before a crank may start:
     each valve's state topic with its plant's publisher (and the recorder's subscription),
-    each cylinder's command topic with the ECU's publisher and a subscription per plant of that
-    cylinder (and the recorder's). Empty: nothing."""
+    each cylinder's command topic with the ECU's publisher and a subscription per lone plant of
+    that cylinder or a plant_container's one (and the recorder's). Empty: nothing."""
     from collections import Counter
 
     from .engine import parse_valve_id
@@ -275,10 +275,13 @@ def graph_missing(node, valves, recorder: bool = True) -> list[str]:
         t = command_topic(cyl)
         if node.count_publishers(t) < 1:
             missing.append(f'{t}: no publisher (the ECU)')
-        k = node.count_subscribers(t)
-        if k < n + extra:
-            missing.append(f'{t}: {k} of {n + extra} subscriptions ({n} plant(s)'
-                           + (', the recorder)' if recorder else ')'))
+        subs = [i.node_name for i in node.get_subscriptions_info_by_topic(t)]
+        plants = subs.count('plant_node')  # a lone plant subscribes for itself,
+        container = 'plant_container' in subs  # a plant_container once for its plants
+        if not (container or plants >= n):
+            missing.append(f'{t}: {plants} of {n} plant subscriptions (or one plant_container)')
+        if recorder and 'recorder_node' not in subs:
+            missing.append(f'{t}: no subscription of the recorder')
     return missing
 
 

@@ -17,19 +17,21 @@ Parameters: valve_ids (string array) on the container node /plant_container; eve
 other -p and params-file entry reaches each plant node as it would a lone plant_node
 (`plant_node:` sections and `/**` apply to all of them; `/<valve_id>/plant_node:` to one).
 Do not remap __ns: it would put every plant node in the same namespace. The container
-subscribes to /crank_state once for all its plants: count it as one subscriber in the
-crank's start_gate_subscribers.
+subscribes to /crank_state once for all its plants, and to each cylinder's command topic
+once (a command goes to the plant it names): count it as one subscriber in the crank's
+start_gate_subscribers.
 """
 from __future__ import annotations
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from hvts_msgs.msg import CrankState
+from hvts_msgs.msg import CrankState, SolenoidCommand
 
 from ..model.params import ParameterError
 from ..model.valve import BankPool
-from ..schema import CRANK_STATE_TOPIC
+from ..engine import parse_valve_id
+from ..schema import CRANK_STATE_TOPIC, command_topic
 from .common import RELIABLE, declare
 from .plant_node import PlantNode
 
@@ -50,7 +52,7 @@ def plant_container():
 
     try:
         for vid in ids:
-            nodes.append(PlantNode(valve_id=vid, namespace=vid, bank_for=bank_for, crank_fanout=True,
+            nodes.append(PlantNode(valve_id=vid, namespace=vid, bank_for=bank_for, fanout=True,
                                    parameter_overrides=[Parameter('valve_id', value=vid)]))
         plants = nodes[1:]
 
@@ -58,6 +60,20 @@ def plant_container():
             for p in plants:
                 p.on_crank(msg)
         boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE)
+        # one subscription per cylinder: a command goes to the plant it names; one for a valve
+        # not hosted here (or a malformed id) to every plant of the cylinder, which counts it
+        # as a lone plant would
+        by_cylinder: dict = {}
+        for p in plants:
+            by_cylinder.setdefault(parse_valve_id(p.valve_id)[0], {})[p.valve_id] = p
+
+        def on_command(msg, group):
+            p = group.get(msg.valve_id)
+            for q in ([p] if p is not None else group.values()):
+                q.on_command(msg)
+        for cyl, group in by_cylinder.items():
+            boot.create_subscription(SolenoidCommand, command_topic(cyl),
+                                     lambda msg, g=group: on_command(msg, g), RELIABLE)
     except BaseException:
         for n in nodes:
             n.destroy_node()

@@ -42,11 +42,11 @@ def _doubles(row: np.ndarray) -> array.array:
 
 
 class PlantNode(Node):
-    def __init__(self, valve_id: str | None = None, bank_for=None, crank_fanout: bool = False, **kwargs):
+    def __init__(self, valve_id: str | None = None, bank_for=None, fanout: bool = False, **kwargs):
         """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
-        plant_container so that the valves of one process are integrated together. crank_fanout: the
-        container's one /crank_state subscription hands this node each crank state
-        (on_crank), instead of a subscription per plant node."""
+        plant_container so that the valves of one process are integrated together. fanout: the
+        container's subscriptions hand this node each crank state (on_crank) and the commands
+        of its cylinder (on_command), instead of subscriptions of its own."""
         super().__init__('plant_node', **kwargs)
         vid = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant', read_only=True)
         cyl = parse_valve_id(vid)[0]
@@ -66,8 +66,9 @@ class PlantNode(Node):
         self.event_pub = self.create_publisher(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, PLANT_STATUS_TOPIC, RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self.create_subscription(SolenoidCommand, command_topic(cyl), self._on_command, RELIABLE)
-        if not crank_fanout:
+        if not fanout:
+            self.create_subscription(SolenoidCommand, command_topic(cyl), self.on_command, RELIABLE)
+        if not fanout:
             self.create_subscription(CrankState, CRANK_STATE_TOPIC, self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
@@ -87,7 +88,7 @@ class PlantNode(Node):
         else:
             log.info(text)
 
-    def _on_command(self, msg: SolenoidCommand):
+    def on_command(self, msg: SolenoidCommand):
         why = self.plant.on_command(msg, stamp_to_s(msg.header.stamp))
         if why in REJECT_REASONS:
             self.get_logger().warning(f'{self.valve_id}: command rejected ({why}): valve_id {msg.valve_id!r}, '
