@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import CYCLE
+from .engine import crank_angles
 
 ADAPTED_FROM_CYCLE = 2
 STATE_FIELDS = ('time', 'lift', 'velocity', 'spool_position', 'p_a', 'p_b', 'p_supply', 'supply_energy')
@@ -202,7 +202,8 @@ def read_bag(path) -> Recording:
         elif t == 'hvts_msgs/msg/ValveEvent':
             rec.events.append(msg_fields(m))
         elif t == 'hvts_msgs/msg/CrankState':
-            crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns, m.cycle_start_time))
+            crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns, m.cycle_start_time,
+                          m.speed_setpoint))
         elif t == 'hvts_msgs/msg/SolenoidCommand':
             rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
         else:
@@ -221,16 +222,15 @@ def read_bag(path) -> Recording:
         order = np.argsort(a[:, 0], kind='stable')
         a = a[order]
         rec.crank = dict(t=a[:, 0], angle=a[:, 1], speed=a[:, 2], cycle=a[:, 3].astype(int),
-                         log_ns=a[:, 4], cycle_start=a[:, 5])
+                         log_ns=a[:, 4], cycle_start=a[:, 5], setpoint=a[:, 6])
     return rec
 
 
 def crank_angle(rec: Recording, t):
-    """Crank angle [rad, 0..4 pi) at sim time(s) t from the crank state in force then."""
+    """Crank angle [rad, 0..4 pi) at sim time(s) t: the plants' and the ECU's model
+    (engine.crank_angles: the ramp toward the set point from the crank state in force)."""
     c = rec.crank
-    t = np.asarray(t, float)
-    i = np.clip(np.searchsorted(c['t'], t, side='right') - 1, 0, len(c['t']) - 1)
-    return (c['angle'][i] + c['speed'][i] * (t - c['t'][i])) % CYCLE
+    return crank_angles(t, c['t'], c['angle'], c['speed'], c.get('setpoint'))
 
 
 def _wrap_deg(d):

@@ -127,6 +127,8 @@ class CrankNode(Node):
         self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
                                        self._on_timer, clock=steady)
         self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=steady)
+        if self.mode == 'realtime':
+            self._raise_priority()
         self._publish()
         waits = [f'{self.n_plants} plant(s) report on /hvts/plant_status'] if self.n_plants else []
         if self._waiting_for_ecu():
@@ -273,6 +275,16 @@ class CrankNode(Node):
             self._diagnostics()
             self.get_logger().info(f'stopping: clock held at t = {self.t:.6f} s, cycle {self.cycle}, '
                                    f'{self.overruns} overrun(s)')
+
+    def _raise_priority(self):
+        """The crank paces real time for the whole graph: a tick delayed by the scheduler is an
+        overrun for everyone, so the crank process asks for a higher CPU priority (nice -10);
+        without the right to, it runs as it is and says so."""
+        import os
+        try:
+            os.nice(-10)
+        except OSError as exc:
+            self.get_logger().info(f'realtime pacing at normal priority (nice -10 refused: {exc.strerror})')
 
     def _on_timer(self):
         now = time.monotonic()
