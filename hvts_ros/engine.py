@@ -130,8 +130,8 @@ class CrankTrack:
     them the crank's own speed model (crank_turn: a ramp at the acceleration seen between
     the last two states, up to the speed set point). The ECU predicts from the newest
     state; the plant measures an event against the state in force at its time (an
-    opening crossing lies up to a cycle before its event is published; extrapolating
-    from the newest state instead was 0.9 deg off during a 2000 rpm/s ramp).
+    opening crossing lies up to a cycle before its event is published, and extrapolating
+    from the newest state would put it off by up to a degree during a 2000 rpm/s ramp).
     crank_angles() is the same model over the arrays of a recording."""
 
     def __init__(self, maxlen: int = 512):

@@ -24,11 +24,9 @@ Transport: node processes are started with Fast DDS's UDP transport only
 (FASTDDS_BUILTIN_TRANSPORTS=UDPv4, on loopback; a value already in the environment
 wins). With the default shared-memory transport a SIGKILLed process leaves its
 shared-memory port locked, and the streams into the process that replaces it
-stall for hundreds of milliseconds at a time: a restarted plant then missed 3 to 16
-command deadlines and made its first actuation 0.14 to 0.33 s after joining in 4
-runs of 6, and the restart test failed 1 run in 6 even with the plant's join gate;
-over UDP it passed 30 runs of 30. The same setting is advised for a graph started
-with ros2 run in which plants may be restarted.
+stall for hundreds of milliseconds at a time: a restarted plant then misses command
+deadlines and actuates late after joining. The same setting is advised for a graph
+started with ros2 run in which plants may be restarted.
 
 The ECU under test (ecu=):
 * 'hvts' (default): the project's ecu_node (a process with processes=True);

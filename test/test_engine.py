@@ -54,8 +54,8 @@ def test_crank_track_measures_against_the_state_in_force_and_crank_angles_agrees
 
 def test_ecu_holds_timing_during_a_speed_ramp():
     """A 2000 rpm/s ramp from 3000 to 7000 rpm (about 80 cycles): every event from 2 cycles
-    after the step on within 0.5 deg CA (the ECU predicts along the ramp; at constant speed
-    it was 0.85 deg off during the ramp)."""
+    after the step on within 0.5 deg CA (the ECU predicts along the ramp; a prediction at
+    constant speed is 0.85 deg off during the ramp)."""
     eng = CoreEngine(rpm=3000)
     eng.run_cycles(3)
     c_step = eng.cycle

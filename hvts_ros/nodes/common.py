@@ -113,8 +113,7 @@ class NodeParameters:
 def make_executor(context=None):
     """rclpy's EventsExecutor (C++, rclpy.experimental): per message it costs a fraction of
     the SingleThreadedExecutor, which rebuilds its wait set from every publisher,
-    subscription and QoS event handler each time it takes one message (measured: the
-    16-valve engine in one process runs 8x faster in lockstep with it)."""
+    subscription and QoS event handler each time it takes one message."""
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
 
