@@ -102,6 +102,7 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 
 from .engine import valve_ids
+from .model.params import ParameterError
 from .nodes.common import RELIABLE, make_executor
 
 
@@ -126,7 +127,7 @@ def default_domain_id() -> int:
         except ValueError:
             d = -1
         if not 0 <= d <= 101:
-            raise ValueError(f"ROS_DOMAIN_ID = {env!r} is invalid: allowed an integer in [0, 101]")
+            raise ParameterError('ROS_DOMAIN_ID', env, 'an integer in [0, 101]')
         return d
     # ROS 2 domain ids above 101 map to UDP ports in Linux's ephemeral range, which any
     # socket may already hold (ROS 2 docs, About Domain ID): stay within 10..99
@@ -169,8 +170,8 @@ class EngineGraph:
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
         if not (isinstance(plants_per_process, int) and 1 <= plants_per_process <= len(self.ids)):
-            raise ValueError(f'plants_per_process = {plants_per_process!r} is invalid: allowed an integer '
-                             f'in [1, {len(self.ids)}]')
+            raise ParameterError('plants_per_process', plants_per_process,
+                                 f'an integer in [1, {len(self.ids)}]')
         self.plants_per_process = plants_per_process
         self.procs: list[subprocess.Popen] = []
         self.log_dir = None  # stderr of each node process (removed on close unless HVTS_KEEP_LOGS)
@@ -195,8 +196,8 @@ class EngineGraph:
         self.record = str(record) if record else None
         if not (ecu in ('hvts', None) or callable(ecu) or
                 (isinstance(ecu, (list, tuple)) and ecu and all(isinstance(a, str) for a in ecu))):
-            raise ValueError(f"ecu = {ecu!r} is invalid: allowed 'hvts', None, a callable(context) -> Node "
-                             'or a command line (list of str)')
+            raise ParameterError('ecu', ecu, "'hvts', None, a callable(context) -> Node or a command "
+                                 'line (list of str)')
         self.ecu, self.ecu_proc = None, None
         # subscribers of /crank_state: every plant node (a plant_container subscribes once for
         # its plants), the ECU, the observer, the recorder
