@@ -41,59 +41,63 @@ class Advance:
     status: int
 
 
-class Valve:
-    """One valve plant on the grid t_k = k dt, starting at rest (CLOSE held) at t = t0.
+class _ValveColumn:
+    """The Valve API over column `column` of a structure-of-arrays block (S (N_STATE, NB),
+    P (N_PARAMS, NB), FE (NB), mons (rows, N_MONITOR)): commands, parameters, reset, jumps.
+    Valve owns a block of its own (column 0); BankValve is a column of a SharedBank's block.
+    _touch() runs before anything reads or changes the column (BankValve: roll a provisional
+    share back); _before_command(t) before a command for time t is queued."""
 
-    A bank of one (advance_bank): its results are bit-identical to the same valve in a
-    ValveBank.
-    """
-
-    def __init__(self, params: ValveParams | None = None, t0: float = 0.0, decimation: int = 1,
-                 state: np.ndarray | None = None, validate: bool = True):
-        self.params = params or ValveParams()
+    def _init_column(self, S, P, FE, mons, column: int, params: ValveParams, dt: float, t0: float,
+                     decimation: int, validate: bool) -> None:
         if validate:
-            self.params.validate()
+            params.validate()
         if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
                 or decimation < 1:
             raise ParameterError('decimation', decimation, 'integers >= 1')
-        # column 0 of a bank's structure-of-arrays block (NB columns, equations.NB)
-        self.P = np.zeros((N_PARAMS, NB))
-        self.P[:, 0] = pack(self.params)
-        self.dt = self.params.dt
-        self.k = int(round(t0 / self.dt))
+        self.S, self.P, self.FE, self.mons, self.column = S, P, FE, mons, column
+        self.params = params
+        self.dt = dt
+        self.k = int(round(t0 / dt))
         self.decimation = int(decimation)
-        self.S = np.zeros((N_STATE, NB))
-        self.S[:, 0] = rest_state(self.params) if state is None else np.array(state, float)
-        self.mons = new_monitor(self.state).reshape(1, N_MONITOR)
         self._cmd_t: list[float] = []
         self._cmd_u: list[float] = []
-        self.FE = np.zeros(NB)
-        self.FE[0] = self.params.external_force
-        self.results = np.zeros((1, N_RESULT), np.int64)
+        P[:, column] = pack(params)
+        FE[column] = params.external_force
+
+    def _touch(self) -> None:
+        pass
+
+    def _before_command(self, execution_time: float) -> None:
+        pass
 
     @property
     def state(self) -> np.ndarray:
         """The state vector (N_STATE, equations.S_*), a view: item assignment changes it."""
-        return self.S[:, 0]
+        self._touch()
+        return self.S[:, self.column]
 
     @property
     def monitor(self) -> np.ndarray:
         """The event monitor (integrator.M_*), a view."""
-        return self.mons[0]
+        self._touch()
+        return self.mons[self.column]
 
     @property
     def pv(self) -> np.ndarray:
         """The packed parameters (equations.P_*), a view."""
-        return self.P[:, 0]
+        self._touch()
+        return self.P[:, self.column]
 
     @property
     def f_ext(self) -> float:
         """External force on the valve [N], positive toward the seat."""
-        return float(self.FE[0])
+        return float(self.FE[self.column])
 
     @f_ext.setter
     def f_ext(self, value: float) -> None:
-        self.FE[0] = value
+        self._touch()
+        self.FE[self.column] = value
 
     @property
     def t(self) -> float:
@@ -105,18 +109,63 @@ class Valve:
         if params.dt != self.dt:
             raise ParameterError('dt', params.dt, f'only {self.dt} s at run time',
                                  'the sample grid is fixed at start')
+        self._touch()
         self.params = params
-        self.P[:, 0] = pack(params)
-        self.FE[0] = params.external_force
+        self.P[:, self.column] = pack(params)
+        self.FE[self.column] = params.external_force
 
     def command(self, execution_time: float, command: float | str) -> None:
         """Queue a solenoid command (OPEN +1, CLOSE -1, HOLD 0 or the names) at its time."""
         u = COMMAND_U[command] if isinstance(command, str) else float(command)
         if not math.isfinite(execution_time):
             raise ParameterError('execution_time', execution_time, 'finite times [s]')
+        self._before_command(execution_time)
         i = bisect.bisect_right(self._cmd_t, execution_time)
         self._cmd_t.insert(i, float(execution_time))
         self._cmd_u.insert(i, u)
+
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """Replace the state (default: at rest on the seat, CLOSE held) and restart the event
+        monitor from it; every queued command is dropped and the time t is kept (a plant's
+        safe state)."""
+        self.state[:] = rest_state(self.params) if state is None else np.asarray(state, float)
+        self.monitor[:] = new_monitor(self.state)
+        self.clear_commands()
+
+    def clear_commands(self) -> None:
+        """Drop every queued solenoid command."""
+        self._touch()
+        self._cmd_t.clear()
+        self._cmd_u.clear()
+
+    def jump_to(self, t: float) -> None:
+        """Move to the last grid point at or before t [s] without integrating; the state is
+        kept (a plant joining a running clock at rest)."""
+        self._touch()
+        self.k = int(math.floor(t / self.dt + 1e-9))
+
+    @property
+    def queued_commands(self) -> int:
+        """Solenoid commands queued and not yet applied."""
+        return len(self._cmd_t)
+
+
+class Valve(_ValveColumn):
+    """One valve plant on the grid t_k = k dt, starting at rest (CLOSE held) at t = t0.
+
+    A bank of one (advance_bank): its results are bit-identical to the same valve in a
+    ValveBank.
+    """
+
+    def __init__(self, params: ValveParams | None = None, t0: float = 0.0, decimation: int = 1,
+                 state: np.ndarray | None = None, validate: bool = True):
+        params = params or ValveParams()
+        # column 0 of a structure-of-arrays block of its own (NB columns, equations.NB)
+        self._init_column(np.zeros((N_STATE, NB)), np.zeros((N_PARAMS, NB)), np.zeros(NB),
+                          np.zeros((1, N_MONITOR)), 0, params, params.dt, t0, decimation, validate)
+        self.S[:, 0] = rest_state(params) if state is None else np.array(state, float)
+        self.mons[0] = new_monitor(self.state)
+        self.results = np.zeros((1, N_RESULT), np.int64)
 
     def advance_to(self, t_end: float, raise_on_error: bool = True) -> Advance:
         """Integrate up to the last grid point at or before t_end."""
@@ -145,29 +194,6 @@ class Valve:
         if out.status != STATUS_OK and raise_on_error:
             raise IntegrationError(out.status, self.t, self.state)
         return out
-
-    def reset(self, state: np.ndarray | None = None) -> None:
-        """Replace the state (default: at rest on the seat, CLOSE held) and restart the event
-        monitor from it; every queued command is dropped and the time t is kept (a plant's
-        safe state)."""
-        self.state[:] = rest_state(self.params) if state is None else np.asarray(state, float)
-        self.monitor[:] = new_monitor(self.state)
-        self.clear_commands()
-
-    def clear_commands(self) -> None:
-        """Drop every queued solenoid command."""
-        self._cmd_t.clear()
-        self._cmd_u.clear()
-
-    def jump_to(self, t: float) -> None:
-        """Move to the last grid point at or before t [s] without integrating; the state is
-        kept (a plant joining a running clock at rest)."""
-        self.k = int(math.floor(t / self.dt + 1e-9))
-
-    @property
-    def queued_commands(self) -> int:
-        """Solenoid commands queued and not yet applied."""
-        return len(self._cmd_t)
 
 
 def warm_up(params: ValveParams | None = None) -> None:
@@ -344,90 +370,34 @@ class SharedBank:
         self.results[:n, R_STATUS] = STATUS_OK
 
 
-class BankValve:
+class BankValve(_ValveColumn):
     """One member of a SharedBank: the Valve API over its column (see SharedBank)."""
 
     def __init__(self, bank: SharedBank, column: int, params: ValveParams, decimation: int,
                  t0: float, validate: bool):
-        if validate:
-            params.validate()
-        if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
-                or decimation < 1:
-            raise ParameterError('decimation', decimation, 'integers >= 1')
         self.bank = bank
-        self.column = column
-        self.params = params
-        self.dt = bank.dt
-        self.decimation = int(decimation)
-        self.k = int(round(t0 / self.dt))
-        self._cmd_t: list[float] = []
-        self._cmd_u: list[float] = []
         # a share computed by a peer's call: (k asked, k reached, Advance, (state, monitor) before)
         self._pending = None
-        bank.P[:, column] = pack(params)
-        bank.FE[column] = params.external_force
+        self._init_column(bank.S, bank.P, bank.FE, bank.mons, column, params, bank.dt, t0, decimation,
+                          validate)
         self.reset()
 
-    def _rollback(self) -> None:
+    def _touch(self) -> None:
         """Undo a share not yet consumed: the column as it was, the member on its own again."""
         if self._pending is not None:
             state, mon = self._pending[3]
-            self.bank.S[:, self.column] = state
-            self.bank.mons[self.column] = mon
+            self.S[:, self.column] = state
+            self.mons[self.column] = mon
             self._pending = None
 
-    @property
-    def state(self) -> np.ndarray:
-        self._rollback()
-        return self.bank.S[:, self.column]
-
-    @property
-    def monitor(self) -> np.ndarray:
-        self._rollback()
-        return self.bank.mons[self.column]
-
-    @property
-    def pv(self) -> np.ndarray:
-        self._rollback()
-        return self.bank.P[:, self.column]
-
-    @property
-    def f_ext(self) -> float:
-        return float(self.bank.FE[self.column])
-
-    @f_ext.setter
-    def f_ext(self, value: float) -> None:
-        self._rollback()
-        self.bank.FE[self.column] = value
-
-    @property
-    def t(self) -> float:
-        return self.k * self.dt
-
-    def set_params(self, params: ValveParams) -> None:
-        params.validate()
-        if params.dt != self.dt:
-            raise ParameterError('dt', params.dt, f'only {self.dt} s at run time',
-                                 'the sample grid is fixed at start')
-        self._rollback()
-        self.params = params
-        self.bank.P[:, self.column] = pack(params)
-        self.bank.FE[self.column] = params.external_force
-
-    def command(self, execution_time: float, command: float | str) -> None:
-        u = COMMAND_U[command] if isinstance(command, str) else float(command)
-        if not math.isfinite(execution_time):
-            raise ParameterError('execution_time', execution_time, 'finite times [s]')
+    def _before_command(self, execution_time: float) -> None:
         if self._pending is not None and execution_time <= self._pending[0] * self.dt:
-            self._rollback()  # the share was computed without this command
-        i = bisect.bisect_right(self._cmd_t, execution_time)
-        self._cmd_t.insert(i, float(execution_time))
-        self._cmd_u.insert(i, u)
+            self._touch()  # the share was computed without this command
 
     def advance_to(self, t_end: float, raise_on_error: bool = True) -> Advance:
         k_end = int(math.floor(t_end / self.dt + 1e-9))
         if self._pending is not None and self._pending[0] != k_end:
-            self._rollback()
+            self._touch()
         if self._pending is None:
             if k_end <= self.k:
                 return Advance(np.empty((0, N_SAMPLE_COLS)), [], 0, 0, STATUS_OK)
@@ -440,26 +410,6 @@ class BankValve:
         if out.status != STATUS_OK and raise_on_error:
             raise IntegrationError(out.status, self.t, self.state)
         return out
-
-    def reset(self, state: np.ndarray | None = None) -> None:
-        """At rest on the seat (or the given state), monitor restarted, commands dropped."""
-        self._rollback()
-        self.state[:] = rest_state(self.params) if state is None else np.asarray(state, float)
-        self.monitor[:] = new_monitor(self.state)
-        self.clear_commands()
-
-    def clear_commands(self) -> None:
-        self._rollback()
-        self._cmd_t.clear()
-        self._cmd_u.clear()
-
-    def jump_to(self, t: float) -> None:
-        self._rollback()
-        self.k = int(math.floor(t / self.dt + 1e-9))
-
-    @property
-    def queued_commands(self) -> int:
-        return len(self._cmd_t)
 
 
 class BankPool:
