@@ -27,10 +27,8 @@ LOCALHOST, rmw_fastrtps maps its shared-memory ports whatever the variable says.
 """
 from __future__ import annotations
 
-import ctypes
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -38,23 +36,12 @@ from pathlib import Path
 
 import yaml
 
+from .procs import die_with_parent
+from .procs import stop as stop_procs
+
 # the order in which a graph is stopped: clock and ECU together (an ECU without its clock
 # reports a crank loss), then the plants (each flushes its last batch), then the recorder
 STOP_ORDER = (('crank_node', 'ecu_node'), ('plant_node', 'plant_container'), ('recorder_node',))
-
-
-_PR_SET_PDEATHSIG = 1
-_prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up in the parent: the child only calls it
-
-
-def _die_with_parent(parent_pid):
-    """preexec_fn: SIGTERM when the starting process dies, even by SIGKILL (`ip netns exec`
-    execs the node, which keeps the setting), so that no node outlives its test or script."""
-    def fn():
-        _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-        if os.getppid() != parent_pid:
-            os._exit(1)
-    return fn
 
 
 def _ip(*args):
@@ -170,7 +157,7 @@ class NodeSet:
             cmd = ['ip', 'netns', 'exec', netns, *cmd]  # ip execs the node: the pid is the node's
         with open(self.log_dir / f'{name}.log', 'wb') as log:
             p = subprocess.Popen(cmd, env=dict(self.env, **(env or {})), start_new_session=True,
-                                 stdout=subprocess.DEVNULL, stderr=log, preexec_fn=_die_with_parent(os.getpid()))
+                                 stdout=subprocess.DEVNULL, stderr=log, preexec_fn=die_with_parent(os.getpid()))
         p.hvts_exe, p.hvts_name, p.hvts_log = exe, name, self.log_dir / f'{name}.log'
         self.procs.append(p)
         return p
@@ -220,26 +207,9 @@ class NodeSet:
         for i, group in enumerate(groups):
             if i == 2 and group:
                 time.sleep(drain)
-            _stop(group, timeout)
+            stop_procs(group, timeout)
         return {p.hvts_name: p.returncode for p in self.procs}
 
-
-def _stop(procs, timeout):
-    for p in procs:
-        if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-    for p in procs:
-        try:
-            p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            p.wait(timeout=5)
 
 
 def payload_by_topic(bag) -> dict[str, tuple[int, int]]:

@@ -86,7 +86,6 @@ process dies unexpectedly.
 """
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import shutil
@@ -104,6 +103,8 @@ from rclpy.parameter import Parameter
 from .engine import valve_ids
 from .model.params import ParameterError
 from .nodes.common import RELIABLE, make_executor
+from .procs import die_with_parent
+from .procs import stop as stop_procs
 
 
 class Interrupted(Exception):
@@ -132,21 +133,6 @@ def default_domain_id() -> int:
     # ROS 2 domain ids above 101 map to UDP ports in Linux's ephemeral range, which any
     # socket may already hold (ROS 2 docs, About Domain ID): stay within 10..99
     return (os.getpid() % 90) + 10
-
-
-_PR_SET_PDEATHSIG = 1
-# looked up here, in the parent: between fork and exec the child only calls it (a dlopen
-# there could wait for a lock that another thread of the parent held at the fork)
-_prctl = ctypes.CDLL(None, use_errno=True).prctl
-
-
-def _die_with_parent(parent_pid):
-    """preexec_fn of every node process: SIGTERM when the parent dies (even by SIGKILL)."""
-    def fn():
-        _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-        if os.getppid() != parent_pid:  # the parent died before prctl took effect
-            os._exit(1)
-    return fn
 
 
 @dataclass
@@ -329,7 +315,7 @@ class EngineGraph:
         self.log_dir = self.log_dir or tempfile.mkdtemp(prefix='hvts_logs_')
         log = open(os.path.join(self.log_dir, f'ecu_command.{len(self.procs)}.log'), 'wb')
         p = subprocess.Popen(list(ecu), env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log,
-                             preexec_fn=_die_with_parent(os.getpid()))
+                             preexec_fn=die_with_parent(os.getpid()))
         log.close()
         p.hvts_log, p.hvts_exe, p.hvts_ns, p.hvts_valves, p.hvts_ended = log.name, 'ecu_command', None, [], False
         self.procs.append(p)
@@ -442,7 +428,7 @@ class EngineGraph:
         env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
         log = open(os.path.join(self.log_dir, f'{ns or exe}.{len(self.procs)}.log'), 'wb')
         p = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log,
-                             preexec_fn=_die_with_parent(os.getpid()))
+                             preexec_fn=die_with_parent(os.getpid()))
         log.close()  # the child has its own copy
         p.hvts_log = log.name
         p.hvts_exe = exe
@@ -530,9 +516,9 @@ class EngineGraph:
         # longer than its crank timeout reports a false crank_signal_lost and commands every
         # valve CLOSE into the bag; then the plants (each publishes its last partial batch and
         # waits up to 1 s for the recorder's and the observer's acknowledgement), then the rest
-        _stop([p for p in self.procs if p.hvts_exe in ('crank_node', 'ecu_node', 'ecu_command')])
-        _stop([p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')])
-        _stop([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
+        stop_procs([p for p in self.procs if p.hvts_exe in ('crank_node', 'ecu_node', 'ecu_command')])
+        stop_procs([p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')])
+        stop_procs([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
         for n in getattr(self, 'plants', []):
             n.finish(0.0)  # the executor spins below; no need to wait for acknowledgements
         if self.nodes:
@@ -544,8 +530,8 @@ class EngineGraph:
                 pass
         if self.recorder_proc is not None:
             time.sleep(0.3)
-            _stop([self.recorder_proc])
-        _stop(self.procs)
+            stop_procs([self.recorder_proc])
+        stop_procs(self.procs)
         if self.recorder is not None:
             self.recorder.close()
         for n in self.nodes:
@@ -563,21 +549,6 @@ class EngineGraph:
     def __exit__(self, *exc):
         self.close()
 
-
-def _stop(procs, timeout=10.0):
-    """SIGINT each process group, then SIGKILL what has not exited within timeout."""
-    for p in procs:
-        if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-    for p in procs:
-        try:
-            p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(timeout=5)
 
 
 def _params(d):
