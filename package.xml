@@ -12,6 +12,8 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <!-- joint_state_node publishes sensor_msgs/JointState on joint_states -->
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>hvts_msgs</exec_depend>
@@ -24,11 +26,15 @@
        them with it and recovers cut bags with mcap (PyPI: mcap) -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- hvts view / hvts bench --live: the Foxglove WebSocket server (PyPI: foxglove-sdk) -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <!-- the model's reference solution (hvts_ros.model.reference) and the second bag reader -->
   <test_depend>python3-scipy</test_depend>
   <test_depend>python3-mcap-ros2-support-pip</test_depend>
+  <!-- the WebSocket client of the live view test -->
+  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
