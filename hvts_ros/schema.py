@@ -25,6 +25,10 @@ ECU_REACHED_TOPIC = '/hvts/ecu_reached'
 VALVE_EVENTS_TOPIC = '/hvts/valve_events'
 PLANT_STATUS_TOPIC = '/hvts/plant_status'
 DIAGNOSTICS_TOPIC = '/diagnostics'
+# sensor_msgs/JointState of the crank and every valve (joint_state_node): the standard
+# name that Foxglove, PlotJuggler and robot_state_publisher look for, relative (resolved
+# in the node's namespace)
+JOINT_STATES_TOPIC = 'joint_states'
 
 
 def command_topic(cylinder: int) -> str:
