@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ValveState.msg"
   "msg/ValveEvent.msg"
   "msg/PlantStatus.msg"
+  "msg/EcuProgress.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 
