@@ -12,7 +12,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml', 'LICENSE']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.json')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -29,6 +29,7 @@ setup(
             'plant_node = hvts_ros.nodes.plant_node:main',
             'plant_container = hvts_ros.nodes.plant_container:main',
             'recorder_node = hvts_ros.nodes.recorder_node:main',
+            'joint_state_node = hvts_ros.nodes.joint_state_node:main',
             'hvts = hvts_ros.cli:main',
         ],
     },

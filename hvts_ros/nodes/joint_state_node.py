@@ -1,0 +1,84 @@
+"""joint_state_node: the engine as sensor_msgs/JointState, the ROS adapter of
+hvts_ros.joint_states.JointStateCore (joints, units and alignment: see there).
+
+In: crank_state (CrankState, every tick) and each valve's ValveState batches
+(<engine>/<valve_id>/state). Out: joint_states (sensor_msgs/JointState, one per crank
+tick: name = crank + every valve id, position = crank angle [rad] / lift [m], velocity =
+crank speed [rad/s] / valve velocity [m/s], effort empty, header.stamp = the tick's sim
+time), the standard topic that Foxglove (through foxglove_bridge or `hvts view`) and
+PlotJuggler plot without plugins. Names are relative, in the engine namespace.
+
+    ros2 run hvts_ros joint_state_node --ros-args -p cylinders:=1
+
+It only listens: no start gate and no lockstep handshake wait for it. Parameters
+(read-only): cylinders, valves_per_cylinder (which valves, engine.valve_ids order) and
+max_lag (how long a silent valve may hold the ticks). A tick emitted without some valve's
+sample is logged at WARN (throttled), naming the valves.
+"""
+from __future__ import annotations
+
+import array
+
+from hvts_msgs.msg import CrankState, ValveState
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from ..engine import valve_ids
+from ..joint_states import JointStateCore
+from ..model.params import ParameterError
+from ..schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC, state_topic
+from .common import RELIABLE, declare, s_to_stamp, stamp_to_s
+
+
+class JointStateNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('joint_state_node', **kwargs)
+        n_cyl = declare(self, 'cylinders', 4, 'number of cylinders', 1, 16, read_only=True)
+        vpc = declare(self, 'valves_per_cylinder', 4, 'valves per cylinder (2 or 4)', 2, 4, read_only=True)
+        if vpc not in (2, 4):
+            raise ParameterError('valves_per_cylinder', vpc, '2 (1 intake + 1 exhaust) or 4 (2 + 2)')
+        max_lag = declare(self, 'max_lag', 0.1, 'sim time a tick waits for a silent valve before it is '
+                          'published with NaN for that valve', 0.0, 10.0, 's', read_only=True)
+        self.core = JointStateCore(valve_ids(n_cyl, vpc), max_lag)
+        self.pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, RELIABLE)
+        self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
+        ns = self.get_namespace()
+        for vid in self.core.valve_ids:
+            self.create_subscription(ValveState, state_topic(vid, ns),
+                                     lambda m, vid=vid: self._on_state(vid, m), RELIABLE)
+        self.n_published = 0
+        self.get_logger().info(f'joint states of the crank and {len(self.core.valve_ids)} valves on '
+                               f'{self.resolve_topic_name(JOINT_STATES_TOPIC)}; waiting for '
+                               f'{self.resolve_topic_name(CRANK_STATE_TOPIC)} and the valve states')
+
+    def _on_crank(self, m: CrankState):
+        self._publish(self.core.on_crank(stamp_to_s(m.header.stamp), m.angle, m.speed))
+
+    def _on_state(self, vid: str, m: ValveState):
+        self._publish(self.core.on_valve_state(vid, m.time, m.lift, m.velocity))
+
+    def _publish(self, records):
+        for r in records:
+            m = JointState(name=list(r.name), position=array.array('d', r.position),
+                           velocity=array.array('d', r.velocity))
+            m.header.stamp = s_to_stamp(r.stamp)
+            self.pub.publish(m)
+            self.n_published += 1
+            if r.missing:
+                self.get_logger().warning(f'joint state at {r.stamp:.4f} s without samples of '
+                                          f'{", ".join(r.missing)} (NaN): no state within max_lag',
+                                          throttle_duration_sec=1.0)
+
+    def finish(self, timeout=None):
+        """Log the stop (run_node calls this on SIGINT/SIGTERM)."""
+        self.get_logger().info(f'joint_state_node stops after {self.n_published} joint states '
+                               f'({self.core.n_missing} with missing valves)')
+
+
+def main(args=None):
+    from .common import run_node
+    return run_node(JointStateNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
