@@ -11,10 +11,16 @@
 #      share/hvts_ros/package.xml and share/hvts_ros/config (links into the work tree, as
 #      `colcon build --symlink-install`), so get_package_share_directory('hvts_ros') works.
 # Each step keeps a stamp (hash of its inputs) in .venv/.hvts-stamps and is
-# skipped when its inputs have not changed, so a second run takes a few seconds.
+# skipped when its inputs have not changed, so a second run takes a few seconds; a
+# changed msg_defs/msg/*.msg rebuilds hvts_msgs (a fresh venv builds it anyway).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
+# one set-up at a time (make test in two shells at once would build hvts_msgs over each other):
+# the second waits on a lock on this script, then finds the stamps current
+if [ -z "${HVTS_SETUP_LOCKED:-}" ] && command -v flock >/dev/null; then
+  exec env HVTS_SETUP_LOCKED=1 flock "$ROOT/scripts/setup_env.sh" bash "$ROOT/scripts/setup_env.sh" "$@"
+fi
 PY=${PYTHON:-python3}
 VENV="$ROOT/.venv"
 STAMPS="$VENV/.hvts-stamps"
