@@ -12,6 +12,9 @@ plants n to a plant_container process instead (composition: one node per valve, 
 process, participant and executor per n valves). Either way close() (also on an
 exception inside the with-block) stops every node and process it started.
 
+joint_states=True adds a joint_state_node (sensor_msgs/JointState of the crank and every
+valve on joint_states, for Foxglove and PlotJuggler; the node is g.joint_states in process).
+
 record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank is
 started last and its start gate (start_gate_subscribers) holds t = 0 until the
 recorder, the observer, the ECU and every plant subscribe to /crank_state, and
@@ -151,7 +154,7 @@ class EngineGraph:
                  processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
-                 recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None,
+                 recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None, joint_states=False,
                  exclusive_domain=False):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.processes = processes
@@ -191,7 +194,7 @@ class EngineGraph:
                       else -(-len(self.ids) // plants_per_process))
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
                    'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
-                   'start_gate_subscribers': plant_subs + 1 + (ecu is not None) + bool(record),
+                   'start_gate_subscribers': plant_subs + 1 + (ecu is not None) + bool(record) + bool(joint_states),
                    'lockstep_ecu': bool(ecu == 'hvts' if ecu_reports is None else ecu_reports)}
         crank_p.update(crank_params or {})
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
@@ -204,6 +207,8 @@ class EngineGraph:
         rec_p = dict({'bag_path': self.record}, **(recorder_params or {}))
         self.recorder = None
         self.recorder_proc = None
+        self.joint_states = None
+        js_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
         self.recorded_topics = ({f'/hvts/{v}/state' for v in self.ids} | {'/hvts/valve_events'}
                                 | ({f'/{v.split("_")[0]}/solenoid_command' for v in self.ids}
                                    if ecu is not None else set()))
@@ -231,6 +236,8 @@ class EngineGraph:
                 # the observer must see every plant before the clock starts
                 self.wait_for(lambda: all(s.get_publisher_count() > 0 for s in self.state_subs),
                               timeout=60.0)
+                if joint_states:
+                    self._spawn('joint_state_node', js_p, params_file)
                 self._spawn('crank_node', crank_p, params_file)
                 self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=60.0)
             else:
@@ -258,6 +265,11 @@ class EngineGraph:
                                   self.recorded_topics <= self.recorder.subscribed_topics()
                                   and all(s.get_publisher_count() > 0 for s in self.recorder.subs.values()
                                           if s is not None), timeout=60.0)
+                if joint_states:
+                    from .nodes.joint_state_node import JointStateNode
+                    self.joint_states = JointStateNode(context=self.ctx, namespace=self.namespace, cli_args=cli,
+                                                       parameter_overrides=_params(js_p))
+                    self._add(self.joint_states)
                 self.crank = CrankNode(context=self.ctx, cli_args=cli, parameter_overrides=_params(crank_p))
                 self._add(self.crank)
         except BaseException:
