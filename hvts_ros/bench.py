@@ -207,6 +207,7 @@ def run_bench(args) -> int:
 
 
 def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
+    from .live import live_view
     t0 = time.monotonic()
 
     def progress(g):
@@ -226,7 +227,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          crank_params={'stop_after_cycles': args.cycles},
                          handle_signals=True, exclusive_domain=True,
                          # with a bag the table comes from it: keep only the newest events
-                         max_events=None if bag is None else 1000) as g:
+                         max_events=None if bag is None else 1000,
+                         joint_states=args.live) as g, live_view(g, args):
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
             print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '

@@ -1,5 +1,5 @@
 """`hvts` command line: simulate (one valve offline), figures (the paper's Fig. 9-14),
-bench (the node suite), analyze (a recorded bag).
+bench (the node suite), view (a running engine live in Foxglove), analyze (a recorded bag).
 
 Errors in the arguments or parameters end the command with exit code 2 and one
 line `hvts: error: parameter 'NAME' = VALUE is invalid: allowed RANGE (...)`.
@@ -59,7 +59,8 @@ def cmd_bench(args) -> int:
                                 ('--max-overruns', args.max_overruns, 0, 10**9),
                                 ('--max-timing-error', args.max_timing_error, 0.0, 720.0),
                                 ('--min-rtf', args.min_rtf, 0.0, 1.0),
-                                ('--domain-id', 0 if args.domain_id is None else args.domain_id, 0, 101)):
+                                ('--domain-id', 0 if args.domain_id is None else args.domain_id, 0, 101),
+                                ('--live-port', args.live_port, 0, 65535)):
         if not (lo <= value <= hi):  # (NaN fails every comparison)
             raise ParameterError(name, value, f'[{lo}, {hi}]')
     if args.valves_per_cylinder not in (2, 4):
@@ -128,6 +129,20 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    try:
+        import foxglove  # noqa: F401
+    except ImportError:
+        print('hvts: error: hvts view needs the foxglove-sdk package (pip install foxglove-sdk)', file=sys.stderr)
+        return 2
+    if not 0 <= args.port <= 65535:
+        raise ParameterError('--port', args.port, 'an integer in [0, 65535] (0: a free port)')
+    if not 1 <= args.cylinders <= 16:
+        raise ParameterError('--cylinders', args.cylinders, '[1, 16]')
+    from .live import run_view
+    return run_view(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     ap = argparse.ArgumentParser(prog='hvts', description=__doc__.splitlines()[0], formatter_class=fmt)
@@ -181,6 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='no bag and no plots: the table and summary come from the observed events')
     b.add_argument('--domain-id', type=int, default=None,
                    help='ROS domain id in [0, 101]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
+    b.add_argument('--live', action='store_true', help='live view: joint_state_node in the graph and a '
+                   'Foxglove WebSocket server in the bench process (docs/live_view.md)')
+    b.add_argument('--live-host', default='127.0.0.1', help='--live: address the server listens on')
+    b.add_argument('--live-port', type=int, default=8765, help='--live: its TCP port (0: a free port)')
     v = b.add_argument_group('verdict thresholds (FAIL, exit code 1, when one is exceeded)')
     v.add_argument('--max-missed', type=int, default=0,
                    help='missed command deadlines, summed over the plants')
@@ -206,6 +225,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help='sweep one valve parameter at the (one) --rpm, e.g. rod_diameter=0.003:0.008:6')
     w.add_argument('--out', default='out/sweep', help='output folder')
     w.set_defaults(func=cmd_sweep)
+
+    lv = sub.add_parser('view', help='live view of a running engine in Foxglove: a Foxglove WebSocket server '
+                        'relaying joint_states and crank_state (docs/live_view.md)', formatter_class=fmt)
+    lv.add_argument('--domain-id', type=int, default=None,
+                    help='ROS domain id of the engine; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
+    lv.add_argument('--namespace', default='/', help='engine namespace')
+    lv.add_argument('--host', default='127.0.0.1', help='address the server listens on')
+    lv.add_argument('--port', type=int, default=8765, help='TCP port (0: a free port, printed)')
+    lv.add_argument('--joint-states', choices=['auto', 'yes', 'no'], default='auto',
+                    help='compute joint_states in this process: auto = when nothing publishes them after --wait')
+    lv.add_argument('--wait', type=float, default=2.0, help='discovery time before that decision [s]')
+    lv.add_argument('--cylinders', type=int, default=4, help='the engine\'s cylinders (for computed joint states)')
+    lv.add_argument('--valves-per-cylinder', type=int, default=4, choices=[2, 4],
+                    help='its valves per cylinder (for computed joint states)')
+    lv.set_defaults(func=cmd_view)
 
     a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag', formatter_class=fmt)
     a.add_argument('bag', help='rosbag2 folder written by recorder_node or hvts bench; a folder without '

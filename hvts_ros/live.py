@@ -1,0 +1,165 @@
+"""Live view of a running engine in Foxglove without foxglove_bridge (`hvts view`, `hvts bench --live`).
+
+A Foxglove WebSocket server (PyPI foxglove-sdk; protocol foxglove.sdk.v1) inside a ROS process
+relays two topics of the engine as they come off the wire, as CDR bytes never decoded:
+joint_states (sensor_msgs/JointState, joint_state_node) and crank_state (hvts_msgs/CrankState).
+Each is one channel named after the resolved topic (/joint_states, /crank_state in the root
+namespace) with its ROS 2 message definition (schema encoding ros2msg, message encoding cdr),
+which Foxglove decodes as it does through foxglove_bridge, so one layout
+(config/foxglove_layout.json) serves both ways. The log time of each message is its
+header.stamp (sim time) [ns]. A channel without a subscribed client costs one callback per
+message and no copy.
+
+`hvts view` attaches to an engine already running on a domain; when nothing publishes
+joint_states there it computes them in its own process (a JointStateNode, --cylinders and
+--valves-per-cylinder naming the valves). `hvts bench --live` runs the joint_state_node in the
+graph and this server in the bench process.
+"""
+from __future__ import annotations
+
+import contextlib
+import struct
+import sys
+import time
+from pathlib import Path
+
+from .schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC
+
+# (relative topic, ROS 2 type, message module and class)
+RELAYED = ((JOINT_STATES_TOPIC, 'sensor_msgs/msg/JointState'), (CRANK_STATE_TOPIC, 'hvts_msgs/msg/CrankState'))
+DEFAULT_PORT = 8765  # the Foxglove WebSocket default
+
+
+def layout_path() -> Path:
+    """The shipped Foxglove layout: share/hvts_ros/config (colcon or the venv's ament index), else
+    the source tree."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        p = Path(get_package_share_directory('hvts_ros')) / 'config' / 'foxglove_layout.json'
+        if p.exists():
+            return p
+    except Exception:  # not in the ament index: the source tree
+        pass
+    return Path(__file__).resolve().parents[1] / 'config' / 'foxglove_layout.json'
+
+
+def message_definition(msgtype: str) -> str:
+    """The ros2msg text of msgtype with its dependencies, as foxglove_bridge and rosbag2 give it."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from .nodes.recorder_node import register_type
+    store = get_typestore(Stores.ROS2_JAZZY)
+    register_type(store, msgtype)
+    return store.generate_msgdef(msgtype, ros_version=2)[0]
+
+
+def _stamp_ns(raw: bytes) -> int:
+    """header.stamp [ns] of a CDR message that begins with a std_msgs/Header."""
+    sec, nanosec = struct.unpack_from('<iI' if raw[1] & 1 else '>iI', raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+class LiveView:
+    """The Foxglove WebSocket server relaying `node`'s joint_states and crank_state (node's namespace).
+    port 0: a free port (see .port). The node must be spun by its executor."""
+
+    def __init__(self, node, host: str = '127.0.0.1', port: int = DEFAULT_PORT):
+        import foxglove
+
+        from .nodes.common import RELIABLE
+        from .nodes.recorder_node import message_class
+        self.ctx = foxglove.Context()
+        self.server = foxglove.start_server(name=f'hvts {node.get_namespace()}', host=host, port=port,
+                                            context=self.ctx)
+        self.channels = {}
+        for topic, msgtype in RELAYED:
+            name = node.resolve_topic_name(topic)
+            schema = foxglove.Schema(name=msgtype, encoding='ros2msg', data=message_definition(msgtype).encode())
+            ch = foxglove.Channel(name, schema=schema, message_encoding='cdr', context=self.ctx)
+            self.channels[name] = ch
+            node.create_subscription(message_class(msgtype), topic, lambda raw, ch=ch: self._relay(ch, raw),
+                                     RELIABLE, raw=True)
+        self.host = host
+
+    @staticmethod
+    def _relay(ch, raw: bytes):
+        if ch.has_sinks():
+            ch.log(raw, log_time=_stamp_ns(raw))
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    @property
+    def url(self) -> str:
+        return f'ws://{self.host}:{self.port}'
+
+    def banner(self) -> str:
+        return (f'Foxglove WebSocket server on {self.url} ({", ".join(self.channels)}): in Foxglove, Open '
+                f'connection > Foxglove WebSocket > {self.url}; layout {layout_path()}')
+
+    def close(self):
+        self.server.stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def live_view(g, args):
+    """For `hvts bench --live`: a LiveView on the graph's observer (spun by the graph), or nothing."""
+    if not getattr(args, 'live', False):
+        return contextlib.nullcontext()
+    view = LiveView(g.observer, host=args.live_host, port=args.live_port)
+    print(f'[bench] {view.banner()}', flush=True)
+    return view
+
+
+def run_view(args) -> int:
+    """`hvts view`: attach to the engine on a domain until SIGINT/SIGTERM (its normal end: exit code 0)."""
+    import signal
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from .harness import default_domain_id
+    from .nodes.common import make_executor
+    domain = args.domain_id if args.domain_id is not None else default_domain_id()
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('hvts_view', namespace=args.namespace, context=ctx)
+    executor = make_executor(ctx)
+    executor.add_node(node)
+    joint_states = None
+    try:
+        view = LiveView(node, host=args.host, port=args.port)
+        print(f'[view] ROS domain {domain}, namespace {node.get_namespace()}; {view.banner()}', flush=True)
+        topic = node.resolve_topic_name(JOINT_STATES_TOPIC)
+        compute_at = time.monotonic() + args.wait  # discovery of the engine's publishers
+        while not stop:
+            executor.spin_once(timeout_sec=0.1)
+            if joint_states is None and args.joint_states != 'no' and time.monotonic() > compute_at \
+                    and (args.joint_states == 'yes' or node.count_publishers(topic) == 0):
+                from .nodes.joint_state_node import JointStateNode
+                joint_states = JointStateNode(context=ctx, namespace=args.namespace, parameter_overrides=[
+                    Parameter('cylinders', value=args.cylinders),
+                    Parameter('valves_per_cylinder', value=args.valves_per_cylinder)])
+                executor.add_node(joint_states)
+                print(f'[view] {"nothing publishes " + topic if args.joint_states == "auto" else "--joint-states yes"}'
+                      f': joint states of {len(joint_states.core.valve_ids)} valves computed here', flush=True)
+        view.close()
+    finally:
+        for n in (joint_states, node):
+            if n is not None:
+                executor.remove_node(n)
+                n.destroy_node()
+        executor.shutdown()
+        ctx.try_shutdown()
+    print(f'[view] stopped by {signal.Signals(stop[0]).name}', file=sys.stderr, flush=True)
+    return 0

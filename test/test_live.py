@@ -1,0 +1,150 @@
+"""The engine on standard live topics: joint_state_node in a lockstep graph (sensor_msgs/JointState
+against the ValveState samples and crank states of the same stamps), `hvts view` as a Foxglove
+WebSocket server (a real client: foxglove.sdk.v1 handshake, advertised channels, CDR message data),
+and the shipped Foxglove layout against both."""
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hvts_ros.engine import valve_ids
+from hvts_ros.harness import EngineGraph
+from hvts_ros.joint_states import CRANK_JOINT
+from hvts_ros.nodes.common import RELIABLE
+from hvts_ros.schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC, state_topic
+
+ROOT = Path(__file__).resolve().parents[1]
+LAYOUT = ROOT / 'config' / 'foxglove_layout.json'
+TICK_NS = 5_000_000  # the default tick period [ns]
+
+
+def ns_of(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def layout_series():
+    """Every message path of the shipped layout's panels."""
+    cfg = json.loads(LAYOUT.read_text())['configById']
+    paths = []
+    for panel in cfg.values():
+        paths += [s['value'] for s in panel.get('paths', [])]
+        if 'xAxisPath' in panel:
+            paths.append(panel['xAxisPath']['value'])
+        if 'topicPath' in panel:
+            paths.append(panel['topicPath'])
+    return cfg, paths
+
+
+def test_the_layout_is_json_and_its_joint_indices_name_the_default_engine_valves():
+    cfg, paths = layout_series()
+    assert paths and {p.split('.')[0] for p in paths} == {'/joint_states', '/crank_state'}
+    names = [CRANK_JOINT, *valve_ids(4, 4)]  # the joint order of joint_state_node for the default engine
+    labelled = 0
+    for panel in cfg.values():
+        for s in panel.get('paths', []):
+            if s['value'].startswith('/joint_states.position['):
+                i = int(s['value'].split('[')[1].rstrip(']'))
+                assert s['label'] == names[i], s
+                labelled += 1
+    assert labelled >= 4
+
+
+def test_joint_states_carry_the_crank_state_and_the_valve_samples_of_their_stamp():
+    from hvts_msgs.msg import CrankState, ValveState
+    from sensor_msgs.msg import JointState
+    with EngineGraph(cylinders=1, rpm=3000.0, joint_states=True) as g:
+        got, samples, crank = [], {v: {} for v in g.ids}, {}
+
+        def on_state(m):
+            samples[m.valve_id].update(zip((round(t * 1e9) for t in m.time), zip(m.lift, m.velocity)))
+        obs = g.observer
+        obs.create_subscription(JointState, JOINT_STATES_TOPIC, got.append, RELIABLE)
+        obs.create_subscription(CrankState, CRANK_STATE_TOPIC,
+                                lambda m: crank.__setitem__(ns_of(m.header.stamp), (m.angle, m.speed)), RELIABLE)
+        for v in g.ids:
+            obs.create_subscription(ValveState, state_topic(v, g.namespace), on_state, RELIABLE)
+        g.run_cycles(3)
+        g.spin_for(0.5)
+    assert len(got) >= 20
+    stamps = [ns_of(m.header.stamp) for m in got]
+    assert all(b - a == TICK_NS for a, b in zip(stamps, stamps[1:]))  # one per tick, in order, none lost
+    compared, peak = 0, 0.0
+    for m, t in zip(got, stamps):
+        assert list(m.name) == [CRANK_JOINT, *g.ids]
+        assert len(m.position) == len(m.velocity) == 1 + len(g.ids) and len(m.effort) == 0
+        if t in crank:
+            assert (m.position[0], m.velocity[0]) == crank[t]
+        for i, v in enumerate(g.ids, start=1):
+            if t in samples[v]:
+                lift, vel = samples[v][t]
+                assert m.position[i] == pytest.approx(lift, rel=1e-9, abs=1e-12), (v, t)
+                assert m.velocity[i] == pytest.approx(vel, rel=1e-9, abs=1e-9), (v, t)
+                compared += 1
+                peak = max(peak, m.position[i])
+    assert compared >= 0.9 * len(got) * len(g.ids)
+    assert peak > 5e-3  # the valves opened: the comparison covered lifts, not only valves at rest
+
+
+def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol():
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from websockets.sync.client import connect
+    with EngineGraph(cylinders=1, rpm=3000.0) as g:  # no joint_state_node: hvts view computes them
+        view = subprocess.Popen([sys.executable, '-m', 'hvts_ros.cli', 'view', '--domain-id', str(g.domain_id),
+                                 '--port', '0', '--cylinders', '1', '--wait', '1.0'],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=dict(os.environ, PYTHONUNBUFFERED='1'))
+        try:
+            line = view.stdout.readline()
+            assert 'ws://127.0.0.1:' in line, (line, view.stderr.read() if view.poll() is not None else '')
+            url = 'ws://' + line.split('ws://')[1].split()[0]
+            with connect(url, subprotocols=['foxglove.sdk.v1'], open_timeout=30) as ws:
+                assert ws.subprotocol == 'foxglove.sdk.v1'
+                info = json.loads(ws.recv(timeout=30))
+                assert info['op'] == 'serverInfo'
+                channels = {}
+                while set(channels) != {'/joint_states', '/crank_state'}:
+                    msg = json.loads(ws.recv(timeout=30))
+                    if msg['op'] == 'advertise':
+                        channels.update({c['topic']: c for c in msg['channels']})
+                js = channels['/joint_states']
+                assert (js['encoding'], js['schemaEncoding'], js['schemaName']) == (
+                    'cdr', 'ros2msg', 'sensor_msgs/msg/JointState')
+                assert 'float64[] position' in js['schema'] and 'MSG: std_msgs/Header' in js['schema']
+                assert channels['/crank_state']['schemaName'] == 'hvts_msgs/msg/CrankState'
+                _, paths = layout_series()  # the layout asks for nothing the server does not offer
+                assert {p.split('.')[0] for p in paths} <= set(channels)
+                ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [{'id': 7, 'channelId': js['id']}]}))
+                received = []
+                end = time.monotonic() + 120.0  # a guard against a hang, not a performance limit
+                while len(received) < 20 and time.monotonic() < end:
+                    g.spin_for(0.05)  # the lockstep engine moves only while this process spins it
+                    try:
+                        while True:
+                            data = ws.recv(timeout=0.01)
+                            if isinstance(data, bytes):
+                                received.append(data)
+                    except TimeoutError:
+                        pass
+            assert len(received) >= 20, f'{len(received)} messages; view stderr: {view.stderr.read()[-2000:]}'
+        finally:
+            view.send_signal(signal.SIGINT)
+            rc = view.wait(timeout=30)
+    assert rc == 0
+    last = None
+    for data in received:
+        op, sub, ts = struct.unpack_from('<BIQ', data)
+        assert (op, sub) == (0x01, 7)  # messageData of our subscription
+        m = deserialize_message(data[13:], JointState)
+        assert list(m.name) == [CRANK_JOINT, *valve_ids(1, 4)]
+        assert ts == ns_of(m.header.stamp)  # log time = sim time of the tick
+        assert last is None or ts > last
+        last = ts
+        assert 0.0 <= m.position[0] < 4 * math.pi and m.velocity[0] > 0.0
