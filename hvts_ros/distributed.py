@@ -225,24 +225,25 @@ def payload_by_topic(bag) -> dict[str, tuple[int, int]]:
     return {k: (v[0], v[1]) for k, v in out.items()}
 
 
-def graph_missing(node, valves, recorder: bool = True) -> list[str]:
-    """What the graph still lacks, as node's participant sees it, before a crank may start:
+def graph_missing(node, valves, recorder: bool = True, namespace: str = '/') -> list[str]:
+    """What the graph of the engine in `namespace` still lacks, as node's participant sees it,
+    before a crank may start:
     each valve's state topic with its plant's publisher (and the recorder's subscription),
     each cylinder's command topic with the ECU's publisher and a subscription per lone plant of
     that cylinder or a plant_container's one (and the recorder's). Empty: nothing."""
     from collections import Counter
 
     from .engine import parse_valve_id
-    from .schema import command_topic, state_topic
+    from .schema import command_topic, engine_topic, state_topic
     extra, missing = int(recorder), []
     for v in valves:
-        t = state_topic(v)
+        t = state_topic(v, namespace)
         if node.count_publishers(t) < 1:
             missing.append(f'{t}: no publisher (the plant of {v})')
         elif node.count_subscribers(t) < extra:
             missing.append(f'{t}: no subscription (the recorder)')
     for cyl, n in sorted(Counter(parse_valve_id(v)[0] for v in valves).items()):
-        t = command_topic(cyl)
+        t = engine_topic(namespace, command_topic(cyl))
         if node.count_publishers(t) < 1:
             missing.append(f'{t}: no publisher (the ECU)')
         subs = [i.node_name for i in node.get_subscriptions_info_by_topic(t)]
@@ -255,9 +256,11 @@ def graph_missing(node, valves, recorder: bool = True) -> list[str]:
     return missing
 
 
-def wait_ready(valves, recorder: bool = True, timeout: float = 60.0, domain_id: int | None = None) -> list[str]:
+def wait_ready(valves, recorder: bool = True, timeout: float = 60.0, domain_id: int | None = None,
+               namespace: str = '/') -> list[str]:
     """Wait up to timeout [s] until graph_missing() is empty on this host's view of the domain
-    (ROS_DOMAIN_ID unless domain_id); returns what is still missing (empty: ready)."""
+    (ROS_DOMAIN_ID unless domain_id) for the engine in namespace; returns what is still missing
+    (empty: ready)."""
     import rclpy
     from rclpy.context import Context
 
@@ -268,7 +271,7 @@ def wait_ready(valves, recorder: bool = True, timeout: float = 60.0, domain_id: 
         node = rclpy.create_node('hvts_ready', context=ctx)
         end = time.monotonic() + timeout
         while True:  # the graph cache is updated by the middleware's own threads: no spin needed
-            missing = graph_missing(node, valves, recorder)
+            missing = graph_missing(node, valves, recorder, namespace)
             if not missing or time.monotonic() > end:
                 return missing
             time.sleep(0.05)
@@ -284,16 +287,19 @@ def main(argv=None) -> int:
 
     from .engine import parse_valve_id
     from .model.params import ParameterError
+    from .schema import engine_namespace
     ap = argparse.ArgumentParser(prog='python -m hvts_ros.distributed')
     sub = ap.add_subparsers(dest='cmd', required=True)
     r = sub.add_parser('ready', help='wait until plants, ECU and recorder are heard (then start the crank)')
     r.add_argument('valves', nargs='+', help='valve ids of the engine, e.g. cyl1_intake1')
     r.add_argument('--no-recorder', action='store_true', help='no recorder in the graph')
     r.add_argument('--timeout', type=float, default=60.0, help='[s] of wall time (default 60)')
+    r.add_argument('--namespace', default='/', help="the engine namespace (default '/')")
     a = ap.parse_args(argv)
     try:
         for v in a.valves:
             parse_valve_id(v)
+        a.namespace = engine_namespace(a.namespace)
     except ParameterError as exc:
         print(f'hvts_ros.distributed: error: {exc}', file=sys.stderr)
         return 2
@@ -301,7 +307,7 @@ def main(argv=None) -> int:
         print(f'hvts_ros.distributed: error: --timeout = {a.timeout!r} is invalid: allowed (0, 3600] s',
               file=sys.stderr)
         return 2
-    missing = wait_ready(a.valves, not a.no_recorder, a.timeout)
+    missing = wait_ready(a.valves, not a.no_recorder, a.timeout, namespace=a.namespace)
     if missing:
         print(f'not ready after {a.timeout:g} s: ' + '; '.join(missing), file=sys.stderr)
         return 1

@@ -17,7 +17,7 @@ valve on joint_states, for Foxglove and PlotJuggler; the node is g.joint_states 
 
 record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank is
 started last and its start gate (start_gate_subscribers) holds t = 0 until the
-recorder, the observer, the ECU and every plant subscribe to /crank_state, and
+recorder, the observer, the ECU and every plant subscribe to crank_state, and
 the harness first waits until the recorder has subscribed to every plant's state
 topic, the event topic and the command topics: nothing is published before the
 recorder is listening. On close the crank, ECU and plants stop first and the
@@ -38,13 +38,14 @@ The ECU under test (ecu=):
 * a command line (list of str): your ECU as a process, started with the graph's
   ROS_DOMAIN_ID (g.ecu_proc; its stderr in the log_dir as the nodes' own);
 * None: no ECU (start one yourself on g.domain_id).
-An ECU of your own talks hvts_msgs only: it reads /crank_state (CrankState: angle, speed,
-stamp), sends SolenoidCommand on /<cylinder>/solenoid_command and subscribes to
-/hvts/valve_events (ValveEvent), where the plants answer (a plant joins the clock only
+An ECU of your own talks hvts_msgs only: it reads crank_state (CrankState: angle, speed,
+stamp), sends SolenoidCommand on cyl<N>/solenoid_command and subscribes to
+valve_events (ValveEvent), where the plants answer (relative names: give your node the
+engine namespace, namespace=... or -r __ns:=..., when it is not the root) (a plant joins the clock only
 once its event topic has the ECU's subscription too: without it the crank's start gate
 holds t = 0 and says so at WARN). The start
 gate then counts it as one /crank_state subscriber (not for None), and the lockstep
-does not wait for its /hvts/ecu_reached reports unless ecu_reports=True: in lockstep
+does not wait for its ecu_reached reports unless ecu_reports=True: in lockstep
 the clock then runs as fast as the plants allow, which an ECU in this process keeps up
 with (one executor) but an ECU process does not: run that one in realtime mode, or make
 it report the stamp of each crank state it has acted on (rosgraph_msgs/Clock).
@@ -53,7 +54,7 @@ it report the stamp of each crank state it has acted on (rosgraph_msgs/Clock).
     with EngineGraph(cylinders=1, ecu=lambda ctx: MyEcu(context=ctx)) as g:
         g.run_cycles(5)
         errors = g.timing_errors(from_cycle=2)         # [(valve, cycle, open, close) deg CA]
-        g.set_remote_params('/cyl1_intake1/plant_node', fault='stuck_spool')  # fault injection
+        g.set_remote_params('cyl1_intake1/plant_node', fault='stuck_spool')  # fault injection
         g.wait_for(lambda: g.diagnostic('hvts/plant/cyl1_intake1')[0] > 0)
 
 Parameters: params_file (a ROS parameter YAML, e.g. config/engine.yaml) reaches every
@@ -64,9 +65,13 @@ params_file (a later file wins for the same node), in-process nodes as parameter
 overrides.
 
 Domain: domain_id, else ROS_DOMAIN_ID from the environment, else 10 + pid % 90.
-exclusive_domain=True (what `hvts bench` uses) first listens for 1 s and refuses a
-domain on which /crank_state already has a publisher (another engine), and raises
-while running if a second crank appears.
+namespace: the engine namespace (default '/'): crank, ECU, recorder and observer run in
+it, each plant in <namespace>/<valve_id> (schema.py), node processes with `-r __ns:=...`
+and, outside the root, `-r /clock:=<namespace>/clock` (a node on sim time follows its own
+engine's clock); engines in different namespaces share a domain without cross-talk.
+exclusive_domain=True (what `hvts bench` uses) first listens for 2 s and refuses a
+domain on which this namespace's crank_state already has a publisher (another engine), and
+raises while running if a second crank appears there.
 
 Children: every node process gets PR_SET_PDEATHSIG = SIGTERM (prctl, in its
 preexec_fn), so that it ends cleanly, closing its bag, when the process that
@@ -104,6 +109,9 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 
 from .engine import valve_ids
+from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
+                     command_topic, diagnostic_name, engine_namespace, engine_topic, plant_namespace,
+                     state_topic)
 from .model.params import ParameterError
 from .nodes.common import RELIABLE, make_executor
 from .procs import die_with_parent
@@ -119,7 +127,7 @@ class Interrupted(Exception):
 
 
 class DomainBusy(RuntimeError):
-    """Another engine publishes /crank_state on the domain."""
+    """Another engine publishes crank_state in this engine namespace on the domain."""
 
 
 def default_domain_id() -> int:
@@ -155,8 +163,9 @@ class EngineGraph:
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
                  recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None, joint_states=False,
-                 exclusive_domain=False):
+                 exclusive_domain=False, namespace='/'):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
+        self.namespace = ns = engine_namespace(namespace)
         self.processes = processes
         if not (isinstance(plants_per_process, int) and 1 <= plants_per_process <= len(self.ids)):
             raise ParameterError('plants_per_process', plants_per_process,
@@ -188,7 +197,7 @@ class EngineGraph:
             raise ParameterError('ecu', ecu, "'hvts', None, a callable(context) -> Node or a command "
                                  'line (list of str)')
         self.ecu, self.ecu_proc = None, None
-        # subscribers of /crank_state: every plant node (a plant_container subscribes once for
+        # subscribers of crank_state: every plant node (a plant_container subscribes once for
         # its plants), the ECU, the observer, the recorder
         plant_subs = (len(self.ids) if not processes or plants_per_process == 1
                       else -(-len(self.ids) // plants_per_process))
@@ -209,9 +218,8 @@ class EngineGraph:
         self.recorder_proc = None
         self.joint_states = None
         js_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
-        self.recorded_topics = ({f'/hvts/{v}/state' for v in self.ids} | {'/hvts/valve_events'}
-                                | ({f'/{v.split("_")[0]}/solenoid_command' for v in self.ids}
-                                   if ecu is not None else set()))
+        self.recorded_topics = ({state_topic(v, ns) for v in self.ids} | {engine_topic(ns, VALVE_EVENTS_TOPIC)}
+                                | (set(self._command_topics()) if ecu is not None else set()))
         try:
             self._observer()
             if exclusive_domain:
@@ -245,20 +253,22 @@ class EngineGraph:
                 from .nodes.ecu_node import EcuNode
                 from .nodes.plant_node import PlantNode
                 from .model.valve import BankPool
-                cli = ['--ros-args', '--params-file', str(params_file)] if params_file else None
+                cli = self._ros_args(params_file) or None
                 pool = BankPool()  # the valves of this process integrated together, as in plant_container
-                self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=vid, cli_args=cli,
+                self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=plant_namespace(vid, ns),
+                                         cli_args=cli,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)),
                                          bank_for=lambda dt: pool)
                                for vid in self.ids]
                 for n in self.plants:
                     self._add(n)
                 if ecu == 'hvts':
-                    self.ecu = EcuNode(context=self.ctx, cli_args=cli, parameter_overrides=_params(ecu_p))
+                    self.ecu = EcuNode(context=self.ctx, namespace=ns, cli_args=cli,
+                                       parameter_overrides=_params(ecu_p))
                     self._add(self.ecu)
                 if record:
                     from .nodes.recorder_node import RecorderNode
-                    self.recorder = RecorderNode(context=self.ctx, cli_args=cli,
+                    self.recorder = RecorderNode(context=self.ctx, namespace=ns, cli_args=cli,
                                                  parameter_overrides=_params(rec_p))
                     self._add(self.recorder)
                     self.wait_for(lambda: self._recorder_failed() or
@@ -270,7 +280,8 @@ class EngineGraph:
                     self.joint_states = JointStateNode(context=self.ctx, namespace=self.namespace, cli_args=cli,
                                                        parameter_overrides=_params(js_p))
                     self._add(self.joint_states)
-                self.crank = CrankNode(context=self.ctx, cli_args=cli, parameter_overrides=_params(crank_p))
+                self.crank = CrankNode(context=self.ctx, namespace=ns, cli_args=cli,
+                                       parameter_overrides=_params(crank_p))
                 self._add(self.crank)
         except BaseException:
             self.close()
@@ -281,17 +292,30 @@ class EngineGraph:
         self.nodes.append(node)
         self.executor.add_node(node)
 
+    def _ros_args(self, params_file=None) -> list:
+        """--ros-args of a node of this graph: the params file, and outside the root the remap of
+        /clock (which a node on sim time subscribes to) to this engine's clock."""
+        args = ['--params-file', str(params_file)] if params_file else []
+        if self.namespace != '/':
+            args += ['-r', f'/clock:={engine_topic(self.namespace, "clock")}']
+        return ['--ros-args', *args] if args else []
+
+    def _command_topics(self) -> list:
+        from .engine import parse_valve_id
+        return sorted({engine_topic(self.namespace, command_topic(parse_valve_id(v)[0])) for v in self.ids})
+
     def _observer(self):
         from hvts_msgs.msg import CrankState, PlantStatus, ValveEvent, ValveState
-        n = self.observer = rclpy.create_node('hvts_harness', context=self.ctx)
-        n.create_subscription(ValveEvent, '/hvts/valve_events', self._on_event, RELIABLE)
-        n.create_subscription(PlantStatus, '/hvts/plant_status',
+        # in the engine namespace: the relative names are this engine's
+        n = self.observer = rclpy.create_node('hvts_harness', namespace=self.namespace, context=self.ctx)
+        n.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, self._on_event, RELIABLE)
+        n.create_subscription(PlantStatus, PLANT_STATUS_TOPIC,
                               lambda m: self.obs.status.__setitem__(m.valve_id, m), RELIABLE)
-        n.create_subscription(CrankState, '/crank_state', lambda m: setattr(self.obs, 'crank', m), RELIABLE)
+        n.create_subscription(CrankState, CRANK_STATE_TOPIC, lambda m: setattr(self.obs, 'crank', m), RELIABLE)
         from diagnostic_msgs.msg import DiagnosticArray
-        n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
-        self.state_subs = [n.create_subscription(ValveState, f'/hvts/{vid}/state', self._on_state, RELIABLE)
-                           for vid in self.ids]
+        n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
+        self.state_subs = [n.create_subscription(ValveState, state_topic(vid, self.namespace), self._on_state,
+                                                 RELIABLE) for vid in self.ids]
         self._add(n)
 
     def _on_signal(self, signum, frame):
@@ -303,15 +327,17 @@ class EngineGraph:
             raise Interrupted(self._stop_signal)
 
     def _check_domain_free(self, wait=0.0):
-        """Raise DomainBusy if /crank_state has a publisher not of this graph."""
+        """Raise DomainBusy if this namespace's crank_state has a publisher not of this graph."""
         end = time.monotonic() + wait
         while True:
             mine = int(getattr(self, 'crank', None) is not None) + sum(
                 1 for p in self.procs if p.hvts_exe == 'crank_node' and not p.hvts_ended)
-            n = self.observer.count_publishers('/crank_state')
+            topic = engine_topic(self.namespace, CRANK_STATE_TOPIC)
+            n = self.observer.count_publishers(topic)
             if n > mine:
-                raise DomainBusy(f'ROS domain {self.domain_id} already runs an engine ({n - mine} other '
-                                 f'/crank_state publisher(s)): choose another --domain-id or ROS_DOMAIN_ID')
+                raise DomainBusy(f'ROS domain {self.domain_id} already runs an engine in namespace {self.namespace} '
+                                 f'({n - mine} other {topic} publisher(s)): choose another --namespace, '
+                                 '--domain-id or ROS_DOMAIN_ID')
             if time.monotonic() >= end:
                 return
             self.executor.spin_once(timeout_sec=0.02)
@@ -334,7 +360,7 @@ class EngineGraph:
         self.ecu_proc = p
         # commands published before the plants matched the ECU's writer would be lost: wait
         # until its command topics have their publisher (as this graph's participant sees it)
-        topics = sorted({f'/{v.split("_")[0]}/solenoid_command' for v in self.ids})
+        topics = self._command_topics()
         self.wait_for(lambda: all(self.observer.count_publishers(t) > 0 for t in topics), timeout=60.0)
 
     def timing_errors(self, from_cycle=2, valve=None):
@@ -349,8 +375,9 @@ class EngineGraph:
 
     def set_remote_params(self, node_name, timeout=30.0, **values):
         """Set parameters of a node in any process through its parameter service (e.g. a
-        plant's fault: set_remote_params('/cyl1_intake1/plant_node', fault='stuck_spool'));
-        returns the SetParametersResult list."""
+        plant's fault: set_remote_params('cyl1_intake1/plant_node', fault='stuck_spool'); a
+        relative node name is this engine's, as the observer resolves it); returns the
+        SetParametersResult list."""
         from rclpy.parameter_client import AsyncParameterClient
         client = AsyncParameterClient(self.observer, node_name)
         if not client.wait_for_services(timeout_sec=timeout):
@@ -368,8 +395,9 @@ class EngineGraph:
             self.obs.diagnostics[st.name] = st
 
     def diagnostic(self, name):
-        """(level int, message, {key: value}) of the last /diagnostics status `name`, or None."""
-        st = self.obs.diagnostics.get(name)
+        """(level int, message, {key: value}) of the last /diagnostics status `name` of this engine
+        (e.g. 'hvts/ecu': outside the root the nodes prefix it with the namespace), or None."""
+        st = self.obs.diagnostics.get(diagnostic_name(self.namespace, name))
         if st is None:
             return None
         lvl = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
@@ -412,18 +440,19 @@ class EngineGraph:
         return self._spawn_plant(vid)
 
     def _spawn_plant(self, vid):
-        return self._spawn('plant_node', dict(self.plant_p, valve_id=vid), self.params_file, ns=vid)
+        return self._spawn('plant_node', dict(self.plant_p, valve_id=vid), self.params_file, vid=vid)
 
-    def _spawn(self, exe, params, params_file=None, ns=None):
-        cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', '--ros-args']
-        if params_file:
-            cmd += ['--params-file', str(params_file)]
+    def _spawn(self, exe, params, params_file=None, vid=None):
+        """Start node exe as a process; vid: a lone plant's valve id (its node namespace is
+        <engine>/<vid>; every other node runs in the engine namespace)."""
+        ns = vid
+        node_ns = plant_namespace(vid, self.namespace) if vid else self.namespace
+        cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', *(self._ros_args(params_file) or ['--ros-args'])]
         if self.log_dir is None:
             self.log_dir = tempfile.mkdtemp(prefix='hvts_logs_')
         # the harness's own values in a YAML after params_file: for one node a later file
         # wins, while -p (a /** entry) would lose to the file's node entries
-        node = 'plant_node' if exe == 'plant_node' else exe
-        key = f'/{ns}/{node}' if ns else f'/**/{node}'
+        key = f'{node_ns}/{PLANT_NODE}' if vid else f'/**/{exe}'
         sections = {key: {'ros__parameters': dict(params)}}
         if exe == 'plant_container':  # valve_ids for the container, the rest for its plants
             rest = {k: v for k, v in params.items() if k != 'valve_ids'}
@@ -434,8 +463,8 @@ class EngineGraph:
         with open(gen, 'w') as f:
             yaml.safe_dump(sections, f)
         cmd += ['--params-file', gen]
-        if ns:
-            cmd += ['-r', f'__ns:=/{ns}']
+        if node_ns != '/':
+            cmd += ['-r', f'__ns:={node_ns}']
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
         env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
         log = open(os.path.join(self.log_dir, f'{ns or exe}.{len(self.procs)}.log'), 'wb')

@@ -1,5 +1,5 @@
-"""The graph's vocabulary in one place (no rclpy): topic names, the solenoid command enum,
-the fields of samples and events, and sim-time stamps.
+"""The graph's vocabulary in one place (no rclpy): topic names and namespaces, the solenoid
+command enum, the fields of samples and events, and sim-time stamps.
 
 Everything a message definition states (the command constants, the field names of
 ValveEvent, ValveState and PlantStatus) is read from the generated hvts_msgs classes,
@@ -9,6 +9,7 @@ without a second list to keep in step.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import field, make_dataclass
 from enum import IntEnum
 
@@ -18,33 +19,81 @@ from .model.equations import U_CLOSE, U_HOLD, U_OPEN
 from .model.integrator import C_ENERGY, C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T, C_VEL
 from .model.params import ParameterError
 
-# topics (absolute names) -------------------------------------------------------------
-CLOCK_TOPIC = '/clock'
-CRANK_STATE_TOPIC = '/crank_state'
-ECU_REACHED_TOPIC = '/hvts/ecu_reached'
-VALVE_EVENTS_TOPIC = '/hvts/valve_events'
-PLANT_STATUS_TOPIC = '/hvts/plant_status'
+# topics -------------------------------------------------------------------------------
+# One engine lives under one ROS namespace, the engine namespace (default '/'), moved as
+# any ROS graph is (`-r __ns:=/engine_a`, Node(namespace=...)); two engines in two
+# namespaces share a domain without hearing each other. crank, ECU, recorder and a
+# harness's observer live in the engine namespace and use these RELATIVE names, which rcl
+# resolves against it: crank_state -> /engine_a/crank_state.
+CLOCK_TOPIC = 'clock'                # rosgraph_msgs/Clock of the engine (/clock in the root)
+CRANK_STATE_TOPIC = 'crank_state'
+ECU_REACHED_TOPIC = 'ecu_reached'
+VALVE_EVENTS_TOPIC = 'valve_events'
+PLANT_STATUS_TOPIC = 'plant_status'
+VALVE_STATE_TOPIC = 'state'          # relative to a plant's own namespace <engine>/<valve_id>
+# absolute: the diagnostic aggregators' convention; each status names its engine (diagnostic_name)
 DIAGNOSTICS_TOPIC = '/diagnostics'
 # sensor_msgs/JointState of the crank and every valve (joint_state_node): the standard
 # name that Foxglove, PlotJuggler and robot_state_publisher look for, relative (resolved
 # in the node's namespace)
 JOINT_STATES_TOPIC = 'joint_states'
+PLANT_NODE = 'plant_node'            # every plant's node name, in the namespace <engine>/<valve_id>
+
+_NS_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')
+
+
+def engine_namespace(ns) -> str:
+    """A valid engine namespace, absolute and without a trailing slash ('/' for the root;
+    'engine_a' -> '/engine_a'), else ParameterError."""
+    text = ns if isinstance(ns, str) else None
+    tokens = [] if text is None else text.strip('/').split('/') if text.strip('/') else []
+    if text is None or '//' in text or not all(_NS_TOKEN.match(t) for t in tokens):
+        raise ParameterError('namespace', ns, "a ROS namespace: '/' or /name[/name...], each name of "
+                             'letters, digits and _, not starting with a digit')
+    return '/' + '/'.join(tokens)
+
+
+def engine_topic(ns: str, name: str) -> str:
+    """The absolute name of `name` (relative, e.g. crank_state or cyl1/solenoid_command) in
+    engine namespace ns: '/' + name in the root. A plant needs it: its node namespace is
+    <engine>/<valve_id>, one below the engine's, and rcl resolves a relative name against
+    the node's own namespace only (ROS names have no `..`), so the plant names the engine's
+    topics (and the ECU its plants' nodes) absolutely from the engine namespace."""
+    return f'{ns.rstrip("/")}/{name}'
+
+
+def parent_namespace(ns: str) -> str:
+    """The namespace one above ns: /engine_a/cyl1_intake1 -> /engine_a, /cyl1_intake1 -> /."""
+    return ns.rstrip('/').rpartition('/')[0] or '/'
 
 
 def command_topic(cylinder: int) -> str:
-    """Solenoid commands of one cylinder's valves, e.g. /cyl1/solenoid_command."""
-    return f'/cyl{int(cylinder)}/solenoid_command'
+    """Solenoid commands of one cylinder's valves, relative: cyl1/solenoid_command."""
+    return f'cyl{int(cylinder)}/solenoid_command'
 
 
-def state_topic(valve_id: str) -> str:
-    """ValveState batches of one valve, e.g. /hvts/cyl1_intake1/state."""
-    return f'/hvts/{valve_id}/state'
+def plant_namespace(valve_id: str, ns: str = '/') -> str:
+    """The node namespace of the plant of one valve: <engine namespace>/<valve_id> (in every
+    hosting: harness, one process per plant, plant_container)."""
+    return engine_topic(ns, valve_id)
 
 
-def plant_node_name(valve_id: str) -> str:
-    """Fully qualified name of the plant node of one valve (it runs in the namespace
-    /<valve_id> in every hosting: harness, one process per plant, plant_container)."""
-    return f'/{valve_id}/plant_node'
+def state_topic(valve_id: str, ns: str = '/') -> str:
+    """ValveState batches of one valve, absolute: <engine>/<valve_id>/state (the plant's own
+    relative `state`, under its node namespace)."""
+    return engine_topic(plant_namespace(valve_id, ns), VALVE_STATE_TOPIC)
+
+
+def plant_node_name(valve_id: str, ns: str = '/') -> str:
+    """Fully qualified name of the plant node of one valve: <engine>/<valve_id>/plant_node."""
+    return engine_topic(plant_namespace(valve_id, ns), PLANT_NODE)
+
+
+def diagnostic_name(ns: str, name: str) -> str:
+    """The /diagnostics status name (and hardware_id) `name` of a node of engine ns: as it is in
+    the root, prefixed with the namespace otherwise (engine_a/hvts/ecu), so that the statuses
+    of engines sharing the absolute /diagnostics stay apart."""
+    return name if ns in ('', '/') else f'{ns.strip("/")}/{name}'
 
 
 # the solenoid command ----------------------------------------------------------------

@@ -178,7 +178,7 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
     bag = tmp_path / 'a' / 'bag'
     assert (bag / 'metadata.yaml').exists()
     counts = _read_bag_counts(bag)
-    assert counts['/crank_state'] > 10 and counts['/hvts/valve_events'] > 0
+    assert counts['/crank_state'] > 10 and counts['/valve_events'] > 0
 
 
 @pytest.mark.parametrize('sig,processes', [(signal.SIGINT, False), (signal.SIGTERM, True)])

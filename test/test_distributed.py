@@ -149,7 +149,7 @@ def test_lockstep_lift_over_two_hosts_is_bit_identical_to_one_host(hosts, tmp_pa
     least, events = _assert_identical(read_bag(two['bag']), one)
     # the plants' samples crossed the pair: host B sent at least their serialized bytes
     sizes = payload_by_topic(two['bag'])
-    assert two['tx'] >= sum(sizes[f'/hvts/{v}/state'][1] for v in IDS) > 0
+    assert two['tx'] >= sum(sizes[f'/{v}/state'][1] for v in IDS) > 0
     with _shown(request):
         print(f'\n[two hosts, lockstep] {len(IDS)} valves, {RPM:.0f} rpm, {LOCKSTEP_CYCLES} cycles: all '
               f'{len(STATE_FIELDS)} sample fields bit-identical to one host (>= {least} samples per valve), '
@@ -168,7 +168,7 @@ def test_realtime_over_two_hosts_reports_its_verdict(hosts, tmp_path, request):
               for e in rec.events if e['cycle'] >= 2 for k in ('opening_angle', 'closing_angle')]
     worst = max(errors) if errors else float('nan')
     sizes = payload_by_topic(run['bag'])
-    state = sum(sizes.get(f'/hvts/{v}/state', (0, 0))[1] for v in IDS)
+    state = sum(sizes.get(f'/{v}/state', (0, 0))[1] for v in IDS)
     fails = [f'{v}: {len(c)} of {REALTIME_CYCLES - 1} actuations' for v, c in per_valve.items()
              if len(c) < REALTIME_CYCLES - 1]
     fails += [f'{v}: {n} missed deadlines' for v, n in missed.items() if n != 0]

@@ -55,9 +55,9 @@ def test_bag_read_by_rosbags_and_mcap_with_every_message(recorded):
         st = obs.status[vid]
         # nothing lost: every batch the observer saw (it saw the final flush too) is in
         # the bag, and at least as many as the plant's last status reports
-        assert by_rosbags[f'/hvts/{vid}/state'] == ('hvts_msgs/msg/ValveState', obs.batches[vid])
+        assert by_rosbags[f'/{vid}/state'] == ('hvts_msgs/msg/ValveState', obs.batches[vid])
         assert obs.batches[vid] >= st.batches_published > 0
-    assert by_rosbags['/hvts/valve_events'] == ('hvts_msgs/msg/ValveEvent', len(obs.events))
+    assert by_rosbags['/valve_events'] == ('hvts_msgs/msg/ValveEvent', len(obs.events))
     assert len(obs.events) >= 4 * 3
     assert by_rosbags['/crank_state'][0] == 'hvts_msgs/msg/CrankState'
     assert by_rosbags['/cyl1/solenoid_command'][0] == 'hvts_msgs/msg/SolenoidCommand'
@@ -74,9 +74,9 @@ def test_bag_read_by_rosbags_and_mcap_with_every_message(recorded):
     assert {t: (schemas[t][0], counts[t]) for t in counts} == \
         {t: v for t, v in by_rosbags.items() if v[1] > 0}
     assert all(enc == 'ros2msg' for _, enc in schemas.values())
-    vs = decoded[f'/hvts/{vids[0]}/state']
+    vs = decoded[f'/{vids[0]}/state']
     assert vs.valve_id == vids[0] and len(vs.lift) == len(vs.time) > 0
-    ev = decoded['/hvts/valve_events']
+    ev = decoded['/valve_events']
     assert ev.peak_lift > 7e-3 and ev.target_lift == pytest.approx(8e-3)
 
 
@@ -155,7 +155,7 @@ def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, s
         n_rosbags = {c.topic: c.msgcount for c in r.connections}
         states = [r.deserialize(raw, c.msgtype) for c, _, raw in
                   r.messages(connections=[c for c in r.connections if c.topic.endswith('/state')])]
-    assert n_rosbags['/hvts/valve_events'] >= 2
+    assert n_rosbags['/valve_events'] >= 2
     assert sum(len(s.time) for s in states) >= 2 * 0.05 / SAMPLE_PERIOD  # 2 valves, 50 ms of samples
     from mcap.reader import make_reader
     with open(_mcap_file(bag), 'rb') as f:
@@ -242,16 +242,16 @@ def test_recorder_run_time_parameters(domain_id, tmp_path):
     bag = tmp_path / 'bag'
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, record=bag) as g:
         rec = g.recorder
-        assert '/hvts/plant_status' not in rec.subscribed_topics()
+        assert '/plant_status' not in rec.subscribed_topics()
         (r,) = g.set_params(rec, bag_path=str(tmp_path / 'other'))
         assert not r.successful and "'bag_path'" in r.reason
         (r,) = g.set_params(rec, exclude_topics=['/clock', '/rosout', '/parameter_events'])
         assert r.successful
-        g.wait_for(lambda: '/hvts/plant_status' in rec.subscribed_topics(), timeout=30)
+        g.wait_for(lambda: '/plant_status' in rec.subscribed_topics(), timeout=30)
         g.run_cycles(1, timeout=120)
     from rosbags.highlevel import AnyReader
     with AnyReader([bag]) as r:
-        assert {c.topic: c.msgcount for c in r.connections}['/hvts/plant_status'] > 0
+        assert {c.topic: c.msgcount for c in r.connections}['/plant_status'] > 0
     assert not (tmp_path / 'other').exists()
 
 

@@ -24,18 +24,18 @@ class FixedTimingEcu(Node):
     and sends the two commands ahead of time; the plant applies each exactly at its
     execution_time. It listens to the valve events (what a closed-loop ECU learns from;
     the plants also wait for that subscription before they join the clock). With report, it
-    tells the lockstep crank on /hvts/ecu_reached the stamp of each crank state it has acted
+    tells the lockstep crank on ecu_reached the stamp of each crank state it has acted
     on, so that the clock waits for it (EngineGraph(ecu_reports=True))."""
     OPEN_DEG, CLOSE_DEG, SEND_AT_DEG = 10.0, 230.0, 500.0
 
     def __init__(self, report=False, **kwargs):
         super().__init__('my_ecu', **kwargs)
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.reached = self.create_publisher(Clock, '/hvts/ecu_reached', qos) if report else None
-        self.pub = self.create_publisher(SolenoidCommand, '/cyl1/solenoid_command', qos)
-        self.create_subscription(CrankState, '/crank_state', self.on_crank, qos)
+        self.reached = self.create_publisher(Clock, 'ecu_reached', qos) if report else None
+        self.pub = self.create_publisher(SolenoidCommand, 'cyl1/solenoid_command', qos)
+        self.create_subscription(CrankState, 'crank_state', self.on_crank, qos)
         self.events = []
-        self.create_subscription(ValveEvent, '/hvts/valve_events', self.events.append, qos)
+        self.create_subscription(ValveEvent, 'valve_events', self.events.append, qos)
         self.epoch = time.time_ns()  # identifies this command stream [ns]
         self.sequence = 0
         self.sent_for_cycle = -1
@@ -60,7 +60,7 @@ class FixedTimingEcu(Node):
 
 
 # in process, one executor runs the ECU's callbacks between the crank's ticks; with plant
-# processes the ECU reports on /hvts/ecu_reached, or its commands could reach them late
+# processes the ECU reports on ecu_reached, or its commands could reach them late
 @pytest.mark.parametrize('processes,report', [(False, False), (True, True)])
 def test_a_third_party_ecu_against_the_simulated_engine(domain_id, processes, report):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, processes=processes,
@@ -97,7 +97,7 @@ def test_fault_injection_through_the_parameter_service(domain_id):
 
 def test_a_third_party_ecu_as_its_own_process(domain_id):
     """ecu= a command line: the harness starts it on the graph's domain and stops it. It reports
-    on /hvts/ecu_reached (ecu_reports=True): in lockstep the clock would not wait for it
+    on ecu_reached (ecu_reports=True): in lockstep the clock would not wait for it
     otherwise, and a process of its own falls behind such a clock."""
     import sys
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, ecu_reports=True,

@@ -1,15 +1,18 @@
-"""crank_node: the one time source. Publishes /clock and /crank_state.
+"""crank_node: the one time source. Publishes clock and crank_state, relative names in the
+engine namespace (the root by default: /clock, /crank_state; `-r __ns:=/engine_a` moves
+the engine: /engine_a/clock, /engine_a/crank_state, and every name below).
 
 Modes:
 * lockstep: the clock advances by tick_period only when every plant listed in
-  lockstep_plants (a count) has reported on /hvts/plant_status that it has
+  lockstep_plants (a count) has reported on plant_status that it has
   integrated up to the current time. Deterministic; as fast as the machine allows.
-  With lockstep_ecu the ECU is waited for as well: it reports on /hvts/ecu_reached
+  With lockstep_ecu the ECU is waited for as well: it reports on ecu_reached
   (rosgraph_msgs/Clock) the stamp of each crank state it has acted on, so no
   command is computed from a crank state that the engine has already left behind
   (while crank_signal is false there is nothing for the ECU to act on, and it is
   not waited for). A participant silent for lockstep_timeout seconds of wall time (killed, hung) is left
-  out of the handshake, and reported on /diagnostics, until it reports again;
+  out of the handshake, and reported on /diagnostics (status <engine>/hvts/crank_node,
+  hvts/crank_node in the root), until it reports again;
   the engine goes on without it instead of stalling.
 * realtime: the clock is paced by the wall clock at real_time_factor; a tick that
   comes late is counted as an overrun (the clock then catches up in one step).
@@ -21,7 +24,9 @@ must treat as no signal.
 Time: the crank is the time source, so it never runs on sim time itself: a
 use_sim_time true that reaches it (e.g. a params file's `/**` section, as in
 config/engine.yaml) is forced to false at start with one WARN line, and refused at
-run time. Its timers (ticks, lockstep timeout, diagnostics) run on the steady clock.
+run time. A node in a namespaced engine that runs on sim time follows that engine's clock
+with `-r /clock:=/engine_a/clock` (the harness gives its nodes that remap). Its timers
+(ticks, lockstep timeout, diagnostics) run on the steady clock.
 
 Falling behind (realtime): each tick that comes late is an overrun, logged at WARN
 (at most once a second) and counted on /diagnostics: WARN while overruns occur,
@@ -45,6 +50,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from ..engine import CYCLE, rpm_to_rad_s
+from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, PLANT_STATUS_TOPIC,
+                      diagnostic_name)
 from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
 
 RANGES = {
@@ -69,7 +76,8 @@ class CrankNode(Node):
         if self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
             self.get_logger().warning('use_sim_time forced to false: crank_node is the time source '
-                                      '(it publishes /clock) and cannot wait on its own clock')
+                                      f'(it publishes {self.resolve_topic_name(CLOCK_TOPIC)}) and cannot wait on its own '
+                                      'clock')
         self.rpm = declare(self, 'engine_speed_rpm', 3000.0, 'engine speed set point', 0.0, 9000.0, 'rpm')
         self.ramp = declare(self, 'speed_ramp_rpm_per_s', 2000.0, 'speed ramp rate', 1.0, 1e6, 'rpm/s')
         self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime')
@@ -78,12 +86,12 @@ class CrankNode(Node):
         self.tick = declare(self, 'tick_period', 0.005, 'sim time between clock ticks', 1e-5, 0.01, 's')
         self.n_plants = declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000)
         self.lockstep_ecu = declare(self, 'lockstep_ecu', True,
-                                    'lockstep also waits for the ECU (/hvts/ecu_reached)')
+                                    'lockstep also waits for the ECU (ecu_reached)')
         self.lockstep_timeout = declare(self, 'lockstep_timeout', 3.0,
                                         'wall time after which a silent plant is left out of the lockstep',
                                         0.01, 3600.0, 's')
         self.gate_subscribers = declare(self, 'start_gate_subscribers', 0,
-                                        'also hold t = 0 until /crank_state has this many subscriptions '
+                                        'also hold t = 0 until crank_state has this many subscriptions '
                                         '(a harness counts its plants, ECU, observer and recorder)',
                                         0, 10000)
         self.stop_after_cycles = declare(self, 'stop_after_cycles', 0,
@@ -110,11 +118,12 @@ class CrankNode(Node):
         self.dropped: set[str] = set()
         self._last_timer = time.monotonic()
         self.tick_wall = time.monotonic()  # wall time at which the current tick was published
-        self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
-        self.state_pub = self.create_publisher(CrankState, '/crank_state', RELIABLE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(PlantStatus, '/hvts/plant_status', self._on_status, RELIABLE)
-        self.create_subscription(Clock, '/hvts/ecu_reached', self._on_ecu, CLOCK_QOS)
+        self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+        self.state_pub = self.create_publisher(CrankState, CRANK_STATE_TOPIC, RELIABLE)
+        self.crank_topic = self.state_pub.topic_name  # resolved: <engine namespace>/crank_state
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, self._on_status, RELIABLE)
+        self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
         self.wall0 = None
         self.stopped = False
         self._last_repeat = 0.0
@@ -130,11 +139,12 @@ class CrankNode(Node):
         if self.mode == 'realtime':
             self._raise_priority()
         self._publish()
-        waits = [f'{self.n_plants} plant(s) report on /hvts/plant_status'] if self.n_plants else []
+        waits = ([f'{self.n_plants} plant(s) report on {self.resolve_topic_name(PLANT_STATUS_TOPIC)}']
+                 if self.n_plants else [])
         if self._waiting_for_ecu():
-            waits.append('the ECU reports on /hvts/ecu_reached')
+            waits.append(f'the ECU reports on {self.resolve_topic_name(ECU_REACHED_TOPIC)}')
         if self.gate_subscribers:
-            waits.append(f'/crank_state has {self.gate_subscribers} subscriptions')
+            waits.append(f'{self.crank_topic} has {self.gate_subscribers} subscriptions')
         self.get_logger().info(
             f'ready: {self.mode}, {self.rpm:.0f} rpm, tick {self.tick * 1e3:g} ms'
             + (f', real-time factor {self.rtf:g}' if self.mode == 'realtime' else '')
@@ -158,7 +168,7 @@ class CrankNode(Node):
                               f'start only ({READ_ONLY[p.name]})')
             if p.name == 'use_sim_time' and p.value:
                 return result("parameter 'use_sim_time' = True is invalid: allowed false (crank_node is "
-                              'the time source: it publishes /clock)')
+                              'the time source: it publishes the clock)')
         return result(None)
 
     def _post_set(self, params):
@@ -226,12 +236,13 @@ class CrankNode(Node):
         missing = []
         n = len(self.plant_time) - ('ecu' in self.plant_time)
         if n < self.n_plants:
-            missing.append(f'{self.n_plants - n} of {self.n_plants} plant(s) on /hvts/plant_status')
+            missing.append(f'{self.n_plants - n} of {self.n_plants} plant(s) on plant_status')
         if self._waiting_for_ecu() and 'ecu' not in self.plant_time:
-            missing.append('the ECU on /hvts/ecu_reached')
-        subs = self.count_subscribers('/crank_state')
+            missing.append('the ECU on ecu_reached')
+        subs = self.count_subscribers(self.crank_topic)
         if subs < self.gate_subscribers:
-            missing.append(f'{self.gate_subscribers - subs} of {self.gate_subscribers} /crank_state subscription(s)')
+            missing.append(f'{self.gate_subscribers - subs} of {self.gate_subscribers} {self.crank_topic} '
+                           'subscription(s)')
         return missing
 
     def _step(self):
@@ -315,7 +326,7 @@ class CrankNode(Node):
         if not self._gate_open:
             self._gate_open = True
             self.get_logger().info(f'start gate open: {len(self.plant_time) - ("ecu" in self.plant_time)} '
-                                   f'plant(s), {self.count_subscribers("/crank_state")} /crank_state '
+                                   f'plant(s), {self.count_subscribers(self.crank_topic)} {self.crank_topic} '
                                    'subscriptions; clock running')
         if self.mode == 'lockstep':
             for _ in range(64):  # several ticks per timer call when plants keep up
@@ -343,7 +354,9 @@ class CrankNode(Node):
         late = self.overruns - o0
         level = (DiagnosticStatus.OK if late == 0 else
                  DiagnosticStatus.ERROR if late > 0.1 * max(self.k - k0, 1) else DiagnosticStatus.WARN)
-        st = DiagnosticStatus(name='hvts/crank_node', hardware_id='crank', level=level,
+        ns = self.get_namespace()
+        st = DiagnosticStatus(name=diagnostic_name(ns, 'hvts/crank_node'), hardware_id=diagnostic_name(ns, 'crank'),
+                              level=level,
                               message=f'{self.mode}, {self.speed * 60 / 2 / math.pi:.0f} rpm'
                               + (f'; {late} overrun tick(s) of {self.k - k0} since the last status' if late else ''))
         st.values = [KeyValue(key='sim_time', value=f'{self.t:.6f}'),

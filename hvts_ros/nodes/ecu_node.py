@@ -1,15 +1,16 @@
 """ecu_node: the ROS adapter of hvts_ros.ecu.EcuCore (timing map, schedule, closed loop,
 partial lift, monitors: see there).
 
-In: /crank_state, /hvts/valve_events, the parameters of each valve's plant node
-(/<valve_id>/plant_node, read once its parameter service is up and followed on
+Names are relative, in the engine namespace (the node's own; the root by default).
+In: crank_state, valve_events, the parameters of each valve's plant node
+(<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
-until then) and /crank_node's mode and lockstep_timeout (the crank watchdog outlasts
-the crank's wait on a silent plant). Out: /cyl<N>/solenoid_command, /diagnostics (hvts/ecu: every second and
-at once on a fault change), /hvts/ecu_reached (lockstep: the stamp of each crank state
-acted on). The crank watchdog and the diagnostics run on a steady clock, so that they
-fire when the sim time stops. cylinders and valves_per_cylinder are read-only; every
-other parameter takes effect when set.
+until then) and <engine>/crank_node's mode and lockstep_timeout (the crank watchdog
+outlasts the crank's wait on a silent plant). Out: cyl<N>/solenoid_command, /diagnostics
+(status hvts/ecu, <engine>/hvts/ecu outside the root: every second and at once on a fault
+change), ecu_reached (lockstep: the stamp of each crank state acted on). The crank watchdog
+and the diagnostics run on a steady clock, so that they fire when the sim time stops.
+cylinders and valves_per_cylinder are read-only; every other parameter takes effect when set.
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from rosgraph_msgs.msg import Clock
 from ..ecu import DEFAULT_MAP, LOOP, MONITOR, EcuCore, validate_timing_map
 from ..model.params import ParameterError, ValveParams
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, VALVE_EVENTS_TOPIC, check_number,
-                      command_topic, plant_node_name)
+                      command_topic, diagnostic_name, engine_topic, plant_node_name)
 from .common import CLOCK_QOS, RELIABLE, NodeParameters, declare, result, s_to_stamp, stamp_to_s, steady_clock
 
 
@@ -49,15 +50,17 @@ class EcuNode(Node):
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         # the plants' parameters, for the feed-forward
-        self.plants = NodeParameters(self, {plant_node_name(v): v for v in self.core.valves},
+        ns = self.get_namespace()
+        self.plants = NodeParameters(self, {plant_node_name(v, ns): v for v in self.core.valves},
                                      list(ValveParams.spec()), self._plant_params)
         # how long the crank waits on a silent plant in lockstep (the crank watchdog outlasts it)
         self.crank_params = {'mode': 'lockstep', 'lockstep_timeout': 0.0}
-        self.crank = NodeParameters(self, {'/crank_node': 'crank'}, list(self.crank_params), self._crank_wait)
+        self.crank = NodeParameters(self, {engine_topic(ns, 'crank_node'): 'crank'}, list(self.crank_params),
+                                    self._crank_wait)
         self.create_timer(0.1, self._watchdog, clock=steady_clock())
         self.create_timer(1.0, self._diagnostics, clock=steady_clock())
         self.get_logger().info(f'ECU of {len(self.core.valves)} valves ready (ecu_epoch {self.core.epoch}); '
-                               f'waiting for {CRANK_STATE_TOPIC}')
+                               f'waiting for {self.resolve_topic_name(CRANK_STATE_TOPIC)}')
 
     # what tests and tools read
     faults = property(lambda self: self.core.faults)
@@ -124,7 +127,9 @@ class EcuNode(Node):
 
     def _diagnostics(self):
         lvl, msg, values = self.core.health()
-        st = DiagnosticStatus(name='hvts/ecu', hardware_id='ecu', level=bytes([lvl]), message=msg,
+        ns = self.get_namespace()
+        st = DiagnosticStatus(name=diagnostic_name(ns, 'hvts/ecu'), hardware_id=diagnostic_name(ns, 'ecu'),
+                              level=bytes([lvl]), message=msg,
                               values=[KeyValue(key=k, value=v) for k, v in values])
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(max(self.core.last_clock, 0.0))

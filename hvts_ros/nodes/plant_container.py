@@ -1,7 +1,7 @@
 """plant_container: the plant nodes of several valves in one process, on one executor.
 
 ROS 2 composition for the plants: each valve is still its own plant_node, with its
-own name (/<valve_id>/plant_node), parameters, topics, diagnostics and run-time
+own name (<engine>/<valve_id>/plant_node), parameters, topics, diagnostics and run-time
 parameter service, exactly as `ros2 run hvts_ros plant_node` would start it; only the
 process, the DDS participant, the executor and the integration are shared: the valves of
 the container are integrated together (model.valve.SharedBank), one kernel call per clock
@@ -13,13 +13,14 @@ reach one participant once instead of once per process and the integration is ba
     ros2 run hvts_ros plant_container --ros-args -p "valve_ids:=[cyl1_intake1, cyl1_intake2]" \\
         --params-file config/engine.yaml
 
-Parameters: valve_ids (string array) on the container node /plant_container; every
+Parameters: valve_ids (string array) on the container node <engine>/plant_container; every
 other -p and params-file entry reaches each plant node as it would a lone plant_node
-(`plant_node:` sections and `/**` apply to all of them; `/<valve_id>/plant_node:` to one).
-Do not remap __ns: it would put every plant node in the same namespace. The container
-subscribes to /crank_state once for all its plants, and to each cylinder's command topic
-once (a command goes to the plant it names): count it as one subscriber in the crank's
-start_gate_subscribers.
+(`/**/plant_node:` sections and `/**` apply to all of them; `/<valve_id>/plant_node:` to one).
+Namespace: the container's own is the engine namespace (`-r __ns:=/engine_a` moves it with
+its engine); each plant node gets <engine>/<valve_id> by a remap of its own, which rcl
+applies before the process-wide one. The container subscribes to crank_state once for all
+its plants, and to each cylinder's command topic once (a command goes to the plant it
+names): count it as one subscriber in the crank's start_gate_subscribers.
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from hvts_msgs.msg import CrankState, SolenoidCommand
 from ..model.params import ParameterError
 from ..model.valve import BankPool
 from ..engine import parse_valve_id
-from ..schema import CRANK_STATE_TOPIC, command_topic
+from ..schema import CRANK_STATE_TOPIC, command_topic, plant_namespace
 from .common import RELIABLE, declare
 from .plant_node import PlantNode
 
@@ -51,9 +52,12 @@ def plant_container():
         return pool
 
     try:
+        ns = boot.get_namespace()  # the engine's
         for vid in ids:
-            nodes.append(PlantNode(valve_id=vid, namespace=vid, bank_for=bank_for, fanout=True,
-                                   parameter_overrides=[Parameter('valve_id', value=vid)]))
+            # a node's own __ns remap beats the process-wide one, which moved the container
+            nodes.append(PlantNode(valve_id=vid, namespace=plant_namespace(vid, ns), bank_for=bank_for,
+                                   fanout=True, parameter_overrides=[Parameter('valve_id', value=vid)],
+                                   cli_args=['--ros-args', '-r', f'__ns:={plant_namespace(vid, ns)}']))
         plants = nodes[1:]
 
         def on_crank(msg):  # one subscription for the process: each plant takes the state in turn

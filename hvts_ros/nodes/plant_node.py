@@ -1,13 +1,19 @@
 """plant_node: the ROS adapter of hvts_ros.plant.PlantCore, one valve (commands, join,
 integration, events, faults: see there).
 
-In: /crank_state (the time base: one state per clock tick; a plant does not subscribe to
-/clock, which halves the messages it takes per tick) and /cyl<N>/solenoid_command. Out:
-ValveState batches on /hvts/<valve_id>/state every publish_period of sim time, one
-ValveEvent per actuation on /hvts/valve_events, PlantStatus on /hvts/plant_status after
-every clock tick (or every status_period of sim time and after each event, when the crank
-runs in real time), health on /diagnostics (every second of wall time, on a steady clock,
-and at once on an ERROR).
+Names: the node is plant_node in the namespace <engine>/<valve_id> (`-r
+__ns:=/cyl1_intake1` in the root engine, /engine_a/cyl1_intake1 in engine /engine_a; a
+namespace that does not end in the valve id is refused), so one `plant_node:` section of a
+params file reaches every plant. Its own topic is the relative `state`, under its node
+namespace; the engine's topics are one level up, named from the engine namespace (the
+parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time base: one
+state per clock tick; a plant does not subscribe to the clock, which halves the messages
+it takes per tick) and <engine>/cyl<N>/solenoid_command. Out: ValveState batches on
+<engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
+on <engine>/valve_events, PlantStatus on <engine>/plant_status after every clock tick (or
+every status_period of sim time and after each event, when the crank runs in real time),
+health on /diagnostics (status hvts/plant/<valve_id>, prefixed with the engine namespace
+outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
 
 Every ValveParams field is a parameter (same name, SI units); with the plant settings
 (plant.SETTINGS) and `fault` they take effect when set at run time; valve_id,
@@ -29,7 +35,8 @@ from ..model.params import ParameterError, ValveParams
 from ..model.valve import warm_up
 from ..plant import FAULTS, REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
-                      VALVE_EVENTS_TOPIC, WARN, command_topic, state_topic)
+                      VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
+                      engine_topic, parent_namespace)
 from .common import RELIABLE, declare, result, s_to_stamp, stamp_to_s, steady_clock
 
 
@@ -58,22 +65,28 @@ class PlantNode(Node):
         decimation = declare(self, 'sample_decimation', 10, 'publish every n-th RK4 step', 1, 100000, read_only=True)
         params = ValveParams.from_mapping({n: declare(self, n, float(m['default']), m['description'], m['lo'],
                                                       m['hi'], m['unit']) for n, m in ValveParams.spec().items()})
+        own = self.get_namespace()
+        if own.rstrip('/').rpartition('/')[2] != vid:
+            raise ParameterError('__ns', own, f'<engine namespace>/{vid}, the valve id last (e.g. -r __ns:=/{vid})',
+                                 "a plant's node and topics are under its valve")
+        self.engine_ns = ns = parent_namespace(own)
         warm_up(params)
         self.plant = PlantCore(vid, params, decimation, fault,
                                bank=bank_for(params.dt) if bank_for else None, **settings)
         self.valve_id = vid
-        self.state_pub = self.create_publisher(ValveState, state_topic(vid), RELIABLE)
-        self.event_pub = self.create_publisher(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE)
-        self.status_pub = self.create_publisher(PlantStatus, PLANT_STATUS_TOPIC, RELIABLE)
+        self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
+        self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
+        self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         if not fanout:
-            self.create_subscription(SolenoidCommand, command_topic(cyl), self.on_command, RELIABLE)
+            self.create_subscription(SolenoidCommand, engine_topic(ns, command_topic(cyl)), self.on_command,
+                                     RELIABLE)
         if not fanout:
-            self.create_subscription(CrankState, CRANK_STATE_TOPIC, self.on_crank, RELIABLE)
+            self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC), self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         self.create_timer(1.0, self.diagnostics, clock=steady_clock())
-        self.get_logger().info(f'{vid}: plant ready; waiting for {CRANK_STATE_TOPIC}')
+        self.get_logger().info(f'{vid}: plant ready; waiting for {engine_topic(ns, CRANK_STATE_TOPIC)}')
 
     def _log(self, level, text, throttle=0.0):
         log = self.get_logger()  # (rclpy wants one severity and one throttle per call site)
@@ -145,7 +158,8 @@ class PlantNode(Node):
 
     def diagnostics(self):
         lvl, msg, values = self.plant.health()
-        st = DiagnosticStatus(name=f'hvts/plant/{self.valve_id}', hardware_id=self.valve_id, level=bytes([lvl]),
+        st = DiagnosticStatus(name=diagnostic_name(self.engine_ns, f'hvts/plant/{self.valve_id}'),
+                              hardware_id=diagnostic_name(self.engine_ns, self.valve_id), level=bytes([lvl]),
                               message=msg, values=[KeyValue(key=k, value=v) for k, v in values])
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(self.plant.valve.t)

@@ -8,10 +8,12 @@ accept it. It is written with the pure-Python `rosbags` library (no rosbag2_py
 wheel exists); subscriptions are raw (`raw=True`), so the CDR bytes go into the
 bag as they came off the wire, never decoded.
 
-Which topics: `topics` (explicit names) or, if that is empty, every topic that
-appears in the graph except `exclude_topics` (by default /clock, which
-`ros2 bag play --clock` regenerates; /hvts/plant_status, the per-tick lockstep
-handshake; /rosout and /parameter_events). The graph is polled every
+Which topics: `topics` (explicit names) or, if that is empty, every topic of its
+engine (under the recorder's namespace, the engine namespace: the whole graph in the
+root) and /diagnostics, except `exclude_topics` (by default clock, which
+`ros2 bag play --clock` regenerates; plant_status, the per-tick lockstep handshake;
+/rosout and /parameter_events). Relative names in both lists are resolved against the
+recorder's namespace, as rcl resolves a topic name. The graph is polled every
 `discovery_period` seconds (topics, exclude_topics, discovery_period and chunk_period may be set
 at run time and apply from the next poll on; bag_path, log_time and compression are
 fixed at start); like `ros2 bag record`, a topic is recorded from the
@@ -19,7 +21,7 @@ moment its first publisher is discovered. `subscribed_topics()` tells a harness
 what is already covered, so that it can start the clock only after that.
 
 Timestamps: `log_time` (read-only) = sim (default): each message is logged at the
-sim time of the newest /clock the recorder has heard (the crank publishes /clock
+sim time of the newest clock message of its engine the recorder has heard (the crank publishes /clock
 before the crank state of the same tick), so the bag's timeline is the engine's and
 `ros2 bag play --clock` replays it at the engine's pace; = system: at its receive
 time on the system clock (what `ros2 bag record` does without --use-sim-time). The
@@ -51,9 +53,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..schema import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC
 from .common import CLOCK_QOS, declare
 
-DEFAULT_EXCLUDE = ['/clock', '/hvts/plant_status', '/rosout', '/parameter_events']
+DEFAULT_EXCLUDE = [CLOCK_TOPIC, PLANT_STATUS_TOPIC, '/rosout', '/parameter_events']
 _PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
                'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
 
@@ -125,7 +128,7 @@ class RecorderNode(Node):
                                     'closed and flushed (what a SIGKILL can lose at most)', 0.001, 60.0, 's')
         self.log_time = self.declare_parameter(
             'log_time', 'sim', ParameterDescriptor(read_only=True, description=(
-                'clock of the bag\'s log times: sim (the newest /clock) or system'))).value
+                'clock of the bag\'s log times: sim (the newest clock of the engine) or system'))).value
         self.compression = self.declare_parameter(
             'compression', 'zstd', ParameterDescriptor(read_only=True, description=(
                 'MCAP chunk compression: zstd or none'))).value
@@ -134,8 +137,10 @@ class RecorderNode(Node):
             if value not in allowed:
                 raise RecorderError(f"parameter '{name}' = {value!r} is invalid: allowed "
                                     + ' or '.join(repr(a) for a in allowed))
-        self.topics = list(self.get_parameter_or('topics', Parameter('topics', value=[])).value or [])
-        self.exclude = set(self.get_parameter('exclude_topics').value or [])
+        self.topics = self._resolve(self.get_parameter_or('topics', Parameter('topics', value=[])).value)
+        self.exclude = set(self._resolve(self.get_parameter('exclude_topics').value))
+        ns = self.get_namespace()
+        self.scope = '/' if ns == '/' else ns + '/'  # the engine's topics
         if not path:
             path = time.strftime('hvts_bag_%Y%m%d_%H%M%S')
         self.path = Path(path)
@@ -160,7 +165,7 @@ class RecorderNode(Node):
         self.writer.set_custom_data('hvts.log_time_clock', self.log_time)
         self.sim_ns = 0  # newest /clock heard [ns]
         if self.log_time == 'sim':
-            self.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
+            self.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
         self.subs = {}
         self.counts: dict[str, int] = {}
         self.errors: dict[str, str] = {}  # topic -> why it cannot be recorded
@@ -171,7 +176,8 @@ class RecorderNode(Node):
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         which = (', '.join(self.topics) if self.topics else
-                 'every topic except ' + ', '.join(sorted(self.exclude)))
+                 f'every topic under {self.scope} and {DIAGNOSTICS_TOPIC} except '
+                 + ', '.join(sorted(self.exclude)))
         self.get_logger().info(f'ready: recording into {self.path} (MCAP, {self.compression} chunks, '
                                f'{self.log_time} log time): {which}, each from its first publisher on')
 
@@ -196,17 +202,22 @@ class RecorderNode(Node):
         stay recorded: a bag's connections cannot be removed)."""
         for p in params:
             if p.name == 'topics':
-                self.topics = list(p.value or [])
+                self.topics = self._resolve(p.value)
             elif p.name == 'exclude_topics':
-                self.exclude = set(p.value or [])
+                self.exclude = set(self._resolve(p.value))
             elif p.name == 'chunk_period':
                 self.chunk_period = float(p.value)
             elif p.name == 'discovery_period':
                 self.discovery_period = float(p.value)
                 self.discovery_timer.timer_period_ns = int(self.discovery_period * 1e9)
 
+    def _resolve(self, names) -> list[str]:
+        return [self.resolve_topic_name(n) for n in (names or [])]
+
     def wanted(self, topic: str) -> bool:
-        return topic in self.topics if self.topics else topic not in self.exclude
+        if self.topics:
+            return topic in self.topics
+        return (topic.startswith(self.scope) or topic == DIAGNOSTICS_TOPIC) and topic not in self.exclude
 
     def _discover(self):
         if self.closed:
