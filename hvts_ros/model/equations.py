@@ -274,10 +274,11 @@ def cushion_force(y, v, stroke, lc_inv, c_cush):
 
 
 @njit(**_JIT)
-def rhs_range(S, P, FE, D, Q, j0, j1):
+def rhs_range(S, P, FE, PU, D, Q, j0, j1):
     """ds/dt of valves j0..j1-1: columns of S (N_STATE, n) into D; flows of eqs. (4)-(6), (11) into Q.
 
-    S, P, D, Q are flat views of (rows, NB) arrays: row r of valve j at r * NB + j. With
+    FE[j]: external force on valve j [N]; PU[j]: pressure upstream of valve j's supply line
+    [Pa] (its set point p_set, or the pressure of the rail that feeds it). S, P, D, Q are flat views of (rows, NB) arrays: row r of valve j at r * NB + j. With
     the row stride NB a compile-time constant, LLVM sees every row of an array as one
     object at constant offsets and vectorises the loop over valves (SIMD lanes) with a
     handful of runtime alias checks; one valve is the range (j, j + 1) through the same
@@ -292,7 +293,8 @@ def rhs_range(S, P, FE, D, Q, j0, j1):
     Spool (section 3.1): coil lag di/dt = (u - i)/tau; m_s x'' = F_sol i - k x - c x'
     + flow force (section 2.1) + stop contacts. Actuator (7) with the moving mass of (1);
     chambers by continuity (8): V/E(p) dp/dt = Q - A dy/dt - Q_v with absorption (9)
-    Q_h = A dy/dt and leakage (11). Supply line: C_s dp_s/dt = G_s (p_set - p_s) - Q_supply.
+    Q_h = A dy/dt and leakage (11). Supply line: C_s dp_s/dt = G_s (p_up - p_s) - Q_supply, p_up =
+    PU[j].
     """
     for jj in range(j1 - j0):
         # an unsigned index: numba then skips negative-index wraparound, whose selects
@@ -358,7 +360,7 @@ def rhs_range(S, P, FE, D, Q, j0, j1):
         vb = P[np.uint64(P_VB0 * NB) + j] + a2 * (stroke - y)
         D[np.uint64(S_PA * NB) + j] = bulk_modulus(pa, pf, es, he) / va * (qa - a1 * v - qv)
         D[np.uint64(S_PB * NB) + j] = bulk_modulus(pb, pf, es, he) / vb * (qb + a2 * v + qv)
-        D[np.uint64(S_PS * NB) + j] = (P[np.uint64(P_GS * NB) + j] * (P[np.uint64(P_PS_SET * NB) + j] - ps) - qs) * P[np.uint64(P_INV_CS * NB) + j]
+        D[np.uint64(S_PS * NB) + j] = (P[np.uint64(P_GS * NB) + j] * (PU[j] - ps) - qs) * P[np.uint64(P_INV_CS * NB) + j]
         D[np.uint64(S_ENERGY * NB) + j] = ps * qs
         # actuator motion (7) with the moving mass of (1): A_1 p_A - A_2 p_B - A_rod p_amb
         # - F_t - F_zew - safety spring + cushions + seat - end stop (pressures are absolute:
@@ -376,23 +378,33 @@ def rhs_range(S, P, FE, D, Q, j0, j1):
 
 
 @njit(**_JIT)
-def rhs(s, pv, f_ext, ds, q):
-    """ds = ds/dt of one valve's state s (see module docstring); q <- its flows (rhs_range)."""
+def rhs_fed(s, pv, f_ext, p_up, ds, q):
+    """ds = ds/dt of one valve's state s whose supply line is fed at pressure p_up [Pa] (a rail);
+    q <- its flows (rhs_range)."""
     S = np.zeros(N_STATE * NB)
     P = np.ones(N_PARAMS * NB)
     D = np.empty(N_STATE * NB)
     Q = np.empty(N_FLOWS * NB)
     fe = np.zeros(NB)
     fe[0] = f_ext
+    pu = np.zeros(NB)
+    pu[0] = p_up
     for i in range(N_STATE):
         S[i * NB] = s[i]
     for i in range(N_PARAMS):
         P[i * NB] = pv[i]
-    rhs_range(S, P, fe, D, Q, 0, 1)
+    rhs_range(S, P, fe, pu, D, Q, 0, 1)
     for i in range(N_STATE):
         ds[i] = D[i * NB]
     for i in range(N_FLOWS):
         q[i] = Q[i * NB]
+
+
+@njit(**_JIT)
+def rhs(s, pv, f_ext, ds, q):
+    """ds = ds/dt of one valve's state s (see module docstring), its supply line fed at its set
+    point p_set; q <- its flows (rhs_range)."""
+    rhs_fed(s, pv, f_ext, pv[P_PS_SET], ds, q)
 
 
 @njit(**_JIT)
@@ -437,3 +449,93 @@ def rest_state(params: ValveParams, command: float = U_CLOSE) -> np.ndarray:
         - p.area_rod * p.ambient_pressure - p.safety_spring_preload - p.external_force
     s[S_Y] = f / (p.seat_stiffness + p.safety_spring_stiffness)
     return s
+
+
+# --- the shared supply rail (params.RailParams) ----------------------------------------
+# rail state: pressure, pump delivery, and the energies delivered by the pump and spilled by
+# the relief valve
+R_P, R_Q_PUMP, R_E_PUMP, R_E_RELIEF = range(4)
+N_RAIL = 4
+RAIL_STATE_NAMES = ('rail_pressure', 'pump_flow', 'pump_energy', 'relief_energy')
+(RP_QMAX, RP_PSET, RP_K_BAND, RP_FIXED, RP_INV_TAU, RP_PCRACK, RP_GREL, RP_WREL, RP_VRAIL, RP_VACC,
+ RP_P0, RP_INV_N, RP_WACC, RP_PFLOOR, RP_E_SLOPE, RP_HALF_E0) = range(16)
+N_RAIL_PARAMS = 16
+
+
+def pack_rail(rail, oil: ValveParams) -> np.ndarray:
+    """RailParams -> float64 vector read by rail_rhs; the rail's oil is the valves' (eq. (3))."""
+    v = np.empty(N_RAIL_PARAMS)
+    v[RP_QMAX] = rail.pump_flow
+    v[RP_PSET] = rail.pump_pressure
+    v[RP_K_BAND] = 8.0 / rail.pump_pressure_band
+    v[RP_FIXED] = 1.0 if rail.pump_control == 'flow' else 0.0
+    v[RP_INV_TAU] = 1.0 / rail.pump_response_time
+    v[RP_PCRACK] = rail.relief_pressure
+    v[RP_GREL] = rail.relief_conductance
+    v[RP_WREL] = rail.relief_smoothing_pressure
+    v[RP_VRAIL] = rail.rail_volume
+    v[RP_VACC] = rail.accumulator_volume
+    v[RP_P0] = rail.accumulator_precharge
+    v[RP_INV_N] = 1.0 / rail.accumulator_polytropic_index
+    v[RP_WACC] = rail.accumulator_smoothing_pressure
+    v[RP_PFLOOR] = oil.pressure_floor
+    v[RP_E_SLOPE] = 99.0 / oil.bulk_modulus_reference_pressure
+    v[RP_HALF_E0] = 0.5 * oil.bulk_modulus
+    return v
+
+
+@njit(**_JIT)
+def pump_demand(p, RP):
+    """Pump delivery the compensator asks for at rail pressure p [m^3/s]: Q_max with a fixed
+    displacement; with the compensator Q_max / (1 + exp(z)), z = 8 (p - p_set + band/2) / band:
+    full flow below p_set - band, half at p_set - band/2, 2 % at p_set."""
+    z = (p - RP[RP_PSET]) * RP[RP_K_BAND] + 4.0
+    e = exp_neg(abs(z))
+    comp = e / (1.0 + e) if z > 0.0 else 1.0 / (1.0 + e)
+    fixed = RP[RP_FIXED]
+    return RP[RP_QMAX] * (fixed + (1.0 - fixed) * comp)
+
+
+@njit(**_JIT)
+def rail_flows(p, RP):
+    """(Q_relief, C_r) of the rail at pressure p [m^3/s, m^3/Pa].
+
+    Relief: G_rel max(p - p_crack, 0), the max smooth, 0.5 (d + sqrt(d^2 + w^2)).
+    C_r = V_rail / E(p) + C_acc(p): the rail's oil by eq. (3) and the accumulator's gas,
+    p V^n = p_0 V_0^n, so that the oil it holds is V_0 (1 - (p_0/p)^(1/n)) and C_acc =
+    V_0 / (n p) (p_0/p)^(1/n) above the precharge, 0 below (onset smoothed over
+    accumulator_smoothing_pressure).
+    """
+    d = p - RP[RP_PCRACK]
+    w = RP[RP_WREL]
+    q_rel = RP[RP_GREL] * 0.5 * (d + math.sqrt(d * d + w * w))
+    p0 = RP[RP_P0]
+    wa = RP[RP_WACC]
+    da = p - p0
+    pe = 0.5 * (p + p0 + math.sqrt(da * da + wa * wa))  # smooth max(p, p_0)
+    za = da / wa
+    on = 0.5 * (1.0 + za / math.sqrt(1.0 + za * za))
+    c_acc = on * RP[RP_VACC] / pe * RP[RP_INV_N] * exp_neg(ln(pe / p0) * RP[RP_INV_N])
+    c_r = RP[RP_VRAIL] / bulk_modulus(p, RP[RP_PFLOOR], RP[RP_E_SLOPE], RP[RP_HALF_E0]) + c_acc
+    return q_rel, c_r
+
+
+@njit(**_JIT)
+def rail_rhs(R, RP, S, P, A, n, DR):
+    """dR/dt of the rail state R (R_*) feeding valves 0..n-1 (flat S, P as in rhs_range):
+
+        C_r dp_r/dt = Q_pump - Q_relief - sum_j A_j G_s,j (p_r - p_s,j)
+        tau dQ_pump/dt = Q_demand(p_r) - Q_pump     (the swash plate's response, pump_demand)
+
+    and the pump's and the relief's energies p_r Q. A[j] = 1 for a valve the rail feeds, 0 for
+    one held out of the step."""
+    p = R[R_P]
+    q_pump = R[R_Q_PUMP]
+    q_rel, c_r = rail_flows(p, RP)
+    q_lines = 0.0
+    for j in range(n):
+        q_lines += A[j] * P[P_GS * NB + j] * (p - S[S_PS * NB + j])
+    DR[R_P] = (q_pump - q_rel - q_lines) / c_r
+    DR[R_Q_PUMP] = (pump_demand(p, RP) - q_pump) * RP[RP_INV_TAU]
+    DR[R_E_PUMP] = p * q_pump
+    DR[R_E_RELIEF] = p * q_rel

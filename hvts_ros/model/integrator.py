@@ -31,8 +31,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .equations import (N_FLOWS, N_INTEGRATED, N_STATE, NB, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX, S_CMD, S_ENERGY,
-                        S_PA, S_PB, S_PS, S_V, S_X, S_Y, rhs_range)
+from .equations import (N_FLOWS, N_INTEGRATED, N_RAIL, N_STATE, NB, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX,
+                        R_E_PUMP, R_E_RELIEF, R_P, R_Q_PUMP, RP_PSET, S_CMD, S_ENERGY, S_PA, S_PB, S_PS, S_V, S_X, S_Y,
+                        rail_flows, rail_rhs, rhs_range)
 
 # status codes returned by advance()
 STATUS_OK = 0
@@ -97,7 +98,7 @@ def new_monitor(state: np.ndarray) -> np.ndarray:
 
 
 @njit(**_INLINE)
-def _rk4_col(S, j, h, P, FE, K1, K2, K3, K4, T, Q):
+def _rk4_col(S, j, h, P, FE, PU, K1, K2, K3, K4, T, Q):
     """One classical RK4 step of size h on valve j, in place on its column of S.
 
     Butcher tableau 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6. Arrays are the flat
@@ -106,20 +107,20 @@ def _rk4_col(S, j, h, P, FE, K1, K2, K3, K4, T, Q):
     """
     hh = 0.5 * h
     jj = np.uint64(j)
-    rhs_range(S, P, FE, K1, Q, j, j + 1)
+    rhs_range(S, P, FE, PU, K1, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K1[r]
     T[np.uint64(S_CMD * NB) + jj] = S[np.uint64(S_CMD * NB) + jj]
-    rhs_range(T, P, FE, K2, Q, j, j + 1)
+    rhs_range(T, P, FE, PU, K2, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K2[r]
-    rhs_range(T, P, FE, K3, Q, j, j + 1)
+    rhs_range(T, P, FE, PU, K3, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + h * K3[r]
-    rhs_range(T, P, FE, K4, Q, j, j + 1)
+    rhs_range(T, P, FE, PU, K4, Q, j, j + 1)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
@@ -127,11 +128,11 @@ def _rk4_col(S, j, h, P, FE, K1, K2, K3, K4, T, Q):
 
 
 @njit(**_JIT)
-def _rk4_all(S, n, h, P, FE, K1, K2, K3, K4, T, Q):
+def _rk4_all(S, n, h, P, FE, PU, K1, K2, K3, K4, T, Q):
     """_rk4_col for valves 0..n-1 at once: loops over the valves innermost (SIMD lanes)."""
     hh = 0.5 * h
     m = np.uint64(n)
-    rhs_range(S, P, FE, K1, Q, 0, n)
+    rhs_range(S, P, FE, PU, K1, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
@@ -139,17 +140,17 @@ def _rk4_all(S, n, h, P, FE, K1, K2, K3, K4, T, Q):
     b = np.uint64(S_CMD * NB)
     for jj in range(m):
         T[b + jj] = S[b + jj]
-    rhs_range(T, P, FE, K2, Q, 0, n)
+    rhs_range(T, P, FE, PU, K2, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
             T[b + jj] = S[b + jj] + hh * K2[b + jj]
-    rhs_range(T, P, FE, K3, Q, 0, n)
+    rhs_range(T, P, FE, PU, K3, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
             T[b + jj] = S[b + jj] + h * K3[b + jj]
-    rhs_range(T, P, FE, K4, Q, 0, n)
+    rhs_range(T, P, FE, PU, K4, Q, 0, n)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
@@ -273,7 +274,7 @@ def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
 
 
 @njit(**_INLINE)
-def _step_located(S, Sf, j, h, P, Pf, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
+def _step_located(S, Sf, j, h, P, Pf, FE, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
     X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
@@ -288,7 +289,7 @@ def _step_located(S, Sf, j, h, P, Pf, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """
     for i in range(N_STATE):
         X0[i, j] = S[i, j]
-    _rk4_col(Sf, j, h, Pf, FE, K1, K2, K3, K4, T, Q)
+    _rk4_col(Sf, j, h, Pf, FE, PU, K1, K2, K3, K4, T, Q)
     _switches(S, j, P, G1)
     first = -1
     f_first = 2.0
@@ -319,7 +320,7 @@ def _step_located(S, Sf, j, h, P, Pf, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
             hc = 0.5 * (a + b)
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(Sf, j, hc, Pf, FE, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, hc, Pf, FE, PU, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
         gc = G1[first, j]
         if (gc > 0.0) == (gb > 0.0):
@@ -337,7 +338,7 @@ def _step_located(S, Sf, j, h, P, Pf, FE, K1, K2, K3, K4, T, Q, X0, G0, G1):
     if hc != b:
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(Sf, j, b, Pf, FE, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, b, Pf, FE, PU, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
     for i in range(N_SWITCH):
         G0[i, j] = G1[i, j]
@@ -392,6 +393,7 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
     K4f = K4.reshape(K4.size)
     Tf = T.reshape(T.size)
     Qf = Q.reshape(Q.size)
+    PU = P[P_PS_SET]  # every supply line fed at its own set point p_set
     t_start = k0 * dt
     for j in range(n):
         idle = results[j, R_STATUS] == STATUS_IDLE
@@ -412,7 +414,7 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
         for i in range(N_STATE):
             for j in range(n):
                 S0[i, j] = S[i, j]
-        _rk4_all(Sf, n, h, Pf, FE, K1f, K2f, K3f, K4f, Tf, Qf)
+        _rk4_all(Sf, n, h, Pf, FE, PU, K1f, K2f, K3f, K4f, Tf, Qf)
         for j in range(n):
             if results[j, R_STATUS] != STATUS_OK:
                 for i in range(N_STATE):
@@ -446,12 +448,12 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
                         y0 = S[S_Y, j]
                         v0 = S[S_V, j]
                         if n_loc < MAX_LOCATIONS:
-                            hs = _step_located(S, Sf, j, hs_max, P, Pf, FE, K1f, K2f, K3f, K4f, Tf, Qf,
+                            hs = _step_located(S, Sf, j, hs_max, P, Pf, FE, PU, K1f, K2f, K3f, K4f, Tf, Qf,
                                                X0, G0, G1)
                         else:
                             for i in range(N_STATE):
                                 X0[i, j] = S[i, j]
-                            _rk4_col(Sf, j, hs_max, Pf, FE, K1f, K2f, K3f, K4f, Tf, Qf)
+                            _rk4_col(Sf, j, hs_max, Pf, FE, PU, K1f, K2f, K3f, K4f, Tf, Qf)
                             _switches(S, j, P, G0)
                             hs = hs_max
                         results[j, R_RK4] += 1
@@ -492,3 +494,352 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
                 results[j, R_SAMPLES] = ns + 1
     for j in range(n):
         results[j, R_APPLIED] = ic[j]
+
+
+# --- valves coupled through a shared supply rail ---------------------------------------
+STATUS_RAIL_BOUND = 5
+STATUS_TEXT[STATUS_RAIL_BOUND] = 'rail pressure left physical bounds'
+# rail sample columns
+(CR_T, CR_P, CR_Q_PUMP, CR_Q_RELIEF, CR_E_PUMP, CR_E_RELIEF) = range(6)
+N_RAIL_COLS = 6
+RAIL_COLUMNS = ('t', 'rail_pressure', 'pump_flow', 'relief_flow', 'pump_energy', 'relief_energy')
+
+
+@njit(**_JIT)
+def _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
+    """One classical RK4 step of size h of the valves 0..n-1 and their rail together.
+
+    The valves' stages are _rk4_all's; at every stage the rail's stage pressure feeds each
+    valve's supply line (PU) and the lines' flows at the valves' stage states drive the rail
+    (rail_rhs), so that the coupled system is one ODE stepped with one tableau. RK (4, N_RAIL)
+    holds the rail's stage derivatives, RT its stage state.
+    """
+    hh = 0.5 * h
+    m = np.uint64(n)
+    b_cmd = np.uint64(S_CMD * NB)
+    for jj in range(m):
+        PU[jj] = R[R_P]
+    rhs_range(Sf, Pf, FE, PU, K1, Q, 0, n)
+    rail_rhs(R, RP, Sf, Pf, A, n, RK[0])
+    for i in range(N_INTEGRATED):
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            T[b + jj] = Sf[b + jj] + hh * K1[b + jj]
+    for jj in range(m):
+        T[b_cmd + jj] = Sf[b_cmd + jj]
+    for i in range(N_RAIL):
+        RT[i] = R[i] + hh * RK[0, i]
+    for jj in range(m):
+        PU[jj] = RT[R_P]
+    rhs_range(T, Pf, FE, PU, K2, Q, 0, n)
+    rail_rhs(RT, RP, T, Pf, A, n, RK[1])
+    for i in range(N_INTEGRATED):
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            T[b + jj] = Sf[b + jj] + hh * K2[b + jj]
+    for i in range(N_RAIL):
+        RT[i] = R[i] + hh * RK[1, i]
+    for jj in range(m):
+        PU[jj] = RT[R_P]
+    rhs_range(T, Pf, FE, PU, K3, Q, 0, n)
+    rail_rhs(RT, RP, T, Pf, A, n, RK[2])
+    for i in range(N_INTEGRATED):
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            T[b + jj] = Sf[b + jj] + h * K3[b + jj]
+    for i in range(N_RAIL):
+        RT[i] = R[i] + h * RK[2, i]
+    for jj in range(m):
+        PU[jj] = RT[R_P]
+    rhs_range(T, Pf, FE, PU, K4, Q, 0, n)
+    rail_rhs(RT, RP, T, Pf, A, n, RK[3])
+    h6 = h / 6.0
+    for i in range(N_INTEGRATED):
+        b = np.uint64(i * NB)
+        for jj in range(m):
+            Sf[b + jj] += h6 * (K1[b + jj] + 2.0 * K2[b + jj] + 2.0 * K3[b + jj] + K4[b + jj])
+    for i in range(N_RAIL):
+        R[i] += h6 * (RK[0, i] + 2.0 * RK[1, i] + 2.0 * RK[2, i] + RK[3, i])
+
+
+@njit(**_INLINE)
+def _hold_out(S, S0, R, R0, n, A):
+    """Columns held out of the step (A[j] = 0) back to their state at its start; the rail is
+    rolled forward from R0 only by the others (rail_rhs weighs lines by A)."""
+    for j in range(n):
+        if A[j] == 0.0:
+            for i in range(N_STATE):
+                S[i, j] = S0[i, j]
+
+
+@njit(**_JIT)
+def _step_rail_located(S, Sf, n, R, RP, h, P, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
+                       X0, XR, G0, G1):
+    """One coupled RK4 (sub)step of at most h that stops at the first contact onset of any
+    valve fed by the rail (_step_located for the coupled system: the crossing of the earliest
+    switching function found by regula falsi on the step length). Returns the length stepped;
+    X0/XR <- the start, G0 <- the switching functions at the new state."""
+    for i in range(N_STATE):
+        for j in range(n):
+            X0[i, j] = S[i, j]
+    for i in range(N_RAIL):
+        XR[i] = R[i]
+    _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+    _hold_out(S, X0, R, XR, n, A)
+    first_j = -1
+    first = -1
+    f_first = 2.0
+    for j in range(n):
+        if A[j] == 0.0:
+            continue
+        _switches(S, j, P, G1)
+        for i in range(N_SWITCH):
+            if (G1[i, j] > 0.0) != (G0[i, j] > 0.0):
+                den = G0[i, j] - G1[i, j]
+                f = G0[i, j] / den if den != 0.0 else 0.5
+                if f < f_first:
+                    f_first = f
+                    first = i
+                    first_j = j
+    if first < 0:
+        for j in range(n):
+            for i in range(N_SWITCH):
+                G0[i, j] = G1[i, j]
+        return h
+    a = 0.0
+    b = h
+    ga = G0[first, first_j]
+    gb = G1[first, first_j]
+    kept = 0
+    hc = h
+    for _ in range(60):
+        if b - a <= SWITCH_TOL:
+            break
+        den = ga - gb
+        hc = a + (b - a) * (ga / den if den != 0.0 else 0.5)
+        if not (a < hc < b):
+            hc = 0.5 * (a + b)
+        for i in range(N_STATE):
+            for j in range(n):
+                S[i, j] = X0[i, j]
+        for i in range(N_RAIL):
+            R[i] = XR[i]
+        _rk4_rail(Sf, n, R, RP, hc, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+        _hold_out(S, X0, R, XR, n, A)
+        _switches(S, first_j, P, G1)
+        gc = G1[first, first_j]
+        if (gc > 0.0) == (gb > 0.0):
+            b = hc
+            gb = gc
+            if kept == -1:
+                ga *= 0.5
+            kept = -1
+        else:
+            a = hc
+            ga = gc
+            if kept == 1:
+                gb *= 0.5
+            kept = 1
+    if hc != b:
+        for i in range(N_STATE):
+            for j in range(n):
+                S[i, j] = X0[i, j]
+        for i in range(N_RAIL):
+            R[i] = XR[i]
+        _rk4_rail(Sf, n, R, RP, b, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+        _hold_out(S, X0, R, XR, n, A)
+    for j in range(n):
+        if A[j] != 0.0:
+            _switches(S, j, P, G0)
+    return b
+
+
+@njit(**_JIT)
+def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, samples, mons,
+                 events, results, rail_samples):
+    """advance_bank for valves 0..n-1 fed by one supply rail R (R_*, packed parameters RP):
+    the valves and the rail are one coupled ODE, stepped together.
+
+    Each grid step is one coupled RK4 step (_rk4_rail). If any valve has a solenoid command
+    inside the step or crosses a contact onset, the whole system is stepped again from the
+    step's start, split at every valve's commands and at the earliest onset of any valve
+    (_step_rail_located): a split in one valve is a split of the coupled ODE. The rail
+    samples (RAIL_COLUMNS) go to rail_samples at every grid point k with k % decim == 0, the
+    valves' samples and events as in advance_bank.
+
+    A valve whose guard trips is held at its last good state and out of the rail's flow sum
+    (its results give the status); the others go on. A rail pressure outside (0, 20 x
+    pump set pressure) or non-finite stops every valve at the last good step with
+    STATUS_RAIL_BOUND. Columns whose status the caller set to STATUS_IDLE are held out from
+    the start. results[0, R_DONE] is the grid steps the rail made.
+    """
+    N = NB
+    K1 = np.empty((N_STATE, N))
+    K2 = np.empty((N_STATE, N))
+    K3 = np.empty((N_STATE, N))
+    K4 = np.empty((N_STATE, N))
+    T = np.empty((N_STATE, N))
+    Q = np.empty((N_FLOWS, N))
+    S0 = np.empty((N_STATE, N))
+    X0 = np.empty((N_STATE, N))
+    G0 = np.empty((N_SWITCH, N))
+    G1 = np.empty((N_SWITCH, N))
+    RK = np.empty((4, N_RAIL))
+    RT = np.empty(N_RAIL)
+    R0 = np.empty(N_RAIL)
+    XR = np.empty(N_RAIL)
+    PU = np.empty(N)
+    A = np.zeros(N)
+    ic = np.zeros(N, np.int64)
+    Sf = S.reshape(S.size)
+    Pf = P.reshape(P.size)
+    K1f = K1.reshape(K1.size)
+    K2f = K2.reshape(K2.size)
+    K3f = K3.reshape(K3.size)
+    K4f = K4.reshape(K4.size)
+    Tf = T.reshape(T.size)
+    Qf = Q.reshape(Q.size)
+    t_start = k0 * dt
+    p_max = 20.0 * RP[RP_PSET]
+    for j in range(n):
+        idle = results[j, R_STATUS] == STATUS_IDLE
+        for r in range(N_RESULT):
+            results[j, r] = 0
+        if idle:
+            results[j, R_STATUS] = STATUS_IDLE
+            continue
+        A[j] = 1.0
+        while ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_start:
+            S[S_CMD, j] = cmd_u[j, ic[j]]
+            ic[j] += 1
+        _switches(S, j, P, G0)
+    ns = 0
+    for step in range(n_steps):
+        k = k0 + step + 1
+        t_prev = (k - 1) * dt
+        t_next = k * dt
+        h = t_next - t_prev
+        for i in range(N_STATE):
+            for j in range(n):
+                S0[i, j] = S[i, j]
+        for i in range(N_RAIL):
+            R0[i] = R[i]
+        _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
+        _hold_out(S, S0, R, R0, n, A)
+        split = False
+        for j in range(n):
+            if A[j] != 0.0:
+                if ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next:
+                    split = True
+                else:
+                    _switches(S, j, P, G1)
+                    if _sides_changed(G0, G1, j):
+                        split = True
+        if not split:
+            for j in range(n):
+                if A[j] != 0.0:
+                    results[j, R_RK4] += 1
+                    _stall(S, S0, K1, j, h, P, mons)
+                    results[j, R_EVENTS] = _monitor(mons, j, t_prev, S0[S_Y, j], S0[S_V, j], t_next,
+                                                    S[S_Y, j], S[S_V, j], S[S_ENERGY, j], P[P_THR, j],
+                                                    events, results[j, R_EVENTS])
+                    for i in range(N_SWITCH):
+                        G0[i, j] = G1[i, j]
+        else:
+            for i in range(N_STATE):
+                for j in range(n):
+                    S[i, j] = S0[i, j]
+            for i in range(N_RAIL):
+                R[i] = R0[i]
+            tcur = t_prev
+            n_loc = 0
+            while True:
+                t_to = t_next
+                for j in range(n):
+                    if A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_to:
+                        t_to = cmd_t[j, ic[j]]
+                while tcur < t_to:
+                    hs_max = t_to - tcur
+                    if n_loc < MAX_LOCATIONS:
+                        hs = _step_rail_located(S, Sf, n, R, RP, hs_max, P, Pf, FE, PU, A, K1f, K2f, K3f, K4f,
+                                                Tf, Qf, RK, RT, X0, XR, G0, G1)
+                    else:
+                        for i in range(N_STATE):
+                            for j in range(n):
+                                X0[i, j] = S[i, j]
+                        for i in range(N_RAIL):
+                            XR[i] = R[i]
+                        _rk4_rail(Sf, n, R, RP, hs_max, Pf, FE, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
+                        _hold_out(S, X0, R, XR, n, A)
+                        for j in range(n):
+                            if A[j] != 0.0:
+                                _switches(S, j, P, G0)
+                        hs = hs_max
+                    if hs < hs_max:
+                        t1 = tcur + hs
+                        n_loc += 1
+                    else:
+                        t1 = t_to
+                    for j in range(n):
+                        if A[j] != 0.0:
+                            results[j, R_RK4] += 1
+                            if hs >= hs_max and hs_max > 0.99 * dt:
+                                _stall(S, X0, K1, j, hs_max, P, mons)
+                            results[j, R_EVENTS] = _monitor(mons, j, tcur, X0[S_Y, j], X0[S_V, j], t1,
+                                                            S[S_Y, j], S[S_V, j], S[S_ENERGY, j],
+                                                            P[P_THR, j], events, results[j, R_EVENTS])
+                    tcur = t1
+                if t_to == t_next:
+                    break
+                for j in range(n):
+                    while A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_to:
+                        S[S_CMD, j] = cmd_u[j, ic[j]]
+                        ic[j] += 1
+        p = R[R_P]
+        if not (math.isfinite(p) and 0.0 < p < p_max and math.isfinite(R[R_Q_PUMP])
+                and math.isfinite(R[R_E_PUMP]) and math.isfinite(R[R_E_RELIEF])):
+            for i in range(N_STATE):
+                for j in range(n):
+                    S[i, j] = S0[i, j]
+            for i in range(N_RAIL):
+                R[i] = R0[i]
+            for j in range(n):
+                if A[j] != 0.0:
+                    results[j, R_STATUS] = STATUS_RAIL_BOUND
+            break
+        for j in range(n):
+            if A[j] == 0.0:
+                continue
+            status = _check(S, j, P)
+            if status == STATUS_OK and mons[j, M_STALLED] >= STALL_STEPS:
+                status = STATUS_SPURIOUS_REST
+            if status != STATUS_OK:
+                for i in range(N_STATE):
+                    S[i, j] = S0[i, j]
+                results[j, R_STATUS] = status
+                A[j] = 0.0
+                continue
+            results[j, R_DONE] += 1
+            nsj = results[j, R_SAMPLES]
+            if k % decim == 0 and nsj < samples.shape[1]:
+                samples[j, nsj, C_T] = t_next
+                samples[j, nsj, C_LIFT] = S[S_Y, j]
+                samples[j, nsj, C_VEL] = S[S_V, j]
+                samples[j, nsj, C_SPOOL] = S[S_X, j]
+                samples[j, nsj, C_PA] = S[S_PA, j]
+                samples[j, nsj, C_PB] = S[S_PB, j]
+                samples[j, nsj, C_PS] = S[S_PS, j]
+                samples[j, nsj, C_ENERGY] = S[S_ENERGY, j]
+                results[j, R_SAMPLES] = nsj + 1
+        if k % decim == 0 and ns < rail_samples.shape[0]:
+            q_rel, _ = rail_flows(p, RP)
+            rail_samples[ns, CR_T] = t_next
+            rail_samples[ns, CR_P] = p
+            rail_samples[ns, CR_Q_PUMP] = R[R_Q_PUMP]
+            rail_samples[ns, CR_Q_RELIEF] = q_rel
+            rail_samples[ns, CR_E_PUMP] = R[R_E_PUMP]
+            rail_samples[ns, CR_E_RELIEF] = R[R_E_RELIEF]
+            ns += 1
+    for j in range(n):
+        results[j, R_APPLIED] = ic[j]
+    return ns

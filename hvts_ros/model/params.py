@@ -347,6 +347,152 @@ class ValveParams:
         return self.discharge_coefficient * math.sqrt(2.0 / self.oil_density)
 
 
+@dataclass(frozen=True)
+class RailParams:
+    """The shared supply rail of several valves (SI units): a pump with a pressure compensator
+    (or a fixed flow), a relief valve, an accumulator and the rail's oil, feeding every valve
+    of the rail through that valve's own supply line (ValveParams supply_conductance G_s and
+    supply_capacitance C_s: with a rail, G_s is the line from the rail to the distributor).
+
+        C_r(p_r) dp_r/dt = Q_pump(p_r) - Q_relief(p_r) - sum_j G_s,j (p_r - p_s,j)
+        C_r(p_r) = V_rail / E(p_r) + C_acc(p_r)      (E: eq. (3) with the valves' oil)
+
+    equations.rail_rhs gives each term. The defaults size the rail of the 16-valve engine: the
+    pump delivers 1.5 times the mean draw of 16 valves at 7000 rpm (hvts sweep: about 1.1 cm^3
+    of oil per actuation).
+    """
+
+    pump_control: str = field(default='pressure', metadata=dict(
+        unit='', choices=('pressure', 'flow'), description="'pressure': a pressure-compensated "
+        "variable pump, full flow below pump_pressure - pump_pressure_band/2 and none above "
+        "pump_pressure + band/2 (a smooth sigmoid between); 'flow': a fixed-displacement pump "
+        "delivering pump_flow at any pressure, the relief valve holding the pressure",
+        source='the two usual circuits of a hydraulic power unit'))
+    pump_flow: float = _p(
+        1.5e-3, 'm^3/s', 1e-6, 0.1, 'largest pump delivery Q_max (90 L/min by default)',
+        '1.5 x the mean draw of 16 valves at 7000 rpm (16 x 58 Hz x 1.1 cm^3)', lo_open=True)
+    pump_pressure: float = _p(
+        15e6, 'Pa', 1e6, 50e6, 'compensator setting (absolute): the pump delivers full flow below '
+        'pump_pressure - pump_pressure_band, half at pump_pressure - band/2 and 2 % at '
+        'pump_pressure', 'the paper\'s 15 MPa supply (section 4)')
+    pump_pressure_band: float = _p(
+        0.5e6, 'Pa', 1e4, 1e7, 'pressure span over which the compensator takes the pump from full '
+        'to no flow (its proportional band)', 'typical compensator: 2-5 % of the set pressure',
+        lo_open=True)
+    pump_response_time: float = _p(
+        0.03, 's', 1e-3, 1.0, 'time constant of the pump\'s displacement (swash plate) following '
+        'the compensator', 'pressure-compensated axial piston pumps: 20-100 ms (makers\' data)',
+        lo_open=True)
+    relief_pressure: float = _p(
+        17e6, 'Pa', 1e6, 60e6, 'relief valve cracking pressure (absolute)',
+        'set 2 MPa above the working pressure, as usual')
+    relief_conductance: float = _p(
+        1e-9, 'm^3/(s*Pa)', 1e-13, 1e-6, 'relief valve flow per pressure above cracking',
+        'passes the full pump flow 1.5 MPa above cracking', lo_open=True)
+    relief_smoothing_pressure: float = _p(
+        1e5, 'Pa', 1.0, 1e6, 'width of the smooth max(p_r - p_crack, 0) of the relief flow '
+        '(0.5 (d + sqrt(d^2 + w^2)))', 'numerical regularisation: under 0.01 % of the pump '
+        'flow leaks 5 MPa below cracking', lo_open=True)
+    rail_volume: float = _p(
+        1e-4, 'm^3', 1e-7, 0.01, 'oil volume of the rail and the pump line (0.1 L)',
+        'a 1 m, 11 mm bore rail', lo_open=True)
+    accumulator_volume: float = _p(
+        0.5e-3, 'm^3', 0.0, 0.05, 'gas volume of the bladder accumulator at its precharge '
+        '(0.5 L); 0 = no accumulator', 'sized for a 1 % dip when four valves open together')
+    accumulator_precharge: float = _p(
+        10e6, 'Pa', 1e5, 50e6, 'gas precharge pressure p_0 (absolute); below it the bladder is '
+        'empty of oil', 'about 2/3 of the working pressure, the usual choice')
+    accumulator_polytropic_index: float = _p(
+        1.4, '1', 1.0, 1.67, 'polytropic index n of the gas, p V^n = const',
+        'adiabatic nitrogen (the rail cycles in milliseconds)')
+    accumulator_smoothing_pressure: float = _p(
+        2e5, 'Pa', 1.0, 5e6, 'width of the smooth onset of the accumulator capacitance at the '
+        'precharge', 'numerical regularisation: 2 % of the precharge', lo_open=True)
+
+    @classmethod
+    def spec(cls) -> dict[str, dict]:
+        return {f.name: dict(f.metadata, default=f.default) for f in dataclasses.fields(cls)}
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def replace(self, **changes) -> 'RailParams':
+        unknown = set(changes) - set(self.names())
+        if unknown:
+            name = sorted(unknown)[0]
+            raise ParameterError(name, changes[name], 'one of the RailParams names', 'unknown parameter')
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], base: 'RailParams | None' = None) -> 'RailParams':
+        spec = cls.spec()
+        conv = {}
+        for name, value in values.items():
+            if name not in spec:
+                raise ParameterError(name, value, 'one of the RailParams names', 'unknown parameter')
+            conv[name] = value if 'choices' in spec[name] else _to_float(name, value, spec[name])
+        return (base or cls()).replace(**conv).validate()
+
+    def validate(self) -> 'RailParams':
+        spec = self.spec()
+        for name in self.names():
+            m = spec[name]
+            value = getattr(self, name)
+            if 'choices' in m:
+                if value not in m['choices']:
+                    raise ParameterError(name, value, ' or '.join(repr(c) for c in m['choices']))
+            else:
+                _check_range(name, value, m)
+        if self.relief_pressure <= self.pump_pressure and self.pump_control == 'pressure':
+            raise ParameterError('relief_pressure', self.relief_pressure,
+                                 f'> pump_pressure = {self.pump_pressure:g} Pa',
+                                 'the relief valve would take the pump flow the compensator regulates')
+        return self
+
+    def stiffest_rates(self, valves: 'list[ValveParams]') -> dict[str, float]:
+        """Fastest eigenvalue magnitudes [1/s] of the rail's own modes, at the pump pressure."""
+        oil = valves[0]
+        c_r = self.rail_volume / bulk_modulus_at(self.pump_pressure, oil) + self.accumulator_capacitance(
+            self.pump_pressure)
+        g_lines = sum(v.supply_conductance for v in valves)
+        return {
+            'rail through the valves\' supply lines': g_lines / c_r,
+            # the compensator's loop (gain 2 Q_max / band through C_r, lag tau): its natural frequency
+            'pump compensator': (math.sqrt(2.0 * self.pump_flow / self.pump_pressure_band / c_r
+                                           / self.pump_response_time)
+                                 if self.pump_control == 'pressure' else 0.0),
+            'pump displacement': 1.0 / self.pump_response_time,
+            'relief valve': self.relief_conductance / c_r,
+        }
+
+    def accumulator_capacitance(self, p: float) -> float:
+        """dV_oil/dp of the accumulator at rail pressure p [m^3/Pa] (the smooth form of
+        equations.rail_rhs)."""
+        w = self.accumulator_smoothing_pressure
+        p0 = self.accumulator_precharge
+        pe = 0.5 * (p + p0 + math.sqrt((p - p0) ** 2 + w * w))
+        z = (p - p0) / w
+        on = 0.5 * (1.0 + z / math.sqrt(1.0 + z * z))
+        n = self.accumulator_polytropic_index
+        return on * self.accumulator_volume / (n * pe) * (p0 / pe) ** (1.0 / n)
+
+    def validate_for(self, valves: 'list[ValveParams]') -> 'RailParams':
+        """validate(), and the valves' dt within the RK4 stability limit of the rail's modes."""
+        self.validate()
+        if not valves:
+            raise ParameterError('valves of a rail', 0, 'at least one')
+        dt = valves[0].dt
+        rate = max(self.stiffest_rates(valves).values())
+        if dt * rate > RK4_STABILITY_MARGIN:
+            raise ParameterError('accumulator_volume' if self.accumulator_volume == 0.0 else 'rail_volume',
+                                 self.accumulator_volume or self.rail_volume,
+                                 f'a rail capacitance for which dt = {dt:g} s is stable '
+                                 f'(rate {rate:.3g} 1/s, limit {RK4_STABILITY_MARGIN / dt:.3g} 1/s)',
+                                 'the rail is too stiff for the valves\' step')
+        return self
+
+
 def _to_float(name, value, meta):
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         if isinstance(value, str):

@@ -423,3 +423,67 @@ def phase_study(params: ValveParams, dt: float | None = None, scenario: str = 'o
         st.worst[m] = float(vals.max())
         st.median[m] = float(np.median(vals))
     return st
+
+
+def rail_reference_run(rail, params_list, commands_list, t_grid, rtol: float = 1e-10):
+    """The converged solution of valves fed by one supply rail (valve.Rail's coupled ODE):
+    scipy DOP853 on the valves' and the rail's states together, one segment per solenoid
+    command of any valve, from Rail's initial state. commands_list[i]: (execution_time,
+    command) pairs of valve i. Returns (valve states (n, len(t_grid), N_STATE), rail states
+    (len(t_grid), N_RAIL)) at t_grid."""
+    from scipy.integrate import solve_ivp
+
+    from .valve import COMMAND_U, Rail
+
+    start = Rail(rail, params_list)
+    n = len(params_list)
+    NB, ni, nr = eq.NB, eq.N_INTEGRATED, eq.N_RAIL
+    S = np.zeros(eq.N_STATE * NB)
+    P = np.zeros(eq.N_PARAMS * NB)
+    D = np.empty(eq.N_STATE * NB)
+    Q = np.empty(eq.N_FLOWS * NB)
+    FE = np.zeros(NB)
+    PU = np.zeros(NB)
+    A = np.ones(NB)
+    DR = np.empty(nr)
+    for i, prm in enumerate(params_list):
+        P[np.arange(eq.N_PARAMS) * NB + i] = eq.pack(prm)
+        FE[i] = prm.external_force
+    RP = start.RP
+    rows = np.arange(ni)[:, None] * NB + np.arange(n)[None, :]  # (ni, n) flat indices
+    cmd_rows = eq.S_CMD * NB + np.arange(n)
+
+    def f(t, y):
+        S[rows] = y[:ni * n].reshape(ni, n)
+        R = y[ni * n:]
+        PU[:n] = R[eq.R_P]
+        eq.rhs_range(S, P, FE, PU, D, Q, 0, n)
+        eq.rail_rhs(R, RP, S, P, A, n, DR)
+        return np.concatenate([D[rows].ravel(), DR])
+
+    events = sorted((float(t), i, COMMAND_U[c] if isinstance(c, str) else float(c))
+                    for i, cmds in enumerate(commands_list) for t, c in cmds)
+    u = start.states[:, eq.S_CMD].copy()
+    y = np.concatenate([start.states[:, :ni].T.ravel(), start.R.copy()])
+    scale = np.concatenate([np.repeat(_scale()[:ni], n), [1e7, 1e-3, 1e3, 1e3]])
+    t_grid = np.asarray(t_grid, float)
+    out = np.empty((len(t_grid), len(y)))
+    cmd_out = np.empty((len(t_grid), n))
+    bounds = sorted({0.0, float(t_grid[-1])} | {t for t, _, _ in events if 0.0 < t < t_grid[-1]})
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        for t, i, ui in events:
+            if t <= a:
+                u[i] = ui
+        S[cmd_rows] = u
+        sol = solve_ivp(f, (a, b), y, method='DOP853', rtol=rtol, atol=rtol * scale, dense_output=True)
+        if sol.status != 0:
+            raise RuntimeError(f'rail reference failed on [{a:.9g}, {b:.9g}] s: {sol.message}')
+        sel = (t_grid > a) & (t_grid <= b) if a > 0.0 else (t_grid >= a) & (t_grid <= b)
+        if sel.any():
+            out[sel] = sol.sol(t_grid[sel]).T
+            cmd_out[sel] = u
+        y = sol.y[:, -1]
+    states = np.empty((n, len(t_grid), eq.N_STATE))
+    states[:, :, :ni] = out[:, :ni * n].reshape(len(t_grid), ni, n).transpose(2, 0, 1)
+    states[:, :, eq.S_CMD] = cmd_out.T
+    return states, out[:, ni * n:]

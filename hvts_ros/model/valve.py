@@ -7,16 +7,18 @@ offline simulation, the figures and the plant node alike.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .equations import N_PARAMS, N_STATE, NB, U_CLOSE, U_HOLD, U_OPEN, pack, rest_state
+from .equations import (N_PARAMS, N_RAIL, N_STATE, NB, R_P, R_Q_PUMP, U_CLOSE, U_HOLD, U_OPEN, pack,
+                        pack_rail, pump_demand, rail_flows, rest_state)
 from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS,
                          R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_IDLE,
-                         STATUS_OK, STATUS_TEXT, advance_bank, new_monitor)
-from .params import ParameterError, ValveParams
+                         N_RAIL_COLS, STATUS_OK, STATUS_TEXT, advance_bank, advance_rail, new_monitor)
+from .params import ParameterError, RailParams, ValveParams
 
 COMMAND_U = {'hold': U_HOLD, 'open': U_OPEN, 'close': U_CLOSE}
 
@@ -262,6 +264,17 @@ class ValveBank:
         self.cmd_u[i, :j + 1] = self.cmd_u[i, order]
         self.n_cmd[i] = j + 1
 
+    def _consume_commands(self) -> None:
+        """Drop the commands the last kernel call applied."""
+        for i in range(self.n):
+            a = int(self.results[i, R_APPLIED])
+            if a:
+                m = int(self.n_cmd[i])
+                self.cmd_t[i, :m - a] = self.cmd_t[i, a:m]
+                self.cmd_u[i, :m - a] = self.cmd_u[i, a:m]
+                self.cmd_t[i, m - a:] = np.inf
+                self.n_cmd[i] = m - a
+
     def advance_steps(self, n: int):
         """Advance every valve n steps; returns (samples (n_valves, S, 8), events list per valve)."""
         n_samples = (self.k + n) // self.decimation - self.k // self.decimation
@@ -273,14 +286,7 @@ class ValveBank:
         # valve's guard tripped: the others stand at the bank's new time, the failed one at
         # its last good state (IntegrationError.t)
         bad = np.nonzero(self.results[:self.n, R_STATUS] != STATUS_OK)[0]
-        for i in range(self.n):
-            a = int(self.results[i, R_APPLIED])
-            if a:
-                m = int(self.n_cmd[i])
-                self.cmd_t[i, :m - a] = self.cmd_t[i, a:m]
-                self.cmd_u[i, :m - a] = self.cmd_u[i, a:m]
-                self.cmd_t[i, m - a:] = np.inf
-                self.n_cmd[i] = m - a
+        self._consume_commands()
         self.k += n
         if len(bad):
             i = int(bad[0])
@@ -426,3 +432,81 @@ class BankPool:
                 return b.member(params, decimation, t0, validate)
         self.banks.append(SharedBank(params.dt))
         return self.banks[-1].member(params, decimation, t0, validate)
+
+
+class Rail:
+    """Valves fed by one shared supply rail (params.RailParams), integrated together with it as
+    one coupled ODE (integrator.advance_rail), on one grid t_k = k dt.
+
+    The API of ValveBank, plus the rail's state (``pressure``, ``state``) and its samples
+    (integrator.RAIL_COLUMNS) from every advance. The rail starts at its steady pressure with
+    every valve at rest on its seat (CLOSE held) at that pressure (``steady_pressure``).
+    """
+
+    def __init__(self, rail: RailParams, params_list: list[ValveParams], decimation: int = 1,
+                 max_commands: int = 16):
+        self.bank = bank = ValveBank(params_list, decimation, max_commands)
+        self.rail = rail.validate_for(params_list)
+        self.RP = pack_rail(rail, params_list[0])
+        self.R = np.zeros(N_RAIL)
+        self.R[R_P] = p = self.steady_pressure()
+        self.R[R_Q_PUMP] = pump_demand(p, self.RP)
+        for i, prm in enumerate(params_list):
+            bank.S[:, i] = rest_state(dataclasses.replace(prm, supply_pressure=p))
+            bank.mons[i] = new_monitor(bank.S[:, i])
+
+    def steady_pressure(self) -> float:
+        """The rail pressure at which the pump's delivery balances the relief valve and the
+        valves' leakage at rest [Pa] (bisection)."""
+        leak = sum(p.leakage_coefficient * p.supply_pressure for p in self.bank.params)
+        lo, hi = 1e5, 20.0 * self.rail.pump_pressure
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if pump_demand(mid, self.RP) - rail_flows(mid, self.RP)[0] - leak > 0.0:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    @property
+    def pressure(self) -> float:
+        """Rail pressure p_r [Pa]."""
+        return float(self.R[R_P])
+
+    @property
+    def k(self) -> int:
+        return self.bank.k
+
+    @property
+    def t(self) -> float:
+        return self.bank.k * self.bank.dt
+
+    @property
+    def states(self) -> np.ndarray:
+        return self.bank.states
+
+    def command(self, i: int, execution_time: float, command: float | str) -> None:
+        self.bank.command(i, execution_time, command)
+
+    def advance_steps(self, n: int):
+        """Advance the rail and every valve n steps; returns (samples (n_valves, S, 8), events list
+        per valve, rail samples (S, N_RAIL_COLS))."""
+        b = self.bank
+        n_samples = max((b.k + n) // b.decimation - b.k // b.decimation, 0)
+        samples = np.empty((b.n, n_samples, N_SAMPLE_COLS))
+        rail_samples = np.empty((n_samples, N_RAIL_COLS))
+        events = np.empty((b.n, 8 + int(n * b.dt / 1e-3), N_EVENT_FIELDS))
+        b.results[:b.n, R_STATUS] = STATUS_OK
+        ns = advance_rail(b.S, b.n, self.R, self.RP, b.k, n, b.dt, b.P, b.FE, b.cmd_t, b.cmd_u,
+                          b.n_cmd, b.decimation, samples, b.mons, events, b.results, rail_samples)
+        done = int(b.results[:b.n, R_DONE].max())
+        b._consume_commands()
+        b.k += done
+        bad = np.nonzero(b.results[:b.n, R_STATUS] != STATUS_OK)[0]
+        if len(bad):
+            i = int(bad[0])
+            raise IntegrationError(int(b.results[i, R_STATUS]), (b.k - done + b.results[i, R_DONE]) * b.dt,
+                                   b.S[:, i])
+        evs = [[dict(zip(EVENT_FIELDS, map(float, e))) for e in events[i, :b.results[i, R_EVENTS]]]
+               for i in range(b.n)]
+        return samples, evs, rail_samples[:ns]

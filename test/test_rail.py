@@ -1,0 +1,139 @@
+"""The shared supply rail integrated with its valves (model.valve.Rail): against an independent
+scipy solution of the coupled ODE, its convergence order, its volume balance and its guards."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hvts_ros.model import equations as eq
+from hvts_ros.model.integrator import (CR_E_PUMP, CR_E_RELIEF, CR_P, CR_Q_PUMP, CR_Q_RELIEF, CR_T,
+                                       C_LIFT, C_PS, STATUS_RAIL_BOUND)
+from hvts_ros.model.params import ParameterError, RailParams, ValveParams
+from hvts_ros.model.reference import rail_reference_run
+from hvts_ros.model.valve import IntegrationError, Rail, Valve
+
+pytestmark = pytest.mark.unit
+
+N = 3
+T_END = 0.012
+# a small accumulator, so that the rail pressure moves by about 1.5 % as the valves open
+RAIL = RailParams(accumulator_volume=0.05e-3)
+
+
+def _commands(seed=1):
+    """Staggered OPEN/CLOSE pairs at random phases within a millisecond, one per valve."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(N):
+        t0 = 1e-3 + rng.uniform(0.0, 1e-3)
+        out.append([(t0, 'open'), (t0 + 3.5e-3, 'close')])
+    return out
+
+
+def _run(dt, cmds, rail=RAIL, n_steps=None):
+    r = Rail(rail, [ValveParams(dt=dt)] * len(cmds))
+    for i, c in enumerate(cmds):
+        for t, u in c:
+            r.command(i, t, u)
+    return r, r.advance_steps(n_steps or int(round(T_END / dt)))
+
+
+@pytest.fixture(scope='module')
+def reference():
+    cmds = _commands()
+    t = np.arange(1, int(round(T_END / 60e-6)) + 1) * 60e-6  # grid points of every dt compared
+    return cmds, t, rail_reference_run(RAIL, [ValveParams()] * N, cmds, t)
+
+
+def _errors(dt, reference):
+    cmds, t, (ref, rref) = reference
+    _, (s, _, rs) = _run(dt, cmds)
+    idx = np.round(t / dt).astype(int) - 1
+    lift = max(np.abs(s[i, idx, C_LIFT] - ref[i, :, eq.S_Y]).max() for i in range(N))
+    p_r = np.abs(rs[idx, CR_P] - rref[:, eq.R_P]).max()
+    p_s = max(np.abs(s[i, idx, C_PS] - ref[i, :, eq.S_PS]).max() for i in range(N))
+    return lift, p_r, p_s, rs
+
+
+def test_rail_meets_the_coupled_reference_at_the_default_step(reference):
+    lift, p_r, p_s, rs = _errors(ValveParams().dt, reference)
+    dip = rs[0, CR_P] - rs[:, CR_P].min()
+    assert dip > 1e5, dip  # the case does load the rail
+    assert lift < 1e-6 and p_r < 1e-4 * dip and p_s < 1e-3 * ValveParams().supply_pressure, (lift, p_r, p_s)
+
+
+def test_rail_converges_with_fourth_order(reference):
+    e = [_errors(dt, reference)[:2] for dt in (12e-6, 6e-6, 3e-6)]
+    for k in range(2):  # lift, rail pressure
+        order = np.log2([e[0][k] / e[1][k], e[1][k] / e[2][k]])
+        assert (order > 3.0).all(), (k, e, order)
+
+
+def test_rail_volume_balance():
+    """The oil the pump delivered, less the relief's and the lines' flows, is what the rail's
+    oil and accumulator took up: int C_r(p) dp along the pressure path (C_r depends on p only)."""
+    dt = ValveParams().dt
+    r, (s, _, rs) = _run(dt, _commands(2))
+    t, p = rs[:, CR_T], rs[:, CR_P]
+    g = ValveParams().supply_conductance
+    q_lines = sum(g * (p - s[i, :, C_PS]) for i in range(N))
+    net = rs[:, CR_Q_PUMP] - rs[:, CR_Q_RELIEF] - q_lines
+    delivered = np.sum(0.5 * (net[1:] + net[:-1]) * np.diff(t))
+    c = np.array([eq.rail_flows(x, r.RP)[1] for x in p])
+    stored = np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(p))
+    moved = np.sum(np.abs(net[1:]) * np.diff(t))
+    assert abs(delivered - stored) < 1e-3 * moved, (delivered, stored, moved)
+    # energies: the pump's is int p Q_pump dt, the relief's int p Q_relief dt
+    e_pump = np.sum(0.5 * (p[1:] * rs[1:, CR_Q_PUMP] + p[:-1] * rs[:-1, CR_Q_PUMP]) * np.diff(t))
+    assert abs((rs[-1, CR_E_PUMP] - rs[0, CR_E_PUMP]) - e_pump) < 1e-3 * e_pump
+    assert rs[-1, CR_E_RELIEF] >= 0.0
+
+
+def test_rail_at_rest_holds_its_steady_pressure():
+    r = Rail(RAIL, [ValveParams()] * 2)
+    p0 = r.pressure
+    _, evs, rs = r.advance_steps(5000)
+    assert evs == [[], []]
+    assert np.abs(rs[:, CR_P] - p0).max() < 1e-4 * p0, np.abs(rs[:, CR_P] - p0).max()
+    assert RAIL.pump_pressure - RAIL.pump_pressure_band < p0 < RAIL.relief_pressure
+
+
+def test_a_stiff_rail_is_closer_to_a_constant_supply():
+    """With a huge accumulator the rail barely moves: each valve then acts as one fed at the
+    rail pressure through its line (a lone Valve at supply_pressure = p_r)."""
+    big = RailParams(accumulator_volume=0.05)
+    r, (s, evs, rs) = _run(ValveParams().dt, [[(1e-3, 'open'), (4.5e-3, 'close')]], rail=big)
+    v = Valve(ValveParams(supply_pressure=r.steady_pressure()))
+    v.command(1e-3, 'open')
+    v.command(4.5e-3, 'close')
+    a = v.advance_to(T_END)
+    assert np.ptp(rs[:, CR_P]) < 2e4
+    assert abs(evs[0][0]['t_open'] - a.events[0]['t_open']) < 2e-6
+    assert abs(evs[0][0]['peak_lift'] - a.events[0]['peak_lift']) < 2e-6
+
+
+def test_fixed_pump_against_a_closed_relief_trips_the_rail_guard():
+    """A fixed-displacement pump with a relief valve that cannot pass its flow: the rail
+    pressure runs away, and the guard stops every valve at the last good step."""
+    runaway = RailParams(pump_control='flow', pump_flow=0.01, relief_conductance=1e-12,
+                         accumulator_volume=0.0, rail_volume=1e-5)
+    with pytest.raises(IntegrationError) as exc:
+        _run(ValveParams().dt, [[(1e-3, 'open')]], rail=runaway, n_steps=20000)
+    assert exc.value.status == STATUS_RAIL_BOUND
+
+
+@pytest.mark.parametrize('name, value', [('pump_flow', -1.0), ('pump_control', 'swash'),
+                                         ('accumulator_polytropic_index', 2.0),
+                                         ('relief_pressure', 14e6)])
+def test_bad_rail_parameters_are_refused_by_name(name, value):
+    with pytest.raises(ParameterError) as exc:
+        RailParams().replace(**{name: value}).validate()
+    assert exc.value.name == name and repr(value) in str(exc.value)
+
+
+def test_a_rail_too_stiff_for_the_step_is_refused():
+    """No accumulator and a tiny rail: the lines' mode is beyond RK4's stability at dt."""
+    stiff = RailParams(accumulator_volume=0.0, rail_volume=1e-6)
+    with pytest.raises(ParameterError) as exc:
+        Rail(stiff, [ValveParams()] * 16)
+    assert exc.value.name == 'accumulator_volume' and 'stable' in str(exc.value)
