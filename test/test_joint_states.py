@@ -80,3 +80,19 @@ def test_a_crank_that_starts_again_drops_the_held_ticks():
     core.on_crank(0.005, 0.1, 1.0)  # a new crank from t = 0: the old ticks belong to another run
     out = core.on_valve_state('cyl1_intake1', *batch(0.0, 200, lift_a, lambda t: 0.0))
     assert [r.stamp for r in out] == [0.005]
+
+
+def test_the_samples_read_from_a_serialized_valve_state_are_its_arrays():
+    from rclpy.serialization import serialize_message
+    from hvts_msgs.msg import ValveState
+    from hvts_ros.joint_states import VALVE_STATE_LAYOUT, valve_state_samples
+    assert tuple(ValveState.get_fields_and_field_types())[:len(VALVE_STATE_LAYOUT)] == VALVE_STATE_LAYOUT
+    for frame, vid, n in (('', 'cyl1_intake1', 200), ('ab', 'cyl12_exhaust2', 3), ('xyz', 'cyl1_intake1', 1)):
+        m = ValveState(valve_id=vid, first_sample=7, sample_period=1e-4,
+                       time=[0.1 + i * 1e-4 for i in range(n)], lift=[1e-3 * i for i in range(n)],
+                       velocity=[-0.5 * i for i in range(n)], spool_position=[9.0] * n, p_a=[1e7] * n)
+        m.header.frame_id = frame
+        t, lift, vel = valve_state_samples(serialize_message(m))
+        assert (list(t), list(lift), list(vel)) == (list(m.time), list(m.lift), list(m.velocity))
+    with pytest.raises(ValueError, match='encapsulation'):
+        valve_state_samples(b'\x00\x0a\x00\x00' + bytes(64))

@@ -24,10 +24,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..engine import valve_ids
-from ..joint_states import JointStateCore
+from ..joint_states import VALVE_STATE_LAYOUT, JointStateCore, valve_state_samples
 from ..model.params import ParameterError
 from ..schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC, state_topic
 from .common import RELIABLE, declare, s_to_stamp, stamp_to_s
+
+if tuple(ValveState.get_fields_and_field_types())[:len(VALVE_STATE_LAYOUT)] != VALVE_STATE_LAYOUT:
+    raise ImportError(f'joint_state_node reads ValveState fields {VALVE_STATE_LAYOUT} from the wire in this '
+                      f'order: ValveState.msg has {tuple(ValveState.get_fields_and_field_types())}')
 
 
 class JointStateNode(Node):
@@ -44,9 +48,10 @@ class JointStateNode(Node):
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
         ns = self.get_namespace()
         for vid in self.core.valve_ids:
-            self.create_subscription(ValveState, state_topic(vid, ns),
-                                     lambda m, vid=vid: self._on_state(vid, m), RELIABLE)
+            self.create_subscription(ValveState, state_topic(vid, ns),  # raw: 3 of its 8 arrays are read
+                                     lambda raw, vid=vid: self._on_state(vid, raw), RELIABLE, raw=True)
         self.n_published = 0
+        self.msg = JointState(name=list(self.core.name))  # one message, its names set once
         self.get_logger().info(f'joint states of the crank and {len(self.core.valve_ids)} valves on '
                                f'{self.resolve_topic_name(JOINT_STATES_TOPIC)}; waiting for '
                                f'{self.resolve_topic_name(CRANK_STATE_TOPIC)} and the valve states')
@@ -54,13 +59,13 @@ class JointStateNode(Node):
     def _on_crank(self, m: CrankState):
         self._publish(self.core.on_crank(stamp_to_s(m.header.stamp), m.angle, m.speed))
 
-    def _on_state(self, vid: str, m: ValveState):
-        self._publish(self.core.on_valve_state(vid, m.time, m.lift, m.velocity))
+    def _on_state(self, vid: str, raw: bytes):
+        self._publish(self.core.on_valve_state(vid, *valve_state_samples(raw)))
 
     def _publish(self, records):
         for r in records:
-            m = JointState(name=list(r.name), position=array.array('d', r.position),
-                           velocity=array.array('d', r.velocity))
+            m = self.msg
+            m.position, m.velocity = array.array('d', r.position), array.array('d', r.velocity)
             m.header.stamp = s_to_stamp(r.stamp)
             self.pub.publish(m)
             self.n_published += 1
