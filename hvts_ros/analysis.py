@@ -51,7 +51,8 @@ class Recording:
     events: list = field(default_factory=list)          # dicts of the ValveEvent fields
     samples: dict = field(default_factory=dict)         # valve -> {field: np.ndarray}
     batches: dict = field(default_factory=dict)         # valve -> [(first_sample, n)]
-    crank: dict = field(default_factory=dict)           # t, angle, speed, cycle, log_ns, cycle_start arrays
+    crank: dict = field(default_factory=dict)           # t, angle, speed, cycle, log_ns, cycle_start,
+                                                        # setpoint, acceleration arrays
     commands: list = field(default_factory=list)        # (valve, command, execution_time, log_ns)
     diagnostics: dict = field(default_factory=dict)     # status name -> {key: value} (last one)
     counts: dict = field(default_factory=dict)          # topic -> messages
@@ -203,7 +204,7 @@ def read_bag(path) -> Recording:
             rec.events.append(msg_fields(m))
         elif t == 'hvts_msgs/msg/CrankState':
             crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns, m.cycle_start_time,
-                          m.speed_setpoint))
+                          m.speed_setpoint, m.acceleration))
         elif t == 'hvts_msgs/msg/SolenoidCommand':
             rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
         else:
@@ -222,15 +223,16 @@ def read_bag(path) -> Recording:
         order = np.argsort(a[:, 0], kind='stable')
         a = a[order]
         rec.crank = dict(t=a[:, 0], angle=a[:, 1], speed=a[:, 2], cycle=a[:, 3].astype(int),
-                         log_ns=a[:, 4], cycle_start=a[:, 5], setpoint=a[:, 6])
+                         log_ns=a[:, 4], cycle_start=a[:, 5], setpoint=a[:, 6], acceleration=a[:, 7])
     return rec
 
 
 def crank_angle(rec: Recording, t):
     """Crank angle [rad, 0..4 pi) at sim time(s) t: the plants' and the ECU's model
-    (engine.crank_angles: the ramp toward the set point from the crank state in force)."""
+    (engine.crank_angles: the ramp at the recorded acceleration toward the set point, from
+    the crank state in force)."""
     c = rec.crank
-    return crank_angles(t, c['t'], c['angle'], c['speed'], c.get('setpoint'))
+    return crank_angles(t, c['t'], c['angle'], c['speed'], c['acceleration'], c['setpoint'])
 
 
 def _wrap_deg(d):

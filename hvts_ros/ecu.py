@@ -2,7 +2,7 @@
 closed loop, and the monitoring of the valve train. ecu_node is its ROS adapter.
 
     core = EcuCore(cylinders=4, valves_per_cylinder=4)
-    out = core.on_crank(t, angle, speed, setpoint, cycle)    # -> EcuOutput(commands, faults)
+    out = core.on_crank(t, angle, speed, setpoint, cycle, acceleration=a)  # -> EcuOutput(commands, faults)
     faults = core.on_event(event)                            # -> [FaultChange]
     out = core.watchdog(now)                                 # wall-clock crank watchdog
 
@@ -38,14 +38,22 @@ valve's parameters, the plant's own once set_valve_params has them, else the def
 the closing delay tabulated over the time from OPEN to CLOSE, since a valve closed
 before it has settled at full lift closes with another delay) plus a learned bias,
 and sends a command with execution_time = t_target - d as soon as that time is less
-than lead_time ahead. t_target is predicted with engine.CrankTrack (the crank's speed
-ramp up to its set point), so that the lead does not cost accuracy while the engine
-speeds up. Closed loop: every event gives the measured delays; bias <- bias + loop_gain
-(measured - d), for delays between 0 and 4x their nominal value (others come from
-actuations cut short or begun before a plant joined). The delays are hydraulic
-(seconds), so they carry over a speed change. Every command carries the ECU's epoch
-(its start time), which identifies the command stream: a restarted ECU has a later
-epoch and takes the valves over.
+than lead_time ahead. t_target is predicted with engine.CrankTrack from the newest crank
+state (its speed and acceleration, the ramp up to its set point), so that the lead does
+not cost accuracy while the engine speeds up. Closed loop: every event gives the
+measured delays; bias <- bias + loop_gain (measured - d), for delays between 0 and 4x
+their nominal value (others come from actuations cut short or begun before a plant
+joined). The delays are hydraulic (seconds), so they carry over a speed change. Every
+command carries the ECU's epoch (its start time), which identifies the command stream:
+a restarted ECU has a later epoch and takes the valves over.
+
+Events and commands. An event names the commands it answers as the plant applied them:
+ecu_epoch and the sequences of its OPEN, CLOSE and HOLD. The ECU keeps the last
+SENT_KEPT commands of each valve by sequence and finds an event's commands there (the
+HOLD delay and map weights an actuation was sent with come from its HOLD's record):
+nothing is matched by time. An event of another epoch (an ECU before a restart, or a
+second ECU) is counted (events_of_other_epoch) and not used, and so is one whose OPEN
+is not a command this ECU sent and still keeps (events_unmatched).
 
 Monitoring (kept in `faults`, reported by the adapter):
   crank_signal_lost   crank_timeout_ticks crank states in a row flagged crank_signal
@@ -124,6 +132,7 @@ ERROR_FAULTS = {'crank_signal_lost', 'supply_pressure_low', 'no_valve_events', '
                 'lead_time_short', 'duplicate_valve_events'}
 HISTORY = 64  # timing errors kept per valve
 DUPLICATE_CLEAR = 4  # events in a row without a duplicate that clear duplicate_valve_events
+SENT_KEPT = 64  # commands kept per valve for the events that answer them (about 20 cycles)
 
 
 @dataclass(frozen=True)
@@ -139,6 +148,15 @@ class EcuCommand:
     target_angle: float     # [rad]
     target_lift: float      # [m], 0: full lift
     stamp: float            # sim time of sending [s]
+
+
+@dataclass(frozen=True)
+class Sent:
+    """A command sent to one valve, kept by its sequence for the event that answers it."""
+    command: Command
+    execution_time: float          # [s]
+    hold_delay: float = math.nan   # HOLD: its delay after the OPEN [s]
+    weights: tuple = ()            # HOLD: the map weights it was sent with
 
 
 @dataclass(frozen=True)
@@ -286,18 +304,17 @@ class ValveSchedule:
         self.open_exec = -math.inf                 # execution time of the last OPEN sent [s]
         self.sent_open_for = -math.inf   # target time of the last OPEN sent
         self.sent_close_for = -math.inf
-        # execution times of the OPENs sent that no event has answered yet, oldest first (with
-        # the lead, the next OPEN goes out before the event of the last one is in)
-        self.unanswered: deque[float] = deque(maxlen=64)
-        self.last_answered = math.nan  # OPEN execution time of the last event [s]
+        # (sequence, execution time) of the OPENs sent that no event has answered yet, oldest
+        # first (with the lead, the next OPEN goes out before the event of the last one is in)
+        self.unanswered: deque[tuple[int, float]] = deque(maxlen=64)
+        self.last_answered = 0         # open_sequence of the last event used (0: none)
         self.clean_events = 0          # events in a row that answered an OPEN of their own
         self.seq = 0
         self.errors_deg: deque[tuple[float, float]] = deque(maxlen=HISTORY)  # (opening, closing)
         self.target_lift = 0.0   # peak lift aimed at now [m]; 0: full lift
         self.hold_points: list[HoldPoint | None] | None = None  # per map point; None: full lift
         self.weights: list[tuple[int, float]] = [(0, 1.0)]
-        # OPEN execution time -> (HOLD delay sent with it [s], map weights then)
-        self.hold_used: OrderedDict[float, tuple[float, list]] = OrderedDict()
+        self.sent: OrderedDict[int, Sent] = OrderedDict()  # sequence -> the last SENT_KEPT commands
 
     @property
     def d_open0(self) -> float:
@@ -335,12 +352,17 @@ class ValveSchedule:
     @property
     def unanswered_open(self) -> float:
         """Execution time of the oldest OPEN not answered by an event [s] (inf: none)."""
-        return self.unanswered[0] if self.unanswered else math.inf
+        return self.unanswered[0][1] if self.unanswered else math.inf
 
-    def answered(self, open_command_time: float):
-        """An event for the OPEN executed at open_command_time answers it and every earlier one."""
-        while self.unanswered and self.unanswered[0] <= open_command_time + 1e-12:
+    def answered(self, open_sequence: int):
+        """An event for the OPEN of open_sequence answers it and every earlier one."""
+        while self.unanswered and self.unanswered[0][0] <= open_sequence:
             self.unanswered.popleft()
+
+    def keep(self, sequence: int, sent: Sent):
+        self.sent[sequence] = sent
+        while len(self.sent) > SENT_KEPT:
+            self.sent.popitem(last=False)
 
     def forget_sent(self):
         self.sent_open_for = self.sent_close_for = -math.inf
@@ -424,7 +446,7 @@ class EcuCore:
         self.epoch = time.time_ns() if epoch is None else int(epoch)
         self.valves = {vid: ValveSchedule(vid, cylinders, self.map)
                        for vid in valve_ids(cylinders, valves_per_cylinder)}
-        self.crank = CrankTrack(maxlen=2)
+        self.crank = CrankTrack(maxlen=1)
         self.cycle = 0
         self.angle = 0.0  # [rad] crank angle of the newest crank state
         self.speed = 0.0
@@ -437,6 +459,8 @@ class EcuCore:
         self.crank_lost = False
         self.crank_states_refused = 0
         self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
+        self.events_other_epoch = 0    # events answering another ECU's commands (not used)
+        self.events_unmatched = 0      # events of this epoch naming no OPEN kept (not used)
         self.faults: dict[str, dict[str, str]] = {}   # kind -> {valve or 'crank': message}
         self.fault_counts: dict[str, int] = {}        # kind -> times raised
         self._last_watch = None
@@ -543,9 +567,10 @@ class EcuCore:
 
     # scheduling -------------------------------------------------------------------
     def on_crank(self, t: float, angle: float, speed: float, setpoint: float, cycle: int = 0,
-                 crank_signal: bool = True, now: float | None = None) -> EcuOutput:
-        """One crank state (sim time t [s], angle [rad], speed and its set point [rad/s]);
-        now: wall time of arrival [s, monotonic]. Returns the commands to send."""
+                 crank_signal: bool = True, now: float | None = None, acceleration: float = 0.0) -> EcuOutput:
+        """One crank state (sim time t [s], angle [rad], speed and its set point [rad/s],
+        acceleration [rad/s^2], 0 for a crank at constant speed); now: wall time of arrival
+        [s, monotonic]. Returns the commands to send."""
         out = EcuOutput([], [])
         self.last_crank_wall = time.monotonic() if now is None else now
         if not math.isfinite(t):
@@ -554,7 +579,7 @@ class EcuCore:
         if t < self.last_clock - 1e-9:  # the clock went back: a new run
             for v in self.valves.values():
                 v.forget_sent()
-            self.crank = CrankTrack(maxlen=2)
+            self.crank = CrankTrack(maxlen=1)
             self.last_clock = -math.inf
             self.last_crank_t = None
         elif math.isfinite(self.last_clock) and t - self.last_clock > self.mon['max_crank_step']:
@@ -578,7 +603,7 @@ class EcuCore:
         if self.crank_lost:
             self.crank_lost = False
             self._clear(out.faults, 'crank_signal_lost', 'crank')
-        self._schedule(out, t, angle, speed, setpoint, cycle)
+        self._schedule(out, t, angle, speed, acceleration, setpoint, cycle)
         return out
 
     def effective_lead(self, out: list) -> float:
@@ -591,10 +616,10 @@ class EcuCore:
                     f'{2 * self.tick:g} s until lead_time is set')
         return 2.0 * self.tick
 
-    def _schedule(self, out: EcuOutput, t, angle, w, setpoint, cycle):
+    def _schedule(self, out: EcuOutput, t, angle, w, accel, setpoint, cycle):
         self.cycle = cycle
         self.angle = angle
-        self.crank.add(t, angle, w, setpoint)
+        self.crank.add(t, angle, w, accel, setpoint)
         if w <= 1.0:
             return
         if abs(w - self.speed) > 1e-9:
@@ -614,15 +639,13 @@ class EcuCore:
             if exec_open >= t and exec_open - t <= lead and t_open > v.sent_open_for + half:
                 out.commands.append(self._command(v, Command.OPEN, exec_open, v.target_open, t, v.target_lift))
                 h = v.hold
+                v.unanswered.append((v.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
                 if h is not None:  # partial lift: the HOLD that stops the valve at its target
                     out.commands.append(self._command(v, Command.HOLD, exec_open + h.delay, v.target_open, t,
                                                       v.target_lift))
-                    v.hold_used[exec_open] = (h.delay, list(v.weights))
-                    while len(v.hold_used) > 8:
-                        v.hold_used.popitem(last=False)
+                    v.keep(v.seq, Sent(Command.HOLD, exec_open + h.delay, h.delay, tuple(v.weights)))
                 v.sent_open_for = t_open
                 v.open_exec = exec_open
-                v.unanswered.append(exec_open)  # (bounded: a stuck valve's oldest is what counts)
             t_close = t + self.crank.time_to(v.target_close)
             exec_close = t_close - v.close_delay(t_close)
             if (exec_close >= t and exec_close - t <= lead and v.sent_open_for < t_close
@@ -632,6 +655,7 @@ class EcuCore:
 
     def _command(self, v: ValveSchedule, command, exec_time, target, now, target_lift=0.0) -> EcuCommand:
         v.seq += 1
+        v.keep(v.seq, Sent(Command(command), exec_time))
         # the engine cycle of the target angle: the next one when the target lies behind the
         # crank (with the lead a command can be sent in the cycle before its target's)
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
@@ -640,21 +664,29 @@ class EcuCore:
 
     # events -----------------------------------------------------------------------
     def on_event(self, e) -> list[FaultChange]:
-        """One valve event (a ValveEvent, or anything with its fields); returns the fault changes."""
+        """One valve event (a ValveEvent, or anything with its fields); returns the fault changes.
+        Its commands are found by (ecu_epoch, sequence) among those sent (see the module
+        docstring)."""
         out: list[FaultChange] = []
         v = self.valves.get(e.valve_id)
         if v is None or not (math.isfinite(e.opening_time) and math.isfinite(e.closing_time)):
             return out
-        if math.isfinite(e.open_command_time):
-            v.answered(e.open_command_time)
-        self._clear(out, 'no_valve_events', v.valve_id)
-        if e.open_command_time == v.last_answered:
+        if e.ecu_epoch != self.epoch:
+            self.events_other_epoch += 1
+            return out
+        if e.open_sequence and e.open_sequence == v.last_answered:
             v.clean_events = 0
             self._raise(out, 'duplicate_valve_events', v.valve_id,
-                        f'two events answer the OPEN at {e.open_command_time:.6f} s: a second plant '
+                        f'two events answer the OPEN of sequence {e.open_sequence}: a second plant '
                         'simulates this valve')
             return out
-        v.last_answered = e.open_command_time
+        opened = v.sent.get(e.open_sequence)
+        if opened is None or opened.command != Command.OPEN:
+            self.events_unmatched += 1
+            return out
+        v.answered(e.open_sequence)
+        self._clear(out, 'no_valve_events', v.valve_id)
+        v.last_answered = e.open_sequence
         v.clean_events += 1
         if v.clean_events >= DUPLICATE_CLEAR:
             self._clear(out, 'duplicate_valve_events', v.valve_id)
@@ -682,16 +714,19 @@ class EcuCore:
             self._clear(out, 'clash_risk', v.valve_id)
         # adapt only on plausible delays: an actuation that began before a plant (re)joined,
         # or was cut short by a forced CLOSE, says nothing about the hydraulic delay
-        if self.closed_loop and 0.0 < d_open < 4 * v.d_open0 and 0.0 < d_close < 4 * v.d_close0:
+        closed = v.sent.get(e.close_sequence)
+        if (self.closed_loop and closed is not None and closed.command == Command.CLOSE
+                and 0.0 < d_open < 4 * v.d_open0 and 0.0 < d_close < 4 * v.d_close0):
             v.bias_open += self.gain * (d_open - v.d_open)
             v.bias_close += self.gain * (d_close - v.close_delay0(e.close_command_time - e.open_command_time)
                                          - v.bias_close)
-            used = v.hold_used.pop(e.open_command_time, None)
-            if used is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
+            held = v.sent.get(e.hold_sequence)
+            if (held is not None and held.command == Command.HOLD and e.target_lift > 0.0
+                    and math.isfinite(e.peak_lift)):
                 # from the HOLD delay that produced this peak, not the newest one: at speed the
                 # next OPEN and HOLD are sent before this event arrives, and correcting the newest
                 # delay again would count the last correction twice (the loop then oscillates)
-                v.learn_hold(used[0], used[1], e.target_lift, e.peak_lift, self.gain)
+                v.learn_hold(held.hold_delay, list(held.weights), e.target_lift, e.peak_lift, self.gain)
         return out
 
     def near_tdc(self, v: ValveSchedule, opening: float, closing: float) -> bool:
@@ -711,6 +746,8 @@ class EcuCore:
         values = [('worst_last_timing_error_deg', f'{worst:.4f}'),
                   ('crank_signal', 'lost' if self.crank_lost else 'ok'),
                   ('crank_states_refused', str(self.crank_states_refused)),
+                  ('events_of_other_epoch', str(self.events_other_epoch)),
+                  ('events_unmatched', str(self.events_unmatched)),
                   ('ecu_epoch', str(self.epoch))]
         values += [(f'{k}/{key}', text) for k, d in sorted(self.faults.items()) for key, text in sorted(d.items())]
         return lvl, msg, values

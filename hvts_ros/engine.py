@@ -56,10 +56,13 @@ def wrap(angle: float) -> float:
     return angle % CYCLE
 
 
-def ramp_rate(t0: float, speed0: float, t1: float, speed1: float) -> float:
-    """The crank's acceleration between two crank states (t0, speed0) and (t1, speed1)
-    [rad/s^2]; 0 unless t1 > t0."""
-    return (speed1 - speed0) / (t1 - t0) if t1 > t0 else 0.0
+def crank_speed_step(speed: float, setpoint: float, ramp: float, tick: float) -> float:
+    """The crank's speed change over its next tick [rad/s]: the ramp [rad/s^2] toward the set
+    point [rad/s], cut short in the tick that reaches it. crank_node steps its speed by it and
+    publishes it divided by the tick as CrankState.acceleration: with the angle integrated by
+    the trapezoidal rule, crank_turn at that acceleration is then exact over the tick."""
+    step = ramp * tick
+    return max(-step, min(step, setpoint - speed))
 
 
 def angle_at(t: float, t0: float, angle0: float, speed: float, accel: float = 0.0,
@@ -121,14 +124,14 @@ class CrankSample(NamedTuple):
     t: float         # sim time [s]
     angle: float     # crank angle in the cycle [rad]
     speed: float     # [rad/s]
-    accel: float     # the ramp since the previous state (ramp_rate) [rad/s^2]
+    accel: float     # the crank's acceleration at this state (CrankState.acceleration) [rad/s^2]
     setpoint: float  # speed the ramp heads for [rad/s]
 
 
 class CrankTrack:
     """The time <-> crank angle model of the nodes: the recent crank states, and between
-    them the crank's own speed model (crank_turn: a ramp at the acceleration seen between
-    the last two states, up to the speed set point). The ECU predicts from the newest
+    them the crank's own speed model (crank_turn: a ramp at the acceleration each state
+    carries, up to the speed set point). The ECU predicts from the newest
     state; the plant measures an event against the state in force at its time (an
     opening crossing lies up to a cycle before its event is published, and extrapolating
     from the newest state would put it off by up to a degree during a 2000 rpm/s ramp).
@@ -141,12 +144,13 @@ class CrankTrack:
     def latest(self) -> CrankSample | None:
         return self.states[-1] if self.states else None
 
-    def add(self, t: float, angle: float, speed: float, setpoint: float) -> CrankSample:
-        """Keep one crank state; a time before the last one starts a new run (history dropped)."""
+    def add(self, t: float, angle: float, speed: float, accel: float, setpoint: float) -> CrankSample:
+        """Keep one crank state (CrankState's stamp, angle, speed, acceleration and
+        speed_setpoint); a time before the last one starts a new run (history dropped)."""
         h = self.states
         if h and t < h[-1].t:
             h.clear()
-        s = CrankSample(t, angle, speed, ramp_rate(h[-1].t, h[-1].speed, t, speed) if h else 0.0, setpoint)
+        s = CrankSample(t, angle, speed, accel, setpoint)
         h.append(s)
         return s
 
@@ -165,14 +169,11 @@ class CrankTrack:
         return crank_time_to((target - s.angle) % CYCLE, s.speed, s.accel, s.setpoint)
 
 
-def crank_angles(t, crank_t, crank_angle, crank_speed, crank_setpoint=None) -> np.ndarray:
+def crank_angles(t, crank_t, crank_angle, crank_speed, crank_accel, crank_setpoint) -> np.ndarray:
     """CrankTrack.angle_at over arrays: the crank angle [rad, 0..4 pi) at sim times t from
-    recorded crank states (times ascending). Without set points the speed is held after
-    each state (no ramp)."""
+    recorded crank states (times ascending, with their accelerations and set points)."""
     t = np.asarray(t, float)
-    ct, ca, cw = (np.asarray(a, float) for a in (crank_t, crank_angle, crank_speed))
-    cs = cw if crank_setpoint is None else np.asarray(crank_setpoint, float)
-    dt = np.diff(ct)
-    acc = np.concatenate([[0.0], np.where(dt > 0, np.diff(cw) / np.where(dt > 0, dt, 1.0), 0.0)])
+    ct, ca, cw, acc, cs = (np.asarray(a, float) for a in (crank_t, crank_angle, crank_speed, crank_accel,
+                                                           crank_setpoint))
     i = np.clip(np.searchsorted(ct, t, side='right') - 1, 0, len(ct) - 1)
     return (ca[i] + crank_turns(t - ct[i], cw[i], acc[i], cs[i])) % CYCLE

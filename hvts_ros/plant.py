@@ -3,11 +3,17 @@ plant_node is its ROS adapter.
 
     core = PlantCore('cyl1_intake1', ValveParams())
     verdict = core.on_command(cmd, stamp)            # None (accepted) or why not
-    tick = core.on_crank(t, angle, speed, setpoint)  # -> Tick(batch, events, status, logs, alarm)
+    tick = core.on_crank(t, angle, speed, setpoint, acceleration=a)  # -> Tick(batch, events, status, logs, alarm)
 
 Time base: the crank states (one per clock tick); the core integrates the physics core
 (hvts_ros.model.valve.Valve) up to the time of each, and measures events against the
-crank angle of engine.CrankTrack.
+crank angle of engine.CrankTrack (each crank state's speed, acceleration and set point).
+
+Events name the commands they answer as the ECU numbered them: ecu_epoch and the
+sequences of the OPEN that began the actuation (the last one in force at lift-off),
+the HOLD that stopped it at partial lift and the CLOSE that ended it (the last ones
+in force before the valve came down, of the OPEN's epoch, not before the OPEN); 0 for
+a command there was none of (e.g. a CLOSE of the driver watchdog, which no ECU sent).
 
 Commands are applied exactly at their execution time inside the step sequence. Bad
 commands never stop the plant; each is counted by reason (REJECT_REASONS):
@@ -132,12 +138,14 @@ class Tick:
 
 @dataclass(frozen=True)
 class InForce:
-    """An accepted OPEN or CLOSE, for matching events to the commands that moved the valve."""
-    execution_time: float
+    """An accepted command, for naming in an event the commands that moved the valve."""
+    execution_time: float   # when it took effect [s]
     command: int
-    target_angle: float
-    cycle: int
-    target_lift: float
+    target_angle: float     # [rad]
+    cycle: int              # [1]
+    target_lift: float      # [m]
+    sequence: int           # [1]
+    ecu_epoch: int          # [ns]
 
 
 class PlantCore:
@@ -297,11 +305,10 @@ class PlantCore:
         self.commands_applied += 1
         if t >= self.driver[0]:
             self.driver = (t, Command(cmd.command))
-        if cmd.command != Command.HOLD:
-            # the time the command took effect (later than asked when it came late): events give it
-            # as their command time, so that the ECU learns the hydraulic delay, not the lateness
-            self.commands_in_force.append(InForce(t, cmd.command, cmd.target_angle, cmd.cycle,
-                                                  cmd.target_lift))
+        # the time the command took effect (later than asked when it came late): events give it
+        # as their command time, so that the ECU learns the hydraulic delay, not the lateness
+        self.commands_in_force.append(InForce(t, cmd.command, cmd.target_angle, cmd.cycle, cmd.target_lift,
+                                              int(cmd.sequence), epoch))
         return None
 
     def _reject(self, reason: str) -> str:
@@ -310,9 +317,10 @@ class PlantCore:
 
     # clock ------------------------------------------------------------------------
     def on_crank(self, t: float, angle: float = 0.0, speed: float = 0.0, setpoint: float = 0.0,
-                 gate: str | None = None) -> Tick:
-        """One crank state at sim time t [s]; gate: why the plant's listeners are not all
-        there yet (None: they are, or no gate). Integrates up to t once joined."""
+                 gate: str | None = None, acceleration: float = 0.0) -> Tick:
+        """One crank state at sim time t [s] (angle [rad], speed and set point [rad/s],
+        acceleration [rad/s^2]); gate: why the plant's listeners are not all there yet (None:
+        they are, or no gate). Integrates up to t once joined."""
         out = Tick()
         if not math.isfinite(t):
             self.crank_states_refused += 1
@@ -328,7 +336,7 @@ class PlantCore:
                                 1.0))
             out.status = self._status_data(self.valve.t, force=True)
             return out
-        self.crank.add(t, angle, speed, setpoint)
+        self.crank.add(t, angle, speed, acceleration, setpoint)
         if not self._begin(out, t, gate):
             return out
         out.joined = True
@@ -447,23 +455,30 @@ class PlantCore:
         self.batches += 1
         return b
 
-    def in_force(self, command: int, t: float) -> InForce | None:
-        """The last accepted `command` (OPEN or CLOSE) due at or before sim time t, or None.
-        Commands arrive up to lead_time ahead: at 7000 rpm the next cycle's OPEN is heard
-        before the current actuation has seated, so the newest one heard is not the one
-        that moved the valve."""
+    def in_force(self, command: int, t: float, after: InForce | None = None) -> InForce | None:
+        """The last accepted `command` due at or before sim time t (and, with `after`, of its
+        epoch and not before it), or None. Commands arrive up to lead_time ahead: at 7000 rpm
+        the next cycle's OPEN is heard before the current actuation has seated, so the newest
+        one heard is not the one that moved the valve."""
         for c in reversed(self.commands_in_force):
             if c.command == command and c.execution_time <= t + 1e-12:
+                if after is not None and (c.ecu_epoch != after.ecu_epoch
+                                          or c.execution_time < after.execution_time):
+                    return None
                 return c
         return None
 
     def _event(self, e: dict) -> ValveEventData:
         t_end = e['t_close'] if math.isfinite(e['t_close']) else e['t_seat']
         o = self.in_force(Command.OPEN, e['t_liftoff'])
-        c = self.in_force(Command.CLOSE, t_end)
+        c = self.in_force(Command.CLOSE, t_end, after=o)
+        h = self.in_force(Command.HOLD, t_end, after=o) if o is not None else None
         lift = o.target_lift if o is not None and o.target_lift > 0 else self.params.valve_stroke
         ev = ValveEventData(
             valve_id=self.valve_id, cycle=int(o.cycle) if o else 0,
+            ecu_epoch=(o or c).ecu_epoch if (o or c) else 0,
+            open_sequence=o.sequence if o else 0, close_sequence=c.sequence if c else 0,
+            hold_sequence=h.sequence if h else 0,
             open_command_time=o.execution_time if o else math.nan,
             close_command_time=c.execution_time if c else math.nan,
             opening_time=e['t_open'], closing_time=e['t_close'], seating_time=e['t_seat'],

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 from hvts_ros.ecu import EcuCore
-from hvts_ros.engine import CYCLE, rpm_to_rad_s
+from hvts_ros.engine import CYCLE, crank_speed_step, rpm_to_rad_s
 from hvts_ros.plant import PlantCore
 
 
@@ -38,28 +38,34 @@ class CoreEngine:
         if ramp_rpm_per_s is not None:
             self.ramp = rpm_to_rad_s(ramp_rpm_per_s)
 
+    @property
+    def acceleration(self) -> float:
+        """The crank's acceleration at this state [rad/s^2], as crank_node publishes it."""
+        return crank_speed_step(self.speed, self.setpoint, self.ramp, self.tick) / self.tick
+
     def step(self):
         if self.k:
             w0 = self.speed
-            if self.ramp and self.speed != self.setpoint:
-                dw = self.ramp * self.tick
-                self.speed = (min(self.speed + dw, self.setpoint) if self.setpoint > self.speed
-                              else max(self.speed - dw, self.setpoint))
+            self.speed = w0 + crank_speed_step(w0, self.setpoint, self.ramp, self.tick)
             self.angle += 0.5 * (w0 + self.speed) * self.tick
             if self.angle >= CYCLE:
                 self.angle -= CYCLE
                 self.cycle += 1
-        t = self.t
+        t, a = self.t, self.acceleration
         for p in self.plants.values():
-            out = p.on_crank(t, self.angle, self.speed, self.setpoint)
+            out = p.on_crank(t, self.angle, self.speed, self.setpoint, acceleration=a)
             for e in out.events:
                 self.events.append(e)
-                self.faults += self.ecu.on_event(e)
+                self.faults += self.ecu.on_event(self.event_to_ecu(e))
         out = self.ecu.on_crank(t, self.angle, self.speed, self.setpoint, self.cycle, self.crank_signal,
-                                now=self.wall)
+                                now=self.wall, acceleration=a)
         self.deliver(out)
         self.k += 1
         self.wall += self.tick
+
+    def event_to_ecu(self, e):
+        """The event as the ECU receives it (a test may alter it in transit)."""
+        return e
 
     def deliver(self, out):
         self.faults += out.faults

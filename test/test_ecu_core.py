@@ -1,13 +1,14 @@
 """EcuCore without DDS: timing map, scheduling, closed loop, partial-lift learning, monitors,
 bounded history, feed-forward from the plants' parameters, impossible timing refused."""
+import dataclasses
 import math
 
 import pytest
 
 from core_loop import CoreEngine, deg_err
 from hvts_ros import ecu as ecu_mod
-from hvts_ros.ecu import (DEFAULT_MAP, HISTORY, MONITOR, EcuCore, delay_table, map_weights, nominal_delays,
-                          validate_timing_map)
+from hvts_ros.ecu import (DEFAULT_MAP, HISTORY, MONITOR, SENT_KEPT, EcuCore, delay_table, map_weights,
+                          nominal_delays, validate_timing_map)
 from hvts_ros.engine import CYCLE, cylinder_offset, rpm_to_rad_s
 from hvts_ros.model.equations import S_Y
 from hvts_ros.model.params import ParameterError, ValveParams
@@ -182,7 +183,61 @@ def test_timing_errors_are_a_bounded_window():
     v = eng.ecu.valves['cyl1_intake1']
     assert len(eng.events_of('cyl1_intake1')) > HISTORY
     assert len(v.errors_deg) == HISTORY
-    assert len(v.unanswered) <= 2 and len(v.hold_used) == 0
+    assert len(v.unanswered) <= 2 and len(v.sent) == SENT_KEPT
+
+
+def test_events_are_correlated_by_their_sequences_not_their_float_times():
+    """Every time of every event shifted by 0.1 us on its way to the ECU (the delays it
+    measures unchanged, no time equal to a command's): each event still finds its OPEN,
+    CLOSE and HOLD by sequence; partial lift is learned from the HOLD delay of its own
+    actuation, the delays converge, no event is left unmatched or unanswered."""
+    eng = CoreEngine(rpm=3000, timing_map={'intake_lift': [4e-3] * 4},
+                     plants={v: PlantCore(v, ValveParams(supply_pressure=12.5e6))
+                             for v in ('cyl1_intake1', 'cyl1_exhaust1')})
+    shift = 1e-7
+    times = ('open_command_time', 'close_command_time', 'opening_time', 'closing_time', 'seating_time')
+    eng.event_to_ecu = lambda e: dataclasses.replace(e, **{k: getattr(e, k) + shift for k in times})
+    v = eng.ecu.valves['cyl1_intake1']
+    offline = v.hold_points[1].delay
+    eng.run_cycles(6)
+    intake = eng.events_of('cyl1_intake1')
+    assert len(intake) >= 5 and all(e.hold_sequence == e.open_sequence + 1 for e in intake)
+    assert v.hold_points[1].delay != offline and v.bias_open > 0.0  # learned (the plant is slower)
+    assert abs(intake[-1].peak_lift - 4e-3) < 0.02e-3 < abs(intake[0].peak_lift - 4e-3)
+    last = eng.events_of('cyl1_exhaust1')[-1]
+    assert abs(deg_err(last.opening_angle, last.target_opening_angle)) < 0.05
+    assert eng.ecu.events_unmatched == eng.ecu.events_other_epoch == 0
+    assert len(v.unanswered) <= 1 and not eng.ecu.faults
+
+
+def test_an_event_of_another_epoch_or_an_unknown_sequence_is_counted_and_not_learned_from():
+    """Events that would move the delays (1 ms late) but name another ECU's epoch, an OPEN
+    never sent, or a sequence that was a CLOSE: each counted, none learned from, none
+    answering the OPEN in wait; the real event then is."""
+    eng = CoreEngine(rpm=3000)
+    held = []
+    eng.event_to_ecu = lambda e: held.append(e) or dataclasses.replace(e, valve_id='none')  # (not delivered)
+    eng.run_cycles(2)
+    core = eng.ecu
+    e = next(x for x in held if x.valve_id == 'cyl1_intake1')
+    v = core.valves[e.valve_id]
+    late = dict(opening_time=e.opening_time + 1e-3, closing_time=e.closing_time + 1e-3)
+    close_seq = next(c.sequence for c in eng.commands if c.valve_id == e.valve_id and c.command == Command.CLOSE)
+    strays = [dataclasses.replace(e, ecu_epoch=core.epoch + 1, **late),
+              dataclasses.replace(e, ecu_epoch=0, **late),
+              dataclasses.replace(e, open_sequence=10**6, **late),
+              dataclasses.replace(e, open_sequence=0, **late),
+              dataclasses.replace(e, open_sequence=close_seq, **late)]
+    before = (v.bias_open, v.bias_close, len(v.errors_deg), list(v.unanswered))
+    for x in strays:
+        assert core.on_event(x) == []
+    assert (core.events_other_epoch, core.events_unmatched) == (2, 3)
+    assert (v.bias_open, v.bias_close, len(v.errors_deg), list(v.unanswered)) == before
+    values = dict(core.health()[2])
+    assert (values['events_of_other_epoch'], values['events_unmatched']) == ('2', '3')
+    core.on_event(dataclasses.replace(e, **late))
+    assert v.bias_open > before[0] and len(v.errors_deg) == before[2] + 1
+    assert e.open_sequence not in [s for s, _ in v.unanswered]
 
 
 def _faults(eng):

@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from core_loop import CoreEngine, deg_err
-from hvts_ros.engine import CYCLE, CrankTrack, crank_angles, crank_time_to, crank_turn, rpm_to_rad_s
+from hvts_ros.ecu import EcuCore
+from hvts_ros.engine import (CYCLE, CrankTrack, crank_angles, crank_speed_step, crank_time_to, crank_turn,
+                             rpm_to_rad_s)
+from hvts_ros.schema import Command
 
 pytestmark = pytest.mark.unit
 
@@ -33,23 +36,53 @@ def test_crank_model_time_to_angle_matches_a_fine_simulation_of_the_ramp():
 
 def test_crank_track_measures_against_the_state_in_force_and_crank_angles_agrees():
     """CrankTrack.angle_at (the plants) and crank_angles over recorded arrays (the analysis)
-    are one model: equal at any time, and within a state's tick exact for a ramp."""
-    w0, a, ws = rpm_to_rad_s(3000), rpm_to_rad_s(2000), rpm_to_rad_s(3100)
+    are one model: equal at any time, and exact for the crank's ramp (each state carries
+    the acceleration of its next tick, crank_speed_step, as crank_node publishes it; the
+    angle is integrated with the trapezoidal rule as crank_node does)."""
+    w0, a, ws, tick = rpm_to_rad_s(3000), rpm_to_rad_s(2000), rpm_to_rad_s(3105), 0.005  # ramp ends at 52.5 ms
     tr = CrankTrack()
-    ts, angs, ws_, sps = [], [], [], []
+    ts, angs, ws_, accs, sps = [], [], [], [], []
+    ang, w = 0.0, w0
     for k in range(20):
-        t = 0.005 * k
-        ang = crank_turn(t, w0, a, ws) % CYCLE
-        w = min(w0 + a * t, ws)
-        tr.add(t, ang, w, ws)
-        ts.append(t), angs.append(ang), ws_.append(w), sps.append(ws)
+        acc = crank_speed_step(w, ws, a, tick) / tick
+        tr.add(k * tick, ang, w, acc, ws)
+        ts.append(k * tick), angs.append(ang), ws_.append(w), accs.append(acc), sps.append(ws)
+        w1 = w + crank_speed_step(w, ws, a, tick)
+        ang, w = (ang + 0.5 * (w + w1) * tick) % CYCLE, w1
+    assert accs[9] == a and accs[10] == pytest.approx(a / 2) and abs(accs[11]) < 1e-9  # ends within tick 10
     q = np.linspace(0.001, 0.094, 40)
-    vec = crank_angles(q, ts, angs, ws_, sps)
+    vec = crank_angles(q, ts, angs, ws_, accs, sps)
     for t, v in zip(q, vec):
         assert tr.angle_at(t) == pytest.approx(v, abs=1e-12)
-        assert v == pytest.approx(crank_turn(t, w0, a, ws) % CYCLE, abs=2e-3)  # (the ramp's end within a tick)
-    tr.add(0.0, 0.0, w0, w0)  # the clock went back: a new run
+    # at the tick ends the model meets the crank's own integration (within a tick it is the ramp)
+    ends = crank_angles(np.array(ts[1:]) - 1e-12, ts, angs, ws_, accs, sps)
+    assert np.allclose(ends, np.array(angs[1:]), atol=1e-9)
+    tr.add(0.0, 0.0, w0, 0.0, w0)  # the clock went back: a new run
     assert len(tr.states) == 1 and tr.time_to(1.0) == pytest.approx(1.0 / w0)
+
+
+def test_the_prediction_uses_the_crank_states_acceleration_not_a_difference_of_states():
+    """Two crank states 20 ms apart at the same speed, the second at the start of a
+    2000 rpm/s ramp (crank states lost between them): a difference of the two states says
+    0 rad/s^2. The ECU's OPEN is timed along the ramp the second state carries, and the
+    plant's crank angle after it follows the ramp too."""
+    w, a = rpm_to_rad_s(3000), rpm_to_rad_s(2000)
+    ecu = EcuCore(1, 2)
+    v = ecu.valves['cyl1_intake1']
+    ahead = v.d_open + 0.012  # the crank reaches the target this long after the second state, at w
+    angle1 = (v.target_open - w * ahead) % CYCLE
+    out = [ecu.on_crank(1.0, (angle1 - w * 0.02) % CYCLE, w, w + 50.0, acceleration=0.0),
+           ecu.on_crank(1.02, angle1, w, w + 50.0, acceleration=a)]
+    assert not [c for c in out[0].commands if c.valve_id == 'cyl1_intake1' and c.command == Command.OPEN]
+    opens = [c for c in out[1].commands if c.valve_id == 'cyl1_intake1' and c.command == Command.OPEN]
+    assert len(opens) == 1
+    along_ramp = 1.02 + crank_time_to(w * ahead, w, a, w + 50.0) - v.d_open
+    assert opens[0].execution_time == pytest.approx(along_ramp, abs=1e-9)
+    assert opens[0].execution_time < 1.02 + ahead - v.d_open - 10e-6  # (at constant speed: 10 us later)
+    tr = CrankTrack()
+    tr.add(1.0, 0.0, w, 0.0, w + 50.0)
+    tr.add(1.02, angle1, w, a, w + 50.0)
+    assert tr.angle_at(1.03) == pytest.approx((angle1 + w * 0.01 + 0.5 * a * 0.01 ** 2) % CYCLE, abs=1e-12)
 
 
 def test_ecu_holds_timing_during_a_speed_ramp():

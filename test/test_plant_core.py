@@ -138,6 +138,9 @@ def test_an_event_names_the_commands_that_moved_the_valve_not_the_next_cycles_op
     p.on_command(cmd(CLOSE, 13e-3, 4, target=4.0, cycle=4))
     events += run(p, 0.03)
     assert [(e.cycle, e.open_command_time, e.close_command_time) for e in events] == [(3, 1e-3, 5e-3), (4, 9e-3, 13e-3)]
+    # and names them as the ECU numbered them (the ECU correlates by these, not by the times)
+    assert [(e.ecu_epoch, e.open_sequence, e.close_sequence, e.hold_sequence) for e in events] == [
+        (EPOCH, 1, 2, 0), (EPOCH, 3, 4, 0)]
 
 
 def test_partial_lift_target_is_reported_and_hold_stops_the_valve():
@@ -147,6 +150,28 @@ def test_partial_lift_target_is_reported_and_hold_stops_the_valve():
     p.on_command(cmd(CLOSE, 8e-3, 3))
     (e,) = run(p, 0.03)
     assert e.target_lift == 4e-3 and 2e-3 < e.peak_lift < 6e-3
+    assert (e.ecu_epoch, e.open_sequence, e.hold_sequence, e.close_sequence) == (EPOCH, 1, 2, 3)
+
+
+def test_an_event_names_no_command_it_did_not_answer():
+    """A late OPEN is named with the sequence it came with; an actuation ended by the driver
+    watchdog names no CLOSE (0: the ECU's last CLOSE lay before this OPEN); after a takeover
+    the new epoch's commands are named with the new epoch."""
+    p = joined(driver_watchdog=0.02)
+    run(p, 0.01)
+    assert p.on_command(cmd(CLOSE, 0.012, 5)) is None
+    assert p.on_command(cmd(OPEN, 0.002, 6)) is None and p.missed == 1  # late: applied at 0.01
+    (e,) = run(p, 0.06)  # the CLOSE at 12 ms ends it
+    assert (e.open_sequence, e.close_sequence, e.open_command_time) == (6, 5, pytest.approx(0.01))
+    assert p.on_command(cmd(OPEN, 0.065, 7)) is None  # no CLOSE follows: the watchdog closes at 85 ms
+    (e,) = run(p, 0.12)
+    assert p.watchdog_closes == 1
+    assert (e.open_sequence, e.close_sequence, e.hold_sequence) == (7, 0, 0) and math.isnan(e.close_command_time)
+    later = EPOCH + 10**9
+    assert p.on_command(cmd(OPEN, 0.125, 1, epoch=later)) is None
+    assert p.on_command(cmd(CLOSE, 0.13, 2, epoch=later)) is None
+    (e,) = run(p, 0.16)
+    assert (e.ecu_epoch, e.open_sequence, e.close_sequence) == (later, 1, 2)
 
 
 def test_join_at_t0_replays_the_commands_heard_before():

@@ -36,6 +36,9 @@ so that the last status holds the final count.
 
 Engine speed follows engine_speed_rpm with a ramp of speed_ramp_rpm_per_s; both can
 be set at run time. The crank angle integrates the speed with the trapezoidal rule.
+Each crank state carries its acceleration (engine.crank_speed_step over the tick): the
+ramp the next tick makes as the parameters stand, so that the plants and the ECU
+extrapolate along it without differencing crank states.
 """
 from __future__ import annotations
 
@@ -49,7 +52,7 @@ from hvts_msgs.msg import CrankState, PlantStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from ..engine import CYCLE, rpm_to_rad_s
+from ..engine import CYCLE, crank_speed_step, rpm_to_rad_s
 from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, PLANT_STATUS_TOPIC,
                       diagnostic_name)
 from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
@@ -246,10 +249,8 @@ class CrankNode(Node):
         return missing
 
     def _step(self):
-        target = rpm_to_rad_s(self.rpm)
-        dmax = rpm_to_rad_s(self.ramp) * self.tick
         w0 = self.speed
-        self.speed = w0 + max(-dmax, min(dmax, target - w0))
+        self.speed = w0 + self._speed_step()
         self.angle += 0.5 * (w0 + self.speed) * self.tick
         self.k += 1
         if self.angle >= CYCLE:
@@ -259,12 +260,17 @@ class CrankNode(Node):
             self.cycle_start = self.t - frac
         self._publish()
 
+    def _speed_step(self) -> float:
+        """The speed change of the next tick [rad/s]."""
+        return crank_speed_step(self.speed, rpm_to_rad_s(self.rpm), rpm_to_rad_s(self.ramp), self.tick)
+
     def _publish(self):
         self.tick_wall = time.monotonic()
         stamp = s_to_stamp(self.t)
         self.clock_pub.publish(Clock(clock=stamp))
         m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
-                       cycle=self.cycle, cycle_start_time=self.cycle_start, crank_signal=self.crank_signal)
+                       acceleration=self._speed_step() / self.tick, cycle=self.cycle,
+                       cycle_start_time=self.cycle_start, crank_signal=self.crank_signal)
         m.header.stamp = stamp
         self.state_pub.publish(m)
 

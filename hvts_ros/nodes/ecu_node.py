@@ -115,7 +115,8 @@ class EcuNode(Node):
     def _on_crank(self, msg: CrankState):
         try:
             self._emit(self.core.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
-                                          msg.cycle, msg.crank_signal, time.monotonic()))
+                                          msg.cycle, msg.crank_signal, time.monotonic(),
+                                          acceleration=msg.acceleration))
         finally:  # lockstep: this crank state has been acted on
             self.reached_pub.publish(Clock(clock=msg.header.stamp))
 

@@ -117,7 +117,7 @@ class PlantNode(Node):
 
     def on_crank(self, msg: CrankState):
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
-                                   self._gate() if not self.plant.joined else None)
+                                   self._gate() if not self.plant.joined else None, msg.acceleration)
         for log in tick.logs:
             self._log(log.level, log.text, log.throttle)
         if tick.batch is not None:

@@ -7,6 +7,8 @@ std_msgs/Header header     # stamp: sim time of this state; frame_id: unused
 float64 angle              # crank angle within the cycle [rad], 0 <= angle < 4*pi
 float64 speed              # crank angular speed [rad/s]
 float64 speed_setpoint     # commanded engine speed the ramp is heading for [rad/s]
+float64 acceleration       # angular acceleration at this state [rad/s^2], from the crank's speed
+                           # model: the ramp toward speed_setpoint over the next tick
 uint64 cycle               # number of completed 720 deg engine cycles [1]
 float64 cycle_start_time   # sim time at which the current cycle began [s]
 bool crank_signal          # [1] false while the crank sensor signal is lost (injected

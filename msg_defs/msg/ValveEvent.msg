@@ -1,12 +1,19 @@
 # One actuation of one valve (open, then seated again), published by its plant
 # when the valve has come back to its seat. Times are sim times; angles are
 # crank angles within the 720 deg cycle, measured at the timing lift threshold.
+# The commands it answers are named by (ecu_epoch, sequence) as SolenoidCommand
+# carries them: an ECU correlates by those, never by the float times.
 
 std_msgs/Header header         # stamp: sim time at which the valve seated
 string valve_id                # valve, e.g. "cyl1_intake1"
 uint64 cycle                   # engine cycle of the opening command [1]
-float64 open_command_time      # execution time of the OPEN command [s]
-float64 close_command_time     # execution time of the CLOSE command [s]
+uint64 ecu_epoch               # ecu_epoch of the commands it answers [ns] (0: none)
+uint64 open_sequence           # sequence of the OPEN that began it (0: no such command) [1]
+uint64 close_sequence          # sequence of the CLOSE that ended it (0: no such command) [1]
+uint64 hold_sequence           # sequence of the HOLD that stopped it at partial lift (0: none) [1]
+float64 open_command_time      # sim time at which the OPEN took effect [s] (its execution
+                               # time, or its arrival if it came late)
+float64 close_command_time     # sim time at which the CLOSE took effect [s]
 float64 opening_time           # lift rose through the timing threshold [s]
 float64 closing_time           # lift fell through the timing threshold [s]
 float64 seating_time           # valve reached its seat [s]
