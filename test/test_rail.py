@@ -10,7 +10,7 @@ from hvts_ros.model.integrator import (CR_E_PUMP, CR_E_RELIEF, CR_P, CR_Q_PUMP, 
                                        C_LIFT, C_PS, STATUS_RAIL_BOUND)
 from hvts_ros.model.params import ParameterError, RailParams, ValveParams
 from hvts_ros.model.reference import rail_reference_run
-from hvts_ros.model.valve import IntegrationError, Rail, Valve
+from hvts_ros.model.valve import IntegrationError, RailBank, Valve
 
 pytestmark = pytest.mark.unit
 
@@ -31,11 +31,15 @@ def _commands(seed=1):
 
 
 def _run(dt, cmds, rail=RAIL, n_steps=None):
-    r = Rail(rail, [ValveParams(dt=dt)] * len(cmds))
-    for i, c in enumerate(cmds):
+    """(bank, (samples (valves, rows, cols), events per valve, rail samples)) of one run."""
+    bank = RailBank(rail, dt)
+    members = [bank.member(ValveParams(dt=dt)) for _ in cmds]
+    for m, c in zip(members, cmds):
         for t, u in c:
-            r.command(i, t, u)
-    return r, r.advance_steps(n_steps or int(round(T_END / dt)))
+            m.command(t, u)
+    t_end = (n_steps or int(round(T_END / dt))) * dt
+    runs = [m.advance_to(t_end) for m in members]
+    return bank, (np.stack([a.samples for a in runs]), [a.events for a in runs], bank.take_rail_samples())
 
 
 @pytest.fixture(scope='module')
@@ -90,9 +94,11 @@ def test_rail_volume_balance():
 
 
 def test_rail_at_rest_holds_its_steady_pressure():
-    r = Rail(RAIL, [ValveParams()] * 2)
-    p0 = r.pressure
-    _, evs, rs = r.advance_steps(5000)
+    bank = RailBank(RAIL, ValveParams().dt)
+    members = [bank.member(ValveParams()) for _ in range(2)]
+    p0 = bank.pressure
+    evs = [m.advance_to(0.05).events for m in members]
+    rs = bank.take_rail_samples()
     assert evs == [[], []]
     assert np.abs(rs[:, CR_P] - p0).max() < 1e-4 * p0, np.abs(rs[:, CR_P] - p0).max()
     assert RAIL.pump_pressure - RAIL.pump_pressure_band < p0 < RAIL.relief_pressure
@@ -134,6 +140,45 @@ def test_bad_rail_parameters_are_refused_by_name(name, value):
 def test_a_rail_too_stiff_for_the_step_is_refused():
     """No accumulator and a tiny rail: the lines' mode is beyond RK4's stability at dt."""
     stiff = RailParams(accumulator_volume=0.0, rail_volume=1e-6)
+    bank = RailBank(stiff, ValveParams().dt)
     with pytest.raises(ParameterError) as exc:
-        Rail(stiff, [ValveParams()] * 16)
+        for _ in range(16):
+            bank.member(ValveParams())
     assert exc.value.name == 'accumulator_volume' and 'stable' in str(exc.value)
+
+
+def test_rail_members_are_chunk_and_order_independent():
+    """Five-millisecond ticks through the members in any order give, to the bit, the samples
+    of one call: the rail's time is one, whichever member steps it."""
+    dt = ValveParams().dt
+    cmds = _commands(3)
+    _, (whole, ev_whole, rail_whole) = _run(dt, cmds)
+    bank = RailBank(RAIL, dt)
+    members = [bank.member(ValveParams()) for _ in cmds]
+    for m, c in zip(members, cmds):
+        for t, u in c:
+            m.command(t, u)
+    parts = [[] for _ in members]
+    rng = np.random.default_rng(0)
+    for tick in range(1, int(np.ceil(T_END / 5e-3)) + 1):
+        for i in rng.permutation(len(members)):
+            parts[i].append(members[i].advance_to(min(tick * 5e-3, T_END)).samples)
+    chunked = np.stack([np.concatenate(p) for p in parts])
+    assert np.array_equal(chunked, whole)
+    assert np.array_equal(bank.take_rail_samples(), rail_whole)
+
+
+def test_late_command_takes_effect_at_the_rail_time():
+    """A command queued for a time a peer has already stepped the rail past acts at the start of
+    the rail's next step, the rail's time."""
+    dt = ValveParams().dt
+    bank = RailBank(RAIL, dt)
+    a, b = bank.member(ValveParams()), bank.member(ValveParams())
+    a.advance_to(5e-3)
+    b.command(3e-3, 'open')  # b still stands at 0 (its share waits), the rail at 5 ms
+    out = b.advance_to(5e-3)
+    assert out.commands_applied == 0 and out.samples[-1, C_LIFT] <= 0.0
+    out = b.advance_to(20e-3)
+    assert out.commands_applied == 1
+    lifted = out.samples[out.samples[:, C_LIFT] > 1e-5, 0]
+    assert lifted[0] > 5e-3

@@ -426,16 +426,18 @@ def phase_study(params: ValveParams, dt: float | None = None, scenario: str = 'o
 
 
 def rail_reference_run(rail, params_list, commands_list, t_grid, rtol: float = 1e-10):
-    """The converged solution of valves fed by one supply rail (valve.Rail's coupled ODE):
+    """The converged solution of valves fed by one supply rail (valve.RailBank's coupled ODE):
     scipy DOP853 on the valves' and the rail's states together, one segment per solenoid
-    command of any valve, from Rail's initial state. commands_list[i]: (execution_time,
+    command of any valve, from RailBank's initial state. commands_list[i]: (execution_time,
     command) pairs of valve i. Returns (valve states (n, len(t_grid), N_STATE), rail states
     (len(t_grid), N_RAIL)) at t_grid."""
     from scipy.integrate import solve_ivp
 
-    from .valve import COMMAND_U, Rail
+    from .valve import COMMAND_U, RailBank
 
-    start = Rail(rail, params_list)
+    start = RailBank(rail, params_list[0].dt)
+    for prm in params_list:
+        start.member(prm)
     n = len(params_list)
     NB, ni, nr = eq.NB, eq.N_INTEGRATED, eq.N_RAIL
     S = np.zeros(eq.N_STATE * NB)
@@ -463,8 +465,8 @@ def rail_reference_run(rail, params_list, commands_list, t_grid, rtol: float = 1
 
     events = sorted((float(t), i, COMMAND_U[c] if isinstance(c, str) else float(c))
                     for i, cmds in enumerate(commands_list) for t, c in cmds)
-    u = start.states[:, eq.S_CMD].copy()
-    y = np.concatenate([start.states[:, :ni].T.ravel(), start.R.copy()])
+    u = start.S[eq.S_CMD, :n].copy()
+    y = np.concatenate([start.S[:ni, :n].ravel(), start.R.copy()])
     scale = np.concatenate([np.repeat(_scale()[:ni], n), [1e7, 1e-3, 1e3, 1e3]])
     t_grid = np.asarray(t_grid, float)
     out = np.empty((len(t_grid), len(y)))

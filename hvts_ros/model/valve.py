@@ -434,31 +434,68 @@ class BankPool:
         return self.banks[-1].member(params, decimation, t0, validate)
 
 
-class Rail:
-    """Valves fed by one shared supply rail (params.RailParams), integrated together with it as
-    one coupled ODE (integrator.advance_rail), on one grid t_k = k dt.
+class RailBank:
+    """The valves of one supply rail (params.RailParams) in one process, integrated together
+    with the rail as one coupled ODE (integrator.advance_rail), each behind a Valve API
+    (``RailValve``): the plant nodes of a plant_container or of the in-process harness that
+    share a rail, or an offline study.
 
-    The API of ValveBank, plus the rail's state (``pressure``, ``state``) and its samples
-    (integrator.RAIL_COLUMNS) from every advance. The rail starts at its steady pressure with
-    every valve at rest on its seat (CLOSE held) at that pressure (``steady_pressure``).
+    The rail and its valves are one ODE, so they have one time: ``advance_to(t)`` of any
+    member steps the rail and every member to t in one advance_rail call, with every command
+    queued by then; the other members find their share of samples and events waiting for
+    their own call. Members join at rest at the rail's pressure. Two rules follow from the
+    single time base, each the physical one:
+
+    * a command for a time the rail has already passed (a peer stepped the rail first in the
+      same tick) takes effect at the rail's time, the start of its next step;
+    * a member that jumps (joins a clock, a new run) moves the whole rail when no share is
+      waiting; otherwise it joins the rail at the rail's time. A member whose guard tripped is
+      held by the kernel at its last good state, out of the rail's flow sum, until its plant
+      resets it; it rejoins at the rail's time.
+
+    Rail samples (integrator.RAIL_COLUMNS) of every step wait in ``take_rail_samples()``.
     """
 
-    def __init__(self, rail: RailParams, params_list: list[ValveParams], decimation: int = 1,
-                 max_commands: int = 16):
-        self.bank = bank = ValveBank(params_list, decimation, max_commands)
-        self.rail = rail.validate_for(params_list)
-        self.RP = pack_rail(rail, params_list[0])
+    def __init__(self, rail: RailParams, dt: float, max_members: int = NB):
+        if not (0 < max_members <= NB):
+            raise ParameterError('max_members', max_members, f'[1, {NB}]')
+        self.rail = rail.validate()
+        self.dt = float(dt)
+        self.max_members = max_members
+        self.members: list[RailValve] = []
+        self.S = np.zeros((N_STATE, NB))
+        self.P = np.zeros((N_PARAMS, NB))
+        self.FE = np.zeros(NB)
+        self.mons = np.zeros((NB, N_MONITOR))
+        self.results = np.zeros((NB, N_RESULT), np.int64)
         self.R = np.zeros(N_RAIL)
-        self.R[R_P] = p = self.steady_pressure()
-        self.R[R_Q_PUMP] = pump_demand(p, self.RP)
-        for i, prm in enumerate(params_list):
-            bank.S[:, i] = rest_state(dataclasses.replace(prm, supply_pressure=p))
-            bank.mons[i] = new_monitor(bank.S[:, i])
+        self.RP = None
+        self.k = 0
+        self.kernel_calls = 0
+        self._stepped = False
+        self._rail_samples: list[np.ndarray] = []
+
+    def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
+               validate: bool = True) -> 'RailValve':
+        if len(self.members) >= self.max_members:
+            raise ParameterError('valves of a rail', len(self.members) + 1, f'at most {self.max_members}')
+        if params.dt != self.dt:
+            raise ParameterError('dt', params.dt, f'{self.dt} s, the dt of the rail\'s other valves',
+                                 'one rail, one grid')
+        self.rail.validate_for([m.params for m in self.members] + [params])
+        if not self.members:
+            self.RP = pack_rail(self.rail, params)
+            self.k = int(round(t0 / self.dt))
+        m = RailValve(self, len(self.members), params, decimation, validate)
+        self.members.append(m)
+        if not self._stepped:
+            self._settle()
+        return m
 
     def steady_pressure(self) -> float:
         """The rail pressure at which the pump's delivery balances the relief valve and the
-        valves' leakage at rest [Pa] (bisection)."""
-        leak = sum(p.leakage_coefficient * p.supply_pressure for p in self.bank.params)
+        members' leakage at rest [Pa] (bisection)."""
+        leak = sum(m.params.leakage_coefficient * m.params.supply_pressure for m in self.members)
         lo, hi = 1e5, 20.0 * self.rail.pump_pressure
         for _ in range(200):
             mid = 0.5 * (lo + hi)
@@ -468,45 +505,123 @@ class Rail:
                 hi = mid
         return 0.5 * (lo + hi)
 
+    def _settle(self) -> None:
+        """Rail at its steady pressure, every member at rest at it (before the first step)."""
+        p = self.steady_pressure()
+        self.R[:] = 0.0
+        self.R[R_P] = p
+        self.R[R_Q_PUMP] = pump_demand(p, self.RP)
+        for m in self.members:
+            m.rest_pressure = p
+            m.reset()
+
     @property
     def pressure(self) -> float:
         """Rail pressure p_r [Pa]."""
         return float(self.R[R_P])
 
-    @property
-    def k(self) -> int:
-        return self.bank.k
+    def take_rail_samples(self) -> np.ndarray:
+        """The rail samples of every step since the last call ((rows, N_RAIL_COLS))."""
+        out = np.concatenate(self._rail_samples) if self._rail_samples else np.empty((0, N_RAIL_COLS))
+        self._rail_samples = []
+        return out
 
-    @property
-    def t(self) -> float:
-        return self.bank.k * self.bank.dt
+    def _step(self, k_end: int) -> None:
+        """Step the rail and every member from self.k to k_end in one kernel call."""
+        n = len(self.members)
+        n_steps = k_end - self.k
+        K = max([1] + [len(m._cmd_t) for m in self.members])
+        cmd_t = np.full((n, K), np.inf)
+        cmd_u = np.zeros((n, K))
+        n_cmd = np.zeros(n, np.int64)
+        t_end = k_end * self.dt
+        for m in self.members:
+            c = bisect.bisect_right(m._cmd_t, t_end)
+            cmd_t[m.column, :c] = m._cmd_t[:c]
+            cmd_u[m.column, :c] = m._cmd_u[:c]
+            n_cmd[m.column] = c
+        self.results[:n, R_STATUS] = [STATUS_IDLE if m.held else STATUS_OK for m in self.members]
+        samples = np.empty((n, n_steps, N_SAMPLE_COLS))
+        rail_samples = np.empty((n_steps, N_RAIL_COLS))
+        events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
+        ns = advance_rail(self.S, n, self.R, self.RP, self.k, n_steps, self.dt, self.P, self.FE, cmd_t,
+                          cmd_u, n_cmd, 1, samples, self.mons, events, self.results, rail_samples)
+        self.kernel_calls += 1
+        self._stepped = True
+        self._rail_samples.append(rail_samples[:ns].copy())
+        k0 = self.k
+        self.k = k0 + ns  # a rail guard stops every member at the last good step
+        for m in self.members:
+            r = self.results[m.column]
+            if r[R_STATUS] == STATUS_IDLE:
+                continue
+            a = int(r[R_APPLIED])
+            del m._cmd_t[:a]
+            del m._cmd_u[:a]
+            rows = samples[m.column, :r[R_SAMPLES]]
+            ks = k0 + 1 + np.arange(len(rows))
+            m._shares.append(Advance(rows[ks % m.decimation == 0].copy(),
+                                     [dict(zip(EVENT_FIELDS, map(float, e)))
+                                      for e in events[m.column, :r[R_EVENTS]]],
+                                     int(r[R_RK4]), a, int(r[R_STATUS])))
+            if r[R_STATUS] != STATUS_OK:
+                m.held = True
+                m._held_at = k0 + int(r[R_DONE])
 
-    @property
-    def states(self) -> np.ndarray:
-        return self.bank.states
 
-    def command(self, i: int, execution_time: float, command: float | str) -> None:
-        self.bank.command(i, execution_time, command)
+class RailValve(_ValveColumn):
+    """One member of a RailBank: the Valve API over its column (see RailBank)."""
 
-    def advance_steps(self, n: int):
-        """Advance the rail and every valve n steps; returns (samples (n_valves, S, 8), events list
-        per valve, rail samples (S, N_RAIL_COLS))."""
+    def __init__(self, bank: RailBank, column: int, params: ValveParams, decimation: int,
+                 validate: bool):
+        self.bank = bank
+        self._shares: list[Advance] = []
+        self.held = False       # guard tripped: out of the rail until reset
+        self._held_at = 0
+        self.rest_pressure = bank.pressure or params.supply_pressure
+        self._init_column(bank.S, bank.P, bank.FE, bank.mons, column, params, bank.dt, bank.k * bank.dt,
+                          decimation, validate)
+        self.k = bank.k
+        self.reset()
+
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """As Valve.reset; the rest state is at the rail's pressure, and a held member rejoins
+        the rail at the rail's time."""
+        if state is None:
+            state = rest_state(dataclasses.replace(self.params, supply_pressure=self.bank.pressure
+                                                   or self.rest_pressure))
+        super().reset(state)
+        if self.held:
+            self.held = False
+            self.k = self.bank.k
+
+    def jump_to(self, t: float) -> None:
+        k = int(math.floor(t / self.dt + 1e-9))
+        if k == self.k:
+            return
         b = self.bank
-        n_samples = max((b.k + n) // b.decimation - b.k // b.decimation, 0)
-        samples = np.empty((b.n, n_samples, N_SAMPLE_COLS))
-        rail_samples = np.empty((n_samples, N_RAIL_COLS))
-        events = np.empty((b.n, 8 + int(n * b.dt / 1e-3), N_EVENT_FIELDS))
-        b.results[:b.n, R_STATUS] = STATUS_OK
-        ns = advance_rail(b.S, b.n, self.R, self.RP, b.k, n, b.dt, b.P, b.FE, b.cmd_t, b.cmd_u,
-                          b.n_cmd, b.decimation, samples, b.mons, events, b.results, rail_samples)
-        done = int(b.results[:b.n, R_DONE].max())
-        b._consume_commands()
-        b.k += done
-        bad = np.nonzero(b.results[:b.n, R_STATUS] != STATUS_OK)[0]
-        if len(bad):
-            i = int(bad[0])
-            raise IntegrationError(int(b.results[i, R_STATUS]), (b.k - done + b.results[i, R_DONE]) * b.dt,
-                                   b.S[:, i])
-        evs = [[dict(zip(EVENT_FIELDS, map(float, e))) for e in events[i, :b.results[i, R_EVENTS]]]
-               for i in range(b.n)]
-        return samples, evs, rail_samples[:ns]
+        if not any(m._shares for m in b.members):
+            b.k = k
+            for m in b.members:
+                m.k = k
+        else:
+            self._shares.clear()
+            self.k = b.k
+
+    def advance_to(self, t_end: float, raise_on_error: bool = True) -> Advance:
+        k_end = int(math.floor(t_end / self.dt + 1e-9))
+        b = self.bank
+        if not self.held and not self._shares and self.k < b.k:
+            self.k = b.k  # rejoined (or skipped by a jump): the rail's time is the member's
+        if b.k < k_end and not self.held:
+            b._step(k_end)
+        shares, self._shares = self._shares, []
+        if not shares:
+            return Advance(np.empty((0, N_SAMPLE_COLS)), [], 0, 0, STATUS_OK)
+        out = Advance(np.concatenate([s.samples for s in shares]), [e for s in shares for e in s.events],
+                      sum(s.rk4_steps for s in shares), sum(s.commands_applied for s in shares),
+                      next((s.status for s in shares if s.status != STATUS_OK), STATUS_OK))
+        self.k = self._held_at if self.held else b.k
+        if out.status != STATUS_OK and raise_on_error:
+            raise IntegrationError(out.status, self.t, self.state)
+        return out
