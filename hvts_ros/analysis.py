@@ -59,6 +59,7 @@ class Recording:
     types: dict = field(default_factory=dict)           # topic -> msgtype
     log_time_clock: str = 'system'
     recovered: list | None = None                       # read_bag of a cut bag: what was recovered
+    namespace: str = '/'                                # the engine's (that of its crank_state)
 
 
 def msg_fields(msg, names=None):
@@ -169,8 +170,13 @@ class BagError(ValueError):
     """A bag that cannot be read at all (hvts analyze: one line, exit code 2)."""
 
 
-def read_bag(path) -> Recording:
+def read_bag(path, namespace=None, _keep=None) -> Recording:
     """Read an hvts bag (rosbag2, MCAP or sqlite3) into a Recording.
+
+    The topics are found by type, under any engine namespace; a bag that holds several
+    engines (CrankState on several topics, e.g. a recorder in the root while another engine
+    ran in /engine_b) is read for the engine `namespace` only, which it must then name
+    (BagError otherwise): its topics, and its statuses on /diagnostics.
 
     A rosbag2 folder with metadata.yaml is read with rosbags' AnyReader. A folder
     without metadata.yaml (a recorder killed by SIGKILL, or a power cut), one whose
@@ -195,7 +201,7 @@ def read_bag(path) -> Recording:
         source = _recover_mcap(rec, files)
     for topic, t, log_ns, raw, deserialize in source:
         rec.counts[topic] += 1
-        if t not in _WANTED:
+        if t not in _WANTED or (_keep is not None and not _keep(topic)):
             continue
         m = deserialize(raw, t)
         if t == 'hvts_msgs/msg/ValveState':
@@ -224,7 +230,36 @@ def read_bag(path) -> Recording:
         a = a[order]
         rec.crank = dict(t=a[:, 0], angle=a[:, 1], speed=a[:, 2], cycle=a[:, 3].astype(int),
                          log_ns=a[:, 4], cycle_start=a[:, 5], setpoint=a[:, 6], acceleration=a[:, 7])
-    return rec
+    return _one_engine(rec, path, namespace) if _keep is None else rec
+
+
+def _namespace(ns: str) -> str:
+    """'/a/b/' or 'a/b' -> '/a/b' (schema.engine_namespace's form; analysis imports no hvts_msgs)."""
+    return '/' + ns.strip('/')
+
+
+def _one_engine(rec: Recording, path, namespace) -> Recording:
+    """rec, or the bag read again for one engine if it holds several; rec.namespace set."""
+    engines = sorted({tp.rpartition('/')[0] or '/' for tp, ty in rec.types.items()
+                      if ty == 'hvts_msgs/msg/CrankState'})
+    if not engines:  # no crank states: nothing to choose between
+        rec.namespace = _namespace(namespace or '/')
+        return rec
+    ns = _namespace(namespace) if namespace is not None else engines[0] if len(engines) == 1 else None
+    if ns not in engines:
+        raise BagError(f"namespace {namespace!r} is invalid for bag '{path}': allowed one of {engines} (the "
+                       'namespaces of its crank_state topics)' if namespace is not None else
+                       f"bag '{path}' holds the engines {engines}: allowed a namespace (--namespace) naming one")
+    rec.namespace = ns
+    if len(engines) < 2:
+        return rec
+
+    def owner(topic):  # the engine of a topic: the longest engine namespace it is under
+        under = [e for e in engines if e == '/' or topic.startswith(e + '/')]
+        return max(under, key=len) if under else None
+    again = read_bag(path, _keep=lambda tp: tp == '/diagnostics' or owner(tp) == ns)
+    again.namespace = ns
+    return again
 
 
 def crank_angle(rec: Recording, t):
@@ -337,7 +372,9 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
     c = rec.crank
     if c and rec.log_time_clock == 'system' and len(c['t']) > 1 and c['log_ns'][-1] > c['log_ns'][0]:
         rtf = float((c['t'][-1] - c['t'][0]) / ((c['log_ns'][-1] - c['log_ns'][0]) * 1e-9))
-    missed = [int(v.get('missed_deadlines', 0)) for k, v in rec.diagnostics.items() if k.startswith('hvts/plant/')]
+    # this engine's plants (the bag may hold others'), named as schema.diagnostic_name does
+    mine = 'hvts/plant/' if rec.namespace == '/' else f'{rec.namespace.strip("/")}/hvts/plant/'
+    missed = [int(v.get('missed_deadlines', 0)) for k, v in rec.diagnostics.items() if k.startswith(mine)]
     return dict(
         valves=len(rec.samples), events=len(rows), cycles=int(c['cycle'][-1]) if c else 0,
         sim_time_s=float(c['t'][-1] - c['t'][0]) if c else 0.0,
@@ -368,18 +405,20 @@ def write_csv(rows, path):
         w.writerows(rows)
 
 
-def analyze(bag, out, make_plots=True, valve=None) -> tuple[dict, list[dict]]:
+def analyze(bag, out, make_plots=True, valve=None, namespace=None) -> tuple[dict, list[dict]]:
     """Read `bag`, write events.csv, summary.json and the plots into `out`; `valve` selects
-    the valve of pressures.png (default: the first intake valve).
+    the valve of pressures.png (default: the first intake valve); `namespace` the engine
+    of a bag that holds several (read_bag).
 
     Returns (summary, event rows)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rec = read_bag(bag)
+    rec = read_bag(bag, namespace)
     rows = event_rows(rec)
     write_csv(rows, out / 'events.csv')
     summary = summarize(rec, rows)
     summary['bag'] = str(bag)
+    summary['namespace'] = rec.namespace
     if rec.recovered is not None:  # a cut bag: what read_bag could read of it
         summary['recovered'] = rec.recovered
     if make_plots:

@@ -26,8 +26,10 @@ The output folder is held by one bench at a time (an flock on --out/.hvts_bench.
 a second bench is refused with exit code 2, naming the holder's pid). The previous
 run's outputs (bag, events.csv, summary.json, plots) are removed before a run, except
 a bag that some process still has open (it is recording there: refused, exit 2). The
-ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; a
-domain on which another engine publishes /crank_state is refused (exit 2).
+ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; the engine
+runs under --namespace (default /: /crank_state, /cyl1_intake1/state, ...; /engine_a:
+/engine_a/crank_state, ...), so that benches in different namespaces share a domain; a
+domain on which another engine publishes this namespace's crank_state is refused (exit 2).
 
 Signals: SIGINT and SIGTERM stop the run between two steps (never inside a callback):
 the graph is stopped as at the end of a run (the clock first, the recorder last),
@@ -223,7 +225,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          rpm=args.rpm, mode=args.mode, processes=args.processes,
                          plants_per_process=args.plants_per_process,
                          real_time_factor=args.real_time_factor,
-                         domain_id=args.domain_id, params_file=args.params, record=bag,
+                         domain_id=args.domain_id, namespace=args.namespace, params_file=args.params,
+                         record=bag,
                          crank_params={'stop_after_cycles': args.cycles},
                          handle_signals=True, exclusive_domain=True,
                          # with a bag the table comes from it: keep only the newest events
@@ -232,7 +235,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
             print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '
-                  f'{hosting}, ROS domain {g.domain_id}; '
+                  f'{hosting}, ROS domain {g.domain_id}, namespace {g.namespace}; '
                   + (f'recording into {bag}' if bag else 'not recording'), flush=True)
             # the real-time factor counts from the clock's start: the start gate holds t = 0 until
             # every node is there (seconds, with one process per node), which is not the engine's pace
@@ -277,7 +280,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     bag_error = None
     if bag is not None:
         try:
-            summary, rows = analyze(bag, out)
+            summary, rows = analyze(bag, out, namespace=g.namespace)
         except (ValueError, FileNotFoundError) as exc:  # a recorder that died before its first chunk
             bag_error = str(exc)
             print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the newest events '
@@ -290,7 +293,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     actuations, expected, faults = count_actuations(rows, g.ids, args.cycles)
     summary.update(
         mode=args.mode, rpm=args.rpm, processes=bool(args.processes), cycles=args.cycles,
-        plants_per_process=g.plants_per_process, domain_id=g.domain_id, valve_ids=list(g.ids),
+        plants_per_process=g.plants_per_process, domain_id=g.domain_id, namespace=g.namespace,
+        valve_ids=list(g.ids),
         valves=len(g.ids), sim_time_s=sim, wall_time_s=wall,
         real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
         crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,

@@ -63,6 +63,11 @@ def cmd_bench(args) -> int:
                                 ('--live-port', args.live_port, 0, 65535)):
         if not (lo <= value <= hi):  # (NaN fails every comparison)
             raise ParameterError(name, value, f'[{lo}, {hi}]')
+    from .schema import engine_namespace
+    try:
+        args.namespace = engine_namespace(args.namespace)
+    except ParameterError as exc:
+        raise ParameterError('--namespace', args.namespace, exc.allowed) from None
     if args.valves_per_cylinder not in (2, 4):
         raise ParameterError('--valves-per-cylinder', args.valves_per_cylinder,
                              '2 (1 intake + 1 exhaust) or 4 (2 + 2)')
@@ -116,7 +121,8 @@ def cmd_analyze(args) -> int:
     from .analysis import analyze, json_safe
     out = args.out or str(Path(args.bag).resolve()) + '_analysis'
     try:
-        summary, _ = analyze(args.bag, out, make_plots=not args.no_plots, valve=args.valve)
+        summary, _ = analyze(args.bag, out, make_plots=not args.no_plots, valve=args.valve,
+                             namespace=args.namespace)
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
@@ -196,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='no bag and no plots: the table and summary come from the observed events')
     b.add_argument('--domain-id', type=int, default=None,
                    help='ROS domain id in [0, 101]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
+    b.add_argument('--namespace', default='/',
+                   help='engine namespace of every node and topic (e.g. /engine_a: /engine_a/crank_state, '
+                   '/engine_a/cyl1_intake1/state); engines in different namespaces share a domain')
     b.add_argument('--live', action='store_true', help='live view: joint_state_node in the graph and a '
                    'Foxglove WebSocket server in the bench process (docs/live_view.md)')
     b.add_argument('--live-host', default='127.0.0.1', help='--live: address the server listens on')
@@ -247,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument('--out', help='output folder (default: <bag>_analysis)')
     a.add_argument('--no-plots', action='store_true', help='events.csv and summary.json only')
     a.add_argument('--valve', help='valve of pressures.png, e.g. cyl2_exhaust1 (default: the first intake valve)')
+    a.add_argument('--namespace', help='engine namespace, for a bag that holds several engines (default: the '
+                   "bag's one engine, found from its crank_state topic)")
     a.set_defaults(func=cmd_analyze)
 
     return ap
