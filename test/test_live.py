@@ -148,3 +148,17 @@ def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol(
         assert last is None or ts > last
         last = ts
         assert 0.0 <= m.position[0] < 4 * math.pi and m.velocity[0] > 0.0
+
+
+def test_hvts_bench_live_starts_the_joint_state_node_and_the_server(domain_id, tmp_path):
+    out = tmp_path / 'out'
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'bench', '--live', '--live-port', '0', '--processes',
+                        '--plants-per-process', '2', '--cylinders', '1', '--valves-per-cylinder', '2',
+                        '--cycles', '4', '--no-record', '--out', str(out), '--domain-id', str(domain_id)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    banner = next(line for line in p.stdout.splitlines() if 'Foxglove WebSocket server on' in line)
+    assert 'ws://127.0.0.1:' in banner and '/joint_states' in banner and '/crank_state' in banner
+    assert 'foxglove_layout.json' in banner
+    cpu = json.loads((out / 'summary.json').read_text())['cpu_cores']
+    assert 'joint_state_node' in cpu  # its own process, beside crank, ECU and the plant container
