@@ -26,7 +26,7 @@
        them with it and recovers cut bags with mcap (PyPI: mcap) -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
-  <!-- hvts view / hvts bench --live: the Foxglove WebSocket server (PyPI: foxglove-sdk) -->
+  <!-- the live view of hvts view and hvts bench: a Foxglove WebSocket server (PyPI: foxglove-sdk) -->
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
