@@ -94,6 +94,34 @@ def test_samples_contiguous_and_counted(recorded):
         assert np.allclose(np.diff(t), SAMPLE_PERIOD, rtol=1e-6)
 
 
+def test_each_recorded_event_names_the_recorded_commands_it_answers(recorded):
+    """The bag's ValveEvents against its SolenoidCommands: each event's (ecu_epoch,
+    open_sequence) is an OPEN recorded for its valve, executed at the event's
+    open_command_time (lockstep: none late), and its close_sequence a later CLOSE, at its
+    close_command_time. The crank states carry their acceleration (0: 3000 rpm from the
+    start), which the analysis reads."""
+    bag, obs = recorded
+    from rosbags.highlevel import AnyReader
+    commands, events = {}, []
+    with AnyReader([bag]) as r:
+        for conn, _, raw in r.messages():
+            if conn.msgtype == 'hvts_msgs/msg/SolenoidCommand':
+                m = r.deserialize(raw, conn.msgtype)
+                commands[(m.valve_id, m.ecu_epoch, m.sequence)] = m
+            elif conn.msgtype == 'hvts_msgs/msg/ValveEvent':
+                events.append(r.deserialize(raw, conn.msgtype))
+    assert len(events) == len(obs.events) >= 12
+    assert len({epoch for _, epoch, _ in commands}) == 1
+    for e in events:
+        o = commands[(e.valve_id, e.ecu_epoch, e.open_sequence)]
+        c = commands[(e.valve_id, e.ecu_epoch, e.close_sequence)]
+        assert (o.command, c.command) == (1, 2) and c.sequence > o.sequence and o.cycle == e.cycle
+        assert (o.execution_time, c.execution_time) == (e.open_command_time, e.close_command_time)
+        assert e.hold_sequence == 0  # full lift: no HOLD
+    acc = read_bag(bag).crank['acceleration']
+    assert len(acc) >= 40 and not acc.any()  # (5 cycles of 8 ticks)
+
+
 def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
     bag, obs = recorded
     summary, _ = analyze(bag, tmp_path)
