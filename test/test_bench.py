@@ -86,6 +86,8 @@ def test_bad_options_are_refused_and_every_option_has_help_with_its_default():
     assert p.returncode == 2 and '--valves-per-cylinder' in p.stderr and 'Traceback' not in p.stderr
     p = bench('--max-timing-error', 'nan')
     assert p.returncode == 2 and "'--max-timing-error'" in p.stderr
+    p = bench('--namespace', '/engine a', '--cycles', 1)
+    assert p.returncode == 2 and "'--namespace'" in p.stderr and 'Traceback' not in p.stderr
     from hvts_ros.cli import build_parser
     ap = build_parser()
     subs = next(a for a in ap._actions if a.__class__.__name__ == '_SubParsersAction')
@@ -168,6 +170,16 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
                            env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)), capture_output=True, text=True,
                            timeout=60)
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
+        # the same domain in another engine namespace: runs beside it, and records only its own engine
+        p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 3, '--out', tmp_path / 'd',
+                  '--domain-id', domain_id, '--namespace', '/engine_b', timeout=300)
+        assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+        assert f'ROS domain {domain_id}, namespace /engine_b' in p.stdout
+        s = json.loads((tmp_path / 'd' / 'summary.json').read_text())
+        assert s['namespace'] == '/engine_b' and s['actuations'] == s['actuations_expected'] == 2
+        topics = _read_bag_counts(tmp_path / 'd' / 'bag')
+        assert '/engine_b/crank_state' in topics and '/engine_b/cyl1_intake1/state' in topics
+        assert all(t.startswith('/engine_b/') or t == '/diagnostics' for t in topics), topics
         assert first.poll() is None  # the first bench runs on
     finally:
         first.send_signal(signal.SIGTERM)

@@ -67,7 +67,8 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
             EngineGraph(namespace='/engine_b', rpm=RPM['/engine_b'], **opts) as b:
         assert a.domain_id == b.domain_id == domain_id and a.namespace == '/engine_a'
         # in the root: every topic of the domain (closed with graph a, which destroys its nodes)
-        both = RecorderNode(context=a.ctx, parameter_overrides=[Parameter('bag_path', value=str(tmp_path / 'both'))])
+        both = RecorderNode(context=a.ctx,
+                            parameter_overrides=[Parameter('bag_path', value=str(tmp_path / 'both'))])
         a._add(both)
         wanted = a.recorded_topics | b.recorded_topics
         end = time.monotonic() + 60.0
@@ -102,3 +103,43 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
     rec = read_bag(bag, namespace='/engine_b')
     assert rec.namespace == '/engine_b' and len(rec.events) == n_b
     assert rec.crank['speed'].max() == pytest.approx(RPM['/engine_b'] * 2 * 3.141592653589793 / 60)
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('plants_per_process', [1, 2])
+def test_a_namespaced_engine_of_node_processes_keeps_every_name_under_its_namespace(
+        domain_id, tmp_path, plants_per_process):
+    """One process per node (-r __ns:=/engine_c, each lone plant -r __ns:=/engine_c/<valve>) or
+    the plants in a plant_container under /engine_c (each plant node remapped below it)."""
+    bag = tmp_path / 'bag'
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, plants_per_process=plants_per_process,
+                     namespace='/engine_c', domain_id=domain_id, record=bag,
+                     crank_params={'stop_after_cycles': 4}) as g:
+        g.run_cycles(4, timeout=300)
+        g.spin_for(0.3)
+        nodes = set(g.observer.get_node_names_and_namespaces())
+        for vid in g.ids:
+            (info,) = g.observer.get_publishers_info_by_topic(f'/engine_c/{vid}/state')
+            assert (info.node_namespace, info.node_name) == (f'/engine_c/{vid}', 'plant_node')
+        # a relative node name is this engine's
+        (r,) = g.set_remote_params('cyl1_exhaust1/plant_node', fault='none')
+        assert r.successful
+        n_events = len(g.obs.events)
+        assert n_events >= 2 * 2  # complete cycles 1 and 2
+    expected = {('crank_node', '/engine_c'), ('ecu_node', '/engine_c'), ('recorder_node', '/engine_c'),
+                ('plant_node', '/engine_c/cyl1_intake1'), ('plant_node', '/engine_c/cyl1_exhaust1')}
+    if plants_per_process > 1:
+        expected.add(('plant_container', '/engine_c'))
+    assert expected <= nodes and all(ns.startswith('/engine_c') for _, ns in nodes), nodes
+    rec = read_bag(bag)  # found by type under the namespace
+    assert rec.namespace == '/engine_c' and len(rec.events) == n_events and set(rec.samples) == set(g.ids)
+    assert all(t.startswith('/engine_c/') or t == '/diagnostics' for t in rec.counts), rec.counts
+
+
+def test_a_plant_whose_namespace_does_not_end_in_its_valve_id_is_refused(ros_context):
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.plant_node import PlantNode
+    with pytest.raises(ParameterError, match=r"'__ns' = '/engine_a' is invalid: allowed <engine namespace>/cyl1_i"):
+        PlantNode(context=ros_context, namespace='/engine_a',
+                  parameter_overrides=[Parameter('valve_id', value='cyl1_intake1')])
