@@ -63,14 +63,18 @@ class LiveView:
     """The Foxglove WebSocket server relaying `node`'s joint_states and crank_state (node's namespace).
     port 0: a free port (see .port). The node must be spun by its executor."""
 
-    def __init__(self, node, host: str = '127.0.0.1', port: int = DEFAULT_PORT):
+    def __init__(self, node, host: str = '127.0.0.1', port: int = DEFAULT_PORT, option: str = '--port'):
         import foxglove
 
+        from .model.params import ParameterError
         from .nodes.common import RELIABLE
         from .nodes.recorder_node import message_class
         self.ctx = foxglove.Context()
-        self.server = foxglove.start_server(name=f'hvts {node.get_namespace()}', host=host, port=port,
-                                            context=self.ctx)
+        try:
+            self.server = foxglove.start_server(name=f'hvts {node.get_namespace()}', host=host, port=port,
+                                                context=self.ctx)
+        except RuntimeError as exc:  # e.g. the port is taken
+            raise ParameterError(option, port, f'a TCP port free on {host} (0: any free one)', str(exc)) from None
         self.channels = {}
         for topic, msgtype in RELAYED:
             name = node.resolve_topic_name(topic)
@@ -112,7 +116,7 @@ def live_view(g, args):
     """For `hvts bench --live`: a LiveView on the graph's observer (spun by the graph), or nothing."""
     if not getattr(args, 'live', False):
         return contextlib.nullcontext()
-    view = LiveView(g.observer, host=args.live_host, port=args.live_port)
+    view = LiveView(g.observer, host=args.live_host, port=args.live_port, option='--live-port')
     print(f'[bench] {view.banner()}', flush=True)
     return view
 

@@ -162,3 +162,16 @@ def test_hvts_bench_live_starts_the_joint_state_node_and_the_server(domain_id, t
     assert 'foxglove_layout.json' in banner
     cpu = json.loads((out / 'summary.json').read_text())['cpu_cores']
     assert 'joint_state_node' in cpu  # its own process, beside crank, ECU and the plant container
+
+
+def test_hvts_view_on_a_taken_port_is_one_error_line_and_exit_code_2(domain_id):
+    import foxglove
+    taken = foxglove.start_server(host='127.0.0.1', port=0, context=foxglove.Context())
+    port = taken.port
+    try:
+        p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'view', '--port', str(port),
+                            '--domain-id', str(domain_id)], capture_output=True, text=True, timeout=120)
+    finally:
+        taken.stop()
+    assert p.returncode == 2, p.stderr
+    assert f"parameter '--port' = {port} is invalid" in p.stderr and 'Traceback' not in p.stderr
