@@ -25,7 +25,7 @@ from pathlib import Path
 
 from .schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC
 
-# (relative topic, ROS 2 type, message module and class)
+# (relative topic, ROS 2 type) of each relayed topic
 RELAYED = ((JOINT_STATES_TOPIC, 'sensor_msgs/msg/JointState'), (CRANK_STATE_TOPIC, 'hvts_msgs/msg/CrankState'))
 DEFAULT_PORT = 8765  # the Foxglove WebSocket default
 
@@ -131,16 +131,18 @@ def run_view(args) -> int:
 
     from .harness import default_domain_id
     from .nodes.common import make_executor
+    from .schema import engine_namespace
     domain = args.domain_id if args.domain_id is not None else default_domain_id()
+    ns = engine_namespace(args.namespace)  # ParameterError for a malformed one
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('hvts_view', namespace=args.namespace, context=ctx)
+    node = rclpy.create_node('hvts_view', namespace=ns, context=ctx)
     executor = make_executor(ctx)
     executor.add_node(node)
-    joint_states = None
+    joint_states = view = None
     try:
         view = LiveView(node, host=args.host, port=args.port)
         print(f'[view] ROS domain {domain}, namespace {node.get_namespace()}; {view.banner()}', flush=True)
@@ -151,14 +153,16 @@ def run_view(args) -> int:
             if joint_states is None and args.joint_states != 'no' and time.monotonic() > compute_at \
                     and (args.joint_states == 'yes' or node.count_publishers(topic) == 0):
                 from .nodes.joint_state_node import JointStateNode
-                joint_states = JointStateNode(context=ctx, namespace=args.namespace, parameter_overrides=[
+                joint_states = JointStateNode(context=ctx, namespace=ns, parameter_overrides=[
                     Parameter('cylinders', value=args.cylinders),
                     Parameter('valves_per_cylinder', value=args.valves_per_cylinder)])
                 executor.add_node(joint_states)
-                print(f'[view] {"nothing publishes " + topic if args.joint_states == "auto" else "--joint-states yes"}'
-                      f': joint states of {len(joint_states.core.valve_ids)} valves computed here', flush=True)
-        view.close()
+                why = f'nothing publishes {topic}' if args.joint_states == 'auto' else '--joint-states yes'
+                print(f'[view] {why}: joint states of {len(joint_states.core.valve_ids)} valves computed here',
+                      flush=True)
     finally:
+        if view is not None:
+            view.close()
         for n in (joint_states, node):
             if n is not None:
                 executor.remove_node(n)
