@@ -4,10 +4,11 @@ The bag is read with rosbags' AnyReader, which takes the message definitions fro
 the bag itself, so no ROS install and no hvts_msgs build is needed to analyse one.
 
 Two sources are combined and cross-checked:
-* the plants' own ValveEvent messages (/hvts/valve_events): commanded and actual
+* the plants' own ValveEvent messages (valve_events): commanded and actual
   crank angles, peak lift, seating velocity, time-area, supply energy;
-* the recorded lift samples (/hvts/<valve>/state) and crank states
-  (/crank_state), from which every actuation is measured again, independently:
+* the recorded lift samples (<valve>/state) and crank states (crank_state; topics are
+  found by type, under any engine namespace), from which every actuation is measured
+  again, independently:
   threshold crossings (linear interpolation between samples) converted to crank
   angle with the crank state in force at that time, peak lift, opening time (OPEN
   command to 90 % of the target lift), time-area over time and over crank angle.
