@@ -144,7 +144,8 @@ class NodeSet:
               name: str | None = None, env: dict | None = None) -> subprocess.Popen:
         """Start node executable exe (crank_node, ecu_node, plant_node, plant_container,
         recorder_node) with params, in network namespace netns; ns: the node's ROS namespace
-        (a lone plant_node's valve id); env: variables for this process only (e.g.
+        without its leading / (a lone plant_node's <engine>/<valve_id>: cyl1_intake1 in the root
+        engine, engine_a/cyl1_intake1; the others' engine namespace, engine_a); env: variables for this process only (e.g.
         ROS_STATIC_PEERS, the other hosts' addresses)."""
         name = name or ns or exe
         cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', '--ros-args']
