@@ -3,6 +3,8 @@ reported success for mode, lockstep_ecu, stop_after_cycles, ... and changed noth
 
 import time
 
+import pytest
+
 from hvts_ros.harness import EngineGraph
 
 
@@ -59,3 +61,49 @@ def test_a_crank_waiting_for_a_plant_that_never_comes_says_so(ros_context):
     warn = [s for s in seen if s.name == 'hvts/crank_node' and s.level == s.WARN]
     assert warn and 'start gate' in warn[-1].message and '2 of 2 plant(s)' in warn[-1].message, \
         [(s.level, s.message) for s in seen]
+
+
+def test_each_crank_state_carries_the_acceleration_of_its_next_tick(ros_context):
+    """A speed step 3000 -> 3205 rpm at 2000 rpm/s (102.5 ms: 20 full ticks and a half): each
+    published crank state's acceleration is the ramp its next tick makes (next speed minus
+    its speed, over the tick), 2000 rpm/s on the ramp, half of it in the tick that reaches
+    the set point, 0 after, and the angle follows the ramp exactly over the tick."""
+    import math
+
+    import rclpy
+    from hvts_msgs.msg import CrankState
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.engine import CYCLE, crank_turn, rpm_to_rad_s
+    from hvts_ros.nodes.common import RELIABLE, make_executor
+    from hvts_ros.nodes.crank_node import CrankNode
+    from hvts_ros.schema import stamp_to_s
+    crank = CrankNode(context=ros_context, parameter_overrides=[
+        Parameter('lockstep_ecu', value=False), Parameter('start_gate_subscribers', value=1),
+        Parameter('stop_after_cycles', value=5)])
+    assert crank.set_parameters([Parameter('engine_speed_rpm', value=3205.0)])[0].successful
+    probe = rclpy.create_node('probe', context=ros_context)
+    states = []
+    probe.create_subscription(CrankState, 'crank_state', states.append, RELIABLE)
+    ex = make_executor(ros_context)
+    ex.add_node(crank)
+    ex.add_node(probe)
+    try:
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and (len(states) < 30 or stamp_to_s(states[-1].header.stamp) < 0.15):
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        ex.shutdown()
+        crank.destroy_node()
+        probe.destroy_node()
+    tick, a = 0.005, rpm_to_rad_s(2000.0)
+    by_k = {round(stamp_to_s(s.header.stamp) / tick): s for s in states}
+    pairs = [(by_k[k], by_k[k + 1]) for k in sorted(by_k) if k >= 1 and k + 1 in by_k]
+    assert len(pairs) >= 25
+    for s, nxt in pairs:
+        assert s.acceleration * tick == pytest.approx(nxt.speed - s.speed, abs=1e-9)
+        turned = crank_turn(tick, s.speed, s.acceleration, s.speed_setpoint)
+        assert math.remainder(nxt.angle - s.angle - turned, CYCLE) == pytest.approx(0.0, abs=1e-9)
+    acc = [round(s.acceleration / a, 6) for s, _ in pairs]
+    assert acc.count(1.0) >= 15 and acc.count(0.5) == 1 and acc[-1] == 0.0
+    assert acc == sorted(acc, reverse=True)  # the ramp, its last half tick, then the set point
