@@ -78,7 +78,12 @@ Monitoring (kept in `faults`, reported by the adapter):
                       and counted (WARN);
   duplicate_valve_events  a second event answering the same OPEN: two plants simulate one
                       valve (ERROR; the duplicate is not used; cleared after DUPLICATE_CLEAR
-                      events in a row without one).
+                      events in a row without one);
+  lift_off_target     a partial lift more than lift_tolerance from its target while the
+                      learning holds its HOLD delay at an end of the branch: the plant's branch
+                      lies elsewhere than its model's (parameters not known to the ECU, wear)
+                      and the target is out of its reach there (WARN; cleared by a peak within
+                      lift_tolerance).
 A fault clears when the condition is gone (a normal event, the crank back).
 """
 from __future__ import annotations
@@ -93,7 +98,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .engine import CYCLE, CrankTrack, angle_error, cylinder_offset, parse_valve_id, valve_ids
-from .model.integrator import C_LIFT
+from .model.equations import NB
+from .model.integrator import M_PEAK_LIFT, M_T_OPEN
 from .model.params import ParameterError, ValveParams
 from .schema import ERROR, OK, WARN, Command, check_number
 
@@ -122,6 +128,8 @@ MONITOR = {  # name: (default, lo, hi, unit, description)
     'clash_margin_deg': (5.0, 0.0, 90.0, 'deg', 'a valve must be below the timing threshold within '
                          'this many degrees of the gas-exchange TDC'),
     'max_crank_step': (0.5, 1e-4, 100.0, 's', 'crank states further ahead of the last one are refused'),
+    'lift_tolerance': (0.1e-3, 1e-6, 0.01, 'm', 'a partial lift further than this from its target, with its '
+                       'HOLD delay held at the end of its branch, raises lift_off_target'),
 }
 LOOP = {  # name: (default, lo, hi, unit, description)
     'loop_gain': (0.8, 0.0, 1.0, '1', 'closed-loop gain on the delay error'),
@@ -217,29 +225,162 @@ def delay_table(params: ValveParams | None = None) -> DelayTable:
     return DelayTable(rows[-1][0], np.array(SWITCHING_GRID), np.array([d_close for _, d_close in rows]))
 
 
-@functools.lru_cache(maxsize=256)
-def hold_delay(target_lift: float, params: ValveParams | None = None) -> HoldPoint | None:
-    """The delay from OPEN to HOLD whose peak lift is target_lift [s], and d peak / d delay
-    there [m/s], from offline runs of the physics core (bisection, to 4 ns); None if the
-    target is not below the full-lift peak (no HOLD needed)."""
-    from .model.valve import Valve
+HOLD_SCAN = 10e-6        # [s] step of the coarse scan of the peak lift over the HOLD delay
+HOLD_SCAN_END = 4e-3     # [s] the scan stops here at the latest (the valve at its stroke end)
+HOLD_TOP_MARGIN = 10e-6  # [s] the highest target's delay lies this far before the branch end
+HOLD_ROWS = 9            # HOLD delays of the closing-delay table along the branch
+# [s] OPEN -> CLOSE intervals of the closing-delay table after a partial lift: fine where the
+# valve still rebounds from its peak, held constant beyond (it has settled by then)
+CLOSE_GRID = tuple(np.round(np.arange(2.0e-3, 10.01e-3, 0.25e-3), 7)) + (12e-3, 16e-3, 20e-3)
+CLOSE_TAIL = 6e-3        # [s] offline runs go on this long after their CLOSE (the valve has seated)
+
+
+class HoldBranch(NamedTuple):
+    """The first rising branch of peak lift over the HOLD delay (see the module docstring),
+    from offline runs of the physics core."""
+    delay: np.ndarray       # HOLD delays of the scan on the branch [s], increasing
+    peak: np.ndarray        # peak lift with each [m], strictly increasing
+    d_open: np.ndarray      # OPEN command -> lift up through the threshold, with each [s]
+    end: float              # the branch end: first maximum of the peak lift [s]
+    top: float              # the highest delay the ECU uses: end - HOLD_TOP_MARGIN [s]
+    top_peak: float         # its peak lift: the highest reachable target [m]
+    rows: np.ndarray        # HOLD delays of the closing-delay table [s]
+    open_for: np.ndarray    # OPEN -> CLOSE command intervals of the table [s]
+    d_close: np.ndarray     # (rows, open_for): CLOSE command -> lift down through the threshold [s]
+
+    @property
+    def reach(self) -> tuple[float, float]:
+        """The partial-lift targets the branch reaches [m]."""
+        return max(LIFT_MIN, float(self.peak[0])), self.top_peak
+
+    def clamp(self, d: float) -> float:
+        return min(max(d, float(self.delay[0])), self.top)
+
+    def d_open_at(self, d: float) -> float:
+        return float(np.interp(d, self.delay, self.d_open))
+
+    def slope_at(self, d: float) -> float:
+        """d peak / d delay at delay d [m/s] (the scan's chord there)."""
+        k = int(np.clip(np.searchsorted(self.delay, d) - 1, 0, len(self.delay) - 2))
+        return float((self.peak[k + 1] - self.peak[k]) / (self.delay[k + 1] - self.delay[k]))
+
+    def close_delay_at(self, d: float, open_for: float) -> float:
+        """The closing delay of an actuation held at delay d, commanded CLOSE open_for after its OPEN [s]."""
+        col = [np.interp(open_for, self.open_for, row) for row in self.d_close]
+        return float(np.interp(d, self.rows, col))
+
+
+def _held_runs(p: ValveParams, runs) -> list[tuple[float, float, float]]:
+    """For each (d, close_at) of runs, one offline actuation: OPEN at 1 ms, HOLD d after it,
+    CLOSE close_at after it (nan: none). Returns (peak lift [m], OPEN -> threshold up [s],
+    CLOSE -> threshold down [s], nan without a CLOSE), the peak as the plant's event monitor
+    takes it (every step). Up to NB runs at a time in one ValveBank (each bit-identical to a
+    lone Valve)."""
+    from .model.valve import ValveBank
+    out = []
+    for i0 in range(0, len(runs), NB):
+        batch = runs[i0:i0 + NB]
+        bank = ValveBank([p] * len(batch), decimation=1_000_000)
+        end = 0.0
+        for i, (d, close_at) in enumerate(batch):
+            bank.command(i, 1e-3, 'open')
+            bank.command(i, 1e-3 + d, 'hold')
+            if math.isfinite(close_at):
+                bank.command(i, 1e-3 + close_at, 'close')
+            end = max(end, 1e-3 + (close_at + CLOSE_TAIL if math.isfinite(close_at) else d + 8e-3))
+        _, events = bank.advance_steps(int(math.ceil(end / bank.dt)))
+        for i, (d, close_at) in enumerate(batch):
+            if not math.isfinite(close_at):
+                m = bank.mons[i]
+                out.append((float(m[M_PEAK_LIFT]), float(m[M_T_OPEN]) - 1e-3, math.nan))
+            elif events[i]:
+                e = events[i][0]
+                out.append((e['peak_lift'], e['t_open'] - 1e-3, e['t_close'] - 1e-3 - close_at))
+            else:
+                out.append((0.0, math.nan, math.nan))
+    return out
+
+
+def _peak(p: ValveParams, d: float) -> float:
+    return _held_runs(p, [(d, math.nan)])[0][0]
+
+
+@functools.lru_cache(maxsize=64)
+def hold_branch(params: ValveParams | None = None) -> HoldBranch | None:
+    """Peak lift over the HOLD delay on its first rising branch: a coarse scan (HOLD_SCAN steps
+    from lift-off to the first fall of the peak), the branch end refined by golden section,
+    and the opening and closing delays along it. None if the peak never falls before the
+    valve reaches its stroke end (no branch end: not a valve this ECU holds)."""
     p = params or ValveParams()
-
-    def peak(d):
-        v = Valve(p, decimation=5)
-        v.command(1e-3, 'open')
-        v.command(1e-3 + d, 'hold')
-        return float(v.advance_to(1e-3 + d + 6e-3).samples[:, C_LIFT].max())
-
-    lo, hi = 0.0, 4e-3
-    if peak(hi) <= target_lift:
+    thr = p.timing_lift_threshold
+    delay, peak, d_open = [], [], []
+    grid = np.arange(1, int(round(HOLD_SCAN_END / HOLD_SCAN)) + 1) * HOLD_SCAN
+    fell = None
+    for i0 in range(0, len(grid), NB):
+        ds = grid[i0:i0 + NB]
+        for d, (pk, t_open, _) in zip(ds, _held_runs(p, [(float(d), math.nan) for d in ds])):
+            if pk >= thr and math.isfinite(t_open):
+                if peak and pk <= peak[-1]:
+                    fell = float(d)
+                    break
+                delay.append(float(d))
+                peak.append(pk)
+                d_open.append(t_open)
+        if fell is not None:
+            break
+    if fell is None or len(delay) < 3:
         return None
-    for _ in range(30):
+    # the first maximum lies between the last two points that rose and the one that fell
+    a, b = delay[-2], fell
+    g = 0.5 * (math.sqrt(5.0) - 1.0)
+    while b - a > 1e-10:
+        c1, c2 = b - g * (b - a), a + g * (b - a)
+        pk1, pk2 = (r[0] for r in _held_runs(p, [(c1, math.nan), (c2, math.nan)]))
+        a, b = (c1, b) if pk1 < pk2 else (a, c2)
+    end = 0.5 * (a + b)
+    top = end - HOLD_TOP_MARGIN
+    keep = [i for i, x in enumerate(delay) if x < top]
+    delay, peak, d_open = ([v[i] for i in keep] for v in (delay, peak, d_open))
+    top_peak, t_open, _ = _held_runs(p, [(top, math.nan)])[0]
+    delay.append(top)
+    peak.append(top_peak)
+    d_open.append(t_open)
+    # closing delays over the part of the branch that targets use (from LIFT_MIN)
+    first = float(np.interp(LIFT_MIN, peak, delay)) if peak[0] < LIFT_MIN < top_peak else delay[0]
+    rows = np.linspace(first, top, HOLD_ROWS)
+    res = _held_runs(p, [(float(r), sw) for r in rows for sw in CLOSE_GRID])
+    d_close = np.array([r[2] for r in res]).reshape(len(rows), len(CLOSE_GRID))
+    for row in d_close:  # a run without a closing event (none seen with the defaults): its neighbours'
+        ok = np.isfinite(row)
+        if not ok.any():
+            return None
+        row[~ok] = np.interp(np.array(CLOSE_GRID)[~ok], np.array(CLOSE_GRID)[ok], row[ok])
+    return HoldBranch(np.array(delay), np.array(peak), np.array(d_open), end, top, top_peak, rows,
+                      np.array(CLOSE_GRID), d_close)
+
+
+@functools.lru_cache(maxsize=256)
+def hold_delay(target_lift: float, params: ValveParams | None = None, name: str = 'lift') -> HoldPoint:
+    """The delay from OPEN to HOLD on the branch whose peak lift is target_lift [s], and d peak
+    / d delay there [m/s]: bracketed by the scan of hold_branch, bisected inside the bracket
+    (to below a nanosecond). ParameterError naming `name` if the branch does not reach it."""
+    p = params or ValveParams()
+    br = hold_branch(p)
+    if br is None:
+        raise ParameterError(name, target_lift, '0 (full lift): this valve has no rising branch of '
+                             'peak lift over the HOLD delay')
+    lo_lift, hi_lift = br.reach
+    if not lo_lift <= target_lift <= hi_lift:
+        raise ParameterError(name, target_lift, f'[{lo_lift:.5f}, {hi_lift:.5f}] m (or 0 for full lift)',
+                             'the peak lifts of the monotonic branch of HOLD delays with this valve\'s '
+                             'parameters')
+    k = int(np.clip(np.searchsorted(br.peak, target_lift) - 1, 0, len(br.delay) - 2))
+    lo, hi = float(br.delay[k]), float(br.delay[k + 1])
+    while hi - lo > 1e-10:
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if peak(mid) < target_lift else (lo, mid)
+        lo, hi = (mid, hi) if _peak(p, mid) < target_lift else (lo, mid)
     d = 0.5 * (lo + hi)
-    h = 20e-6
-    return HoldPoint(target_lift, d, (peak(d + h) - peak(max(d - h, 0.0))) / (d + h - max(d - h, 0.0)))
+    return HoldPoint(target_lift, d, br.slope_at(d))
 
 
 def validate_timing_map(m: dict) -> dict:
@@ -312,7 +453,9 @@ class ValveSchedule:
         self.seq = 0
         self.errors_deg: deque[tuple[float, float]] = deque(maxlen=HISTORY)  # (opening, closing)
         self.target_lift = 0.0   # peak lift aimed at now [m]; 0: full lift
-        self.hold_points: list[HoldPoint | None] | None = None  # per map point; None: full lift
+        self.hold_points: list[HoldPoint] | None = None  # per map point; None: full lift
+        self.branch: HoldBranch | None = None   # of self.params, once a lift map needs it
+        self.open_hold = math.nan  # HOLD delay sent with the last OPEN [s] (nan: full lift)
         self.weights: list[tuple[int, float]] = [(0, 1.0)]
         self.sent: OrderedDict[int, Sent] = OrderedDict()  # sequence -> the last SENT_KEPT commands
 
@@ -326,24 +469,37 @@ class ValveSchedule:
         """Feed-forward closing delay of a valve settled at full lift [s]."""
         return float(self.table.d_close[-1])
 
-    def close_delay0(self, open_for: float) -> float:
-        """Feed-forward closing delay for a CLOSE open_for [s] after the OPEN."""
+    def d_open_ff(self, hold_delay: float = math.nan) -> float:
+        """Feed-forward opening delay of an actuation held hold_delay [s] after its OPEN
+        (nan: full lift): a valve held early crosses the threshold later."""
+        if math.isfinite(hold_delay) and self.branch is not None:
+            return self.branch.d_open_at(hold_delay)
+        return self.table.d_open
+
+    def close_delay0(self, open_for: float, hold_delay: float = math.nan) -> float:
+        """Feed-forward closing delay for a CLOSE open_for [s] after the OPEN, of an actuation
+        held hold_delay [s] after its OPEN (nan: full lift): a valve closes from its partial
+        lift sooner, and its delay follows the rebound from its peak."""
+        if math.isfinite(hold_delay) and self.branch is not None:
+            return self.branch.close_delay_at(hold_delay, open_for)
         return float(np.interp(open_for, self.table.open_for, self.table.d_close))
 
     def close_delay(self, t_close: float) -> float:
         """The closing delay to schedule for a closing (threshold crossing) at t_close [s]
-        after the last OPEN sent (the delay and the CLOSE time depend on each other: two
-        fixed-point steps, each far below a microsecond off at the table's steepest)."""
-        d = self.d_close
+        after the last OPEN sent (the delay and the CLOSE time depend on each other:
+        fixed-point steps from the settled delay, each far below a microsecond off at the
+        table's steepest)."""
+        d = self.close_delay0(math.inf, self.open_hold) + self.bias_close
         if math.isfinite(self.open_exec):
-            for _ in range(2):
-                d = self.close_delay0(t_close - d - self.open_exec) + self.bias_close
+            for _ in range(2 if math.isnan(self.open_hold) else 3):
+                d = self.close_delay0(t_close - d - self.open_exec, self.open_hold) + self.bias_close
         return d
 
     @property
     def d_open(self) -> float:
-        """OPEN command -> threshold crossing, as scheduled [s]."""
-        return self.d_open0 + self.bias_open
+        """OPEN command -> threshold crossing, as scheduled now (at the current HOLD delay) [s]."""
+        h = self.hold
+        return self.d_open_ff(h.delay if h is not None else math.nan) + self.bias_open
 
     @property
     def d_close(self) -> float:
@@ -368,45 +524,69 @@ class ValveSchedule:
         self.sent_open_for = self.sent_close_for = -math.inf
         self.unanswered.clear()
 
+    def check_lift_map(self, lifts: list[float], params: ValveParams | None = None):
+        """ParameterError naming {kind}_lift[i], its value and the reachable range if a target
+        lies beyond the branch of params (default: the valve's own)."""
+        if not any(lifts):
+            return
+        p = params or self.params
+        br = hold_branch(p)
+        for i, lift in enumerate(lifts):
+            if br is None:
+                raise ParameterError(f'{self.kind}_lift[{i}]', lift, '0 (full lift)', f'{self.valve_id} has '
+                                     'no rising branch of peak lift over the HOLD delay')
+            lo, hi = br.reach
+            if not lo <= lift <= hi:
+                raise ParameterError(f'{self.kind}_lift[{i}]', lift, f'[{lo:.5f}, {hi:.5f}] m (or 0 for full lift)',
+                                     f'the peak lifts of the monotonic branch of HOLD delays of {self.valve_id} '
+                                     'with its parameters')
+
     def set_lift_map(self, lifts: list[float]):
         """Per-map-point lift targets; a point whose target moved by up to HOLD_KEEP keeps
-        its learned delay (shifted along its slope), others are found offline."""
+        its learned delay (shifted along its slope, within the branch), others are found
+        offline. ParameterError (nothing changes) for a target beyond the branch's reach."""
         if not any(lifts):
             self.hold_points = None
             return
+        self.check_lift_map(lifts)
+        self.branch = br = hold_branch(self.params)
         old = self.hold_points or []
         pts = []
         for i, lift in enumerate(lifts):
             p = old[i] if i < len(old) else None
             if p is not None and abs(lift - p.lift) <= HOLD_KEEP:
-                pts.append(HoldPoint(lift, min(max(p.delay + (lift - p.lift) / p.slope, 0.0), 4 * self.d_open0),
-                                     p.slope))
-            else:
-                found = hold_delay(round(lift, 7), self.params)
-                pts.append(None if found is None else replace(found))  # (the cached one stays as found)
+                pts.append(HoldPoint(lift, br.clamp(p.delay + (lift - p.lift) / p.slope), p.slope))
+            else:  # (a copy: the cached one stays as found)
+                pts.append(replace(hold_delay(round(lift, 7), self.params, f'{self.kind}_lift[{i}]')))
         self.hold_points = pts
 
     @property
     def hold(self) -> HoldPoint | None:
         """The HOLD delay at the current speed (None: full lift)."""
-        if self.hold_points is None or any(self.hold_points[i] is None for i, _ in self.weights):
+        if self.hold_points is None:
             return None
         pts = [(self.hold_points[i], w) for i, w in self.weights]
         return HoldPoint(sum(p.lift * w for p, w in pts), sum(p.delay * w for p, w in pts),
                          sum(p.slope * w for p, w in pts))
 
-    def learn_hold(self, d_used: float, weights, target: float, peak: float, gain: float):
-        """Correct the map points of one actuation from its peak lift."""
-        pts = self.hold_points
-        if pts is None or any(pts[i] is None for i, _ in weights):
-            return
-        slope = sum(pts[i].slope * w for i, w in weights)
+    def learn_hold(self, d_used: float, weights, target: float, peak: float, gain: float) -> bool:
+        """Correct the map points of one actuation from its peak lift, along the branch's
+        slope at the delay used and within the branch (past its end the peak falls and the
+        correction would run away). True if the branch's end (or start) held a point back."""
+        pts, br = self.hold_points, self.branch
+        if pts is None or br is None or any(i >= len(pts) for i, _ in weights):
+            return False
         here = sum(pts[i].delay * w for i, w in weights)
         lift_now = sum(pts[i].lift * w for i, w in weights)  # (the map may have moved since)
-        e = d_used + (gain * (target - peak) + lift_now - target) / slope - here
+        e = d_used + (gain * (target - peak) + lift_now - target) / br.slope_at(d_used) - here
         norm = sum(w * w for _, w in weights)
+        clamped = False
         for i, w in weights:
-            pts[i].delay = min(max(pts[i].delay + w * e / norm, 0.0), 4 * self.d_open0)
+            wanted = pts[i].delay + w * e / norm
+            pts[i].delay = br.clamp(wanted)
+            pts[i].slope = br.slope_at(pts[i].delay)
+            clamped |= pts[i].delay != wanted
+        return clamped
 
     def set_targets(self, open_deg: float, close_deg: float, weights):
         self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
@@ -420,10 +600,11 @@ class ValveSchedule:
         over) and HOLD delays found anew."""
         if params == self.params:
             return
+        self.check_lift_map(tmap[f'{self.kind}_lift'], params)  # (before anything changes)
         self.params = params
         self.table = delay_table(params)
         self.bias_open = self.bias_close = 0.0
-        self.hold_points = None
+        self.hold_points = self.branch = None
         self.set_lift_map(tmap[f'{self.kind}_lift'])
 
 
@@ -479,6 +660,8 @@ class EcuCore:
     def set_timing_map(self, changes: dict):
         """Change map entries (ParameterError if the resulting map is invalid; then nothing changes)."""
         new = validate_timing_map(dict(self.map, **changes))
+        for v in self.valves.values():
+            v.check_lift_map(new[f'{v.kind}_lift'])
         old, self.map = self.map, new
         w = map_weights(self.rpm, new['timing_map_rpm'])
         for v in self.valves.values():
@@ -639,6 +822,7 @@ class EcuCore:
             if exec_open >= t and exec_open - t <= lead and t_open > v.sent_open_for + half:
                 out.commands.append(self._command(v, Command.OPEN, exec_open, v.target_open, t, v.target_lift))
                 h = v.hold
+                v.open_hold = h.delay if h is not None else math.nan
                 v.unanswered.append((v.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
                 if h is not None:  # partial lift: the HOLD that stops the valve at its target
                     out.commands.append(self._command(v, Command.HOLD, exec_open + h.delay, v.target_open, t,
@@ -692,6 +876,9 @@ class EcuCore:
             self._clear(out, 'duplicate_valve_events', v.valve_id)
         d_open = e.opening_time - e.open_command_time
         d_close = e.closing_time - e.close_command_time
+        held = v.sent.get(e.hold_sequence)
+        held = held if held is not None and held.command == Command.HOLD else None
+        d_open_ff = v.d_open_ff(held.hold_delay if held is not None else math.nan)  # as sent
         v.errors_deg.append((math.degrees(angle_error(e.opening_angle, e.target_opening_angle)),
                              math.degrees(angle_error(e.closing_angle, e.target_closing_angle))))
         if math.isfinite(e.min_supply_pressure) and e.min_supply_pressure < self.mon['supply_pressure_min']:
@@ -700,9 +887,9 @@ class EcuCore:
                         f'(limit {self.mon["supply_pressure_min"] / 1e6:.2f} MPa)')
         else:
             self._clear(out, 'supply_pressure_low', v.valve_id)
-        if d_open > self.mon['slow_spool_factor'] * v.d_open0:
+        if d_open > self.mon['slow_spool_factor'] * d_open_ff:
             self._raise(out, 'slow_spool', v.valve_id, f'opening delay {d_open * 1e3:.3f} ms, nominal '
-                        f'{v.d_open0 * 1e3:.3f} ms (limit x{self.mon["slow_spool_factor"]})')
+                        f'{d_open_ff * 1e3:.3f} ms (limit x{self.mon["slow_spool_factor"]})')
         else:
             self._clear(out, 'slow_spool', v.valve_id)
         if self.near_tdc(v, e.opening_angle, e.closing_angle):
@@ -716,17 +903,27 @@ class EcuCore:
         # or was cut short by a forced CLOSE, says nothing about the hydraulic delay
         closed = v.sent.get(e.close_sequence)
         if (self.closed_loop and closed is not None and closed.command == Command.CLOSE
-                and 0.0 < d_open < 4 * v.d_open0 and 0.0 < d_close < 4 * v.d_close0):
-            v.bias_open += self.gain * (d_open - v.d_open)
-            v.bias_close += self.gain * (d_close - v.close_delay0(e.close_command_time - e.open_command_time)
-                                         - v.bias_close)
-            held = v.sent.get(e.hold_sequence)
-            if (held is not None and held.command == Command.HOLD and e.target_lift > 0.0
-                    and math.isfinite(e.peak_lift)):
+                and 0.0 < d_open < 4 * d_open_ff and 0.0 < d_close < 4 * v.d_close0):
+            # residuals against the feed-forward of this actuation's own HOLD delay
+            h_used = held.hold_delay if held is not None else math.nan
+            v.bias_open += self.gain * (d_open - d_open_ff - v.bias_open)
+            v.bias_close += self.gain * (d_close - v.close_delay0(e.close_command_time - e.open_command_time,
+                                                                  h_used) - v.bias_close)
+            if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
                 # from the HOLD delay that produced this peak, not the newest one: at speed the
                 # next OPEN and HOLD are sent before this event arrives, and correcting the newest
                 # delay again would count the last correction twice (the loop then oscillates)
-                v.learn_hold(held.hold_delay, list(held.weights), e.target_lift, e.peak_lift, self.gain)
+                held_back = v.learn_hold(held.hold_delay, list(held.weights), e.target_lift, e.peak_lift,
+                                         self.gain)
+                miss = e.peak_lift - e.target_lift
+                if abs(miss) <= self.mon['lift_tolerance']:
+                    self._clear(out, 'lift_off_target', v.valve_id)
+                elif held_back:
+                    self._raise(out, 'lift_off_target', v.valve_id,
+                                f'peak lift {e.peak_lift * 1e3:.3f} mm for a target of {e.target_lift * 1e3:.3f} mm '
+                                f'with the HOLD delay at the end of its branch ({v.branch.delay[0] * 1e3:.4f} to '
+                                f'{v.branch.top * 1e3:.4f} ms): the plant is not its model (set its parameters) '
+                                'or cannot reach the target')
         return out
 
     def near_tdc(self, v: ValveSchedule, opening: float, closing: float) -> bool:

@@ -164,17 +164,17 @@ def test_partial_lift_is_learned_per_map_point_and_kept_across_small_target_chan
 
 
 def test_partial_lift_target_is_interpolated_over_speed():
-    """A lift map 3 mm at 1000 rpm and 5 mm at 5000 rpm: at 3000 rpm the target is 4 mm and
-    the HOLD delay the mean of the two map points' (each found offline)."""
+    """A lift map 3 mm at 1000 rpm and 4.5 mm at 5000 rpm: at 3000 rpm the target is 3.75 mm
+    and the HOLD delay the mean of the two map points' (each found offline)."""
     m = dict(timing_map_rpm=[1000.0, 5000.0], intake_open_deg=[10.0, 10.0], intake_close_deg=[230.0, 230.0],
-             exhaust_open_deg=[490.0, 490.0], exhaust_close_deg=[710.0, 710.0], intake_lift=[3e-3, 5e-3],
+             exhaust_open_deg=[490.0, 490.0], exhaust_close_deg=[710.0, 710.0], intake_lift=[3e-3, 4.5e-3],
              exhaust_lift=[0.0, 0.0])
     eng = CoreEngine(rpm=3000, timing_map=m)
     eng.run_cycles(5)
     v = eng.ecu.valves['cyl1_intake1']
-    assert v.target_lift == pytest.approx(4e-3)
+    assert v.target_lift == pytest.approx(3.75e-3)
     last = eng.events_of('cyl1_intake1')[-1]
-    assert last.target_lift == pytest.approx(4e-3) and abs(last.peak_lift - 4e-3) < 0.05e-3
+    assert last.target_lift == pytest.approx(3.75e-3) and abs(last.peak_lift - 3.75e-3) < 0.05e-3
 
 
 def test_timing_errors_are_a_bounded_window():
@@ -192,7 +192,7 @@ def test_events_are_correlated_by_their_sequences_not_their_float_times():
     CLOSE and HOLD by sequence; partial lift is learned from the HOLD delay of its own
     actuation, the delays converge, no event is left unmatched or unanswered."""
     eng = CoreEngine(rpm=3000, timing_map={'intake_lift': [4e-3] * 4},
-                     plants={v: PlantCore(v, ValveParams(supply_pressure=12.5e6))
+                     plants={v: PlantCore(v, ValveParams(supply_pressure=12.5e6, solenoid_force=76.0))
                              for v in ('cyl1_intake1', 'cyl1_exhaust1')})
     shift = 1e-7
     times = ('open_command_time', 'close_command_time', 'opening_time', 'closing_time', 'seating_time')
