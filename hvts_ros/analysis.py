@@ -56,6 +56,7 @@ class Recording:
                                                         # setpoint, acceleration arrays
     commands: list = field(default_factory=list)        # (valve, command, execution_time, log_ns)
     diagnostics: dict = field(default_factory=dict)     # status name -> {key: value} (last one)
+    rails: dict = field(default_factory=dict)           # rail id -> {RAIL_FIELDS: np.ndarray, valve_ids}
     counts: dict = field(default_factory=dict)          # topic -> messages
     types: dict = field(default_factory=dict)           # topic -> msgtype
     log_time_clock: str = 'system'
@@ -87,7 +88,8 @@ def _stamp(h):
 
 
 _WANTED = ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent', 'hvts_msgs/msg/CrankState',
-           'hvts_msgs/msg/SolenoidCommand', 'diagnostic_msgs/msg/DiagnosticArray')
+           'hvts_msgs/msg/SolenoidCommand', 'diagnostic_msgs/msg/DiagnosticArray', 'hvts_msgs/msg/RailState')
+RAIL_FIELDS = ('time', 'rail_pressure', 'pump_flow', 'relief_flow', 'pump_energy', 'relief_energy')
 
 
 def _rosbag2_opens(path: Path) -> bool:
@@ -191,6 +193,7 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
     path = Path(path)
     rec = Recording()
     parts: dict[str, list] = {}
+    rail_parts: dict[str, list] = {}
     crank = []
     if path.is_dir() and (path / 'metadata.yaml').exists() and _rosbag2_opens(path):
         source = _read_rosbag2(rec, path)
@@ -214,6 +217,8 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
                           m.speed_setpoint, m.acceleration))
         elif t == 'hvts_msgs/msg/SolenoidCommand':
             rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
+        elif t == 'hvts_msgs/msg/RailState':
+            rail_parts.setdefault(m.rail_id, []).append(m)
         else:
             for st in m.status:
                 rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
@@ -225,6 +230,11 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
         rec.batches[vid] = [(int(m.first_sample), len(m.time)) for m in msgs]
         rec.samples[vid] = {f: np.concatenate([np.asarray(getattr(m, f), float) for m in msgs])
                             for f in STATE_FIELDS}
+    for rid, msgs in rail_parts.items():
+        msgs = sorted((m for m in msgs if len(m.time)), key=lambda m: m.time[0])
+        if msgs:
+            rec.rails[rid] = dict({f: np.concatenate([np.asarray(getattr(m, f), float) for m in msgs])
+                                   for f in RAIL_FIELDS}, valve_ids=list(msgs[-1].valve_ids))
     if crank:
         a = np.array(crank, dtype=float)
         order = np.argsort(a[:, 0], kind='stable')
@@ -318,6 +328,41 @@ def _from_samples(rec: Recording, ev: dict) -> dict:
     return out
 
 
+def rail_pressure_at(rec: Recording, valve_id: str, t: float) -> float:
+    """Pressure of the rail that feeds valve_id at sim time t [Pa] (nan without a rail)."""
+    for r in rec.rails.values():
+        if valve_id in r['valve_ids'] and len(r['time']) and r['time'][0] <= t <= r['time'][-1]:
+            return float(np.interp(t, r['time'], r['rail_pressure']))
+    return math.nan
+
+
+def rail_summary(rec: Recording, rows: list[dict]) -> dict:
+    """The rails' lowest pressure and dip (largest minus lowest after cycle 1), and the effect of
+    the rail pressure at an OPEN command on the opening delay (OPEN command -> timing threshold):
+    the least-squares slope over the events from ADAPTED_FROM_CYCLE on, and the delays' spread."""
+    if not rec.rails:
+        return dict(min_rail_pressure_pa=None)
+    c = rec.crank
+    t_from = -math.inf
+    if c and (c['cycle'] >= 1).any():
+        t_from = float(c['t'][np.argmax(c['cycle'] >= 1)])
+    lows, dips = {}, {}
+    for rid, r in rec.rails.items():
+        p = r['rail_pressure'][r['time'] >= t_from] if (r['time'] >= t_from).any() else r['rail_pressure']
+        lows[rid] = float(r['rail_pressure'].min())
+        dips[rid] = float(p.max() - p.min())
+    ev = [(x['rail_pressure_at_open_pa'], x['opening_delay_s']) for x in rows
+          if x['cycle'] >= ADAPTED_FROM_CYCLE and math.isfinite(x['rail_pressure_at_open_pa'])]
+    slope = None
+    if len(ev) > 2 and np.ptp([e[0] for e in ev]) > 0:
+        slope = float(np.polyfit([e[0] for e in ev], [e[1] for e in ev], 1)[0])
+    d = [e[1] for e in ev]
+    return dict(min_rail_pressure_pa=min(lows.values()), min_rail_pressure_by_rail_pa=lows,
+                rail_pressure_dip_pa=max(dips.values()),
+                opening_delay_per_rail_pressure_s_per_pa=slope,
+                opening_delay_spread_s=float(np.ptp(d)) if d else None)
+
+
 def event_rows(rec: Recording) -> list[dict]:
     rows = []
     for ev in sorted(rec.events, key=lambda e: (e['valve_id'], e['cycle'], e['opening_time'])):
@@ -340,6 +385,7 @@ def event_rows(rec: Recording) -> list[dict]:
         for k, v in ev.items():  # the message's other fields, by their names and SI units
             if k not in USED_EVENT_FIELDS:
                 r.setdefault(k, v)
+        r['rail_pressure_at_open_pa'] = rail_pressure_at(rec, ev['valve_id'], ev['open_command_time'])
         fs = _from_samples(rec, ev)
         r['opening_time_to_90pct_s'] = fs.pop('opening_duration_s')
         r['crank_angle_area_m_rad'] = fs['crank_angle_area_from_samples']
@@ -387,6 +433,7 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
         missed_deadlines_last_diagnostics=sum(missed) if missed else None,
         samples_recorded=samples_recorded, samples_expected=samples_expected, batch_gaps=gaps,
         plant_restarts=restarts,
+        **rail_summary(rec, rows),
         messages=dict(rec.counts))
 
 

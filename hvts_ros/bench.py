@@ -223,7 +223,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     try:
         with EngineGraph(cylinders=args.cylinders, valves_per_cylinder=args.valves_per_cylinder,
                          rpm=args.rpm, mode=args.mode, processes=args.processes,
-                         plants_per_process=args.plants_per_process,
+                         plants_per_process=args.plants_per_process, rail=args.rail,
                          real_time_factor=args.real_time_factor,
                          domain_id=args.domain_id, namespace=args.namespace, params_file=args.params,
                          record=bag,
@@ -234,8 +234,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          joint_states=args.live) as g, live_view(g, args):
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
+            rails = f'{len(g.rails)} supply rail(s)' if g.rails else 'a supply of its own per valve'
             print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '
-                  f'{hosting}, ROS domain {g.domain_id}, namespace {g.namespace}; '
+                  f'{hosting}, {rails}, ROS domain {g.domain_id}, namespace {g.namespace}; '
                   + (f'recording into {bag}' if bag else 'not recording'), flush=True)
             # the real-time factor counts from the clock's start: the start gate holds t = 0 until
             # every node is there (seconds, with one process per node), which is not the engine's pace
@@ -255,6 +256,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             n_events = g.obs.n_events
             status = dict(g.obs.status)
             samples_seen = dict(g.obs.samples)
+            rail_min = dict(g.obs.rail_min_pressure)
             crank = getattr(g, 'crank', None)
             if crank is not None:
                 overruns = crank.overruns
@@ -301,6 +303,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         recorder_lost=g.recorder_lost, bag_error=bag_error,
         cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
+        rail=args.rail, rails={r: list(ids) for r, ids in g.rails.items()},
+        min_rail_pressure_pa=min(rail_min.values()) if rail_min else None,
+        min_rail_pressure_by_rail_pa=rail_min,
         samples_published=sum(s.samples_published for s in status.values()),
         samples_observed=sum(samples_seen.values()))
     limits = dict(max_missed=args.max_missed, max_overruns=args.max_overruns,

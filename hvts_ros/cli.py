@@ -79,9 +79,8 @@ def cmd_bench(args) -> int:
     # crank, ECU, recorder and bench processes, so that the plants do not share the GIL
     if args.processes is None:
         args.processes = args.mode == 'realtime'
-    if args.plants_per_process is None:
-        args.plants_per_process = (-(-n_valves // -(-n_valves // NB)) if args.processes and args.mode == 'realtime'
-                                   else 1)
+    if args.plants_per_process is None:  # the plants in as few containers as hold them
+        args.plants_per_process = -(-n_valves // -(-n_valves // NB)) if args.processes else 1
     if not 1 <= args.plants_per_process <= min(n_valves, NB):
         raise ParameterError('--plants-per-process', args.plants_per_process,
                              f'[1, {min(n_valves, NB)}] (a plant_container integrates at most {NB} valves)')
@@ -194,8 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help='one OS process per node (None: on in realtime mode, off in lockstep)')
     b.add_argument('--plants-per-process', type=int, default=None,
                    help='with --processes: plant nodes per plant_container process, whose valves are '
-                        'integrated together (None: every valve in one container in realtime, up to 32; '
-                        '1 in lockstep)')
+                        'integrated together (default: every valve in one container, up to 32; 1: one '
+                        'process per plant)')
+    b.add_argument('--rail', choices=['engine', 'process', 'none'], default='engine',
+                   help="supply: 'engine' one shared rail (pump, relief valve, accumulator) for every valve, "
+                        "integrated with them; 'process' one rail per plant process (a bank of cylinders with "
+                        "--plants-per-process); 'none' each valve its own regulated supply, as in the paper "
+                        "(rail parameters: rail.<name> in the params file's plant_container section)")
     b.add_argument('--out', default='out/bench', help='output folder (bag, tables, plots); held by one '
                    'bench at a time')
     b.add_argument('--no-record', action='store_true',

@@ -111,7 +111,7 @@ from rclpy.parameter import Parameter
 from .engine import valve_ids
 from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                      command_topic, diagnostic_name, engine_namespace, engine_topic, plant_namespace,
-                     state_topic)
+                     rail_state_topic, state_topic)
 from .model.params import ParameterError
 from .nodes.common import RELIABLE, make_executor
 from .procs import die_with_parent
@@ -155,6 +155,7 @@ class Observed:
     batches: dict = field(default_factory=dict)
     samples: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)  # status name -> last DiagnosticStatus
+    rail_min_pressure: dict = field(default_factory=dict)  # rail id -> lowest rail pressure heard [Pa]
 
 
 class EngineGraph:
@@ -163,9 +164,10 @@ class EngineGraph:
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
                  recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None, joint_states=False,
-                 exclusive_domain=False, namespace='/'):
+                 exclusive_domain=False, namespace='/', rail='none', rail_params=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.namespace = ns = engine_namespace(namespace)
+        self.rails = self._rails(rail, rail_params, processes, plants_per_process, params_file)
         self.processes = processes
         if not (isinstance(plants_per_process, int) and 1 <= plants_per_process <= len(self.ids)):
             raise ParameterError('plants_per_process', plants_per_process,
@@ -219,7 +221,8 @@ class EngineGraph:
         self.joint_states = None
         js_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
         self.recorded_topics = ({state_topic(v, ns) for v in self.ids} | {engine_topic(ns, VALVE_EVENTS_TOPIC)}
-                                | (set(self._command_topics()) if ecu is not None else set()))
+                                | (set(self._command_topics()) if ecu is not None else set())
+                                | {rail_state_topic(r, ns) for r in self.rails})
         try:
             self._observer()
             if exclusive_domain:
@@ -235,7 +238,8 @@ class EngineGraph:
                 else:  # composition: plant_container processes of plants_per_process valves each
                     for i in range(0, len(self.ids), plants_per_process):
                         group = self.ids[i:i + plants_per_process]
-                        p = self._spawn('plant_container', dict(plant_p, valve_ids=group), params_file)
+                        p = self._spawn('plant_container', dict(plant_p, valve_ids=group,
+                                                                **self._rail_node_params(group)), params_file)
                         p.hvts_valves = group
                 if record:
                     self.recorder_proc = self._spawn('recorder_node', rec_p, params_file)
@@ -255,10 +259,11 @@ class EngineGraph:
                 from .model.valve import BankPool
                 cli = self._ros_args(params_file) or None
                 pool = BankPool()  # the valves of this process integrated together, as in plant_container
+                rail = self._in_process_rail(params_file)
                 self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=plant_namespace(vid, ns),
                                          cli_args=cli,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)),
-                                         bank_for=lambda dt: pool)
+                                         bank_for=lambda dt: pool if rail is None else rail.bank_for(dt))
                                for vid in self.ids]
                 for n in self.plants:
                     self._add(n)
@@ -288,6 +293,65 @@ class EngineGraph:
             raise
 
     # ------------------------------------------------------------------
+    RAIL_CHOICES = ('none', 'engine', 'process')
+
+    def _rails(self, rail, rail_params, processes, plants_per_process, params_file) -> dict:
+        """rail id -> the valves it feeds. 'none': every valve its own regulated supply (the
+        paper's); 'engine': one rail for every valve; 'process': one rail per plant process (a
+        plant_container's valves, e.g. a bank of cylinders). A rail's valves are one ODE, so
+        they must share a process. The rail's parameters: the params file's plant_container
+        sections (rail: {name: value} or rail.name), then rail_params."""
+        if rail not in self.RAIL_CHOICES:
+            raise ParameterError('rail', rail, ' or '.join(repr(c) for c in self.RAIL_CHOICES))
+        from .model.params import RailParams, load_ros_params_yaml
+        values = {}
+        if params_file:
+            sect = load_ros_params_yaml(params_file, 'plant_container',
+                                        engine_topic(self.namespace, 'plant_container'))
+            nested = sect.get('rail', {})
+            values.update(nested if isinstance(nested, dict) else {})
+            values.update({k[5:]: v for k, v in sect.items() if k.startswith('rail.')})
+        values.update(rail_params or {})
+        self.rail_params = RailParams.from_mapping(values)
+        if rail == 'none':
+            return {}
+        if processes and plants_per_process == 1:
+            raise ParameterError('rail', rail, "'none' with one process per plant", 'the valves of a rail '
+                                 'are one ODE and share a process: host them in plant containers '
+                                 '(plants_per_process > 1)')
+        if rail == 'engine' and processes and plants_per_process < len(self.ids):
+            raise ParameterError('rail', rail, f"'engine' with every valve in one process (plants_per_process "
+                                 f">= {len(self.ids)}), or 'process' (one rail per plant container)")
+        if rail == 'engine' or not processes:
+            return {'rail': list(self.ids)}
+        return {f'rail{i // plants_per_process + 1}': self.ids[i:i + plants_per_process]
+                for i in range(0, len(self.ids), plants_per_process)}
+
+    def _rail_node_params(self, group) -> dict:
+        """rail_id and rail.<name> parameters of the plant_container hosting `group`."""
+        import dataclasses
+        for rail_id, ids in self.rails.items():
+            if ids == list(group):
+                return dict({'rail_id': rail_id}, **{f'rail.{k}': v for k, v in
+                                                     dataclasses.asdict(self.rail_params).items()})
+        return {}
+
+    def _in_process_rail(self, params_file):
+        """The RailCore of the in-process plants (None without a rail), its samples published by
+        a node of the engine namespace after each step."""
+        if not self.rails:
+            return None
+        from rclpy.node import Node
+        from .nodes.rail import RailPublisher
+        from .rail import RailCore
+        (rail_id, ids), = self.rails.items()
+        core = RailCore(rail_id, self.rail_params, valve_ids=list(ids))
+        node = Node('rail', context=self.ctx, namespace=self.namespace)
+        self._add(node)
+        core.on_step = RailPublisher(node, core).publish
+        self.rail = core
+        return core
+
     def _add(self, node):
         self.nodes.append(node)
         self.executor.add_node(node)
@@ -316,7 +380,15 @@ class EngineGraph:
         n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
         self.state_subs = [n.create_subscription(ValveState, state_topic(vid, self.namespace), self._on_state,
                                                  RELIABLE) for vid in self.ids]
+        from hvts_msgs.msg import RailState
+        for rail_id in self.rails:
+            n.create_subscription(RailState, rail_state_topic(rail_id), self._on_rail, RELIABLE)
         self._add(n)
+
+    def _on_rail(self, m):
+        if m.rail_pressure:
+            low = min(m.rail_pressure)
+            self.obs.rail_min_pressure[m.rail_id] = min(low, self.obs.rail_min_pressure.get(m.rail_id, low))
 
     def _on_signal(self, signum, frame):
         if self._stop_signal is None:
@@ -456,7 +528,9 @@ class EngineGraph:
         sections = {key: {'ros__parameters': dict(params)}}
         if exe == 'plant_container':  # valve_ids for the container, the rest for its plants
             rest = {k: v for k, v in params.items() if k != 'valve_ids'}
-            sections = {'/**/plant_container': {'ros__parameters': {'valve_ids': list(params['valve_ids'])}},
+            own = {k: v for k, v in params.items() if k == 'valve_ids' or k.startswith('rail')}
+            rest = {k: v for k, v in params.items() if k not in own}
+            sections = {'/**/plant_container': {'ros__parameters': own},
                         '/**/plant_node': {'ros__parameters': rest}}
         gen = os.path.join(self.log_dir, f'{ns or exe}.{len(self.procs)}.params.yaml')
         import yaml

@@ -314,7 +314,49 @@ def plot(rec, rows: list[dict], out: Path, valve: str | None = None,
     window = cycle_window(rec)
     return [plot_lift(rec, out / 'lift_vs_crank_angle.png', window),
             plot_pressures(rec, out / 'pressures.png', window, valve),
-            plot_timing_error(rows, out / 'timing_error.png', adapted_from_cycle)]
+            plot_timing_error(rows, out / 'timing_error.png', adapted_from_cycle)] + \
+        ([plot_rail(rec, rows, out / 'rail.png', window)] if rec.rails else [])
+
+
+def plot_rail(rec, rows: list[dict], path: Path, window) -> Path:
+    """Rail pressure and pump flow over the plotted cycle, with each valve's opening (OPEN command)
+    marked on the pressure, and the opening delay against the rail pressure at the OPEN."""
+    import matplotlib.pyplot as plt
+    cycle, t0, t1, _ = window
+    fig, (ax, axd) = plt.subplots(1, 2, figsize=(13, 5), layout='constrained',
+                                  gridspec_kw=dict(width_ratios=[2, 1]))
+    ax2 = ax.twinx()
+    for rid, r in sorted(rec.rails.items()):
+        m = (r['time'] >= t0) & (r['time'] <= t1)
+        x = cycle_angle_deg(rec, r['time'][m], t0, t1)
+        ax.plot(x, r['rail_pressure'][m] / 1e6, lw=1.2, label=f'{rid}: rail pressure')
+        ax2.plot(x, r['pump_flow'][m] * 6e4, lw=0.8, ls='--', label=f'{rid}: pump flow (right axis)')
+        opens = [(vid, te) for vid, code, te, _ in rec.commands
+                 if code == 1 and vid in r['valve_ids'] and t0 <= te <= t1]
+        if opens:
+            te = np.array([o[1] for o in opens])
+            ax.plot(cycle_angle_deg(rec, te, t0, t1), np.interp(te, r['time'], r['rail_pressure']) / 1e6,
+                    'v', ms=5, color='k', label='OPEN commands')
+    ax.set_xlabel(f'crank angle in cycle {cycle} [deg]')
+    ax.set_ylabel('rail pressure [MPa]')
+    ax2.set_ylabel('pump flow [L/min]')
+    ax.grid(alpha=0.3)
+    ax.legend(loc='lower left', fontsize=8)
+    ax2.legend(loc='lower right', fontsize=8)
+    ax.set_title('shared supply rail: the dip as valves open')
+    pts = [(x['rail_pressure_at_open_pa'], x['opening_delay_s'], x['valve_id']) for x in rows
+           if math.isfinite(x.get('rail_pressure_at_open_pa', math.nan))]
+    for kind in ('intake', 'exhaust'):
+        sel = [p for p in pts if kind in p[2]]
+        if sel:
+            axd.plot([p[0] / 1e6 for p in sel], [p[1] * 1e3 for p in sel], '.', label=kind)
+    axd.set_xlabel('rail pressure at the OPEN command [MPa]')
+    axd.set_ylabel('opening delay, OPEN -> timing threshold [ms]')
+    axd.grid(alpha=0.3)
+    if pts:
+        axd.legend(fontsize=8)
+    axd.ticklabel_format(useOffset=False, style='plain')
+    return _save(fig, path)
 
 
 def _save(fig, path):

@@ -84,6 +84,13 @@ def state_topic(valve_id: str, ns: str = '/') -> str:
     return engine_topic(plant_namespace(valve_id, ns), VALVE_STATE_TOPIC)
 
 
+def rail_state_topic(rail_id: str, ns: str | None = None) -> str:
+    """RailState batches of one supply rail: <rail_id>/state, relative to the engine namespace
+    (absolute with ns given)."""
+    name = f'{rail_id}/state'
+    return name if ns is None else engine_topic(ns, name)
+
+
 def plant_node_name(valve_id: str, ns: str = '/') -> str:
     """Fully qualified name of the plant node of one valve: <engine>/<valve_id>/plant_node."""
     return engine_topic(plant_namespace(valve_id, ns), PLANT_NODE)

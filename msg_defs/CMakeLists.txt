@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ValveEvent.msg"
   "msg/PlantStatus.msg"
   "msg/EcuProgress.msg"
+  "msg/RailState.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

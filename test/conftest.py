@@ -12,9 +12,14 @@ os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 _domains = itertools.count(10 + (os.getpid() % 50) * 3)
 
 
+def next_domain_id() -> int:
+    """A domain id of its own (for a module-scoped graph fixture)."""
+    return next(_domains) % 101 + 1  # 1..101: higher ids map to ephemeral UDP ports on Linux
+
+
 @pytest.fixture
 def domain_id():
-    return next(_domains) % 101 + 1  # 1..101: higher ids map to ephemeral UDP ports on Linux
+    return next_domain_id()
 
 
 @pytest.fixture

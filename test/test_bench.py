@@ -197,7 +197,8 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
 def test_a_signalled_bench_stops_its_nodes_and_exits_128_plus_signal_with_a_complete_bag(
         domain_id, tmp_path, sig, processes):
     p = _start_long_bench(tmp_path / 'a', domain_id,
-                          *(['--processes', '--plants-per-process', '1'] if processes else ['--no-processes']))
+                          *(['--processes', '--plants-per-process', '1', '--rail', 'none'] if processes
+                            else ['--no-processes']))
     kids = _children(p.pid)
     assert len(kids) == (5 if processes else 0)
     p.send_signal(sig)
@@ -209,7 +210,7 @@ def test_a_signalled_bench_stops_its_nodes_and_exits_128_plus_signal_with_a_comp
 
 
 def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_bag(domain_id, tmp_path):
-    p = _start_long_bench(tmp_path / 'a', domain_id, '--processes', '--plants-per-process', '1')
+    p = _start_long_bench(tmp_path / 'a', domain_id, '--processes', '--plants-per-process', '1', '--rail', 'none')
     kids = _children(p.pid)
     names = ' '.join(_cmdline(k) for k in kids)
     assert len(kids) == 5 and 'recorder_node' in names and 'crank_node' in names, names

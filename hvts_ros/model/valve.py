@@ -474,6 +474,7 @@ class RailBank:
         self.kernel_calls = 0
         self._stepped = False
         self._rail_samples: list[np.ndarray] = []
+        self.after_step = None  # called after every kernel call (e.g. to publish the rail samples)
 
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
                validate: bool = True) -> 'RailValve':
@@ -567,6 +568,8 @@ class RailBank:
             if r[R_STATUS] != STATUS_OK:
                 m.held = True
                 m._held_at = k0 + int(r[R_DONE])
+        if self.after_step is not None:
+            self.after_step()
 
 
 class RailValve(_ValveColumn):

@@ -13,6 +13,12 @@ reach one participant once instead of once per process and the integration is ba
     ros2 run hvts_ros plant_container --ros-args -p "valve_ids:=[cyl1_intake1, cyl1_intake2]" \\
         --params-file config/engine.yaml
 
+Supply rail: with rail_id set (read-only, and rail.<name> for each model.params.RailParams
+field, e.g. rail.accumulator_volume), one rail feeds every valve of the container and is
+integrated together with them as one ODE (model.valve.RailBank); its samples go out as
+hvts_msgs/RailState on <engine>/<rail_id>/state after each step. rail_id '' (the default):
+each valve has its own regulated supply (the paper's model).
+
 Parameters: valve_ids (string array) on the container node <engine>/plant_container; every
 other -p and params-file entry reaches each plant node as it would a lone plant_node
 (`/**/plant_node:` sections and `/**` apply to all of them; `/<valve_id>/plant_node:` to one).
@@ -35,6 +41,9 @@ from ..engine import parse_valve_id
 from ..schema import CRANK_STATE_TOPIC, command_topic, plant_namespace
 from .common import RELIABLE, declare
 from .plant_node import PlantNode
+from .rail import declare_rail, RailPublisher
+
+RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
 
 
 def plant_container():
@@ -46,10 +55,17 @@ def plant_container():
         raise ParameterError('valve_ids', ids, 'a non-empty list of distinct valve ids (cyl<N>_intake<M> '
                              'or cyl<N>_exhaust<M>)')
     nodes = [boot]
-    pool = BankPool()  # shared banks: the valves of one dt integrated together, NB per bank
+    # the valves integrated together: with a rail, as one ODE with it; else in shared banks (one
+    # dt, NB valves per bank)
+    try:
+        rail = declare_rail(boot, RAIL_SAMPLE_DECIMATION)
+    except BaseException:
+        boot.destroy_node()
+        raise
+    pool = BankPool()
 
     def bank_for(dt):
-        return pool
+        return pool if rail is None else rail.bank_for(dt)
 
     try:
         ns = boot.get_namespace()  # the engine's
@@ -59,6 +75,9 @@ def plant_container():
                                    fanout=True, parameter_overrides=[Parameter('valve_id', value=vid)],
                                    cli_args=['--ros-args', '-r', f'__ns:={plant_namespace(vid, ns)}']))
         plants = nodes[1:]
+        if rail is not None:  # its samples go out after each step of the rail
+            rail.valve_ids = list(ids)
+            rail.on_step = RailPublisher(boot, rail).publish
 
         def on_crank(msg):  # one subscription for the process: each plant takes the state in turn
             for p in plants:

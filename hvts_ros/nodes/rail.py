@@ -1,0 +1,45 @@
+"""A plant process's supply rail on ROS: its read-only parameters and its RailState publisher
+(used by plant_container and by the harness's in-process plants)."""
+from __future__ import annotations
+
+from hvts_msgs.msg import RailState
+
+from ..model.params import RailParams
+from ..rail import RAIL_COLUMN, RailCore
+from ..schema import rail_state_topic
+from .common import RELIABLE, declare, s_to_stamp
+
+
+def declare_rail(node, sample_decimation: int) -> RailCore | None:
+    """rail_id and rail.<RailParams field> on `node` (read-only: the rail is built at start);
+    None when rail_id is '' (each valve fed by its own regulated supply, the paper's model)."""
+    rail_id = declare(node, 'rail_id', '', "supply rail of this process's valves: '' each valve its own "
+                      'regulated supply (the paper\'s model); a name: one rail, integrated with the valves, '
+                      'feeds them all', read_only=True)
+    if not rail_id:
+        return None
+    values = {}
+    for name, m in RailParams.spec().items():
+        lo, hi = (None, None) if 'choices' in m else (m['lo'], m['hi'])
+        values[name] = declare(node, f'rail.{name}', m['default'], m['description'], lo, hi, m['unit'],
+                               read_only=True)
+    return RailCore(rail_id, RailParams.from_mapping(values), sample_decimation)
+
+
+class RailPublisher:
+    """RailState batches of one rail on <engine>/<rail_id>/state, relative to the node."""
+
+    def __init__(self, node, core: RailCore):
+        self.core = core
+        self.pub = node.create_publisher(RailState, rail_state_topic(core.rail_id), RELIABLE)
+
+    def publish(self) -> None:
+        b = self.core.take_batch()
+        if b is None:
+            return
+        m = RailState(rail_id=b.rail_id, valve_ids=b.valve_ids, first_sample=b.first_sample,
+                      sample_period=b.sample_period)
+        m.header.stamp = s_to_stamp(b.stamp)
+        for name, col in RAIL_COLUMN.items():
+            setattr(m, name, b.samples[:, col].tolist())
+        self.pub.publish(m)

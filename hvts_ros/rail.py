@@ -1,0 +1,80 @@
+"""The shared supply rail of a plant process, without ROS: its RailBank and its samples in
+batches for RailState messages.
+
+A plant process (plant_container, or the harness in-process) that hosts the valves of one rail
+gives each plant the rail's bank (``bank_for``), so that the plants' valves and the rail are
+integrated together (model.valve.RailBank); after each clock tick it publishes the rail's
+samples (``take_batch``). Which valves share a rail is the engine's description (the bench's
+``--rail``): the valves of a rail must share a process, since they are one ODE.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .model.integrator import CR_E_PUMP, CR_E_RELIEF, CR_P, CR_Q_PUMP, CR_Q_RELIEF, CR_T
+from .model.params import ParameterError, RailParams
+from .model.valve import RailBank
+
+# RailState's sample arrays and the integrator's rail column of each
+RAIL_COLUMN = {'time': CR_T, 'rail_pressure': CR_P, 'pump_flow': CR_Q_PUMP,
+               'relief_flow': CR_Q_RELIEF, 'pump_energy': CR_E_PUMP, 'relief_energy': CR_E_RELIEF}
+DEFAULT_RAIL_ID = 'rail'
+
+
+@dataclass
+class RailBatch:
+    """Samples for one RailState message."""
+    rail_id: str
+    valve_ids: list
+    first_sample: int
+    sample_period: float       # [s]
+    samples: np.ndarray        # (n, integrator.N_RAIL_COLS)
+
+    @property
+    def stamp(self) -> float:
+        return float(self.samples[-1, CR_T])
+
+
+@dataclass
+class RailCore:
+    """One rail: its parameters, its bank (made with the first plant's dt) and its batches."""
+    rail_id: str = DEFAULT_RAIL_ID
+    params: RailParams = field(default_factory=RailParams)
+    sample_decimation: int = 10      # every n-th grid point published, as the plants do [1]
+    bank: RailBank | None = None
+    valve_ids: list = field(default_factory=list)
+    samples_published: int = 0
+    min_pressure: float = math.inf   # lowest rail pressure so far [Pa]
+    on_step: object = None           # called after each step of the rail (publish its batch)
+
+    def __post_init__(self):
+        if not isinstance(self.rail_id, str) or not self.rail_id.isidentifier():
+            raise ParameterError('rail_id', self.rail_id, 'a ROS name token (letters, digits, _)')
+        self.params.validate()
+
+    def bank_for(self, dt: float) -> RailBank:
+        """The rail's bank; its valves' dt is the first plant's (RailBank.member checks the others)."""
+        if self.bank is None:
+            self.bank = RailBank(self.params, dt)
+            self.bank.after_step = lambda: self.on_step() if self.on_step is not None else None
+        return self.bank
+
+    def take_batch(self) -> RailBatch | None:
+        """The rail samples since the last call at the sample decimation (None if there are none)."""
+        if self.bank is None:
+            return None
+        rows = self.bank.take_rail_samples()
+        if len(rows) == 0:
+            return None
+        self.min_pressure = min(self.min_pressure, float(rows[:, CR_P].min()))
+        k = np.round(rows[:, CR_T] / self.bank.dt).astype(np.int64)
+        rows = rows[k % self.sample_decimation == 0]
+        if len(rows) == 0:
+            return None
+        b = RailBatch(self.rail_id, list(self.valve_ids), self.samples_published,
+                      self.bank.dt * self.sample_decimation, rows)
+        self.samples_published += len(rows)
+        return b
