@@ -17,20 +17,41 @@ Cylinders are offset by the firing order 1-3-4-2.
 
 Partial lift (through the HOLD command). intake_lift and exhaust_lift give, per map
 speed, the peak lift aimed at [m]; 0 means full lift (no HOLD). For a partial lift the
-ECU sends, with each OPEN, a HOLD at d_hold after it: the spool re-centres, the ports
-close and the oil trapped in the chambers stops the valve. d_hold is kept per map
-point, interpolated in the speed like the targets. Each point starts from offline runs
-of the physics core with the valve's parameters (the delay whose peak lift is the
-point's target, by bisection, and the slope d peak / d d_hold there) and is corrected
-from every event: the delay wanted at the event's speed is d_used + loop_gain (target -
-peak) / slope, where d_used is the delay sent with that actuation's OPEN (at speed the
-next OPEN goes out before the event is in), and the difference to the interpolated
-value is spread over the map points in proportion to their interpolation weights. A
+ECU sends, with each OPEN, a HOLD at d_hold after it: the coil current decays, the
+centring spring swings the spool back, the ports close and the oil trapped in the
+chambers stops the valve. The peak lift is not monotonic in d_hold (default valve: 0.35 /
+0.50 / 0.65 / 0.70 / 0.95 / 1.45 / 1.50 / 1.55 / 2.5 ms give 0.58 / 2.42 / 4.77 / 3.54 /
+2.62 / 5.87 / 5.20 / 5.08 / 8.02 mm). A HOLD while the spool is still on its way lets it
+coast across centre and back on its spring, the longer the later the HOLD, up to the
+d_hold at which the spool just reaches its stroke stop (0.655 ms, 4.83 mm); past it the
+stop throws the spool back early and the peak falls (1.2 mm within 40 us); later HOLDs
+find the valve already moving and the spool rebounding on its stop, and the curve has
+more rising and falling branches. The ECU uses only the first rising branch
+(hold_branch): from lift-off to that first maximum, the peak strictly rising, scanned
+offline with the valve's parameters in HOLD_SCAN steps, its end refined by golden
+section. Targets must lie in its reach, [1.5 mm, the peak HOLD_TOP_MARGIN before its end]
+(4.68 mm for the default valve); others are refused with a ParameterError naming
+{kind}_lift[i], the value and the reach, at configuration and for a plant's parameters
+that do not reach a target. d_hold is kept per map point, interpolated in the speed like
+the targets. Each point starts from the delay bisected inside the scan's bracket of its
+target (hold_delay) and is corrected from every event: the delay wanted at the event's
+speed is d_used + loop_gain (target - peak) / slope, with d_used the delay sent with that
+actuation's OPEN (at speed the next OPEN goes out before the event is in) and slope the
+branch's at d_used; the difference to the interpolated value is spread over the map
+points in proportion to their interpolation weights, and each point is clamped to the
+branch (past its end the peak falls and the correction would run away). A target missed
+by more than lift_tolerance with its point held at the clamp raises lift_off_target. A
 target moved by up to HOLD_KEEP shifts the learned delay by the slope instead of
-re-running the bisection. The spool takes about 1 ms to close the ports, and a held
-valve sags by about 0.15 mm per ms (piston leakage against the safety spring): targets
-are allowed from 1.5 mm (the timing threshold must stay crossed until CLOSE). A 0 and a
-lift cannot be mixed in one array (the interpolation between them means nothing).
+re-running the bisection. A held valve opens later (1.5 / 3 / 4.5 mm: 2.09 / 1.76 / 1.63
+ms from OPEN to the threshold, against 1.50 ms at full lift), peaks about 3.1 ms after
+its OPEN, settles at about two thirds of its peak (the spool overshoots centre) and stays
+there (less than 0.01 mm in 12 ms), and closes from that lower lift sooner (0.9 / 1.3 /
+1.6 ms from CLOSE to the threshold, against 3.8 ms): the feed-forward tabulates the
+opening delay over d_hold and the closing delay over d_hold and the time from OPEN to
+CLOSE (HOLD_ROWS x CLOSE_GRID), both taken at the actuation's own d_hold. With the plant
+as modelled, the lockstep loop meets its targets from the first actuation (0.01 mm, 0.2
+deg); see docs/time.md for the figures. A 0 and a lift cannot be mixed in one array (the
+interpolation between them means nothing).
 
 Commands. For each valve the ECU keeps the hydraulic delay from command to threshold
 crossing, d_open and d_close: a feed-forward (offline runs of the physics core with the
@@ -66,7 +87,8 @@ Monitoring (kept in `faults`, reported by the adapter):
                       commands every valve CLOSE at once (ERROR); scheduling resumes when
                       the crank state comes back;
   supply_pressure_low an event reports a supply pressure below supply_pressure_min (ERROR);
-  slow_spool          a measured opening delay above slow_spool_factor x nominal (WARN);
+  slow_spool          a measured opening delay above slow_spool_factor x nominal (the
+                      feed-forward at the actuation's HOLD delay) (WARN);
   no_valve_events     a valve commanded OPEN has sent no event for event_timeout_cycles
                       engine cycles: stuck spool or lost valve signal (ERROR);
   clash_risk          a valve above the timing threshold within clash_margin_deg of the
