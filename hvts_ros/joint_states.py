@@ -118,7 +118,7 @@ class _Samples:
 
 
 class JointStateCore:
-    def __init__(self, valve_ids, max_lag: float = 0.1):
+    def __init__(self, valve_ids, max_lag: float = 0.5):
         self.valve_ids = tuple(valve_ids)
         self.name = (CRANK_JOINT, *self.valve_ids)
         self.max_lag = float(max_lag)

@@ -41,7 +41,7 @@ class JointStateNode(Node):
         vpc = declare(self, 'valves_per_cylinder', 4, 'valves per cylinder (2 or 4)', 2, 4, read_only=True)
         if vpc not in (2, 4):
             raise ParameterError('valves_per_cylinder', vpc, '2 (1 intake + 1 exhaust) or 4 (2 + 2)')
-        max_lag = declare(self, 'max_lag', 0.1, 'sim time a tick waits for a silent valve before it is '
+        max_lag = declare(self, 'max_lag', 0.5, 'sim time a tick waits for a silent valve before it is '
                           'published with NaN for that valve', 0.0, 10.0, 's', read_only=True)
         self.core = JointStateCore(valve_ids(n_cyl, vpc), max_lag)
         self.pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, RELIABLE)
