@@ -15,9 +15,11 @@ def test_package_xml_is_valid_and_names_every_dependency():
     exec_deps = {d.name for d in p.exec_depends}
     test_deps = {d.name for d in p.test_depends}
     for dep in ('rclpy', 'hvts_msgs', 'diagnostic_msgs', 'rosgraph_msgs', 'ament_index_python',
-                'python3-numpy', 'python3-numba', 'python3-yaml', 'python3-matplotlib', 'python3-rosbags-pip'):
+                'python3-numpy', 'python3-numba', 'python3-yaml', 'python3-matplotlib', 'python3-rosbags-pip',
+                'sensor_msgs', 'python3-foxglove-sdk-pip'):
         assert dep in exec_deps, dep
     assert 'python3-scipy' in test_deps and 'python3-scipy' not in exec_deps  # the reference solver only
+    assert 'python3-websockets' in test_deps  # the live view test's client
     assert p.licenses == ['Apache-2.0'] and p.licenses[0].file == 'LICENSE'
     text = (ROOT / 'LICENSE').read_text()
     assert 'Apache License' in text and 'Version 2.0' in text
