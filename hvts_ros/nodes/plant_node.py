@@ -65,14 +65,15 @@ class PlantNode(Node):
         decimation = declare(self, 'sample_decimation', 10, 'publish every n-th RK4 step', 1, 100000, read_only=True)
         params = ValveParams.from_mapping({n: declare(self, n, float(m['default']), m['description'], m['lo'],
                                                       m['hi'], m['unit']) for n, m in ValveParams.spec().items()})
+        warm_up(params)
+        self.plant = PlantCore(vid, params, decimation, fault,
+                               bank=bank_for(params.dt) if bank_for else None, **settings)
+        # the namespace once every parameter is checked (PlantCore checks fault): a bad value is named first
         own = self.get_namespace()
         if own.rstrip('/').rpartition('/')[2] != vid:
             raise ParameterError('__ns', own, f'<engine namespace>/{vid}, the valve id last (e.g. -r __ns:=/{vid})',
                                  "a plant's node and topics are under its valve")
         self.engine_ns = ns = parent_namespace(own)
-        warm_up(params)
-        self.plant = PlantCore(vid, params, decimation, fault,
-                               bank=bank_for(params.dt) if bank_for else None, **settings)
         self.valve_id = vid
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
