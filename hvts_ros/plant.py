@@ -29,7 +29,16 @@ commands never stop the plant; each is counted by reason (REJECT_REASONS):
   sequence_jump    sequence more than SEQUENCE_WINDOW past the last accepted one (a stray
                    number that would lock every later real command out);
   too_far_ahead    execution_time more than max_command_horizon after the plant time;
-  valve_fault      an OPEN or HOLD while the plant is in its safe state.
+  valve_fault      an OPEN or HOLD while the plant is in its safe state;
+  rate_limited     more than max_command_rate commands per second of sim time for this
+                   valve beyond a burst of COMMAND_BURST: a flood's excess, refused on
+                   arrival before any other work, so that it cannot starve the plant (or
+                   the other plants of its process) of time for the crank states.
+Every command for this valve is counted on arrival (commands_received). A command lost
+in transport shows as a gap in the sequence of the stream followed (one ecu_epoch: the
+ECU numbers each valve's commands 1, 2, 3, ...) and is counted as lost_commands (WARN);
+the plant also reports the newest (ecu_epoch, sequence) heard, which a lockstep crank
+compares with what the ECU says it sent before it advances the clock.
 The command stream is identified by its ecu_epoch (the sending ECU's start time): a
 later epoch takes the valve over (a restarted ECU starts again at sequence 1). A
 command whose time has passed is applied at once and counted as a missed deadline.
@@ -73,6 +82,7 @@ backlog that arrives later for such a time, are counted as ignored_before_join.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections import deque
@@ -89,10 +99,12 @@ from .schema import COMMAND_U, ERROR, OK, WARN, Command, PlantStatusData, ValveE
 
 FAULTS = ('none', 'supply_loss', 'slow_spool', 'stuck_spool', 'nonfinite_state')
 REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'bad_target_lift', 'stale_sender',
-                  'bad_sender', 'out_of_order', 'sequence_jump', 'too_far_ahead', 'valve_fault')
+                  'bad_sender', 'out_of_order', 'sequence_jump', 'too_far_ahead', 'valve_fault',
+                  'rate_limited')
 LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
 SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
 EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
+COMMAND_BURST = 32         # [1] commands a valve accepts at once beyond max_command_rate
 SILENT_CYCLES = 2          # [1] engine cycles without a command, the crank turning, that raise ERROR
 SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at run time
     'max_command_horizon': (1.0, 1e-3, 100.0, 's', 'commands further ahead of the plant time are rejected'),
@@ -103,7 +115,20 @@ SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at
     'driver_watchdog': (0.5, 1e-3, 100.0, 's', 'sim time without a command after an OPEN or HOLD after '
                         'which the solenoid driver falls back to CLOSE'),
     'max_crank_step': (0.5, 1e-4, 100.0, 's', 'crank states further ahead of the plant time are refused'),
+    'max_command_rate': (1000.0, 1.0, 1e6, '1/s', 'commands per second of sim time a valve accepts beyond a '
+                         'burst of 32 (an ECU sends about 3 per engine cycle: 230 at 9000 rpm); the '
+                         'excess is refused as rate_limited'),
 }
+
+
+@functools.lru_cache(maxsize=256)
+def _cylinder_of(valve_id: str) -> int:
+    """The cylinder of a valve id, 0 if malformed (cached: every command of a cylinder's topic
+    reaches each of its plants, a flood of another valve's commands too)."""
+    try:
+        return parse_valve_id(valve_id)[0]
+    except ValueError:
+        return 0
 
 
 @dataclass
@@ -185,6 +210,12 @@ class PlantCore:
         self.ignored_stuck = 0
         self.ignored_before_join = 0
         self.crank_states_refused = 0
+        self.commands_received = 0   # commands for this valve that reached on_command
+        self.lost_commands = 0       # gaps in the sequence of the stream followed
+        self.heard = (0, 0)          # newest (ecu_epoch, sequence) heard for this valve
+        self._tokens = float(COMMAND_BURST)  # rate limit: commands allowed now
+        self._tokens_t = 0.0         # plant time of the last refill [s]
+        self._reached_t = 0.0        # sim_time of the last status [s]
         self.watchdog_closes = 0
         self.takeovers = 0
         self.last_command_stamp = -math.inf  # newest send stamp heard on the cylinder's topic [s]
@@ -255,11 +286,11 @@ class PlantCore:
         if math.isfinite(stamp):
             self.last_command_stamp = max(self.last_command_stamp, stamp)
         if cmd.valve_id != self.valve_id:
-            try:
-                ours = parse_valve_id(cmd.valve_id)[0] == self.cylinder
-            except ValueError:
-                ours = False
-            return 'not_ours' if ours else self._reject('unknown_valve')
+            return 'not_ours' if _cylinder_of(cmd.valve_id) == self.cylinder else self._reject('unknown_valve')
+        self.commands_received += 1
+        return self._command(cmd, stamp, wall_ns)
+
+    def _command(self, cmd, stamp: float, wall_ns: int | None = None) -> str | None:
         if not self.joined:
             self.before_join.append((cmd, stamp))  # replayed at the join
             return 'before_join'
@@ -280,13 +311,32 @@ class PlantCore:
             return self._reject('bad_sender')
         if self.epoch is not None and epoch < self.epoch:
             return self._reject('stale_sender')
+        if t > self.valve.t + self.settings['max_command_horizon']:
+            return self._reject('too_far_ahead')
+        # a well-formed command of a current stream: heard (a gap in the sequence of the newest
+        # stream is commands lost on the way; the ECU numbers each valve's commands 1, 2, 3, ...)
+        seq = int(cmd.sequence)
+        h_epoch, h_seq = self.heard
+        if epoch > h_epoch:
+            self.heard = (epoch, seq)
+        elif epoch == h_epoch and h_seq < seq <= h_seq + SEQUENCE_WINDOW:
+            self.lost_commands += seq - h_seq - 1
+            self.heard = (epoch, seq)
+        # the rate limit (a token bucket on sim time): a flood's excess is refused here, before
+        # any work on the valve
+        now = self.valve.t
+        if now > self._tokens_t:
+            self._tokens = min(float(COMMAND_BURST),
+                               self._tokens + (now - self._tokens_t) * self.settings['max_command_rate'])
+            self._tokens_t = now
+        if self._tokens < 1.0:
+            return self._reject('rate_limited')
+        self._tokens -= 1.0
         same = self.epoch is not None and epoch == self.epoch
         if same and cmd.sequence <= self.last_seq:
             return self._reject('out_of_order')
         if same and cmd.sequence > self.last_seq + SEQUENCE_WINDOW:
             return self._reject('sequence_jump')
-        if t > self.valve.t + self.settings['max_command_horizon']:
-            return self._reject('too_far_ahead')
         if self.fault and cmd.command != Command.CLOSE:
             return self._reject('valve_fault')
         if not same:
@@ -398,7 +448,7 @@ class PlantCore:
             self.next_publish = self.valve.t + self.settings['publish_period']
             out.logs.append(Log(OK, f'{self.valve_id}: joined the running clock at t = {self.t_join:.6f} s'))
         for cmd, stamp in self.before_join:
-            self.on_command(cmd, stamp)
+            self._command(cmd, stamp)
         self.before_join.clear()
         return True
 
@@ -502,17 +552,24 @@ class PlantCore:
             self.next_status = t + period
             self._events_at_status = self.events_published
         # lockstep: the plant has reached the clock when it sits on the last grid point before it
-        reached = t if t - self.valve.t < self.valve.dt else self.valve.t
+        reached = self._reached_t = t if t - self.valve.t < self.valve.dt else self.valve.t
         return PlantStatusData(valve_id=self.valve_id, sim_time=reached,
                                samples_published=self.samples_published, batches_published=self.batches,
                                events_published=self.events_published, commands_applied=self.commands_applied,
                                missed_deadlines=self.missed, rejected_commands=self.rejected,
+                               commands_received=self.commands_received, lost_commands=self.lost_commands,
+                               ecu_epoch=self.heard[0], last_sequence=self.heard[1],
                                level=self._level(), message=self.message())
+
+    def status_now(self) -> PlantStatusData | None:
+        """A PlantStatus at the time already reported (None before the join): sent after a
+        command in lockstep, so that the crank sees at once what the plant has heard."""
+        return self._status_data(self._reached_t, force=True) if self.joined else None
 
     def _level(self) -> int:
         if self.fault or self.watchdog_fault or self.silent:
             return ERROR
-        return WARN if (self.missed or self.rejected or self.crank_states_refused
+        return WARN if (self.missed or self.rejected or self.crank_states_refused or self.lost_commands
                         or self.fault_mode != 'none') else OK
 
     def message(self) -> str:
@@ -528,12 +585,15 @@ class PlantCore:
                 f'{k} {v}' for k, v in self.rejected_by.items() if v) + ')')
         if self.crank_states_refused:
             parts.append(f'{self.crank_states_refused} crank states refused')
+        if self.lost_commands:
+            parts.append(f'{self.lost_commands} lost commands (gaps in the command sequence)')
         return '; '.join(parts) or 'ok'
 
     def health(self) -> tuple[int, str, list[tuple[str, str]]]:
         """(level, message, [(key, value)]) for hvts/plant/<valve_id> on /diagnostics."""
         values = [('sim_time', f'{self.valve.t:.6f}'), ('missed_deadlines', self.missed),
-                  ('rejected_commands', self.rejected),
+                  ('rejected_commands', self.rejected), ('commands_received', self.commands_received),
+                  ('lost_commands', self.lost_commands),
                   *((f'rejected_{k}', v) for k, v in self.rejected_by.items()),
                   ('commands_ignored_stuck_spool', self.ignored_stuck),
                   ('commands_ignored_before_join', self.ignored_before_join),

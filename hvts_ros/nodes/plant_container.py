@@ -40,7 +40,7 @@ from ..model.valve import BankPool
 from ..engine import parse_valve_id
 from ..schema import CRANK_STATE_TOPIC, command_topic, plant_namespace
 from .common import RELIABLE, declare
-from .plant_node import PlantNode
+from .plant_node import COMMAND_QOS, PlantNode
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
@@ -96,7 +96,7 @@ def plant_container():
                 q.on_command(msg)
         for cyl, group in by_cylinder.items():
             boot.create_subscription(SolenoidCommand, command_topic(cyl),
-                                     lambda msg, g=group: on_command(msg, g), RELIABLE)
+                                     lambda msg, g=group: on_command(msg, g), COMMAND_QOS)
     except BaseException:
         for n in nodes:
             n.destroy_node()

@@ -24,11 +24,13 @@ join the clock only once the state topic has n subscriptions and the event topic
 from __future__ import annotations
 
 import array
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommand, ValveEvent, ValveState
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..engine import parse_valve_id
 from ..model.params import ParameterError, ValveParams
@@ -38,6 +40,12 @@ from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
 from .common import RELIABLE, declare, result, s_to_stamp, stamp_to_s, steady_clock
+
+# solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
+# taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
+# in the reader's history (KEEP_LAST 1000 lost a fifth of 10000 commands sent in 1 s)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 
 
 def _doubles(row: np.ndarray) -> array.array:
@@ -75,13 +83,13 @@ class PlantNode(Node):
                                  "a plant's node and topics are under its valve")
         self.engine_ns = ns = parent_namespace(own)
         self.valve_id = vid
+        self._warned = 0.0  # monotonic time of the last rejection WARN [s]
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         if not fanout:
-            self.create_subscription(SolenoidCommand, engine_topic(ns, command_topic(cyl)), self.on_command,
-                                     RELIABLE)
+            self.create_subscription(SolenoidCommand, engine_topic(ns, command_topic(cyl)), self.on_command, COMMAND_QOS)
         if not fanout:
             self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC), self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
@@ -104,10 +112,22 @@ class PlantNode(Node):
 
     def on_command(self, msg: SolenoidCommand):
         why = self.plant.on_command(msg, stamp_to_s(msg.header.stamp))
+        if why == 'not_ours':
+            return
         if why in REJECT_REASONS:
+            now = time.monotonic()
+            if now - self._warned < 1.0:  # throttled before formatting: a flood costs no log work
+                return
+            self._warned = now
             self.get_logger().warning(f'{self.valve_id}: command rejected ({why}): valve_id {msg.valve_id!r}, '
                                       f'command {msg.command}, execution_time {msg.execution_time!r}, sequence '
-                                      f'{msg.sequence}, ecu_epoch {msg.ecu_epoch}', throttle_duration_sec=1.0)
+                                      f'{msg.sequence}, ecu_epoch {msg.ecu_epoch}; {self.plant.message()}')
+            if why == 'rate_limited':
+                return
+        if self.plant.settings['status_period'] == 0.0:
+            # lockstep: the crank waits until the plant has heard every command the ECU sent
+            # for the tick; say so now rather than after the next crank state
+            self._publish_status(self.plant.status_now())
 
     def _gate(self):
         n = self.gate
@@ -127,13 +147,15 @@ class PlantNode(Node):
             m = ValveEvent(**{k: getattr(e, k) for k in e.__slots__})
             m.header.stamp = s_to_stamp(e.seating_time)
             self.event_pub.publish(m)
-        if tick.status is not None:
-            s = tick.status
+        self._publish_status(tick.status)
+        if tick.alarm:
+            self.diagnostics()
+
+    def _publish_status(self, s):
+        if s is not None:
             m = PlantStatus(**{k: getattr(s, k) for k in s.__slots__})
             m.header.stamp = s_to_stamp(self.plant.valve.t)
             self.status_pub.publish(m)
-        if tick.alarm:
-            self.diagnostics()
 
     def _publish_batch(self, b):
         m = ValveState(valve_id=self.valve_id, first_sample=b.first_sample, sample_period=b.sample_period)
