@@ -37,6 +37,9 @@ DIAGNOSTICS_TOPIC = '/diagnostics'
 # name that Foxglove, PlotJuggler and robot_state_publisher look for, relative (resolved
 # in the node's namespace)
 JOINT_STATES_TOPIC = 'joint_states'
+# hvts_msgs/EcuProgress of the project's ECU (commands sent, events taken in): the lockstep
+# crank's delivery handshake; an ECU of your own may report on ECU_REACHED_TOPIC instead
+ECU_PROGRESS_TOPIC = 'ecu_progress'
 PLANT_NODE = 'plant_node'            # every plant's node name, in the namespace <engine>/<valve_id>
 
 _NS_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')

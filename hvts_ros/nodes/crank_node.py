@@ -10,7 +10,13 @@ Modes:
   (rosgraph_msgs/Clock) the stamp of each crank state it has acted on, so no
   command is computed from a crank state that the engine has already left behind
   (while crank_signal is false there is nothing for the ECU to act on, and it is
-  not waited for). A participant silent for lockstep_timeout seconds of wall time (killed, hung) is left
+  not waited for). The project's ECU reports hvts_msgs/EcuProgress on ecu_progress
+  instead, with the commands it has sent and the events it has taken in per valve: the
+  clock then advances only once, besides, every plant has heard every command sent to it
+  (PlantStatus ecu_epoch and last_sequence) and the ECU has every event the plants
+  published (events_published): a lockstep run is deterministic by construction, in any
+  hosting. (A plant that joins late, restarts or follows a later stream, and an ECU that
+  restarts, are compared from the counts at that moment on.) A participant silent for lockstep_timeout seconds of wall time (killed, hung) is left
   out of the handshake, and reported on /diagnostics (status <engine>/hvts/crank_node,
   hvts/crank_node in the root), until it reports again;
   the engine goes on without it instead of stalling.
@@ -48,11 +54,12 @@ import time
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.parameter import Parameter
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, PlantStatus
+from hvts_msgs.msg import CrankState, EcuProgress, PlantStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from ..engine import CYCLE, crank_speed_step, rpm_to_rad_s
+from ..schema import ECU_PROGRESS_TOPIC
 from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, PLANT_STATUS_TOPIC,
                       diagnostic_name)
 from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
@@ -117,6 +124,10 @@ class CrankNode(Node):
         self.cycle_start = 0.0
         self.overruns = 0
         self.plant_time: dict[str, float] = {}
+        # delivery handshake (lockstep with the project's ECU, which reports EcuProgress)
+        self.plant_seen: dict[str, tuple] = {}  # valve -> (ecu_epoch, last_sequence, events, commands received)
+        self.ecu_progress = None   # (ecu_epoch, {valve: commands sent}, {valve: events taken in})
+        self.delivery_base: dict[str, tuple[int, int]] = {}  # valve -> (commands sent, event offset) at its join
         self.plant_wall: dict[str, float] = {}
         self.dropped: set[str] = set()
         self._last_timer = time.monotonic()
@@ -127,6 +138,7 @@ class CrankNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, self._on_status, RELIABLE)
         self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
+        self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
         self.wall0 = None
         self.stopped = False
         self._last_repeat = 0.0
@@ -200,10 +212,55 @@ class CrankNode(Node):
                 self._done_reported = False
 
     def _on_status(self, msg: PlantStatus):
-        self._reached(msg.valve_id, msg.sim_time)
+        vid = msg.valve_id
+        seen = (msg.ecu_epoch, msg.last_sequence, msg.events_published, msg.commands_received)
+        old = self.plant_seen.get(vid)
+        self.plant_seen[vid] = seen
+        if old is None or vid in self.dropped or seen[2] < old[2] or seen[3] < old[3]:
+            self._delivery_base(vid)  # a plant new to the handshake, back in it, or restarted
+        self._reached(vid, msg.sim_time)
 
     def _on_ecu(self, msg: Clock):
         self._reached('ecu', stamp_to_s(msg.clock))
+
+    def _on_progress(self, msg):
+        epoch = self.ecu_progress[0] if self.ecu_progress else None
+        self.ecu_progress = (msg.ecu_epoch, dict(zip(msg.valve_ids, msg.commands_sent)),
+                             dict(zip(msg.valve_ids, msg.events_received)))
+        if msg.ecu_epoch != epoch or 'ecu' in self.dropped:  # a new ECU: count from here
+            for vid in self.plant_seen:
+                self._delivery_base(vid)
+        self._reached('ecu', stamp_to_s(msg.header.stamp))
+
+    def _delivery_base(self, vid):
+        """What a plant that joins the handshake (or an ECU that does) need not wait for: the
+        commands sent before, and the difference of the event counts (each process counts
+        from its own start)."""
+        sent, got = (self.ecu_progress[1], self.ecu_progress[2]) if self.ecu_progress else ({}, {})
+        self.delivery_base[vid] = (sent.get(vid, 0), self.plant_seen[vid][2] - got.get(vid, 0))
+
+    def _undelivered(self) -> list[str]:
+        """Lockstep participants that have reached the tick but not yet everything sent to them:
+        a plant that has not heard every command the ECU has sent it (its newest (ecu_epoch,
+        sequence) against the ECU's commands_sent), the ECU if it has not taken in every event
+        the plants have published. Deterministic by construction: the next tick goes out only
+        once every command and event of this one has arrived."""
+        if self.ecu_progress is None or not self._waiting_for_ecu() or 'ecu' in self.dropped:
+            return []
+        epoch, sent, got = self.ecu_progress
+        out = []
+        for vid, (p_epoch, p_seq, p_events, _) in self.plant_seen.items():
+            if vid in self.dropped:
+                continue
+            base_cmd, base_ev = self.delivery_base.get(vid, (0, 0))
+            n = sent.get(vid, 0)
+            # a plant that follows a later stream than this ECU's (a takeover) waits for none of it
+            heard = p_seq >= n if p_epoch == epoch else p_epoch > epoch or n <= base_cmd
+            if not heard:
+                out.append(vid)
+            elif vid in got and p_events - got[vid] > base_ev and 'ecu' not in out:
+                out.append('ecu')
+        return out
 
     def _reached(self, who, t):
         self.plant_time[who] = t
@@ -224,6 +281,7 @@ class CrankNode(Node):
         t = self.t - 1e-12
         behind = [k for k, v in self.plant_time.items() if v < t
                   and (k != 'ecu' or self._waiting_for_ecu())]
+        behind += [k for k in self._undelivered() if k not in behind]
         if not behind:
             return True
         waited = time.monotonic() - self.tick_wall  # how long this tick has been waiting

@@ -8,23 +8,27 @@ In: crank_state, valve_events, the parameters of each valve's plant node
 until then) and <engine>/crank_node's mode and lockstep_timeout (the crank watchdog
 outlasts the crank's wait on a silent plant). Out: cyl<N>/solenoid_command, /diagnostics
 (status hvts/ecu, <engine>/hvts/ecu outside the root: every second and at once on a fault
-change), ecu_reached (lockstep: the stamp of each crank state acted on). The crank watchdog
+change), ecu_progress (hvts_msgs/EcuProgress, for the lockstep crank: after each crank
+state acted on and each event taken in, the commands sent and events taken in per valve).
+An event is handed to the core at the first crank state two ticks or more after its
+seating (see _take_events), so that the closed loop learns the same in every hosting. The crank watchdog
 and the diagnostics run on a steady clock, so that they fire when the sim time stops.
 cylinders and valves_per_cylinder are read-only; every other parameter takes effect when set.
 """
 from __future__ import annotations
 
+import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
+from hvts_msgs.msg import CrankState, EcuProgress, SolenoidCommand, ValveEvent
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 
 from ..ecu import DEFAULT_MAP, LOOP, MONITOR, EcuCore, validate_timing_map
 from ..model.params import ParameterError, ValveParams
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, VALVE_EVENTS_TOPIC, check_number,
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC, check_number,
                       command_topic, diagnostic_name, engine_topic, plant_node_name)
+from ..schema import ECU_PROGRESS_TOPIC
 from .common import CLOCK_QOS, RELIABLE, NodeParameters, declare, result, s_to_stamp, stamp_to_s, steady_clock
 
 
@@ -44,7 +48,10 @@ class EcuNode(Node):
         self.pubs = {c: self.create_publisher(SolenoidCommand, command_topic(c), RELIABLE)
                      for c in range(1, n_cyl + 1)}
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self.reached_pub = self.create_publisher(Clock, ECU_REACHED_TOPIC, CLOCK_QOS)
+        self.progress_pub = self.create_publisher(EcuProgress, ECU_PROGRESS_TOPIC, CLOCK_QOS)
+        self.events_in = dict.fromkeys(self.core.valves, 0)  # events taken in per valve
+        self.pending_events: list = []  # events held until the crank state that may use them
+        self.last_stamp = None          # stamp of the last crank state acted on
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
         self.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, self._on_event, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
@@ -114,14 +121,48 @@ class EcuNode(Node):
 
     def _on_crank(self, msg: CrankState):
         try:
+            self._take_events(stamp_to_s(msg.header.stamp))
             self._emit(self.core.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                           msg.cycle, msg.crank_signal, time.monotonic(),
                                           acceleration=msg.acceleration))
         finally:  # lockstep: this crank state has been acted on
-            self.reached_pub.publish(Clock(clock=msg.header.stamp))
+            self.last_stamp = msg.header.stamp
+            self._progress()
+
+    def _take_events(self, t: float):
+        """Hand the core the events an ECU of any hosting has by now: those that seated two
+        clock ticks or more before t. In lockstep the crank sends t only once the ECU has every
+        event of the plants' integration up to the previous tick (EcuProgress), and an event of
+        the integration up to t seats less than one tick before t: the events used at t are
+        then the same in every run, whatever the order of arrival (sorted by seating time)."""
+        if not self.pending_events:
+            return
+        tick = self.core.tick if math.isfinite(self.core.tick) else 0.0
+        new_run = self.last_stamp is not None and t < stamp_to_s(self.last_stamp)
+        cut = math.inf if new_run else t - 2.0 * tick + 1e-12
+        ready = sorted((e for e in self.pending_events if e.seating_time <= cut),
+                       key=lambda e: (e.seating_time, e.valve_id))
+        if ready:
+            self.pending_events = [e for e in self.pending_events if e.seating_time > cut]
+            for e in ready:
+                self._faults(self.core.on_event(e))
 
     def _on_event(self, e: ValveEvent):
-        self._faults(self.core.on_event(e))
+        if e.valve_id in self.events_in:
+            self.events_in[e.valve_id] += 1
+        self.pending_events.append(e)
+        self._progress()
+
+    def _progress(self):
+        """EcuProgress for the lockstep crank: the crank state acted on, the commands sent and the
+        events taken in per valve."""
+        if self.last_stamp is None:
+            return
+        m = EcuProgress(ecu_epoch=self.core.epoch, valve_ids=list(self.core.valves),
+                        commands_sent=[v.seq for v in self.core.valves.values()],
+                        events_received=list(self.events_in.values()))
+        m.header.stamp = self.last_stamp
+        self.progress_pub.publish(m)
 
     def _watchdog(self):
         self._emit(self.core.watchdog(time.monotonic()))
