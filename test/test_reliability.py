@@ -13,6 +13,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from hvts_msgs.msg import SolenoidCommand
 
@@ -436,3 +437,93 @@ def test_a_crank_state_stamped_far_ahead_is_refused_by_plants_and_ecu(domain_id)
         later = [e for e in g.obs.events if e.cycle > c]
     assert later and all(abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0 for e in later)
     assert all(p.plant.valve.t < 10.0 for p in g.plants)
+
+
+def _lockstep_lift(domain_id, cycles, **hosting):
+    """Lift samples of each valve of a short lockstep run (1 cylinder, 2 valves, closed loop
+    on), up to the crank's stop after `cycles` cycles."""
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id, keep_samples=True,
+                     crank_params={'stop_after_cycles': cycles}, **hosting) as g:
+        g.run_cycles(cycles, timeout=300)
+        t_stop = g.sim_time()
+        # every batch up to the stop (a plant holds its last, partial one until it stops)
+        period = ValveParams().dt * 10
+        g.wait_for(lambda: all(g.obs.samples.get(v, 0) * period >= t_stop - 0.021 for v in g.ids), timeout=60)
+        status = dict(g.obs.status)
+        return {v: np.array(g.obs.lift[v]) for v in g.ids}, status, t_stop
+
+
+@pytest.mark.graph
+@pytest.mark.slow
+def test_lockstep_lift_is_bit_identical_in_every_hosting(domain_id):
+    """Lockstep is deterministic by construction: the crank sends the next tick only once every
+    command and every event of this one has arrived (EcuProgress against PlantStatus), and the
+    ECU uses an event at a fixed tick after its seating. The same run hosted in one process, in
+    one process per node, and with both plants in one plant_container gives the same lift,
+    sample for sample, bit for bit, with the closed loop on."""
+    runs = {name: _lockstep_lift(domain_id, 6, **kw) for name, kw in
+            (('in-process', {}), ('processes', {'processes': True}),
+             ('container', {'processes': True, 'plants_per_process': 2}))}
+    ref, ref_status, t_stop = runs['in-process']
+    assert t_stop > 0.2
+    for name, (lift, status, t) in runs.items():
+        assert t == t_stop, name
+        for vid, y in lift.items():
+            n = min(len(y), len(ref[vid]))
+            assert n * ValveParams().dt * 10 >= t_stop - 0.021, (name, vid, n)
+            assert y.max() > 5e-3, (name, vid)  # the valve actuated
+            diff = np.flatnonzero(y[:n] != ref[vid][:n])
+            assert len(diff) == 0, (name, vid, f'first difference at sample {diff[:1]}, '
+                                    f'largest {abs(y[:n] - ref[vid][:n]).max():.3g} m')
+            assert status[vid].missed_deadlines == 0 and status[vid].lost_commands == 0, (name, status[vid])
+
+
+@pytest.mark.graph
+@pytest.mark.slow
+def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(domain_id):
+    """10000 valid OPEN/CLOSE alternations for one valve in about 1 s, from another process (a
+    stray peer with a later ecu_epoch, so it takes the valve over): every command is received
+    or counted as lost (none vanishes in a reader history), the excess over the plant's rate
+    limit is refused as rate_limited, and the cylinder's other valve goes on actuating on
+    time with no missed deadline."""
+    import time
+
+    from hvts_msgs.msg import EcuProgress
+    n_flood, vid, other = 10000, 'cyl1_intake1', 'cyl1_exhaust1'
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, domain_id=domain_id) as g:
+        progress = {}
+        g.observer.create_subscription(EcuProgress, '/ecu_progress', lambda m: progress.update(
+            zip(m.valve_ids, m.commands_sent), epoch=m.ecu_epoch), 100)
+        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1/solenoid_command', RELIABLE)
+        g.run_cycles(2, timeout=180)
+        g.wait_for(lambda: pub.get_subscription_count() >= 2 and 'epoch' in progress, timeout=30)
+        c_flood = g.cycles()
+        t = g.sim_time()
+        epoch = progress['epoch'] + 1
+        t0 = time.monotonic()
+        for i in range(n_flood):
+            pub.publish(SolenoidCommand(valve_id=vid, command=SolenoidCommand.OPEN if i % 2 == 0 else
+                                        SolenoidCommand.CLOSE, execution_time=t + 0.05 + i * 1e-5,
+                                        sequence=i + 1, ecu_epoch=epoch))
+            if i % 100 == 99:  # 100 commands every 10 ms
+                g.spin_for(max(0.0, t0 + (i + 1) * 1e-4 - time.monotonic()))
+
+        def accounted():
+            s = g.obs.status.get(vid)
+            return s is not None and s.commands_received + s.lost_commands == progress[vid] + n_flood
+        g.wait_for(accounted, timeout=120)  # every command received or counted as lost
+        g.run_cycles(3, timeout=180)
+        # the excess refused on arrival, counted by reason, reported at WARN
+        g.wait_for(lambda: int((g.diagnostic(f'hvts/plant/{vid}') or (0, '', {}))[2].get(
+            'rejected_rate_limited', 0)) > n_flood // 2, timeout=30)
+        st, so = g.obs.status[vid], g.obs.status[other]
+        lvl, msg, kv = g.diagnostic(f'hvts/plant/{vid}')
+        later = [e for e in g.obs.events if e.valve_id == other and e.cycle > c_flood]
+    print(f'flood of {n_flood}: {st.commands_received} received by {vid}, {st.lost_commands} lost '
+          f"(counted), {kv['rejected_rate_limited']} rate_limited; {other}: {so.missed_deadlines} missed")
+    assert lvl >= 1 and 'rate_limited' in msg, (lvl, msg)
+    assert so.missed_deadlines == 0 and so.rejected_commands == 0 and so.lost_commands == 0, so
+    assert len(later) >= 3
+    for e in later:
+        assert abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0
+        assert abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0
