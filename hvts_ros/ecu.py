@@ -250,6 +250,8 @@ def delay_table(params: ValveParams | None = None) -> DelayTable:
 HOLD_SCAN = 10e-6        # [s] step of the coarse scan of the peak lift over the HOLD delay
 HOLD_SCAN_END = 4e-3     # [s] the scan stops here at the latest (the valve at its stroke end)
 HOLD_TOP_MARGIN = 10e-6  # [s] the highest target's delay lies this far before the branch end
+HOLD_FALL = 0.05e-3      # [m] a longer HOLD that peaks this much lower lies past the plant's branch end
+HOLD_SAME = 1e-7         # [s] HOLD delays closer than this are one delay to the learning
 HOLD_ROWS = 9            # HOLD delays of the closing-delay table along the branch
 # [s] OPEN -> CLOSE intervals of the closing-delay table after a partial lift: fine where the
 # valve still rebounds from its peak, held constant beyond (it has settled by then)
@@ -478,6 +480,8 @@ class ValveSchedule:
         self.hold_points: list[HoldPoint] | None = None  # per map point; None: full lift
         self.branch: HoldBranch | None = None   # of self.params, once a lift map needs it
         self.open_hold = math.nan  # HOLD delay sent with the last OPEN [s] (nan: full lift)
+        self.hold_cap = math.inf   # the plant's own branch ends before this HOLD delay [s] (learned)
+        self.hold_seen: list[tuple[float, float]] = []  # (HOLD delay [s], peak [m]) of the last two
         self.weights: list[tuple[int, float]] = [(0, 1.0)]
         self.sent: OrderedDict[int, Sent] = OrderedDict()  # sequence -> the last SENT_KEPT commands
 
@@ -594,18 +598,33 @@ class ValveSchedule:
     def learn_hold(self, d_used: float, weights, target: float, peak: float, gain: float) -> bool:
         """Correct the map points of one actuation from its peak lift, along the branch's
         slope at the delay used and within the branch (past its end the peak falls and the
-        correction would run away). True if the branch's end (or start) held a point back."""
+        correction would run away). The plant's own branch may end earlier than its
+        model's: when of the last two actuations of distinct delays the longer one peaked
+        lower (by HOLD_FALL), the longer one lies past the plant's branch end, which caps
+        the delays from then on, and the next delay steps back below the shorter one by
+        their distance (it may lie past the end too). True if a clamp held a point back."""
         pts, br = self.hold_points, self.branch
         if pts is None or br is None or any(i >= len(pts) for i, _ in weights):
             return False
+        seen = self.hold_seen
+        if seen and abs(d_used - seen[-1][0]) < HOLD_SAME:
+            seen[-1] = (d_used, peak)  # (an actuation in flight sent with the same delay)
+        else:
+            seen.append((d_used, peak))
+            del seen[:-2]
         here = sum(pts[i].delay * w for i, w in weights)
-        lift_now = sum(pts[i].lift * w for i, w in weights)  # (the map may have moved since)
-        e = d_used + (gain * (target - peak) + lift_now - target) / br.slope_at(d_used) - here
+        (d1, p1), (d2, p2) = sorted(seen) if len(seen) == 2 else (seen[0], seen[0])
+        if d2 > d1 and p2 < p1 - HOLD_FALL:
+            self.hold_cap = min(self.hold_cap, d2 - HOLD_SAME)
+            e = d1 - (d2 - d1) - here
+        else:
+            lift_now = sum(pts[i].lift * w for i, w in weights)  # (the map may have moved since)
+            e = d_used + (gain * (target - peak) + lift_now - target) / br.slope_at(d_used) - here
         norm = sum(w * w for _, w in weights)
         clamped = False
         for i, w in weights:
             wanted = pts[i].delay + w * e / norm
-            pts[i].delay = br.clamp(wanted)
+            pts[i].delay = min(br.clamp(wanted), max(self.hold_cap, float(br.delay[0])))
             pts[i].slope = br.slope_at(pts[i].delay)
             clamped |= pts[i].delay != wanted
         return clamped
@@ -627,6 +646,7 @@ class ValveSchedule:
         self.table = delay_table(params)
         self.bias_open = self.bias_close = 0.0
         self.hold_points = self.branch = None
+        self.hold_cap, self.hold_seen = math.inf, []
         self.set_lift_map(tmap[f'{self.kind}_lift'])
 
 
