@@ -150,3 +150,27 @@ def test_a_target_out_of_the_plants_reach_is_held_at_the_branch_end_and_reported
     eng.run_cycles(4)
     assert abs(eng.events_of('cyl1_intake1')[-1].peak_lift - 4.5e-3) < 0.1e-3
     assert 'lift_off_target' not in eng.ecu.faults
+
+
+def test_a_plant_whose_branch_ends_before_its_models_is_found_back_on_its_rising_branch():
+    """A plant with 10 % more solenoid force than the ECU assumes: its spool reaches the stop
+    sooner and its branch ends before the delay the model gives for 4.5 mm, where its peak is
+    already falling. The first correction lengthens the delay and the peak falls further; the
+    ECU takes that as the plant's branch end and steps back until the peak rises with the
+    delay again, and then converges on the plant's rising branch."""
+    strong = ValveParams(solenoid_force=88.0)
+    eng = CoreEngine(rpm=3000, timing_map={'intake_lift': [4.5e-3] * 4},
+                     plants={v: PlantCore(v, strong) for v in VALVES})
+    v = eng.ecu.valves['cyl1_intake1']
+    d_model = v.hold_points[1].delay
+    assert held(d_model, strong)[0] < held(d_model - 20e-6, strong)[0] - 0.3e-3  # the plant falls there
+    eng.run_cycles(10)
+    intake = eng.events_of('cyl1_intake1')
+    assert intake[0].peak_lift < 4.5e-3 - 0.4e-3 and intake[1].peak_lift < intake[0].peak_lift
+    assert all(abs(e.peak_lift - 4.5e-3) < 0.02e-3 for e in intake[-3:]), [e.peak_lift for e in intake]
+    d = v.hold_points[1].delay
+    assert v.hold_cap < d_model and d < v.hold_cap
+    assert held(d + 3e-6, strong)[0] > held(d, strong)[0] > held(d - 3e-6, strong)[0]  # rising there
+    last = intake[-1]
+    assert abs(deg_err(last.closing_angle, last.target_closing_angle)) < 0.1
+    assert 'lift_off_target' not in eng.ecu.faults
