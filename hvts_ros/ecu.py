@@ -39,8 +39,12 @@ speed is d_used + loop_gain (target - peak) / slope, with d_used the delay sent 
 actuation's OPEN (at speed the next OPEN goes out before the event is in) and slope the
 branch's at d_used; the difference to the interpolated value is spread over the map
 points in proportion to their interpolation weights, and each point is clamped to the
-branch (past its end the peak falls and the correction would run away). A target missed
-by more than lift_tolerance with its point held at the clamp raises lift_off_target. A
+branch (past its end the peak falls and the correction would run away). A plant's own
+branch may end before its model's (a stronger solenoid): when of the last two actuations
+of distinct delays the longer one peaked lower by HOLD_FALL, the longer one caps the
+delays from then on (hold_cap) and the next delay steps back below the shorter one by
+their distance, until the peak rises with the delay again. A target missed by more than
+lift_tolerance with its point held at a clamp raises lift_off_target. A
 target moved by up to HOLD_KEEP shifts the learned delay by the slope instead of
 re-running the bisection. A held valve opens later (1.5 / 3 / 4.5 mm: 2.09 / 1.76 / 1.63
 ms from OPEN to the threshold, against 1.50 ms at full lift), peaks about 3.1 ms after
