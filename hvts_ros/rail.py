@@ -16,7 +16,7 @@ import numpy as np
 
 from .model.integrator import CR_E_PUMP, CR_E_RELIEF, CR_P, CR_Q_PUMP, CR_Q_RELIEF, CR_T
 from .model.params import ParameterError, RailParams
-from .model.valve import RailBank
+from .model.valve import RailBank, warm_up
 
 # RailState's sample arrays and the integrator's rail column of each
 RAIL_COLUMN = {'time': CR_T, 'rail_pressure': CR_P, 'pump_flow': CR_Q_PUMP,
@@ -58,6 +58,7 @@ class RailCore:
     def bank_for(self, dt: float) -> RailBank:
         """The rail's bank; its valves' dt is the first plant's (RailBank.member checks the others)."""
         if self.bank is None:
+            warm_up(rail=self.params)  # the rail kernel loaded before the first clock tick
             self.bank = RailBank(self.params, dt)
             self.bank.after_step = lambda: self.on_step() if self.on_step is not None else None
         return self.bank

@@ -198,10 +198,13 @@ class Valve(_ValveColumn):
         return out
 
 
-def warm_up(params: ValveParams | None = None) -> None:
-    """Load (or compile) the numba kernels now, on a throwaway valve, so that the first
-    real clock tick of a plant is not delayed by seconds of JIT loading."""
+def warm_up(params: ValveParams | None = None, rail: 'RailParams | None' = None) -> None:
+    """Load (or compile) the numba kernels now, on a throwaway valve (and rail), so that the
+    first real clock tick of a plant is not delayed by seconds of JIT loading."""
     Valve(params, validate=False).advance_steps(2)
+    if rail is not None:
+        bank = RailBank(rail, (params or ValveParams()).dt)
+        bank.member(params or ValveParams(), validate=False).advance_to(2 * bank.dt)
 
 
 class ValveBank:
