@@ -282,13 +282,14 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readab
         g.restart_plant(vid)
         g.wait_for(lambda: g.obs.status[vid].sim_time > t_restart, timeout=120)
         t_join = g.obs.status[vid].sim_time
-        c_join = g.cycles()
         g.run_cycles(3, timeout=180)
         period = 4 * math.pi / g.obs.crank.speed  # one engine cycle [s]
         st = g.obs.status[vid]
         after = [e for e in g.obs.events if e.valve_id == vid and e.opening_time > t_join]
-        while_dead = [e for e in g.obs.events if e.valve_id == other and c_kill < e.cycle < c_join]
-    assert len(while_dead) >= 3                     # the rest of the engine ran on
+        # the two whole cycles run while it was dead (the one of the kill is cut; how many more
+        # pass before the join depends on how fast the new process starts)
+        while_dead = [e for e in g.obs.events if e.valve_id == other and c_kill < e.cycle < c_kill + 3]
+    assert len(while_dead) >= 2, [e.cycle for e in while_dead]  # the rest of the engine ran on
     assert len(after) >= 2, [e.opening_time for e in after]
     assert after[0].open_command_time - t_join < period  # resumed within one engine cycle
     assert st.missed_deadlines == 0 and st.rejected_commands == 0
