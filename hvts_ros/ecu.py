@@ -72,6 +72,29 @@ joined). The delays are hydraulic (seconds), so they carry over a speed change. 
 command carries the ECU's epoch (its start time), which identifies the command stream:
 a restarted ECU has a later epoch and takes the valves over.
 
+Supply rail. The delays depend on the supply pressure (default valve: -10.3 us/MPa
+opening, -84 us/MPa closing from full lift), and a shared rail's pressure moves: its pump
+loop's start-up dip (about -0.5 MPa over the first cycles at 7000 rpm, then a recovery of
++0.25 MPa) and dips of kPa as valves open. on_rail(rail_id, valve_ids, t, p_rail) takes a
+rail's samples (RailState), as a camless ECU reads its rail pressure sensor; a valve fed by
+a rail then gets d(delay)/d(supply pressure) from offline runs at its parameters
+(supply_sensitivity: the paper's actuation at supply_pressure p0 (1 +- SUPPLY_STEP), the
+closing one over the OPEN -> CLOSE times of the delay table). (1) Scheduling adds
+sensitivity x (p_pred - p0), p_pred the rail pressure predicted at the command's execution:
+from the samples up to RAIL_LAG_TICKS ticks before the crank state (those any hosting has
+by then, so that lockstep runs are reproducible), the mean over the last period of the
+valves' draw (720 deg / cylinders: the ripple of valves opening one after another left
+out) plus its trend from the mean over the period before, extrapolated as decaying with
+RAIL_TREND_TIME (a command goes out about 30 ms before it acts, the pump loop's time
+scale). (2) The closed loop learns the bias at p0: before the update the measured delay
+loses sensitivity x (p - p0), p the rail's pressure at the command's time (from the
+RAIL_KEPT samples kept per rail, else the one predicted when it was sent), so that a rail
+pressure change does not look like a delay error. With no rail samples (no rail, or a rail
+feeding none of this ECU's valves) or rail_feedforward=False nothing changes. Held valves
+use the full-lift sensitivities. 16 valves on one rail, lockstep core loop (test_ecu_rail):
+worst timing error from cycle 2 0.52 deg at 7000 rpm (2.06 without the rail feed-forward)
+and 0.37 deg at 3000 rpm; see docs/time.md.
+
 Events and commands. An event names the commands it answers as the plant applied them:
 ecu_epoch and the sequences of its OPEN, CLOSE and HOLD. The ECU keeps the last
 SENT_KEPT commands of each valve by sequence and finds an event's commands there (the
@@ -191,6 +214,7 @@ class Sent:
     execution_time: float          # [s]
     hold_delay: float = math.nan   # HOLD: its delay after the OPEN [s]
     weights: tuple = ()            # HOLD: the map weights it was sent with
+    rail_dp: float = math.nan      # OPEN, CLOSE: rail pressure predicted for it - the reference [Pa]
 
 
 @dataclass(frozen=True)
@@ -249,6 +273,105 @@ def delay_table(params: ValveParams | None = None) -> DelayTable:
     exhaust is commanded CLOSE 3.5 ms after its OPEN, 0.1 ms from where the delay falls off)."""
     rows = [nominal_delays(params, sw) for sw in SWITCHING_GRID]
     return DelayTable(rows[-1][0], np.array(SWITCHING_GRID), np.array([d_close for _, d_close in rows]))
+
+
+SUPPLY_STEP = 0.02  # [1] supply pressure step (relative) of the offline runs of supply_sensitivity
+
+
+class SupplySensitivity(NamedTuple):
+    """How the feed-forward delays move with the supply (rail) pressure, about the pressure
+    they were found at."""
+    p_ref: float           # supply pressure of the feed-forward: the valve's supply_pressure [Pa]
+    d_open: float          # d(opening delay) / d(supply pressure) [s/Pa]
+    open_for: np.ndarray   # OPEN -> CLOSE command intervals [s] (SWITCHING_GRID)
+    d_close: np.ndarray    # d(closing delay) / d(supply pressure) after each [s/Pa]
+
+    def close_at(self, open_for: float) -> float:
+        """d(closing delay) / d(supply pressure) for a CLOSE open_for [s] after the OPEN [s/Pa]."""
+        return float(np.interp(open_for, self.open_for, self.d_close))
+
+
+@functools.lru_cache(maxsize=64)
+def supply_sensitivity(params: ValveParams | None = None) -> SupplySensitivity:
+    """Central differences of the feed-forward delays over the supply pressure: the paper's
+    actuation (nominal_delays, over SWITCHING_GRID) run offline at supply_pressure
+    p0 (1 - SUPPLY_STEP) and p0 (1 + SUPPLY_STEP). With the defaults -10.3 us/MPa opening,
+    -84 us/MPa closing from full lift (-14 to -89 us/MPa over the CLOSE times of the grid)."""
+    p = params or ValveParams()
+    lo, hi = (replace(p, supply_pressure=p.supply_pressure * (1.0 + s)) for s in (-SUPPLY_STEP, SUPPLY_STEP))
+    span = 2.0 * SUPPLY_STEP * p.supply_pressure
+    rows = [(nominal_delays(hi, sw), nominal_delays(lo, sw)) for sw in SWITCHING_GRID]
+    return SupplySensitivity(p.supply_pressure, (rows[-1][0][0] - rows[-1][1][0]) / span,
+                             np.array(SWITCHING_GRID), np.array([(h[1] - l[1]) / span for h, l in rows]))
+
+
+RAIL_THIN = 1e-4       # [s] rail samples closer than this to the last one kept are dropped
+RAIL_KEPT = 4096       # rail samples kept per rail (0.41 s at RAIL_THIN)
+RAIL_LAG_TICKS = 2     # at a crank state t the ECU schedules with the rail samples up to t - 2 ticks
+RAIL_TREND_TIME = 0.03  # [s] the trend is extrapolated as decaying with this time constant
+
+
+class RailTrack:
+    """The newest pressure samples of one supply rail (at most RAIL_KEPT, RAIL_THIN apart),
+    as its RailState messages bring them, and the valves of ours it feeds."""
+
+    def __init__(self, valve_ids):
+        self.valve_ids = tuple(valve_ids)
+        self.t = np.zeros(2 * RAIL_KEPT)
+        self.p = np.zeros(2 * RAIL_KEPT)
+        self.lo = self.hi = 0   # the samples kept are [lo, hi)
+
+    def add(self, times, pressures):
+        for t, p in zip(times, pressures):
+            t, p = float(t), float(p)
+            if not (math.isfinite(t) and math.isfinite(p) and p > 0.0):
+                continue
+            if self.hi > self.lo:
+                last = self.t[self.hi - 1]
+                if t < last - 1e-9:  # the clock went back: a new run
+                    self.lo = self.hi = 0
+                elif t < last + RAIL_THIN - 1e-9:
+                    continue
+            if self.hi == len(self.t):  # keep the newest RAIL_KEPT - 1 at the front
+                n = RAIL_KEPT - 1
+                self.t[:n], self.p[:n] = self.t[self.hi - n:self.hi], self.p[self.hi - n:self.hi]
+                self.lo, self.hi = 0, n
+            elif self.hi - self.lo >= RAIL_KEPT:
+                self.lo += 1
+            self.t[self.hi], self.p[self.hi] = t, p
+            self.hi += 1
+
+    @property
+    def newest(self) -> tuple[float, float]:
+        """(time [s], pressure [Pa]) of the newest sample; nan without one."""
+        return (self.t[self.hi - 1], self.p[self.hi - 1]) if self.hi > self.lo else (math.nan, math.nan)
+
+    def at(self, t: float) -> float:
+        """The rail pressure at time t [Pa], interpolated; nan outside the samples kept."""
+        ts = self.t[self.lo:self.hi]
+        if not len(ts) or not ts[0] <= t <= ts[-1]:
+            return math.nan
+        return float(np.interp(t, ts, self.p[self.lo:self.hi]))
+
+    def predict(self, known: float, t: float, period: float) -> float:
+        """The rail pressure at time t [s] from the samples up to time `known` [s] [Pa]: its mean
+        level and trend from the means over the last two periods of the valves' draw (period
+        [s]: the means leave out the ripple of the valves opening one after another),
+        the trend extrapolated as decaying with RAIL_TREND_TIME; nan without a sample."""
+        ts = self.t[self.lo:self.hi]
+        k = int(np.searchsorted(ts, known, side='right'))
+        if k == 0:
+            return math.nan
+        t1 = ts[k - 1]
+        ps = self.p[self.lo:self.lo + k]
+        a = int(np.searchsorted(ts[:k], t1 - period, side='right'))
+        m1 = float(ps[a:].mean())
+        b = int(np.searchsorted(ts[:k], t1 - 2.0 * period, side='right'))
+        if ts[0] > t1 - 2.0 * period + RAIL_THIN or a - b < 1 or RAIL_TREND_TIME <= 0.0:
+            return m1  # (less than two periods of samples: the level only)
+        slope = (m1 - float(ps[b:a].mean())) / period
+        h = max(t - t1, 0.0)
+        return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
 
 
 HOLD_SCAN = 10e-6        # [s] step of the coarse scan of the peak lift over the HOLD delay
@@ -488,6 +611,9 @@ class ValveSchedule:
         self.hold_seen: list[tuple[float, float]] = []  # (HOLD delay [s], peak [m]) of the last two
         self.weights: list[tuple[int, float]] = [(0, 1.0)]
         self.sent: OrderedDict[int, Sent] = OrderedDict()  # sequence -> the last SENT_KEPT commands
+        self.rail: str | None = None    # the supply rail feeding it (None: its own regulated supply)
+        self.sens: SupplySensitivity | None = None  # of self.params, once a rail feeds it
+        self.dp_open = self.dp_close = 0.0  # rail pressure predicted - sens.p_ref at the next OPEN, CLOSE [Pa]
 
     @property
     def d_open0(self) -> float:
@@ -519,17 +645,25 @@ class ValveSchedule:
         after the last OPEN sent (the delay and the CLOSE time depend on each other:
         fixed-point steps from the settled delay, each far below a microsecond off at the
         table's steepest)."""
-        d = self.close_delay0(math.inf, self.open_hold) + self.bias_close
+        d = self.close_delay0(math.inf, self.open_hold) + self.bias_close + self.rail_close(math.inf)
         if math.isfinite(self.open_exec):
             for _ in range(2 if math.isnan(self.open_hold) else 3):
-                d = self.close_delay0(t_close - d - self.open_exec, self.open_hold) + self.bias_close
+                open_for = t_close - d - self.open_exec
+                d = self.close_delay0(open_for, self.open_hold) + self.bias_close + self.rail_close(open_for)
         return d
+
+    def rail_close(self, open_for: float) -> float:
+        """The closing delay's change with the rail pressure predicted for the next CLOSE, a CLOSE
+        open_for [s] after its OPEN [s] (0 without a rail)."""
+        return self.sens.close_at(open_for) * self.dp_close if self.sens is not None else 0.0
 
     @property
     def d_open(self) -> float:
-        """OPEN command -> threshold crossing, as scheduled now (at the current HOLD delay) [s]."""
+        """OPEN command -> threshold crossing, as scheduled now (at the current HOLD delay and the
+        rail pressure predicted for the next OPEN) [s]."""
         h = self.hold
-        return self.d_open_ff(h.delay if h is not None else math.nan) + self.bias_open
+        rail = self.sens.d_open * self.dp_open if self.sens is not None else 0.0
+        return self.d_open_ff(h.delay if h is not None else math.nan) + self.bias_open + rail
 
     @property
     def d_close(self) -> float:
@@ -648,6 +782,7 @@ class ValveSchedule:
         self.check_lift_map(tmap[f'{self.kind}_lift'], params)  # (before anything changes)
         self.params = params
         self.table = delay_table(params)
+        self.sens = supply_sensitivity(params) if self.rail is not None else None
         self.bias_open = self.bias_close = 0.0
         self.hold_points = self.branch = None
         self.hold_cap, self.hold_seen = math.inf, []
@@ -659,12 +794,14 @@ class EcuCore:
 
     def __init__(self, cylinders: int = 4, valves_per_cylinder: int = 4, timing_map: dict | None = None,
                  closed_loop: bool = True, loop_gain: float = 0.8, lead_time: float = 0.025,
-                 monitor: dict | None = None, epoch: int | None = None):
+                 monitor: dict | None = None, epoch: int | None = None, rail_feedforward: bool = True):
         check_number('cylinders', cylinders, 1, 16, '', integer=True)
         check_number('valves_per_cylinder', valves_per_cylinder, 2, 4, '', integer=True)
         self.n_cyl = cylinders
         self.map = validate_timing_map(dict(DEFAULT_MAP, **(timing_map or {})))
         self.closed_loop = bool(closed_loop)
+        self.rail_feedforward = bool(rail_feedforward)  # False: rail samples are ignored
+        self.rails: dict[str, RailTrack] = {}  # rail id -> its samples, for the rails feeding our valves
         self.gain = check_number('loop_gain', loop_gain, *LOOP['loop_gain'][1:4])
         self.lead = check_number('lead_time', lead_time, *LOOP['lead_time'][1:4])
         self.mon = {k: d for k, (d, *_rest) in MONITOR.items()}
@@ -794,6 +931,50 @@ class EcuCore:
         least 1 s more than a lockstep crank waits on a silent plant (crank_wait)."""
         return max(self.mon['crank_timeout_wall'], self.crank_wait + 1.0 if self.crank_wait else 0.0)
 
+    # supply rails -------------------------------------------------------------------
+    def on_rail(self, rail_id: str, valve_ids, t, p_rail):
+        """Samples of one supply rail (a RailState message): the valves it feeds, sample times
+        t [s] and rail pressures p_rail [Pa]. Rails feeding none of this ECU's valves are not
+        kept; a valve moved to another rail follows it."""
+        if not self.rail_feedforward:
+            return
+        ours = tuple(vid for vid in valve_ids if vid in self.valves)
+        track = self.rails.get(rail_id)
+        if track is None or track.valve_ids != ours:
+            if not ours:
+                self.rails.pop(rail_id, None)
+                return
+            track = self.rails.setdefault(rail_id, RailTrack(ours))
+            track.valve_ids = ours
+            for vid in ours:
+                v = self.valves[vid]
+                if v.rail != rail_id:
+                    v.rail, v.sens = rail_id, supply_sensitivity(v.params)
+            for rid in [r for r, tr in self.rails.items() if r != rail_id]:  # rails left without valves
+                tr = self.rails[rid]
+                tr.valve_ids = tuple(vid for vid in tr.valve_ids if self.valves[vid].rail == rid)
+                if not tr.valve_ids:
+                    del self.rails[rid]
+        track.add(t, p_rail)
+
+    def _rail_predict(self, v: ValveSchedule, t: float, at: float) -> float:
+        """Rail pressure of v's rail predicted at time `at` [s] from the samples the ECU schedules
+        with at crank state t, minus the feed-forward's reference [Pa] (0 without)."""
+        track = self.rails.get(v.rail) if v.sens is not None else None
+        if track is None or not math.isfinite(self.tick):
+            return 0.0
+        p = track.predict(t - RAIL_LAG_TICKS * self.tick, at, CYCLE / self.n_cyl / max(self.speed, 1.0))
+        return p - v.sens.p_ref if math.isfinite(p) else 0.0
+
+    def _rail_at(self, v: ValveSchedule, t: float, sent: Sent | None) -> float:
+        """Rail pressure of v's rail at time t [s] minus the reference [Pa]: from the samples
+        kept, else the one predicted when the command was sent, else 0."""
+        track = self.rails.get(v.rail) if v.sens is not None else None
+        p = track.at(t) if track is not None else math.nan
+        if math.isfinite(p):
+            return p - v.sens.p_ref
+        return sent.rail_dp if sent is not None and math.isfinite(sent.rail_dp) else 0.0
+
     # scheduling -------------------------------------------------------------------
     def on_crank(self, t: float, angle: float, speed: float, setpoint: float, cycle: int = 0,
                  crank_signal: bool = True, now: float | None = None, acceleration: float = 0.0) -> EcuOutput:
@@ -864,6 +1045,10 @@ class EcuCore:
                             f'no event {t - v.unanswered_open:.4f} s after the OPEN at {v.unanswered_open:.4f} s '
                             '(stuck spool or lost valve signal)')
             t_open = t + self.crank.time_to(v.target_open)
+            t_close = t + self.crank.time_to(v.target_close)
+            if v.sens is not None:  # the rail pressure at the commands' execution
+                v.dp_open = self._rail_predict(v, t, t_open - v.d_open0)
+                v.dp_close = self._rail_predict(v, t, t_close - v.d_close0)
             exec_open = t_open - v.d_open
             if exec_open >= t and exec_open - t <= lead and t_open > v.sent_open_for + half:
                 out.commands.append(self._command(v, Command.OPEN, exec_open, v.target_open, t, v.target_lift))
@@ -876,7 +1061,6 @@ class EcuCore:
                     v.keep(v.seq, Sent(Command.HOLD, exec_open + h.delay, h.delay, tuple(v.weights)))
                 v.sent_open_for = t_open
                 v.open_exec = exec_open
-            t_close = t + self.crank.time_to(v.target_close)
             exec_close = t_close - v.close_delay(t_close)
             if (exec_close >= t and exec_close - t <= lead and v.sent_open_for < t_close
                     and t_close > v.sent_close_for + half and exec_close > v.sent_open_for - v.d_open):
@@ -885,7 +1069,8 @@ class EcuCore:
 
     def _command(self, v: ValveSchedule, command, exec_time, target, now, target_lift=0.0) -> EcuCommand:
         v.seq += 1
-        v.keep(v.seq, Sent(Command(command), exec_time))
+        dp = v.dp_open if command == Command.OPEN else v.dp_close if command == Command.CLOSE else math.nan
+        v.keep(v.seq, Sent(Command(command), exec_time, rail_dp=dp if v.sens is not None else math.nan))
         # the engine cycle of the target angle: the next one when the target lies behind the
         # crank (with the lead a command can be sent in the cycle before its target's)
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
@@ -952,9 +1137,12 @@ class EcuCore:
                 and 0.0 < d_open < 4 * d_open_ff and 0.0 < d_close < 4 * v.d_close0):
             # residuals against the feed-forward of this actuation's own HOLD delay
             h_used = held.hold_delay if held is not None else math.nan
+            open_for = e.close_command_time - e.open_command_time
+            if v.sens is not None:  # the delays at the reference pressure: the bias is the model's error
+                d_open -= v.sens.d_open * self._rail_at(v, e.open_command_time, opened)
+                d_close -= v.sens.close_at(open_for) * self._rail_at(v, e.close_command_time, closed)
             v.bias_open += self.gain * (d_open - d_open_ff - v.bias_open)
-            v.bias_close += self.gain * (d_close - v.close_delay0(e.close_command_time - e.open_command_time,
-                                                                  h_used) - v.bias_close)
+            v.bias_close += self.gain * (d_close - v.close_delay0(open_for, h_used) - v.bias_close)
             if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
                 # from the HOLD delay that produced this peak, not the newest one: at speed the
                 # next OPEN and HOLD are sent before this event arrives, and correcting the newest
@@ -992,5 +1180,6 @@ class EcuCore:
                   ('events_of_other_epoch', str(self.events_other_epoch)),
                   ('events_unmatched', str(self.events_unmatched)),
                   ('ecu_epoch', str(self.epoch))]
+        values += [(f'rail_pressure_pa/{rid}', f'{tr.newest[1]:.0f}') for rid, tr in sorted(self.rails.items())]
         values += [(f'{k}/{key}', text) for k, d in sorted(self.faults.items()) for key, text in sorted(d.items())]
         return lvl, msg, values

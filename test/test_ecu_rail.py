@@ -1,0 +1,154 @@
+"""The ECU's feed-forward of the supply rail pressure: the delays' sensitivities to the supply
+pressure from offline runs, the rail samples kept (bounded), the bias learned at the reference
+pressure, and the lockstep core loop of 16 valves on one rail at 7000 and 3000 rpm."""
+import math
+import random
+import statistics
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from core_loop import CoreEngine, deg_err
+
+from hvts_ros import ecu as ecu_mod
+from hvts_ros.ecu import RAIL_KEPT, RailTrack, EcuCore, nominal_delays, supply_sensitivity
+from hvts_ros.model.integrator import CR_P, CR_T
+from hvts_ros.model.params import ValveParams
+from hvts_ros.plant import PlantCore
+from hvts_ros.rail import RailCore
+
+pytestmark = pytest.mark.unit
+
+
+def test_sensitivities_predict_the_delays_at_another_supply_pressure():
+    """The slopes from p0 (1 +- 2 %) give the delays of an offline run at p0 - 0.5 MPa (the rail's
+    start-up dip) within 1 us opening, 2 us closing; the closing slope is the one of the CLOSE time asked for."""
+    p = ValveParams()
+    s = supply_sensitivity(p)
+    assert s.p_ref == p.supply_pressure
+    assert -20e-12 < s.d_open < -5e-12          # [s/Pa]: about -10 us/MPa
+    assert -150e-12 < s.close_at(0.1) < -40e-12  # about -84 us/MPa from full lift
+    dp = -0.5e6
+    low = replace(p, supply_pressure=p.supply_pressure + dp)
+    for sw in (2.5e-3, 3.5e-3, 8e-3):
+        d_open0, d_close0 = nominal_delays(p, sw)
+        d_open, d_close = nominal_delays(low, sw)
+        assert abs(d_open - (d_open0 + s.d_open * dp)) < 1e-6
+        assert abs(d_close - (d_close0 + s.close_at(sw) * dp)) < 2e-6, sw  # (curvature: 1.8 us at 3.5 ms)
+        assert abs(d_close - d_close0) > 5e-6  # (the rail pressure matters at this CLOSE time)
+
+
+def test_rail_track_is_bounded_thinned_and_reads_the_level_under_the_ripple():
+    tr = RailTrack(('cyl1_intake1',))
+    period = 4e-3
+    t = np.arange(1, 10 * RAIL_KEPT + 1) * 5e-5   # twice as dense as RAIL_THIN
+    p = 14.5e6 + 2e4 * np.sin(2 * math.pi * t / period)
+    for i in range(0, len(t), 37):
+        tr.add(t[i:i + 37], p[i:i + 37])
+    assert tr.hi - tr.lo == RAIL_KEPT and len(tr.t) == 2 * RAIL_KEPT
+    kept = tr.t[tr.lo:tr.hi]
+    assert np.all(np.diff(kept) > ecu_mod.RAIL_THIN - 1e-9) and kept[-1] == t[-2]
+    assert math.isnan(tr.at(kept[0] - 1e-3)) and math.isnan(tr.at(t[-1] + 1e-3))
+    assert abs(tr.at(kept[100]) - p[np.searchsorted(t, kept[100])]) < 1.0
+    # the ripple left out of the level (a held pressure: no trend)
+    assert abs(tr.predict(kept[-1], kept[-1] + 0.03, period) - 14.5e6) < 500.0
+    # a falling rail: the trend extrapolated, decaying
+    tr = RailTrack(('cyl1_intake1',))
+    tr.add(t[:400], 15e6 - 10e6 * t[:400])  # -10 MPa/s
+    t1 = t[398]  # (thinned: every other sample kept)
+    want = 15e6 - 10e6 * t1 - 10e6 * ecu_mod.RAIL_TREND_TIME * (1 - math.exp(-0.02 / ecu_mod.RAIL_TREND_TIME))
+    assert abs(tr.predict(t1, t1 + 0.02, period) - want) < 1000.0  # (half a kept sample spacing: 500 Pa)
+    tr.add([1e-3], [15e6])  # the clock went back: a new run
+    assert tr.hi - tr.lo == 1
+
+
+def _supplied_at(p_supply, ff, cycles=6, rpm=5000):
+    """A cylinder whose plants' supply holds p_supply, which the ECU reads as a rail's pressure
+    (a stiff rail): (ECU, events)."""
+    eng = CoreEngine(rpm=rpm, rail_feedforward=ff)
+    for v in eng.plants:
+        eng.plants[v] = PlantCore(v, replace(ValveParams(), supply_pressure=p_supply))
+    ids = list(eng.ecu.valves)
+    while eng.cycle < cycles:
+        eng.step()
+        eng.ecu.on_rail('rail', ids, [eng.t - 1e-4, eng.t], [p_supply, p_supply])
+    return eng.ecu, eng.events
+
+
+def test_bias_is_learned_at_the_reference_pressure():
+    """A supply 0.5 MPa below the feed-forward's: with the rail pressure the bias stays the
+    model's error (under 2 us) and the timing is right from each valve's second actuation (the
+    first is commanded at t = 0, before any rail sample: 1.3 deg late); without it the closing
+    bias takes up the pressure's share (about 40 us)."""
+    ecu, events = _supplied_at(14.5e6, True)
+    for v in ecu.valves.values():
+        assert v.rail == 'rail' and abs(v.bias_open) < 1e-6 and abs(v.bias_close) < 2e-6, v.valve_id
+    later = [e for vid in ecu.valves for e in sorted((e for e in events if e.valve_id == vid),
+                                                     key=lambda e: e.open_command_time)[1:]]
+    assert len(later) >= 8
+    assert max(max(abs(deg_err(e.opening_angle, e.target_opening_angle)),
+                   abs(deg_err(e.closing_angle, e.target_closing_angle))) for e in later) < 0.05
+    ecu, _ = _supplied_at(14.5e6, False)
+    assert not ecu.rails
+    for v in ecu.valves.values():
+        assert v.rail is None and v.bias_close > 30e-6, v.valve_id
+
+
+def test_without_rail_samples_nothing_changes():
+    """An ECU that gets no rail samples, or samples of a rail feeding none of its valves, sends
+    the commands of one that ignores rails."""
+    runs = []
+    for ff, foreign in ((False, False), (True, False), (True, True)):
+        eng = CoreEngine(rpm=4000, rail_feedforward=ff)
+        for _ in range(int(0.15 / eng.tick)):
+            eng.step()
+            if foreign:
+                eng.ecu.on_rail('rail9', ['cyl9_intake1'], [eng.t], [13e6])
+        assert not eng.ecu.rails
+        runs.append([(c.valve_id, c.command, c.execution_time) for c in eng.commands])
+    assert runs[0] == runs[1] == runs[2] and len(runs[0]) > 20
+
+
+class RailEngine(CoreEngine):
+    """The core loop with every plant on one RailBank (as a plant_container of the whole engine
+    hosts them) and the rail's samples reaching the ECU after each tick (the RailState batches)."""
+
+    def __init__(self, ecu, **kw):
+        self.rail = RailCore(valve_ids=list(ecu.valves))
+        bank = self.rail.bank_for(ValveParams().dt)
+        super().__init__(ecu, plants={v: PlantCore(v, bank=bank) for v in ecu.valves}, **kw)
+
+    def step(self):
+        super().step()
+        b = self.rail.take_batch()
+        if b is not None:
+            self.ecu.on_rail(b.rail_id, b.valve_ids, b.samples[:, CR_T], b.samples[:, CR_P])
+
+
+def _rail_run(rpm, seed, ff=True, cycles=8, phase=False):
+    """Worst and median timing error from cycle 2 [deg] of the 16-valve engine on one rail with
+    a random tick, the crank starting at 0 (as crank_node does) or at a random angle (phase)."""
+    rnd = random.Random(seed)
+    eng = RailEngine(EcuCore(4, 4, rail_feedforward=ff), rpm=rpm, tick=rnd.uniform(3e-3, 5e-3))
+    eng.angle = rnd.uniform(0.0, 2 * math.pi) if phase else 0.0
+    eng.run_cycles(cycles)
+    errs = [max(abs(deg_err(e.opening_angle, e.target_opening_angle)),
+                abs(deg_err(e.closing_angle, e.target_closing_angle))) for e in eng.events if e.cycle >= 2]
+    assert len(errs) >= 16 * (cycles - 3)
+    return max(errs), statistics.median(errs)
+
+
+@pytest.mark.parametrize('rpm', [7000, 3000])
+def test_timing_on_a_rail_within_a_degree_from_cycle_2(rpm):
+    res = [_rail_run(rpm, seed) for seed in (1, 2)]
+    print(f'{rpm} rpm on one rail, worst / median timing error from cycle 2 per seed [deg]:',
+          ', '.join(f'{w:.3f} / {m:.3f}' for w, m in res))
+    assert max(w for w, _ in res) <= 1.0
+
+
+def test_timing_on_a_rail_misses_a_degree_without_the_rail_feedforward():
+    """The same run without the rail pressure: the start-up transient of the rail (0.5 MPa in
+    the first cycles) shifts the closing by more than the closed loop follows."""
+    worst, median = _rail_run(7000, 1, ff=False)
+    print(f'7000 rpm on one rail without the rail feed-forward: worst / median {worst:.3f} / {median:.3f} deg')
+    assert worst > 1.0
