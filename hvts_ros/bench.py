@@ -223,7 +223,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     try:
         with EngineGraph(cylinders=args.cylinders, valves_per_cylinder=args.valves_per_cylinder,
                          rpm=args.rpm, mode=args.mode, processes=args.processes,
-                         plants_per_process=args.plants_per_process, rail=args.rail,
+                         plants_per_process=args.plants_per_process, rail=args.rail, gas_load=args.gas_load,
                          real_time_factor=args.real_time_factor,
                          domain_id=args.domain_id, namespace=args.namespace, params_file=args.params,
                          record=bag,

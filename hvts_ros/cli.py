@@ -195,6 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='with --processes: plant nodes per plant_container process, whose valves are '
                         'integrated together (default: every valve in one container, up to 32; 1: one '
                         'process per plant)')
+    b.add_argument('--gas-load', choices=['wiebe', 'motored', 'trace', 'none'], default=None,
+                   help="cylinder pressure on the valve heads: 'wiebe' a fired cycle, 'motored' no combustion, "
+                        "'trace' the params file's cylinder.trace_*, 'none' (default: as the params file has it, "
+                        "else none); cylinder.<name> in the params file's /**/plant_node section")
     b.add_argument('--rail', choices=['engine', 'process', 'none'], default='engine',
                    help="supply: 'engine' one shared rail (pump, relief valve, accumulator) for every valve, "
                         "integrated with them; 'process' one rail per plant process (a bank of cylinders with "

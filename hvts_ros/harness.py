@@ -164,7 +164,7 @@ class EngineGraph:
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
                  recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None, joint_states=False,
-                 exclusive_domain=False, namespace='/', rail='none', rail_params=None):
+                 exclusive_domain=False, namespace='/', rail='none', rail_params=None, gas_load=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.namespace = ns = engine_namespace(namespace)
         self.rails = self._rails(rail, rail_params, processes, plants_per_process, params_file)
@@ -213,7 +213,9 @@ class EngineGraph:
         # a plant joins the clock only once the observer (and the recorder) hear it
         plant_p = dict({'start_gate_subscribers': 1 + bool(record),
                         # in real time the crank needs no per-tick handshake
-                        'status_period': 0.0 if mode == 'lockstep' else 0.05}, **(plant_params or {}))
+                        'status_period': 0.0 if mode == 'lockstep' else 0.05, 'cylinders': cylinders},
+                       # gas_load None: as the params file (or the plant's default, none) has it
+                       **({} if gas_load is None else {'gas_load': gas_load}), **(plant_params or {}))
         self.plant_p, self.params_file = plant_p, params_file
         rec_p = dict({'bag_path': self.record}, **(recorder_params or {}))
         self.recorder = None

@@ -90,7 +90,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .engine import CrankTrack, parse_valve_id
+from .engine import CrankTrack, cylinder_offset, parse_valve_id
+from .model.cylinder import CylinderParams, pressure_trace
 from .model.equations import S_PA
 from .model.integrator import C_PS, C_T
 from .model.params import ParameterError, ValveParams
@@ -177,9 +178,10 @@ class PlantCore:
     """One valve plant over plain values; see the module docstring."""
 
     def __init__(self, valve_id: str, params: ValveParams | None = None, sample_decimation: int = 10,
-                 fault: str = 'none', bank=None, **settings):
+                 fault: str = 'none', bank=None, gas_load: str = 'none', cylinder: CylinderParams | None = None,
+                 n_cylinders: int = 4, **settings):
         self.valve_id = valve_id
-        self.cylinder = parse_valve_id(valve_id)[0]
+        self.cylinder, kind, _ = parse_valve_id(valve_id)
         self.decimation = check_number('sample_decimation', sample_decimation, 1, 100000, '', integer=True)
         self.settings = {k: d for k, (d, *_r) in SETTINGS.items()}
         for k, v in settings.items():
@@ -196,6 +198,8 @@ class PlantCore:
                       else bank.member(self._faulty(self.params), decimation=self.decimation))
         if fault == 'nonfinite_state':
             self.valve.state[S_PA] = math.nan
+        self.gas_load = self._gas_load(gas_load, cylinder, kind, n_cylinders)
+        self.crank_motion = None  # the crank state that begins the next step (gas loads)
         self.crank = CrankTrack()
         self.pending: list[np.ndarray] = []
         self.next_publish = self.settings['publish_period']
@@ -239,6 +243,22 @@ class PlantCore:
         return sum(self.rejected_by.values())
 
     # configuration ----------------------------------------------------------------
+    def _gas_load(self, gas_load: str, cylinder: CylinderParams | None, kind: str, n_cylinders: int) -> bool:
+        """The cylinder pressure on the valve head (model.cylinder): 'none', or the combustion
+        model of the trace ('wiebe', 'motored', 'trace')."""
+        choices = ('none',) + CylinderParams.spec()['combustion']['choices']
+        if gas_load not in choices:
+            raise ParameterError('gas_load', gas_load, ' or '.join(repr(c) for c in choices))
+        check_number('cylinders', n_cylinders, 1, 16, '', integer=True)
+        if self.cylinder > n_cylinders:
+            raise ParameterError('cylinders', n_cylinders, f'>= {self.cylinder}, the cylinder of {self.valve_id}')
+        if gas_load == 'none':
+            return False
+        c = (cylinder or CylinderParams()).replace(combustion=gas_load).validate()
+        self.valve.set_cylinder_trace(pressure_trace(c))
+        self.valve.set_gas_load(c.head_area(kind), c.port_pressure(kind), cylinder_offset(self.cylinder, n_cylinders))
+        return True
+
     def _faulty(self, params: ValveParams) -> ValveParams:
         """The parameters the integrator runs with under the injected fault."""
         if self.fault_mode == 'supply_loss':
@@ -393,6 +413,9 @@ class PlantCore:
         was_error = self._level() == ERROR
         self._driver_watchdog(out, t)
         self._silence(out, t, speed)
+        if self.gas_load:  # the crank turns from the previous state to this one within the step
+            self.valve.set_crank(*(self.crank_motion or (t, angle, speed, acceleration)))
+            self.crank_motion = (t, angle, speed, acceleration)
         try:
             adv = self.valve.advance_to(t)
         except IntegrationError as exc:
@@ -411,6 +434,7 @@ class PlantCore:
         return out
 
     def _new_run(self, out: Tick, t: float):
+        self.crank_motion = None
         out.logs.append(Log(OK, f'{self.valve_id}: the clock went back to t = {t:.6f} s: '
                                 'joining the new run at rest'))
         self.joined = False

@@ -539,3 +539,53 @@ def rail_rhs(R, RP, S, P, A, n, DR):
     DR[R_Q_PUMP] = (pump_demand(p, RP) - q_pump) * RP[RP_INV_TAU]
     DR[R_E_PUMP] = p * q_pump
     DR[R_E_RELIEF] = p * q_rel
+
+
+# --- gas loads on the valve heads (model.cylinder) ---------------------------------------
+# per valve (rows of GL (N_GAS, NB)): head area [m^2] (0: no gas load), port pressure [Pa],
+# crank angle of its cylinder's intake TDC [rad]
+G_AREA, G_PPORT, G_PHASE = range(3)
+N_GAS = 3
+# the crank's motion over a kernel call (CR): theta(t) = theta_0 + omega (t - t_0) + alpha/2
+# (t - t_0)^2, as crank_node turns it within a tick; CM_ON = 0: no valve has a gas load
+CM_T0, CM_ANGLE, CM_SPEED, CM_ACCEL, CM_ON = range(5)
+N_CM = 5
+FOUR_PI = 4.0 * math.pi
+
+
+@njit(**_JIT)
+def cylinder_pressure(TAB, theta):
+    """Cylinder pressure [Pa] at the cylinder's crank angle theta [rad] from the periodic table
+    TAB (uniform over 0 .. 4 pi): Catmull-Rom cubic, C1 in theta, so that RK4 keeps its order
+    through the trace."""
+    n = TAB.size
+    u = theta * (n / FOUR_PI)
+    u -= n * math.floor(u / n)
+    i = int(u)
+    f = u - i
+    i0 = (i - 1) % n
+    i1 = i % n
+    i2 = (i + 1) % n
+    i3 = (i + 2) % n
+    p0, p1, p2, p3 = TAB[i0], TAB[i1], TAB[i2], TAB[i3]
+    return p1 + 0.5 * f * (p2 - p0 + f * (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3 + f * (3.0 * (p1 - p2) + p3 - p0)))
+
+
+@njit(**_JIT)
+def stage_forces(LD, t, j0, j1):
+    """External forces on valves j0..j1-1 at time t [N], positive toward the seat: LD = (FE, GL,
+    TAB, CR, scratch). Without gas loads (CR[CM_ON] = 0) FE itself; else FE + A_head (p_cyl -
+    p_port) in the scratch array, p_cyl at the valve's cylinder angle theta(t) - phase, so that
+    the gas load is resolved inside the step (a clock tick is 90 to 210 deg of crank angle)."""
+    FE, GL, TAB, CR, out = LD
+    if CR[CM_ON] == 0.0:
+        return FE
+    tau = t - CR[CM_T0]
+    theta = CR[CM_ANGLE] + tau * (CR[CM_SPEED] + 0.5 * CR[CM_ACCEL] * tau)
+    for j in range(j0, j1):
+        a = GL[G_AREA, j]
+        f = FE[j]
+        if a != 0.0:
+            f += a * (cylinder_pressure(TAB, theta - GL[G_PHASE, j]) - GL[G_PPORT, j])
+        out[j] = f
+    return out

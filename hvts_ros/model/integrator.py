@@ -33,7 +33,7 @@ from numba import njit
 
 from .equations import (N_FLOWS, N_INTEGRATED, N_RAIL, N_STATE, NB, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX,
                         R_E_PUMP, R_E_RELIEF, R_P, R_Q_PUMP, RP_PSET, S_CMD, S_ENERGY, S_PA, S_PB, S_PS, S_V, S_X, S_Y,
-                        rail_flows, rail_rhs, rhs_range)
+                        rail_flows, rail_rhs, rhs_range, stage_forces)
 
 # status codes returned by advance()
 STATUS_OK = 0
@@ -98,29 +98,29 @@ def new_monitor(state: np.ndarray) -> np.ndarray:
 
 
 @njit(**_INLINE)
-def _rk4_col(S, j, h, P, FE, PU, K1, K2, K3, K4, T, Q):
-    """One classical RK4 step of size h on valve j, in place on its column of S.
+def _rk4_col(S, j, t, h, P, LD, PU, K1, K2, K3, K4, T, Q):
+    """One classical RK4 step of size h from time t on valve j, in place on its column of S.
 
     Butcher tableau 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6. Arrays are the flat
-    (rows x NB) views of rhs_range. The same operations, in the same order, as _rk4_all,
-    so that a valve stepped alone and in a bank agree to the bit.
+    (rows x NB) views of rhs_range; LD the loads (stage_forces). The same operations, in the
+    same order, as _rk4_all, so that a valve stepped alone and in a bank agree to the bit.
     """
     hh = 0.5 * h
     jj = np.uint64(j)
-    rhs_range(S, P, FE, PU, K1, Q, j, j + 1)
+    rhs_range(S, P, stage_forces(LD, t, j, j + 1), PU, K1, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K1[r]
     T[np.uint64(S_CMD * NB) + jj] = S[np.uint64(S_CMD * NB) + jj]
-    rhs_range(T, P, FE, PU, K2, Q, j, j + 1)
+    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), PU, K2, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K2[r]
-    rhs_range(T, P, FE, PU, K3, Q, j, j + 1)
+    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), PU, K3, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + h * K3[r]
-    rhs_range(T, P, FE, PU, K4, Q, j, j + 1)
+    rhs_range(T, P, stage_forces(LD, t + h, j, j + 1), PU, K4, Q, j, j + 1)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
@@ -128,11 +128,11 @@ def _rk4_col(S, j, h, P, FE, PU, K1, K2, K3, K4, T, Q):
 
 
 @njit(**_JIT)
-def _rk4_all(S, n, h, P, FE, PU, K1, K2, K3, K4, T, Q):
+def _rk4_all(S, n, t, h, P, LD, PU, K1, K2, K3, K4, T, Q):
     """_rk4_col for valves 0..n-1 at once: loops over the valves innermost (SIMD lanes)."""
     hh = 0.5 * h
     m = np.uint64(n)
-    rhs_range(S, P, FE, PU, K1, Q, 0, n)
+    rhs_range(S, P, stage_forces(LD, t, 0, n), PU, K1, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
@@ -140,17 +140,17 @@ def _rk4_all(S, n, h, P, FE, PU, K1, K2, K3, K4, T, Q):
     b = np.uint64(S_CMD * NB)
     for jj in range(m):
         T[b + jj] = S[b + jj]
-    rhs_range(T, P, FE, PU, K2, Q, 0, n)
+    rhs_range(T, P, stage_forces(LD, t + hh, 0, n), PU, K2, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
             T[b + jj] = S[b + jj] + hh * K2[b + jj]
-    rhs_range(T, P, FE, PU, K3, Q, 0, n)
+    rhs_range(T, P, stage_forces(LD, t + hh, 0, n), PU, K3, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
             T[b + jj] = S[b + jj] + h * K3[b + jj]
-    rhs_range(T, P, FE, PU, K4, Q, 0, n)
+    rhs_range(T, P, stage_forces(LD, t + h, 0, n), PU, K4, Q, 0, n)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
@@ -274,7 +274,7 @@ def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
 
 
 @njit(**_INLINE)
-def _step_located(S, Sf, j, h, P, Pf, FE, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
+def _step_located(S, Sf, j, t, h, P, Pf, LD, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
     X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
@@ -289,7 +289,7 @@ def _step_located(S, Sf, j, h, P, Pf, FE, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """
     for i in range(N_STATE):
         X0[i, j] = S[i, j]
-    _rk4_col(Sf, j, h, Pf, FE, PU, K1, K2, K3, K4, T, Q)
+    _rk4_col(Sf, j, t, h, Pf, LD, PU, K1, K2, K3, K4, T, Q)
     _switches(S, j, P, G1)
     first = -1
     f_first = 2.0
@@ -320,7 +320,7 @@ def _step_located(S, Sf, j, h, P, Pf, FE, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
             hc = 0.5 * (a + b)
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(Sf, j, hc, Pf, FE, PU, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, t, hc, Pf, LD, PU, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
         gc = G1[first, j]
         if (gc > 0.0) == (gb > 0.0):
@@ -338,7 +338,7 @@ def _step_located(S, Sf, j, h, P, Pf, FE, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
     if hc != b:
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(Sf, j, b, Pf, FE, PU, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, t, b, Pf, LD, PU, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
     for i in range(N_SWITCH):
         G0[i, j] = G1[i, j]
@@ -346,13 +346,14 @@ def _step_located(S, Sf, j, h, P, Pf, FE, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
 
 
 @njit(**_JIT)
-def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, samples, mons,
+def advance_bank(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, decim, samples, mons,
                  events, results):
     """Integrate valves 0..n-1 of a bank from grid point k0 over n_steps steps of dt.
 
     S (N_STATE, NB) states and P (N_PARAMS, NB) packed parameters, one column per valve
     (structure of arrays, NB = equations.NB columns, n <= NB used), modified in place;
-    FE (NB) external forces. cmd_t/cmd_u (N, K):
+    FE (NB) external forces; GL (N_GAS, NB), TAB and CR the gas loads on the valve heads
+    (stage_forces). cmd_t/cmd_u (N, K):
     valve j's first n_cmd[j] commands, sorted by execution time; those at or before
     k0*dt are applied at the start. Samples (SAMPLE_COLUMNS) of valve j go to
     samples[j] at every grid point k in (k0, k0+n_steps] with k % decim == 0; events
@@ -394,6 +395,7 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
     Tf = T.reshape(T.size)
     Qf = Q.reshape(Q.size)
     PU = P[P_PS_SET]  # every supply line fed at its own set point p_set
+    LD = (FE, GL, TAB, CR, np.empty(N))
     t_start = k0 * dt
     for j in range(n):
         idle = results[j, R_STATUS] == STATUS_IDLE
@@ -414,7 +416,7 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
         for i in range(N_STATE):
             for j in range(n):
                 S0[i, j] = S[i, j]
-        _rk4_all(Sf, n, h, Pf, FE, PU, K1f, K2f, K3f, K4f, Tf, Qf)
+        _rk4_all(Sf, n, t_prev, h, Pf, LD, PU, K1f, K2f, K3f, K4f, Tf, Qf)
         for j in range(n):
             if results[j, R_STATUS] != STATUS_OK:
                 for i in range(N_STATE):
@@ -448,12 +450,12 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, sampl
                         y0 = S[S_Y, j]
                         v0 = S[S_V, j]
                         if n_loc < MAX_LOCATIONS:
-                            hs = _step_located(S, Sf, j, hs_max, P, Pf, FE, PU, K1f, K2f, K3f, K4f, Tf, Qf,
+                            hs = _step_located(S, Sf, j, tcur, hs_max, P, Pf, LD, PU, K1f, K2f, K3f, K4f, Tf, Qf,
                                                X0, G0, G1)
                         else:
                             for i in range(N_STATE):
                                 X0[i, j] = S[i, j]
-                            _rk4_col(Sf, j, hs_max, Pf, FE, PU, K1f, K2f, K3f, K4f, Tf, Qf)
+                            _rk4_col(Sf, j, tcur, hs_max, Pf, LD, PU, K1f, K2f, K3f, K4f, Tf, Qf)
                             _switches(S, j, P, G0)
                             hs = hs_max
                         results[j, R_RK4] += 1
@@ -506,7 +508,7 @@ RAIL_COLUMNS = ('t', 'rail_pressure', 'pump_flow', 'relief_flow', 'pump_energy',
 
 
 @njit(**_JIT)
-def _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
+def _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
     """One classical RK4 step of size h of the valves 0..n-1 and their rail together.
 
     The valves' stages are _rk4_all's; at every stage the rail's stage pressure feeds each
@@ -519,7 +521,7 @@ def _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
     b_cmd = np.uint64(S_CMD * NB)
     for jj in range(m):
         PU[jj] = R[R_P]
-    rhs_range(Sf, Pf, FE, PU, K1, Q, 0, n)
+    rhs_range(Sf, Pf, stage_forces(LD, t, 0, n), PU, K1, Q, 0, n)
     rail_rhs(R, RP, Sf, Pf, A, n, RK[0])
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
@@ -531,7 +533,7 @@ def _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
         RT[i] = R[i] + hh * RK[0, i]
     for jj in range(m):
         PU[jj] = RT[R_P]
-    rhs_range(T, Pf, FE, PU, K2, Q, 0, n)
+    rhs_range(T, Pf, stage_forces(LD, t + hh, 0, n), PU, K2, Q, 0, n)
     rail_rhs(RT, RP, T, Pf, A, n, RK[1])
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
@@ -541,7 +543,7 @@ def _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
         RT[i] = R[i] + hh * RK[1, i]
     for jj in range(m):
         PU[jj] = RT[R_P]
-    rhs_range(T, Pf, FE, PU, K3, Q, 0, n)
+    rhs_range(T, Pf, stage_forces(LD, t + hh, 0, n), PU, K3, Q, 0, n)
     rail_rhs(RT, RP, T, Pf, A, n, RK[2])
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
@@ -551,7 +553,7 @@ def _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
         RT[i] = R[i] + h * RK[2, i]
     for jj in range(m):
         PU[jj] = RT[R_P]
-    rhs_range(T, Pf, FE, PU, K4, Q, 0, n)
+    rhs_range(T, Pf, stage_forces(LD, t + h, 0, n), PU, K4, Q, 0, n)
     rail_rhs(RT, RP, T, Pf, A, n, RK[3])
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
@@ -573,7 +575,7 @@ def _hold_out(S, S0, R, R0, n, A):
 
 
 @njit(**_JIT)
-def _step_rail_located(S, Sf, n, R, RP, h, P, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
+def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
                        X0, XR, G0, G1):
     """One coupled RK4 (sub)step of at most h that stops at the first contact onset of any
     valve fed by the rail (_step_located for the coupled system: the crossing of the earliest
@@ -584,7 +586,7 @@ def _step_rail_located(S, Sf, n, R, RP, h, P, Pf, FE, PU, A, K1, K2, K3, K4, T, 
             X0[i, j] = S[i, j]
     for i in range(N_RAIL):
         XR[i] = R[i]
-    _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+    _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
     _hold_out(S, X0, R, XR, n, A)
     first_j = -1
     first = -1
@@ -624,7 +626,7 @@ def _step_rail_located(S, Sf, n, R, RP, h, P, Pf, FE, PU, A, K1, K2, K3, K4, T, 
                 S[i, j] = X0[i, j]
         for i in range(N_RAIL):
             R[i] = XR[i]
-        _rk4_rail(Sf, n, R, RP, hc, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+        _rk4_rail(Sf, n, R, RP, t, hc, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
         _hold_out(S, X0, R, XR, n, A)
         _switches(S, first_j, P, G1)
         gc = G1[first, first_j]
@@ -646,7 +648,7 @@ def _step_rail_located(S, Sf, n, R, RP, h, P, Pf, FE, PU, A, K1, K2, K3, K4, T, 
                 S[i, j] = X0[i, j]
         for i in range(N_RAIL):
             R[i] = XR[i]
-        _rk4_rail(Sf, n, R, RP, b, Pf, FE, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+        _rk4_rail(Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
         _hold_out(S, X0, R, XR, n, A)
     for j in range(n):
         if A[j] != 0.0:
@@ -655,8 +657,8 @@ def _step_rail_located(S, Sf, n, R, RP, h, P, Pf, FE, PU, A, K1, K2, K3, K4, T, 
 
 
 @njit(**_JIT)
-def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim, samples, mons,
-                 events, results, rail_samples):
+def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, decim, samples,
+                 mons, events, results, rail_samples):
     """advance_bank for valves 0..n-1 fed by one supply rail R (R_*, packed parameters RP):
     the valves and the rail are one coupled ODE, stepped together.
 
@@ -689,6 +691,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim
     R0 = np.empty(N_RAIL)
     XR = np.empty(N_RAIL)
     PU = np.empty(N)
+    LD = (FE, GL, TAB, CR, np.empty(N))
     A = np.zeros(N)
     ic = np.zeros(N, np.int64)
     Sf = S.reshape(S.size)
@@ -724,7 +727,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim
                 S0[i, j] = S[i, j]
         for i in range(N_RAIL):
             R0[i] = R[i]
-        _rk4_rail(Sf, n, R, RP, h, Pf, FE, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
+        _rk4_rail(Sf, n, R, RP, t_prev, h, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
         _hold_out(S, S0, R, R0, n, A)
         split = False
         for j in range(n):
@@ -761,7 +764,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim
                 while tcur < t_to:
                     hs_max = t_to - tcur
                     if n_loc < MAX_LOCATIONS:
-                        hs = _step_rail_located(S, Sf, n, R, RP, hs_max, P, Pf, FE, PU, A, K1f, K2f, K3f, K4f,
+                        hs = _step_rail_located(S, Sf, n, R, RP, tcur, hs_max, P, Pf, LD, PU, A, K1f, K2f, K3f, K4f,
                                                 Tf, Qf, RK, RT, X0, XR, G0, G1)
                     else:
                         for i in range(N_STATE):
@@ -769,7 +772,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, cmd_t, cmd_u, n_cmd, decim
                                 X0[i, j] = S[i, j]
                         for i in range(N_RAIL):
                             XR[i] = R[i]
-                        _rk4_rail(Sf, n, R, RP, hs_max, Pf, FE, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
+                        _rk4_rail(Sf, n, R, RP, tcur, hs_max, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
                         _hold_out(S, X0, R, XR, n, A)
                         for j in range(n):
                             if A[j] != 0.0:

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equations import (N_PARAMS, N_RAIL, N_STATE, NB, R_P, R_Q_PUMP, U_CLOSE, U_HOLD, U_OPEN, pack,
+from .equations import (CM_ACCEL, CM_ANGLE, CM_ON, CM_SPEED, CM_T0, G_AREA, G_PHASE, G_PPORT, N_CM, N_GAS,
+                        N_PARAMS, N_RAIL, N_STATE, NB, R_P, R_Q_PUMP, U_CLOSE, U_HOLD, U_OPEN, pack,
                         pack_rail, pump_demand, rail_flows, rest_state)
 from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS,
                          R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_IDLE,
@@ -43,6 +44,34 @@ class Advance:
     status: int
 
 
+class Loads:
+    """The gas loads of a block of valves (equations.stage_forces): per valve head area, port
+    pressure and cylinder phase (GL), the crank's motion over the next kernel call (CR) and the
+    cylinder pressure trace (TAB, periodic over the 720 deg cycle; model.cylinder)."""
+
+    def __init__(self):
+        self.GL = np.zeros((N_GAS, NB))
+        self.CR = np.zeros(N_CM)
+        self.TAB = np.zeros(4)
+
+    def crank_changes(self, t0: float, angle: float, speed: float, accel: float) -> bool:
+        new = (float(t0), float(angle), float(speed), float(accel))
+        return tuple(self.CR[[CM_T0, CM_ANGLE, CM_SPEED, CM_ACCEL]]) != new
+
+    def set_crank(self, t0: float, angle: float, speed: float, accel: float) -> None:
+        self.CR[[CM_T0, CM_ANGLE, CM_SPEED, CM_ACCEL]] = (t0, angle, speed, accel)
+
+    def set_trace(self, table) -> None:
+        table = np.ascontiguousarray(table, float)
+        if table.ndim != 1 or len(table) < 4 or not np.isfinite(table).all():
+            raise ParameterError('cylinder pressure trace', f'{table.shape} values', 'at least 4 finite values')
+        self.TAB = table
+
+    def set_valve(self, column: int, area: float, port_pressure: float, phase: float) -> None:
+        self.GL[[G_AREA, G_PPORT, G_PHASE], column] = (area, port_pressure, phase)
+        self.CR[CM_ON] = 1.0 if self.GL[G_AREA].any() else 0.0
+
+
 class _ValveColumn:
     """The Valve API over column `column` of a structure-of-arrays block (S (N_STATE, NB),
     P (N_PARAMS, NB), FE (NB), mons (rows, N_MONITOR)): commands, parameters, reset, jumps.
@@ -51,13 +80,14 @@ class _ValveColumn:
     share back); _before_command(t) before a command for time t is queued."""
 
     def _init_column(self, S, P, FE, mons, column: int, params: ValveParams, dt: float, t0: float,
-                     decimation: int, validate: bool) -> None:
+                     decimation: int, validate: bool, loads: 'Loads') -> None:
         if validate:
             params.validate()
         if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
                 or decimation < 1:
             raise ParameterError('decimation', decimation, 'integers >= 1')
         self.S, self.P, self.FE, self.mons, self.column = S, P, FE, mons, column
+        self.loads = loads
         self.params = params
         self.dt = dt
         self.k = int(round(t0 / dt))
@@ -100,6 +130,28 @@ class _ValveColumn:
     def f_ext(self, value: float) -> None:
         self._touch()
         self.FE[self.column] = value
+
+    def set_gas_load(self, head_area: float, port_pressure: float, phase: float) -> None:
+        """The cylinder pressure acts on this valve's head: area [m^2] (0: no gas load), the
+        pressure behind it [Pa], its cylinder's intake TDC in the engine cycle [rad]."""
+        self._touch()
+        self.loads.set_valve(self.column, head_area, port_pressure, phase)
+
+    def set_crank(self, t0: float, angle: float, speed: float, accel: float) -> None:
+        """The crank's motion from t0 [s] on (angle [rad], speed [rad/s], acceleration
+        [rad/s^2]) for the gas loads of the next advance: the crank state that began the tick."""
+        if self.loads.crank_changes(t0, angle, speed, accel):
+            self._crank_changed()
+            self.loads.set_crank(t0, angle, speed, accel)
+
+    def set_cylinder_trace(self, table) -> None:
+        """The cylinder pressure [Pa] over the cylinder's 720 deg cycle, uniformly from 0
+        (model.cylinder.pressure_trace)."""
+        self._crank_changed()
+        self.loads.set_trace(table)
+
+    def _crank_changed(self) -> None:
+        self._touch()
 
     @property
     def t(self) -> float:
@@ -164,7 +216,7 @@ class Valve(_ValveColumn):
         params = params or ValveParams()
         # column 0 of a structure-of-arrays block of its own (NB columns, equations.NB)
         self._init_column(np.zeros((N_STATE, NB)), np.zeros((N_PARAMS, NB)), np.zeros(NB),
-                          np.zeros((1, N_MONITOR)), 0, params, params.dt, t0, decimation, validate)
+                          np.zeros((1, N_MONITOR)), 0, params, params.dt, t0, decimation, validate, Loads())
         self.S[:, 0] = rest_state(params) if state is None else np.array(state, float)
         self.mons[0] = new_monitor(self.state)
         self.results = np.zeros((1, N_RESULT), np.int64)
@@ -183,7 +235,8 @@ class Valve(_ValveColumn):
         samples = np.empty((1, max(n_samples, 0), N_SAMPLE_COLS))
         events = np.empty((1, 8 + int(n * self.dt / 1e-3), N_EVENT_FIELDS))
         r = self.results
-        advance_bank(self.S, 1, self.k, n, self.dt, self.P, self.FE, cmd_t, cmd_u,
+        L = self.loads
+        advance_bank(self.S, 1, self.k, n, self.dt, self.P, self.FE, L.GL, L.TAB, L.CR, cmd_t, cmd_u,
                      np.array([n_cmd], np.int64), self.decimation, samples, self.mons, events, r)
         r = r[0]
         self.k += int(r[R_DONE])
@@ -236,6 +289,7 @@ class ValveBank:
         self.mons = np.stack([new_monitor(self.S[:, i]) for i in range(n)])
         self.FE = np.zeros(NB)
         self.FE[:n] = [p.external_force for p in params_list]
+        self.loads = Loads()
         if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) or decimation < 1:
             raise ParameterError('decimation', decimation, 'integers >= 1')
         self.decimation = int(decimation)
@@ -283,8 +337,9 @@ class ValveBank:
         n_samples = (self.k + n) // self.decimation - self.k // self.decimation
         samples = np.empty((self.n, max(n_samples, 0), N_SAMPLE_COLS))
         events = np.empty((self.n, 8 + int(n * self.dt / 1e-3), N_EVENT_FIELDS))
-        advance_bank(self.S, self.n, self.k, n, self.dt, self.P, self.FE, self.cmd_t, self.cmd_u,
-                     self.n_cmd, self.decimation, samples, self.mons, events, self.results)
+        L = self.loads
+        advance_bank(self.S, self.n, self.k, n, self.dt, self.P, self.FE, L.GL, L.TAB, L.CR, self.cmd_t,
+                     self.cmd_u, self.n_cmd, self.decimation, samples, self.mons, events, self.results)
         # the bookkeeping of every valve first, so that the bank stays consistent when one
         # valve's guard tripped: the others stand at the bank's new time, the failed one at
         # its last good state (IntegrationError.t)
@@ -329,6 +384,7 @@ class SharedBank:
         self.FE = np.zeros(NB)
         self.mons = np.zeros((NB, N_MONITOR))
         self.results = np.zeros((NB, N_RESULT), np.int64)
+        self.loads = Loads()
         self.kernel_calls = 0
 
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
@@ -364,7 +420,8 @@ class SharedBank:
             undo[j] = (self.S[:, j].copy(), self.mons[j].copy())
         samples = np.empty((n, n_steps, N_SAMPLE_COLS))
         events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
-        advance_bank(self.S, n, k, n_steps, self.dt, self.P, self.FE, cmd_t, cmd_u, n_cmd, 1,
+        L = self.loads
+        advance_bank(self.S, n, k, n_steps, self.dt, self.P, self.FE, L.GL, L.TAB, L.CR, cmd_t, cmd_u, n_cmd, 1,
                      samples, self.mons, events, self.results)
         self.kernel_calls += 1
         for m in group:
@@ -388,7 +445,7 @@ class BankValve(_ValveColumn):
         # a share computed by a peer's call: (k asked, k reached, Advance, (state, monitor) before)
         self._pending = None
         self._init_column(bank.S, bank.P, bank.FE, bank.mons, column, params, bank.dt, t0, decimation,
-                          validate)
+                          validate, bank.loads)
         self.reset()
 
     def _touch(self) -> None:
@@ -402,6 +459,10 @@ class BankValve(_ValveColumn):
     def _before_command(self, execution_time: float) -> None:
         if self._pending is not None and execution_time <= self._pending[0] * self.dt:
             self._touch()  # the share was computed without this command
+
+    def _crank_changed(self) -> None:
+        for m in self.bank.members:  # every waiting share was computed with the old crank motion
+            m._touch()
 
     def advance_to(self, t_end: float, raise_on_error: bool = True) -> Advance:
         k_end = int(math.floor(t_end / self.dt + 1e-9))
@@ -473,6 +534,7 @@ class RailBank:
         self.results = np.zeros((NB, N_RESULT), np.int64)
         self.R = np.zeros(N_RAIL)
         self.RP = None
+        self.loads = Loads()
         self.k = 0
         self.kernel_calls = 0
         self._stepped = False
@@ -548,8 +610,9 @@ class RailBank:
         samples = np.empty((n, n_steps, N_SAMPLE_COLS))
         rail_samples = np.empty((n_steps, N_RAIL_COLS))
         events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
-        ns = advance_rail(self.S, n, self.R, self.RP, self.k, n_steps, self.dt, self.P, self.FE, cmd_t,
-                          cmd_u, n_cmd, 1, samples, self.mons, events, self.results, rail_samples)
+        L = self.loads
+        ns = advance_rail(self.S, n, self.R, self.RP, self.k, n_steps, self.dt, self.P, self.FE, L.GL, L.TAB,
+                          L.CR, cmd_t, cmd_u, n_cmd, 1, samples, self.mons, events, self.results, rail_samples)
         self.kernel_calls += 1
         self._stepped = True
         self._rail_samples.append(rail_samples[:ns].copy())
@@ -586,7 +649,7 @@ class RailValve(_ValveColumn):
         self._held_at = 0
         self.rest_pressure = bank.pressure or params.supply_pressure
         self._init_column(bank.S, bank.P, bank.FE, bank.mons, column, params, bank.dt, bank.k * bank.dt,
-                          decimation, validate)
+                          decimation, validate, bank.loads)
         self.k = bank.k
         self.reset()
 

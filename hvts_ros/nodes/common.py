@@ -63,6 +63,42 @@ def declare(node, name, default, description, lo=None, hi=None, unit='', read_on
     return value
 
 
+def declare_spec(node, prefix: str, spec: dict, skip=()) -> dict:
+    """Read-only parameters <prefix>.<name> for the entries of a parameter dataclass's spec()
+    (unit, range, description; `choices` for a string; a tuple default for a double array),
+    set at start; returns name -> value."""
+    from rclpy.parameter import Parameter
+    values = {}
+    for name, m in spec.items():
+        if name in skip:
+            continue
+        if isinstance(m['default'], tuple):  # an array, empty by default
+            d = ParameterDescriptor(description=f"{m['description']} [{m['unit']}] (read-only: set at start)",
+                                    read_only=True)
+            v = node.declare_parameter(f'{prefix}.{name}', Parameter.Type.DOUBLE_ARRAY, d).value
+            values[name] = tuple(v) if v is not None else ()
+        elif 'choices' in m:
+            values[name] = declare(node, f'{prefix}.{name}', m['default'], m['description'] + ': ' +
+                                   ', '.join(m['choices']), read_only=True)
+        else:
+            values[name] = declare(node, f'{prefix}.{name}', float(m['default']), m['description'], m['lo'],
+                                   m['hi'], m['unit'], read_only=True)
+    return values
+
+
+def declare_gas_load(node) -> dict:
+    """gas_load, cylinders and cylinder.<name> (model.cylinder.CylinderParams), all read-only:
+    the cylinder pressure on a plant's valve head is set up at start. PlantCore's arguments."""
+    from ..model.cylinder import CylinderParams
+    choices = ('none',) + CylinderParams.spec()['combustion']['choices']
+    gas_load = declare(node, 'gas_load', 'none', "cylinder pressure on the valve head: 'none', or the trace "
+                       'of its cylinder: ' + ', '.join(choices[1:]) + ' (model/cylinder.py)', read_only=True)
+    cylinders = declare(node, 'cylinders', 4, "the engine's cylinders (their firing order places this "
+                        "valve's cylinder in the cycle)", 1, 16, read_only=True)
+    values = declare_spec(node, 'cylinder', CylinderParams.spec(), skip=('combustion',))
+    return dict(gas_load=gas_load, cylinder=CylinderParams(**values), n_cylinders=cylinders)
+
+
 def check_range(name, value, lo, hi, unit=''):
     """None if lo <= value <= hi and finite, else the rejection reason (ParameterError's text)."""
     try:

@@ -39,7 +39,7 @@ from ..plant import FAULTS, REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
-from .common import RELIABLE, declare, result, s_to_stamp, stamp_to_s, steady_clock
+from .common import RELIABLE, declare, declare_gas_load, result, s_to_stamp, stamp_to_s, steady_clock
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -73,9 +73,10 @@ class PlantNode(Node):
         decimation = declare(self, 'sample_decimation', 10, 'publish every n-th RK4 step', 1, 100000, read_only=True)
         params = ValveParams.from_mapping({n: declare(self, n, float(m['default']), m['description'], m['lo'],
                                                       m['hi'], m['unit']) for n, m in ValveParams.spec().items()})
+        gas = declare_gas_load(self)
         warm_up(params)
         self.plant = PlantCore(vid, params, decimation, fault,
-                               bank=bank_for(params.dt) if bank_for else None, **settings)
+                               bank=bank_for(params.dt) if bank_for else None, **gas, **settings)
         # the namespace once every parameter is checked (PlantCore checks fault): a bad value is named first
         own = self.get_namespace()
         if own.rstrip('/').rpartition('/')[2] != vid:

@@ -7,7 +7,7 @@ from hvts_msgs.msg import RailState
 from ..model.params import RailParams
 from ..rail import RAIL_COLUMN, RailCore
 from ..schema import rail_state_topic
-from .common import RELIABLE, declare, s_to_stamp
+from .common import RELIABLE, declare, declare_spec, s_to_stamp
 
 
 def declare_rail(node, sample_decimation: int) -> RailCore | None:
@@ -18,12 +18,8 @@ def declare_rail(node, sample_decimation: int) -> RailCore | None:
                       'feeds them all', read_only=True)
     if not rail_id:
         return None
-    values = {}
-    for name, m in RailParams.spec().items():
-        lo, hi = (None, None) if 'choices' in m else (m['lo'], m['hi'])
-        values[name] = declare(node, f'rail.{name}', m['default'], m['description'], lo, hi, m['unit'],
-                               read_only=True)
-    return RailCore(rail_id, RailParams.from_mapping(values), sample_decimation)
+    return RailCore(rail_id, RailParams.from_mapping(declare_spec(node, 'rail', RailParams.spec())),
+                    sample_decimation)
 
 
 class RailPublisher:
