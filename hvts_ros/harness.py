@@ -208,7 +208,8 @@ class EngineGraph:
                    'start_gate_subscribers': plant_subs + 1 + (ecu is not None) + bool(record) + bool(joint_states),
                    'lockstep_ecu': bool(ecu == 'hvts' if ecu_reports is None else ecu_reports)}
         crank_p.update(crank_params or {})
-        ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder}
+        # the ECU follows the rails' pressure (RailState) for its feed-forward
+        ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder, 'rail_ids': list(self.rails)}
         ecu_p.update(ecu_params or {})
         # a plant joins the clock only once the observer (and the recorder) hear it
         plant_p = dict({'start_gate_subscribers': 1 + bool(record),

@@ -2,7 +2,10 @@
 partial lift, monitors: see there).
 
 Names are relative, in the engine namespace (the node's own; the root by default).
-In: crank_state, valve_events, the parameters of each valve's plant node
+In: crank_state, valve_events, <rail_id>/state for each of rail_ids (RailState: the rail
+pressure for the feed-forward; read-only, default ['rail'], the bench's engine rail; [] none;
+named, not discovered, so that the ECU hears a rail from its first sample), the parameters
+of each valve's plant node
 (<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
 until then) and <engine>/crank_node's mode and lockstep_timeout (the crank watchdog
@@ -21,15 +24,21 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, EcuProgress, SolenoidCommand, ValveEvent
+from hvts_msgs.msg import CrankState, EcuProgress, RailState, SolenoidCommand, ValveEvent
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..ecu import DEFAULT_MAP, LOOP, MONITOR, EcuCore, validate_timing_map
 from ..model.params import ParameterError, ValveParams
+from ..rail import DEFAULT_RAIL_ID
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC, check_number,
-                      command_topic, diagnostic_name, engine_topic, plant_node_name)
+                      command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import CLOCK_QOS, RELIABLE, NodeParameters, declare, result, s_to_stamp, stamp_to_s, steady_clock
+
+
+COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class EcuNode(Node):
@@ -45,7 +54,8 @@ class EcuNode(Node):
         mon = {k: declare(self, k, d, desc, lo, hi, unit) for k, (d, lo, hi, unit, desc) in MONITOR.items()}
         self.core = EcuCore(n_cyl, vpc, tmap, declare(self, 'closed_loop', True, 'correct delays from valve events'),
                             monitor=mon, **loop)
-        self.pubs = {c: self.create_publisher(SolenoidCommand, command_topic(c), RELIABLE)
+        # TRANSIENT_LOCAL: a plant that starts late reads the last commands (plant_node)
+        self.pubs = {c: self.create_publisher(SolenoidCommand, command_topic(c), COMMAND_OUT_QOS)
                      for c in range(1, n_cyl + 1)}
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.progress_pub = self.create_publisher(EcuProgress, ECU_PROGRESS_TOPIC, CLOCK_QOS)
@@ -54,6 +64,8 @@ class EcuNode(Node):
         self.last_stamp = None          # stamp of the last crank state acted on
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
         self.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, self._on_event, RELIABLE)
+        for rail_id in self._rail_ids():  # the rail pressure of the valves' supply, for the feed-forward
+            self.create_subscription(RailState, rail_state_topic(rail_id), self._on_rail, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         # the plants' parameters, for the feed-forward
@@ -146,6 +158,26 @@ class EcuNode(Node):
             self.pending_events = [e for e in self.pending_events if e.seating_time > cut]
             for e in ready:
                 self._faults(self.core.on_event(e))
+
+    def _rail_ids(self) -> list:
+        """rail_ids (read-only): the supply rails to follow. Typed here, not by rclpy: an empty
+        list has no ROS type (None from a params file, a byte array from rclpy)."""
+        from rcl_interfaces.msg import ParameterDescriptor
+        d = ParameterDescriptor(read_only=True, dynamic_typing=True, description='supply rails whose RailState '
+                                '(<rail_id>/state) gives the feed-forward the rail pressure; [] none (read-only: '
+                                'set at start)')
+        ids = self.declare_parameter('rail_ids', [DEFAULT_RAIL_ID], d).value
+        if ids is None or (not isinstance(ids, str) and hasattr(ids, '__len__') and not len(ids)):
+            return []
+        if isinstance(ids, str) or not hasattr(ids, '__len__'):
+            raise ParameterError('rail_ids', ids, 'a list of rail ids (ROS name tokens), [] for none')
+        for i, r in enumerate(ids):
+            if not (isinstance(r, str) and r.isidentifier()):
+                raise ParameterError(f'rail_ids[{i}]', r, 'a ROS name token (letters, digits, _)')
+        return list(ids)
+
+    def _on_rail(self, m: RailState):
+        self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
 
     def _on_event(self, e: ValveEvent):
         if e.valve_id in self.events_in:

@@ -1,0 +1,67 @@
+"""ecu_node's rail_ids: the RailState topics it follows, their samples reaching the core, and
+bad ids refused by name."""
+import time
+
+import pytest
+from rclpy.parameter import Parameter
+
+from hvts_ros.model.params import ParameterError
+from hvts_ros.nodes.common import RELIABLE, make_executor
+
+BASE = [Parameter('cylinders', value=1), Parameter('valves_per_cylinder', value=2)]
+
+
+def _rail_topics(node):
+    from hvts_msgs.msg import RailState
+    return sorted(s.topic_name for s in node.subscriptions if s.msg_type is RailState)
+
+
+def test_ecu_node_follows_the_rails_named(ros_context):
+    import rclpy
+    from hvts_msgs.msg import RailState
+
+    from hvts_ros.nodes.ecu_node import EcuNode
+    ecu = EcuNode(context=ros_context, parameter_overrides=BASE + [Parameter('rail_ids', value=['bank_a'])])
+    feeder = rclpy.create_node('feeder', context=ros_context)
+    pub = feeder.create_publisher(RailState, '/bank_a/state', RELIABLE)
+    ex = make_executor(ros_context)
+    for n in (ecu, feeder):
+        ex.add_node(n)
+    try:
+        assert _rail_topics(ecu) == ['/bank_a/state']
+        end = time.monotonic() + 30
+        while pub.get_subscription_count() < 1 and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+        pub.publish(RailState(rail_id='bank_a', valve_ids=['cyl1_intake1', 'cyl1_exhaust1', 'cyl2_intake1'],
+                              time=[1e-4, 2e-4], rail_pressure=[14.6e6, 14.5e6]))
+        end = time.monotonic() + 10
+        while 'bank_a' not in ecu.core.rails and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+        track = ecu.core.rails['bank_a']
+        assert track.valve_ids == ('cyl1_intake1', 'cyl1_exhaust1') and track.newest == (2e-4, 14.5e6)
+        assert all(v.rail == 'bank_a' and v.sens is not None for v in ecu.core.valves.values())
+    finally:
+        ex.shutdown()
+        for n in (ecu, feeder):
+            n.destroy_node()
+
+
+def test_ecu_node_without_rails_subscribes_to_none(ros_context):
+    from hvts_ros.nodes.ecu_node import EcuNode
+    ecu = EcuNode(context=ros_context, parameter_overrides=BASE + [Parameter('rail_ids', value=[])])
+    try:
+        assert _rail_topics(ecu) == []
+    finally:
+        ecu.destroy_node()
+    ecu = EcuNode(context=ros_context, parameter_overrides=BASE)  # the default: the bench's engine rail
+    try:
+        assert _rail_topics(ecu) == ['/rail/state']
+    finally:
+        ecu.destroy_node()
+
+
+@pytest.mark.parametrize('value, name', [(['ok', 'bad id'], 'rail_ids[1]'), ('rail', 'rail_ids'), (3, 'rail_ids')])
+def test_ecu_node_refuses_bad_rail_ids_by_name(ros_context, value, name):
+    from hvts_ros.nodes.ecu_node import EcuNode
+    with pytest.raises(ParameterError, match=rf"'{name.replace('[', '.').replace(']', '.')}' = "):
+        EcuNode(context=ros_context, parameter_overrides=BASE + [Parameter('rail_ids', value=value)])
