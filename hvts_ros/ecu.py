@@ -75,7 +75,7 @@ a restarted ECU has a later epoch and takes the valves over.
 Supply rail. The delays depend on the supply pressure (default valve: -10.3 us/MPa
 opening, -84 us/MPa closing from full lift), and a shared rail's pressure moves: its pump
 loop's start-up dip (about -0.5 MPa over the first cycles at 7000 rpm, then a recovery of
-+0.25 MPa) and dips of kPa as valves open. on_rail(rail_id, valve_ids, t, p_rail) takes a
++0.27 MPa) and dips of kPa as valves open. on_rail(rail_id, valve_ids, t, p_rail) takes a
 rail's samples (RailState), as a camless ECU reads its rail pressure sensor; a valve fed by
 a rail then gets d(delay)/d(supply pressure) from offline runs at its parameters
 (supply_sensitivity: the paper's actuation at supply_pressure p0 (1 +- SUPPLY_STEP), the
@@ -92,7 +92,7 @@ RAIL_KEPT samples kept per rail, else the one predicted when it was sent), so th
 pressure change does not look like a delay error. With no rail samples (no rail, or a rail
 feeding none of this ECU's valves) or rail_feedforward=False nothing changes. Held valves
 use the full-lift sensitivities. 16 valves on one rail, lockstep core loop (test_ecu_rail):
-worst timing error from cycle 2 0.52 deg at 7000 rpm (2.06 without the rail feed-forward)
+worst timing error from cycle 2 0.52 deg at 7000 rpm (2.07 without the rail feed-forward)
 and 0.37 deg at 3000 rpm; see docs/time.md.
 
 Events and commands. An event names the commands it answers as the plant applied them:
