@@ -34,6 +34,7 @@
     supply_pressure_min: 12.0e6    # [Pa] supply_pressure_low below this
     closed_loop: true
     lead_time: 0.025               # [s] commands are sent this far ahead of execution (over tick_period)
+    rail_ids: [rail]               # supply rails whose RailState (<id>/state) the feed-forward follows; [] none
 
 /**/plant_node:
   ros__parameters:
