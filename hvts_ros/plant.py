@@ -77,7 +77,9 @@ time (one tick back), so that a command due within the current tick is applied o
 time. (A reliable DDS reader that matched a writer late holds back that writer's
 samples until the earlier ones are repaired, so for a while after a start one stream
 runs ahead of another, by up to 0.6 s of sim time.) Commands heard before the join are
-kept (the last 64) and replayed at the join; those for a time before the join, and any
+kept (the newest 64 in stream order, also those from the writer's history: a plant that
+starts late reads the ECU's last commands, TRANSIENT_LOCAL, so that one sent before its
+reader matched is not missed) and replayed at the join in stream order; those for a time before the join, and any
 backlog that arrives later for such a time, are counted as ignored_before_join.
 """
 from __future__ import annotations
@@ -105,6 +107,7 @@ REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'bad_tar
 LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
 SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
 EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
+BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
 COMMAND_BURST = 32         # [1] commands a valve accepts at once beyond max_command_rate
 SILENT_CYCLES = 2          # [1] engine cycles without a command, the crank turning, that raise ERROR
 SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at run time
@@ -130,6 +133,11 @@ def _cylinder_of(valve_id: str) -> int:
         return parse_valve_id(valve_id)[0]
     except ValueError:
         return 0
+
+
+def _stream_order(kept) -> tuple[int, int]:
+    """(ecu_epoch, sequence) of a kept (command, stamp)."""
+    return int(getattr(kept[0], 'ecu_epoch', 0)), int(kept[0].sequence)
 
 
 @dataclass
@@ -223,7 +231,8 @@ class PlantCore:
         self.watchdog_closes = 0
         self.takeovers = 0
         self.last_command_stamp = -math.inf  # newest send stamp heard on the cylinder's topic [s]
-        self.before_join: deque = deque(maxlen=64)  # (command, stamp) heard before joining
+        self.before_join: list = []  # (command, stamp) heard before joining, the newest BEFORE_JOIN_KEPT
+        self._kept: set = set()      # (ecu_epoch, sequence) of those
         self.prev_clock = math.nan   # the crank state time before the current one (before joining) [s]
         self.clock_tick = math.inf   # shortest step seen between crank state times (before joining) [s]
         self.epoch = None            # ecu_epoch of the command stream followed
@@ -312,7 +321,7 @@ class PlantCore:
 
     def _command(self, cmd, stamp: float, wall_ns: int | None = None) -> str | None:
         if not self.joined:
-            self.before_join.append((cmd, stamp))  # replayed at the join
+            self._keep(cmd, stamp)
             return 'before_join'
         t = cmd.execution_time
         if not math.isfinite(t):
@@ -380,6 +389,26 @@ class PlantCore:
         self.commands_in_force.append(InForce(t, cmd.command, cmd.target_angle, cmd.cycle, cmd.target_lift,
                                               int(cmd.sequence), epoch))
         return None
+
+    def _keep(self, cmd, stamp: float):
+        """Keep a command heard before the join for its replay, once (a command can come both
+        live and from the writer's history)."""
+        key = (int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence))
+        if key in self._kept:
+            return
+        if len(self._kept) > 4096:  # (a plant held at its start gate under a flood)
+            self._kept.clear()
+        self._kept.add(key)
+        self.before_join.append((cmd, stamp))  # replayed at the join
+        if len(self.before_join) > BEFORE_JOIN_KEPT:  # the newest of the stream stay
+            self.before_join.remove(min(self.before_join, key=_stream_order))
+
+    def on_history(self, cmd, stamp: float = math.nan):
+        """A command from the sender's history (TRANSIENT_LOCAL), for a plant that starts or
+        restarts while the engine runs: one sent before this plant's reader matched the writer.
+        Kept for the join like any command heard before it; ignored once joined."""
+        if not self.joined and cmd.valve_id == self.valve_id:
+            self._keep(cmd, stamp)
 
     def _reject(self, reason: str) -> str:
         self.rejected_by[reason] += 1
@@ -471,9 +500,11 @@ class PlantCore:
             self.driver = (self.t_join, Command.CLOSE)
             self.next_publish = self.valve.t + self.settings['publish_period']
             out.logs.append(Log(OK, f'{self.valve_id}: joined the running clock at t = {self.t_join:.6f} s'))
-        for cmd, stamp in self.before_join:
+        # in stream order (the writer's history can come after the live commands)
+        for cmd, stamp in sorted(self.before_join, key=_stream_order):
             self._command(cmd, stamp)
         self.before_join.clear()
+        self._kept.clear()
         return True
 
     def streams_agree(self, t: float) -> bool:

@@ -281,15 +281,16 @@ class CrankNode(Node):
         t = self.t - 1e-12
         behind = [k for k, v in self.plant_time.items() if v < t
                   and (k != 'ecu' or self._waiting_for_ecu())]
-        behind += [k for k in self._undelivered() if k not in behind]
+        if all(k in self.dropped for k in behind):  # the others at the tick: has all they were sent arrived?
+            behind += self._undelivered()
         if not behind:
             return True
         waited = time.monotonic() - self.tick_wall  # how long this tick has been waiting
         for k in behind:
             if k not in self.dropped and waited > self.lockstep_timeout:
                 self.dropped.add(k)
-                self.get_logger().warning(f'{k} has not reached t = {self.t:.6f} s within {waited:.2f} s: '
-                                          'left out of the lockstep')
+                self.get_logger().warning(f'{k} has not reached t = {self.t:.6f} s (or not received all '
+                                          f'that was sent to it) within {waited:.2f} s: left out of the lockstep')
         return all(k in self.dropped for k in behind)
 
     def _gate_missing(self) -> list[str]:

@@ -26,6 +26,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, EcuProgress, RailState, SolenoidCommand, ValveEvent
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..ecu import DEFAULT_MAP, LOOP, MONITOR, EcuCore, validate_timing_map
 from ..model.params import ParameterError, ValveParams
@@ -34,6 +35,10 @@ from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC, 
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import CLOCK_QOS, RELIABLE, NodeParameters, declare, result, s_to_stamp, stamp_to_s, steady_clock
+
+
+COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class EcuNode(Node):
@@ -49,7 +54,8 @@ class EcuNode(Node):
         mon = {k: declare(self, k, d, desc, lo, hi, unit) for k, (d, lo, hi, unit, desc) in MONITOR.items()}
         self.core = EcuCore(n_cyl, vpc, tmap, declare(self, 'closed_loop', True, 'correct delays from valve events'),
                             monitor=mon, **loop)
-        self.pubs = {c: self.create_publisher(SolenoidCommand, command_topic(c), RELIABLE)
+        # TRANSIENT_LOCAL: a plant that starts late reads the last commands (plant_node)
+        self.pubs = {c: self.create_publisher(SolenoidCommand, command_topic(c), COMMAND_OUT_QOS)
                      for c in range(1, n_cyl + 1)}
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.progress_pub = self.create_publisher(EcuProgress, ECU_PROGRESS_TOPIC, CLOCK_QOS)

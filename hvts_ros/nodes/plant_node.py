@@ -30,6 +30,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommand, ValveEvent, ValveState
 from rclpy.node import Node
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..engine import parse_valve_id
@@ -46,6 +47,13 @@ from .common import RELIABLE, declare, declare_gas_load, result, s_to_stamp, sta
 # in the reader's history (KEEP_LAST 1000 lost a fifth of 10000 commands sent in 1 s)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+# the ECU's writers keep their last 1000 commands for a reader that matches late (TRANSIENT_LOCAL):
+# a plant that starts or restarts while the engine runs reads them once, until it joins, so that
+# a command sent before its reader matched is not missed (a writer that keeps none, e.g. an ECU
+# of your own, does not match this reader, and that is no error)
+COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _doubles(row: np.ndarray) -> array.array:
@@ -89,8 +97,13 @@ class PlantNode(Node):
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._history = None
         if not fanout:
             self.create_subscription(SolenoidCommand, engine_topic(ns, command_topic(cyl)), self.on_command, COMMAND_QOS)
+            self._history = self.create_subscription(
+                SolenoidCommand, engine_topic(ns, command_topic(cyl)),
+                lambda m: self.plant.on_history(m, stamp_to_s(m.header.stamp)), COMMAND_HISTORY_QOS,
+                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
         if not fanout:
             self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC), self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
@@ -140,6 +153,9 @@ class PlantNode(Node):
     def on_crank(self, msg: CrankState):
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                    self._gate() if not self.plant.joined else None, msg.acceleration)
+        if self._history is not None and self.plant.joined:  # the history is read: joined
+            self.destroy_subscription(self._history)
+            self._history = None
         for log in tick.logs:
             self._log(log.level, log.text, log.throttle)
         if tick.batch is not None:
