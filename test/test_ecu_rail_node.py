@@ -65,3 +65,20 @@ def test_ecu_node_refuses_bad_rail_ids_by_name(ros_context, value, name):
     from hvts_ros.nodes.ecu_node import EcuNode
     with pytest.raises(ParameterError, match=rf"'{name.replace('[', '.').replace(']', '.')}' = "):
         EcuNode(context=ros_context, parameter_overrides=BASE + [Parameter('rail_ids', value=value)])
+
+
+def test_the_ecu_of_a_graph_follows_each_rail_of_its_engine(domain_id):
+    """One rail per plant_container (two rails): the ECU process hears both (its diagnostics give
+    each rail's newest pressure)."""
+    from hvts_ros.harness import EngineGraph
+    with EngineGraph(domain_id=domain_id, cylinders=2, valves_per_cylinder=2, rpm=5000, rail='process',
+                     processes=True, plants_per_process=2) as g:
+        assert sorted(g.rails) == ['rail1', 'rail2']
+        g.run_cycles(3, timeout=120)
+        end = time.monotonic() + 5
+        while time.monotonic() < end and not {'rail_pressure_pa/rail1', 'rail_pressure_pa/rail2'} <= set(
+                (g.diagnostic('hvts/ecu') or (0, '', {}))[2]):
+            g.spin_for(0.1)
+        values = g.diagnostic('hvts/ecu')[2]
+    for r in ('rail1', 'rail2'):
+        assert 13e6 < float(values[f'rail_pressure_pa/{r}']) < 15.3e6, (r, values)
