@@ -5,9 +5,9 @@ For each speed and valve type (intake, exhaust) one actuation is simulated offli
 physics core, exactly as the engine runs it at constant speed: the commands are timed by the
 ECU's feed-forward (ecu.ValveSchedule: OPEN the opening delay before the map's opening angle,
 CLOSE the closing delay before its closing angle, both angles interpolated in the timing
-map at that speed), so that the lift crosses the timing threshold at the map's angles. The
-valves of an engine do not interact in this model (each has its own supply line), so one
-valve per type is exact for the engine.
+map at that speed), so that the lift crosses the timing threshold at the map's angles. Each
+valve is fed by its own supply line (the paper's model, `--rail none`), so that one valve
+per type is exact for such an engine; a shared rail couples them (docs/model.md).
 
 The camshaft (CamProfile) is the conventional baseline: a symmetric 3-4-5 polynomial lift
 law (rise y = h (10 u^3 - 15 u^4 + 6 u^5) over half the duration, the mirror image back;
@@ -30,6 +30,10 @@ Columns of sweep.csv (SI units; one row per speed or parameter value and valve t
   peak_acceleration_cam_m_s2
   supply_energy_j      hydraulic energy drawn per actuation [J]
   hydraulic_power_w    that energy times actuations per second (rpm / 120) [W per valve]
+  energy_throttling_j, energy_friction_j, energy_cushion_j, energy_leakage_j   where it goes
+                       (model.energy): throttling in the spool, friction, cushions, piston leakage
+  energy_other_j       contacts, tank return, external work and stored energy
+  energy_balance_j     supply energy minus the parts (the quadrature's residual)
 """
 from __future__ import annotations
 
@@ -42,6 +46,7 @@ import numpy as np
 
 from .ecu import DEFAULT_MAP, ValveSchedule, map_weights
 from .engine import rpm_to_rad_s
+from .model.energy import PARTS, energy_split
 from .model.integrator import C_LIFT, C_T, C_VEL
 from .model.params import ParameterError, ValveParams
 from .model.valve import Valve
@@ -54,7 +59,9 @@ COLUMNS = ('rpm', 'valve', 'parameter', 'value',
            'peak_lift_hydraulic_m', 'peak_velocity_m_s', 'seating_velocity_m_s',
            'peak_acceleration_hydraulic_m_s2', 'peak_acceleration_hydraulic_outside_cushions_m_s2',
            'peak_acceleration_cam_m_s2',
-           'supply_energy_j', 'hydraulic_power_w')
+           'supply_energy_j', 'hydraulic_power_w',
+           'energy_throttling_j', 'energy_friction_j', 'energy_cushion_j', 'energy_leakage_j',
+           'energy_other_j', 'energy_balance_j')
 RISE_345_AT = 0.5  # the 3-4-5 rise ends at half the duration (symmetric profile)
 
 
@@ -163,6 +170,9 @@ def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = No
     o_c, c_c = _crossings(th, yc, params.timing_lift_threshold)
     area_cam_rad = float(np.trapezoid(yc, np.radians(th)))
     energy = float(ev.get('supply_energy', math.nan))
+    # the split over the actuation's own span, from the start to its seating (as supply_energy)
+    split = energy_split(params, s[t <= ev.get('t_seat', t[-1])])
+    other = sum(split[k] for k in PARTS if k not in ('throttling', 'friction', 'cushion', 'leakage'))
     return dict(rpm=rpm, valve=kind, time_area_hydraulic_m_s=area_t, time_area_cam_m_s=area_cam_rad / omega,
                 crank_angle_area_hydraulic_m_rad=area_t * omega, crank_angle_area_cam_m_rad=area_cam_rad,
                 opening_deg_hydraulic=o_h, closing_deg_hydraulic=c_h, opening_deg_cam=o_c,
@@ -172,7 +182,10 @@ def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = No
                 peak_acceleration_hydraulic_m_s2=float(acc.max()),
                 peak_acceleration_hydraulic_outside_cushions_m_s2=float(acc[mid].max()) if mid.any() else math.nan,
                 peak_acceleration_cam_m_s2=cam.peak_acceleration(omega),
-                supply_energy_j=energy, hydraulic_power_w=energy * rpm / 120.0)
+                supply_energy_j=energy, hydraulic_power_w=energy * rpm / 120.0,
+                energy_throttling_j=split['throttling'], energy_friction_j=split['friction'],
+                energy_cushion_j=split['cushion'], energy_leakage_j=split['leakage'], energy_other_j=other,
+                energy_balance_j=split['balance'])
 
 
 def parse_vary(text: str) -> tuple[str, np.ndarray]:

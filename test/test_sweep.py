@@ -75,3 +75,14 @@ def test_cli_writes_the_documented_columns(tmp_path):
     r = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'sweep', '--rpm', '2000,x', '--out', str(out)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "'--rpm'" in r.stderr
+
+
+def test_energy_split_columns_add_up_to_the_supply_energy():
+    from hvts_ros.sweep import actuation
+    from hvts_ros.model.params import ValveParams
+    for rpm in (1000.0, 7000.0):
+        r = actuation(ValveParams(), rpm, 'exhaust')
+        parts = sum(r[k] for k in ('energy_throttling_j', 'energy_friction_j', 'energy_cushion_j',
+                                   'energy_leakage_j', 'energy_other_j'))
+        assert abs(r['supply_energy_j'] - parts) < 1e-4 * r['supply_energy_j'], r
+        assert r['energy_throttling_j'] > r['energy_cushion_j'] > r['energy_leakage_j'] > 0.0
