@@ -941,6 +941,10 @@ class EcuCore:
         ours = tuple(vid for vid in valve_ids if vid in self.valves)
         track = self.rails.get(rail_id)
         if track is None or track.valve_ids != ours:
+            for vid in (track.valve_ids if track is not None else ()):  # valves this rail no longer feeds
+                v = self.valves[vid]
+                if vid not in ours and v.rail == rail_id:
+                    v.rail, v.sens, v.dp_open, v.dp_close = None, None, 0.0, 0.0
             if not ours:
                 self.rails.pop(rail_id, None)
                 return

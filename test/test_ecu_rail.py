@@ -109,6 +109,18 @@ def test_without_rail_samples_nothing_changes():
     assert runs[0] == runs[1] == runs[2] and len(runs[0]) > 20
 
 
+def test_valves_follow_the_rail_that_names_them():
+    ecu = EcuCore(1, 2)
+    a, b = 'cyl1_intake1', 'cyl1_exhaust1'
+    ecu.on_rail('left', [a, b, 'cyl7_intake1'], [1e-4], [14.9e6])
+    assert sorted(ecu.rails) == ['left'] and ecu.rails['left'].valve_ids == (a, b)
+    ecu.on_rail('right', [b], [1e-4], [14.7e6])  # b moved to another rail
+    assert ecu.valves[b].rail == 'right' and ecu.rails['left'].valve_ids == (a,)
+    ecu.on_rail('left', [], [2e-4], [14.9e6])    # a rail feeding none of ours any more
+    assert sorted(ecu.rails) == ['right'] and ecu.valves[a].rail is None and ecu.valves[a].sens is None
+    assert dict(ecu.health()[2])['rail_pressure_pa/right'] == '14700000'
+
+
 class RailEngine(CoreEngine):
     """The core loop with every plant on one RailBank (as a plant_container of the whole engine
     hosts them) and the rail's samples reaching the ECU after each tick (the RailState batches)."""
