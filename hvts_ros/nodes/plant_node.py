@@ -97,10 +97,11 @@ class PlantNode(Node):
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self._history = None
         if not fanout:
             self.create_subscription(SolenoidCommand, engine_topic(ns, command_topic(cyl)), self.on_command, COMMAND_QOS)
-            self._history = self.create_subscription(
+            # (kept after the join, when the core ignores it: destroying a subscription whose QoS
+            # event handler the EventsExecutor holds ends the executor with InvalidHandle)
+            self.create_subscription(
                 SolenoidCommand, engine_topic(ns, command_topic(cyl)),
                 lambda m: self.plant.on_history(m, stamp_to_s(m.header.stamp)), COMMAND_HISTORY_QOS,
                 event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
@@ -153,9 +154,6 @@ class PlantNode(Node):
     def on_crank(self, msg: CrankState):
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                    self._gate() if not self.plant.joined else None, msg.acceleration)
-        if self._history is not None and self.plant.joined:  # the history is read: joined
-            self.destroy_subscription(self._history)
-            self._history = None
         for log in tick.logs:
             self._log(log.level, log.text, log.throttle)
         if tick.batch is not None:
