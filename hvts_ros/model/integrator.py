@@ -98,29 +98,41 @@ def new_monitor(state: np.ndarray) -> np.ndarray:
 
 
 @njit(**_INLINE)
-def _rk4_col(S, j, t, h, P, LD, PU, K1, K2, K3, K4, T, Q):
+def _feed(FEED, j, tau):
+    """The supply lines' upstream pressures PU of FEED = (PU, p0, slope): as they are (p0 = 0),
+    or valve j's line fed at p0 + slope tau, tau [s] into the step (a rail's pressure over a
+    step, linear: _step_rail_located)."""
+    PU, p0, slope = FEED
+    if p0 > 0.0:
+        PU[j] = p0 + slope * tau
+    return PU
+
+
+@njit(**_INLINE)
+def _rk4_col(S, j, t, h, P, LD, FEED, K1, K2, K3, K4, T, Q):
     """One classical RK4 step of size h from time t on valve j, in place on its column of S.
 
     Butcher tableau 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6. Arrays are the flat
-    (rows x NB) views of rhs_range; LD the loads (stage_forces). The same operations, in the
-    same order, as _rk4_all, so that a valve stepped alone and in a bank agree to the bit.
+    (rows x NB) views of rhs_range; LD the loads (stage_forces), FEED the supply (_feed). The
+    same operations, in the same order, as _rk4_all, so that a valve stepped alone and in a
+    bank agree to the bit.
     """
     hh = 0.5 * h
     jj = np.uint64(j)
-    rhs_range(S, P, stage_forces(LD, t, j, j + 1), PU, K1, Q, j, j + 1)
+    rhs_range(S, P, stage_forces(LD, t, j, j + 1), _feed(FEED, j, 0.0), K1, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K1[r]
     T[np.uint64(S_CMD * NB) + jj] = S[np.uint64(S_CMD * NB) + jj]
-    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), PU, K2, Q, j, j + 1)
+    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), _feed(FEED, j, hh), K2, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K2[r]
-    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), PU, K3, Q, j, j + 1)
+    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), _feed(FEED, j, hh), K3, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + h * K3[r]
-    rhs_range(T, P, stage_forces(LD, t + h, j, j + 1), PU, K4, Q, j, j + 1)
+    rhs_range(T, P, stage_forces(LD, t + h, j, j + 1), _feed(FEED, j, h), K4, Q, j, j + 1)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
@@ -274,7 +286,7 @@ def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
 
 
 @njit(**_INLINE)
-def _step_located(S, Sf, j, t, h, P, Pf, LD, PU, K1, K2, K3, K4, T, Q, X0, G0, G1):
+def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
     X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
@@ -289,7 +301,7 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, PU, K1, K2, K3, K4, T, Q, X0, G0, G
     """
     for i in range(N_STATE):
         X0[i, j] = S[i, j]
-    _rk4_col(Sf, j, t, h, Pf, LD, PU, K1, K2, K3, K4, T, Q)
+    _rk4_col(Sf, j, t, h, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
     _switches(S, j, P, G1)
     first = -1
     f_first = 2.0
@@ -320,7 +332,7 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, PU, K1, K2, K3, K4, T, Q, X0, G0, G
             hc = 0.5 * (a + b)
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(Sf, j, t, hc, Pf, LD, PU, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, t, hc, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
         gc = G1[first, j]
         if (gc > 0.0) == (gb > 0.0):
@@ -338,7 +350,7 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, PU, K1, K2, K3, K4, T, Q, X0, G0, G
     if hc != b:
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
-        _rk4_col(Sf, j, t, b, Pf, LD, PU, K1, K2, K3, K4, T, Q)
+        _rk4_col(Sf, j, t, b, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
     for i in range(N_SWITCH):
         G0[i, j] = G1[i, j]
@@ -395,6 +407,7 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd,
     Tf = T.reshape(T.size)
     Qf = Q.reshape(Q.size)
     PU = P[P_PS_SET]  # every supply line fed at its own set point p_set
+    FEED = (PU, 0.0, 0.0)
     LD = (FE, GL, TAB, CR, np.empty(N))
     t_start = k0 * dt
     for j in range(n):
@@ -450,12 +463,12 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd,
                         y0 = S[S_Y, j]
                         v0 = S[S_V, j]
                         if n_loc < MAX_LOCATIONS:
-                            hs = _step_located(S, Sf, j, tcur, hs_max, P, Pf, LD, PU, K1f, K2f, K3f, K4f, Tf, Qf,
+                            hs = _step_located(S, Sf, j, tcur, hs_max, P, Pf, LD, FEED, K1f, K2f, K3f, K4f, Tf, Qf,
                                                X0, G0, G1)
                         else:
                             for i in range(N_STATE):
                                 X0[i, j] = S[i, j]
-                            _rk4_col(Sf, j, tcur, hs_max, Pf, LD, PU, K1f, K2f, K3f, K4f, Tf, Qf)
+                            _rk4_col(Sf, j, tcur, hs_max, Pf, LD, FEED, K1f, K2f, K3f, K4f, Tf, Qf)
                             _switches(S, j, P, G0)
                             hs = hs_max
                         results[j, R_RK4] += 1
@@ -576,11 +589,18 @@ def _hold_out(S, S0, R, R0, n, A):
 
 @njit(**_JIT)
 def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
-                       X0, XR, G0, G1):
+                       X0, XR, G0, G1, PUL):
     """One coupled RK4 (sub)step of at most h that stops at the first contact onset of any
-    valve fed by the rail (_step_located for the coupled system: the crossing of the earliest
-    switching function found by regula falsi on the step length). Returns the length stepped;
-    X0/XR <- the start, G0 <- the switching functions at the new state."""
+    valve fed by the rail (_step_located for the coupled system). Returns the length stepped;
+    X0/XR <- the start, G0 <- the switching functions at the new state.
+
+    The crossing is located on the valve that crosses first alone (_step_located), its line fed
+    along the rail pressure of the full coupled step taken linearly over the step (the rail
+    moves by about 1e-5 of itself in a step: the crossing time moves by far less than
+    SWITCH_TOL), then the coupled system steps to that length; should the coupled step land
+    short of the crossing, regula falsi on the coupled step length finishes the location.
+    One valve's work per iteration instead of the bank's.
+    """
     for i in range(N_STATE):
         for j in range(n):
             X0[i, j] = S[i, j]
@@ -608,48 +628,68 @@ def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, 
             for i in range(N_SWITCH):
                 G0[i, j] = G1[i, j]
         return h
-    a = 0.0
-    b = h
-    ga = G0[first, first_j]
-    gb = G1[first, first_j]
-    kept = 0
-    hc = h
-    for _ in range(60):
-        if b - a <= SWITCH_TOL:
-            break
-        den = ga - gb
-        hc = a + (b - a) * (ga / den if den != 0.0 else 0.5)
-        if not (a < hc < b):
-            hc = 0.5 * (a + b)
+    gs = G0[first, first_j] > 0.0  # the start's side of the crossing function
+    # the crossing valve alone, its line fed along the step's rail pressure
+    slope = (R[R_P] - XR[R_P]) / h
+    for i in range(N_STATE):
+        S[i, first_j] = X0[i, first_j]
+    for i in range(N_SWITCH):
+        G1[i, first_j] = G0[i, first_j]
+    b = _step_located(S, Sf, first_j, t, h, P, Pf, LD, (PUL, XR[R_P], slope), K1, K2, K3, K4, T, Q,
+                      X0, G1, G0)
+    # the coupled system to that length (X0 still holds the start)
+    for i in range(N_STATE):
+        for j in range(n):
+            S[i, j] = X0[i, j]
+    for i in range(N_RAIL):
+        R[i] = XR[i]
+    _rk4_rail(Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+    _hold_out(S, X0, R, XR, n, A)
+    _switches(S, first_j, P, G1)
+    if (G1[first, first_j] > 0.0) == gs and b < h:
+        # short of the crossing: regula falsi on the coupled step over [b, h]
+        a = b
+        ga = G1[first, first_j]
         for i in range(N_STATE):
             for j in range(n):
                 S[i, j] = X0[i, j]
         for i in range(N_RAIL):
             R[i] = XR[i]
-        _rk4_rail(Sf, n, R, RP, t, hc, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+        _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
         _hold_out(S, X0, R, XR, n, A)
         _switches(S, first_j, P, G1)
-        gc = G1[first, first_j]
-        if (gc > 0.0) == (gb > 0.0):
-            b = hc
-            gb = gc
-            if kept == -1:
-                ga *= 0.5
-            kept = -1
-        else:
-            a = hc
-            ga = gc
-            if kept == 1:
-                gb *= 0.5
-            kept = 1
-    if hc != b:
-        for i in range(N_STATE):
-            for j in range(n):
-                S[i, j] = X0[i, j]
-        for i in range(N_RAIL):
-            R[i] = XR[i]
-        _rk4_rail(Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-        _hold_out(S, X0, R, XR, n, A)
+        b = h
+        gb = G1[first, first_j]
+        hc = b
+        for _ in range(60):
+            if b - a <= SWITCH_TOL:
+                break
+            den = ga - gb
+            hc = a + (b - a) * (ga / den if den != 0.0 else 0.5)
+            if not (a < hc < b):
+                hc = 0.5 * (a + b)
+            for i in range(N_STATE):
+                for j in range(n):
+                    S[i, j] = X0[i, j]
+            for i in range(N_RAIL):
+                R[i] = XR[i]
+            _rk4_rail(Sf, n, R, RP, t, hc, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+            _hold_out(S, X0, R, XR, n, A)
+            _switches(S, first_j, P, G1)
+            if (G1[first, first_j] > 0.0) != gs:
+                b = hc
+                gb = G1[first, first_j]
+            else:
+                a = hc
+                ga = G1[first, first_j]
+        if hc != b:
+            for i in range(N_STATE):
+                for j in range(n):
+                    S[i, j] = X0[i, j]
+            for i in range(N_RAIL):
+                R[i] = XR[i]
+            _rk4_rail(Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+            _hold_out(S, X0, R, XR, n, A)
     for j in range(n):
         if A[j] != 0.0:
             _switches(S, j, P, G0)
@@ -691,6 +731,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
     R0 = np.empty(N_RAIL)
     XR = np.empty(N_RAIL)
     PU = np.empty(N)
+    PUL = np.empty(N)  # a located valve's own line pressure (_step_rail_located)
     LD = (FE, GL, TAB, CR, np.empty(N))
     A = np.zeros(N)
     ic = np.zeros(N, np.int64)
@@ -765,7 +806,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                     hs_max = t_to - tcur
                     if n_loc < MAX_LOCATIONS:
                         hs = _step_rail_located(S, Sf, n, R, RP, tcur, hs_max, P, Pf, LD, PU, A, K1f, K2f, K3f, K4f,
-                                                Tf, Qf, RK, RT, X0, XR, G0, G1)
+                                                Tf, Qf, RK, RT, X0, XR, G0, G1, PUL)
                     else:
                         for i in range(N_STATE):
                             for j in range(n):
