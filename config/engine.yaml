@@ -42,6 +42,22 @@
     piston_diameter: 0.010         # [m]
     sample_decimation: 10          # publish every 10th RK4 step (100 us at dt = 10 us)
     publish_period: 0.02           # [s] a state batch (200 samples at 100 us) every 20 ms of sim time
+    gas_load: none                 # none | wiebe | motored | trace: cylinder pressure on the valve heads
+    cylinder:                      # the cylinder and its valve heads (model/cylinder.py), e.g.
+      compression_ratio: 10.5      # [1]
+      heat_release: 700.0          # [J] per cycle (wiebe)
+
+/**/plant_container:
+  ros__parameters:
+    # with rail_id set (hvts bench --rail engine does), one supply rail feeds the container's valves
+    rail:                          # the rail (model/params.py RailParams), e.g.
+      pump_flow: 1.5e-3            # [m^3/s] largest pump delivery (90 L/min)
+      pump_pressure: 15.0e6        # [Pa] compensator setting
+      accumulator_volume: 0.5e-3   # [m^3] gas volume at precharge
+
+/**/joint_state_node:
+  ros__parameters:
+    max_lag: 0.5                   # [s] of sim time a tick waits for a silent valve before it is published
 
 /**/recorder_node:
   ros__parameters:

@@ -29,7 +29,8 @@ def test_every_node_process_runs_from_the_shipped_config(domain_id, tmp_path, pl
     cfg = tmp_path / 'engine.yaml'  # the shipped file, one valve value changed to read it back
     cfg.write_text(CONFIG.read_text().replace('piston_diameter: 0.010', 'piston_diameter: 0.011'))
     with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, domain_id=domain_id,
-                     params_file=cfg, record=bag, plants_per_process=plants_per_process) as g:
+                     params_file=cfg, record=bag, plants_per_process=plants_per_process, joint_states=True,
+                     rail='none' if plants_per_process == 1 else 'engine') as g:
         g.run_cycles(3, timeout=180)
         events = list(g.obs.events)
         # the file's /**/plant_node section reaches namespaced plants, alone or in a container
@@ -38,7 +39,7 @@ def test_every_node_process_runs_from_the_shipped_config(domain_id, tmp_path, pl
         crank = next(p for p in g.procs if p.hvts_exe == 'crank_node')
         log = g.log_tail(crank, 100000)
         exes = sorted(p.hvts_exe for p in g.procs)
-    assert exes == sorted(['crank_node', 'ecu_node', 'recorder_node']
+    assert exes == sorted(['crank_node', 'ecu_node', 'recorder_node', 'joint_state_node']
                           + (['plant_node'] * 2 if plants_per_process == 1 else ['plant_container']))
     assert 'use_sim_time forced to false' in log and 'ready: lockstep' in log
     assert {e.valve_id for e in events} == {'cyl1_intake1', 'cyl1_exhaust1'}
