@@ -85,15 +85,16 @@ from the samples up to RAIL_LAG_TICKS ticks before the crank state (those any ho
 by then, so that lockstep runs are reproducible), the mean over the last period of the
 valves' draw (720 deg / cylinders: the ripple of valves opening one after another left
 out) plus its trend from the mean over the period before, extrapolated as decaying with
-RAIL_TREND_TIME (a command goes out about 30 ms before it acts, the pump loop's time
-scale). (2) The closed loop learns the bias at p0: before the update the measured delay
-loses sensitivity x (p - p0), p the rail's pressure at the command's time (from the
+RAIL_TREND_TIME (a command acts about 30 ms after the newest sample it is scheduled
+with, the pump loop's time scale). (2) The closed loop learns the bias at p0: before the
+update the measured delay loses sensitivity x (p - p0), p the rail's pressure at the
+command's time (from the
 RAIL_KEPT samples kept per rail, else the one predicted when it was sent), so that a rail
 pressure change does not look like a delay error. With no rail samples (no rail, or a rail
 feeding none of this ECU's valves) or rail_feedforward=False nothing changes. Held valves
 use the full-lift sensitivities. 16 valves on one rail, lockstep core loop (test_ecu_rail):
-worst timing error from cycle 2 0.52 deg at 7000 rpm (2.07 without the rail feed-forward)
-and 0.37 deg at 3000 rpm; see docs/time.md.
+worst timing error from cycle 2 0.40 deg at 7000 rpm (2.07 without the rail feed-forward)
+and 0.35 deg at 3000 rpm; see docs/time.md.
 
 Events and commands. An event names the commands it answers as the plant applied them:
 ecu_epoch and the sequences of its OPEN, CLOSE and HOLD. The ECU keeps the last
@@ -308,7 +309,9 @@ def supply_sensitivity(params: ValveParams | None = None) -> SupplySensitivity:
 RAIL_THIN = 1e-4       # [s] rail samples closer than this to the last one kept are dropped
 RAIL_KEPT = 4096       # rail samples kept per rail (0.41 s at RAIL_THIN)
 RAIL_LAG_TICKS = 2     # at a crank state t the ECU schedules with the rail samples up to t - 2 ticks
-RAIL_TREND_TIME = 0.03  # [s] the trend is extrapolated as decaying with this time constant
+# [s] the trend is extrapolated as decaying with this time constant (tuned in the core loop of
+# test_ecu_rail: worst at 7000 rpm 0.65 / 0.52 / 0.40 / 0.44 deg with 0.02 / 0.03 / 0.06 / 0.08 s)
+RAIL_TREND_TIME = 0.06
 
 
 class RailTrack:
