@@ -825,6 +825,7 @@ class EcuCore:
         self.ticks_without_signal = 0
         self.crank_lost = False
         self.crank_states_refused = 0
+        self.refused_at = None         # sim time of the last crank state refused as a jump [s]
         self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
         self.events_other_epoch = 0    # events answering another ECU's commands (not used)
         self.events_unmatched = 0      # events of this epoch naming no OPEN kept (not used)
@@ -982,6 +983,14 @@ class EcuCore:
             return p - v.sens.p_ref
         return sent.rail_dp if sent is not None and math.isfinite(sent.rail_dp) else 0.0
 
+    def _follows_refused(self, t: float) -> bool:
+        """True for a crank state far ahead that follows the last one refused within
+        max_crank_step: two in a row are no stray stamp but a clock that ran on without this
+        ECU (left out of a lockstep while it lagged, or its process stalled): it follows the
+        clock again instead of refusing every later state."""
+        prev, self.refused_at = self.refused_at, t
+        return prev is not None and 0.0 < t - prev <= self.mon['max_crank_step']
+
     # scheduling -------------------------------------------------------------------
     def on_crank(self, t: float, angle: float, speed: float, setpoint: float, cycle: int = 0,
                  crank_signal: bool = True, now: float | None = None, acceleration: float = 0.0) -> EcuOutput:
@@ -999,7 +1008,8 @@ class EcuCore:
             self.crank = CrankTrack(maxlen=1)
             self.last_clock = -math.inf
             self.last_crank_t = None
-        elif math.isfinite(self.last_clock) and t - self.last_clock > self.mon['max_crank_step']:
+        elif (math.isfinite(self.last_clock) and t - self.last_clock > self.mon['max_crank_step']
+              and not self._follows_refused(t)):
             self.crank_states_refused += 1
             self._raise(out.faults, 'crank_time_jump', 'crank',
                         f'{self.crank_states_refused} crank states refused: t = {t:.6g} s is '

@@ -53,7 +53,9 @@ cut off, also with the valve closed and in real time): ERROR until a command com
 
 Crank states further than max_crank_step [s] ahead of the plant time are refused and
 counted (a stray stamp would otherwise make the plant integrate, allocate and publish
-for the whole gap); a time before the plant's is a new run of the clock.
+for the whole gap), except the second of two in a row that follow each other (a clock
+that ran on without this plant, left out of a lockstep: it joins it afresh at rest); a
+time before the plant's is a new run of the clock.
 
 Numerical guard: a non-finite state, a negative absolute pressure or a lift far past
 the stroke (the integrator's status) puts the plant in its safe state: the valve at
@@ -222,6 +224,7 @@ class PlantCore:
         self.ignored_stuck = 0
         self.ignored_before_join = 0
         self.crank_states_refused = 0
+        self._refused_at = None      # sim time of the last crank state refused as a jump [s]
         self.commands_received = 0   # commands for this valve that reached on_command
         self.lost_commands = 0       # gaps in the sequence of the stream followed
         self.heard = (0, 0)          # newest (ecu_epoch, sequence) heard for this valve
@@ -428,6 +431,13 @@ class PlantCore:
             # the clock went back: a new run (the crank restarted); join it afresh
             self._new_run(out, t)
         if self.joined and t - self.valve.t > self.settings['max_crank_step']:
+            prev, self._refused_at = self._refused_at, t
+            if prev is not None and 0.0 < t - prev <= self.settings['max_crank_step']:
+                # two in a row far ahead: no stray stamp but a clock that ran on without this plant
+                # (left out of a lockstep, or its process stalled): join it afresh, at rest
+                self._new_run(out, t, f'the clock ran {t - self.valve.t:.3f} s ahead of the plant (two crank '
+                                      'states in a row): joining it afresh at rest')
+        if self.joined and t - self.valve.t > self.settings['max_crank_step']:
             self.crank_states_refused += 1
             out.logs.append(Log(WARN, f'{self.valve_id}: crank state refused: t = {t:.6g} s is '
                                       f'{t - self.valve.t:.6g} s ahead of the plant (limit max_crank_step '
@@ -462,10 +472,10 @@ class PlantCore:
         out.alarm = out.alarm or (self._level() == ERROR and not was_error)
         return out
 
-    def _new_run(self, out: Tick, t: float):
+    def _new_run(self, out: Tick, t: float, why: str = ''):
         self.crank_motion = None
-        out.logs.append(Log(OK, f'{self.valve_id}: the clock went back to t = {t:.6f} s: '
-                                'joining the new run at rest'))
+        out.logs.append(Log(WARN if why else OK, f'{self.valve_id}: {why}' if why else
+                            f'{self.valve_id}: the clock went back to t = {t:.6f} s: joining the new run at rest'))
         self.joined = False
         self.prev_clock = math.nan
         self.valve.jump_to(t)

@@ -429,3 +429,19 @@ def test_a_second_plant_for_a_valve_is_an_error_and_its_events_are_not_used():
     eng.step = real_step
     eng.run_cycles(6)
     assert _faults(eng) == {}
+
+
+def test_an_ecu_left_behind_by_the_clock_follows_it_again():
+    """One crank state far ahead is refused (a stray stamp); a second that follows it within
+    max_crank_step is a clock that ran on without the ECU (left out of a lockstep while it
+    lagged): the ECU follows it and schedules again instead of refusing every later state."""
+    core = EcuCore(cylinders=1, valves_per_cylinder=2)
+    w = 2 * math.pi * 50.0
+    for k in range(10):
+        core.on_crank(k * 0.005, (k * 0.005 * w) % (4 * math.pi), w, w)
+    assert core.on_crank(3.0, 0.0, w, w).commands == [] and core.crank_states_refused == 1
+    sent = []
+    for k in range(1, 40):
+        t = 3.0 + k * 0.005
+        sent += core.on_crank(t, ((t - 3.0) * w) % (4 * math.pi), w, w).commands
+    assert core.crank_states_refused == 1 and sent and min(c.execution_time for c in sent) > 3.0

@@ -330,3 +330,18 @@ def test_a_silent_ecu_is_an_error_while_the_crank_turns():
         q.on_crank(0.005 * k, 0.0, 0.0, 0.0)
     assert q.health()[0] == OK
 
+
+
+def test_a_plant_left_behind_by_the_clock_joins_it_afresh():
+    """One crank state far ahead is a stray stamp (refused); a second one that follows it is a
+    clock that ran on without the plant (left out of a lockstep): the plant joins it at rest
+    instead of refusing every later state."""
+    p = joined()
+    run(p, 0.02)
+    assert not p.on_crank(2.0, 0.0, W, W).joined and p.crank_states_refused == 1
+    tick = p.on_crank(2.005, 0.0, W, W)
+    assert 'ahead of the plant' in tick.logs[0].text and p.crank_states_refused == 1
+    p.on_command(cmd(OPEN, 2.02, 1, epoch=EPOCH), stamp=2.005)  # the running stream heard
+    for k in range(2, 6):
+        tick = p.on_crank(2.005 + k * 0.005, 0.0, W, W)
+    assert tick.joined and p.valve.t == pytest.approx(2.03) and p.commands_applied == 1
