@@ -4,8 +4,8 @@ sampled, the bag and its analysis checked.
     .venv/bin/python benchmarks/bench_soak.py --engine-seconds 600          # 10 min of engine time
     .venv/bin/python benchmarks/bench_soak.py --engine-seconds 3600 --no-processes
 
-It runs `hvts bench` (lockstep, 3000 rpm, 4 cylinders x 4 valves, recorded, one process
-per node by default) for the cycles of --engine-seconds, reads the engine time from the
+It runs `hvts bench` (lockstep, 3000 rpm, 4 cylinders x 4 valves, recorded, node processes
+with the plants in one plant_container, each valve with its own supply: --rail none) for the cycles of --engine-seconds, reads the engine time from the
 bench's progress lines and samples the resident set size (VmRSS, /proc) of the bench and
 of every process it started every --sample-every seconds of wall time. After --warm-up
 seconds of engine time it fits a line to each process's RSS over engine time and prints
@@ -100,6 +100,8 @@ def main(argv=None) -> int:
     ap.add_argument('--processes', action=argparse.BooleanOptionalAction, default=True,
                     help='one process per node (default) or everything in the bench process')
     ap.add_argument('--plants-per-process', type=int, default=1, help='plants per plant_container process')
+    ap.add_argument('--rail', choices=['engine', 'process', 'none'], default='none',
+                    help="the bench's supply (default none: each valve its own regulated supply, the paper's)")
     ap.add_argument('--warm-up', type=float, default=60.0, help='engine time before the fit [s]')
     ap.add_argument('--sample-every', type=float, default=5.0, help='wall time between RSS samples [s]')
     ap.add_argument('--out', default='out/soak', help='the bench output folder (bag, summary.json)')
@@ -109,7 +111,7 @@ def main(argv=None) -> int:
     params.write_text('/**/plant_node:\n  ros__parameters:\n    sample_decimation: 100\n')
     cmd = [sys.executable, '-m', 'hvts_ros.cli', 'bench', '--mode', 'lockstep', '--rpm', str(args.rpm),
            '--cycles', str(cycles), '--out', args.out, '--params', str(params),
-           '--processes' if args.processes else '--no-processes']
+           '--rail', args.rail, '--processes' if args.processes else '--no-processes']
     if args.processes and args.plants_per_process > 1:
         cmd += ['--plants-per-process', str(args.plants_per_process)]
     print('[soak] ' + ' '.join(cmd), flush=True)
