@@ -26,13 +26,12 @@ the RK4 step at each stage's crank angle (cubic, C1) from a uniform table (TABLE
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .params import ParameterError, _check_range, _p
+from .params import ParameterError, ParamSet, _p
 
 TABLE_POINTS = 2880  # 0.25 deg per entry over the 720 deg cycle
 OVERLAP_DEG = 20.0   # the trace goes from exhaust to intake pressure over +-20 deg about 0 deg
@@ -40,7 +39,7 @@ CYCLE = 4.0 * math.pi
 
 
 @dataclass(frozen=True)
-class CylinderParams:
+class CylinderParams(ParamSet):
     """One cylinder and the heads of its valves (SI units; crank angles in degrees of the
     cylinder's own cycle, 0 = its intake TDC)."""
 
@@ -83,27 +82,8 @@ class CylinderParams:
     trace_pressures: tuple = field(default=(), metadata=dict(
         unit='Pa', description='cylinder pressures (absolute) at trace_angles_deg', source='given by the user'))
 
-    @classmethod
-    def spec(cls) -> dict[str, dict]:
-        return {f.name: dict(f.metadata, default=f.default) for f in dataclasses.fields(cls)}
-
-    def replace(self, **changes) -> 'CylinderParams':
-        unknown = set(changes) - set(self.spec())
-        if unknown:
-            name = sorted(unknown)[0]
-            raise ParameterError(name, changes[name], 'one of the CylinderParams names', 'unknown parameter')
-        return dataclasses.replace(self, **changes)
-
     def validate(self) -> 'CylinderParams':
-        for name, m in self.spec().items():
-            value = getattr(self, name)
-            if 'choices' in m:
-                if value not in m['choices']:
-                    raise ParameterError(name, value, ' or '.join(repr(c) for c in m['choices']))
-            elif name.startswith('trace_'):
-                continue
-            else:
-                _check_range(name, value, m)
+        self.check_fields()
         if self.connecting_rod_length <= self.stroke / 2:
             raise ParameterError('connecting_rod_length', self.connecting_rod_length,
                                  f'> stroke/2 = {self.stroke / 2} m')

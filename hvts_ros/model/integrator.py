@@ -587,6 +587,18 @@ def _hold_out(S, S0, R, R0, n, A):
                 S[i, j] = S0[i, j]
 
 
+@njit(**_INLINE)
+def _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR):
+    """The coupled step of length h again from the start held in X0 (valves) and XR (rail)."""
+    for i in range(N_STATE):
+        for j in range(n):
+            S[i, j] = X0[i, j]
+    for i in range(N_RAIL):
+        R[i] = XR[i]
+    _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+    _hold_out(S, X0, R, XR, n, A)
+
+
 @njit(**_JIT)
 def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
                        X0, XR, G0, G1, PUL):
@@ -638,25 +650,13 @@ def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, 
     b = _step_located(S, Sf, first_j, t, h, P, Pf, LD, (PUL, XR[R_P], slope), K1, K2, K3, K4, T, Q,
                       X0, G1, G0)
     # the coupled system to that length (X0 still holds the start)
-    for i in range(N_STATE):
-        for j in range(n):
-            S[i, j] = X0[i, j]
-    for i in range(N_RAIL):
-        R[i] = XR[i]
-    _rk4_rail(Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-    _hold_out(S, X0, R, XR, n, A)
+    _rail_step_from(S, Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
     _switches(S, first_j, P, G1)
     if (G1[first, first_j] > 0.0) == gs and b < h:
         # short of the crossing: regula falsi on the coupled step over [b, h]
         a = b
         ga = G1[first, first_j]
-        for i in range(N_STATE):
-            for j in range(n):
-                S[i, j] = X0[i, j]
-        for i in range(N_RAIL):
-            R[i] = XR[i]
-        _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-        _hold_out(S, X0, R, XR, n, A)
+        _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
         _switches(S, first_j, P, G1)
         b = h
         gb = G1[first, first_j]
@@ -668,13 +668,7 @@ def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, 
             hc = a + (b - a) * (ga / den if den != 0.0 else 0.5)
             if not (a < hc < b):
                 hc = 0.5 * (a + b)
-            for i in range(N_STATE):
-                for j in range(n):
-                    S[i, j] = X0[i, j]
-            for i in range(N_RAIL):
-                R[i] = XR[i]
-            _rk4_rail(Sf, n, R, RP, t, hc, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-            _hold_out(S, X0, R, XR, n, A)
+            _rail_step_from(S, Sf, n, R, RP, t, hc, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
             _switches(S, first_j, P, G1)
             if (G1[first, first_j] > 0.0) != gs:
                 b = hc
@@ -683,13 +677,7 @@ def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, 
                 a = hc
                 ga = G1[first, first_j]
         if hc != b:
-            for i in range(N_STATE):
-                for j in range(n):
-                    S[i, j] = X0[i, j]
-            for i in range(N_RAIL):
-                R[i] = XR[i]
-            _rk4_rail(Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-            _hold_out(S, X0, R, XR, n, A)
+            _rail_step_from(S, Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
     for j in range(n):
         if A[j] != 0.0:
             _switches(S, j, P, G0)

@@ -44,8 +44,58 @@ def _p(default: float, unit: str, lo: float, hi: float, description: str, source
         description=description, source=source))
 
 
+class ParamSet:
+    """What every parameter set of the model (a frozen dataclass of `_p` fields) offers: its
+    spec, names, replace and from_mapping that name an unknown parameter, and the range (or
+    `choices`) check of every field. A tuple field (a measured trace) is checked by its class."""
+
+    @classmethod
+    def spec(cls) -> dict[str, dict]:
+        """name -> metadata (unit, lo, hi, description, source, default; or choices)."""
+        return {f.name: dict(f.metadata, default=f.default) for f in dataclasses.fields(cls)}
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def replace(self, **changes):
+        unknown = set(changes) - set(self.names())
+        if unknown:
+            name = sorted(unknown)[0]
+            raise ParameterError(name, changes[name], f'one of the {type(self).__name__} names',
+                                 'unknown parameter')
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], base=None, validate: bool = True):
+        spec = cls.spec()
+        conv = {}
+        for name, value in values.items():
+            if name not in spec:
+                raise ParameterError(name, value, f'one of the {cls.__name__} names', 'unknown parameter')
+            m = spec[name]
+            conv[name] = (value if 'choices' in m else tuple(value) if isinstance(m['default'], tuple)
+                          else _to_float(name, value, m))
+        p = (base or cls()).replace(**conv)
+        return p.validate() if validate else p
+
+    def check_fields(self) -> None:
+        """Every field within its range (or one of its choices)."""
+        for name, m in self.spec().items():
+            value = getattr(self, name)
+            if 'choices' in m:
+                if value not in m['choices']:
+                    raise ParameterError(name, value, ' or '.join(repr(c) for c in m['choices']))
+            elif not isinstance(m['default'], tuple):
+                _check_range(name, value, m)
+
+    def validate(self):
+        self.check_fields()
+        return self
+
+
 @dataclass(frozen=True)
-class ValveParams:
+class ValveParams(ParamSet):
     """Physical and numerical parameters of one valve plant (SI units)."""
 
     # --- supply and oil -------------------------------------------------------
@@ -209,41 +259,6 @@ class ValveParams:
 
     # ------------------------------------------------------------------------
     @classmethod
-    def spec(cls) -> dict[str, dict]:
-        """name -> metadata (unit, lo, hi, description, source, default)."""
-        out = {}
-        for f in dataclasses.fields(cls):
-            out[f.name] = dict(f.metadata, default=f.default)
-        return out
-
-    @classmethod
-    def names(cls) -> list[str]:
-        return [f.name for f in dataclasses.fields(cls)]
-
-    def replace(self, **changes) -> 'ValveParams':
-        unknown = set(changes) - set(self.names())
-        if unknown:
-            name = sorted(unknown)[0]
-            raise ParameterError(name, changes[name], 'one of the ValveParams names',
-                                 'unknown parameter')
-        return dataclasses.replace(self, **changes)
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any], base: 'ValveParams | None' = None,
-                     validate: bool = True) -> 'ValveParams':
-        base = base or cls()
-        conv = {}
-        for name, value in values.items():
-            if name not in cls.spec():
-                raise ParameterError(name, value, 'one of the ValveParams names',
-                                     'unknown parameter')
-            conv[name] = _to_float(name, value, cls.spec()[name])
-        p = base.replace(**conv)
-        if validate:
-            p.validate()
-        return p
-
-    @classmethod
     def from_yaml(cls, path: str | Path, node: str = 'plant_node') -> 'ValveParams':
         """Load from a ROS parameter YAML: merges `/**` and `<node>` sections'
         ros__parameters, keeping only valve parameters (others are node settings)."""
@@ -252,11 +267,7 @@ class ValveParams:
         return cls.from_mapping(known)
 
     def validate(self) -> 'ValveParams':
-        spec = self.spec()
-        for name in self.names():
-            value = getattr(self, name)
-            m = spec[name]
-            _check_range(name, value, m)
+        self.check_fields()
         if self.rod_diameter >= self.piston_diameter:
             raise ParameterError('rod_diameter', self.rod_diameter,
                                  f'0 <= rod_diameter < piston_diameter = {self.piston_diameter} m',
@@ -348,7 +359,7 @@ class ValveParams:
 
 
 @dataclass(frozen=True)
-class RailParams:
+class RailParams(ParamSet):
     """The shared supply rail of several valves (SI units): a pump with a pressure compensator
     (or a fixed flow), a relief valve, an accumulator and the rail's oil, feeding every valve
     of the rail through that valve's own supply line (ValveParams supply_conductance G_s and
@@ -409,41 +420,8 @@ class RailParams:
         2e5, 'Pa', 1.0, 5e6, 'width of the smooth onset of the accumulator capacitance at the '
         'precharge', 'numerical regularisation: 2 % of the precharge', lo_open=True)
 
-    @classmethod
-    def spec(cls) -> dict[str, dict]:
-        return {f.name: dict(f.metadata, default=f.default) for f in dataclasses.fields(cls)}
-
-    @classmethod
-    def names(cls) -> list[str]:
-        return [f.name for f in dataclasses.fields(cls)]
-
-    def replace(self, **changes) -> 'RailParams':
-        unknown = set(changes) - set(self.names())
-        if unknown:
-            name = sorted(unknown)[0]
-            raise ParameterError(name, changes[name], 'one of the RailParams names', 'unknown parameter')
-        return dataclasses.replace(self, **changes)
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any], base: 'RailParams | None' = None) -> 'RailParams':
-        spec = cls.spec()
-        conv = {}
-        for name, value in values.items():
-            if name not in spec:
-                raise ParameterError(name, value, 'one of the RailParams names', 'unknown parameter')
-            conv[name] = value if 'choices' in spec[name] else _to_float(name, value, spec[name])
-        return (base or cls()).replace(**conv).validate()
-
     def validate(self) -> 'RailParams':
-        spec = self.spec()
-        for name in self.names():
-            m = spec[name]
-            value = getattr(self, name)
-            if 'choices' in m:
-                if value not in m['choices']:
-                    raise ParameterError(name, value, ' or '.join(repr(c) for c in m['choices']))
-            else:
-                _check_range(name, value, m)
+        self.check_fields()
         if self.relief_pressure <= self.pump_pressure and self.pump_control == 'pressure':
             raise ParameterError('relief_pressure', self.relief_pressure,
                                  f'> pump_pressure = {self.pump_pressure:g} Pa',

@@ -355,6 +355,15 @@ class ValveBank:
         return samples, evs
 
 
+def _check_joins(bank, params: ValveParams, what: str) -> None:
+    """A valve may join `bank` (SharedBank, RailBank): room for it, and the bank's dt."""
+    if len(bank.members) >= bank.max_members:
+        raise ParameterError(f'valves of {what}', len(bank.members) + 1, f'at most {bank.max_members}')
+    if params.dt != bank.dt:
+        raise ParameterError('dt', params.dt, f'{bank.dt} s, the dt of the other valves of {what}',
+                             'one bank, one grid')
+
+
 class SharedBank:
     """The valves of one process on one grid, integrated together, each behind a Valve API.
 
@@ -389,12 +398,7 @@ class SharedBank:
 
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
                validate: bool = True) -> 'BankValve':
-        if len(self.members) >= self.max_members:
-            raise ParameterError('members of a shared bank', len(self.members) + 1,
-                                 f'at most {self.max_members}')
-        if params.dt != self.dt:
-            raise ParameterError('dt', params.dt, f'{self.dt} s, the dt of the valves this process '
-                                 'already integrates together', 'one bank, one grid')
+        _check_joins(self, params, 'a shared bank')
         m = BankValve(self, len(self.members), params, decimation, t0, validate)
         self.members.append(m)
         return m
@@ -543,11 +547,7 @@ class RailBank:
 
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
                validate: bool = True) -> 'RailValve':
-        if len(self.members) >= self.max_members:
-            raise ParameterError('valves of a rail', len(self.members) + 1, f'at most {self.max_members}')
-        if params.dt != self.dt:
-            raise ParameterError('dt', params.dt, f'{self.dt} s, the dt of the rail\'s other valves',
-                                 'one rail, one grid')
+        _check_joins(self, params, 'a rail')
         self.rail.validate_for([m.params for m in self.members] + [params])
         if not self.members:
             self.RP = pack_rail(self.rail, params)
