@@ -31,10 +31,19 @@ class ParameterError(ValueError):
         self.name = name
         self.value = value
         self.allowed = allowed
+        self.reason = reason
         msg = f'parameter {name!r} = {value!r} is invalid: allowed {allowed}'
         if reason:
             msg += f' ({reason})'
         super().__init__(msg)
+
+
+def prefixed(prefix: str, make):
+    """make(), with a ParameterError's parameter named as <prefix>.<name> (a ROS parameter group)."""
+    try:
+        return make()
+    except ParameterError as exc:
+        raise ParameterError(f'{prefix}.{exc.name}', exc.value, exc.allowed, exc.reason) from None
 
 
 def _p(default: float, unit: str, lo: float, hi: float, description: str, source: str,

@@ -7,7 +7,7 @@ import sys
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..model.params import ParameterError
+from ..model.params import ParameterError, prefixed
 from ..schema import check_number, s_to_sec_nanosec, stamp_to_s  # noqa: F401 (stamp_to_s: for the nodes)
 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -96,7 +96,10 @@ def declare_gas_load(node) -> dict:
     cylinders = declare(node, 'cylinders', 4, "the engine's cylinders (their firing order places this "
                         "valve's cylinder in the cycle)", 1, 16, read_only=True)
     values = declare_spec(node, 'cylinder', CylinderParams.spec(), skip=('combustion',))
-    return dict(gas_load=gas_load, cylinder=CylinderParams(**values), n_cylinders=cylinders)
+    cylinder = CylinderParams(**values)
+    if gas_load in choices[1:]:  # checked here, to name the parameters as the node has them
+        prefixed('cylinder', lambda: cylinder.replace(combustion=gas_load).validate())
+    return dict(gas_load=gas_load, cylinder=cylinder, n_cylinders=cylinders)
 
 
 def check_range(name, value, lo, hi, unit=''):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from hvts_msgs.msg import RailState
 
-from ..model.params import RailParams
+from ..model.params import RailParams, prefixed
 from ..rail import RAIL_COLUMN, RailCore
 from ..schema import rail_state_topic
 from .common import RELIABLE, declare, declare_spec, s_to_stamp
@@ -18,8 +18,8 @@ def declare_rail(node, sample_decimation: int) -> RailCore | None:
                       'feeds them all', read_only=True)
     if not rail_id:
         return None
-    return RailCore(rail_id, RailParams.from_mapping(declare_spec(node, 'rail', RailParams.spec())),
-                    sample_decimation)
+    values = declare_spec(node, 'rail', RailParams.spec())
+    return RailCore(rail_id, prefixed('rail', lambda: RailParams.from_mapping(values)), sample_decimation)
 
 
 class RailPublisher:
