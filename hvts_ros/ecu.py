@@ -148,6 +148,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .engine import CYCLE, CrankTrack, angle_error, cylinder_offset, parse_valve_id, valve_ids
+from .model.cylinder import CylinderParams, pressure_trace
 from .model.equations import NB
 from .model.integrator import M_PEAK_LIFT, M_T_OPEN
 from .model.params import ParameterError, ValveParams
@@ -216,6 +217,7 @@ class Sent:
     hold_delay: float = math.nan   # HOLD: its delay after the OPEN [s]
     weights: tuple = ()            # HOLD: the map weights it was sent with
     rail_dp: float = math.nan      # OPEN, CLOSE: rail pressure predicted for it - the reference [Pa]
+    gas: float = 0.0               # OPEN, CLOSE: the gas load's share of the delay it was sent with [s]
 
 
 @dataclass(frozen=True)
@@ -375,6 +377,90 @@ class RailTrack:
         slope = (m1 - float(ps[b:a].mean())) / period
         h = max(t - t1, 0.0)
         return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
+
+
+GAS_LOADS = ('none',) + CylinderParams.spec()['combustion']['choices']  # the plants' gas_load choices
+GAS_OPEN_AT = 1e-3   # [s] OPEN of the offline gas-load runs (as nominal_delays)
+GAS_ITER = 4         # fixed-point steps of the offline gas-load runs (the last moves < 0.5 us at 7000 rpm)
+GAS_RPM_MIN = 100.0  # [rpm] a map point below this is run at this speed (the crank must turn)
+
+
+class GasDelays(NamedTuple):
+    """One valve's delays with its cylinder's gas load at one map point, as corrections to the
+    feed-forward's tables (delay_table, or hold_branch at the point's HOLD delay)."""
+    d_open: float    # opening delay with the gas load - the table's [s]
+    d_close: float   # closing delay with the gas load - the table's at the same OPEN -> CLOSE time [s]
+
+
+@functools.lru_cache(maxsize=8)
+def _cylinder_trace(cylinder: CylinderParams) -> np.ndarray:
+    return pressure_trace(cylinder)
+
+
+def _gas_run(p: ValveParams, close_at: float, hold_delay: float | None, load) -> tuple[float, float]:
+    """(OPEN -> threshold up, CLOSE -> threshold down) [s] of one offline actuation: OPEN at
+    GAS_OPEN_AT, HOLD hold_delay after it (None: full lift), CLOSE at close_at [s]; load =
+    (trace, head area, port pressure, phase, crank angle at t = 0, speed): the gas load on a
+    crank turning at constant speed. nan without an event."""
+    from .model.valve import Valve
+    v = Valve(p, validate=False)
+    trace, area, p_port, phase, theta0, w = load
+    v.set_cylinder_trace(trace)
+    v.set_gas_load(area, p_port, phase)
+    v.set_crank(0.0, theta0, w, 0.0)
+    v.command(GAS_OPEN_AT, 'open')
+    if hold_delay is not None:
+        v.command(GAS_OPEN_AT + hold_delay, 'hold')
+    v.command(close_at, 'close')
+    events = v.advance_to(close_at + CLOSE_TAIL).events
+    if not events:
+        return math.nan, math.nan
+    return events[0]['t_open'] - GAS_OPEN_AT, events[0]['t_close'] - close_at
+
+
+@functools.lru_cache(maxsize=512)
+def gas_load_delays(params: ValveParams, cylinder: CylinderParams, kind: str, phase: float, rpm: float,
+                    open_deg: float, close_deg: float, hold_delay: float | None = None) -> GasDelays:
+    """The delays of one valve at one timing-map point with its cylinder's gas load, from offline
+    runs of the physics core with the cylinder's pressure trace on the valve head (kind
+    'intake' or 'exhaust'; phase: its cylinder's intake TDC in the engine cycle [rad]) on a
+    crank turning at rpm [rpm], the lift crossing the threshold at open_deg and close_deg [deg
+    of the cylinder's cycle] (the command times found by GAS_ITER fixed-point steps from the
+    delays with the load). Returned as corrections to the feed-forward's tables at the run's
+    own OPEN -> CLOSE time, so that at the map point the schedule has the loaded valve's delays
+    (the correction then also takes out the tables' interpolation error there: up to 10 us
+    where the closing delay dips, at 3.5 ms from OPEN to CLOSE). hold_delay: OPEN -> HOLD [s]
+    of a partial lift (None: full lift). ParameterError naming gas_load if the loaded valve
+    does not open and close."""
+    p = params
+    w = max(rpm, GAS_RPM_MIN) * 2.0 * math.pi / 60.0
+    span = math.radians(close_deg - open_deg) / w  # threshold up -> threshold down [s]
+    tab = delay_table(p)
+    br = hold_branch(p) if hold_delay is not None else None
+    if br is not None:
+        ff_open = br.d_open_at(hold_delay)
+        ff_close = functools.partial(br.close_delay_at, hold_delay)
+    else:
+        ff_open = tab.d_open
+        ff_close = lambda open_for: float(np.interp(open_for, tab.open_for, tab.d_close))  # noqa: E731
+    d_o, d_c = ff_open, ff_close(math.inf)
+    trace = _cylinder_trace(cylinder)
+    area, p_port = cylinder.head_area(kind), cylinder.port_pressure(kind)
+    dd = (0.0, 0.0)
+    for _ in range(GAS_ITER):
+        t_open = GAS_OPEN_AT + d_o
+        close_at = t_open + span - d_c
+        theta0 = phase + math.radians(open_deg) - w * t_open  # the threshold crossing at open_deg
+        g_o, g_c = _gas_run(p, close_at, hold_delay, (trace, area, p_port, phase, theta0, w))
+        if not (math.isfinite(g_o) and math.isfinite(g_c)):
+            raise ParameterError('gas_load', cylinder.combustion, 'a gas load the valve opens and closes against',
+                                 f'the {kind} valve gives no event with it at {rpm:g} rpm, {open_deg:g} to '
+                                 f'{close_deg:g} deg')
+        dd = (g_o - ff_open, g_c - ff_close(close_at - GAS_OPEN_AT))
+        # (the closing step damped: at 7000 rpm the exhaust closes where its delay falls off steeply
+        # with the OPEN -> CLOSE time, and the undamped step overshoots)
+        d_o, d_c = g_o, 0.5 * (d_c + g_c)
+    return GasDelays(*dd)
 
 
 HOLD_SCAN = 10e-6        # [s] step of the coarse scan of the peak lift over the HOLD delay
@@ -617,6 +703,7 @@ class ValveSchedule:
         self.rail: str | None = None    # the supply rail feeding it (None: its own regulated supply)
         self.sens: SupplySensitivity | None = None  # of self.params, once a rail feeds it
         self.dp_open = self.dp_close = 0.0  # rail pressure predicted - sens.p_ref at the next OPEN, CLOSE [Pa]
+        self.gas: list[GasDelays] | None = None  # per map point, the cylinder's gas load (None: no gas load)
 
     @property
     def d_open0(self) -> float:
@@ -648,12 +735,36 @@ class ValveSchedule:
         after the last OPEN sent (the delay and the CLOSE time depend on each other:
         fixed-point steps from the settled delay, each far below a microsecond off at the
         table's steepest)."""
-        d = self.close_delay0(math.inf, self.open_hold) + self.bias_close + self.rail_close(math.inf)
+        gas = self.gas_close
+        d = self.close_delay0(math.inf, self.open_hold) + gas + self.bias_close + self.rail_close(math.inf)
         if math.isfinite(self.open_exec):
             for _ in range(2 if math.isnan(self.open_hold) else 3):
                 open_for = t_close - d - self.open_exec
-                d = self.close_delay0(open_for, self.open_hold) + self.bias_close + self.rail_close(open_for)
+                d = self.close_delay0(open_for, self.open_hold) + gas + self.bias_close + self.rail_close(open_for)
         return d
+
+    @property
+    def gas_open(self) -> float:
+        """The gas load's share of the opening delay at the current speed [s] (0: no gas load)."""
+        return sum(self.gas[i].d_open * w for i, w in self.weights) if self.gas is not None else 0.0
+
+    @property
+    def gas_close(self) -> float:
+        """The gas load's share of the closing delay at the current speed [s] (0: no gas load)."""
+        return sum(self.gas[i].d_close * w for i, w in self.weights) if self.gas is not None else 0.0
+
+    def set_gas(self, cylinder: CylinderParams | None, tmap: dict):
+        """The gas load's share of the delays at each map point (gas_load_delays at the point's
+        speed, angles and HOLD delay, with this valve's parameters and cylinder phase); cylinder
+        None or a head without area: no gas load."""
+        if cylinder is None or cylinder.head_area(self.kind) == 0.0:
+            self.gas = None
+            return
+        holds = [h.delay for h in self.hold_points] if self.hold_points is not None else None
+        opens, closes = tmap[f'{self.kind}_open_deg'], tmap[f'{self.kind}_close_deg']
+        self.gas = [gas_load_delays(self.params, cylinder, self.kind, self.offset, rpm, opens[i], closes[i],
+                                    holds[i] if holds is not None else None)
+                    for i, rpm in enumerate(tmap['timing_map_rpm'])]
 
     def rail_close(self, open_for: float) -> float:
         """The closing delay's change with the rail pressure predicted for the next CLOSE, a CLOSE
@@ -666,7 +777,7 @@ class ValveSchedule:
         rail pressure predicted for the next OPEN) [s]."""
         h = self.hold
         rail = self.sens.d_open * self.dp_open if self.sens is not None else 0.0
-        return self.d_open_ff(h.delay if h is not None else math.nan) + self.bias_open + rail
+        return self.d_open_ff(h.delay if h is not None else math.nan) + self.gas_open + self.bias_open + rail
 
     @property
     def d_close(self) -> float:
@@ -797,9 +908,15 @@ class EcuCore:
 
     def __init__(self, cylinders: int = 4, valves_per_cylinder: int = 4, timing_map: dict | None = None,
                  closed_loop: bool = True, loop_gain: float = 0.8, lead_time: float = 0.025,
-                 monitor: dict | None = None, epoch: int | None = None, rail_feedforward: bool = True):
+                 monitor: dict | None = None, epoch: int | None = None, rail_feedforward: bool = True,
+                 gas_load: str = 'none', cylinder: CylinderParams | None = None):
         check_number('cylinders', cylinders, 1, 16, '', integer=True)
         check_number('valves_per_cylinder', valves_per_cylinder, 2, 4, '', integer=True)
+        if gas_load not in GAS_LOADS:
+            raise ParameterError('gas_load', gas_load, ' or '.join(repr(c) for c in GAS_LOADS))
+        # the engine's cylinders as the plants have them (plant.PlantCore's gas_load, cylinder)
+        self.gas_cylinder = (None if gas_load == 'none'
+                             else (cylinder or CylinderParams()).replace(combustion=gas_load).validate())
         self.n_cyl = cylinders
         self.map = validate_timing_map(dict(DEFAULT_MAP, **(timing_map or {})))
         self.closed_loop = bool(closed_loop)
@@ -834,6 +951,7 @@ class EcuCore:
         self._last_watch = None
         for v in self.valves.values():
             v.set_lift_map(self.map[f'{v.kind}_lift'])
+            v.set_gas(self.gas_cylinder, self.map)
         self._apply_map(0.0)
 
     # configuration --------------------------------------------------------------
@@ -856,6 +974,7 @@ class EcuCore:
             lifts = f'{v.kind}_lift'
             if new[lifts] != old[lifts] or len(new['timing_map_rpm']) != len(old['timing_map_rpm']):
                 v.set_lift_map(new[lifts])
+            v.set_gas(self.gas_cylinder, new)
         self._apply_map(self.rpm)
 
     def set_monitor(self, name: str, value: float):
@@ -886,6 +1005,7 @@ class EcuCore:
         """The parameters of the plant of one valve: its feed-forward is computed from them."""
         v = self.valves[valve_id]
         v.set_params(params.validate(), self.map)
+        v.set_gas(self.gas_cylinder, self.map)
         v.set_targets(*(float(np.interp(self.rpm, self.map['timing_map_rpm'], self.map[f'{v.kind}_{e}_deg']))
                         for e in ('open', 'close')), v.weights)
 
@@ -1087,7 +1207,8 @@ class EcuCore:
     def _command(self, v: ValveSchedule, command, exec_time, target, now, target_lift=0.0) -> EcuCommand:
         v.seq += 1
         dp = v.dp_open if command == Command.OPEN else v.dp_close if command == Command.CLOSE else math.nan
-        v.keep(v.seq, Sent(Command(command), exec_time, rail_dp=dp if v.sens is not None else math.nan))
+        gas = v.gas_open if command == Command.OPEN else v.gas_close if command == Command.CLOSE else 0.0
+        v.keep(v.seq, Sent(Command(command), exec_time, rail_dp=dp if v.sens is not None else math.nan, gas=gas))
         # the engine cycle of the target angle: the next one when the target lies behind the
         # crank (with the lead a command can be sent in the cycle before its target's)
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
@@ -1126,7 +1247,8 @@ class EcuCore:
         d_close = e.closing_time - e.close_command_time
         held = v.sent.get(e.hold_sequence)
         held = held if held is not None and held.command == Command.HOLD else None
-        d_open_ff = v.d_open_ff(held.hold_delay if held is not None else math.nan)  # as sent
+        # as sent: at the actuation's HOLD delay, with the gas load's share it was scheduled with
+        d_open_ff = v.d_open_ff(held.hold_delay if held is not None else math.nan) + opened.gas
         v.errors_deg.append((math.degrees(angle_error(e.opening_angle, e.target_opening_angle)),
                              math.degrees(angle_error(e.closing_angle, e.target_closing_angle))))
         if math.isfinite(e.min_supply_pressure) and e.min_supply_pressure < self.mon['supply_pressure_min']:
@@ -1159,7 +1281,7 @@ class EcuCore:
                 d_open -= v.sens.d_open * self._rail_at(v, e.open_command_time, opened)
                 d_close -= v.sens.close_at(open_for) * self._rail_at(v, e.close_command_time, closed)
             v.bias_open += self.gain * (d_open - d_open_ff - v.bias_open)
-            v.bias_close += self.gain * (d_close - v.close_delay0(open_for, h_used) - v.bias_close)
+            v.bias_close += self.gain * (d_close - v.close_delay0(open_for, h_used) - closed.gas - v.bias_close)
             if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
                 # from the HOLD delay that produced this peak, not the newest one: at speed the
                 # next OPEN and HOLD are sent before this event arrives, and correcting the newest
