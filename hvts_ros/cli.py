@@ -87,7 +87,12 @@ def cmd_bench(args) -> int:
     if args.plants_per_process > 1 and not args.processes:
         raise ParameterError('--plants-per-process', args.plants_per_process,
                              '1 without --processes (in one process every node already shares it)')
-    return run_bench(args)
+    try:
+        return run_bench(args)
+    except ParameterError as exc:  # the harness names its arguments: name them as the flags
+        if exc.name in ('rail', 'plants_per_process', 'gas_load', 'cylinders'):
+            raise ParameterError('--' + exc.name.replace('_', '-'), exc.value, exc.allowed, exc.reason) from None
+        raise
 
 
 def cmd_sweep(args) -> int:

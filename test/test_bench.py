@@ -88,6 +88,9 @@ def test_bad_options_are_refused_and_every_option_has_help_with_its_default():
     assert p.returncode == 2 and "'--max-timing-error'" in p.stderr
     p = bench('--namespace', '/engine a', '--cycles', 1)
     assert p.returncode == 2 and "'--namespace'" in p.stderr and 'Traceback' not in p.stderr
+    # one rail for the engine cannot span four plant containers: named as the flag, before any node
+    p = bench('--processes', '--plants-per-process', 4, '--cycles', 1)
+    assert p.returncode == 2 and "'--rail'" in p.stderr and "'process'" in p.stderr and 'Traceback' not in p.stderr
     from hvts_ros.cli import build_parser
     ap = build_parser()
     subs = next(a for a in ap._actions if a.__class__.__name__ == '_SubParsersAction')
