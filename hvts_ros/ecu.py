@@ -88,13 +88,16 @@ out) plus its trend from the mean over the period before, extrapolated as decayi
 RAIL_TREND_TIME (a command acts about 30 ms after the newest sample it is scheduled
 with, the pump loop's time scale). (2) The closed loop learns the bias at p0: before the
 update the measured delay loses sensitivity x (p - p0), p the rail's pressure at the
-command's time (from the
-RAIL_KEPT samples kept per rail, else the one predicted when it was sent), so that a rail
-pressure change does not look like a delay error. With no rail samples (no rail, or a rail
-feeding none of this ECU's valves) or rail_feedforward=False nothing changes. Held valves
-use the full-lift sensitivities. 16 valves on one rail, lockstep core loop (test_ecu_rail):
-worst timing error from cycle 2 0.40 deg at 7000 rpm (2.07 without the rail feed-forward)
-and 0.35 deg at 3000 rpm; see docs/time.md.
+command's time (from the RAIL_KEPT samples kept per rail, else the one predicted when it
+was sent), so that a rail pressure change does not look like a delay error. With no rail
+samples (no rail, or a rail feeding none of this ECU's valves) or rail_feedforward=False
+nothing changes. A held valve closes from its partial lift with another slope (-25 to -90
+us/MPa): its sensitivities are tabulated over the branch's HOLD delays and CLOSE times
+(held_supply_sensitivity) and taken at the actuation's own HOLD delay. 16 valves on one
+rail, lockstep core loop (test_ecu_rail): worst timing error from cycle 2 0.40 deg at 7000
+rpm (2.07 without the rail feed-forward) and 0.35 deg at 3000 rpm; at partial lift (3 / 4
+mm) 0.24 deg at 7000 rpm (0.49 without, 1.10 with the full-lift sensitivities); see
+docs/time.md.
 
 Events and commands. An event names the commands it answers as the plant applied them:
 ecu_epoch and the sequences of its OPEN, CLOSE and HOLD. The ECU keeps the last
@@ -599,6 +602,45 @@ def hold_branch(params: ValveParams | None = None) -> HoldBranch | None:
                       np.array(CLOSE_GRID), d_close)
 
 
+class HeldSensitivity(NamedTuple):
+    """How the delays of a held actuation (partial lift) move with the supply pressure, over
+    the HOLD delays and OPEN -> CLOSE times of the branch's closing-delay table."""
+    rows: np.ndarray       # HOLD delays [s] (HoldBranch.rows)
+    d_open: np.ndarray     # d(opening delay) / d(supply pressure) with each [s/Pa]
+    open_for: np.ndarray   # OPEN -> CLOSE command intervals [s] (CLOSE_GRID)
+    d_close: np.ndarray    # (rows, open_for): d(closing delay) / d(supply pressure) [s/Pa]
+
+    def open_at(self, d: float) -> float:
+        return float(np.interp(d, self.rows, self.d_open))
+
+    def close_at(self, d: float, open_for: float) -> float:
+        col = [np.interp(open_for, self.open_for, row) for row in self.d_close]
+        return float(np.interp(d, self.rows, col))
+
+
+@functools.lru_cache(maxsize=64)
+def held_supply_sensitivity(params: ValveParams | None = None) -> HeldSensitivity | None:
+    """supply_sensitivity for held actuations: the branch's table runs (HOLD_ROWS x CLOSE_GRID)
+    at supply_pressure p0 (1 +- SUPPLY_STEP), at the same HOLD delays (a held valve closes from
+    its partial lift with -25 to -90 us/MPa, against -84 from full lift). None without a branch."""
+    p = params or ValveParams()
+    br = hold_branch(p)
+    if br is None:
+        return None
+    runs = [(float(r), sw) for r in br.rows for sw in CLOSE_GRID]
+    lo, hi = (_held_runs(replace(p, supply_pressure=p.supply_pressure * (1.0 + s)), runs)
+              for s in (-SUPPLY_STEP, SUPPLY_STEP))
+    span = 2.0 * SUPPLY_STEP * p.supply_pressure
+    d = np.array([[(h[k] - l[k]) / span for h, l in zip(hi, lo)] for k in (1, 2)]).reshape(2, len(br.rows),
+                                                                                       len(CLOSE_GRID))
+    for row in d.reshape(-1, len(CLOSE_GRID)):  # a run without an event: its neighbours'
+        ok = np.isfinite(row)
+        if not ok.any():
+            return None
+        row[~ok] = np.interp(np.array(CLOSE_GRID)[~ok], np.array(CLOSE_GRID)[ok], row[ok])
+    return HeldSensitivity(br.rows, d[0, :, -1], np.array(CLOSE_GRID), d[1])
+
+
 @functools.lru_cache(maxsize=256)
 def hold_delay(target_lift: float, params: ValveParams | None = None, name: str = 'lift') -> HoldPoint:
     """The delay from OPEN to HOLD on the branch whose peak lift is target_lift [s], and d peak
@@ -769,14 +811,31 @@ class ValveSchedule:
     def rail_close(self, open_for: float) -> float:
         """The closing delay's change with the rail pressure predicted for the next CLOSE, a CLOSE
         open_for [s] after its OPEN [s] (0 without a rail)."""
-        return self.sens.close_at(open_for) * self.dp_close if self.sens is not None else 0.0
+        return self.supply_close(open_for, self.open_hold) * self.dp_close if self.sens is not None else 0.0
+
+    def held_sens(self, hold_delay: float) -> HeldSensitivity | None:
+        return (held_supply_sensitivity(self.params)
+                if math.isfinite(hold_delay) and self.branch is not None else None)
+
+    def supply_open(self, hold_delay: float = math.nan) -> float:
+        """d(opening delay) / d(supply pressure) [s/Pa] of an actuation held hold_delay [s] after
+        its OPEN (nan: full lift); a valve on a rail only."""
+        hs = self.held_sens(hold_delay)
+        return hs.open_at(hold_delay) if hs is not None else self.sens.d_open
+
+    def supply_close(self, open_for: float, hold_delay: float = math.nan) -> float:
+        """d(closing delay) / d(supply pressure) [s/Pa] for a CLOSE open_for [s] after the OPEN of
+        an actuation held hold_delay [s] after it (nan: full lift); a valve on a rail only."""
+        hs = self.held_sens(hold_delay)
+        return hs.close_at(hold_delay, open_for) if hs is not None else self.sens.close_at(open_for)
 
     @property
     def d_open(self) -> float:
         """OPEN command -> threshold crossing, as scheduled now (at the current HOLD delay and the
         rail pressure predicted for the next OPEN) [s]."""
         h = self.hold
-        rail = self.sens.d_open * self.dp_open if self.sens is not None else 0.0
+        rail = (self.supply_open(h.delay if h is not None else math.nan) * self.dp_open
+                if self.sens is not None else 0.0)
         return self.d_open_ff(h.delay if h is not None else math.nan) + self.gas_open + self.bias_open + rail
 
     @property
@@ -1078,6 +1137,8 @@ class EcuCore:
                 v = self.valves[vid]
                 if v.rail != rail_id:
                     v.rail, v.sens = rail_id, supply_sensitivity(v.params)
+                    if v.branch is not None:  # (its offline runs now, not when a command is due)
+                        held_supply_sensitivity(v.params)
             for rid in [r for r, tr in self.rails.items() if r != rail_id]:  # rails left without valves
                 tr = self.rails[rid]
                 tr.valve_ids = tuple(vid for vid in tr.valve_ids if self.valves[vid].rail == rid)
@@ -1278,8 +1339,8 @@ class EcuCore:
             h_used = held.hold_delay if held is not None else math.nan
             open_for = e.close_command_time - e.open_command_time
             if v.sens is not None:  # the delays at the reference pressure: the bias is the model's error
-                d_open -= v.sens.d_open * self._rail_at(v, e.open_command_time, opened)
-                d_close -= v.sens.close_at(open_for) * self._rail_at(v, e.close_command_time, closed)
+                d_open -= v.supply_open(h_used) * self._rail_at(v, e.open_command_time, opened)
+                d_close -= v.supply_close(open_for, h_used) * self._rail_at(v, e.close_command_time, closed)
             v.bias_open += self.gain * (d_open - d_open_ff - v.bias_open)
             v.bias_close += self.gain * (d_close - v.close_delay0(open_for, h_used) - closed.gas - v.bias_close)
             if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):

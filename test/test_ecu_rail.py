@@ -11,7 +11,8 @@ import pytest
 from core_loop import CoreEngine, deg_err
 
 from hvts_ros import ecu as ecu_mod
-from hvts_ros.ecu import RAIL_KEPT, RailTrack, EcuCore, nominal_delays, supply_sensitivity
+from hvts_ros.ecu import (RAIL_KEPT, EcuCore, RailTrack, held_supply_sensitivity, hold_delay, nominal_delays,
+                          supply_sensitivity)
 from hvts_ros.model.integrator import CR_P, CR_T
 from hvts_ros.model.params import ValveParams
 from hvts_ros.plant import PlantCore
@@ -36,6 +37,26 @@ def test_sensitivities_predict_the_delays_at_another_supply_pressure():
         assert abs(d_open - (d_open0 + s.d_open * dp)) < 1e-6
         assert abs(d_close - (d_close0 + s.close_at(sw) * dp)) < 2e-6, sw  # (curvature: 1.8 us at 3.5 ms)
         assert abs(d_close - d_close0) > 5e-6  # (the rail pressure matters at this CLOSE time)
+
+
+def test_held_sensitivities_predict_the_held_delays_at_another_supply_pressure():
+    """A held valve (partial lift) closes from its lift with another slope than from full lift:
+    the held table gives the delays of a run at p0 - 0.5 MPa within 2 us, where the full-lift
+    slope misses by more than 10 us."""
+    p = ValveParams()
+    hs, s = held_supply_sensitivity(p), supply_sensitivity(p)
+    dp = -0.5e6
+    low = replace(p, supply_pressure=p.supply_pressure + dp)
+    worst_full = 0.0
+    for lift in (2e-3, 4e-3):
+        d = hold_delay(lift, p).delay
+        for close_at in (3e-3, 5e-3, 8e-3):
+            (_, o0, c0), = ecu_mod._held_runs(p, [(d, close_at)])
+            (_, o1, c1), = ecu_mod._held_runs(low, [(d, close_at)])
+            assert abs(o1 - (o0 + hs.open_at(d) * dp)) < 1e-6
+            assert abs(c1 - (c0 + hs.close_at(d, close_at) * dp)) < 2e-6, (lift, close_at)
+            worst_full = max(worst_full, abs(c1 - (c0 + s.close_at(close_at) * dp)))
+    assert worst_full > 10e-6
 
 
 def test_rail_track_is_bounded_thinned_and_reads_the_level_under_the_ripple():
@@ -156,6 +177,21 @@ def test_timing_on_a_rail_within_a_degree_from_cycle_2(rpm):
     print(f'{rpm} rpm on one rail, worst / median timing error from cycle 2 per seed [deg]:',
           ', '.join(f'{w:.3f} / {m:.3f}' for w, m in res))
     assert max(w for w, _ in res) <= 1.0
+
+
+def test_partial_lift_on_a_rail():
+    """Intake 3 mm, exhaust 4 mm at 7000 rpm on one rail: timing within 0.5 deg from cycle 2 (0.49
+    without the rail feed-forward, 1.10 with the full-lift sensitivities), lift within 0.1 mm."""
+    lift = {'intake_lift': [3e-3] * 4, 'exhaust_lift': [4e-3] * 4}
+    eng = RailEngine(EcuCore(4, 4, timing_map=lift), rpm=7000)
+    eng.run_cycles(8)
+    late = [e for e in eng.events if e.cycle >= 2]
+    assert len(late) >= 16 * 5 and all(e.target_lift > 0 for e in late)
+    worst = max(max(abs(deg_err(e.opening_angle, e.target_opening_angle)),
+                    abs(deg_err(e.closing_angle, e.target_closing_angle))) for e in late)
+    print(f'partial lift on one rail at 7000 rpm: worst timing error from cycle 2 {worst:.3f} deg')
+    assert worst <= 0.5
+    assert max(abs(e.peak_lift - e.target_lift) for e in late) < 0.1e-3
 
 
 def test_timing_on_a_rail_misses_a_degree_without_the_rail_feedforward():
