@@ -1,0 +1,79 @@
+"""The engine's 16 valves in one kernel: uncoupled (each its own supply, ValveBank), on one
+shared rail (RailBank), and on the rail with the cylinders' gas loads, at 3000 and 7000 rpm.
+
+Run: .venv/bin/python benchmarks/bench_engine_kernel.py [--seconds 0.4] [--repeats 3]
+Prints, per case, the CPU seconds per simulated second (process time, best of the repeats)
+and the real-time factor of one core (simulated seconds per CPU second). Nothing is asserted.
+The commands follow the firing order (1-3-4-2) at constant speed: OPEN 10 deg and CLOSE 230
+deg of each cylinder's intake, 490 and 710 deg of its exhaust, advanced by the 3000 rpm
+delays; advanced in 5 ms ticks through the first member, as a plant_container does.
+CPU times are measured on a shared machine: expect noise of some 10-20 %.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from hvts_ros.engine import cylinder_offset, valve_ids
+from hvts_ros.model.cylinder import CylinderParams, pressure_trace
+from hvts_ros.model.params import RailParams, ValveParams
+from hvts_ros.model.valve import RailBank, SharedBank
+
+ANGLES = {'intake': (10.0, 230.0), 'exhaust': (490.0, 710.0)}
+D_OPEN, D_CLOSE = 1.50e-3, 3.9e-3  # [s] OPEN / CLOSE command to the threshold, about
+
+
+def case(rpm: float, rail: bool, gas: bool, seconds: float) -> float:
+    """CPU seconds per simulated second of the 16-valve engine."""
+    p = ValveParams()
+    bank = RailBank(RailParams(), p.dt) if rail else SharedBank(p.dt)
+    w = rpm * 2 * math.pi / 60
+    cycle = 4 * math.pi / w
+    c = CylinderParams()
+    trace = pressure_trace(c)
+    members = []
+    for vid in valve_ids(4, 4):
+        cyl = int(vid[3])
+        kind = 'intake' if 'intake' in vid else 'exhaust'
+        m = bank.member(p)
+        if gas:
+            m.set_cylinder_trace(trace)
+            m.set_gas_load(c.head_area(kind), c.port_pressure(kind), cylinder_offset(cyl, 4))
+        m.set_crank(0.0, 0.0, w, 0.0)
+        o, cl = ANGLES[kind]
+        t0 = cylinder_offset(cyl, 4) / w
+        k = 0
+        while t0 + k * cycle < seconds + cycle:
+            base = t0 + k * cycle
+            for deg, d, cmd in ((o, D_OPEN, 'open'), (cl, D_CLOSE, 'close')):
+                t = base + math.radians(deg) / w - d
+                if t > 0.0:
+                    m.command(t, cmd)
+            k += 1
+        members.append(m)
+    members[0].advance_to(5e-3)  # load the kernel
+    t_cpu = time.process_time()
+    tick = 5e-3
+    while members[0].t < seconds - 1e-9:
+        t_next = members[0].t + tick
+        for m in members:
+            m.advance_to(t_next)
+    return (time.process_time() - t_cpu) / (seconds - 5e-3)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seconds', type=float, default=0.4, help='simulated seconds per case (default: 0.4)')
+    ap.add_argument('--repeats', type=int, default=3, help='repeats, the best kept (default: 3)')
+    args = ap.parse_args()
+    print(f'{"rpm":>5s} {"supply":<22s} {"CPU s per sim s":>16s} {"real-time factor, one core":>27s}')
+    for rpm in (3000.0, 7000.0):
+        for rail, gas, label in ((False, False, 'each valve its own'), (True, False, 'one rail'),
+                                 (True, True, 'one rail, gas loads')):
+            best = min(case(rpm, rail, gas, args.seconds) for _ in range(args.repeats))
+            print(f'{rpm:5.0f} {label:<22s} {best:16.3f} {1.0 / best:27.2f}', flush=True)
+
+
+if __name__ == '__main__':
+    main()
