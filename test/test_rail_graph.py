@@ -31,6 +31,7 @@ def test_one_rail_feeds_the_engine_and_reports_its_pressure(in_process):
     assert len(events) >= 6
 
 
+@pytest.mark.slow
 def test_rail_in_a_container_is_bit_identical_to_in_process(in_process, domain_id):
     events, low, _ = _run(domain_id, rail='engine', processes=True, plants_per_process=2)
     here = {e[:2]: e for e in events}
@@ -40,6 +41,7 @@ def test_rail_in_a_container_is_bit_identical_to_in_process(in_process, domain_i
     assert low == in_process[1]
 
 
+@pytest.mark.slow
 def test_rail_parameters_from_a_params_file(in_process, domain_id, tmp_path):
     """A smaller accumulator in the file's plant_container section deepens the dip, in a
     container as in-process (the harness reads the same section)."""
