@@ -314,7 +314,8 @@ class PlantCore:
     def on_command(self, cmd, stamp: float = math.nan, wall_ns: int | None = None) -> str | None:
         """One SolenoidCommand (or anything with its fields), sent at sim time `stamp` [s].
         Returns None if accepted, else one of REJECT_REASONS, 'not_ours', 'before_join'
-        (kept for the join), 'ignored_before_join' or 'stuck_spool'."""
+        (kept for the join), 'ignored_before_join', 'duplicate' (a command replayed at the join,
+        heard again live) or 'stuck_spool'."""
         if math.isfinite(stamp):
             self.last_command_stamp = max(self.last_command_stamp, stamp)
         if cmd.valve_id != self.valve_id:
@@ -366,6 +367,8 @@ class PlantCore:
         self._tokens -= 1.0
         same = self.epoch is not None and epoch == self.epoch
         if same and cmd.sequence <= self.last_seq:
+            if (epoch, int(cmd.sequence)) in self._kept:  # replayed at the join from the writer's
+                return 'duplicate'                        # history, and now heard live as well
             return self._reject('out_of_order')
         if same and cmd.sequence > self.last_seq + SEQUENCE_WINDOW:
             return self._reject('sequence_jump')
@@ -513,8 +516,7 @@ class PlantCore:
         # in stream order (the writer's history can come after the live commands)
         for cmd, stamp in sorted(self.before_join, key=_stream_order):
             self._command(cmd, stamp)
-        self.before_join.clear()
-        self._kept.clear()
+        self.before_join.clear()  # (_kept stays: their live copies may come after the join)
         return True
 
     def streams_agree(self, t: float) -> bool:

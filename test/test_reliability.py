@@ -524,7 +524,7 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
           f"(counted), {kv['rejected_rate_limited']} rate_limited; {other}: {so.missed_deadlines} missed")
     assert lvl >= 1 and 'rate_limited' in msg, (lvl, msg)
     assert so.missed_deadlines == 0 and so.rejected_commands == 0 and so.lost_commands == 0, so
-    assert len(later) >= 3
+    assert len(later) >= 2, (so, [e.cycle for e in later], c_flood)  # the two whole cycles after it
     for e in later:
         assert abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0
         assert abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0

@@ -97,11 +97,13 @@ class PlantNode(Node):
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._history = None
+        self._command_topic = engine_topic(ns, command_topic(cyl))
         if not fanout:
-            self.create_subscription(SolenoidCommand, engine_topic(ns, command_topic(cyl)), self.on_command, COMMAND_QOS)
+            self.create_subscription(SolenoidCommand, self._command_topic, self.on_command, COMMAND_QOS)
             # (kept after the join, when the core ignores it: destroying a subscription whose QoS
             # event handler the EventsExecutor holds ends the executor with InvalidHandle)
-            self.create_subscription(
+            self._history = self.create_subscription(
                 SolenoidCommand, engine_topic(ns, command_topic(cyl)),
                 lambda m: self.plant.on_history(m, stamp_to_s(m.header.stamp)), COMMAND_HISTORY_QOS,
                 event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
@@ -147,9 +149,16 @@ class PlantNode(Node):
     def _gate(self):
         n = self.gate
         s, e = self.state_pub.get_subscription_count(), self.event_pub.get_subscription_count()
-        if not n or (s >= n and e >= n + 1):
-            return None
-        return f'state topic {s} of {n} subscriptions, event topic {e} of {n + 1}'
+        if n and not (s >= n and e >= n + 1):
+            return f'state topic {s} of {n} subscriptions, event topic {e} of {n + 1}'
+        if self._history is not None:
+            # every command writer that keeps a history (the ECU's) matched by the history reader,
+            # so that the commands sent before this plant's readers matched are in before the join
+            keeping = sum(1 for i in self.get_publishers_info_by_topic(self._command_topic)
+                          if i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
+            if self._history.get_publisher_count() < keeping:
+                return f'the command history of {keeping} writer(s) not yet matched'
+        return None
 
     def on_crank(self, msg: CrankState):
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
