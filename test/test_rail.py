@@ -182,3 +182,27 @@ def test_late_command_takes_effect_at_the_rail_time():
     assert out.commands_applied == 1
     lifted = out.samples[out.samples[:, C_LIFT] > 1e-5, 0]
     assert lifted[0] > 5e-3
+
+
+def test_members_join_a_running_clock_and_a_new_run_together():
+    """A container's plants join the clock one after the other (the first steps the rail, the
+    second keeps the share that starts where it joins), and when the clock goes back each plant
+    still sees its own old time until it jumps (a plant core detects the new run by it)."""
+    dt = ValveParams().dt
+    bank = RailBank(RAIL, dt)
+    a, b = bank.member(ValveParams()), bank.member(ValveParams())
+    a.jump_to(0.100)                      # the clock was running: join at its previous tick
+    first = a.advance_to(0.105)
+    b.jump_to(0.100)
+    second = b.advance_to(0.105)
+    assert len(first.samples) == len(second.samples) == 500 and a.k == b.k == 10500
+    a.advance_to(0.110)
+    b.advance_to(0.110)
+    a.jump_to(0.005)                      # a new run: the clock went back
+    a.reset()
+    assert abs(b.t - 0.110) < 1e-12       # b has not seen it yet
+    a.advance_to(0.010)
+    b.jump_to(0.005)
+    b.reset()
+    out = b.advance_to(0.010)
+    assert abs(a.t - 0.010) < 1e-12 and abs(b.t - 0.010) < 1e-12 and len(out.samples) == 500

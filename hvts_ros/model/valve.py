@@ -516,10 +516,12 @@ class RailBank:
 
     * a command for a time the rail has already passed (a peer stepped the rail first in the
       same tick) takes effect at the rail's time, the start of its next step;
-    * a member that jumps (joins a clock, a new run) moves the whole rail when no share is
-      waiting; otherwise it joins the rail at the rail's time. A member whose guard tripped is
-      held by the kernel at its last good state, out of the rail's flow sum, until its plant
-      resets it; it rejoins at the rail's time.
+    * a member that jumps (RailValve.jump_to: joins a clock, a new run) keeps the shares that
+      start where it jumps to; before the rail's first step, or back in time (a new run), it
+      moves the rail there; otherwise it joins the rail at the rail's time. The other members
+      keep their own time until they jump or advance, so that each plant sees the clock go back
+      itself. A member whose guard tripped is held by the kernel at its last good state, out
+      of the rail's flow sum, until its plant resets it; it rejoins at the rail's time.
 
     Rail samples (integrator.RAIL_COLUMNS) of every step wait in ``take_rail_samples()``.
     """
@@ -627,6 +629,8 @@ class RailBank:
             del m._cmd_u[:a]
             rows = samples[m.column, :r[R_SAMPLES]]
             ks = k0 + 1 + np.arange(len(rows))
+            if not m._shares:
+                m._shares_from = k0
             m._shares.append(Advance(rows[ks % m.decimation == 0].copy(),
                                      [dict(zip(EVENT_FIELDS, map(float, e)))
                                       for e in events[m.column, :r[R_EVENTS]]],
@@ -645,6 +649,7 @@ class RailValve(_ValveColumn):
                  validate: bool):
         self.bank = bank
         self._shares: list[Advance] = []
+        self._shares_from = 0   # the grid point the first waiting share starts at
         self.held = False       # guard tripped: out of the rail until reset
         self._held_at = 0
         self.rest_pressure = bank.pressure or params.supply_pressure
@@ -665,14 +670,20 @@ class RailValve(_ValveColumn):
             self.k = self.bank.k
 
     def jump_to(self, t: float) -> None:
+        """Join the rail's clock at t: the shares waiting from t on are kept (a peer stepped the
+        rail from there first); before the rail's first step, or to a time before the rail's (a
+        new run: the clock went back), the rail moves there, dropping every waiting share,
+        while the other members keep their own time until they jump too; any other time joins
+        the rail at its time."""
         k = int(math.floor(t / self.dt + 1e-9))
-        if k == self.k:
-            return
         b = self.bank
-        if not any(m._shares for m in b.members):
+        if self._shares and k == self._shares_from:
+            self.k = k
+        elif not b._stepped or k < b.k - 1:
             b.k = k
             for m in b.members:
-                m.k = k
+                m._shares.clear()
+            self.k = k
         else:
             self._shares.clear()
             self.k = b.k
@@ -680,8 +691,8 @@ class RailValve(_ValveColumn):
     def advance_to(self, t_end: float, raise_on_error: bool = True) -> Advance:
         k_end = int(math.floor(t_end / self.dt + 1e-9))
         b = self.bank
-        if not self.held and not self._shares and self.k < b.k:
-            self.k = b.k  # rejoined (or skipped by a jump): the rail's time is the member's
+        if not self.held and not self._shares and self.k != b.k:
+            self.k = b.k  # rejoined (or the rail moved by a peer's jump): the rail's time is the member's
         if b.k < k_end and not self.held:
             b._step(k_end)
         shares, self._shares = self._shares, []
