@@ -99,6 +99,27 @@ rpm (2.07 without the rail feed-forward) and 0.35 deg at 3000 rpm; at partial li
 mm) 0.24 deg at 7000 rpm (0.49 without, 1.10 with the full-lift sensitivities); see
 docs/time.md.
 
+Cylinder gas loads. With gas_load ('wiebe', 'motored', 'trace'; 'none' by default) and
+cylinder (model.cylinder.CylinderParams), the plants' own, the feed-forward has the cylinder
+pressure on each valve head: the exhaust opens against the blowdown, 36 us later at 3000 rpm
+(0.64 deg at 490 deg), 55 us at 7000 (2.3 deg at 470 deg, before the trace's blowdown). The
+load depends on crank angle, so on speed: per valve and map point, gas_load_delays runs a
+throwaway Valve with the trace on its head (set_cylinder_trace, set_gas_load with its
+cylinder phase, set_crank at the point's speed), its lift crossing the threshold at the
+map's opening and closing angles (GAS_ITER fixed-point steps on the command times); the
+delays are kept as corrections to the tables at the run's own OPEN -> CLOSE time (so that
+the schedule has the loaded valve's delays at the map point, the tables' interpolation
+error there included) and interpolated in the speed as the map is, and so are the loaded
+valve's supply-pressure sensitivities (the blowdown's exhaust, 3.5 ms after its OPEN at 7000
+rpm, closes with -64 us/MPa against the table's -88). Each OPEN and CLOSE keeps the share it
+was sent with (Sent.gas), from which the closed loop takes its residual. Lockstep core loop of
+8 valves with the Wiebe load, 4 random crank starts (test_ecu_gas): every event within 0.000
+deg at 3000 rpm and 0.015 deg at 7000 from cycle 0 (without the gas load in the feed-forward
+the first exhaust openings are 0.64 / 2.20 deg late); 16 valves on one rail at 7000 rpm
+0.89 deg worst from cycle 2. The map's angles, the valve's parameters and its HOLD delays at
+the map points (as found offline, or learned by the time the map changes) set the runs: a
+map change or a plant's parameters run them anew (about 0.8 s for 16 valves and 4 points).
+
 Events and commands. An event names the commands it answers as the plant applied them:
 ecu_epoch and the sequences of its OPEN, CLOSE and HOLD. The ECU keeps the last
 SENT_KEPT commands of each valve by sequence and finds an event's commands there (the
@@ -393,6 +414,8 @@ class GasDelays(NamedTuple):
     feed-forward's tables (delay_table, or hold_branch at the point's HOLD delay)."""
     d_open: float    # opening delay with the gas load - the table's [s]
     d_close: float   # closing delay with the gas load - the table's at the same OPEN -> CLOSE time [s]
+    d_open_dp: float   # d(opening delay) / d(supply pressure) with the gas load - supply_sensitivity's [s/Pa]
+    d_close_dp: float  # d(closing delay) / d(supply pressure) with the gas load - supply_sensitivity's [s/Pa]
 
 
 @functools.lru_cache(maxsize=8)
@@ -433,8 +456,12 @@ def gas_load_delays(params: ValveParams, cylinder: CylinderParams, kind: str, ph
     own OPEN -> CLOSE time, so that at the map point the schedule has the loaded valve's delays
     (the correction then also takes out the tables' interpolation error there: up to 10 us
     where the closing delay dips, at 3.5 ms from OPEN to CLOSE). hold_delay: OPEN -> HOLD [s]
-    of a partial lift (None: full lift). ParameterError naming gas_load if the loaded valve
-    does not open and close."""
+    of a partial lift (None: full lift). The delays' supply-pressure sensitivities with the load
+    too, from the last step's command times at supply_pressure p0 (1 +- SUPPLY_STEP), as
+    corrections to supply_sensitivity's (or held_supply_sensitivity's): the exhaust slowed by the
+    blowdown is 3.5 ms after its OPEN at 7000 rpm elsewhere on its way when its CLOSE comes
+    (closing -64 us/MPa against the table's -88, opening -15 against -10). ParameterError
+    naming gas_load if the loaded valve does not open and close."""
     p = params
     w = max(rpm, GAS_RPM_MIN) * 2.0 * math.pi / 60.0
     span = math.radians(close_deg - open_deg) / w  # threshold up -> threshold down [s]
@@ -463,7 +490,18 @@ def gas_load_delays(params: ValveParams, cylinder: CylinderParams, kind: str, ph
         # (the closing step damped: at 7000 rpm the exhaust closes where its delay falls off steeply
         # with the OPEN -> CLOSE time, and the undamped step overshoots)
         d_o, d_c = g_o, 0.5 * (d_c + g_c)
-    return GasDelays(*dd)
+    load = (trace, area, p_port, phase, theta0, w)
+    (hi_o, hi_c), (lo_o, lo_c) = (_gas_run(replace(p, supply_pressure=p.supply_pressure * (1.0 + f)), close_at,
+                                           hold_delay, load) for f in (SUPPLY_STEP, -SUPPLY_STEP))
+    dp = 2.0 * SUPPLY_STEP * p.supply_pressure
+    open_for = close_at - GAS_OPEN_AT
+    hs = held_supply_sensitivity(p) if hold_delay is not None else None
+    if hs is not None:
+        s_open, s_close = hs.open_at(hold_delay), hs.close_at(hold_delay, open_for)
+    else:
+        s = supply_sensitivity(p)
+        s_open, s_close = s.d_open, s.close_at(open_for)
+    return GasDelays(*dd, (hi_o - lo_o) / dp - s_open, (hi_c - lo_c) / dp - s_close)
 
 
 HOLD_SCAN = 10e-6        # [s] step of the coarse scan of the peak lift over the HOLD delay
@@ -785,15 +823,19 @@ class ValveSchedule:
                 d = self.close_delay0(open_for, self.open_hold) + gas + self.bias_close + self.rail_close(open_for)
         return d
 
+    def _gas_at(self, field: int) -> float:
+        """Field `field` of GasDelays interpolated at the current speed (0: no gas load)."""
+        return sum(self.gas[i][field] * w for i, w in self.weights) if self.gas is not None else 0.0
+
     @property
     def gas_open(self) -> float:
         """The gas load's share of the opening delay at the current speed [s] (0: no gas load)."""
-        return sum(self.gas[i].d_open * w for i, w in self.weights) if self.gas is not None else 0.0
+        return self._gas_at(0)
 
     @property
     def gas_close(self) -> float:
         """The gas load's share of the closing delay at the current speed [s] (0: no gas load)."""
-        return sum(self.gas[i].d_close * w for i, w in self.weights) if self.gas is not None else 0.0
+        return self._gas_at(1)
 
     def set_gas(self, cylinder: CylinderParams | None, tmap: dict):
         """The gas load's share of the delays at each map point (gas_load_delays at the point's
@@ -819,15 +861,17 @@ class ValveSchedule:
 
     def supply_open(self, hold_delay: float = math.nan) -> float:
         """d(opening delay) / d(supply pressure) [s/Pa] of an actuation held hold_delay [s] after
-        its OPEN (nan: full lift); a valve on a rail only."""
+        its OPEN (nan: full lift), with the gas load's correction at the current speed; a valve on a
+        rail only."""
         hs = self.held_sens(hold_delay)
-        return hs.open_at(hold_delay) if hs is not None else self.sens.d_open
+        return (hs.open_at(hold_delay) if hs is not None else self.sens.d_open) + self._gas_at(2)
 
     def supply_close(self, open_for: float, hold_delay: float = math.nan) -> float:
         """d(closing delay) / d(supply pressure) [s/Pa] for a CLOSE open_for [s] after the OPEN of
-        an actuation held hold_delay [s] after it (nan: full lift); a valve on a rail only."""
+        an actuation held hold_delay [s] after it (nan: full lift), with the gas load's correction at
+        the current speed; a valve on a rail only."""
         hs = self.held_sens(hold_delay)
-        return hs.close_at(hold_delay, open_for) if hs is not None else self.sens.close_at(open_for)
+        return (hs.close_at(hold_delay, open_for) if hs is not None else self.sens.close_at(open_for)) + self._gas_at(3)
 
     @property
     def d_open(self) -> float:

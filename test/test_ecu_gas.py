@@ -11,8 +11,10 @@ from core_loop import CoreEngine, deg_err
 from hvts_ros.ecu import EcuCore, gas_load_delays
 from hvts_ros.engine import CYCLE, cylinder_offset
 from hvts_ros.model.cylinder import CylinderParams
+from hvts_ros.model.integrator import CR_P, CR_T
 from hvts_ros.model.params import ParameterError, ValveParams
 from hvts_ros.plant import PlantCore
+from hvts_ros.rail import RailCore
 
 pytestmark = pytest.mark.unit
 
@@ -38,12 +40,13 @@ def test_gas_feed_forward_times_every_event_from_cycle_0(rpm):
     """With the plants' gas load in the feed-forward every opening and closing is within 0.3 deg
     of its target from the first event on, whatever the crank's start angle."""
     rng = random.Random(17)
-    worst = []
+    worst, every = [], []
     for _ in range(4):
-        errs = _errors(rpm, 'wiebe', rng.uniform(0.0, CYCLE))
-        worst.append(max(max(abs(o), abs(c)) for _, _, o, c in errs))
-    print(f'{rpm:.0f} rpm, gas-load feed-forward: worst {max(worst):.3f} deg, median of the runs\' '
-          f'worst {statistics.median(worst):.3f} deg')
+        errs = [max(abs(o), abs(c)) for _, _, o, c in _errors(rpm, 'wiebe', rng.uniform(0.0, CYCLE))]
+        worst.append(max(errs))
+        every += errs
+    print(f'{rpm:.0f} rpm, gas-load feed-forward, 4 crank starts: worst {max(worst):.3f} deg, median of the '
+          f'runs\' worst {statistics.median(worst):.3f} deg, median of every event {statistics.median(every):.4f} deg')
     assert max(worst) < 0.3
 
 
@@ -72,7 +75,41 @@ def test_gas_delays_of_the_exhaust_against_blowdown():
     assert all(abs(g.d_open - ex3[0].d_open) < 1e-9 and abs(g.d_close - ex3[0].d_close) < 1e-9 for g in ex3)
     ex7 = gas_load_delays(p, c, 'exhaust', 0.0, 7000.0, 470.0, 712.0)
     assert ex7.d_open > ex3[0].d_open + 10e-6
+    # slowed by the blowdown, the exhaust is elsewhere on its way at its CLOSE 3.5 ms after the OPEN:
+    # closing about -64 us/MPa against the table's -88
+    assert 15e-12 < ex7.d_close_dp < 35e-12
+    assert abs(ex3[0].d_close_dp) < 3e-12
     assert abs(gas_load_delays(p, c, 'intake', 0.0, 3000.0, 10.0, 230.0).d_open) < 2e-6
+
+
+class RailEngine(CoreEngine):
+    """The core loop with the plants, gas-loaded, on one RailBank and the rail samples reaching the
+    ECU after each tick (as test_ecu_rail's)."""
+
+    def __init__(self, ecu, **kw):
+        self.rail = RailCore(valve_ids=list(ecu.valves))
+        bank = self.rail.bank_for(ValveParams().dt)
+        super().__init__(ecu, plants={v: PlantCore(v, bank=bank, gas_load='wiebe') for v in ecu.valves}, **kw)
+
+    def step(self):
+        super().step()
+        b = self.rail.take_batch()
+        if b is not None:
+            self.ecu.on_rail(b.rail_id, b.valve_ids, b.samples[:, CR_T], b.samples[:, CR_P])
+
+
+def test_gas_loads_on_a_rail_within_a_degree_from_cycle_2():
+    """16 gas-loaded valves on one rail at 7000 rpm: the rail feed-forward with the gas-loaded
+    sensitivities keeps the timing within 1 deg from cycle 2 (the exhaust closing 0.89 deg in
+    cycle 2 through the rail's start-up dip; 1.38 with the sensitivities of the unloaded valve)."""
+    eng = RailEngine(EcuCore(4, 4, gas_load='wiebe'), rpm=7000.0)
+    eng.run_cycles(8)
+    late = [e for e in eng.events if e.cycle >= 2]
+    assert len(late) >= 16 * 5
+    worst = max(max(abs(deg_err(e.opening_angle, e.target_opening_angle)),
+                    abs(deg_err(e.closing_angle, e.target_closing_angle))) for e in late)
+    print(f'gas loads on one rail at 7000 rpm: worst timing error from cycle 2 {worst:.3f} deg')
+    assert worst <= 1.0
 
 
 def test_without_a_gas_load_the_feed_forward_is_unchanged():
