@@ -35,6 +35,7 @@
     closed_loop: true
     lead_time: 0.025               # [s] commands are sent this far ahead of execution (over tick_period)
     rail_ids: [rail]               # supply rails whose RailState (<id>/state) the feed-forward follows; [] none
+    gas_load: none                 # the plants' gas load (and cylinder: as theirs), for the feed-forward
 
 /**/plant_node:
   ros__parameters:

@@ -210,6 +210,9 @@ class EngineGraph:
         crank_p.update(crank_params or {})
         # the ECU follows the rails' pressure (RailState) for its feed-forward
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder, 'rail_ids': list(self.rails)}
+        # and the plants' gas load (its cylinder.<name> too) for its feed-forward
+        ecu_p.update({} if gas_load is None else {'gas_load': gas_load})
+        ecu_p.update({k: v for k, v in (plant_params or {}).items() if k.startswith('cylinder.')})
         ecu_p.update(ecu_params or {})
         # a plant joins the clock only once the observer (and the recorder) hear it
         plant_p = dict({'start_gate_subscribers': 1 + bool(record),

@@ -137,3 +137,22 @@ def test_a_changed_map_moves_the_gas_delays():
     ecu.set_timing_map({'exhaust_open_deg': [500.0, 540.0, 480.0, 470.0]})
     assert v.gas[1].d_open < before - 5e-6  # (at 540 deg the blowdown has decayed)
     assert math.isfinite(v.gas[1].d_close)
+
+
+def test_ecu_node_takes_the_gas_load_read_only(ros_context):
+    """ecu_node declares the plants' gas_load, cylinders and cylinder.<name> (read-only) and its
+    core's feed-forward has the load."""
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.ecu_node import EcuNode
+    ecu = EcuNode(context=ros_context, parameter_overrides=[
+        Parameter('cylinders', value=1), Parameter('valves_per_cylinder', value=2), Parameter('rail_ids', value=[]),
+        Parameter('gas_load', value='wiebe'), Parameter('cylinder.exhaust_valve_diameter', value=0.0)])
+    try:
+        assert ecu.core.gas_cylinder.combustion == 'wiebe'
+        assert ecu.valves['cyl1_exhaust1'].gas is None  # (no head area: no load)
+        assert ecu.valves['cyl1_intake1'].gas is not None
+        r = ecu.set_parameters([Parameter('gas_load', value='none')])[0]
+        assert not r.successful and ecu.get_parameter('gas_load').value == 'wiebe'
+    finally:
+        ecu.destroy_node()

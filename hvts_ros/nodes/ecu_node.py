@@ -16,7 +16,9 @@ state acted on and each event taken in, the commands sent and events taken in pe
 An event is handed to the core at the first crank state two ticks or more after its
 seating (see _take_events), so that the closed loop learns the same in every hosting. The crank watchdog
 and the diagnostics run on a steady clock, so that they fire when the sim time stops.
-cylinders and valves_per_cylinder are read-only; every other parameter takes effect when set.
+gas_load, cylinders and cylinder.<name> (nodes/common.py declare_gas_load, the plants' own) give the
+feed-forward the cylinder gas loads. These and valves_per_cylinder are read-only; every other
+parameter takes effect when set.
 """
 from __future__ import annotations
 
@@ -34,7 +36,8 @@ from ..rail import DEFAULT_RAIL_ID
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC, check_number,
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
-from .common import CLOCK_QOS, RELIABLE, NodeParameters, declare, result, s_to_stamp, stamp_to_s, steady_clock
+from .common import (CLOCK_QOS, RELIABLE, NodeParameters, declare, declare_gas_load, result, s_to_stamp,
+                     stamp_to_s, steady_clock)
 
 
 COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -44,7 +47,8 @@ COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliab
 class EcuNode(Node):
     def __init__(self, **kwargs):
         super().__init__('ecu_node', **kwargs)
-        n_cyl = declare(self, 'cylinders', 4, 'number of cylinders', 1, 16, read_only=True)
+        gas = declare_gas_load(self)  # the engine's cylinders and gas loads, as the plants have them
+        n_cyl = gas['n_cylinders']
         vpc = declare(self, 'valves_per_cylinder', 4, 'valves per cylinder (2 or 4)', 2, 4, read_only=True)
         tmap = {k: list(declare(self, k, v, f'timing map: {k} at each timing_map_rpm' if k != 'timing_map_rpm'
                                 else 'engine speeds of the timing map',
@@ -53,7 +57,7 @@ class EcuNode(Node):
         loop = {k: declare(self, k, d, desc, lo, hi, unit) for k, (d, lo, hi, unit, desc) in LOOP.items()}
         mon = {k: declare(self, k, d, desc, lo, hi, unit) for k, (d, lo, hi, unit, desc) in MONITOR.items()}
         self.core = EcuCore(n_cyl, vpc, tmap, declare(self, 'closed_loop', True, 'correct delays from valve events'),
-                            monitor=mon, **loop)
+                            monitor=mon, gas_load=gas['gas_load'], cylinder=gas['cylinder'], **loop)
         # TRANSIENT_LOCAL: a plant that starts late reads the last commands (plant_node)
         self.pubs = {c: self.create_publisher(SolenoidCommand, command_topic(c), COMMAND_OUT_QOS)
                      for c in range(1, n_cyl + 1)}
