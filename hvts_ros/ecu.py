@@ -1159,6 +1159,15 @@ class EcuCore:
         return max(self.mon['crank_timeout_wall'], self.crank_wait + 1.0 if self.crank_wait else 0.0)
 
     # supply rails -------------------------------------------------------------------
+    def prepare_rails(self) -> None:
+        """Run the rail feed-forward's offline sensitivities of every valve now (cached), before
+        the clock: at the first rail sample they stalled a realtime ECU for their runs."""
+        if self.rail_feedforward:
+            for v in self.valves.values():
+                supply_sensitivity(v.params)
+                if v.branch is not None:
+                    held_supply_sensitivity(v.params)
+
     def on_rail(self, rail_id: str, valve_ids, t, p_rail):
         """Samples of one supply rail (a RailState message): the valves it feeds, sample times
         t [s] and rail pressures p_rail [Pa]. Rails feeding none of this ECU's valves are not

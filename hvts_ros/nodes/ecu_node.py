@@ -68,8 +68,11 @@ class EcuNode(Node):
         self.last_stamp = None          # stamp of the last crank state acted on
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
         self.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, self._on_event, RELIABLE)
-        for rail_id in self._rail_ids():  # the rail pressure of the valves' supply, for the feed-forward
+        rail_ids = self._rail_ids()
+        for rail_id in rail_ids:  # the rail pressure of the valves' supply, for the feed-forward
             self.create_subscription(RailState, rail_state_topic(rail_id), self._on_rail, RELIABLE)
+        if rail_ids:
+            self.core.prepare_rails()
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         # the plants' parameters, for the feed-forward
