@@ -26,6 +26,7 @@ the RK4 step at each stage's crank angle (cubic, C1) from a uniform table (TABLE
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -119,7 +120,13 @@ class CylinderParams(ParamSet):
 
 
 def pressure_trace(c: CylinderParams, n: int = TABLE_POINTS) -> np.ndarray:
-    """The cylinder pressure [Pa] at the n crank angles k * 720 / n deg, k = 0 .. n-1."""
+    """The cylinder pressure [Pa] at the n crank angles k * 720 / n deg, k = 0 .. n-1 (computed
+    once per parameter set: the plants of an engine share it)."""
+    return _trace(c, n).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _trace(c: CylinderParams, n: int) -> np.ndarray:
     c.validate()
     theta = np.arange(n) * (720.0 / n)
     if c.combustion == 'trace':
