@@ -82,6 +82,24 @@ def test_gas_delays_of_the_exhaust_against_blowdown():
     assert abs(gas_load_delays(p, c, 'intake', 0.0, 3000.0, 10.0, 230.0).d_open) < 2e-6
 
 
+def test_partial_lift_with_the_gas_load():
+    """Intake 3 mm, exhaust 4 mm at 7000 rpm, gas-loaded: the loaded runs at the points' HOLD
+    delays time every event within 0.1 deg from cycle 0 (2.55 deg late without the load in the
+    feed-forward); the blowdown takes 0.10 mm off the exhaust's first peaks, which the HOLD
+    learning takes up (0.03 mm from cycle 2)."""
+    lift = {'intake_lift': [3e-3] * 4, 'exhaust_lift': [4e-3] * 4}
+    ecu = EcuCore(cylinders=1, valves_per_cylinder=2, timing_map=lift, gas_load='wiebe')
+    eng = CoreEngine(ecu=ecu, plants={v: PlantCore(v, gas_load='wiebe', n_cylinders=1) for v in ecu.valves},
+                     rpm=7000.0)
+    eng.run_cycles(6)
+    assert len(eng.events) >= 10 and all(e.target_lift > 0 for e in eng.events)
+    worst = max(max(abs(deg_err(e.opening_angle, e.target_opening_angle)),
+                    abs(deg_err(e.closing_angle, e.target_closing_angle))) for e in eng.events)
+    print(f'partial lift, gas-loaded, 7000 rpm: worst timing error from cycle 0 {worst:.3f} deg')
+    assert worst < 0.1
+    assert max(abs(e.peak_lift - e.target_lift) for e in eng.events if e.cycle >= 2) < 0.05e-3
+
+
 class RailEngine(CoreEngine):
     """The core loop with the plants, gas-loaded, on one RailBank and the rail samples reaching the
     ECU after each tick (as test_ecu_rail's)."""
