@@ -8,6 +8,11 @@
 /**:
   ros__parameters:
     use_sim_time: true             # every node on engine time; crank_node, the time source, forces it off
+    # the cylinders' pressure on the valve heads, for the plants and the ECU's feed-forward alike
+    gas_load: none                 # none | wiebe | motored | trace
+    cylinder:                      # the cylinder and its valve heads (model/cylinder.py), e.g.
+      compression_ratio: 10.5      # [1]
+      heat_release: 700.0          # [J] per cycle (wiebe)
 
 /**/crank_node:
   ros__parameters:
@@ -35,7 +40,6 @@
     closed_loop: true
     lead_time: 0.025               # [s] commands are sent this far ahead of execution (over tick_period)
     rail_ids: [rail]               # supply rails whose RailState (<id>/state) the feed-forward follows; [] none
-    gas_load: none                 # the plants' gas load (and cylinder: as theirs), for the feed-forward
 
 /**/plant_node:
   ros__parameters:
@@ -43,10 +47,6 @@
     piston_diameter: 0.010         # [m]
     sample_decimation: 10          # publish every 10th RK4 step (100 us at dt = 10 us)
     publish_period: 0.02           # [s] a state batch (200 samples at 100 us) every 20 ms of sim time
-    gas_load: none                 # none | wiebe | motored | trace: cylinder pressure on the valve heads
-    cylinder:                      # the cylinder and its valve heads (model/cylinder.py), e.g.
-      compression_ratio: 10.5      # [1]
-      heat_release: 700.0          # [J] per cycle (wiebe)
 
 /**/plant_container:
   ros__parameters:
