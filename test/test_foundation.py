@@ -55,13 +55,21 @@ def test_message_types_round_trip_through_rclpy(ros_context):
 
 
 def test_units_on_every_message_field():
+    """Every field has a comment with its [unit]; a comment may go on over the indented comment
+    lines that follow the field."""
     for f in (ROOT / 'msg_defs' / 'msg').glob('*.msg'):
-        for line in f.read_text().splitlines():
+        lines = f.read_text().splitlines()
+        for i, line in enumerate(lines):
             s = line.strip()
             if not s or s.startswith('#'):
                 continue
             assert '#' in s, f'{f.name}: field without a comment: {s}'
-            assert '[' in s.split('#', 1)[1] or 'Header' in s or 'string' in s or '=' in s, \
+            comment = s.split('#', 1)[1]
+            for more in lines[i + 1:]:
+                if not (more.startswith(' ') and more.strip().startswith('#')):
+                    break
+                comment += more.strip()[1:]
+            assert '[' in comment or 'Header' in s or 'string' in s or '=' in s, \
                 f'{f.name}: no [unit] in comment: {s}'
 
 
