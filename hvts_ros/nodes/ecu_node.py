@@ -40,7 +40,7 @@ from .common import (CLOCK_QOS, RELIABLE, NodeParameters, declare, declare_gas_l
                      stamp_to_s, steady_clock)
 
 
-COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 

@@ -47,11 +47,11 @@ from .common import RELIABLE, declare, declare_gas_load, result, s_to_stamp, sta
 # in the reader's history (KEEP_LAST 1000 lost a fifth of 10000 commands sent in 1 s)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-# the ECU's writers keep their last 1000 commands for a reader that matches late (TRANSIENT_LOCAL):
+# the ECU's writers keep their last 64 commands for a reader that matches late (TRANSIENT_LOCAL):
 # a plant that starts or restarts while the engine runs reads them once, until it joins, so that
 # a command sent before its reader matched is not missed (a writer that keeps none, e.g. an ECU
 # of your own, does not match this reader, and that is no error)
-COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
