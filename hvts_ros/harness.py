@@ -614,6 +614,8 @@ class EngineGraph:
     def run_cycles(self, n, timeout=600.0, progress=None):
         target = self.cycles() + n
         self.wait_for(lambda: self.cycles() >= target, timeout, progress)
+        if self.exclusive_domain:  # once more at the end: a run shorter than discovery is checked too
+            self._check_domain_free()
 
     def set_params(self, node, **values):
         """Set parameters of an in-process node; returns the SetParametersResult list."""
