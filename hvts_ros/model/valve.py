@@ -355,16 +355,34 @@ class ValveBank:
         return samples, evs
 
 
-def _check_joins(bank, params: ValveParams, what: str) -> None:
-    """A valve may join `bank` (SharedBank, RailBank): room for it, and the bank's dt."""
-    if len(bank.members) >= bank.max_members:
-        raise ParameterError(f'valves of {what}', len(bank.members) + 1, f'at most {bank.max_members}')
-    if params.dt != bank.dt:
-        raise ParameterError('dt', params.dt, f'{bank.dt} s, the dt of the other valves of {what}',
-                             'one bank, one grid')
+class _MemberBlock:
+    """The structure-of-arrays block that the members of a SharedBank or a RailBank share (one
+    column each, equations.NB at most), and the check that a valve may join it."""
+
+    def __init__(self, dt: float, max_members: int):
+        if not (0 < max_members <= NB):
+            raise ParameterError('max_members', max_members, f'[1, {NB}]')
+        self.dt = float(dt)
+        self.max_members = max_members
+        self.members: list = []
+        self.S = np.zeros((N_STATE, NB))
+        self.P = np.zeros((N_PARAMS, NB))
+        self.FE = np.zeros(NB)
+        self.mons = np.zeros((NB, N_MONITOR))
+        self.results = np.zeros((NB, N_RESULT), np.int64)
+        self.loads = Loads()
+        self.kernel_calls = 0
+
+    def _check_joins(self, params: ValveParams, what: str) -> None:
+        """Room for one more valve, and the block's dt."""
+        if len(self.members) >= self.max_members:
+            raise ParameterError(f'valves of {what}', len(self.members) + 1, f'at most {self.max_members}')
+        if params.dt != self.dt:
+            raise ParameterError('dt', params.dt, f'{self.dt} s, the dt of the other valves of {what}',
+                                 'one bank, one grid')
 
 
-class SharedBank:
+class SharedBank(_MemberBlock):
     """The valves of one process on one grid, integrated together, each behind a Valve API.
 
     ``member(params, decimation)`` returns a ``BankValve``: it takes commands, parameters,
@@ -383,22 +401,11 @@ class SharedBank:
     """
 
     def __init__(self, dt: float, max_members: int = NB):
-        if not (0 < max_members <= NB):
-            raise ParameterError('max_members', max_members, f'[1, {NB}]')
-        self.dt = float(dt)
-        self.max_members = max_members
-        self.members: list[BankValve] = []
-        self.S = np.zeros((N_STATE, NB))
-        self.P = np.zeros((N_PARAMS, NB))
-        self.FE = np.zeros(NB)
-        self.mons = np.zeros((NB, N_MONITOR))
-        self.results = np.zeros((NB, N_RESULT), np.int64)
-        self.loads = Loads()
-        self.kernel_calls = 0
+        super().__init__(dt, max_members)
 
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
                validate: bool = True) -> 'BankValve':
-        _check_joins(self, params, 'a shared bank')
+        self._check_joins(params, 'a shared bank')
         m = BankValve(self, len(self.members), params, decimation, t0, validate)
         self.members.append(m)
         return m
@@ -502,7 +509,7 @@ class BankPool:
         return self.banks[-1].member(params, decimation, t0, validate)
 
 
-class RailBank:
+class RailBank(_MemberBlock):
     """The valves of one supply rail (params.RailParams) in one process, integrated together
     with the rail as one coupled ODE (integrator.advance_rail), each behind a Valve API
     (``RailValve``): the plant nodes of a plant_container or of the in-process harness that
@@ -527,29 +534,18 @@ class RailBank:
     """
 
     def __init__(self, rail: RailParams, dt: float, max_members: int = NB):
-        if not (0 < max_members <= NB):
-            raise ParameterError('max_members', max_members, f'[1, {NB}]')
+        super().__init__(dt, max_members)
         self.rail = rail.validate()
-        self.dt = float(dt)
-        self.max_members = max_members
-        self.members: list[RailValve] = []
-        self.S = np.zeros((N_STATE, NB))
-        self.P = np.zeros((N_PARAMS, NB))
-        self.FE = np.zeros(NB)
-        self.mons = np.zeros((NB, N_MONITOR))
-        self.results = np.zeros((NB, N_RESULT), np.int64)
         self.R = np.zeros(N_RAIL)
         self.RP = None
-        self.loads = Loads()
         self.k = 0
-        self.kernel_calls = 0
         self._stepped = False
         self._rail_samples: list[np.ndarray] = []
         self.after_step = None  # called after every kernel call (e.g. to publish the rail samples)
 
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
                validate: bool = True) -> 'RailValve':
-        _check_joins(self, params, 'a rail')
+        self._check_joins(params, 'a rail')
         self.rail.validate_for([m.params for m in self.members] + [params])
         if not self.members:
             self.RP = pack_rail(self.rail, params)
