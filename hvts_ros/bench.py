@@ -48,6 +48,7 @@ import math
 import os
 import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -136,22 +137,38 @@ def _processes(g) -> dict[str, int]:
     return procs
 
 
-def _lock(out: Path):
-    """Hold --out for this bench (flock, released by the kernel when the process ends)."""
-    f = open(out / LOCK_NAME, 'a+')
+def _hold(path: Path, busy: str):
+    """Hold the lock file `path` for this bench (flock, released by the kernel when the process
+    ends); BenchError(busy, its {holder} the holding pid) if another process holds it."""
+    f = open(path, 'a+')
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         f.seek(0)
         holder = f.read().strip() or '?'
         f.close()
-        raise BenchError(f"--out '{out}' is in use by another hvts bench (pid {holder}, lock "
-                         f'{out / LOCK_NAME}): allowed a folder no other bench writes into') from None
+        raise BenchError(busy.format(holder=holder)) from None
     f.seek(0)
     f.truncate()
     f.write(f'{os.getpid()}\n')
     f.flush()
     return f
+
+
+def _lock(out: Path):
+    """Hold --out for this bench."""
+    return _hold(out / LOCK_NAME, f"--out '{out}' is in use by another hvts bench (pid {{holder}}, lock "
+                                  f'{out / LOCK_NAME}): allowed a folder no other bench writes into')
+
+
+def _lock_domain(domain_id: int, namespace: str):
+    """Hold the engine of (domain, namespace) on this host: two benches of one host never share
+    it, whether or not DDS discovery has found the other yet (the graph's own check, over DDS,
+    finds an engine of another host or of a harness)."""
+    token = namespace.strip('/').replace('/', '.') or 'root'
+    path = Path(tempfile.gettempdir()) / f'hvts-domain-{domain_id}-{token}.lock'
+    return _hold(path, f'ROS domain {domain_id} already runs an engine in namespace {namespace} (hvts bench '
+                       'pid {holder} on this host): choose another --namespace, --domain-id or ROS_DOMAIN_ID')
 
 
 def _open_by(path: Path) -> list[int]:
@@ -188,24 +205,32 @@ def _clear_outputs(out: Path, bag: Path):
 
 
 def run_bench(args) -> int:
-    from .harness import DomainBusy, EngineGraph, Interrupted
+    from .harness import DomainBusy, EngineGraph, Interrupted, default_domain_id
+    from .schema import engine_namespace
     out = Path(args.out)
+    locks = []
     try:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise BenchError(f"parameter '--out' = '{out}' is invalid: allowed a folder that can be created "
                              f'({exc.strerror})') from None
-        lock = _lock(out)
+        locks.append(_lock(out))
+        if args.domain_id is None:  # resolved here, so that the domain is held before any node starts
+            args.domain_id = default_domain_id()
+        locks.append(_lock_domain(args.domain_id, engine_namespace(args.namespace)))
         bag = None if args.no_record else out / 'bag'
         _clear_outputs(out, bag)
     except BenchError as exc:
+        for lock in locks:
+            lock.close()
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
     try:
         return _run(args, out, bag, EngineGraph, Interrupted, DomainBusy)
     finally:
-        lock.close()
+        for lock in locks:
+            lock.close()
 
 
 def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
