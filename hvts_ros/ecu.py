@@ -349,6 +349,8 @@ class RailTrack:
         self.t = np.zeros(2 * RAIL_KEPT)
         self.p = np.zeros(2 * RAIL_KEPT)
         self.lo = self.hi = 0   # the samples kept are [lo, hi)
+        self.added = 0          # samples taken in (the level and trend cache's key)
+        self._trend_key, self._trend = None, (math.nan, math.nan, 0.0)
 
     def add(self, times, pressures):
         for t, p in zip(times, pressures):
@@ -369,6 +371,7 @@ class RailTrack:
                 self.lo += 1
             self.t[self.hi], self.p[self.hi] = t, p
             self.hi += 1
+            self.added += 1
 
     @property
     def newest(self) -> tuple[float, float]:
@@ -387,20 +390,30 @@ class RailTrack:
         level and trend from the means over the last two periods of the valves' draw (period
         [s]: the means leave out the ripple of the valves opening one after another),
         the trend extrapolated as decaying with RAIL_TREND_TIME; nan without a sample."""
+        key = (known, period, self.added)
+        if key != self._trend_key:  # (one level and trend per crank state serves every valve)
+            self._trend_key, self._trend = key, self._level_and_trend(known, period)
+        t1, m1, slope = self._trend
+        if slope == 0.0:
+            return m1
+        h = max(t - t1, 0.0)
+        return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
+
+    def _level_and_trend(self, known: float, period: float) -> tuple[float, float, float]:
+        """(time of the newest sample up to `known` [s], mean level over the last period [Pa],
+        its slope against the period before [Pa/s]; 0 with less than two periods)."""
         ts = self.t[self.lo:self.hi]
         k = int(np.searchsorted(ts, known, side='right'))
         if k == 0:
-            return math.nan
-        t1 = ts[k - 1]
+            return math.nan, math.nan, 0.0
+        t1 = float(ts[k - 1])
         ps = self.p[self.lo:self.lo + k]
         a = int(np.searchsorted(ts[:k], t1 - period, side='right'))
         m1 = float(ps[a:].mean())
         b = int(np.searchsorted(ts[:k], t1 - 2.0 * period, side='right'))
         if ts[0] > t1 - 2.0 * period + RAIL_THIN or a - b < 1 or RAIL_TREND_TIME <= 0.0:
-            return m1  # (less than two periods of samples: the level only)
-        slope = (m1 - float(ps[b:a].mean())) / period
-        h = max(t - t1, 0.0)
-        return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
+            return t1, m1, 0.0  # (less than two periods of samples: the level only)
+        return t1, m1, (m1 - float(ps[b:a].mean())) / period
 
 
 GAS_LOADS = ('none',) + CylinderParams.spec()['combustion']['choices']  # the plants' gas_load choices
