@@ -111,7 +111,7 @@ from rclpy.parameter import Parameter
 from .engine import valve_ids
 from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                      command_topic, diagnostic_name, engine_namespace, engine_topic, plant_namespace,
-                     rail_state_topic, state_topic)
+                     peek_valve_state, rail_state_topic, state_topic)
 from .model.params import ParameterError
 from .nodes.common import RELIABLE, make_executor
 from .procs import die_with_parent
@@ -384,8 +384,11 @@ class EngineGraph:
         n.create_subscription(CrankState, CRANK_STATE_TOPIC, lambda m: setattr(self.obs, 'crank', m), RELIABLE)
         from diagnostic_msgs.msg import DiagnosticArray
         n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
-        self.state_subs = [n.create_subscription(ValveState, state_topic(vid, self.namespace), self._on_state,
-                                                 RELIABLE) for vid in self.ids]
+        # the samples are counted from the serialized batches, unless kept (keep_samples): a
+        # deserialized batch costs the observer's CPU that the plants need in real time
+        self.state_subs = [n.create_subscription(ValveState, state_topic(vid, self.namespace),
+                                                 self._on_state if self.keep_samples else self._on_raw_state,
+                                                 RELIABLE, raw=not self.keep_samples) for vid in self.ids]
         from hvts_msgs.msg import RailState
         for rail_id in self.rails:
             n.create_subscription(RailState, rail_state_topic(rail_id), self._on_rail, RELIABLE)
@@ -480,6 +483,11 @@ class EngineGraph:
             return None
         lvl = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
         return lvl, st.message, {kv.key: kv.value for kv in st.values}
+
+    def _on_raw_state(self, raw: bytes):
+        vid, _, n = peek_valve_state(raw)
+        self.obs.batches[vid] = self.obs.batches.get(vid, 0) + 1
+        self.obs.samples[vid] = self.obs.samples.get(vid, 0) + n
 
     def _on_state(self, m):
         self.obs.batches[m.valve_id] = self.obs.batches.get(m.valve_id, 0) + 1

@@ -179,3 +179,32 @@ def check_number(name: str, value, lo, hi, unit: str = '', integer: bool = False
     if not math.isfinite(value) or not lo <= value <= hi:
         raise ParameterError(name, value, allowed)
     return value
+
+_PEEKED = ['header', 'valve_id', 'first_sample', 'sample_period', 'time']
+if list(ValveState.get_fields_and_field_types())[:5] != _PEEKED:  # peek_valve_state reads this layout
+    raise ImportError(f'hvts_ros.schema: ValveState no longer starts with {_PEEKED}: mend peek_valve_state')
+
+
+def peek_valve_state(raw: bytes) -> tuple[str, int, int]:
+    """(valve_id, first_sample, number of samples) of a serialized ValveState (CDR, either byte
+    order), read without deserializing it: what an observer that only counts samples needs.
+    The layout follows ValveState.msg: header (stamp, frame_id), valve_id, first_sample,
+    sample_period, then the sample sequences, each led by its length."""
+    import struct
+    if len(raw) < 4 or raw[1] not in (0, 1):
+        raise ValueError(f'not a CDR-encoded ValveState (encapsulation {raw[:4].hex()})')
+    e = '<' if raw[1] == 1 else '>'
+    body = memoryview(raw)[4:]
+
+    def align(pos, n):
+        return pos + (-pos) % n
+
+    pos = 8                                              # builtin_interfaces/Time stamp
+    n_frame, = struct.unpack_from(e + 'I', body, pos)    # frame_id (length with its NUL)
+    pos = align(pos + 4 + n_frame, 4)
+    n_vid, = struct.unpack_from(e + 'I', body, pos)
+    valve_id = bytes(body[pos + 4:pos + 3 + n_vid]).decode()
+    pos = align(pos + 4 + n_vid, 8)
+    first, _period = struct.unpack_from(e + 'Qd', body, pos)
+    n, = struct.unpack_from(e + 'I', body, pos + 16)     # len(time)
+    return valve_id, first, n

@@ -100,3 +100,21 @@ def test_colcon_install_puts_executables_where_ros2_run_finds_them(tmp_path):
                        timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(ws / 'install' / 'hvts_ros')
+
+
+@pytest.mark.parametrize('frame_id,valve_id,n', [('', 'cyl1_intake1', 0), ('a', 'cyl12_exhaust2', 3),
+                                                  ('map_frame', 'x', 200), ('abcd', 'cyl1_intake12', 1)])
+def test_peek_valve_state_reads_what_rclpy_serialized(frame_id, valve_id, n):
+    """The observer counts samples from serialized batches: the peek agrees with rclpy's CDR for
+    string lengths on every alignment, and refuses what is not CDR."""
+    from hvts_msgs.msg import ValveState
+    from rclpy.serialization import deserialize_message, serialize_message
+    from hvts_ros.schema import peek_valve_state
+    m = ValveState(valve_id=valve_id, first_sample=123456789012, sample_period=1e-4,
+                   time=[0.5 + i for i in range(n)], lift=[1e-3] * n)
+    m.header.frame_id = frame_id
+    raw = serialize_message(m)
+    back = deserialize_message(raw, ValveState)
+    assert peek_valve_state(raw) == (back.valve_id, back.first_sample, len(back.time)) == (valve_id, 123456789012, n)
+    with pytest.raises(ValueError, match='not a CDR'):
+        peek_valve_state(b'\x00\x07' + raw[2:])
