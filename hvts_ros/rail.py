@@ -60,11 +60,14 @@ class RailCore:
         if self.bank is None:
             warm_up(rail=self.params)  # the rail kernel loaded before the first clock tick
             self.bank = RailBank(self.params, dt)
+            self.bank.rail_decimation = self.sample_decimation
             self.bank.after_step = lambda: self.on_step() if self.on_step is not None else None
         return self.bank
 
     def take_batch(self) -> RailBatch | None:
-        """The rail samples since the last call at the sample decimation (None if there are none)."""
+        """The rail samples since the last call at the sample decimation (None if there are none);
+        min_pressure is taken over the samples the bank kept (every grid point that a valve's or
+        the rail's decimation keeps)."""
         if self.bank is None:
             return None
         rows = self.bank.take_rail_samples()

@@ -701,7 +701,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
     (its results give the status); the others go on. A rail pressure outside (0, 20 x
     pump set pressure) or non-finite stops every valve at the last good step with
     STATUS_RAIL_BOUND. Columns whose status the caller set to STATUS_IDLE are held out from
-    the start. results[0, R_DONE] is the grid steps the rail made.
+    the start. Returns (grid steps the rail made, rail samples written).
     """
     N = NB
     K1 = np.empty((N_STATE, N))
@@ -746,6 +746,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
             ic[j] += 1
         _switches(S, j, P, G0)
     ns = 0
+    done = 0
     for step in range(n_steps):
         k = k0 + step + 1
         t_prev = (k - 1) * dt
@@ -839,6 +840,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                 if A[j] != 0.0:
                     results[j, R_STATUS] = STATUS_RAIL_BOUND
             break
+        done += 1
         for j in range(n):
             if A[j] == 0.0:
                 continue
@@ -874,4 +876,4 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
             ns += 1
     for j in range(n):
         results[j, R_APPLIED] = ic[j]
-    return ns
+    return done, ns

@@ -381,6 +381,26 @@ class _MemberBlock:
             raise ParameterError('dt', params.dt, f'{self.dt} s, the dt of the other valves of {what}',
                                  'one bank, one grid')
 
+    def _sampling(self, k0: int, n_steps: int) -> tuple[int, np.ndarray]:
+        """The kernel's decimation for a step from grid point k0 (the members' common divisor:
+        the kernel keeps only the samples some member publishes) and its samples array."""
+        decim = math.gcd(*self._decimations())
+        rows = (k0 + n_steps) // decim - k0 // decim
+        return decim, np.empty((len(self.members), rows, N_SAMPLE_COLS))
+
+    def _decimations(self) -> list:
+        return [m.decimation for m in self.members] or [1]
+
+    @staticmethod
+    def _member_samples(m, samples: np.ndarray, n: int, k0: int, decim: int) -> np.ndarray:
+        """Member m's samples among the n rows the kernel kept from grid point k0 on (every
+        decim-th grid point): a copy, those of its own decimation."""
+        rows = samples[m.column, :n]
+        if m.decimation == decim:
+            return rows.copy()
+        ks = (k0 // decim + 1 + np.arange(n)) * decim
+        return rows[ks % m.decimation == 0]
+
 
 class SharedBank(_MemberBlock):
     """The valves of one process on one grid, integrated together, each behind a Valve API.
@@ -429,18 +449,16 @@ class SharedBank(_MemberBlock):
             cmd_u[j, :c] = m._cmd_u[:c]
             n_cmd[j] = c
             undo[j] = (self.S[:, j].copy(), self.mons[j].copy())
-        samples = np.empty((n, n_steps, N_SAMPLE_COLS))
+        decim, samples = self._sampling(k, n_steps)
         events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
         L = self.loads
-        advance_bank(self.S, n, k, n_steps, self.dt, self.P, self.FE, L.GL, L.TAB, L.CR, cmd_t, cmd_u, n_cmd, 1,
-                     samples, self.mons, events, self.results)
+        advance_bank(self.S, n, k, n_steps, self.dt, self.P, self.FE, L.GL, L.TAB, L.CR, cmd_t, cmd_u, n_cmd,
+                     decim, samples, self.mons, events, self.results)
         self.kernel_calls += 1
         for m in group:
             j = m.column
             r = self.results[j]
-            rows = samples[j, :r[R_SAMPLES]]
-            ks = m.k + 1 + np.arange(len(rows))
-            adv = Advance(rows[ks % m.decimation == 0].copy(),
+            adv = Advance(self._member_samples(m, samples, r[R_SAMPLES], m.k, decim),
                           [dict(zip(EVENT_FIELDS, map(float, e))) for e in events[j, :r[R_EVENTS]]],
                           int(r[R_RK4]), int(r[R_APPLIED]), int(r[R_STATUS]))
             m._pending = (k + n_steps, m.k + int(r[R_DONE]), adv, undo[j])
@@ -530,7 +548,9 @@ class RailBank(_MemberBlock):
       itself. A member whose guard tripped is held by the kernel at its last good state, out
       of the rail's flow sum, until its plant resets it; it rejoins at the rail's time.
 
-    Rail samples (integrator.RAIL_COLUMNS) of every step wait in ``take_rail_samples()``.
+    Rail samples (integrator.RAIL_COLUMNS) wait in ``take_rail_samples()``: those of every
+    grid point that a member's decimation or ``rail_decimation`` keeps (the kernel keeps every
+    multiple of their common divisor).
     """
 
     def __init__(self, rail: RailParams, dt: float, max_members: int = NB):
@@ -542,6 +562,10 @@ class RailBank(_MemberBlock):
         self._stepped = False
         self._rail_samples: list[np.ndarray] = []
         self.after_step = None  # called after every kernel call (e.g. to publish the rail samples)
+        self.rail_decimation = 1  # the rail samples wanted: every n-th grid point [1]
+
+    def _decimations(self) -> list:
+        return super()._decimations() + [self.rail_decimation]
 
     def member(self, params: ValveParams, decimation: int = 1, t0: float = 0.0,
                validate: bool = True) -> 'RailValve':
@@ -605,17 +629,17 @@ class RailBank(_MemberBlock):
             cmd_u[m.column, :c] = m._cmd_u[:c]
             n_cmd[m.column] = c
         self.results[:n, R_STATUS] = [STATUS_IDLE if m.held else STATUS_OK for m in self.members]
-        samples = np.empty((n, n_steps, N_SAMPLE_COLS))
-        rail_samples = np.empty((n_steps, N_RAIL_COLS))
+        decim, samples = self._sampling(self.k, n_steps)
+        rail_samples = np.empty((samples.shape[1], N_RAIL_COLS))
         events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
         L = self.loads
-        ns = advance_rail(self.S, n, self.R, self.RP, self.k, n_steps, self.dt, self.P, self.FE, L.GL, L.TAB,
-                          L.CR, cmd_t, cmd_u, n_cmd, 1, samples, self.mons, events, self.results, rail_samples)
+        done, ns = advance_rail(self.S, n, self.R, self.RP, self.k, n_steps, self.dt, self.P, self.FE, L.GL, L.TAB,
+                          L.CR, cmd_t, cmd_u, n_cmd, decim, samples, self.mons, events, self.results, rail_samples)
         self.kernel_calls += 1
         self._stepped = True
         self._rail_samples.append(rail_samples[:ns].copy())
         k0 = self.k
-        self.k = k0 + ns  # a rail guard stops every member at the last good step
+        self.k = k0 + done  # a rail guard stops every member at the last good step
         for m in self.members:
             r = self.results[m.column]
             if r[R_STATUS] == STATUS_IDLE:
@@ -623,11 +647,9 @@ class RailBank(_MemberBlock):
             a = int(r[R_APPLIED])
             del m._cmd_t[:a]
             del m._cmd_u[:a]
-            rows = samples[m.column, :r[R_SAMPLES]]
-            ks = k0 + 1 + np.arange(len(rows))
             if not m._shares:
                 m._shares_from = k0
-            m._shares.append(Advance(rows[ks % m.decimation == 0].copy(),
+            m._shares.append(Advance(self._member_samples(m, samples, r[R_SAMPLES], k0, decim),
                                      [dict(zip(EVENT_FIELDS, map(float, e)))
                                       for e in events[m.column, :r[R_EVENTS]]],
                                      int(r[R_RK4]), a, int(r[R_STATUS])))
