@@ -206,3 +206,17 @@ def test_members_join_a_running_clock_and_a_new_run_together():
     b.reset()
     out = b.advance_to(0.010)
     assert abs(a.t - 0.010) < 1e-12 and abs(b.t - 0.010) < 1e-12 and len(out.samples) == 500
+
+
+def test_commands_queued_before_a_later_member_joins_are_kept():
+    """Members join one by one before the first step (the rail settles anew each time): the
+    commands the earlier ones queued meanwhile are still applied."""
+    bank = RailBank(RailParams(), ValveParams().dt)
+    first = bank.member(ValveParams())
+    first.command(2e-3, 'open')
+    second = bank.member(ValveParams())
+    second.command(3e-3, 'open')
+    for m in (first, second):
+        out = m.advance_to(8e-3)
+        assert out.commands_applied == 1
+        assert out.samples[-1, C_LIFT] > 1e-3

@@ -594,14 +594,17 @@ class RailBank(_MemberBlock):
         return 0.5 * (lo + hi)
 
     def _settle(self) -> None:
-        """Rail at its steady pressure, every member at rest at it (before the first step)."""
+        """Rail at its steady pressure, every member at rest at it, its queued commands kept (before
+        the first step)."""
         p = self.steady_pressure()
         self.R[:] = 0.0
         self.R[R_P] = p
         self.R[R_Q_PUMP] = pump_demand(p, self.RP)
         for m in self.members:
             m.rest_pressure = p
+            queued = m._cmd_t[:], m._cmd_u[:]  # (a member's commands outlive a later member's joining)
             m.reset()
+            m._cmd_t[:], m._cmd_u[:] = queued
 
     @property
     def pressure(self) -> float:
