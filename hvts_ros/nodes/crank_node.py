@@ -137,8 +137,9 @@ class CrankNode(Node):
         self.crank_topic = self.state_pub.topic_name  # resolved: <engine namespace>/crank_state
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, self._on_status, RELIABLE)
-        self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
-        self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
+        if self.mode == 'lockstep':  # the ECU's handshake (in real time nothing waits for it)
+            self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
+            self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
         self.wall0 = None
         self.stopped = False
         self._last_repeat = 0.0

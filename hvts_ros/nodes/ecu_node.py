@@ -195,8 +195,8 @@ class EcuNode(Node):
     def _progress(self):
         """EcuProgress for the lockstep crank: the crank state acted on, the commands sent and the
         events taken in per valve."""
-        if self.last_stamp is None:
-            return
+        if self.last_stamp is None or not self.progress_pub.get_subscription_count():
+            return  # (only a lockstep crank listens)
         m = EcuProgress(ecu_epoch=self.core.epoch, valve_ids=list(self.core.valves),
                         commands_sent=[v.seq for v in self.core.valves.values()],
                         events_received=list(self.events_in.values()))
