@@ -118,3 +118,13 @@ def test_peek_valve_state_reads_what_rclpy_serialized(frame_id, valve_id, n):
     assert peek_valve_state(raw) == (back.valve_id, back.first_sample, len(back.time)) == (valve_id, 123456789012, n)
     with pytest.raises(ValueError, match='not a CDR'):
         peek_valve_state(b'\x00\x07' + raw[2:])
+
+
+def test_log_throttle_lets_one_line_per_key_and_period_through():
+    import time as _time
+    from hvts_ros.nodes.common import LogThrottle
+    th = LogThrottle()
+    assert th.due('a', 0.2) and not th.due('a', 0.2)
+    assert th.due('b', 0.2)  # another kind of line is not held back
+    _time.sleep(0.25)
+    assert th.due('a', 0.2)

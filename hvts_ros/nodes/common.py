@@ -149,6 +149,25 @@ class NodeParameters:
             self._got(k, [(p.name, p.value) for p in (*ev.new_parameters, *ev.changed_parameters)])
 
 
+class LogThrottle:
+    """Throttling of log lines before they reach rclpy's logger, which looks up its caller's
+    source line (inspect, realpath) on every call, throttled or not: about 1 ms each, the
+    cost of a clock tick when a node that falls behind says so on every tick."""
+
+    def __init__(self):
+        self._last: dict = {}
+
+    def due(self, key, period: float) -> bool:
+        """True (and the time noted) if the line of this key was last let through period [s]
+        of wall time ago or more."""
+        import time
+        now = time.monotonic()
+        if now - self._last.get(key, -math.inf) < period:
+            return False
+        self._last[key] = now
+        return True
+
+
 def make_executor(context=None):
     """rclpy's EventsExecutor (C++, rclpy.experimental): per message it costs a fraction of
     the SingleThreadedExecutor, which rebuilds its wait set from every publisher,

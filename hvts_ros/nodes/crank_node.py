@@ -62,7 +62,7 @@ from ..engine import CYCLE, crank_speed_step, rpm_to_rad_s
 from ..schema import ECU_PROGRESS_TOPIC
 from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, PLANT_STATUS_TOPIC,
                       diagnostic_name)
-from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
+from .common import CLOCK_QOS, RELIABLE, LogThrottle, check_range, declare, result, s_to_stamp, stamp_to_s
 
 RANGES = {
     'engine_speed_rpm': (0.0, 9000.0, 'rpm'),
@@ -141,6 +141,7 @@ class CrankNode(Node):
             self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
             self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
         self.wall0 = None
+        self._throttle = LogThrottle()
         self.stopped = False
         self._last_repeat = 0.0
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
@@ -407,8 +408,9 @@ class CrankNode(Node):
         behind = int((due - self.t) / self.tick)
         if behind > 1:
             self.overruns += behind - 1
-            self.get_logger().warning(f'falling behind real time: {self.overruns} overrun tick(s) so far '
-                                      f'(t = {self.t:.3f} s)', throttle_duration_sec=1.0)
+            if self._throttle.due('behind', 1.0):
+                self.get_logger().warning(f'falling behind real time: {self.overruns} overrun tick(s) so far '
+                                          f'(t = {self.t:.3f} s)')
         for _ in range(min(behind, 1000)):
             if self._done():
                 break

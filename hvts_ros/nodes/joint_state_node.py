@@ -27,7 +27,7 @@ from ..engine import valve_ids
 from ..joint_states import VALVE_STATE_LAYOUT, JointStateCore, valve_state_samples
 from ..model.params import ParameterError
 from ..schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC, state_topic
-from .common import RELIABLE, declare, s_to_stamp, stamp_to_s
+from .common import RELIABLE, LogThrottle, declare, s_to_stamp, stamp_to_s
 
 if tuple(ValveState.get_fields_and_field_types())[:len(VALVE_STATE_LAYOUT)] != VALVE_STATE_LAYOUT:
     raise ImportError(f'joint_state_node reads ValveState fields {VALVE_STATE_LAYOUT} from the wire in this '
@@ -44,6 +44,7 @@ class JointStateNode(Node):
         max_lag = declare(self, 'max_lag', 0.5, 'sim time a tick waits for a silent valve before it is '
                           'published with NaN for that valve', 0.0, 10.0, 's', read_only=True)
         self.core = JointStateCore(valve_ids(n_cyl, vpc), max_lag)
+        self._throttle = LogThrottle()
         self.pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, RELIABLE)
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
         ns = self.get_namespace()
@@ -69,10 +70,9 @@ class JointStateNode(Node):
             m.header.stamp = s_to_stamp(r.stamp)
             self.pub.publish(m)
             self.n_published += 1
-            if r.missing:
+            if r.missing and self._throttle.due('missing', 1.0):
                 self.get_logger().warning(f'joint state at {r.stamp:.4f} s without samples of '
-                                          f'{", ".join(r.missing)} (NaN): no state within max_lag',
-                                          throttle_duration_sec=1.0)
+                                          f'{", ".join(r.missing)} (NaN): no state within max_lag')
 
     def finish(self, timeout=None):
         """Log the stop (run_node calls this on SIGINT/SIGTERM)."""

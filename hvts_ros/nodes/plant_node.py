@@ -40,7 +40,7 @@ from ..plant import FAULTS, REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
-from .common import RELIABLE, declare, declare_gas_load, result, s_to_stamp, stamp_to_s, steady_clock
+from .common import RELIABLE, LogThrottle, declare, declare_gas_load, result, s_to_stamp, stamp_to_s, steady_clock
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -93,6 +93,7 @@ class PlantNode(Node):
         self.engine_ns = ns = parent_namespace(own)
         self.valve_id = vid
         self._warned = 0.0  # monotonic time of the last rejection WARN [s]
+        self._throttle = LogThrottle()
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
@@ -115,15 +116,13 @@ class PlantNode(Node):
         self.get_logger().info(f'{vid}: plant ready; waiting for {engine_topic(ns, CRANK_STATE_TOPIC)}')
 
     def _log(self, level, text, throttle=0.0):
-        log = self.get_logger()  # (rclpy wants one severity and one throttle per call site)
+        if throttle and not self._throttle.due((level, text[:40]), throttle):  # (per message kind)
+            return
+        log = self.get_logger()
         if level == ERROR:
             log.error(text)
-        elif level == WARN and throttle:
-            log.warning(text, throttle_duration_sec=throttle)
         elif level == WARN:
             log.warning(text)
-        elif throttle:
-            log.info(text, throttle_duration_sec=throttle)
         else:
             log.info(text)
 
