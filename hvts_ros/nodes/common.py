@@ -149,6 +149,38 @@ class NodeParameters:
             self._got(k, [(p.name, p.value) for p in (*ev.new_parameters, *ev.changed_parameters)])
 
 
+class NewestCrank:
+    """Hands a plant's crank callback the newest crank state only, after every message that
+    arrived before it: on_crank(msg) keeps msg and arms a one-shot timer of period 0 (the
+    EventsExecutor has no guard conditions), whose callback (queued behind the messages
+    already in the executor's queue: every command that reached the process first is taken
+    in first) calls handle(msg) with the newest state kept. A plant
+    behind real time (a burst of crank states after a stall) so integrates to the newest time
+    in one kernel call, instead of paying a tick's fixed cost for every state it is behind,
+    and catches up; each command still acts at its own time. In lockstep the crank sends a
+    state only once every plant has reached the one before: every state is handled."""
+
+    def __init__(self, node, handle):
+        self.handle = handle
+        self.pending = None
+        self.skipped = 0  # crank states superseded before they were handled [1]
+        self._timer = node.create_timer(0.0, self._run, clock=steady_clock())
+        self._timer.cancel()
+
+    def on_crank(self, msg) -> None:
+        if self.pending is None:
+            self._timer.reset()
+        else:
+            self.skipped += 1
+        self.pending = msg
+
+    def _run(self) -> None:
+        self._timer.cancel()
+        msg, self.pending = self.pending, None
+        if msg is not None:
+            self.handle(msg)
+
+
 class LogThrottle:
     """Throttling of log lines before they reach rclpy's logger, which looks up its caller's
     source line (inspect, realpath) on every call, throttled or not: about 1 ms each, the
@@ -166,6 +198,67 @@ class LogThrottle:
             return False
         self._last[key] = now
         return True
+
+class Outbox:
+    """Builds and publishes messages on a thread of its own, in the order they were sent.
+
+    A plant's integration (the numba kernel) releases the GIL: the messages of one clock
+    tick are then built and published while the next tick integrates, on the other core,
+    instead of on the integration's critical path. send(pub, build, *args) queues
+    pub.publish(build(*args)); args must be snapshots (a tick's batch, event and status
+    data are). flush(timeout) waits until everything sent so far is published. A publish
+    that fails is kept in `error` (the first) and counted in `failures`; the sender checks.
+    """
+
+    def __init__(self):
+        import queue
+        import threading
+        self._q = queue.SimpleQueue()
+        self.error = None
+        self.failures = 0
+        self._thread = threading.Thread(target=self._run, name='hvts-outbox', daemon=True)
+        self._thread.start()
+
+    def send(self, pub, build, *args) -> None:
+        self._q.put((pub, build, args))
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            pub, build, args = item
+            try:
+                if pub is None:
+                    build(*args)  # a marker (flush)
+                else:
+                    pub.publish(build(*args))
+            except Exception as exc:  # e.g. the context shut down under a late publish
+                self.failures += 1
+                self.error = self.error or exc
+
+    def flush(self, timeout: float = 5.0) -> bool:
+        """True once every message sent before the call is published (False: timeout [s])."""
+        import threading
+        done = threading.Event()
+        self._q.put((None, done.set, ()))
+        return done.wait(timeout)
+
+    def close(self, timeout: float = 5.0) -> None:
+        self.flush(timeout)
+        self._q.put(None)
+        self._thread.join(timeout)
+
+
+_OUTBOX = None
+
+
+def outbox() -> Outbox:
+    """The process's Outbox (made on first use)."""
+    global _OUTBOX
+    if _OUTBOX is None:
+        _OUTBOX = Outbox()
+    return _OUTBOX
 
 
 def make_executor(context=None):
