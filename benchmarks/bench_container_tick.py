@@ -1,0 +1,108 @@
+"""The wall time of one clock tick of a plant_container hosting the 16-valve engine on one rail,
+in-process and hot: its real nodes (rclpy, no subscribers) fed crank states and the commands
+of the firing order by direct calls, tick after tick, as fast as they go.
+
+Run: .venv/bin/python benchmarks/bench_container_tick.py [--ticks 800] [--rpm 3000] [--repeats 3]
+Prints the wall and CPU time per 5 ms tick (best of the repeats), the kernel's share, and the
+budget it leaves in real time (a tick must take less than 5 ms of wall time, with the ECU,
+the crank and the observer beside it on a 2-core machine). Nothing is asserted. The CPU time
+counts every thread of the process (the Outbox thread that builds and publishes the
+messages runs while the kernel integrates with the GIL released).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+
+TICK = 0.005
+
+
+def run(ticks: int, rpm: float) -> tuple[float, float, float]:
+    """(wall, CPU, kernel) seconds per tick."""
+    import rclpy
+    from hvts_msgs.msg import CrankState, SolenoidCommand
+    from hvts_ros.engine import valve_ids
+    from hvts_ros.model import valve as model_valve
+    from hvts_ros.nodes.common import s_to_stamp
+    ids = valve_ids(4, 4)
+    rclpy.init(args=['--ros-args', '-p', 'valve_ids:=[' + ', '.join(ids) + ']', '-p', 'rail_id:=rail',
+                     '-p', 'status_period:=0.05', '-p', 'start_gate_subscribers:=0'])
+    from hvts_ros.nodes.plant_container import plant_container
+    nodes = plant_container()
+    subs = nodes[0]._subscriptions
+    on_crank = [s for s in subs if s.msg_type is CrankState][0].callback
+    on_command = {s.topic_name: s.callback for s in subs if s.msg_type is SolenoidCommand}
+    w = rpm * 2 * math.pi / 60
+    cycle = 4 * math.pi / w
+    kernel = [0.0]
+    step = model_valve.advance_rail
+
+    def timed(*a):
+        t = time.perf_counter()
+        out = step(*a)
+        kernel[0] += time.perf_counter() - t
+        return out
+    model_valve.advance_rail = timed
+    seq = {}
+    handover = [t for n in nodes for t in n.timers if t.timer_period_ns == 0]
+
+    def tick(k):
+        t = k * TICK
+        for i, vid in enumerate(ids):  # OPEN and CLOSE of each valve once a cycle, 25 ms ahead
+            phase = (i // 4) * cycle / 4 + (0.0 if 'intake' in vid else cycle / 2)
+            for offset, command in ((0.0, SolenoidCommand.OPEN), (0.011, SolenoidCommand.CLOSE)):
+                te = phase + offset + cycle * math.ceil((t - phase - offset) / cycle)
+                if t <= te < t + TICK:
+                    seq[vid] = seq.get(vid, 0) + 1
+                    m = SolenoidCommand(valve_id=vid, command=command, execution_time=te + 0.025,
+                                        sequence=seq[vid], ecu_epoch=1)
+                    m.header.stamp = s_to_stamp(t)
+                    on_command[f'/cyl{vid[3]}/solenoid_command'](m)
+        m = CrankState(angle=(w * t) % (4 * math.pi), speed=w, speed_setpoint=w, cycle=int(w * t / (4 * math.pi)))
+        m.header.stamp = s_to_stamp(t)
+        on_crank(m)
+        for timer in handover:  # NewestCrank hands the state over on its zero-period timer
+            timer.callback()
+    try:
+        for k in range(40):
+            tick(k)
+        kernel[0] = 0.0
+        t0, c0 = time.perf_counter(), time.process_time()
+        for k in range(40, 40 + ticks):
+            tick(k)
+        return (time.perf_counter() - t0) / ticks, (time.process_time() - c0) / ticks, kernel[0] / ticks
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+        model_valve.advance_rail = step
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--ticks', type=int, default=800, help='ticks timed (default: 800)')
+    ap.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm] (default: 3000)')
+    ap.add_argument('--repeats', type=int, default=3, help='runs, each in a process of its own; the best kept')
+    args = ap.parse_args()
+    if os.environ.get('HVTS_BENCH_CHILD'):
+        wall, cpu, kern = run(args.ticks, args.rpm)
+        print(f'{wall} {cpu} {kern}')
+        return
+    import subprocess
+    import sys
+    best = None
+    for _ in range(args.repeats):
+        out = subprocess.run([sys.executable, __file__, '--ticks', str(args.ticks), '--rpm', str(args.rpm)],
+                             env=dict(os.environ, HVTS_BENCH_CHILD='1'), capture_output=True, text=True, check=True)
+        row = tuple(float(x) for x in out.stdout.split()[-3:])
+        best = row if best is None or row[0] < best[0] else best
+    wall, cpu, kern = best
+    print(f'{args.rpm:.0f} rpm, 16 valves on one rail, one plant_container, {args.ticks} ticks of {TICK * 1e3:g} ms')
+    print(f'wall per tick {wall * 1e3:.2f} ms ({wall / TICK:.0%} of the tick), CPU {cpu * 1e3:.2f} ms, '
+          f'kernel {kern * 1e3:.2f} ms ({kern / wall:.0%} of the wall time)')
+
+
+if __name__ == '__main__':
+    main()
