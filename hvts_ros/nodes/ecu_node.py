@@ -36,10 +36,11 @@ from ..rail import DEFAULT_RAIL_ID
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC, check_number,
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
-from .common import (CLOCK_QOS, RELIABLE, NodeParameters, declare, declare_gas_load, result, s_to_stamp,
+from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, declare, declare_gas_load, result, s_to_stamp,
                      stamp_to_s, steady_clock)
 
 
+FAULT_DIAG_PERIOD = 0.1  # [s] of wall time: diagnostics sent at once on fault changes at most this often
 COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -63,6 +64,7 @@ class EcuNode(Node):
                      for c in range(1, n_cyl + 1)}
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.progress_pub = self.create_publisher(EcuProgress, ECU_PROGRESS_TOPIC, CLOCK_QOS)
+        self._throttle = LogThrottle()
         self.events_in = dict.fromkeys(self.core.valves, 0)  # events taken in per valve
         self.pending_events: list = []  # events held until the crank state that may use them
         self.last_stamp = None          # stamp of the last crank state acted on
@@ -128,14 +130,19 @@ class EcuNode(Node):
         self._faults(out.faults)
 
     def _faults(self, changes):
+        """Log each fault raised or cleared (a fault that comes and goes faster is logged once a
+        second per valve and kind: rclpy's logger costs about 1 ms a line) and publish the
+        diagnostics at once (at most every FAULT_DIAG_PERIOD: the timer sends them each second)."""
         for f in changes:
+            if not self._throttle.due((f.kind, f.key, f.message is None), 1.0):
+                continue
             if f.message is None:
                 self.get_logger().info(f'{f.kind} cleared: {f.key}')
             elif f.level == 2:
                 self.get_logger().error(f'{f.kind}: {f.key}: {f.message}')
             else:
                 self.get_logger().warning(f'{f.kind}: {f.key}: {f.message}')
-        if changes:
+        if changes and self._throttle.due('diagnostics', FAULT_DIAG_PERIOD):
             self._diagnostics()
 
     def _on_crank(self, msg: CrankState):
