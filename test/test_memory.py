@@ -50,3 +50,47 @@ def test_the_cores_keep_no_more_per_tick_after_the_warm_up():
     for p in plants.values():
         # the last 512 crank states, the last 64 commands in force, the ticks of one publish period
         assert len(p.crank.states) <= 512 and len(p.commands_in_force) <= 64 and len(p.pending) <= 4
+
+
+_MAPPED = """
+import ctypes, sys
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ('arena', 'ordblks', 'smblks', 'hblks', 'hblkhd', 'usmblks',
+                                               'fsmblks', 'uordblks', 'fordblks', 'keepcost')]
+try:
+    info = ctypes.CDLL(None).mallinfo2
+except (OSError, AttributeError):
+    sys.exit(77)  # no glibc
+info.restype = MallInfo2
+from hvts_ros.nodes.recorder_node import pin_mmap_threshold
+if sys.argv[1] == 'pin':
+    assert pin_mmap_threshold()
+for size in (4 << 20, 1 << 20, 1 << 20):
+    before = info().hblkhd
+    block = bytearray(size)
+    print(size, info().hblkhd - before >= size, end=' ')
+    del block
+    print(info().hblkhd <= before)
+"""
+
+
+def _blocks_mapped(pin: bool) -> list[str]:
+    """In a fresh process (a heap without free space of its own yet): for a 4 MiB block and
+    then two of 1 MiB (a chunk's buffer), freed in turn, lines 'size mapped unmapped'."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, '-c', _MAPPED, 'pin' if pin else 'no'], capture_output=True, text=True)
+    if r.returncode == 77:
+        pytest.skip('no glibc')
+    assert r.returncode == 0, r.stderr
+    return r.stdout.split()
+
+
+def test_the_recorder_maps_its_chunk_buffers_and_gives_them_back():
+    """A chunk's buffers (1 MiB, its compressed copy) mapped for themselves and unmapped when
+    freed, also after a larger block was freed: glibc's own threshold rises to that block's
+    size, and the chunk buffers would come from the heap, where their space stays as free
+    memory."""
+    assert _blocks_mapped(pin=True) == ['4194304', 'True', 'True', '1048576', 'True', 'True',
+                                        '1048576', 'True', 'True']
+    assert _blocks_mapped(pin=False)[3:6] == ['1048576', 'False', 'True']  # (glibc's own threshold)

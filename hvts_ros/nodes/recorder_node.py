@@ -36,6 +36,12 @@ the file at once: a recorder killed by SIGKILL leaves a file without summary and
 without metadata.yaml, of which `hvts analyze` recovers every complete chunk, so at
 most the last chunk_period (1 s) of messages is lost.
 
+Memory: the node fixes glibc's mmap threshold at CHUNK_MMAP_THRESHOLD (pin_mmap_threshold),
+so that each chunk's buffers (about 1 MiB and its compressed copy) are mapped and given back
+when the chunk is written, instead of growing the heap, whose free memory would grow over a
+run. What grows is the MCAP chunk index the summary needs: about 0.4 kB per chunk (one chunk
+per MiB of messages or per chunk_period of wall time, whichever comes first).
+
 SIGINT and SIGTERM end the node through run_node's handler; finish() and
 destroy_node() close the bag, which writes the MCAP summary and metadata.yaml, so
 the bag is readable. The node logs one INFO line when it is ready (where, which
@@ -61,8 +67,28 @@ _PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'i
                'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
 
 
+CHUNK_MMAP_THRESHOLD = 128 * 1024  # [B] blocks of this size or more are mapped for themselves
+_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter number (malloc.h)
+
+
 class RecorderError(ValueError):
     pass
+
+
+def pin_mmap_threshold(size: int = CHUNK_MMAP_THRESHOLD) -> bool:
+    """Fix glibc's mmap threshold at size [B] for this process; False where that cannot be done
+    (no glibc). Left to itself, glibc raises its threshold to the size of each mapped block freed
+    (up to 32 MiB): the chunk buffers would then come from the heap, between long-lived small
+    blocks, and the heap would keep their space as free memory that grows over a run (about 5 MB
+    more free heap after a hundred chunks, the live blocks flat). Fixed, a block of size or more
+    that the heap's free space cannot hold is mapped for itself and unmapped when freed."""
+    import ctypes
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return mallopt(_M_MMAP_THRESHOLD, int(size)) == 1
 
 
 def register_type(typestore, msgtype: str):
@@ -147,6 +173,7 @@ class RecorderNode(Node):
         if self.path.exists():
             raise RecorderError(f"parameter 'bag_path' = '{path}' is invalid: allowed a folder that "
                                 'does not exist yet (rosbag2 never overwrites a bag)')
+        pin_mmap_threshold()  # (the chunk buffers given back, see the module docstring)
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         if self.compression == 'zstd':
