@@ -46,7 +46,6 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
         return out
     model_valve.advance_rail = timed
     seq = {}
-    handover = [t for n in nodes for t in n.timers if t.timer_period_ns == 0]
 
     def tick(k):
         t = k * TICK
@@ -63,8 +62,6 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
         m = CrankState(angle=(w * t) % (4 * math.pi), speed=w, speed_setpoint=w, cycle=int(w * t / (4 * math.pi)))
         m.header.stamp = s_to_stamp(t)
         on_crank(m)
-        for timer in handover:  # NewestCrank hands the state over on its zero-period timer
-            timer.callback()
     try:
         for k in range(40):
             tick(k)

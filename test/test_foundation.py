@@ -130,31 +130,6 @@ def test_log_throttle_lets_one_line_per_key_and_period_through():
     assert th.due('a', 0.2)
 
 
-def test_newest_crank_hands_over_the_newest_state_after_what_came_first(ros_context):
-    """NewestCrank: states that pile up while the plant works are handed over once, the newest;
-    a message that arrived before the newest state is taken in before it is handled."""
-    import rclpy
-    from hvts_ros.nodes.common import NewestCrank, make_executor
-    node = rclpy.create_node('newest', context=ros_context)
-    ex = make_executor(ros_context)
-    ex.add_node(node)
-    seen = []
-    newest = NewestCrank(node, lambda m: seen.append(('crank', m)))
-    try:
-        for k in range(3):  # three states before the executor runs: one hand-over, the last
-            newest.on_crank(k)
-        ex.spin_once(timeout_sec=1.0)
-        assert seen == [('crank', 2)] and newest.skipped == 2
-        newest.on_crank(3)  # one state: handed over as it is
-        ex.spin_once(timeout_sec=1.0)
-        assert seen[-1] == ('crank', 3) and len(seen) == 2
-        ex.spin_once(timeout_sec=0.05)  # the one-shot timer does not fire again
-        assert len(seen) == 2
-    finally:
-        ex.shutdown()
-        node.destroy_node()
-
-
 def test_outbox_publishes_in_order_and_reports_a_failed_publish():
     from hvts_ros.nodes.common import Outbox
 

@@ -149,38 +149,6 @@ class NodeParameters:
             self._got(k, [(p.name, p.value) for p in (*ev.new_parameters, *ev.changed_parameters)])
 
 
-class NewestCrank:
-    """Hands a plant's crank callback the newest crank state only, after every message that
-    arrived before it: on_crank(msg) keeps msg and arms a one-shot timer of period 0 (the
-    EventsExecutor has no guard conditions), whose callback (queued behind the messages
-    already in the executor's queue: every command that reached the process first is taken
-    in first) calls handle(msg) with the newest state kept. A plant
-    behind real time (a burst of crank states after a stall) so integrates to the newest time
-    in one kernel call, instead of paying a tick's fixed cost for every state it is behind,
-    and catches up; each command still acts at its own time. In lockstep the crank sends a
-    state only once every plant has reached the one before: every state is handled."""
-
-    def __init__(self, node, handle):
-        self.handle = handle
-        self.pending = None
-        self.skipped = 0  # crank states superseded before they were handled [1]
-        self._timer = node.create_timer(0.0, self._run, clock=steady_clock())
-        self._timer.cancel()
-
-    def on_crank(self, msg) -> None:
-        if self.pending is None:
-            self._timer.reset()
-        else:
-            self.skipped += 1
-        self.pending = msg
-
-    def _run(self) -> None:
-        self._timer.cancel()
-        msg, self.pending = self.pending, None
-        if msg is not None:
-            self.handle(msg)
-
-
 class LogThrottle:
     """Throttling of log lines before they reach rclpy's logger, which looks up its caller's
     source line (inspect, realpath) on every call, throttled or not: about 1 ms each, the

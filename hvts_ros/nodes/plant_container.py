@@ -39,7 +39,7 @@ from ..model.params import ParameterError
 from ..model.valve import BankPool
 from ..engine import parse_valve_id
 from ..schema import CRANK_STATE_TOPIC, command_topic, plant_namespace
-from .common import RELIABLE, NewestCrank, declare
+from .common import RELIABLE, declare
 from .plant_node import COMMAND_QOS, PlantNode
 from .rail import declare_rail, RailPublisher
 
@@ -79,10 +79,10 @@ def plant_container():
             rail.valve_ids = list(ids)
             rail.on_step = RailPublisher(boot, rail).publish
 
-        # one subscription for the process: each plant takes the state in turn, the newest one
-        # (NewestCrank): a container behind real time catches up in one kernel call
-        newest = NewestCrank(boot, lambda msg: [p.on_crank(msg) for p in plants])
-        boot.create_subscription(CrankState, CRANK_STATE_TOPIC, newest.on_crank, RELIABLE)
+        def on_crank(msg):  # one subscription for the process: each plant takes the state in turn
+            for p in plants:
+                p.on_crank(msg)
+        boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE)
         # one subscription per cylinder: a command goes to the plant it names; one for a valve
         # not hosted here (or a malformed id) to every plant of the cylinder, which counts it
         # as a lone plant would

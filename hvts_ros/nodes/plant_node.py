@@ -8,8 +8,7 @@ params file reaches every plant. Its own topic is the relative `state`, under it
 namespace; the engine's topics are one level up, named from the engine namespace (the
 parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time base: one
 state per clock tick; a plant does not subscribe to the clock, which halves the messages
-it takes per tick; a plant behind real time takes the newest state, common.NewestCrank)
-and <engine>/cyl<N>/solenoid_command. Out: ValveState batches on <engine>/<valve_id>/state
+it takes per tick) and <engine>/cyl<N>/solenoid_command. Out: ValveState batches on <engine>/<valve_id>/state
 every publish_period of sim time, one ValveEvent per actuation on <engine>/valve_events,
 PlantStatus on <engine>/plant_status after every clock tick (or every status_period of sim
 time and after each event, when the crank runs in real time), all three built and sent on
@@ -42,7 +41,7 @@ from ..plant import FAULTS, REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
-from .common import (RELIABLE, LogThrottle, NewestCrank, declare, declare_gas_load, outbox, result, s_to_stamp, stamp_to_s,
+from .common import (RELIABLE, LogThrottle, declare, declare_gas_load, outbox, result, s_to_stamp, stamp_to_s,
                      steady_clock)
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
@@ -135,9 +134,7 @@ class PlantNode(Node):
                 lambda m: self.plant.on_history(m, stamp_to_s(m.header.stamp)), COMMAND_HISTORY_QOS,
                 event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
         if not fanout:
-            self._newest = NewestCrank(self, self.on_crank)  # (a plant behind real time catches up)
-            self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC), self._newest.on_crank,
-                                     RELIABLE)
+            self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC), self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         self.create_timer(1.0, self.diagnostics, clock=steady_clock())
