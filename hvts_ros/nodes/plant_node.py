@@ -8,13 +8,13 @@ params file reaches every plant. Its own topic is the relative `state`, under it
 namespace; the engine's topics are one level up, named from the engine namespace (the
 parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time base: one
 state per clock tick; a plant does not subscribe to the clock, which halves the messages
-it takes per tick) and <engine>/cyl<N>/solenoid_command. Out: ValveState batches on <engine>/<valve_id>/state
-every publish_period of sim time, one ValveEvent per actuation on <engine>/valve_events,
-PlantStatus on <engine>/plant_status after every clock tick (or every status_period of sim
-time and after each event, when the crank runs in real time), all three built and sent on
-the process's publishing thread (common.Outbox) while the next tick integrates; health on
-/diagnostics (status hvts/plant/<valve_id>, prefixed with the engine namespace
-outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
+it takes per tick) and <engine>/cyl<N>/solenoid_command. Out: ValveState batches on
+<engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
+on <engine>/valve_events, PlantStatus on <engine>/plant_status after every clock tick (or
+every status_period of sim time and after each event, when the crank runs in real time),
+all three built and sent on the process's publishing thread (common.Outbox) while the next
+tick integrates; health on /diagnostics (status hvts/plant/<valve_id>, prefixed with the
+engine namespace outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
 
 Every ValveParams field is a parameter (same name, SI units); with the plant settings
 (plant.SETTINGS) and `fault` they take effect when set at run time; valve_id,
