@@ -65,6 +65,7 @@ class EcuNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.progress_pub = self.create_publisher(EcuProgress, ECU_PROGRESS_TOPIC, CLOCK_QOS)
         self._throttle = LogThrottle()
+        self._destroyed = False
         self.events_in = dict.fromkeys(self.core.valves, 0)  # events taken in per valve
         self.pending_events: list = []  # events held until the crank state that may use them
         self.last_stamp = None          # stamp of the last crank state acted on
@@ -199,10 +200,14 @@ class EcuNode(Node):
         self.pending_events.append(e)
         self._progress()
 
+    def destroy_node(self):
+        self._destroyed = True  # (a message the executor had queued may still reach a callback)
+        return super().destroy_node()
+
     def _progress(self):
         """EcuProgress for the lockstep crank: the crank state acted on, the commands sent and the
         events taken in per valve."""
-        if self.last_stamp is None or not self.progress_pub.get_subscription_count():
+        if self.last_stamp is None or self._destroyed or not self.progress_pub.get_subscription_count():
             return  # (only a lockstep crank listens)
         m = EcuProgress(ecu_epoch=self.core.epoch, valve_ids=list(self.core.valves),
                         commands_sent=[v.seq for v in self.core.valves.values()],
