@@ -6,7 +6,8 @@ Prints, per case, the CPU seconds per simulated second (process time, best of th
 and the real-time factor of one core (simulated seconds per CPU second). Nothing is asserted.
 The commands follow the firing order (1-3-4-2) at constant speed: OPEN 10 deg and CLOSE 230
 deg of each cylinder's intake, 490 and 710 deg of its exhaust, advanced by the 3000 rpm
-delays; advanced in 5 ms ticks through the first member, as a plant_container does.
+delays; advanced in 5 ms ticks through the first member, as a plant_container does, every
+10th step's sample kept (the plants' sample_decimation).
 CPU times are measured on a shared machine: expect noise of some 10-20 %.
 """
 from __future__ import annotations
@@ -28,6 +29,8 @@ def case(rpm: float, rail: bool, gas: bool, seconds: float) -> float:
     """CPU seconds per simulated second of the 16-valve engine."""
     p = ValveParams()
     bank = RailBank(RailParams(), p.dt) if rail else SharedBank(p.dt)
+    if rail:
+        bank.rail_decimation = 10  # as a plant_container's rail publishes
     w = rpm * 2 * math.pi / 60
     cycle = 4 * math.pi / w
     c = CylinderParams()
@@ -36,7 +39,7 @@ def case(rpm: float, rail: bool, gas: bool, seconds: float) -> float:
     for vid in valve_ids(4, 4):
         cyl = int(vid[3])
         kind = 'intake' if 'intake' in vid else 'exhaust'
-        m = bank.member(p)
+        m = bank.member(p, 10)  # every 10th step kept, as the plants publish
         if gas:
             m.set_cylinder_trace(trace)
             m.set_gas_load(c.head_area(kind), c.port_pressure(kind), cylinder_offset(cyl, 4))
