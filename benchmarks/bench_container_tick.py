@@ -5,9 +5,7 @@ of the firing order by direct calls, tick after tick, as fast as they go.
 Run: .venv/bin/python benchmarks/bench_container_tick.py [--ticks 800] [--rpm 3000] [--repeats 3]
 Prints the wall and CPU time per 5 ms tick (best of the repeats), the kernel's share, and the
 budget it leaves in real time (a tick must take less than 5 ms of wall time, with the ECU,
-the crank and the observer beside it on a 2-core machine). Nothing is asserted. The CPU time
-counts every thread of the process (the Outbox thread that builds and publishes the
-messages runs while the kernel integrates with the GIL released).
+the crank and the observer beside it on a 2-core machine). Nothing is asserted.
 """
 from __future__ import annotations
 

@@ -128,23 +128,3 @@ def test_log_throttle_lets_one_line_per_key_and_period_through():
     assert th.due('b', 0.2)  # another kind of line is not held back
     _time.sleep(0.25)
     assert th.due('a', 0.2)
-
-
-def test_outbox_publishes_in_order_and_reports_a_failed_publish():
-    from hvts_ros.nodes.common import Outbox
-
-    class Pub:
-        def __init__(self):
-            self.got = []
-
-        def publish(self, m):
-            if m == 'bad':
-                raise RuntimeError('context shut down')
-            self.got.append(m)
-    box, pub = Outbox(), Pub()
-    for i in range(500):
-        box.send(pub, lambda i: i * 2, i)
-    assert box.flush(5.0) and pub.got == [2 * i for i in range(500)] and box.error is None
-    box.send(pub, str, 'bad')
-    box.close()
-    assert box.failures == 1 and 'shut down' in str(box.error)

@@ -167,68 +167,6 @@ class LogThrottle:
         self._last[key] = now
         return True
 
-class Outbox:
-    """Builds and publishes messages on a thread of its own, in the order they were sent.
-
-    A plant's integration (the numba kernel) releases the GIL: the messages of one clock
-    tick are then built and published while the next tick integrates, on the other core,
-    instead of on the integration's critical path. send(pub, build, *args) queues
-    pub.publish(build(*args)); args must be snapshots (a tick's batch, event and status
-    data are). flush(timeout) waits until everything sent so far is published. A publish
-    that fails is kept in `error` (the first) and counted in `failures`; the sender checks.
-    """
-
-    def __init__(self):
-        import queue
-        import threading
-        self._q = queue.SimpleQueue()
-        self.error = None
-        self.failures = 0
-        self._thread = threading.Thread(target=self._run, name='hvts-outbox', daemon=True)
-        self._thread.start()
-
-    def send(self, pub, build, *args) -> None:
-        self._q.put((pub, build, args))
-
-    def _run(self) -> None:
-        while True:
-            item = self._q.get()
-            if item is None:
-                return
-            pub, build, args = item
-            try:
-                if pub is None:
-                    build(*args)  # a marker (flush)
-                else:
-                    pub.publish(build(*args))
-            except Exception as exc:  # e.g. the context shut down under a late publish
-                self.failures += 1
-                self.error = self.error or exc
-
-    def flush(self, timeout: float = 5.0) -> bool:
-        """True once every message sent before the call is published (False: timeout [s])."""
-        import threading
-        done = threading.Event()
-        self._q.put((None, done.set, ()))
-        return done.wait(timeout)
-
-    def close(self, timeout: float = 5.0) -> None:
-        self.flush(timeout)
-        self._q.put(None)
-        self._thread.join(timeout)
-
-
-_OUTBOX = None
-
-
-def outbox() -> Outbox:
-    """The process's Outbox (made on first use)."""
-    global _OUTBOX
-    if _OUTBOX is None:
-        _OUTBOX = Outbox()
-    return _OUTBOX
-
-
 def make_executor(context=None):
     """rclpy's EventsExecutor (C++, rclpy.experimental): per message it costs a fraction of
     the SingleThreadedExecutor, which rebuilds its wait set from every publisher,

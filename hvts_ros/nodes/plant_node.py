@@ -12,9 +12,8 @@ it takes per tick) and <engine>/cyl<N>/solenoid_command. Out: ValveState batches
 <engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
 on <engine>/valve_events, PlantStatus on <engine>/plant_status after every clock tick (or
 every status_period of sim time and after each event, when the crank runs in real time),
-all three built and sent on the process's publishing thread (common.Outbox) while the next
-tick integrates; health on /diagnostics (status hvts/plant/<valve_id>, prefixed with the
-engine namespace outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
+health on /diagnostics (status hvts/plant/<valve_id>, prefixed with the engine namespace
+outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
 
 Every ValveParams field is a parameter (same name, SI units); with the plant settings
 (plant.SETTINGS) and `fault` they take effect when set at run time; valve_id,
@@ -41,8 +40,7 @@ from ..plant import FAULTS, REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
-from .common import (RELIABLE, LogThrottle, declare, declare_gas_load, outbox, result, s_to_stamp, stamp_to_s,
-                     steady_clock)
+from .common import RELIABLE, LogThrottle, declare, declare_gas_load, result, s_to_stamp, stamp_to_s, steady_clock
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -64,28 +62,6 @@ def _doubles(row: np.ndarray) -> array.array:
     a = array.array('d')
     a.frombytes(row.tobytes())
     return a
-
-
-# the plant's messages, built on the process's Outbox thread from the tick's snapshots
-def _event_message(e) -> ValveEvent:
-    m = ValveEvent(**{k: getattr(e, k) for k in e.__slots__})
-    m.header.stamp = s_to_stamp(e.seating_time)
-    return m
-
-
-def _status_message(s, t: float) -> PlantStatus:
-    m = PlantStatus(**{k: getattr(s, k) for k in s.__slots__})
-    m.header.stamp = s_to_stamp(t)
-    return m
-
-
-def _state_message(valve_id: str, b) -> ValveState:
-    m = ValveState(valve_id=valve_id, first_sample=b.first_sample, sample_period=b.sample_period)
-    m.header.stamp = s_to_stamp(b.stamp)
-    cols = np.ascontiguousarray(b.samples.T)
-    for name, c in SAMPLE_COLUMN.items():
-        setattr(m, name, _doubles(cols[c]))
-    return m
 
 
 class PlantNode(Node):
@@ -118,7 +94,6 @@ class PlantNode(Node):
         self.valve_id = vid
         self._warned = 0.0  # monotonic time of the last rejection WARN [s]
         self._throttle = LogThrottle()
-        self.outbox = outbox()  # (its batches, events and statuses are built and sent off the tick)
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
@@ -192,20 +167,26 @@ class PlantNode(Node):
         if tick.batch is not None:
             self._publish_batch(tick.batch)
         for e in tick.events:
-            self.outbox.send(self.event_pub, _event_message, e)
+            m = ValveEvent(**{k: getattr(e, k) for k in e.__slots__})
+            m.header.stamp = s_to_stamp(e.seating_time)
+            self.event_pub.publish(m)
         self._publish_status(tick.status)
-        if self.outbox.error is not None:
-            raise RuntimeError(f'{self.valve_id}: {self.outbox.failures} message(s) not published: '
-                               f'{self.outbox.error}')
         if tick.alarm:
             self.diagnostics()
 
     def _publish_status(self, s):
         if s is not None:
-            self.outbox.send(self.status_pub, _status_message, s, self.plant.valve.t)
+            m = PlantStatus(**{k: getattr(s, k) for k in s.__slots__})
+            m.header.stamp = s_to_stamp(self.plant.valve.t)
+            self.status_pub.publish(m)
 
     def _publish_batch(self, b):
-        self.outbox.send(self.state_pub, _state_message, self.valve_id, b)
+        m = ValveState(valve_id=self.valve_id, first_sample=b.first_sample, sample_period=b.sample_period)
+        m.header.stamp = s_to_stamp(b.stamp)
+        cols = np.ascontiguousarray(b.samples.T)
+        for name, c in SAMPLE_COLUMN.items():
+            setattr(m, name, _doubles(cols[c]))
+        self.state_pub.publish(m)
 
     def _changes(self, params) -> dict:
         return {p.name: p.value for p in params if p.name in SETTINGS or p.name == 'fault'
@@ -236,7 +217,6 @@ class PlantNode(Node):
         b = self.plant.take_batch()
         if b is not None:
             self._publish_batch(b)
-        self.outbox.flush()
         if ack_timeout > 0.0:
             from rclpy.duration import Duration
             for pub in (self.state_pub, self.event_pub):

@@ -7,7 +7,7 @@ from hvts_msgs.msg import RailState
 from ..model.params import RailParams, prefixed
 from ..rail import RAIL_COLUMN, RailCore
 from ..schema import rail_state_topic
-from .common import RELIABLE, declare, declare_spec, outbox, s_to_stamp
+from .common import RELIABLE, declare, declare_spec, s_to_stamp
 
 
 def declare_rail(node, sample_decimation: int) -> RailCore | None:
@@ -31,14 +31,11 @@ class RailPublisher:
 
     def publish(self) -> None:
         b = self.core.take_batch()
-        if b is not None:
-            outbox().send(self.pub, _rail_message, b)  # built and sent off the tick (common.Outbox)
-
-
-def _rail_message(b) -> RailState:
-    m = RailState(rail_id=b.rail_id, valve_ids=b.valve_ids, first_sample=b.first_sample,
-                  sample_period=b.sample_period)
-    m.header.stamp = s_to_stamp(b.stamp)
-    for name, col in RAIL_COLUMN.items():
-        setattr(m, name, b.samples[:, col].tolist())
-    return m
+        if b is None:
+            return
+        m = RailState(rail_id=b.rail_id, valve_ids=b.valve_ids, first_sample=b.first_sample,
+                      sample_period=b.sample_period)
+        m.header.stamp = s_to_stamp(b.stamp)
+        for name, col in RAIL_COLUMN.items():
+            setattr(m, name, b.samples[:, col].tolist())
+        self.pub.publish(m)
