@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -160,7 +161,6 @@ class LogThrottle:
     def due(self, key, period: float) -> bool:
         """True (and the time noted) if the line of this key was last let through period [s]
         of wall time ago or more."""
-        import time
         now = time.monotonic()
         if now - self._last.get(key, -math.inf) < period:
             return False
