@@ -30,27 +30,20 @@ from array import array
 from collections import deque
 from dataclasses import dataclass
 
+from .schema import VALVE_STATE_HEAD, valve_state_head
+
 CRANK_JOINT = 'crank'
 
 # ValveState's leading fields, in the order valve_state_samples() walks them
-VALVE_STATE_LAYOUT = ('header', 'valve_id', 'first_sample', 'sample_period', 'time', 'lift', 'velocity')
-# CDR encapsulation id -> (byte order, alignment of 8-byte values): XCDR1 aligns them to 8, XCDR2 to 4
-_CDR = {0: ('>', 8), 1: ('<', 8), 6: ('>', 4), 7: ('<', 4)}
+VALVE_STATE_LAYOUT = VALVE_STATE_HEAD + ('time', 'lift', 'velocity')
 _NATIVE = '<' if sys.byteorder == 'little' else '>'
 
 
 def valve_state_samples(raw: bytes) -> tuple[array, array, array]:
     """(time [s], lift [m], velocity [m/s]) of one CDR-serialized hvts_msgs/ValveState (its fields
     in the order VALVE_STATE_LAYOUT), as array('d'); ValueError for an encapsulation it does not know."""
-    if len(raw) < 4 or raw[1] not in _CDR:
-        raise ValueError(f'ValveState: CDR encapsulation {bytes(raw[:2]).hex()} is not plain CDR or XCDR2')
-    order, a8 = _CDR[raw[1]]
+    order, a8, _, _, pos = valve_state_head(raw)
     u32 = struct.Struct(order + 'I').unpack_from
-    pos = 4 + 8  # (offsets count from the end of the 4-byte encapsulation header) header.stamp
-    for _ in range(2):  # header.frame_id, valve_id: uint32 length, then the bytes (with their NUL)
-        pos += -(pos - 4) % 4
-        pos += 4 + u32(raw, pos)[0]
-    pos += -(pos - 4) % a8 + 16  # first_sample (uint64), sample_period (float64)
     out = []
     for _ in range(3):  # time, lift, velocity: uint32 count, then the float64 values
         pos += -(pos - 4) % 4

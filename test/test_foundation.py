@@ -117,7 +117,7 @@ def test_peek_valve_state_reads_what_rclpy_serialized(frame_id, valve_id, n):
     back = deserialize_message(raw, ValveState)
     assert peek_valve_state(raw) == (back.valve_id, back.first_sample, len(back.time)) == (valve_id, 123456789012, n)
     with pytest.raises(ValueError, match='not a CDR'):
-        peek_valve_state(b'\x00\x07' + raw[2:])
+        peek_valve_state(b'\x00\x05' + raw[2:])  # (0, 1, 6, 7: CDR, XCDR2)
 
 
 def test_log_throttle_lets_one_line_per_key_and_period_through():
