@@ -486,12 +486,14 @@ class EngineGraph:
 
     def _on_raw_state(self, raw: bytes):
         vid, _, n = peek_valve_state(raw)
+        self._count_batch(vid, n)
+
+    def _count_batch(self, vid: str, n: int):
         self.obs.batches[vid] = self.obs.batches.get(vid, 0) + 1
         self.obs.samples[vid] = self.obs.samples.get(vid, 0) + n
 
     def _on_state(self, m):
-        self.obs.batches[m.valve_id] = self.obs.batches.get(m.valve_id, 0) + 1
-        self.obs.samples[m.valve_id] = self.obs.samples.get(m.valve_id, 0) + len(m.time)
+        self._count_batch(m.valve_id, len(m.time))
         if self.keep_samples:
             self.obs.__dict__.setdefault('lift', {}).setdefault(m.valve_id, []).extend(m.lift)
 

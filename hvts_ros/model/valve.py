@@ -636,8 +636,9 @@ class RailBank(_MemberBlock):
         rail_samples = np.empty((samples.shape[1], N_RAIL_COLS))
         events = np.empty((n, 8 + int(n_steps * self.dt / 1e-3), N_EVENT_FIELDS))
         L = self.loads
-        done, ns = advance_rail(self.S, n, self.R, self.RP, self.k, n_steps, self.dt, self.P, self.FE, L.GL, L.TAB,
-                          L.CR, cmd_t, cmd_u, n_cmd, decim, samples, self.mons, events, self.results, rail_samples)
+        done, ns = advance_rail(self.S, n, self.R, self.RP, self.k, n_steps, self.dt, self.P, self.FE, L.GL,
+                                L.TAB, L.CR, cmd_t, cmd_u, n_cmd, decim, samples, self.mons, events, self.results,
+                                rail_samples)
         self.kernel_calls += 1
         self._stepped = True
         self._rail_samples.append(rail_samples[:ns].copy())

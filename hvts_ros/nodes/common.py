@@ -167,6 +167,7 @@ class LogThrottle:
         self._last[key] = now
         return True
 
+
 def make_executor(context=None):
     """rclpy's EventsExecutor (C++, rclpy.experimental): per message it costs a fraction of
     the SingleThreadedExecutor, which rebuilds its wait set from every publisher,
