@@ -37,6 +37,9 @@ commands never stop the plant; each is counted by reason (REJECT_REASONS):
 Every command for this valve is counted on arrival (commands_received). A command lost
 in transport shows as a gap in the sequence of the stream followed (one ecu_epoch: the
 ECU numbers each valve's commands 1, 2, 3, ...) and is counted as lost_commands (WARN);
+one that comes after all, behind later ones, is taken off that count and applied in its
+place in time (its time passed: a missed deadline, and 'superseded', not applied, if a later
+command has taken effect since);
 the plant also reports the newest (ecu_epoch, sequence) heard, which a lockstep crank
 compares with what the ECU says it sent before it advances the clock.
 The command stream is identified by its ecu_epoch (the sending ECU's start time): a
@@ -110,6 +113,7 @@ LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
 SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
 EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
 BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
+MISSING_KEPT = 1024         # [1] sequences of one gap remembered, so that one that comes late is not lost
 COMMAND_BURST = 32         # [1] commands a valve accepts at once beyond max_command_rate
 SILENT_CYCLES = 2          # [1] engine cycles without a command, the crank turning, that raise ERROR
 SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at run time
@@ -228,6 +232,7 @@ class PlantCore:
         self.commands_received = 0   # commands for this valve that reached on_command
         self.lost_commands = 0       # gaps in the sequence of the stream followed
         self.heard = (0, 0)          # newest (ecu_epoch, sequence) heard for this valve
+        self._missing: set = set()   # sequences of that epoch counted lost (the newest MISSING_KEPT of a gap)
         self._tokens = float(COMMAND_BURST)  # rate limit: commands allowed now
         self._tokens_t = 0.0         # plant time of the last refill [s]
         self._reached_t = 0.0        # sim_time of the last status [s]
@@ -315,7 +320,8 @@ class PlantCore:
         """One SolenoidCommand (or anything with its fields), sent at sim time `stamp` [s].
         Returns None if accepted, else one of REJECT_REASONS, 'not_ours', 'before_join'
         (kept for the join), 'ignored_before_join', 'duplicate' (a command replayed at the join,
-        heard again live) or 'stuck_spool'."""
+        or come late through one reader, heard again through the other), 'superseded' (came
+        late, behind a later command that has taken effect: a missed deadline) or 'stuck_spool'."""
         if math.isfinite(stamp):
             self.last_command_stamp = max(self.last_command_stamp, stamp)
         if cmd.valve_id != self.valve_id:
@@ -350,11 +356,21 @@ class PlantCore:
         # stream is commands lost on the way; the ECU numbers each valve's commands 1, 2, 3, ...)
         seq = int(cmd.sequence)
         h_epoch, h_seq = self.heard
+        filled = False
         if epoch > h_epoch:
             self.heard = (epoch, seq)
+            self._missing.clear()
         elif epoch == h_epoch and h_seq < seq <= h_seq + SEQUENCE_WINDOW:
             self.lost_commands += seq - h_seq - 1
+            self._missing.update(range(max(h_seq + 1, seq - MISSING_KEPT), seq))
+            if len(self._missing) > 2 * MISSING_KEPT:  # (trimmed seldom: a flood passes here)
+                self._missing = {s for s in self._missing if s >= seq - MISSING_KEPT}
             self.heard = (epoch, seq)
+        elif epoch == h_epoch and seq in self._missing:
+            # counted lost, and come after all (behind later ones: the other reader, or a repair)
+            self._missing.discard(seq)
+            self.lost_commands -= 1
+            filled = True
         # the rate limit (a token bucket on sim time): a flood's excess is refused here, before
         # any work on the valve
         now = self.valve.t
@@ -366,6 +382,8 @@ class PlantCore:
             return self._reject('rate_limited')
         self._tokens -= 1.0
         same = self.epoch is not None and epoch == self.epoch
+        if filled and same:
+            return self._late_in_sequence(cmd, t, epoch, seq)
         if same and cmd.sequence <= self.last_seq:
             if (epoch, int(cmd.sequence)) in self._kept:  # replayed at the join from the writer's
                 return 'duplicate'                        # history, and now heard live as well
@@ -378,6 +396,26 @@ class PlantCore:
             self.takeovers += self.epoch is not None
             self.epoch = epoch
         self.last_seq = cmd.sequence
+        return self._apply(cmd, t, epoch)
+
+    def _late_in_sequence(self, cmd, t: float, epoch: int, seq: int) -> str | None:
+        """A command of the followed stream that came after later ones (its sequence had been
+        counted lost): applied in its place in time. One whose time has passed is a missed
+        deadline; it takes effect at once unless a later command has already taken effect
+        after its time ('superseded': applying it then would undo that one)."""
+        if len(self._kept) > 4096:
+            self._kept.clear()
+        self._kept.add((epoch, seq))  # its other copy, if one comes, is a duplicate
+        if self.fault and cmd.command != Command.CLOSE:
+            return self._reject('valve_fault')
+        if t < self.valve.t and any(t < c.execution_time <= self.valve.t for c in self.commands_in_force):
+            self.missed += 1
+            return 'superseded'
+        return self._apply(cmd, t, epoch)
+
+    def _apply(self, cmd, t: float, epoch: int) -> str | None:
+        """An accepted command into the valve's queue at its time (at once if it has passed: a
+        missed deadline)."""
         self.watchdog_fault = self.silent = ''
         self.last_heard = self.valve.t
         if self.fault_mode == 'stuck_spool':
@@ -412,9 +450,19 @@ class PlantCore:
     def on_history(self, cmd, stamp: float = math.nan):
         """A command from the sender's history (TRANSIENT_LOCAL), for a plant that starts or
         restarts while the engine runs: one sent before this plant's reader matched the writer.
-        Kept for the join like any command heard before it; ignored once joined."""
-        if not self.joined and cmd.valve_id == self.valve_id:
+        Kept for the join like any command heard before it. Once joined, the history reader
+        hears the live commands as well: one whose sequence the plant counted lost (the live
+        reader skipped it, or will deliver it late) is taken from here; the others are ignored.
+        Returns 'not_ours', 'before_join', 'ignored' (heard live already), or as on_command."""
+        if cmd.valve_id != self.valve_id:
+            return 'not_ours'
+        if not self.joined:
             self._keep(cmd, stamp)
+            return 'before_join'
+        if int(getattr(cmd, 'ecu_epoch', 0)) == self.heard[0] and int(cmd.sequence) in self._missing:
+            self.commands_received += 1
+            return self._command(cmd, stamp)
+        return 'ignored'
 
     def _reject(self, reason: str) -> str:
         self.rejected_by[reason] += 1

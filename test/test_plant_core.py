@@ -97,6 +97,36 @@ def test_a_stray_sequence_number_cannot_lock_the_valve_out_and_a_restarted_ecu_t
     assert len(run(p, 0.1)) == 1
 
 
+def test_commands_that_come_behind_later_ones_are_not_lost_and_take_their_place_in_time():
+    """The stream's commands 2 and 3 come after 4 (a reader that matched late delivers them
+    behind, or only the history reader has them): counted lost at 4, then taken off that count
+    and applied at their times, so that the valve makes both actuations; a second copy of one
+    is a duplicate, not out_of_order; one whose time passed after a later command took effect
+    is superseded (a missed deadline, not applied)."""
+    p = joined()
+    assert p.on_command(cmd(OPEN, 0.001, 1)) is None
+    assert p.on_command(cmd(CLOSE, 0.005, 2 + 2)) is None  # 2 and 3 not yet come
+    assert p.lost_commands == 2
+    events = run(p, 0.01)
+    assert p.on_command(cmd(OPEN, 0.015, 2)) is None
+    assert p.on_history(cmd(CLOSE, 0.019, 3), 0.009) is None  # through the history reader
+    assert p.on_history(cmd(CLOSE, 0.019, 3), 0.009) == 'ignored'
+    assert p.lost_commands == 0 and p.rejected == 0 and p.commands_received == 4
+    assert p.on_command(cmd(CLOSE, 0.019, 3)) == 'duplicate' and p.rejected == 0
+    events += run(p, 0.04)
+    assert [round(e.open_command_time, 6) for e in events] == [0.001, 0.015]
+    assert [e.open_sequence for e in events] == [1, 2]
+    assert p.missed == 0
+    # 6 and 7 lost at 8; 7 comes after its time, behind 8, which has taken effect: not applied
+    assert p.on_command(cmd(OPEN, 0.041, 5)) is None
+    assert p.on_command(cmd(CLOSE, 0.046, 8)) is None
+    run(p, 0.05)
+    assert p.on_command(cmd(OPEN, 0.044, 7)) == 'superseded'
+    assert p.missed == 1 and p.lost_commands == 1 and p.rejected == 0
+    # one actuation, of 5 and 8: the late OPEN did not open the valve again after its CLOSE
+    assert [(e.open_sequence, e.close_sequence) for e in run(p, 0.1)] == [(5, 8)]
+
+
 def test_commands_are_applied_at_their_execution_times_between_ticks():
     """An OPEN at 1 ms and a CLOSE 4 ms later, ticks of 5 ms: the event equals the offline
     run's (commands applied inside the step sequence, not at ticks)."""

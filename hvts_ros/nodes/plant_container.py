@@ -26,7 +26,10 @@ Namespace: the container's own is the engine namespace (`-r __ns:=/engine_a` mov
 its engine); each plant node gets <engine>/<valve_id> by a remap of its own, which rcl
 applies before the process-wide one. The container subscribes to crank_state once for all
 its plants, and to each cylinder's command topic once (a command goes to the plant it
-names): count it as one subscriber in the crank's start_gate_subscribers.
+names): count it as one subscriber in the crank's start_gate_subscribers. It has no reader of
+the ECU's command history (a lone plant_node's, which hears every command of the cylinder a
+second time): a container started while the engine runs may miss a command sent before its
+reader matched, counted in lost_commands; the plants' join waits for the live stream.
 """
 from __future__ import annotations
 

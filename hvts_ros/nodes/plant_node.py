@@ -56,6 +56,12 @@ COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def history_reader(node: Node, topic: str, callback):
+    """The reader of the ECU's command history on topic (COMMAND_HISTORY_QOS)."""
+    return node.create_subscription(SolenoidCommand, topic, callback, COMMAND_HISTORY_QOS,
+                                    event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
+
+
 def _doubles(row: np.ndarray) -> array.array:
     """A contiguous float64 row as array.array('d') (the generated setters' fast path; a
     list is checked element by element)."""
@@ -98,16 +104,13 @@ class PlantNode(Node):
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self._history = None
+        self.command_history = None
         self._command_topic = engine_topic(ns, command_topic(cyl))
         if not fanout:
             self.create_subscription(SolenoidCommand, self._command_topic, self.on_command, COMMAND_QOS)
             # (kept after the join, when the core ignores it: destroying a subscription whose QoS
             # event handler the EventsExecutor holds ends the executor with InvalidHandle)
-            self._history = self.create_subscription(
-                SolenoidCommand, engine_topic(ns, command_topic(cyl)),
-                lambda m: self.plant.on_history(m, stamp_to_s(m.header.stamp)), COMMAND_HISTORY_QOS,
-                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
+            self.command_history = history_reader(self, self._command_topic, self.on_history)
         if not fanout:
             self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC), self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
@@ -145,17 +148,22 @@ class PlantNode(Node):
             # for the tick; say so now rather than after the next crank state
             self._publish_status(self.plant.status_now())
 
+    def on_history(self, msg: SolenoidCommand):
+        if self.plant.on_history(msg, stamp_to_s(msg.header.stamp)) is None and \
+                self.plant.settings['status_period'] == 0.0:
+            self._publish_status(self.plant.status_now())  # a command come late: heard (lockstep)
+
     def _gate(self):
         n = self.gate
         s, e = self.state_pub.get_subscription_count(), self.event_pub.get_subscription_count()
         if n and not (s >= n and e >= n + 1):
             return f'state topic {s} of {n} subscriptions, event topic {e} of {n + 1}'
-        if self._history is not None:
+        if self.command_history is not None:
             # every command writer that keeps a history (the ECU's) matched by the history reader,
             # so that the commands sent before this plant's readers matched are in before the join
             keeping = sum(1 for i in self.get_publishers_info_by_topic(self._command_topic)
                           if i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
-            if self._history.get_publisher_count() < keeping:
+            if self.command_history.get_publisher_count() < keeping:
                 return f'the command history of {keeping} writer(s) not yet matched'
         return None
 
