@@ -490,7 +490,7 @@ def pump_demand(p, RP):
     displacement; with the compensator Q_max / (1 + exp(z)), z = 8 (p - p_set + band/2) / band:
     full flow below p_set - band, half at p_set - band/2, 2 % at p_set."""
     z = (p - RP[RP_PSET]) * RP[RP_K_BAND] + 4.0
-    e = exp_neg(abs(z))
+    e = math.exp(-abs(z))  # (the rail is one scalar: libm, not the vectorisable exp_neg)
     comp = e / (1.0 + e) if z > 0.0 else 1.0 / (1.0 + e)
     fixed = RP[RP_FIXED]
     return RP[RP_QMAX] * (fixed + (1.0 - fixed) * comp)
@@ -515,8 +515,11 @@ def rail_flows(p, RP):
     pe = 0.5 * (p + p0 + math.sqrt(da * da + wa * wa))  # smooth max(p, p_0)
     za = da / wa
     on = 0.5 * (1.0 + za / math.sqrt(1.0 + za * za))
-    c_acc = on * RP[RP_VACC] / pe * RP[RP_INV_N] * exp_neg(ln(pe / p0) * RP[RP_INV_N])
-    c_r = RP[RP_VRAIL] / bulk_modulus(p, RP[RP_PFLOOR], RP[RP_E_SLOPE], RP[RP_HALF_E0]) + c_acc
+    c_acc = on * RP[RP_VACC] / pe * RP[RP_INV_N] * (p0 / pe) ** RP[RP_INV_N]
+    # eq. (3) with libm's log10 (one scalar; bulk_modulus is written out for the valves' SIMD lanes)
+    pf = RP[RP_PFLOOR]
+    pr = 0.5 * (p + math.sqrt(p * p + 4.0 * pf * pf))
+    c_r = RP[RP_VRAIL] / (RP[RP_HALF_E0] * math.log10(RP[RP_E_SLOPE] * pr + 1.0)) + c_acc
     return q_rel, c_r
 
 

@@ -601,7 +601,7 @@ def _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, 
 
 @njit(**_JIT)
 def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
-                       X0, XR, G0, G1, PUL):
+                       X0, XR, G0, G1, PUL, stepped):
     """One coupled RK4 (sub)step of at most h that stops at the first contact onset of any
     valve fed by the rail (_step_located for the coupled system). Returns the length stepped;
     X0/XR <- the start, G0 <- the switching functions at the new state.
@@ -611,15 +611,18 @@ def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, 
     moves by about 1e-5 of itself in a step: the crossing time moves by far less than
     SWITCH_TOL), then the coupled system steps to that length; should the coupled step land
     short of the crossing, regula falsi on the coupled step length finishes the location.
-    One valve's work per iteration instead of the bank's.
+    One valve's work per iteration instead of the bank's. stepped: S and R hold the coupled
+    step of length h already (the grid step that found the crossing), from the start in X0 and
+    XR.
     """
-    for i in range(N_STATE):
-        for j in range(n):
-            X0[i, j] = S[i, j]
-    for i in range(N_RAIL):
-        XR[i] = R[i]
-    _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-    _hold_out(S, X0, R, XR, n, A)
+    if not stepped:
+        for i in range(N_STATE):
+            for j in range(n):
+                X0[i, j] = S[i, j]
+        for i in range(N_RAIL):
+            XR[i] = R[i]
+        _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+        _hold_out(S, X0, R, XR, n, A)
     first_j = -1
     first = -1
     f_first = 2.0
@@ -690,10 +693,10 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
     """advance_bank for valves 0..n-1 fed by one supply rail R (R_*, packed parameters RP):
     the valves and the rail are one coupled ODE, stepped together.
 
-    Each grid step is one coupled RK4 step (_rk4_rail). If any valve has a solenoid command
-    inside the step or crosses a contact onset, the whole system is stepped again from the
-    step's start, split at every valve's commands and at the earliest onset of any valve
-    (_step_rail_located): a split in one valve is a split of the coupled ODE. The rail
+    Each grid step is one coupled RK4 step (_rk4_rail). A step with a solenoid command of any
+    valve inside, or whose coupled step crossed a contact onset of any valve, is split at every
+    valve's commands and at the earliest onset of any valve (_step_rail_located; the grid step
+    already taken is its first trial): a split in one valve is a split of the coupled ODE. The rail
     samples (RAIL_COLUMNS) go to rail_samples at every grid point k with k % decim == 0, the
     valves' samples and events as in advance_bank.
 
@@ -757,14 +760,18 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                 S0[i, j] = S[i, j]
         for i in range(N_RAIL):
             R0[i] = R[i]
-        _rk4_rail(Sf, n, R, RP, t_prev, h, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
-        _hold_out(S, S0, R, R0, n, A)
+        # a command inside the step splits it: no trial step; else the grid step, split if it
+        # crossed an onset (and then reused as the first located step's trial)
         split = False
         for j in range(n):
-            if A[j] != 0.0:
-                if ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next:
-                    split = True
-                else:
+            if A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next:
+                split = True
+        stepped = not split
+        if stepped:
+            _rk4_rail(Sf, n, R, RP, t_prev, h, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
+            _hold_out(S, S0, R, R0, n, A)
+            for j in range(n):
+                if A[j] != 0.0:
                     _switches(S, j, P, G1)
                     if _sides_changed(G0, G1, j):
                         split = True
@@ -779,11 +786,12 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                     for i in range(N_SWITCH):
                         G0[i, j] = G1[i, j]
         else:
-            for i in range(N_STATE):
-                for j in range(n):
-                    S[i, j] = S0[i, j]
-            for i in range(N_RAIL):
-                R[i] = R0[i]
+            if stepped:  # the grid step is the first located step's trial, from its start
+                for i in range(N_STATE):
+                    for j in range(n):
+                        X0[i, j] = S0[i, j]
+                for i in range(N_RAIL):
+                    XR[i] = R0[i]
             tcur = t_prev
             n_loc = 0
             while True:
@@ -795,7 +803,8 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                     hs_max = t_to - tcur
                     if n_loc < MAX_LOCATIONS:
                         hs = _step_rail_located(S, Sf, n, R, RP, tcur, hs_max, P, Pf, LD, PU, A, K1f, K2f, K3f, K4f,
-                                                Tf, Qf, RK, RT, X0, XR, G0, G1, PUL)
+                                                Tf, Qf, RK, RT, X0, XR, G0, G1, PUL, stepped)
+                        stepped = False
                     else:
                         for i in range(N_STATE):
                             for j in range(n):
