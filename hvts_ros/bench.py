@@ -161,12 +161,22 @@ def _lock(out: Path):
                                   f'{out / LOCK_NAME}): allowed a folder no other bench writes into')
 
 
+def _network_namespace() -> int:
+    """The inode of this process's network namespace (Linux; 0 where there is none to read)."""
+    try:
+        return os.stat('/proc/self/ns/net').st_ino
+    except OSError:
+        return 0
+
+
 def _lock_domain(domain_id: int, namespace: str):
-    """Hold the engine of (domain, namespace) on this host: two benches of one host never share
-    it, whether or not DDS discovery has found the other yet (the graph's own check, over DDS,
-    finds an engine of another host or of a harness)."""
+    """Hold the engine of (domain, namespace) in this host's network namespace: two benches that
+    share one never share it, whether or not DDS discovery has found the other yet (the graph's
+    own check, over DDS, finds an engine of another host, of another network namespace joined
+    to this one, or of a harness). Benches in separate network namespaces have separate DDS
+    domains, and each holds its own."""
     token = namespace.strip('/').replace('/', '.') or 'root'
-    path = Path(tempfile.gettempdir()) / f'hvts-domain-{domain_id}-{token}.lock'
+    path = Path(tempfile.gettempdir()) / f'hvts-domain-{domain_id}-{token}-net{_network_namespace()}.lock'
     return _hold(path, f'ROS domain {domain_id} already runs an engine in namespace {namespace} (hvts bench '
                        'pid {holder} on this host): choose another --namespace, --domain-id or ROS_DOMAIN_ID')
 

@@ -281,3 +281,36 @@ def test_realtime_hosts_the_plants_in_one_container_by_default(domain_id, tmp_pa
         p.wait(timeout=60)
     assert sum('plant_container' in n for n in names) == 1 and not any('plant_node' in n for n in names), names
     assert sum('crank_node' in n or 'ecu_node' in n or 'recorder_node' in n for n in names) == 3, names
+
+
+def test_the_domain_lock_is_held_per_network_namespace(tmp_path):
+    """A bench's (domain, namespace) lock is refused to a second bench of its network namespace
+    and free in another one, which has DDS domains of its own (a namespace this test makes)."""
+    import shutil
+    import uuid
+
+    from hvts_ros.bench import _lock_domain
+    if shutil.which('ip') is None or os.geteuid() != 0:
+        pytest.fail('this test makes a network namespace: it needs root and iproute2 (ip)')
+    netns = f'hvts_lock_{uuid.uuid4().hex[:8]}'
+    subprocess.run(['ip', 'netns', 'add', netns], check=True)
+    holder = None
+    try:
+        code = ('import sys, time; from hvts_ros.bench import _lock_domain; l = _lock_domain(91, "/"); '
+                'print("held", flush=True); time.sleep(60)')
+        holder = subprocess.Popen(['ip', 'netns', 'exec', netns, sys.executable, '-c', code],
+                                  stdout=subprocess.PIPE, text=True)
+        assert holder.stdout.readline().strip() == 'held'
+        lock = _lock_domain(91, '/')  # this namespace: free
+        try:
+            same = subprocess.run(['ip', 'netns', 'exec', netns, sys.executable, '-c',
+                                   'from hvts_ros.bench import _lock_domain; _lock_domain(91, "/")'],
+                                  capture_output=True, text=True, timeout=60)
+            assert same.returncode != 0 and 'ROS domain 91 already runs an engine' in same.stderr, same.stderr
+        finally:
+            lock.close()
+    finally:
+        if holder is not None:
+            holder.kill()
+            holder.wait()
+        subprocess.run(['ip', 'netns', 'del', netns], check=False)
