@@ -56,7 +56,7 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
                     m = SolenoidCommand(valve_id=vid, command=command, execution_time=te + 0.025,
                                         sequence=seq[vid], ecu_epoch=1)
                     m.header.stamp = s_to_stamp(t)
-                    on_command[f'/cyl{vid[3]}/solenoid_command'](m)
+                    on_command[f'/{vid}/solenoid_command'](m)
         m = CrankState(angle=(w * t) % (4 * math.pi), speed=w, speed_setpoint=w, cycle=int(w * t / (4 * math.pi)))
         m.header.stamp = s_to_stamp(t)
         on_crank(m)

@@ -38,7 +38,7 @@ def main(argv=None) -> int:
         progress = {}
         g.observer.create_subscription(EcuProgress, 'ecu_progress', lambda m: progress.update(
             zip(m.valve_ids, m.commands_sent), epoch=m.ecu_epoch), 100)
-        pub = g.observer.create_publisher(SolenoidCommand, 'cyl1/solenoid_command', RELIABLE)
+        pub = g.observer.create_publisher(SolenoidCommand, 'cyl1_intake1/solenoid_command', RELIABLE)
         g.run_cycles(2, timeout=180)
         g.wait_for(lambda: pub.get_subscription_count() >= 2 and 'epoch' in progress and vid in g.obs.status,
                    timeout=30)

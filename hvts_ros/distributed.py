@@ -230,11 +230,8 @@ def graph_missing(node, valves, recorder: bool = True, namespace: str = '/') -> 
     """What the graph of the engine in `namespace` still lacks, as node's participant sees it,
     before a crank may start:
     each valve's state topic with its plant's publisher (and the recorder's subscription),
-    each cylinder's command topic with the ECU's publisher and a subscription per lone plant of
-    that cylinder or a plant_container's one (and the recorder's). Empty: nothing."""
-    from collections import Counter
-
-    from .engine import parse_valve_id
+    each valve's command topic with the ECU's publisher and the subscription of its plant or of
+    its plant_container (and the recorder's). Empty: nothing."""
     from .schema import command_topic, engine_topic, state_topic
     extra, missing = int(recorder), []
     for v in valves:
@@ -243,15 +240,13 @@ def graph_missing(node, valves, recorder: bool = True, namespace: str = '/') -> 
             missing.append(f'{t}: no publisher (the plant of {v})')
         elif node.count_subscribers(t) < extra:
             missing.append(f'{t}: no subscription (the recorder)')
-    for cyl, n in sorted(Counter(parse_valve_id(v)[0] for v in valves).items()):
-        t = engine_topic(namespace, command_topic(cyl))
+    for v in valves:
+        t = engine_topic(namespace, command_topic(v))
         if node.count_publishers(t) < 1:
             missing.append(f'{t}: no publisher (the ECU)')
         subs = [i.node_name for i in node.get_subscriptions_info_by_topic(t)]
-        plants = subs.count('plant_node')  # a lone plant subscribes for itself,
-        container = 'plant_container' in subs  # a plant_container once for its plants
-        if not (container or plants >= n):
-            missing.append(f'{t}: {plants} of {n} plant subscriptions (or one plant_container)')
+        if not ('plant_node' in subs or 'plant_container' in subs):  # a lone plant, or its container
+            missing.append(f'{t}: no subscription of the plant of {v} (or its plant_container)')
         if recorder and 'recorder_node' not in subs:
             missing.append(f'{t}: no subscription of the recorder')
     return missing

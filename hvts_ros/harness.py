@@ -39,7 +39,7 @@ The ECU under test (ecu=):
   ROS_DOMAIN_ID (g.ecu_proc; its stderr in the log_dir as the nodes' own);
 * None: no ECU (start one yourself on g.domain_id).
 An ECU of your own talks hvts_msgs only: it reads crank_state (CrankState: angle, speed,
-stamp), sends SolenoidCommand on cyl<N>/solenoid_command and subscribes to
+stamp), sends SolenoidCommand on <valve_id>/solenoid_command and subscribes to
 valve_events (ValveEvent), where the plants answer (relative names: give your node the
 engine namespace, namespace=... or -r __ns:=..., when it is not the root) (a plant joins the clock only
 once its event topic has the ECU's subscription too: without it the crank's start gate
@@ -371,8 +371,7 @@ class EngineGraph:
         return ['--ros-args', *args] if args else []
 
     def _command_topics(self) -> list:
-        from .engine import parse_valve_id
-        return sorted({engine_topic(self.namespace, command_topic(parse_valve_id(v)[0])) for v in self.ids})
+        return sorted(engine_topic(self.namespace, command_topic(v)) for v in self.ids)
 
     def _observer(self):
         from hvts_msgs.msg import CrankState, PlantStatus, ValveEvent, ValveState

@@ -17,8 +17,7 @@ a command there was none of (e.g. a CLOSE of the driver watchdog, which no ECU s
 
 Commands are applied exactly at their execution time inside the step sequence. Bad
 commands never stop the plant; each is counted by reason (REJECT_REASONS):
-  unknown_valve    a valve_id that is malformed or not of this cylinder (commands for
-                   the other valves of the same cylinder are simply not ours);
+  unknown_valve    a valve_id other than this plant's (on its own command topic);
   nonfinite_time   execution_time NaN or inf;
   unknown_command  command not HOLD, OPEN or CLOSE;
   bad_target_lift  target_lift not finite, negative, or between 0 and LIFT_MIN;
@@ -76,7 +75,7 @@ Fault injection (FAULTS, for testing the ECU's monitoring):
 Join: a plant that starts while the clock is already running joins it at rest on its
 seat. With a start gate (the adapter's `gate` argument: why the plant's topics are not
 yet heard) it waits for its listeners. On a running clock (t > 0) it joins only once
-its streams agree: the newest command heard for its cylinder was sent within two clock
+its streams agree: the newest command heard for its valve was sent within two clock
 ticks of the time t of the crank state in hand. It then starts at the previous clock
 time (one tick back), so that a command due within the current tick is applied on
 time. (A reliable DDS reader that matched a writer late holds back that writer's
@@ -89,7 +88,6 @@ backlog that arrives later for such a time, are counted as ignored_before_join.
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
 from collections import deque
@@ -129,16 +127,6 @@ SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at
                          'burst of 32 (an ECU sends about 3 per engine cycle: 230 at 9000 rpm); the '
                          'excess is refused as rate_limited'),
 }
-
-
-@functools.lru_cache(maxsize=256)
-def _cylinder_of(valve_id: str) -> int:
-    """The cylinder of a valve id, 0 if malformed (cached: every command of a cylinder's topic
-    reaches each of its plants, a flood of another valve's commands too)."""
-    try:
-        return parse_valve_id(valve_id)[0]
-    except ValueError:
-        return 0
 
 
 def _stream_order(kept) -> tuple[int, int]:
@@ -238,7 +226,7 @@ class PlantCore:
         self._reached_t = 0.0        # sim_time of the last status [s]
         self.watchdog_closes = 0
         self.takeovers = 0
-        self.last_command_stamp = -math.inf  # newest send stamp heard on the cylinder's topic [s]
+        self.last_command_stamp = -math.inf  # newest send stamp heard on the valve's command topic [s]
         self.before_join: list = []  # (command, stamp) heard before joining, the newest BEFORE_JOIN_KEPT
         self._kept: set = set()      # (ecu_epoch, sequence) of those
         self.prev_clock = math.nan   # the crank state time before the current one (before joining) [s]
@@ -318,14 +306,14 @@ class PlantCore:
     # commands ---------------------------------------------------------------------
     def on_command(self, cmd, stamp: float = math.nan, wall_ns: int | None = None) -> str | None:
         """One SolenoidCommand (or anything with its fields), sent at sim time `stamp` [s].
-        Returns None if accepted, else one of REJECT_REASONS, 'not_ours', 'before_join'
+        Returns None if accepted, else one of REJECT_REASONS, 'before_join'
         (kept for the join), 'ignored_before_join', 'duplicate' (a command replayed at the join,
         or come late through one reader, heard again through the other), 'superseded' (came
         late, behind a later command that has taken effect: a missed deadline) or 'stuck_spool'."""
         if math.isfinite(stamp):
             self.last_command_stamp = max(self.last_command_stamp, stamp)
-        if cmd.valve_id != self.valve_id:
-            return 'not_ours' if _cylinder_of(cmd.valve_id) == self.cylinder else self._reject('unknown_valve')
+        if cmd.valve_id != self.valve_id:  # (on this valve's own topic)
+            return self._reject('unknown_valve')
         self.commands_received += 1
         return self._command(cmd, stamp, wall_ns)
 
@@ -568,7 +556,7 @@ class PlantCore:
         return True
 
     def streams_agree(self, t: float) -> bool:
-        """True when the cylinder's command stream and the crank states agree: the newest
+        """True when the valve's command stream and the crank states agree: the newest
         command heard was sent within two clock ticks (the shortest step seen between crank
         states) of t, the time of the crank state in hand: neither stream is held back."""
         return abs(self.last_command_stamp - t) <= 2.0 * self.clock_tick + 1e-9

@@ -71,9 +71,12 @@ def parent_namespace(ns: str) -> str:
     return ns.rstrip('/').rpartition('/')[0] or '/'
 
 
-def command_topic(cylinder: int) -> str:
-    """Solenoid commands of one cylinder's valves, relative: cyl1/solenoid_command."""
-    return f'cyl{int(cylinder)}/solenoid_command'
+def command_topic(valve_id: str) -> str:
+    """Solenoid commands of one valve, relative to the engine namespace and beside the plant's
+    other topics: cyl1_intake1/solenoid_command. One topic per valve, as each solenoid driver
+    has its own line: a flood of one valve's commands reaches its plant (and the recorder), not
+    the other plants of the engine."""
+    return f'{valve_id}/solenoid_command'
 
 
 def plant_namespace(valve_id: str, ns: str = '/') -> str:

@@ -59,6 +59,7 @@ def test_every_bad_command_is_refused_by_reason_and_the_plant_runs_on():
            (cmd(OPEN, 0.02, 2, vid='bogus'), 'unknown_valve'),
            (cmd(OPEN, 0.02, 2, vid='cyl1_intake9'), 'unknown_valve'),
            (cmd(OPEN, 0.02, 2, vid='cyl1_intake1 '), 'unknown_valve'),
+           (cmd(OPEN, 0.02, 2, vid='cyl1_exhaust1'), 'unknown_valve'),  # another valve's, on this one's topic
            (cmd(OPEN, math.nan, 2), 'nonfinite_time'), (cmd(OPEN, math.inf, 2), 'nonfinite_time'),
            (cmd(OPEN, -math.inf, 2), 'nonfinite_time'), (cmd(7, 0.02, 2), 'unknown_command'),
            (cmd(OPEN, 0.02, 2, lift=math.nan), 'bad_target_lift'), (cmd(OPEN, 0.02, 2, lift=-1.0), 'bad_target_lift'),
@@ -69,7 +70,6 @@ def test_every_bad_command_is_refused_by_reason_and_the_plant_runs_on():
            (cmd(OPEN, 1e6, 2), 'too_far_ahead')]
     for c, reason in bad:
         assert p.on_command(c) == reason, (c, reason)
-    assert p.on_command(cmd(OPEN, 0.02, 2, vid='cyl1_exhaust1')) == 'not_ours'  # same cylinder: silent
     expected = {}
     for _, r in bad:
         expected[r] = expected.get(r, 0) + 1

@@ -60,7 +60,7 @@ def test_bag_read_by_rosbags_and_mcap_with_every_message(recorded):
     assert by_rosbags['/valve_events'] == ('hvts_msgs/msg/ValveEvent', len(obs.events))
     assert len(obs.events) >= 4 * 3
     assert by_rosbags['/crank_state'][0] == 'hvts_msgs/msg/CrankState'
-    assert by_rosbags['/cyl1/solenoid_command'][0] == 'hvts_msgs/msg/SolenoidCommand'
+    assert by_rosbags['/cyl1_intake1/solenoid_command'][0] == 'hvts_msgs/msg/SolenoidCommand'
 
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

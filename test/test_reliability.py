@@ -197,7 +197,7 @@ def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
 def test_bad_commands_are_rejected_counted_and_reported(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
-        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1/solenoid_command', RELIABLE)
+        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1_intake1/solenoid_command', RELIABLE)
         g.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=30)
         t = g.sim_time()
         O = SolenoidCommand.OPEN
@@ -212,9 +212,9 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
         expected = {'nonfinite_time': 3, 'unknown_valve': 2, 'unknown_command': 1, 'out_of_order': 1,
                     'too_far_ahead': 1, 'sequence_jump': 1, 'stale_sender': 1}
         intake, exhaust = _plant(g, 'cyl1_intake1'), _plant(g, 'cyl1_exhaust1')
-        g.wait_for(lambda: intake.rejected == 10 and exhaust.rejected == 2, timeout=30)
+        g.wait_for(lambda: intake.rejected == 10, timeout=30)
         assert {k: v for k, v in intake.rejected_by.items() if v} == expected
-        assert {k: v for k, v in exhaust.rejected_by.items() if v} == {'unknown_valve': 2}
+        assert exhaust.rejected == 0  # the other valve's plant does not hear this valve's topic
         c_bad = g.cycles()
         g.run_cycles(2, timeout=120)
         g.wait_for(lambda: (g.diagnostic('hvts/plant/cyl1_intake1') or (0,))[0] == 1
@@ -495,7 +495,7 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
         progress = {}
         g.observer.create_subscription(EcuProgress, '/ecu_progress', lambda m: progress.update(
             zip(m.valve_ids, m.commands_sent), epoch=m.ecu_epoch), 100)
-        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1/solenoid_command', RELIABLE)
+        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1_intake1/solenoid_command', RELIABLE)
         g.run_cycles(2, timeout=180)
         g.wait_for(lambda: pub.get_subscription_count() >= 2 and 'epoch' in progress, timeout=30)
         c_flood = g.cycles()

@@ -32,7 +32,7 @@ class FixedTimingEcu(Node):
         super().__init__('my_ecu', **kwargs)
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.reached = self.create_publisher(Clock, 'ecu_reached', qos) if report else None
-        self.pub = self.create_publisher(SolenoidCommand, 'cyl1/solenoid_command', qos)
+        self.pub = self.create_publisher(SolenoidCommand, 'cyl1_intake1/solenoid_command', qos)
         self.create_subscription(CrankState, 'crank_state', self.on_crank, qos)
         self.events = []
         self.create_subscription(ValveEvent, 'valve_events', self.events.append, qos)

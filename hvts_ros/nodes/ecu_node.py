@@ -9,7 +9,7 @@ of each valve's plant node
 (<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
 until then) and <engine>/crank_node's mode and lockstep_timeout (the crank watchdog
-outlasts the crank's wait on a silent plant). Out: cyl<N>/solenoid_command, /diagnostics
+outlasts the crank's wait on a silent plant). Out: <valve_id>/solenoid_command, /diagnostics
 (status hvts/ecu, <engine>/hvts/ecu outside the root: every second and at once on a fault
 change), ecu_progress (hvts_msgs/EcuProgress, for the lockstep crank: after each crank
 state acted on and each event taken in, the commands sent and events taken in per valve).
@@ -60,8 +60,8 @@ class EcuNode(Node):
         self.core = EcuCore(n_cyl, vpc, tmap, declare(self, 'closed_loop', True, 'correct delays from valve events'),
                             monitor=mon, gas_load=gas['gas_load'], cylinder=gas['cylinder'], **loop)
         # TRANSIENT_LOCAL: a plant that starts late reads the last commands (plant_node)
-        self.pubs = {c: self.create_publisher(SolenoidCommand, command_topic(c), COMMAND_OUT_QOS)
-                     for c in range(1, n_cyl + 1)}
+        self.pubs = {v: self.create_publisher(SolenoidCommand, command_topic(v), COMMAND_OUT_QOS)
+                     for v in self.core.valves}
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.progress_pub = self.create_publisher(EcuProgress, ECU_PROGRESS_TOPIC, CLOCK_QOS)
         self._throttle = LogThrottle()
@@ -127,7 +127,7 @@ class EcuNode(Node):
                                 sequence=c.sequence, ecu_epoch=c.ecu_epoch, cycle=c.cycle,
                                 target_angle=c.target_angle, target_lift=c.target_lift)
             m.header.stamp = s_to_stamp(c.stamp)
-            self.pubs[c.cylinder].publish(m)
+            self.pubs[c.valve_id].publish(m)
         self._faults(out.faults)
 
     def _faults(self, changes):

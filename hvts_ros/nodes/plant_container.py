@@ -25,11 +25,11 @@ other -p and params-file entry reaches each plant node as it would a lone plant_
 Namespace: the container's own is the engine namespace (`-r __ns:=/engine_a` moves it with
 its engine); each plant node gets <engine>/<valve_id> by a remap of its own, which rcl
 applies before the process-wide one. The container subscribes to crank_state once for all
-its plants, and to each cylinder's command topic once (a command goes to the plant it
-names): count it as one subscriber in the crank's start_gate_subscribers. It has no reader of
-the ECU's command history (a lone plant_node's, which hears every command of the cylinder a
-second time): a container started while the engine runs may miss a command sent before its
-reader matched, counted in lost_commands; the plants' join waits for the live stream.
+its plants, and to each valve's command topic for its plant: count it as one subscriber in
+the crank's start_gate_subscribers. It has no reader of the ECU's command history (a lone
+plant_node's, which hears each of its commands a second time): a container started while the
+engine runs may miss a command sent before its reader matched, counted in lost_commands; the
+plants' join waits for the live stream.
 """
 from __future__ import annotations
 
@@ -40,7 +40,6 @@ from hvts_msgs.msg import CrankState, SolenoidCommand
 
 from ..model.params import ParameterError
 from ..model.valve import BankPool
-from ..engine import parse_valve_id
 from ..schema import CRANK_STATE_TOPIC, command_topic, plant_namespace
 from .common import RELIABLE, declare
 from .plant_node import COMMAND_QOS, PlantNode
@@ -86,20 +85,8 @@ def plant_container():
             for p in plants:
                 p.on_crank(msg)
         boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE)
-        # one subscription per cylinder: a command goes to the plant it names; one for a valve
-        # not hosted here (or a malformed id) to every plant of the cylinder, which counts it
-        # as a lone plant would
-        by_cylinder: dict = {}
-        for p in plants:
-            by_cylinder.setdefault(parse_valve_id(p.valve_id)[0], {})[p.valve_id] = p
-
-        def on_command(msg, group):
-            p = group.get(msg.valve_id)
-            for q in ([p] if p is not None else group.values()):
-                q.on_command(msg)
-        for cyl, group in by_cylinder.items():
-            boot.create_subscription(SolenoidCommand, command_topic(cyl),
-                                     lambda msg, g=group: on_command(msg, g), COMMAND_QOS)
+        for p in plants:  # each valve's own command topic, to its plant
+            boot.create_subscription(SolenoidCommand, command_topic(p.valve_id), p.on_command, COMMAND_QOS)
     except BaseException:
         for n in nodes:
             n.destroy_node()

@@ -8,7 +8,7 @@ params file reaches every plant. Its own topic is the relative `state`, under it
 namespace; the engine's topics are one level up, named from the engine namespace (the
 parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time base: one
 state per clock tick; a plant does not subscribe to the clock, which halves the messages
-it takes per tick) and <engine>/cyl<N>/solenoid_command. Out: ValveState batches on
+it takes per tick) and <engine>/<valve_id>/solenoid_command (its own). Out: ValveState batches on
 <engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
 on <engine>/valve_events, PlantStatus on <engine>/plant_status after every clock tick (or
 every status_period of sim time and after each event, when the crank runs in real time),
@@ -75,10 +75,10 @@ class PlantNode(Node):
         """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
         plant_container so that the valves of one process are integrated together. fanout: the
         container's subscriptions hand this node each crank state (on_crank) and the commands
-        of its cylinder (on_command), instead of subscriptions of its own."""
+        of its valve (on_command), instead of subscriptions of its own."""
         super().__init__('plant_node', **kwargs)
         vid = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant', read_only=True)
-        cyl = parse_valve_id(vid)[0]
+        parse_valve_id(vid)  # a malformed id is named first
         self.gate = declare(self, 'start_gate_subscribers', 0, 'wait, before joining the clock, until the state '
                             'topic has this many subscriptions (observer, recorder) and the event topic one '
                             'more (the ECU); 0: do not wait', 0, 1000, read_only=True)
@@ -105,7 +105,7 @@ class PlantNode(Node):
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.command_history = None
-        self._command_topic = engine_topic(ns, command_topic(cyl))
+        self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
             self.create_subscription(SolenoidCommand, self._command_topic, self.on_command, COMMAND_QOS)
             # (kept after the join, when the core ignores it: destroying a subscription whose QoS
@@ -131,8 +131,6 @@ class PlantNode(Node):
 
     def on_command(self, msg: SolenoidCommand):
         why = self.plant.on_command(msg, stamp_to_s(msg.header.stamp))
-        if why == 'not_ours':
-            return
         if why in REJECT_REASONS:
             now = time.monotonic()
             if now - self._warned < 1.0:  # throttled before formatting: a flood costs no log work
