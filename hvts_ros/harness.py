@@ -439,9 +439,10 @@ class EngineGraph:
         self.procs.append(p)
         self.ecu_proc = p
         # commands published before the plants matched the ECU's writer would be lost: wait
-        # until its command topics have their publisher (as this graph's participant sees it)
+        # until it publishes on a command topic (as this graph's participant sees it; an ECU of
+        # your own may command some of the valves only)
         topics = self._command_topics()
-        self.wait_for(lambda: all(self.observer.count_publishers(t) > 0 for t in topics), timeout=60.0)
+        self.wait_for(lambda: any(self.observer.count_publishers(t) > 0 for t in topics), timeout=60.0)
 
     def timing_errors(self, from_cycle=2, valve=None):
         """(valve, cycle, opening error, closing error) [deg CA] of every observed event from

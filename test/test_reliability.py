@@ -198,7 +198,7 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
         pub = g.observer.create_publisher(SolenoidCommand, '/cyl1_intake1/solenoid_command', RELIABLE)
-        g.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=30)
+        g.wait_for(lambda: pub.get_subscription_count() >= 1, timeout=30)  # the plant's (its history reader takes no VOLATILE writer)
         t = g.sim_time()
         O = SolenoidCommand.OPEN
         ep = g.ecu.core.epoch
@@ -497,7 +497,7 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
             zip(m.valve_ids, m.commands_sent), epoch=m.ecu_epoch), 100)
         pub = g.observer.create_publisher(SolenoidCommand, '/cyl1_intake1/solenoid_command', RELIABLE)
         g.run_cycles(2, timeout=180)
-        g.wait_for(lambda: pub.get_subscription_count() >= 2 and 'epoch' in progress, timeout=30)
+        g.wait_for(lambda: pub.get_subscription_count() >= 1 and 'epoch' in progress, timeout=30)
         c_flood = g.cycles()
         t = g.sim_time()
         epoch = progress['epoch'] + 1
