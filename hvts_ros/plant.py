@@ -33,7 +33,8 @@ commands never stop the plant; each is counted by reason (REJECT_REASONS):
                    valve beyond a burst of COMMAND_BURST: a flood's excess, refused on
                    arrival before any other work, so that it cannot starve the plant (or
                    the other plants of its process) of time for the crank states.
-Every command for this valve is counted on arrival (commands_received). A command lost
+Every command for this valve is counted once on arrival (commands_received; a lone plant
+hears the ECU's commands through two readers, the second copy is a duplicate). A command lost
 in transport shows as a gap in the sequence of the stream followed (one ecu_epoch: the
 ECU numbers each valve's commands 1, 2, 3, ...) and is counted as lost_commands (WARN);
 one that comes after all, behind later ones, is taken off that count and applied in its
@@ -111,6 +112,7 @@ LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
 SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
 EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
 BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
+SEEN_KEPT = 4096            # [1] commands remembered, so that a second copy through the other reader is known
 MISSING_KEPT = 1024         # [1] sequences of one gap remembered, so that one that comes late is not lost
 COMMAND_BURST = 32         # [1] commands a valve accepts at once beyond max_command_rate
 SILENT_CYCLES = 2          # [1] engine cycles without a command, the crank turning, that raise ERROR
@@ -228,7 +230,7 @@ class PlantCore:
         self.takeovers = 0
         self.last_command_stamp = -math.inf  # newest send stamp heard on the valve's command topic [s]
         self.before_join: list = []  # (command, stamp) heard before joining, the newest BEFORE_JOIN_KEPT
-        self._kept: set = set()      # (ecu_epoch, sequence) of those
+        self._seen: dict = {}        # (ecu_epoch, sequence) -> (command, times) heard, the newest SEEN_KEPT
         self.prev_clock = math.nan   # the crank state time before the current one (before joining) [s]
         self.clock_tick = math.inf   # shortest step seen between crank state times (before joining) [s]
         self.epoch = None            # ecu_epoch of the command stream followed
@@ -314,6 +316,19 @@ class PlantCore:
             self.last_command_stamp = max(self.last_command_stamp, stamp)
         if cmd.valve_id != self.valve_id:  # (on this valve's own topic)
             return self._reject('unknown_valve')
+        return self._heard(cmd, stamp, wall_ns)
+
+    def _heard(self, cmd, stamp: float, wall_ns: int | None = None) -> str | None:
+        """A command of this valve, through either reader: counted once (commands_received), the
+        second copy of the same command (same ecu_epoch, sequence, command and times) is a
+        'duplicate'. A different command under a number already heard goes on, to be refused."""
+        key = (int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence))
+        content = (cmd.command, cmd.execution_time, cmd.target_lift)
+        if self._seen.get(key) == content:
+            return 'duplicate'
+        self._seen[key] = content
+        if len(self._seen) > SEEN_KEPT:
+            del self._seen[next(iter(self._seen))]  # the oldest
         self.commands_received += 1
         return self._command(cmd, stamp, wall_ns)
 
@@ -373,8 +388,6 @@ class PlantCore:
         if filled and same:
             return self._late_in_sequence(cmd, t, epoch, seq)
         if same and cmd.sequence <= self.last_seq:
-            if (epoch, int(cmd.sequence)) in self._kept:  # replayed at the join from the writer's
-                return 'duplicate'                        # history, and now heard live as well
             return self._reject('out_of_order')
         if same and cmd.sequence > self.last_seq + SEQUENCE_WINDOW:
             return self._reject('sequence_jump')
@@ -391,9 +404,6 @@ class PlantCore:
         counted lost): applied in its place in time. One whose time has passed is a missed
         deadline; it takes effect at once unless a later command has already taken effect
         after its time ('superseded': applying it then would undo that one)."""
-        if len(self._kept) > 4096:
-            self._kept.clear()
-        self._kept.add((epoch, seq))  # its other copy, if one comes, is a duplicate
         if self.fault and cmd.command != Command.CLOSE:
             return self._reject('valve_fault')
         if t < self.valve.t and any(t < c.execution_time <= self.valve.t for c in self.commands_in_force):
@@ -423,14 +433,8 @@ class PlantCore:
         return None
 
     def _keep(self, cmd, stamp: float):
-        """Keep a command heard before the join for its replay, once (a command can come both
-        live and from the writer's history)."""
-        key = (int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence))
-        if key in self._kept:
-            return
-        if len(self._kept) > 4096:  # (a plant held at its start gate under a flood)
-            self._kept.clear()
-        self._kept.add(key)
+        """Keep a command heard before the join for its replay (its copy through the other reader
+        is a duplicate: _heard)."""
         self.before_join.append((cmd, stamp))  # replayed at the join
         if len(self.before_join) > BEFORE_JOIN_KEPT:  # the newest of the stream stay
             self.before_join.remove(min(self.before_join, key=_stream_order))
@@ -438,19 +442,13 @@ class PlantCore:
     def on_history(self, cmd, stamp: float = math.nan):
         """A command from the sender's history (TRANSIENT_LOCAL), for a plant that starts or
         restarts while the engine runs: one sent before this plant's reader matched the writer.
-        Kept for the join like any command heard before it. Once joined, the history reader
-        hears the live commands as well: one whose sequence the plant counted lost (the live
-        reader skipped it, or will deliver it late) is taken from here; the others are ignored.
-        Returns 'not_ours', 'before_join', 'ignored' (heard live already), or as on_command."""
+        Kept for the join like any command heard before it. The history reader hears the live
+        commands as well: whichever reader brings a command first is the one it is taken from
+        (a reliable reader that matched the writer late holds its samples back for a while),
+        the other copy is a duplicate (_heard). Returns 'not_ours' or as on_command."""
         if cmd.valve_id != self.valve_id:
             return 'not_ours'
-        if not self.joined:
-            self._keep(cmd, stamp)
-            return 'before_join'
-        if int(getattr(cmd, 'ecu_epoch', 0)) == self.heard[0] and int(cmd.sequence) in self._missing:
-            self.commands_received += 1
-            return self._command(cmd, stamp)
-        return 'ignored'
+        return self._heard(cmd, stamp)
 
     def _reject(self, reason: str) -> str:
         self.rejected_by[reason] += 1
@@ -552,7 +550,7 @@ class PlantCore:
         # in stream order (the writer's history can come after the live commands)
         for cmd, stamp in sorted(self.before_join, key=_stream_order):
             self._command(cmd, stamp)
-        self.before_join.clear()  # (_kept stays: their live copies may come after the join)
+        self.before_join.clear()
         return True
 
     def streams_agree(self, t: float) -> bool:

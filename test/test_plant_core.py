@@ -66,7 +66,7 @@ def test_every_bad_command_is_refused_by_reason_and_the_plant_runs_on():
            (cmd(OPEN, 0.02, 2, lift=math.inf), 'bad_target_lift'), (cmd(OPEN, 0.02, 2, lift=0.5e-3), 'bad_target_lift'),
            (cmd(OPEN, 0.02, 2, epoch=EPOCH - 1), 'stale_sender'),
            (cmd(OPEN, 0.02, 2, epoch=2**64 - 1), 'bad_sender'),
-           (cmd(OPEN, 0.02, 1), 'out_of_order'), (cmd(OPEN, 0.02, 2**64 - 1), 'sequence_jump'),
+           (cmd(CLOSE, 0.02, 1), 'out_of_order'), (cmd(OPEN, 0.02, 2**64 - 1), 'sequence_jump'),
            (cmd(OPEN, 1e6, 2), 'too_far_ahead')]
     for c, reason in bad:
         assert p.on_command(c) == reason, (c, reason)
@@ -110,7 +110,7 @@ def test_commands_that_come_behind_later_ones_are_not_lost_and_take_their_place_
     events = run(p, 0.01)
     assert p.on_command(cmd(OPEN, 0.015, 2)) is None
     assert p.on_history(cmd(CLOSE, 0.019, 3), 0.009) is None  # through the history reader
-    assert p.on_history(cmd(CLOSE, 0.019, 3), 0.009) == 'ignored'
+    assert p.on_history(cmd(CLOSE, 0.019, 3), 0.009) == 'duplicate'
     assert p.lost_commands == 0 and p.rejected == 0 and p.commands_received == 4
     assert p.on_command(cmd(CLOSE, 0.019, 3)) == 'duplicate' and p.rejected == 0
     events += run(p, 0.04)
@@ -125,6 +125,22 @@ def test_commands_that_come_behind_later_ones_are_not_lost_and_take_their_place_
     assert p.missed == 1 and p.lost_commands == 1 and p.rejected == 0
     # one actuation, of 5 and 8: the late OPEN did not open the valve again after its CLOSE
     assert [(e.open_sequence, e.close_sequence) for e in run(p, 0.1)] == [(5, 8)]
+
+
+def test_a_command_is_taken_from_whichever_reader_brings_it_first_and_counted_once():
+    """The history reader brings the ECU's next command before the live reader, which a late
+    match holds back: it is applied on time, and its live copy is a duplicate, counted once; a
+    different command under a number already heard is refused (out_of_order), not dropped as a
+    duplicate."""
+    p = joined()
+    assert p.on_command(cmd(OPEN, 0.001, 1)) is None
+    assert p.on_history(cmd(CLOSE, 0.005, 2), 0.0) is None  # first through the history reader
+    events = run(p, 0.01)
+    assert p.on_command(cmd(CLOSE, 0.005, 2)) == 'duplicate'  # the live copy, after its time
+    assert p.missed == 0 and p.rejected == 0 and p.commands_received == 2
+    assert [(e.open_sequence, e.close_sequence) for e in events + run(p, 0.03)] == [(1, 2)]
+    assert p.on_command(cmd(OPEN, 0.04, 2)) == 'out_of_order'  # not the command heard as 2
+    assert p.rejected == 1 and p.commands_received == 3
 
 
 def test_commands_are_applied_at_their_execution_times_between_ticks():

@@ -149,7 +149,7 @@ class PlantNode(Node):
     def on_history(self, msg: SolenoidCommand):
         if self.plant.on_history(msg, stamp_to_s(msg.header.stamp)) is None and \
                 self.plant.settings['status_period'] == 0.0:
-            self._publish_status(self.plant.status_now())  # a command come late: heard (lockstep)
+            self._publish_status(self.plant.status_now())  # heard first through this reader (lockstep)
 
     def _gate(self):
         n = self.gate
