@@ -11,7 +11,7 @@ of each valve's plant node
 until then) and <engine>/crank_node's mode and lockstep_timeout (the crank watchdog
 outlasts the crank's wait on a silent plant). Out: <valve_id>/solenoid_command, /diagnostics
 (status hvts/ecu, <engine>/hvts/ecu outside the root: every second and at once on a fault
-change), ecu_progress (hvts_msgs/EcuProgress, for the lockstep crank: after each crank
+change), ecu_progress (hvts_msgs/EcuProgress, sent only to a crank in lockstep: after each crank
 state acted on and each event taken in, the commands sent and events taken in per valve).
 An event is handed to the core at the first crank state two ticks or more after its
 seating (see _take_events), so that the closed loop learns the same in every hosting. The crank watchdog
@@ -207,8 +207,9 @@ class EcuNode(Node):
     def _progress(self):
         """EcuProgress for the lockstep crank: the crank state acted on, the commands sent and the
         events taken in per valve."""
-        if self.last_stamp is None or self._destroyed or not self.progress_pub.get_subscription_count():
-            return  # (only a lockstep crank listens)
+        if self.last_stamp is None or self._destroyed or self.crank_params['mode'] != 'lockstep' \
+                or not self.progress_pub.get_subscription_count():
+            return  # only a lockstep crank uses it (a recorder listens to everything)
         m = EcuProgress(ecu_epoch=self.core.epoch, valve_ids=list(self.core.valves),
                         commands_sent=[v.seq for v in self.core.valves.values()],
                         events_received=list(self.events_in.values()))
