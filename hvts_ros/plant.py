@@ -112,7 +112,8 @@ LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
 SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
 EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
 BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
-SEEN_KEPT = 4096            # [1] commands remembered, so that a second copy through the other reader is known
+SEEN_KEPT = 4096            # [1] commands remembered per stream, so that a copy through the other reader is known
+SEEN_STREAMS = 8            # [1] command streams (ecu_epoch) remembered so
 MISSING_KEPT = 1024         # [1] sequences of one gap remembered, so that one that comes late is not lost
 COMMAND_BURST = 32         # [1] commands a valve accepts at once beyond max_command_rate
 SILENT_CYCLES = 2          # [1] engine cycles without a command, the crank turning, that raise ERROR
@@ -230,7 +231,7 @@ class PlantCore:
         self.takeovers = 0
         self.last_command_stamp = -math.inf  # newest send stamp heard on the valve's command topic [s]
         self.before_join: list = []  # (command, stamp) heard before joining, the newest BEFORE_JOIN_KEPT
-        self._seen: dict = {}        # (ecu_epoch, sequence) -> (command, times) heard, the newest SEEN_KEPT
+        self._seen: dict = {}        # ecu_epoch -> {sequence: (command, times)} heard, the newest SEEN_KEPT
         self.prev_clock = math.nan   # the crank state time before the current one (before joining) [s]
         self.clock_tick = math.inf   # shortest step seen between crank state times (before joining) [s]
         self.epoch = None            # ecu_epoch of the command stream followed
@@ -322,13 +323,18 @@ class PlantCore:
         """A command of this valve, through either reader: counted once (commands_received), the
         second copy of the same command (same ecu_epoch, sequence, command and times) is a
         'duplicate'. A different command under a number already heard goes on, to be refused."""
-        key = (int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence))
+        epoch, seq = int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence)
         content = (cmd.command, cmd.execution_time, cmd.target_lift)
-        if self._seen.get(key) == content:
+        seen = self._seen.get(epoch)
+        if seen is None:  # per stream, so that a flood of another one cannot push this one's out
+            seen = self._seen[epoch] = {}
+            if len(self._seen) > SEEN_STREAMS:
+                del self._seen[min(e for e in self._seen if e != self.epoch and e != epoch)]
+        if seen.get(seq) == content:
             return 'duplicate'
-        self._seen[key] = content
-        if len(self._seen) > SEEN_KEPT:
-            del self._seen[next(iter(self._seen))]  # the oldest
+        seen[seq] = content
+        if len(seen) > SEEN_KEPT:
+            del seen[next(iter(seen))]  # the oldest
         self.commands_received += 1
         return self._command(cmd, stamp, wall_ns)
 

@@ -143,6 +143,17 @@ def test_a_command_is_taken_from_whichever_reader_brings_it_first_and_counted_on
     assert p.rejected == 1 and p.commands_received == 3
 
 
+def test_a_flood_of_another_stream_cannot_make_the_ecus_second_copies_count_twice():
+    """5000 commands of a stray stream between the live copy of the ECU's command and its copy
+    through the history reader: that copy is still known as a duplicate, counted once."""
+    p = joined()
+    assert p.on_command(cmd(OPEN, 0.001, 1)) is None
+    for i in range(5000):
+        p.on_command(cmd(CLOSE, 0.002, i + 1, epoch=EPOCH - 1))  # (older: stale_sender)
+    assert p.on_history(cmd(OPEN, 0.001, 1), 0.0) == 'duplicate'
+    assert p.commands_received == 5001 and p.rejected_by['stale_sender'] == 5000
+
+
 def test_commands_are_applied_at_their_execution_times_between_ticks():
     """An OPEN at 1 ms and a CLOSE 4 ms later, ticks of 5 ms: the event equals the offline
     run's (commands applied inside the step sequence, not at ticks)."""
