@@ -28,16 +28,22 @@ def main(argv=None) -> int:
     ap.add_argument('--mode', choices=['realtime', 'lockstep'], default='realtime')
     ap.add_argument('--rpm', type=float, default=3000.0)
     args = ap.parse_args(argv)
-    from hvts_msgs.msg import EcuProgress, SolenoidCommand
+    from hvts_msgs.msg import SolenoidCommand
 
     from hvts_ros.engine import angle_error
     from hvts_ros.harness import EngineGraph
     from hvts_ros.nodes.common import RELIABLE
     vid, other = 'cyl1_intake1', 'cyl1_exhaust1'
     with EngineGraph(cylinders=1, valves_per_cylinder=2, processes=True, mode=args.mode, rpm=args.rpm) as g:
-        progress = {}
-        g.observer.create_subscription(EcuProgress, 'ecu_progress', lambda m: progress.update(
-            zip(m.valve_ids, m.commands_sent), epoch=m.ecu_epoch), 100)
+        # the ECU's commands for the valve: the sequence of its newest (it numbers them 1, 2, 3,
+        # ...; its EcuProgress is for a lockstep crank only); the first epoch heard is the ECU's
+        progress = {vid: 0}
+
+        def count(m):
+            progress.setdefault('epoch', m.ecu_epoch)
+            if m.ecu_epoch == progress['epoch']:
+                progress[vid] = max(progress[vid], m.sequence)
+        g.observer.create_subscription(SolenoidCommand, 'cyl1_intake1/solenoid_command', count, RELIABLE)
         pub = g.observer.create_publisher(SolenoidCommand, 'cyl1_intake1/solenoid_command', RELIABLE)
         g.run_cycles(2, timeout=180)
         g.wait_for(lambda: pub.get_subscription_count() >= 1 and 'epoch' in progress and vid in g.obs.status,
