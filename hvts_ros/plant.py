@@ -112,7 +112,8 @@ LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
 SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
 EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
 BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
-SEEN_KEPT = 4096            # [1] commands remembered per stream, so that a copy through the other reader is known
+SEEN_KEPT = 128             # [1] commands remembered per stream, so that a copy through the other reader is
+                            #     known (2.6 s of one valve's commands at 3000 rpm, 1.1 s at 7000)
 SEEN_STREAMS = 8            # [1] command streams (ecu_epoch) remembered so
 MISSING_KEPT = 1024         # [1] sequences of one gap remembered, so that one that comes late is not lost
 COMMAND_BURST = 32         # [1] commands a valve accepts at once beyond max_command_rate

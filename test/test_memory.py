@@ -34,7 +34,8 @@ def test_the_cores_keep_no_more_per_tick_after_the_warm_up():
     eng.run_for(0.5)
     tracemalloc.start()  # (it counts what is allocated from here on: the windows must turn over)
     try:
-        # 4 s: past every window (512 crank states = 2.56 s, 64 timing errors and events = 64 cycles)
+        # 4 s: past every window (512 crank states = 2.56 s, 64 timing errors and events = 64 cycles,
+        # 128 commands heard per valve = 64 cycles)
         eng.run_for(4.0)
         gc.collect()
         before = tracemalloc.get_traced_memory()[0]
