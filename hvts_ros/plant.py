@@ -76,8 +76,8 @@ Fault injection (FAULTS, for testing the ECU's monitoring):
 Join: a plant that starts while the clock is already running joins it at rest on its
 seat. With a start gate (the adapter's `gate` argument: why the plant's topics are not
 yet heard) it waits for its listeners. On a running clock (t > 0) it joins only once
-its streams agree: the newest command heard for its valve was sent within two clock
-ticks of the time t of the crank state in hand. It then starts at the previous clock
+its streams agree: the newest command heard for its valve (through either reader) was
+sent within two clock ticks of the time t of the crank state in hand. It then starts at the previous clock
 time (one tick back), so that a command due within the current tick is applied on
 time. (A reliable DDS reader that matched a writer late holds back that writer's
 samples until the earlier ones are repaired, so for a while after a start one stream
@@ -230,7 +230,7 @@ class PlantCore:
         self._reached_t = 0.0        # sim_time of the last status [s]
         self.watchdog_closes = 0
         self.takeovers = 0
-        self.last_command_stamp = -math.inf  # newest send stamp heard on the valve's command topic [s]
+        self.last_command_stamp = -math.inf  # newest send stamp of this valve's commands, either reader [s]
         self.before_join: list = []  # (command, stamp) heard before joining, the newest BEFORE_JOIN_KEPT
         self._seen: dict = {}        # ecu_epoch -> {sequence: (command, times)} heard, the newest SEEN_KEPT
         self.prev_clock = math.nan   # the crank state time before the current one (before joining) [s]
@@ -314,8 +314,6 @@ class PlantCore:
         (kept for the join), 'ignored_before_join', 'duplicate' (a command replayed at the join,
         or come late through one reader, heard again through the other), 'superseded' (came
         late, behind a later command that has taken effect: a missed deadline) or 'stuck_spool'."""
-        if math.isfinite(stamp):
-            self.last_command_stamp = max(self.last_command_stamp, stamp)
         if cmd.valve_id != self.valve_id:  # (on this valve's own topic)
             return self._reject('unknown_valve')
         return self._heard(cmd, stamp, wall_ns)
@@ -324,6 +322,8 @@ class PlantCore:
         """A command of this valve, through either reader: counted once (commands_received), the
         second copy of the same command (same ecu_epoch, sequence, command and times) is a
         'duplicate'. A different command under a number already heard goes on, to be refused."""
+        if math.isfinite(stamp):  # (whichever reader brought it: the join waits for the stream)
+            self.last_command_stamp = max(self.last_command_stamp, stamp)
         epoch, seq = int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence)
         content = (cmd.command, cmd.execution_time, cmd.target_lift)
         seen = self._seen.get(epoch)

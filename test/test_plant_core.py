@@ -253,6 +253,17 @@ def test_join_of_a_running_clock_waits_for_the_streams_and_starts_one_tick_back(
     assert tick.status.sim_time == pytest.approx(1.01)
 
 
+def test_a_restarted_plant_joins_on_the_history_readers_commands_when_the_live_reader_holds_back():
+    """A reader matched late can hold the live commands back; the same commands through the
+    history reader show that the command stream has caught up with the clock."""
+    p = PlantCore('cyl1_intake1')
+    assert not p.on_crank(1.0, 0.0, W, W).joined
+    assert not p.on_crank(1.005, 0.0, W, W).joined  # nothing heard yet
+    p.on_history(cmd(OPEN, 1.012, 41), stamp=1.005)
+    assert p.on_crank(1.01, 0.0, W, W).joined and p.commands_applied == 1
+    assert p.on_command(cmd(OPEN, 1.012, 41), stamp=1.005) == 'duplicate'
+
+
 def test_numerical_guard_puts_the_valve_in_its_safe_state():
     p = joined()
     p.on_command(cmd(OPEN, 1e-3, 1))
