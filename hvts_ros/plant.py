@@ -392,30 +392,25 @@ class PlantCore:
             return self._reject('rate_limited')
         self._tokens -= 1.0
         same = self.epoch is not None and epoch == self.epoch
-        if filled and same:
-            return self._late_in_sequence(cmd, t, epoch, seq)
-        if same and cmd.sequence <= self.last_seq:
-            return self._reject('out_of_order')
-        if same and cmd.sequence > self.last_seq + SEQUENCE_WINDOW:
-            return self._reject('sequence_jump')
+        # late: counted lost and come after all, behind later ones; it takes its place in time
+        late = filled and same
+        if not late:
+            if same and cmd.sequence <= self.last_seq:
+                return self._reject('out_of_order')
+            if same and cmd.sequence > self.last_seq + SEQUENCE_WINDOW:
+                return self._reject('sequence_jump')
         if self.fault and cmd.command != Command.CLOSE:
             return self._reject('valve_fault')
-        if not same:
-            self.takeovers += self.epoch is not None
-            self.epoch = epoch
-        self.last_seq = cmd.sequence
-        return self._apply(cmd, t, epoch)
-
-    def _late_in_sequence(self, cmd, t: float, epoch: int, seq: int) -> str | None:
-        """A command of the followed stream that came after later ones (its sequence had been
-        counted lost): applied in its place in time. One whose time has passed is a missed
-        deadline; it takes effect at once unless a later command has already taken effect
-        after its time ('superseded': applying it then would undo that one)."""
-        if self.fault and cmd.command != Command.CLOSE:
-            return self._reject('valve_fault')
-        if t < self.valve.t and any(t < c.execution_time <= self.valve.t for c in self.commands_in_force):
-            self.missed += 1
-            return 'superseded'
+        if late:
+            # its time passed and a later command has taken effect since: applying it would undo that one
+            if t < self.valve.t and any(t < c.execution_time <= self.valve.t for c in self.commands_in_force):
+                self.missed += 1
+                return 'superseded'
+        else:
+            if not same:
+                self.takeovers += self.epoch is not None
+                self.epoch = epoch
+            self.last_seq = cmd.sequence
         return self._apply(cmd, t, epoch)
 
     def _apply(self, cmd, t: float, epoch: int) -> str | None:
