@@ -599,6 +599,18 @@ def _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, 
     _hold_out(S, X0, R, XR, n, A)
 
 
+@njit(**_INLINE)
+def _rail_step_kept(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR):
+    """The coupled step of length h from the state in S and R, its start kept in X0 and XR."""
+    for i in range(N_STATE):
+        for j in range(n):
+            X0[i, j] = S[i, j]
+    for i in range(N_RAIL):
+        XR[i] = R[i]
+    _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
+    _hold_out(S, X0, R, XR, n, A)
+
+
 @njit(**_JIT)
 def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
                        X0, XR, G0, G1, PUL, stepped):
@@ -616,13 +628,7 @@ def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, 
     XR.
     """
     if not stepped:
-        for i in range(N_STATE):
-            for j in range(n):
-                X0[i, j] = S[i, j]
-        for i in range(N_RAIL):
-            XR[i] = R[i]
-        _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-        _hold_out(S, X0, R, XR, n, A)
+        _rail_step_kept(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
     first_j = -1
     first = -1
     f_first = 2.0
@@ -806,13 +812,8 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                                                 Tf, Qf, RK, RT, X0, XR, G0, G1, PUL, stepped)
                         stepped = False
                     else:
-                        for i in range(N_STATE):
-                            for j in range(n):
-                                X0[i, j] = S[i, j]
-                        for i in range(N_RAIL):
-                            XR[i] = R[i]
-                        _rk4_rail(Sf, n, R, RP, tcur, hs_max, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
-                        _hold_out(S, X0, R, XR, n, A)
+                        _rail_step_kept(S, Sf, n, R, RP, tcur, hs_max, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf,
+                                        RK, RT, X0, XR)
                         for j in range(n):
                             if A[j] != 0.0:
                                 _switches(S, j, P, G0)
