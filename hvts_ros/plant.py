@@ -8,6 +8,8 @@ plant_node is its ROS adapter.
 Time base: the crank states (one per clock tick); the core integrates the physics core
 (hvts_ros.model.valve.Valve) up to the time of each, and measures events against the
 crank angle of engine.CrankTrack (each crank state's speed, acceleration and set point).
+A crank state with the time of the newest one is a repeat (a lockstep crank that waits sends
+it again): it is answered with a status and changes nothing.
 
 Events name the commands they answer as the ECU numbered them: ecu_epoch and the
 sequences of the OPEN that began the actuation (the last one in force at lift-off),
@@ -465,6 +467,9 @@ class PlantCore:
         out = Tick()
         if not math.isfinite(t):
             self.crank_states_refused += 1
+            return out
+        if self.joined and self.crank.states and t == self.crank.states[-1].t:
+            out.status = self.status_now()  # the same state again (a waiting lockstep crank): answer only
             return out
         if self.joined and t < self.valve.t - self.valve.dt:
             # the clock went back: a new run (the crank restarted); join it afresh

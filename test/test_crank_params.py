@@ -3,6 +3,8 @@ reported success for mode, lockstep_ecu, stop_after_cycles, ... and changed noth
 
 import time
 
+import numpy as np
+
 import pytest
 
 from hvts_ros.harness import EngineGraph
@@ -107,3 +109,45 @@ def test_each_crank_state_carries_the_acceleration_of_its_next_tick(ros_context)
     acc = [round(s.acceleration / a, 6) for s, _ in pairs]
     assert acc.count(1.0) >= 15 and acc.count(0.5) == 1 and acc[-1] == 0.0
     assert acc == sorted(acc, reverse=True)  # the ramp, its last half tick, then the set point
+
+
+def test_a_waiting_lockstep_tick_sends_its_crank_state_again(ros_context):
+    """A crank state lost on the way was repaired only at the DDS writer's next heartbeat
+    (seconds) or at the next tick, which the handshake holds back: the restarted-plant test's
+    failures. A tick that waits sends the same state again every REPEAT_AFTER of wall time."""
+    import rclpy
+    from hvts_msgs.msg import CrankState, PlantStatus
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.common import RELIABLE, make_executor
+    from hvts_ros.nodes.crank_node import REPEAT_AFTER, CrankNode
+    from hvts_ros.schema import PLANT_STATUS_TOPIC, stamp_to_s
+    crank = CrankNode(context=ros_context, parameter_overrides=[
+        Parameter('lockstep_plants', value=1), Parameter('lockstep_ecu', value=False),
+        Parameter('lockstep_timeout', value=30.0)])
+    probe = rclpy.create_node('probe', context=ros_context)
+    states = []
+    probe.create_subscription(CrankState, '/crank_state', lambda m: states.append((time.monotonic(), m)), RELIABLE)
+    status = probe.create_publisher(PlantStatus, PLANT_STATUS_TOPIC, RELIABLE)
+    ex = make_executor(ros_context)
+    ex.add_node(crank)
+    ex.add_node(probe)
+    try:
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not any(stamp_to_s(m.header.stamp) > 0 for _, m in states):
+            status.publish(PlantStatus(valve_id='cyl1_intake1', sim_time=0.0))  # the plant at t = 0 only
+            ex.spin_once(timeout_sec=0.05)
+        end = time.monotonic() + 10 * REPEAT_AFTER
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.02)
+    finally:
+        ex.shutdown()
+        crank.destroy_node()
+        probe.destroy_node()
+    later = [(w, m) for w, m in states if stamp_to_s(m.header.stamp) > 0]
+    assert crank.k == 1 and later, [stamp_to_s(m.header.stamp) for _, m in states]
+    assert {stamp_to_s(m.header.stamp) for _, m in later} == {crank.tick}
+    assert len({(m.angle, m.speed, m.cycle, m.acceleration) for _, m in later}) == 1  # the same state
+    assert len(later) >= 6, len(later)  # about 10 in 1 s
+    gaps = np.diff([w for w, _ in later])
+    assert gaps.min() >= 0.9 * REPEAT_AFTER, gaps

@@ -413,3 +413,18 @@ def test_a_plant_left_behind_by_the_clock_joins_it_afresh():
     for k in range(2, 6):
         tick = p.on_crank(2.005 + k * 0.005, 0.0, W, W)
     assert tick.joined and p.valve.t == pytest.approx(2.03) and p.commands_applied == 1
+
+
+def test_a_repeated_crank_state_is_answered_with_a_status_and_changes_nothing():
+    """A waiting lockstep crank sends its state again: the plant answers, integrates nothing
+    and keeps one crank state for it."""
+    p = joined()
+    run(p, 0.01)
+    t, n_states, samples = p.valve.t, len(p.crank.states), p.samples_published
+    for _ in range(3):
+        tick = p.on_crank(0.01, (W * 0.01) % (4 * math.pi), W, W)
+        assert tick.status is not None and tick.status.sim_time == pytest.approx(0.01)
+        assert tick.batch is None and not tick.events
+    assert p.valve.t == t and len(p.crank.states) == n_states and p.samples_published == samples
+    run(p, 0.02)
+    assert p.valve.t == pytest.approx(0.02)

@@ -19,7 +19,10 @@ Modes:
   restarts, are compared from the counts at that moment on.) A participant silent for lockstep_timeout seconds of wall time (killed, hung) is left
   out of the handshake, and reported on /diagnostics (status <engine>/hvts/crank_node,
   hvts/crank_node in the root), until it reports again;
-  the engine goes on without it instead of stalling.
+  the engine goes on without it instead of stalling. A tick that has waited REPEAT_AFTER
+  (0.1 s of wall time) sends its crank state again, and again every 0.1 s, with the same
+  stamp: a state lost on the way reaches its subscribers without waiting for the DDS
+  writer's heartbeat, and a participant that has it already answers with its status.
 * realtime: the clock is paced by the wall clock at real_time_factor; a tick that
   comes late is counted as an overrun (the clock then catches up in one step).
 
@@ -74,6 +77,11 @@ RANGES = {
 
 
 GATE_WARN_AFTER = 5.0  # [s] of wall time at the start gate before a WARN (then every 5 s)
+# [s] of wall time a lockstep tick waits before its crank state goes out again (the same stamp;
+# the plants and the ECU answer a repeat with their status and act on the state once). A reliable
+# sample lost on the way is otherwise repaired only at the writer's next heartbeat (seconds in
+# Fast DDS) or when the next sample shows the gap, which the handshake holds back.
+REPEAT_AFTER = 0.1
 
 # parameters fixed at start: set_parameters on them fails with the reason
 READ_ONLY = {'mode': 'the pacing timer and the handshake are chosen for one mode',
@@ -143,7 +151,7 @@ class CrankNode(Node):
         self.wall0 = None
         self._throttle = LogThrottle()
         self.stopped = False
-        self._last_repeat = 0.0
+        self._last_repeat = 0.0  # wall time the crank state last went out [s, monotonic]
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
         self._done_reported = False
         self._gate_open = False
@@ -326,7 +334,13 @@ class CrankNode(Node):
         return crank_speed_step(self.speed, rpm_to_rad_s(self.rpm), rpm_to_rad_s(self.ramp), self.tick)
 
     def _publish(self):
+        """A new tick's crank state (and clock)."""
         self.tick_wall = time.monotonic()
+        self._send()
+
+    def _send(self):
+        """The current tick's clock and crank state, first or repeated."""
+        self._last_repeat = time.monotonic()
         stamp = s_to_stamp(self.t)
         self.clock_pub.publish(Clock(clock=stamp))
         m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
@@ -382,9 +396,8 @@ class CrankNode(Node):
             # has answered (and every expected subscriber, e.g. a recorder, is there),
             # so that late-joining subscribers do not miss the start
             now = time.monotonic()
-            if now - self._last_repeat > 0.1:
-                self._last_repeat = now
-                self._publish()
+            if now - self._last_repeat > REPEAT_AFTER:
+                self._send()
             if now - self._gate_warned > GATE_WARN_AFTER:  # a participant that never comes is loud
                 self._gate_warned = now
                 self.get_logger().warning(f'holding t = 0 for {now - self._gate_since:.0f} s at the start '
@@ -400,6 +413,10 @@ class CrankNode(Node):
                 if not self._caught_up() or self._done():
                     break
                 self._step()
+            else:
+                return
+            if not self._done() and time.monotonic() - self._last_repeat > REPEAT_AFTER:
+                self._send()  # waiting: the same crank state again
             return
         now = time.monotonic()
         if self.wall0 is None:

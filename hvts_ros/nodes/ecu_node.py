@@ -147,6 +147,9 @@ class EcuNode(Node):
             self._diagnostics()
 
     def _on_crank(self, msg: CrankState):
+        if self.last_stamp is not None and msg.header.stamp == self.last_stamp:
+            self._progress()  # the lockstep crank sent the state again: it is acted on already
+            return
         try:
             self._take_events(stamp_to_s(msg.header.stamp))
             self._emit(self.core.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
