@@ -206,6 +206,8 @@ def run_node(factory, args=None):
     import signal
     from rclpy.signals import SignalHandlerOptions
     stop = []
+    from ..dds import use_profiles
+    use_profiles()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         for sig in (signal.SIGINT, signal.SIGTERM):
