@@ -157,7 +157,7 @@ class NodeSet:
         if netns:
             cmd = ['ip', 'netns', 'exec', netns, *cmd]  # ip execs the node: the pid is the node's
         with open(self.log_dir / f'{name}.log', 'wb') as log:
-            p = subprocess.Popen(cmd, env=dict(self.env, **(env or {})), start_new_session=True,
+            p = subprocess.Popen(cmd, env=dict(self.env, **(env or {})), process_group=0,
                                  stdout=subprocess.DEVNULL, stderr=log, preexec_fn=die_with_parent(os.getpid()))
         p.hvts_exe, p.hvts_name, p.hvts_log = exe, name, self.log_dir / f'{name}.log'
         self.procs.append(p)

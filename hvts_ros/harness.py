@@ -118,6 +118,13 @@ from .procs import die_with_parent
 from .procs import stop as stop_procs
 
 
+# In real time with node processes, the recorder process and (in `hvts bench`) the bench's own
+# process, the observer, run this much nicer than the nodes that keep deadlines (the crank,
+# the plants, the ECU): they only buffer (their readers keep 1000 messages per topic) and
+# count, so when the CPU is short they wait instead of the engine.
+OBSERVER_NICENESS = 10
+
+
 class Interrupted(Exception):
     """SIGINT or SIGTERM reached a graph created with handle_signals=True."""
 
@@ -190,6 +197,8 @@ class EngineGraph:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
         self.domain_id = domain_id if domain_id is not None else default_domain_id()
+        from .dds import use_profiles
+        use_profiles()  # this process's participants (before its first), and every node process's
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=self.domain_id)
         self.executor = make_executor(self.ctx)
@@ -248,7 +257,8 @@ class EngineGraph:
                                                                 **self._rail_node_params(group)), params_file)
                         p.hvts_valves = group
                 if record:
-                    self.recorder_proc = self._spawn('recorder_node', rec_p, params_file)
+                    self.recorder_proc = self._spawn('recorder_node', rec_p, params_file,
+                                                     niceness=OBSERVER_NICENESS if mode == 'realtime' else 0)
                     self.wait_for(lambda: all(self.observer.count_subscribers(t) >= 2
                                               for t in self.recorded_topics), timeout=60.0)
                 # the observer must see every plant before the clock starts
@@ -432,7 +442,7 @@ class EngineGraph:
         env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
         self.log_dir = self.log_dir or tempfile.mkdtemp(prefix='hvts_logs_')
         log = open(os.path.join(self.log_dir, f'ecu_command.{len(self.procs)}.log'), 'wb')
-        p = subprocess.Popen(list(ecu), env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log,
+        p = subprocess.Popen(list(ecu), env=env, process_group=0, stdout=subprocess.DEVNULL, stderr=log,
                              preexec_fn=die_with_parent(os.getpid()))
         log.close()
         p.hvts_log, p.hvts_exe, p.hvts_ns, p.hvts_valves, p.hvts_ended = log.name, 'ecu_command', None, [], False
@@ -530,9 +540,10 @@ class EngineGraph:
     def _spawn_plant(self, vid):
         return self._spawn('plant_node', dict(self.plant_p, valve_id=vid), self.params_file, vid=vid)
 
-    def _spawn(self, exe, params, params_file=None, vid=None):
+    def _spawn(self, exe, params, params_file=None, vid=None, niceness=0):
         """Start node exe as a process; vid: a lone plant's valve id (its node namespace is
-        <engine>/<vid>; every other node runs in the engine namespace)."""
+        <engine>/<vid>; every other node runs in the engine namespace); niceness: added to the
+        process's nice value (a lower CPU priority)."""
         ns = vid
         node_ns = plant_namespace(vid, self.namespace) if vid else self.namespace
         cmd = [sys.executable, '-m', f'hvts_ros.nodes.{exe}', *(self._ros_args(params_file) or ['--ros-args'])]
@@ -558,8 +569,12 @@ class EngineGraph:
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
         env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
         log = open(os.path.join(self.log_dir, f'{ns or exe}.{len(self.procs)}.log'), 'wb')
-        p = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=log,
-                             preexec_fn=die_with_parent(os.getpid()))
+        # a process group of its own (a terminal's Ctrl-C reaches the harness, which stops the
+        # nodes in order), in the harness's session: the kernel's autogroup scheduling weighs
+        # one session against another, so only inside one session do the nodes' nice values
+        # (the crank's -10, niceness below) rank them
+        p = subprocess.Popen(cmd, env=env, process_group=0, stdout=subprocess.DEVNULL, stderr=log,
+                             preexec_fn=die_with_parent(os.getpid(), niceness))
         log.close()  # the child has its own copy
         p.hvts_log = log.name
         p.hvts_exe = exe

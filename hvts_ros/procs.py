@@ -13,14 +13,36 @@ _PR_SET_PDEATHSIG = 1
 _prctl = ctypes.CDLL(None, use_errno=True).prctl
 
 
-def die_with_parent(parent_pid):
+def die_with_parent(parent_pid, niceness=0):
     """preexec_fn of a node process: SIGTERM when the parent dies, even by SIGKILL (an exec,
-    `ip netns exec` too, keeps the setting), so that no node outlives its starter."""
+    `ip netns exec` too, keeps the setting), so that no node outlives its starter; niceness is
+    added to the process's nice value (0: the parent's)."""
     def fn():
         _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
         if os.getppid() != parent_pid:  # the parent died before prctl took effect
             os._exit(1)
+        if niceness:
+            os.nice(niceness)
     return fn
+
+
+def renice_threads(niceness: int, relative: bool = False) -> None:
+    """Set the nice value of every thread of this process (Linux keeps one per thread: the
+    DDS threads started before would keep theirs), to niceness or, relative, raised by it.
+    Raises OSError where that is not allowed (a lower value needs the right to)."""
+    for tid in _threads():
+        try:
+            value = niceness + os.getpriority(os.PRIO_PROCESS, tid) if relative else niceness
+            os.setpriority(os.PRIO_PROCESS, tid, value)
+        except ProcessLookupError:  # a thread that has ended
+            pass
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir('/proc/self/task')]
+    except FileNotFoundError:  # no /proc: this thread only
+        return [0]
 
 
 def stop(procs, timeout=10.0):

@@ -370,11 +370,15 @@ class CrankNode(Node):
 
     def _raise_priority(self):
         """The crank paces real time for the whole graph: a tick delayed by the scheduler is an
-        overrun for everyone, so the crank process asks for a higher CPU priority (nice -10);
-        without the right to, it runs as it is and says so."""
-        import os
+        overrun for everyone, so the crank's threads ask for a higher CPU priority (nice -10;
+        every thread: Linux keeps a nice value per thread, and the DDS threads started before
+        this call would keep theirs). It ranks the crank against the node processes of its
+        session: the kernel's autogroups weigh sessions against each other, and the harness
+        starts its node processes in its own. Without the right to, the crank runs as it is and
+        says so. (SCHED_FIFO was tried: no overrun, but the plant container then fell behind.)"""
+        from ..procs import renice_threads
         try:
-            os.nice(-10)
+            renice_threads(-10)
         except OSError as exc:
             self.get_logger().info(f'realtime pacing at normal priority (nice -10 refused: {exc.strerror})')
 
