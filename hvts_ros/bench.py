@@ -63,6 +63,11 @@ class BenchError(Exception):
     """A bench that cannot start (exit code 2, one line)."""
 
 
+# [s] of sim time a plant's last status may lag the clock at the end of a run: its status
+# period in real time (0.05 s) and a tick, with a margin. A plant further behind had not kept up.
+PLANT_LAG_LIMIT = 0.25
+
+
 def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[str]]:
     """(passed, reasons) of a finished run against `limits` (keys max_missed, max_overruns,
     max_timing_error_deg, min_rtf, real_time_factor). summary needs mode, cycles, valve_ids,
@@ -94,6 +99,11 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
         if rtf is None or rtf < floor:
             reasons.append(f'real-time factor {"n/a" if rtf is None else f"{rtf:.3f}"} below {floor:.3f} '
                            f'(--min-rtf {limits["min_rtf"]:g} x --real-time-factor {limits["real_time_factor"]:g})')
+    lag = summary.get('plant_lag_s')
+    if lag is not None and lag > PLANT_LAG_LIMIT:
+        reasons.append(f'plants behind the clock at the end by up to {lag:.3f} s of sim time '
+                       f'({", ".join(summary.get("plants_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
+                       'they did not integrate in real time')
     if summary.get('recorder_lost') is not None:
         reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut)')
     return not reasons, reasons
@@ -276,6 +286,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             # the real-time factor counts from the clock's start: the start gate holds t = 0 until
             # every node is there (seconds, with one process per node), which is not the engine's pace
             g.wait_for(lambda: g.sim_time() > 0.0, timeout=600.0, progress=progress)
+            if args.mode == 'realtime' and args.processes:  # the engine's processes first
+                from .harness import OBSERVER_NICENESS
+                from .procs import renice_threads
+                renice_threads(OBSERVER_NICENESS, relative=True)
             t_start, s_start = time.monotonic(), g.sim_time()
             cpu0 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
             g.run_cycles(args.cycles, timeout=3600.0, progress=progress)
@@ -313,6 +327,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         print('verdict: FAIL', flush=True)
         return 1
     missed = sum(s.missed_deadlines for s in status.values())
+    behind = sorted(((sim - s.sim_time, vid) for vid, s in status.items()), reverse=True)
+    plant_lag = max(0.0, behind[0][0]) if behind else None
     rejected = sum(s.rejected_commands for s in status.values())
     bag_error = None
     if bag is not None:
@@ -342,7 +358,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         min_rail_pressure_pa=min(rail_min.values()) if rail_min else None,
         min_rail_pressure_by_rail_pa=rail_min,
         samples_published=sum(s.samples_published for s in status.values()),
-        samples_observed=sum(samples_seen.values()))
+        samples_observed=sum(samples_seen.values()),
+        plant_lag_s=plant_lag, plants_behind=[f'{vid} {lag:.3f} s' for lag, vid in behind
+                                              if lag > PLANT_LAG_LIMIT])
     limits = dict(max_missed=args.max_missed, max_overruns=args.max_overruns,
                   max_timing_error_deg=args.max_timing_error, min_rtf=args.min_rtf,
                   real_time_factor=args.real_time_factor)

@@ -66,11 +66,13 @@ def test_verdict_thresholds():
                 real_time_factor=0.995, recorder_lost=None, actuations=n, actuations_expected=want,
                 actuation_faults=faults)
     assert verdict(base, rows, limits) == (True, [])
+    assert verdict(dict(base, plant_lag_s=0.05, plants_behind=[]), rows, limits) == (True, [])  # a status period
     for change, word in ((dict(missed_deadlines=1), 'missed'), (dict(crank_overruns=3), 'overruns'),
                          (dict(worst_timing_error_deg=1.5), 'timing error'),
                          (dict(worst_timing_error_deg=None), 'timing error'),
                          (dict(real_time_factor=0.9), 'real-time factor'),
-                         (dict(recorder_lost=-9), 'recorder_node')):
+                         (dict(recorder_lost=-9), 'recorder_node'),
+                         (dict(plant_lag_s=3.4, plants_behind=['cyl1_intake1 3.400 s']), 'behind the clock')):
         ok, reasons = verdict(dict(base, **change), rows, limits)
         assert not ok and len(reasons) == 1 and word in reasons[0], (change, reasons)
     assert verdict(dict(base, mode='lockstep', real_time_factor=0.3), rows, limits)[0]  # no RTF in lockstep

@@ -116,3 +116,50 @@ def test_plant_parameters_reach_the_ecu_feed_forward(domain_id):
         (r,) = g.set_params(g.plants[0], supply_pressure=14e6)
         assert r.successful
         g.wait_for(lambda: g.ecu.valves[g.plants[0].valve_id].params.supply_pressure == 14e6, timeout=30)
+
+
+def _socket_buffers(pid: int) -> list[int]:
+    """Receive buffer sizes [B] of the UDP sockets of process pid (ss from iproute2)."""
+    import re
+    import subprocess
+    out = subprocess.run(['ss', '-uanmp'], capture_output=True, text=True, check=True).stdout
+    sizes, mine = [], False
+    for line in out.splitlines():
+        if 'users:' in line:
+            mine = f'pid={pid},' in line
+        elif mine and 'skmem:' in line:
+            sizes.append(int(re.search(r'rb(\d+)', line).group(1)))
+    return sizes
+
+
+def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large_socket_buffers(
+        domain_id, tmp_path):
+    """Each node process in a session of its own (start_new_session) made every nice value moot:
+    the kernel's autogroups weigh sessions against each other, so the crank's nice -10 ranked it
+    against nothing. In real time the recorder runs OBSERVER_NICENESS nicer than the engine, and
+    every participant has the Fast DDS profile's 4 MiB socket buffers: with the system's 208 KiB a
+    process held back a few tens of ms overflowed (/proc/net/snmp RcvbufErrors) and a reliable
+    reader then waited for the writer's next heartbeat, 3 s in which no valve actuated."""
+    import os
+
+    from hvts_ros.dds import ENV, PROFILES
+    from hvts_ros.harness import OBSERVER_NICENESS
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, mode='realtime', processes=True, plants_per_process=2,
+                     record=tmp_path / 'bag', domain_id=domain_id) as g:
+        g.run_cycles(2, timeout=120)
+        by_exe = {p.hvts_exe: p.pid for p in g.procs}
+        assert set(by_exe) >= {'crank_node', 'ecu_node', 'plant_container', 'recorder_node'}
+        for pid in by_exe.values():
+            assert os.getsid(pid) == os.getsid(0) and os.getpgid(pid) == pid  # own group, our session
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, by_exe['recorder_node']) == base + OBSERVER_NICENESS
+        assert os.getpriority(os.PRIO_PROCESS, by_exe['plant_container']) == base
+        crank = by_exe['crank_node']
+        nice = {os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir(f'/proc/{crank}/task')}
+        assert nice == ({-10} if os.geteuid() == 0 else {base}), nice  # every thread of the crank
+        for pid in by_exe.values():
+            env = open(f'/proc/{pid}/environ', 'rb').read().split(b'\0')
+            assert f'{ENV}={PROFILES}'.encode() in env
+        want = 2 * min(4194304, int(open('/proc/sys/net/core/rmem_max').read()))  # Linux doubles it
+        big = [b for b in _socket_buffers(by_exe['plant_container']) if b >= want]
+        assert len(big) >= 2, _socket_buffers(by_exe['plant_container'])  # its unicast listen sockets
