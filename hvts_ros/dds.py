@@ -1,6 +1,6 @@
 """The Fast DDS profile every hvts_ros process uses (hvts_ros/fastdds_profiles.xml).
 
-UDPv4 only, with 4 MiB socket buffers (the XML says why). `use_profiles()` points
+UDPv4 instead of the built-in transports, with 4 MiB socket buffers (the XML says why). `use_profiles()` points
 FASTRTPS_DEFAULT_PROFILES_FILE at it unless the environment names a profile of its own,
 which then wins (a user's XML should give its UDP sockets the same buffers). It takes
 effect for a process's participants when called before the process's first rclpy.init:

@@ -1,12 +1,13 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- Fast DDS profile of the hvts_ros processes (hvts_ros/dds.py sets FASTRTPS_DEFAULT_PROFILES_FILE
-     to this file unless it is set already). UDPv4 only (a killed participant's shared-memory port
-     stays locked), with socket buffers of 4 MiB instead of the system's 208 KiB: a process that the
-     scheduler holds back for a few tens of milliseconds (an observer, a recorder, a plant
-     container at a full core) otherwise overflows its receive buffer; the datagram is lost, and a
-     reliable reader then holds every later sample of that writer back until the repair, which
-     comes with the writer's next heartbeat (3 s): in real time every valve of the engine stops
-     actuating for that long. Linux caps the size at net.core.rmem_max / wmem_max. -->
+     to this file unless it is set already): UDPv4 instead of the built-in transports (with
+     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps adds shared memory itself), and socket
+     buffers of 4 MiB instead of the system's 208 KiB. With those, the sockets of a process that
+     the scheduler held back for a few tens of milliseconds (a recorder, the crank) overflowed:
+     736 to 878 datagrams dropped (RcvbufErrors in /proc/net/snmp) per 30 s real-time run of the
+     16-valve engine, recorded; none since. A reliable sample that is lost is repaired only when a
+     later one shows the gap or at the writer's heartbeat (3 s). Linux caps the size at
+     net.core.rmem_max / wmem_max. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>

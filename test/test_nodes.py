@@ -137,9 +137,10 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
     """Each node process in a session of its own (start_new_session) made every nice value moot:
     the kernel's autogroups weigh sessions against each other, so the crank's nice -10 ranked it
     against nothing. In real time the recorder runs OBSERVER_NICENESS nicer than the engine, and
-    every participant has the Fast DDS profile's 4 MiB socket buffers: with the system's 208 KiB a
-    process held back a few tens of ms overflowed (/proc/net/snmp RcvbufErrors) and a reliable
-    reader then waited for the writer's next heartbeat, 3 s in which no valve actuated."""
+    every participant has the Fast DDS profile's 4 MiB socket buffers: with the system's 208 KiB
+    the sockets of a process held back a few tens of ms overflowed (736-878 RcvbufErrors in
+    /proc/net/snmp per 30 s recorded real-time run), and a lost reliable sample waits for its
+    repair."""
     import os
 
     from hvts_ros.dds import ENV, PROFILES
