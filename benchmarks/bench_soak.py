@@ -99,7 +99,8 @@ def main(argv=None) -> int:
     ap.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm]')
     ap.add_argument('--processes', action=argparse.BooleanOptionalAction, default=True,
                     help='one process per node (default) or everything in the bench process')
-    ap.add_argument('--plants-per-process', type=int, default=1, help='plants per plant_container process')
+    ap.add_argument('--plants-per-process', type=int, default=16,
+                    help='plants per plant_container process (default 16: all in one, as a real-time bench hosts them)')
     ap.add_argument('--rail', choices=['engine', 'process', 'none'], default='none',
                     help="the bench's supply (default none: each valve its own regulated supply, the paper's)")
     ap.add_argument('--warm-up', type=float, default=60.0, help='engine time before the fit [s]')
