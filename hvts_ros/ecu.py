@@ -1152,6 +1152,12 @@ class EcuCore:
             out.commands.append(self._command(v, Command.CLOSE, t, v.target_close, t))
             v.forget_sent()
 
+    def on_crank_repeat(self, now: float | None = None) -> None:
+        """The crank state acted on last, sent again (a lockstep crank that waits, or holds t = 0
+        at its start gate): the crank is alive (now: wall time of arrival [s, monotonic]);
+        nothing else changes."""
+        self.last_crank_wall = time.monotonic() if now is None else now
+
     def watchdog(self, now: float | None = None) -> EcuOutput:
         """Call periodically (on a steady clock): crank_signal_lost after crank_timeout_wall
         of wall time `now` [s, monotonic] without a crank state."""

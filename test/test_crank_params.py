@@ -151,3 +151,36 @@ def test_a_waiting_lockstep_tick_sends_its_crank_state_again(ros_context):
     assert len(later) >= 6, len(later)  # about 10 in 1 s
     gaps = np.diff([w for w, _ in later])
     assert gaps.min() >= 0.9 * REPEAT_AFTER, gaps
+
+
+def test_an_ecu_takes_a_repeated_crank_state_as_a_live_crank(ros_context):
+    """The ECU acts on a repeated crank state once; the repeat still tells its watchdog that the
+    crank is alive: a start gate that holds t = 0 longer than the ECU's crank timeout is no
+    crank loss (every valve would be commanded CLOSE)."""
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.common import make_executor
+    from hvts_ros.nodes.crank_node import CrankNode
+    from hvts_ros.nodes.ecu_node import EcuNode
+    crank = CrankNode(context=ros_context, parameter_overrides=[
+        Parameter('lockstep_plants', value=1), Parameter('lockstep_timeout', value=0.2)])
+    ecu = EcuNode(context=ros_context, parameter_overrides=[
+        Parameter('cylinders', value=1), Parameter('valves_per_cylinder', value=2),
+        Parameter('crank_timeout_wall', value=0.5)])
+    seen = []
+    orig = ecu.core.on_crank_repeat
+    ecu.core.on_crank_repeat = lambda now=None: (seen.append(now), orig(now))
+    ex = make_executor(ros_context)
+    ex.add_node(crank)
+    ex.add_node(ecu)
+    try:
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        ex.shutdown()
+        crank.destroy_node()
+        ecu.destroy_node()
+    assert crank.k == 0 and len(seen) >= 10, (crank.k, len(seen))  # the gate held t = 0, sent again
+    assert ecu.core.crank_timeout() < 2.0
+    assert not ecu.core.crank_lost

@@ -148,7 +148,8 @@ class EcuNode(Node):
 
     def _on_crank(self, msg: CrankState):
         if self.last_stamp is not None and msg.header.stamp == self.last_stamp:
-            self._progress()  # the lockstep crank sent the state again: it is acted on already
+            self.core.on_crank_repeat(time.monotonic())  # sent again: acted on already
+            self._progress()
             return
         try:
             self._take_events(stamp_to_s(msg.header.stamp))
