@@ -493,7 +493,7 @@ class PlantCore:
         if not self._begin(out, t, gate):
             return out
         out.joined = True
-        was_error = self._level() == ERROR
+        was_error = self._in_error()
         self._driver_watchdog(out, t)
         self._silence(out, t, speed)
         if self.gas_load:  # the crank turns from the previous state to this one within the step
@@ -513,7 +513,7 @@ class PlantCore:
             while self.next_publish <= self.valve.t + 1e-12:
                 self.next_publish += self.settings['publish_period']
         out.status = self._status_data(t)
-        out.alarm = out.alarm or (self._level() == ERROR and not was_error)
+        out.alarm = out.alarm or (not was_error and self._in_error())
         return out
 
     def _new_run(self, out: Tick, t: float, why: str = ''):
@@ -674,8 +674,12 @@ class PlantCore:
         command in lockstep, so that the crank sees at once what the plant has heard."""
         return self._status_data(self._reached_t, force=True) if self.joined else None
 
+    def _in_error(self) -> bool:
+        """The plant's health is ERROR (_level's first case, without its counts)."""
+        return bool(self.fault or self.watchdog_fault or self.silent)
+
     def _level(self) -> int:
-        if self.fault or self.watchdog_fault or self.silent:
+        if self._in_error():
             return ERROR
         return WARN if (self.missed or self.rejected or self.crank_states_refused or self.lost_commands
                         or self.fault_mode != 'none') else OK

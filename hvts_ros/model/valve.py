@@ -720,9 +720,12 @@ class RailValve(_ValveColumn):
         shares, self._shares = self._shares, []
         if not shares:
             return Advance(np.empty((0, N_SAMPLE_COLS)), [], 0, 0, STATUS_OK)
-        out = Advance(np.concatenate([s.samples for s in shares]), [e for s in shares for e in s.events],
-                      sum(s.rk4_steps for s in shares), sum(s.commands_applied for s in shares),
-                      next((s.status for s in shares if s.status != STATUS_OK), STATUS_OK))
+        if len(shares) == 1:  # one kernel call since the last advance: the common case
+            out = shares[0]
+        else:
+            out = Advance(np.concatenate([s.samples for s in shares]), [e for s in shares for e in s.events],
+                          sum(s.rk4_steps for s in shares), sum(s.commands_applied for s in shares),
+                          next((s.status for s in shares if s.status != STATUS_OK), STATUS_OK))
         self.k = self._held_at if self.held else b.k
         if out.status != STATUS_OK and raise_on_error:
             raise IntegrationError(out.status, self.t, self.state)
