@@ -118,10 +118,14 @@ class JointStateCore:
         self.samples = {v: _Samples() for v in self.valve_ids}
         self.ticks: deque = deque()  # held crank ticks (t [s], angle [rad], speed [rad/s])
         self.n_missing = 0           # records emitted with at least one valve missing
+        self.last_t = -math.inf      # newest crank tick taken [s]
 
     def on_crank(self, t: float, angle: float, speed: float) -> list[JointRecord]:
-        if self.ticks and t <= self.ticks[-1][0]:  # a repeated or older stamp (a restarted crank)
+        if t == self.last_t:  # the same state again (a lockstep crank that waits): taken already
+            return []
+        if t < self.last_t:  # an older stamp: a restarted crank
             self.ticks.clear()
+        self.last_t = t
         self.ticks.append((t, angle, speed))
         return self._ready()
 

@@ -82,6 +82,21 @@ def test_a_crank_that_starts_again_drops_the_held_ticks():
     assert [r.stamp for r in out] == [0.005]
 
 
+def test_a_repeated_crank_state_keeps_the_held_ticks_and_makes_no_second_record():
+    """A lockstep crank that waits sends its state again: the ticks held for the samples were
+    dropped as if the crank had restarted, and never published."""
+    core = JointStateCore(['cyl1_intake1'])
+    for t in (0.005, 0.010, 0.015):
+        assert core.on_crank(t, t * 100, 1.0) == []
+    assert core.on_crank(0.015, 1.5, 1.0) == []  # again, while held
+    out = core.on_valve_state('cyl1_intake1', *batch(0.0001, 150, lift_a, lambda t: 0.0))  # to 0.0150 s
+    assert [r.stamp for r in out] == [0.005, 0.010, 0.015]
+    assert core.on_crank(0.015, 1.5, 1.0) == []  # again, after its record
+    out = core.on_valve_state('cyl1_intake1', *batch(0.0151, 100, lift_a, lambda t: 0.0))
+    assert out == []  # no second record of 0.015
+    assert [r.stamp for r in core.on_crank(0.020, 2.0, 1.0)] == [0.020]  # the samples reach 0.025 s
+
+
 def test_the_samples_read_from_a_serialized_valve_state_are_its_arrays():
     from rclpy.serialization import serialize_message
     from hvts_msgs.msg import ValveState
