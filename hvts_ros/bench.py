@@ -289,7 +289,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             if args.mode == 'realtime' and args.processes:  # the engine's processes first
                 from .harness import OBSERVER_NICENESS
                 from .procs import renice_threads
-                renice_threads(OBSERVER_NICENESS, relative=True)
+                try:
+                    renice_threads(OBSERVER_NICENESS, relative=True)
+                except OSError:  # a sandbox that forbids it: the observer as it is
+                    pass
             t_start, s_start = time.monotonic(), g.sim_time()
             cpu0 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
             g.run_cycles(args.cycles, timeout=3600.0, progress=progress)
@@ -300,6 +303,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                    if wall > 0 and cpu1[k] is not None and cpu0.get(k) is not None}
             sim = g.sim_time()
             sim_run = sim - s_start
+            # how far each plant is behind the clock now (the observer's newest of both); a plant
+            # behind would catch up on its queued crank states during the drain below
+            at_end = {vid: sim - s.sim_time for vid, s in g.obs.status.items()}
             g.spin_for(0.3)
             observed = [msg_fields(e) for e in g.obs.events]
             n_events = g.obs.n_events
@@ -327,7 +333,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         print('verdict: FAIL', flush=True)
         return 1
     missed = sum(s.missed_deadlines for s in status.values())
-    behind = sorted(((sim - s.sim_time, vid) for vid, s in status.items()), reverse=True)
+    behind = sorted(((lag, vid) for vid, lag in at_end.items()), reverse=True)
     plant_lag = max(0.0, behind[0][0]) if behind else None
     rejected = sum(s.rejected_commands for s in status.values())
     bag_error = None

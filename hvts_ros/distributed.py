@@ -260,7 +260,9 @@ def wait_ready(valves, recorder: bool = True, timeout: float = 60.0, domain_id: 
     import rclpy
     from rclpy.context import Context
 
+    from .dds import use_profiles
     from .harness import default_domain_id
+    use_profiles()
     ctx = Context()
     rclpy.init(context=ctx, domain_id=default_domain_id() if domain_id is None else domain_id)
     try:

@@ -137,6 +137,8 @@ def run_view(args) -> int:
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
+    from .dds import use_profiles
+    use_profiles()
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node('hvts_view', namespace=ns, context=ctx)

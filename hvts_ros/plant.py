@@ -474,6 +474,9 @@ class PlantCore:
         if self.joined and t < self.valve.t - self.valve.dt:
             # the clock went back: a new run (the crank restarted); join it afresh
             self._new_run(out, t)
+        if self.joined and t == self._refused_at:  # a refused state sent again: refused already
+            out.status = self._status_data(self.valve.t, force=True)
+            return out
         if self.joined and t - self.valve.t > self.settings['max_crank_step']:
             prev, self._refused_at = self._refused_at, t
             if prev is not None and 0.0 < t - prev <= self.settings['max_crank_step']:

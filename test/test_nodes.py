@@ -118,18 +118,33 @@ def test_plant_parameters_reach_the_ecu_feed_forward(domain_id):
         g.wait_for(lambda: g.ecu.valves[g.plants[0].valve_id].params.supply_pressure == 14e6, timeout=30)
 
 
-def _socket_buffers(pid: int) -> list[int]:
-    """Receive buffer sizes [B] of the UDP sockets of process pid (ss from iproute2)."""
+def _socket_buffers(pid: int) -> dict[int, int]:
+    """{local port: receive buffer size [B]} of the UDP sockets of process pid (ss, iproute2)."""
     import re
     import subprocess
     out = subprocess.run(['ss', '-uanmp'], capture_output=True, text=True, check=True).stdout
-    sizes, mine = [], False
+    sizes, port = {}, None
     for line in out.splitlines():
         if 'users:' in line:
-            mine = f'pid={pid},' in line
-        elif mine and 'skmem:' in line:
-            sizes.append(int(re.search(r'rb(\d+)', line).group(1)))
+            port = int(line.split()[3].rsplit(':', 1)[1]) if f'pid={pid},' in line else None
+        elif port is not None and 'skmem:' in line:
+            sizes[port] = int(re.search(r'rb(\d+)', line).group(1))
     return sizes
+
+
+def _may_lower_nice() -> bool:
+    """Whether this process may lower a nice value (CAP_SYS_NICE; root in a container may not)."""
+    import os
+    import subprocess
+    p = subprocess.Popen(['sleep', '5'])
+    try:
+        os.setpriority(os.PRIO_PROCESS, p.pid, -10)
+        return True
+    except OSError:
+        return False
+    finally:
+        p.kill()
+        p.wait()
 
 
 def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large_socket_buffers(
@@ -157,10 +172,12 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
         assert os.getpriority(os.PRIO_PROCESS, by_exe['plant_container']) == base
         crank = by_exe['crank_node']
         nice = {os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir(f'/proc/{crank}/task')}
-        assert nice == ({-10} if os.geteuid() == 0 else {base}), nice  # every thread of the crank
+        assert nice == ({-10} if _may_lower_nice() else {base}), nice  # every thread of the crank
         for pid in by_exe.values():
             env = open(f'/proc/{pid}/environ', 'rb').read().split(b'\0')
             assert f'{ENV}={PROFILES}'.encode() in env
         want = 2 * min(4194304, int(open('/proc/sys/net/core/rmem_max').read()))  # Linux doubles it
-        big = [b for b in _socket_buffers(by_exe['plant_container']) if b >= want]
-        assert len(big) >= 2, _socket_buffers(by_exe['plant_container'])  # its unicast listen sockets
+        base_port = 7400 + 250 * domain_id  # RTPS: the domain's well-known ports (the listen sockets)
+        listen = {port: b for port, b in _socket_buffers(by_exe['plant_container']).items()
+                  if base_port <= port < base_port + 250}
+        assert len(listen) >= 2 and min(listen.values()) >= want, listen

@@ -320,6 +320,8 @@ def test_a_crank_state_far_ahead_is_refused_and_counted():
     assert p.crank_states_refused == 1 and p.valve.t == pytest.approx(0.02) and 'refused' in tick.logs[0].text
     assert tick.status.sim_time == pytest.approx(0.02)
     assert p.health()[0] == WARN and dict(p.health()[2])['crank_states_refused'] == '1'
+    again = p.on_crank(1e6, 0.0, W, W)  # the same state again (a waiting lockstep crank sends it so)
+    assert p.crank_states_refused == 1 and again.logs == [] and again.status.sim_time == pytest.approx(0.02)
     assert p.on_crank(0.025, 0.0, W, W).joined and p.valve.t == pytest.approx(0.025)
 
 

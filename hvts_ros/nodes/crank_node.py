@@ -336,18 +336,20 @@ class CrankNode(Node):
     def _publish(self):
         """A new tick's crank state (and clock)."""
         self.tick_wall = time.monotonic()
-        self._send()
-
-    def _send(self):
-        """The current tick's clock and crank state, first or repeated."""
-        self._last_repeat = time.monotonic()
         stamp = s_to_stamp(self.t)
-        self.clock_pub.publish(Clock(clock=stamp))
         m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
                        acceleration=self._speed_step() / self.tick, cycle=self.cycle,
                        cycle_start_time=self.cycle_start, crank_signal=self.crank_signal)
         m.header.stamp = stamp
-        self.state_pub.publish(m)
+        self._sent = (Clock(clock=stamp), m)
+        self._send()
+
+    def _send(self):
+        """The current tick's clock and crank state, first or again: the same messages (a
+        set point or crank_signal changed since goes out with the next tick)."""
+        self._last_repeat = time.monotonic()
+        self.clock_pub.publish(self._sent[0])
+        self.state_pub.publish(self._sent[1])
 
     def _done(self):
         return self.stopped or (self.stop_after_cycles and self.cycle >= self.stop_after_cycles)
