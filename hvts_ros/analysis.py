@@ -238,9 +238,11 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
     if crank:
         a = np.array(crank, dtype=float)
         order = np.argsort(a[:, 0], kind='stable')
-        a = a[order]
-        rec.crank = dict(t=a[:, 0], angle=a[:, 1], speed=a[:, 2], cycle=a[:, 3].astype(int),
-                         log_ns=a[:, 4], cycle_start=a[:, 5], setpoint=a[:, 6], acceleration=a[:, 7])
+        # one contiguous array per field: np.interp and np.searchsorted copy a strided column
+        # on every call, which made the per-event measurement quadratic in the bag's length
+        a = np.ascontiguousarray(a[order].T)
+        rec.crank = dict(t=a[0], angle=a[1], speed=a[2], cycle=a[3].astype(int),
+                         log_ns=a[4], cycle_start=a[5], setpoint=a[6], acceleration=a[7])
     return _one_engine(rec, path, namespace) if _keep is None else rec
 
 

@@ -118,8 +118,12 @@ def test_each_recorded_event_names_the_recorded_commands_it_answers(recorded):
         assert (o.command, c.command) == (1, 2) and c.sequence > o.sequence and o.cycle == e.cycle
         assert (o.execution_time, c.execution_time) == (e.open_command_time, e.close_command_time)
         assert e.hold_sequence == 0  # full lift: no HOLD
-    acc = read_bag(bag).crank['acceleration']
+    crank = read_bag(bag).crank
+    acc = crank['acceleration']
     assert len(acc) >= 40 and not acc.any()  # (5 cycles of 8 ticks)
+    # one contiguous array per field: strided columns made np.interp and np.searchsorted copy the
+    # whole crank record for each event (a 1200 s bag took hours to analyse; 6 min since)
+    assert all(a.flags.c_contiguous for a in crank.values())
 
 
 def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
