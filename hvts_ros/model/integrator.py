@@ -588,13 +588,19 @@ def _hold_out(S, S0, R, R0, n, A):
 
 
 @njit(**_INLINE)
-def _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR):
-    """The coupled step of length h again from the start held in X0 (valves) and XR (rail)."""
+def _copy_rail_state(S_to, R_to, S_from, R_from, n):
+    """The n valve columns and the rail state, from S_from and R_from into S_to and R_to."""
     for i in range(N_STATE):
         for j in range(n):
-            S[i, j] = X0[i, j]
+            S_to[i, j] = S_from[i, j]
     for i in range(N_RAIL):
-        R[i] = XR[i]
+        R_to[i] = R_from[i]
+
+
+@njit(**_INLINE)
+def _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR):
+    """The coupled step of length h again from the start held in X0 (valves) and XR (rail)."""
+    _copy_rail_state(S, R, X0, XR, n)
     _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
     _hold_out(S, X0, R, XR, n, A)
 
@@ -602,11 +608,7 @@ def _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, 
 @njit(**_INLINE)
 def _rail_step_kept(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR):
     """The coupled step of length h from the state in S and R, its start kept in X0 and XR."""
-    for i in range(N_STATE):
-        for j in range(n):
-            X0[i, j] = S[i, j]
-    for i in range(N_RAIL):
-        XR[i] = R[i]
+    _copy_rail_state(X0, XR, S, R, n)
     _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
     _hold_out(S, X0, R, XR, n, A)
 
@@ -761,11 +763,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
         t_prev = (k - 1) * dt
         t_next = k * dt
         h = t_next - t_prev
-        for i in range(N_STATE):
-            for j in range(n):
-                S0[i, j] = S[i, j]
-        for i in range(N_RAIL):
-            R0[i] = R[i]
+        _copy_rail_state(S0, R0, S, R, n)
         # a command inside the step splits it: no trial step; else the grid step, split if it
         # crossed an onset (and then reused as the first located step's trial)
         split = False
@@ -793,11 +791,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                         G0[i, j] = G1[i, j]
         else:
             if stepped:  # the grid step is the first located step's trial, from its start
-                for i in range(N_STATE):
-                    for j in range(n):
-                        X0[i, j] = S0[i, j]
-                for i in range(N_RAIL):
-                    XR[i] = R0[i]
+                _copy_rail_state(X0, XR, S0, R0, n)
             tcur = t_prev
             n_loc = 0
             while True:
@@ -841,11 +835,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
         p = R[R_P]
         if not (math.isfinite(p) and 0.0 < p < p_max and math.isfinite(R[R_Q_PUMP])
                 and math.isfinite(R[R_E_PUMP]) and math.isfinite(R[R_E_RELIEF])):
-            for i in range(N_STATE):
-                for j in range(n):
-                    S[i, j] = S0[i, j]
-            for i in range(N_RAIL):
-                R[i] = R0[i]
+            _copy_rail_state(S, R, S0, R0, n)
             for j in range(n):
                 if A[j] != 0.0:
                     results[j, R_STATUS] = STATUS_RAIL_BOUND
