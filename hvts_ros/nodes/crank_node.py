@@ -419,10 +419,8 @@ class CrankNode(Node):
                 if not self._caught_up() or self._done():
                     break
                 self._step()
-            else:
-                return
             if not self._done() and time.monotonic() - self._last_repeat > REPEAT_AFTER:
-                self._send()  # waiting: the same crank state again
+                self._send()  # waiting: the same crank state again (a tick just published is not)
             return
         now = time.monotonic()
         if self.wall0 is None:
