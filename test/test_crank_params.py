@@ -1,6 +1,7 @@
 """crank_node's run-time parameters take effect, or are refused with the reason (set_parameters
 reported success for mode, lockstep_ecu, stop_after_cycles, ... and changed nothing)."""
 
+import contextlib
 import time
 
 import numpy as np
@@ -8,6 +9,30 @@ import numpy as np
 import pytest
 
 from hvts_ros.harness import EngineGraph
+
+
+@contextlib.contextmanager
+def _graph(ctx, *nodes):
+    """One executor over nodes; yields spin(seconds, until=None, each=None, period=0.05), which
+    spins for seconds of wall time or until until() (each() before every spin_once); the nodes
+    are destroyed after."""
+    from hvts_ros.nodes.common import make_executor
+    ex = make_executor(ctx)
+    for n in nodes:
+        ex.add_node(n)
+
+    def spin(seconds, until=None, each=None, period=0.05):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not (until and until()):
+            if each:
+                each()
+            ex.spin_once(timeout_sec=period)
+    try:
+        yield spin
+    finally:
+        ex.shutdown()
+        for n in nodes:
+            n.destroy_node()
 
 
 def test_run_time_crank_parameters_take_effect_or_are_refused(domain_id):
@@ -42,23 +67,13 @@ def test_a_crank_waiting_for_a_plant_that_never_comes_says_so(ros_context):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.parameter import Parameter
 
-    from hvts_ros.nodes.common import make_executor
     from hvts_ros.nodes.crank_node import GATE_WARN_AFTER, CrankNode
     crank = CrankNode(context=ros_context, parameter_overrides=[Parameter('lockstep_plants', value=2)])
     probe = rclpy.create_node('probe', context=ros_context)
     seen = []
     probe.create_subscription(DiagnosticArray, '/diagnostics', lambda m: seen.extend(m.status), 10)
-    ex = make_executor(ros_context)
-    ex.add_node(crank)
-    ex.add_node(probe)
-    try:
-        end = time.monotonic() + GATE_WARN_AFTER + 2.5
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.05)
-    finally:
-        ex.shutdown()
-        crank.destroy_node()
-        probe.destroy_node()
+    with _graph(ros_context, crank, probe) as spin:
+        spin(GATE_WARN_AFTER + 2.5)
     assert crank.k == 0
     warn = [s for s in seen if s.name == 'hvts/crank_node' and s.level == s.WARN]
     assert warn and 'start gate' in warn[-1].message and '2 of 2 plant(s)' in warn[-1].message, \
@@ -77,7 +92,7 @@ def test_each_crank_state_carries_the_acceleration_of_its_next_tick(ros_context)
     from rclpy.parameter import Parameter
 
     from hvts_ros.engine import CYCLE, crank_turn, rpm_to_rad_s
-    from hvts_ros.nodes.common import RELIABLE, make_executor
+    from hvts_ros.nodes.common import RELIABLE
     from hvts_ros.nodes.crank_node import CrankNode
     from hvts_ros.schema import stamp_to_s
     crank = CrankNode(context=ros_context, parameter_overrides=[
@@ -87,17 +102,8 @@ def test_each_crank_state_carries_the_acceleration_of_its_next_tick(ros_context)
     probe = rclpy.create_node('probe', context=ros_context)
     states = []
     probe.create_subscription(CrankState, 'crank_state', states.append, RELIABLE)
-    ex = make_executor(ros_context)
-    ex.add_node(crank)
-    ex.add_node(probe)
-    try:
-        end = time.monotonic() + 20.0
-        while time.monotonic() < end and (len(states) < 30 or stamp_to_s(states[-1].header.stamp) < 0.15):
-            ex.spin_once(timeout_sec=0.05)
-    finally:
-        ex.shutdown()
-        crank.destroy_node()
-        probe.destroy_node()
+    with _graph(ros_context, crank, probe) as spin:
+        spin(20.0, until=lambda: len(states) >= 30 and stamp_to_s(states[-1].header.stamp) >= 0.15)
     tick, a = 0.005, rpm_to_rad_s(2000.0)
     by_k = {round(stamp_to_s(s.header.stamp) / tick): s for s in states}
     pairs = [(by_k[k], by_k[k + 1]) for k in sorted(by_k) if k >= 1 and k + 1 in by_k]
@@ -119,7 +125,7 @@ def test_a_waiting_lockstep_tick_sends_its_crank_state_again(ros_context):
     from hvts_msgs.msg import CrankState, PlantStatus
     from rclpy.parameter import Parameter
 
-    from hvts_ros.nodes.common import RELIABLE, make_executor
+    from hvts_ros.nodes.common import RELIABLE
     from hvts_ros.nodes.crank_node import REPEAT_AFTER, CrankNode
     from hvts_ros.schema import PLANT_STATUS_TOPIC, stamp_to_s
     crank = CrankNode(context=ros_context, parameter_overrides=[
@@ -129,21 +135,10 @@ def test_a_waiting_lockstep_tick_sends_its_crank_state_again(ros_context):
     states = []
     probe.create_subscription(CrankState, '/crank_state', lambda m: states.append((time.monotonic(), m)), RELIABLE)
     status = probe.create_publisher(PlantStatus, PLANT_STATUS_TOPIC, RELIABLE)
-    ex = make_executor(ros_context)
-    ex.add_node(crank)
-    ex.add_node(probe)
-    try:
-        end = time.monotonic() + 10.0
-        while time.monotonic() < end and not any(stamp_to_s(m.header.stamp) > 0 for _, m in states):
-            status.publish(PlantStatus(valve_id='cyl1_intake1', sim_time=0.0))  # the plant at t = 0 only
-            ex.spin_once(timeout_sec=0.05)
-        end = time.monotonic() + 10 * REPEAT_AFTER
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.02)
-    finally:
-        ex.shutdown()
-        crank.destroy_node()
-        probe.destroy_node()
+    with _graph(ros_context, crank, probe) as spin:
+        spin(10.0, until=lambda: any(stamp_to_s(m.header.stamp) > 0 for _, m in states),
+             each=lambda: status.publish(PlantStatus(valve_id='cyl1_intake1', sim_time=0.0)))  # at t = 0 only
+        spin(10 * REPEAT_AFTER, period=0.02)
     later = [(w, m) for w, m in states if stamp_to_s(m.header.stamp) > 0]
     assert crank.k == 1 and later, [stamp_to_s(m.header.stamp) for _, m in states]
     assert {stamp_to_s(m.header.stamp) for _, m in later} == {crank.tick}
@@ -159,7 +154,6 @@ def test_an_ecu_takes_a_repeated_crank_state_as_a_live_crank(ros_context):
     crank loss (every valve would be commanded CLOSE)."""
     from rclpy.parameter import Parameter
 
-    from hvts_ros.nodes.common import make_executor
     from hvts_ros.nodes.crank_node import CrankNode
     from hvts_ros.nodes.ecu_node import EcuNode
     crank = CrankNode(context=ros_context, parameter_overrides=[
@@ -170,17 +164,8 @@ def test_an_ecu_takes_a_repeated_crank_state_as_a_live_crank(ros_context):
     seen = []
     orig = ecu.core.on_crank_repeat
     ecu.core.on_crank_repeat = lambda now=None: (seen.append(now), orig(now))
-    ex = make_executor(ros_context)
-    ex.add_node(crank)
-    ex.add_node(ecu)
-    try:
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.05)
-    finally:
-        ex.shutdown()
-        crank.destroy_node()
-        ecu.destroy_node()
+    with _graph(ros_context, crank, ecu) as spin:
+        spin(3.0)
     assert crank.k == 0 and len(seen) >= 10, (crank.k, len(seen))  # the gate held t = 0, sent again
     assert ecu.core.crank_timeout() < 2.0
     assert not ecu.core.crank_lost
