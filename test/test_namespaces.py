@@ -118,6 +118,16 @@ def test_a_namespaced_engine_of_node_processes_keeps_every_name_under_its_namesp
                      crank_params={'stop_after_cycles': 4}) as g:
         g.run_cycles(4, timeout=300)
         g.spin_for(0.3)
+        expected = {('crank_node', '/engine_c'), ('ecu_node', '/engine_c'), ('recorder_node', '/engine_c'),
+                    ('plant_node', '/engine_c/cyl1_intake1'), ('plant_node', '/engine_c/cyl1_exhaust1')}
+        if plants_per_process > 1:
+            expected.add(('plant_container', '/engine_c'))
+        # the ROS graph is eventually consistent (each participant's node list is a message of
+        # its own): a loaded machine can deliver one late, so wait for it a bounded time
+        try:
+            g.wait_for(lambda: expected <= set(g.observer.get_node_names_and_namespaces()), timeout=10.0)
+        except TimeoutError:
+            pass  # the assertion below names what is missing
         nodes = set(g.observer.get_node_names_and_namespaces())
         for vid in g.ids:
             (info,) = g.observer.get_publishers_info_by_topic(f'/engine_c/{vid}/state')
@@ -127,10 +137,6 @@ def test_a_namespaced_engine_of_node_processes_keeps_every_name_under_its_namesp
         assert r.successful
         n_events = len(g.obs.events)
         assert n_events >= 2 * 2  # complete cycles 1 and 2
-    expected = {('crank_node', '/engine_c'), ('ecu_node', '/engine_c'), ('recorder_node', '/engine_c'),
-                ('plant_node', '/engine_c/cyl1_intake1'), ('plant_node', '/engine_c/cyl1_exhaust1')}
-    if plants_per_process > 1:
-        expected.add(('plant_container', '/engine_c'))
     assert expected <= nodes and all(ns.startswith('/engine_c') for _, ns in nodes), nodes
     rec = read_bag(bag)  # found by type under the namespace
     assert rec.namespace == '/engine_c' and len(rec.events) == n_events and set(rec.samples) == set(g.ids)
