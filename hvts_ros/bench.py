@@ -293,6 +293,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                     renice_threads(OBSERVER_NICENESS, relative=True)
                 except OSError:  # a sandbox that forbids it: the observer as it is
                     pass
+            from .nodes.common import quiet_garbage_collector
+            quiet_garbage_collector()  # the observer's (and in-process nodes') start-up objects
             t_start, s_start = time.monotonic(), g.sim_time()
             cpu0 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
             g.run_cycles(args.cycles, timeout=3600.0, progress=progress)

@@ -181,6 +181,16 @@ def _rclpy_error():
     return RCLError
 
 
+def quiet_garbage_collector():
+    """Move every object made at start-up (modules, nodes, the numba dispatchers) out of the
+    garbage collector's reach (gc.freeze): a full collection then scans only what the run
+    itself makes, not the hundreds of thousands of start-up objects, whose scan paused the
+    process for milliseconds at a time, in the middle of a real-time tick."""
+    import gc
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(factory, args=None):
     """main() body in the style of the ROS 2 demos: init, spin, destroy, try_shutdown.
 
@@ -228,6 +238,7 @@ def run_node(factory, args=None):
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
+        quiet_garbage_collector()
         # spin_once with a timeout: in this rclpy the EventsExecutor's spin() and a
         # spin_once() without timeout never run the timers
         while rclpy.ok() and not stop:
