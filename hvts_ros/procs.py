@@ -38,6 +38,19 @@ def renice_threads(niceness: int, relative: bool = False) -> None:
             pass
 
 
+def realtime_threads(priority: int) -> None:
+    """Put every thread of this process in the SCHED_FIFO class at priority (1..99): it then
+    runs as soon as it is runnable, before every ordinary (SCHED_OTHER) thread of the machine,
+    whatever their nice values. Raises OSError where that is not allowed (it needs
+    CAP_SYS_NICE or an RLIMIT_RTPRIO); the kernel's real-time throttling (by default 95 % of
+    each second) keeps a runaway thread from taking a core whole."""
+    for tid in _threads():
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:  # a thread that has ended
+            pass
+
+
 def _threads() -> list[int]:
     try:
         return [int(t) for t in os.listdir('/proc/self/task')]

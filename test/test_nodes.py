@@ -147,6 +147,21 @@ def _may_lower_nice() -> bool:
         p.wait()
 
 
+def _may_use_sched_fifo() -> bool:
+    """Whether this process may put a thread in SCHED_FIFO (CAP_SYS_NICE or an RLIMIT_RTPRIO)."""
+    import os
+    import subprocess
+    p = subprocess.Popen(['sleep', '5'])
+    try:
+        os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(1))
+        return True
+    except OSError:
+        return False
+    finally:
+        p.kill()
+        p.wait()
+
+
 def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large_socket_buffers(
         domain_id, tmp_path):
     """Each node process in a session of its own (start_new_session) made every nice value moot:
@@ -160,6 +175,7 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
 
     from hvts_ros.dds import ENV, PROFILES
     from hvts_ros.harness import OBSERVER_NICENESS
+    from hvts_ros.nodes.crank_node import CRANK_RT_PRIORITY
     with EngineGraph(cylinders=1, valves_per_cylinder=2, mode='realtime', processes=True, plants_per_process=2,
                      record=tmp_path / 'bag', domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
@@ -171,8 +187,16 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
         assert os.getpriority(os.PRIO_PROCESS, by_exe['recorder_node']) == base + OBSERVER_NICENESS
         assert os.getpriority(os.PRIO_PROCESS, by_exe['plant_container']) == base
         crank = by_exe['crank_node']
-        nice = {os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir(f'/proc/{crank}/task')}
-        assert nice == ({-10} if _may_lower_nice() else {base}), nice  # every thread of the crank
+        tids = [int(t) for t in os.listdir(f'/proc/{crank}/task')]
+        policy = {os.sched_getscheduler(t) for t in tids}
+        nice = {os.getpriority(os.PRIO_PROCESS, t) for t in tids}
+        if _may_use_sched_fifo():  # every thread of the crank in real time before everything else
+            assert policy == {os.SCHED_FIFO}, policy
+            assert {os.sched_getparam(t).sched_priority for t in tids} == {CRANK_RT_PRIORITY}
+        else:
+            assert policy == {os.SCHED_OTHER}, policy
+            assert nice == ({-10} if _may_lower_nice() else {base}), nice
+        assert all(os.sched_getscheduler(pid) == os.SCHED_OTHER for exe, pid in by_exe.items() if exe != 'crank_node')
         for pid in by_exe.values():
             env = open(f'/proc/{pid}/environ', 'rb').read().split(b'\0')
             assert f'{ENV}={PROFILES}'.encode() in env

@@ -88,8 +88,13 @@ READ_ONLY = {'mode': 'the pacing timer and the handshake are chosen for one mode
              'tick_period': 'every node keeps time in whole ticks'}
 
 
+CRANK_RT_PRIORITY = 10  # SCHED_FIFO priority of the crank's threads in real time (1..99)
+
+
 class CrankNode(Node):
-    def __init__(self, **kwargs):
+    def __init__(self, own_process: bool = False, **kwargs):
+        """own_process: the crank is alone in its process (crank_node's main), whose threads it
+        may then raise in priority in real time (_raise_priority); never a process it shares."""
         super().__init__('crank_node', **kwargs)
         if self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
@@ -161,7 +166,7 @@ class CrankNode(Node):
         self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
                                        self._on_timer, clock=steady)
         self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=steady)
-        if self.mode == 'realtime':
+        if self.mode == 'realtime' and own_process:
             self._raise_priority()
         self._publish()
         waits = ([f'{self.n_plants} plant(s) report on {self.resolve_topic_name(PLANT_STATUS_TOPIC)}']
@@ -372,17 +377,27 @@ class CrankNode(Node):
 
     def _raise_priority(self):
         """The crank paces real time for the whole graph: a tick delayed by the scheduler is an
-        overrun for everyone, so the crank's threads ask for a higher CPU priority (nice -10;
-        every thread: Linux keeps a nice value per thread, and the DDS threads started before
-        this call would keep theirs). It ranks the crank against the node processes of its
-        session: the kernel's autogroups weigh sessions against each other, and the harness
-        starts its node processes in its own. Without the right to, the crank runs as it is and
-        says so. (SCHED_FIFO was tried: no overrun, but the plant container then fell behind.)"""
-        from ..procs import renice_threads
+        overrun for everyone. So in real time the crank's threads (every one: Linux keeps the
+        scheduling class per thread, and the DDS threads started before this call would keep
+        theirs) run in SCHED_FIFO at CRANK_RT_PRIORITY: the crank takes about 0.12 of a core
+        and is then woken at once, whatever the plants and the ECU do. Measured in 60 s
+        recorded real-time runs at 3000 rpm (docs/performance.md): the 99.9th percentile of the
+        intervals of its 2.5 ms timer 2.6-2.7 ms, against 5.1-5.3 ms at nice -10, where 1 to 18
+        ticks per run came late. Without the right to SCHED_FIFO it asks for nice -10, which
+        ranks it against the node processes of its session (the kernel's autogroups weigh
+        sessions against each other, and the harness starts its node processes in its own);
+        without that either, it runs as it is and says so."""
+        from ..procs import realtime_threads, renice_threads
+        try:
+            realtime_threads(CRANK_RT_PRIORITY)
+            return
+        except OSError:
+            pass
         try:
             renice_threads(-10)
         except OSError as exc:
-            self.get_logger().info(f'realtime pacing at normal priority (nice -10 refused: {exc.strerror})')
+            self.get_logger().info(f'realtime pacing at normal priority (SCHED_FIFO and nice -10 refused: '
+                                   f'{exc.strerror})')
 
     def _on_timer(self):
         now = time.monotonic()
@@ -468,9 +483,14 @@ class CrankNode(Node):
         self.diag_pub.publish(arr)
 
 
+def crank_node():
+    """The crank node of a process of its own."""
+    return CrankNode(own_process=True)
+
+
 def main(args=None):
     from .common import run_node
-    return run_node(CrankNode, args)
+    return run_node(crank_node, args)
 
 
 if __name__ == '__main__':
