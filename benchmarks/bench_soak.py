@@ -1,10 +1,11 @@
-"""Soak benchmark: the 16-valve engine for a long lockstep run, the memory of every process
+"""Soak benchmark: the 16-valve engine for a long run (lockstep or real time), the memory of every process
 sampled, the bag and its analysis checked.
 
     .venv/bin/python benchmarks/bench_soak.py --engine-seconds 600          # 10 min of engine time
     .venv/bin/python benchmarks/bench_soak.py --engine-seconds 3600 --no-processes
+    .venv/bin/python benchmarks/bench_soak.py --mode realtime --rail engine --engine-seconds 600
 
-It runs `hvts bench` (lockstep, 3000 rpm, 4 cylinders x 4 valves, recorded, node processes
+It runs `hvts bench` (--mode, lockstep by default; 3000 rpm, 4 cylinders x 4 valves, recorded, node processes
 with the plants in one plant_container, each valve with its own supply: --rail none) for the cycles of --engine-seconds, reads the engine time from the
 bench's progress lines and samples the resident set size (VmRSS, /proc) of the bench and
 of every process it started every --sample-every seconds of wall time. After --warm-up
@@ -97,6 +98,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--engine-seconds', type=float, default=600.0, help='engine time to run [s]')
     ap.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm]')
+    ap.add_argument('--mode', choices=['lockstep', 'realtime'], default='lockstep',
+                    help='lockstep (default: as fast as the machine goes) or realtime (paced by the wall clock)')
     ap.add_argument('--processes', action=argparse.BooleanOptionalAction, default=True,
                     help='one process per node (default) or everything in the bench process')
     ap.add_argument('--plants-per-process', type=int, default=16,
@@ -110,7 +113,7 @@ def main(argv=None) -> int:
     cycles = max(3, int(round(args.engine_seconds * args.rpm / 120.0)))
     params = Path(tempfile.mkdtemp(prefix='hvts_soak_')) / 'soak.yaml'
     params.write_text('/**/plant_node:\n  ros__parameters:\n    sample_decimation: 100\n')
-    cmd = [sys.executable, '-m', 'hvts_ros.cli', 'bench', '--mode', 'lockstep', '--rpm', str(args.rpm),
+    cmd = [sys.executable, '-m', 'hvts_ros.cli', 'bench', '--mode', args.mode, '--rpm', str(args.rpm),
            '--cycles', str(cycles), '--out', args.out, '--params', str(params),
            '--rail', args.rail, '--processes' if args.processes else '--no-processes']
     if args.processes and args.plants_per_process > 1:
@@ -157,12 +160,14 @@ def main(argv=None) -> int:
     s = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     bag = ROOT / args.out / 'bag'
     bag_mb = sum(f.stat().st_size for f in bag.glob('*') if f.is_file()) / 1e6 if bag.exists() else 0.0
-    print(f'\nmissed deadlines {s.get("missed_deadlines")}  verdict {s.get("verdict")}  samples recorded '
+    print(f'\nmissed deadlines {s.get("missed_deadlines")}  crank overruns {s.get("crank_overruns")}  verdict {s.get("verdict")}  samples recorded '
           f'{s.get("samples_recorded")} of {s.get("samples_expected")}  batch gaps {s.get("batch_gaps")}  '
           f'actuations {s.get("actuations")} of {s.get("actuations_expected")}  bag {bag_mb:.0f} MB')
     print(json.dumps({'engine_seconds': sim_end, 'wall_seconds': wall, 'rpm': args.rpm,
                       'processes': args.processes, 'warm_up_s': args.warm_up, 'rss': report,
-                      'missed_deadlines': s.get('missed_deadlines'), 'verdict': s.get('verdict'),
+                      'mode': args.mode, 'missed_deadlines': s.get('missed_deadlines'),
+                      'crank_overruns': s.get('crank_overruns'), 'verdict_reasons': s.get('verdict_reasons'),
+                      'worst_timing_error_deg': s.get('worst_timing_error_deg'), 'verdict': s.get('verdict'),
                       'samples_recorded': s.get('samples_recorded'), 'samples_expected': s.get('samples_expected'),
                       'batch_gaps': s.get('batch_gaps'), 'bag_mb': bag_mb}))
     return code
