@@ -51,6 +51,16 @@ def realtime_threads(priority: int) -> None:
             pass
 
 
+def ordinary_threads() -> None:
+    """Every thread of this process back in the ordinary class (SCHED_OTHER)."""
+    for tid in _threads():
+        try:
+            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except ProcessLookupError:  # a thread that has ended
+            pass
+
+
 def _threads() -> list[int]:
     try:
         return [int(t) for t in os.listdir('/proc/self/task')]

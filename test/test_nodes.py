@@ -190,12 +190,23 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
         tids = [int(t) for t in os.listdir(f'/proc/{crank}/task')]
         policy = {os.sched_getscheduler(t) for t in tids}
         nice = {os.getpriority(os.PRIO_PROCESS, t) for t in tids}
-        if _may_use_sched_fifo():  # every thread of the crank in real time before everything else
+        fifo = _may_use_sched_fifo()
+        if fifo:  # every thread of the crank in real time before everything else
             assert policy == {os.SCHED_FIFO}, policy
             assert {os.sched_getparam(t).sched_priority for t in tids} == {CRANK_RT_PRIORITY}
         else:
             assert policy == {os.SCHED_OTHER}, policy
             assert nice == ({-10} if _may_lower_nice() else {base}), nice
+        # a clock ten times real time (a 0.25 ms timer) keeps the crank busy: not in SCHED_FIFO,
+        # where it would take a core from everything else; back in it at real time
+        for rtf, want in ((10.0, os.SCHED_OTHER), (1.0, os.SCHED_FIFO if fifo else os.SCHED_OTHER)):
+            (r,) = g.set_remote_params('crank_node', real_time_factor=rtf)
+            assert r.successful, r.reason
+            g.spin_for(0.2)
+            tids = [int(t) for t in os.listdir(f'/proc/{crank}/task')]
+            assert {os.sched_getscheduler(t) for t in tids} == {want}, (rtf, want)
+            if want == os.SCHED_OTHER:
+                assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == ({-10} if _may_lower_nice() else {base})
         assert all(os.sched_getscheduler(pid) == os.SCHED_OTHER for exe, pid in by_exe.items() if exe != 'crank_node')
         for pid in by_exe.values():
             env = open(f'/proc/{pid}/environ', 'rb').read().split(b'\0')

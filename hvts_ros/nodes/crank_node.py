@@ -89,6 +89,7 @@ READ_ONLY = {'mode': 'the pacing timer and the handshake are chosen for one mode
 
 
 CRANK_RT_PRIORITY = 10  # SCHED_FIFO priority of the crank's threads in real time (1..99)
+FIFO_MIN_PERIOD = 1e-3  # [s] of wall time: the shortest pacing-timer period that runs in SCHED_FIFO
 
 
 class CrankNode(Node):
@@ -96,6 +97,7 @@ class CrankNode(Node):
         """own_process: the crank is alone in its process (crank_node's main), whose threads it
         may then raise in priority in real time (_raise_priority); never a process it shares."""
         super().__init__('crank_node', **kwargs)
+        self.own_process = own_process
         if self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
             self.get_logger().warning('use_sim_time forced to false: crank_node is the time source '
@@ -212,6 +214,8 @@ class CrankNode(Node):
                 self.wall0 = None
                 if self.mode == 'realtime':  # the timer runs at twice the tick rate in wall time
                     self.timer.timer_period_ns = int(self.tick / self.rtf / 2 * 1e9)
+                    if self.own_process:
+                        self._raise_priority()
             elif p.name == 'lockstep_timeout':
                 self.lockstep_timeout = float(p.value)
             elif p.name == 'crank_signal':
@@ -383,16 +387,23 @@ class CrankNode(Node):
         and is then woken at once, whatever the plants and the ECU do. Measured in 60 s
         recorded real-time runs at 3000 rpm (docs/performance.md): the 99.9th percentile of the
         intervals of its 2.5 ms timer 2.6-2.7 ms, against 5.1-5.3 ms at nice -10, where 1 to 18
-        ticks per run came late. Without the right to SCHED_FIFO it asks for nice -10, which
+        ticks per run came late. Only while its timer period is FIFO_MIN_PERIOD or more: a
+        faster clock (a small tick_period, a large real_time_factor) keeps the crank busy
+        nearly all the time, and in SCHED_FIFO it would take that core from every other
+        process; it then runs at nice -10, as it does without the right to SCHED_FIFO. Nice -10
         ranks it against the node processes of its session (the kernel's autogroups weigh
         sessions against each other, and the harness starts its node processes in its own);
-        without that either, it runs as it is and says so."""
-        from ..procs import realtime_threads, renice_threads
-        try:
-            realtime_threads(CRANK_RT_PRIORITY)
-            return
-        except OSError:
-            pass
+        without the right to that either, it runs as it is and says so. Called at start and
+        whenever real_time_factor changes."""
+        from ..procs import ordinary_threads, realtime_threads, renice_threads
+        if self.tick / self.rtf / 2 >= FIFO_MIN_PERIOD:
+            try:
+                realtime_threads(CRANK_RT_PRIORITY)
+                return
+            except OSError:
+                pass
+        else:
+            ordinary_threads()
         try:
             renice_threads(-10)
         except OSError as exc:
