@@ -285,6 +285,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                   + (f'recording into {bag}' if bag else 'not recording'), flush=True)
             # the real-time factor counts from the clock's start: the start gate holds t = 0 until
             # every node is there (seconds, with one process per node), which is not the engine's pace
+            from .nodes.common import quiet_garbage_collector
+            quiet_garbage_collector()  # the observer's (and in-process nodes') start-up objects, at t = 0
             g.wait_for(lambda: g.sim_time() > 0.0, timeout=600.0, progress=progress)
             if args.mode == 'realtime' and args.processes:  # the engine's processes first
                 from .harness import OBSERVER_NICENESS
@@ -293,8 +295,6 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                     renice_threads(OBSERVER_NICENESS, relative=True)
                 except OSError:  # a sandbox that forbids it: the observer as it is
                     pass
-            from .nodes.common import quiet_garbage_collector
-            quiet_garbage_collector()  # the observer's (and in-process nodes') start-up objects
             t_start, s_start = time.monotonic(), g.sim_time()
             cpu0 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
             g.run_cycles(args.cycles, timeout=3600.0, progress=progress)

@@ -42,8 +42,10 @@ def realtime_threads(priority: int) -> None:
     """Put every thread of this process in the SCHED_FIFO class at priority (1..99): it then
     runs as soon as it is runnable, before every ordinary (SCHED_OTHER) thread of the machine,
     whatever their nice values. Raises OSError where that is not allowed (it needs
-    CAP_SYS_NICE or an RLIMIT_RTPRIO); the kernel's real-time throttling (by default 95 % of
-    each second) keeps a runaway thread from taking a core whole."""
+    CAP_SYS_NICE or an RLIMIT_RTPRIO). A runaway SCHED_FIFO thread keeps its core from every
+    ordinary thread, but for the 5 % of each second that the kernel's real-time throttling
+    leaves them by default (kernel.sched_rt_runtime_us; -1 turns it off): the caller bounds
+    its own use (crank_node._check_busy)."""
     for tid in _threads():
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))

@@ -169,3 +169,31 @@ def test_an_ecu_takes_a_repeated_crank_state_as_a_live_crank(ros_context):
     assert crank.k == 0 and len(seen) >= 10, (crank.k, len(seen))  # the gate held t = 0, sent again
     assert ecu.core.crank_timeout() < 2.0
     assert not ecu.core.crank_lost
+
+
+def test_a_crank_in_sched_fifo_that_keeps_a_core_busy_leaves_it(ros_context, monkeypatch):
+    """A crank in SCHED_FIFO that used more than FIFO_MAX_CORES of a core over a diagnostics
+    period (a large engine, a long catch-up) would take that core from every other process:
+    it goes back to the ordinary class at nice -10, and says so; one that used less stays.
+    The calls that change the scheduling of the process's threads are recorded, not made
+    (this process is the test's)."""
+    import time
+
+    from rclpy.parameter import Parameter
+
+    from hvts_ros import procs
+    from hvts_ros.nodes.crank_node import FIFO_MAX_CORES, CrankNode
+    calls = []
+    monkeypatch.setattr(procs, 'ordinary_threads', lambda: calls.append('ordinary'))
+    monkeypatch.setattr(procs, 'renice_threads', lambda n, relative=False: calls.append(('nice', n)))
+    crank = CrankNode(context=ros_context, parameter_overrides=[Parameter('mode', value='realtime')])
+    try:
+        crank._fifo = True  # as _raise_priority leaves it in SCHED_FIFO
+        crank._busy_last = (time.monotonic() - 1.0, time.process_time() - 0.5 * FIFO_MAX_CORES)
+        crank._check_busy()
+        assert calls == [] and crank._fifo  # half the limit: stays
+        crank._busy_last = (time.monotonic() - 1.0, time.process_time() - 2.0 * FIFO_MAX_CORES)
+        crank._check_busy()
+        assert calls[0] == 'ordinary' and ('nice', -10) in calls and not crank._fifo
+    finally:
+        crank.destroy_node()

@@ -148,12 +148,15 @@ def _may_lower_nice() -> bool:
 
 
 def _may_use_sched_fifo() -> bool:
-    """Whether this process may put a thread in SCHED_FIFO (CAP_SYS_NICE or an RLIMIT_RTPRIO)."""
+    """Whether this process may put a thread in SCHED_FIFO at the crank's priority
+    (CAP_SYS_NICE, or an RLIMIT_RTPRIO that reaches it)."""
     import os
     import subprocess
+
+    from hvts_ros.nodes.crank_node import CRANK_RT_PRIORITY
     p = subprocess.Popen(['sleep', '5'])
     try:
-        os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(CRANK_RT_PRIORITY))
         return True
     except OSError:
         return False

@@ -184,8 +184,8 @@ def _rclpy_error():
 def quiet_garbage_collector():
     """Move every object made at start-up (modules, nodes, the numba dispatchers) out of the
     garbage collector's reach (gc.freeze): a full collection then scans only what the run
-    itself makes, not the hundreds of thousands of start-up objects, whose scan paused the
-    process for milliseconds at a time, in the middle of a real-time tick."""
+    itself makes, not the start-up objects (some 63 000 with rclpy, numpy and the hvts
+    modules), whose full scan took 11.8 ms here, two real-time ticks."""
     import gc
     gc.collect()
     gc.freeze()

@@ -90,6 +90,7 @@ READ_ONLY = {'mode': 'the pacing timer and the handshake are chosen for one mode
 
 CRANK_RT_PRIORITY = 10  # SCHED_FIFO priority of the crank's threads in real time (1..99)
 FIFO_MIN_PERIOD = 1e-3  # [s] of wall time: the shortest pacing-timer period that runs in SCHED_FIFO
+FIFO_MAX_CORES = 0.5    # [1] cores: a crank in SCHED_FIFO that uses more leaves it (it takes about 0.12)
 
 
 class CrankNode(Node):
@@ -98,6 +99,8 @@ class CrankNode(Node):
         may then raise in priority in real time (_raise_priority); never a process it shares."""
         super().__init__('crank_node', **kwargs)
         self.own_process = own_process
+        self._fifo = False  # the crank's threads in SCHED_FIFO (_raise_priority)
+        self._busy_last = (time.monotonic(), time.process_time())
         if self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
             self.get_logger().warning('use_sim_time forced to false: crank_node is the time source '
@@ -383,32 +386,57 @@ class CrankNode(Node):
         """The crank paces real time for the whole graph: a tick delayed by the scheduler is an
         overrun for everyone. So in real time the crank's threads (every one: Linux keeps the
         scheduling class per thread, and the DDS threads started before this call would keep
-        theirs) run in SCHED_FIFO at CRANK_RT_PRIORITY: the crank takes about 0.12 of a core
-        and is then woken at once, whatever the plants and the ECU do. Measured in 60 s
-        recorded real-time runs at 3000 rpm (docs/performance.md): the 99.9th percentile of the
-        intervals of its 2.5 ms timer 2.6-2.7 ms, against 5.1-5.3 ms at nice -10, where 1 to 18
-        ticks per run came late. Only while its timer period is FIFO_MIN_PERIOD or more: a
-        faster clock (a small tick_period, a large real_time_factor) keeps the crank busy
-        nearly all the time, and in SCHED_FIFO it would take that core from every other
-        process; it then runs at nice -10, as it does without the right to SCHED_FIFO. Nice -10
-        ranks it against the node processes of its session (the kernel's autogroups weigh
-        sessions against each other, and the harness starts its node processes in its own);
-        without the right to that either, it runs as it is and says so. Called at start and
-        whenever real_time_factor changes."""
-        from ..procs import ordinary_threads, realtime_threads, renice_threads
+        theirs; later ones inherit it) run in SCHED_FIFO at CRANK_RT_PRIORITY: the crank takes
+        about 0.12 of a core and is then woken at once, whatever the plants and the ECU do.
+        Measured in 60 s recorded real-time runs at 3000 rpm (docs/performance.md): the 99.9th
+        percentile of the intervals of its 2.5 ms timer 2.6-2.7 ms, against 5.1-5.3 ms at nice
+        -10, where 1 to 18 ticks per run came late. A crank in SCHED_FIFO that kept a core busy
+        would take it from every other process of the machine (the kernel's real-time
+        throttling leaves others 5 % of it, by default), so it runs at nice -10 instead:
+        - while its pacing timer fires more often than every FIFO_MIN_PERIOD (a small
+          tick_period, a large real_time_factor: the crank is then busy nearly all the time);
+        - once it has used more than FIFO_MAX_CORES of a core over a diagnostics period
+          (_check_busy: a large engine, a long catch-up), until real_time_factor is set again;
+        - without the right to SCHED_FIFO (CAP_SYS_NICE or RLIMIT_RTPRIO), as it says.
+        Nice -10 ranks it against the node processes of its session (the kernel's autogroups
+        weigh sessions against each other, and the harness starts its node processes in its
+        own); without the right to that either, it runs as it is and says so. Called at start
+        and whenever real_time_factor changes."""
+        from ..procs import ordinary_threads, realtime_threads
         if self.tick / self.rtf / 2 >= FIFO_MIN_PERIOD:
             try:
                 realtime_threads(CRANK_RT_PRIORITY)
+                self._fifo = True
                 return
-            except OSError:
-                pass
-        else:
-            ordinary_threads()
+            except OSError as exc:
+                ordinary_threads()  # none left in SCHED_FIFO by a refusal part way
+                self._nice(f'SCHED_FIFO refused: {exc.strerror}')
+                return
+        ordinary_threads()
+        self._nice(f'pacing timer every {self.tick / self.rtf / 2 * 1e3:.3g} ms, under '
+                   f'{FIFO_MIN_PERIOD * 1e3:g} ms: not in SCHED_FIFO')
+
+    def _nice(self, why: str):
+        """The crank's threads at nice -10 (SCHED_OTHER); why, logged."""
+        from ..procs import renice_threads
+        self._fifo = False
         try:
             renice_threads(-10)
+            self.get_logger().info(f'realtime pacing at nice -10 ({why})')
         except OSError as exc:
-            self.get_logger().info(f'realtime pacing at normal priority (SCHED_FIFO and nice -10 refused: '
-                                   f'{exc.strerror})')
+            self.get_logger().info(f'realtime pacing at normal priority ({why}; nice -10 refused: {exc.strerror})')
+
+    def _check_busy(self):
+        """Once a diagnostics period: a crank in SCHED_FIFO that used more than FIFO_MAX_CORES
+        of a core since the last check goes to nice -10 (see _raise_priority)."""
+        now, cpu = time.monotonic(), time.process_time()
+        (w0, c0), self._busy_last = self._busy_last, (now, cpu)
+        if self._fifo and now > w0 and (cpu - c0) / (now - w0) > FIFO_MAX_CORES:
+            from ..procs import ordinary_threads
+            ordinary_threads()
+            self.get_logger().warning(f'the crank used {(cpu - c0) / (now - w0):.2f} of a core in SCHED_FIFO '
+                                      f'(more than {FIFO_MAX_CORES}): it leaves SCHED_FIFO')
+            self._nice(f'used more than {FIFO_MAX_CORES} of a core')
 
     def _on_timer(self):
         now = time.monotonic()
@@ -464,6 +492,8 @@ class CrankNode(Node):
             self._step()
 
     def _diagnostics(self):
+        if self._fifo:
+            self._check_busy()
         k0, o0 = self._diag_last
         self._diag_last = (self.k, self.overruns)
         late = self.overruns - o0
