@@ -63,8 +63,9 @@ class BenchError(Exception):
     """A bench that cannot start (exit code 2, one line)."""
 
 
-# [s] of sim time a plant's last status may lag the clock at the end of a run: its status
-# period in real time (0.05 s) and a tick, with a margin. A plant further behind had not kept up.
+# [s] of sim time a plant's status may lag the clock, at the end of a run and (in real time) at
+# any moment of it, as the bench's observer hears both: its status period in real time (0.05 s)
+# and a tick, with a margin. A plant further behind had not kept up.
 PLANT_LAG_LIMIT = 0.25
 
 
@@ -103,6 +104,11 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
     if lag is not None and lag > PLANT_LAG_LIMIT:
         reasons.append(f'plants behind the clock at the end by up to {lag:.3f} s of sim time '
                        f'({", ".join(summary.get("plants_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
+                       'they did not integrate in real time')
+    worst = summary.get('plant_lag_max_s')
+    if summary['mode'] == 'realtime' and worst is not None and worst > PLANT_LAG_LIMIT:
+        reasons.append(f'plants fell behind the clock during the run by up to {worst:.3f} s of sim time '
+                       f'({", ".join(summary.get("plants_fell_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
                        'they did not integrate in real time')
     if summary.get('recorder_lost') is not None:
         reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut)')
@@ -308,6 +314,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             # how far each plant is behind the clock now (the observer's newest of both); a plant
             # behind would catch up on its queued crank states during the drain below
             at_end = {vid: sim - s.sim_time for vid, s in g.obs.status.items()}
+            max_lag = dict(g.obs.max_lag)
             g.spin_for(0.3)
             observed = [msg_fields(e) for e in g.obs.events]
             n_events = g.obs.n_events
@@ -368,7 +375,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         samples_published=sum(s.samples_published for s in status.values()),
         samples_observed=sum(samples_seen.values()),
         plant_lag_s=plant_lag, plants_behind=[f'{vid} {lag:.3f} s' for lag, vid in behind
-                                              if lag > PLANT_LAG_LIMIT])
+                                              if lag > PLANT_LAG_LIMIT],
+        plant_lag_max_s=max((lag for lag, _ in max_lag.values()), default=None),
+        plants_fell_behind=[f'{vid} {lag:.3f} s at t = {t:.3f} s' for vid, (lag, t)
+                            in sorted(max_lag.items(), key=lambda kv: -kv[1][0]) if lag > PLANT_LAG_LIMIT])
     limits = dict(max_missed=args.max_missed, max_overruns=args.max_overruns,
                   max_timing_error_deg=args.max_timing_error, min_rtf=args.min_rtf,
                   real_time_factor=args.real_time_factor)

@@ -163,6 +163,9 @@ class Observed:
     samples: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)  # status name -> last DiagnosticStatus
     rail_min_pressure: dict = field(default_factory=dict)  # rail id -> lowest rail pressure heard [Pa]
+    # valve id -> (largest lag of its status behind the newest crank state heard [s of sim time],
+    # the crank time then [s]): how far the plant fell behind the clock during the run
+    max_lag: dict = field(default_factory=dict)
 
 
 class EngineGraph:
@@ -388,8 +391,7 @@ class EngineGraph:
         # in the engine namespace: the relative names are this engine's
         n = self.observer = rclpy.create_node('hvts_harness', namespace=self.namespace, context=self.ctx)
         n.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, self._on_event, RELIABLE)
-        n.create_subscription(PlantStatus, PLANT_STATUS_TOPIC,
-                              lambda m: self.obs.status.__setitem__(m.valve_id, m), RELIABLE)
+        n.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, self._on_status, RELIABLE)
         n.create_subscription(CrankState, CRANK_STATE_TOPIC, lambda m: setattr(self.obs, 'crank', m), RELIABLE)
         from diagnostic_msgs.msg import DiagnosticArray
         n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
@@ -493,6 +495,17 @@ class EngineGraph:
             return None
         lvl = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
         return lvl, st.message, {kv.key: kv.value for kv in st.values}
+
+    def _on_status(self, m):
+        """The plant's newest status, and its lag behind the newest crank state heard (kept at
+        its largest per valve: a plant that fell behind and caught up again shows here)."""
+        self.obs.status[m.valve_id] = m
+        c = self.obs.crank
+        if c is not None:
+            now = c.header.stamp.sec + c.header.stamp.nanosec * 1e-9
+            lag = now - m.sim_time
+            if lag > self.obs.max_lag.get(m.valve_id, (0.0, 0.0))[0]:
+                self.obs.max_lag[m.valve_id] = (lag, now)
 
     def _on_raw_state(self, raw: bytes):
         vid, _, n = peek_valve_state(raw)

@@ -72,10 +72,16 @@ def test_verdict_thresholds():
                          (dict(worst_timing_error_deg=None), 'timing error'),
                          (dict(real_time_factor=0.9), 'real-time factor'),
                          (dict(recorder_lost=-9), 'recorder_node'),
-                         (dict(plant_lag_s=3.4, plants_behind=['cyl1_intake1 3.400 s']), 'behind the clock')):
+                         (dict(plant_lag_s=3.4, plants_behind=['cyl1_intake1 3.400 s']), 'behind the clock'),
+                         # behind during the run, caught up by the end (the real-time soak: 4.8 s)
+                         (dict(plant_lag_max_s=4.8, plants_fell_behind=['cyl1_intake1 4.800 s at t = 545.000 s']),
+                          'fell behind the clock during the run')):
         ok, reasons = verdict(dict(base, **change), rows, limits)
         assert not ok and len(reasons) == 1 and word in reasons[0], (change, reasons)
     assert verdict(dict(base, mode='lockstep', real_time_factor=0.3), rows, limits)[0]  # no RTF in lockstep
+    assert verdict(dict(base, plant_lag_max_s=0.06, plants_fell_behind=[]), rows, limits) == (True, [])
+    # in lockstep a plant left out (killed) and restarted lags the clock by design
+    assert verdict(dict(base, mode='lockstep', plant_lag_max_s=2.0, plants_fell_behind=['x']), rows, limits)[0]
     n, want, faults = count_actuations([r for r in rows if (r['valve_id'], r['cycle']) != (ids[0], 1)]
                                       + [dict(valve_id=ids[1], cycle=2)], ids, 5)
     assert (n, want) == (5, 6) and len(faults) == 2  # cyl1_intake1 missing in cycle 1, exhaust twice in 2
@@ -316,3 +322,28 @@ def test_the_domain_lock_is_held_per_network_namespace(tmp_path):
             holder.kill()
             holder.wait()
         subprocess.run(['ip', 'netns', 'del', netns], check=False)
+
+
+@pytest.mark.unit
+def test_the_observer_keeps_each_plants_largest_lag_behind_the_clock():
+    """A plant that falls seconds behind the clock and catches up again before the end (the
+    real-time soak: 4.8 s at 545 s, 0.05 s at the end) must show in the summary, not only
+    its lag at the end: the observer keeps each plant's largest lag behind the newest crank
+    state it heard."""
+    from types import SimpleNamespace
+
+    from hvts_msgs.msg import CrankState, PlantStatus
+
+    from hvts_ros.harness import EngineGraph, Observed
+
+    def crank(t):
+        m = CrankState()
+        m.header.stamp.sec, m.header.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9))
+        return m
+    g = SimpleNamespace(obs=Observed())
+    for t_crank, t_plant in ((0.10, 0.10), (545.0, 540.2), (546.0, 542.0), (600.0, 599.95)):
+        g.obs.crank = crank(t_crank)
+        EngineGraph._on_status(g, PlantStatus(valve_id='cyl1_intake1', sim_time=t_plant))
+    lag, when = g.obs.max_lag['cyl1_intake1']
+    assert abs(lag - 4.8) < 1e-6 and when == 545.0
+    assert g.obs.status['cyl1_intake1'].sim_time == 599.95  # the newest status is kept as before
