@@ -346,4 +346,4 @@ def test_the_observer_keeps_each_plants_largest_lag_behind_the_clock():
         EngineGraph._on_status(g, PlantStatus(valve_id='cyl1_intake1', sim_time=t_plant))
     lag, when = g.obs.max_lag['cyl1_intake1']
     assert abs(lag - 4.8) < 1e-6 and when == 545.0
-    assert g.obs.status['cyl1_intake1'].sim_time == 599.95  # the newest status is kept as before
+    assert g.obs.status['cyl1_intake1'].sim_time == 599.95  # the newest status is the one kept

@@ -132,37 +132,34 @@ def _socket_buffers(pid: int) -> dict[int, int]:
     return sizes
 
 
-def _may_lower_nice() -> bool:
-    """Whether this process may lower a nice value (CAP_SYS_NICE; root in a container may not)."""
-    import os
+def _may(change) -> bool:
+    """Whether this process may make a scheduling change, change(pid), to another process
+    (tried on a throwaway one)."""
     import subprocess
     p = subprocess.Popen(['sleep', '5'])
     try:
-        os.setpriority(os.PRIO_PROCESS, p.pid, -10)
+        change(p.pid)
         return True
     except OSError:
         return False
     finally:
         p.kill()
         p.wait()
+
+
+def _may_lower_nice() -> bool:
+    """Whether this process may lower a nice value (CAP_SYS_NICE; root in a container may not)."""
+    import os
+    return _may(lambda pid: os.setpriority(os.PRIO_PROCESS, pid, -10))
 
 
 def _may_use_sched_fifo() -> bool:
     """Whether this process may put a thread in SCHED_FIFO at the crank's priority
     (CAP_SYS_NICE, or an RLIMIT_RTPRIO that reaches it)."""
     import os
-    import subprocess
 
     from hvts_ros.nodes.crank_node import CRANK_RT_PRIORITY
-    p = subprocess.Popen(['sleep', '5'])
-    try:
-        os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(CRANK_RT_PRIORITY))
-        return True
-    except OSError:
-        return False
-    finally:
-        p.kill()
-        p.wait()
+    return _may(lambda pid: os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(CRANK_RT_PRIORITY)))
 
 
 def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large_socket_buffers(
