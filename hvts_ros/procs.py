@@ -30,12 +30,8 @@ def renice_threads(niceness: int, relative: bool = False) -> None:
     """Set the nice value of every thread of this process (Linux keeps one per thread: the
     DDS threads started before would keep theirs), to niceness or, relative, raised by it.
     Raises OSError where that is not allowed (a lower value needs the right to)."""
-    for tid in _threads():
-        try:
-            value = niceness + os.getpriority(os.PRIO_PROCESS, tid) if relative else niceness
-            os.setpriority(os.PRIO_PROCESS, tid, value)
-        except ProcessLookupError:  # a thread that has ended
-            pass
+    _each_thread(lambda tid: os.setpriority(
+        os.PRIO_PROCESS, tid, niceness + os.getpriority(os.PRIO_PROCESS, tid) if relative else niceness))
 
 
 def realtime_threads(priority: int) -> None:
@@ -46,20 +42,24 @@ def realtime_threads(priority: int) -> None:
     ordinary thread, but for the 5 % of each second that the kernel's real-time throttling
     leaves them by default (kernel.sched_rt_runtime_us; -1 turns it off): the caller bounds
     its own use (crank_node._check_busy)."""
-    for tid in _threads():
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-        except ProcessLookupError:  # a thread that has ended
-            pass
+    _each_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
 
 
 def ordinary_threads() -> None:
     """Every thread of this process back in the ordinary class (SCHED_OTHER)."""
+    def ordinary(tid):
+        if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    _each_thread(ordinary)
+
+
+def _each_thread(change) -> None:
+    """change(tid) for every thread of this process; a thread that has ended meanwhile is
+    skipped, any other OSError raised."""
     for tid in _threads():
         try:
-            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
-                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except ProcessLookupError:  # a thread that has ended
+            change(tid)
+        except ProcessLookupError:
             pass
 
 

@@ -492,8 +492,7 @@ class CrankNode(Node):
             self._step()
 
     def _diagnostics(self):
-        if self._fifo:
-            self._check_busy()
+        self._check_busy()
         k0, o0 = self._diag_last
         self._diag_last = (self.k, self.overruns)
         late = self.overruns - o0
