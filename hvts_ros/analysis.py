@@ -173,6 +173,60 @@ class BagError(ValueError):
     """A bag that cannot be read at all (hvts analyze: one line, exit code 2)."""
 
 
+class _Columns:
+    """The sample batches of one valve or rail, read message by message into plain columns.
+
+    Only the numbers are kept, not the messages: each batch's fields are copied into one
+    growing array per field (its capacity doubled when full; the pages not yet written take
+    no memory), so that an hour of engine time (three million batches) holds its samples
+    once, with no small array per batch left between them for the allocator to keep.
+    ``finish()`` gives the batches in sim-time order (of their first sample, stable: a plant
+    restarted mid-run counts its samples from 0 again) and one array per field in that order.
+    """
+    CAPACITY = 1 << 16  # samples of the first allocation
+
+    def __init__(self, fields):
+        self.fields = fields
+        self.first_time, self.first_sample, self.length = [], [], []
+        self._columns = {f: np.empty(self.CAPACITY) for f in fields}
+        self._n = 0
+        self.last = None  # the newest message (for fields that are not columns, e.g. a rail's valve_ids)
+
+    def add(self, m) -> None:
+        n = len(m.time)
+        if not n:
+            return
+        self.last = m
+        self.first_time.append(float(m.time[0]))
+        self.first_sample.append(int(m.first_sample))
+        self.length.append(n)
+        k = self._n
+        if k + n > len(self._columns[self.fields[0]]):
+            for f in self.fields:  # one field at a time: the old and the new array of one field at once
+                a = np.empty(max(2 * len(self._columns[f]), k + n))
+                a[:k] = self._columns[f][:k]
+                self._columns[f] = a
+        for f in self.fields:
+            self._columns[f][k:k + n] = getattr(m, f)
+        self._n = k + n
+
+    def finish(self) -> tuple[list, dict]:
+        """([(first_sample, n)] in sim-time order, {field: samples in that order})."""
+        order = np.argsort(np.asarray(self.first_time), kind='stable')
+        n = np.asarray(self.length, dtype=np.int64)
+        batches = [(self.first_sample[i], int(n[i])) for i in order]
+        take = None
+        if len(order) and np.any(order != np.arange(len(order))):  # batches that arrived out of order
+            starts = np.cumsum(n) - n
+            take = np.concatenate([np.arange(starts[i], starts[i] + n[i]) for i in order])
+        columns = {}
+        for f in self.fields:
+            a = self._columns[f][:self._n]
+            columns[f] = a if take is None else a[take]
+        self._columns = {}
+        return batches, columns
+
+
 def read_bag(path, namespace=None, _keep=None) -> Recording:
     """Read an hvts bag (rosbag2, MCAP or sqlite3) into a Recording.
 
@@ -192,8 +246,8 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
     """
     path = Path(path)
     rec = Recording()
-    parts: dict[str, list] = {}
-    rail_parts: dict[str, list] = {}
+    parts: dict[str, _Columns] = {}
+    rail_parts: dict[str, _Columns] = {}
     crank = []
     if path.is_dir() and (path / 'metadata.yaml').exists() and _rosbag2_opens(path):
         source = _read_rosbag2(rec, path)
@@ -209,7 +263,7 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
             continue
         m = deserialize(raw, t)
         if t == 'hvts_msgs/msg/ValveState':
-            parts.setdefault(m.valve_id, []).append(m)
+            (parts.get(m.valve_id) or parts.setdefault(m.valve_id, _Columns(STATE_FIELDS))).add(m)
         elif t == 'hvts_msgs/msg/ValveEvent':
             rec.events.append(msg_fields(m))
         elif t == 'hvts_msgs/msg/CrankState':
@@ -218,23 +272,17 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
         elif t == 'hvts_msgs/msg/SolenoidCommand':
             rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
         elif t == 'hvts_msgs/msg/RailState':
-            rail_parts.setdefault(m.rail_id, []).append(m)
+            (rail_parts.get(m.rail_id) or rail_parts.setdefault(m.rail_id, _Columns(RAIL_FIELDS))).add(m)
         else:
             for st in m.status:
                 rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
                                                 level=int(st.level), message=st.message)
-    for vid, msgs in parts.items():
-        # in sim-time order; a plant restarted mid-run counts its samples from 0 again
-        msgs = [m for m in msgs if len(m.time)]
-        msgs.sort(key=lambda m: m.time[0])
-        rec.batches[vid] = [(int(m.first_sample), len(m.time)) for m in msgs]
-        rec.samples[vid] = {f: np.concatenate([np.asarray(getattr(m, f), float) for m in msgs])
-                            for f in STATE_FIELDS}
-    for rid, msgs in rail_parts.items():
-        msgs = sorted((m for m in msgs if len(m.time)), key=lambda m: m.time[0])
-        if msgs:
-            rec.rails[rid] = dict({f: np.concatenate([np.asarray(getattr(m, f), float) for m in msgs])
-                                   for f in RAIL_FIELDS}, valve_ids=list(msgs[-1].valve_ids))
+    for vid in list(parts):
+        rec.batches[vid], rec.samples[vid] = parts.pop(vid).finish()
+    for rid in list(rail_parts):
+        cols = rail_parts.pop(rid)
+        if cols.last is not None:
+            rec.rails[rid] = dict(cols.finish()[1], valve_ids=list(cols.last.valve_ids))
     if crank:
         a = np.array(crank, dtype=float)
         order = np.argsort(a[:, 0], kind='stable')
