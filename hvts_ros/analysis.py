@@ -185,7 +185,8 @@ class _Columns:
     """
     CAPACITY = 1 << 16  # samples of the first allocation
 
-    def __init__(self, fields):
+    def __init__(self, name: str, fields):
+        self.name = name  # the valve's or the rail's id
         self.fields = fields
         self.first_time, self.first_sample, self.length = [], [], []
         self._columns = {f: np.empty(self.CAPACITY) for f in fields}
@@ -196,6 +197,10 @@ class _Columns:
         n = len(m.time)
         if not n:
             return
+        short = [f'{f} {len(getattr(m, f))}' for f in self.fields if len(getattr(m, f)) != n]
+        if short:
+            raise BagError(f'batch from sample {m.first_sample} of {self.name!r} is invalid: allowed as many '
+                           f'values in every field as its {n} times (it has {", ".join(short)})')
         self.last = m
         self.first_time.append(float(m.time[0]))
         self.first_sample.append(int(m.first_sample))
@@ -263,7 +268,7 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
             continue
         m = deserialize(raw, t)
         if t == 'hvts_msgs/msg/ValveState':
-            (parts.get(m.valve_id) or parts.setdefault(m.valve_id, _Columns(STATE_FIELDS))).add(m)
+            (parts.get(m.valve_id) or parts.setdefault(m.valve_id, _Columns(m.valve_id, STATE_FIELDS))).add(m)
         elif t == 'hvts_msgs/msg/ValveEvent':
             rec.events.append(msg_fields(m))
         elif t == 'hvts_msgs/msg/CrankState':
@@ -272,7 +277,7 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
         elif t == 'hvts_msgs/msg/SolenoidCommand':
             rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
         elif t == 'hvts_msgs/msg/RailState':
-            (rail_parts.get(m.rail_id) or rail_parts.setdefault(m.rail_id, _Columns(RAIL_FIELDS))).add(m)
+            (rail_parts.get(m.rail_id) or rail_parts.setdefault(m.rail_id, _Columns(m.rail_id, RAIL_FIELDS))).add(m)
         else:
             for st in m.status:
                 rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},

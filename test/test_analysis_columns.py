@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hvts_ros import analysis
-from hvts_ros.analysis import STATE_FIELDS, _Columns
+from hvts_ros.analysis import STATE_FIELDS, BagError, _Columns
 
 pytestmark = pytest.mark.unit
 
@@ -36,7 +36,7 @@ def test_columns_keep_sim_time_order_across_growth(monkeypatch, capacity):
     msgs[3], msgs[8] = msgs[8], msgs[3]          # two batches that arrived out of order
     msgs.insert(5, _batch(0, 0.0, 0, rng))       # an empty batch (none of it kept)
     msgs.append(_batch(0, 1e-3, 7, rng))         # a restarted plant: from sample 0, mid-run in time
-    cols = _Columns(STATE_FIELDS)
+    cols = _Columns('cyl1_intake1', STATE_FIELDS)
     for m in msgs:
         cols.add(m)
     batches, columns = cols.finish()
@@ -52,7 +52,7 @@ def test_columns_in_order_are_joined_as_they_came(monkeypatch):
     monkeypatch.setattr(_Columns, 'CAPACITY', 2)
     rng = np.random.default_rng(1)
     msgs = [_batch(5 * k, 1e-3 * k, 5, rng) for k in range(5)]
-    cols = _Columns(STATE_FIELDS)
+    cols = _Columns('cyl1_intake1', STATE_FIELDS)
     for m in msgs:
         cols.add(m)
     batches, columns = cols.finish()
@@ -61,9 +61,19 @@ def test_columns_in_order_are_joined_as_they_came(monkeypatch):
 
 
 def test_a_valve_with_only_empty_batches_has_empty_columns():
-    cols = _Columns(STATE_FIELDS)
+    cols = _Columns('cyl1_intake1', STATE_FIELDS)
     cols.add(_batch(0, 0.0, 0, np.random.default_rng(0)))
     batches, columns = cols.finish()
     assert batches == [] and cols.last is None
     assert all(len(columns[f]) == 0 for f in STATE_FIELDS)
 
+
+
+def test_a_batch_whose_fields_disagree_in_length_is_named():
+    """A batch with fewer lift values than times (a foreign publisher's) is refused by name, not
+    joined out of step with the times."""
+    m = _batch(40, 0.0, 5, np.random.default_rng(2))
+    m.lift = m.lift[:3]
+    cols = _Columns('cyl2_exhaust1', STATE_FIELDS)
+    with pytest.raises(BagError, match=r"sample 40 of 'cyl2_exhaust1'.*its 5 times.*lift 3"):
+        cols.add(m)
