@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import json
+from array import array
 import math
 import dataclasses
 from dataclasses import dataclass, field
@@ -61,6 +62,7 @@ class Recording:
     types: dict = field(default_factory=dict)           # topic -> msgtype
     log_time_clock: str = 'system'
     recovered: list | None = None                       # read_bag of a cut bag: what was recovered
+    invalid: list = field(default_factory=list)         # batches left out: what was wrong (read_bag raises)
     namespace: str = '/'                                # the engine's (that of its crank_state)
 
 
@@ -174,35 +176,46 @@ class BagError(ValueError):
 
 
 class _Columns:
-    """The sample batches of one valve or rail, read message by message into plain columns.
+    """The sample batches of one topic (a valve's or a rail's state), read message by message
+    into plain columns.
 
-    Only the numbers are kept, not the messages: each batch's fields are copied into one
-    growing array per field (its capacity doubled when full; the pages not yet written take
-    no memory), so that an hour of engine time (three million batches) holds its samples
-    once, with no small array per batch left between them for the allocator to keep.
-    ``finish()`` gives the batches in sim-time order (of their first sample, stable: a plant
-    restarted mid-run counts its samples from 0 again) and one array per field in that order.
+    The numbers are kept, not the messages: each batch's fields are copied into one growing
+    array per field (its capacity doubled when full; the pages not yet written take no memory),
+    so that an hour of engine time (three million batches) holds its samples once, with no
+    small array per batch left between them for the allocator to keep. ``finish()`` gives the
+    batches in sim-time order (of their first sample, stable: a plant restarted mid-run counts
+    its samples from 0 again) and one array per field in that order. A batch whose fields do not
+    each hold one value per time is left out and described in ``invalid`` (read_bag raises
+    BagError for it in the engine it reads).
     """
     CAPACITY = 1 << 16  # samples of the first allocation
 
-    def __init__(self, name: str, fields):
-        self.name = name  # the valve's or the rail's id
+    def __init__(self, topic: str, fields):
+        self.topic = topic
         self.fields = fields
-        self.first_time, self.first_sample, self.length = [], [], []
+        self.first_time, self.first_sample, self.length = array('d'), array('q'), array('q')
         self._columns = {f: np.empty(self.CAPACITY) for f in fields}
         self._n = 0
-        self.last = None  # the newest message (for fields that are not columns, e.g. a rail's valve_ids)
+        self.valve_ids = None  # a rail's valve_ids, of its batch latest in sim time
+        self._latest = -math.inf
+        self.invalid = None    # the first batch left out: what was wrong with it
 
     def add(self, m) -> None:
         n = len(m.time)
         if not n:
             return
-        short = [f'{f} {len(getattr(m, f))}' for f in self.fields if len(getattr(m, f)) != n]
-        if short:
-            raise BagError(f'batch from sample {m.first_sample} of {self.name!r} is invalid: allowed as many '
-                           f'values in every field as its {n} times (it has {", ".join(short)})')
-        self.last = m
-        self.first_time.append(float(m.time[0]))
+        wrong = [f'{f} {np.shape(getattr(m, f))}' for f in self.fields if np.shape(getattr(m, f)) != (n,)]
+        if wrong:
+            if self.invalid is None:
+                self.invalid = (f'the batch from sample {m.first_sample} on {self.topic} is invalid: allowed as '
+                                f'many values in every field as its {n} times (shapes: {", ".join(wrong)})')
+            return
+        t0 = float(m.time[0])
+        if t0 >= self._latest:  # (>=: of batches with one first time, the last one heard, as a stable sort)
+            self._latest = t0
+            if hasattr(m, 'valve_ids'):
+                self.valve_ids = list(m.valve_ids)
+        self.first_time.append(t0)
         self.first_sample.append(int(m.first_sample))
         self.length.append(n)
         k = self._n
@@ -217,18 +230,20 @@ class _Columns:
 
     def finish(self) -> tuple[list, dict]:
         """([(first_sample, n)] in sim-time order, {field: samples in that order})."""
-        order = np.argsort(np.asarray(self.first_time), kind='stable')
-        n = np.asarray(self.length, dtype=np.int64)
-        batches = [(self.first_sample[i], int(n[i])) for i in order]
+        order = np.argsort(np.frombuffer(self.first_time, dtype=float), kind='stable')
+        n = np.frombuffer(self.length, dtype=np.int64)
+        first = np.frombuffer(self.first_sample, dtype=np.int64)
+        batches = [(int(first[i]), int(n[i])) for i in order]
         take = None
         if len(order) and np.any(order != np.arange(len(order))):  # batches that arrived out of order
-            starts = np.cumsum(n) - n
-            take = np.concatenate([np.arange(starts[i], starts[i] + n[i]) for i in order])
+            lengths = n[order]
+            starts = (np.cumsum(n) - n)[order]  # where each batch, in sim-time order, lies in the columns
+            take = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(self._n)
         columns = {}
-        for f in self.fields:
-            a = self._columns[f][:self._n]
+        for f in self.fields:  # one field at a time, its buffer let go at once
+            a = self._columns.pop(f)[:self._n]
             columns[f] = a if take is None else a[take]
-        self._columns = {}
+            del a
         return batches, columns
 
 
@@ -268,7 +283,10 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
             continue
         m = deserialize(raw, t)
         if t == 'hvts_msgs/msg/ValveState':
-            (parts.get(m.valve_id) or parts.setdefault(m.valve_id, _Columns(m.valve_id, STATE_FIELDS))).add(m)
+            cols = parts.get(m.valve_id)
+            if cols is None:
+                cols = parts[m.valve_id] = _Columns(topic, STATE_FIELDS)
+            cols.add(m)
         elif t == 'hvts_msgs/msg/ValveEvent':
             rec.events.append(msg_fields(m))
         elif t == 'hvts_msgs/msg/CrankState':
@@ -277,17 +295,25 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
         elif t == 'hvts_msgs/msg/SolenoidCommand':
             rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
         elif t == 'hvts_msgs/msg/RailState':
-            (rail_parts.get(m.rail_id) or rail_parts.setdefault(m.rail_id, _Columns(m.rail_id, RAIL_FIELDS))).add(m)
+            cols = rail_parts.get(m.rail_id)
+            if cols is None:
+                cols = rail_parts[m.rail_id] = _Columns(topic, RAIL_FIELDS)
+            cols.add(m)
         else:
             for st in m.status:
                 rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
                                                 level=int(st.level), message=st.message)
+    # a valve or rail with no sample at all (only empty batches) is left out, as one never heard
     for vid in list(parts):
-        rec.batches[vid], rec.samples[vid] = parts.pop(vid).finish()
+        cols = parts.pop(vid)
+        rec.invalid += [cols.invalid] if cols.invalid else []
+        if cols.length:
+            rec.batches[vid], rec.samples[vid] = cols.finish()
     for rid in list(rail_parts):
         cols = rail_parts.pop(rid)
-        if cols.last is not None:
-            rec.rails[rid] = dict(cols.finish()[1], valve_ids=list(cols.last.valve_ids))
+        rec.invalid += [cols.invalid] if cols.invalid else []
+        if cols.length:
+            rec.rails[rid] = dict(cols.finish()[1], valve_ids=cols.valve_ids)
     if crank:
         a = np.array(crank, dtype=float)
         order = np.argsort(a[:, 0], kind='stable')
@@ -296,7 +322,13 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
         a = np.ascontiguousarray(a[order].T)
         rec.crank = dict(t=a[0], angle=a[1], speed=a[2], cycle=a[3].astype(int),
                          log_ns=a[4], cycle_start=a[5], setpoint=a[6], acceleration=a[7])
-    return _one_engine(rec, path, namespace) if _keep is None else rec
+    if _keep is not None:
+        return rec
+    rec = _one_engine(rec, path, namespace)
+    if rec.invalid:  # in the engine read (a bad batch of another engine in the bag is not its concern)
+        raise BagError(f"bag '{path}' is invalid: {rec.invalid[0]}"
+                       + (f' (and {len(rec.invalid) - 1} more topic(s) so)' if len(rec.invalid) > 1 else ''))
+    return rec
 
 
 def _namespace(ns: str) -> str:

@@ -1,6 +1,6 @@
-"""read_bag's sample columns (analysis._Columns), without DDS or a bag: batches read message by
-message into one array per field, in sim-time order, whatever the order they arrived in and
-across the growth of its arrays."""
+"""read_bag's sample columns (analysis._Columns), without DDS: batches read message by message
+into one array per field, in sim-time order, whatever the order they arrived in and across the
+growth of its arrays; and read_bag over them, fed messages as a bag reader yields them."""
 from types import SimpleNamespace
 
 import numpy as np
@@ -36,7 +36,7 @@ def test_columns_keep_sim_time_order_across_growth(monkeypatch, capacity):
     msgs[3], msgs[8] = msgs[8], msgs[3]          # two batches that arrived out of order
     msgs.insert(5, _batch(0, 0.0, 0, rng))       # an empty batch (none of it kept)
     msgs.append(_batch(0, 1e-3, 7, rng))         # a restarted plant: from sample 0, mid-run in time
-    cols = _Columns('cyl1_intake1', STATE_FIELDS)
+    cols = _Columns('/cyl1_intake1/state', STATE_FIELDS)
     for m in msgs:
         cols.add(m)
     batches, columns = cols.finish()
@@ -52,7 +52,7 @@ def test_columns_in_order_are_joined_as_they_came(monkeypatch):
     monkeypatch.setattr(_Columns, 'CAPACITY', 2)
     rng = np.random.default_rng(1)
     msgs = [_batch(5 * k, 1e-3 * k, 5, rng) for k in range(5)]
-    cols = _Columns('cyl1_intake1', STATE_FIELDS)
+    cols = _Columns('/cyl1_intake1/state', STATE_FIELDS)
     for m in msgs:
         cols.add(m)
     batches, columns = cols.finish()
@@ -60,20 +60,100 @@ def test_columns_in_order_are_joined_as_they_came(monkeypatch):
     np.testing.assert_array_equal(columns['lift'], np.concatenate([m.lift for m in msgs]))
 
 
-def test_a_valve_with_only_empty_batches_has_empty_columns():
-    cols = _Columns('cyl1_intake1', STATE_FIELDS)
-    cols.add(_batch(0, 0.0, 0, np.random.default_rng(0)))
-    batches, columns = cols.finish()
-    assert batches == [] and cols.last is None
-    assert all(len(columns[f]) == 0 for f in STATE_FIELDS)
-
-
-
-def test_a_batch_whose_fields_disagree_in_length_is_named():
-    """A batch with fewer lift values than times (a foreign publisher's) is refused by name, not
-    joined out of step with the times."""
-    m = _batch(40, 0.0, 5, np.random.default_rng(2))
-    m.lift = m.lift[:3]
-    cols = _Columns('cyl2_exhaust1', STATE_FIELDS)
-    with pytest.raises(BagError, match=r"sample 40 of 'cyl2_exhaust1'.*its 5 times.*lift 3"):
+@pytest.mark.parametrize('capacity', [4, 65536])
+def test_ties_in_first_time_keep_their_arrival_order(monkeypatch, capacity):
+    monkeypatch.setattr(_Columns, 'CAPACITY', capacity)
+    rng = np.random.default_rng(5)
+    msgs = [_batch(10, 1e-3, 4, rng), _batch(0, 0.0, 4, rng), _batch(99, 1e-3, 4, rng), _batch(4, 0.0, 4, rng)]
+    cols = _Columns('/cyl1_intake1/state', STATE_FIELDS)
+    for m in msgs:
         cols.add(m)
+    batches, columns = cols.finish()
+    want_batches, want = _expected(msgs)
+    assert batches == want_batches == [(0, 4), (4, 4), (10, 4), (99, 4)]
+    for f in STATE_FIELDS:
+        np.testing.assert_array_equal(columns[f], want[f])
+
+
+def test_a_batch_whose_fields_disagree_in_length_is_left_out_and_described():
+    rng = np.random.default_rng(2)
+    bad = _batch(40, 0.0, 5, rng)
+    bad.lift = bad.lift[:3]
+    good = _batch(45, 5e-4, 5, rng)
+    cols = _Columns('/cyl2_exhaust1/state', STATE_FIELDS)
+    cols.add(bad)
+    cols.add(good)
+    batches, columns = cols.finish()
+    assert batches == [(45, 5)]
+    np.testing.assert_array_equal(columns['lift'], good.lift)
+    assert 'sample 40 on /cyl2_exhaust1/state' in cols.invalid and 'lift (3,)' in cols.invalid
+
+
+# --- read_bag, fed the messages a bag reader yields (its source replaced; no bag file) ---------
+
+def _rail(first_sample, t0, n, valve_ids, rng):
+    m = SimpleNamespace(rail_id='rail', valve_ids=list(valve_ids), first_sample=first_sample,
+                        time=t0 + 1e-4 * np.arange(n))
+    for f in analysis.RAIL_FIELDS[1:]:
+        setattr(m, f, rng.standard_normal(n))
+    return m
+
+
+def _crank(t):
+    return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=int(t), nanosec=int(round(t % 1 * 1e9)))),
+                           angle=0.0, speed=314.0, cycle=1, cycle_start_time=0.0, speed_setpoint=314.0,
+                           acceleration=0.0)
+
+
+def _read(monkeypatch, tmp_path, stream, namespace=None):
+    """read_bag over stream [(topic, msgtype, message)], as if a rosbag2 folder held them."""
+    (tmp_path / 'metadata.yaml').write_text('rosbag2_bagfile_information: {}\n')
+
+    def source(rec, _path):
+        for topic, t, _m in stream:
+            rec.types[topic] = t
+            rec.counts[topic] = 0
+        for k, (topic, t, m) in enumerate(stream):
+            yield topic, t, k, m, lambda raw, _t: raw
+    monkeypatch.setattr(analysis, '_rosbag2_opens', lambda _p: True)
+    monkeypatch.setattr(analysis, '_read_rosbag2', source)
+    return analysis.read_bag(tmp_path, namespace=namespace)
+
+
+VS, RS, CS = 'hvts_msgs/msg/ValveState', 'hvts_msgs/msg/RailState', 'hvts_msgs/msg/CrankState'
+
+
+def test_read_bag_columns_rails_and_valves_without_samples(monkeypatch, tmp_path):
+    rng = np.random.default_rng(11)
+    a = [_batch(20 * k, 2e-3 * k, 20, rng) for k in range(4)]
+    a[1], a[2] = a[2], a[1]
+    for m in a:
+        m.valve_id = 'cyl1_intake1'
+    empty = _batch(0, 0.0, 0, rng)
+    empty.valve_id = 'cyl1_exhaust1'  # a plant heard only in empty batches
+    late, early = _rail(10, 1e-3, 3, ['cyl1_intake1', 'cyl1_exhaust1'], rng), _rail(0, 0.0, 3, ['cyl1_intake1'], rng)
+    stream = [('/crank_state', CS, _crank(0.0))] + [('/cyl1_intake1/state', VS, m) for m in a] + \
+             [('/cyl1_exhaust1/state', VS, empty), ('/rail/state', RS, late), ('/rail/state', RS, early)]
+    rec = _read(monkeypatch, tmp_path, stream)
+    want_batches, want = _expected(a)
+    assert rec.batches == {'cyl1_intake1': want_batches}
+    assert set(rec.samples) == {'cyl1_intake1'}
+    np.testing.assert_array_equal(rec.samples['cyl1_intake1']['lift'], want['lift'])
+    r = rec.rails['rail']
+    np.testing.assert_array_equal(r['time'], np.concatenate([early.time, late.time]))
+    np.testing.assert_array_equal(r['rail_pressure'], np.concatenate([early.rail_pressure, late.rail_pressure]))
+    assert r['valve_ids'] == ['cyl1_intake1', 'cyl1_exhaust1']  # of the batch latest in sim time
+
+
+def test_read_bag_names_a_bad_batch_of_its_engine_only(monkeypatch, tmp_path):
+    rng = np.random.default_rng(4)
+    good, bad = _batch(0, 0.0, 5, rng), _batch(0, 0.0, 5, rng)
+    good.valve_id = bad.valve_id = 'cyl1_intake1'
+    bad.lift = bad.lift[:2]
+    stream = [('/e1/crank_state', CS, _crank(0.0)), ('/e2/crank_state', CS, _crank(0.0)),
+              ('/e1/cyl1_intake1/state', VS, good), ('/e2/cyl1_intake1/state', VS, bad)]
+    rec = _read(monkeypatch, tmp_path, stream, namespace='/e1')
+    np.testing.assert_array_equal(rec.samples['cyl1_intake1']['lift'], good.lift)
+    with pytest.raises(BagError, match=r"bag '.*' is invalid: the batch from sample 0 on /e2/cyl1_intake1/state"
+                                       r".*as many values in every field as its 5 times.*lift \(2,\)"):
+        _read(monkeypatch, tmp_path, stream, namespace='/e2')
