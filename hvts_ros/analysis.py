@@ -92,6 +92,9 @@ def _stamp(h):
 _WANTED = ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent', 'hvts_msgs/msg/CrankState',
            'hvts_msgs/msg/SolenoidCommand', 'diagnostic_msgs/msg/DiagnosticArray', 'hvts_msgs/msg/RailState')
 RAIL_FIELDS = ('time', 'rail_pressure', 'pump_flow', 'relief_flow', 'pump_energy', 'relief_energy')
+# the sampled messages, read into columns (_Columns): msgtype -> (the field naming the source, its columns)
+_SAMPLED = {'hvts_msgs/msg/ValveState': ('valve_id', STATE_FIELDS),
+            'hvts_msgs/msg/RailState': ('rail_id', RAIL_FIELDS)}
 
 
 def _rosbag2_opens(path: Path) -> bool:
@@ -184,8 +187,9 @@ class _Columns:
     so that an hour of engine time (three million batches) holds its samples once, with no
     small array per batch left between them for the allocator to keep. ``finish()`` gives the
     batches in sim-time order (of their first sample, stable: a plant restarted mid-run counts
-    its samples from 0 again) and one array per field in that order. A batch whose fields do not
-    each hold one value per time is left out and described in ``invalid`` (read_bag raises
+    its samples from 0 again) and one array per field in that order; ``latest`` is the batch
+    latest in sim time (for what is not a column, e.g. a rail's valve_ids). A batch whose fields
+    do not each hold one value per time is left out and described in ``invalid`` (read_bag raises
     BagError for it in the engine it reads).
     """
     CAPACITY = 1 << 16  # samples of the first allocation
@@ -196,25 +200,23 @@ class _Columns:
         self.first_time, self.first_sample, self.length = array('d'), array('q'), array('q')
         self._columns = {f: np.empty(self.CAPACITY) for f in fields}
         self._n = 0
-        self.valve_ids = None  # a rail's valve_ids, of its batch latest in sim time
-        self._latest = -math.inf
-        self.invalid = None    # the first batch left out: what was wrong with it
+        self.latest = None
+        self.invalid = None  # the first batch left out: what was wrong with it
 
     def add(self, m) -> None:
         n = len(m.time)
         if not n:
             return
-        wrong = [f'{f} {np.shape(getattr(m, f))}' for f in self.fields if np.shape(getattr(m, f)) != (n,)]
+        values = [getattr(m, f) for f in self.fields]
+        wrong = [f'{f} {np.shape(v)}' for f, v in zip(self.fields, values) if np.shape(v) != (n,)]
         if wrong:
             if self.invalid is None:
                 self.invalid = (f'the batch from sample {m.first_sample} on {self.topic} is invalid: allowed as '
                                 f'many values in every field as its {n} times (shapes: {", ".join(wrong)})')
             return
         t0 = float(m.time[0])
-        if t0 >= self._latest:  # (>=: of batches with one first time, the last one heard, as a stable sort)
-            self._latest = t0
-            if hasattr(m, 'valve_ids'):
-                self.valve_ids = list(m.valve_ids)
+        if self.latest is None or t0 >= self.first_time[self._latest]:  # (>=: of batches with one first
+            self.latest, self._latest = m, len(self.first_time)        # time, the last heard: a stable sort)
         self.first_time.append(t0)
         self.first_sample.append(int(m.first_sample))
         self.length.append(n)
@@ -224,8 +226,8 @@ class _Columns:
                 a = np.empty(max(2 * len(self._columns[f]), k + n))
                 a[:k] = self._columns[f][:k]
                 self._columns[f] = a
-        for f in self.fields:
-            self._columns[f][k:k + n] = getattr(m, f)
+        for f, v in zip(self.fields, values):
+            self._columns[f][k:k + n] = v
         self._n = k + n
 
     def finish(self) -> tuple[list, dict]:
@@ -243,7 +245,6 @@ class _Columns:
         for f in self.fields:  # one field at a time, its buffer let go at once
             a = self._columns.pop(f)[:self._n]
             columns[f] = a if take is None else a[take]
-            del a
         return batches, columns
 
 
@@ -266,8 +267,7 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
     """
     path = Path(path)
     rec = Recording()
-    parts: dict[str, _Columns] = {}
-    rail_parts: dict[str, _Columns] = {}
+    sampled: dict[tuple, _Columns] = {}  # (msgtype, valve or rail id) -> its batches
     crank = []
     if path.is_dir() and (path / 'metadata.yaml').exists() and _rosbag2_opens(path):
         source = _read_rosbag2(rec, path)
@@ -282,10 +282,12 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
         if t not in _WANTED or (_keep is not None and not _keep(topic)):
             continue
         m = deserialize(raw, t)
-        if t == 'hvts_msgs/msg/ValveState':
-            cols = parts.get(m.valve_id)
+        if t in _SAMPLED:
+            id_field, fields = _SAMPLED[t]
+            key = (t, getattr(m, id_field))
+            cols = sampled.get(key)
             if cols is None:
-                cols = parts[m.valve_id] = _Columns(topic, STATE_FIELDS)
+                cols = sampled[key] = _Columns(topic, fields)
             cols.add(m)
         elif t == 'hvts_msgs/msg/ValveEvent':
             rec.events.append(msg_fields(m))
@@ -294,26 +296,21 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
                           m.speed_setpoint, m.acceleration))
         elif t == 'hvts_msgs/msg/SolenoidCommand':
             rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
-        elif t == 'hvts_msgs/msg/RailState':
-            cols = rail_parts.get(m.rail_id)
-            if cols is None:
-                cols = rail_parts[m.rail_id] = _Columns(topic, RAIL_FIELDS)
-            cols.add(m)
         else:
             for st in m.status:
                 rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
                                                 level=int(st.level), message=st.message)
     # a valve or rail with no sample at all (only empty batches) is left out, as one never heard
-    for vid in list(parts):
-        cols = parts.pop(vid)
+    for (t, name) in list(sampled):
+        cols = sampled.pop((t, name))
         rec.invalid += [cols.invalid] if cols.invalid else []
-        if cols.length:
-            rec.batches[vid], rec.samples[vid] = cols.finish()
-    for rid in list(rail_parts):
-        cols = rail_parts.pop(rid)
-        rec.invalid += [cols.invalid] if cols.invalid else []
-        if cols.length:
-            rec.rails[rid] = dict(cols.finish()[1], valve_ids=cols.valve_ids)
+        if not cols.length:
+            continue
+        batches, columns = cols.finish()
+        if t == 'hvts_msgs/msg/ValveState':
+            rec.batches[name], rec.samples[name] = batches, columns
+        else:
+            rec.rails[name] = dict(columns, valve_ids=list(cols.latest.valve_ids))
     if crank:
         a = np.array(crank, dtype=float)
         order = np.argsort(a[:, 0], kind='stable')
