@@ -182,8 +182,9 @@ class _Columns:
     """The sample batches of one topic (a valve's or a rail's state), read message by message
     into plain columns.
 
-    The numbers are kept, not the messages: each batch's fields are copied into one growing
-    array per field (its capacity doubled when full; the pages not yet written take no memory),
+    The numbers are kept, not the messages (but the topic's latest): each batch's fields are
+    copied into one growing array per field (its capacity doubled when full; the pages not yet
+    written take no memory),
     so that an hour of engine time (three million batches) holds its samples once, with no
     small array per batch left between them for the allocator to keep. ``finish()`` gives the
     batches in sim-time order (of their first sample, stable: a plant restarted mid-run counts
