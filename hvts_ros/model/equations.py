@@ -561,34 +561,56 @@ def cylinder_pressure(TAB, theta):
     """Cylinder pressure [Pa] at the cylinder's crank angle theta [rad] from the periodic table
     TAB (uniform over 0 .. 4 pi): Catmull-Rom cubic, C1 in theta, so that RK4 keeps its order
     through the trace."""
+    return _catmull_rom(pad_trace(TAB), TAB.size, theta)
+
+
+def _pad(TAB):
     n = TAB.size
+    out = np.empty(n + 4)
+    out[0] = TAB[n - 1]
+    out[1:n + 1] = TAB
+    out[n + 1] = TAB[0]
+    out[n + 2] = TAB[1 % n]
+    out[n + 3] = TAB[2 % n]
+    return out
+
+
+pad_trace = njit(**_JIT)(_pad)
+pad_trace.__doc__ = """The periodic table TAB with its neighbours wrapped around: [TAB[n-1], TAB[0..n-1], TAB[0],
+TAB[1], TAB[2]] (n + 4 values), so that the cubic reads its four points without a modulo."""
+
+
+@njit(**_INLINE)
+def _catmull_rom(TABX, n, theta):
+    """cylinder_pressure on the padded table TABX (pad_trace) of a trace of n points."""
     u = theta * (n / FOUR_PI)
     u -= n * math.floor(u / n)
-    i = int(u)
+    i = min(max(int(u), 0), n)  # u = n after rounding reads the wrapped points, as index 0 would
     f = u - i
-    i0 = (i - 1) % n
-    i1 = i % n
-    i2 = (i + 1) % n
-    i3 = (i + 2) % n
-    p0, p1, p2, p3 = TAB[i0], TAB[i1], TAB[i2], TAB[i3]
+    p0 = TABX[i]
+    p1 = TABX[i + 1]
+    p2 = TABX[i + 2]
+    p3 = TABX[i + 3]
     return p1 + 0.5 * f * (p2 - p0 + f * (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3 + f * (3.0 * (p1 - p2) + p3 - p0)))
 
 
 @njit(**_JIT)
 def stage_forces(LD, t, j0, j1):
     """External forces on valves j0..j1-1 at time t [N], positive toward the seat: LD = (FE, GL,
-    TAB, CR, scratch). Without gas loads (CR[CM_ON] = 0) FE itself; else FE + A_head (p_cyl -
-    p_port) in the scratch array, p_cyl at the valve's cylinder angle theta(t) - phase, so that
-    the gas load is resolved inside the step (a clock tick is 90 to 210 deg of crank angle)."""
-    FE, GL, TAB, CR, out = LD
+    TABX, CR, scratch), TABX the cylinder trace padded by pad_trace. Without gas loads (CR[CM_ON]
+    = 0) FE itself; else FE + A_head (p_cyl - p_port) in the scratch array, p_cyl at the valve's
+    cylinder angle theta(t) - phase, so that the gas load is resolved inside the step (a clock
+    tick is 90 to 210 deg of crank angle). One loop over the valves without a branch or a
+    modulo, which LLVM vectorises (gathers from the table)."""
+    FE, GL, TABX, CR, out = LD
     if CR[CM_ON] == 0.0:
         return FE
+    n = TABX.size - 4
     tau = t - CR[CM_T0]
     theta = CR[CM_ANGLE] + tau * (CR[CM_SPEED] + 0.5 * CR[CM_ACCEL] * tau)
-    for j in range(j0, j1):
+    for jj in range(j1 - j0):
+        j = np.uint64(j0 + jj)
         a = GL[G_AREA, j]
-        f = FE[j]
-        if a != 0.0:
-            f += a * (cylinder_pressure(TAB, theta - GL[G_PHASE, j]) - GL[G_PPORT, j])
-        out[j] = f
+        g = a * (_catmull_rom(TABX, n, theta - GL[G_PHASE, j]) - GL[G_PPORT, j])
+        out[j] = FE[j] + g if a != 0.0 else FE[j]
     return out

@@ -124,11 +124,12 @@ def _rk4_col(S, j, t, h, P, LD, FEED, K1, K2, K3, K4, T, Q):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K1[r]
     T[np.uint64(S_CMD * NB) + jj] = S[np.uint64(S_CMD * NB) + jj]
-    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), _feed(FEED, j, hh), K2, Q, j, j + 1)
+    fh = stage_forces(LD, t + hh, j, j + 1)  # the two middle stages share their time
+    rhs_range(T, P, fh, _feed(FEED, j, hh), K2, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K2[r]
-    rhs_range(T, P, stage_forces(LD, t + hh, j, j + 1), _feed(FEED, j, hh), K3, Q, j, j + 1)
+    rhs_range(T, P, fh, _feed(FEED, j, hh), K3, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + h * K3[r]
@@ -152,12 +153,13 @@ def _rk4_all(S, n, t, h, P, LD, PU, K1, K2, K3, K4, T, Q):
     b = np.uint64(S_CMD * NB)
     for jj in range(m):
         T[b + jj] = S[b + jj]
-    rhs_range(T, P, stage_forces(LD, t + hh, 0, n), PU, K2, Q, 0, n)
+    fh = stage_forces(LD, t + hh, 0, n)  # the two middle stages share their time
+    rhs_range(T, P, fh, PU, K2, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
             T[b + jj] = S[b + jj] + hh * K2[b + jj]
-    rhs_range(T, P, stage_forces(LD, t + hh, 0, n), PU, K3, Q, 0, n)
+    rhs_range(T, P, fh, PU, K3, Q, 0, n)
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
         for jj in range(m):
@@ -546,7 +548,8 @@ def _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
         RT[i] = R[i] + hh * RK[0, i]
     for jj in range(m):
         PU[jj] = RT[R_P]
-    rhs_range(T, Pf, stage_forces(LD, t + hh, 0, n), PU, K2, Q, 0, n)
+    fh = stage_forces(LD, t + hh, 0, n)  # the two middle stages share their time
+    rhs_range(T, Pf, fh, PU, K2, Q, 0, n)
     rail_rhs(RT, RP, T, Pf, A, n, RK[1])
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)
@@ -556,7 +559,7 @@ def _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT):
         RT[i] = R[i] + hh * RK[1, i]
     for jj in range(m):
         PU[jj] = RT[R_P]
-    rhs_range(T, Pf, stage_forces(LD, t + hh, 0, n), PU, K3, Q, 0, n)
+    rhs_range(T, Pf, fh, PU, K3, Q, 0, n)
     rail_rhs(RT, RP, T, Pf, A, n, RK[2])
     for i in range(N_INTEGRATED):
         b = np.uint64(i * NB)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .equations import (CM_ACCEL, CM_ANGLE, CM_ON, CM_SPEED, CM_T0, G_AREA, G_PHASE, G_PPORT, N_CM, N_GAS,
                         N_PARAMS, N_RAIL, N_STATE, NB, R_P, R_Q_PUMP, U_CLOSE, U_HOLD, U_OPEN, pack,
-                        pack_rail, pump_demand, rail_flows, rest_state)
+                        pack_rail, pad_trace, pump_demand, rail_flows, rest_state)
 from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS,
                          R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_IDLE,
                          N_RAIL_COLS, STATUS_OK, STATUS_TEXT, advance_bank, advance_rail, new_monitor)
@@ -47,12 +47,13 @@ class Advance:
 class Loads:
     """The gas loads of a block of valves (equations.stage_forces): per valve head area, port
     pressure and cylinder phase (GL), the crank's motion over the next kernel call (CR) and the
-    cylinder pressure trace (TAB, periodic over the 720 deg cycle; model.cylinder)."""
+    cylinder pressure trace (periodic over the 720 deg cycle; model.cylinder), kept as TAB padded
+    with its wrapped neighbours (equations.pad_trace), as the kernel reads it."""
 
     def __init__(self):
         self.GL = np.zeros((N_GAS, NB))
         self.CR = np.zeros(N_CM)
-        self.TAB = np.zeros(4)
+        self.TAB = pad_trace(np.zeros(4))
 
     def crank_changes(self, t0: float, angle: float, speed: float, accel: float) -> bool:
         new = (float(t0), float(angle), float(speed), float(accel))
@@ -65,7 +66,7 @@ class Loads:
         table = np.ascontiguousarray(table, float)
         if table.ndim != 1 or len(table) < 4 or not np.isfinite(table).all():
             raise ParameterError('cylinder pressure trace', f'{table.shape} values', 'at least 4 finite values')
-        self.TAB = table
+        self.TAB = pad_trace(table)
 
     def set_valve(self, column: int, area: float, port_pressure: float, phase: float) -> None:
         self.GL[[G_AREA, G_PPORT, G_PHASE], column] = (area, port_pressure, phase)
