@@ -698,6 +698,90 @@ def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, 
     return b
 
 
+# flags of _grid_checks, per valve
+F_SIDES = 1   # a switching function changed sides: the step must be split
+F_BAD = 2     # the guard's bounds (_check) failed: the scalar check names the status
+F_STALL = 4   # a pressure stood still against a large h f(s) (_stall)
+
+
+@njit(**_JIT)
+def _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL):
+    """The per-valve checks of one coupled grid step of length h, as one loop over the valves
+    that LLVM vectorises (flat (rows x NB) views, as rhs_range): the switching functions of the
+    new state into G1 (_switches), and in FL[j] the flags F_SIDES (a side changed against G0:
+    _sides_changed), F_BAD (_check would not return STATUS_OK) and F_STALL (_stall's test), 0
+    for a column held out (A[j] = 0). Returns the number of valves whose sides changed. The
+    same comparisons, on the same values, as the scalar functions they stand for, so that the
+    step's path and result do not change."""
+    changed = 0
+    for jj in range(n):
+        j = np.uint64(jj)
+        x = Sf[np.uint64(S_X * NB) + j]
+        y = Sf[np.uint64(S_Y * NB) + j]
+        v = Sf[np.uint64(S_V * NB) + j]
+        xmax = Pf[np.uint64(P_XMAX * NB) + j]
+        stroke = Pf[np.uint64(P_STROKE * NB) + j]
+        lc = Pf[np.uint64(P_LCUSH * NB) + j]
+        g0 = x - xmax
+        g1 = -xmax - x
+        g2 = -y
+        g3 = y - stroke
+        g4 = x
+        g5 = v
+        g6 = lc - y
+        g7 = y - (stroke - lc)
+        G1f[np.uint64(0 * NB) + j] = g0
+        G1f[np.uint64(1 * NB) + j] = g1
+        G1f[np.uint64(2 * NB) + j] = g2
+        G1f[np.uint64(3 * NB) + j] = g3
+        G1f[np.uint64(4 * NB) + j] = g4
+        G1f[np.uint64(5 * NB) + j] = g5
+        G1f[np.uint64(6 * NB) + j] = g6
+        G1f[np.uint64(7 * NB) + j] = g7
+        sides = (((g0 > 0.0) != (G0f[np.uint64(0 * NB) + j] > 0.0))
+                 | ((g1 > 0.0) != (G0f[np.uint64(1 * NB) + j] > 0.0))
+                 | ((g2 > 0.0) != (G0f[np.uint64(2 * NB) + j] > 0.0))
+                 | ((g3 > 0.0) != (G0f[np.uint64(3 * NB) + j] > 0.0))
+                 | ((g4 > 0.0) != (G0f[np.uint64(4 * NB) + j] > 0.0))
+                 | ((g5 > 0.0) != (G0f[np.uint64(5 * NB) + j] > 0.0))
+                 | ((g6 > 0.0) != (G0f[np.uint64(6 * NB) + j] > 0.0))
+                 | ((g7 > 0.0) != (G0f[np.uint64(7 * NB) + j] > 0.0)))
+        # _check: every integrated row finite (|s| < inf is false for NaN and inf), the bounds
+        finite = True
+        for i in range(N_INTEGRATED):
+            finite &= abs(Sf[np.uint64(i * NB) + j]) < np.inf
+        pset = Pf[np.uint64(P_PS_SET * NB) + j]
+        pmax = 20.0 * pset
+        pa = Sf[np.uint64(S_PA * NB) + j]
+        pb = Sf[np.uint64(S_PB * NB) + j]
+        ps = Sf[np.uint64(S_PS * NB) + j]
+        bad = ((not finite) | (pa < -1e6) | (pa > pmax) | (pb < -1e6) | (pb > pmax) | (ps < -1e6) | (ps > pmax)
+               | (y < -1e-3) | (y > 1.5 * stroke))
+        # _stall
+        lim = STALL_PRESSURE * pset
+        fa = h * K1f[np.uint64(S_PA * NB) + j]
+        fb = h * K1f[np.uint64(S_PB * NB) + j]
+        fs = h * K1f[np.uint64(S_PS * NB) + j]
+        stall = (((abs(fa) > lim) & (abs(pa - S0f[np.uint64(S_PA * NB) + j]) < STALL_RATIO * abs(fa)))
+                 | ((abs(fb) > lim) & (abs(pb - S0f[np.uint64(S_PB * NB) + j]) < STALL_RATIO * abs(fb)))
+                 | ((abs(fs) > lim) & (abs(ps - S0f[np.uint64(S_PS * NB) + j]) < STALL_RATIO * abs(fs))))
+        on = A[j] != 0.0
+        flags = (F_SIDES if sides else 0) + (F_BAD if bad else 0) + (F_STALL if stall else 0)
+        FL[j] = flags if on else 0
+        changed += 1 if (sides and on) else 0
+    return changed
+
+
+@njit(**_INLINE)
+def _next_command(A, ic, n_cmd, cmd_t, n):
+    """The execution time of the next command of any valve in the step (A[j] != 0) [s]; inf if none."""
+    t = np.inf
+    for j in range(n):
+        if A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t:
+            t = cmd_t[j, ic[j]]
+    return t
+
+
 @njit(**_JIT)
 def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, decim, samples,
                  mons, events, results, rail_samples):
@@ -759,6 +843,11 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
             S[S_CMD, j] = cmd_u[j, ic[j]]
             ic[j] += 1
         _switches(S, j, P, G0)
+    S0f = S0.reshape(S0.size)
+    G0f = G0.reshape(G0.size)
+    G1f = G1.reshape(G1.size)
+    FL = np.zeros(N, np.int64)
+    t_due = _next_command(A, ic, n_cmd, cmd_t, n)
     ns = 0
     done = 0
     for step in range(n_steps):
@@ -769,29 +858,24 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
         _copy_rail_state(S0, R0, S, R, n)
         # a command inside the step splits it: no trial step; else the grid step, split if it
         # crossed an onset (and then reused as the first located step's trial)
-        split = False
-        for j in range(n):
-            if A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next:
-                split = True
+        split = t_due < t_next
         stepped = not split
         if stepped:
             _rk4_rail(Sf, n, R, RP, t_prev, h, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
             _hold_out(S, S0, R, R0, n, A)
-            for j in range(n):
-                if A[j] != 0.0:
-                    _switches(S, j, P, G1)
-                    if _sides_changed(G0, G1, j):
-                        split = True
-        if not split:
+            split = _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL) > 0
+        quiet = not split  # the grid step stands: FL holds every valve's checks of it
+        if quiet:
             for j in range(n):
                 if A[j] != 0.0:
                     results[j, R_RK4] += 1
-                    _stall(S, S0, K1, j, h, P, mons)
+                    mons[j, M_STALLED] = mons[j, M_STALLED] + 1.0 if FL[j] & F_STALL else 0.0
                     results[j, R_EVENTS] = _monitor(mons, j, t_prev, S0[S_Y, j], S0[S_V, j], t_next,
                                                     S[S_Y, j], S[S_V, j], S[S_ENERGY, j], P[P_THR, j],
                                                     events, results[j, R_EVENTS])
-                    for i in range(N_SWITCH):
-                        G0[i, j] = G1[i, j]
+            for i in range(N_SWITCH):  # (a held-out column's G0 is not read again in this call)
+                for j in range(n):
+                    G0[i, j] = G1[i, j]
         else:
             if stepped:  # the grid step is the first located step's trial, from its start
                 _copy_rail_state(X0, XR, S0, R0, n)
@@ -835,6 +919,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                     while A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_to:
                         S[S_CMD, j] = cmd_u[j, ic[j]]
                         ic[j] += 1
+                t_due = _next_command(A, ic, n_cmd, cmd_t, n)
         p = R[R_P]
         if not (math.isfinite(p) and 0.0 < p < p_max and math.isfinite(R[R_Q_PUMP])
                 and math.isfinite(R[R_E_PUMP]) and math.isfinite(R[R_E_RELIEF])):
@@ -847,7 +932,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
         for j in range(n):
             if A[j] == 0.0:
                 continue
-            status = _check(S, j, P)
+            status = _check(S, j, P) if not quiet or FL[j] & F_BAD else STATUS_OK
             if status == STATUS_OK and mons[j, M_STALLED] >= STALL_STEPS:
                 status = STATUS_SPURIOUS_REST
             if status != STATUS_OK:
@@ -855,6 +940,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                     S[i, j] = S0[i, j]
                 results[j, R_STATUS] = status
                 A[j] = 0.0
+                t_due = _next_command(A, ic, n_cmd, cmd_t, n)
                 continue
             results[j, R_DONE] += 1
             nsj = results[j, R_SAMPLES]
