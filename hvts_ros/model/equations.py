@@ -159,23 +159,45 @@ _JIT = dict(nogil=True, cache=True, error_model='numpy')
 _INLINE = dict(_JIT, inline='always')
 
 LN10 = math.log(10.0)
+LN2 = math.log(2.0)
+SQRT2 = math.sqrt(2.0)
 
 
 @njit(**_JIT)
 def ln(z):
-    """Natural logarithm for 1 <= z <= 2^32, from square roots and a series [1].
+    """Natural logarithm for 1 <= z < 2^64, by exact scaling and a series [1].
 
-    y = z^(1/16) (four square roots) lies in [1, 4]; ln z = 32 atanh((y-1)/(y+1)) with the
-    atanh series to the 21st power: relative error below 1e-12 for z <= 1e4 (tested
-    against math.log; z = 1 + 99 p / p_odn stays below 1e4 up to 2 GPa with the default
-    p_odn) and below 2e-10 up to z = 1e6 (a 0.1 MPa p_odn at the guard's 1 GPa). Written
-    out so that it vectorises (llvmlite from PyPI has no vector libm).
+    z is divided by 2^32, 2^16, ..., 2 where it is at least that (exact in binary floating
+    point: selects, not branches), then by 2 once more if above sqrt 2, so that m = z / 2^k
+    lies in [1/sqrt 2, sqrt 2]; ln z = k ln 2 + 2 atanh(w), w = (m - 1)/(m + 1), |w| <= 0.1716,
+    with the atanh series to w^19: relative error below 1e-15 (tested against math.log). No
+    square root and no libm call, so that it vectorises (llvmlite from PyPI has no vector libm).
     """
-    y = math.sqrt(math.sqrt(math.sqrt(math.sqrt(z))))
-    w = (y - 1.0) / (y + 1.0)
+    k = 0.0
+    c = z >= 4294967296.0
+    z = z * (1.0 / 4294967296.0) if c else z
+    k += 32.0 if c else 0.0
+    c = z >= 65536.0
+    z = z * (1.0 / 65536.0) if c else z
+    k += 16.0 if c else 0.0
+    c = z >= 256.0
+    z = z * (1.0 / 256.0) if c else z
+    k += 8.0 if c else 0.0
+    c = z >= 16.0
+    z = z * (1.0 / 16.0) if c else z
+    k += 4.0 if c else 0.0
+    c = z >= 4.0
+    z = z * 0.25 if c else z
+    k += 2.0 if c else 0.0
+    c = z >= 2.0
+    z = z * 0.5 if c else z
+    k += 1.0 if c else 0.0
+    c = z > SQRT2
+    z = z * 0.5 if c else z
+    k += 1.0 if c else 0.0
+    w = (z - 1.0) / (z + 1.0)
     w2 = w * w
-    s = 1.0 / 21.0
-    s = s * w2 + 1.0 / 19.0
+    s = 1.0 / 19.0
     s = s * w2 + 1.0 / 17.0
     s = s * w2 + 1.0 / 15.0
     s = s * w2 + 1.0 / 13.0
@@ -185,7 +207,7 @@ def ln(z):
     s = s * w2 + 1.0 / 5.0
     s = s * w2 + 1.0 / 3.0
     s = s * w2 + 1.0
-    return 32.0 * w * s
+    return k * LN2 + 2.0 * w * s
 
 
 @njit(**_JIT)
