@@ -288,13 +288,30 @@ def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
 
 
 @njit(**_INLINE)
+def _switch_rate(K, j, i):
+    """d g_i / dt of valve j's switching function i (_switches) from the derivatives in column j
+    of the flat (rows x NB) array K (a stage of _rk4_col)."""
+    jj = np.uint64(j)
+    if i == 0 or i == 4:
+        return K[np.uint64(S_X * NB) + jj]
+    if i == 1:
+        return -K[np.uint64(S_X * NB) + jj]
+    if i == 5:
+        return K[np.uint64(S_V * NB) + jj]
+    if i == 3 or i == 7:
+        return K[np.uint64(S_Y * NB) + jj]
+    return -K[np.uint64(S_Y * NB) + jj]  # 2, 6
+
+
+@njit(**_INLINE)
 def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
     X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
-    the side of a switching function (g_i changes sign), the crossing is found by regula
-    falsi (Illinois) on the length of a single RK4 step from the start, and the step ends
-    just past it: every RK4 step then sees a smooth right-hand side, as at a solenoid
+    the side of a switching function (g_i changes sign), the crossing is found on the length
+    of a single RK4 step from the start, by Newton's method (the function's rate at the end
+    of each trial, from its last stage) safeguarded by regula falsi (Illinois) on the bracket,
+    and the step ends just past it: every RK4 step then sees a smooth right-hand side, as at a solenoid
     command, and RK4 keeps its fourth order (onsets otherwise inject first- or
     second-order errors wherever a step happens to land). Landing past the crossing (by
     at most SWITCH_TOL) puts the state on its new side, so the sides are read from the
@@ -318,37 +335,65 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
         for i in range(N_SWITCH):
             G0[i, j] = G1[i, j]
         return h
-    # bracket [a, b] in step length, ga on the start side, gb past it
+    # bracket [a, b] in step length, ga on the start side, gb past it; the last trial (hc, gc)
+    # and the rate of the crossing function at its end, dc (from its last stage, _switch_rate)
     a = 0.0
     b = h
     ga = G0[first, j]
     gb = G1[first, j]
     kept = 0
     hc = h
+    gc = gb
+    dc = _switch_rate(K4, j, first)
+    close = False
     for _ in range(60):
         if b - a <= SWITCH_TOL:
             break
-        den = ga - gb
-        hc = a + (b - a) * (ga / den if den != 0.0 else 0.5)
-        if not (a < hc < b):
-            hc = 0.5 * (a + b)
+        # Newton from the last trial where it stays inside the bracket: the end state's rate
+        # is d g / d(step length) to the order of the step, so it converges quadratically (a
+        # spool stop in 3 to 4 trials, where regula falsi took 10); once its correction is
+        # below the tolerance, the next trial lands just past the root it names and ends the
+        # search. Else regula falsi (Illinois) on the bracket.
+        hn = hc - gc / dc if dc != 0.0 else -1.0
+        close = dc != 0.0 and abs(hn - hc) < 0.5 * SWITCH_TOL
+        if close:
+            hn += 0.5 * SWITCH_TOL
+            if hn >= b:  # b is past the root and within the tolerance of it
+                break
+        newton = a < hn < b
+        if newton:
+            hc = hn
+        else:
+            den = ga - gb
+            hc = a + (b - a) * (ga / den if den != 0.0 else 0.5)
+            if not (a < hc < b):
+                hc = 0.5 * (a + b)
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
         _rk4_col(Sf, j, t, hc, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
         gc = G1[first, j]
+        dc = _switch_rate(K4, j, first)
         if (gc > 0.0) == (gb > 0.0):
             b = hc
             gb = gc
-            if kept == -1:
-                ga *= 0.5
-            kept = -1
+            if newton:
+                kept = 0
+                if close:  # past the root Newton named, within the tolerance of it
+                    break
+            else:
+                if kept == -1:
+                    ga *= 0.5
+                kept = -1
         else:
             a = hc
             ga = gc
-            if kept == 1:
-                gb *= 0.5
-            kept = 1
+            if newton:
+                kept = 0
+            else:
+                if kept == 1:
+                    gb *= 0.5
+                kept = 1
     if hc != b:
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
