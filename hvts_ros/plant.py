@@ -24,17 +24,24 @@ commands never stop the plant; each is counted by reason (REJECT_REASONS):
   unknown_command  command not HOLD, OPEN or CLOSE;
   bad_target_lift  target_lift not finite, negative, or between 0 and LIFT_MIN;
   stale_sender     ecu_epoch older than the command stream the plant follows;
-  bad_sender       ecu_epoch more than a day ahead of the plant's wall clock (no ECU
-                   started then: a stray peer that would otherwise take the valve over);
+  bad_sender       ecu_epoch more than EPOCH_SKEW_NS (5 s) ahead of the plant's wall clock
+                   (no ECU starts in the future: a stray peer that would otherwise take the
+                   valve over);
   out_of_order     sequence not greater than the last accepted one of the same epoch;
-  sequence_jump    sequence more than SEQUENCE_WINDOW past the last accepted one (a stray
-                   number that would lock every later real command out);
+  sequence_jump    sequence further past the last accepted one than the stream can have sent
+                   since it (COMMAND_BURST + max_command_rate x the sim time since): a stray
+                   number that would lock every later real command out, while a stream cut
+                   off for any time is followed again;
   too_far_ahead    execution_time more than max_command_horizon after the plant time;
   valve_fault      an OPEN or HOLD while the plant is in its safe state;
   rate_limited     more than max_command_rate commands per second of sim time for this
-                   valve beyond a burst of COMMAND_BURST: a flood's excess, refused on
-                   arrival before any other work, so that it cannot starve the plant (or
-                   the other plants of its process) of time for the crank states.
+                   valve beyond a burst of COMMAND_BURST: a flood's excess, refused after a
+                   few comparisons and before any work on the valve, so that it cannot starve
+                   the plant (or the other plants of its process) of time for the crank
+                   states. Only a command that would be taken uses the budget: a flood of
+                   commands refused for another reason costs the ECU's stream nothing.
+A refused command changes no state but the counts of commands received and refused: no
+sequence, newest stamp, rate budget, epoch or history of commands heard.
 Every command for this valve is counted once on arrival (commands_received; a lone plant
 hears the ECU's commands through two readers, the second copy is a duplicate). A command lost
 in transport shows as a gap in the sequence of the stream followed (one ecu_epoch: the
@@ -44,8 +51,15 @@ place in time (its time passed: a missed deadline, and 'superseded', not applied
 command has taken effect since);
 the plant also reports the newest (ecu_epoch, sequence) heard, which a lockstep crank
 compares with what the ECU says it sent before it advances the clock.
+A jump in the sequence is taken (commands lost on the way), and the commands below it come
+as late ones; a second command under the number of a jump not yet followed by its successor
+is taken too (one of the two is a stray's, and this one comes with the stream that filled
+the gap), so that no single stray number in reach locks the ECU's commands out.
 The command stream is identified by its ecu_epoch (the sending ECU's start time): a
-later epoch takes the valve over (a restarted ECU starts again at sequence 1). A
+later epoch takes the valve over (a restarted ECU starts again at sequence 1), logged at
+ERROR naming both epochs. When the new stream is silent for one engine cycle while the
+previous one still sends (a stray sender's single command), the plant goes back to the
+previous stream, ERROR, and refuses the silent epoch from then on. A
 command whose time has passed is applied at once and counted as a missed deadline.
 
 Solenoid-driver watchdog (driver_watchdog [s], as real drivers do on a bus timeout):
@@ -78,8 +92,10 @@ Fault injection (FAULTS, for testing the ECU's monitoring):
 Join: a plant that starts while the clock is already running joins it at rest on its
 seat. With a start gate (the adapter's `gate` argument: why the plant's topics are not
 yet heard) it waits for its listeners. On a running clock (t > 0) it joins only once
-its streams agree: the newest command heard for its valve (through either reader) was
-sent within two clock ticks of the time t of the crank state in hand. It then starts at the previous clock
+its streams agree: one of the newest commands taken for its valve (through either reader)
+was sent within two clock ticks of the time t of the crank state in hand, and the step from
+the previous crank state is a plausible tick (at most max_crank_step: the plant integrates
+it at the join). It then starts at the previous clock
 time (one tick back), so that a command due within the current tick is applied on
 time. (A reliable DDS reader that matched a writer late holds back that writer's
 samples until the earlier ones are repaired, so for a while after a start one stream
@@ -111,8 +127,10 @@ REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'bad_tar
                   'bad_sender', 'out_of_order', 'sequence_jump', 'too_far_ahead', 'valve_fault',
                   'rate_limited')
 LIFT_MIN = 1.5e-3          # [m] smallest partial-lift target (0: full lift)
-SEQUENCE_WINDOW = 1 << 16  # [1] largest step of sequence within one epoch
-EPOCH_AHEAD_NS = 86_400 * 10**9  # [ns] an ecu_epoch further ahead of the wall clock is refused
+EPOCH_SKEW_NS = 5 * 10**9  # [ns] an ecu_epoch further ahead of the plant's wall clock is refused
+RECENT_STAMPS = 8          # [1] send stamps of the newest commands taken, for the join
+ABANDONED_KEPT = 8         # [1] command streams left for their silence, refused from then on
+NOTES_KEPT = 16            # [1] log lines of commands kept for the next tick
 BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
 SEEN_KEPT = 128             # [1] commands remembered per stream, so that a copy through the other reader is
                             #     known (2.6 s of one valve's commands at 3000 rpm, 1.1 s at 7000)
@@ -232,7 +250,12 @@ class PlantCore:
         self._reached_t = 0.0        # sim_time of the last status [s]
         self.watchdog_closes = 0
         self.takeovers = 0
-        self.last_command_stamp = -math.inf  # newest send stamp of this valve's commands, either reader [s]
+        self.stamps: deque = deque(maxlen=RECENT_STAMPS)  # send stamps of the newest commands taken [s]
+        self._prev = None            # (ecu_epoch, last sequence, plant time of it) followed before the last takeover
+        self._abandoned: deque = deque(maxlen=ABANDONED_KEPT)  # epochs left for their silence
+        self._unconfirmed = None     # sequence of the last jump taken, until its successor comes
+        self._accepted_t = 0.0       # plant time of the last command taken into the stream followed [s]
+        self._notes: list = []       # Log lines of commands, for the next tick
         self.before_join: list = []  # (command, stamp) heard before joining, the newest BEFORE_JOIN_KEPT
         self._seen: dict = {}        # ecu_epoch -> {sequence: (command, times)} heard, the newest SEEN_KEPT
         self.prev_clock = math.nan   # the crank state time before the current one (before joining) [s]
@@ -322,69 +345,65 @@ class PlantCore:
 
     def _heard(self, cmd, stamp: float, wall_ns: int | None = None) -> str | None:
         """A command of this valve, through either reader: counted once (commands_received), the
-        second copy of the same command (same ecu_epoch, sequence, command and times) is a
-        'duplicate'. A different command under a number already heard goes on, to be refused."""
-        if math.isfinite(stamp):  # (whichever reader brought it: the join waits for the stream)
-            self.last_command_stamp = max(self.last_command_stamp, stamp)
+        second copy of a command taken (same ecu_epoch, sequence, command and times) is a
+        'duplicate'. A different command under a number already heard goes on, to be refused.
+        A refused command changes nothing but the counts of commands received and refused."""
         epoch, seq = int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence)
-        content = (cmd.command, cmd.execution_time, cmd.target_lift)
+        seen = self._seen.get(epoch)
+        if seen is not None and seen.get(seq) == (cmd.command, cmd.execution_time, cmd.target_lift):
+            return 'duplicate'
+        self.commands_received += 1
+        why = self._malformed(cmd, epoch, wall_ns)
+        if why:
+            return self._reject(why)
+        if not self.joined:
+            self._remember(cmd, epoch, seq, stamp)
+            self._keep(cmd, stamp)
+            return 'before_join'
+        return self._command(cmd, stamp)
+
+    def _malformed(self, cmd, epoch: int, wall_ns: int | None) -> str | None:
+        """The reason a command is refused whatever the plant's state, or None."""
+        if not math.isfinite(cmd.execution_time):
+            return 'nonfinite_time'
+        if cmd.command not in COMMAND_U:
+            return 'unknown_command'
+        lift = cmd.target_lift
+        if not (math.isfinite(lift) and (lift == 0.0 or LIFT_MIN <= lift)):
+            return 'bad_target_lift'
+        if epoch > (time.time_ns() if wall_ns is None else wall_ns) + EPOCH_SKEW_NS:
+            return 'bad_sender'  # no ECU starts in the future
+        return None
+
+    def _remember(self, cmd, epoch: int, seq: int, stamp: float):
+        """A command taken (kept for the join, or into the stream followed): known, so that its
+        copy through the other reader is a duplicate, and its send stamp heard for the join."""
         seen = self._seen.get(epoch)
         if seen is None:  # per stream, so that a flood of another one cannot push this one's out
             seen = self._seen[epoch] = {}
             if len(self._seen) > SEEN_STREAMS:
                 del self._seen[min(e for e in self._seen if e != self.epoch and e != epoch)]
-        if seen.get(seq) == content:
-            return 'duplicate'
-        seen[seq] = content
+        seen[seq] = (cmd.command, cmd.execution_time, cmd.target_lift)
         if len(seen) > SEEN_KEPT:
             del seen[next(iter(seen))]  # the oldest
-        self.commands_received += 1
-        return self._command(cmd, stamp, wall_ns)
+        if math.isfinite(stamp):  # (whichever reader brought it: the join waits for the stream)
+            self.stamps.append(stamp)
 
-    def _command(self, cmd, stamp: float, wall_ns: int | None = None) -> str | None:
-        if not self.joined:
-            self._keep(cmd, stamp)
-            return 'before_join'
+    def _command(self, cmd, stamp: float) -> str | None:
+        """A well-formed command once joined (or replayed at the join)."""
         t = cmd.execution_time
-        if not math.isfinite(t):
-            return self._reject('nonfinite_time')
         if t < self.t_join:
             self.ignored_before_join += 1  # for a time before this plant ran: not for us
             return 'ignored_before_join'
-        if cmd.command not in COMMAND_U:
-            return self._reject('unknown_command')
-        lift = cmd.target_lift
-        if not (math.isfinite(lift) and (lift == 0.0 or LIFT_MIN <= lift)):
-            return self._reject('bad_target_lift')
-        epoch = int(getattr(cmd, 'ecu_epoch', 0))
-        wall_ns = time.time_ns() if wall_ns is None else wall_ns
-        if epoch > wall_ns + EPOCH_AHEAD_NS:
-            return self._reject('bad_sender')
-        if self.epoch is not None and epoch < self.epoch:
-            return self._reject('stale_sender')
         if t > self.valve.t + self.settings['max_command_horizon']:
             return self._reject('too_far_ahead')
-        # a well-formed command of a current stream: heard (a gap in the sequence of the newest
-        # stream is commands lost on the way; the ECU numbers each valve's commands 1, 2, 3, ...)
-        seq = int(cmd.sequence)
-        h_epoch, h_seq = self.heard
-        filled = False
-        if epoch > h_epoch:
-            self.heard = (epoch, seq)
-            self._missing.clear()
-        elif epoch == h_epoch and h_seq < seq <= h_seq + SEQUENCE_WINDOW:
-            self.lost_commands += seq - h_seq - 1
-            self._missing.update(range(max(h_seq + 1, seq - MISSING_KEPT), seq))
-            if len(self._missing) > 2 * MISSING_KEPT:  # (trimmed seldom: a flood passes here)
-                self._missing = {s for s in self._missing if s >= seq - MISSING_KEPT}
-            self.heard = (epoch, seq)
-        elif epoch == h_epoch and seq in self._missing:
-            # counted lost, and come after all (behind later ones: the other reader, or a repair)
-            self._missing.discard(seq)
-            self.lost_commands -= 1
-            filled = True
-        # the rate limit (a token bucket on sim time): a flood's excess is refused here, before
-        # any work on the valve
+        epoch, seq = int(getattr(cmd, 'ecu_epoch', 0)), int(cmd.sequence)
+        how = self._in_stream(epoch, seq)
+        if how in REJECT_REASONS:
+            return self._reject(how)
+        # the rate limit (a token bucket on sim time), on the commands that would be taken: a
+        # flood's excess is refused here, before any change, and a flood of refused commands
+        # costs the stream followed nothing
         now = self.valve.t
         if now > self._tokens_t:
             self._tokens = min(float(COMMAND_BURST),
@@ -393,27 +412,99 @@ class PlantCore:
         if self._tokens < 1.0:
             return self._reject('rate_limited')
         self._tokens -= 1.0
-        same = self.epoch is not None and epoch == self.epoch
-        # late: counted lost and come after all, behind later ones; it takes its place in time
-        late = filled and same
-        if not late:
-            if same and cmd.sequence <= self.last_seq:
-                return self._reject('out_of_order')
-            if same and cmd.sequence > self.last_seq + SEQUENCE_WINDOW:
-                return self._reject('sequence_jump')
+        # of the stream followed from here on: heard (the lockstep's handshake), numbered
+        self._remember(cmd, epoch, seq, stamp)
+        self._follow(how, epoch, seq)
         if self.fault and cmd.command != Command.CLOSE:
             return self._reject('valve_fault')
-        if late:
+        if how in ('late', 'again'):
             # its time passed and a later command has taken effect since: applying it would undo that one
             if t < self.valve.t and any(t < c.execution_time <= self.valve.t for c in self.commands_in_force):
                 self.missed += 1
                 return 'superseded'
-        else:
-            if not same:
-                self.takeovers += self.epoch is not None
-                self.epoch = epoch
-            self.last_seq = cmd.sequence
         return self._apply(cmd, t, epoch)
+
+    def _jump_allowed(self, since: float) -> float:
+        """The largest step of sequence a stream can have made since plant time `since`: the
+        commands the rate limit lets through in that time (a gap of lost commands, however long
+        the stream was cut off, is no larger; a stray number far ahead is)."""
+        return COMMAND_BURST + max(0.0, self.valve.t - since) * self.settings['max_command_rate']
+
+    def engine_cycle(self) -> float:
+        """One engine cycle at the newest crank speed [s] (driver_watchdog while it stands)."""
+        s = self.crank.latest
+        return 4 * math.pi / s.speed if s is not None and s.speed > 1.0 else self.settings['driver_watchdog']
+
+    def _in_stream(self, epoch: int, seq: int) -> str:
+        """How a command of (epoch, seq) stands to the stream followed: 'first' (none followed),
+        'takeover' (a later epoch), 'fallback' (the stream followed before the last takeover, the
+        new one silent for an engine cycle), 'next' (a later sequence), 'late' (one counted lost,
+        come after all), 'again' (another command under the number of a jump not yet followed by
+        its successor), or the reason it is refused."""
+        if self.epoch is None or epoch > self.epoch:
+            if epoch in self._abandoned:
+                return 'stale_sender'  # a stream left because it fell silent while another sent
+            return 'first' if self.epoch is None else 'takeover'
+        if epoch < self.epoch:
+            prev = self._prev
+            if (prev is not None and epoch == prev[0] and self.valve.t - self._accepted_t > self.engine_cycle()
+                    and prev[1] < seq <= prev[1] + self._jump_allowed(prev[2])):
+                return 'fallback'
+            return 'stale_sender'
+        if seq <= self.last_seq:
+            if seq in self._missing:
+                return 'late'
+            # a second command under the number a jump took, its successor not yet heard: one of
+            # the two is a stray's (an ECU numbers each command once), and this one comes with
+            # the stream that filled the gap below it
+            return 'again' if seq == self._unconfirmed else 'out_of_order'
+        if seq - self.last_seq > self._jump_allowed(self._accepted_t):
+            return 'sequence_jump'
+        return 'next'
+
+    def _follow(self, how: str, epoch: int, seq: int):
+        """A command taken into the stream followed: its numbering (a gap in the sequence is
+        commands lost on the way; the ECU numbers each valve's commands 1, 2, 3, ...)."""
+        if how == 'late':  # counted lost, and come after all (behind later ones: the other reader, or a repair)
+            self._missing.discard(seq)
+            self.lost_commands -= 1
+            return
+        if how == 'again':
+            self._unconfirmed = None
+            return
+        self._unconfirmed = None
+        if how == 'next':
+            last = self.last_seq
+            if seq > last + 1:
+                self._unconfirmed = seq  # a jump, until its successor comes
+            self.lost_commands += seq - last - 1
+            self._missing.update(range(max(last + 1, seq - MISSING_KEPT), seq))
+            if len(self._missing) > 2 * MISSING_KEPT:  # (trimmed seldom)
+                self._missing = {s for s in self._missing if s >= seq - MISSING_KEPT}
+        else:
+            old = self.epoch
+            if how == 'takeover':
+                self.takeovers += 1
+                self._prev = (old, self.last_seq, self._accepted_t)
+                self._note(ERROR, f'{self.valve_id}: command stream taken over: ecu_epoch {epoch} replaces '
+                                  f'{old} at t = {self.valve.t:.6f} s ({self.takeovers} takeovers; a restarted '
+                                  'ECU, or a second sender on this valve\'s topic)')
+            elif how == 'fallback':
+                self._abandoned.append(old)
+                self._prev = None
+                self._note(ERROR, f'{self.valve_id}: command stream ecu_epoch {old} silent for '
+                                  f'{self.valve.t - self._accepted_t:.4f} s while ecu_epoch {epoch} still sends: '
+                                  f'back to ecu_epoch {epoch} (epoch {old} refused from now on)')
+            self.epoch = epoch
+            self._missing.clear()
+        self.last_seq = seq
+        self.heard = (epoch, seq)
+        self._accepted_t = self.valve.t
+
+    def _note(self, level: int, text: str):
+        """A log line for the next tick (commands have no Tick of their own)."""
+        if len(self._notes) < NOTES_KEPT:
+            self._notes.append(Log(level, text, 1.0))
 
     def _apply(self, cmd, t: float, epoch: int) -> str | None:
         """An accepted command into the valve's queue at its time (at once if it has passed: a
@@ -464,6 +555,14 @@ class PlantCore:
         """One crank state at sim time t [s] (angle [rad], speed and set point [rad/s],
         acceleration [rad/s^2]); gate: why the plant's listeners are not all there yet (None:
         they are, or no gate). Integrates up to t once joined."""
+        out = self._on_crank(t, angle, speed, setpoint, gate, acceleration)
+        if self._notes:  # (what the commands since the last tick have to say)
+            out.logs[:0] = self._notes
+            out.alarm = out.alarm or any(n.level == ERROR for n in self._notes)
+            self._notes = []
+        return out
+
+    def _on_crank(self, t, angle, speed, setpoint, gate, acceleration) -> Tick:
         out = Tick()
         if not math.isfinite(t):
             self.crank_states_refused += 1
@@ -533,19 +632,23 @@ class PlantCore:
         self.commands_in_force.clear()
         self.driver = (0.0, Command.CLOSE)
         self.epoch, self.last_seq = None, -1
-        self.last_command_stamp = -math.inf
+        self._prev = self._unconfirmed = None
+        self.stamps.clear()
 
     def _begin(self, out: Tick, t: float, gate: str | None) -> bool:
         """False while the plant waits to join."""
         if self.joined:
             return True
-        if t > self.prev_clock:
+        step = self.settings['max_crank_step']
+        if 0.0 < t - self.prev_clock <= step:  # (a stray stamp far ahead is no clock tick)
             self.clock_tick = min(self.clock_tick, t - self.prev_clock)
         t_prev, self.prev_clock = self.prev_clock, t
         if gate:
             out.logs.append(Log(OK, f'{self.valve_id}: waiting to join until its topics are heard: {gate}', 2.0))
             return False  # not yet heard: do not join (the lockstep goes on without this plant)
-        if t > 0.0 and not (0.0 < t - t_prev < 1.5 * self.clock_tick and self.streams_agree(t)):
+        # (joined at t_prev, integrated up to t: a step of at most max_crank_step, as once joined)
+        if t > 0.0 and not (0.0 < t - t_prev < 1.5 * self.clock_tick and t - t_prev <= step
+                            and self.streams_agree(t)):
             out.logs.append(Log(OK, f'{self.valve_id}: waiting to join the running clock (t = {t:.4f} s) '
                                     'until its command and crank streams agree with it', 2.0))
             return False
@@ -564,10 +667,13 @@ class PlantCore:
         return True
 
     def streams_agree(self, t: float) -> bool:
-        """True when the valve's command stream and the crank states agree: the newest
-        command heard was sent within two clock ticks (the shortest step seen between crank
-        states) of t, the time of the crank state in hand: neither stream is held back."""
-        return abs(self.last_command_stamp - t) <= 2.0 * self.clock_tick + 1e-9
+        """True when the valve's command stream and the crank states agree: one of the newest
+        commands taken (RECENT_STAMPS, through either reader) was sent within two clock ticks
+        (the shortest step seen between crank states) of t, the time of the crank state in
+        hand: neither stream is held back. (Not the newest stamp ever heard: one stray stamp
+        far ahead would keep the plant from joining for good.)"""
+        limit = 2.0 * self.clock_tick + 1e-9
+        return any(abs(s - t) <= limit for s in self.stamps)
 
     def _driver_watchdog(self, out: Tick, t: float):
         """CLOSE at driver_watchdog after the last OPEN or HOLD in force, if no command came."""

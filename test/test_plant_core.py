@@ -430,3 +430,167 @@ def test_a_repeated_crank_state_is_answered_with_a_status_and_changes_nothing():
     assert p.valve.t == t and len(p.crank.states) == n_states and p.samples_published == samples
     run(p, 0.02)
     assert p.valve.t == pytest.approx(0.02)
+
+
+CYCLE = 0.04  # one engine cycle at 3000 rpm [s]
+
+
+def ecu_cycles(p, cycles, seq, epoch=EPOCH, wall_ns=EPOCH):
+    """The ECU's OPEN (5 ms into each cycle) and CLOSE (4 ms later) for each engine cycle k
+    in `cycles`, sent at the cycle's start, the plant run to its end. Returns (events, the
+    verdicts of the commands, the last sequence sent)."""
+    events, verdicts = [], []
+    for k in cycles:
+        t0 = k * CYCLE
+        if p.valve.t < t0:
+            events += run(p, t0)
+        for command, dt in ((OPEN, 0.005), (CLOSE, 0.009)):
+            seq += 1
+            verdicts.append(p.on_command(cmd(command, t0 + dt, seq, epoch=epoch, cycle=k), t0, wall_ns=wall_ns))
+        events += run(p, t0 + CYCLE)
+    return events, verdicts, seq
+
+
+def stream_state(p):
+    """Everything of the plant a command can change, but the counts of commands received and
+    refused (and the valve's commands queued)."""
+    import copy
+    skip = ('commands_received', 'rejected_by', 'valve', 'crank', 'pending', 'params')
+    state = {k: copy.deepcopy(v) for k, v in vars(p).items() if k not in skip}
+    return state, (list(p.valve._cmd_t), list(p.valve._cmd_u), p.valve.t)
+
+
+REFUSED = [('nonfinite_time', dict(t=math.nan)), ('unknown_command', dict(command=7)),
+           ('bad_target_lift', dict(lift=0.5e-3)), ('bad_sender', dict(epoch=EPOCH + 3600 * 10**9)),
+           ('stale_sender', dict(epoch=EPOCH - 1)), ('out_of_order', dict(seq=1)),
+           ('sequence_jump', dict(seq=2 + 65536)), ('sequence_jump', dict(seq=2**64 - 1)),
+           ('too_far_ahead', dict(t=1e6)), ('unknown_valve', dict(vid='cyl1_exhaust1'))]
+
+
+@pytest.mark.parametrize('reason, bad', REFUSED, ids=[f'{r}-{i}' for i, (r, _) in enumerate(REFUSED)])
+def test_a_refused_command_changes_no_state(reason, bad):
+    """A refused command, whatever its reason and its send stamp, changes nothing but the
+    counts of commands received and refused: no sequence, newest stamp, rate budget, epoch or
+    history; a stream goes on exactly as without it."""
+    p = joined()
+    _, verdicts, seq = ecu_cycles(p, range(2), 0)
+    assert verdicts == [None] * 4
+    before = stream_state(p)
+    assert before == stream_state(p)  # (comparable)
+    fields = dict(command=OPEN, t=p.valve.t + 0.01, seq=seq + 1, vid='cyl1_intake1', epoch=EPOCH, lift=0.0)
+    fields.update(bad)
+    c = cmd(fields['command'], fields['t'], fields['seq'], vid=fields['vid'], epoch=fields['epoch'],
+            lift=fields['lift'])
+    assert p.on_command(c, 1e9, wall_ns=EPOCH) == reason
+    assert stream_state(p) == before
+    events, verdicts, _ = ecu_cycles(p, range(2, 5), seq)
+    assert verdicts == [None] * 6 and len(events) == 3 and p.lost_commands == 0
+
+
+def test_a_stray_sequence_in_the_window_of_the_ecus_stream_cannot_lock_the_valve_out():
+    """One command with the ECU's epoch and sequence last + 65536: more than the stream can
+    have sent since its last command (the rate limit's commands in that time), refused; a
+    stray step the stream could have made (last + 20) is taken, and the ECU's next commands,
+    counted lost by it, are taken as come late: every cycle actuates."""
+    p = joined()
+    _, _, seq = ecu_cycles(p, range(2), 0)
+    assert p.on_command(cmd(CLOSE, p.valve.t + 0.03, seq + 65536), wall_ns=EPOCH) == 'sequence_jump'
+    events, verdicts, seq = ecu_cycles(p, range(2, 4), seq)
+    assert verdicts == [None] * 4 and len(events) == 2
+    assert p.on_command(cmd(CLOSE, p.valve.t + 0.03, seq + 20), wall_ns=EPOCH) is None
+    events, verdicts, seq = ecu_cycles(p, range(4, 16), seq)
+    assert verdicts == [None] * 24 and len(events) == 12 and p.rejected == 1
+    # a stream cut off for 100 s resumes 20000 commands further on: followed again
+    run(p, p.valve.t + 100.0, tick=0.05)
+    events, verdicts, _ = ecu_cycles(p, range(math.ceil(p.valve.t / CYCLE) + 1, math.ceil(p.valve.t / CYCLE) + 3),
+                                     seq + 20000)
+    assert verdicts == [None] * 4 and len(events) == 2
+
+
+def test_an_epoch_from_the_future_is_refused_and_a_takeover_by_a_silent_stream_falls_back():
+    """An ecu_epoch 1 h ahead of the plant's wall clock is refused (bad_sender). One command of
+    an epoch 1 s ahead (within the skew) takes the valve over, logged at ERROR naming both
+    epochs; the new stream stays silent while the ECU's still sends: after one engine cycle
+    the plant goes back to the ECU's stream, refuses the stray epoch from then on, and a
+    restarted ECU still takes over."""
+    p = joined()
+    _, _, seq = ecu_cycles(p, range(2), 0)
+    assert p.on_command(cmd(OPEN, p.valve.t + 0.01, 1, epoch=EPOCH + 3600 * 10**9), wall_ns=EPOCH) == 'bad_sender'
+    stray = EPOCH + 10**9
+    assert p.on_command(cmd(CLOSE, p.valve.t + 0.002, 1, epoch=stray), wall_ns=EPOCH) is None
+    assert p.epoch == stray and p.takeovers == 1
+    tick = p.on_crank(p.valve.t + 0.005, 0.0, W, W)
+    (note,) = [g for g in tick.logs if 'taken over' in g.text]
+    assert note.level == ERROR and str(stray) in note.text and str(EPOCH) in note.text and tick.alarm
+    events, verdicts, seq = ecu_cycles(p, range(3, 8), seq)
+    assert p.epoch == EPOCH and verdicts.count(None) >= 8 and len(events) >= 4
+    assert events[-1].cycle == 7 and events[-1].ecu_epoch == EPOCH
+    assert p.on_command(cmd(OPEN, p.valve.t + 0.01, 2, epoch=stray), wall_ns=EPOCH) == 'stale_sender'
+    restarted = EPOCH + 2 * 10**9
+    events, verdicts, _ = ecu_cycles(p, range(8, 10), 0, epoch=restarted)
+    assert verdicts == [None] * 4 and p.epoch == restarted and p.takeovers == 2 and len(events) == 2
+
+
+def test_the_fallback_to_the_live_stream_is_logged_at_error():
+    p = joined()
+    _, _, seq = ecu_cycles(p, range(2), 0)
+    stray = EPOCH + 10**9
+    assert p.on_command(cmd(CLOSE, p.valve.t + 0.002, 1, epoch=stray), wall_ns=EPOCH) is None
+    logs = []
+    t = p.valve.t
+    for k in range(2, 6):
+        seq += 1
+        p.on_command(cmd(OPEN, k * CYCLE + 0.005, seq), k * CYCLE, wall_ns=EPOCH)
+        while t < (k + 1) * CYCLE - 1e-9:
+            t += 0.005
+            logs += p.on_crank(t, 0.0, W, W).logs
+    (back,) = [g for g in logs if 'back to ecu_epoch' in g.text]
+    assert back.level == ERROR and f'ecu_epoch {stray} silent' in back.text and p.epoch == EPOCH
+
+
+def test_stray_crank_and_command_stamps_cannot_keep_a_plant_off_the_clock():
+    """A crank state stamped 0.001 s makes the plant join a new run; a command refused anyway
+    (NaN execution time) and one kept for the join, both stamped 1e9 s, cannot keep it from
+    joining the running clock again: it actuates again within one engine cycle."""
+    p = joined()
+    _, _, seq = ecu_cycles(p, range(5), 0)
+    assert p.on_crank(0.001, 0.0, W, W).joined is False
+    assert p.on_command(cmd(OPEN, math.nan, 1), 1e9, wall_ns=EPOCH) == 'nonfinite_time'
+    assert p.on_command(cmd(OPEN, 0.5, 1, epoch=EPOCH - 5), 1e9, wall_ns=EPOCH) == 'before_join'
+    t = 5 * CYCLE
+    for k in range(5, 8):  # the running clock and the ECU's stream go on
+        for command, dt in ((OPEN, 0.005), (CLOSE, 0.009)):
+            seq += 1
+            p.on_command(cmd(command, k * CYCLE + dt, seq, cycle=k), k * CYCLE, wall_ns=EPOCH)
+        events = []
+        while t < (k + 1) * CYCLE - 1e-9:
+            t += 0.005
+            events += p.on_crank(t, 0.0, W, W).events
+        if k >= 6:
+            assert p.joined and [e.cycle for e in events] == [k], k
+
+
+def test_a_flood_of_refused_commands_does_not_use_up_the_rate_limit():
+    """10000 commands of the ECU's epoch with sequence 1 (out_of_order): refused, and the
+    ECU's own commands after them are taken, not rate_limited."""
+    p = joined()
+    _, _, seq = ecu_cycles(p, range(2), 0)
+    for _ in range(10000):
+        assert p.on_command(cmd(OPEN, p.valve.t + 0.01, 1), wall_ns=EPOCH) == 'out_of_order'
+    events, verdicts, _ = ecu_cycles(p, range(2, 5), seq)
+    assert verdicts == [None] * 6 and len(events) == 3 and p.rejected_by['rate_limited'] == 0
+
+
+def test_a_rejoin_cannot_integrate_past_max_crank_step():
+    """A crank state stamped 0.001 s (a new run), one command, then one stamped 1e6 s: the plant
+    does not join the new clock by integrating 1e6 s (it died with MemoryError); it joins the
+    clock that goes on from there, at rest."""
+    p = joined()
+    run(p, 0.02)
+    p.on_crank(0.001, 0.0, W, W)
+    p.on_command(cmd(OPEN, 0.002, 1), 0.001, wall_ns=EPOCH)
+    tick = p.on_crank(1e6, 0.0, W, W)
+    assert not tick.joined and p.valve.t < 1.0
+    p.on_command(cmd(OPEN, 1e6 + 0.012, 2), 1e6 + 0.005, wall_ns=EPOCH)
+    assert p.on_crank(1e6 + 0.005, 0.0, W, W).joined and p.valve.t == pytest.approx(1e6 + 0.005)
+    assert p.clock_tick == pytest.approx(0.005)
