@@ -216,6 +216,8 @@ ERROR_FAULTS = {'crank_signal_lost', 'supply_pressure_low', 'no_valve_events', '
 HISTORY = 64  # timing errors kept per valve
 DUPLICATE_CLEAR = 4  # events in a row without a duplicate that clear duplicate_valve_events
 SENT_KEPT = 64  # commands kept per valve for the events that answer them (about 20 cycles)
+EVENTS_HELD = 64  # events held per valve until the crank state that may use them (a valve has 1 or 2)
+CYCLE_MAX = 2**64 - 1  # [1] the largest crank cycle (CrankState.cycle, uint64); the count wraps to 0
 
 
 @dataclass(frozen=True)
@@ -1062,6 +1064,9 @@ class EcuCore:
         self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
         self.events_other_epoch = 0    # events answering another ECU's commands (not used)
         self.events_unmatched = 0      # events of this epoch naming no OPEN kept (not used)
+        self.events_held: dict[str, deque] = {vid: deque() for vid in self.valves}  # until they may be used
+        self.events_refused = 0        # events with a time that is not finite, or far after the clock
+        self.events_dropped = 0        # events held longest, dropped for newer ones (EVENTS_HELD)
         self.faults: dict[str, dict[str, str]] = {}   # kind -> {valve or 'crank': message}
         self.fault_counts: dict[str, int] = {}        # kind -> times raised
         self._last_watch = None
@@ -1092,6 +1097,36 @@ class EcuCore:
                 v.set_lift_map(new[lifts])
             v.set_gas(self.gas_cylinder, new)
         self._apply_map(self.rpm)
+
+    def configure(self, changes: dict, apply: bool = True):
+        """Check (and with apply, make) run-time changes: timing-map entries (DEFAULT_MAP),
+        MONITOR and LOOP settings and closed_loop; other names are not the core's and are left
+        alone. ParameterError naming the first bad value, and nothing changed. What the check
+        (apply=False) accepts, the apply makes: the same checks, every one before any change."""
+        tmap = {k: list(v) if hasattr(v, '__len__') and not isinstance(v, str) else v
+                for k, v in changes.items() if k in DEFAULT_MAP}
+        if tmap:
+            new = validate_timing_map(dict(self.map, **tmap))
+            for v in self.valves.values():  # (the reach of a partial lift: the valve's own branch)
+                v.check_lift_map(new[f'{v.kind}_lift'])
+        for k, v in changes.items():
+            if k in MONITOR:
+                check_number(k, v, *MONITOR[k][1:4])
+            elif k in LOOP:
+                self.check_loop(k, v)
+            elif k == 'closed_loop' and not isinstance(v, bool):
+                raise ParameterError(k, v, 'true or false')
+        if not apply:
+            return
+        if tmap:
+            self.set_timing_map(tmap)
+        for k, v in changes.items():
+            if k in MONITOR:
+                self.set_monitor(k, v)
+            elif k in LOOP:
+                self.set_loop(k, v)
+            elif k == 'closed_loop':
+                self.closed_loop = v
 
     def set_monitor(self, name: str, value: float):
         _, lo, hi, unit, _ = MONITOR[name]
@@ -1252,7 +1287,7 @@ class EcuCore:
         [s, monotonic]. Returns the commands to send."""
         out = EcuOutput([], [])
         self.last_crank_wall = time.monotonic() if now is None else now
-        if not math.isfinite(t):
+        if not math.isfinite(t) or not (isinstance(cycle, (int, np.integer)) and 0 <= cycle <= CYCLE_MAX):
             self.crank_states_refused += 1
             return out
         if t < self.last_clock - 1e-9:  # the clock went back: a new run
@@ -1345,10 +1380,44 @@ class EcuCore:
         # the engine cycle of the target angle: the next one when the target lies behind the
         # crank (with the lead a command can be sent in the cycle before its target's)
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
+        cycle &= CYCLE_MAX  # (the count wraps, as a uint64 counter does)
         return EcuCommand(v.valve_id, v.cylinder, Command(command), exec_time, v.seq, self.epoch, cycle,
                           target, target_lift, now)
 
     # events -----------------------------------------------------------------------
+    def hold_event(self, e) -> bool:
+        """Hold a valve event until the crank state that may use it (take_events). Refused
+        (False, counted as events_refused) for a valve of another engine, a seating time that
+        is not finite or more than max_crank_step after the newest crank state (no plant has
+        integrated that far), so that no event is held for good; at most EVENTS_HELD per valve
+        are held (a valve has one or two waiting), the oldest dropped for a newer one."""
+        q = self.events_held.get(getattr(e, 'valve_id', None))
+        t = getattr(e, 'seating_time', math.nan)
+        if q is None or not isinstance(t, (int, float)) or not math.isfinite(t) or (
+                math.isfinite(self.last_clock) and t > self.last_clock + self.mon['max_crank_step']):
+            self.events_refused += 1
+            return False
+        if len(q) >= EVENTS_HELD:
+            q.popleft()
+            self.events_dropped += 1
+        q.append(e)
+        return True
+
+    def take_events(self, cut: float) -> list[FaultChange]:
+        """The events held that seated at or before sim time `cut`, to on_event in the order of
+        their seating times (then valve ids); returns the fault changes."""
+        ready = []
+        for q in self.events_held.values():
+            if any(e.seating_time <= cut for e in q):
+                ready += [e for e in q if e.seating_time <= cut]
+                keep = [e for e in q if e.seating_time > cut]
+                q.clear()
+                q.extend(keep)
+        out: list[FaultChange] = []
+        for e in sorted(ready, key=lambda e: (e.seating_time, e.valve_id)):
+            out += self.on_event(e)
+        return out
+
     def on_event(self, e) -> list[FaultChange]:
         """One valve event (a ValveEvent, or anything with its fields); returns the fault changes.
         Its commands are found by (ecu_epoch, sequence) among those sent (see the module
@@ -1451,6 +1520,8 @@ class EcuCore:
                   ('crank_states_refused', str(self.crank_states_refused)),
                   ('events_of_other_epoch', str(self.events_other_epoch)),
                   ('events_unmatched', str(self.events_unmatched)),
+                  ('events_refused', str(self.events_refused)),
+                  ('events_dropped', str(self.events_dropped)),
                   ('ecu_epoch', str(self.epoch))]
         values += [(f'rail_pressure_pa/{rid}', f'{tr.newest[1]:.0f}') for rid, tr in sorted(self.rails.items())]
         values += [(f'{k}/{key}', text) for k, d in sorted(self.faults.items()) for key, text in sorted(d.items())]

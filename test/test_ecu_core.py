@@ -445,3 +445,79 @@ def test_an_ecu_left_behind_by_the_clock_follows_it_again():
         t = 3.0 + k * 0.005
         sent += core.on_crank(t, ((t - 3.0) * w) % (4 * math.pi), w, w).commands
     assert core.crank_states_refused == 1 and sent and min(c.execution_time for c in sent) > 3.0
+
+
+def test_a_crank_cycle_at_the_uint64_limit_wraps_and_a_cycle_out_of_range_is_refused():
+    """A crank state with cycle 2^64-1: the commands for the next cycle carry cycle 0 (the
+    count wraps as the uint64 field does; 2^64 killed the ECU with OverflowError when
+    published); a cycle outside [0, 2^64-1] is refused and counted."""
+    eng = CoreEngine(rpm=3000)
+    eng.cycle = 2**64 - 1
+    eng.run_cycles(1)
+    cycles = {c.cycle for c in eng.commands}
+    assert cycles and all(0 <= c <= 2**64 - 1 for c in cycles) and 0 in cycles
+    core = EcuCore(1, 2)
+    w = 2 * math.pi * 50.0
+    for bad in (2**64, -1, 1.5):
+        assert core.on_crank(0.0, 0.0, w, w, bad).commands == []
+    assert core.crank_states_refused == 3
+
+
+ACCEPTED_CHANGES = [{'intake_lift': [4e-3] * 4}, {'exhaust_open_deg': [500.0, 490.0, 480.0, 470.0]},
+                    {'loop_gain': 0.5}, {'slow_spool_factor': 2.0}, {'closed_loop': False},
+                    {'intake_lift': (3e-3, 3e-3, 3e-3, 3e-3)}, {'use_sim_time': True}]
+REFUSED_CHANGES = [({'intake_lift': [0.01] * 4}, "'intake_lift[0]'", '0.01'),
+                   ({'intake_lift': [4e-3] * 4, 'loop_gain': math.nan}, "'loop_gain'", 'nan'),
+                   ({'intake_close_deg': [5.0] * 4}, "'intake_close_deg[0]'", '5.0'),
+                   ({'closed_loop': 'yes'}, "'closed_loop'", 'yes')]
+
+
+@pytest.mark.parametrize('changes', ACCEPTED_CHANGES, ids=[next(iter(c)) for c in ACCEPTED_CHANGES])
+def test_what_the_parameter_check_accepts_the_apply_makes(changes):
+    core = EcuCore(1, 2)
+    core.configure(changes, apply=False)
+    core.configure(changes)
+    for k, v in changes.items():
+        if k in DEFAULT_MAP:
+            assert core.map[k] == list(v)
+    assert core.gain == changes.get('loop_gain', 0.8) and core.closed_loop == changes.get('closed_loop', True)
+
+
+@pytest.mark.parametrize('changes, name, value', REFUSED_CHANGES, ids=[n for _, n, _ in REFUSED_CHANGES])
+def test_a_run_time_change_beyond_reach_is_refused_by_the_check_and_changes_nothing(changes, name, value):
+    """intake_lift = [0.01] * 4 lies inside the declared range but beyond the reach of the
+    HOLD branch (4.68 mm): refused by the check (it passed it, and the apply raised and ended
+    the ECU), naming the parameter, the value and the reach; nothing changes."""
+    core = EcuCore(1, 2)
+    before = (dict(core.map), core.gain, core.closed_loop, dict(core.mon))
+    for apply in (False, True):
+        with pytest.raises(ParameterError) as ei:
+            core.configure(changes, apply=apply)
+        assert name in str(ei.value) and value in str(ei.value)
+        assert (core.map, core.gain, core.closed_loop, core.mon) == before
+
+
+def test_events_with_times_out_of_reach_are_refused_and_the_held_events_are_bounded():
+    """100000 events seated at +inf (or NaN, or far after the clock) are refused at the
+    boundary, none held; valid events are held at most EVENTS_HELD per valve and handed on
+    in the order of their seating times."""
+    from hvts_ros.schema import ValveEventData
+    core = EcuCore(1, 2)
+    w = 2 * math.pi * 50.0
+    core.on_crank(1.0, 0.0, w, w)
+    ev = ValveEventData(valve_id='cyl1_intake1', opening_time=0.9, closing_time=0.95)
+    for t in (math.inf, math.nan, -math.inf, 1e9) * 25000:
+        assert not core.hold_event(dataclasses.replace(ev, seating_time=t))
+    assert core.events_refused == 100000 and not any(core.events_held.values())
+    assert not core.hold_event(dataclasses.replace(ev, valve_id='cyl9_intake1', seating_time=0.96))
+    for k in range(ecu_mod.EVENTS_HELD + 10):
+        assert core.hold_event(dataclasses.replace(ev, seating_time=0.5 + 1e-3 * (ecu_mod.EVENTS_HELD + 10 - k)))
+    assert len(core.events_held['cyl1_intake1']) == ecu_mod.EVENTS_HELD and core.events_dropped == 10
+    assert core.hold_event(dataclasses.replace(ev, valve_id='cyl1_exhaust1', seating_time=0.6001))
+    seen = []
+    core.on_event = lambda e: seen.append((e.seating_time, e.valve_id)) or []
+    core.take_events(0.6)
+    assert seen == sorted(seen) and len(seen) == ecu_mod.EVENTS_HELD
+    core.take_events(math.inf)
+    assert seen[-1] == (0.6001, 'cyl1_exhaust1') and not any(core.events_held.values())
+    assert dict(core.health()[2])['events_refused'] == '100001'

@@ -177,7 +177,8 @@ def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
         ecu_map = dict(g.ecu.map)
         bad_ecu = [dict(intake_close_deg=[5.0, 5.0, 5.0, 5.0]), dict(timing_map_rpm=[1.0, 1.0, 2.0, 3.0]),
                    dict(exhaust_open_deg=[NAN, 490.0, 480.0, 470.0]), dict(supply_pressure_min=-1.0),
-                   dict(cylinders=2), dict(intake_lift=[0.5e-3] * 4), dict(lead_time=0.001)]
+                   dict(cylinders=2), dict(intake_lift=[0.5e-3] * 4), dict(intake_lift=[0.01] * 4),
+                   dict(lead_time=0.001)]
         for values in bad_ecu:
             (r,) = g.set_params(g.ecu, **values)
             assert not r.successful and list(values)[0].split('[')[0] in r.reason, (values, r.reason)

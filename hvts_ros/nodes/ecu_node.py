@@ -30,10 +30,10 @@ from hvts_msgs.msg import CrankState, EcuProgress, RailState, SolenoidCommand, V
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..ecu import DEFAULT_MAP, LOOP, MONITOR, EcuCore, validate_timing_map
+from ..ecu import DEFAULT_MAP, LOOP, MONITOR, EcuCore
 from ..model.params import ParameterError, ValveParams
 from ..rail import DEFAULT_RAIL_ID
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC, check_number,
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC,
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, declare, declare_gas_load, result, s_to_stamp,
@@ -67,7 +67,6 @@ class EcuNode(Node):
         self._throttle = LogThrottle()
         self._destroyed = False
         self.events_in = dict.fromkeys(self.core.valves, 0)  # events taken in per valve
-        self.pending_events: list = []  # events held until the crank state that may use them
         self.last_stamp = None          # stamp of the last crank state acted on
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
         self.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, self._on_event, RELIABLE)
@@ -97,29 +96,14 @@ class EcuNode(Node):
     map = property(lambda self: self.core.map)
 
     def _check(self, params):
-        try:
-            changes = {p.name: list(p.value) if p.name in DEFAULT_MAP and hasattr(p.value, '__len__')
-                       and not isinstance(p.value, str) else p.value for p in params}
-            validate_timing_map(dict(self.core.map, **{k: v for k, v in changes.items() if k in DEFAULT_MAP}))
-            for k, v in changes.items():
-                if k in MONITOR:
-                    check_number(k, v, *MONITOR[k][1:4])
-                elif k in LOOP:
-                    self.core.check_loop(k, v)
+        try:  # (the core's own check, so that what it accepts the apply makes)
+            self.core.configure({p.name: p.value for p in params}, apply=False)
         except ParameterError as exc:
             return result(str(exc))
         return result(None)
 
     def _apply(self, params):
-        changes = {p.name: p.value for p in params}
-        self.core.set_timing_map({k: list(v) for k, v in changes.items() if k in DEFAULT_MAP})
-        for k, v in changes.items():
-            if k in MONITOR:
-                self.core.set_monitor(k, v)
-            elif k in LOOP:
-                self.core.set_loop(k, v)
-            elif k == 'closed_loop':
-                self.core.closed_loop = bool(v)
+        self.core.configure({p.name: p.value for p in params})
 
     def _emit(self, out):
         for c in out.commands:
@@ -166,17 +150,12 @@ class EcuNode(Node):
         event of the plants' integration up to the previous tick (EcuProgress), and an event of
         the integration up to t seats less than one tick before t: the events used at t are
         then the same in every run, whatever the order of arrival (sorted by seating time)."""
-        if not self.pending_events:
+        if not any(self.core.events_held.values()):
             return
         tick = self.core.tick if math.isfinite(self.core.tick) else 0.0
         new_run = self.last_stamp is not None and t < stamp_to_s(self.last_stamp)
         cut = math.inf if new_run else t - 2.0 * tick + 1e-12
-        ready = sorted((e for e in self.pending_events if e.seating_time <= cut),
-                       key=lambda e: (e.seating_time, e.valve_id))
-        if ready:
-            self.pending_events = [e for e in self.pending_events if e.seating_time > cut]
-            for e in ready:
-                self._faults(self.core.on_event(e))
+        self._faults(self.core.take_events(cut))
 
     def _rail_ids(self) -> list:
         """rail_ids (read-only): the supply rails to follow. Typed here, not by rclpy: an empty
@@ -199,9 +178,8 @@ class EcuNode(Node):
         self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
 
     def _on_event(self, e: ValveEvent):
-        if e.valve_id in self.events_in:
+        if self.core.hold_event(e):  # (refused at the boundary: not held, not counted)
             self.events_in[e.valve_id] += 1
-        self.pending_events.append(e)
         self._progress()
 
     def destroy_node(self):
