@@ -13,7 +13,8 @@ against these thresholds (see verdict()): missed command deadlines <= --max-miss
 crank overruns <= --max-overruns; worst timing error from cycle 2 on <=
 --max-timing-error [deg CA]; every valve actuating exactly once in each complete
 engine cycle (cycles 1 .. N-2 of N: the first cannot be commanded within the ECU's
-lead time, the last is cut by the stop); in realtime mode, a real-time factor >=
+lead time, the last is cut by the stop; at least one complete cycle, so --cycles >= 3:
+nothing measured is no PASS); in realtime mode, a real-time factor >=
 --min-rtf x --real-time-factor; and a recorder that lived to the end. FAIL is
 logged at ERROR on stderr, written to summary.json (`verdict`, `verdict_reasons`,
 `thresholds`) and ends the command with exit code 1.
@@ -23,7 +24,9 @@ second, from /proc), the bench's own (the observer, or every node in process) in
 in summary.json `cpu_cores` and one printed line.
 
 The output folder is held by one bench at a time (an flock on --out/.hvts_bench.lock;
-a second bench is refused with exit code 2, naming the holder's pid). The previous
+a second bench is refused with exit code 2, naming the holder's pid). Every argument
+is checked first (cli.cmd_bench, EngineGraph.check_arguments): a refused one touches
+nothing in --out. The previous
 run's outputs (bag, events.csv, summary.json, plots) are removed before a run, except
 a bag that some process still has open (it is recording there: refused, exit 2). The
 ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; the engine
@@ -91,7 +94,10 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
             reasons.append(f'worst timing error {w:.3f} deg CA from cycle 2 on (--max-timing-error '
                            f'{limits["max_timing_error_deg"]:g})')
     got, want = summary['actuations'], summary['actuations_expected']
-    if got != want or summary['actuation_faults']:
+    if not want:  # nothing measured is no PASS
+        reasons.append(f'no actuation checked: {summary["cycles"]} cycles leave no complete cycle '
+                       '(cycles 1 .. cycles-2) to count actuations in (--cycles 3 at least)')
+    elif got != want or summary['actuation_faults']:
         faults = summary['actuation_faults']
         reasons.append(f'{got} of {want} actuations in cycles 1..{summary["cycles"] - 2} (one per valve and '
                        f'cycle): {", ".join(faults[:4])}{" ..." if len(faults) > 4 else ""}')

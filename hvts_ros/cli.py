@@ -27,20 +27,54 @@ def _load_params(args) -> ValveParams:
     return ValveParams.from_mapping(sets, base=base)
 
 
+def _params_file(args) -> ValveParams:
+    """_load_params, a bad params file named as the flag the user typed."""
+    try:
+        return _load_params(args)
+    except ParameterError as exc:
+        if exc.name == 'params_file':
+            raise ParameterError('--params', exc.value, exc.allowed, exc.reason) from None
+        raise
+
+
+def _out_folder(flag: str, path) -> Path:
+    """The output folder `path`, created and writable, or ParameterError naming `flag`
+    (before any work, so that an unwritable --out costs no run and prints no traceback)."""
+    import os
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(flag, str(path), 'a folder that can be created', exc.strerror or str(exc)) from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ParameterError(flag, str(path), 'a folder this user can write into', 'permission denied')
+    return out
+
+
+def _written(flag: str, path, write):
+    """write(), an OSError of it (a full disk, say) one line naming `flag`."""
+    try:
+        return write()
+    except OSError as exc:
+        raise ParameterError(flag, str(path), 'a place the output can be written to',
+                             exc.strerror or str(exc)) from None
+
+
 def cmd_simulate(args) -> int:
     from .model.integrator import SAMPLE_COLUMNS
     from .model.simulate import simulate, summary
-    params = _load_params(args)
+    params = _params_file(args)
+    if args.out:
+        _out_folder('--out', Path(args.out).parent)
     run = simulate(params, duration=args.duration, open_at=args.open_at,
                    switching_time=args.switching_time)
     if args.out:
         import numpy as np
         out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
         cols = ['t', 'spool_position', 'p_a', 'p_b', 'p_supply', 'lift', 'velocity', 'supply_energy']
         idx = [SAMPLE_COLUMNS.index(c) for c in cols]
-        np.savetxt(out, run.samples[:, idx], delimiter=',', header=','.join(cols), comments='',
-                   fmt='%.9g')
+        _written('--out', out, lambda: np.savetxt(out, run.samples[:, idx], delimiter=',', header=','.join(cols),
+                                                  comments='', fmt='%.9g'))
     if args.summary:
         print(json.dumps(summary(run)))
     elif not args.out:
@@ -52,7 +86,8 @@ def cmd_simulate(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
-    for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles, 1, 10**6),
+    # (--cycles: the verdict checks the complete cycles 1 .. cycles-2, one at least)
+    for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles, 3, 10**6),
                                 ('--rpm', args.rpm, 100.0, 9000.0),
                                 ('--real-time-factor', args.real_time_factor, 1e-3, 100.0),
                                 ('--max-missed', args.max_missed, 0, 10**9),
@@ -87,17 +122,26 @@ def cmd_bench(args) -> int:
     if args.plants_per_process > 1 and not args.processes:
         raise ParameterError('--plants-per-process', args.plants_per_process,
                              '1 without --processes (in one process every node already shares it)')
+    flags = {'rail': '--rail', 'plants_per_process': '--plants-per-process', 'gas_load': '--gas-load',
+             'cylinders': '--cylinders', 'params_file': '--params', 'namespace': '--namespace'}
     try:
+        # every argument checked before anything in --out is touched: a refused one leaves the
+        # previous result alone
+        from .harness import EngineGraph
+        EngineGraph.check_arguments(args.cylinders, args.valves_per_cylinder, args.namespace, args.rail,
+                                    None, args.processes, args.plants_per_process, args.params)
+        if args.params:
+            ValveParams.from_yaml(args.params).validate()
         return run_bench(args)
     except ParameterError as exc:  # the harness names its arguments: name them as the flags
-        if exc.name in ('rail', 'plants_per_process', 'gas_load', 'cylinders'):
-            raise ParameterError('--' + exc.name.replace('_', '-'), exc.value, exc.allowed, exc.reason) from None
+        if exc.name in flags:
+            raise ParameterError(flags[exc.name], exc.value, exc.allowed, exc.reason) from None
         raise
 
 
 def cmd_sweep(args) -> int:
     from .sweep import parse_vary, sweep, write
-    params = _load_params(args)
+    params = _params_file(args)
     try:
         rpms = [float(r) for r in args.rpm.split(',') if r.strip()]
     except ValueError:
@@ -107,15 +151,18 @@ def cmd_sweep(args) -> int:
     vary = parse_vary(args.vary) if args.vary else None
     if vary and len(rpms) != 1:
         raise ParameterError('--rpm', args.rpm, 'one speed with --vary')
+    out = _out_folder('--out', args.out)
     rows = sweep(params, rpms, vary)
-    for path in write(rows, Path(args.out)):
+    for path in _written('--out', out, lambda: write(rows, out)):
         print(path)
     return 0
 
 
 def cmd_figures(args) -> int:
     from .figures import make_figures
-    numbers = make_figures(args.out, _load_params(args))
+    params = _params_file(args)
+    _out_folder('--out', args.out)
+    numbers = _written('--out', args.out, lambda: make_figures(args.out, params))
     for key, fig in numbers['figures'].items():
         print(f'{args.out}/{fig["png"]}  {fig["title"]}')
     return 0

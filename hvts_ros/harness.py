@@ -169,6 +169,23 @@ class Observed:
 
 
 class EngineGraph:
+    @classmethod
+    def check_arguments(cls, cylinders=4, valves_per_cylinder=4, namespace='/', rail='none', rail_params=None,
+                        processes=False, plants_per_process=1, params_file=None):
+        """ParameterError for the arguments an EngineGraph with them would refuse (the valves,
+        the namespace, the supply rails and the hosting, the params file's rail section),
+        before anything starts: a caller can check them before it changes anything."""
+        g = cls.__new__(cls)
+        g.ids = valve_ids(cylinders, valves_per_cylinder)
+        g.namespace = engine_namespace(namespace)
+        g._rails(rail, rail_params, processes, plants_per_process, params_file)
+        g._check_plants_per_process(plants_per_process)
+
+    def _check_plants_per_process(self, plants_per_process):
+        if not (isinstance(plants_per_process, int) and 1 <= plants_per_process <= len(self.ids)):
+            raise ParameterError('plants_per_process', plants_per_process,
+                                 f'an integer in [1, {len(self.ids)}]')
+
     def __init__(self, cylinders=4, valves_per_cylinder=4, rpm=3000.0, mode='lockstep',
                  processes=False, domain_id=None, plant_params=None, tick_period=0.005,
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
@@ -179,9 +196,7 @@ class EngineGraph:
         self.namespace = ns = engine_namespace(namespace)
         self.rails = self._rails(rail, rail_params, processes, plants_per_process, params_file)
         self.processes = processes
-        if not (isinstance(plants_per_process, int) and 1 <= plants_per_process <= len(self.ids)):
-            raise ParameterError('plants_per_process', plants_per_process,
-                                 f'an integer in [1, {len(self.ids)}]')
+        self._check_plants_per_process(plants_per_process)
         self.plants_per_process = plants_per_process
         self.procs: list[subprocess.Popen] = []
         self.log_dir = None  # stderr of each node process (removed on close unless HVTS_KEEP_LOGS)
@@ -341,6 +356,10 @@ class EngineGraph:
         if rail == 'engine' and processes and plants_per_process < len(self.ids):
             raise ParameterError('rail', rail, f"'engine' with every valve in one process (plants_per_process "
                                  f">= {len(self.ids)}), or 'process' (one rail per plant container)")
+        from .model.equations import NB
+        if (rail == 'engine' or not processes) and len(self.ids) > NB:
+            raise ParameterError('rail', rail, f"'process' (with plant containers of at most {NB} valves) or 'none' "
+                                 f'for {len(self.ids)} valves', f'one rail integrates at most {NB} valves')
         if rail == 'engine' or not processes:
             return {'rail': list(self.ids)}
         return {f'rail{i // plants_per_process + 1}': self.ids[i:i + plants_per_process]

@@ -87,18 +87,70 @@ def test_verdict_thresholds():
     assert (n, want) == (5, 6) and len(faults) == 2  # cyl1_intake1 missing in cycle 1, exhaust twice in 2
     ok, reasons = verdict(dict(base, actuations=n, actuation_faults=faults), rows, limits)
     assert not ok and '5 of 6 actuations' in reasons[0]
+    # nothing measured is no PASS: 0 of 0 actuations (--cycles 1 and 2 passed so)
+    for cycles in (1, 2):
+        n, want, faults = count_actuations(rows, ids, cycles)
+        ok, reasons = verdict(dict(base, cycles=cycles, actuations=n, actuations_expected=want,
+                                   actuation_faults=faults), rows, limits)
+        assert (n, want) == (0, 0) and not ok and 'no actuation checked' in reasons[-1], reasons
 
 
-def test_bad_options_are_refused_and_every_option_has_help_with_its_default():
-    p = bench('--valves-per-cylinder', 3, '--cycles', 1)  # it ran 2 per cylinder
+PREVIOUS = {'bag/bag.mcap': b'old bag', 'events.csv': b'old events', 'summary.json': b'{}',
+            'lift_vs_crank_angle.png': b'old plot'}
+REFUSED_BENCH = [(['--processes', '--plants-per-process', 4, '--cycles', 4], "'--rail'"),  # 16 valves, one rail
+                 (['--cylinders', 16, '--cycles', 4], "'--rail'"),  # 64 valves on one rail of at most 32
+                 (['--params', 'no_such_file.yaml', '--cycles', 4], "'--params'"),
+                 (['--cycles', 2], "'--cycles'"), (['--cycles', 1], "'--cycles'")]
+
+
+@pytest.mark.parametrize('argv, flag', REFUSED_BENCH, ids=[' '.join(map(str, a)) for a, _ in REFUSED_BENCH])
+def test_a_refused_argument_leaves_the_previous_result_alone(tmp_path, domain_id, argv, flag):
+    """Every argument is checked before anything in --out is touched: the earlier bag, tables
+    and plots survive a refusal (exit 2, one line naming the flag typed, no traceback)."""
+    out = tmp_path / 'out'
+    for name, data in PREVIOUS.items():
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_bytes(data)
+    p = subprocess.run([*HVTS, 'bench', *map(str, argv), '--out', str(out), '--domain-id', str(domain_id)],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 2 and flag in p.stderr and 'Traceback' not in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and 'removing' not in p.stdout, p.stdout + p.stderr
+    assert {name: (out / name).read_bytes() for name in PREVIOUS} == PREVIOUS
+
+
+@pytest.mark.parametrize('command', [['figures'], ['sweep', '--rpm', '3000'], ['simulate', '--duration', '0.01']],
+                         ids=['figures', 'sweep', 'simulate'])
+def test_an_unwritable_out_is_one_line_naming_the_flag(tmp_path, command):
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('')
+    target = blocker / 'sub' / ('x.csv' if command[0] == 'simulate' else 'folder')
+    p = subprocess.run([*HVTS, *command, '--out', str(target)], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path)
+    assert p.returncode == 2 and "'--out'" in p.stderr and 'Traceback' not in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_a_bad_params_file_is_named_as_the_flag(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('plant_node: [unclosed\n')
+    for command in (['simulate'], ['sweep', '--rpm', '3000', '--out', str(tmp_path / 's')]):
+        p = subprocess.run([*HVTS, *command, '--params', str(bad)], capture_output=True, text=True, timeout=120,
+                           cwd=tmp_path)
+        assert p.returncode == 2 and "'--params'" in p.stderr and "parameter 'params_file'" not in p.stderr, p.stderr
+
+
+def test_bad_options_are_refused_and_every_option_has_help_with_its_default(tmp_path):
+    out = tmp_path / 'out'
+    p = bench('--valves-per-cylinder', 3, '--cycles', 3, '--out', out)  # it ran 2 per cylinder
     assert p.returncode == 2 and '--valves-per-cylinder' in p.stderr and 'Traceback' not in p.stderr
-    p = bench('--max-timing-error', 'nan')
+    p = bench('--max-timing-error', 'nan', '--out', out)
     assert p.returncode == 2 and "'--max-timing-error'" in p.stderr
-    p = bench('--namespace', '/engine a', '--cycles', 1)
+    p = bench('--namespace', '/engine a', '--cycles', 3, '--out', out)
     assert p.returncode == 2 and "'--namespace'" in p.stderr and 'Traceback' not in p.stderr
     # one rail for the engine cannot span four plant containers: named as the flag, before any node
-    p = bench('--processes', '--plants-per-process', 4, '--cycles', 1)
+    p = bench('--processes', '--plants-per-process', 4, '--cycles', 3, '--out', out)
     assert p.returncode == 2 and "'--rail'" in p.stderr and "'process'" in p.stderr and 'Traceback' not in p.stderr
+    assert not out.exists()  # refused before anything was made
     from hvts_ros.cli import build_parser
     ap = build_parser()
     subs = next(a for a in ap._actions if a.__class__.__name__ == '_SubParsersAction')
@@ -169,15 +221,15 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
     first = _start_long_bench(tmp_path / 'a', domain_id)
     try:
         # the same folder: refused, and the first bench's bag is left alone (it was deleted)
-        p = bench('--cylinders', 1, '--cycles', 2, '--out', tmp_path / 'a', '--domain-id', domain_id + 1, timeout=60)
+        p = bench('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'a', '--domain-id', domain_id + 1, timeout=60)
         assert p.returncode == 2 and 'in use by another hvts bench' in p.stderr, p.stderr
         assert f'pid {first.pid}' in p.stderr
         assert (tmp_path / 'a' / 'bag').is_dir()
         # the same domain: refused
-        p = bench('--cylinders', 1, '--cycles', 2, '--out', tmp_path / 'b', '--domain-id', domain_id, timeout=60)
+        p = bench('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'b', '--domain-id', domain_id, timeout=60)
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
         # ROS_DOMAIN_ID is honoured as well
-        p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '2', '--out', str(tmp_path / 'c')],
+        p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '3', '--out', str(tmp_path / 'c')],
                            env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)), capture_output=True, text=True,
                            timeout=60)
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
@@ -272,7 +324,7 @@ def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
     with open(out / 'bag' / 'bag.mcap', 'wb') as f:  # as a recorder started by hand would hold it
         f.write(b'\x89MCAP0\r\n')
         f.flush()
-        p = bench('--cylinders', 1, '--cycles', 2, '--out', out, timeout=60)
+        p = bench('--cylinders', 1, '--cycles', 3, '--out', out, timeout=60)
         assert p.returncode == 2 and 'is being written by process' in p.stderr and str(os.getpid()) in p.stderr, \
             p.stderr
         assert (out / 'bag' / 'bag.mcap').exists()
