@@ -386,7 +386,8 @@ class EngineGraph:
         core = RailCore(rail_id, self.rail_params, valve_ids=list(ids))
         node = Node('rail', context=self.ctx, namespace=self.namespace)
         self._add(node)
-        core.on_step = RailPublisher(node, core).publish
+        self.rail_publisher = RailPublisher(node, core)
+        core.on_step = self.rail_publisher.publish
         self.rail = core
         return core
 
@@ -701,6 +702,8 @@ class EngineGraph:
         stop_procs([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
         for n in getattr(self, 'plants', []):
             n.finish(0.0)  # the executor spins below; no need to wait for acknowledgements
+        if getattr(self, 'rail_publisher', None) is not None:
+            self.rail_publisher.publish(flush=True)
         if self.nodes:
             try:
                 end = time.monotonic() + 0.3  # let the observer and the recorder drain

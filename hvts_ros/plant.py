@@ -230,7 +230,6 @@ class PlantCore:
         self.pending: list[np.ndarray] = []
         self.next_publish = self.settings['publish_period']
         self.next_status = 0.0
-        self._events_at_status = -1
         self.samples_published = 0
         self.batches = 0
         self.events_published = 0
@@ -764,10 +763,9 @@ class PlantCore:
     def _status_data(self, t: float, force: bool = False) -> PlantStatusData | None:
         period = self.settings['status_period']
         if period > 0.0 and not force:
-            if t < self.next_status and self.events_published == self._events_at_status:
+            if t < self.next_status:
                 return None
             self.next_status = t + period
-            self._events_at_status = self.events_published
         # lockstep: the plant has reached the clock when it sits on the last grid point before it
         reached = self._reached_t = t if t - self.valve.t < self.valve.dt else self.valve.t
         return PlantStatusData(valve_id=self.valve_id, sim_time=reached,

@@ -44,11 +44,14 @@ class RailCore:
     rail_id: str = DEFAULT_RAIL_ID
     params: RailParams = field(default_factory=RailParams)
     sample_decimation: int = 10      # every n-th grid point published, as the plants do [1]
+    publish_period: float = 0.02     # sim time between RailState batches, as the plants' default [s]
     bank: RailBank | None = None
     valve_ids: list = field(default_factory=list)
     samples_published: int = 0
     min_pressure: float = math.inf   # lowest rail pressure so far [Pa]
     on_step: object = None           # called after each step of the rail (publish its batch)
+    _pending: list = field(default_factory=list, repr=False)  # decimated rows not yet in a batch
+    _next_publish: float = -math.inf  # sim time from which the pending rows go out [s]
 
     def __post_init__(self):
         if not isinstance(self.rail_id, str) or not self.rail_id.isidentifier():
@@ -64,20 +67,40 @@ class RailCore:
             self.bank.after_step = lambda: self.on_step() if self.on_step is not None else None
         return self.bank
 
-    def take_batch(self) -> RailBatch | None:
-        """The rail samples since the last call at the sample decimation (None if there are none);
-        min_pressure is taken over the samples the bank kept (every grid point that a valve's or
-        the rail's decimation keeps)."""
+    def take_batch(self, flush: bool = False) -> RailBatch | None:
+        """The rail samples since the last batch at the sample decimation, once they reach
+        publish_period of sim time past the last batch (or at once with flush, at shut-down):
+        None while they do not. A batch is one run: rows from before the clock went back (a new
+        run) go out at once, before the new run's. min_pressure is taken over the samples the
+        bank kept (every grid point that a valve's or the rail's decimation keeps)."""
         if self.bank is None:
             return None
         rows = self.bank.take_rail_samples()
-        if len(rows) == 0:
+        if len(rows):
+            self.min_pressure = min(self.min_pressure, float(rows[:, CR_P].min()))
+            k = np.round(rows[:, CR_T] / self.bank.dt).astype(np.int64)
+            rows = rows[k % self.sample_decimation == 0]
+        if len(rows):
+            if self._pending and rows[0, CR_T] <= self._pending[-1][-1, CR_T]:  # a new run
+                out = self._batch()
+                self._pending = [rows]
+                self._next_publish = float(rows[0, CR_T]) + self.publish_period
+                return out
+            if not self._pending and not math.isfinite(self._next_publish):
+                self._next_publish = float(rows[0, CR_T]) + self.publish_period
+            self._pending.append(rows)
+        if not self._pending or (not flush and self._pending[-1][-1, CR_T] < self._next_publish - 1e-12):
             return None
-        self.min_pressure = min(self.min_pressure, float(rows[:, CR_P].min()))
-        k = np.round(rows[:, CR_T] / self.bank.dt).astype(np.int64)
-        rows = rows[k % self.sample_decimation == 0]
-        if len(rows) == 0:
+        t_last = float(self._pending[-1][-1, CR_T])
+        while self._next_publish <= t_last + 1e-12:
+            self._next_publish += self.publish_period
+        return self._batch()
+
+    def _batch(self) -> RailBatch | None:
+        if not self._pending:
             return None
+        rows = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._pending = []
         b = RailBatch(self.rail_id, list(self.valve_ids), self.samples_published,
                       self.bank.dt * self.sample_decimation, rows)
         self.samples_published += len(rows)

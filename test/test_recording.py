@@ -298,6 +298,6 @@ def test_unwritable_bag_path_and_out_folder_are_one_line_errors(tmp_path, domain
                        env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)))
     assert p.returncode == 2 and 'Traceback' not in p.stderr, p.stderr
     assert "'bag_path'" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
-    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'bench', '--out', f'{ro}/out', '--cycles', '1'],
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'bench', '--out', f'{ro}/out', '--cycles', '3'],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and 'Traceback' not in p.stderr and "'--out'" in p.stderr, p.stderr

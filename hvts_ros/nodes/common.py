@@ -17,6 +17,15 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE)
 
 
+
+def doubles(row) -> 'array.array':
+    """A contiguous float64 row as array.array('d') (the generated setters' fast path for a
+    float64[] field; a list is checked element by element)."""
+    import array
+    a = array.array('d')
+    a.frombytes(row.tobytes())
+    return a
+
 def s_to_stamp(t: float, msg_type=None):
     """Seconds -> builtin_interfaces/Time."""
     from builtin_interfaces.msg import Time

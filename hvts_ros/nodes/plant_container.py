@@ -77,9 +77,11 @@ def plant_container():
                                    fanout=True, parameter_overrides=[Parameter('valve_id', value=vid)],
                                    cli_args=['--ros-args', '-r', f'__ns:={plant_namespace(vid, ns)}']))
         plants = nodes[1:]
-        if rail is not None:  # its samples go out after each step of the rail
+        if rail is not None:  # its samples go out after each step of the rail that completes a batch
             rail.valve_ids = list(ids)
-            rail.on_step = RailPublisher(boot, rail).publish
+            pub = RailPublisher(boot, rail)
+            rail.on_step = pub.publish
+            boot.finish = lambda ack_timeout=1.0: pub.publish(flush=True)  # the last, partial batch
 
         def on_crank(msg):  # one subscription for the process: each plant takes the state in turn
             for p in plants:

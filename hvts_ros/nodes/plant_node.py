@@ -11,7 +11,7 @@ state per clock tick; a plant does not subscribe to the clock, which halves the 
 it takes per tick) and <engine>/<valve_id>/solenoid_command (its own). Out: ValveState batches on
 <engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
 on <engine>/valve_events, PlantStatus on <engine>/plant_status after every clock tick (or
-every status_period of sim time and after each event, when the crank runs in real time),
+every status_period of sim time, when the crank runs in real time: the events carry their own message),
 health on /diagnostics (status hvts/plant/<valve_id>, prefixed with the engine namespace
 outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
 
@@ -23,7 +23,6 @@ join the clock only once the state topic has n subscriptions and the event topic
 """
 from __future__ import annotations
 
-import array
 import time
 
 import numpy as np
@@ -40,7 +39,8 @@ from ..plant import FAULTS, REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
-from .common import RELIABLE, LogThrottle, declare, declare_gas_load, result, s_to_stamp, stamp_to_s, steady_clock
+from .common import (RELIABLE, LogThrottle, declare, declare_gas_load, doubles, result, s_to_stamp, stamp_to_s,
+                     steady_clock)
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -60,14 +60,6 @@ def history_reader(node: Node, topic: str, callback):
     """The reader of the ECU's command history on topic (COMMAND_HISTORY_QOS)."""
     return node.create_subscription(SolenoidCommand, topic, callback, COMMAND_HISTORY_QOS,
                                     event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
-
-
-def _doubles(row: np.ndarray) -> array.array:
-    """A contiguous float64 row as array.array('d') (the generated setters' fast path; a
-    list is checked element by element)."""
-    a = array.array('d')
-    a.frombytes(row.tobytes())
-    return a
 
 
 class PlantNode(Node):
@@ -191,7 +183,7 @@ class PlantNode(Node):
         m.header.stamp = s_to_stamp(b.stamp)
         cols = np.ascontiguousarray(b.samples.T)
         for name, c in SAMPLE_COLUMN.items():
-            setattr(m, name, _doubles(cols[c]))
+            setattr(m, name, doubles(cols[c]))
         self.state_pub.publish(m)
 
     def _changes(self, params) -> dict:

@@ -2,12 +2,13 @@
 (used by plant_container and by the harness's in-process plants)."""
 from __future__ import annotations
 
+import numpy as np
 from hvts_msgs.msg import RailState
 
 from ..model.params import RailParams, prefixed
 from ..rail import RAIL_COLUMN, RailCore
 from ..schema import rail_state_topic
-from .common import RELIABLE, declare, declare_spec, s_to_stamp
+from .common import RELIABLE, declare, declare_spec, doubles, s_to_stamp
 
 
 def declare_rail(node, sample_decimation: int) -> RailCore | None:
@@ -23,19 +24,22 @@ def declare_rail(node, sample_decimation: int) -> RailCore | None:
 
 
 class RailPublisher:
-    """RailState batches of one rail on <engine>/<rail_id>/state, relative to the node."""
+    """RailState batches of one rail on <engine>/<rail_id>/state, relative to the node: one every
+    RailCore.publish_period of sim time (50 Hz at the default, as the plants' state batches)."""
 
     def __init__(self, node, core: RailCore):
         self.core = core
         self.pub = node.create_publisher(RailState, rail_state_topic(core.rail_id), RELIABLE)
 
-    def publish(self) -> None:
-        b = self.core.take_batch()
+    def publish(self, flush: bool = False) -> None:
+        """The rail's batch, if one is due (RailCore.take_batch); flush: what is pending (at shut-down)."""
+        b = self.core.take_batch(flush)
         if b is None:
             return
         m = RailState(rail_id=b.rail_id, valve_ids=b.valve_ids, first_sample=b.first_sample,
                       sample_period=b.sample_period)
         m.header.stamp = s_to_stamp(b.stamp)
+        cols = np.ascontiguousarray(b.samples.T)
         for name, col in RAIL_COLUMN.items():
-            setattr(m, name, b.samples[:, col].tolist())
+            setattr(m, name, doubles(cols[col]))
         self.pub.publish(m)
