@@ -365,7 +365,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         write_csv(rows, out / 'events.csv')
         summary = summarize(Recording(events=observed), rows)
     actuations, expected, faults = count_actuations(rows, g.ids, args.cycles)
+    import llvmlite.binding
     summary.update(
+        host_cpu=llvmlite.binding.get_host_cpu_name(),  # the host's CPU: speed figures differ between hosts
         mode=args.mode, rpm=args.rpm, processes=bool(args.processes), cycles=args.cycles,
         plants_per_process=g.plants_per_process, domain_id=g.domain_id, namespace=g.namespace,
         valve_ids=list(g.ids),

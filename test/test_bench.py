@@ -36,6 +36,8 @@ def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_clear
     assert s['actuations'] == s['actuations_expected'] == 2 * 2  # 2 valves, complete cycles 1 and 2
     assert s['thresholds']['max_missed'] == 0 and s['thresholds']['max_timing_error_deg'] == 1.0
     assert list(s['cpu_cores']) == ['bench (every node)'] and s['cpu_cores']['bench (every node)'] >= 0
+    import llvmlite.binding
+    assert s['host_cpu'] == llvmlite.binding.get_host_cpu_name() != ''  # speed figures name their host
     # --no-record leaves no older bag or plots beside the new tables
     assert not (out / 'bag').exists() and not (out / 'lift_vs_crank_angle.png').exists()
     assert (out / 'events.csv').stat().st_size > 0

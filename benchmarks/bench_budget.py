@@ -1,0 +1,119 @@
+"""The real-time CPU budget of the default engine, process by process, against the budget of
+docs/performance.md.
+
+Run: .venv/bin/python benchmarks/bench_budget.py [--seconds 60] [--rpm 3000 7000] [--gas none wiebe]
+
+For each engine speed and gas-load setting it runs the default real-time bench as a user would
+(`hvts bench --mode realtime`: 16 valves on one rail, every node its own process, recorded)
+for --seconds of engine time, and reads the CPU of each process (CPU seconds per wall second,
+from the bench's summary.json) and the run's verdict. The kernel's own cost is measured apart,
+in this process, by benchmarks/bench_engine_kernel.py's engine case (16 valves on one rail with
+the gas loads, CPU seconds per simulated second, best of --kernel-repeats). Prints one table per
+run: each row's measured value, its budget and PASS/FAIL, the bench's verdict and the host's
+CPU (llvmlite's name for it: figures differ between hosts). Exits 1 if any row or any run's
+verdict fails. Run it on an otherwise idle machine: CPU shares move with everything else.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+
+# (row, budget at 3000 rpm, budget at 7000 rpm) [cores, or CPU s per simulated s for the kernel]
+BUDGET = (('plant_container', 0.45, 0.55),
+          ('kernel (16 valves, rail, gas loads)', 0.22, 0.28),
+          ('ecu_node', 0.10, 0.12),
+          ('crank_node', 0.05, 0.05),
+          ('recorder_node', 0.10, 0.12),
+          ('bench (observer)', 0.05, 0.05),
+          ('all processes', 0.75, 0.90))
+
+
+def budget_for(row: str, rpm: float) -> float:
+    """The row's budget at rpm: linear between the 3000 and 7000 rpm figures, held outside."""
+    b3, b7 = next((b3, b7) for name, b3, b7 in BUDGET if name == row)
+    f = min(max((rpm - 3000.0) / 4000.0, 0.0), 1.0)
+    return b3 + f * (b7 - b3)
+
+
+def kernel_cost(rpm: float, repeats: int) -> float:
+    sys.path.insert(0, str(HERE))
+    import bench_engine_kernel
+    return min(bench_engine_kernel.case(rpm, True, True, 0.4) for _ in range(repeats))
+
+
+def run_bench(rpm: float, gas: str, seconds: float, out: Path, domain_id: int) -> dict:
+    cycles = max(3, int(math.ceil(seconds * rpm / 120.0)))
+    cmd = [sys.executable, '-m', 'hvts_ros.cli', 'bench', '--mode', 'realtime', '--rpm', str(rpm),
+           '--cycles', str(cycles), '--gas-load', gas, '--out', str(out), '--domain-id', str(domain_id)]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    path = out / 'summary.json'
+    if not path.exists():
+        raise RuntimeError(f'{" ".join(cmd)} wrote no summary (exit {p.returncode}): {p.stderr[-2000:]}')
+    s = json.loads(path.read_text())
+    s['exit_code'] = p.returncode
+    return s
+
+
+def rows_of(summary: dict, kernel: float) -> list[tuple[str, float | None]]:
+    cpu = summary.get('cpu_cores') or {}
+
+    def proc(prefix):
+        vals = [v for k, v in cpu.items() if k.split(' ')[0] == prefix or k == prefix]
+        return sum(vals) if vals else None
+    return [('plant_container', proc('plant_container')),
+            ('kernel (16 valves, rail, gas loads)', kernel),
+            ('ecu_node', proc('ecu_node')),
+            ('crank_node', proc('crank_node')),
+            ('recorder_node', proc('recorder_node')),
+            ('bench (observer)', proc('bench (observer)')),
+            ('all processes', summary.get('cpu_cores_total'))]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seconds', type=float, default=60.0, help='engine time of each run [s] (default: 60)')
+    ap.add_argument('--rpm', type=float, nargs='+', default=[3000.0, 7000.0], help='engine speeds (default: 3000 7000)')
+    ap.add_argument('--gas', nargs='+', default=['none', 'wiebe'], choices=['none', 'wiebe', 'motored'],
+                    help='gas-load settings (default: none wiebe)')
+    ap.add_argument('--kernel-repeats', type=int, default=3, help='kernel measurement repeats, best kept (default: 3)')
+    ap.add_argument('--domain-id', type=int, default=91, help='ROS domain of the runs (default: 91)')
+    ap.add_argument('--out', default=None, help='folder for the runs (default: a temporary folder)')
+    args = ap.parse_args()
+    import llvmlite.binding as llvm
+    host = llvm.get_host_cpu_name()
+    base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix='hvts_budget_'))
+    failed = False
+    print(f'host_cpu {host}; {os.cpu_count()} cores; runs in {base}', flush=True)
+    for rpm in args.rpm:
+        kernel = kernel_cost(rpm, args.kernel_repeats)
+        for gas in args.gas:
+            s = run_bench(rpm, gas, args.seconds, base / f'{rpm:.0f}_{gas}', args.domain_id)
+            print(f'\n{rpm:.0f} rpm, gas load {gas}, {args.seconds:.0f} s recorded: verdict {s.get("verdict")} '
+                  f'(exit {s["exit_code"]}); missed deadlines {s.get("missed_deadlines")}, crank overruns '
+                  f'{s.get("crank_overruns")}, actuations {s.get("actuations")} of {s.get("actuations_expected")}, '
+                  f'worst timing error {s.get("worst_timing_error_deg")} deg; host_cpu {s.get("host_cpu", host)}')
+            if s.get('verdict') != 'PASS':
+                failed = True
+                print('  verdict reasons: ' + '; '.join(s.get('verdict_reasons') or []))
+            print(f'  {"row":38s} {"measured":>9s} {"budget":>7s}  result')
+            for row, value in rows_of(s, kernel):
+                b = budget_for(row, rpm)
+                ok = value is not None and value <= b
+                failed |= not ok
+                shown = 'n/a' if value is None else f'{value:.3f}'
+                print(f'  {row:38s} {shown:>9s} {b:7.2f}  {"PASS" if ok else "FAIL"}', flush=True)
+    print('\nbudget: ' + ('FAIL' if failed else 'PASS'))
+    return 1 if failed else 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
