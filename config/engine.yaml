@@ -46,7 +46,7 @@
     supply_pressure: 15.0e6        # [Pa]
     piston_diameter: 0.010         # [m]
     sample_decimation: 10          # publish every 10th RK4 step (100 us at dt = 10 us)
-    publish_period: 0.02           # [s] a state batch (200 samples at 100 us) every 20 ms of sim time
+    publish_period: 0.05           # [s] a state batch (500 samples at 100 us) every 50 ms of sim time
 
 /**/plant_container:
   ros__parameters:

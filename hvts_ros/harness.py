@@ -243,8 +243,9 @@ class EngineGraph:
         ecu_p.update(ecu_params or {})
         # a plant joins the clock only once the observer (and the recorder) hear it
         plant_p = dict({'start_gate_subscribers': 1 + bool(record),
-                        # in real time the crank needs no per-tick handshake
-                        'status_period': 0.0 if mode == 'lockstep' else 0.05, 'cylinders': cylinders},
+                        # in real time the crank needs no per-tick handshake: 10 Hz statuses
+                        # (the lag check's resolution, against its 0.25 s limit)
+                        'status_period': 0.0 if mode == 'lockstep' else 0.1, 'cylinders': cylinders},
                        # gas_load None: as the params file (or the plant's default, none) has it
                        **({} if gas_load is None else {'gas_load': gas_load}), **(plant_params or {}))
         self.plant_p, self.params_file = plant_p, params_file

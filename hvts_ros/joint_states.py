@@ -5,7 +5,7 @@ position = crank angle in the cycle [rad, 0 <= angle < 4*pi] / valve lift [m];
 velocity = crank speed [rad/s] / valve velocity [m/s]; stamp = the crank tick's sim time [s].
 
 Alignment: the crank publishes its state at every tick, a plant its samples in batches
-(every publish_period of sim time, 20 ms by default, 4 ticks at the default 5 ms), each batch
+(every publish_period of sim time, 50 ms by default, 10 ticks at the default 5 ms), each batch
 after the tick it ends on. A tick is therefore held until every valve has a sample at or after
 its stamp, and is then emitted with each valve's lift and velocity at that stamp (linear
 interpolation between the two samples around it: the sample itself when, as with the default
@@ -18,7 +18,7 @@ each valve that has no sample around its stamp, and those valve ids in `missing`
 
 valve_state_samples() reads the time, lift and velocity arrays straight out of a serialized
 ValveState (CDR, as a raw subscription delivers it): deserializing the whole batch, eight arrays,
-costs several times as much, and the node takes 16 batches every 20 ms of a 16-valve engine.
+costs several times as much, and the node takes 16 batches every 50 ms of a 16-valve engine.
 """
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ class _Samples:
 
     def __init__(self):
         self.batches = deque(maxlen=256)  # (time, lift, velocity) sequences, oldest first (a bound
-        # for a crank that stops while the plants publish: 5 s of batches at 20 ms)
+        # for a crank that stops while the plants publish: 12.8 s of batches at 50 ms)
         self.newest = -math.inf  # time of the newest sample [s]
 
     def add(self, time, lift, velocity):

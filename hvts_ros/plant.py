@@ -142,8 +142,8 @@ SETTINGS = {  # name: (default, lo, hi, unit, description); each takes effect at
     'max_command_horizon': (1.0, 1e-3, 100.0, 's', 'commands further ahead of the plant time are rejected'),
     'status_period': (0.0, 0.0, 10.0, 's', 'sim time between PlantStatus messages; 0: after every '
                       'clock tick (what the lockstep needs)'),
-    'publish_period': (0.02, 1e-4, 1.0, 's', 'sim time between state batches (50 Hz: each message '
-                       'costs every subscriber, whatever its size)'),
+    'publish_period': (0.05, 1e-4, 1.0, 's', 'sim time between state batches (20 Hz: each message '
+                       'costs the plant and every subscriber some 20-50 us of CPU, whatever its size)'),
     'driver_watchdog': (0.5, 1e-3, 100.0, 's', 'sim time without a command after an OPEN or HOLD after '
                         'which the solenoid driver falls back to CLOSE'),
     'max_crank_step': (0.5, 1e-4, 100.0, 's', 'crank states further ahead of the plant time are refused'),

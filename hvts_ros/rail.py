@@ -44,7 +44,7 @@ class RailCore:
     rail_id: str = DEFAULT_RAIL_ID
     params: RailParams = field(default_factory=RailParams)
     sample_decimation: int = 10      # every n-th grid point published, as the plants do [1]
-    publish_period: float = 0.02     # sim time between RailState batches, as the plants' default [s]
+    publish_period: float = 0.0      # sim time between RailState batches [s]; 0: after every step (see RailPublisher)
     bank: RailBank | None = None
     valve_ids: list = field(default_factory=list)
     samples_published: int = 0
@@ -54,6 +54,8 @@ class RailCore:
     _next_publish: float = -math.inf  # sim time from which the pending rows go out [s]
 
     def __post_init__(self):
+        if not (isinstance(self.publish_period, (int, float)) and 0.0 <= self.publish_period <= 1.0):
+            raise ParameterError('rail publish_period', self.publish_period, '[0, 1] s (0: a batch after every step)')
         if not isinstance(self.rail_id, str) or not self.rail_id.isidentifier():
             raise ParameterError('rail_id', self.rail_id, 'a ROS name token (letters, digits, _)')
         self.params.validate()
@@ -92,8 +94,9 @@ class RailCore:
         if not self._pending or (not flush and self._pending[-1][-1, CR_T] < self._next_publish - 1e-12):
             return None
         t_last = float(self._pending[-1][-1, CR_T])
-        while self._next_publish <= t_last + 1e-12:
-            self._next_publish += self.publish_period
+        if self.publish_period > 0.0:
+            self._next_publish += self.publish_period * (math.floor((t_last - self._next_publish) / self.publish_period
+                                                                    + 1e-9) + 1)
         return self._batch()
 
     def _batch(self) -> RailBatch | None:
