@@ -52,6 +52,7 @@ class RailCore:
     on_step: object = None           # called after each step of the rail (publish its batch)
     _pending: list = field(default_factory=list, repr=False)  # decimated rows not yet in a batch
     _next_publish: float = -math.inf  # sim time from which the pending rows go out [s]
+    _last_t: float = -math.inf  # time of the newest row taken from the bank [s]
 
     def __post_init__(self):
         if not (isinstance(self.publish_period, (int, float)) and 0.0 <= self.publish_period <= 1.0):
@@ -83,14 +84,18 @@ class RailCore:
             k = np.round(rows[:, CR_T] / self.bank.dt).astype(np.int64)
             rows = rows[k % self.sample_decimation == 0]
         if len(rows):
-            if self._pending and rows[0, CR_T] <= self._pending[-1][-1, CR_T]:  # a new run
+            if rows[0, CR_T] <= self._last_t:  # the clock went back: a new run
                 out = self._batch()
                 self._pending = [rows]
-                self._next_publish = float(rows[0, CR_T]) + self.publish_period
-                return out
-            if not self._pending and not math.isfinite(self._next_publish):
-                self._next_publish = float(rows[0, CR_T]) + self.publish_period
-            self._pending.append(rows)
+                self._next_publish = self._start(rows) + self.publish_period
+                self._last_t = float(rows[-1, CR_T])
+                if out is not None:
+                    return out
+            else:
+                if not math.isfinite(self._next_publish):
+                    self._next_publish = self._start(rows) + self.publish_period
+                self._pending.append(rows)
+                self._last_t = float(rows[-1, CR_T])
         if not self._pending or (not flush and self._pending[-1][-1, CR_T] < self._next_publish - 1e-12):
             return None
         t_last = float(self._pending[-1][-1, CR_T])
@@ -98,6 +103,10 @@ class RailCore:
             self._next_publish += self.publish_period * (math.floor((t_last - self._next_publish) / self.publish_period
                                                                     + 1e-9) + 1)
         return self._batch()
+
+    def _start(self, rows) -> float:
+        """The time the rows' run starts from: one kept sample before its first [s]."""
+        return float(rows[0, CR_T]) - self.bank.dt * self.sample_decimation
 
     def _batch(self) -> RailBatch | None:
         if not self._pending:

@@ -220,3 +220,50 @@ def test_commands_queued_before_a_later_member_joins_are_kept():
         out = m.advance_to(8e-3)
         assert out.commands_applied == 1
         assert out.samples[-1, C_LIFT] > 1e-3
+
+
+def _rail_core(period):
+    from hvts_ros.rail import RailCore
+    core = RailCore(valve_ids=['cyl1_intake1'], publish_period=period)
+    bank = core.bank_for(ValveParams().dt)
+    m = bank.member(ValveParams(), 10)
+    return core, m
+
+
+@pytest.mark.parametrize('period, per_batch', [(0.0, 1), (0.02, 4)])
+def test_rail_batches_every_publish_period_lose_no_sample(period, per_batch):
+    """RailCore.take_batch: with publish_period 0 a batch after every 5 ms step, with 0.02 s one
+    every 4 steps; the batches' samples follow each other without a gap or a repeat, and the
+    partial batch comes out on a flush. A clock that goes back (a new run) first sends the old
+    run's rows, on their own."""
+    core, m = _rail_core(period)
+    batches = []
+    for k in range(1, 11):
+        m.advance_to(k * 5e-3)
+        b = core.take_batch()
+        if b is not None:
+            batches.append((k, b))
+    assert [k for k, _ in batches] == list(range(per_batch, 11, per_batch))
+    b = core.take_batch(flush=True)
+    if b is not None:
+        batches.append((11, b))
+    t = np.concatenate([b.samples[:, 0] for _, b in batches])
+    assert np.allclose(np.diff(t), 1e-4) and abs(t[-1] - 0.05) < 1e-9 and abs(t[0] - 1e-4) < 1e-9
+    assert [b.first_sample for _, b in batches] == list(np.cumsum([0] + [len(b.samples) for _, b in batches])[:-1])
+    # a new run: back to t = 0
+    m.jump_to(0.0)
+    m.reset()
+    m.advance_to(5e-3)
+    b1 = core.take_batch()
+    if period > 0.0:
+        assert b1 is None  # the new run's first step, not yet a batch
+    m.advance_to(0.03)
+    b2 = core.take_batch()
+    assert b2 is not None and b2.samples[0, 0] > 0.0 and np.all(np.diff(b2.samples[:, 0]) > 0.0)
+
+
+def test_rail_publish_period_out_of_range_is_refused():
+    from hvts_ros.rail import RailCore
+    for bad in (-0.01, 2.0, float('nan'), 'x'):
+        with pytest.raises(ParameterError, match='publish_period'):
+            RailCore(publish_period=bad)
