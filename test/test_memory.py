@@ -50,7 +50,8 @@ def test_the_cores_keep_no_more_per_tick_after_the_warm_up():
     assert grown < 32_000, f'{grown} bytes kept over 4 s of engine time after the warm-up'
     for p in plants.values():
         # the last 512 crank states, the last 64 commands in force, the ticks of one publish period
-        assert len(p.crank.states) <= 512 and len(p.commands_in_force) <= 64 and len(p.pending) <= 4
+        per_batch = round(p.settings['publish_period'] / eng.tick)
+        assert len(p.crank.states) <= 512 and len(p.commands_in_force) <= 64 and len(p.pending) <= per_batch
 
 
 _MAPPED = """
