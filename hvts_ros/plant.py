@@ -83,7 +83,10 @@ on, integration going on, ERROR with the cause.
 
 Fault injection (FAULTS, for testing the ECU's monitoring):
   none            normal valve;
-  supply_loss     the pump's pressure set point falls to 40 % (failing regulator);
+  supply_loss     the valve loses its supply: a lone valve's pump set point falls to 40 %
+                  (failing regulator); a rail-fed valve's supply line is cut off from the
+                  rail (RailValve.set_supply_line: a blocked or broken line), so its
+                  distributor drains the oil left in the line's capacitance;
   slow_spool      the solenoid force falls to 30 % (weak coil): the spool moves late;
   stuck_spool     the spool seizes at its last commanded stop: commands are received but
                   have no effect;
@@ -119,7 +122,7 @@ from .model.cylinder import CylinderParams, pressure_trace
 from .model.equations import S_PA
 from .model.integrator import C_PS, C_T
 from .model.params import ParameterError, ValveParams
-from .model.valve import IntegrationError, Valve
+from .model.valve import IntegrationError, RailBank, Valve
 from .schema import COMMAND_U, ERROR, OK, WARN, Command, PlantStatusData, ValveEventData, check_number
 
 FAULTS = ('none', 'supply_loss', 'slow_spool', 'stuck_spool', 'nonfinite_state')
@@ -218,10 +221,12 @@ class PlantCore:
             raise ParameterError('fault', fault, ', '.join(FAULTS))
         self.fault_mode = fault
         self.params = (params or ValveParams()).validate()
+        self._on_rail = isinstance(bank, RailBank)  # fed by a supply rail, not by a regulator of its own
         # bank: a model.valve.BankPool (or SharedBank) that integrates this valve with the other
         # plants of the process in one kernel call per tick (plant_container); alone, a Valve
         self.valve = (Valve(self._faulty(self.params), decimation=self.decimation) if bank is None
                       else bank.member(self._faulty(self.params), decimation=self.decimation))
+        self._cut_rail_line()
         if fault == 'nonfinite_state':
             self.valve.state[S_PA] = math.nan
         self.gas_load = self._gas_load(gas_load, cylinder, kind, n_cylinders)
@@ -294,12 +299,19 @@ class PlantCore:
         return True
 
     def _faulty(self, params: ValveParams) -> ValveParams:
-        """The parameters the integrator runs with under the injected fault."""
-        if self.fault_mode == 'supply_loss':
+        """The parameters the integrator runs with under the injected fault (supply_loss of a
+        rail-fed valve: _cut_rail_line)."""
+        if self.fault_mode == 'supply_loss' and not self._on_rail:
             return replace(params, supply_pressure=max(0.4 * params.supply_pressure, 1e6))
         if self.fault_mode == 'slow_spool':
             return replace(params, solenoid_force=0.3 * params.solenoid_force)
         return params
+
+    def _cut_rail_line(self) -> None:
+        """supply_loss of a rail-fed valve: its supply line cut off from the rail (the rail's
+        pressure is not the valve's to lower); any other fault: the line open."""
+        if self._on_rail:
+            self.valve.set_supply_line(self.fault_mode != 'supply_loss')
 
     def configure(self, changes: dict, apply: bool = True) -> ValveParams:
         """Check (and with apply, apply) run-time changes: ValveParams fields, fault and
@@ -327,6 +339,7 @@ class PlantCore:
             self.next_publish = min(self.next_publish, self.valve.t + settings['publish_period'])
             self.next_status = min(self.next_status, self.valve.t + settings['status_period'])
             self.valve.set_params(self._faulty(new))
+            self._cut_rail_line()
             self.params = new
             if fault == 'nonfinite_state':
                 self.valve.state[S_PA] = math.nan  # the guard trips on the next step

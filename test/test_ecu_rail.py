@@ -200,3 +200,28 @@ def test_timing_on_a_rail_misses_a_degree_without_the_rail_feedforward():
     worst, median = _rail_run(7000, 1, ff=False)
     print(f'7000 rpm on one rail without the rail feed-forward: worst / median {worst:.3f} / {median:.3f} deg')
     assert worst > 1.0
+
+
+def test_supply_loss_on_a_rail_cuts_the_valve_off_the_rail():
+    """The injected fault supply_loss of a rail-fed valve cuts its supply line off the rail (the
+    rail's pressure is not the valve's to lower): its distributor drains the oil left in the line
+    until the ECU raises supply_pressure_low for that valve alone, the rail and the other valve
+    run on, a change of another parameter keeps the line cut, and clearing the fault refills it.
+    The fault at start does the same; the valve's guard bounds keep the rail's set point."""
+    from hvts_ros.model.equations import P_GS, P_PS_SET, S_PS
+    eng = RailEngine(EcuCore(1, 2), rpm=3000)
+    eng.run_cycles(1)
+    sick, well = eng.plants['cyl1_intake1'], eng.plants['cyl1_exhaust1']
+    sick.configure({'fault': 'supply_loss'})
+    sick.configure({'viscous_friction': sick.params.viscous_friction * 1.01})
+    eng.run_cycles(10)
+    assert sick.valve.state[S_PS] < 10e6 < 14e6 < well.valve.state[S_PS], (sick.valve.state[S_PS], well.valve.state[S_PS])
+    assert eng.rail.bank.pressure > 14e6
+    assert {k: set(d) for k, d in eng.ecu.faults.items()} == {'supply_pressure_low': {'cyl1_intake1'}}
+    assert sick.valve.pv[P_PS_SET] == ValveParams().supply_pressure
+    sick.configure({'fault': 'none'})
+    eng.run_cycles(2)
+    assert sick.valve.state[S_PS] > 14e6
+    rail = RailCore()
+    p = PlantCore('cyl1_intake1', bank=rail.bank_for(ValveParams().dt), fault='supply_loss')
+    assert (p.valve.pv[P_GS], p.valve.pv[P_PS_SET]) == (0.0, ValveParams().supply_pressure)

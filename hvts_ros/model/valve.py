@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .equations import (CM_ACCEL, CM_ANGLE, CM_ON, CM_SPEED, CM_T0, G_AREA, G_PHASE, G_PPORT, N_CM, N_GAS,
-                        N_PARAMS, N_RAIL, N_STATE, NB, R_P, R_Q_PUMP, U_CLOSE, U_HOLD, U_OPEN, pack,
+                        N_PARAMS, N_RAIL, N_STATE, NB, P_GS, R_P, R_Q_PUMP, U_CLOSE, U_HOLD, U_OPEN, pack,
                         pack_rail, pad_trace, pump_demand, rail_flows, rest_state)
 from .integrator import (EVENT_FIELDS, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS,
                          R_APPLIED, R_DONE, R_EVENTS, R_RK4, R_SAMPLES, R_STATUS, STATUS_IDLE,
@@ -584,7 +584,8 @@ class RailBank(_MemberBlock):
     def steady_pressure(self) -> float:
         """The rail pressure at which the pump's delivery balances the relief valve and the
         members' leakage at rest [Pa] (bisection)."""
-        leak = sum(m.params.leakage_coefficient * m.params.supply_pressure for m in self.members)
+        leak = sum(m.params.leakage_coefficient * m.params.supply_pressure for m in self.members
+                   if m.supply_line_open)
         lo, hi = 1e5, 20.0 * self.rail.pump_pressure
         for _ in range(200):
             mid = 0.5 * (lo + hi)
@@ -676,10 +677,28 @@ class RailValve(_ValveColumn):
         self.held = False       # guard tripped: out of the rail until reset
         self._held_at = 0
         self.rest_pressure = bank.pressure or params.supply_pressure
+        self.supply_line_open = True  # False: the supply line is cut off from the rail (set_supply_line)
         self._init_column(bank.S, bank.P, bank.FE, bank.mons, column, params, bank.dt, bank.k * bank.dt,
                           decimation, validate, bank.loads)
         self.k = bank.k
         self.reset()
+
+    def set_params(self, params: ValveParams) -> None:
+        """As Valve.set_params; a cut supply line stays cut."""
+        super().set_params(params)
+        self._pack_line()
+
+    def set_supply_line(self, open_: bool) -> None:
+        """Open (True) or cut (False) the valve's supply line from the rail: cut, its conductance
+        G_s is 0 in the kernel, so the distributor draws only on the oil left in the line's
+        capacitance C_s and the rail no longer feeds it (a blocked or broken line); the state
+        carries over."""
+        self._touch()
+        self.supply_line_open = bool(open_)
+        self._pack_line()
+
+    def _pack_line(self) -> None:
+        self.P[P_GS, self.column] = self.params.supply_conductance if self.supply_line_open else 0.0
 
     def reset(self, state: np.ndarray | None = None) -> None:
         """As Valve.reset; the rest state is at the rail's pressure, and a held member rejoins
