@@ -32,7 +32,8 @@ a bag that some process still has open (it is recording there: refused, exit 2).
 ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; the engine
 runs under --namespace (default /: /crank_state, /cyl1_intake1/state, ...; /engine_a:
 /engine_a/crank_state, ...), so that benches in different namespaces share a domain; a
-domain on which another engine publishes this namespace's crank_state is refused (exit 2).
+domain held by another bench of this host (_lock_domain), or on which another engine
+publishes this namespace's crank_state, is refused (exit 2).
 
 Signals: SIGINT and SIGTERM stop the run between two steps (never inside a callback):
 the graph is stopped as at the end of a run (the clock first, the recorder last),
@@ -45,13 +46,15 @@ cleanly; the recorder closes its bag).
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import math
 import os
 import shutil
+import socket
+import struct
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -183,24 +186,45 @@ def _lock(out: Path):
                                   f'{out / LOCK_NAME}): allowed a folder no other bench writes into')
 
 
-def _network_namespace() -> int:
-    """The inode of this process's network namespace (Linux; 0 where there is none to read)."""
-    try:
-        return os.stat('/proc/self/ns/net').st_ino
-    except OSError:
-        return 0
-
-
 def _lock_domain(domain_id: int, namespace: str):
     """Hold the engine of (domain, namespace) in this host's network namespace: two benches that
     share one never share it, whether or not DDS discovery has found the other yet (the graph's
     own check, over DDS, finds an engine of another host, of another network namespace joined
-    to this one, or of a harness). Benches in separate network namespaces have separate DDS
-    domains, and each holds its own."""
+    to this one, or of a harness). The lock is a listening Unix socket in the abstract namespace
+    (Linux), which belongs to the network namespace, not to a folder: benches with different
+    TMPDIR, working folders or users see the same lock, and the kernel releases it when its
+    process ends. Benches in separate network namespaces have separate DDS domains, and each
+    holds its own."""
     token = namespace.strip('/').replace('/', '.') or 'root'
-    path = Path(tempfile.gettempdir()) / f'hvts-domain-{domain_id}-{token}-net{_network_namespace()}.lock'
-    return _hold(path, f'ROS domain {domain_id} already runs an engine in namespace {namespace} (hvts bench '
-                       'pid {holder} on this host): choose another --namespace, --domain-id or ROS_DOMAIN_ID')
+    name = f'\0hvts-bench-domain-{domain_id}-{token}'
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.bind(name)
+    except OSError as exc:
+        sock.close()
+        if exc.errno != errno.EADDRINUSE:
+            raise BenchError(f'the lock of ROS domain {domain_id} cannot be taken ({exc.strerror}): '
+                             'hvts bench needs Unix domain sockets') from None
+        raise BenchError(f'ROS domain {domain_id} already runs an engine in namespace {namespace} (hvts bench '
+                         f'pid {_socket_holder(name)} on this host): choose another --namespace, --domain-id '
+                         'or ROS_DOMAIN_ID') from None
+    sock.listen(64)
+    return sock
+
+
+def _socket_holder(name: str) -> str:
+    """The pid of the process listening on the abstract Unix socket `name` ('?' if unknown)."""
+    c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        c.setblocking(False)
+        c.connect(name)
+        pid, _uid, _gid = struct.unpack('3i', c.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                           struct.calcsize('3i')))
+        return str(pid)
+    except OSError:  # gone meanwhile, or its backlog full
+        return '?'
+    finally:
+        c.close()
 
 
 def _open_by(path: Path) -> list[int]:

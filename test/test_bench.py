@@ -228,6 +228,13 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
         # the same domain: refused
         p = bench('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'b', '--domain-id', domain_id, timeout=60)
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
+        # from another TMPDIR as well (the lock was a file in the temp folder)
+        (tmp_path / 'tmp2').mkdir()
+        p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '3', '--out', str(tmp_path / 'b2'),
+                            '--domain-id', str(domain_id)], env=dict(os.environ, TMPDIR=str(tmp_path / 'tmp2')),
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and f'already runs an engine in namespace / (hvts bench pid {first.pid}' \
+            in p.stderr, p.stderr
         # ROS_DOMAIN_ID is honoured as well
         p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '3', '--out', str(tmp_path / 'c')],
                            env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)), capture_output=True, text=True,
@@ -374,6 +381,34 @@ def test_the_domain_lock_is_held_per_network_namespace(tmp_path):
             holder.kill()
             holder.wait()
         subprocess.run(['ip', 'netns', 'del', netns], check=False)
+
+
+@pytest.mark.unit
+def test_the_domain_lock_does_not_depend_on_tmpdir_or_the_working_folder(tmp_path):
+    """Two benches with different TMPDIR and working folders on one domain and namespace: the
+    second is refused naming the first's pid (the lock was a file in the temp folder, so both ran
+    cranks and the healthy first bench ended mid-run), and the lock is free once its holder ends."""
+    import uuid
+    ns = f'/lock_test_{uuid.uuid4().hex[:8]}'  # a namespace no bench uses
+    take = f'from hvts_ros.bench import _lock_domain; l = _lock_domain(61, "{ns}"); print("held", flush=True); '
+    env = {}
+    for k in 'ab':
+        (tmp_path / k).mkdir()
+        env[k] = dict(os.environ, TMPDIR=str(tmp_path / k), PYTHONPATH=str(Path(__file__).parents[1]))
+    holder = subprocess.Popen([sys.executable, '-c', take + 'import time; time.sleep(60)'], env=env['a'],
+                              cwd=tmp_path / 'a', stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == 'held'
+        second = subprocess.run([sys.executable, '-c', take], env=env['b'], cwd=tmp_path / 'b',
+                                capture_output=True, text=True, timeout=60)
+        assert second.returncode != 0 and 'held' not in second.stdout, second.stdout + second.stderr
+        assert f'ROS domain 61 already runs an engine in namespace {ns} (hvts bench pid {holder.pid}' \
+            in second.stderr, second.stderr
+    finally:
+        holder.kill()
+        holder.wait()
+    again = subprocess.run([sys.executable, '-c', take], env=env['b'], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and again.stdout.strip() == 'held', again.stderr
 
 
 @pytest.mark.unit
