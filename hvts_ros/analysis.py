@@ -25,6 +25,7 @@ closed loop has adapted.
 """
 from __future__ import annotations
 
+import bisect
 import csv
 import json
 from array import array
@@ -369,6 +370,119 @@ def crank_angle(rec: Recording, t):
 def _wrap_deg(d):
     d = d % 720.0
     return d - 720.0 if d > 360.0 else d
+
+
+def timing_error_deg(ev) -> float:
+    """The larger of the opening and the closing timing error of an event (a ValveEvent or the
+    dict of its fields) [deg CA], as events.csv's columns wrap them."""
+    get = ev.get if isinstance(ev, dict) else lambda k: getattr(ev, k)
+    d = math.degrees
+    return max(abs(_wrap_deg(d(get('opening_angle') - get('target_opening_angle')))),
+               abs(_wrap_deg(d(get('closing_angle') - get('target_closing_angle')))))
+
+
+class _Runs:
+    """A set of integers as sorted, disjoint, inclusive runs [a, b], at most `cap` of them
+    (a run more is not taken: `overflow`)."""
+
+    def __init__(self, cap: int):
+        self.runs: list[list[int]] = []
+        self.cap = cap
+        self.overflow = False
+
+    def __contains__(self, c: int) -> bool:
+        i = bisect.bisect_right(self.runs, [c, math.inf]) - 1
+        return i >= 0 and self.runs[i][0] <= c <= self.runs[i][1]
+
+    def add(self, c: int) -> None:
+        r = self.runs
+        i = bisect.bisect_right(r, [c, math.inf])  # runs[:i] start at or before c
+        left = i > 0 and r[i - 1][1] >= c - 1
+        right = i < len(r) and r[i][0] == c + 1
+        if left and r[i - 1][1] >= c:
+            return
+        if left and right:
+            r[i - 1][1] = r[i][1]
+            del r[i]
+        elif left:
+            r[i - 1][1] = c
+        elif right:
+            r[i][0] = c
+        elif len(r) < self.cap:
+            r.insert(i, [c, c])
+        else:
+            self.overflow = True
+
+    def within(self, lo: int, hi: int) -> tuple[int, int | None]:
+        """(how many of lo..hi are in the set, the first of them or None)."""
+        n, first = 0, None
+        for a, b in self.runs:
+            a, b = max(a, lo), min(b, hi)
+            if a <= b:
+                n += b - a + 1
+                first = a if first is None else first
+        return n, first
+
+    def first_missing(self, lo: int, hi: int) -> int | None:
+        c = lo
+        for a, b in self.runs:
+            if b < c:
+                continue
+            if a > c:
+                break
+            c = b + 1
+        return c if c <= hi else None
+
+
+class ActuationTally:
+    """Actuations per valve and engine cycle and the worst timing error from cycle
+    ADAPTED_FROM_CYCLE on, taken one event at a time (what the bench's observer heard), in memory
+    that grows with the gaps in a valve's cycles, not with the run's length: per valve the
+    cycles heard and those heard twice, as runs (at most MAX_RUNS each; a valve with more gaps
+    is reported as such)."""
+    MAX_RUNS = 256
+
+    def __init__(self):
+        self.seen: dict[str, _Runs] = {}
+        self.twice: dict[str, _Runs] = {}
+        self.events = 0
+        self.worst_timing_error_deg = None
+
+    def add(self, valve_id: str, cycle: int, timing_error: float = math.nan) -> None:
+        self.events += 1
+        cycle = int(cycle)
+        seen = self.seen.get(valve_id)
+        if seen is None:
+            seen = self.seen[valve_id] = _Runs(self.MAX_RUNS)
+            self.twice[valve_id] = _Runs(self.MAX_RUNS)
+        (self.twice[valve_id] if cycle in seen else seen).add(cycle)
+        if cycle >= ADAPTED_FROM_CYCLE and math.isfinite(timing_error):
+            w = self.worst_timing_error_deg
+            self.worst_timing_error_deg = timing_error if w is None else max(w, timing_error)
+
+    def add_event(self, ev) -> None:
+        """A ValveEvent (or the dict of its fields)."""
+        get = ev.get if isinstance(ev, dict) else lambda k: getattr(ev, k)
+        self.add(get('valve_id'), get('cycle'), timing_error_deg(ev))
+
+    def count(self, valve_ids, cycles: int) -> tuple[int, int, list[str]]:
+        """(actuations, expected, faults) of valve_ids over the complete cycles 1 .. cycles-2:
+        one per valve and cycle."""
+        lo, hi = 1, cycles - 2
+        total, faults = 0, []
+        for vid in valve_ids:
+            seen = self.seen.get(vid) or _Runs(0)
+            n, _ = seen.within(lo, hi)
+            total += n
+            if n < hi - lo + 1:
+                faults.append(f'{vid} missing in {hi - lo + 1 - n} cycle(s) (first {seen.first_missing(lo, hi)})')
+            extra, first = (self.twice.get(vid) or _Runs(0)).within(lo, hi)
+            if extra:
+                faults.append(f'{vid} twice in {extra} cycle(s) (first {first})')
+            if seen.overflow or (vid in self.twice and self.twice[vid].overflow):
+                faults.append(f'{vid} heard in more than {self.MAX_RUNS} separate runs of cycles (the count '
+                              'covers the runs kept)')
+        return total, len(valve_ids) * max(0, hi - lo + 1), faults
 
 
 def _crossings(t, y, level):

@@ -15,7 +15,10 @@ crank overruns <= --max-overruns; worst timing error from cycle 2 on <=
 engine cycle (cycles 1 .. N-2 of N: the first cannot be commanded within the ECU's
 lead time, the last is cut by the stop; at least one complete cycle, so --cycles >= 3:
 nothing measured is no PASS); in realtime mode, a real-time factor >=
---min-rtf x --real-time-factor; and a recorder that lived to the end. FAIL is
+--min-rtf x --real-time-factor; and a recorder that lived to the end (a bag that is
+cut or cannot be read leaves the actuations and the timing error to every event the
+bench's observer heard, analysis.ActuationTally, and the run FAILs for the lost data,
+with true numbers: summary.json `actuations_counted_from`). FAIL is
 logged at ERROR on stderr, written to summary.json (`verdict`, `verdict_reasons`,
 `thresholds`) and ends the command with exit code 1.
 
@@ -58,7 +61,7 @@ import sys
 import time
 from pathlib import Path
 
-from .analysis import Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
+from .analysis import ActuationTally, Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
 
 LOCK_NAME = '.hvts_bench.lock'
 # what a run writes into --out besides the bag (removed before the next run)
@@ -120,26 +123,17 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
                        f'({", ".join(summary.get("plants_fell_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
                        'they did not integrate in real time')
     if summary.get('recorder_lost') is not None:
-        reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut)')
+        reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut; '
+                       'actuations and timing counted from the events the bench observed)')
     return not reasons, reasons
 
 
 def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int, list[str]]:
     """(actuations, expected, faults) over the complete cycles 1 .. cycles-2: one per valve and cycle."""
-    full = range(1, cycles - 1)
-    per = {}
+    tally = ActuationTally()
     for r in rows:
-        if r['cycle'] in full:
-            per[(r['valve_id'], r['cycle'])] = per.get((r['valve_id'], r['cycle']), 0) + 1
-    faults = []
-    for vid in valve_ids:
-        missing = [c for c in full if (vid, c) not in per]
-        extra = [c for c in full if per.get((vid, c), 0) > 1]
-        if missing:
-            faults.append(f'{vid} missing in {len(missing)} cycle(s) (first {missing[0]})')
-        if extra:
-            faults.append(f'{vid} twice in {len(extra)} cycle(s) (first {extra[0]})')
-    return sum(min(n, 1) for n in per.values()), len(valve_ids) * len(full), faults
+        tally.add(r['valve_id'], r['cycle'])
+    return tally.count(valve_ids, cycles)
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -389,6 +383,16 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         write_csv(rows, out / 'events.csv')
         summary = summarize(Recording(events=observed), rows)
     actuations, expected, faults = count_actuations(rows, g.ids, args.cycles)
+    counted_from = 'bag'
+    if bag is None or g.recorder_lost is not None:
+        # no bag, or a cut one: the engine's own events, every one the bench heard (rows hold
+        # only the newest of them when a bag was meant to hold the rest)
+        if bag is not None:
+            summary.update(actuations_in_bag=actuations,
+                           worst_timing_error_in_bag_deg=summary.get('worst_timing_error_deg'))
+        actuations, expected, faults = g.obs.tally.count(g.ids, args.cycles)
+        summary['worst_timing_error_deg'] = g.obs.tally.worst_timing_error_deg
+        counted_from = 'observer'
     summary.update(
         mode=args.mode, rpm=args.rpm, processes=bool(args.processes), cycles=args.cycles,
         plants_per_process=g.plants_per_process, domain_id=g.domain_id, namespace=g.namespace,
@@ -397,6 +401,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
         crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
+        actuations_counted_from=counted_from,
         recorder_lost=g.recorder_lost, bag_error=bag_error,
         cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
         rail=args.rail, rails={r: list(ids) for r, ids in g.rails.items()},

@@ -86,7 +86,8 @@ at ERROR once and recorded in recorder_lost (its exit code); the run goes on
 Memory: the observer keeps the last crank state, plant status and diagnostics per name,
 counts of batches and samples, and the events: all of them by default (tests read
 them), the newest max_events when given (a long run that records a bag: n_events still
-counts them all).
+counts them all, and obs.tally, an analysis.ActuationTally, holds every valve's actuations
+per cycle and the worst timing error, which the bench judges by when the bag is cut).
 
 Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
 nobody reads would block a chatty node once full); the tail is shown when a
@@ -108,6 +109,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
+from .analysis import ActuationTally
 from .engine import valve_ids
 from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                      command_topic, diagnostic_name, engine_namespace, engine_topic, plant_namespace,
@@ -166,6 +168,8 @@ class Observed:
     # valve id -> (largest lag of its status behind the newest crank state heard [s of sim time],
     # the crank time then [s]): how far the plant fell behind the clock during the run
     max_lag: dict = field(default_factory=dict)
+    # actuations per valve and cycle and the worst timing error of every event heard (bounded)
+    tally: ActuationTally = field(default_factory=ActuationTally)
 
 
 class EngineGraph:
@@ -501,6 +505,7 @@ class EngineGraph:
     def _on_event(self, m):
         self.obs.n_events += 1
         self.obs.events.append(m)
+        self.obs.tally.add_event(m)
 
     def _on_diag(self, arr):
         for st in arr.status:

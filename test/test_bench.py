@@ -56,6 +56,58 @@ def test_a_run_that_falls_behind_fails_loudly(domain_id, tmp_path):
     assert any('real-time factor' in r for r in s['verdict_reasons'])
 
 
+def _naive_count(pairs, valve_ids, cycles):
+    """count_actuations as a dict of every (valve, cycle): the reference for the tally."""
+    full = range(1, cycles - 1)
+    per = {}
+    for vid, c in pairs:
+        per[(vid, c)] = per.get((vid, c), 0) + 1
+    faults = []
+    for vid in valve_ids:
+        missing = [c for c in full if (vid, c) not in per]
+        extra = [c for c in full if per.get((vid, c), 0) > 1]
+        if missing:
+            faults.append(f'{vid} missing in {len(missing)} cycle(s) (first {missing[0]})')
+        if extra:
+            faults.append(f'{vid} twice in {len(extra)} cycle(s) (first {extra[0]})')
+    return sum(1 for v, c in per if v in valve_ids and c in full), len(valve_ids) * len(full), faults
+
+
+@pytest.mark.unit
+def test_the_actuation_tally_counts_as_the_rows_do_in_bounded_memory():
+    """The observer's tally of every event heard (what the verdict counts when the recorder died
+    and the bag is cut): the same actuations, expected count and faults as a full table, for
+    events out of order, repeated, missing and of strangers; a long gapless run in one run per
+    valve; a valve with more gaps than runs kept is reported, not miscounted silently."""
+    import random
+
+    from hvts_ros.analysis import ActuationTally
+    rnd = random.Random(7)
+    ids = ['cyl1_intake1', 'cyl1_exhaust1']
+    for trial in range(200):
+        cycles = rnd.randint(1, 40)
+        pairs = [(v, c) for v in ids for c in range(cycles) if rnd.random() > 0.1]
+        pairs += [(rnd.choice(ids + ['cyl9_intake1']), rnd.randint(0, cycles + 2)) for _ in range(rnd.randint(0, 8))]
+        rnd.shuffle(pairs)
+        t = ActuationTally()
+        for v, c in pairs:
+            t.add(v, c)
+        assert t.count(ids, cycles) == _naive_count(pairs, ids, cycles), (trial, cycles, sorted(pairs))
+    t = ActuationTally()
+    for c in range(200000):
+        for v in ids:
+            t.add(v, c, timing_error=0.25 if c == 5000 else 0.1)
+        t.add(ids[0], 1, timing_error=7.0)  # an early cycle's error is not judged (ADAPTED_FROM_CYCLE)
+    assert all(len(r.runs) == 1 for r in t.seen.values()) and t.worst_timing_error_deg == 0.25
+    assert t.count(ids, 200000)[:2] == (2 * 199998, 2 * 199998)
+    gappy = ActuationTally()
+    for c in range(0, 4 * ActuationTally.MAX_RUNS, 2):
+        gappy.add(ids[0], c)
+    n, want, faults = gappy.count(ids[:1], 4 * ActuationTally.MAX_RUNS)
+    assert len(gappy.seen[ids[0]].runs) == ActuationTally.MAX_RUNS and n < want
+    assert any('more than 256 separate runs' in f for f in faults), faults
+
+
 def test_verdict_thresholds():
     limits = dict(max_missed=0, max_overruns=0, max_timing_error_deg=1.0, min_rtf=0.99, real_time_factor=1.0)
     ids = ['cyl1_intake1', 'cyl1_exhaust1']
@@ -295,8 +347,9 @@ def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_b
 
 
 def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_path):
-    """The bench runs to its end, says FAIL (the bag is cut) and analyses what the cut bag
-    holds, recovered without metadata.yaml (it died with a traceback and an unreadable bag)."""
+    """The bench runs to its end, says FAIL (the bag is cut), analyses what the cut bag holds,
+    recovered without metadata.yaml (it died with a traceback and an unreadable bag), and counts
+    the actuations and the timing from the events it observed."""
     out = tmp_path / 'a'
     p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '400',
                           '--processes', '--out', str(out), '--domain-id', str(domain_id)],
@@ -323,6 +376,12 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
     assert not (out / 'bag' / 'metadata.yaml').exists()
     (r,) = s['recovered']
     assert r['messages'] > 0 and not r['complete'] and s['events'] > 0
+    # the numbers are the engine's (the events the bench heard), not the cut bag's ("69 of 296
+    # actuations missing"); the lost data alone FAILs the run
+    assert s['actuations_counted_from'] == 'observer' and s['actuations_in_bag'] < s['actuations'], s
+    assert s['actuations'] == s['actuations_expected'] == 2 * 398 and s['actuation_faults'] == [], s
+    assert len(s['verdict_reasons']) == 1 and 'recorder_node exited with -9' in s['verdict_reasons'][0], s
+    assert s['worst_timing_error_deg'] < 1.0
 
 
 def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
