@@ -63,7 +63,10 @@ class Recording:
     types: dict = field(default_factory=dict)           # topic -> msgtype
     log_time_clock: str = 'system'
     recovered: list | None = None                       # read_bag of a cut bag: what was recovered
-    invalid: list = field(default_factory=list)         # batches left out: what was wrong (read_bag raises)
+    invalid: list = field(default_factory=list)         # batches left out: what was wrong
+    problems: list = field(default_factory=list)        # one line each: what could not be read, what was
+                                                        # recovered (hvts analyze warns with them)
+    declared: dict = field(default_factory=dict)        # topic -> messages the bag's index says it holds
     namespace: str = '/'                                # the engine's (that of its crank_state)
 
 
@@ -98,14 +101,21 @@ _SAMPLED = {'hvts_msgs/msg/ValveState': ('valve_id', STATE_FIELDS),
             'hvts_msgs/msg/RailState': ('rail_id', RAIL_FIELDS)}
 
 
-def _rosbag2_opens(path: Path) -> bool:
-    """Whether rosbags can open the bag (its files' summaries and indexes are intact)."""
+def _rosbag2_opens(path: Path):
+    """True if rosbags can open the bag (its metadata, its files' summaries and indexes intact),
+    else why not (one line)."""
     from rosbags.highlevel import AnyReader
     try:
         with AnyReader([path]):
             return True
-    except Exception:
-        return False
+    except Exception as exc:  # rosbags' own errors, YAML's, a file's: any means "not by rosbags"
+        return _why(exc)
+
+
+def _why(exc: BaseException) -> str:
+    """An exception in one line: its type and the first line of its message."""
+    text = str(exc).strip().splitlines()
+    return f'{type(exc).__name__}: {text[0][:200]}' if text else type(exc).__name__
 
 
 def _read_rosbag2(rec: Recording, path: Path):
@@ -121,17 +131,48 @@ def _read_rosbag2(rec: Recording, path: Path):
         for c in reader.connections:
             rec.types[c.topic] = c.msgtype
             rec.counts[c.topic] = 0
+            rec.declared[c.topic] = rec.declared.get(c.topic, 0) + c.msgcount
         for conn, log_ns, raw in reader.messages():
             yield conn.topic, conn.msgtype, log_ns, raw, reader.deserialize
 
 
+def _summary_channels(f: Path, store, declared: dict) -> tuple[dict, dict]:
+    """The schemas and channels of an .mcap file's summary section ({} if it has none: a cut
+    file), so that a message whose channel record was in a damaged chunk can still be read; the
+    message counts of its statistics added to `declared` (topic -> count)."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import get_types_from_msg
+    try:
+        with open(f, 'rb') as fh:
+            summary = make_reader(fh).get_summary()
+    except Exception:  # no summary (cut) or a damaged one: the records themselves then
+        return {}, {}
+    if summary is None:
+        return {}, {}
+    for sc in summary.schemas.values():
+        if sc.name not in store.types and sc.encoding == 'ros2msg':
+            try:
+                store.register(get_types_from_msg(sc.data.decode(), sc.name))
+            except Exception:
+                pass
+    channels = {c.id: (c.topic, summary.schemas[c.schema_id].name)
+                for c in summary.channels.values() if c.schema_id in summary.schemas}
+    if summary.statistics is not None:
+        for cid, k in summary.statistics.channel_message_counts.items():
+            if cid in channels:
+                declared[channels[cid][0]] = declared.get(channels[cid][0], 0) + k
+    return dict(summary.schemas), channels
+
+
 def _recover_mcap(rec: Recording, files):
-    """(topic, msgtype, log_ns, raw, deserialize) of every complete message of .mcap files that
-    may have been cut short, read from the start with mcap's non-seeking StreamReader; the
-    message definitions come from the files' own schema records (rosbags typestore)."""
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    """(topic, msgtype, log_ns, raw, deserialize) of every readable message of .mcap files that
+    may have been cut short or damaged, read from the start with mcap's non-seeking StreamReader;
+    the message definitions come from the files' own schema records (rosbags typestore). A chunk
+    that cannot be decompressed or parsed is skipped (what it held, per topic, from the message
+    index records after it, in rec.recovered's `lost_chunks`); the file is read on to its end or
+    to the first record whose header is broken (`cut`)."""
+    from mcap.records import Channel, Chunk, Message, MessageIndex, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
     store = get_typestore(Stores.EMPTY)
     rec.log_time_clock = 'unknown'  # the bag's custom data is in the metadata, written at close
@@ -141,35 +182,77 @@ def _recover_mcap(rec: Recording, files):
         if size == 0:
             raise BagError(f"bag '{f}' is invalid: allowed an MCAP file with at least one complete chunk "
                            '(this one is empty: the recorder wrote nothing)')
-        schemas, channels, n, complete, cut = {}, {}, 0, False, None
+        schemas, channels = _summary_channels(f, store, rec.declared)
+        for topic, msgtype in channels.values():
+            rec.types[topic] = msgtype
+            rec.counts.setdefault(topic, 0)
+        n, complete, cut, lost, unknown = 0, False, None, [], 0
+
+        def inner(r):
+            nonlocal n, unknown
+            if isinstance(r, Schema):
+                schemas[r.id] = r
+                if r.name not in store.types and r.encoding == 'ros2msg':
+                    store.register(get_types_from_msg(r.data.decode(), r.name))
+            elif isinstance(r, Channel):
+                channels[r.id] = (r.topic, schemas[r.schema_id].name)
+                rec.types[r.topic] = schemas[r.schema_id].name
+                rec.counts.setdefault(r.topic, 0)
+            elif isinstance(r, Message):
+                if r.channel_id not in channels:
+                    unknown += 1
+                    return None
+                n += 1
+                topic, msgtype = channels[r.channel_id]
+                return topic, msgtype, r.log_time, r.data, store.deserialize_cdr
+            elif isinstance(r, Metadata) and r.name == 'rosbag2':
+                try:
+                    import yaml
+                    meta = yaml.safe_load(r.metadata.get('serialized_metadata', '')) or {}
+                    rec.log_time_clock = (meta.get('custom_data') or {}).get('hvts.log_time_clock',
+                                                                             rec.log_time_clock)
+                except Exception:
+                    pass
+            return None
+
         with open(f, 'rb') as fh:
-            reader = StreamReader(fh, validate_crcs=False, record_size_limit=size)
+            reader = StreamReader(fh, validate_crcs=False, emit_chunks=True, record_size_limit=size)
+            at = 8
             try:
                 for r in reader.records:
-                    if isinstance(r, Schema):
-                        schemas[r.id] = r
-                        if r.name not in store.types and r.encoding == 'ros2msg':
-                            store.register(get_types_from_msg(r.data.decode(), r.name))
-                    elif isinstance(r, Channel):
-                        channels[r.id] = (r.topic, schemas[r.schema_id].name)
-                        rec.types[r.topic] = schemas[r.schema_id].name
-                        rec.counts.setdefault(r.topic, 0)
-                    elif isinstance(r, Message) and r.channel_id in channels:
-                        topic, msgtype = channels[r.channel_id]
-                        n += 1
-                        yield topic, msgtype, r.log_time, r.data, store.deserialize_cdr
-                    elif isinstance(r, Metadata) and r.name == 'rosbag2':
+                    if isinstance(r, Chunk):
                         try:
-                            import yaml
-                            meta = yaml.safe_load(r.metadata.get('serialized_metadata', '')) or {}
-                            rec.log_time_clock = (meta.get('custom_data') or {}).get(
-                                'hvts.log_time_clock', rec.log_time_clock)
-                        except Exception:
-                            pass
+                            records = breakup_chunk(r)
+                            out = [inner(x) for x in records]
+                        except Exception as exc:  # a damaged chunk: skipped, the file read on
+                            lost.append(dict(byte=at, error=_why(exc), topics={}))
+                            out = []
+                        for m in out:
+                            if m is not None:
+                                yield m
+                    elif isinstance(r, MessageIndex):
+                        if lost and lost[-1]['byte'] == at_chunk:
+                            topic = channels.get(r.channel_id, (f'channel {r.channel_id}',))[0]
+                            lost[-1]['topics'][topic] = lost[-1]['topics'].get(topic, 0) + len(r.records)
+                    else:
+                        m = inner(r)
+                        if m is not None:
+                            yield m
+                    if isinstance(r, Chunk):
+                        at_chunk = at
+                    at = fh.tell()
                 complete = True
-            except (McapError, EOFError, ValueError, KeyError) as exc:  # cut inside a record
-                cut = f'{type(exc).__name__} at byte {fh.tell()} of {size}'
-        rec.recovered.append(dict(file=str(f), bytes=size, messages=n, complete=complete, cut=cut))
+            except Exception as exc:  # a record cut short, or a broken record header: the end
+                cut = f'{_why(exc)} at byte {fh.tell()} of {size}'
+        rec.recovered.append(dict(file=str(f), bytes=size, messages=n, complete=complete, cut=cut,
+                                  lost_chunks=lost, unknown_channel_messages=unknown))
+        for c in lost:
+            what = ', '.join(f'{k} messages on {t}' for t, k in sorted(c['topics'].items())) or 'its messages'
+            rec.problems.append(f"bag '{f}': the chunk at byte {c['byte']} cannot be read ({c['error']}): "
+                                f'skipped, {what} lost; the rest read')
+        if unknown:
+            rec.problems.append(f"bag '{f}': {unknown} messages on channels whose definition was in a lost "
+                                'chunk: left out')
         if n == 0 and not complete:
             raise BagError(f"bag '{f}' is invalid: allowed an MCAP file with at least one complete chunk "
                            f'(no complete message in {size} bytes; {cut})')
@@ -191,8 +274,8 @@ class _Columns:
     batches in sim-time order (of their first sample, stable: a plant restarted mid-run counts
     its samples from 0 again) and one array per field in that order; ``latest`` is the batch
     latest in sim time (for what is not a column, e.g. a rail's valve_ids). A batch whose fields
-    do not each hold one value per time is left out and described in ``invalid`` (read_bag raises
-    BagError for it in the engine it reads).
+    do not each hold one value per time is left out and described in ``invalid`` (read_bag names
+    it in rec.problems, for the engine it reads).
     """
     CAPACITY = 1 << 16  # samples of the first allocation
 
@@ -260,52 +343,97 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
 
     A rosbag2 folder with metadata.yaml is read with rosbags' AnyReader. A folder
     without metadata.yaml (a recorder killed by SIGKILL, or a power cut), one whose
-    .mcap rosbags cannot open (cut or damaged after the fact), or a bare .mcap file is
-    recovered with mcap's non-seeking StreamReader, record by record
-    from the start, up to the first incomplete record: every complete chunk is
-    recovered, the chunk being written when the recorder died is lost.
-    rec.recovered then says what was read (file, messages, whether the file was
-    complete, where it was cut). An empty or unreadable file raises BagError.
+    metadata.yaml or .mcap rosbags cannot open or read to its end (cut or damaged after the
+    fact), or a bare .mcap file is recovered with mcap's non-seeking StreamReader, record by
+    record from the start (_recover_mcap): every readable chunk is recovered, a damaged one
+    skipped, the chunk being written when the recorder died is lost. rec.recovered then says
+    what was read (file, messages, whether the file was complete, where it was cut, the chunks
+    lost) and why the recovery was needed (`reason`). A message that cannot be decoded, or a
+    sample batch whose fields disagree in length, is left out. Each of these is one line in
+    rec.problems, naming the bag, the topic and what was recovered. An empty or unreadable
+    file raises BagError.
     """
     path = Path(path)
+    reason = None
+    if path.is_dir() and (path / 'metadata.yaml').exists():
+        opens = _rosbag2_opens(path)
+        if opens is True:
+            rec = Recording()
+            try:
+                _take(rec, _read_rosbag2(rec, path), _keep)
+                return _finish(rec, path, namespace, _keep)
+            except _SourceFailed as exc:
+                reason = f'rosbags stopped reading it ({_why(exc.__cause__)})'
+        else:
+            reason = f'metadata.yaml or its files cannot be opened ({opens})'
+    elif path.is_dir():
+        reason = 'no metadata.yaml'
+    files = [path] if path.is_file() else sorted(path.glob('*.mcap')) if path.is_dir() else []
+    if not files:
+        raise FileNotFoundError(f"bag '{path}' is invalid: allowed a rosbag2 folder with metadata.yaml, "
+                                'or an .mcap file or a folder holding one (recovered without metadata)')
     rec = Recording()
-    sampled: dict[tuple, _Columns] = {}  # (msgtype, valve or rail id) -> its batches
-    crank = []
-    if path.is_dir() and (path / 'metadata.yaml').exists() and _rosbag2_opens(path):
-        source = _read_rosbag2(rec, path)
-    else:  # no metadata.yaml, or a file that rosbags cannot open (cut after the metadata was written)
-        files = [path] if path.is_file() else sorted(path.glob('*.mcap')) if path.is_dir() else []
-        if not files:
-            raise FileNotFoundError(f"bag '{path}' is invalid: allowed a rosbag2 folder with metadata.yaml, "
-                                    'or an .mcap file or a folder holding one (recovered without metadata)')
-        source = _recover_mcap(rec, files)
-    for topic, t, log_ns, raw, deserialize in source:
+    _take(rec, _recover_mcap(rec, files), _keep)
+    for r in rec.recovered:
+        r['reason'] = reason or 'a bare .mcap file'
+    return _finish(rec, path, namespace, _keep)
+
+
+class _SourceFailed(Exception):
+    """The bag reader itself failed mid-read (the cause: its exception)."""
+
+
+def _take(rec: Recording, source, _keep) -> None:
+    """The messages of `source` into rec (see read_bag)."""
+    rec._sampled = sampled = {}  # (msgtype, valve or rail id) -> its batches
+    rec._crank = crank = []
+    undecodable: dict[str, list] = {}  # topic -> [count, the first error]
+    it = iter(source)
+    while True:
+        try:
+            topic, t, log_ns, raw, deserialize = next(it)
+        except StopIteration:
+            break
+        except BagError:
+            raise
+        except Exception as exc:
+            raise _SourceFailed() from exc
         rec.counts[topic] += 1
         if t not in _WANTED or (_keep is not None and not _keep(topic)):
             continue
-        m = deserialize(raw, t)
-        if t in _SAMPLED:
-            id_field, fields = _SAMPLED[t]
-            key = (t, getattr(m, id_field))
-            cols = sampled.get(key)
-            if cols is None:
-                cols = sampled[key] = _Columns(topic, fields)
-            cols.add(m)
-        elif t == 'hvts_msgs/msg/ValveEvent':
-            rec.events.append(msg_fields(m))
-        elif t == 'hvts_msgs/msg/CrankState':
-            crank.append((_stamp(m.header), m.angle, m.speed, m.cycle, log_ns, m.cycle_start_time,
-                          m.speed_setpoint, m.acceleration))
-        elif t == 'hvts_msgs/msg/SolenoidCommand':
-            rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
-        else:
-            for st in m.status:
-                rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
-                                                level=int(st.level), message=st.message)
+        try:
+            m = deserialize(raw, t)
+            if t in _SAMPLED:
+                id_field, fields = _SAMPLED[t]
+                key = (t, getattr(m, id_field))
+                cols = sampled.get(key)
+                if cols is None:
+                    cols = sampled[key] = _Columns(topic, fields)
+                cols.add(m)
+            elif t == 'hvts_msgs/msg/ValveEvent':
+                rec.events.append(msg_fields(m))
+            elif t == 'hvts_msgs/msg/CrankState':
+                crank.append((_stamp(m.header), float(m.angle), float(m.speed), int(m.cycle), log_ns,
+                              float(m.cycle_start_time), float(m.speed_setpoint), float(m.acceleration)))
+            elif t == 'hvts_msgs/msg/SolenoidCommand':
+                rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
+            else:
+                for st in m.status:
+                    rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},
+                                                    level=int(st.level), message=st.message)
+        except Exception as exc:  # a payload that is no such message (bad CDR)
+            u = undecodable.setdefault(topic, [0, _why(exc)])
+            u[0] += 1
+    rec._undecodable = undecodable
+
+
+def _finish(rec: Recording, path: Path, namespace, _keep) -> Recording:
+    """The Recording of what _take read: columns joined, one engine's topics, the problems."""
+    sampled, crank = rec.__dict__.pop('_sampled'), rec.__dict__.pop('_crank')
     # a valve or rail with no sample at all (only empty batches) is left out, as one never heard
     for (t, name) in list(sampled):
         cols = sampled.pop((t, name))
-        rec.invalid += [cols.invalid] if cols.invalid else []
+        rec.invalid += [(cols.topic, cols.invalid)] if cols.invalid else []
         if not cols.length:
             continue
         batches, columns = cols.finish()
@@ -324,9 +452,28 @@ def read_bag(path, namespace=None, _keep=None) -> Recording:
     if _keep is not None:
         return rec
     rec = _one_engine(rec, path, namespace)
-    if rec.invalid:  # in the engine read (a bad batch of another engine in the bag is not its concern)
-        raise BagError(f"bag '{path}' is invalid: {rec.invalid[0]}"
-                       + (f' (and {len(rec.invalid) - 1} more topic(s) so)' if len(rec.invalid) > 1 else ''))
+    # (of the engine read: another engine's messages are not decoded, their faults not its concern)
+    undecodable = rec.__dict__.pop('_undecodable')
+    head = [f"bag '{path}': {r['reason']}: recovered {r['messages']} messages from {r['file']}, "
+            + ('complete file' if r['complete'] else f'cut short ({r["cut"]}); the chunk being written '
+                                                     'when the recorder stopped is lost')
+            for r in rec.recovered or []]
+    rec.problems[:0] = head
+    lost = {}
+    for r in rec.recovered or []:
+        for c in r['lost_chunks']:
+            for t, k in c['topics'].items():
+                lost[t] = lost.get(t, 0) + k
+    for topic, want in sorted(rec.declared.items()):
+        missing = want - rec.counts.get(topic, 0) - lost.get(topic, 0)
+        if missing > 0 and topic in rec.counts:
+            rec.problems.append(f"bag '{path}': {missing} of {want} messages on {topic} that the bag's index "
+                                f'lists cannot be read (damaged data): the other {rec.counts[topic]} read')
+    for topic, (k, why) in sorted(undecodable.items()):
+        rec.problems.append(f"bag '{path}': {k} of {rec.counts[topic]} messages on {topic} cannot be decoded "
+                            f'({why}): left out, the other {rec.counts[topic] - k} read')
+    for _topic, why in rec.invalid:
+        rec.problems.append(f"bag '{path}': {why}: left out")
     return rec
 
 
@@ -661,6 +808,13 @@ def analyze(bag, out, make_plots=True, valve=None, namespace=None) -> tuple[dict
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rec = read_bag(bag, namespace)
+    if not (rec.events or rec.samples or len(rec.crank.get('t', ()))):
+        if not any(t in _WANTED for t in rec.types.values()):
+            topics = ', '.join(f'{t} ({rec.types.get(t, "?")})' for t in sorted(rec.counts)[:6]) or 'none'
+            raise BagError(f"bag '{bag}' holds no hvts topic, nothing to analyse (its topics: {topics}"
+                           f'{" ..." if len(rec.counts) > 6 else ""})')
+        raise BagError(f"bag '{bag}' holds nothing to analyse: no valve event, valve state or crank state "
+                       'could be read' + (f' ({rec.problems[-1]})' if rec.problems else ''))
     rows = event_rows(rec)
     write_csv(rows, out / 'events.csv')
     summary = summarize(rec, rows)
@@ -668,6 +822,7 @@ def analyze(bag, out, make_plots=True, valve=None, namespace=None) -> tuple[dict
     summary['namespace'] = rec.namespace
     if rec.recovered is not None:  # a cut bag: what read_bag could read of it
         summary['recovered'] = rec.recovered
+    summary['problems'] = rec.problems
     if make_plots:
         summary['plots'] = [str(p) for p in plot(rec, rows, out, valve)]
     (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))

@@ -373,6 +373,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     if bag is not None:
         try:
             summary, rows = analyze(bag, out, namespace=g.namespace)
+            for line in summary.get('problems') or []:
+                print(f'[bench] WARNING: {line}', file=sys.stderr, flush=True)
         except (ValueError, FileNotFoundError) as exc:  # a recorder that died before its first chunk
             bag_error = str(exc)
             print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the newest events '

@@ -177,10 +177,8 @@ def cmd_analyze(args) -> int:
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
-    for r in summary.get('recovered') or []:
-        how = 'complete file' if r['complete'] else f'cut short ({r["cut"]})'
-        print(f'hvts: warning: no metadata.yaml: recovered {r["messages"]} messages from {r["file"]}, '
-              f'{how}; the chunk being written when the recorder stopped is lost', file=sys.stderr)
+    for line in summary.get('problems') or []:  # one line each: the bag, the topic, what was recovered
+        print(f'hvts: warning: {line}', file=sys.stderr)
     print(f'events.csv, summary.json and plots in {out}')
     print(json.dumps(json_safe(summary)))
     return 0

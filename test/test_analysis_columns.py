@@ -1,13 +1,14 @@
 """read_bag's sample columns (analysis._Columns), without DDS: batches read message by message
 into one array per field, in sim-time order, whatever the order they arrived in and across the
 growth of its arrays; and read_bag over them, fed messages as a bag reader yields them."""
+import re
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from hvts_ros import analysis
-from hvts_ros.analysis import STATE_FIELDS, BagError, _Columns
+from hvts_ros.analysis import STATE_FIELDS, _Columns
 
 pytestmark = pytest.mark.unit
 
@@ -154,6 +155,9 @@ def test_read_bag_names_a_bad_batch_of_its_engine_only(monkeypatch, tmp_path):
               ('/e1/cyl1_intake1/state', VS, good), ('/e2/cyl1_intake1/state', VS, bad)]
     rec = _read(monkeypatch, tmp_path, stream, namespace='/e1')
     np.testing.assert_array_equal(rec.samples['cyl1_intake1']['lift'], good.lift)
-    with pytest.raises(BagError, match=r"bag '.*' is invalid: the batch from sample 0 on /e2/cyl1_intake1/state"
-                                       r".*as many values in every field as its 5 times.*lift \(2,\)"):
-        _read(monkeypatch, tmp_path, stream, namespace='/e2')
+    assert rec.problems == []
+    rec = _read(monkeypatch, tmp_path, stream, namespace='/e2')  # left out and named, the rest read
+    (line,) = rec.problems
+    assert re.fullmatch(r"bag '.*': the batch from sample 0 on /e2/cyl1_intake1/state is invalid: allowed as many "
+                        r"values in every field as its 5 times .*lift \(2,\).*: left out", line), line
+    assert rec.samples == {} and len(rec.crank['t']) == 1
