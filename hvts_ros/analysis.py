@@ -805,8 +805,13 @@ def analyze(bag, out, make_plots=True, valve=None, namespace=None) -> tuple[dict
     of a bag that holds several (read_bag).
 
     Returns (summary, event rows)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    rec, summary, rows = analyze_bag(bag, namespace)
+    write_outputs(rec, summary, rows, out, make_plots, valve)
+    return summary, rows
+
+
+def analyze_bag(bag, namespace=None) -> tuple[Recording, dict, list[dict]]:
+    """(recording, summary, event rows) of `bag`, nothing written (analyze)."""
     rec = read_bag(bag, namespace)
     if not (rec.events or rec.samples or len(rec.crank.get('t', ()))):
         if not any(t in _WANTED for t in rec.types.values()):
@@ -816,17 +821,24 @@ def analyze(bag, out, make_plots=True, valve=None, namespace=None) -> tuple[dict
         raise BagError(f"bag '{bag}' holds nothing to analyse: no valve event, valve state or crank state "
                        'could be read' + (f' ({rec.problems[-1]})' if rec.problems else ''))
     rows = event_rows(rec)
-    write_csv(rows, out / 'events.csv')
     summary = summarize(rec, rows)
     summary['bag'] = str(bag)
     summary['namespace'] = rec.namespace
     if rec.recovered is not None:  # a cut bag: what read_bag could read of it
         summary['recovered'] = rec.recovered
     summary['problems'] = rec.problems
+    return rec, summary, rows
+
+
+def write_outputs(rec: Recording, summary: dict, rows: list[dict], out, make_plots=True, valve=None) -> None:
+    """events.csv, the plots (their paths into summary['plots']) and summary.json into `out`
+    (analyze); OSError if one cannot be written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(rows, out / 'events.csv')
     if make_plots:
         summary['plots'] = [str(p) for p in plot(rec, rows, out, valve)]
     (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
-    return summary, rows
 
 
 def json_safe(v):

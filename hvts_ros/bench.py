@@ -61,11 +61,13 @@ import sys
 import time
 from pathlib import Path
 
-from .analysis import ActuationTally, Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
+from .analysis import (ActuationTally, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
+                       write_csv)
 
 LOCK_NAME = '.hvts_bench.lock'
 # what a run writes into --out besides the bag (removed before the next run)
-OUTPUT_FILES = ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png')
+OUTPUT_FILES = ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png',
+                'rail.png')
 
 
 class BenchError(Exception):
@@ -122,7 +124,12 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
         reasons.append(f'plants fell behind the clock during the run by up to {worst:.3f} s of sim time '
                        f'({", ".join(summary.get("plants_fell_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
                        'they did not integrate in real time')
-    if summary.get('recorder_lost') is not None:
+    if summary.get('output_error') is not None:
+        reasons.append(f'the outputs could not all be written: {summary["output_error"]}')
+    if summary.get('recorder_failure') is not None:
+        reasons.append(f'the recorder stopped: {summary["recorder_failure"]} (actuations and timing counted '
+                       'from the events the bench observed)')
+    elif summary.get('recorder_lost') is not None:
         reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut; '
                        'actuations and timing counted from the events the bench observed)')
     return not reasons, reasons
@@ -134,6 +141,13 @@ def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int
     for r in rows:
         tally.add(r['valve_id'], r['cycle'])
     return tally.count(valve_ids, cycles)
+
+
+def _write_failure(exc: OSError, where, out: Path) -> str:
+    """One line for an output `where` that could not be written: a full disk says so, and where."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk is full: cannot write '{where}' ({exc.strerror}); under --out '{out}'"
+    return f"cannot write '{where}' ({exc.strerror or exc}); under --out '{out}'"
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -370,11 +384,28 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     plant_lag = max(0.0, behind[0][0]) if behind else None
     rejected = sum(s.rejected_commands for s in status.values())
     bag_error = None
+    output_error = []  # the first output that could not be written (a full disk): one line
+
+    def write(what, paths):
+        """what() writes `paths`; if it fails, none of them is left half written."""
+        try:
+            what()
+        except OSError as exc:
+            for p in paths:
+                p.unlink(missing_ok=True)
+            if not output_error:
+                output_error.append(_write_failure(exc, exc.filename or paths[0], out))
+                print(f'[bench] ERROR: {output_error[0]}', file=sys.stderr, flush=True)
     if bag is not None:
         try:
-            summary, rows = analyze(bag, out, namespace=g.namespace)
+            rec, summary, rows = analyze_bag(bag, namespace=g.namespace)
             for line in summary.get('problems') or []:
                 print(f'[bench] WARNING: {line}', file=sys.stderr, flush=True)
+            # one output at a time, so that one that cannot be written leaves the others
+            write(lambda: write_csv(rows, out / 'events.csv'), [out / 'events.csv'])
+            write(lambda: summary.update(plots=[str(p) for p in plot(rec, rows, out)]),
+                  [out / n for n in OUTPUT_FILES if n.endswith('.png')])
+            del rec
         except (ValueError, FileNotFoundError) as exc:  # a recorder that died before its first chunk
             bag_error = str(exc)
             print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the newest events '
@@ -382,11 +413,11 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             bag = None
     if bag is None:
         rows = event_rows(Recording(events=observed))
-        write_csv(rows, out / 'events.csv')
+        write(lambda: write_csv(rows, out / 'events.csv'), [out / 'events.csv'])
         summary = summarize(Recording(events=observed), rows)
     actuations, expected, faults = count_actuations(rows, g.ids, args.cycles)
     counted_from = 'bag'
-    if bag is None or g.recorder_lost is not None:
+    if bag is None or g.recorder_lost is not None or g.recorder_failure is not None:
         # no bag, or a cut one: the engine's own events, every one the bench heard (rows hold
         # only the newest of them when a bag was meant to hold the rest)
         if bag is not None:
@@ -404,7 +435,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         actuations_counted_from=counted_from,
-        recorder_lost=g.recorder_lost, bag_error=bag_error,
+        recorder_lost=g.recorder_lost, recorder_failure=g.recorder_failure, bag_error=bag_error,
+        output_error=output_error[0] if output_error else None,
         cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
         rail=args.rail, rails={r: list(ids) for r, ids in g.rails.items()},
         min_rail_pressure_pa=min(rail_min.values()) if rail_min else None,
@@ -421,7 +453,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                   real_time_factor=args.real_time_factor)
     passed, reasons = verdict(summary, rows, limits)
     summary.update(verdict='PASS' if passed else 'FAIL', verdict_reasons=reasons, thresholds=limits)
-    (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
+    write(lambda: (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2)), [out / 'summary.json'])
+    if output_error and summary['output_error'] is None:  # summary.json was the first output that failed
+        summary['output_error'] = output_error[0]
+        passed, reasons = verdict(summary, rows, limits)
     last = {}
     for r in rows:
         last[r['valve_id']] = r
@@ -442,7 +477,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     if bag is not None:
         print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
               f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
-              f'bag {bag}; tables and plots in {out}')
+              f'bag {bag}; ' + ('outputs not all written (above)' if output_error else f'tables and plots in {out}'))
     print(json.dumps(json_safe(summary)))
     if passed:
         print('verdict: PASS', flush=True)

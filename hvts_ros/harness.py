@@ -81,7 +81,9 @@ turns SIGINT and SIGTERM into an Interrupted exception raised from the next
 wait_for()/spin_for() step (never from inside a callback); the with-block then
 closes the graph as usual. A recorder process that dies during the run is logged
 at ERROR once and recorded in recorder_lost (its exit code); the run goes on
-(the bag is then cut: `hvts analyze` recovers what it holds).
+(the bag is then cut: `hvts analyze` recovers what it holds). A recorder whose bag cannot be
+written on (a full disk: recorder_node._fail), in process or not, is logged at ERROR once with
+its reason, which recorder_failure holds.
 
 Memory: the observer keeps the last crank state, plant status and diagnostics per name,
 counts of batches and samples, and the events: all of them by default (tests read
@@ -211,6 +213,7 @@ class EngineGraph:
             self.obs.events = deque(maxlen=max_events)
         self.keep_samples = keep_samples
         self.recorder_lost = None  # exit code of a recorder process that died during the run
+        self.recorder_failure = None  # why the recorder stopped writing its bag (a full disk), if it said
         self.exclusive_domain = exclusive_domain
         self._stop_signal = None
         self._old_handlers = {}
@@ -628,16 +631,34 @@ class EngineGraph:
             self.executor.spin_once(timeout_sec=0.01)
             self._check_interrupt()
 
+    def _check_recorder(self):
+        """recorder_failure from an in-process recorder whose bag could not be written on, or from
+        what a recorder process said before it ended (its log); logged once."""
+        if self.recorder_failure is not None:
+            return
+        if self.recorder is not None and self.recorder.failure is not None:
+            self.recorder_failure = self.recorder.failure
+        elif self.recorder_proc is not None and self.recorder_proc.poll() is not None:
+            from .nodes.recorder_node import FAILURE_PREFIX
+            said = [line[len(FAILURE_PREFIX):] for line in self.log_tail(self.recorder_proc, 20000).splitlines()
+                    if line.startswith(FAILURE_PREFIX)]
+            self.recorder_failure = said[-1] if said else None
+        if self.recorder_failure is not None:
+            print(f'[harness] ERROR: recorder_node: {self.recorder_failure}', file=sys.stderr, flush=True)
+
     def _check_processes(self):
+        if self.recorder is not None and self.recorder.failure is not None:
+            self._check_recorder()
         for p in self.procs:
             if not p.hvts_ended and p.poll() is not None:
                 if p is self.recorder_proc:
-                    # the bag is cut, the engine is not: go on, and say so once
+                    # the bag is cut, the engine is not: go on, and say so once, with the recorder's reason
                     p.hvts_ended = True
                     self.recorder_lost = p.returncode
                     print(f'[harness] ERROR: recorder_node exited with {p.returncode} at sim time '
                           f'{self.sim_time():.3f} s: the bag {self.record} is cut there (hvts analyze '
                           'recovers what it holds)', file=sys.stderr, flush=True)
+                    self._check_recorder()
                     continue
                 raise RuntimeError(f'node process {p.hvts_ns or p.hvts_exe} exited with '
                                    f'{p.returncode}: {self.log_tail(p)}')
@@ -719,6 +740,7 @@ class EngineGraph:
         stop_procs(self.procs)
         if self.recorder is not None:
             self.recorder.close()
+        self._check_recorder()  # (a bag that failed at its last chunk or at its close)
         for n in self.nodes:
             self.executor.remove_node(n)
             n.destroy_node()

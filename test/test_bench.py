@@ -384,6 +384,47 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
     assert s['worst_timing_error_deg'] < 1.0
 
 
+@pytest.mark.parametrize('processes', [False, True])
+def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_id, tmp_path, processes):
+    """--out on a 2 MiB tmpfs that the bag fills: the recorder says once that the disk is full and
+    where, and stops recording (a chained traceback and no verdict in process; "recorder_node
+    exited with 1" without the reason, an empty events.csv and no summary with --processes); the
+    bag is cut back to its last whole chunk, which hvts analyze reads, an output that does not fit
+    is not left half written, and the verdict FAILs with the engine's true counts."""
+    from hvts_ros.analysis import read_bag
+    if os.geteuid() != 0:
+        pytest.fail('this test mounts a tmpfs: it needs root')
+    disk = tmp_path / 'disk'
+    disk.mkdir()
+    subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=2m', 'tmpfs', str(disk)], check=True)
+    try:
+        out = disk / 'out'
+        p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 60, '--out', out, '--domain-id', domain_id,
+                  *(['--processes'] if processes else []), timeout=300)
+        assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-3000:]
+        assert 'Traceback' not in p.stderr, p.stderr[-3000:]
+        full = [line for line in p.stderr.splitlines() if line.startswith('[harness] ERROR: recorder_node: ')]
+        assert len(full) == 1 and f'the disk is full: writing {out / "bag"} failed' in full[0], p.stderr[-3000:]
+        last = p.stdout.strip().splitlines()[-1]
+        assert last.startswith('verdict: FAIL: ') and 'the disk is full' in last, last
+        s = json.loads(next(line for line in p.stdout.splitlines() if line.startswith('{')))
+        assert s['verdict'] == 'FAIL' and 'the disk is full' in s['recorder_failure']
+        assert s['actuations_counted_from'] == 'observer' and s['actuations'] == s['actuations_expected'] == 2 * 58
+        # what was written is whole (a table cut short by the full disk is removed): the space the
+        # bag's cut chunk gave back usually takes both tables, not always
+        if (out / 'summary.json').exists():
+            assert json.loads((out / 'summary.json').read_text())['actuations'] == s['actuations']
+        if (out / 'events.csv').exists():
+            import csv
+            with open(out / 'events.csv') as f:
+                assert len(list(csv.DictReader(f))) > 0
+        rec = read_bag(out / 'bag')  # what was written, read as hvts analyze reads it
+        (r,) = rec.recovered
+        assert r['messages'] > 0 and len(rec.events) > 0 and r['cut'].startswith('EndOfFile')
+    finally:
+        subprocess.run(['umount', str(disk)], check=False)
+
+
 def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
     out = tmp_path / 'out'
     (out / 'bag').mkdir(parents=True)

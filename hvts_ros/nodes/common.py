@@ -191,6 +191,20 @@ def quiet_garbage_collector():
     gc.freeze()
 
 
+_ending: list = []       # exit codes asked for by end_process (the first one counts)
+_run_node_loop: list = []  # non-empty while run_node spins this process's nodes
+
+
+def end_process(code: int) -> bool:
+    """Ask run_node to end this node process with exit code `code` after the current callback,
+    its nodes finished and destroyed as on SIGTERM; False (nothing done) where no run_node loop
+    runs (a node in a harness's process)."""
+    if not _run_node_loop:
+        return False
+    _ending.append(code)
+    return True
+
+
 def run_node(factory, args=None):
     """main() body in the style of the ROS 2 demos: init, spin, destroy, try_shutdown.
 
@@ -205,7 +219,9 @@ def run_node(factory, args=None):
 
     A ParameterError raised while the nodes are made (bad YAML or --ros-args value) ends
     the process with exit code 2 and one line naming the parameter, the value and the
-    allowed range; an exception in a callback is a bug and ends it with its traceback.
+    allowed range; an exception in a callback is a bug and ends it with its traceback. A node
+    that cannot go on (end_process, e.g. a recorder whose disk is full) ends the loop as a
+    signal does, and the process with the exit code it asked for.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -241,11 +257,14 @@ def run_node(factory, args=None):
         quiet_garbage_collector()
         # spin_once with a timeout: in this rclpy the EventsExecutor's spin() and a
         # spin_once() without timeout never run the timers
-        while rclpy.ok() and not stop:
+        _run_node_loop.append(True)
+        while rclpy.ok() and not stop and not _ending:
             executor.spin_once(timeout_sec=0.1)
         for node in nodes:
             if hasattr(node, 'finish') and rclpy.ok():
                 node.finish()
+        if _ending:
+            code = _ending[0]
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except _rclpy_error() as exc:

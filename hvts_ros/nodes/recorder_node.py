@@ -42,6 +42,12 @@ when the chunk is written, instead of growing the heap, whose free memory would 
 run. What grows is the MCAP chunk index the summary needs: about 0.4 kB per chunk (one chunk
 per MiB of messages or per chunk_period of wall time, whichever comes first).
 
+A write that fails (a full disk, a quota, an I/O error) stops the recording with one ERROR
+line that says why and where; the file is cut back to the end of the last chunk written whole
+(which gives the space of the chunk cut short back, for the bench's tables), the chunks before
+stay, which `hvts analyze` recovers, and a recorder process then ends with exit code
+EXIT_WRITE_FAILED (3).
+
 SIGINT and SIGTERM end the node through run_node's handler; finish() and
 destroy_node() close the bag, which writes the MCAP summary and metadata.yaml, so
 the bag is readable. The node logs one INFO line when it is ready (where, which
@@ -49,7 +55,9 @@ topics) and one when it closes the bag.
 """
 from __future__ import annotations
 
+import errno
 import importlib
+import os
 import re
 import sys
 import time
@@ -197,6 +205,9 @@ class RecorderNode(Node):
         self.counts: dict[str, int] = {}
         self.errors: dict[str, str] = {}  # topic -> why it cannot be recorded
         self.closed = False
+        self.failure = None  # why the bag could not be written on (_fail), once it could not
+        self._good_bytes = 0  # the length of the file's whole records: a failed write is cut back to it
+        self.dropped = 0     # messages heard after that
         self._discover()
         self.discovery_timer = self.create_timer(self.discovery_period, self._discover,
                                                  clock=RosClock(clock_type=ClockType.STEADY_TIME))
@@ -276,18 +287,44 @@ class RecorderNode(Node):
                 cls, topic, lambda data, c=conn, t=topic: self._write(c, t, data), qos, raw=True)
 
     def _write(self, conn, topic, data: bytes):
-        if self.closed:
+        if self.closed or self.failure is not None:
+            if self.failure is not None:
+                self.dropped += 1
             return
         t = self.sim_ns if self.log_time == 'sim' else time.time_ns()
-        self.writer.write(conn, t, data)
-        self.counts[topic] += 1
-        st = self._storage
-        if len(st.chunks) == self._chunks_flushed and time.monotonic() - self._chunk_opened > self.chunk_period:
-            st.close_chunk()
-        if len(st.chunks) != self._chunks_flushed:  # a chunk went to the file
-            self._chunks_flushed = len(st.chunks)
-            self._chunk_opened = time.monotonic()
-            st.bio.flush()
+        try:
+            self.writer.write(conn, t, data)
+            self.counts[topic] += 1
+            st = self._storage
+            if len(st.chunks) == self._chunks_flushed and time.monotonic() - self._chunk_opened > self.chunk_period:
+                st.close_chunk()
+            if len(st.chunks) != self._chunks_flushed:  # a chunk went to the file
+                self._chunks_flushed = len(st.chunks)
+                self._chunk_opened = time.monotonic()
+                st.bio.flush()
+                self._good_bytes = st.bio.tell()  # the file up to here is whole records
+        except OSError as exc:  # a full disk, a quota, an I/O error: the bag ends here
+            self._fail(exc)
+
+    def _fail(self, exc: OSError):
+        """A write of the bag failed: recording stops (the messages that come later are counted in
+        `dropped`), one ERROR line says why and where (print_failure's form on stderr too, which a
+        harness reads), and a recorder process ends with EXIT_WRITE_FAILED once its bag is closed as
+        far as it can be; the chunks already in the file stay readable (hvts analyze recovers them)."""
+        what = 'the disk is full' if exc.errno in (errno.ENOSPC, errno.EDQUOT) else 'the bag cannot be written'
+        self.failure = (f'{what}: writing {self.path} failed ({exc.strerror or exc}) at sim time '
+                        f'{self.sim_ns * 1e-9:.3f} s after {sum(self.counts.values())} messages; recording '
+                        'stopped, the chunks written before are readable (hvts analyze recovers them)')
+        self.get_logger().error(self.failure)
+        print(f'{FAILURE_PREFIX}{self.failure}', file=sys.stderr, flush=True)
+        try:  # the record cut short goes, which gives its space back, and nothing more is written
+            fd = self._storage.bio.fileno()
+            os.ftruncate(fd, self._good_bytes)
+            os.close(fd)  # (the buffered writer's tail is never flushed after it)
+        except OSError:
+            pass
+        from .common import end_process
+        end_process(EXIT_WRITE_FAILED)
 
     def subscribed_topics(self) -> set[str]:
         return {t for t, s in self.subs.items() if s is not None}
@@ -299,12 +336,24 @@ class RecorderNode(Node):
     def close(self):
         if not self.closed:
             self.closed = True
-            self.writer.close()
-            meta = self.path / 'metadata.yaml'
-            tmp = meta.with_suffix('.yaml.tmp')
-            tmp.write_text(meta.read_text().replace('ros_distro: rosbags', 'ros_distro: jazzy'))
-            tmp.replace(meta)
-            text = f'bag closed: {self.path} ({sum(self.counts.values())} messages)'
+            try:
+                if self.failure is not None:  # (writing a summary after a record cut short would bury it)
+                    raise OSError(errno.EIO, 'the bag stopped at a failed write')
+                self.writer.close()
+                meta = self.path / 'metadata.yaml'
+                tmp = meta.with_suffix('.yaml.tmp')
+                tmp.write_text(meta.read_text().replace('ros_distro: rosbags', 'ros_distro: jazzy'))
+                tmp.replace(meta)
+                text = f'bag closed: {self.path} ({sum(self.counts.values())} messages)'
+            except OSError as exc:  # (the summary or metadata.yaml of a bag whose disk is full)
+                if self.failure is None:
+                    self._fail(exc)
+                try:
+                    self._storage.bio.close()  # (its buffered tail cannot be written either)
+                except OSError:
+                    pass
+                text = (f'bag left without summary or metadata.yaml: {self.path} ({sum(self.counts.values())} '
+                        f'messages recorded, {self.dropped} dropped after the failure)')
             if self.context.ok():
                 self.get_logger().info(text)
             else:  # after SIGINT/SIGTERM the context is gone, and /rosout with it
@@ -313,6 +362,12 @@ class RecorderNode(Node):
     def destroy_node(self):
         self.close()
         return super().destroy_node()
+
+
+# a recorder process whose bag could not be written on ends with this exit code, after a line
+# FAILURE_PREFIX + the reason on stderr (EngineGraph reports the reason)
+EXIT_WRITE_FAILED = 3
+FAILURE_PREFIX = 'recorder_node: error: '
 
 
 def _bag_qos(q):
