@@ -38,7 +38,9 @@ runs under --namespace (default /: /crank_state, /cyl1_intake1/state, ...; /engi
 domain held by another bench of this host (_lock_domain), or on which another engine
 publishes this namespace's crank_state, is refused (exit 2).
 
-Signals: SIGINT and SIGTERM stop the run between two steps (never inside a callback):
+Signals: a SIGINT while the numba kernels are compiled for the first time (jit.compile_first,
+said on stdout) ends the bench at once with exit code 130 (the compile runs in a child process).
+SIGINT and SIGTERM stop the run between two steps (never inside a callback):
 the graph is stopped as at the end of a run (the clock first, the recorder last),
 the bag is closed and complete (metadata.yaml written), and the command ends with
 exit code 128 + signal number (130 for SIGINT, 143 for SIGTERM) and one line saying
@@ -291,6 +293,13 @@ def run_bench(args) -> int:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
     try:
+        from .jit import compile_first
+        try:  # (in LLVM no signal handler runs: a child compiles while this process waits for it)
+            compile_first(say=lambda line: print(line.replace('[hvts]', '[bench]', 1), flush=True))
+        except KeyboardInterrupt:
+            print('[bench] stopped by SIGINT while compiling the numba kernels: nothing ran (the next run '
+                  'compiles again)', file=sys.stderr, flush=True)
+            return 130
         return _run(args, out, bag, EngineGraph, Interrupted, DomainBusy)
     finally:
         for lock in locks:

@@ -425,6 +425,34 @@ def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_i
         subprocess.run(['umount', str(disk)], check=False)
 
 
+def test_sigint_during_the_first_compile_is_said_and_stops_the_bench_at_once(domain_id, tmp_path):
+    """A cold numba cache: the bench says that it compiles, and a SIGINT then ends it with exit
+    code 130 and one line, the compile (in a child process, since in LLVM no signal handler
+    runs: the SIGINT took 10 to 13 s and a second one was ignored) killed, nothing started."""
+    env = dict(os.environ, HVTS_NUMBA_CACHE=str(tmp_path / 'cache'))
+    p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '3',
+                          '--no-record', '--out', str(tmp_path / 'out'), '--domain-id', str(domain_id)],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = p.stdout.readline()
+        assert first.startswith('[bench] compiling the numba kernels') and 'Ctrl-C stops it' in first, first
+        compiling, end = [], time.monotonic() + 60
+        while not compiling and time.monotonic() < end:  # (the child starts just after the line)
+            compiling = [k for k in _children(p.pid) if 'warm_up' in _cmdline(k)]
+            time.sleep(0.01)
+        assert len(compiling) == 1
+        p.send_signal(signal.SIGINT)
+        code = p.wait(timeout=120)
+        err = p.stderr.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert code == 130 and 'Traceback' not in err, err
+    assert err.strip().splitlines() == ['[bench] stopped by SIGINT while compiling the numba kernels: nothing ran '
+                                        '(the next run compiles again)'], err
+    assert not _alive(compiling[0]) and p.stdout.read() == ''  # the compile gone, no node started
+
+
 def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
     out = tmp_path / 'out'
     (out / 'bag').mkdir(parents=True)
