@@ -36,7 +36,8 @@ ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; th
 runs under --namespace (default /: /crank_state, /cyl1_intake1/state, ...; /engine_a:
 /engine_a/crank_state, ...), so that benches in different namespaces share a domain; a
 domain held by another bench of this host (_lock_domain), or on which another engine
-publishes this namespace's crank_state, is refused (exit 2).
+publishes this namespace's crank_state, is refused (exit 2); one that appears during the run
+leaves the run going (a node that dies meanwhile is reported as such) and FAILs its verdict.
 
 Signals: a SIGINT while the numba kernels are compiled for the first time (jit.compile_first,
 said on stdout) ends the bench at once with exit code 130 (the compile runs in a child process).
@@ -126,6 +127,10 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
         reasons.append(f'plants fell behind the clock during the run by up to {worst:.3f} s of sim time '
                        f'({", ".join(summary.get("plants_fell_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
                        'they did not integrate in real time')
+    if summary.get('stray_crank_publishers'):
+        reasons.append(f'{summary["stray_crank_publishers"]} crank_state publisher(s) of another engine or a stray '
+                       'participant appeared on the ROS domain during the run (its messages may have reached the '
+                       'plants)')
     if summary.get('output_error') is not None:
         reasons.append(f'the outputs could not all be written: {summary["output_error"]}')
     if summary.get('recorder_failure') is not None:
@@ -445,6 +450,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         actuations_counted_from=counted_from,
         recorder_lost=g.recorder_lost, recorder_failure=g.recorder_failure, bag_error=bag_error,
+        stray_crank_publishers=g.stray_cranks,
         output_error=output_error[0] if output_error else None,
         cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
         rail=args.rail, rails={r: list(ids) for r, ids in g.rails.items()},

@@ -70,8 +70,10 @@ it, each plant in <namespace>/<valve_id> (schema.py), node processes with `-r __
 and, outside the root, `-r /clock:=<namespace>/clock` (a node on sim time follows its own
 engine's clock); engines in different namespaces share a domain without cross-talk.
 exclusive_domain=True (what `hvts bench` uses) first listens for 2 s and refuses a
-domain on which this namespace's crank_state already has a publisher (another engine), and
-raises while running if a second crank appears there.
+domain on which this namespace's crank_state already has a publisher (another engine); a
+crank_state publisher of another that appears later does not end the run (ERROR once,
+stray_cranks; the bench's verdict FAILs), so that a stranger never stops a healthy engine nor
+hides what else went wrong (a node process that died is reported as such).
 
 Children: every node process gets PR_SET_PDEATHSIG = SIGTERM (prctl, in its
 preexec_fn), so that it ends cleanly, closing its bag, when the process that
@@ -218,6 +220,7 @@ class EngineGraph:
         self._stop_signal = None
         self._old_handlers = {}
         self._last_domain_check = 0.0
+        self.stray_cranks = 0  # most crank_state publishers of others seen at once during the run
         if handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
@@ -266,7 +269,7 @@ class EngineGraph:
         try:
             self._observer()
             if exclusive_domain:
-                self._check_domain_free(wait=2.0)  # discovery of a multi-process engine takes 0.4-1.5 s
+                self._check_domain_free(wait=2.0, starting=True)  # (discovery of a multi-process engine: 0.4-1.5 s)
             if ecu is not None and ecu != 'hvts':
                 self._user_ecu(ecu)
             if processes:
@@ -444,18 +447,27 @@ class EngineGraph:
         if self._stop_signal is not None:
             raise Interrupted(self._stop_signal)
 
-    def _check_domain_free(self, wait=0.0):
-        """Raise DomainBusy if this namespace's crank_state has a publisher not of this graph."""
+    def _check_domain_free(self, wait=0.0, starting=False):
+        """Raise DomainBusy if this namespace's crank_state has a publisher not of this graph at the
+        start (starting); later, while the engine runs, a stranger's crank_state publisher does
+        not end the run (a stray participant never stops a healthy engine): it is logged at ERROR
+        once and counted in stray_cranks, and the bench's verdict FAILs for it."""
         end = time.monotonic() + wait
         while True:
             mine = int(getattr(self, 'crank', None) is not None) + sum(
                 1 for p in self.procs if p.hvts_exe == 'crank_node' and not p.hvts_ended)
             topic = engine_topic(self.namespace, CRANK_STATE_TOPIC)
             n = self.observer.count_publishers(topic)
-            if n > mine:
+            if n > mine and starting:
                 raise DomainBusy(f'ROS domain {self.domain_id} already runs an engine in namespace {self.namespace} '
                                  f'({n - mine} other {topic} publisher(s)): choose another --namespace, '
                                  '--domain-id or ROS_DOMAIN_ID')
+            if n - mine > self.stray_cranks:
+                if not self.stray_cranks:
+                    print(f'[harness] ERROR: {n - mine} other {topic} publisher(s) appeared on ROS domain '
+                          f'{self.domain_id} at sim time {self.sim_time():.3f} s (another engine, or a stray '
+                          'participant): the run goes on, its verdict FAILs', file=sys.stderr, flush=True)
+                self.stray_cranks = n - mine
             if time.monotonic() >= end:
                 return
             self.executor.spin_once(timeout_sec=0.02)

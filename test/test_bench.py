@@ -453,6 +453,44 @@ def test_sigint_during_the_first_compile_is_said_and_stops_the_bench_at_once(dom
     assert not _alive(compiling[0]) and p.stdout.read() == ''  # the compile gone, no node started
 
 
+def test_a_stray_crank_during_the_run_neither_ends_it_nor_hides_a_dead_plant_container(ros_context, domain_id,
+                                                                                       tmp_path):
+    """A crank_state publisher of a stranger appears on the domain of a running bench (plants in
+    a plant_container): the bench says so once and runs on (it ended at once with "ROS domain N
+    already runs an engine", exit 2); a plant_container that dies then is reported as the dead
+    node it is, verdict FAIL, exit 1."""
+    import threading
+
+    import rclpy
+    from hvts_msgs.msg import CrankState
+    p = _start_long_bench(tmp_path / 'a', domain_id)
+    err = []
+    reader = threading.Thread(target=lambda: err.extend(p.stderr), daemon=True)
+    reader.start()
+    node = rclpy.create_node('stray_crank', context=ros_context)
+    try:
+        node.create_publisher(CrankState, '/crank_state', 10)  # (it never publishes: being there is enough)
+        end = time.monotonic() + 60
+        while not any('other /crank_state publisher(s) appeared' in line for line in err) and p.poll() is None \
+                and time.monotonic() < end:
+            time.sleep(0.05)
+        assert p.poll() is None, ''.join(err)[-3000:]  # the bench runs on
+        (said,) = [line for line in err if 'appeared' in line]
+        assert f'ROS domain {domain_id}' in said and 'the run goes on' in said, said
+        (container,) = [k for k in _children(p.pid) if 'plant_container' in _cmdline(k)]
+        os.kill(container, signal.SIGKILL)
+        code = p.wait(timeout=120)
+        reader.join(timeout=30)
+    finally:
+        node.destroy_node()
+        if p.poll() is None:
+            p.kill()
+    text = ''.join(err)
+    assert code == 1, text[-3000:]
+    assert 'node process plant_container exited with -9' in text and 'already runs an engine' not in text, text[-3000:]
+    assert p.stdout.read().strip().splitlines()[-1] == 'verdict: FAIL'
+
+
 def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
     out = tmp_path / 'out'
     (out / 'bag').mkdir(parents=True)
