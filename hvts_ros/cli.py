@@ -169,14 +169,16 @@ def cmd_figures(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from .analysis import analyze, json_safe
+    from .analysis import analyze_bag, json_safe, write_outputs
     out = args.out or str(Path(args.bag).resolve()) + '_analysis'
     try:
-        summary, _ = analyze(args.bag, out, make_plots=not args.no_plots, valve=args.valve,
-                             namespace=args.namespace)
+        rec, summary, rows = analyze_bag(args.bag, namespace=args.namespace)
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
+    _out_folder('--out', out)
+    _written('--out', out, lambda: write_outputs(rec, summary, rows, out, make_plots=not args.no_plots,
+                                                  valve=args.valve))
     for line in summary.get('problems') or []:  # one line each: the bag, the topic, what was recovered
         print(f'hvts: warning: {line}', file=sys.stderr)
     print(f'events.csv, summary.json and plots in {out}')
