@@ -275,6 +275,28 @@ def _clear_outputs(out: Path, bag: Path):
         (out / name).unlink(missing_ok=True)
 
 
+def check_speed(rpm: float, params_file=None) -> None:
+    """ParameterError naming --rpm if the engine cannot meet its timing at rpm: a valve type that
+    the timing map opens fully there does not reach its stroke before its CLOSE acts
+    (sweep.full_lift_speed_limit), with the valve parameters and the ECU's timing map of
+    params_file (its plant_node and ecu_node sections) or the defaults."""
+    from .ecu import DEFAULT_MAP, validate_timing_map
+    from .model.params import ParameterError, ValveParams, load_ros_params_yaml
+    from .sweep import full_lift_speed_limit
+    params, tmap = ValveParams(), dict(DEFAULT_MAP)
+    if params_file:
+        params = ValveParams.from_yaml(params_file)
+        tmap.update({k: v for k, v in load_ros_params_yaml(params_file, 'ecu_node').items() if k in DEFAULT_MAP})
+        tmap = validate_timing_map(tmap)
+    limit = full_lift_speed_limit(params, tmap, rpm)
+    if limit is not None:
+        top, kind, peak = limit
+        raise ParameterError('--rpm', rpm, f'[100, {top:g}] rpm with this timing map and valve',
+                             f'at {rpm:g} rpm the {kind} valve reaches {peak * 1e3:.3f} of its {params.valve_stroke * 1e3:g} '
+                             'mm stroke before its CLOSE acts, and its closing timing cannot be met; a later '
+                             'closing angle or a partial lift in the timing map (--params) lets it')
+
+
 def run_bench(args) -> int:
     from .harness import DomainBusy, EngineGraph, Interrupted, default_domain_id
     from .schema import engine_namespace
@@ -291,7 +313,6 @@ def run_bench(args) -> int:
             args.domain_id = default_domain_id()
         locks.append(_lock_domain(args.domain_id, engine_namespace(args.namespace)))
         bag = None if args.no_record else out / 'bag'
-        _clear_outputs(out, bag)
     except BenchError as exc:
         for lock in locks:
             lock.close()
@@ -305,6 +326,12 @@ def run_bench(args) -> int:
             print('[bench] stopped by SIGINT while compiling the numba kernels: nothing ran (the next run '
                   'compiles again)', file=sys.stderr, flush=True)
             return 130
+        check_speed(args.rpm, args.params)  # (ParameterError: nothing in --out touched yet)
+        try:
+            _clear_outputs(out, bag)
+        except BenchError as exc:
+            print(f'hvts: error: {exc}', file=sys.stderr)
+            return 2
         return _run(args, out, bag, EngineGraph, Interrupted, DomainBusy)
     finally:
         for lock in locks:

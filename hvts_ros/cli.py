@@ -234,7 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--cylinders', type=int, default=4, help='cylinders, in [1, 16]')
     b.add_argument('--valves-per-cylinder', type=int, default=4, choices=[2, 4],
                    help='4: 2 intake + 2 exhaust; 2: 1 + 1')
-    b.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm], in [100, 9000]')
+    b.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm], in [100, 9000] and no faster '
+                   'than the timing map can be met at (every fully opened valve reaching its stroke before its '
+                   'CLOSE acts: 7690 rpm with the defaults)')
     b.add_argument('--cycles', type=int, default=10, help='engine cycles to run (720 deg CA each)')
     b.add_argument('--mode', choices=['realtime', 'lockstep'], default='lockstep',
                    help='lockstep: the clock waits for every plant (deterministic); realtime: paced by the '

@@ -188,6 +188,43 @@ def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = No
                 energy_balance_j=split['balance'])
 
 
+def _full_lift_short(params: ValveParams, rpm: float, tmap: dict):
+    """(kind, peak lift [m]) of the first valve type whose map asks for full lift at rpm and whose
+    feed-forward actuation (actuation) does not reach the stroke before its CLOSE acts; None."""
+    for kind in KINDS:
+        lift = sum(wt * tmap[f'{kind}_lift'][i] for i, wt in map_weights(rpm, tmap['timing_map_rpm']))
+        if lift > 0.0:  # a partial lift: the HOLD, not the stroke, ends the rise
+            continue
+        peak = actuation(params, rpm, kind, tmap)['peak_lift_hydraulic_m']
+        if peak < params.valve_stroke:
+            return kind, peak
+    return None
+
+
+def full_lift_speed_limit(params: ValveParams | None = None, tmap: dict | None = None, rpm: float = 9000.0,
+                          resolution: float = 10.0):
+    """None if every valve type that the timing map opens fully at `rpm` reaches its stroke between
+    the OPEN and the CLOSE of the ECU's feed-forward there; else (the highest speed below rpm at
+    which they all do, to `resolution` rpm (bisection; the shortfall grows with speed), the valve
+    type and its peak lift at rpm). A valve still rising when its CLOSE acts closes with a delay that
+    falls off steeply with the time it had, which the closed loop does not follow: with the
+    defaults the bench meets 1 deg up to 7700 rpm (peak 8.001 mm, worst 0.75 deg) and misses it by
+    2.8 deg at 7750 (7.971 mm) and 15.7 deg at 8000."""
+    p = params or ValveParams()
+    tmap = tmap or DEFAULT_MAP
+    short = _full_lift_short(p, rpm, tmap)
+    if short is None:
+        return None
+    ok, bad = 100.0, float(rpm)
+    while bad - ok > resolution:
+        mid = 0.5 * (ok + bad)
+        if _full_lift_short(p, mid, tmap) is None:
+            ok = mid
+        else:
+            bad = mid
+    return math.floor(ok / resolution) * resolution, short[0], short[1]
+
+
 def parse_vary(text: str) -> tuple[str, np.ndarray]:
     """'name=lo:hi:n' -> (name, n values from lo to hi)."""
     try:

@@ -1,0 +1,47 @@
+"""The highest engine speed the timing map can be met at (sweep.full_lift_speed_limit): a valve
+type the map opens fully must reach its stroke before its CLOSE acts, else its closing delay falls
+off steeply with the time it had and the closed loop does not follow (-8 to -24 deg at 8000-9000
+rpm, which the bench accepted); `hvts bench --rpm` refuses a speed above it."""
+import subprocess
+import sys
+
+import pytest
+from core_loop import CoreEngine, deg_err
+
+from hvts_ros.ecu import EcuCore
+from hvts_ros.model.params import ValveParams
+from hvts_ros.sweep import full_lift_speed_limit
+
+pytestmark = pytest.mark.unit
+
+
+def _worst(rpm, cycles=8):
+    eng = CoreEngine(EcuCore(1, 2), rpm=rpm)
+    eng.run_cycles(cycles)
+    late = [e for e in eng.events if e.cycle >= 2]
+    assert len(late) >= 2 * (cycles - 3)
+    return max(max(abs(deg_err(e.opening_angle, e.target_opening_angle)),
+                   abs(deg_err(e.closing_angle, e.target_closing_angle))) for e in late)
+
+
+def test_the_speed_limit_separates_met_timing_from_missed():
+    assert full_lift_speed_limit(rpm=7000.0) is None
+    top, kind, peak = full_lift_speed_limit(rpm=9000.0)
+    assert 7000.0 < top < 8000.0 and kind in ('intake', 'exhaust') and peak < ValveParams().valve_stroke
+    assert full_lift_speed_limit(rpm=top) is None
+    assert _worst(top) <= 1.0 < _worst(top + 100.0)
+    # a stiffer supply reaches the stroke sooner: the limit moves up with it
+    high, _, _ = full_lift_speed_limit(ValveParams(supply_pressure=20e6), rpm=9000.0)
+    assert high > top + 200.0
+
+
+def test_bench_refuses_a_speed_above_the_limit_naming_rpm_and_touching_nothing(domain_id, tmp_path):
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'summary.json').write_text('{"kept": true}')  # an earlier result
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'bench', '--cycles', '4', '--rpm', '8000', '--out',
+                        str(out), '--domain-id', str(domain_id)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and 'Traceback' not in p.stderr, p.stderr
+    (line,) = p.stderr.strip().splitlines()
+    assert "parameter '--rpm' = 8000.0 is invalid: allowed [100, " in line and 'stroke before its CLOSE' in line, line
+    assert (out / 'summary.json').read_text() == '{"kept": true}'
