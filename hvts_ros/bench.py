@@ -15,7 +15,10 @@ crank overruns <= --max-overruns; worst timing error from cycle 2 on <=
 engine cycle (cycles 1 .. N-2 of N: the first cannot be commanded within the ECU's
 lead time, the last is cut by the stop; at least one complete cycle, so --cycles >= 3:
 nothing measured is no PASS); in realtime mode, a real-time factor >=
---min-rtf x --real-time-factor; and a recorder that lived to the end. FAIL is
+--min-rtf x --real-time-factor; and a recorder that lived to the end (a bag that is
+cut or cannot be read leaves the actuations and the timing error to every event the
+bench's observer heard, analysis.ActuationTally, and the run FAILs for the lost data,
+with true numbers: summary.json `actuations_counted_from`). FAIL is
 logged at ERROR on stderr, written to summary.json (`verdict`, `verdict_reasons`,
 `thresholds`) and ends the command with exit code 1.
 
@@ -32,9 +35,13 @@ a bag that some process still has open (it is recording there: refused, exit 2).
 ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; the engine
 runs under --namespace (default /: /crank_state, /cyl1_intake1/state, ...; /engine_a:
 /engine_a/crank_state, ...), so that benches in different namespaces share a domain; a
-domain on which another engine publishes this namespace's crank_state is refused (exit 2).
+domain held by another bench of this host (_lock_domain), or on which another engine
+publishes this namespace's crank_state, is refused (exit 2); one that appears during the run
+leaves the run going (a node that dies meanwhile is reported as such) and FAILs its verdict.
 
-Signals: SIGINT and SIGTERM stop the run between two steps (never inside a callback):
+Signals: a SIGINT while the numba kernels are compiled for the first time (jit.compile_first,
+said on stdout) ends the bench at once with exit code 130 (the compile runs in a child process).
+SIGINT and SIGTERM stop the run between two steps (never inside a callback):
 the graph is stopped as at the end of a run (the clock first, the recorder last),
 the bag is closed and complete (metadata.yaml written), and the command ends with
 exit code 128 + signal number (130 for SIGINT, 143 for SIGTERM) and one line saying
@@ -45,21 +52,25 @@ cleanly; the recorder closes its bag).
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import math
 import os
 import shutil
+import socket
+import struct
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-from .analysis import Recording, analyze, event_rows, json_safe, msg_fields, summarize, write_csv
+from .analysis import (ActuationTally, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
+                       write_csv)
 
 LOCK_NAME = '.hvts_bench.lock'
 # what a run writes into --out besides the bag (removed before the next run)
-OUTPUT_FILES = ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png')
+OUTPUT_FILES = ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png',
+                'rail.png')
 
 
 class BenchError(Exception):
@@ -116,27 +127,34 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
         reasons.append(f'plants fell behind the clock during the run by up to {worst:.3f} s of sim time '
                        f'({", ".join(summary.get("plants_fell_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
                        'they did not integrate in real time')
-    if summary.get('recorder_lost') is not None:
-        reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut)')
+    if summary.get('stray_crank_publishers'):
+        reasons.append(f'{summary["stray_crank_publishers"]} crank_state publisher(s) of another engine or a stray '
+                       'participant appeared on the ROS domain during the run (its messages may have reached the '
+                       'plants)')
+    if summary.get('output_error') is not None:
+        reasons.append(f'the outputs could not all be written: {summary["output_error"]}')
+    if summary.get('recorder_failure') is not None:
+        reasons.append(f'the recorder stopped: {summary["recorder_failure"]} (actuations and timing counted '
+                       'from the events the bench observed)')
+    elif summary.get('recorder_lost') is not None:
+        reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut; '
+                       'actuations and timing counted from the events the bench observed)')
     return not reasons, reasons
 
 
 def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int, list[str]]:
     """(actuations, expected, faults) over the complete cycles 1 .. cycles-2: one per valve and cycle."""
-    full = range(1, cycles - 1)
-    per = {}
+    tally = ActuationTally()
     for r in rows:
-        if r['cycle'] in full:
-            per[(r['valve_id'], r['cycle'])] = per.get((r['valve_id'], r['cycle']), 0) + 1
-    faults = []
-    for vid in valve_ids:
-        missing = [c for c in full if (vid, c) not in per]
-        extra = [c for c in full if per.get((vid, c), 0) > 1]
-        if missing:
-            faults.append(f'{vid} missing in {len(missing)} cycle(s) (first {missing[0]})')
-        if extra:
-            faults.append(f'{vid} twice in {len(extra)} cycle(s) (first {extra[0]})')
-    return sum(min(n, 1) for n in per.values()), len(valve_ids) * len(full), faults
+        tally.add(r['valve_id'], r['cycle'])
+    return tally.count(valve_ids, cycles)
+
+
+def _write_failure(exc: OSError, where, out: Path) -> str:
+    """One line for an output `where` that could not be written: a full disk says so, and where."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk is full: cannot write '{where}' ({exc.strerror}); under --out '{out}'"
+    return f"cannot write '{where}' ({exc.strerror or exc}); under --out '{out}'"
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -183,24 +201,45 @@ def _lock(out: Path):
                                   f'{out / LOCK_NAME}): allowed a folder no other bench writes into')
 
 
-def _network_namespace() -> int:
-    """The inode of this process's network namespace (Linux; 0 where there is none to read)."""
-    try:
-        return os.stat('/proc/self/ns/net').st_ino
-    except OSError:
-        return 0
-
-
 def _lock_domain(domain_id: int, namespace: str):
     """Hold the engine of (domain, namespace) in this host's network namespace: two benches that
     share one never share it, whether or not DDS discovery has found the other yet (the graph's
     own check, over DDS, finds an engine of another host, of another network namespace joined
-    to this one, or of a harness). Benches in separate network namespaces have separate DDS
-    domains, and each holds its own."""
+    to this one, or of a harness). The lock is a listening Unix socket in the abstract namespace
+    (Linux), which belongs to the network namespace, not to a folder: benches with different
+    TMPDIR, working folders or users see the same lock, and the kernel releases it when its
+    process ends. Benches in separate network namespaces have separate DDS domains, and each
+    holds its own."""
     token = namespace.strip('/').replace('/', '.') or 'root'
-    path = Path(tempfile.gettempdir()) / f'hvts-domain-{domain_id}-{token}-net{_network_namespace()}.lock'
-    return _hold(path, f'ROS domain {domain_id} already runs an engine in namespace {namespace} (hvts bench '
-                       'pid {holder} on this host): choose another --namespace, --domain-id or ROS_DOMAIN_ID')
+    name = f'\0hvts-bench-domain-{domain_id}-{token}'
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.bind(name)
+    except OSError as exc:
+        sock.close()
+        if exc.errno != errno.EADDRINUSE:
+            raise BenchError(f'the lock of ROS domain {domain_id} cannot be taken ({exc.strerror}): '
+                             'hvts bench needs Unix domain sockets') from None
+        raise BenchError(f'ROS domain {domain_id} already runs an engine in namespace {namespace} (hvts bench '
+                         f'pid {_socket_holder(name)} on this host): choose another --namespace, --domain-id '
+                         'or ROS_DOMAIN_ID') from None
+    sock.listen(64)
+    return sock
+
+
+def _socket_holder(name: str) -> str:
+    """The pid of the process listening on the abstract Unix socket `name` ('?' if unknown)."""
+    c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        c.setblocking(False)
+        c.connect(name)
+        pid, _uid, _gid = struct.unpack('3i', c.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                           struct.calcsize('3i')))
+        return str(pid)
+    except OSError:  # gone meanwhile, or its backlog full
+        return '?'
+    finally:
+        c.close()
 
 
 def _open_by(path: Path) -> list[int]:
@@ -236,6 +275,28 @@ def _clear_outputs(out: Path, bag: Path):
         (out / name).unlink(missing_ok=True)
 
 
+def check_speed(rpm: float, params_file=None) -> None:
+    """ParameterError naming --rpm if the engine cannot meet its timing at rpm: a valve type that
+    the timing map opens fully there does not reach its stroke before its CLOSE acts
+    (sweep.full_lift_speed_limit), with the valve parameters and the ECU's timing map of
+    params_file (its plant_node and ecu_node sections) or the defaults."""
+    from .ecu import DEFAULT_MAP, validate_timing_map
+    from .model.params import ParameterError, ValveParams, load_ros_params_yaml
+    from .sweep import full_lift_speed_limit
+    params, tmap = ValveParams(), dict(DEFAULT_MAP)
+    if params_file:
+        params = ValveParams.from_yaml(params_file)
+        tmap.update({k: v for k, v in load_ros_params_yaml(params_file, 'ecu_node').items() if k in DEFAULT_MAP})
+        tmap = validate_timing_map(tmap)
+    limit = full_lift_speed_limit(params, tmap, rpm)
+    if limit is not None:
+        top, kind, peak = limit
+        raise ParameterError('--rpm', rpm, f'[100, {top:g}] rpm with this timing map and valve',
+                             f'at {rpm:g} rpm the {kind} valve reaches {peak * 1e3:.3f} of its {params.valve_stroke * 1e3:g} '
+                             'mm stroke before its CLOSE acts, and its closing timing cannot be met; a later '
+                             'closing angle or a partial lift in the timing map (--params) lets it')
+
+
 def run_bench(args) -> int:
     from .harness import DomainBusy, EngineGraph, Interrupted, default_domain_id
     from .schema import engine_namespace
@@ -252,13 +313,25 @@ def run_bench(args) -> int:
             args.domain_id = default_domain_id()
         locks.append(_lock_domain(args.domain_id, engine_namespace(args.namespace)))
         bag = None if args.no_record else out / 'bag'
-        _clear_outputs(out, bag)
     except BenchError as exc:
         for lock in locks:
             lock.close()
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
     try:
+        from .jit import compile_first
+        try:  # (in LLVM no signal handler runs: a child compiles while this process waits for it)
+            compile_first(say=lambda line: print(line.replace('[hvts]', '[bench]', 1), flush=True))
+        except KeyboardInterrupt:
+            print('[bench] stopped by SIGINT while compiling the numba kernels: nothing ran (the next run '
+                  'compiles again)', file=sys.stderr, flush=True)
+            return 130
+        check_speed(args.rpm, args.params)  # (ParameterError: nothing in --out touched yet)
+        try:
+            _clear_outputs(out, bag)
+        except BenchError as exc:
+            print(f'hvts: error: {exc}', file=sys.stderr)
+            return 2
         return _run(args, out, bag, EngineGraph, Interrupted, DomainBusy)
     finally:
         for lock in locks:
@@ -352,9 +425,28 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     plant_lag = max(0.0, behind[0][0]) if behind else None
     rejected = sum(s.rejected_commands for s in status.values())
     bag_error = None
+    output_error = []  # the first output that could not be written (a full disk): one line
+
+    def write(what, paths):
+        """what() writes `paths`; if it fails, none of them is left half written."""
+        try:
+            what()
+        except OSError as exc:
+            for p in paths:
+                p.unlink(missing_ok=True)
+            if not output_error:
+                output_error.append(_write_failure(exc, exc.filename or paths[0], out))
+                print(f'[bench] ERROR: {output_error[0]}', file=sys.stderr, flush=True)
     if bag is not None:
         try:
-            summary, rows = analyze(bag, out, namespace=g.namespace)
+            rec, summary, rows = analyze_bag(bag, namespace=g.namespace)
+            for line in summary.get('problems') or []:
+                print(f'[bench] WARNING: {line}', file=sys.stderr, flush=True)
+            # one output at a time, so that one that cannot be written leaves the others
+            write(lambda: write_csv(rows, out / 'events.csv'), [out / 'events.csv'])
+            write(lambda: summary.update(plots=[str(p) for p in plot(rec, rows, out)]),
+                  [out / n for n in OUTPUT_FILES if n.endswith('.png')])
+            del rec
         except (ValueError, FileNotFoundError) as exc:  # a recorder that died before its first chunk
             bag_error = str(exc)
             print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the newest events '
@@ -362,10 +454,20 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             bag = None
     if bag is None:
         rows = event_rows(Recording(events=observed))
-        write_csv(rows, out / 'events.csv')
+        write(lambda: write_csv(rows, out / 'events.csv'), [out / 'events.csv'])
         summary = summarize(Recording(events=observed), rows)
     actuations, expected, faults = count_actuations(rows, g.ids, args.cycles)
     import llvmlite.binding
+    counted_from = 'bag'
+    if bag is None or g.recorder_lost is not None or g.recorder_failure is not None:
+        # no bag, or a cut one: the engine's own events, every one the bench heard (rows hold
+        # only the newest of them when a bag was meant to hold the rest)
+        if bag is not None:
+            summary.update(actuations_in_bag=actuations,
+                           worst_timing_error_in_bag_deg=summary.get('worst_timing_error_deg'))
+        actuations, expected, faults = g.obs.tally.count(g.ids, args.cycles)
+        summary['worst_timing_error_deg'] = g.obs.tally.worst_timing_error_deg
+        counted_from = 'observer'
     summary.update(
         host_cpu=llvmlite.binding.get_host_cpu_name(),  # the host's CPU: speed figures differ between hosts
         mode=args.mode, rpm=args.rpm, processes=bool(args.processes), cycles=args.cycles,
@@ -375,7 +477,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
         crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
-        recorder_lost=g.recorder_lost, bag_error=bag_error,
+        actuations_counted_from=counted_from,
+        recorder_lost=g.recorder_lost, recorder_failure=g.recorder_failure, bag_error=bag_error,
+        stray_crank_publishers=g.stray_cranks,
+        output_error=output_error[0] if output_error else None,
         cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
         rail=args.rail, rails={r: list(ids) for r, ids in g.rails.items()},
         min_rail_pressure_pa=min(rail_min.values()) if rail_min else None,
@@ -392,7 +497,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                   real_time_factor=args.real_time_factor)
     passed, reasons = verdict(summary, rows, limits)
     summary.update(verdict='PASS' if passed else 'FAIL', verdict_reasons=reasons, thresholds=limits)
-    (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
+    write(lambda: (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2)), [out / 'summary.json'])
+    if output_error and summary['output_error'] is None:  # summary.json was the first output that failed
+        summary['output_error'] = output_error[0]
+        passed, reasons = verdict(summary, rows, limits)
     last = {}
     for r in rows:
         last[r['valve_id']] = r
@@ -413,7 +521,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     if bag is not None:
         print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
               f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
-              f'bag {bag}; tables and plots in {out}')
+              f'bag {bag}; ' + ('outputs not all written (above)' if output_error else f'tables and plots in {out}'))
     print(json.dumps(json_safe(summary)))
     if passed:
         print('verdict: PASS', flush=True)

@@ -169,18 +169,18 @@ def cmd_figures(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from .analysis import analyze, json_safe
+    from .analysis import analyze_bag, json_safe, write_outputs
     out = args.out or str(Path(args.bag).resolve()) + '_analysis'
     try:
-        summary, _ = analyze(args.bag, out, make_plots=not args.no_plots, valve=args.valve,
-                             namespace=args.namespace)
+        rec, summary, rows = analyze_bag(args.bag, namespace=args.namespace)
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
-    for r in summary.get('recovered') or []:
-        how = 'complete file' if r['complete'] else f'cut short ({r["cut"]})'
-        print(f'hvts: warning: no metadata.yaml: recovered {r["messages"]} messages from {r["file"]}, '
-              f'{how}; the chunk being written when the recorder stopped is lost', file=sys.stderr)
+    _out_folder('--out', out)
+    _written('--out', out, lambda: write_outputs(rec, summary, rows, out, make_plots=not args.no_plots,
+                                                  valve=args.valve))
+    for line in summary.get('problems') or []:  # one line each: the bag, the topic, what was recovered
+        print(f'hvts: warning: {line}', file=sys.stderr)
     print(f'events.csv, summary.json and plots in {out}')
     print(json.dumps(json_safe(summary)))
     return 0
@@ -234,7 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--cylinders', type=int, default=4, help='cylinders, in [1, 16]')
     b.add_argument('--valves-per-cylinder', type=int, default=4, choices=[2, 4],
                    help='4: 2 intake + 2 exhaust; 2: 1 + 1')
-    b.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm], in [100, 9000]')
+    b.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm], in [100, 9000] and no faster '
+                   'than the timing map can be met at (every fully opened valve reaching its stroke before its '
+                   'CLOSE acts: 7690 rpm with the defaults)')
     b.add_argument('--cycles', type=int, default=10, help='engine cycles to run (720 deg CA each)')
     b.add_argument('--mode', choices=['realtime', 'lockstep'], default='lockstep',
                    help='lockstep: the clock waits for every plant (deterministic); realtime: paced by the '

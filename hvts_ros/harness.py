@@ -70,8 +70,10 @@ it, each plant in <namespace>/<valve_id> (schema.py), node processes with `-r __
 and, outside the root, `-r /clock:=<namespace>/clock` (a node on sim time follows its own
 engine's clock); engines in different namespaces share a domain without cross-talk.
 exclusive_domain=True (what `hvts bench` uses) first listens for 2 s and refuses a
-domain on which this namespace's crank_state already has a publisher (another engine), and
-raises while running if a second crank appears there.
+domain on which this namespace's crank_state already has a publisher (another engine); a
+crank_state publisher of another that appears later does not end the run (ERROR once,
+stray_cranks; the bench's verdict FAILs), so that a stranger never stops a healthy engine nor
+hides what else went wrong (a node process that died is reported as such).
 
 Children: every node process gets PR_SET_PDEATHSIG = SIGTERM (prctl, in its
 preexec_fn), so that it ends cleanly, closing its bag, when the process that
@@ -81,12 +83,15 @@ turns SIGINT and SIGTERM into an Interrupted exception raised from the next
 wait_for()/spin_for() step (never from inside a callback); the with-block then
 closes the graph as usual. A recorder process that dies during the run is logged
 at ERROR once and recorded in recorder_lost (its exit code); the run goes on
-(the bag is then cut: `hvts analyze` recovers what it holds).
+(the bag is then cut: `hvts analyze` recovers what it holds). A recorder whose bag cannot be
+written on (a full disk: recorder_node._fail), in process or not, is logged at ERROR once with
+its reason, which recorder_failure holds.
 
 Memory: the observer keeps the last crank state, plant status and diagnostics per name,
 counts of batches and samples, and the events: all of them by default (tests read
 them), the newest max_events when given (a long run that records a bag: n_events still
-counts them all).
+counts them all, and obs.tally, an analysis.ActuationTally, holds every valve's actuations
+per cycle and the worst timing error, which the bench judges by when the bag is cut).
 
 Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
 nobody reads would block a chatty node once full); the tail is shown when a
@@ -108,6 +113,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
+from .analysis import ActuationTally
 from .engine import valve_ids
 from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                      command_topic, diagnostic_name, engine_namespace, engine_topic, plant_namespace,
@@ -166,6 +172,8 @@ class Observed:
     # valve id -> (largest lag of its status behind the newest crank state heard [s of sim time],
     # the crank time then [s]): how far the plant fell behind the clock during the run
     max_lag: dict = field(default_factory=dict)
+    # actuations per valve and cycle and the worst timing error of every event heard (bounded)
+    tally: ActuationTally = field(default_factory=ActuationTally)
 
 
 class EngineGraph:
@@ -207,10 +215,12 @@ class EngineGraph:
             self.obs.events = deque(maxlen=max_events)
         self.keep_samples = keep_samples
         self.recorder_lost = None  # exit code of a recorder process that died during the run
+        self.recorder_failure = None  # why the recorder stopped writing its bag (a full disk), if it said
         self.exclusive_domain = exclusive_domain
         self._stop_signal = None
         self._old_handlers = {}
         self._last_domain_check = 0.0
+        self.stray_cranks = 0  # most crank_state publishers of others seen at once during the run
         if handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
@@ -260,7 +270,7 @@ class EngineGraph:
         try:
             self._observer()
             if exclusive_domain:
-                self._check_domain_free(wait=2.0)  # discovery of a multi-process engine takes 0.4-1.5 s
+                self._check_domain_free(wait=2.0, starting=True)  # (discovery of a multi-process engine: 0.4-1.5 s)
             if ecu is not None and ecu != 'hvts':
                 self._user_ecu(ecu)
             if processes:
@@ -439,18 +449,27 @@ class EngineGraph:
         if self._stop_signal is not None:
             raise Interrupted(self._stop_signal)
 
-    def _check_domain_free(self, wait=0.0):
-        """Raise DomainBusy if this namespace's crank_state has a publisher not of this graph."""
+    def _check_domain_free(self, wait=0.0, starting=False):
+        """Raise DomainBusy if this namespace's crank_state has a publisher not of this graph at the
+        start (starting); later, while the engine runs, a stranger's crank_state publisher does
+        not end the run (a stray participant never stops a healthy engine): it is logged at ERROR
+        once and counted in stray_cranks, and the bench's verdict FAILs for it."""
         end = time.monotonic() + wait
         while True:
             mine = int(getattr(self, 'crank', None) is not None) + sum(
                 1 for p in self.procs if p.hvts_exe == 'crank_node' and not p.hvts_ended)
             topic = engine_topic(self.namespace, CRANK_STATE_TOPIC)
             n = self.observer.count_publishers(topic)
-            if n > mine:
+            if n > mine and starting:
                 raise DomainBusy(f'ROS domain {self.domain_id} already runs an engine in namespace {self.namespace} '
                                  f'({n - mine} other {topic} publisher(s)): choose another --namespace, '
                                  '--domain-id or ROS_DOMAIN_ID')
+            if n - mine > self.stray_cranks:
+                if not self.stray_cranks:
+                    print(f'[harness] ERROR: {n - mine} other {topic} publisher(s) appeared on ROS domain '
+                          f'{self.domain_id} at sim time {self.sim_time():.3f} s (another engine, or a stray '
+                          'participant): the run goes on, its verdict FAILs', file=sys.stderr, flush=True)
+                self.stray_cranks = n - mine
             if time.monotonic() >= end:
                 return
             self.executor.spin_once(timeout_sec=0.02)
@@ -503,6 +522,7 @@ class EngineGraph:
     def _on_event(self, m):
         self.obs.n_events += 1
         self.obs.events.append(m)
+        self.obs.tally.add_event(m)
 
     def _on_diag(self, arr):
         for st in arr.status:
@@ -625,16 +645,34 @@ class EngineGraph:
             self.executor.spin_once(timeout_sec=0.01)
             self._check_interrupt()
 
+    def _check_recorder(self):
+        """recorder_failure from an in-process recorder whose bag could not be written on, or from
+        what a recorder process said before it ended (its log); logged once."""
+        if self.recorder_failure is not None:
+            return
+        if self.recorder is not None and self.recorder.failure is not None:
+            self.recorder_failure = self.recorder.failure
+        elif self.recorder_proc is not None and self.recorder_proc.poll() is not None:
+            from .nodes.recorder_node import FAILURE_PREFIX
+            said = [line[len(FAILURE_PREFIX):] for line in self.log_tail(self.recorder_proc, 20000).splitlines()
+                    if line.startswith(FAILURE_PREFIX)]
+            self.recorder_failure = said[-1] if said else None
+        if self.recorder_failure is not None:
+            print(f'[harness] ERROR: recorder_node: {self.recorder_failure}', file=sys.stderr, flush=True)
+
     def _check_processes(self):
+        if self.recorder is not None and self.recorder.failure is not None:
+            self._check_recorder()
         for p in self.procs:
             if not p.hvts_ended and p.poll() is not None:
                 if p is self.recorder_proc:
-                    # the bag is cut, the engine is not: go on, and say so once
+                    # the bag is cut, the engine is not: go on, and say so once, with the recorder's reason
                     p.hvts_ended = True
                     self.recorder_lost = p.returncode
                     print(f'[harness] ERROR: recorder_node exited with {p.returncode} at sim time '
                           f'{self.sim_time():.3f} s: the bag {self.record} is cut there (hvts analyze '
                           'recovers what it holds)', file=sys.stderr, flush=True)
+                    self._check_recorder()
                     continue
                 raise RuntimeError(f'node process {p.hvts_ns or p.hvts_exe} exited with '
                                    f'{p.returncode}: {self.log_tail(p)}')
@@ -718,6 +756,7 @@ class EngineGraph:
         stop_procs(self.procs)
         if self.recorder is not None:
             self.recorder.close()
+        self._check_recorder()  # (a bag that failed at its last chunk or at its close)
         for n in self.nodes:
             self.executor.remove_node(n)
             n.destroy_node()

@@ -58,6 +58,58 @@ def test_a_run_that_falls_behind_fails_loudly(domain_id, tmp_path):
     assert any('real-time factor' in r for r in s['verdict_reasons'])
 
 
+def _naive_count(pairs, valve_ids, cycles):
+    """count_actuations as a dict of every (valve, cycle): the reference for the tally."""
+    full = range(1, cycles - 1)
+    per = {}
+    for vid, c in pairs:
+        per[(vid, c)] = per.get((vid, c), 0) + 1
+    faults = []
+    for vid in valve_ids:
+        missing = [c for c in full if (vid, c) not in per]
+        extra = [c for c in full if per.get((vid, c), 0) > 1]
+        if missing:
+            faults.append(f'{vid} missing in {len(missing)} cycle(s) (first {missing[0]})')
+        if extra:
+            faults.append(f'{vid} twice in {len(extra)} cycle(s) (first {extra[0]})')
+    return sum(1 for v, c in per if v in valve_ids and c in full), len(valve_ids) * len(full), faults
+
+
+@pytest.mark.unit
+def test_the_actuation_tally_counts_as_the_rows_do_in_bounded_memory():
+    """The observer's tally of every event heard (what the verdict counts when the recorder died
+    and the bag is cut): the same actuations, expected count and faults as a full table, for
+    events out of order, repeated, missing and of strangers; a long gapless run in one run per
+    valve; a valve with more gaps than runs kept is reported, not miscounted silently."""
+    import random
+
+    from hvts_ros.analysis import ActuationTally
+    rnd = random.Random(7)
+    ids = ['cyl1_intake1', 'cyl1_exhaust1']
+    for trial in range(200):
+        cycles = rnd.randint(1, 40)
+        pairs = [(v, c) for v in ids for c in range(cycles) if rnd.random() > 0.1]
+        pairs += [(rnd.choice(ids + ['cyl9_intake1']), rnd.randint(0, cycles + 2)) for _ in range(rnd.randint(0, 8))]
+        rnd.shuffle(pairs)
+        t = ActuationTally()
+        for v, c in pairs:
+            t.add(v, c)
+        assert t.count(ids, cycles) == _naive_count(pairs, ids, cycles), (trial, cycles, sorted(pairs))
+    t = ActuationTally()
+    for c in range(200000):
+        for v in ids:
+            t.add(v, c, timing_error=0.25 if c == 5000 else 0.1)
+        t.add(ids[0], 1, timing_error=7.0)  # an early cycle's error is not judged (ADAPTED_FROM_CYCLE)
+    assert all(len(r.runs) == 1 for r in t.seen.values()) and t.worst_timing_error_deg == 0.25
+    assert t.count(ids, 200000)[:2] == (2 * 199998, 2 * 199998)
+    gappy = ActuationTally()
+    for c in range(0, 4 * ActuationTally.MAX_RUNS, 2):
+        gappy.add(ids[0], c)
+    n, want, faults = gappy.count(ids[:1], 4 * ActuationTally.MAX_RUNS)
+    assert len(gappy.seen[ids[0]].runs) == ActuationTally.MAX_RUNS and n < want
+    assert any('more than 256 separate runs' in f for f in faults), faults
+
+
 def test_verdict_thresholds():
     limits = dict(max_missed=0, max_overruns=0, max_timing_error_deg=1.0, min_rtf=0.99, real_time_factor=1.0)
     ids = ['cyl1_intake1', 'cyl1_exhaust1']
@@ -230,6 +282,13 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
         # the same domain: refused
         p = bench('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'b', '--domain-id', domain_id, timeout=60)
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
+        # from another TMPDIR as well (the lock was a file in the temp folder)
+        (tmp_path / 'tmp2').mkdir()
+        p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '3', '--out', str(tmp_path / 'b2'),
+                            '--domain-id', str(domain_id)], env=dict(os.environ, TMPDIR=str(tmp_path / 'tmp2')),
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and f'already runs an engine in namespace / (hvts bench pid {first.pid}' \
+            in p.stderr, p.stderr
         # ROS_DOMAIN_ID is honoured as well
         p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '3', '--out', str(tmp_path / 'c')],
                            env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)), capture_output=True, text=True,
@@ -290,8 +349,9 @@ def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_b
 
 
 def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_path):
-    """The bench runs to its end, says FAIL (the bag is cut) and analyses what the cut bag
-    holds, recovered without metadata.yaml (it died with a traceback and an unreadable bag)."""
+    """The bench runs to its end, says FAIL (the bag is cut), analyses what the cut bag holds,
+    recovered without metadata.yaml (it died with a traceback and an unreadable bag), and counts
+    the actuations and the timing from the events it observed."""
     out = tmp_path / 'a'
     p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '400',
                           '--processes', '--out', str(out), '--domain-id', str(domain_id)],
@@ -318,6 +378,119 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
     assert not (out / 'bag' / 'metadata.yaml').exists()
     (r,) = s['recovered']
     assert r['messages'] > 0 and not r['complete'] and s['events'] > 0
+    # the numbers are the engine's (the events the bench heard), not the cut bag's ("69 of 296
+    # actuations missing"); the lost data alone FAILs the run
+    assert s['actuations_counted_from'] == 'observer' and s['actuations_in_bag'] < s['actuations'], s
+    assert s['actuations'] == s['actuations_expected'] == 2 * 398 and s['actuation_faults'] == [], s
+    assert len(s['verdict_reasons']) == 1 and 'recorder_node exited with -9' in s['verdict_reasons'][0], s
+    assert s['worst_timing_error_deg'] < 1.0
+
+
+@pytest.mark.parametrize('processes', [False, True])
+def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_id, tmp_path, processes):
+    """--out on a 2 MiB tmpfs that the bag fills: the recorder says once that the disk is full and
+    where, and stops recording (a chained traceback and no verdict in process; "recorder_node
+    exited with 1" without the reason, an empty events.csv and no summary with --processes); the
+    bag is cut back to its last whole chunk, which hvts analyze reads, an output that does not fit
+    is not left half written, and the verdict FAILs with the engine's true counts."""
+    from hvts_ros.analysis import read_bag
+    if os.geteuid() != 0:
+        pytest.fail('this test mounts a tmpfs: it needs root')
+    disk = tmp_path / 'disk'
+    disk.mkdir()
+    subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=2m', 'tmpfs', str(disk)], check=True)
+    try:
+        out = disk / 'out'
+        p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 60, '--out', out, '--domain-id', domain_id,
+                  *(['--processes'] if processes else []), timeout=300)
+        assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-3000:]
+        assert 'Traceback' not in p.stderr, p.stderr[-3000:]
+        full = [line for line in p.stderr.splitlines() if line.startswith('[harness] ERROR: recorder_node: ')]
+        assert len(full) == 1 and f'the disk is full: writing {out / "bag"} failed' in full[0], p.stderr[-3000:]
+        last = p.stdout.strip().splitlines()[-1]
+        assert last.startswith('verdict: FAIL: ') and 'the disk is full' in last, last
+        s = json.loads(next(line for line in p.stdout.splitlines() if line.startswith('{')))
+        assert s['verdict'] == 'FAIL' and 'the disk is full' in s['recorder_failure']
+        assert s['actuations_counted_from'] == 'observer' and s['actuations'] == s['actuations_expected'] == 2 * 58
+        # what was written is whole (a table cut short by the full disk is removed): the space the
+        # bag's cut chunk gave back usually takes both tables, not always
+        if (out / 'summary.json').exists():
+            assert json.loads((out / 'summary.json').read_text())['actuations'] == s['actuations']
+        if (out / 'events.csv').exists():
+            import csv
+            with open(out / 'events.csv') as f:
+                assert len(list(csv.DictReader(f))) > 0
+        rec = read_bag(out / 'bag')  # what was written, read as hvts analyze reads it
+        (r,) = rec.recovered
+        assert r['messages'] > 0 and len(rec.events) > 0 and r['cut'].startswith('EndOfFile')
+    finally:
+        subprocess.run(['umount', str(disk)], check=False)
+
+
+def test_sigint_during_the_first_compile_is_said_and_stops_the_bench_at_once(domain_id, tmp_path):
+    """A cold numba cache: the bench says that it compiles, and a SIGINT then ends it with exit
+    code 130 and one line, the compile (in a child process, since in LLVM no signal handler
+    runs: the SIGINT took 10 to 13 s and a second one was ignored) killed, nothing started."""
+    env = dict(os.environ, HVTS_NUMBA_CACHE=str(tmp_path / 'cache'))
+    p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '3',
+                          '--no-record', '--out', str(tmp_path / 'out'), '--domain-id', str(domain_id)],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = p.stdout.readline()
+        assert first.startswith('[bench] compiling the numba kernels') and 'Ctrl-C stops it' in first, first
+        compiling, end = [], time.monotonic() + 60
+        while not compiling and time.monotonic() < end:  # (the child starts just after the line)
+            compiling = [k for k in _children(p.pid) if 'warm_up' in _cmdline(k)]
+            time.sleep(0.01)
+        assert len(compiling) == 1
+        p.send_signal(signal.SIGINT)
+        code = p.wait(timeout=120)
+        err = p.stderr.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert code == 130 and 'Traceback' not in err, err
+    assert err.strip().splitlines() == ['[bench] stopped by SIGINT while compiling the numba kernels: nothing ran '
+                                        '(the next run compiles again)'], err
+    assert not _alive(compiling[0]) and p.stdout.read() == ''  # the compile gone, no node started
+
+
+def test_a_stray_crank_during_the_run_neither_ends_it_nor_hides_a_dead_plant_container(ros_context, domain_id,
+                                                                                       tmp_path):
+    """A crank_state publisher of a stranger appears on the domain of a running bench (plants in
+    a plant_container): the bench says so once and runs on (it ended at once with "ROS domain N
+    already runs an engine", exit 2); a plant_container that dies then is reported as the dead
+    node it is, verdict FAIL, exit 1."""
+    import threading
+
+    import rclpy
+    from hvts_msgs.msg import CrankState
+    p = _start_long_bench(tmp_path / 'a', domain_id)
+    err = []
+    reader = threading.Thread(target=lambda: err.extend(p.stderr), daemon=True)
+    reader.start()
+    node = rclpy.create_node('stray_crank', context=ros_context)
+    try:
+        node.create_publisher(CrankState, '/crank_state', 10)  # (it never publishes: being there is enough)
+        end = time.monotonic() + 60
+        while not any('other /crank_state publisher(s) appeared' in line for line in err) and p.poll() is None \
+                and time.monotonic() < end:
+            time.sleep(0.05)
+        assert p.poll() is None, ''.join(err)[-3000:]  # the bench runs on
+        (said,) = [line for line in err if 'appeared' in line]
+        assert f'ROS domain {domain_id}' in said and 'the run goes on' in said, said
+        (container,) = [k for k in _children(p.pid) if 'plant_container' in _cmdline(k)]
+        os.kill(container, signal.SIGKILL)
+        code = p.wait(timeout=120)
+        reader.join(timeout=30)
+    finally:
+        node.destroy_node()
+        if p.poll() is None:
+            p.kill()
+    text = ''.join(err)
+    assert code == 1, text[-3000:]
+    assert 'node process plant_container exited with -9' in text and 'already runs an engine' not in text, text[-3000:]
+    assert p.stdout.read().strip().splitlines()[-1] == 'verdict: FAIL'
 
 
 def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
@@ -376,6 +549,34 @@ def test_the_domain_lock_is_held_per_network_namespace(tmp_path):
             holder.kill()
             holder.wait()
         subprocess.run(['ip', 'netns', 'del', netns], check=False)
+
+
+@pytest.mark.unit
+def test_the_domain_lock_does_not_depend_on_tmpdir_or_the_working_folder(tmp_path):
+    """Two benches with different TMPDIR and working folders on one domain and namespace: the
+    second is refused naming the first's pid (the lock was a file in the temp folder, so both ran
+    cranks and the healthy first bench ended mid-run), and the lock is free once its holder ends."""
+    import uuid
+    ns = f'/lock_test_{uuid.uuid4().hex[:8]}'  # a namespace no bench uses
+    take = f'from hvts_ros.bench import _lock_domain; l = _lock_domain(61, "{ns}"); print("held", flush=True); '
+    env = {}
+    for k in 'ab':
+        (tmp_path / k).mkdir()
+        env[k] = dict(os.environ, TMPDIR=str(tmp_path / k), PYTHONPATH=str(Path(__file__).parents[1]))
+    holder = subprocess.Popen([sys.executable, '-c', take + 'import time; time.sleep(60)'], env=env['a'],
+                              cwd=tmp_path / 'a', stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == 'held'
+        second = subprocess.run([sys.executable, '-c', take], env=env['b'], cwd=tmp_path / 'b',
+                                capture_output=True, text=True, timeout=60)
+        assert second.returncode != 0 and 'held' not in second.stdout, second.stdout + second.stderr
+        assert f'ROS domain 61 already runs an engine in namespace {ns} (hvts bench pid {holder.pid}' \
+            in second.stderr, second.stderr
+    finally:
+        holder.kill()
+        holder.wait()
+    again = subprocess.run([sys.executable, '-c', take], env=env['b'], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and again.stdout.strip() == 'held', again.stderr
 
 
 @pytest.mark.unit
