@@ -45,7 +45,9 @@ sequence, newest stamp, rate budget, epoch or history of commands heard.
 Every command for this valve is counted once on arrival (commands_received; a lone plant
 hears the ECU's commands through two readers, the second copy is a duplicate). A command lost
 in transport shows as a gap in the sequence of the stream followed (one ecu_epoch: the
-ECU numbers each valve's commands 1, 2, 3, ...) and is counted as lost_commands (WARN);
+ECU numbers each valve's commands 1, 2, 3, ...) and is counted as lost_commands (WARN):
+a refused command leaves such a gap too (it changes no sequence), so that lost_commands
+counts the stream's commands not taken in sequence, lost or refused on arrival;
 one that comes after all, behind later ones, is taken off that count and applied in its
 place in time (its time passed: a missed deadline, and 'superseded', not applied, if a later
 command has taken effect since);

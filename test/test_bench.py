@@ -55,7 +55,9 @@ def test_a_run_that_falls_behind_fails_loudly(domain_id, tmp_path):
     s = json.loads((out / 'summary.json').read_text())
     assert s['verdict'] == 'FAIL' and s['crank_overruns'] > 0
     assert any('crank overruns' in r for r in s['verdict_reasons'])
-    assert any('real-time factor' in r for r in s['verdict_reasons'])
+    # the crank catches up in one step, so the sim time may keep the pace on average: what fell
+    # short is then the plants (behind the clock, deadlines), or else the real-time factor
+    assert any(k in r for r in s['verdict_reasons'] for k in ('real-time factor', 'behind the clock', 'missed'))
 
 
 def _naive_count(pairs, valve_ids, cycles):

@@ -20,6 +20,7 @@ from hvts_msgs.msg import SolenoidCommand
 from hvts_ros.harness import EngineGraph
 from hvts_ros.model.equations import S_Y
 from hvts_ros.model.params import ValveParams
+from hvts_ros.plant import SETTINGS
 from hvts_ros.nodes.common import RELIABLE
 
 NAN, INF = math.nan, math.inf
@@ -450,7 +451,8 @@ def _lockstep_lift(domain_id, cycles, **hosting):
         t_stop = g.sim_time()
         # every batch up to the stop (a plant holds its last, partial one until it stops)
         period = ValveParams().dt * 10
-        g.wait_for(lambda: all(g.obs.samples.get(v, 0) * period >= t_stop - 0.021 for v in g.ids), timeout=60)
+        last = SETTINGS['publish_period'][0] + 0.001  # the last, partial batch of each plant
+        g.wait_for(lambda: all(g.obs.samples.get(v, 0) * period >= t_stop - last for v in g.ids), timeout=60)
         status = dict(g.obs.status)
         return {v: np.array(g.obs.lift[v]) for v in g.ids}, status, t_stop
 
@@ -472,7 +474,7 @@ def test_lockstep_lift_is_bit_identical_in_every_hosting(domain_id):
         assert t == t_stop, name
         for vid, y in lift.items():
             n = min(len(y), len(ref[vid]))
-            assert n * ValveParams().dt * 10 >= t_stop - 0.021, (name, vid, n)
+            assert n * ValveParams().dt * 10 >= t_stop - SETTINGS['publish_period'][0] - 0.001, (name, vid, n)
             assert y.max() > 5e-3, (name, vid)  # the valve actuated
             diff = np.flatnonzero(y[:n] != ref[vid][:n])
             assert len(diff) == 0, (name, vid, f'first difference at sample {diff[:1]}, '
@@ -485,9 +487,9 @@ def test_lockstep_lift_is_bit_identical_in_every_hosting(domain_id):
 def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(domain_id):
     """10000 valid OPEN/CLOSE alternations for one valve in about 1 s, from another process (a
     stray peer with a later ecu_epoch, so it takes the valve over): every command is received
-    or counted as lost (none vanishes in a reader history), the excess over the plant's rate
-    limit is refused as rate_limited, and the cylinder's other valve goes on actuating on
-    time with no missed deadline."""
+    (none vanishes in a reader history), the excess over the plant's rate limit is refused as
+    rate_limited (a refused command changes no sequence, so its gap is among lost_commands),
+    and the cylinder's other valve goes on actuating on time with no missed deadline."""
     import time
 
     from hvts_msgs.msg import EcuProgress
@@ -512,18 +514,23 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
 
         def accounted():
             s = g.obs.status.get(vid)
-            return s is not None and s.commands_received + s.lost_commands == progress[vid] + n_flood
-        g.wait_for(accounted, timeout=120)  # every command received or counted as lost
+            # (the ECU's count in its newest progress: it may have sent more since)
+            return s is not None and s.commands_received >= progress[vid] + n_flood
+        g.wait_for(accounted, timeout=120)  # every command received
         g.run_cycles(3, timeout=180)
-        # the excess refused on arrival, counted by reason, reported at WARN
-        g.wait_for(lambda: int((g.diagnostic(f'hvts/plant/{vid}') or (0, '', {}))[2].get(
-            'rejected_rate_limited', 0)) > n_flood // 2, timeout=30)
+        # the excess refused on arrival, counted by reason, reported at WARN: past the rate limit
+        # (rate_limited), numbers beyond what the rate lets a stream reach (sequence_jump), and,
+        # once the flood's stream took no command for an engine cycle while the ECU's went on,
+        # the flood's epoch left for the live stream (stale_sender)
+        reasons = ('rejected_rate_limited', 'rejected_sequence_jump', 'rejected_stale_sender')
+        g.wait_for(lambda: sum(int((g.diagnostic(f'hvts/plant/{vid}') or (0, '', {}))[2].get(k, 0))
+                               for k in reasons) > n_flood // 2, timeout=30)
         st, so = g.obs.status[vid], g.obs.status[other]
         lvl, msg, kv = g.diagnostic(f'hvts/plant/{vid}')
         later = [e for e in g.obs.events if e.valve_id == other and e.cycle > c_flood]
     print(f'flood of {n_flood}: {st.commands_received} received by {vid}, {st.lost_commands} lost '
-          f"(counted), {kv['rejected_rate_limited']} rate_limited; {other}: {so.missed_deadlines} missed")
-    assert lvl >= 1 and 'rate_limited' in msg, (lvl, msg)
+          f"(counted), {', '.join(f'{kv[k]} {k[9:]}' for k in reasons)}; {other}: {so.missed_deadlines} missed")
+    assert lvl >= 1 and 'rejected commands' in msg, (lvl, msg)
     assert so.missed_deadlines == 0 and so.rejected_commands == 0 and so.lost_commands == 0, so
     assert len(later) >= 2, (so, [e.cycle for e in later], c_flood)  # the two whole cycles after it
     for e in later:
