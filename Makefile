@@ -21,6 +21,7 @@ test: setup
 benchmarks: setup
 	$(PY) benchmarks/bench_rk4.py
 	$(PY) benchmarks/bench_nodes.py
+	$(PY) benchmarks/bench_budget.py
 	$(PY) -m hvts_ros.cli bench --cycles 10 --rpm 3000 --out out/bench3000
 	$(PY) -m hvts_ros.cli bench --cycles 10 --rpm 7000 --out out/bench7000
 

@@ -388,7 +388,7 @@ class CrankNode(Node):
         scheduling class per thread, and the DDS threads started before this call would keep
         theirs; later ones inherit it) run in SCHED_FIFO at CRANK_RT_PRIORITY: the crank takes
         about 0.12 of a core and is then woken at once, whatever the plants and the ECU do.
-        Measured in 60 s recorded real-time runs at 3000 rpm (docs/performance.md): the 99.9th
+        Measured in 60 s recorded real-time runs at 3000 rpm (2026-12-18): the 99.9th
         percentile of the intervals of its 2.5 ms timer 2.6-2.7 ms, against 5.1-5.3 ms at nice
         -10, where 1 to 18 ticks per run came late. A crank in SCHED_FIFO that kept a core busy
         would take it from every other process of the machine (the kernel's real-time

@@ -7,8 +7,7 @@ process, the DDS participant, the executor and the integration are shared: the v
 the container are integrated together (model.valve.SharedBank), one kernel call per clock
 tick with the valves in SIMD lanes, bit-identical to one process per plant. It costs less
 CPU than one process per plant, because the crank states reach one participant once
-instead of once per process and the integration is batched
-(figures in docs/performance.md).
+instead of once per process and the integration is batched.
 
     ros2 run hvts_ros plant_container --ros-args -p "valve_ids:=[cyl1_intake1, cyl1_intake2]" \\
         --params-file config/engine.yaml
