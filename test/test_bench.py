@@ -434,9 +434,12 @@ def test_sigint_during_the_first_compile_is_said_and_stops_the_bench_at_once(dom
     code 130 and one line, the compile (in a child process, since in LLVM no signal handler
     runs: the SIGINT took 10 to 13 s and a second one was ignored) killed, nothing started."""
     env = dict(os.environ, HVTS_NUMBA_CACHE=str(tmp_path / 'cache'))
+    # SIGINT at its default in the bench, as a terminal starts it: a shell's background job (a CI
+    # runner's) inherits it ignored, and Python then installs no handler of its own
     p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '3',
                           '--no-record', '--out', str(tmp_path / 'out'), '--domain-id', str(domain_id)],
-                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         first = p.stdout.readline()
         assert first.startswith('[bench] compiling the numba kernels') and 'Ctrl-C stops it' in first, first

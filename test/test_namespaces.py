@@ -83,6 +83,11 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
             g.ecu._diagnostics()
         end = time.monotonic() + 0.5
         _spin_all([a, b], lambda: time.monotonic() > end)
+        # the recorder has every event the observer has before graph b's writers go (reliable
+        # delivery ends with the writer: an event of the last moment would be the observer's only)
+        end = time.monotonic() + 10.0
+        _spin_all([a, b], lambda: both.counts.get('/engine_b/valve_events', 0) >= len(b.obs.events)
+                  or time.monotonic() > end)
         topics = {t for t, _ in a.observer.get_topic_names_and_types()}
         for g in (a, b):
             _check_own_events(g, RPM[g.namespace])
