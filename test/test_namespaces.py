@@ -73,8 +73,11 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
         a._add(both)
         wanted = a.recorded_topics | b.recorded_topics
         end = time.monotonic() + 60.0
+        # every writer of every wanted topic matched (both engines' plants publish events: one
+        # matched writer is not all of them, and graph b's plants do not wait for this recorder)
         while not (wanted <= both.subscribed_topics()
-                   and all(both.subs[t].get_publisher_count() > 0 for t in wanted)):
+                   and all(both.subs[t].get_publisher_count() >= max(1, a.observer.count_publishers(t))
+                           for t in wanted)):
             assert time.monotonic() < end, wanted - both.subscribed_topics()
             time.sleep(0.05)  # (no spin: the clocks stay at t = 0 meanwhile)
             both._discover()
@@ -83,8 +86,7 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
             g.ecu._diagnostics()
         end = time.monotonic() + 0.5
         _spin_all([a, b], lambda: time.monotonic() > end)
-        # the recorder has every event the observer has before graph b's writers go (reliable
-        # delivery ends with the writer: an event of the last moment would be the observer's only)
+        # the recorder has every event the observer has before graph b's writers go
         end = time.monotonic() + 10.0
         _spin_all([a, b], lambda: both.counts.get('/engine_b/valve_events', 0) >= len(b.obs.events)
                   or time.monotonic() > end)
