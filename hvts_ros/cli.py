@@ -200,9 +200,31 @@ def cmd_view(args) -> int:
     return run_view(args)
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """'(default: X)' after an option's help, unless the help says its default itself or there is
+    none to say (None, a flag's False)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ''
+        d = action.default
+        if 'default' in text or d is None or d is False or d is argparse.SUPPRESS:
+            return text
+        return super()._get_help_string(action)
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version('hvts_ros')
+    except Exception:  # a source tree that is not installed
+        return 'unknown'
+
+
 def build_parser() -> argparse.ArgumentParser:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
-    ap = argparse.ArgumentParser(prog='hvts', description=__doc__.splitlines()[0], formatter_class=fmt)
+    fmt = _Help
+    ap = argparse.ArgumentParser(prog='hvts', description=' '.join(__doc__.split('\n\n')[0].split()),
+                                 formatter_class=fmt)
+    ap.add_argument('--version', action='version', version=f'hvts {_version()}')
     sub = ap.add_subparsers(dest='command', required=True)
 
     def add_params(p):

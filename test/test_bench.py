@@ -216,8 +216,11 @@ def test_bad_options_are_refused_and_every_option_has_help_with_its_default(tmp_
             if a.dest == 'help':
                 continue
             assert a.help, (name, a.dest)
-            if a.option_strings and a.default is not None:
-                assert f'(default: {a.default})' in text, (name, a.dest)
+            # each default said once: by the formatter, or by the help itself (a flag's False is not said)
+            said = sp.formatter_class(prog=name)._get_help_string(a)
+            assert said.count('default:') <= 1, (name, a.dest, said)
+            if a.option_strings and a.default is not None and a.default is not False:
+                assert f'(default: {a.default})' in text or 'default' in a.help, (name, a.dest)
             if a.choices:
                 assert '{' + ','.join(map(str, a.choices)) + '}' in text, (name, a.dest)
     help_text = ' '.join(subs.choices['bench'].format_help().split())
@@ -607,3 +610,12 @@ def test_the_observer_keeps_each_plants_largest_lag_behind_the_clock():
     lag, when = g.obs.max_lag['cyl1_intake1']
     assert abs(lag - 4.8) < 1e-6 and when == 545.0
     assert g.obs.status['cyl1_intake1'].sim_time == 599.95  # the newest status is the one kept
+
+
+def test_hvts_version_and_a_whole_description():
+    import importlib.metadata
+    p = subprocess.run([*HVTS, '--version'], capture_output=True, text=True)
+    assert p.returncode == 0 and p.stdout.strip() == f"hvts {importlib.metadata.version('hvts_ros')}", p
+    p = subprocess.run([*HVTS, '--help'], capture_output=True, text=True)
+    text = ' '.join(p.stdout.split())
+    assert p.returncode == 0 and 'analyze (a recorded bag).' in text, text  # the description ends its sentence
