@@ -227,10 +227,11 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
         # the plant kept running: actuations after the bad commands, on time
         later = [e for e in g.obs.events if e.valve_id == 'cyl1_intake1' and e.cycle > c_bad]
         assert later and all(e.peak_lift > 7.5e-3 for e in later)
-        # a command whose time has passed is applied at once and counted as a missed deadline
+        # a command whose time has passed is applied at once and counted as a missed deadline (from
+        # a stream of its own, a later epoch: under the ECU's next number it raced the ECU's command)
         missed = intake.missed
         pub.publish(SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.CLOSE,
-                                    execution_time=0.0, sequence=intake.last_seq + 1, ecu_epoch=ep))
+                                    execution_time=0.0, sequence=1, ecu_epoch=ep + 1))
         g.wait_for(lambda: intake.missed == missed + 1, timeout=30)
 
 
