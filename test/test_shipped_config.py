@@ -32,6 +32,10 @@ def test_every_node_process_runs_from_the_shipped_config(domain_id, tmp_path, pl
                      params_file=cfg, record=bag, plants_per_process=plants_per_process, joint_states=True,
                      rail='none' if plants_per_process == 1 else 'engine') as g:
         g.run_cycles(3, timeout=180)
+        # (a reader whose side matched a writer after the writer's side matched it gets the first
+        # events by the reliable repair, up to a heartbeat period later)
+        wanted = {'cyl1_intake1', 'cyl1_exhaust1'}
+        g.wait_for(lambda: {e.valve_id for e in g.obs.events} >= wanted, timeout=30)
         events = list(g.obs.events)
         # the file's /**/plant_node section reaches namespaced plants, alone or in a container
         for vid in ('cyl1_intake1', 'cyl1_exhaust1'):
