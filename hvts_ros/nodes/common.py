@@ -1,6 +1,7 @@
 """Shared ROS plumbing: QoS profiles, time conversion, declared parameters, a clean main()."""
 from __future__ import annotations
 
+import array
 import math
 import sys
 import time
@@ -18,13 +19,13 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 
 
 
-def doubles(row) -> 'array.array':
+def doubles(row) -> array.array:
     """A contiguous float64 row as array.array('d') (the generated setters' fast path for a
     float64[] field; a list is checked element by element)."""
-    import array
     a = array.array('d')
     a.frombytes(row.tobytes())
     return a
+
 
 def s_to_stamp(t: float, msg_type=None):
     """Seconds -> builtin_interfaces/Time."""
