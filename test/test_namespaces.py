@@ -67,18 +67,24 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
     with EngineGraph(namespace='engine_a', rpm=RPM['/engine_a'], **opts) as a, \
             EngineGraph(namespace='/engine_b', rpm=RPM['/engine_b'], **opts) as b:
         assert a.domain_id == b.domain_id == domain_id and a.namespace == '/engine_a'
+        wanted = a.recorded_topics | b.recorded_topics
+        # every writer of a wanted topic in either graph, and its matched readers before the root
+        # recorder: the recorder hears a message only once that writer has matched its reader
+        # (a reader that sees the writer is not enough: graph b's plants do not wait for it, and
+        # a volatile writer sends nothing it published before it matched)
+        writers = [(pub, pub.get_subscription_count()) for g in (a, b) for n in g.nodes
+                   for pub in n.publishers if pub.topic_name in wanted]
+        assert {pub.topic_name for pub, _ in writers} >= {engine_topic(g.namespace, 'valve_events') for g in (a, b)}
         # in the root: every topic of the domain (closed with graph a, which destroys its nodes)
         both = RecorderNode(context=a.ctx,
                             parameter_overrides=[Parameter('bag_path', value=str(tmp_path / 'both'))])
         a._add(both)
-        wanted = a.recorded_topics | b.recorded_topics
         end = time.monotonic() + 60.0
-        # every writer of every wanted topic matched (both engines' plants publish events: one
-        # matched writer is not all of them, and graph b's plants do not wait for this recorder)
         while not (wanted <= both.subscribed_topics()
-                   and all(both.subs[t].get_publisher_count() >= max(1, a.observer.count_publishers(t))
-                           for t in wanted)):
-            assert time.monotonic() < end, wanted - both.subscribed_topics()
+                   and all(pub.get_subscription_count() > before for pub, before in writers)):
+            assert time.monotonic() < end, (wanted - both.subscribed_topics(),
+                                            [pub.topic_name for pub, before in writers
+                                             if pub.get_subscription_count() <= before])
             time.sleep(0.05)  # (no spin: the clocks stay at t = 0 meanwhile)
             both._discover()
         _spin_all([a, b], lambda: all(g.cycles() >= CYCLES for g in (a, b)))
