@@ -9,7 +9,9 @@ import pytest
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
-_domains = itertools.count(10 + (os.getpid() % 50) * 3)
+# HVTS_TEST_DOMAIN_BASE: where this run's ids start (two suites run at once on one host,
+# e.g. from two worktrees, stay apart when given bases far enough apart)
+_domains = itertools.count(int(os.environ.get('HVTS_TEST_DOMAIN_BASE', 10 + (os.getpid() % 50) * 3)))
 
 
 def next_domain_id() -> int:
