@@ -108,7 +108,7 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
         assert {'/engine_a/crank_state', '/engine_b/crank_state', '/engine_a/cyl1_intake1/solenoid_command',
                 '/engine_b/cyl1_exhaust1/state', '/engine_a/clock', '/engine_b/valve_events'} <= topics
         for t in ('/crank_state', '/clock', '/valve_events', '/plant_status'):  # nothing in the root
-            assert a.observer.count_publishers(t) == 0, t  # (the root recorder subscribes to /clock)
+            assert a.observer.count_publishers(t) == 0, t
         n_b = len(b.obs.events)
         bag = both.path
     assert bag.exists()
@@ -117,6 +117,24 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
     rec = read_bag(bag, namespace='/engine_b')
     assert rec.namespace == '/engine_b' and len(rec.events) == n_b
     assert rec.crank['speed'].max() == pytest.approx(RPM['/engine_b'] * 2 * 3.141592653589793 / 60)
+    # one timeline per engine: each crank state logged at its own stamp, each event at the sim time
+    # of its own engine when it came (the tick it seated in: at or after its seating, within a
+    # few ticks), although the two engines' sim times run apart (4000 against 2000 rpm)
+    from rosbags.highlevel import AnyReader
+    tick = 5e-3
+    with AnyReader([bag]) as r:
+        for ns in RPM:
+            conns = [c for c in r.connections if c.topic in (f'{ns}/crank_state', f'{ns}/valve_events')]
+            seen = Counter()
+            for c, log_ns, raw in r.messages(conns):
+                st = r.deserialize(raw, c.msgtype).header.stamp
+                lag = log_ns * 1e-9 - (st.sec + st.nanosec * 1e-9)
+                if c.topic.endswith('crank_state'):
+                    assert abs(lag) <= 1e-9, (c.topic, lag)
+                else:
+                    assert -1e-9 <= lag <= 3 * tick, (c.topic, lag)
+                seen[c.topic] += 1
+            assert min(seen.values()) > 0 and len(seen) == 2, seen
 
 
 @pytest.mark.graph

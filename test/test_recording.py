@@ -222,8 +222,8 @@ def test_bag_replays_as_jazzy_with_qos_zstd_chunks_and_sim_log_times(recorded):
         stamps = [(log_ns * 1e-9, _stamp_s(r.deserialize(raw, c.msgtype))) for c, log_ns, raw in r.messages(conns)]
     sim_span = stamps[-1][1] - stamps[0][1]
     assert sim_span >= 5 * 0.04 - tick  # 5 cycles at 3000 rpm
-    # each crank state is logged at the newest /clock: its own tick or the one before
-    assert all(-tick - 1e-9 <= log - stamp <= 1e-9 for log, stamp in stamps if stamp > 0), stamps[:5]
+    # each crank state is logged at its own stamp (the engine's sim time is read from it)
+    assert all(abs(log - stamp) <= 1e-9 for log, stamp in stamps), stamps[:5]
     assert meta['duration']['nanoseconds'] * 1e-9 <= sim_span + 2 * tick
 
 

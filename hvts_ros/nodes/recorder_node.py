@@ -21,10 +21,15 @@ moment its first publisher is discovered. `subscribed_topics()` tells a harness
 what is already covered, so that it can start the clock only after that.
 
 Timestamps: `log_time` (read-only) = sim (default): each message is logged at the
-sim time of the newest clock message of its engine the recorder has heard (the crank publishes /clock
-before the crank state of the same tick), so the bag's timeline is the engine's and
-`ros2 bag play --clock` replays it at the engine's pace; = system: at its receive
-time on the system clock (what `ros2 bag record` does without --use-sim-time). The
+sim time of the newest crank state of its engine the recorder has heard (the header stamp of
+<engine>/crank_state, read from its CDR bytes: the crank states are recorded anyway, and the
+crank's clock carries the same stamps, so the recorder needs no clock subscription), so the
+bag's timeline is the engine's and `ros2 bag play --clock` replays it at the engine's pace. A
+message's engine is the deepest namespace above its topic that has a crank state (a recorder in
+the root that hears two engines keeps one timeline per engine); a topic of none (/diagnostics)
+takes the newest crank state heard. A crank state topic that is not recorded (topics,
+exclude_topics) is still read for the time. A negative stamp moves nothing. = system: at its
+receive time on the system clock (what `ros2 bag record` does without --use-sim-time). The
 bag's custom data says which one (`hvts.log_time_clock` = sim | system).
 
 The bag: metadata.yaml with `ros_distro: jazzy`, each topic's offered QoS profiles
@@ -59,6 +64,7 @@ import errno
 import importlib
 import os
 import re
+import struct
 import sys
 import time
 from pathlib import Path
@@ -67,8 +73,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..schema import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC
-from .common import CLOCK_QOS, declare
+from ..schema import CDR_ENCAPSULATIONS, CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC
+from .common import declare
 
 DEFAULT_EXCLUDE = [CLOCK_TOPIC, PLANT_STATUS_TOPIC, '/rosout', '/parameter_events']
 _PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
@@ -151,7 +157,6 @@ class RecorderNode(Node):
         from rcl_interfaces.msg import ParameterDescriptor
         from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
-        from rosgraph_msgs.msg import Clock
         path = declare(self, 'bag_path', '', 'output bag folder; empty: hvts_bag_<date>_<time> in the '
                        'working directory; must not exist yet')
         self.declare_parameter('topics', Parameter.Type.STRING_ARRAY)
@@ -162,7 +167,7 @@ class RecorderNode(Node):
                                     'closed and flushed (what a SIGKILL can lose at most)', 0.001, 60.0, 's')
         self.log_time = self.declare_parameter(
             'log_time', 'sim', ParameterDescriptor(read_only=True, description=(
-                'clock of the bag\'s log times: sim (the newest clock of the engine) or system'))).value
+                'clock of the bag\'s log times: sim (the newest crank state stamp of the engine) or system'))).value
         self.compression = self.declare_parameter(
             'compression', 'zstd', ParameterDescriptor(read_only=True, description=(
                 'MCAP chunk compression: zstd or none'))).value
@@ -198,9 +203,10 @@ class RecorderNode(Node):
         storage.close = lambda version, meta: close(version, meta.replace('ros_distro: rosbags',
                                                                           'ros_distro: jazzy'))
         self.writer.set_custom_data('hvts.log_time_clock', self.log_time)
-        self.sim_ns = 0  # newest /clock heard [ns]
-        if self.log_time == 'sim':
-            self.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+        self.sim_ns = 0  # newest crank state stamp heard, of any engine [ns]
+        self.engine_ns: dict[str, int] = {}  # engine namespace -> its newest crank state stamp [ns]
+        self._engines_of: dict[str, tuple] = {}  # topic -> the namespaces above it, deepest first
+        self._time_subs = {}  # crank state topics read for the time only (not recorded)
         self.subs = {}
         self.counts: dict[str, int] = {}
         self.errors: dict[str, str] = {}  # topic -> why it cannot be recorded
@@ -219,8 +225,26 @@ class RecorderNode(Node):
         self.get_logger().info(f'ready: recording into {self.path} (MCAP, {self.compression} chunks, '
                                f'{self.log_time} log time): {which}, each from its first publisher on')
 
-    def _on_clock(self, msg):
-        self.sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+    def _on_crank_state(self, topic: str, data: bytes):
+        """Take the sim time of an engine from its crank state's header stamp (CDR bytes)."""
+        if len(data) < 12 or data[1] not in CDR_ENCAPSULATIONS:
+            return
+        sec, nsec = struct.unpack_from(CDR_ENCAPSULATIONS[data[1]][0] + 'iI', data, 4)
+        t = sec * 1_000_000_000 + nsec
+        if t >= 0:
+            self.engine_ns[topic.rpartition('/')[0] or '/'] = t
+            self.sim_ns = max(self.sim_ns, t) if len(self.engine_ns) > 1 else t
+
+    def _sim_time(self, topic: str) -> int:
+        above = self._engines_of.get(topic)
+        if above is None:
+            parts = topic.split('/')[1:-1]
+            above = self._engines_of[topic] = tuple('/' + '/'.join(parts[:i]) for i in range(len(parts), -1, -1))
+        for ns in above:
+            t = self.engine_ns.get(ns)
+            if t is not None:
+                return t
+        return self.sim_ns
 
     def _on_set(self, params):
         from .common import check_range, result
@@ -261,7 +285,14 @@ class RecorderNode(Node):
         if self.closed:
             return
         for topic, types in self.get_topic_names_and_types():
+            crank = self.log_time == 'sim' and topic.rpartition('/')[2] == CRANK_STATE_TOPIC \
+                and topic.startswith(self.scope)
             if topic in self.subs or not self.wanted(topic):
+                if crank and topic not in self.subs and topic not in self._time_subs:
+                    self._time_subs[topic] = self.create_subscription(
+                        message_class(types[0]), topic, lambda data, t=topic: self._on_crank_state(t, data),
+                        QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                   reliability=ReliabilityPolicy.RELIABLE), raw=True)
                 continue
             msgtype = types[0]
             pubs = self.get_publishers_info_by_topic(topic)
@@ -283,15 +314,21 @@ class RecorderNode(Node):
             conn = self.writer.add_connection(topic, msgtype, typestore=self.typestore,
                                               offered_qos_profiles=offered)
             self.counts[topic] = 0
-            self.subs[topic] = self.create_subscription(
-                cls, topic, lambda data, c=conn, t=topic: self._write(c, t, data), qos, raw=True)
+            if crank:  # recorded, and its stamps are the engine's sim time
+                def on_crank(data, c=conn, t=topic):
+                    self._on_crank_state(t, data)
+                    self._write(c, t, data)
+                self.subs[topic] = self.create_subscription(cls, topic, on_crank, qos, raw=True)
+            else:
+                self.subs[topic] = self.create_subscription(
+                    cls, topic, lambda data, c=conn, t=topic: self._write(c, t, data), qos, raw=True)
 
     def _write(self, conn, topic, data: bytes):
         if self.closed or self.failure is not None:
             if self.failure is not None:
                 self.dropped += 1
             return
-        t = self.sim_ns if self.log_time == 'sim' else time.time_ns()
+        t = self._sim_time(topic) if self.log_time == 'sim' else time.time_ns()
         try:
             self.writer.write(conn, t, data)
             self.counts[topic] += 1
