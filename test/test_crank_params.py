@@ -57,7 +57,7 @@ def test_run_time_crank_parameters_take_effect_or_are_refused(domain_id):
         g.run_cycles(1, timeout=120)
         # lockstep_ecu false: the clock no longer waits for the ECU's reports
         (r,) = g.set_params(g.crank, lockstep_ecu=False)
-        assert r.successful and g.crank._waiting_for_ecu() is False
+        assert r.successful and g.crank.core.waiting_for_ecu() is False
         g.run_cycles(1, timeout=120)
 
 

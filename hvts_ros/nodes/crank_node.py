@@ -1,4 +1,5 @@
-"""crank_node: the one time source. Publishes clock and crank_state, relative names in the
+"""crank_node: the one time source, the ROS adapter of hvts_ros.crank.CrankCore (time, ramp,
+start gate, lockstep handshake, real-time pacing: see there). Publishes clock and crank_state, relative names in the
 engine namespace (the root by default: /clock, /crank_state; `-r __ns:=/engine_a` moves
 the engine: /engine_a/clock, /engine_a/crank_state, and every name below).
 
@@ -61,32 +62,16 @@ from hvts_msgs.msg import CrankState, EcuProgress, PlantStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from ..engine import CYCLE, crank_speed_step, rpm_to_rad_s
+from ..crank import GATE_WARN_AFTER, INFO, RANGES, REPEAT_AFTER, CrankCore  # noqa: F401 (REPEAT_AFTER: for its readers)
+from ..engine import rpm_to_rad_s
 from ..schema import ECU_PROGRESS_TOPIC
 from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, PLANT_STATUS_TOPIC,
                       diagnostic_name)
-from .common import CLOCK_QOS, RELIABLE, LogThrottle, check_range, declare, result, s_to_stamp, stamp_to_s
-
-RANGES = {
-    'engine_speed_rpm': (0.0, 9000.0, 'rpm'),
-    'speed_ramp_rpm_per_s': (1.0, 1e6, 'rpm/s'),
-    'real_time_factor': (1e-3, 100.0, '1'),
-    'tick_period': (1e-5, 0.01, 's'),
-    'lockstep_timeout': (0.01, 3600.0, 's'),
-}
-
-
-GATE_WARN_AFTER = 5.0  # [s] of wall time at the start gate before a WARN (then every 5 s)
-# [s] of wall time a lockstep tick waits before its crank state goes out again (the same stamp;
-# the plants and the ECU answer a repeat with their status and act on the state once). A reliable
-# sample lost on the way is otherwise repaired only at the writer's next heartbeat (seconds in
-# Fast DDS) or when the next sample shows the gap, which the handshake holds back.
-REPEAT_AFTER = 0.1
+from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
 
 # parameters fixed at start: set_parameters on them fails with the reason
 READ_ONLY = {'mode': 'the pacing timer and the handshake are chosen for one mode',
              'tick_period': 'every node keeps time in whole ticks'}
-
 
 CRANK_RT_PRIORITY = 10  # SCHED_FIFO priority of the crank's threads in real time (1..99)
 FIFO_MIN_PERIOD = 1e-3  # [s] of wall time: the shortest pacing-timer period that runs in SCHED_FIFO
@@ -106,89 +91,68 @@ class CrankNode(Node):
             self.get_logger().warning('use_sim_time forced to false: crank_node is the time source '
                                       f'(it publishes {self.resolve_topic_name(CLOCK_TOPIC)}) and cannot wait on its own '
                                       'clock')
-        self.rpm = declare(self, 'engine_speed_rpm', 3000.0, 'engine speed set point', 0.0, 9000.0, 'rpm')
-        self.ramp = declare(self, 'speed_ramp_rpm_per_s', 2000.0, 'speed ramp rate', 1.0, 1e6, 'rpm/s')
-        self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime')
-        self.rtf = declare(self, 'real_time_factor', 1.0, 'sim seconds per wall second (realtime)',
-                           1e-3, 100.0, '1')
-        self.tick = declare(self, 'tick_period', 0.005, 'sim time between clock ticks', 1e-5, 0.01, 's')
-        self.n_plants = declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000)
-        self.lockstep_ecu = declare(self, 'lockstep_ecu', True,
-                                    'lockstep also waits for the ECU (ecu_reached)')
-        self.lockstep_timeout = declare(self, 'lockstep_timeout', 3.0,
-                                        'wall time after which a silent plant is left out of the lockstep',
-                                        0.01, 3600.0, 's')
-        self.gate_subscribers = declare(self, 'start_gate_subscribers', 0,
-                                        'also hold t = 0 until crank_state has this many subscriptions '
-                                        '(a harness counts its plants, ECU, observer and recorder)',
-                                        0, 10000)
-        self.stop_after_cycles = declare(self, 'stop_after_cycles', 0,
-                                         'stop advancing after this many cycles (0: never)', 0, 10**9)
-        self.crank_signal = declare(self, 'crank_signal', True,
-                                    'crank sensor signal present (false: injected crank sensor loss; the crank '
-                                    'states go on, flagged crank_signal false)')
+        p = dict(
+            rpm=declare(self, 'engine_speed_rpm', 3000.0, 'engine speed set point', 0.0, 9000.0, 'rpm'),
+            ramp=declare(self, 'speed_ramp_rpm_per_s', 2000.0, 'speed ramp rate', 1.0, 1e6, 'rpm/s'),
+            mode=declare(self, 'mode', 'lockstep', 'lockstep or realtime'),
+            rtf=declare(self, 'real_time_factor', 1.0, 'sim seconds per wall second (realtime)', 1e-3, 100.0, '1'),
+            tick=declare(self, 'tick_period', 0.005, 'sim time between clock ticks', 1e-5, 0.01, 's'),
+            n_plants=declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000),
+            lockstep_ecu=declare(self, 'lockstep_ecu', True, 'lockstep also waits for the ECU (ecu_reached)'),
+            lockstep_timeout=declare(self, 'lockstep_timeout', 3.0,
+                                     'wall time after which a silent plant is left out of the lockstep',
+                                     0.01, 3600.0, 's'),
+            gate_subscribers=declare(self, 'start_gate_subscribers', 0,
+                                     'also hold t = 0 until crank_state has this many subscriptions '
+                                     '(a harness counts its plants, ECU, observer and recorder)', 0, 10000),
+            stop_after_cycles=declare(self, 'stop_after_cycles', 0,
+                                      'stop advancing after this many cycles (0: never)', 0, 10**9),
+            crank_signal=declare(self, 'crank_signal', True,
+                                 'crank sensor signal present (false: injected crank sensor loss; the crank '
+                                 'states go on, flagged crank_signal false)'))
         for name, (lo, hi, unit) in RANGES.items():
             reason = check_range(name, self.get_parameter(name).value, lo, hi, unit)
             if reason:
                 raise ValueError(reason)
-        if self.mode not in ('lockstep', 'realtime'):
-            raise ValueError(f"parameter 'mode' = {self.mode!r} is invalid: allowed 'lockstep' or 'realtime'")
-        self.add_on_set_parameters_callback(self._on_set)
-        self.add_post_set_parameters_callback(self._post_set)
-        self.k = 0  # tick counter: sim time = k * tick (exact)
-        self.angle = 0.0
-        self.speed = rpm_to_rad_s(self.rpm)
-        self.cycle = 0
-        self.cycle_start = 0.0
-        self.overruns = 0
-        self.plant_time: dict[str, float] = {}
-        # delivery handshake (lockstep with the project's ECU, which reports EcuProgress)
-        self.plant_seen: dict[str, tuple] = {}  # valve -> (ecu_epoch, last_sequence, events, commands received)
-        self.ecu_progress = None   # (ecu_epoch, {valve: commands sent}, {valve: events taken in})
-        self.delivery_base: dict[str, tuple[int, int]] = {}  # valve -> (commands sent, event offset) at its join
-        self.plant_wall: dict[str, float] = {}
-        self.dropped: set[str] = set()
-        self._last_timer = time.monotonic()
-        self.tick_wall = time.monotonic()  # wall time at which the current tick was published
         self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
         self.state_pub = self.create_publisher(CrankState, CRANK_STATE_TOPIC, RELIABLE)
         self.crank_topic = self.state_pub.topic_name  # resolved: <engine namespace>/crank_state
+        self.core = CrankCore(**p, now=time.monotonic(), topic=self.crank_topic)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, self._on_status, RELIABLE)
         if self.mode == 'lockstep':  # the ECU's handshake (in real time nothing waits for it)
             self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
             self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
-        self.wall0 = None
-        self._throttle = LogThrottle()
-        self.stopped = False
-        self._last_repeat = 0.0  # wall time the crank state last went out [s, monotonic]
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
-        self._done_reported = False
-        self._gate_open = False
-        self._gate_since = self._gate_warned = time.monotonic()
         self.finished = False
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        self.timer = self.create_timer(0.0002 if self.mode == 'lockstep' else self.tick / self.rtf / 2,
-                                       self._on_timer, clock=steady)
+        self.timer = self.create_timer(self.core.timer_period(), self._on_timer, clock=steady)
         self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=steady)
         if self.mode == 'realtime' and own_process:
             self._raise_priority()
-        self._publish()
-        waits = ([f'{self.n_plants} plant(s) report on {self.resolve_topic_name(PLANT_STATUS_TOPIC)}']
-                 if self.n_plants else [])
-        if self._waiting_for_ecu():
+        self._publish(self.core.state())
+        c = self.core
+        waits = ([f'{c.n_plants} plant(s) report on {self.resolve_topic_name(PLANT_STATUS_TOPIC)}']
+                 if c.n_plants else [])
+        if c.waiting_for_ecu():
             waits.append(f'the ECU reports on {self.resolve_topic_name(ECU_REACHED_TOPIC)}')
-        if self.gate_subscribers:
-            waits.append(f'{self.crank_topic} has {self.gate_subscribers} subscriptions')
+        if c.gate_subscribers:
+            waits.append(f'{self.crank_topic} has {c.gate_subscribers} subscriptions')
         self.get_logger().info(
-            f'ready: {self.mode}, {self.rpm:.0f} rpm, tick {self.tick * 1e3:g} ms'
-            + (f', real-time factor {self.rtf:g}' if self.mode == 'realtime' else '')
-            + (f', stop after {self.stop_after_cycles} cycles' if self.stop_after_cycles else '')
+            f'ready: {c.mode}, {c.rpm:.0f} rpm, tick {c.tick * 1e3:g} ms'
+            + (f', real-time factor {c.rtf:g}' if c.mode == 'realtime' else '')
+            + (f', stop after {c.stop_after_cycles} cycles' if c.stop_after_cycles else '')
             + ('; holding t = 0 until ' + ' and '.join(waits) if waits else '; clock running'))
 
-    @property
-    def t(self) -> float:
-        return self.k * self.tick
+    # what harnesses and tests read: the core's state and settings (read-only here; set them
+    # through the parameters)
+    for _name in ('mode', 'tick', 'k', 't', 'cycle', 'angle', 'speed', 'overruns', 'dropped', 'rpm', 'ramp', 'rtf',
+                  'n_plants', 'lockstep_ecu', 'lockstep_timeout', 'gate_subscribers', 'stop_after_cycles',
+                  'crank_signal'):
+        locals()[_name] = property(lambda self, n=_name: getattr(self.core, n))
+    del _name
 
     def _on_set(self, params):
         """Validation only (the changes are applied in _post_set, once every callback accepted)."""
@@ -207,151 +171,63 @@ class CrankNode(Node):
         return result(None)
 
     def _post_set(self, params):
+        c = self.core
         for p in params:
             if p.name == 'engine_speed_rpm':
-                self.rpm = float(p.value)
+                c.rpm = float(p.value)
             elif p.name == 'speed_ramp_rpm_per_s':
-                self.ramp = float(p.value)
+                c.ramp = float(p.value)
             elif p.name == 'real_time_factor':
-                self.rtf = float(p.value)
-                self.wall0 = None
-                if self.mode == 'realtime':  # the timer runs at twice the tick rate in wall time
-                    self.timer.timer_period_ns = int(self.tick / self.rtf / 2 * 1e9)
+                c.set_rtf(p.value)
+                if c.mode == 'realtime':
+                    self.timer.timer_period_ns = int(c.timer_period() * 1e9)
                     if self.own_process:
                         self._raise_priority()
             elif p.name == 'lockstep_timeout':
-                self.lockstep_timeout = float(p.value)
+                c.lockstep_timeout = float(p.value)
             elif p.name == 'crank_signal':
-                self.crank_signal = bool(p.value)
+                c.crank_signal = bool(p.value)
             elif p.name == 'lockstep_plants':
-                self.n_plants = int(p.value)
+                c.n_plants = int(p.value)
             elif p.name == 'lockstep_ecu':
-                self.lockstep_ecu = bool(p.value)
+                c.lockstep_ecu = bool(p.value)
             elif p.name == 'start_gate_subscribers':
-                self.gate_subscribers = int(p.value)
+                c.gate_subscribers = int(p.value)
             elif p.name == 'stop_after_cycles':
-                self.stop_after_cycles = int(p.value)
-                self._done_reported = False
+                c.set_stop_after_cycles(p.value)
 
     def _on_status(self, msg: PlantStatus):
-        vid = msg.valve_id
-        seen = (msg.ecu_epoch, msg.last_sequence, msg.events_published, msg.commands_received)
-        old = self.plant_seen.get(vid)
-        self.plant_seen[vid] = seen
-        if old is None or vid in self.dropped or seen[2] < old[2] or seen[3] < old[3]:
-            self._delivery_base(vid)  # a plant new to the handshake, back in it, or restarted
-        self._reached(vid, msg.sim_time)
+        self.core.on_status(msg.valve_id, msg.sim_time, msg.ecu_epoch, msg.last_sequence, msg.events_published,
+                            msg.commands_received, time.monotonic())
 
     def _on_ecu(self, msg: Clock):
-        self._reached('ecu', stamp_to_s(msg.clock))
+        self.core.on_ecu_reached(stamp_to_s(msg.clock), time.monotonic())
 
     def _on_progress(self, msg):
-        epoch = self.ecu_progress[0] if self.ecu_progress else None
-        self.ecu_progress = (msg.ecu_epoch, dict(zip(msg.valve_ids, msg.commands_sent)),
-                             dict(zip(msg.valve_ids, msg.events_received)))
-        if msg.ecu_epoch != epoch or 'ecu' in self.dropped:  # a new ECU: count from here
-            for vid in self.plant_seen:
-                self._delivery_base(vid)
-        self._reached('ecu', stamp_to_s(msg.header.stamp))
+        self.core.on_progress(msg.ecu_epoch, msg.valve_ids, msg.commands_sent, msg.events_received,
+                              stamp_to_s(msg.header.stamp), time.monotonic())
 
-    def _delivery_base(self, vid):
-        """What a plant that joins the handshake (or an ECU that does) need not wait for: the
-        commands sent before, and the difference of the event counts (each process counts
-        from its own start)."""
-        sent, got = (self.ecu_progress[1], self.ecu_progress[2]) if self.ecu_progress else ({}, {})
-        self.delivery_base[vid] = (sent.get(vid, 0), self.plant_seen[vid][2] - got.get(vid, 0))
+    def _on_timer(self):
+        out = self.core.on_timer(time.monotonic(), lambda: self.count_subscribers(self.crank_topic))
+        for level, text in out.logs:  # (one call site per severity: rclpy refuses a site that changes it)
+            if level == INFO:
+                self.get_logger().info(text)
+            else:
+                self.get_logger().warning(text)
+        for tick in out.ticks:
+            self._publish(tick)
+        if out.repeat:
+            self._send()
+        if out.finished_now:
+            self._diagnostics()
+            self.get_logger().info(f'stopped after {self.core.cycle} cycles at t = {self.core.t:.6f} s, '
+                                   f'{self.core.overruns} overrun(s)')
 
-    def _undelivered(self) -> list[str]:
-        """Lockstep participants that have reached the tick but not yet everything sent to them:
-        a plant that has not heard every command the ECU has sent it (its newest (ecu_epoch,
-        sequence) against the ECU's commands_sent), the ECU if it has not taken in every event
-        the plants have published. Deterministic by construction: the next tick goes out only
-        once every command and event of this one has arrived."""
-        if self.ecu_progress is None or not self._waiting_for_ecu() or 'ecu' in self.dropped:
-            return []
-        epoch, sent, got = self.ecu_progress
-        out = []
-        for vid, (p_epoch, p_seq, p_events, _) in self.plant_seen.items():
-            if vid in self.dropped:
-                continue
-            base_cmd, base_ev = self.delivery_base.get(vid, (0, 0))
-            n = sent.get(vid, 0)
-            # a plant that follows a later stream than this ECU's (a takeover) waits for none of it
-            heard = p_seq >= n if p_epoch == epoch else p_epoch > epoch or n <= base_cmd
-            if not heard:
-                out.append(vid)
-            elif vid in got and p_events - got[vid] > base_ev and 'ecu' not in out:
-                out.append('ecu')
-        return out
-
-    def _reached(self, who, t):
-        self.plant_time[who] = t
-        self.plant_wall[who] = time.monotonic()
-        if who in self.dropped:
-            self.dropped.discard(who)
-            self.get_logger().info(f'{who} reports again: back in the lockstep')
-
-    def _waiting_for_ecu(self) -> bool:
-        return self.lockstep_ecu and self.crank_signal and self.mode == 'lockstep'
-
-    def _caught_up(self) -> bool:
-        n_ecu = 'ecu' in self.plant_time
-        if len(self.plant_time) - n_ecu < self.n_plants:
-            return False
-        if self._waiting_for_ecu() and not n_ecu:
-            return False
-        t = self.t - 1e-12
-        behind = [k for k, v in self.plant_time.items() if v < t
-                  and (k != 'ecu' or self._waiting_for_ecu())]
-        if all(k in self.dropped for k in behind):  # the others at the tick: has all they were sent arrived?
-            behind += self._undelivered()
-        if not behind:
-            return True
-        waited = time.monotonic() - self.tick_wall  # how long this tick has been waiting
-        for k in behind:
-            if k not in self.dropped and waited > self.lockstep_timeout:
-                self.dropped.add(k)
-                self.get_logger().warning(f'{k} has not reached t = {self.t:.6f} s (or not received all '
-                                          f'that was sent to it) within {waited:.2f} s: left out of the lockstep')
-        return all(k in self.dropped for k in behind)
-
-    def _gate_missing(self) -> list[str]:
-        """What the start gate still waits for (empty: the clock may start)."""
-        missing = []
-        n = len(self.plant_time) - ('ecu' in self.plant_time)
-        if n < self.n_plants:
-            missing.append(f'{self.n_plants - n} of {self.n_plants} plant(s) on plant_status')
-        if self._waiting_for_ecu() and 'ecu' not in self.plant_time:
-            missing.append('the ECU on ecu_reached')
-        subs = self.count_subscribers(self.crank_topic)
-        if subs < self.gate_subscribers:
-            missing.append(f'{self.gate_subscribers - subs} of {self.gate_subscribers} {self.crank_topic} '
-                           'subscription(s)')
-        return missing
-
-    def _step(self):
-        w0 = self.speed
-        self.speed = w0 + self._speed_step()
-        self.angle += 0.5 * (w0 + self.speed) * self.tick
-        self.k += 1
-        if self.angle >= CYCLE:
-            self.angle -= CYCLE
-            self.cycle += 1
-            frac = self.angle / max(self.speed, 1e-9)
-            self.cycle_start = self.t - frac
-        self._publish()
-
-    def _speed_step(self) -> float:
-        """The speed change of the next tick [rad/s]."""
-        return crank_speed_step(self.speed, rpm_to_rad_s(self.rpm), rpm_to_rad_s(self.ramp), self.tick)
-
-    def _publish(self):
+    def _publish(self, s):
         """A new tick's crank state (and clock)."""
-        self.tick_wall = time.monotonic()
-        stamp = s_to_stamp(self.t)
-        m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
-                       acceleration=self._speed_step() / self.tick, cycle=self.cycle,
-                       cycle_start_time=self.cycle_start, crank_signal=self.crank_signal)
+        stamp = s_to_stamp(s.t)
+        m = CrankState(angle=s.angle, speed=s.speed, speed_setpoint=s.speed_setpoint, acceleration=s.acceleration,
+                       cycle=s.cycle, cycle_start_time=s.cycle_start, crank_signal=s.crank_signal)
         m.header.stamp = stamp
         self._sent = (Clock(clock=stamp), m)
         self._send()
@@ -359,16 +235,12 @@ class CrankNode(Node):
     def _send(self):
         """The current tick's clock and crank state, first or again: the same messages (a
         set point or crank_signal changed since goes out with the next tick)."""
-        self._last_repeat = time.monotonic()
         self.clock_pub.publish(self._sent[0])
         self.state_pub.publish(self._sent[1])
 
-    def _done(self):
-        return self.stopped or (self.stop_after_cycles and self.cycle >= self.stop_after_cycles)
-
     def stop(self):
         """Hold the clock where it is (a harness calls this before draining the graph)."""
-        self.stopped = True
+        self.core.stopped = True
         self.finish()
 
     def finish(self, timeout=None):
@@ -376,11 +248,11 @@ class CrankNode(Node):
         if self.finished:
             return
         self.finished = True
-        self.stopped = True
+        self.core.stopped = True
         if self.context.ok():
             self._diagnostics()
-            self.get_logger().info(f'stopping: clock held at t = {self.t:.6f} s, cycle {self.cycle}, '
-                                   f'{self.overruns} overrun(s)')
+            self.get_logger().info(f'stopping: clock held at t = {self.core.t:.6f} s, cycle {self.core.cycle}, '
+                                   f'{self.core.overruns} overrun(s)')
 
     def _raise_priority(self):
         """The crank paces real time for the whole graph: a tick delayed by the scheduler is an
@@ -403,7 +275,7 @@ class CrankNode(Node):
         own); without the right to that either, it runs as it is and says so. Called at start
         and whenever real_time_factor changes."""
         from ..procs import ordinary_threads, realtime_threads
-        if self.tick / self.rtf / 2 >= FIFO_MIN_PERIOD:
+        if self.core.timer_period() >= FIFO_MIN_PERIOD:
             try:
                 realtime_threads(CRANK_RT_PRIORITY)
                 self._fifo = True
@@ -413,7 +285,7 @@ class CrankNode(Node):
                 self._nice(f'SCHED_FIFO refused: {exc.strerror}')
                 return
         ordinary_threads()
-        self._nice(f'pacing timer every {self.tick / self.rtf / 2 * 1e3:.3g} ms, under '
+        self._nice(f'pacing timer every {self.core.timer_period() * 1e3:.3g} ms, under '
                    f'{FIFO_MIN_PERIOD * 1e3:g} ms: not in SCHED_FIFO')
 
     def _nice(self, why: str):
@@ -438,88 +310,36 @@ class CrankNode(Node):
                                       f'(more than {FIFO_MAX_CORES}): it leaves SCHED_FIFO')
             self._nice(f'used more than {FIFO_MAX_CORES} of a core')
 
-    def _on_timer(self):
-        now = time.monotonic()
-        if now - self._last_timer > 0.5 * self.lockstep_timeout:
-            # this process itself was paused: the plants' silence is no evidence
-            self.tick_wall = now
-        self._last_timer = now
-        if self._done():
-            if not self._done_reported and not self.stopped:
-                self._done_reported = True
-                self._diagnostics()
-                self.get_logger().info(f'stopped after {self.cycle} cycles at t = {self.t:.6f} s, '
-                                       f'{self.overruns} overrun(s)')
-            return
-        if self.k == 0 and self._gate_missing():
-            # start gate (both modes): hold t = 0 and repeat the clock until every plant
-            # has answered (and every expected subscriber, e.g. a recorder, is there),
-            # so that late-joining subscribers do not miss the start
-            now = time.monotonic()
-            if now - self._last_repeat > REPEAT_AFTER:
-                self._send()
-            if now - self._gate_warned > GATE_WARN_AFTER:  # a participant that never comes is loud
-                self._gate_warned = now
-                self.get_logger().warning(f'holding t = 0 for {now - self._gate_since:.0f} s at the start '
-                                          f'gate: still waiting for {"; ".join(self._gate_missing())}')
-            return
-        if not self._gate_open:
-            self._gate_open = True
-            self.get_logger().info(f'start gate open: {len(self.plant_time) - ("ecu" in self.plant_time)} '
-                                   f'plant(s), {self.count_subscribers(self.crank_topic)} {self.crank_topic} '
-                                   'subscriptions; clock running')
-        if self.mode == 'lockstep':
-            for _ in range(64):  # several ticks per timer call when plants keep up
-                if not self._caught_up() or self._done():
-                    break
-                self._step()
-            if not self._done() and time.monotonic() - self._last_repeat > REPEAT_AFTER:
-                self._send()  # waiting: the same crank state again (a tick just published is not)
-            return
-        now = time.monotonic()
-        if self.wall0 is None:
-            self.wall0 = (now, self.t)
-        due = self.wall0[1] + (now - self.wall0[0]) * self.rtf
-        behind = int((due - self.t) / self.tick)
-        if behind > 1:
-            self.overruns += behind - 1
-            if self._throttle.due('behind', 1.0):
-                self.get_logger().warning(f'falling behind real time: {self.overruns} overrun tick(s) so far '
-                                          f'(t = {self.t:.3f} s)')
-        for _ in range(min(behind, 1000)):
-            if self._done():
-                break
-            self._step()
-
     def _diagnostics(self):
         self._check_busy()
+        c = self.core
         k0, o0 = self._diag_last
-        self._diag_last = (self.k, self.overruns)
-        late = self.overruns - o0
+        self._diag_last = (c.k, c.overruns)
+        late = c.overruns - o0
         level = (DiagnosticStatus.OK if late == 0 else
-                 DiagnosticStatus.ERROR if late > 0.1 * max(self.k - k0, 1) else DiagnosticStatus.WARN)
+                 DiagnosticStatus.ERROR if late > 0.1 * max(c.k - k0, 1) else DiagnosticStatus.WARN)
         ns = self.get_namespace()
         st = DiagnosticStatus(name=diagnostic_name(ns, 'hvts/crank_node'), hardware_id=diagnostic_name(ns, 'crank'),
                               level=level,
-                              message=f'{self.mode}, {self.speed * 60 / 2 / math.pi:.0f} rpm'
-                              + (f'; {late} overrun tick(s) of {self.k - k0} since the last status' if late else ''))
-        st.values = [KeyValue(key='sim_time', value=f'{self.t:.6f}'),
+                              message=f'{c.mode}, {c.speed * 60 / 2 / math.pi:.0f} rpm'
+                              + (f'; {late} overrun tick(s) of {c.k - k0} since the last status' if late else ''))
+        st.values = [KeyValue(key='sim_time', value=f'{c.t:.6f}'),
                      KeyValue(key='wall_time', value=f'{time.monotonic():.6f}'),  # CLOCK_MONOTONIC [s]
-                     KeyValue(key='overruns', value=str(self.overruns)),
+                     KeyValue(key='overruns', value=str(c.overruns)),
                      KeyValue(key='overruns_last_period', value=str(late)),
-                     KeyValue(key='stopped', value=str(bool(self._done())).lower()),
-                     KeyValue(key='cycle', value=str(self.cycle)),
-                     KeyValue(key='plants_left_out_of_lockstep', value=','.join(sorted(self.dropped)))]
-        if self.k == 0 and time.monotonic() - self._gate_since > GATE_WARN_AFTER:
-            missing = self._gate_missing()
+                     KeyValue(key='stopped', value=str(bool(c.done())).lower()),
+                     KeyValue(key='cycle', value=str(c.cycle)),
+                     KeyValue(key='plants_left_out_of_lockstep', value=','.join(sorted(c.dropped)))]
+        if c.k == 0 and time.monotonic() - c.gate_since > GATE_WARN_AFTER:
+            missing = c.gate_missing(lambda: self.count_subscribers(self.crank_topic))
             if missing:
                 st.level = max(st.level, DiagnosticStatus.WARN)
                 st.message += f'; holding t = 0 at the start gate, waiting for {"; ".join(missing)}'
-        if self.dropped:
+        if c.dropped:
             st.level = max(st.level, DiagnosticStatus.WARN)
-            st.message += f'; left out of the lockstep: {", ".join(sorted(self.dropped))}'
+            st.message += f'; left out of the lockstep: {", ".join(sorted(c.dropped))}'
         arr = DiagnosticArray(status=[st])
-        arr.header.stamp = s_to_stamp(self.t)
+        arr.header.stamp = s_to_stamp(c.t)
         self.diag_pub.publish(arr)
 
 
