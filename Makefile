@@ -16,7 +16,7 @@ bench: setup
 	$(PY) -m hvts_ros.cli bench $(ARGS)
 
 test: setup
-	$(PY) -m pytest -q $(ARGS)
+	PY=$(PY) bash scripts/run_tests.sh $(ARGS)
 
 benchmarks: setup
 	$(PY) benchmarks/bench_rk4.py

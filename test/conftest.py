@@ -9,19 +9,42 @@ import pytest
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
-# HVTS_TEST_DOMAIN_BASE: where this run's ids start (two suites run at once on one host,
-# e.g. from two worktrees, stay apart when given bases far enough apart)
-_domains = itertools.count(int(os.environ.get('HVTS_TEST_DOMAIN_BASE', 10 + (os.getpid() % 50) * 3)))
+# Domain ids: each pytest-xdist worker has a range of its own (1..100 split evenly; the whole
+# range without workers), so that tests running at once never share a domain; the last id of
+# a range is left for a test's domain_id + 1. HVTS_TEST_DOMAIN_BASE: where in its range a run
+# starts (two suites run at once on one host, e.g. from two worktrees, stay apart when given
+# bases far enough apart).
+_WORKER = os.environ.get('PYTEST_XDIST_WORKER', '')
+_WORKERS = max(int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1') or 1), 1)
+_SPAN = 100 // _WORKERS
+_FIRST = 1 + (int(_WORKER[2:]) if _WORKER.startswith('gw') else 0) * _SPAN
+_domains = itertools.count(int(os.environ.get('HVTS_TEST_DOMAIN_BASE', (os.getpid() % 50) * 3)))
 
 
 def next_domain_id() -> int:
-    """A domain id of its own (for a module-scoped graph fixture)."""
-    return next(_domains) % 101 + 1  # 1..101: higher ids map to ephemeral UDP ports on Linux
+    """A domain id of its own (for a module-scoped graph fixture): 1..100, in this worker's range
+    (higher ids map to ephemeral UDP ports on Linux)."""
+    return _FIRST + next(_domains) % (_SPAN - 1)
 
 
 @pytest.fixture
 def domain_id():
     return next_domain_id()
+
+
+@pytest.fixture(autouse=True)
+def _graph_domain(request, monkeypatch):
+    """A graph test's ROS_DOMAIN_ID is its own (its domain_id, if it asks for one): what it starts
+    without naming a domain (EngineGraph(), hvts bench, a node process) stays in it. A unit test
+    has none (no DDS: a participant it would start is refused, so that a test that needs the
+    middleware is marked graph and never shares a domain with another)."""
+    if request.node.get_closest_marker('graph') is None:
+        monkeypatch.setenv('ROS_DOMAIN_ID', 'none (a unit test: no DDS)')
+        yield
+        return
+    did = request.getfixturevalue('domain_id') if 'domain_id' in request.fixturenames else next_domain_id()
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(did))
+    yield
 
 
 @pytest.fixture

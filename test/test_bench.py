@@ -501,6 +501,7 @@ def test_a_stray_crank_during_the_run_neither_ends_it_nor_hides_a_dead_plant_con
     assert p.stdout.read().strip().splitlines()[-1] == 'verdict: FAIL'
 
 
+@pytest.mark.graph
 def test_a_bag_another_process_is_writing_is_never_deleted(tmp_path):
     out = tmp_path / 'out'
     (out / 'bag').mkdir(parents=True)

@@ -56,6 +56,7 @@ def test_the_layout_is_json_and_its_joint_indices_name_the_default_engine_valves
     assert labelled >= 4
 
 
+@pytest.mark.graph
 def test_joint_states_carry_the_crank_state_and_the_valve_samples_of_their_stamp():
     from hvts_msgs.msg import CrankState, ValveState
     from sensor_msgs.msg import JointState
@@ -92,6 +93,7 @@ def test_joint_states_carry_the_crank_state_and_the_valve_samples_of_their_stamp
     assert peak > 5e-3  # the valves opened: the comparison covered lifts, not only valves at rest
 
 
+@pytest.mark.graph
 def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol():
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
