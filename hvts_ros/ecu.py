@@ -148,8 +148,12 @@ Monitoring (kept in `faults`, reported by the adapter):
   lead_time_short     lead_time shorter than the crank's tick: an execution time could
                       fall between two ticks and its command never be sent; the ECU
                       schedules with two ticks instead until lead_time is set (ERROR);
-  crank_time_jump     a crank state more than max_crank_step after the last one: refused
-                      and counted (WARN);
+  crank_time_jump     a crank state more than max_crank_step after the last one, or one
+                      behind the running clock that engine.RunGuard does not take for a
+                      restarted crank (a stray's: it would restart the schedule on the
+                      stray's angle; a restart is followed once the running clock has been
+                      silent for 0.5 s of wall time and 3 states of the new one came in a
+                      row): refused and counted (WARN);
   duplicate_valve_events  a second event answering the same OPEN: two plants simulate one
                       valve (ERROR; the duplicate is not used; cleared after DUPLICATE_CLEAR
                       events in a row without one);
@@ -171,7 +175,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .engine import CYCLE, CrankTrack, angle_error, cylinder_offset, parse_valve_id, valve_ids
+from .engine import CYCLE, CrankTrack, RunGuard, angle_error, cylinder_offset, parse_valve_id, valve_ids
 from .model.cylinder import CylinderParams, pressure_trace
 from .model.equations import NB
 from .model.integrator import M_PEAK_LIFT, M_T_OPEN
@@ -1061,6 +1065,7 @@ class EcuCore:
         self.crank_lost = False
         self.crank_states_refused = 0
         self.refused_at = None         # sim time of the last crank state refused as a jump [s]
+        self.run_guard = RunGuard()    # when a crank state behind the running clock starts a new run
         self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
         self.events_other_epoch = 0    # events answering another ECU's commands (not used)
         self.events_unmatched = 0      # events of this epoch naming no OPEN kept (not used)
@@ -1192,6 +1197,7 @@ class EcuCore:
         at its start gate): the crank is alive (now: wall time of arrival [s, monotonic]);
         nothing else changes."""
         self.last_crank_wall = time.monotonic() if now is None else now
+        self.run_guard.alive(self.last_crank_wall)
 
     def watchdog(self, now: float | None = None) -> EcuOutput:
         """Call periodically (on a steady clock): crank_signal_lost after crank_timeout_wall
@@ -1290,7 +1296,15 @@ class EcuCore:
         if not math.isfinite(t) or not (isinstance(cycle, (int, np.integer)) and 0 <= cycle <= CYCLE_MAX):
             self.crank_states_refused += 1
             return out
-        if t < self.last_clock - 1e-9:  # the clock went back: a new run
+        if t < self.last_clock - 1e-9 and self.run_guard.behind(t, self.last_crank_wall,
+                                                                  self.mon['max_crank_step']) is None:
+            self.crank_states_refused += 1
+            self._raise(out.faults, 'crank_time_jump', 'crank',
+                        f'{self.crank_states_refused} crank states refused: t = {t:.6g} s is '
+                        f'{self.last_clock - t:.6g} s behind the running clock (a stray, or a restarted '
+                        'crank not yet confirmed)')
+            return out
+        if t < self.last_clock - 1e-9:  # the clock went back: a new run (the crank restarted)
             for v in self.valves.values():
                 v.forget_sent()
             self.crank = CrankTrack(maxlen=1)
@@ -1307,6 +1321,7 @@ class EcuCore:
         if math.isfinite(self.last_clock) and t > self.last_clock:
             self.tick = min(self.tick, t - self.last_clock)
         self.last_clock = max(self.last_clock, t)
+        self.run_guard.alive(self.last_crank_wall)
         if not crank_signal:
             self.ticks_without_signal += 1
             if self.last_crank_t is not None and self.ticks_without_signal > self.mon['crank_timeout_ticks']:

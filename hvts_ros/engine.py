@@ -119,6 +119,67 @@ def crank_turns(tau, speed, accel, setpoint) -> np.ndarray:
     return np.where((tau <= 0.0) | (tau <= tr), ramp, after)
 
 
+NEW_RUN_STATES = 3      # [1] crank states in a row of a clock behind the running one that start a new run
+RESTART_SILENCE = 0.5   # [s] of wall time the running clock must have been silent before a new run
+
+
+class RunGuard:
+    """When a crank state behind the running clock starts a new run (used by the plant core
+    and the ECU core alike).
+
+    A crank that restarts is a new process: its predecessor has fallen silent (for seconds:
+    a process start), and the new one sends a clock that goes forward tick by tick from its
+    own start. A stray participant on crank_state (a stale recording played back, a second
+    crank started by mistake, a hostile peer) sends states while the genuine crank still
+    does. So a state behind the running clock is refused (counted by the caller) unless
+    both hold:
+      - it is the NEW_RUN_STATES-th of states behind the running clock that came in a row,
+        each a plausible tick after the one before (0 < step <= max_step; a repeat of the
+        same stamp, as a lockstep crank at its start gate sends, neither counts nor breaks
+        the row), with no state of the running clock in between; and
+      - no state of the running clock (one taken, or a repeat of the newest) has come for
+        RESTART_SILENCE [s] of wall time.
+    A stray's single state or a short burst, even of consistent stamps, therefore changes
+    nothing while the genuine crank runs (in lockstep its waiting crank sends its state
+    again every 0.1 s, so it is never silent that long while alive); a genuine restart is
+    followed within NEW_RUN_STATES ticks once its predecessor is gone. The row of candidate
+    states is the only thing a refused state changes, and any state of the running clock
+    clears it.
+    """
+
+    def __init__(self, states: int = NEW_RUN_STATES, silence: float = RESTART_SILENCE):
+        self.states = states
+        self.silence = silence
+        self.row: list[float] = []       # stamps of the states behind the running clock, in a row [s]
+        self.alive_wall = -math.inf      # wall time of the newest state of the running clock [s]
+
+    def __eq__(self, other):
+        return isinstance(other, RunGuard) and vars(self) == vars(other)
+
+    def alive(self, wall: float) -> None:
+        """A state of the running clock came at wall time `wall` [s, monotonic]."""
+        self.alive_wall = wall
+        self.row.clear()
+
+    def behind(self, t: float, wall: float, max_step: float) -> float | None:
+        """A state stamped t [s] behind the running clock came at wall time `wall`: None when it
+        is refused; when it starts a new run, the stamp of the state before it in the row (the
+        new clock's previous tick [s]), and the row is cleared."""
+        row = self.row
+        if row and t == row[-1]:
+            pass  # the same state again
+        elif row and 0.0 < t - row[-1] <= max_step:
+            row.append(t)
+            del row[:-self.states]
+        else:
+            row[:] = [t]
+        if len(row) >= self.states and wall - self.alive_wall >= self.silence:
+            prev = row[-2] if len(row) > 1 else t
+            row.clear()
+            return prev
+        return None
+
+
 class CrankSample(NamedTuple):
     """One crank state as the time model uses it."""
     t: float         # sim time [s]

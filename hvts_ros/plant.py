@@ -75,8 +75,18 @@ cut off, also with the valve closed and in real time): ERROR until a command com
 Crank states further than max_crank_step [s] ahead of the plant time are refused and
 counted (a stray stamp would otherwise make the plant integrate, allocate and publish
 for the whole gap), except the second of two in a row that follow each other (a clock
-that ran on without this plant, left out of a lockstep: it joins it afresh at rest); a
-time before the plant's is a new run of the clock.
+that ran on without this plant, left out of a lockstep: it joins it afresh at rest).
+A crank state behind the plant's time is either a crank that restarted (a new run of the
+clock) or a stray (a stale recording played back, a second crank, a hostile peer), and
+one stray state must not take the valve out of its run. Decision (engine.RunGuard, which
+the ECU core applies too): such a state is refused and counted as crank_states_refused,
+and answered with a status, unless it is the NEW_RUN_STATES-th (3) state of a clock behind
+the plant's that came in a row, each a plausible tick after the one before, while the
+running clock has been silent for RESTART_SILENCE (0.5 s) of wall time (a crank that
+restarts is a new process: its predecessor is gone; a stray sends while the genuine crank
+still runs, and a lockstep crank that waits sends its state again every 0.1 s). The plant
+then joins the new run at once, at rest, from the new clock's previous tick. The writer's
+identity (publisher GID) does not decide it: a restarted crank is a new writer too.
 
 Numerical guard: a non-finite state, a negative absolute pressure or a lift far past
 the stroke (the integrator's status) puts the plant in its safe state: the valve at
@@ -119,7 +129,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .engine import CrankTrack, cylinder_offset, parse_valve_id
+from .engine import NEW_RUN_STATES, RESTART_SILENCE, CrankTrack, RunGuard, cylinder_offset, parse_valve_id
 from .model.cylinder import CylinderParams, pressure_trace
 from .model.equations import S_PA
 from .model.integrator import C_PS, C_T
@@ -247,6 +257,7 @@ class PlantCore:
         self.ignored_before_join = 0
         self.crank_states_refused = 0
         self._refused_at = None      # sim time of the last crank state refused as a jump [s]
+        self._run = RunGuard()       # when a crank state behind the plant's time starts a new run
         self.commands_received = 0   # commands for this valve that reached on_command
         self.lost_commands = 0       # gaps in the sequence of the stream followed
         self.heard = (0, 0)          # newest (ecu_epoch, sequence) heard for this valve
@@ -565,28 +576,43 @@ class PlantCore:
 
     # clock ------------------------------------------------------------------------
     def on_crank(self, t: float, angle: float = 0.0, speed: float = 0.0, setpoint: float = 0.0,
-                 gate: str | None = None, acceleration: float = 0.0) -> Tick:
+                 gate: str | None = None, acceleration: float = 0.0, wall: float | None = None) -> Tick:
         """One crank state at sim time t [s] (angle [rad], speed and set point [rad/s],
         acceleration [rad/s^2]); gate: why the plant's listeners are not all there yet (None:
-        they are, or no gate). Integrates up to t once joined."""
-        out = self._on_crank(t, angle, speed, setpoint, gate, acceleration)
+        they are, or no gate); wall: its arrival time [s, monotonic] (default: now). Integrates
+        up to t once joined."""
+        out = self._on_crank(t, angle, speed, setpoint, gate, acceleration,
+                             time.monotonic() if wall is None else wall)
         if self._notes:  # (what the commands since the last tick have to say)
             out.logs[:0] = self._notes
             out.alarm = out.alarm or any(n.level == ERROR for n in self._notes)
             self._notes = []
         return out
 
-    def _on_crank(self, t, angle, speed, setpoint, gate, acceleration) -> Tick:
+    def _on_crank(self, t, angle, speed, setpoint, gate, acceleration, wall) -> Tick:
         out = Tick()
         if not math.isfinite(t):
             self.crank_states_refused += 1
             return out
         if self.joined and self.crank.states and t == self.crank.states[-1].t:
+            self._run.alive(wall)
             out.status = self.status_now()  # the same state again (a waiting lockstep crank): answer only
             return out
+        fresh = None
         if self.joined and t < self.valve.t - self.valve.dt:
+            fresh = self._run.behind(t, wall, self.settings['max_crank_step'])
+            if fresh is None:  # a stray, or a restarted crank not yet confirmed (RunGuard)
+                self.crank_states_refused += 1
+                out.logs.append(Log(WARN, f'{self.valve_id}: crank state refused: t = {t:.6g} s is behind the '
+                                          f'plant time {self.valve.t:.6g} s (a new run is followed after '
+                                          f'{NEW_RUN_STATES} such states in a row and {RESTART_SILENCE} s of wall '
+                                          f'time without the running clock); {self.crank_states_refused} refused',
+                                    1.0))
+                out.status = self._status_data(self.valve.t, force=True)
+                return out
             # the clock went back: a new run (the crank restarted); join it afresh
             self._new_run(out, t)
+            self.prev_clock = fresh
         if self.joined and t == self._refused_at:  # a refused state sent again: refused already
             out.status = self._status_data(self.valve.t, force=True)
             return out
@@ -606,9 +632,10 @@ class PlantCore:
             out.status = self._status_data(self.valve.t, force=True)
             return out
         self.crank.add(t, angle, speed, acceleration, setpoint)
-        if not self._begin(out, t, gate):
+        if not self._begin(out, t, gate, fresh is not None):
             return out
         out.joined = True
+        self._run.alive(wall)
         was_error = self._in_error()
         self._driver_watchdog(out, t)
         self._silence(out, t, speed)
@@ -649,8 +676,9 @@ class PlantCore:
         self._prev = self._unconfirmed = None
         self.stamps.clear()
 
-    def _begin(self, out: Tick, t: float, gate: str | None) -> bool:
-        """False while the plant waits to join."""
+    def _begin(self, out: Tick, t: float, gate: str | None, fresh: bool = False) -> bool:
+        """False while the plant waits to join; fresh: a new run confirmed by RunGuard, joined at
+        once from prev_clock (the ECU follows the same crank: no stream of it is held back)."""
         if self.joined:
             return True
         step = self.settings['max_crank_step']
@@ -661,8 +689,8 @@ class PlantCore:
             out.logs.append(Log(OK, f'{self.valve_id}: waiting to join until its topics are heard: {gate}', 2.0))
             return False  # not yet heard: do not join (the lockstep goes on without this plant)
         # (joined at t_prev, integrated up to t: a step of at most max_crank_step, as once joined)
-        if t > 0.0 and not (0.0 < t - t_prev < 1.5 * self.clock_tick and t - t_prev <= step
-                            and self.streams_agree(t)):
+        if t > 0.0 and not fresh and not (0.0 < t - t_prev < 1.5 * self.clock_tick and t - t_prev <= step
+                                          and self.streams_agree(t)):
             out.logs.append(Log(OK, f'{self.valve_id}: waiting to join the running clock (t = {t:.4f} s) '
                                     'until its command and crank streams agree with it', 2.0))
             return False

@@ -23,7 +23,7 @@ class CoreEngine:
         self.angle = 0.0
         self.cycle = 0
         self.crank_signal = True
-        self.wall = 0.0           # the ECU's wall clock [s]: one tick per tick
+        self.wall = 0.0           # the nodes' wall clock [s]: one tick per tick
         self.events = []          # ValveEventData, all valves
         self.faults = []          # FaultChange
         self.commands = []        # EcuCommand
@@ -53,7 +53,7 @@ class CoreEngine:
                 self.cycle += 1
         t, a = self.t, self.acceleration
         for p in self.plants.values():
-            out = p.on_crank(t, self.angle, self.speed, self.setpoint, acceleration=a)
+            out = p.on_crank(t, self.angle, self.speed, self.setpoint, acceleration=a, wall=self.wall)
             for e in out.events:
                 self.events.append(e)
                 self.faults += self.ecu.on_event(self.event_to_ecu(e))

@@ -371,12 +371,39 @@ def test_crank_state_far_ahead_is_refused_and_counted():
     assert core.last_clock == pytest.approx(0.02)
 
 
+def test_a_stray_crank_state_behind_the_clock_is_refused_and_schedules_nothing():
+    """A crank state far behind the running clock while it runs (a stray's, at another angle):
+    refused and counted, no command from it and the schedule goes on; a restarted crank is
+    followed (the old clock silent for 1 s, three states of the new one in a row)."""
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(2)
+    w = rpm_to_rad_s(3000)
+    n = len(eng.commands)
+    for k in range(5):  # a burst of consistent ticks at another angle
+        out = eng.ecu.on_crank(0.001 + 0.005 * k, 1.0 + 0.005 * k * w, w, w, now=eng.wall)
+        assert out.commands == []
+    assert eng.ecu.crank_states_refused == 5 and 'crank_time_jump' in eng.ecu.faults
+    assert eng.ecu.last_clock == pytest.approx(eng.t - eng.tick)
+    c = eng.cycle
+    eng.run_cycles(2)
+    assert len(eng.commands) > n and {e.cycle for e in eng.events} >= {c, c + 1}
+    assert all(abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0 for e in eng.events
+               if e.cycle >= c)
+    # a restart: three states of the new clock after 1 s of silence, the third one is a new run
+    later = eng.wall + 1.0
+    for k in range(3):
+        eng.ecu.on_crank(0.005 * k, 0.005 * k * w, w, w, now=later)
+    assert eng.ecu.crank_states_refused == 7 and eng.ecu.last_clock == pytest.approx(0.010)
+
+
 def test_a_crank_restarted_at_zero_is_a_new_run():
-    """The clock going back (the crank restarted): the schedule starts over instead of
-    waiting for the new clock to pass the old one."""
+    """The clock going back (the crank restarted: no crank state for a second of wall time,
+    then the new clock from 0): the schedule starts over instead of waiting for the new
+    clock to pass the old one."""
     eng = CoreEngine(rpm=3000)
     eng.run_cycles(3)
     eng.k, eng.angle, eng.cycle = 0, 0.0, 0
+    eng.wall += 1.0
     for p in eng.plants.values():
         p.valve.reset()
     n = len(eng.events)

@@ -2,6 +2,7 @@
 join, events, batches, safe state, the solenoid-driver watchdog, implausible crank
 states, run-time configuration."""
 import math
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -326,14 +327,47 @@ def test_a_crank_state_far_ahead_is_refused_and_counted():
 
 
 def test_a_crank_restarted_at_zero_is_joined_afresh():
+    """A crank that restarts (its predecessor silent for 1 s of wall time, the new clock from
+    t = 0): followed at its third state, at rest, from its previous tick (RunGuard)."""
     p = joined()
     p.on_command(cmd(OPEN, 0.01, 5))
     run(p, 0.03)
-    tick = p.on_crank(0.0, 0.0, W, W)
-    assert 'clock went back' in tick.logs[0].text and p.valve.t == 0.0 and abs(p.valve.state[S_Y]) < 1e-4
-    assert p.on_command(cmd(OPEN, 0.01, 1, epoch=EPOCH)) is None  # a new stream of the same ECU
-    assert p.on_command(cmd(CLOSE, 0.02, 2, epoch=EPOCH)) is None
-    assert len(run(p, 0.05)) == 1
+    later = time.monotonic() + 1.0  # the old crank's process is gone: no state for a second
+    assert not p.on_crank(0.0, 0.0, W, W, wall=later).joined and p.valve.t == pytest.approx(0.03)
+    assert not p.on_crank(0.005, 0.0, W, W, wall=later).joined
+    tick = p.on_crank(0.010, 0.0, W, W, wall=later)
+    assert tick.joined and 'clock went back' in tick.logs[0].text and p.valve.t == pytest.approx(0.010)
+    assert abs(p.valve.state[S_Y]) < 1e-4
+    assert p.on_command(cmd(OPEN, 0.02, 1, epoch=EPOCH)) is None  # a new stream of the same ECU
+    assert p.on_command(cmd(CLOSE, 0.03, 2, epoch=EPOCH)) is None
+    assert len(run(p, 0.06)) == 1
+
+
+def test_a_crank_state_behind_the_clock_is_refused_while_the_running_clock_sends():
+    """States behind the plant's time while the running clock is alive (a stray: single, a
+    repeat, a burst of consistent ticks, or ticks of another clock interleaved with the
+    running one) are refused and counted and change nothing of the valve; a restarted clock
+    needs its states in a row (one of the running clock breaks the row) and the running
+    clock silent for RESTART_SILENCE of wall time."""
+    p = joined()
+    run(p, 0.05)
+    w = time.monotonic()
+    tick = p.on_crank(0.05 + 0.005, 0.0, W, W, wall=w)  # the running clock, alive at wall time w
+    y, t = p.valve.state.copy(), p.valve.t
+    for k in range(10):  # a burst of consistent ticks of another clock, within 0.4 s
+        tick = p.on_crank(0.001 + k * 0.005, 0.0, W, W, wall=w + 0.04 * k)
+        assert not tick.joined and tick.status.sim_time == pytest.approx(t)
+    assert p.crank_states_refused == 10 and 'behind the plant time' in tick.logs[0].text
+    np.testing.assert_array_equal(p.valve.state, y)
+    assert p.valve.t == t and p.joined
+    # the running clock again, then two more of the other one after 1 s: the row starts afresh
+    assert p.on_crank(t + 0.005, 0.0, W, W, wall=w + 0.45).joined
+    for k in (10, 11):
+        assert not p.on_crank(0.001 + k * 0.005, 0.0, W, W, wall=w + 1.5).joined
+    assert p.valve.t == pytest.approx(t + 0.005)
+    # the third in a row, the running clock silent for 1 s: a restarted crank
+    assert p.on_crank(0.001 + 12 * 0.005, 0.0, W, W, wall=w + 1.5).joined
+    assert p.valve.t == pytest.approx(0.001 + 12 * 0.005) and p.crank_states_refused == 12
 
 
 def test_batches_every_publish_period_contiguous_and_the_rest_on_request():
@@ -549,25 +583,16 @@ def test_the_fallback_to_the_live_stream_is_logged_at_error():
 
 
 def test_stray_crank_and_command_stamps_cannot_keep_a_plant_off_the_clock():
-    """A crank state stamped 0.001 s makes the plant join a new run; a command refused anyway
-    (NaN execution time) and one kept for the join, both stamped 1e9 s, cannot keep it from
-    joining the running clock again: it actuates again within one engine cycle."""
+    """A crank state stamped 0.001 s while the engine runs is refused (it made the plant
+    leave the clock); a command refused anyway (NaN execution time) stamped 1e9 s changes no
+    stamp: the valve actuates in every cycle."""
     p = joined()
     _, _, seq = ecu_cycles(p, range(5), 0)
-    assert p.on_crank(0.001, 0.0, W, W).joined is False
-    assert p.on_command(cmd(OPEN, math.nan, 1), 1e9, wall_ns=EPOCH) == 'nonfinite_time'
-    assert p.on_command(cmd(OPEN, 0.5, 1, epoch=EPOCH - 5), 1e9, wall_ns=EPOCH) == 'before_join'
-    t = 5 * CYCLE
-    for k in range(5, 8):  # the running clock and the ECU's stream go on
-        for command, dt in ((OPEN, 0.005), (CLOSE, 0.009)):
-            seq += 1
-            p.on_command(cmd(command, k * CYCLE + dt, seq, cycle=k), k * CYCLE, wall_ns=EPOCH)
-        events = []
-        while t < (k + 1) * CYCLE - 1e-9:
-            t += 0.005
-            events += p.on_crank(t, 0.0, W, W).events
-        if k >= 6:
-            assert p.joined and [e.cycle for e in events] == [k], k
+    tick = p.on_crank(0.001, 0.0, W, W)
+    assert tick.joined is False and p.joined and p.crank_states_refused == 1
+    assert p.on_command(cmd(OPEN, math.nan, seq + 1), 1e9, wall_ns=EPOCH) == 'nonfinite_time'
+    events, verdicts, _ = ecu_cycles(p, range(5, 8), seq)
+    assert verdicts == [None] * 6 and [e.cycle for e in events] == [5, 6, 7]
 
 
 def test_a_flood_of_refused_commands_does_not_use_up_the_rate_limit():
@@ -582,15 +607,23 @@ def test_a_flood_of_refused_commands_does_not_use_up_the_rate_limit():
 
 
 def test_a_rejoin_cannot_integrate_past_max_crank_step():
-    """A crank state stamped 0.001 s (a new run), one command, then one stamped 1e6 s: the plant
-    does not join the new clock by integrating 1e6 s (it died with MemoryError); it joins the
-    clock that goes on from there, at rest."""
+    """A restarted crank (new run from 0.001 s), one command, then a crank state stamped 1e6 s:
+    the plant does not integrate 1e6 s (it died with MemoryError); it joins the clock that
+    goes on from there, at rest."""
     p = joined()
     run(p, 0.02)
-    p.on_crank(0.001, 0.0, W, W)
-    p.on_command(cmd(OPEN, 0.002, 1), 0.001, wall_ns=EPOCH)
+    later = time.monotonic() + 1.0
+    for t in (0.001, 0.006, 0.011):
+        tick = p.on_crank(t, 0.0, W, W, wall=later)
+    assert tick.joined and p.valve.t == pytest.approx(0.011)
+    p.on_command(cmd(OPEN, 0.012, 1), 0.011, wall_ns=EPOCH)
     tick = p.on_crank(1e6, 0.0, W, W)
     assert not tick.joined and p.valve.t < 1.0
     p.on_command(cmd(OPEN, 1e6 + 0.012, 2), 1e6 + 0.005, wall_ns=EPOCH)
-    assert p.on_crank(1e6 + 0.005, 0.0, W, W).joined and p.valve.t == pytest.approx(1e6 + 0.005)
+    p.on_crank(1e6 + 0.005, 0.0, W, W)
+    assert p.valve.t < 1e6 + 0.006
+    p.on_command(cmd(OPEN, 1e6 + 0.017, 3), 1e6 + 0.010, wall_ns=EPOCH)
+    assert p.on_crank(1e6 + 0.010, 0.0, W, W).joined and p.valve.t == pytest.approx(1e6 + 0.010)
     assert p.clock_tick == pytest.approx(0.005)
+
+

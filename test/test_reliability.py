@@ -443,6 +443,45 @@ def test_a_crank_state_stamped_far_ahead_is_refused_by_plants_and_ecu(domain_id)
     assert all(p.plant.valve.t < 10.0 for p in g.plants)
 
 
+@pytest.mark.graph
+def test_a_stray_crank_behind_the_running_clock_takes_no_actuation(domain_id, ros_context):
+    """A stray participant publishes on crank_state while the engine runs: first one state
+    stamped 0.001 s (it made every plant leave the clock), then a consistent clock of its own
+    (a tick every 5 ms of sim time, at another angle) every 3 ms of wall time for 4 engine
+    cycles. Every plant and the ECU refuse and count each of its states; every valve
+    actuates in every cycle, on time."""
+    import rclpy
+    from hvts_msgs.msg import CrankState
+
+    from hvts_ros.nodes.common import s_to_stamp
+    stray_node = rclpy.create_node('stray_crank', context=ros_context)
+    try:
+        with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+            g.run_cycles(2, timeout=120)
+            pub = stray_node.create_publisher(CrankState, '/crank_state', RELIABLE)
+            g.wait_for(lambda: pub.get_subscription_count() >= 4, timeout=30)  # 2 plants, ECU, observer
+            c0 = g.cycles() + 1  # the first cycle begun after the first stray state
+            sent = 0
+            while g.cycles() < c0 + 4:
+                m = CrankState(angle=1.0 + 0.1 * sent, speed=314.0, speed_setpoint=314.0, crank_signal=True)
+                m.header.stamp = s_to_stamp(0.001 + 0.005 * sent)
+                pub.publish(m)
+                sent += 1
+                g.spin_for(0.003)
+            c_end = g.cycles()
+            g.run_cycles(2, timeout=120)  # (the events of cycle c_end - 1 are in, so are the stray's states)
+            events = [e for e in g.obs.events if c0 <= e.cycle < c_end]
+            refused = [p.plant.crank_states_refused for p in g.plants] + [g.ecu.core.crank_states_refused]
+    finally:
+        stray_node.destroy_node()
+    assert sent >= 4
+    for vid in g.ids:
+        assert sorted(e.cycle for e in events if e.valve_id == vid) == list(range(c0, c_end)), vid
+    assert all(abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0 for e in events)
+    assert all(abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0 for e in events)
+    assert refused == [sent] * 3
+
+
 def _lockstep_lift(domain_id, cycles, **hosting):
     """Lift samples of each valve of a short lockstep run (1 cylinder, 2 valves, closed loop
     on), up to the crank's stop after `cycles` cycles."""

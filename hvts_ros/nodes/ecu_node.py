@@ -135,13 +135,16 @@ class EcuNode(Node):
             self.core.on_crank_repeat(time.monotonic())  # sent again: acted on already
             self._progress()
             return
+        refused = self.core.crank_states_refused
         try:
             self._take_events(stamp_to_s(msg.header.stamp))
             self._emit(self.core.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                           msg.cycle, msg.crank_signal, time.monotonic(),
                                           acceleration=msg.acceleration))
-        finally:  # lockstep: this crank state has been acted on
-            self.last_stamp = msg.header.stamp
+        finally:  # lockstep: this crank state has been acted on (a refused one, a stray's, is not
+            # the clock: reported, it would hold the lockstep back until the crank sends again)
+            if self.core.crank_states_refused == refused:
+                self.last_stamp = msg.header.stamp
             self._progress()
 
     def _take_events(self, t: float):
