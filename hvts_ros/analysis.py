@@ -710,34 +710,126 @@ def rail_summary(rec: Recording, rows: list[dict]) -> dict:
 
 
 def event_rows(rec: Recording) -> list[dict]:
-    rows = []
-    for ev in sorted(rec.events, key=lambda e: (e['valve_id'], e['cycle'], e['opening_time'])):
-        d = math.degrees
-        r = dict(valve_id=ev['valve_id'], cycle=ev['cycle'],
-                 commanded_opening_deg=d(ev['target_opening_angle']),
-                 actual_opening_deg=d(ev['opening_angle']),
-                 opening_error_deg=_wrap_deg(d(ev['opening_angle'] - ev['target_opening_angle'])),
-                 commanded_closing_deg=d(ev['target_closing_angle']),
-                 actual_closing_deg=d(ev['closing_angle']),
-                 closing_error_deg=_wrap_deg(d(ev['closing_angle'] - ev['target_closing_angle'])),
-                 target_lift_m=ev['target_lift'], peak_lift_m=ev['peak_lift'],
-                 lift_error_m=ev['peak_lift'] - ev['target_lift'],
-                 opening_delay_s=ev['opening_time'] - ev['open_command_time'],
-                 closing_time_s=ev['seating_time'] - ev['close_command_time'],
-                 peak_velocity_m_s=ev['peak_velocity'], seating_velocity_m_s=ev['seating_velocity'],
-                 time_area_m_s=ev['time_area'], supply_energy_j=ev['supply_energy'],
-                 open_command_time_s=ev['open_command_time'], opening_time_s=ev['opening_time'],
-                 closing_time_at_threshold_s=ev['closing_time'], seating_time_s=ev['seating_time'])
-        for k, v in ev.items():  # the message's other fields, by their names and SI units
-            if k not in USED_EVENT_FIELDS:
-                r.setdefault(k, v)
-        r['rail_pressure_at_open_pa'] = rail_pressure_at(rec, ev['valve_id'], ev['open_command_time'])
-        fs = _from_samples(rec, ev)
-        r['opening_time_to_90pct_s'] = fs.pop('opening_duration_s')
-        r['crank_angle_area_m_rad'] = fs['crank_angle_area_from_samples']
-        r.update(fs)
-        rows.append(r)
-    return rows
+    """events.csv's rows: one per event of rec, sorted by valve, cycle and opening time."""
+    return [event_row(rec, ev) for ev in sorted(rec.events, key=lambda e: (e['valve_id'], e['cycle'],
+                                                                            e['opening_time']))]
+
+
+def event_row(rec: Recording, ev: dict) -> dict:
+    """The row of events.csv of one event (the dict of its ValveEvent fields), measured again
+    from rec's samples and rails where it holds them (NaN columns where not)."""
+    d = math.degrees
+    r = dict(valve_id=ev['valve_id'], cycle=ev['cycle'],
+             commanded_opening_deg=d(ev['target_opening_angle']),
+             actual_opening_deg=d(ev['opening_angle']),
+             opening_error_deg=_wrap_deg(d(ev['opening_angle'] - ev['target_opening_angle'])),
+             commanded_closing_deg=d(ev['target_closing_angle']),
+             actual_closing_deg=d(ev['closing_angle']),
+             closing_error_deg=_wrap_deg(d(ev['closing_angle'] - ev['target_closing_angle'])),
+             target_lift_m=ev['target_lift'], peak_lift_m=ev['peak_lift'],
+             lift_error_m=ev['peak_lift'] - ev['target_lift'],
+             opening_delay_s=ev['opening_time'] - ev['open_command_time'],
+             closing_time_s=ev['seating_time'] - ev['close_command_time'],
+             peak_velocity_m_s=ev['peak_velocity'], seating_velocity_m_s=ev['seating_velocity'],
+             time_area_m_s=ev['time_area'], supply_energy_j=ev['supply_energy'],
+             open_command_time_s=ev['open_command_time'], opening_time_s=ev['opening_time'],
+             closing_time_at_threshold_s=ev['closing_time'], seating_time_s=ev['seating_time'])
+    for k, v in ev.items():  # the message's other fields, by their names and SI units
+        if k not in USED_EVENT_FIELDS:
+            r.setdefault(k, v)
+    r['rail_pressure_at_open_pa'] = rail_pressure_at(rec, ev['valve_id'], ev['open_command_time'])
+    fs = _from_samples(rec, ev)
+    r['opening_time_to_90pct_s'] = fs.pop('opening_duration_s')
+    r['crank_angle_area_m_rad'] = fs['crank_angle_area_from_samples']
+    r.update(fs)
+    return r
+
+
+def _row_timing_error(r) -> float:
+    return max(abs(r['opening_error_deg']), abs(r['closing_error_deg']))
+
+
+def _row_lift_error(r) -> float:
+    return abs(r['lift_error_m'])
+
+
+def _row_seating_velocity(r) -> float:
+    return r['seating_velocity_m_s']
+
+
+class EventStream:
+    """events.csv written one event at a time as the events arrive (a bench without a bag), and
+    the summary's event figures aggregated as they go, in memory that does not grow with the
+    run's length: the row count, the last row of each valve (the bench's table) and the exact
+    worst timing error (from ADAPTED_FROM_CYCLE on), seating velocity and lift error, each a
+    running maximum (a worst is a maximum: exact in O(1) memory). No median or other quantile
+    is kept: no output of the project reports one (one would need a sketch, e.g. P^2 or a
+    histogram at a stated resolution). The rows come in arrival order (from a bag they are
+    sorted by valve, cycle and opening time), without the columns measured again from samples
+    and rails (NaN: a bench without a bag keeps none). A file that cannot be written on (a full
+    disk) stops the writing, not the run: `failure` holds the OSError; the figures go on."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.rows = 0
+        self.last: dict[str, dict] = {}  # valve id -> its newest row
+        self.failure: OSError | None = None
+        self._worst = {'worst_timing_error_deg': None, 'worst_seating_velocity_m_s': None,
+                       'worst_lift_error_m': None}
+        self._file = None
+        self._writer = None
+        self._empty = Recording()
+
+    def _max(self, key, v):
+        if math.isfinite(v):
+            w = self._worst[key]
+            self._worst[key] = v if w is None else max(w, v)
+
+    def add(self, ev) -> None:
+        """One event: a ValveEvent or the dict of its fields."""
+        r = event_row(self._empty, ev if isinstance(ev, dict) else msg_fields(ev))
+        self.rows += 1
+        self.last[r['valve_id']] = r
+        if r['cycle'] >= ADAPTED_FROM_CYCLE:
+            self._max('worst_timing_error_deg', _row_timing_error(r))
+        self._max('worst_seating_velocity_m_s', _row_seating_velocity(r))
+        self._max('worst_lift_error_m', _row_lift_error(r))
+        if self.failure is not None:
+            return
+        try:
+            if self._writer is None:
+                self._file = open(self.path, 'w', newline='')
+                self._writer = csv.DictWriter(self._file, fieldnames=list(r))
+                self._writer.writeheader()
+            self._writer.writerow(r)
+        except OSError as exc:
+            self.failure = exc
+            self._close_quietly()
+
+    def _close_quietly(self):
+        f, self._file = self._file, None
+        if f is not None:
+            try:
+                f.close()
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        """Flush and close events.csv (an empty file when no event came, as write_csv writes)."""
+        if self.failure is not None:
+            return
+        try:
+            if self._file is None:
+                self.path.write_text('')
+            else:
+                f, self._file = self._file, None
+                f.close()
+        except OSError as exc:
+            self.failure = exc
+
+    def summary(self) -> dict:
+        """The event figures of summarize(): events and the worsts (None where no event had one)."""
+        return dict(events=self.rows, **self._worst)
 
 
 def summarize(rec: Recording, rows: list[dict]) -> dict:
@@ -772,9 +864,9 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
         valves=len(rec.samples), events=len(rows), cycles=int(c['cycle'][-1]) if c else 0,
         sim_time_s=float(c['t'][-1] - c['t'][0]) if c else 0.0,
         adapted_from_cycle=ADAPTED_FROM_CYCLE,
-        worst_timing_error_deg=worst(late, lambda r: max(abs(r['opening_error_deg']), abs(r['closing_error_deg']))),
-        worst_seating_velocity_m_s=worst(rows, lambda r: r['seating_velocity_m_s']),
-        worst_lift_error_m=worst(rows, lambda r: abs(r['lift_error_m'])),
+        worst_timing_error_deg=worst(late, _row_timing_error),
+        worst_seating_velocity_m_s=worst(rows, _row_seating_velocity),
+        worst_lift_error_m=worst(rows, _row_lift_error),
         real_time_factor=rtf,
         missed_deadlines_last_diagnostics=sum(missed) if missed else None,
         samples_recorded=samples_recorded, samples_expected=samples_expected, batch_gaps=gaps,

@@ -6,7 +6,11 @@ recorder_node, and at the end analyses the bag exactly as `hvts analyze` does
 (events.csv, summary.json, plots in --out). The crank stops by itself after
 --cycles engine cycles (stop_after_cycles), so every figure covers exactly those
 cycles. With --no-record the table and summary come from the events the harness
-observed (no bag, no plots, no sample-based columns).
+observes (no bag, no plots, no sample-based columns): events.csv is written as they
+arrive, in arrival order, and the summary's event figures (exact worsts) are aggregated
+on the way (analysis.EventStream), so that the bench runs in memory that does not grow
+with the run's length (the observer keeps the newest 1000 events, the actuation tally
+its bounded runs of cycles).
 
 Verdict: the run ends with one line `verdict: PASS` or `verdict: FAIL: <reasons>`
 against these thresholds (see verdict()): missed command deadlines <= --max-missed;
@@ -64,7 +68,7 @@ import sys
 import time
 from pathlib import Path
 
-from .analysis import (ActuationTally, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
+from .analysis import (ActuationTally, EventStream, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
                        write_csv)
 
 LOCK_NAME = '.hvts_bench.lock'
@@ -148,6 +152,9 @@ def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int
     for r in rows:
         tally.add(r['valve_id'], r['cycle'])
     return tally.count(valve_ids, cycles)
+
+
+OBSERVED_EVENTS = 1000  # [1] newest events the observer keeps (the table has them all: the bag or events.csv)
 
 
 def _write_failure(exc: OSError, where, out: Path) -> str:
@@ -350,6 +357,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
               flush=True)
 
     g = None
+    # without a bag, events.csv is written as the events arrive and the event figures are
+    # aggregated on the way (analysis.EventStream): the observer keeps only the newest OBSERVED_EVENTS
+    stream = EventStream(out / 'events.csv') if bag is None else None
     try:
         with EngineGraph(cylinders=args.cylinders, valves_per_cylinder=args.valves_per_cylinder,
                          rpm=args.rpm, mode=args.mode, processes=args.processes,
@@ -359,8 +369,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          record=bag,
                          crank_params={'stop_after_cycles': args.cycles},
                          handle_signals=True, exclusive_domain=True,
-                         # with a bag the table comes from it: keep only the newest events
-                         max_events=None if bag is None else 1000,
+                         # the table comes from the bag or the stream: keep only the newest events
+                         max_events=OBSERVED_EVENTS, event_sink=None if stream is None else stream.add,
                          joint_states=args.live) as g, live_view(g, args):
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
@@ -420,6 +430,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         print(f'[bench] ERROR: verdict FAIL: {exc}', file=sys.stderr, flush=True)
         print('verdict: FAIL', flush=True)
         return 1
+    finally:
+        if stream is not None:
+            stream.close()  # (what came until a stop is a readable table)
     missed = sum(s.missed_deadlines for s in status.values())
     behind = sorted(((lag, vid) for vid, lag in at_end.items()), reverse=True)
     plant_lag = max(0.0, behind[0][0]) if behind else None
@@ -452,7 +465,14 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the newest events '
                   'the bench observed', file=sys.stderr, flush=True)
             bag = None
-    if bag is None:
+    if stream is not None:
+        rows = []  # (in events.csv, written as they came)
+        summary = summarize(Recording(), rows)
+        summary.update(stream.summary())
+        if stream.failure is not None:
+            output_error.append(_write_failure(stream.failure, stream.path, out))
+            print(f'[bench] ERROR: {output_error[0]}', file=sys.stderr, flush=True)
+    elif bag is None:  # a bag that cannot be analysed: the newest events the observer kept
         rows = event_rows(Recording(events=observed))
         write(lambda: write_csv(rows, out / 'events.csv'), [out / 'events.csv'])
         summary = summarize(Recording(events=observed), rows)
@@ -501,7 +521,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     if output_error and summary['output_error'] is None:  # summary.json was the first output that failed
         summary['output_error'] = output_error[0]
         passed, reasons = verdict(summary, rows, limits)
-    last = {}
+    last = {} if stream is None else dict(stream.last)
     for r in rows:
         last[r['valve_id']] = r
     print(f'\n{"valve":16s} {"open cmd":>9s} {"open act":>9s} {"close cmd":>9s} {"close act":>9s} '

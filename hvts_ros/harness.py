@@ -89,9 +89,11 @@ its reason, which recorder_failure holds.
 
 Memory: the observer keeps the last crank state, plant status and diagnostics per name,
 counts of batches and samples, and the events: all of them by default (tests read
-them), the newest max_events when given (a long run that records a bag: n_events still
-counts them all, and obs.tally, an analysis.ActuationTally, holds every valve's actuations
-per cycle and the worst timing error, which the bench judges by when the bag is cut).
+them), the newest max_events when given (a long run: n_events still counts them all, and
+obs.tally, an analysis.ActuationTally, holds every valve's actuations per cycle and the worst
+timing error, which the bench judges by when there is no bag or it is cut). event_sink, when
+given, is called with each event as it arrives (the bench without a bag writes events.csv
+with it, analysis.EventStream), so that a run of any length is observed in bounded memory.
 
 Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
 nobody reads would block a chatty node once full); the tail is shown when a
@@ -199,7 +201,8 @@ class EngineGraph:
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
                  recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None, joint_states=False,
-                 exclusive_domain=False, namespace='/', rail='none', rail_params=None, gas_load=None):
+                 exclusive_domain=False, namespace='/', rail='none', rail_params=None, gas_load=None,
+                 event_sink=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.namespace = ns = engine_namespace(namespace)
         self.rails = self._rails(rail, rail_params, processes, plants_per_process, params_file)
@@ -210,9 +213,10 @@ class EngineGraph:
         self.log_dir = None  # stderr of each node process (removed on close unless HVTS_KEEP_LOGS)
         self.nodes = []
         self.obs = Observed()
-        if max_events is not None:  # a long run: the newest events only (the bag has them all)
+        if max_events is not None:  # a long run: the newest events only (the bag or event_sink has them all)
             from collections import deque
             self.obs.events = deque(maxlen=max_events)
+        self.event_sink = event_sink  # called with each ValveEvent as it arrives (None: no one)
         self.keep_samples = keep_samples
         self.recorder_lost = None  # exit code of a recorder process that died during the run
         self.recorder_failure = None  # why the recorder stopped writing its bag (a full disk), if it said
@@ -523,6 +527,8 @@ class EngineGraph:
         self.obs.n_events += 1
         self.obs.events.append(m)
         self.obs.tally.add_event(m)
+        if self.event_sink is not None:
+            self.event_sink(m)
 
     def _on_diag(self, arr):
         for st in arr.status:

@@ -161,3 +161,48 @@ def test_read_bag_names_a_bad_batch_of_its_engine_only(monkeypatch, tmp_path):
     assert re.fullmatch(r"bag '.*': the batch from sample 0 on /e2/cyl1_intake1/state is invalid: allowed as many "
                         r"values in every field as its 5 times .*lift \(2,\).*: left out", line), line
     assert rec.samples == {} and len(rec.crank['t']) == 1
+
+
+def _event(vid, cycle, rng):
+    """The dict of a ValveEvent's fields (as msg_fields gives them), random timing errors."""
+    t0 = 0.04 * cycle
+    return dict(valve_id=vid, cycle=cycle, open_command_time=t0, close_command_time=t0 + 0.006,
+                opening_time=t0 + 0.002, closing_time=t0 + 0.008, seating_time=t0 + 0.009,
+                opening_angle=1.0 + 0.01 * rng.standard_normal(), closing_angle=3.0 + 0.01 * rng.standard_normal(),
+                target_opening_angle=1.0, target_closing_angle=3.0, target_lift=0.0,
+                peak_lift=8e-3 + 1e-4 * rng.standard_normal(), peak_velocity=4.0,
+                seating_velocity=0.3 + 0.1 * rng.random(), time_area=1e-5, supply_energy=2.0,
+                timing_threshold=1e-3, ecu_epoch=5, open_sequence=2 * cycle + 1)
+
+
+def test_event_stream_writes_every_event_as_it_comes_and_keeps_the_figures_of_all(tmp_path):
+    """analysis.EventStream (the bench without a bag): events.csv holds every row event_rows
+    makes of the same events (in arrival order), and its figures are summarize()'s over them."""
+    import csv
+    rng = np.random.default_rng(3)
+    events = [_event(v, c, rng) for c in range(40) for v in ('cyl1_intake1', 'cyl1_exhaust1')]
+    stream = analysis.EventStream(tmp_path / 'events.csv')
+    for e in events:
+        stream.add(dict(e))
+    stream.close()
+    rows = analysis.event_rows(analysis.Recording(events=events))
+    want = analysis.summarize(analysis.Recording(events=events), rows)
+    with open(tmp_path / 'events.csv', newline='') as f:
+        got = list(csv.DictReader(f))
+    assert [(r['valve_id'], r['cycle']) for r in got] == [(e['valve_id'], str(e['cycle'])) for e in events]
+    assert sorted(got, key=lambda r: (r['valve_id'], int(r['cycle']))) == [{k: str(v) for k, v in r.items()}
+                                                                          for r in rows]
+    assert stream.summary() == {k: want[k] for k in ('events', 'worst_timing_error_deg',
+                                                     'worst_seating_velocity_m_s', 'worst_lift_error_m')}
+    assert stream.last['cyl1_intake1']['cycle'] == 39 and stream.failure is None
+
+
+def test_event_stream_that_cannot_write_keeps_counting(tmp_path):
+    """A file that cannot be written on stops the writing, not the figures: failure names it."""
+    rng = np.random.default_rng(4)
+    stream = analysis.EventStream(tmp_path / 'no such folder' / 'events.csv')
+    for c in range(5):
+        stream.add(_event('cyl1_intake1', c, rng))
+    stream.close()
+    assert isinstance(stream.failure, FileNotFoundError) and stream.summary()['events'] == 5
+    assert stream.summary()['worst_timing_error_deg'] is not None

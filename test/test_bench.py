@@ -43,6 +43,40 @@ def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_clear
     assert (out / 'events.csv').stat().st_size > 0
 
 
+def test_a_bench_without_a_bag_keeps_a_bounded_window_of_events_and_writes_them_all(domain_id, tmp_path,
+                                                                                     monkeypatch):
+    """--no-record (in process, to see the observer): the observer keeps the newest
+    OBSERVED_EVENTS events only (it kept every one: 0.5 MB per engine second with 16 valves,
+    without a bound), events.csv gets every event as it arrives, and the summary's figures
+    are those of all of them."""
+    import csv
+
+    from hvts_ros import bench as bench_mod
+    from hvts_ros import cli, harness
+    monkeypatch.setattr(bench_mod, 'OBSERVED_EVENTS', 10, raising=False)
+    graphs = []
+
+    class Kept(harness.EngineGraph):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            graphs.append(self)
+    monkeypatch.setattr(harness, 'EngineGraph', Kept)
+    out = tmp_path / 'out'
+    rc = cli.main(['bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '12', '--no-record',
+                   '--out', str(out), '--domain-id', str(domain_id)])
+    (g,) = graphs
+    with open(out / 'events.csv', newline='') as f:
+        rows = list(csv.DictReader(f))
+    s = json.loads((out / 'summary.json').read_text())
+    assert rc == 0 and s['verdict'] == 'PASS'
+    assert len(g.obs.events) == 10 < g.obs.n_events == len(rows) == s['events'] == s['events_observed']
+    assert {(r['valve_id'], int(r['cycle'])) for r in rows} >= {(v, c) for v in g.ids for c in range(1, 11)}
+    late = [r for r in rows if int(r['cycle']) >= 2]
+    worst = max(max(abs(float(r['opening_error_deg'])), abs(float(r['closing_error_deg']))) for r in late)
+    assert s['worst_timing_error_deg'] == pytest.approx(worst)
+    assert s['worst_seating_velocity_m_s'] == pytest.approx(max(float(r['seating_velocity_m_s']) for r in rows))
+
+
 def test_a_run_that_falls_behind_fails_loudly(domain_id, tmp_path):
     """Real time at 100 x: no machine keeps that pace, the crank overruns and the valves miss
     their cycles; the bench must say FAIL, log it at ERROR and exit 1 (it exited 0)."""
