@@ -131,6 +131,11 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
         reasons.append(f'plants fell behind the clock during the run by up to {worst:.3f} s of sim time '
                        f'({", ".join(summary.get("plants_fell_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
                        'they did not integrate in real time')
+    beyond = (summary.get('ecu_faults_raised') or {}).get('speed_beyond_map')
+    if beyond:
+        reasons.append(f'the ECU raised speed_beyond_map {beyond} time(s): the engine ran faster than its timing '
+                       'map can meet the timing at (full lift does not fit between OPEN and CLOSE there; the '
+                       "ECU's diagnostics name the speed and the limit)")
     if summary.get('stray_crank_publishers'):
         reasons.append(f'{summary["stray_crank_publishers"]} crank_state publisher(s) of another engine or a stray '
                        'participant appeared on the ROS domain during the run (its messages may have reached the '
@@ -152,6 +157,16 @@ def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int
     for r in rows:
         tally.add(r['valve_id'], r['cycle'])
     return tally.count(valve_ids, cycles)
+
+
+def _ecu_faults_raised(g) -> dict:
+    """{fault kind: times raised} of the project's ECU over the run: its core in process, else
+    its newest diagnostics (hvts/ecu values faults_raised/<kind>); {} for an ECU of the user's."""
+    core = getattr(getattr(g, 'ecu', None), 'core', None)
+    if core is not None and hasattr(core, 'fault_counts'):
+        return dict(core.fault_counts)
+    d = g.diagnostic('hvts/ecu')
+    return {k.split('/', 1)[1]: int(v) for k, v in (d[2] if d else {}).items() if k.startswith('faults_raised/')}
 
 
 OBSERVED_EVENTS = 1000  # [1] newest events the observer keeps (the table has them all: the bag or events.csv)
@@ -410,6 +425,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             status = dict(g.obs.status)
             samples_seen = dict(g.obs.samples)
             rail_min = dict(g.obs.rail_min_pressure)
+            ecu_raised = _ecu_faults_raised(g)
             crank = getattr(g, 'crank', None)
             if crank is not None:
                 overruns = crank.overruns
@@ -499,7 +515,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         actuations_counted_from=counted_from,
         recorder_lost=g.recorder_lost, recorder_failure=g.recorder_failure, bag_error=bag_error,
-        stray_crank_publishers=g.stray_cranks,
+        stray_crank_publishers=g.stray_cranks, ecu_faults_raised=ecu_raised,
         output_error=output_error[0] if output_error else None,
         cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
         rail=args.rail, rails={r: list(ids) for r, ids in g.rails.items()},

@@ -148,6 +148,16 @@ Monitoring (kept in `faults`, reported by the adapter):
   lead_time_short     lead_time shorter than the crank's tick: an execution time could
                       fall between two ticks and its command never be sent; the ECU
                       schedules with two ticks instead until lead_time is set (ERROR);
+  speed_beyond_map    the engine speed (the crank state's) above the highest at which every
+                      valve type that the timing map opens fully reaches its stroke before
+                      its CLOSE acts (full_lift_limit: sweep.full_lift_speed_limit of each
+                      valve's parameters and the map, to LIMIT_RESOLUTION; the CLI refuses such
+                      a --rpm, this is the run-time side, e.g. engine_speed_rpm set on the
+                      crank): the closing timing cannot be met there, the valves close late by
+                      up to tens of degrees (ERROR, key 'crank', naming the speed, the limit and
+                      the valve type; cleared below the limit). The limit is computed once per
+                      parameter set and map (0.4 s: prepare_speed_limit, before the clock) and
+                      again after a change of either.
   crank_time_jump     a crank state more than max_crank_step after the last one, or one
                       behind the running clock that engine.RunGuard does not take for a
                       restarted crank (a stray's: it would restart the schedule on the
@@ -216,7 +226,22 @@ LOOP = {  # name: (default, lo, hi, unit, description)
                   'tick_period plus the latency)'),
 }
 ERROR_FAULTS = {'crank_signal_lost', 'supply_pressure_low', 'no_valve_events', 'clash_risk',
-                'lead_time_short', 'duplicate_valve_events'}
+                'lead_time_short', 'duplicate_valve_events', 'speed_beyond_map'}
+TOP_RPM = 9000.0   # [rpm] the highest engine speed the nodes accept (crank_node engine_speed_rpm)
+LIMIT_RESOLUTION = 10.0  # [rpm] the resolution of the full-lift speed limit (sweep.full_lift_speed_limit)
+
+
+def _map_key(tmap: dict) -> tuple:
+    return tuple(sorted((k, tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in tmap.items()))
+
+
+@functools.lru_cache(maxsize=32)
+def full_lift_limit(params: ValveParams, map_key: tuple):
+    """sweep.full_lift_speed_limit of params and the map (_map_key of it) up to TOP_RPM: None,
+    or (the highest speed [rpm] at which every valve type the map opens fully reaches its stroke
+    before its CLOSE acts, the valve type, its peak lift [m] at TOP_RPM). Cached: 0.4 s of CPU."""
+    from .sweep import full_lift_speed_limit
+    return full_lift_speed_limit(params, dict(map_key), TOP_RPM, LIMIT_RESOLUTION)
 HISTORY = 64  # timing errors kept per valve
 DUPLICATE_CLEAR = 4  # events in a row without a duplicate that clear duplicate_valve_events
 SENT_KEPT = 64  # commands kept per valve for the events that answer them (about 20 cycles)
@@ -1052,6 +1077,7 @@ class EcuCore:
         self.epoch = time.time_ns() if epoch is None else int(epoch)
         self.valves = {vid: ValveSchedule(vid, cylinders, self.map)
                        for vid in valve_ids(cylinders, valves_per_cylinder)}
+        self._limit = None             # full-lift speed limit (speed_limit()), None: not yet known
         self.crank = CrankTrack(maxlen=1)
         self.cycle = 0
         self.angle = 0.0  # [rad] crank angle of the newest crank state
@@ -1094,6 +1120,7 @@ class EcuCore:
         for v in self.valves.values():
             v.check_lift_map(new[f'{v.kind}_lift'])
         old, self.map = self.map, new
+        self._limit = None
         w = map_weights(self.rpm, new['timing_map_rpm'])
         for v in self.valves.values():
             v.weights = w
@@ -1161,9 +1188,36 @@ class EcuCore:
         """The parameters of the plant of one valve: its feed-forward is computed from them."""
         v = self.valves[valve_id]
         v.set_params(params.validate(), self.map)
+        self._limit = None
         v.set_gas(self.gas_cylinder, self.map)
         v.set_targets(*(float(np.interp(self.rpm, self.map['timing_map_rpm'], self.map[f'{v.kind}_{e}_deg']))
                         for e in ('open', 'close')), v.weights)
+
+    def speed_limit(self):
+        """The lowest full_lift_limit over the valves' parameter sets with the map in force: None
+        (every speed up to TOP_RPM fits) or (rpm, valve type, peak lift [m] at TOP_RPM)."""
+        if self._limit is None:
+            key = _map_key(self.map)
+            found = [lim for lim in {full_lift_limit(v.params, key) for v in self.valves.values()} if lim]
+            self._limit = (min(found),) if found else (None,)
+        return self._limit[0]
+
+    def prepare_speed_limit(self) -> None:
+        """Compute speed_limit() now (before the clock: it costs 0.4 s of CPU per parameter set)."""
+        self.speed_limit()
+
+    def _check_speed(self, out: list, rpm: float):
+        """speed_beyond_map raised above speed_limit(), cleared below it."""
+        lim = self.speed_limit()
+        if lim is not None and rpm > lim[0] + LIMIT_RESOLUTION:
+            top, kind, peak = lim
+            self._raise(out, 'speed_beyond_map', 'crank',
+                        f'engine speed {rpm:.0f} rpm is above {top:.0f} rpm, the highest at which the '
+                        f'{kind} valves reach their stroke before their CLOSE acts with the timing map\'s '
+                        f'full lift (peak {peak * 1e3:.2f} mm at {TOP_RPM:.0f} rpm): the closing timing '
+                        'cannot be met (lower the speed, or give the map a partial lift there)')
+        elif 'crank' in self.faults.get('speed_beyond_map', {}):
+            self._clear(out, 'speed_beyond_map', 'crank')
 
     # faults -----------------------------------------------------------------------
     def _raise(self, out: list, kind: str, key: str, message: str):
@@ -1356,6 +1410,7 @@ class EcuCore:
             self.speed = w
             self.rpm = w * 60 / (2 * math.pi)
             self._apply_map(self.rpm)
+        self._check_speed(out.faults, self.rpm)
         lead = self.effective_lead(out.faults)
         timeout = self.mon['event_timeout_cycles'] * CYCLE / w
         half = 0.5 * CYCLE / w
@@ -1538,6 +1593,7 @@ class EcuCore:
                   ('events_refused', str(self.events_refused)),
                   ('events_dropped', str(self.events_dropped)),
                   ('ecu_epoch', str(self.epoch))]
+        values += [(f'faults_raised/{k}', str(n)) for k, n in sorted(self.fault_counts.items())]
         values += [(f'rail_pressure_pa/{rid}', f'{tr.newest[1]:.0f}') for rid, tr in sorted(self.rails.items())]
         values += [(f'{k}/{key}', text) for k, d in sorted(self.faults.items()) for key, text in sorted(d.items())]
         return lvl, msg, values

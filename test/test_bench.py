@@ -77,6 +77,30 @@ def test_a_bench_without_a_bag_keeps_a_bounded_window_of_events_and_writes_them_
     assert s['worst_seating_velocity_m_s'] == pytest.approx(max(float(r['seating_velocity_m_s']) for r in rows))
 
 
+def test_a_speed_set_at_run_time_beyond_the_map_fails_the_bench_naming_the_fault(domain_id, tmp_path, monkeypatch,
+                                                                                  capfd):
+    """engine_speed_rpm set to 8000 on the crank during a 3000 rpm bench (in process, ramp 1e5
+    rpm/s): a speed the CLI refuses as --rpm (above the full-lift limit, 7690 rpm) mistimed the
+    closing by 8-16 deg silently; the ECU raises speed_beyond_map (ERROR) and the verdict FAILs
+    naming it."""
+    from hvts_ros import cli, harness
+
+    class SpeedChanged(harness.EngineGraph):
+        def run_cycles(self, n, *args, **kwargs):
+            (r,) = self.set_params(self.crank, speed_ramp_rpm_per_s=1e5)
+            (r2,) = self.set_params(self.crank, engine_speed_rpm=8000.0)
+            assert r.successful and r2.successful
+            return super().run_cycles(n, *args, **kwargs)
+    monkeypatch.setattr(harness, 'EngineGraph', SpeedChanged)
+    out = tmp_path / 'out'
+    rc = cli.main(['bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '12', '--no-record',
+                   '--out', str(out), '--domain-id', str(domain_id)])
+    s = json.loads((out / 'summary.json').read_text())
+    assert rc == 1 and s['verdict'] == 'FAIL' and s['ecu_faults_raised'].get('speed_beyond_map') == 1
+    assert any('speed_beyond_map' in r for r in s['verdict_reasons']), s['verdict_reasons']
+    assert "speed_beyond_map" in capfd.readouterr().out
+
+
 def test_a_run_that_falls_behind_fails_loudly(domain_id, tmp_path):
     """Real time at 100 x: no machine keeps that pace, the crank overruns and the valves miss
     their cycles; the bench must say FAIL, log it at ERROR and exit 1 (it exited 0)."""
@@ -165,7 +189,9 @@ def test_verdict_thresholds():
                          (dict(plant_lag_s=3.4, plants_behind=['cyl1_intake1 3.400 s']), 'behind the clock'),
                          # behind during the run, caught up by the end (the real-time soak: 4.8 s)
                          (dict(plant_lag_max_s=4.8, plants_fell_behind=['cyl1_intake1 4.800 s at t = 545.000 s']),
-                          'fell behind the clock during the run')):
+                          'fell behind the clock during the run'),
+                         # the speed set above what the timing map can meet at run time
+                         (dict(ecu_faults_raised={'speed_beyond_map': 1}), 'speed_beyond_map')):
         ok, reasons = verdict(dict(base, **change), rows, limits)
         assert not ok and len(reasons) == 1 and word in reasons[0], (change, reasons)
     assert verdict(dict(base, mode='lockstep', real_time_factor=0.3), rows, limits)[0]  # no RTF in lockstep

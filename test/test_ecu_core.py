@@ -115,6 +115,31 @@ def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg_from_the_second_cycle(
     assert v.close_delay0(3.2e-3) < v.close_delay0(10e-3) - 30e-6  # (what the table is for)
 
 
+def test_a_speed_the_map_cannot_meet_is_a_named_error_raised_above_the_limit_and_cleared_below():
+    """The crank set to 8000 rpm at run time (ramp 2e4 rpm/s): above the full-lift speed limit
+    of the defaults (sweep.full_lift_speed_limit, which the CLI refuses a --rpm by) the ECU
+    raises speed_beyond_map (ERROR, naming the speed and the limit) instead of mistiming
+    silently; back at 3000 rpm it is cleared. Below the limit it is never raised."""
+    from hvts_ros.sweep import full_lift_speed_limit
+    top, kind, _ = full_lift_speed_limit(ValveParams(), DEFAULT_MAP, 9000.0)
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(2)
+    eng.set_speed(8000, 2e4)
+    first = None
+    while eng.speed < rpm_to_rad_s(8000) - 1e-6:
+        eng.step()
+        if first is None and 'speed_beyond_map' in eng.ecu.faults:
+            first = eng.speed * 60 / (2 * math.pi)
+    assert first is not None and top < first <= top + 10.0 + 2e4 * eng.tick + 1e-6  # (one tick's speed step)
+    (raised,) = [f for f in eng.faults if f.kind == 'speed_beyond_map' and f.message]
+    assert raised.level == 2 and f'{top:.0f} rpm' in raised.message and kind in raised.message
+    lvl, msg, values = eng.ecu.health()
+    assert lvl == 2 and 'speed_beyond_map' in msg and dict(values)['faults_raised/speed_beyond_map'] == '1'
+    eng.set_speed(3000, 2e4)
+    eng.run_cycles(20)
+    assert 'speed_beyond_map' not in eng.ecu.faults and eng.ecu.fault_counts['speed_beyond_map'] == 1
+
+
 def test_open_loop_keeps_the_feed_forward():
     eng = CoreEngine(rpm=3000, closed_loop=False,
                      plants={v: PlantCore(v, ValveParams(supply_pressure=12.5e6)) for v in ('cyl1_intake1', 'cyl1_exhaust1')})

@@ -75,6 +75,7 @@ class EcuNode(Node):
             self.create_subscription(RailState, rail_state_topic(rail_id), self._on_rail, RELIABLE)
         if rail_ids:
             self.core.prepare_rails()
+        self.core.prepare_speed_limit()  # (speed_beyond_map: 0.4 s of CPU, before the clock)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         # the plants' parameters, for the feed-forward
