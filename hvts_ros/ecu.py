@@ -159,11 +159,11 @@ Monitoring (kept in `faults`, reported by the adapter):
                       parameter set and map (0.4 s: prepare_speed_limit, before the clock) and
                       again after a change of either.
   crank_time_jump     a crank state more than max_crank_step after the last one, or one
-                      behind the running clock that engine.RunGuard does not take for a
-                      restarted crank (a stray's: it would restart the schedule on the
-                      stray's angle; a restart is followed once the running clock has been
-                      silent for 0.5 s of wall time and 3 states of the new one came in a
-                      row): refused and counted (WARN);
+                      behind it, that engine.RunGuard does not take for another genuine clock
+                      (a restarted crank, or one that ran on without this ECU): a stray's,
+                      which would restart the schedule on the stray's angle; another clock is
+                      followed once the running one has been silent for 0.5 s of wall time and
+                      3 of its states came in a row: refused and counted (WARN);
   duplicate_valve_events  a second event answering the same OPEN: two plants simulate one
                       valve (ERROR; the duplicate is not used; cleared after DUPLICATE_CLEAR
                       events in a row without one);
@@ -1090,7 +1090,6 @@ class EcuCore:
         self.ticks_without_signal = 0
         self.crank_lost = False
         self.crank_states_refused = 0
-        self.refused_at = None         # sim time of the last crank state refused as a jump [s]
         self.run_guard = RunGuard()    # when a crank state behind the running clock starts a new run
         self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
         self.events_other_epoch = 0    # events answering another ECU's commands (not used)
@@ -1331,14 +1330,6 @@ class EcuCore:
             return p - v.sens.p_ref
         return sent.rail_dp if sent is not None and math.isfinite(sent.rail_dp) else 0.0
 
-    def _follows_refused(self, t: float) -> bool:
-        """True for a crank state far ahead that follows the last one refused within
-        max_crank_step: two in a row are no stray stamp but a clock that ran on without this
-        ECU (left out of a lockstep while it lagged, or its process stalled): it follows the
-        clock again instead of refusing every later state."""
-        prev, self.refused_at = self.refused_at, t
-        return prev is not None and 0.0 < t - prev <= self.mon['max_crank_step']
-
     # scheduling -------------------------------------------------------------------
     def on_crank(self, t: float, angle: float, speed: float, setpoint: float, cycle: int = 0,
                  crank_signal: bool = True, now: float | None = None, acceleration: float = 0.0) -> EcuOutput:
@@ -1350,28 +1341,26 @@ class EcuCore:
         if not math.isfinite(t) or not (isinstance(cycle, (int, np.integer)) and 0 <= cycle <= CYCLE_MAX):
             self.crank_states_refused += 1
             return out
-        if t < self.last_clock - 1e-9 and self.run_guard.behind(t, self.last_crank_wall,
-                                                                  self.mon['max_crank_step']) is None:
-            self.crank_states_refused += 1
-            self._raise(out.faults, 'crank_time_jump', 'crank',
-                        f'{self.crank_states_refused} crank states refused: t = {t:.6g} s is '
-                        f'{self.last_clock - t:.6g} s behind the running clock (a stray, or a restarted '
-                        'crank not yet confirmed)')
-            return out
-        if t < self.last_clock - 1e-9:  # the clock went back: a new run (the crank restarted)
-            for v in self.valves.values():
-                v.forget_sent()
-            self.crank = CrankTrack(maxlen=1)
-            self.last_clock = -math.inf
-            self.last_crank_t = None
-        elif (math.isfinite(self.last_clock) and t - self.last_clock > self.mon['max_crank_step']
-              and not self._follows_refused(t)):
-            self.crank_states_refused += 1
-            self._raise(out.faults, 'crank_time_jump', 'crank',
-                        f'{self.crank_states_refused} crank states refused: t = {t:.6g} s is '
-                        f'{t - self.last_clock:.6g} s after the last one (limit max_crank_step '
-                        f'{self.mon["max_crank_step"]} s)')
-            return out
+        step = self.mon['max_crank_step']
+        if t < self.last_clock - 1e-9 or (math.isfinite(self.last_clock) and t - self.last_clock > step):
+            # not the running clock: a stray's, or a restarted crank, or a clock that ran on without
+            # this ECU (left out of a lockstep while it lagged, or its process stalled): RunGuard
+            if self.run_guard.repeat(t):
+                return out  # refused already
+            if self.run_guard.other(t, self.last_crank_wall, step) is None:
+                self.crank_states_refused += 1
+                where = (f'{self.last_clock - t:.6g} s behind the running clock' if t < self.last_clock else
+                         f'{t - self.last_clock:.6g} s after the last one (limit max_crank_step {step} s)')
+                self._raise(out.faults, 'crank_time_jump', 'crank',
+                            f'{self.crank_states_refused} crank states refused: t = {t:.6g} s is {where} (a '
+                            'stray, or another clock not yet confirmed)')
+                return out
+            if t < self.last_clock:  # the clock went back: a new run (the crank restarted)
+                for v in self.valves.values():
+                    v.forget_sent()
+                self.crank = CrankTrack(maxlen=1)
+                self.last_clock = -math.inf
+                self.last_crank_t = None
         if math.isfinite(self.last_clock) and t > self.last_clock:
             self.tick = min(self.tick, t - self.last_clock)
         self.last_clock = max(self.last_clock, t)

@@ -119,38 +119,42 @@ def crank_turns(tau, speed, accel, setpoint) -> np.ndarray:
     return np.where((tau <= 0.0) | (tau <= tr), ramp, after)
 
 
-NEW_RUN_STATES = 3      # [1] crank states in a row of a clock behind the running one that start a new run
-RESTART_SILENCE = 0.5   # [s] of wall time the running clock must have been silent before a new run
+NEW_RUN_STATES = 3      # [1] crank states in a row of another clock than the running one that it takes
+RESTART_SILENCE = 0.5   # [s] of wall time the running clock must have been silent before another is taken
 
 
 class RunGuard:
-    """When a crank state behind the running clock starts a new run (used by the plant core
-    and the ECU core alike).
+    """When a crank state that does not follow the running clock (behind it, or further ahead
+    than max_step) is taken for a new run instead of refused: used by the plant core and the
+    ECU core alike.
 
-    A crank that restarts is a new process: its predecessor has fallen silent (for seconds:
-    a process start), and the new one sends a clock that goes forward tick by tick from its
-    own start. A stray participant on crank_state (a stale recording played back, a second
-    crank started by mistake, a hostile peer) sends states while the genuine crank still
-    does. So a state behind the running clock is refused (counted by the caller) unless
-    both hold:
-      - it is the NEW_RUN_STATES-th of states behind the running clock that came in a row,
-        each a plausible tick after the one before (0 < step <= max_step; a repeat of the
-        same stamp, as a lockstep crank at its start gate sends, neither counts nor breaks
-        the row), with no state of the running clock in between; and
+    Two clocks are genuine: a crank that restarted (a new process: its predecessor has
+    fallen silent, for seconds, and the new clock goes forward tick by tick from its own
+    start, behind the old one), and a clock that ran on without this node (left out of a
+    lockstep, or its process stalled: the states of its own time stopped coming, and the
+    clock is far ahead of it). A stray participant on crank_state (a stale recording played
+    back, a second crank started by mistake, a hostile peer) sends states, behind or ahead,
+    while the genuine crank still does. So such a state is refused (counted by the caller)
+    unless both hold:
+      - it is the NEW_RUN_STATES-th of such states that came in a row, each a plausible tick
+        after the one before (0 < step <= max_step; a repeat of the same stamp, as a lockstep
+        crank at its start gate or a waiting one sends, neither counts nor breaks the row),
+        with no state of the running clock in between; and
       - no state of the running clock (one taken, or a repeat of the newest) has come for
         RESTART_SILENCE [s] of wall time.
     A stray's single state or a short burst, even of consistent stamps, therefore changes
     nothing while the genuine crank runs (in lockstep its waiting crank sends its state
-    again every 0.1 s, so it is never silent that long while alive); a genuine restart is
-    followed within NEW_RUN_STATES ticks once its predecessor is gone. The row of candidate
-    states is the only thing a refused state changes, and any state of the running clock
-    clears it.
+    again every 0.1 s, so it is never silent that long while alive); a genuine restart, or
+    the clock that ran on, is followed within NEW_RUN_STATES ticks once the running clock is
+    silent. The row of candidate states is the only thing a refused state changes, and any
+    state of the running clock clears it. (A publisher GID cannot decide it: a restarted
+    crank is a new writer too.)
     """
 
     def __init__(self, states: int = NEW_RUN_STATES, silence: float = RESTART_SILENCE):
         self.states = states
         self.silence = silence
-        self.row: list[float] = []       # stamps of the states behind the running clock, in a row [s]
+        self.row: list[float] = []       # stamps of the states of another clock, in a row [s]
         self.alive_wall = -math.inf      # wall time of the newest state of the running clock [s]
 
     def __eq__(self, other):
@@ -161,10 +165,14 @@ class RunGuard:
         self.alive_wall = wall
         self.row.clear()
 
-    def behind(self, t: float, wall: float, max_step: float) -> float | None:
-        """A state stamped t [s] behind the running clock came at wall time `wall`: None when it
-        is refused; when it starts a new run, the stamp of the state before it in the row (the
-        new clock's previous tick [s]), and the row is cleared."""
+    def repeat(self, t: float) -> bool:
+        """True if t [s] is the newest state of the row, refused already (sent again)."""
+        return bool(self.row) and t == self.row[-1]
+
+    def other(self, t: float, wall: float, max_step: float) -> float | None:
+        """A state stamped t [s] that does not follow the running clock came at wall time `wall`:
+        None when it is refused; when it is taken (a new run), the stamp of the state before it
+        in the row (the new clock's previous tick [s]), and the row is cleared."""
         row = self.row
         if row and t == row[-1]:
             pass  # the same state again

@@ -72,21 +72,21 @@ falls back to CLOSE at that time; reported at ERROR until the next command arriv
 No command at all for SILENT_CYCLES engine cycles while the crank turns (the ECU dead or
 cut off, also with the valve closed and in real time): ERROR until a command comes.
 
-Crank states further than max_crank_step [s] ahead of the plant time are refused and
-counted (a stray stamp would otherwise make the plant integrate, allocate and publish
-for the whole gap), except the second of two in a row that follow each other (a clock
-that ran on without this plant, left out of a lockstep: it joins it afresh at rest).
-A crank state behind the plant's time is either a crank that restarted (a new run of the
-clock) or a stray (a stale recording played back, a second crank, a hostile peer), and
-one stray state must not take the valve out of its run. Decision (engine.RunGuard, which
-the ECU core applies too): such a state is refused and counted as crank_states_refused,
-and answered with a status, unless it is the NEW_RUN_STATES-th (3) state of a clock behind
-the plant's that came in a row, each a plausible tick after the one before, while the
-running clock has been silent for RESTART_SILENCE (0.5 s) of wall time (a crank that
-restarts is a new process: its predecessor is gone; a stray sends while the genuine crank
-still runs, and a lockstep crank that waits sends its state again every 0.1 s). The plant
-then joins the new run at once, at rest, from the new clock's previous tick. The writer's
-identity (publisher GID) does not decide it: a restarted crank is a new writer too.
+Crank states that do not follow the plant's clock: one further than max_crank_step [s]
+ahead of the plant time (a stray stamp would otherwise make the plant integrate, allocate
+and publish for the whole gap), or one behind it. Either is a genuine clock (a crank that
+restarted: a new run; a clock that ran on without this plant, left out of a lockstep or
+its process stalled) or a stray's (a stale recording played back, a second crank, a
+hostile peer), and no stray state or short burst may take the valve out of its run.
+Decision (engine.RunGuard, which the ECU core applies too): such a state is refused,
+counted as crank_states_refused and answered with a status (one sent again is answered
+only), unless it is the NEW_RUN_STATES-th (3) of such states that came in a row, each a
+plausible tick after the one before, while the running clock has been silent for
+RESTART_SILENCE (0.5 s) of wall time (a restarted crank is a new process: its predecessor
+is gone; a plant left behind no longer hears its own time; a stray sends while the genuine
+crank still runs, and a lockstep crank that waits sends its state again every 0.1 s). The
+plant then joins that clock at once, at rest, from its previous tick. The writer's identity
+(publisher GID) does not decide it: a restarted crank is a new writer too.
 
 Numerical guard: a non-finite state, a negative absolute pressure or a lift far past
 the stroke (the integrator's status) puts the plant in its safe state: the valve at
@@ -256,7 +256,6 @@ class PlantCore:
         self.ignored_stuck = 0
         self.ignored_before_join = 0
         self.crank_states_refused = 0
-        self._refused_at = None      # sim time of the last crank state refused as a jump [s]
         self._run = RunGuard()       # when a crank state behind the plant's time starts a new run
         self.commands_received = 0   # commands for this valve that reached on_command
         self.lost_commands = 0       # gaps in the sequence of the stream followed
@@ -599,38 +598,28 @@ class PlantCore:
             out.status = self.status_now()  # the same state again (a waiting lockstep crank): answer only
             return out
         fresh = None
-        if self.joined and t < self.valve.t - self.valve.dt:
-            fresh = self._run.behind(t, wall, self.settings['max_crank_step'])
-            if fresh is None:  # a stray, or a restarted crank not yet confirmed (RunGuard)
+        step = self.settings['max_crank_step']
+        if self.joined and (t < self.valve.t - self.valve.dt or t - self.valve.t > step):
+            if self._run.repeat(t):  # a refused state sent again (a waiting lockstep crank): refused already
+                out.status = self._status_data(self.valve.t, force=True)
+                return out
+            fresh = self._run.other(t, wall, step)
+            if fresh is None:  # a stray, or a restarted or run-on clock not yet confirmed (RunGuard)
                 self.crank_states_refused += 1
-                out.logs.append(Log(WARN, f'{self.valve_id}: crank state refused: t = {t:.6g} s is behind the '
-                                          f'plant time {self.valve.t:.6g} s (a new run is followed after '
+                where = ('behind the plant time' if t < self.valve.t else
+                         f'{t - self.valve.t:.6g} s ahead of the plant (limit max_crank_step {step} s) at')
+                out.logs.append(Log(WARN, f'{self.valve_id}: crank state refused: t = {t:.6g} s is {where} '
+                                          f'{self.valve.t:.6g} s (another clock is followed after '
                                           f'{NEW_RUN_STATES} such states in a row and {RESTART_SILENCE} s of wall '
                                           f'time without the running clock); {self.crank_states_refused} refused',
                                     1.0))
                 out.status = self._status_data(self.valve.t, force=True)
                 return out
-            # the clock went back: a new run (the crank restarted); join it afresh
-            self._new_run(out, t)
+            # a new run (the crank restarted) or a clock that ran on without this plant (left out
+            # of a lockstep, or its process stalled): join it afresh, at rest
+            self._new_run(out, t, '' if t < self.valve.t else
+                          f'the clock ran {t - self.valve.t:.3f} s ahead of the plant: joining it afresh at rest')
             self.prev_clock = fresh
-        if self.joined and t == self._refused_at:  # a refused state sent again: refused already
-            out.status = self._status_data(self.valve.t, force=True)
-            return out
-        if self.joined and t - self.valve.t > self.settings['max_crank_step']:
-            prev, self._refused_at = self._refused_at, t
-            if prev is not None and 0.0 < t - prev <= self.settings['max_crank_step']:
-                # two in a row far ahead: no stray stamp but a clock that ran on without this plant
-                # (left out of a lockstep, or its process stalled): join it afresh, at rest
-                self._new_run(out, t, f'the clock ran {t - self.valve.t:.3f} s ahead of the plant (two crank '
-                                      'states in a row): joining it afresh at rest')
-        if self.joined and t - self.valve.t > self.settings['max_crank_step']:
-            self.crank_states_refused += 1
-            out.logs.append(Log(WARN, f'{self.valve_id}: crank state refused: t = {t:.6g} s is '
-                                      f'{t - self.valve.t:.6g} s ahead of the plant (limit max_crank_step '
-                                      f'{self.settings["max_crank_step"]} s); {self.crank_states_refused} refused',
-                                1.0))
-            out.status = self._status_data(self.valve.t, force=True)
-            return out
         self.crank.add(t, angle, speed, acceleration, setpoint)
         if not self._begin(out, t, gate, fresh is not None):
             return out

@@ -484,19 +484,23 @@ def test_a_second_plant_for_a_valve_is_an_error_and_its_events_are_not_used():
 
 
 def test_an_ecu_left_behind_by_the_clock_follows_it_again():
-    """One crank state far ahead is refused (a stray stamp); a second that follows it within
-    max_crank_step is a clock that ran on without the ECU (left out of a lockstep while it
-    lagged): the ECU follows it and schedules again instead of refusing every later state."""
+    """Crank states far ahead while the ECU's own clock is silent (left out of a lockstep while
+    it lagged, its process stalled for a second): the third in a row is a clock that ran on
+    without the ECU, followed, and the ECU schedules again instead of refusing every later
+    state; while the running clock sends, a burst far ahead is refused."""
     core = EcuCore(cylinders=1, valves_per_cylinder=2)
     w = 2 * math.pi * 50.0
     for k in range(10):
-        core.on_crank(k * 0.005, (k * 0.005 * w) % (4 * math.pi), w, w)
-    assert core.on_crank(3.0, 0.0, w, w).commands == [] and core.crank_states_refused == 1
+        core.on_crank(k * 0.005, (k * 0.005 * w) % (4 * math.pi), w, w, now=k * 0.005)
+    for k in range(5):  # a stray's burst, the running clock alive
+        assert core.on_crank(3.0 + 0.005 * k, 0.0, w, w, now=0.05 + 0.01 * k).commands == []
+    assert core.crank_states_refused == 5 and core.last_clock == pytest.approx(0.045)
+    core.on_crank(0.05, (0.05 * w) % (4 * math.pi), w, w, now=0.1)  # the running clock again
     sent = []
     for k in range(1, 40):
-        t = 3.0 + k * 0.005
-        sent += core.on_crank(t, ((t - 3.0) * w) % (4 * math.pi), w, w).commands
-    assert core.crank_states_refused == 1 and sent and min(c.execution_time for c in sent) > 3.0
+        t = 5.0 + k * 0.005
+        sent += core.on_crank(t, ((t - 5.0) * w) % (4 * math.pi), w, w, now=1.5 + 0.005 * k).commands
+    assert core.crank_states_refused == 7 and sent and min(c.execution_time for c in sent) > 5.0
 
 
 def test_a_crank_cycle_at_the_uint64_limit_wraps_and_a_cycle_out_of_range_is_refused():

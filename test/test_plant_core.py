@@ -437,18 +437,39 @@ def test_a_silent_ecu_is_an_error_while_the_crank_turns():
 
 
 def test_a_plant_left_behind_by_the_clock_joins_it_afresh():
-    """One crank state far ahead is a stray stamp (refused); a second one that follows it is a
-    clock that ran on without the plant (left out of a lockstep): the plant joins it at rest
-    instead of refusing every later state."""
+    """Crank states far ahead while the plant's own clock is silent (the plant left out of a
+    lockstep, its process stalled for a second): the third in a row is a clock that ran on
+    without the plant, joined at once at rest, instead of refusing every later state."""
     p = joined()
     run(p, 0.02)
-    assert not p.on_crank(2.0, 0.0, W, W).joined and p.crank_states_refused == 1
-    tick = p.on_crank(2.005, 0.0, W, W)
-    assert 'ahead of the plant' in tick.logs[0].text and p.crank_states_refused == 1
-    p.on_command(cmd(OPEN, 2.02, 1, epoch=EPOCH), stamp=2.005)  # the running stream heard
-    for k in range(2, 6):
-        tick = p.on_crank(2.005 + k * 0.005, 0.0, W, W)
+    later = time.monotonic() + 1.0
+    assert not p.on_crank(2.0, 0.0, W, W, wall=later).joined and p.crank_states_refused == 1
+    assert not p.on_crank(2.005, 0.0, W, W, wall=later).joined and p.crank_states_refused == 2
+    tick = p.on_crank(2.010, 0.0, W, W, wall=later)
+    assert tick.joined and 'ahead of the plant' in tick.logs[0].text and p.valve.t == pytest.approx(2.010)
+    p.on_command(cmd(OPEN, 2.02, 1, epoch=EPOCH), stamp=2.010)  # the running stream heard
+    for k in range(1, 5):
+        tick = p.on_crank(2.010 + k * 0.005, 0.0, W, W)
     assert tick.joined and p.valve.t == pytest.approx(2.03) and p.commands_applied == 1
+
+
+def test_a_stray_burst_far_ahead_changes_nothing_while_the_clock_runs():
+    """Two (or ten) consistent crank states 1e6 s ahead, a stray's burst between two ticks of
+    the running clock: refused and counted; the valve actuates in every cycle (two in a row
+    made the plant follow the stray's clock and leave the valve)."""
+    p = joined()
+    _, _, seq = ecu_cycles(p, range(3), 0)
+    for n in (2, 10):
+        w = time.monotonic()
+        p.on_crank(p.valve.t, 0.0, W, W, wall=w)  # the running clock (its newest state again)
+        y, t = p.valve.state.copy(), p.valve.t
+        for k in range(n):
+            assert not p.on_crank(1e6 + 0.005 * k, 0.0, W, W, wall=w + 0.01 * k).joined
+        np.testing.assert_array_equal(p.valve.state, y)
+        assert p.valve.t == t and p.joined
+    assert p.crank_states_refused == 12
+    events, verdicts, _ = ecu_cycles(p, range(3, 6), seq)
+    assert verdicts == [None] * 6 and [e.cycle for e in events] == [3, 4, 5]
 
 
 def test_a_repeated_crank_state_is_answered_with_a_status_and_changes_nothing():
@@ -607,9 +628,9 @@ def test_a_flood_of_refused_commands_does_not_use_up_the_rate_limit():
 
 
 def test_a_rejoin_cannot_integrate_past_max_crank_step():
-    """A restarted crank (new run from 0.001 s), one command, then a crank state stamped 1e6 s:
-    the plant does not integrate 1e6 s (it died with MemoryError); it joins the clock that
-    goes on from there, at rest."""
+    """A restarted crank (new run from 0.001 s), one command, then crank states from 1e6 s (the
+    running clock silent): the plant does not integrate 1e6 s (it died with MemoryError); it
+    joins the clock that goes on from there, at rest."""
     p = joined()
     run(p, 0.02)
     later = time.monotonic() + 1.0
@@ -617,13 +638,13 @@ def test_a_rejoin_cannot_integrate_past_max_crank_step():
         tick = p.on_crank(t, 0.0, W, W, wall=later)
     assert tick.joined and p.valve.t == pytest.approx(0.011)
     p.on_command(cmd(OPEN, 0.012, 1), 0.011, wall_ns=EPOCH)
-    tick = p.on_crank(1e6, 0.0, W, W)
+    tick = p.on_crank(1e6, 0.0, W, W, wall=later + 1.0)
     assert not tick.joined and p.valve.t < 1.0
-    p.on_command(cmd(OPEN, 1e6 + 0.012, 2), 1e6 + 0.005, wall_ns=EPOCH)
-    p.on_crank(1e6 + 0.005, 0.0, W, W)
-    assert p.valve.t < 1e6 + 0.006
-    p.on_command(cmd(OPEN, 1e6 + 0.017, 3), 1e6 + 0.010, wall_ns=EPOCH)
-    assert p.on_crank(1e6 + 0.010, 0.0, W, W).joined and p.valve.t == pytest.approx(1e6 + 0.010)
-    assert p.clock_tick == pytest.approx(0.005)
+    p.on_crank(1e6 + 0.005, 0.0, W, W, wall=later + 1.0)
+    assert p.valve.t < 1.0
+    p.on_command(cmd(OPEN, 1e6 + 0.017, 2), 1e6 + 0.010, wall_ns=EPOCH)
+    assert p.on_crank(1e6 + 0.010, 0.0, W, W, wall=later + 1.0).joined  # the clock ran on: at rest
+    assert p.valve.t == pytest.approx(1e6 + 0.010)
+    assert p.on_crank(1e6 + 0.015, 0.0, W, W, wall=later + 1.0).joined and p.valve.t == pytest.approx(1e6 + 0.015)
 
 
