@@ -482,6 +482,39 @@ def test_a_stray_crank_behind_the_running_clock_takes_no_actuation(domain_id, ro
     assert refused == [sent] * 3
 
 
+@pytest.mark.graph
+def test_a_restarted_crank_is_followed_and_the_new_run_actuates_every_cycle(domain_id):
+    """The crank node destroyed mid-run and a new one started with its parameters (a crank
+    restarted: a new writer, its clock from t = 0): the plants and the ECU refuse its states
+    behind their time (they answer with their status, so that the new crank's start gate
+    opens and its lockstep runs on) and take it again where it reaches their time, or follow
+    it as a new run once the old clock has been silent for 0.5 s of wall time, whichever
+    comes first (in lockstep the first); every valve then actuates in every cycle, on time."""
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.crank_node import CrankNode
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+        g.run_cycles(25, timeout=120)
+        old = g.crank
+        names = [n for n in old.list_parameters([], 0).names if n != 'use_sim_time']
+        params = [Parameter(n, value=p.value) for n, p in zip(names, old.get_parameters(names))]
+        t_old = old.t
+        g.executor.remove_node(old)
+        g.nodes.remove(old)
+        old.destroy_node()
+        g.crank = CrankNode(context=g.ctx, namespace=g.namespace, parameter_overrides=params)
+        g._add(g.crank)
+        g.wait_for(lambda: g.sim_time() > t_old + 0.1, timeout=60)
+        c0 = g.cycles() + 1
+        g.run_cycles(6, timeout=120)
+        events = [e for e in g.obs.events if c0 <= e.cycle < c0 + 4]
+        assert all(p.plant.joined and abs(p.plant.valve.t - g.crank.t) < 0.5 for p in g.plants)
+    for vid in g.ids:
+        assert sorted(e.cycle for e in events if e.valve_id == vid) == list(range(c0, c0 + 4)), vid
+    assert all(abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0 for e in events)
+    assert all(abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0 for e in events)
+
+
 def _lockstep_lift(domain_id, cycles, **hosting):
     """Lift samples of each valve of a short lockstep run (1 cylinder, 2 valves, closed loop
     on), up to the crank's stop after `cycles` cycles."""
