@@ -664,6 +664,10 @@ class PlantCore:
         self.epoch, self.last_seq = None, -1
         self._prev = self._unconfirmed = None
         self.stamps.clear()
+        # what counts in plant time starts again with the new clock (the rate budget refilled
+        # only once the new clock passed the old one's time)
+        self._tokens, self._tokens_t = float(COMMAND_BURST), self.valve.t
+        self._accepted_t = self.last_heard = self.valve.t
 
     def _begin(self, out: Tick, t: float, gate: str | None, fresh: bool = False) -> bool:
         """False while the plant waits to join; fresh: a new run confirmed by RunGuard, joined at

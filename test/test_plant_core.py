@@ -343,6 +343,23 @@ def test_a_crank_restarted_at_zero_is_joined_afresh():
     assert len(run(p, 0.06)) == 1
 
 
+def test_a_new_run_behind_the_old_clock_takes_the_ecus_commands_at_their_rate():
+    """A crank restarted after 2 s of engine time (a new run from t = 0): the plant's rate
+    budget, silence and jump bounds count from the new run's time, so that the ECU's commands
+    (the same ECU's stream, numbered on) are taken and the valve actuates in every
+    cycle (the budget refilled only once the new clock passed the old one's 2 s: every command
+    rate_limited after the first 32)."""
+    p = joined()
+    _, _, seq = ecu_cycles(p, range(50), 0)  # 2 s of engine time
+    later = time.monotonic() + 1.0
+    for t in (0.0, 0.005, 0.010):
+        tick = p.on_crank(t, 0.0, W, W, wall=later)
+    assert tick.joined and p.valve.t == pytest.approx(0.010)
+    events, verdicts, _ = ecu_cycles(p, range(1, 40), seq)  # (the ECU numbers on across a new run)
+    assert verdicts == [None] * 78 and [e.cycle for e in events] == list(range(1, 40))
+    assert p.rejected == 0
+
+
 def test_a_crank_state_behind_the_clock_is_refused_while_the_running_clock_sends():
     """States behind the plant's time while the running clock is alive (a stray: single, a
     repeat, a burst of consistent ticks, or ticks of another clock interleaved with the
