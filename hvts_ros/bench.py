@@ -6,7 +6,11 @@ recorder_node, and at the end analyses the bag exactly as `hvts analyze` does
 (events.csv, summary.json, plots in --out). The crank stops by itself after
 --cycles engine cycles (stop_after_cycles), so every figure covers exactly those
 cycles. With --no-record the table and summary come from the events the harness
-observed (no bag, no plots, no sample-based columns).
+observes (no bag, no plots, no sample-based columns): events.csv is written as they
+arrive, in arrival order, and the summary's event figures (exact worsts) are aggregated
+on the way (analysis.EventStream), so that the bench runs in memory that does not grow
+with the run's length (the observer keeps the newest 1000 events, the actuation tally
+its bounded runs of cycles).
 
 Verdict: the run ends with one line `verdict: PASS` or `verdict: FAIL: <reasons>`
 against these thresholds (see verdict()): missed command deadlines <= --max-missed;
@@ -64,7 +68,7 @@ import sys
 import time
 from pathlib import Path
 
-from .analysis import (ActuationTally, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
+from .analysis import (ActuationTally, EventStream, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
                        write_csv)
 
 LOCK_NAME = '.hvts_bench.lock'
@@ -127,6 +131,11 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
         reasons.append(f'plants fell behind the clock during the run by up to {worst:.3f} s of sim time '
                        f'({", ".join(summary.get("plants_fell_behind", [])[:4])}; limit {PLANT_LAG_LIMIT} s): '
                        'they did not integrate in real time')
+    beyond = (summary.get('ecu_faults_raised') or {}).get('speed_beyond_map')
+    if beyond:
+        reasons.append(f'the ECU raised speed_beyond_map {beyond} time(s): the engine ran faster than its timing '
+                       'map can meet the timing at (full lift does not fit between OPEN and CLOSE there; the '
+                       "ECU's diagnostics name the speed and the limit)")
     if summary.get('stray_crank_publishers'):
         reasons.append(f'{summary["stray_crank_publishers"]} crank_state publisher(s) of another engine or a stray '
                        'participant appeared on the ROS domain during the run (its messages may have reached the '
@@ -148,6 +157,19 @@ def count_actuations(rows: list[dict], valve_ids, cycles: int) -> tuple[int, int
     for r in rows:
         tally.add(r['valve_id'], r['cycle'])
     return tally.count(valve_ids, cycles)
+
+
+def _ecu_faults_raised(g) -> dict:
+    """{fault kind: times raised} of the project's ECU over the run: its core in process, else
+    its newest diagnostics (hvts/ecu values faults_raised/<kind>); {} for an ECU of the user's."""
+    core = getattr(getattr(g, 'ecu', None), 'core', None)
+    if core is not None and hasattr(core, 'fault_counts'):
+        return dict(core.fault_counts)
+    d = g.diagnostic('hvts/ecu')
+    return {k.split('/', 1)[1]: int(v) for k, v in (d[2] if d else {}).items() if k.startswith('faults_raised/')}
+
+
+OBSERVED_EVENTS = 1000  # [1] newest events the observer keeps (the table has them all: the bag or events.csv)
 
 
 def _write_failure(exc: OSError, where, out: Path) -> str:
@@ -350,6 +372,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
               flush=True)
 
     g = None
+    # without a bag, events.csv is written as the events arrive and the event figures are
+    # aggregated on the way (analysis.EventStream): the observer keeps only the newest OBSERVED_EVENTS
+    stream = EventStream(out / 'events.csv') if bag is None else None
     try:
         with EngineGraph(cylinders=args.cylinders, valves_per_cylinder=args.valves_per_cylinder,
                          rpm=args.rpm, mode=args.mode, processes=args.processes,
@@ -359,8 +384,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          record=bag,
                          crank_params={'stop_after_cycles': args.cycles},
                          handle_signals=True, exclusive_domain=True,
-                         # with a bag the table comes from it: keep only the newest events
-                         max_events=None if bag is None else 1000,
+                         # the table comes from the bag or the stream: keep only the newest events
+                         max_events=OBSERVED_EVENTS, event_sink=None if stream is None else stream.add,
                          joint_states=args.live) as g, live_view(g, args):
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
@@ -400,6 +425,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             status = dict(g.obs.status)
             samples_seen = dict(g.obs.samples)
             rail_min = dict(g.obs.rail_min_pressure)
+            ecu_raised = _ecu_faults_raised(g)
             crank = getattr(g, 'crank', None)
             if crank is not None:
                 overruns = crank.overruns
@@ -420,6 +446,9 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         print(f'[bench] ERROR: verdict FAIL: {exc}', file=sys.stderr, flush=True)
         print('verdict: FAIL', flush=True)
         return 1
+    finally:
+        if stream is not None:
+            stream.close()  # (what came until a stop is a readable table)
     missed = sum(s.missed_deadlines for s in status.values())
     behind = sorted(((lag, vid) for vid, lag in at_end.items()), reverse=True)
     plant_lag = max(0.0, behind[0][0]) if behind else None
@@ -452,7 +481,14 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             print(f'[bench] ERROR: the bag cannot be analysed: {exc}; the table comes from the newest events '
                   'the bench observed', file=sys.stderr, flush=True)
             bag = None
-    if bag is None:
+    if stream is not None:
+        rows = []  # (in events.csv, written as they came)
+        summary = summarize(Recording(), rows)
+        summary.update(stream.summary())
+        if stream.failure is not None:
+            output_error.append(_write_failure(stream.failure, stream.path, out))
+            print(f'[bench] ERROR: {output_error[0]}', file=sys.stderr, flush=True)
+    elif bag is None:  # a bag that cannot be analysed: the newest events the observer kept
         rows = event_rows(Recording(events=observed))
         write(lambda: write_csv(rows, out / 'events.csv'), [out / 'events.csv'])
         summary = summarize(Recording(events=observed), rows)
@@ -479,7 +515,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         actuations_counted_from=counted_from,
         recorder_lost=g.recorder_lost, recorder_failure=g.recorder_failure, bag_error=bag_error,
-        stray_crank_publishers=g.stray_cranks,
+        stray_crank_publishers=g.stray_cranks, ecu_faults_raised=ecu_raised,
         output_error=output_error[0] if output_error else None,
         cpu_cores=cpu, cpu_cores_total=round(sum(cpu.values()), 3),
         rail=args.rail, rails={r: list(ids) for r, ids in g.rails.items()},
@@ -501,7 +537,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     if output_error and summary['output_error'] is None:  # summary.json was the first output that failed
         summary['output_error'] = output_error[0]
         passed, reasons = verdict(summary, rows, limits)
-    last = {}
+    last = {} if stream is None else dict(stream.last)
     for r in rows:
         last[r['valve_id']] = r
     print(f'\n{"valve":16s} {"open cmd":>9s} {"open act":>9s} {"close cmd":>9s} {"close act":>9s} '

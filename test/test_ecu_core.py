@@ -115,6 +115,31 @@ def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg_from_the_second_cycle(
     assert v.close_delay0(3.2e-3) < v.close_delay0(10e-3) - 30e-6  # (what the table is for)
 
 
+def test_a_speed_the_map_cannot_meet_is_a_named_error_raised_above_the_limit_and_cleared_below():
+    """The crank set to 8000 rpm at run time (ramp 2e4 rpm/s): above the full-lift speed limit
+    of the defaults (sweep.full_lift_speed_limit, which the CLI refuses a --rpm by) the ECU
+    raises speed_beyond_map (ERROR, naming the speed and the limit) instead of mistiming
+    silently; back at 3000 rpm it is cleared. Below the limit it is never raised."""
+    from hvts_ros.sweep import full_lift_speed_limit
+    top, kind, _ = full_lift_speed_limit(ValveParams(), DEFAULT_MAP, 9000.0)
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(2)
+    eng.set_speed(8000, 2e4)
+    first = None
+    while eng.speed < rpm_to_rad_s(8000) - 1e-6:
+        eng.step()
+        if first is None and 'speed_beyond_map' in eng.ecu.faults:
+            first = eng.speed * 60 / (2 * math.pi)
+    assert first is not None and top < first <= top + 10.0 + 2e4 * eng.tick + 1e-6  # (one tick's speed step)
+    (raised,) = [f for f in eng.faults if f.kind == 'speed_beyond_map' and f.message]
+    assert raised.level == 2 and f'{top:.0f} rpm' in raised.message and kind in raised.message
+    lvl, msg, values = eng.ecu.health()
+    assert lvl == 2 and 'speed_beyond_map' in msg and dict(values)['faults_raised/speed_beyond_map'] == '1'
+    eng.set_speed(3000, 2e4)
+    eng.run_cycles(20)
+    assert 'speed_beyond_map' not in eng.ecu.faults and eng.ecu.fault_counts['speed_beyond_map'] == 1
+
+
 def test_open_loop_keeps_the_feed_forward():
     eng = CoreEngine(rpm=3000, closed_loop=False,
                      plants={v: PlantCore(v, ValveParams(supply_pressure=12.5e6)) for v in ('cyl1_intake1', 'cyl1_exhaust1')})
@@ -371,12 +396,39 @@ def test_crank_state_far_ahead_is_refused_and_counted():
     assert core.last_clock == pytest.approx(0.02)
 
 
+def test_a_stray_crank_state_behind_the_clock_is_refused_and_schedules_nothing():
+    """A crank state far behind the running clock while it runs (a stray's, at another angle):
+    refused and counted, no command from it and the schedule goes on; a restarted crank is
+    followed (the old clock silent for 1 s, three states of the new one in a row)."""
+    eng = CoreEngine(rpm=3000)
+    eng.run_cycles(2)
+    w = rpm_to_rad_s(3000)
+    n = len(eng.commands)
+    for k in range(5):  # a burst of consistent ticks at another angle
+        out = eng.ecu.on_crank(0.001 + 0.005 * k, 1.0 + 0.005 * k * w, w, w, now=eng.wall)
+        assert out.commands == []
+    assert eng.ecu.crank_states_refused == 5 and 'crank_time_jump' in eng.ecu.faults
+    assert eng.ecu.last_clock == pytest.approx(eng.t - eng.tick)
+    c = eng.cycle
+    eng.run_cycles(2)
+    assert len(eng.commands) > n and {e.cycle for e in eng.events} >= {c, c + 1}
+    assert all(abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0 for e in eng.events
+               if e.cycle >= c)
+    # a restart: three states of the new clock after 1 s of silence, the third one is a new run
+    later = eng.wall + 1.0
+    for k in range(3):
+        eng.ecu.on_crank(0.005 * k, 0.005 * k * w, w, w, now=later)
+    assert eng.ecu.crank_states_refused == 7 and eng.ecu.last_clock == pytest.approx(0.010)
+
+
 def test_a_crank_restarted_at_zero_is_a_new_run():
-    """The clock going back (the crank restarted): the schedule starts over instead of
-    waiting for the new clock to pass the old one."""
+    """The clock going back (the crank restarted: no crank state for a second of wall time,
+    then the new clock from 0): the schedule starts over instead of waiting for the new
+    clock to pass the old one."""
     eng = CoreEngine(rpm=3000)
     eng.run_cycles(3)
     eng.k, eng.angle, eng.cycle = 0, 0.0, 0
+    eng.wall += 1.0
     for p in eng.plants.values():
         p.valve.reset()
     n = len(eng.events)
@@ -432,19 +484,23 @@ def test_a_second_plant_for_a_valve_is_an_error_and_its_events_are_not_used():
 
 
 def test_an_ecu_left_behind_by_the_clock_follows_it_again():
-    """One crank state far ahead is refused (a stray stamp); a second that follows it within
-    max_crank_step is a clock that ran on without the ECU (left out of a lockstep while it
-    lagged): the ECU follows it and schedules again instead of refusing every later state."""
+    """Crank states far ahead while the ECU's own clock is silent (left out of a lockstep while
+    it lagged, its process stalled for a second): the third in a row is a clock that ran on
+    without the ECU, followed, and the ECU schedules again instead of refusing every later
+    state; while the running clock sends, a burst far ahead is refused."""
     core = EcuCore(cylinders=1, valves_per_cylinder=2)
     w = 2 * math.pi * 50.0
     for k in range(10):
-        core.on_crank(k * 0.005, (k * 0.005 * w) % (4 * math.pi), w, w)
-    assert core.on_crank(3.0, 0.0, w, w).commands == [] and core.crank_states_refused == 1
+        core.on_crank(k * 0.005, (k * 0.005 * w) % (4 * math.pi), w, w, now=k * 0.005)
+    for k in range(5):  # a stray's burst, the running clock alive
+        assert core.on_crank(3.0 + 0.005 * k, 0.0, w, w, now=0.05 + 0.01 * k).commands == []
+    assert core.crank_states_refused == 5 and core.last_clock == pytest.approx(0.045)
+    core.on_crank(0.05, (0.05 * w) % (4 * math.pi), w, w, now=0.1)  # the running clock again
     sent = []
     for k in range(1, 40):
-        t = 3.0 + k * 0.005
-        sent += core.on_crank(t, ((t - 3.0) * w) % (4 * math.pi), w, w).commands
-    assert core.crank_states_refused == 1 and sent and min(c.execution_time for c in sent) > 3.0
+        t = 5.0 + k * 0.005
+        sent += core.on_crank(t, ((t - 5.0) * w) % (4 * math.pi), w, w, now=1.5 + 0.005 * k).commands
+    assert core.crank_states_refused == 7 and sent and min(c.execution_time for c in sent) > 5.0
 
 
 def test_a_crank_cycle_at_the_uint64_limit_wraps_and_a_cycle_out_of_range_is_refused():

@@ -443,6 +443,78 @@ def test_a_crank_state_stamped_far_ahead_is_refused_by_plants_and_ecu(domain_id)
     assert all(p.plant.valve.t < 10.0 for p in g.plants)
 
 
+@pytest.mark.graph
+def test_a_stray_crank_behind_the_running_clock_takes_no_actuation(domain_id, ros_context):
+    """A stray participant publishes on crank_state while the engine runs: first one state
+    stamped 0.001 s (it made every plant leave the clock), then a consistent clock of its own
+    (a tick every 5 ms of sim time, at another angle) every 3 ms of wall time for 4 engine
+    cycles. Every plant and the ECU refuse and count each of its states; every valve
+    actuates in every cycle, on time."""
+    import rclpy
+    from hvts_msgs.msg import CrankState
+
+    from hvts_ros.nodes.common import s_to_stamp
+    stray_node = rclpy.create_node('stray_crank', context=ros_context)
+    try:
+        with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+            g.run_cycles(2, timeout=120)
+            pub = stray_node.create_publisher(CrankState, '/crank_state', RELIABLE)
+            g.wait_for(lambda: pub.get_subscription_count() >= 4, timeout=30)  # 2 plants, ECU, observer
+            c0 = g.cycles() + 1  # the first cycle begun after the first stray state
+            sent = 0
+            while g.cycles() < c0 + 4:
+                m = CrankState(angle=1.0 + 0.1 * sent, speed=314.0, speed_setpoint=314.0, crank_signal=True)
+                m.header.stamp = s_to_stamp(0.001 + 0.005 * sent)
+                pub.publish(m)
+                sent += 1
+                g.spin_for(0.003)
+            c_end = g.cycles()
+            g.run_cycles(2, timeout=120)  # (the events of cycle c_end - 1 are in, so are the stray's states)
+            events = [e for e in g.obs.events if c0 <= e.cycle < c_end]
+            refused = [p.plant.crank_states_refused for p in g.plants] + [g.ecu.core.crank_states_refused]
+    finally:
+        stray_node.destroy_node()
+    assert sent >= 4
+    for vid in g.ids:
+        assert sorted(e.cycle for e in events if e.valve_id == vid) == list(range(c0, c_end)), vid
+    assert all(abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0 for e in events)
+    assert all(abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0 for e in events)
+    assert refused == [sent] * 3
+
+
+@pytest.mark.graph
+def test_a_restarted_crank_is_followed_and_the_new_run_actuates_every_cycle(domain_id):
+    """The crank node destroyed mid-run and a new one started with its parameters (a crank
+    restarted: a new writer, its clock from t = 0): the plants and the ECU refuse its states
+    behind their time (they answer with their status, so that the new crank's start gate
+    opens and its lockstep runs on) and take it again where it reaches their time, or follow
+    it as a new run once the old clock has been silent for 0.5 s of wall time, whichever
+    comes first (in lockstep the first); every valve then actuates in every cycle, on time."""
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.crank_node import CrankNode
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
+        g.run_cycles(25, timeout=120)
+        old = g.crank
+        names = [n for n in old.list_parameters([], 0).names if n != 'use_sim_time']
+        params = [Parameter(n, value=p.value) for n, p in zip(names, old.get_parameters(names))]
+        t_old = old.t
+        g.executor.remove_node(old)
+        g.nodes.remove(old)
+        old.destroy_node()
+        g.crank = CrankNode(context=g.ctx, namespace=g.namespace, parameter_overrides=params)
+        g._add(g.crank)
+        g.wait_for(lambda: g.sim_time() > t_old + 0.1, timeout=60)
+        c0 = g.cycles() + 1
+        g.run_cycles(6, timeout=120)
+        events = [e for e in g.obs.events if c0 <= e.cycle < c0 + 4]
+        assert all(p.plant.joined and abs(p.plant.valve.t - g.crank.t) < 0.5 for p in g.plants)
+    for vid in g.ids:
+        assert sorted(e.cycle for e in events if e.valve_id == vid) == list(range(c0, c0 + 4)), vid
+    assert all(abs(math.degrees(e.opening_angle - e.target_opening_angle)) < 1.0 for e in events)
+    assert all(abs(math.degrees(e.closing_angle - e.target_closing_angle)) < 1.0 for e in events)
+
+
 def _lockstep_lift(domain_id, cycles, **hosting):
     """Lift samples of each valve of a short lockstep run (1 cylinder, 2 valves, closed loop
     on), up to the crank's stop after `cycles` cycles."""

@@ -75,6 +75,7 @@ class EcuNode(Node):
             self.create_subscription(RailState, rail_state_topic(rail_id), self._on_rail, RELIABLE)
         if rail_ids:
             self.core.prepare_rails()
+        self.core.prepare_speed_limit()  # (speed_beyond_map: 0.4 s of CPU, before the clock)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         # the plants' parameters, for the feed-forward
@@ -135,13 +136,16 @@ class EcuNode(Node):
             self.core.on_crank_repeat(time.monotonic())  # sent again: acted on already
             self._progress()
             return
+        refused = self.core.crank_states_refused
         try:
             self._take_events(stamp_to_s(msg.header.stamp))
             self._emit(self.core.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                           msg.cycle, msg.crank_signal, time.monotonic(),
                                           acceleration=msg.acceleration))
-        finally:  # lockstep: this crank state has been acted on
-            self.last_stamp = msg.header.stamp
+        finally:  # lockstep: this crank state has been acted on (a refused one, a stray's, is not
+            # the clock: reported, it would hold the lockstep back until the crank sends again)
+            if self.core.crank_states_refused == refused:
+                self.last_stamp = msg.header.stamp
             self._progress()
 
     def _take_events(self, t: float):
