@@ -1462,6 +1462,20 @@ class EcuCore:
         q.append(e)
         return True
 
+    def take_events_due(self, t: float, previous: float | None = None) -> list[FaultChange]:
+        """The hand-over rule of every hosting, at the crank state of sim time t (previous: the
+        one acted on before, None for the first): the held events that seated two clock ticks or
+        more before t go to on_event (all of them when t starts a new run, t < previous). In
+        lockstep the crank sends t only once the ECU has every event of the plants' integration
+        up to the previous tick, and an event of the integration up to t seats less than one tick
+        before t: the events used at t are then the same in every run and hosting, whatever the
+        order of their arrival (they are taken in the order of their seating times)."""
+        if not any(self.events_held.values()):
+            return []
+        tick = self.tick if math.isfinite(self.tick) else 0.0
+        new_run = previous is not None and t < previous
+        return self.take_events(math.inf if new_run else t - 2.0 * tick + 1e-12)
+
     def take_events(self, cut: float) -> list[FaultChange]:
         """The events held that seated at or before sim time `cut`, to on_event in the order of
         their seating times (then valve ids); returns the fault changes."""

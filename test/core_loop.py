@@ -1,14 +1,15 @@
-"""The lockstep engine without DDS, for unit tests of the cores: a crank (tick, speed ramp,
-trapezoidal angle as crank_node integrates it), one EcuCore and a PlantCore per valve,
-wired as the graph wires them: per tick every plant integrates to the crank time, its
-events reach the ECU, and the ECU's commands for the tick reach the plants before the
-next tick."""
+"""The lockstep engine without DDS, for unit tests of the cores: the crank's core (CrankCore:
+tick, speed ramp, trapezoidal angle), one EcuCore and a PlantCore per valve, wired as the
+graph wires them: per tick the ECU takes the events due by its hand-over rule and acts on the
+crank state, every plant integrates to it, its events are held by the ECU, and the ECU's
+commands for the tick reach the plants before the next tick."""
 from __future__ import annotations
 
 import math
 
 from hvts_ros.ecu import EcuCore
-from hvts_ros.engine import CYCLE, crank_speed_step, rpm_to_rad_s
+from hvts_ros.crank import CrankCore
+from hvts_ros.engine import rpm_to_rad_s
 from hvts_ros.plant import PlantCore
 
 
@@ -16,51 +17,65 @@ class CoreEngine:
     def __init__(self, ecu: EcuCore | None = None, rpm=3000.0, tick=0.005, plants=None, **ecu_kw):
         self.ecu = ecu or EcuCore(**dict(dict(cylinders=1, valves_per_cylinder=2), **ecu_kw))
         self.plants = plants or {v: PlantCore(v) for v in self.ecu.valves}
-        self.tick = tick
-        self.speed = self.setpoint = rpm_to_rad_s(rpm)
-        self.ramp = 0.0           # [rad/s^2]
-        self.k = 0
-        self.angle = 0.0
-        self.cycle = 0
+        # the crank of crank_node (speed held until set_speed gives a ramp)
+        self.crank = CrankCore(rpm=rpm, ramp=0.0, tick=tick, mode='lockstep', lockstep_ecu=False)
+        self._k = 0               # ticks processed: the next is at k * tick
         self.crank_signal = True
-        self.wall = 0.0           # the nodes' wall clock [s]: one tick per tick
+        self.wall = 0.0           # the ECU's wall clock [s]: one tick per tick
+        self.previous = None      # sim time of the crank state the ECU acted on last [s]
         self.events = []          # ValveEventData, all valves
         self.faults = []          # FaultChange
         self.commands = []        # EcuCommand
         self.verdicts = []        # (command, plant verdict)
+
+    tick = property(lambda self: self.crank.tick)
+    speed = property(lambda self: self.crank.speed, lambda self, v: setattr(self.crank, 'speed', v))
+    angle = property(lambda self: self.crank.angle, lambda self, v: setattr(self.crank, 'angle', v))
+    cycle = property(lambda self: self.crank.cycle, lambda self, v: setattr(self.crank, 'cycle', v))
+    setpoint = property(lambda self: rpm_to_rad_s(self.crank.rpm))
+
+    @property
+    def k(self) -> int:
+        return self._k
+
+    @k.setter
+    def k(self, v: int):  # (a test restarts the crank at 0)
+        self._k = v
+        self.crank.k = max(v - 1, 0)
 
     @property
     def t(self) -> float:
         return self.k * self.tick
 
     def set_speed(self, rpm, ramp_rpm_per_s=None):
-        self.setpoint = rpm_to_rad_s(rpm)
+        self.crank.rpm = float(rpm)
         if ramp_rpm_per_s is not None:
-            self.ramp = rpm_to_rad_s(ramp_rpm_per_s)
+            self.crank.ramp = float(ramp_rpm_per_s)
 
     @property
     def acceleration(self) -> float:
         """The crank's acceleration at this state [rad/s^2], as crank_node publishes it."""
-        return crank_speed_step(self.speed, self.setpoint, self.ramp, self.tick) / self.tick
+        return self.crank.state().acceleration
 
     def step(self):
-        if self.k:
-            w0 = self.speed
-            self.speed = w0 + crank_speed_step(w0, self.setpoint, self.ramp, self.tick)
-            self.angle += 0.5 * (w0 + self.speed) * self.tick
-            if self.angle >= CYCLE:
-                self.angle -= CYCLE
-                self.cycle += 1
+        """One tick as the lockstep graph runs it: every plant integrates to the crank state and
+        its events are held by the ECU (as ecu_node holds what arrives); the ECU takes the events
+        due by its rule (EcuCore.take_events_due: those of this tick's integration are not) and
+        acts on the crank state; its commands reach the plants before the next tick."""
+        if self._k:
+            self.crank.step(self.wall)
         t, a = self.t, self.acceleration
         for p in self.plants.values():
             out = p.on_crank(t, self.angle, self.speed, self.setpoint, acceleration=a, wall=self.wall)
             for e in out.events:
                 self.events.append(e)
-                self.faults += self.ecu.on_event(self.event_to_ecu(e))
+                self.ecu.hold_event(self.event_to_ecu(e))
+        self.faults += self.ecu.take_events_due(t, self.previous)
         out = self.ecu.on_crank(t, self.angle, self.speed, self.setpoint, self.cycle, self.crank_signal,
                                 now=self.wall, acceleration=a)
+        self.previous = t
         self.deliver(out)
-        self.k += 1
+        self._k += 1
         self.wall += self.tick
 
     def event_to_ecu(self, e):

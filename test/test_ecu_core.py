@@ -104,7 +104,7 @@ def test_speed_step_to_7000_rpm_keeps_timing_within_1_deg_from_the_second_cycle(
     eng.run_cycles(3)
     c = eng.cycle
     eng.set_speed(7000, 1e5)
-    eng.run_cycles(8)
+    eng.run_cycles(9)  # (the closed loop learns each event two ticks after its seating: take_events_due)
     after = [e for e in eng.events if e.cycle >= c + 2]
     assert len(after) >= 10
     for e in after:
@@ -577,3 +577,27 @@ def test_events_with_times_out_of_reach_are_refused_and_the_held_events_are_boun
     core.take_events(math.inf)
     assert seen[-1] == (0.6001, 'cyl1_exhaust1') and not any(core.events_held.values())
     assert dict(core.health()[2])['events_refused'] == '100001'
+
+
+def test_an_event_reaches_the_closed_loop_two_ticks_after_its_seating_or_at_a_new_run():
+    """The hand-over rule of every hosting (EcuCore.take_events_due): at the crank state of t the
+    held events that seated at or before t - 2 ticks go on, in the order of their seating; a
+    crank state behind the previous one (a new run) takes every event held."""
+    from hvts_ros.schema import ValveEventData
+    core = EcuCore(1, 2)
+    tick = core.tick = 0.005
+    w = 2 * math.pi * 50.0
+    core.on_crank(1.0, 0.0, w, w)
+    seen = []
+    core.on_event = lambda e: seen.append((e.seating_time, e.valve_id)) or []
+    ev = ValveEventData(valve_id='cyl1_intake1', opening_time=0.9, closing_time=0.95)
+    for vid, ts in (('cyl1_intake1', 0.9921), ('cyl1_exhaust1', 0.9901), ('cyl1_intake1', 0.9971)):
+        assert core.hold_event(dataclasses.replace(ev, valve_id=vid, seating_time=ts))
+    assert core.take_events_due(1.0, 1.0 - tick) == [] and seen == []  # none seated by 0.990
+    core.take_events_due(1.0 + tick, 1.0)   # cut 0.995: the two before it, in seating order
+    assert seen == [(0.9901, 'cyl1_exhaust1'), (0.9921, 'cyl1_intake1')]
+    core.take_events_due(1.0 + 1.5 * tick, 1.0 + tick)  # cut 0.9975: the third
+    assert seen[-1] == (0.9971, 'cyl1_intake1') and not any(core.events_held.values())
+    assert core.hold_event(dataclasses.replace(ev, seating_time=1.0))
+    core.take_events_due(0.005, 1.0 + 1.5 * tick)  # the clock went back: a new run takes them all
+    assert seen[-1] == (1.0, 'cyl1_intake1') and not any(core.events_held.values())

@@ -164,9 +164,11 @@ def test_a_plant_whose_branch_ends_before_its_models_is_found_back_on_its_rising
     v = eng.ecu.valves['cyl1_intake1']
     d_model = v.hold_points[1].delay
     assert held(d_model, strong)[0] < held(d_model - 20e-6, strong)[0] - 0.3e-3  # the plant falls there
-    eng.run_cycles(10)
+    # an event reaches the closed loop two ticks after its seating (EcuCore.take_events_due), after
+    # the next cycle's OPEN has gone out at 3000 rpm: each correction shows two cycles on
+    eng.run_cycles(20)
     intake = eng.events_of('cyl1_intake1')
-    assert intake[0].peak_lift < 4.5e-3 - 0.4e-3 and intake[1].peak_lift < intake[0].peak_lift
+    assert intake[0].peak_lift < 4.5e-3 - 0.4e-3 and intake[2].peak_lift < intake[0].peak_lift
     assert all(abs(e.peak_lift - 4.5e-3) < 0.02e-3 for e in intake[-3:]), [e.peak_lift for e in intake]
     d = v.hold_points[1].delay
     assert v.hold_cap < d_model and d < v.hold_cap

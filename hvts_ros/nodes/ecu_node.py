@@ -13,8 +13,8 @@ outlasts the crank's wait on a silent plant). Out: <valve_id>/solenoid_command, 
 (status hvts/ecu, <engine>/hvts/ecu outside the root: every second and at once on a fault
 change), ecu_progress (hvts_msgs/EcuProgress, sent only to a crank in lockstep: after each crank
 state acted on and each event taken in, the commands sent and events taken in per valve).
-An event is handed to the core at the first crank state two ticks or more after its
-seating (see _take_events), so that the closed loop learns the same in every hosting. The crank watchdog
+An event is held (EcuCore.hold_event) and handed to the core's closed loop by the core's own
+rule (EcuCore.take_events_due), so that it learns the same in every hosting. The crank watchdog
 and the diagnostics run on a steady clock, so that they fire when the sim time stops.
 gas_load, cylinders and cylinder.<name> (nodes/common.py declare_gas_load, the plants' own) give the
 feed-forward the cylinder gas loads. These and valves_per_cylinder are read-only; every other
@@ -22,7 +22,6 @@ parameter takes effect when set.
 """
 from __future__ import annotations
 
-import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -138,7 +137,8 @@ class EcuNode(Node):
             return
         refused = self.core.crank_states_refused
         try:
-            self._take_events(stamp_to_s(msg.header.stamp))
+            self._faults(self.core.take_events_due(stamp_to_s(msg.header.stamp), None if self.last_stamp is None
+                                                   else stamp_to_s(self.last_stamp)))
             self._emit(self.core.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                           msg.cycle, msg.crank_signal, time.monotonic(),
                                           acceleration=msg.acceleration))
@@ -147,19 +147,6 @@ class EcuNode(Node):
             if self.core.crank_states_refused == refused:
                 self.last_stamp = msg.header.stamp
             self._progress()
-
-    def _take_events(self, t: float):
-        """Hand the core the events an ECU of any hosting has by now: those that seated two
-        clock ticks or more before t. In lockstep the crank sends t only once the ECU has every
-        event of the plants' integration up to the previous tick (EcuProgress), and an event of
-        the integration up to t seats less than one tick before t: the events used at t are
-        then the same in every run, whatever the order of arrival (sorted by seating time)."""
-        if not any(self.core.events_held.values()):
-            return
-        tick = self.core.tick if math.isfinite(self.core.tick) else 0.0
-        new_run = self.last_stamp is not None and t < stamp_to_s(self.last_stamp)
-        cut = math.inf if new_run else t - 2.0 * tick + 1e-12
-        self._faults(self.core.take_events(cut))
 
     def _rail_ids(self) -> list:
         """rail_ids (read-only): the supply rails to follow. Typed here, not by rclpy: an empty
