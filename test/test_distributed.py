@@ -159,6 +159,10 @@ def test_lockstep_lift_over_two_hosts_is_bit_identical_to_one_host(hosts, tmp_pa
 @pytest.mark.graph
 @pytest.mark.slow
 def test_realtime_over_two_hosts_reports_its_verdict(hosts, tmp_path, request):
+    """Real time across the pair: what holds on any load is asserted (every node exits 0, every
+    valve actuates across the link, each plant reports its diagnostics, the state batches cross
+    the veth); the real-time verdict (deadlines, overruns, timing) measures the machine, and
+    performance is not asserted in tests: it is printed, and benchmarks/ measure it."""
     run = _on_two_hosts(hosts, tmp_path, 'realtime', REALTIME_CYCLES)
     rec = read_bag(run['bag'])
     per_valve = {v: sorted(e['cycle'] for e in rec.events if e['valve_id'] == v) for v in IDS}
