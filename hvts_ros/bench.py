@@ -24,13 +24,20 @@ logged at ERROR on stderr, written to summary.json (`verdict`, `verdict_reasons`
 
 CPU: the cores each process used over the run (CPU seconds of all its threads per wall
 second, from /proc), the bench's own (the observer, or every node in process) included,
-in summary.json `cpu_cores` and one printed line.
+in summary.json `cpu_cores` (the total in the printed figures).
+
+Output: by default progress once a second, the per-valve table, the figures and the verdict
+line; --quiet the verdict line only; --json the summary (as summary.json) as one JSON line
+and nothing else on stdout. Errors and a FAIL are said at ERROR on stderr in every case.
+The nodes' logs go to --out/logs (rcl's log file of the bench process for in-process nodes,
+<node>.<n>.log for each node process, beside its generated parameter YAML), not to the
+terminal (--verbose: to both); the figures say how many WARN/ERROR lines they hold.
 
 The output folder is held by one bench at a time (an flock on --out/.hvts_bench.lock;
 a second bench is refused with exit code 2, naming the holder's pid). Every argument
 is checked first (cli.cmd_bench, EngineGraph.check_arguments): a refused one touches
 nothing in --out. The previous
-run's outputs (bag, events.csv, summary.json, plots) are removed before a run, except
+run's outputs (bag, events.csv, summary.json, plots, logs) are removed before a run, except
 a bag that some process still has open (it is recording there: refused, exit 2). The
 ROS domain is --domain-id, else ROS_DOMAIN_ID, else one derived from the pid; the engine
 runs under --namespace (default /: /crank_state, /cyl1_intake1/state, ...; /engine_a:
@@ -68,6 +75,7 @@ from .analysis import (ActuationTally, Recording, analyze_bag, event_rows, json_
                        write_csv)
 
 LOCK_NAME = '.hvts_bench.lock'
+LOG_DIR = 'logs'  # under --out: the nodes' logs (rcl's log file of the bench process, one file per node process)
 # what a run writes into --out besides the bag (removed before the next run)
 OUTPUT_FILES = ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png',
                 'rail.png')
@@ -262,17 +270,18 @@ def _open_by(path: Path) -> list[int]:
     return pids
 
 
-def _clear_outputs(out: Path, bag: Path):
+def _clear_outputs(out: Path, bag: Path, say=print):
     old_bag = out / 'bag'
     if old_bag.exists():
         pids = _open_by(old_bag)
         if pids:
             raise BenchError(f"bag '{old_bag}' is being written by process(es) {pids}: allowed an --out "
                              'whose bag no process is recording')
-        print(f'[bench] removing the previous bag {old_bag}', flush=True)
+        say(f'[bench] removing the previous bag {old_bag}')
         shutil.rmtree(old_bag)
     for name in OUTPUT_FILES:
         (out / name).unlink(missing_ok=True)
+    shutil.rmtree(out / LOG_DIR, ignore_errors=True)
 
 
 def check_speed(rpm: float, params_file=None) -> None:
@@ -295,6 +304,25 @@ def check_speed(rpm: float, params_file=None) -> None:
                              f'at {rpm:g} rpm the {kind} valve reaches {peak * 1e3:.3f} of its {params.valve_stroke * 1e3:g} '
                              'mm stroke before its CLOSE acts, and its closing timing cannot be met; a later '
                              'closing angle or a partial lift in the timing map (--params) lets it')
+
+
+def _log_warnings(folder: Path) -> int:
+    """WARN, ERROR and FATAL lines in the node logs under folder (rcl's console format)."""
+    n = 0
+    for f in sorted(folder.glob('*.log')) if folder.is_dir() else []:
+        try:
+            text = f.read_text(errors='replace')
+        except OSError:
+            continue
+        n += sum(1 for line in text.splitlines() if line.startswith(('[WARN]', '[ERROR]', '[FATAL]')))
+    return n
+
+
+def _printer(args):
+    """print() for the progress and the table: nothing with --quiet or --json."""
+    if getattr(args, 'quiet', False) or getattr(args, 'json', False):
+        return lambda *a, **k: None
+    return lambda *a, **k: print(*a, **k, flush=True)
 
 
 def run_bench(args) -> int:
@@ -321,14 +349,17 @@ def run_bench(args) -> int:
     try:
         from .jit import compile_first
         try:  # (in LLVM no signal handler runs: a child compiles while this process waits for it)
-            compile_first(say=lambda line: print(line.replace('[hvts]', '[bench]', 1), flush=True))
+            # (on stderr with --quiet and --json: stdout holds the verdict or the JSON only)
+            quiet = getattr(args, 'quiet', False) or getattr(args, 'json', False)
+            compile_first(say=lambda line: print(line.replace('[hvts]', '[bench]', 1), flush=True,
+                                                 file=sys.stderr if quiet else sys.stdout))
         except KeyboardInterrupt:
             print('[bench] stopped by SIGINT while compiling the numba kernels: nothing ran (the next run '
                   'compiles again)', file=sys.stderr, flush=True)
             return 130
         check_speed(args.rpm, args.params)  # (ParameterError: nothing in --out touched yet)
         try:
-            _clear_outputs(out, bag)
+            _clear_outputs(out, bag, say=_printer(args))
         except BenchError as exc:
             print(f'hvts: error: {exc}', file=sys.stderr)
             return 2
@@ -341,13 +372,13 @@ def run_bench(args) -> int:
 def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     from .live import live_view
     t0 = time.monotonic()
+    show = _printer(args)
 
     def progress(g):
         c = g.obs.crank
         rpm = c.speed * 60 / (2 * math.pi) if c else 0.0
-        print(f'[bench] sim {g.sim_time():7.3f} s  cycle {g.cycles():4d}/{args.cycles}  '
-              f'{rpm:6.0f} rpm  events {g.obs.n_events:5d}  wall {time.monotonic() - t0:6.1f} s',
-              flush=True)
+        show(f'[bench] sim {g.sim_time():7.3f} s  cycle {g.cycles():4d}/{args.cycles}  '
+             f'{rpm:6.0f} rpm  events {g.obs.n_events:5d}  wall {time.monotonic() - t0:6.1f} s')
 
     g = None
     try:
@@ -361,13 +392,14 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          handle_signals=True, exclusive_domain=True,
                          # with a bag the table comes from it: keep only the newest events
                          max_events=None if bag is None else 1000,
-                         joint_states=args.live) as g, live_view(g, args):
+                         joint_states=args.live, log_dir=out / LOG_DIR,
+                         console_logs=True if getattr(args, 'verbose', False) else False) as g, live_view(g, args):
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
             rails = f'{len(g.rails)} supply rail(s)' if g.rails else 'a supply of its own per valve'
-            print(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '
+            show(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '
                   f'{hosting}, {rails}, ROS domain {g.domain_id}, namespace {g.namespace}; '
-                  + (f'recording into {bag}' if bag else 'not recording'), flush=True)
+                 + (f'recording into {bag}' if bag else 'not recording'))
             # the real-time factor counts from the clock's start: the start gate holds t = 0 until
             # every node is there (seconds, with one process per node), which is not the engine's pace
             from .nodes.common import quiet_garbage_collector
@@ -418,7 +450,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         return 2
     except (RuntimeError, TimeoutError) as exc:  # a node process died, the graph stalled
         print(f'[bench] ERROR: verdict FAIL: {exc}', file=sys.stderr, flush=True)
-        print('verdict: FAIL', flush=True)
+        if getattr(args, 'json', False):
+            print(json.dumps({'verdict': 'FAIL', 'verdict_reasons': [str(exc)]}), flush=True)
+        else:
+            print('verdict: FAIL', flush=True)
         return 1
     missed = sum(s.missed_deadlines for s in status.values())
     behind = sorted(((lag, vid) for vid, lag in at_end.items()), reverse=True)
@@ -477,7 +512,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
         crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
-        actuations_counted_from=counted_from,
+        actuations_counted_from=counted_from, node_log_warnings=_log_warnings(out / LOG_DIR),
         recorder_lost=g.recorder_lost, recorder_failure=g.recorder_failure, bag_error=bag_error,
         stray_crank_publishers=g.stray_cranks,
         output_error=output_error[0] if output_error else None,
@@ -501,31 +536,44 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     if output_error and summary['output_error'] is None:  # summary.json was the first output that failed
         summary['output_error'] = output_error[0]
         passed, reasons = verdict(summary, rows, limits)
+    if getattr(args, 'json', False):
+        print(json.dumps(json_safe(summary)), flush=True)
+    else:
+        _print_table(_printer(args), summary, rows, bag, out, output_error)
+    if passed:
+        if not getattr(args, 'json', False):
+            print('verdict: PASS', flush=True)
+        return 0
+    print(f'[bench] ERROR: verdict FAIL: {"; ".join(reasons)}', file=sys.stderr, flush=True)
+    if not getattr(args, 'json', False):
+        print(f'verdict: FAIL: {"; ".join(reasons)}', flush=True)
+    return 1
+
+
+def _print_table(show, summary: dict, rows: list[dict], bag, out: Path, output_error: list) -> None:
+    """The per-valve table (each valve's last actuation) and the run's figures, through show()."""
     last = {}
     for r in rows:
         last[r['valve_id']] = r
-    print(f'\n{"valve":16s} {"open cmd":>9s} {"open act":>9s} {"close cmd":>9s} {"close act":>9s} '
-          f'{"peak mm":>8s} {"seat m/s":>8s}   (deg CA, last cycle)')
+    show(f'\n{"valve":16s} {"open cmd":>9s} {"open act":>9s} {"close cmd":>9s} {"close act":>9s} '
+         f'{"peak mm":>8s} {"seat m/s":>8s}   (deg CA, last cycle)')
     for vid in sorted(last):
         r = last[vid]
-        print(f'{vid:16s} {r["commanded_opening_deg"]:9.2f} {r["actual_opening_deg"]:9.2f} '
-              f'{r["commanded_closing_deg"]:9.2f} {r["actual_closing_deg"]:9.2f} '
-              f'{r["peak_lift_m"] * 1e3:8.3f} {r["seating_velocity_m_s"]:8.3f}')
+        show(f'{vid:16s} {r["commanded_opening_deg"]:9.2f} {r["actual_opening_deg"]:9.2f} '
+             f'{r["commanded_closing_deg"]:9.2f} {r["actual_closing_deg"]:9.2f} '
+             f'{r["peak_lift_m"] * 1e3:8.3f} {r["seating_velocity_m_s"]:8.3f}')
     w = summary.get('worst_timing_error_deg')
-    print(f'\nreal-time factor {summary["real_time_factor"]:.3f}  missed deadlines {missed}  '
-          f'crank overruns {"n/a" if overruns is None else overruns}  '
-          f'actuations {actuations} of {expected}  worst timing error (cycle >= {summary["adapted_from_cycle"]}) '
-          f'{"n/a" if w is None else f"{w:.3f}"} deg')
-    print(f'CPU [cores] over the run: total {summary["cpu_cores_total"]:.2f}; '
-          + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items()))
+    overruns = summary.get('crank_overruns')
+    rtf = summary.get('real_time_factor')
+    show(f'\nreal-time factor {"n/a" if rtf is None else f"{rtf:.3f}"}  missed deadlines '
+         f'{summary["missed_deadlines"]}  crank overruns {"n/a" if overruns is None else overruns}  '
+         f'CPU {summary["cpu_cores_total"]:.2f} cores (per process: summary.json cpu_cores)')
+    show(f'actuations {summary["actuations"]} of {summary["actuations_expected"]} (one per valve in each '
+         f'complete cycle 1..{summary["cycles"] - 2}; {summary["events_observed"]} events in all cycles)  '
+         f'worst timing error (cycle >= {summary["adapted_from_cycle"]}) {"n/a" if w is None else f"{w:.3f}"} deg')
     if bag is not None:
-        print(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
-              f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
-              f'bag {bag}; ' + ('outputs not all written (above)' if output_error else f'tables and plots in {out}'))
-    print(json.dumps(json_safe(summary)))
-    if passed:
-        print('verdict: PASS', flush=True)
-        return 0
-    print(f'[bench] ERROR: verdict FAIL: {"; ".join(reasons)}', file=sys.stderr, flush=True)
-    print(f'verdict: FAIL: {"; ".join(reasons)}', flush=True)
-    return 1
+        show(f'samples recorded {summary["samples_recorded"]} of {summary["samples_expected"]} '
+             f'published (from the batches\' sample numbers), {summary["batch_gaps"]} gaps; '
+             f'bag {bag}; ' + ('outputs not all written (above)' if output_error else f'tables and plots in {out}'))
+    show(f'node logs in {out / LOG_DIR}' + (f' ({summary["node_log_warnings"]} WARN/ERROR lines)'
+                                            if summary.get('node_log_warnings') else ''))

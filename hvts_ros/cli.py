@@ -293,6 +293,13 @@ def build_parser() -> argparse.ArgumentParser:
                    'Foxglove WebSocket server in the bench process (docs/live_view.md)')
     b.add_argument('--live-host', default='127.0.0.1', help='--live: address the server listens on')
     b.add_argument('--live-port', type=int, default=8765, help='--live: its TCP port (0: a free port)')
+    o = b.add_argument_group('output (default: progress, the per-valve table, the figures, the verdict)')
+    shown = o.add_mutually_exclusive_group()
+    shown.add_argument('--quiet', action='store_true', help='print the verdict line only')
+    shown.add_argument('--json', action='store_true', help='print the summary (summary.json) as one JSON line '
+                       'instead of the table (nothing else on stdout)')
+    o.add_argument('--verbose', action='store_true', help="the nodes' log on stderr too (it is always in "
+                   '--out/logs)')
     v = b.add_argument_group('verdict thresholds (FAIL, exit code 1, when one is exceeded)')
     v.add_argument('--max-missed', type=int, default=0,
                    help='missed command deadlines, summed over the plants')

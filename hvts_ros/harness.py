@@ -95,7 +95,12 @@ per cycle and the worst timing error, which the bench judges by when the bag is 
 
 Each process's stderr (its ROS log) goes to a file in log_dir (a pipe that
 nobody reads would block a chatty node once full); the tail is shown when a
-process dies unexpectedly.
+process dies unexpectedly. log_dir=None: a temporary folder, removed on close (kept with
+HVTS_KEEP_LOGS=1); log_dir=PATH: that folder, kept, which also holds rcl's log file of this
+process (ROS_LOG_DIR: the in-process nodes' log). console_logs: None (default) the
+in-process nodes log on stderr as rclpy does, node processes into their files only; False
+nothing on stderr (--disable-stdout-logs: what `hvts bench` does unless --verbose); True
+node processes' logs on stderr too (copied from a pipe by a thread).
 """
 from __future__ import annotations
 
@@ -141,6 +146,20 @@ class Interrupted(Exception):
 
 class DomainBusy(RuntimeError):
     """Another engine publishes crank_state in this engine namespace on the domain."""
+
+
+def _tee(pipe, log):
+    """Copy a node process's stderr into its log file and onto this process's stderr, line by
+    line, until the process closes it."""
+    with pipe, log:
+        for line in iter(pipe.readline, b''):
+            log.write(line)
+            log.flush()
+            try:
+                sys.stderr.buffer.write(line)
+                sys.stderr.flush()
+            except (OSError, ValueError, AttributeError):
+                pass
 
 
 def default_domain_id() -> int:
@@ -199,7 +218,8 @@ class EngineGraph:
                  real_time_factor=1.0, keep_samples=False, params_file=None, record=None,
                  crank_params=None, ecu_params=None, plants_per_process=1, handle_signals=False,
                  recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None, joint_states=False,
-                 exclusive_domain=False, namespace='/', rail='none', rail_params=None, gas_load=None):
+                 exclusive_domain=False, namespace='/', rail='none', rail_params=None, gas_load=None,
+                 log_dir=None, console_logs=None):
         self.ids = valve_ids(cylinders, valves_per_cylinder)
         self.namespace = ns = engine_namespace(namespace)
         self.rails = self._rails(rail, rail_params, processes, plants_per_process, params_file)
@@ -207,7 +227,13 @@ class EngineGraph:
         self._check_plants_per_process(plants_per_process)
         self.plants_per_process = plants_per_process
         self.procs: list[subprocess.Popen] = []
-        self.log_dir = None  # stderr of each node process (removed on close unless HVTS_KEEP_LOGS)
+        # stderr of each node process: a temporary folder removed on close unless HVTS_KEEP_LOGS,
+        # or log_dir, kept
+        self.keep_log_dir = log_dir is not None
+        self.log_dir = None
+        if log_dir is not None:
+            os.makedirs(log_dir, exist_ok=True)
+            self.log_dir = str(log_dir)
         self.nodes = []
         self.obs = Observed()
         if max_events is not None:  # a long run: the newest events only (the bag has them all)
@@ -228,7 +254,13 @@ class EngineGraph:
         from .dds import use_profiles
         use_profiles()  # this process's participants (before its first), and every node process's
         self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=self.domain_id)
+        ros_args = []
+        if log_dir is not None:  # rcl's log file of this process (its in-process nodes) there too
+            os.environ['ROS_LOG_DIR'] = self.log_dir
+        self.console_logs = console_logs
+        if console_logs is False:
+            ros_args = ['--ros-args', '--disable-stdout-logs']
+        rclpy.init(context=self.ctx, domain_id=self.domain_id, args=ros_args or None)
         self.executor = make_executor(self.ctx)
         self.record = str(record) if record else None
         if not (ecu in ('hvts', None) or callable(ecu) or
@@ -618,6 +650,8 @@ class EngineGraph:
         with open(gen, 'w') as f:
             yaml.safe_dump(sections, f)
         cmd += ['--params-file', gen]
+        if self.keep_log_dir:  # (its stderr file beside is its log: no second one from rcl, ROS_LOG_DIR)
+            cmd += ['--disable-external-lib-logs']
         if node_ns != '/':
             cmd += ['-r', f'__ns:={node_ns}']
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
@@ -627,9 +661,13 @@ class EngineGraph:
         # nodes in order), in the harness's session: the kernel's autogroup scheduling weighs
         # one session against another, so only inside one session do the nodes' nice values
         # (the crank's -10, niceness below) rank them
-        p = subprocess.Popen(cmd, env=env, process_group=0, stdout=subprocess.DEVNULL, stderr=log,
+        p = subprocess.Popen(cmd, env=env, process_group=0, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE if self.console_logs else log,
                              preexec_fn=die_with_parent(os.getpid(), niceness))
-        log.close()  # the child has its own copy
+        if self.console_logs:  # its log into the file and onto this process's stderr
+            threading.Thread(target=_tee, args=(p.stderr, log), daemon=True).start()
+        else:
+            log.close()  # the child has its own copy
         p.hvts_log = log.name
         p.hvts_exe = exe
         p.hvts_ns = ns
@@ -763,7 +801,7 @@ class EngineGraph:
         self.nodes = []
         self.executor.shutdown()
         self.ctx.try_shutdown()
-        if self.log_dir is not None and not os.environ.get('HVTS_KEEP_LOGS'):
+        if self.log_dir is not None and not self.keep_log_dir and not os.environ.get('HVTS_KEEP_LOGS'):
             shutil.rmtree(self.log_dir, ignore_errors=True)
 
     def __enter__(self):

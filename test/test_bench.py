@@ -41,6 +41,31 @@ def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_clear
     # --no-record leaves no older bag or plots beside the new tables
     assert not (out / 'bag').exists() and not (out / 'lift_vs_crank_angle.png').exists()
     assert (out / 'events.csv').stat().st_size > 0
+    # the default output: progress, the table, the figures, the verdict; no JSON line, no CPU
+    # line per process, no node log on the terminal (it is in --out/logs)
+    assert not any(line.startswith('{') for line in lines) and 'CPU [cores]' not in p.stdout, p.stdout
+    assert any(line.startswith('cyl1_intake1 ') for line in lines), p.stdout  # the table's row
+    figures = next(line for line in lines if line.startswith('actuations 4 of 4'))
+    assert 'complete cycle 1..2' in figures and 'events in all cycles' in figures, figures
+    assert '[INFO]' not in p.stderr and '[INFO]' not in p.stdout, p.stderr
+    logs = ''.join(f.read_text() for f in (out / 'logs').glob('*.log'))
+    assert 'cyl1_intake1: plant ready' in logs and '[crank_node]: start gate open' in logs, logs
+
+
+@pytest.mark.parametrize('shown', ['--quiet', '--json'])
+def test_quiet_prints_the_verdict_only_and_json_the_summary_only(domain_id, tmp_path, shown):
+    """--quiet: stdout is the verdict line; --json: stdout is the summary (summary.json's) as one
+    JSON line. Node processes' logs go to --out/logs, not the terminal."""
+    out = tmp_path / 'out'
+    p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 3, '--no-record', '--processes',
+              '--out', out, '--domain-id', domain_id, shown)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    if shown == '--quiet':
+        assert p.stdout == 'verdict: PASS\n', p.stdout
+    else:
+        assert json.loads(p.stdout) == json.loads((out / 'summary.json').read_text()), p.stdout
+    assert '[INFO]' not in p.stderr, p.stderr
+    assert 'start gate open' in ''.join(f.read_text() for f in (out / 'logs').glob('crank_node.*.log'))
 
 
 def test_a_run_that_falls_behind_fails_loudly(domain_id, tmp_path):
