@@ -13,6 +13,9 @@ from pathlib import Path
 
 from .model.params import ParameterError, ValveParams
 
+# --domain-id of bench and view: the ids whose DDS ports are not ephemeral UDP ports on Linux
+DOMAIN_IDS = (0, 101)
+
 
 def _load_params(args) -> ValveParams:
     base = ValveParams.from_yaml(args.params) if getattr(args, 'params', None) else ValveParams()
@@ -94,7 +97,7 @@ def cmd_bench(args) -> int:
                                 ('--max-overruns', args.max_overruns, 0, 10**9),
                                 ('--max-timing-error', args.max_timing_error, 0.0, 720.0),
                                 ('--min-rtf', args.min_rtf, 0.0, 1.0),
-                                ('--domain-id', 0 if args.domain_id is None else args.domain_id, 0, 101),
+                                ('--domain-id', 0 if args.domain_id is None else args.domain_id, *DOMAIN_IDS),
                                 ('--live-port', args.live_port, 0, 65535)):
         if not (lo <= value <= hi):  # (NaN fails every comparison)
             raise ParameterError(name, value, f'[{lo}, {hi}]')
@@ -194,8 +197,13 @@ def cmd_view(args) -> int:
         return 2
     if not 0 <= args.port <= 65535:
         raise ParameterError('--port', args.port, 'an integer in [0, 65535] (0: a free port)')
-    if not 1 <= args.cylinders <= 16:
+    if args.domain_id is not None and not DOMAIN_IDS[0] <= args.domain_id <= DOMAIN_IDS[1]:
+        raise ParameterError('--domain-id', args.domain_id, f'[{DOMAIN_IDS[0]}, {DOMAIN_IDS[1]}]')
+    if args.cylinders is not None and not 1 <= args.cylinders <= 16:
         raise ParameterError('--cylinders', args.cylinders, '[1, 16]')
+    if args.valves_per_cylinder is not None and args.cylinders is None:
+        raise ParameterError('--valves-per-cylinder', args.valves_per_cylinder, 'only with --cylinders (without '
+                             "both the engine's valves are found on the graph)")
     from .live import run_view
     return run_view(args)
 
@@ -285,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--no-record', action='store_true',
                    help='no bag and no plots: the table and summary come from the observed events')
     b.add_argument('--domain-id', type=int, default=None,
-                   help='ROS domain id in [0, 101]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
+                   help=f'ROS domain id in [{DOMAIN_IDS[0]}, {DOMAIN_IDS[1]}]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
     b.add_argument('--namespace', default='/',
                    help='engine namespace of every node and topic (e.g. /engine_a: /engine_a/crank_state, '
                    '/engine_a/cyl1_intake1/state); engines in different namespaces share a domain')
@@ -329,16 +337,18 @@ def build_parser() -> argparse.ArgumentParser:
     lv = sub.add_parser('view', help='live view of a running engine in Foxglove: a Foxglove WebSocket server '
                         'relaying joint_states and crank_state (docs/live_view.md)', formatter_class=fmt)
     lv.add_argument('--domain-id', type=int, default=None,
-                    help='ROS domain id of the engine; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
+                    help=f'ROS domain id of the engine, in [{DOMAIN_IDS[0]}, {DOMAIN_IDS[1]}]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
     lv.add_argument('--namespace', default='/', help='engine namespace')
     lv.add_argument('--host', default='127.0.0.1', help='address the server listens on')
     lv.add_argument('--port', type=int, default=8765, help='TCP port (0: a free port, printed)')
     lv.add_argument('--joint-states', choices=['auto', 'yes', 'no'], default='auto',
                     help='compute joint_states in this process: auto = when nothing publishes them after --wait')
     lv.add_argument('--wait', type=float, default=2.0, help='discovery time before that decision [s]')
-    lv.add_argument('--cylinders', type=int, default=4, help='the engine\'s cylinders (for computed joint states)')
-    lv.add_argument('--valves-per-cylinder', type=int, default=4, choices=[2, 4],
-                    help='its valves per cylinder (for computed joint states)')
+    lv.add_argument('--cylinders', type=int, default=None,
+                    help="the engine's cylinders, for computed joint states (default: the valves whose state "
+                    'topics are on the graph)')
+    lv.add_argument('--valves-per-cylinder', type=int, default=None, choices=[2, 4],
+                    help='with --cylinders: its valves per cylinder (default 4)')
     lv.set_defaults(func=cmd_view)
 
     a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag', formatter_class=fmt)

@@ -52,6 +52,23 @@ def parse_valve_id(valve_id: str, name: str = 'valve_id') -> tuple[int, str, int
     return int(m[1]), m[2], int(m[3])
 
 
+def valves_in_graph(topic_names_and_types, ns: str = '/') -> list[str]:
+    """The valve ids of the engine in namespace ns that a graph holds, in valve_ids() order:
+    those of every topic <ns>/<valve_id>/state of type hvts_msgs/msg/ValveState in
+    topic_names_and_types (what rclpy's Node.get_topic_names_and_types() returns: (name,
+    [type, ...]) pairs); other topics, other namespaces and malformed ids are left out."""
+    prefix = '/' + ns.strip('/') + '/' if ns.strip('/') else '/'
+    found = set()
+    for name, types in topic_names_and_types:
+        if 'hvts_msgs/msg/ValveState' not in types or not name.startswith(prefix) or not name.endswith('/state'):
+            continue
+        vid = name[len(prefix):-len('/state')]
+        m = _VALVE_ID.fullmatch(vid)
+        if m and int(m[1]) <= MAX_CYLINDERS and int(m[3]) <= MAX_PER_KIND:
+            found.add((int(m[1]), m[2] != 'intake', int(m[3]), vid))
+    return [vid for *_, vid in sorted(found)]
+
+
 def wrap(angle: float) -> float:
     return angle % CYCLE
 

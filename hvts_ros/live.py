@@ -129,6 +129,7 @@ def run_view(args) -> int:
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
+    from .engine import valve_ids, valves_in_graph
     from .harness import default_domain_id
     from .nodes.common import make_executor
     from .schema import engine_namespace
@@ -150,18 +151,30 @@ def run_view(args) -> int:
         print(f'[view] ROS domain {domain}, namespace {node.get_namespace()}; {view.banner()}', flush=True)
         topic = node.resolve_topic_name(JOINT_STATES_TOPIC)
         compute_at = time.monotonic() + args.wait  # discovery of the engine's publishers
+        given = None if args.cylinders is None else valve_ids(args.cylinders, args.valves_per_cylinder or 4)
+        seen, said = None, False
         while not stop:
             executor.spin_once(timeout_sec=0.1)
             if joint_states is None and args.joint_states != 'no' and time.monotonic() > compute_at \
                     and (args.joint_states == 'yes' or node.count_publishers(topic) == 0):
+                ids = given
+                if ids is None:  # the engine's valves, from its plants' state topics
+                    found = valves_in_graph(node.get_topic_names_and_types(), ns)
+                    ids, seen = (found if found and found == seen else None), found
+                    if ids is None:
+                        if not found and not said:
+                            said = True
+                            print(f'[view] no valve state topic under {node.get_namespace()} yet: waiting for '
+                                  "the engine's plants", flush=True)
+                        compute_at = time.monotonic() + 0.5  # (a set that holds still for 0.5 s)
+                        continue
                 from .nodes.joint_state_node import JointStateNode
                 joint_states = JointStateNode(context=ctx, namespace=ns, parameter_overrides=[
-                    Parameter('cylinders', value=args.cylinders),
-                    Parameter('valves_per_cylinder', value=args.valves_per_cylinder)])
+                    Parameter('valve_ids', value=list(ids))])
                 executor.add_node(joint_states)
                 why = f'nothing publishes {topic}' if args.joint_states == 'auto' else '--joint-states yes'
-                print(f'[view] {why}: joint states of {len(joint_states.core.valve_ids)} valves computed here',
-                      flush=True)
+                print(f'[view] {why}: joint states of {len(ids)} valves computed here ('
+                      + ('--cylinders' if given else 'found on the graph') + f': {", ".join(ids)})', flush=True)
     finally:
         if view is not None:
             view.close()

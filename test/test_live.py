@@ -96,9 +96,11 @@ def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol(
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
     from websockets.sync.client import connect
-    with EngineGraph(cylinders=1, rpm=3000.0) as g:  # no joint_state_node: hvts view computes them
+    # no joint_state_node: hvts view computes them, for the valves it finds on the graph (no
+    # --cylinders: it computed 16 valves beside this 2-valve engine, 14 of them NaN)
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000.0) as g:
         view = subprocess.Popen([sys.executable, '-m', 'hvts_ros.cli', 'view', '--domain-id', str(g.domain_id),
-                                 '--port', '0', '--cylinders', '1', '--wait', '1.0'],
+                                 '--port', '0', '--wait', '1.0'],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 env=dict(os.environ, PYTHONUNBUFFERED='1'))
         try:
@@ -143,7 +145,8 @@ def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol(
         op, sub, ts = struct.unpack_from('<BIQ', data)
         assert (op, sub) == (0x01, 7)  # messageData of our subscription
         m = deserialize_message(data[13:], JointState)
-        assert list(m.name) == [CRANK_JOINT, *valve_ids(1, 4)]
+        assert list(m.name) == [CRANK_JOINT, 'cyl1_intake1', 'cyl1_exhaust1']
+        assert not any(math.isnan(x) for x in m.position)
         assert ts == ns_of(m.header.stamp)  # log time = sim time of the tick
         assert last is None or ts > last
         last = ts
@@ -175,3 +178,24 @@ def test_hvts_view_on_a_taken_port_is_one_error_line_and_exit_code_2(domain_id):
         taken.stop()
     assert p.returncode == 2, p.stderr
     assert f"parameter '--port' = {port} is invalid" in p.stderr and 'Traceback' not in p.stderr
+
+
+@pytest.mark.unit
+def test_the_engines_valves_are_the_state_topics_of_its_namespace_in_engine_order():
+    from hvts_ros.engine import valves_in_graph
+    vs = ['hvts_msgs/msg/ValveState']
+    topics = [('/cyl2_exhaust1/state', vs), ('/cyl1_exhaust1/state', vs), ('/cyl1_intake1/state', vs),
+              ('/cyl1_intake1/state_x', vs), ('/cyl1_intake1/solenoid_command', ['hvts_msgs/msg/SolenoidCommand']),
+              ('/cyl3_intake1/state', ['std_msgs/msg/String']), ('/engine_b/cyl4_intake1/state', vs),
+              ('/cyl17_intake1/state', vs), ('/cyl1_intake3/state', vs), ('/crank_state', ['hvts_msgs/msg/CrankState'])]
+    assert valves_in_graph(topics) == ['cyl1_intake1', 'cyl1_exhaust1', 'cyl2_exhaust1']
+    assert valves_in_graph(topics, '/engine_b') == ['cyl4_intake1']
+    assert valves_in_graph(topics, '/engine_c') == []
+
+
+@pytest.mark.parametrize('command', ['view', 'bench'])
+def test_view_and_bench_bound_the_domain_id_alike(command):
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', command, '--domain-id', '200'],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "parameter '--domain-id' = 200 is invalid: allowed [0, 101]" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr

@@ -11,8 +11,8 @@ PlotJuggler plot without plugins. Names are relative, in the engine namespace.
     ros2 run hvts_ros joint_state_node --ros-args -p cylinders:=1
 
 It only listens: no start gate and no lockstep handshake wait for it. Parameters
-(read-only): cylinders, valves_per_cylinder (which valves, engine.valve_ids order) and
-max_lag (how long a silent valve may hold the ticks). A tick emitted without some valve's
+(read-only): valve_ids (the valves, in that order), else cylinders and valves_per_cylinder
+(engine.valve_ids order), and max_lag (how long a silent valve may hold the ticks). A tick emitted without some valve's
 sample is logged at WARN (throttled), naming the valves.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ from hvts_msgs.msg import CrankState, ValveState
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from ..engine import valve_ids
+from ..engine import parse_valve_id, valve_ids
 from ..joint_states import VALVE_STATE_LAYOUT, JointStateCore, valve_state_samples
 from ..model.params import ParameterError
 from ..schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC, state_topic
@@ -43,7 +43,17 @@ class JointStateNode(Node):
             raise ParameterError('valves_per_cylinder', vpc, '2 (1 intake + 1 exhaust) or 4 (2 + 2)')
         max_lag = declare(self, 'max_lag', 0.5, 'sim time a tick waits for a silent valve before it is '
                           'published with NaN for that valve', 0.0, 10.0, 's', read_only=True)
-        self.core = JointStateCore(valve_ids(n_cyl, vpc), max_lag)
+        from rcl_interfaces.msg import ParameterDescriptor
+        from rclpy.parameter import Parameter
+        given = self.declare_parameter('valve_ids', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description='the valves, in this order (read-only: set at start); unset: those of cylinders and '
+                        'valves_per_cylinder', read_only=True)).value
+        ids = list(given) if given else valve_ids(n_cyl, vpc)
+        for vid in ids:
+            parse_valve_id(vid, 'valve_ids')
+        if len(set(ids)) != len(ids):
+            raise ParameterError('valve_ids', ids, 'distinct valve ids')
+        self.core = JointStateCore(ids, max_lag)
         self._throttle = LogThrottle()
         self.pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, RELIABLE)
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
