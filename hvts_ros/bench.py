@@ -377,7 +377,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     def progress(g):
         c = g.obs.crank
         rpm = c.speed * 60 / (2 * math.pi) if c else 0.0
-        show(f'[bench] sim {g.sim_time():7.3f} s  cycle {g.cycles():4d}/{args.cycles}  '
+        show(f'[bench] sim {g.sim_time():7.3f} s  cycle {g.cycles():4d}/{args.cycles or "-"}  '
              f'{rpm:6.0f} rpm  events {g.obs.n_events:5d}  wall {time.monotonic() - t0:6.1f} s')
 
     g = None
@@ -391,14 +391,16 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                          crank_params={'stop_after_cycles': args.cycles},
                          handle_signals=True, exclusive_domain=True,
                          # with a bag the table comes from it: keep only the newest events
-                         max_events=None if bag is None else 1000,
+                         # (a run until Ctrl-C: the newest only, in bounded memory)
+                         max_events=None if bag is None and args.cycles else 1000,
                          joint_states=args.live, log_dir=out / LOG_DIR,
                          console_logs=True if getattr(args, 'verbose', False) else False) as g, live_view(g, args):
             hosting = ('one process' if not args.processes else 'one process per node'
                        if g.plants_per_process == 1 else f'{g.plants_per_process} plants per process')
             rails = f'{len(g.rails)} supply rail(s)' if g.rails else 'a supply of its own per valve'
-            show(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, {args.cycles} cycles, '
-                  f'{hosting}, {rails}, ROS domain {g.domain_id}, namespace {g.namespace}; '
+            show(f'[bench] {len(g.ids)} valves, {args.mode}, {args.rpm:.0f} rpm, '
+                 + (f'{args.cycles} cycles, ' if args.cycles else 'until Ctrl-C, ')
+                 + f'{hosting}, {rails}, ROS domain {g.domain_id}, namespace {g.namespace}; '
                  + (f'recording into {bag}' if bag else 'not recording'))
             # the real-time factor counts from the clock's start: the start gate holds t = 0 until
             # every node is there (seconds, with one process per node), which is not the engine's pace
@@ -414,6 +416,8 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                     pass
             t_start, s_start = time.monotonic(), g.sim_time()
             cpu0 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
+            if not args.cycles:  # --live without --cycles: until SIGINT/SIGTERM (Interrupted, below)
+                g.wait_for(lambda: False, timeout=math.inf, progress=progress)
             g.run_cycles(args.cycles, timeout=3600.0, progress=progress)
             wall = time.monotonic() - t_start
             cpu1 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
@@ -439,6 +443,11 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                 d = g.diagnostic('hvts/crank_node')
                 overruns = int(d[2]['overruns']) if d and 'overruns' in d[2] else None
     except Interrupted as exc:
+        if not args.cycles and g is not None:  # a live run's end
+            print(f'[bench] {exc}: live run ended at sim time {g.sim_time():.3f} s, cycle {g.cycles()}; graph '
+                  'stopped' + (f', bag {bag} closed (complete; `hvts analyze {bag}` reads it)'
+                               if bag and bag.exists() else ''), file=sys.stderr, flush=True)
+            return 0
         where = (f'at sim time {g.sim_time():.3f} s, cycle {g.cycles()} of {args.cycles}' if g is not None
                  else 'before the clock started')
         print(f'[bench] {exc} {where}: graph stopped'

@@ -89,8 +89,12 @@ def cmd_simulate(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
+    if args.cycles is None:  # a live run goes on until Ctrl-C (0: the crank never stops by itself)
+        args.cycles = 0 if args.live else 10
+    elif args.cycles == 0:
+        raise ParameterError('--cycles', 0, '[3, 1000000]; for a run until Ctrl-C give --live without --cycles')
     # (--cycles: the verdict checks the complete cycles 1 .. cycles-2, one at least)
-    for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles, 3, 10**6),
+    for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles or 3, 3, 10**6),
                                 ('--rpm', args.rpm, 100.0, 9000.0),
                                 ('--real-time-factor', args.real_time_factor, 1e-3, 100.0),
                                 ('--max-missed', args.max_missed, 0, 10**9),
@@ -267,7 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm], in [100, 9000] and no faster '
                    'than the timing map can be met at (every fully opened valve reaching its stroke before its '
                    'CLOSE acts: 7690 rpm with the defaults)')
-    b.add_argument('--cycles', type=int, default=10, help='engine cycles to run (720 deg CA each)')
+    b.add_argument('--cycles', type=int, default=None, help='engine cycles to run (720 deg CA each), in [3, '
+                   '1000000] (default: 10; with --live: until Ctrl-C, which then ends the run with exit code 0, '
+                   'the bag closed complete and not analysed: `hvts analyze` reads it)')
     b.add_argument('--mode', choices=['realtime', 'lockstep'], default='lockstep',
                    help='lockstep: the clock waits for every plant (deterministic); realtime: paced by the '
                    'wall clock')

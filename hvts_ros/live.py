@@ -117,7 +117,8 @@ def live_view(g, args):
     if not getattr(args, 'live', False):
         return contextlib.nullcontext()
     view = LiveView(g.observer, host=args.live_host, port=args.live_port, option='--live-port')
-    print(f'[bench] {view.banner()}', flush=True)
+    quiet = getattr(args, 'quiet', False) or getattr(args, 'json', False)  # (stdout: the verdict or JSON only)
+    print(f'[bench] {view.banner()}', flush=True, file=sys.stderr if quiet else sys.stdout)
     return view
 
 

@@ -199,3 +199,32 @@ def test_view_and_bench_bound_the_domain_id_alike(command):
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "parameter '--domain-id' = 200 is invalid: allowed [0, 101]" in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_a_live_bench_without_cycles_runs_until_ctrl_c(domain_id, tmp_path):
+    """--live without --cycles: the engine runs on (it stopped after the default 10 cycles,
+    about a second after the clock started, before a viewer could connect) until SIGINT,
+    which ends the run with exit code 0."""
+    p = subprocess.Popen([sys.executable, '-m', 'hvts_ros.cli', 'bench', '--live', '--live-port', '0',
+                          '--cylinders', '1', '--valves-per-cylinder', '2', '--no-record',
+                          '--out', str(tmp_path / 'out'), '--domain-id', str(domain_id)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        cycle, lines = 0, []
+        while cycle < 20:
+            line = p.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if line.startswith('[bench] sim ') and ' cycle ' in line:
+                cycle = int(line.split(' cycle ')[1].split('/')[0])
+        assert cycle >= 20, ''.join(lines)  # on past the default 10 cycles
+        assert any('until Ctrl-C' in line for line in lines), ''.join(lines)
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(timeout=120)
+        err = p.stderr.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert rc == 0 and 'live run ended at sim time' in err and 'Traceback' not in err, err
