@@ -832,13 +832,25 @@ def analyze_bag(bag, namespace=None) -> tuple[Recording, dict, list[dict]]:
 
 def write_outputs(rec: Recording, summary: dict, rows: list[dict], out, make_plots=True, valve=None) -> None:
     """events.csv, the plots (their paths into summary['plots']) and summary.json into `out`
-    (analyze); OSError if one cannot be written."""
+    (analyze), every OUTPUT_FILES of an earlier analysis there removed first (a plot this one
+    does not make is not left beside its tables); OSError if one cannot be written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUT_FILES:
+        (out / name).unlink(missing_ok=True)
     write_csv(rows, out / 'events.csv')
     if make_plots:
         summary['plots'] = [str(p) for p in plot(rec, rows, out, valve)]
     (out / 'summary.json').write_text(json.dumps(json_safe(summary), indent=2))
+
+
+def _output_files():
+    from .plots import PLOT_FILES
+    return ('events.csv', 'summary.json') + PLOT_FILES
+
+
+# what an analysis writes into its folder (analyze, bench)
+OUTPUT_FILES = _output_files()
 
 
 def json_safe(v):

@@ -71,14 +71,13 @@ import sys
 import time
 from pathlib import Path
 
-from .analysis import (ActuationTally, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
+from .analysis import (OUTPUT_FILES, ActuationTally, Recording, analyze_bag, event_rows, json_safe, msg_fields, plot, summarize,
                        write_csv)
 
 LOCK_NAME = '.hvts_bench.lock'
 LOG_DIR = 'logs'  # under --out: the nodes' logs (rcl's log file of the bench process, one file per node process)
 # what a run writes into --out besides the bag (removed before the next run)
-OUTPUT_FILES = ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png',
-                'rail.png')
+# (analysis.OUTPUT_FILES: events.csv, summary.json, the plots)
 
 
 class BenchError(Exception):

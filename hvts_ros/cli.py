@@ -67,8 +67,14 @@ def cmd_simulate(args) -> int:
     from .model.integrator import SAMPLE_COLUMNS
     from .model.simulate import simulate, summary
     params = _params_file(args)
-    if args.out:
-        _out_folder('--out', Path(args.out).parent)
+    if args.out:  # a file in a folder that is there (no folders made for a mistyped path)
+        import os
+        folder = Path(args.out).parent
+        if not folder.is_dir():
+            raise ParameterError('--out', args.out, 'a file in an existing folder', f"no folder '{folder}'")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise ParameterError('--out', args.out, 'a file in a folder this user can write into',
+                                 'permission denied')
     run = simulate(params, duration=args.duration, open_at=args.open_at,
                    switching_time=args.switching_time)
     if args.out:
@@ -183,12 +189,15 @@ def cmd_analyze(args) -> int:
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
+    if args.valve is not None and args.valve not in rec.samples:  # (before anything is written)
+        raise ParameterError('--valve', args.valve, 'a valve of the bag: ' + (', '.join(sorted(rec.samples))
+                                                                            or 'none has samples'))
     _out_folder('--out', out)
     _written('--out', out, lambda: write_outputs(rec, summary, rows, out, make_plots=not args.no_plots,
                                                   valve=args.valve))
     for line in summary.get('problems') or []:  # one line each: the bag, the topic, what was recovered
         print(f'hvts: warning: {line}', file=sys.stderr)
-    print(f'events.csv, summary.json and plots in {out}')
+    print(f'events.csv, summary.json{" and plots" if summary.get("plots") else ""} in {out}')
     print(json.dumps(json_safe(summary)))
     return 0
 
@@ -252,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--open-at', type=float, default=1e-3, help='OPEN command time [s]')
     s.add_argument('--switching-time', type=float, default=3.5e-3,
                    help='time from OPEN to CLOSE command [s] (paper: 3.5 ms)')
-    s.add_argument('--out', help='CSV of every step (SI columns)')
+    s.add_argument('--out', help='CSV of every step (SI columns), in an existing folder')
     s.add_argument('--summary', action='store_true', help='print one JSON summary line')
     s.set_defaults(func=cmd_simulate)
 

@@ -303,6 +303,10 @@ def plot_timing_error(rows, path: Path, adapted_from_cycle: int) -> Path:
     return _save(fig, path)
 
 
+# every file plot() may write (rail.png with a recorded rail only)
+PLOT_FILES = ('lift_vs_crank_angle.png', 'pressures.png', 'timing_error.png', 'rail.png')
+
+
 def plot(rec, rows: list[dict], out: Path, valve: str | None = None,
          adapted_from_cycle: int = 2) -> list[Path]:
     """Write the three plots into `out`; `valve` selects the valve of pressures.png."""

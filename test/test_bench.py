@@ -24,6 +24,9 @@ def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_clear
     (out / 'bag').mkdir(parents=True)  # an earlier recorded run (nobody records there any more)
     (out / 'bag' / 'bag.mcap').write_bytes(b'old')
     (out / 'lift_vs_crank_angle.png').write_bytes(b'old')
+    (out / 'rail.png').write_bytes(b'old')
+    (out / 'logs').mkdir()
+    (out / 'logs' / 'python_1_1.log').write_text('[INFO] [0.0] [x]: an earlier run\n')
     p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 4, '--no-record', '--out', out,
               '--domain-id', domain_id)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
@@ -40,6 +43,7 @@ def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_clear
     assert s['host_cpu'] == llvmlite.binding.get_host_cpu_name() != ''  # speed figures name their host
     # --no-record leaves no older bag or plots beside the new tables
     assert not (out / 'bag').exists() and not (out / 'lift_vs_crank_angle.png').exists()
+    assert not (out / 'rail.png').exists() and not (out / 'logs' / 'python_1_1.log').exists()
     assert (out / 'events.csv').stat().st_size > 0
     # the default output: progress, the table, the figures, the verdict; no JSON line, no CPU
     # line per process, no node log on the terminal (it is in --out/logs)
@@ -209,6 +213,16 @@ def test_an_unwritable_out_is_one_line_naming_the_flag(tmp_path, command):
                        cwd=tmp_path)
     assert p.returncode == 2 and "'--out'" in p.stderr and 'Traceback' not in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_simulate_into_a_folder_that_is_not_there_is_refused_and_makes_none(tmp_path):
+    target = tmp_path / 'nonexistent' / 'dir' / 'run.csv'
+    p = subprocess.run([*HVTS, 'simulate', '--duration', '0.001', '--out', str(target)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 2 and f"parameter '--out' = '{target}'" in p.stderr and 'Traceback' not in p.stderr, \
+        p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and f"no folder '{target.parent}'" in p.stderr, p.stderr
+    assert not (tmp_path / 'nonexistent').exists()
 
 
 def test_a_bad_params_file_is_named_as_the_flag(tmp_path):

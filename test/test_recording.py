@@ -170,6 +170,28 @@ def test_hvts_analyze_cli(recorded, tmp_path):
     assert bad.returncode == 2 and 'metadata.yaml' in bad.stderr
 
 
+def test_analyze_refuses_an_unknown_valve_before_writing_and_leaves_no_stale_plot(recorded, tmp_path):
+    """--valve of no recorded valve: exit 2, one line, nothing written (it wrote events.csv and a
+    plot first); --no-plots after a run with plots: no plot of the earlier run is left beside the
+    new tables, and the command does not say 'and plots'."""
+    bag, _ = recorded
+    out = tmp_path / 'a'
+
+    def analyze(*argv):
+        return subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'analyze', str(bag), '--out', str(out), *argv],
+                              capture_output=True, text=True, timeout=300)
+    p = analyze('--valve', 'cyl9_intake1')
+    assert p.returncode == 2 and "parameter '--valve' = 'cyl9_intake1'" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and 'cyl1_intake1' in p.stderr, p.stderr
+    assert not out.exists()
+    p = analyze('--valve', 'cyl1_exhaust2')
+    assert p.returncode == 0 and p.stdout.startswith(f'events.csv, summary.json and plots in {out}'), p.stderr
+    assert (out / 'pressures.png').exists() and (out / 'lift_vs_crank_angle.png').exists()
+    p = analyze('--no-plots')
+    assert p.returncode == 0 and p.stdout.startswith(f'events.csv, summary.json in {out}\n'), p.stdout
+    assert sorted(f.name for f in out.iterdir()) == ['events.csv', 'summary.json']
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, sig):
     bag = tmp_path / 'bag'
