@@ -10,15 +10,23 @@ Two sources are combined and cross-checked:
   found by type, under any engine namespace), from which every actuation is measured
   again, independently:
   threshold crossings (linear interpolation between samples) converted to crank
-  angle with the crank state in force at that time, peak lift, opening time (OPEN
+  angle with the crank state in force at that time, peak lift, opening duration (OPEN
   command to 90 % of the target lift), time-area over time and over crank angle.
-  The columns `*_from_samples` hold those values, so the two can be compared.
+  The columns `*_from_samples_<unit>` hold those values, so the two can be compared.
+
+Names: a column ends in its unit (`_deg` crank angle in the cycle, 0-720; `_s`, `_m`, `_m_s`,
+`_pa`, `_j`, `_m_rad`); `*_time_s` is a sim time (opening_time_s, closing_time_s: the timing
+threshold crossed; seating_time_s, open_command_time_s), `*_duration_s` and `*_delay_s` a
+time span (opening_duration_s: OPEN command to 90 % of the target lift; closing_duration_s:
+CLOSE command to seat contact; opening_delay_s: OPEN command to the threshold), as in
+`hvts simulate --summary` and figures.json. The plants' other ValveEvent fields follow under
+their message names (SI units, the .msg file).
 
 Outputs (in --out): events.csv (one row per valve and cycle), summary.json,
 lift_vs_crank_angle.png, pressures.png, timing_error.png.
 
 Definitions: timing error = actual - commanded angle [deg CA], wrapped to
-(-360, 360]; lift error = peak lift - target lift [m]; closing time = CLOSE command
+(-360, 360]; lift error = peak lift - target lift [m]; closing duration = CLOSE command
 to seat contact [s]; supply energy = integral of p_s * Q_s dt over the actuation [J].
 "worst" figures are taken from cycle `adapted_from_cycle` (2) on, when the ECU's
 closed loop has adapted.
@@ -642,10 +650,10 @@ def _crossings(t, y, level):
 
 def _from_samples(rec: Recording, ev: dict) -> dict:
     """Measure one actuation again from the recorded samples."""
-    out = dict(opening_time_from_samples=math.nan, closing_time_from_samples=math.nan,
-               opening_angle_from_samples=math.nan, closing_angle_from_samples=math.nan,
-               peak_lift_from_samples=math.nan, time_area_from_samples=math.nan,
-               crank_angle_area_from_samples=math.nan, opening_duration_s=math.nan)
+    out = dict(opening_time_from_samples_s=math.nan, closing_time_from_samples_s=math.nan,
+               opening_angle_from_samples_deg=math.nan, closing_angle_from_samples_deg=math.nan,
+               peak_lift_from_samples_m=math.nan, time_area_from_samples_m_s=math.nan,
+               crank_angle_area_from_samples_m_rad=math.nan, opening_duration_s=math.nan)
     s = rec.samples.get(ev['valve_id'])
     if s is None or not rec.crank:
         return out
@@ -657,17 +665,17 @@ def _from_samples(rec: Recording, ev: dict) -> dict:
     tw, yw = t[lo:hi], y[lo:hi]
     up, down = _crossings(tw, yw, ev['timing_threshold'])
     if len(up):
-        out['opening_time_from_samples'] = float(up[0])
-        out['opening_angle_from_samples'] = float(crank_angle(rec, up[0]))
+        out['opening_time_from_samples_s'] = float(up[0])
+        out['opening_angle_from_samples_deg'] = math.degrees(float(crank_angle(rec, up[0])))
     if len(down):
-        out['closing_time_from_samples'] = float(down[-1])
-        out['closing_angle_from_samples'] = float(crank_angle(rec, down[-1]))
-    out['peak_lift_from_samples'] = float(yw.max())
+        out['closing_time_from_samples_s'] = float(down[-1])
+        out['closing_angle_from_samples_deg'] = math.degrees(float(crank_angle(rec, down[-1])))
+    out['peak_lift_from_samples_m'] = float(yw.max())
     yp = np.clip(yw, 0.0, None)
     dt = np.diff(tw)
-    out['time_area_from_samples'] = float(np.sum(0.5 * (yp[1:] + yp[:-1]) * dt))
+    out['time_area_from_samples_m_s'] = float(np.sum(0.5 * (yp[1:] + yp[:-1]) * dt))
     w = np.interp(tw, rec.crank['t'], rec.crank['speed'])
-    out['crank_angle_area_from_samples'] = float(np.sum(0.5 * (yp[1:] * w[1:] + yp[:-1] * w[:-1]) * dt))
+    out['crank_angle_area_from_samples_m_rad'] = float(np.sum(0.5 * (yp[1:] * w[1:] + yp[:-1] * w[:-1]) * dt))
     up90, _ = _crossings(tw, yw, 0.9 * ev['target_lift'])
     if len(up90):
         out['opening_duration_s'] = float(up90[0] - ev['open_command_time'])
@@ -723,18 +731,18 @@ def event_rows(rec: Recording) -> list[dict]:
                  target_lift_m=ev['target_lift'], peak_lift_m=ev['peak_lift'],
                  lift_error_m=ev['peak_lift'] - ev['target_lift'],
                  opening_delay_s=ev['opening_time'] - ev['open_command_time'],
-                 closing_time_s=ev['seating_time'] - ev['close_command_time'],
+                 closing_duration_s=ev['seating_time'] - ev['close_command_time'],
                  peak_velocity_m_s=ev['peak_velocity'], seating_velocity_m_s=ev['seating_velocity'],
                  time_area_m_s=ev['time_area'], supply_energy_j=ev['supply_energy'],
                  open_command_time_s=ev['open_command_time'], opening_time_s=ev['opening_time'],
-                 closing_time_at_threshold_s=ev['closing_time'], seating_time_s=ev['seating_time'])
+                 closing_time_s=ev['closing_time'], seating_time_s=ev['seating_time'])
         for k, v in ev.items():  # the message's other fields, by their names and SI units
             if k not in USED_EVENT_FIELDS:
                 r.setdefault(k, v)
         r['rail_pressure_at_open_pa'] = rail_pressure_at(rec, ev['valve_id'], ev['open_command_time'])
         fs = _from_samples(rec, ev)
-        r['opening_time_to_90pct_s'] = fs.pop('opening_duration_s')
-        r['crank_angle_area_m_rad'] = fs['crank_angle_area_from_samples']
+        r['opening_duration_s'] = fs.pop('opening_duration_s')
+        r['crank_angle_area_m_rad'] = fs['crank_angle_area_from_samples_m_rad']
         r.update(fs)
         rows.append(r)
     return rows
@@ -770,7 +778,10 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
     missed = [int(v.get('missed_deadlines', 0)) for k, v in rec.diagnostics.items() if k.startswith(mine)]
     return dict(
         valves=len(rec.samples), events=len(rows), cycles=int(c['cycle'][-1]) if c else 0,
-        sim_time_s=float(c['t'][-1] - c['t'][0]) if c else 0.0,
+        # the engine's sim time at the end (its clock starts at 0, as the bench's sim_time_s), and
+        # the span the bag covers (less by the first tick's 5 ms, or a recorder that joined late)
+        sim_time_s=float(c['t'][-1]) if c else 0.0,
+        recorded_sim_span_s=float(c['t'][-1] - c['t'][0]) if c else 0.0,
         adapted_from_cycle=ADAPTED_FROM_CYCLE,
         worst_timing_error_deg=worst(late, lambda r: max(abs(r['opening_error_deg']), abs(r['closing_error_deg']))),
         worst_seating_velocity_m_s=worst(rows, lambda r: r['seating_velocity_m_s']),

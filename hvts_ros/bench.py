@@ -438,9 +438,12 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             crank = getattr(g, 'crank', None)
             if crank is not None:
                 overruns = crank.overruns
+                pace = crank.run_pace()
             else:
                 d = g.diagnostic('hvts/crank_node')
                 overruns = int(d[2]['overruns']) if d and 'overruns' in d[2] else None
+                pace = ((float(d[2]['run_sim_time']), float(d[2]['run_wall_time']))
+                        if d and 'run_wall_time' in d[2] else None)
     except Interrupted as exc:
         if not args.cycles and g is not None:  # a live run's end
             print(f'[bench] {exc}: live run ended at sim time {g.sim_time():.3f} s, cycle {g.cycles()}; graph '
@@ -517,7 +520,12 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         plants_per_process=g.plants_per_process, domain_id=g.domain_id, namespace=g.namespace,
         valve_ids=list(g.ids),
         valves=len(g.ids), sim_time_s=sim, wall_time_s=wall,
-        real_time_factor=sim_run / wall if wall > 0 else None, missed_deadlines=missed,
+        # the crank's sim time over its wall time, both from its first tick to its last (the
+        # observer's view of both lags by a delivery at each end, unequally: 1.174 at 1.0 asked)
+        real_time_factor=(pace[0] / pace[1] if pace and pace[1] > 0 else sim_run / wall if wall > 0 else None),
+        real_time_factor_from=('crank' if pace and pace[1] > 0 else 'observer'),
+        crank_run_sim_time_s=pace[0] if pace else None, crank_run_wall_time_s=pace[1] if pace else None,
+        missed_deadlines=missed,
         crank_overruns=overruns, rejected_commands=rejected, events_observed=n_events,
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         actuations_counted_from=counted_from, node_log_warnings=_log_warnings(out / LOG_DIR),

@@ -159,9 +159,9 @@ def test_commands_take_effect_at_their_exact_time():
 
 
 def test_higher_supply_pressure_opens_faster():
-    times = [summary(simulate(ValveParams(supply_pressure=ps)))['opening_at_threshold_s']
+    times = [summary(simulate(ValveParams(supply_pressure=ps)))['opening_delay_s']
              for ps in (10e6, 15e6, 20e6)]
-    t90 = [summary(simulate(ValveParams(supply_pressure=ps)))['opening_time_s'] for ps in (15e6, 20e6)]
+    t90 = [summary(simulate(ValveParams(supply_pressure=ps)))['opening_duration_s'] for ps in (15e6, 20e6)]
     assert times[0] > times[1] > times[2]
     assert t90[0] > t90[1]
 

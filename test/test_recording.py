@@ -133,6 +133,8 @@ def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
     assert len(rows) == len(obs.events)
     assert summary['samples_recorded'] == summary['samples_expected'] == sum(obs.samples.values())
     assert summary['batch_gaps'] == 0
+    # the engine's sim time at the end, as the bench says it (it said 0.395 beside the bench's 0.4)
+    assert summary['sim_time_s'] == obs.crank.header.stamp.sec + obs.crank.header.stamp.nanosec * 1e-9
     for name in ('events.csv', 'summary.json', 'lift_vs_crank_angle.png', 'pressures.png',
                  'timing_error.png'):
         assert (tmp_path / name).stat().st_size > 0
@@ -140,17 +142,25 @@ def test_analysis_of_samples_agrees_with_plant_events(recorded, tmp_path):
         # crank angle of the threshold crossing measured from the recorded samples versus
         # the plant's own measurement on every RK4 step: 3000 rpm is 1.8 deg per 100 us
         # sample, so the interpolation must do much better than one sample
-        da = math.degrees(r['opening_angle_from_samples']) - r['actual_opening_deg']
-        dc = math.degrees(r['closing_angle_from_samples']) - r['actual_closing_deg']
+        da = r['opening_angle_from_samples_deg'] - r['actual_opening_deg']
+        dc = r['closing_angle_from_samples_deg'] - r['actual_closing_deg']
         tol = 0.03 * math.degrees(3000 * 2 * math.pi / 60 * SAMPLE_PERIOD)  # 3 % of a sample
         assert abs(da) < tol and abs(dc) < tol, (r['valve_id'], da, dc)
-        assert r['peak_lift_from_samples'] == pytest.approx(r['peak_lift_m'], abs=0.2e-6)
-        assert r['time_area_from_samples'] == pytest.approx(r['time_area_m_s'], rel=2e-3)
+        assert r['peak_lift_from_samples_m'] == pytest.approx(r['peak_lift_m'], abs=0.2e-6)
+        assert r['time_area_from_samples_m_s'] == pytest.approx(r['time_area_m_s'], rel=2e-3)
         # integral over crank angle = integral over time x crank speed (constant speed)
         w = 3000 * 2 * math.pi / 60
         assert r['crank_angle_area_m_rad'] == pytest.approx(r['time_area_m_s'] * w, rel=2e-3)
-        assert 0 < r['opening_time_to_90pct_s'] < 5e-3
+        assert 0 < r['opening_duration_s'] < 5e-3
         assert r['supply_energy_j'] > 0
+        # *_time_s is a sim time, *_duration_s and *_delay_s a span (closing_time_s was a span)
+        ev = next(e for e in obs.events if e.valve_id == r['valve_id'] and e.cycle == r['cycle'])
+        assert (r['opening_time_s'], r['closing_time_s'], r['seating_time_s']) == (
+            ev.opening_time, ev.closing_time, ev.seating_time)
+        assert r['closing_duration_s'] == pytest.approx(ev.seating_time - ev.close_command_time, abs=1e-12)
+        assert r['opening_delay_s'] == pytest.approx(ev.opening_time - ev.open_command_time, abs=1e-12)
+        assert r['opening_time_from_samples_s'] == pytest.approx(ev.opening_time, abs=SAMPLE_PERIOD)
+        assert not [k for k in r if 'from_samples' in k and not k.endswith(('_s', '_deg', '_m', '_m_s', '_m_rad'))]
     late = [r for r in rows if r['cycle'] >= 2]
     assert summary['worst_timing_error_deg'] == pytest.approx(
         max(max(abs(r['opening_error_deg']), abs(r['closing_error_deg'])) for r in late))

@@ -52,8 +52,10 @@ def _crossing_up(t, y, level, start=0):
 def summary(run: Run) -> dict:
     """Headline figures of one actuation (SI units; NaN -> None for JSON).
 
-    opening_time_s: OPEN command to 90 % of the full valve stroke (None if never reached);
-    closing_time_s: CLOSE command to seat contact; time_area_m_s: integral of lift dt.
+    Durations are `*_duration_s` and `*_delay_s`, never `*_time_s` (which in events.csv is a sim time):
+    opening_duration_s: OPEN command to 90 % of the full valve stroke (None if never reached);
+    closing_duration_s: CLOSE command to seat contact; opening_delay_s, closing_delay_s: OPEN
+    (CLOSE) command to the timing threshold crossed; time_area_m_s: integral of lift dt.
     """
     p = run.params
     t = run.samples[:, C_T]
@@ -65,13 +67,13 @@ def summary(run: Run) -> dict:
     yp = np.clip(y, 0.0, None)
     out = {
         'max_lift_m': float(y.max()) if len(y) else math.nan,
-        'opening_time_s': t90 - run.open_at,
-        'closing_time_s': (ev['t_seat'] - close_at) if ev else math.nan,
+        'opening_duration_s': t90 - run.open_at,
+        'closing_duration_s': (ev['t_seat'] - close_at) if ev else math.nan,
         'seating_velocity_m_s': ev['seating_velocity'] if ev else math.nan,
         'peak_velocity_m_s': float(np.abs(v).max()) if len(v) else math.nan,
         'time_area_m_s': float(np.sum(0.5 * (yp[1:] + yp[:-1]) * np.diff(t))),
-        'opening_at_threshold_s': (ev['t_open'] - run.open_at) if ev else math.nan,
-        'closing_at_threshold_s': (ev['t_close'] - close_at) if ev else math.nan,
+        'opening_delay_s': (ev['t_open'] - run.open_at) if ev else math.nan,
+        'closing_delay_s': (ev['t_close'] - close_at) if ev else math.nan,
         'supply_energy_j': ev['supply_energy'] if ev else math.nan,
         'reached_full_lift': bool(not math.isnan(t90) and t90 <= close_at),
         'dt_s': p.dt,

@@ -159,6 +159,8 @@ class CrankNode(Node):
             self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
             self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
         self.wall0 = None
+        self.run_start = None  # (wall [s, CLOCK_MONOTONIC], sim time [s]) of the first tick's publication
+        self.published_wall = time.monotonic()  # wall time the newest tick was published at
         self._throttle = LogThrottle()
         self.stopped = False
         self._last_repeat = 0.0  # wall time the crank state last went out [s, monotonic]
@@ -347,7 +349,9 @@ class CrankNode(Node):
 
     def _publish(self):
         """A new tick's crank state (and clock)."""
-        self.tick_wall = time.monotonic()
+        self.tick_wall = self.published_wall = time.monotonic()
+        if self.run_start is None and self.k > 0:
+            self.run_start = (self.published_wall, self.t)
         stamp = s_to_stamp(self.t)
         m = CrankState(angle=self.angle, speed=self.speed, speed_setpoint=rpm_to_rad_s(self.rpm),
                        acceleration=self._speed_step() / self.tick, cycle=self.cycle,
@@ -491,6 +495,14 @@ class CrankNode(Node):
                 break
             self._step()
 
+    def run_pace(self) -> tuple[float, float]:
+        """(sim, wall) [s] from the first tick's publication to the newest one's, both over the
+        same interval (the timer's lateness at both ends alike): their ratio is the real-time
+        factor the crank kept (the bench reports it). (0, 0) before the second tick."""
+        if self.run_start is None:
+            return 0.0, 0.0
+        return self.t - self.run_start[1], max(0.0, self.published_wall - self.run_start[0])
+
     def _diagnostics(self):
         self._check_busy()
         k0, o0 = self._diag_last
@@ -506,6 +518,9 @@ class CrankNode(Node):
         st.values = [KeyValue(key='sim_time', value=f'{self.t:.6f}'),
                      KeyValue(key='wall_time', value=f'{time.monotonic():.6f}'),  # CLOCK_MONOTONIC [s]
                      KeyValue(key='overruns', value=str(self.overruns)),
+                     # sim and wall time from the first tick's publication to the newest one's
+                     KeyValue(key='run_sim_time', value=f'{self.run_pace()[0]:.6f}'),
+                     KeyValue(key='run_wall_time', value=f'{self.run_pace()[1]:.6f}'),
                      KeyValue(key='overruns_last_period', value=str(late)),
                      KeyValue(key='stopped', value=str(bool(self._done())).lower()),
                      KeyValue(key='cycle', value=str(self.cycle)),
