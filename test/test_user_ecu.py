@@ -28,9 +28,9 @@ class FixedTimingEcu(Node):
     on, so that the clock waits for it (EngineGraph(ecu_reports=True))."""
     OPEN_DEG, CLOSE_DEG, SEND_AT_DEG = 10.0, 230.0, 500.0
 
-    def __init__(self, report=False, **kwargs):
+    def __init__(self, report=False, qos=None, **kwargs):
         super().__init__('my_ecu', **kwargs)
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        qos = qos or QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.reached = self.create_publisher(Clock, 'ecu_reached', qos) if report else None
         self.pub = self.create_publisher(SolenoidCommand, 'cyl1_intake1/solenoid_command', qos)
         self.create_subscription(CrankState, 'crank_state', self.on_crank, qos)
@@ -81,6 +81,22 @@ def test_a_third_party_ecu_against_the_simulated_engine(domain_id, processes, re
     assert all(5.0 < d < 90.0 for d in opening), opening
     assert max(opening) - min(opening) < 0.5, opening
     assert not [e for e in g.obs.events if e.valve_id == 'cyl1_exhaust1']  # never commanded
+
+
+def test_an_ecu_with_rclpy_default_qos_drives_the_plants_without_a_qos_warning(domain_id, capfd):
+    """An ECU written from the README alone publishes with rclpy's default QoS (depth 10:
+    reliable, volatile). Its commands reach the plants, and nothing warns: its writer logged
+    'incompatible QoS ... DURABILITY' for each plant's command-history reader (TRANSIENT_LOCAL,
+    for the ECU's kept commands), which a writer that keeps none does not need."""
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, domain_id=domain_id,
+                     ecu=lambda context: FixedTimingEcu(context=context, qos=10),
+                     crank_params={'stop_after_cycles': 4}) as g:
+        g.run_cycles(4, timeout=180)
+        g.spin_for(0.2)
+        cycles = [e[1] for e in g.timing_errors(from_cycle=1, valve='cyl1_intake1')]
+    assert cycles == [1, 2, 3]
+    err = capfd.readouterr().err
+    assert 'incompatible QoS' not in err, err
 
 
 def test_fault_injection_through_the_parameter_service(domain_id):

@@ -97,12 +97,10 @@ class PlantNode(Node):
         self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.command_history = None
+        self._wants_history = not fanout  # (its reader made once a writer that keeps a history is seen)
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
             self.create_subscription(SolenoidCommand, self._command_topic, self.on_command, COMMAND_QOS)
-            # (kept after the join, when the core ignores it: destroying a subscription whose QoS
-            # event handler the EventsExecutor holds ends the executor with InvalidHandle)
-            self.command_history = history_reader(self, self._command_topic, self.on_history)
         if not fanout:
             self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC), self.on_crank, RELIABLE)
         self.add_on_set_parameters_callback(self._check)
@@ -148,12 +146,19 @@ class PlantNode(Node):
         s, e = self.state_pub.get_subscription_count(), self.event_pub.get_subscription_count()
         if n and not (s >= n and e >= n + 1):
             return f'state topic {s} of {n} subscriptions, event topic {e} of {n + 1}'
-        if self.command_history is not None:
+        if self._wants_history:
             # every command writer that keeps a history (the ECU's) matched by the history reader,
             # so that the commands sent before this plant's readers matched are in before the join
             keeping = sum(1 for i in self.get_publishers_info_by_topic(self._command_topic)
                           if i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
-            if self.command_history.get_publisher_count() < keeping:
+            if keeping and self.command_history is None:
+                # made only once such a writer is there: a TRANSIENT_LOCAL reader beside a writer that
+                # keeps none (an ECU of your own with default QoS) is harmless, but that writer's
+                # rclpy logs 'incompatible QoS ... DURABILITY' for it. (Kept after the join, when the
+                # core ignores it: destroying a subscription whose QoS event handler the
+                # EventsExecutor holds ends the executor with InvalidHandle.)
+                self.command_history = history_reader(self, self._command_topic, self.on_history)
+            if keeping and self.command_history.get_publisher_count() < keeping:
                 return f'the command history of {keeping} writer(s) not yet matched'
         return None
 
