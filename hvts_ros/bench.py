@@ -28,7 +28,7 @@ in summary.json `cpu_cores` (the total in the printed figures).
 
 Output: by default progress once a second, the per-valve table, the figures and the verdict
 line; --quiet the verdict line only; --json the summary (as summary.json) as one JSON line
-and nothing else on stdout. Errors and a FAIL are said at ERROR on stderr in every case.
+and nothing else on stdout (printed before the table too when summary.json could not be written). Errors and a FAIL are said at ERROR on stderr in every case.
 The nodes' logs go to --out/logs (rcl's log file of the bench process for in-process nodes,
 <node>.<n>.log for each node process, beside its generated parameter YAML), not to the
 terminal (--verbose: to both); the figures say how many WARN/ERROR lines they hold.
@@ -552,9 +552,10 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
     if output_error and summary['output_error'] is None:  # summary.json was the first output that failed
         summary['output_error'] = output_error[0]
         passed, reasons = verdict(summary, rows, limits)
-    if getattr(args, 'json', False):
+    if getattr(args, 'json', False) or not (out / 'summary.json').exists():
+        # (a summary.json that could not be written, a full disk: the summary on stdout instead)
         print(json.dumps(json_safe(summary)), flush=True)
-    else:
+    if not getattr(args, 'json', False):
         _print_table(_printer(args), summary, rows, bag, out, output_error)
     if passed:
         if not getattr(args, 'json', False):

@@ -470,7 +470,10 @@ def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_i
         assert len(full) == 1 and f'the disk is full: writing {out / "bag"} failed' in full[0], p.stderr[-3000:]
         last = p.stdout.strip().splitlines()[-1]
         assert last.startswith('verdict: FAIL: ') and 'the disk is full' in last, last
-        s = json.loads(next(line for line in p.stdout.splitlines() if line.startswith('{')))
+        # the summary: in summary.json if that fitted, else on stdout (one JSON line)
+        printed = [line for line in p.stdout.splitlines() if line.startswith('{')]
+        assert len(printed) == (not (out / 'summary.json').exists()), p.stdout[-3000:]
+        s = json.loads(printed[0] if printed else (out / 'summary.json').read_text())
         assert s['verdict'] == 'FAIL' and 'the disk is full' in s['recorder_failure']
         assert s['actuations_counted_from'] == 'observer' and s['actuations'] == s['actuations_expected'] == 2 * 58
         # what was written is whole (a table cut short by the full disk is removed): the space the

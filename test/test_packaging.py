@@ -39,3 +39,10 @@ def test_hvts_ros_is_in_the_venv_ament_index():
                        env=dict(os.environ, AMENT_PREFIX_PATH=sys.prefix), cwd='/')
     assert p.returncode == 0, p.stderr
     assert Path(p.stdout.strip()) == Path(sys.prefix) / 'share' / 'hvts_ros'
+
+
+def test_the_readme_stays_short():
+    """The README is the way in: 250 lines at most, the detail in docs/."""
+    from pathlib import Path
+    lines = (Path(__file__).resolve().parents[1] / 'README.md').read_text().splitlines()
+    assert len(lines) <= 250, len(lines)
