@@ -5,7 +5,8 @@ numba compiles the integrator's kernels on their first call and keeps them in it
 install or a change of the model spends about a minute in LLVM, in C code, where Python runs no
 signal handler: a Ctrl-C waited for the end of the function being compiled (10 to 13 s) and a
 second one was lost. `compile_first()` therefore compiles in a child process while this one
-waits in Python: it says that it compiles, and a SIGINT kills the child at once and raises
+waits in Python: it says that it compiles, and how long it has been at it every 10 s, and a
+SIGINT kills the child at once and raises
 KeyboardInterrupt here. Afterwards every process of the run loads the kernels from the cache.
 """
 from __future__ import annotations
@@ -30,6 +31,22 @@ def kernels_cached() -> bool:
         return True
 
 
+PROGRESS_EVERY = 10.0  # [s] of wall time between two progress lines of a compile
+
+
+def wait_saying(child, say, every: float = PROGRESS_EVERY, what: str = 'compiling the numba kernels') -> int:
+    """child.wait(), saying `[hvts] <what>: N s` every `every` seconds meanwhile (numba reports
+    no progress of its own: the time gone is the progress there is); a KeyboardInterrupt
+    meanwhile is raised as it comes."""
+    import time
+    start = time.monotonic()
+    while True:
+        try:
+            return child.wait(timeout=every)
+        except subprocess.TimeoutExpired:
+            say(f'[hvts] {what}: {time.monotonic() - start:.0f} s')
+
+
 def compile_first(say=None) -> bool:
     """Compile the kernels into numba's cache in a child process if they are not there yet
     (say(line) says so first); a SIGINT meanwhile kills the child and raises KeyboardInterrupt.
@@ -38,7 +55,8 @@ def compile_first(say=None) -> bool:
     if kernels_cached():
         return False
     import numba
-    (say or (lambda line: print(line, file=sys.stderr, flush=True)))(
+    say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+    say(
         '[hvts] compiling the numba kernels (the first run after an install or a change of the model: '
         f'about a minute; cached in {numba.config.CACHE_DIR}); Ctrl-C stops it')
     root = str(Path(__file__).resolve().parents[1])
@@ -49,7 +67,7 @@ def compile_first(say=None) -> bool:
                                  start_new_session=True,  # (the terminal's SIGINT is ours to pass on)
                                  preexec_fn=die_with_parent(os.getpid()))
         try:
-            child.wait()
+            wait_saying(child, say)
         except BaseException:  # KeyboardInterrupt, SystemExit: the compile is thrown away
             child.kill()
             child.wait()

@@ -491,6 +491,18 @@ def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_i
         subprocess.run(['umount', str(disk)], check=False)
 
 
+@pytest.mark.unit
+def test_a_compile_says_how_long_it_has_been_at_it():
+    """The first compile sat silent about 56 s after its first line: while the child compiles, a
+    line every `every` seconds says how long it has been at it."""
+    import re
+    from hvts_ros.jit import wait_saying
+    child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(0.35)'])  # longer than `every`
+    lines = []
+    assert wait_saying(child, lines.append, every=0.1) == 0
+    assert lines and all(re.fullmatch(r'\[hvts\] compiling the numba kernels: \d+ s', line) for line in lines), lines
+
+
 def test_sigint_during_the_first_compile_is_said_and_stops_the_bench_at_once(domain_id, tmp_path):
     """A cold numba cache: the bench says that it compiles, and a SIGINT then ends it with exit
     code 130 and one line, the compile (in a child process, since in LLVM no signal handler
