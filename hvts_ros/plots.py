@@ -7,7 +7,14 @@
   recording stopped has none), each cylinder's gas-exchange and firing TDC marked;
 * pressures.png: p_A, p_B and p_s of one valve (`valve`, default the first intake
   valve) over one whole actuation, with its lift and its commands;
-* timing_error.png: actual minus commanded opening and closing angle per cycle and valve.
+* timing_error.png: actual minus commanded opening and closing angle per cycle and valve
+  (past SPREAD_ABOVE_CYCLES cycles: per cycle, the spread over the valves of each kind);
+* rail.png (a recorded rail): rail pressure and pump flow over the cycle, opening delay
+  against rail pressure.
+
+Titles give the engine speed; axes their units; legends sit outside the panels. Each
+`*_figure()` returns its matplotlib Figure (`plot_*()` writes it), so that its data can be
+checked against the run's.
 
 The cycle shown starts and ends at the crank's own cycle start times (CrankState
 cycle_start_time), which fall between clock ticks.
@@ -104,7 +111,22 @@ def _cylinders(valves) -> dict[int, list[str]]:
     return dict(sorted(out.items()))
 
 
+def speed_label(rec, t0: float, t1: float) -> str:
+    """The engine speed over [t0, t1] from the crank states, for a title: '3000 rpm', or
+    '3000-5000 rpm' when it changed by more than 0.5 rpm."""
+    c = rec.crank
+    m = (c['t'] >= t0) & (c['t'] <= t1)
+    w = c['speed'][m] if m.any() else c['speed']
+    lo, hi = (float(x) * 60.0 / (2 * math.pi) for x in (np.min(w), np.max(w)))
+    return f'{lo:.0f} rpm' if hi - lo <= 0.5 else f'{lo:.0f}-{hi:.0f} rpm'
+
+
 def plot_lift(rec, path: Path, window) -> Path:
+    return _save(lift_figure(rec, window), path)
+
+
+def lift_figure(rec, window):
+    """The figure of lift_vs_crank_angle.png: one panel per cylinder, one line per valve."""
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
     cyc, t0, t1, complete = window
@@ -145,7 +167,7 @@ def plot_lift(rec, path: Path, window) -> Path:
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel('crank angle [deg] (0 = TDC of cylinder 1 at the start of its intake stroke)')
     title = f'valve lift over engine cycle {cyc}' if complete else 'valve lift (no complete cycle recorded)'
-    fig.suptitle(f'{title}, t = {t0:.4f} to {t1:.4f} s')
+    fig.suptitle(f'{title} at {speed_label(rec, t0, t1)}, t = {t0:.4f} to {t1:.4f} s')
     kinds = sorted({k for vids in cyls.values() for k in _kinds(vids)},
                    key=lambda k: (k[0] != 'intake', k[1]))
     handles = [Line2D([], [], color=KIND_COLOURS[k], label=f'{k} valve {j}',
@@ -158,7 +180,7 @@ def plot_lift(rec, path: Path, window) -> Path:
                 Line2D([], [], color='0.35', lw=1.2, label='TDC, gas exchange'),
                 Line2D([], [], color='0.35', lw=1.2, ls=':', label='TDC, firing')]
     fig.legend(handles=handles, loc='outside right center', fontsize=8)
-    return _save(fig, path)
+    return fig
 
 
 def _kinds(vids):
@@ -205,6 +227,11 @@ SPLIT_PRESSURES_ABOVE = 12e-3  # [s] OPEN to CLOSE: longer, and the two transien
 
 
 def plot_pressures(rec, path: Path, window, valve: str | None = None) -> Path:
+    return _save(pressures_figure(rec, window, valve), path)
+
+
+def pressures_figure(rec, window, valve: str | None = None):
+    """The figure of pressures.png: p_A, p_B, p_s and lift of `valve` over one actuation."""
     import matplotlib.pyplot as plt
     if valve is None:
         valve = default_valve(rec.samples)
@@ -261,29 +288,68 @@ def plot_pressures(rec, path: Path, window, valve: str | None = None) -> Path:
         ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
     what = f'the actuation opening at t = {ev["opening_time"]:.6f} s' if ev else 'no complete actuation recorded'
-    fig.suptitle(f'{valve}: chamber and supply pressures and lift, {what}')
+    fig.suptitle(f'{valve} at {speed_label(rec, ta, tb)}: chamber and supply pressures and lift, {what}')
     fig.legend(handles=list(handles.values()), loc='outside lower center', ncol=len(handles), fontsize=9)
-    return _save(fig, path)
+    return fig
 
 
-def plot_timing_error(rows, path: Path, adapted_from_cycle: int) -> Path:
+# more engine cycles than this and timing_error.png shows each cycle's spread over the valves of
+# a kind (min to max, and the median) instead of a line per valve: hundreds of cycles of 16
+# valves' lines are a solid band
+SPREAD_ABOVE_CYCLES = 40
+
+
+def plot_timing_error(rows, path: Path, adapted_from_cycle: int, speed: str | None = None) -> Path:
+    return _save(timing_error_figure(rows, adapted_from_cycle, speed), path)
+
+
+def timing_spread(rows, key: str) -> dict[str, tuple[list[int], np.ndarray, np.ndarray, np.ndarray]]:
+    """kind -> (cycles, min, median, max) of rows[key] over the valves of that kind in each
+    cycle (non-finite values left out)."""
+    per: dict[str, dict[int, list[float]]] = {}
+    for r in rows:
+        try:
+            _, kind, _ = parse_valve_id(r['valve_id'])
+        except ValueError:
+            kind = 'other'
+        if math.isfinite(r[key]):
+            per.setdefault(kind, {}).setdefault(int(r['cycle']), []).append(float(r[key]))
+    out = {}
+    for kind, by_cycle in sorted(per.items(), key=lambda kv: kv[0] != 'intake'):
+        cyc = sorted(by_cycle)
+        v = [np.array(by_cycle[c]) for c in cyc]
+        out[kind] = (cyc, np.array([x.min() for x in v]), np.array([np.median(x) for x in v]),
+                     np.array([x.max() for x in v]))
+    return out
+
+
+def timing_error_figure(rows, adapted_from_cycle: int, speed: str | None = None):
+    """The figure of timing_error.png: actual - commanded opening and closing angle per cycle,
+    a line per valve, or past SPREAD_ABOVE_CYCLES cycles each cycle's spread per valve kind."""
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
     fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True, layout='constrained')
     vids = sorted({r['valve_id'] for r in rows})
-    worst = 0.0
-    for i, vid in enumerate(vids):
-        rs = sorted((r for r in rows if r['valve_id'] == vid), key=lambda r: r['cycle'])
-        st = valve_style(vid)
-        # each valve a little to the side of its cycle: paired valves have nearly equal errors
-        dodge = 0.3 * (i / max(len(vids) - 1, 1) - 0.5)
-        for ax, key in zip(axes, ('opening_error_deg', 'closing_error_deg')):
-            y = np.array([r[key] for r in rs], float)
-            if np.isfinite(y).any():
-                worst = max(worst, float(np.nanmax(np.abs(y))))
-            ax.plot([r['cycle'] + dodge for r in rs], y, ms=4, lw=0.9,
-                    label=vid if key.startswith('opening') else None, **st)
     cycles = [r['cycle'] for r in rows]
+    spread = len(set(cycles)) > SPREAD_ABOVE_CYCLES
+    worst = max((abs(r[k]) for r in rows for k in ('opening_error_deg', 'closing_error_deg')
+                 if math.isfinite(r[k])), default=0.0)
+    for ax, key in zip(axes, ('opening_error_deg', 'closing_error_deg')):
+        if spread:
+            for kind, (cyc, lo, med, hi) in timing_spread(rows, key).items():
+                colour = KIND_COLOURS.get(kind, 'k')
+                first = key.startswith('opening')
+                ax.fill_between(cyc, lo, hi, color=colour, alpha=0.3, lw=0, step='mid',
+                                label=f'{kind} valves: min to max' if first else None)
+                ax.plot(cyc, med, color=colour, lw=0.9, drawstyle='steps-mid',
+                        label=f'{kind} valves: median' if first else None)
+            continue
+        for i, vid in enumerate(vids):
+            rs = sorted((r for r in rows if r['valve_id'] == vid), key=lambda r: r['cycle'])
+            # each valve a little to the side of its cycle: paired valves have nearly equal errors
+            dodge = 0.3 * (i / max(len(vids) - 1, 1) - 0.5)
+            ax.plot([r['cycle'] + dodge for r in rs], [r[key] for r in rs], ms=4, lw=0.9,
+                    label=vid if key.startswith('opening') else None, **valve_style(vid))
     for ax, what in zip(axes, ('opening', 'closing')):
         if worst >= 0.5:  # the accuracy band only when the errors come near it
             ax.axhspan(-1.0, 1.0, color='g', alpha=0.08, label='+-1 deg (Lotus AVT)' if what == 'opening' else None)
@@ -296,11 +362,12 @@ def plot_timing_error(rows, path: Path, adapted_from_cycle: int) -> Path:
         ax.ticklabel_format(axis='y', useOffset=False, style='plain')
         ax.grid(alpha=0.3)
     axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
-    axes[-1].set_xlabel('engine cycle')
-    axes[0].set_title('ECU closed loop: actual - commanded crank angle at the timing threshold '
-                      '(Lotus AVT accuracy: 1 deg)')
+    axes[-1].set_xlabel('engine cycle (720 deg CA each)')
+    fig.suptitle('ECU closed loop' + (f' at {speed}' if speed else '') + ': actual - commanded crank angle at the '
+                 'timing threshold\n(' + ('per cycle, the spread over the valves of a kind; ' if spread else '')
+                 + 'Lotus AVT accuracy: 1 deg)')
     fig.legend(loc='outside right center', fontsize=8)
-    return _save(fig, path)
+    return fig
 
 
 # every file plot() may write (rail.png with a recorded rail only)
@@ -316,15 +383,21 @@ def plot(rec, rows: list[dict], out: Path, valve: str | None = None,
     if not rec.crank or not rec.samples:
         return []
     window = cycle_window(rec)
+    speed = speed_label(rec, float(rec.crank['t'][0]), float(rec.crank['t'][-1]))
     return [plot_lift(rec, out / 'lift_vs_crank_angle.png', window),
             plot_pressures(rec, out / 'pressures.png', window, valve),
-            plot_timing_error(rows, out / 'timing_error.png', adapted_from_cycle)] + \
+            plot_timing_error(rows, out / 'timing_error.png', adapted_from_cycle, speed)] + \
         ([plot_rail(rec, rows, out / 'rail.png', window)] if rec.rails else [])
 
 
 def plot_rail(rec, rows: list[dict], path: Path, window) -> Path:
+    return _save(rail_figure(rec, rows, window), path)
+
+
+def rail_figure(rec, rows: list[dict], window):
     """Rail pressure and pump flow over the plotted cycle, with each valve's opening (OPEN command)
-    marked on the pressure, and the opening delay against the rail pressure at the OPEN."""
+    marked on the pressure, and the opening delay against the rail pressure at the OPEN; the
+    legends below the panels, off the curves."""
     import matplotlib.pyplot as plt
     cycle, t0, t1, _ = window
     fig, (ax, axd) = plt.subplots(1, 2, figsize=(13, 5), layout='constrained',
@@ -345,9 +418,7 @@ def plot_rail(rec, rows: list[dict], path: Path, window) -> Path:
     ax.set_ylabel('rail pressure [MPa]')
     ax2.set_ylabel('pump flow [L/min]')
     ax.grid(alpha=0.3)
-    ax.legend(loc='lower left', fontsize=8)
-    ax2.legend(loc='lower right', fontsize=8)
-    ax.set_title('shared supply rail: the dip as valves open')
+    ax.set_title(f'supply rail in cycle {cycle} at {speed_label(rec, t0, t1)}: the dip as valves open')
     pts = [(x['rail_pressure_at_open_pa'], x['opening_delay_s'], x['valve_id']) for x in rows
            if math.isfinite(x.get('rail_pressure_at_open_pa', math.nan))]
     for kind in ('intake', 'exhaust'):
@@ -357,10 +428,14 @@ def plot_rail(rec, rows: list[dict], path: Path, window) -> Path:
     axd.set_xlabel('rail pressure at the OPEN command [MPa]')
     axd.set_ylabel('opening delay, OPEN -> timing threshold [ms]')
     axd.grid(alpha=0.3)
-    if pts:
-        axd.legend(fontsize=8)
     axd.ticklabel_format(useOffset=False, style='plain')
-    return _save(fig, path)
+    handles, labels = [], []
+    for a in (ax, ax2, axd):
+        h, lab = a.get_legend_handles_labels()
+        handles += h
+        labels += [f'{x} (right panel)' if a is axd else x for x in lab]
+    fig.legend(handles, labels, loc='outside lower center', ncol=min(len(labels), 4), fontsize=8)
+    return fig
 
 
 def _save(fig, path):
