@@ -273,38 +273,62 @@ def _plots(rows, out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    fig = sweep_figure(rows)
+    path = out / 'sweep.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+# intake drawn wide and pale under the thinner exhaust: where the two coincide both stay visible
+KIND_STYLE = {'intake': dict(color='tab:blue', lw=3.2, alpha=0.5, ms=7),
+              'exhaust': dict(color='tab:red', lw=1.3, alpha=1.0, ms=4)}
+
+
+def sweep_figure(rows):
+    """The figure of sweep.png: time-area, peak acceleration, time-area ratio, hydraulic power
+    and seating velocity over engine speed (or over the one varied parameter, its unit on the
+    axis and the speed in the title); the legend below the panels."""
+    import matplotlib.pyplot as plt
     varied = rows[0]['parameter']
-    xkey, xlabel = ('value', varied) if varied else ('rpm', 'engine speed [rpm]')
-    fig, axes = plt.subplots(1, 4, figsize=(19, 4.5), layout='constrained')
-    for kind, colour in zip(KINDS, ('tab:blue', 'tab:red')):
+    if varied:
+        unit = ValveParams.spec()[varied]['unit']
+        xkey, xlabel = 'value', f'{varied} [{unit}]'
+        title = f'hydraulic valve against a camshaft at {rows[0]["rpm"]:.0f} rpm, over {varied}'
+    else:
+        xkey, xlabel = 'rpm', 'engine speed [rpm]'
+        title = 'hydraulic valve against a camshaft over engine speed'
+    fig, axes = plt.subplots(1, 5, figsize=(23, 5), layout='constrained')
+    for kind in KINDS:
+        st = KIND_STYLE[kind]
         rs = [r for r in rows if r['valve'] == kind]
         x = [r[xkey] for r in rs]
-        axes[0].plot(x, [r['time_area_hydraulic_m_s'] * 1e6 for r in rs], 'o-', color=colour,
-                     label=f'{kind}, hydraulic')
-        axes[0].plot(x, [r['time_area_cam_m_s'] * 1e6 for r in rs], 's--', color=colour, label=f'{kind}, cam')
-        axes[1].plot(x, [r['peak_acceleration_hydraulic_m_s2'] for r in rs], 'o-', color=colour,
-                     label=f'{kind}, hydraulic')
+        axes[0].plot(x, [r['time_area_hydraulic_m_s'] * 1e6 for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
+        axes[0].plot(x, [r['time_area_cam_m_s'] * 1e6 for r in rs], 's--', label=f'{kind}, cam', **st)
+        axes[1].plot(x, [r['peak_acceleration_hydraulic_m_s2'] for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
         axes[1].plot(x, [r['peak_acceleration_hydraulic_outside_cushions_m_s2'] for r in rs], 'o:',
-                     color=colour, label=f'{kind}, hydraulic outside the cushions')
-        axes[1].plot(x, [r['peak_acceleration_cam_m_s2'] for r in rs], 's--', color=colour,
-                     label=f'{kind}, cam')
+                     label=f'{kind}, hydraulic outside the cushions', **st)
+        axes[1].plot(x, [r['peak_acceleration_cam_m_s2'] for r in rs], 's--', label=f'{kind}, cam', **st)
         axes[2].plot(x, [r['time_area_hydraulic_m_s'] / r['time_area_cam_m_s'] for r in rs], 'o-',
-                     color=colour, label=kind, alpha=0.7, lw=3 if kind == 'intake' else 1.5)
-        axes[3].plot(x, [r['hydraulic_power_w'] for r in rs], 'o-', color=colour, label=kind,
-                     alpha=0.7, lw=3 if kind == 'intake' else 1.5)
+                     label=f'{kind}, hydraulic', **st)
+        axes[3].plot(x, [r['hydraulic_power_w'] for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
+        axes[4].plot(x, [r['seating_velocity_m_s'] for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
     axes[0].set_ylabel('time-area [mm s]')
     axes[1].set_ylabel('peak valve acceleration [m/s^2]')
     axes[1].set_yscale('log')
     axes[2].set_ylabel('time-area hydraulic / cam [1]')
     axes[2].axhline(1.0, color='k', lw=0.8)
     axes[3].set_ylabel('hydraulic power per valve [W]')
-    for ax, title in zip(axes, ('time-area per actuation', 'peak acceleration',
-                                'time-area, hydraulic over cam', 'hydraulic power')):
+    axes[4].set_ylabel('seating velocity [m/s]')
+    for ax, name in zip(axes, ('time-area per actuation', 'peak acceleration', 'time-area, hydraulic over cam',
+                               'hydraulic power', 'seating velocity')):
         ax.set_xlabel(xlabel)
-        ax.set_title(title)
+        ax.set_title(name)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    path = out / 'sweep.png'
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    handles = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc='outside lower center', ncol=4, fontsize=9)
+    fig.suptitle(title)
+    return fig

@@ -86,3 +86,22 @@ def test_energy_split_columns_add_up_to_the_supply_energy():
                                    'energy_leakage_j', 'energy_other_j'))
         assert abs(r['supply_energy_j'] - parts) < 1e-4 * r['supply_energy_j'], r
         assert r['energy_throttling_j'] > r['energy_cushion_j'] > r['energy_leakage_j'] > 0.0
+
+
+def test_the_sweep_figure_shows_the_rows_with_units_the_speed_and_seating_velocity():
+    """--vary rod_diameter: the x axis had no unit, the title no speed, a legend sat on the data and
+    seating velocity (a sweep.csv column) was not plotted."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from hvts_ros.sweep import sweep_figure
+    rows = sweep(ValveParams(), (3000,), ('rod_diameter', np.array([0.004, 0.006])))
+    fig = sweep_figure(rows)
+    assert '3000 rpm' in fig._suptitle.get_text() and not any(a.get_legend() for a in fig.axes)
+    assert len(fig.legends) == 1
+    assert all(a.get_xlabel() == 'rod_diameter [m]' for a in fig.axes)
+    (seat,) = [a for a in fig.axes if a.get_ylabel() == 'seating velocity [m/s]']
+    got = {ln.get_label(): list(ln.get_ydata()) for ln in seat.get_lines()}
+    assert got == {f'{k}, hydraulic': [r['seating_velocity_m_s'] for r in rows if r['valve'] == k]
+                   for k in ('intake', 'exhaust')}
+    plt.close(fig)
