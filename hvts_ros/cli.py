@@ -13,6 +13,9 @@ from pathlib import Path
 
 from .model.params import ParameterError, ValveParams
 
+# --domain-id of bench and view: the ids whose DDS ports are not ephemeral UDP ports on Linux
+DOMAIN_IDS = (0, 101)
+
 
 def _load_params(args) -> ValveParams:
     base = ValveParams.from_yaml(args.params) if getattr(args, 'params', None) else ValveParams()
@@ -64,8 +67,14 @@ def cmd_simulate(args) -> int:
     from .model.integrator import SAMPLE_COLUMNS
     from .model.simulate import simulate, summary
     params = _params_file(args)
-    if args.out:
-        _out_folder('--out', Path(args.out).parent)
+    if args.out:  # a file in a folder that is there (no folders made for a mistyped path)
+        import os
+        folder = Path(args.out).parent
+        if not folder.is_dir():
+            raise ParameterError('--out', args.out, 'a file in an existing folder', f"no folder '{folder}'")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise ParameterError('--out', args.out, 'a file in a folder this user can write into',
+                                 'permission denied')
     run = simulate(params, duration=args.duration, open_at=args.open_at,
                    switching_time=args.switching_time)
     if args.out:
@@ -86,15 +95,19 @@ def cmd_simulate(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
+    if args.cycles is None:  # a live run goes on until Ctrl-C (0: the crank never stops by itself)
+        args.cycles = 0 if args.live else 10
+    elif args.cycles == 0:
+        raise ParameterError('--cycles', 0, '[3, 1000000]; for a run until Ctrl-C give --live without --cycles')
     # (--cycles: the verdict checks the complete cycles 1 .. cycles-2, one at least)
-    for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles, 3, 10**6),
+    for name, value, lo, hi in (('--cylinders', args.cylinders, 1, 16), ('--cycles', args.cycles or 3, 3, 10**6),
                                 ('--rpm', args.rpm, 100.0, 9000.0),
                                 ('--real-time-factor', args.real_time_factor, 1e-3, 100.0),
                                 ('--max-missed', args.max_missed, 0, 10**9),
                                 ('--max-overruns', args.max_overruns, 0, 10**9),
                                 ('--max-timing-error', args.max_timing_error, 0.0, 720.0),
                                 ('--min-rtf', args.min_rtf, 0.0, 1.0),
-                                ('--domain-id', 0 if args.domain_id is None else args.domain_id, 0, 101),
+                                ('--domain-id', 0 if args.domain_id is None else args.domain_id, *DOMAIN_IDS),
                                 ('--live-port', args.live_port, 0, 65535)):
         if not (lo <= value <= hi):  # (NaN fails every comparison)
             raise ParameterError(name, value, f'[{lo}, {hi}]')
@@ -176,12 +189,15 @@ def cmd_analyze(args) -> int:
     except FileNotFoundError as exc:
         print(f'hvts: error: {exc}', file=sys.stderr)
         return 2
+    if args.valve is not None and args.valve not in rec.samples:  # (before anything is written)
+        raise ParameterError('--valve', args.valve, 'a valve of the bag: ' + (', '.join(sorted(rec.samples))
+                                                                            or 'none has samples'))
     _out_folder('--out', out)
     _written('--out', out, lambda: write_outputs(rec, summary, rows, out, make_plots=not args.no_plots,
                                                   valve=args.valve))
     for line in summary.get('problems') or []:  # one line each: the bag, the topic, what was recovered
         print(f'hvts: warning: {line}', file=sys.stderr)
-    print(f'events.csv, summary.json and plots in {out}')
+    print(f'events.csv, summary.json{" and plots" if summary.get("plots") else ""} in {out}')
     print(json.dumps(json_safe(summary)))
     return 0
 
@@ -194,8 +210,13 @@ def cmd_view(args) -> int:
         return 2
     if not 0 <= args.port <= 65535:
         raise ParameterError('--port', args.port, 'an integer in [0, 65535] (0: a free port)')
-    if not 1 <= args.cylinders <= 16:
+    if args.domain_id is not None and not DOMAIN_IDS[0] <= args.domain_id <= DOMAIN_IDS[1]:
+        raise ParameterError('--domain-id', args.domain_id, f'[{DOMAIN_IDS[0]}, {DOMAIN_IDS[1]}]')
+    if args.cylinders is not None and not 1 <= args.cylinders <= 16:
         raise ParameterError('--cylinders', args.cylinders, '[1, 16]')
+    if args.valves_per_cylinder is not None and args.cylinders is None:
+        raise ParameterError('--valves-per-cylinder', args.valves_per_cylinder, 'only with --cylinders (without '
+                             "both the engine's valves are found on the graph)")
     from .live import run_view
     return run_view(args)
 
@@ -240,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--open-at', type=float, default=1e-3, help='OPEN command time [s]')
     s.add_argument('--switching-time', type=float, default=3.5e-3,
                    help='time from OPEN to CLOSE command [s] (paper: 3.5 ms)')
-    s.add_argument('--out', help='CSV of every step (SI columns)')
+    s.add_argument('--out', help='CSV of every step (SI columns), in an existing folder')
     s.add_argument('--summary', action='store_true', help='print one JSON summary line')
     s.set_defaults(func=cmd_simulate)
 
@@ -259,7 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm], in [100, 9000] and no faster '
                    'than the timing map can be met at (every fully opened valve reaching its stroke before its '
                    'CLOSE acts: 7690 rpm with the defaults)')
-    b.add_argument('--cycles', type=int, default=10, help='engine cycles to run (720 deg CA each)')
+    b.add_argument('--cycles', type=int, default=None, help='engine cycles to run (720 deg CA each), in [3, '
+                   '1000000] (default: 10; with --live: until Ctrl-C, which then ends the run with exit code 0, '
+                   'the bag closed complete and not analysed: `hvts analyze` reads it)')
     b.add_argument('--mode', choices=['realtime', 'lockstep'], default='lockstep',
                    help='lockstep: the clock waits for every plant (deterministic); realtime: paced by the '
                    'wall clock')
@@ -285,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--no-record', action='store_true',
                    help='no bag and no plots: the table and summary come from the observed events')
     b.add_argument('--domain-id', type=int, default=None,
-                   help='ROS domain id in [0, 101]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
+                   help=f'ROS domain id in [{DOMAIN_IDS[0]}, {DOMAIN_IDS[1]}]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
     b.add_argument('--namespace', default='/',
                    help='engine namespace of every node and topic (e.g. /engine_a: /engine_a/crank_state, '
                    '/engine_a/cyl1_intake1/state); engines in different namespaces share a domain')
@@ -293,6 +316,13 @@ def build_parser() -> argparse.ArgumentParser:
                    'Foxglove WebSocket server in the bench process (docs/live_view.md)')
     b.add_argument('--live-host', default='127.0.0.1', help='--live: address the server listens on')
     b.add_argument('--live-port', type=int, default=8765, help='--live: its TCP port (0: a free port)')
+    o = b.add_argument_group('output (default: progress, the per-valve table, the figures, the verdict)')
+    shown = o.add_mutually_exclusive_group()
+    shown.add_argument('--quiet', action='store_true', help='print the verdict line only')
+    shown.add_argument('--json', action='store_true', help='print the summary (summary.json) as one JSON line '
+                       'instead of the table (nothing else on stdout)')
+    o.add_argument('--verbose', action='store_true', help="the nodes' log on stderr too (it is always in "
+                   '--out/logs)')
     v = b.add_argument_group('verdict thresholds (FAIL, exit code 1, when one is exceeded)')
     v.add_argument('--max-missed', type=int, default=0,
                    help='missed command deadlines, summed over the plants')
@@ -322,16 +352,18 @@ def build_parser() -> argparse.ArgumentParser:
     lv = sub.add_parser('view', help='live view of a running engine in Foxglove: a Foxglove WebSocket server '
                         'relaying joint_states and crank_state (docs/live_view.md)', formatter_class=fmt)
     lv.add_argument('--domain-id', type=int, default=None,
-                    help='ROS domain id of the engine; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
+                    help=f'ROS domain id of the engine, in [{DOMAIN_IDS[0]}, {DOMAIN_IDS[1]}]; None: ROS_DOMAIN_ID if set, else 10 + pid %% 90')
     lv.add_argument('--namespace', default='/', help='engine namespace')
     lv.add_argument('--host', default='127.0.0.1', help='address the server listens on')
     lv.add_argument('--port', type=int, default=8765, help='TCP port (0: a free port, printed)')
     lv.add_argument('--joint-states', choices=['auto', 'yes', 'no'], default='auto',
                     help='compute joint_states in this process: auto = when nothing publishes them after --wait')
     lv.add_argument('--wait', type=float, default=2.0, help='discovery time before that decision [s]')
-    lv.add_argument('--cylinders', type=int, default=4, help='the engine\'s cylinders (for computed joint states)')
-    lv.add_argument('--valves-per-cylinder', type=int, default=4, choices=[2, 4],
-                    help='its valves per cylinder (for computed joint states)')
+    lv.add_argument('--cylinders', type=int, default=None,
+                    help="the engine's cylinders, for computed joint states (default: the valves whose state "
+                    'topics are on the graph)')
+    lv.add_argument('--valves-per-cylinder', type=int, default=None, choices=[2, 4],
+                    help='with --cylinders: its valves per cylinder (default 4)')
     lv.set_defaults(func=cmd_view)
 
     a = sub.add_parser('analyze', help='events table, plots and summary of a recorded bag', formatter_class=fmt)

@@ -24,6 +24,9 @@ def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_clear
     (out / 'bag').mkdir(parents=True)  # an earlier recorded run (nobody records there any more)
     (out / 'bag' / 'bag.mcap').write_bytes(b'old')
     (out / 'lift_vs_crank_angle.png').write_bytes(b'old')
+    (out / 'rail.png').write_bytes(b'old')
+    (out / 'logs').mkdir()
+    (out / 'logs' / 'python_1_1.log').write_text('[INFO] [0.0] [x]: an earlier run\n')
     p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 4, '--no-record', '--out', out,
               '--domain-id', domain_id)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
@@ -40,7 +43,33 @@ def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_clear
     assert s['host_cpu'] == llvmlite.binding.get_host_cpu_name() != ''  # speed figures name their host
     # --no-record leaves no older bag or plots beside the new tables
     assert not (out / 'bag').exists() and not (out / 'lift_vs_crank_angle.png').exists()
+    assert not (out / 'rail.png').exists() and not (out / 'logs' / 'python_1_1.log').exists()
     assert (out / 'events.csv').stat().st_size > 0
+    # the default output: progress, the table, the figures, the verdict; no JSON line, no CPU
+    # line per process, no node log on the terminal (it is in --out/logs)
+    assert not any(line.startswith('{') for line in lines) and 'CPU [cores]' not in p.stdout, p.stdout
+    assert any(line.startswith('cyl1_intake1 ') for line in lines), p.stdout  # the table's row
+    figures = next(line for line in lines if line.startswith('actuations 4 of 4'))
+    assert 'complete cycle 1..2' in figures and 'events in all cycles' in figures, figures
+    assert '[INFO]' not in p.stderr and '[INFO]' not in p.stdout, p.stderr
+    logs = ''.join(f.read_text() for f in (out / 'logs').glob('*.log'))
+    assert 'cyl1_intake1: plant ready' in logs and '[crank_node]: start gate open' in logs, logs
+
+
+@pytest.mark.parametrize('shown', ['--quiet', '--json'])
+def test_quiet_prints_the_verdict_only_and_json_the_summary_only(domain_id, tmp_path, shown):
+    """--quiet: stdout is the verdict line; --json: stdout is the summary (summary.json's) as one
+    JSON line. Node processes' logs go to --out/logs, not the terminal."""
+    out = tmp_path / 'out'
+    p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 3, '--no-record', '--processes',
+              '--out', out, '--domain-id', domain_id, shown)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    if shown == '--quiet':
+        assert p.stdout == 'verdict: PASS\n', p.stdout
+    else:
+        assert json.loads(p.stdout) == json.loads((out / 'summary.json').read_text()), p.stdout
+    assert '[INFO]' not in p.stderr, p.stderr
+    assert 'start gate open' in ''.join(f.read_text() for f in (out / 'logs').glob('crank_node.*.log'))
 
 
 def test_a_bench_without_a_bag_keeps_a_bounded_window_of_events_and_writes_them_all(domain_id, tmp_path,
@@ -136,6 +165,23 @@ def _naive_count(pairs, valve_ids, cycles):
 
 
 @pytest.mark.unit
+def test_a_realtime_run_reports_the_pace_its_crank_kept(domain_id, tmp_path):
+    """The real-time factor is the crank's sim time over its wall time, both from its first tick's
+    publication to its last: a paced crank publishes no tick before it is due, so at 1.0 asked it
+    cannot exceed 1 by more than half a tick's timer period over the run (it reported 1.174:
+    0.4 s of sim time over 0.336 s of the observer's wall time, an interval of its own)."""
+    out = tmp_path / 'out'
+    p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 10, '--mode', 'realtime', '--no-record',
+              '--min-rtf', 0, '--out', out, '--domain-id', domain_id)
+    # (the figure is under test, not the verdict: a loaded host may overrun a tick)
+    assert p.returncode in (0, 1) and (out / 'summary.json').exists(), p.stdout[-3000:] + p.stderr[-3000:]
+    s = json.loads((out / 'summary.json').read_text())
+    run, half_timer = 0.4 - 0.005, 0.005 / 2  # tick 1 (t = 5 ms) to the stop; the timer runs at twice the tick rate
+    assert s['real_time_factor'] <= run / (run - half_timer), s['real_time_factor']
+    assert s['real_time_factor_from'] == 'crank' and s['crank_run_sim_time_s'] == pytest.approx(run)
+    assert s['real_time_factor'] == s['crank_run_sim_time_s'] / s['crank_run_wall_time_s']
+
+
 def test_the_actuation_tally_counts_as_the_rows_do_in_bounded_memory():
     """The observer's tally of every event heard (what the verdict counts when the recorder died
     and the bag is cut): the same actuations, expected count and faults as a full table, for
@@ -244,6 +290,16 @@ def test_an_unwritable_out_is_one_line_naming_the_flag(tmp_path, command):
                        cwd=tmp_path)
     assert p.returncode == 2 and "'--out'" in p.stderr and 'Traceback' not in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_simulate_into_a_folder_that_is_not_there_is_refused_and_makes_none(tmp_path):
+    target = tmp_path / 'nonexistent' / 'dir' / 'run.csv'
+    p = subprocess.run([*HVTS, 'simulate', '--duration', '0.001', '--out', str(target)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 2 and f"parameter '--out' = '{target}'" in p.stderr and 'Traceback' not in p.stderr, \
+        p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and f"no folder '{target.parent}'" in p.stderr, p.stderr
+    assert not (tmp_path / 'nonexistent').exists()
 
 
 def test_a_bad_params_file_is_named_as_the_flag(tmp_path):
@@ -474,7 +530,10 @@ def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_i
         assert len(full) == 1 and f'the disk is full: writing {out / "bag"} failed' in full[0], p.stderr[-3000:]
         last = p.stdout.strip().splitlines()[-1]
         assert last.startswith('verdict: FAIL: ') and 'the disk is full' in last, last
-        s = json.loads(next(line for line in p.stdout.splitlines() if line.startswith('{')))
+        # the summary: in summary.json if that fitted, else on stdout (one JSON line)
+        printed = [line for line in p.stdout.splitlines() if line.startswith('{')]
+        assert len(printed) == (not (out / 'summary.json').exists()), p.stdout[-3000:]
+        s = json.loads(printed[0] if printed else (out / 'summary.json').read_text())
         assert s['verdict'] == 'FAIL' and 'the disk is full' in s['recorder_failure']
         assert s['actuations_counted_from'] == 'observer' and s['actuations'] == s['actuations_expected'] == 2 * 58
         # what was written is whole (a table cut short by the full disk is removed): the space the
@@ -490,6 +549,18 @@ def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_i
         assert r['messages'] > 0 and len(rec.events) > 0 and r['cut'].startswith('EndOfFile')
     finally:
         subprocess.run(['umount', str(disk)], check=False)
+
+
+@pytest.mark.unit
+def test_a_compile_says_how_long_it_has_been_at_it():
+    """The first compile sat silent about 56 s after its first line: while the child compiles, a
+    line every `every` seconds says how long it has been at it."""
+    import re
+    from hvts_ros.jit import wait_saying
+    child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(0.35)'])  # longer than `every`
+    lines = []
+    assert wait_saying(child, lines.append, every=0.1) == 0
+    assert lines and all(re.fullmatch(r'\[hvts\] compiling the numba kernels: \d+ s', line) for line in lines), lines
 
 
 def test_sigint_during_the_first_compile_is_said_and_stops_the_bench_at_once(domain_id, tmp_path):

@@ -125,6 +125,8 @@ class CrankNode(Node):
         if self.mode == 'lockstep':  # the ECU's handshake (in real time nothing waits for it)
             self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
             self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
+        self.run_start = None  # (wall [s, CLOCK_MONOTONIC], sim time [s]) of the first tick's publication
+        self.published_wall = time.monotonic()  # wall time the newest tick was published at
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
         self.finished = False
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
@@ -225,6 +227,9 @@ class CrankNode(Node):
 
     def _publish(self, s):
         """A new tick's crank state (and clock)."""
+        self.published_wall = time.monotonic()
+        if self.run_start is None and s.t > 0:
+            self.run_start = (self.published_wall, s.t)
         stamp = s_to_stamp(s.t)
         m = CrankState(angle=s.angle, speed=s.speed, speed_setpoint=s.speed_setpoint, acceleration=s.acceleration,
                        cycle=s.cycle, cycle_start_time=s.cycle_start, crank_signal=s.crank_signal)
@@ -310,6 +315,14 @@ class CrankNode(Node):
                                       f'(more than {FIFO_MAX_CORES}): it leaves SCHED_FIFO')
             self._nice(f'used more than {FIFO_MAX_CORES} of a core')
 
+    def run_pace(self) -> tuple[float, float]:
+        """(sim, wall) [s] from the first tick's publication to the newest one's, both over the
+        same interval (the timer's lateness at both ends alike): their ratio is the real-time
+        factor the crank kept (the bench reports it). (0, 0) before the second tick."""
+        if self.run_start is None:
+            return 0.0, 0.0
+        return self.core.t - self.run_start[1], max(0.0, self.published_wall - self.run_start[0])
+
     def _diagnostics(self):
         self._check_busy()
         c = self.core
@@ -326,6 +339,9 @@ class CrankNode(Node):
         st.values = [KeyValue(key='sim_time', value=f'{c.t:.6f}'),
                      KeyValue(key='wall_time', value=f'{time.monotonic():.6f}'),  # CLOCK_MONOTONIC [s]
                      KeyValue(key='overruns', value=str(c.overruns)),
+                     # sim and wall time from the first tick's publication to the newest one's
+                     KeyValue(key='run_sim_time', value=f'{self.run_pace()[0]:.6f}'),
+                     KeyValue(key='run_wall_time', value=f'{self.run_pace()[1]:.6f}'),
                      KeyValue(key='overruns_last_period', value=str(late)),
                      KeyValue(key='stopped', value=str(bool(c.done())).lower()),
                      KeyValue(key='cycle', value=str(c.cycle)),
