@@ -124,7 +124,7 @@ from .analysis import ActuationTally
 from .engine import valve_ids
 from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                      command_topic, diagnostic_name, engine_namespace, engine_topic, plant_namespace,
-                     peek_valve_state, rail_state_topic, state_topic)
+                     peek_valve_state, rail_state_topic, state_topic, status_entries)
 from .model.params import ParameterError
 from .nodes.common import RELIABLE, make_executor
 from .procs import die_with_parent
@@ -335,13 +335,15 @@ class EngineGraph:
             else:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
+                from .nodes.common import ProcessStatus
                 from .nodes.plant_node import PlantNode
                 from .model.valve import BankPool
                 cli = self._ros_args(params_file) or None
                 pool = BankPool()  # the valves of this process integrated together, as in plant_container
                 rail = self._in_process_rail(params_file)
+                status = ProcessStatus(len(self.ids))  # the plants of this process: one PlantStatus a tick
                 self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=plant_namespace(vid, ns),
-                                         cli_args=cli,
+                                         cli_args=cli, status=status,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)),
                                          bank_for=lambda dt: pool if rail is None else rail.bank_for(dt))
                                for vid in self.ids]
@@ -574,16 +576,18 @@ class EngineGraph:
         lvl = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
         return lvl, st.message, {kv.key: kv.value for kv in st.values}
 
-    def _on_status(self, m):
-        """The plant's newest status, and its lag behind the newest crank state heard (kept at
-        its largest per valve: a plant that fell behind and caught up again shows here)."""
-        self.obs.status[m.valve_id] = m
+    def _on_status(self, msg):
+        """Each plant's newest status (PlantStatusData: one entry of a process's PlantStatus), and
+        its lag behind the newest crank state heard (kept at its largest per valve: a plant that
+        fell behind and caught up again shows here)."""
         c = self.obs.crank
-        if c is not None:
-            now = c.header.stamp.sec + c.header.stamp.nanosec * 1e-9
-            lag = now - m.sim_time
-            if lag > self.obs.max_lag.get(m.valve_id, (0.0, 0.0))[0]:
-                self.obs.max_lag[m.valve_id] = (lag, now)
+        now = None if c is None else c.header.stamp.sec + c.header.stamp.nanosec * 1e-9
+        for m in status_entries(msg):
+            self.obs.status[m.valve_id] = m
+            if now is not None:
+                lag = now - m.sim_time
+                if lag > self.obs.max_lag.get(m.valve_id, (0.0, 0.0))[0]:
+                    self.obs.max_lag[m.valve_id] = (lag, now)
 
     def _on_raw_state(self, raw: bytes):
         vid, _, n = peek_valve_state(raw)

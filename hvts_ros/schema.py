@@ -141,19 +141,46 @@ if set(SAMPLE_COLUMN) != set(SAMPLE_FIELDS):  # a field added to ValveState.msg 
 _PY = {'string': (str, ''), 'boolean': (bool, False), 'double': (float, math.nan), 'float': (float, math.nan)}
 
 
-def _data_class(msg_type, name: str):
-    """A plain dataclass with the fields of a message (header left out), for the cores."""
+def _data_class(msg_type, name: str, entry: bool = False):
+    """A plain dataclass with the fields of a message (header left out), for the cores; entry:
+    of one entry of a message whose fields are arrays, one entry per valve (PlantStatus)."""
     fields = []
     for k, v in msg_type.get_fields_and_field_types().items():
         if k == 'header':
             continue
+        if entry:
+            v = v.removeprefix('sequence<').removesuffix('>')
         typ, default = _PY.get(v, (int, 0))
         fields.append((k, typ, field(default=default)))
     return make_dataclass(name, fields, slots=True)
 
 
 ValveEventData = _data_class(ValveEvent, 'ValveEventData')
-PlantStatusData = _data_class(PlantStatus, 'PlantStatusData')
+PlantStatusData = _data_class(PlantStatus, 'PlantStatusData', entry=True)  # one valve's PlantStatus entry
+_STATUS_ARRAYS = {k: v for k, v in PlantStatus.get_fields_and_field_types().items() if k != 'header'}
+
+
+def status_message(entries) -> PlantStatus:
+    """The PlantStatus of several valves' PlantStatusData (entry i of each array is entries[i]'s)."""
+    import array
+    m = PlantStatus()
+    for k, v in _STATUS_ARRAYS.items():
+        col = [getattr(e, k) for e in entries]
+        if v == 'sequence<string>':
+            setattr(m, k, col)
+        else:
+            setattr(m, k, array.array({'sequence<double>': 'd', 'sequence<uint8>': 'B'}.get(v, 'Q'), col))
+    return m
+
+
+def status_entries(m) -> list:
+    """The PlantStatusData of each valve in a PlantStatus; none of a malformed one (an array
+    whose length is not the number of valves: which entry is whose is then unknown)."""
+    cols = [getattr(m, k) for k in _STATUS_ARRAYS]
+    n = len(cols[0])
+    if any(len(c) != n for c in cols):
+        return []
+    return [PlantStatusData(*(c[i] for c in cols)) for i in range(n)]
 
 # diagnostic levels (diagnostic_msgs/DiagnosticStatus and PlantStatus.level)
 OK, WARN, ERROR = 0, 1, 2

@@ -727,9 +727,10 @@ def test_the_observer_keeps_each_plants_largest_lag_behind_the_clock():
     state it heard."""
     from types import SimpleNamespace
 
-    from hvts_msgs.msg import CrankState, PlantStatus
+    from hvts_msgs.msg import CrankState
 
     from hvts_ros.harness import EngineGraph, Observed
+    from hvts_ros.schema import PlantStatusData, status_message
 
     def crank(t):
         m = CrankState()
@@ -738,7 +739,7 @@ def test_the_observer_keeps_each_plants_largest_lag_behind_the_clock():
     g = SimpleNamespace(obs=Observed())
     for t_crank, t_plant in ((0.10, 0.10), (545.0, 540.2), (546.0, 542.0), (600.0, 599.95)):
         g.obs.crank = crank(t_crank)
-        EngineGraph._on_status(g, PlantStatus(valve_id='cyl1_intake1', sim_time=t_plant))
+        EngineGraph._on_status(g, status_message([PlantStatusData(valve_id='cyl1_intake1', sim_time=t_plant)]))
     lag, when = g.obs.max_lag['cyl1_intake1']
     assert abs(lag - 4.8) < 1e-6 and when == 545.0
     assert g.obs.status['cyl1_intake1'].sim_time == 599.95  # the newest status is the one kept

@@ -127,7 +127,7 @@ def test_a_waiting_lockstep_tick_sends_its_crank_state_again(ros_context):
 
     from hvts_ros.nodes.common import RELIABLE
     from hvts_ros.nodes.crank_node import REPEAT_AFTER, CrankNode
-    from hvts_ros.schema import PLANT_STATUS_TOPIC, stamp_to_s
+    from hvts_ros.schema import PLANT_STATUS_TOPIC, PlantStatusData, stamp_to_s, status_message
     crank = CrankNode(context=ros_context, parameter_overrides=[
         Parameter('lockstep_plants', value=1), Parameter('lockstep_ecu', value=False),
         Parameter('lockstep_timeout', value=30.0)])
@@ -137,7 +137,7 @@ def test_a_waiting_lockstep_tick_sends_its_crank_state_again(ros_context):
     status = probe.create_publisher(PlantStatus, PLANT_STATUS_TOPIC, RELIABLE)
     with _graph(ros_context, crank, probe) as spin:
         spin(10.0, until=lambda: any(stamp_to_s(m.header.stamp) > 0 for _, m in states),
-             each=lambda: status.publish(PlantStatus(valve_id='cyl1_intake1', sim_time=0.0)))  # at t = 0 only
+             each=lambda: status.publish(status_message([PlantStatusData(valve_id='cyl1_intake1', sim_time=0.0)])))  # at t = 0 only
         spin(10 * REPEAT_AFTER, period=0.02)
     later = [(w, m) for w, m in states if stamp_to_s(m.header.stamp) > 0]
     assert crank.k == 1 and later, [stamp_to_s(m.header.stamp) for _, m in states]

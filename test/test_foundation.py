@@ -22,8 +22,8 @@ def _sample_messages():
                     p_supply=[1.5e7, 1.49e7], supply_energy=[0.5, 0.6])
     ev = ValveEvent(valve_id='cyl3_intake2', cycle=9, opening_time=0.01, closing_time=0.02,
                     peak_lift=8e-3, seating_velocity=0.2, time_area=3e-5)
-    ps = PlantStatus(valve_id='cyl4_exhaust2', sim_time=1.5, samples_published=1000,
-                     missed_deadlines=1, level=1, message='warn')
+    ps = PlantStatus(valve_id=['cyl4_exhaust2', 'cyl4_exhaust1'], sim_time=[1.5, 1.5], samples_published=[1000, 0],
+                     missed_deadlines=[1, 0], level=[1, 0], message=['warn', ''])
     return [c, cmd, st, ev, ps]
 
 
@@ -128,3 +128,18 @@ def test_log_throttle_lets_one_line_per_key_and_period_through():
     assert th.due('b', 0.2)  # another kind of line is not held back
     _time.sleep(0.25)
     assert th.due('a', 0.2)
+
+
+@pytest.mark.unit
+def test_a_plant_status_carries_an_entry_per_valve_and_a_malformed_one_none():
+    """One PlantStatus per plant process: entry i of every array is valve_id[i]'s; a message whose
+    arrays differ in length (a stray's, a truncated one) gives no entry (whose would it be?)."""
+    from hvts_ros.schema import PlantStatusData, status_entries, status_message
+    a = PlantStatusData(valve_id='cyl1_intake1', sim_time=0.125, samples_published=12, events_published=3,
+                        ecu_epoch=2**64 - 1, last_sequence=7, level=2, message='ERROR: stuck')
+    b = PlantStatusData(valve_id='cyl1_exhaust1', sim_time=0.125, missed_deadlines=1)
+    m = status_message([a, b])
+    assert list(m.valve_id) == ['cyl1_intake1', 'cyl1_exhaust1'] and list(m.sim_time) == [0.125, 0.125]
+    assert status_entries(m) == [a, b]
+    m.sim_time = [0.125]  # one time for two valves
+    assert status_entries(m) == []

@@ -216,3 +216,31 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
         listen = {port: b for port, b in _socket_buffers(by_exe['plant_container']).items()
                   if base_port <= port < base_port + 250}
         assert len(listen) >= 2 and min(listen.values()) >= want, listen
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('processes', [False, True])
+def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
+    """The lockstep handshake takes one PlantStatus per plant process and tick, an entry per
+    valve (it took one message per plant: 16 a tick for the default engine); a report after a
+    command heard is one entry of its own."""
+    from collections import defaultdict
+
+    from hvts_msgs.msg import PlantStatus
+
+    from hvts_ros.nodes.common import RELIABLE
+    from hvts_ros.schema import stamp_to_s, status_entries
+    per_stamp = defaultdict(list)
+    with EngineGraph(cylinders=1, valves_per_cylinder=4, domain_id=domain_id, processes=processes,
+                     plants_per_process=4) as g:
+        g.observer.create_subscription(
+            PlantStatus, '/plant_status',
+            lambda m: per_stamp[stamp_to_s(m.header.stamp)].append(sorted(e.valve_id for e in status_entries(m))),
+            RELIABLE)
+        g.run_cycles(3, timeout=120)
+    ticks = [t for t in sorted(per_stamp) if t > 0.02][:-2]  # (the first and last ticks may be cut)
+    assert len(ticks) >= 15  # 3 cycles of 40 ms in 5 ms ticks
+    for t in ticks:
+        whole = [ids for ids in per_stamp[t] if len(ids) == 4]
+        assert len(whole) == 1 and whole[0] == sorted(g.ids), (t, per_stamp[t])
+        assert all(len(ids) == 1 for ids in per_stamp[t] if len(ids) != 4), (t, per_stamp[t])

@@ -288,3 +288,54 @@ def run_node(factory, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+class ProcessStatus:
+    """The PlantStatus of the plants of one process (hvts_msgs/PlantStatus holds one entry per
+    valve): for each crank state, one message with the entries of every plant that reported on
+    it, sent once all `plants` of the process have acted on it (or when a newer crank state
+    comes first); a report outside a tick (after a command heard, in lockstep) goes out at once.
+    A process of 16 plants sends one message a tick instead of 16: the lockstep crank's
+    handshake and the observers take one message per process."""
+
+    def __init__(self, plants: int = 1):
+        self.n = max(int(plants), 1)
+        self.pub = None
+        self._stamp = None      # sim time of the crank state being reported [s]
+        self._ticked: set = set()
+        self._entries: list = []
+
+    def bind(self, node, topic: str):
+        """Publish through node on topic (the first binding holds)."""
+        if self.pub is None:
+            from hvts_msgs.msg import PlantStatus
+            self.pub = node.create_publisher(PlantStatus, topic, RELIABLE)
+        return self
+
+    def tick(self, valve_id: str, t: float, status):
+        """A plant has acted on the crank state of sim time t [s]; status: its PlantStatusData
+        for it, or None (nothing to report: not joined, or not due)."""
+        if self._stamp is not None and t != self._stamp:
+            self._flush()
+        self._stamp = t
+        self._ticked.add(valve_id)
+        if status is not None:
+            self._entries.append(status)
+        if len(self._ticked) >= self.n:
+            self._flush()
+
+    def now(self, status, t: float):
+        """One plant's report at once (stamped t [s])."""
+        if status is not None:
+            self._send([status], t)
+
+    def _flush(self):
+        if self._entries:
+            self._send(self._entries, self._stamp)
+        self._stamp, self._ticked, self._entries = None, set(), []
+
+    def _send(self, entries, t):
+        from ..schema import status_message
+        m = status_message(entries)
+        m.header.stamp = s_to_stamp(t)
+        self.pub.publish(m)

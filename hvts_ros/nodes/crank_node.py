@@ -66,7 +66,7 @@ from ..crank import GATE_WARN_AFTER, INFO, RANGES, REPEAT_AFTER, CrankCore  # no
 from ..engine import rpm_to_rad_s
 from ..schema import ECU_PROGRESS_TOPIC
 from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, PLANT_STATUS_TOPIC,
-                      diagnostic_name)
+                      diagnostic_name, status_entries)
 from .common import CLOCK_QOS, RELIABLE, check_range, declare, result, s_to_stamp, stamp_to_s
 
 # parameters fixed at start: set_parameters on them fails with the reason
@@ -199,8 +199,10 @@ class CrankNode(Node):
                 c.set_stop_after_cycles(p.value)
 
     def _on_status(self, msg: PlantStatus):
-        self.core.on_status(msg.valve_id, msg.sim_time, msg.ecu_epoch, msg.last_sequence, msg.events_published,
-                            msg.commands_received, time.monotonic())
+        now = time.monotonic()
+        for e in status_entries(msg):  # (one entry per plant of the reporting process)
+            self.core.on_status(e.valve_id, e.sim_time, e.ecu_epoch, e.last_sequence, e.events_published,
+                                e.commands_received, now)
 
     def _on_ecu(self, msg: Clock):
         self.core.on_ecu_reached(stamp_to_s(msg.clock), time.monotonic())

@@ -39,8 +39,8 @@ from hvts_msgs.msg import CrankState, SolenoidCommand
 
 from ..model.params import ParameterError
 from ..model.valve import BankPool
-from ..schema import CRANK_STATE_TOPIC, command_topic, plant_namespace
-from .common import RELIABLE, declare
+from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, command_topic, plant_namespace
+from .common import RELIABLE, ProcessStatus, declare
 from .plant_node import COMMAND_QOS, PlantNode
 from .rail import declare_rail, RailPublisher
 
@@ -70,10 +70,11 @@ def plant_container():
 
     try:
         ns = boot.get_namespace()  # the engine's
+        status = ProcessStatus(len(ids)).bind(boot, PLANT_STATUS_TOPIC)  # one PlantStatus a tick for all
         for vid in ids:
             # a node's own __ns remap beats the process-wide one, which moved the container
             nodes.append(PlantNode(valve_id=vid, namespace=plant_namespace(vid, ns), bank_for=bank_for,
-                                   fanout=True, parameter_overrides=[Parameter('valve_id', value=vid)],
+                                   fanout=True, status=status, parameter_overrides=[Parameter('valve_id', value=vid)],
                                    cli_args=['--ros-args', '-r', f'__ns:={plant_namespace(vid, ns)}']))
         plants = nodes[1:]
         if rail is not None:  # its samples go out after each step of the rail that completes a batch

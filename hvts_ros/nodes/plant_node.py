@@ -10,7 +10,8 @@ parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time b
 state per clock tick; a plant does not subscribe to the clock, which halves the messages
 it takes per tick) and <engine>/<valve_id>/solenoid_command (its own). Out: ValveState batches on
 <engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
-on <engine>/valve_events, PlantStatus on <engine>/plant_status after every clock tick (or
+on <engine>/valve_events, its entry of the process's PlantStatus on <engine>/plant_status (one
+message per process: nodes/common.ProcessStatus) after every clock tick (or
 every status_period of sim time, when the crank runs in real time: the events carry their own message),
 health on /diagnostics (status hvts/plant/<valve_id>, prefixed with the engine namespace
 outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
@@ -27,7 +28,7 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommand, ValveEvent, ValveState
+from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent, ValveState
 from rclpy.node import Node
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -39,7 +40,7 @@ from ..plant import FAULTS, REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
-from .common import (RELIABLE, LogThrottle, declare, declare_gas_load, doubles, result, s_to_stamp, stamp_to_s,
+from .common import (RELIABLE, LogThrottle, ProcessStatus, declare, declare_gas_load, doubles, result, s_to_stamp, stamp_to_s,
                      steady_clock)
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
@@ -63,11 +64,14 @@ def history_reader(node: Node, topic: str, callback):
 
 
 class PlantNode(Node):
-    def __init__(self, valve_id: str | None = None, bank_for=None, fanout: bool = False, **kwargs):
+    def __init__(self, valve_id: str | None = None, bank_for=None, fanout: bool = False,
+                 status: ProcessStatus | None = None, **kwargs):
         """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
         plant_container so that the valves of one process are integrated together. fanout: the
         container's subscriptions hand this node each crank state (on_crank) and the commands
-        of its valve (on_command), instead of subscriptions of its own."""
+        of its valve (on_command), instead of subscriptions of its own. status: the PlantStatus
+        of the process's plants (ProcessStatus), shared by the plants of one process; None: this
+        plant's own."""
         super().__init__('plant_node', **kwargs)
         vid = declare(self, 'valve_id', valve_id or 'cyl1_intake1', 'valve simulated by this plant', read_only=True)
         parse_valve_id(vid)  # a malformed id is named first
@@ -94,7 +98,7 @@ class PlantNode(Node):
         self._throttle = LogThrottle()
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
-        self.status_pub = self.create_publisher(PlantStatus, engine_topic(ns, PLANT_STATUS_TOPIC), RELIABLE)
+        self.status = (status or ProcessStatus(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.command_history = None
         self._wants_history = not fanout  # (its reader made once a writer that keeps a history is seen)
@@ -173,15 +177,12 @@ class PlantNode(Node):
             m = ValveEvent(**{k: getattr(e, k) for k in e.__slots__})
             m.header.stamp = s_to_stamp(e.seating_time)
             self.event_pub.publish(m)
-        self._publish_status(tick.status)
+        self.status.tick(self.valve_id, stamp_to_s(msg.header.stamp), tick.status)
         if tick.alarm:
             self.diagnostics()
 
     def _publish_status(self, s):
-        if s is not None:
-            m = PlantStatus(**{k: getattr(s, k) for k in s.__slots__})
-            m.header.stamp = s_to_stamp(self.plant.valve.t)
-            self.status_pub.publish(m)
+        self.status.now(s, self.plant.valve.t)
 
     def _publish_batch(self, b):
         m = ValveState(valve_id=self.valve_id, first_sample=b.first_sample, sample_period=b.sample_period)
