@@ -469,9 +469,13 @@ def test_a_stray_crank_behind_the_running_clock_takes_no_actuation(domain_id, ro
                 sent += 1
                 g.spin_for(0.003)
             c_end = g.cycles()
-            g.run_cycles(2, timeout=120)  # (the events of cycle c_end - 1 are in, so are the stray's states)
+            g.run_cycles(2, timeout=120)  # (the events of cycle c_end - 1 are in)
             events = [e for e in g.obs.events if c0 <= e.cycle < c_end]
-            refused = [p.plant.crank_states_refused for p in g.plants] + [g.ecu.core.crank_states_refused]
+
+            def counts():  # (the stray's last states may still be on the way)
+                return [p.plant.crank_states_refused for p in g.plants] + [g.ecu.core.crank_states_refused]
+            g.wait_for(lambda: min(counts()) >= sent, timeout=30)
+            refused = counts()
     finally:
         stray_node.destroy_node()
     assert sent >= 4
