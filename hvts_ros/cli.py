@@ -71,7 +71,8 @@ def cmd_simulate(args) -> int:
     if args.out:
         import numpy as np
         out = Path(args.out)
-        cols = ['t', 'spool_position', 'p_a', 'p_b', 'p_supply', 'lift', 'velocity', 'supply_energy']
+        cols = ['t', 'spool_position', 'p_a', 'p_b', 'p_supply', 'lift', 'velocity', 'supply_energy',
+                'p_cushion_a', 'p_cushion_b']
         idx = [SAMPLE_COLUMNS.index(c) for c in cols]
         _written('--out', out, lambda: np.savetxt(out, run.samples[:, idx], delimiter=',', header=','.join(cols),
                                                   comments='', fmt='%.9g'))

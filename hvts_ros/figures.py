@@ -9,7 +9,8 @@ Every curve is one offline `simulate()` run with the paper's command profile
 * Fig. 10 pressure in a) chamber A and b) chamber B (supply pressure added);
 * Fig. 11 spool displacement at switching times 2.5 ... 4.5 ms;
 * Fig. 12 the lift at those switching times;
-* Fig. 13 lift at piston diameters 6 ... 14 mm (rod 0.6 D), p_s 15 MPa, 3.5 ms,
+* Fig. 13 lift at piston diameters 6 ... 14 mm (rod 0.6 D, cushions sized with the piston:
+  sized_piston), p_s 15 MPa, 3.5 ms,
   against a gas load of FIG13_GAS_LOAD = 250 N (5 bar on a 25 mm valve head), and
   the same sweep without a load (fig13b): the paper's point, that a too-small piston
   does not reach full lift, needs a load to push against (6 mm then peaks at 6.8 mm;
@@ -46,6 +47,16 @@ OPEN_AT = 1e-3  # [s]
 EVERY = 10  # CSV rows: every 10th step
 
 
+def sized_piston(params: ValveParams, d: float) -> ValveParams:
+    """params with a piston of diameter d [m] (Fig. 13): the rod 0.6 d, and the cushions' areas
+    (cushion_entry_area, cushion_bleed_area) scaled with the piston area, so that each piston's
+    cushion passes the same oil velocity A_1 v per area: a cushion is sized with its piston."""
+    k = (d / params.piston_diameter) ** 2
+    return replace(params, piston_diameter=d, rod_diameter=0.6 * d,
+                   cushion_entry_area=params.cushion_entry_area * k,
+                   cushion_bleed_area=params.cushion_bleed_area * k)
+
+
 def _runs(params: ValveParams):
     """figure key -> (title, y column, unit scale, y label, [(label, Run, switching time [s])])"""
     st0 = 3.5e-3
@@ -68,8 +79,8 @@ def _runs(params: ValveParams):
         sims[key] = (
             f'Fig. 13 valve lift at several piston diameters (rod 0.6 D, {what})',
             C_LIFT, 1e3, 'lift [mm]',
-            [(f'D {d * 1e3:.0f} mm', simulate(replace(params, piston_diameter=d, rod_diameter=0.6 * d,
-                                                      external_force=load), DURATION, OPEN_AT, st0), st0)
+            [(f'D {d * 1e3:.0f} mm', simulate(replace(sized_piston(params, d), external_force=load),
+                                              DURATION, OPEN_AT, st0), st0)
              for d in PISTON_DIAMETERS])
     sims['fig14_lift_supply_pressure'] = (
         f'Fig. 14 valve lift at several supply pressures (D {params.piston_diameter * 1e3:g} mm, '

@@ -13,7 +13,9 @@ p_T (Q_2 + Q_4) to the tank, and the rest enters the chambers:
     (A_1 p_A - A_2 p_B) v = d(m v^2/2)/dt + F_t v - F_cushion v + d(k y^2/2 + F_pre y)/dt
                             + (F_ext + A_rod p_amb) v - F_seat v + F_end v
 
-so that the supply energy is the sum of: throttling, friction F_t v, cushion -F_cushion v,
+(F_cushion = A_1 dp_A - A_2 dp_B, the cushions' pressure rise on the piston face: the power the
+spear's annulus throttles, equations.cushion_pressures), so that the supply energy is the sum of:
+throttling, friction F_t v, cushion -F_cushion v,
 leakage Q_v (p_A - p_B), contacts (seat and end stop), tank return, external work, and the
 changes of kinetic, spring and oil-compression energy. ``energy_split`` integrates each term
 over the samples (trapezoid; the compression term along the pressures) independently of the
@@ -57,8 +59,8 @@ def energy_split(params: ValveParams, samples: np.ndarray, f_ext: float | None =
     q1, q2, q3, q4, qv = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3], Q[:, 6]
     friction = np.array([eq.stribeck_friction(vk, pv[eq.P_SIGMA], pv[eq.P_FC0], pv[eq.P_FS0], pv[eq.P_INV_VEPS],
                                               pv[eq.P_INV_CSTRIB]) for vk in v])
-    cushion = np.array([eq.cushion_force(yk, vk, p.valve_stroke, pv[eq.P_INV_LCUSH], pv[eq.P_CCUSH_ON])
-                        for yk, vk in zip(y, v)])
+    dca, dcb = eq.cushion_pressures_at(p, y, v)
+    cushion = p.area_a * dca - p.area_b * dcb  # the cushion pressures' force on the piston
     seat = np.array([eq.contact_force(-yk, -vk, p.seat_stiffness, p.seat_damping) for yk, vk in zip(y, v)])
     end = np.array([eq.contact_force(yk - p.valve_stroke, vk, p.end_stop_stiffness, p.end_stop_damping)
                     for yk, vk in zip(y, v)])

@@ -82,11 +82,11 @@ U_HOLD = 0.0
 (P_PS_SET, P_PT, P_E0, P_PREF, P_PFLOOR, P_FLOWGAIN, P_W, P_DPT, P_KV, P_CS, P_GS,
  P_MS, P_XMAX, P_FSOL, P_TAU, P_KSP, P_CSP, P_KSTOP, P_CSTOP,
  P_A1, P_A2, P_STROKE, P_VA0, P_VB0, P_M, P_SIGMA, P_FC0, P_FS0, P_CSTRIB, P_VEPS,
- P_KSAFE, P_FSAFE, P_KSEAT, P_CSEAT, P_KEND, P_CEND, P_LCUSH, P_CCUSH,
+ P_KSAFE, P_FSAFE, P_KSEAT, P_CSEAT, P_KEND, P_CEND, P_LCUSH, P_GBLEED2,
  P_FEXT, P_KFF, P_FROD,
  # derived: reciprocals and products, so that the right-hand side multiplies instead of divides
- P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB, P_INV_LCUSH, P_CCUSH_ON, P_THR) = range(52)
-N_PARAMS = 52
+ P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB, P_INV_LCUSH, P_GENTRY2, P_THR, P_CUSH_ON) = range(53)
+N_PARAMS = 53
 
 
 def pack(params: ValveParams) -> np.ndarray:
@@ -130,7 +130,8 @@ def pack(params: ValveParams) -> np.ndarray:
     v[P_KEND] = p.end_stop_stiffness
     v[P_CEND] = p.end_stop_damping
     v[P_LCUSH] = p.cushion_length
-    v[P_CCUSH] = p.cushion_damping
+    # the cushions' squared conductances (flow_gain A)^2 [m^6/(s^2*Pa)] at the end and at the entry
+    v[P_GBLEED2] = (p.flow_gain * p.cushion_bleed_area) ** 2
     v[P_FEXT] = p.external_force
     # flow force gain 2 C_d w cos(theta) [N/(m*Pa)]; cos(pi/2) is 6e-17, so switch off exactly
     v[P_KFF] = 0.0 if p.flow_force_jet_angle >= math.pi / 2 else \
@@ -145,7 +146,8 @@ def pack(params: ValveParams) -> np.ndarray:
     v[P_INV_VEPS] = 1.0 / p.friction_smoothing_velocity
     v[P_INV_CSTRIB] = 1.0 / p.stribeck_velocity
     v[P_INV_LCUSH] = 1.0 / p.cushion_length if p.cushion_length > 0.0 else 0.0
-    v[P_CCUSH_ON] = p.cushion_damping if p.cushion_length > 0.0 else 0.0
+    v[P_GENTRY2] = (p.flow_gain * p.cushion_entry_area) ** 2
+    v[P_CUSH_ON] = 1.0 if p.cushion_length > 0.0 else 0.0
     v[P_THR] = p.timing_lift_threshold
     return v
 
@@ -279,20 +281,41 @@ def stribeck_friction(v, sigma, fc0, fs0, inv_veps, inv_cs):
 
 
 @njit(**_JIT)
-def cushion_force(y, v, stroke, lc_inv, c_cush):
-    """Cushioning (valve braking) at both ends of the stroke [N], positive opening.
+def cushion_pressures(y, v, stroke, lc, lc_inv, a1, a2, g_bleed2, g_entry2, on):
+    """(dp_A, dp_B): the pressure rise [Pa] in the cushion of chamber A (before the seat) and of
+    chamber B (before the stroke end) over the chamber's pressure p_A, p_B of eq. (8).
 
-    Paper section 3.4: the mechanical module of the actuator simulates "amortizations
-    of the piston in the extreme positions"; conclusion 5: braking before the seat is
-    required. Modelled, as in the paper, in the mechanical part: a damper whose
-    coefficient rises smoothly (smoothstep) from 0 at cushion_length from an end to
-    cushion_damping at the end, acting only while the valve moves toward that end
-    (a check valve frees the way out). F = -c(d) v, continuous at v = 0.
-    lc_inv = 1 / cushion_length (c_cush = 0 when there is no cushion).
+    Paper section 3.4 ("amortizations of the piston in the extreme positions") and conclusion 5
+    (braking before the seat is required), made hydraulic: over the last cushion_length l_c a
+    spear on the piston enters the chamber's port, and the oil the piston drives out of the
+    cushion cavity, A_1 v toward the seat and A_2 v toward the end stop, leaves through the
+    annulus between spear and port, an orifice of eqs. (4)-(5)'s law
+
+        A_1 |v| = C_d A_c sqrt(2 dp / rho),    dp = (A_1 |v| / g_c)^2,   g_c = C_d sqrt(2/rho) A_c,
+
+    whose area falls from cushion_entry_area at the spear's nose (d = l_c) to
+    cushion_bleed_area at the end (d = 0), A_c^2 linear in the distance d to the end (a
+    parabolic spear: at a constant cushion pressure v^2 falls linearly with d, a uniform
+    deceleration). The cavity's oil is the chamber's own at that end, about 0.04 cm^3: its
+    compression mode (E / V g_c, above 1e6 1/s) is far faster than the motion and than the RK4
+    step, so the cavity is taken as incompressible (its pressure quasi-steady) and the flow it
+    passes, A |v|, enters the chamber's node of eq. (8) as before. Oil entering a cushion
+    (the piston leaving the end) bypasses it through a check valve: no rise. Outside the
+    cushions 0. The cushion pressure acts on the piston face: F = A_1 dp_A - A_2 dp_B.
+
+    Non-smooth points: the cushion entries (a step of A_c from the open port to the nose's
+    annulus), the end (d = 0) and the valve's reversal (the check valve), all located by the
+    integrator. lc_inv = 1 / l_c; on = 0: no cushion.
     """
-    d = y if v < 0.0 else stroke - y
-    r = min(max(d * lc_inv, 0.0), 1.0)
-    return -c_cush * (1.0 - r * r * (3.0 - 2.0 * r)) * v
+    ra = min(max(y * lc_inv, 0.0), 1.0)
+    rb = min(max((stroke - y) * lc_inv, 0.0), 1.0)
+    qa = a1 * max(-v, 0.0)
+    qb = a2 * max(v, 0.0)
+    ca = 1.0 - ra
+    cb = 1.0 - rb
+    dpa = qa * qa * ca * ca / (g_bleed2 + (g_entry2 - g_bleed2) * ra) if y < lc else 0.0
+    dpb = qb * qb * cb * cb / (g_bleed2 + (g_entry2 - g_bleed2) * rb) if y > stroke - lc else 0.0
+    return on * dpa, on * dpb
 
 
 @njit(**_JIT)
@@ -385,12 +408,15 @@ def rhs_range(S, P, FE, PU, D, Q, j0, j1):
         D[np.uint64(S_PS * NB) + j] = (P[np.uint64(P_GS * NB) + j] * (PU[j] - ps) - qs) * P[np.uint64(P_INV_CS * NB) + j]
         D[np.uint64(S_ENERGY * NB) + j] = ps * qs
         # actuator motion (7) with the moving mass of (1): A_1 p_A - A_2 p_B - A_rod p_amb
-        # - F_t - F_zew - safety spring + cushions + seat - end stop (pressures are absolute:
+        # - F_t - F_zew - safety spring + cushion pressures + seat - end stop (pressures are absolute:
         # the rod's outer end carries the ambient pressure)
         f = a1 * pa - a2 * pb - P[np.uint64(P_FROD * NB) + j] - FE[j]
         f -= stribeck_friction(v, P[np.uint64(P_SIGMA * NB) + j], P[np.uint64(P_FC0 * NB) + j], P[np.uint64(P_FS0 * NB) + j], P[np.uint64(P_INV_VEPS * NB) + j],
                                P[np.uint64(P_INV_CSTRIB * NB) + j])
-        f += cushion_force(y, v, stroke, P[np.uint64(P_INV_LCUSH * NB) + j], P[np.uint64(P_CCUSH_ON * NB) + j])
+        dca, dcb = cushion_pressures(y, v, stroke, P[np.uint64(P_LCUSH * NB) + j], P[np.uint64(P_INV_LCUSH * NB) + j],
+                                     a1, a2, P[np.uint64(P_GBLEED2 * NB) + j], P[np.uint64(P_GENTRY2 * NB) + j],
+                                     P[np.uint64(P_CUSH_ON * NB) + j])
+        f += a1 * dca - a2 * dcb
         f -= P[np.uint64(P_KSAFE * NB) + j] * y + P[np.uint64(P_FSAFE * NB) + j]
         f += contact_force(-y, -v, P[np.uint64(P_KSEAT * NB) + j], P[np.uint64(P_CSEAT * NB) + j])
         f -= contact_force(y - stroke, v, P[np.uint64(P_KEND * NB) + j], P[np.uint64(P_CEND * NB) + j])
@@ -444,6 +470,16 @@ def valve_forces_at(params: ValveParams, y: float, v: float, p_a: float, p_b: fl
     ds = np.empty(N_STATE)
     rhs(s, pack(params), params.external_force, ds, np.empty(N_FLOWS))
     return float(ds[S_V] * params.moving_mass)
+
+
+def cushion_pressures_at(params: ValveParams, y, v):
+    """cushion_pressures (dp_A, dp_B) [Pa] at lifts y and velocities v (arrays or scalars)."""
+    pv = pack(params)
+    y = np.atleast_1d(np.asarray(y, float))
+    v = np.atleast_1d(np.asarray(v, float))
+    out = np.array([cushion_pressures(yk, vk, params.valve_stroke, pv[P_LCUSH], pv[P_INV_LCUSH], pv[P_A1], pv[P_A2],
+                                      pv[P_GBLEED2], pv[P_GENTRY2], pv[P_CUSH_ON]) for yk, vk in zip(y, v)])
+    return out[:, 0], out[:, 1]
 
 
 def rest_state(params: ValveParams, command: float = U_CLOSE) -> np.ndarray:

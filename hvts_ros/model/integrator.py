@@ -31,7 +31,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .equations import (N_FLOWS, N_INTEGRATED, N_RAIL, N_STATE, NB, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX,
+from .equations import (N_FLOWS, N_INTEGRATED, N_RAIL, N_STATE, NB, P_A1, P_A2, P_CUSH_ON, P_GBLEED2, P_GENTRY2,
+                        P_INV_LCUSH, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX, cushion_pressures,
                         R_E_PUMP, R_E_RELIEF, R_P, R_Q_PUMP, RP_PSET, S_CMD, S_ENERGY, S_PA, S_PB, S_PS, S_V, S_X, S_Y,
                         rail_flows, rail_rhs, rhs_range, stage_forces)
 
@@ -52,10 +53,12 @@ STATUS_TEXT = {
 }
 
 # sample columns
-(C_T, C_LIFT, C_VEL, C_SPOOL, C_PA, C_PB, C_PS, C_ENERGY) = range(8)
-N_SAMPLE_COLS = 8
+(C_T, C_LIFT, C_VEL, C_SPOOL, C_PA, C_PB, C_PS, C_ENERGY, C_PCA, C_PCB) = range(10)
+N_SAMPLE_COLS = 10
+# p_cushion_a, p_cushion_b: the pressure on the piston's faces, p_a and p_b plus the rise in
+# their cushions (equations.cushion_pressures; equal to p_a, p_b outside the cushions)
 SAMPLE_COLUMNS = ('t', 'lift', 'velocity', 'spool_position', 'p_a', 'p_b', 'p_supply',
-                  'supply_energy')
+                  'supply_energy', 'p_cushion_a', 'p_cushion_b')
 
 # event record fields
 (EV_T_LIFTOFF, EV_T_OPEN, EV_T_CLOSE, EV_T_SEAT, EV_PEAK_LIFT, EV_PEAK_VEL, EV_SEAT_VEL,
@@ -95,6 +98,15 @@ def new_monitor(state: np.ndarray) -> np.ndarray:
     m[M_T_CLOSE] = np.nan
     m[M_E_LAST_SEAT] = state[S_ENERGY]
     return m
+
+
+@njit(**_INLINE)
+def _cushion_samples(samples, j, row, S, P):
+    """samples[j, row, C_PCA / C_PCB] <- valve j's piston-face pressures p_a + dp_A, p_b + dp_B."""
+    dca, dcb = cushion_pressures(S[S_Y, j], S[S_V, j], P[P_STROKE, j], P[P_LCUSH, j], P[P_INV_LCUSH, j],
+                                 P[P_A1, j], P[P_A2, j], P[P_GBLEED2, j], P[P_GENTRY2, j], P[P_CUSH_ON, j])
+    samples[j, row, C_PCA] = S[S_PA, j] + dca
+    samples[j, row, C_PCB] = S[S_PB, j] + dcb
 
 
 @njit(**_INLINE)
@@ -553,6 +565,7 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd,
                 samples[j, ns, C_PB] = S[S_PB, j]
                 samples[j, ns, C_PS] = S[S_PS, j]
                 samples[j, ns, C_ENERGY] = S[S_ENERGY, j]
+                _cushion_samples(samples, j, ns, S, P)
                 results[j, R_SAMPLES] = ns + 1
     for j in range(n):
         results[j, R_APPLIED] = ic[j]
@@ -998,6 +1011,7 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                 samples[j, nsj, C_PB] = S[S_PB, j]
                 samples[j, nsj, C_PS] = S[S_PS, j]
                 samples[j, nsj, C_ENERGY] = S[S_ENERGY, j]
+                _cushion_samples(samples, j, nsj, S, P)
                 results[j, R_SAMPLES] = nsj + 1
         if k % decim == 0 and ns < rail_samples.shape[0]:
             q_rel, _ = rail_flows(p, RP)

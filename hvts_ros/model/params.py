@@ -246,12 +246,26 @@ class ValveParams(ParamSet):
         1.75e8, 'N*s/m^2', 0.0, 1e12, 'Hunt-Crossley damping factor lambda of the stroke end '
         'stop: contact force = k d + lambda d dd/dt at penetration d', 'as the seat')
     cushion_length: float = _p(
-        0.5e-3, 'm', 0.0, 0.01, 'length of the hydraulic cushions (valve braking) before '
-        'the seat and before the stroke end', 'paper section 3.4 and conclusion 5')
-    cushion_damping: float = _p(
-        3500.0, 'N*s/m', 0.0, 1e6, 'damping of the cushions at the very end of the stroke '
-        '(rises smoothly from 0 over cushion_length)',
-        'sized for about 0.2 m/s seating velocity at 15 MPa (< 0.3 m/s required)')
+        1e-3, 'm', 0.0, 0.01, 'length l_c of the hydraulic cushions (valve braking) before the seat '
+        '(chamber A) and before the stroke end (chamber B): over it a spear on the piston enters '
+        'the chamber\'s port and throttles the oil the piston drives out '
+        '(equations.cushion_pressures); 0 = no cushion',
+        'paper section 3.4 and conclusion 5; "the last millimetre" of a cushioned actuator')
+    cushion_entry_area: float = _p(
+        1e-6, 'm^2', 1e-10, 1e-4, 'area scale A_e of a cushion spear\'s taper: the annulus A_c at '
+        'the distance d from the end follows 1/A_c^2 = (1 - d/l_c)^2 / (A_b^2 + (A_e^2 - A_b^2) '
+        'd/l_c), open at the spear\'s nose (d = l_c) and A_b at the end '
+        '(equations.cushion_pressures)', 'sized with cushion_length and cushion_bleed_area for the '
+        'lowest cushion pressure peak that seats under 0.3 m/s from 10 to 30 MPa: 27 MPa in A '
+        'and 51 MPa in B at 15 MPa supply (B carries A\'s force on the smaller A_2: 23 MPa just '
+        'to hold it), the valve at full lift 0.09 ms later than without cushions (simulate)',
+        lo_open=True)
+    cushion_bleed_area: float = _p(
+        1.4e-7, 'm^2', 1e-10, 1e-5, 'flow area A_b left open by a cushion at the very end of the '
+        'stroke (bleed and spear clearance), through which the piston creeps onto the seat or '
+        'the end stop', 'sized for a seating velocity under 0.3 m/s at 30 MPa: the quasi-steady '
+        'creep A_1 v = C_d A_b sqrt(2 dp / rho) at the 19 MPa the closing force sustains in a '
+        '10 mm cushion gives 0.26 m/s (0.14 mm^2, a 0.42 mm bleed)', lo_open=True)
     external_force: float = _p(
         0.0, 'N', -1e5, 1e5, 'constant external load F_zew of eq. (7) on the valve, positive '
         'toward the seat (cylinder gas force); the plant can override it per segment',
@@ -292,6 +306,10 @@ class ValveParams(ParamSet):
                 raise ParameterError(name, getattr(self, name),
                                      f'>= the line volume pi line_bore^2/4 line_length = '
                                      f'{self.line_volume:.3g} m^3', 'the line is part of it')
+        if self.cushion_length > 0.0 and self.cushion_entry_area < self.cushion_bleed_area:
+            raise ParameterError('cushion_entry_area', self.cushion_entry_area,
+                                 f'>= cushion_bleed_area = {self.cushion_bleed_area:g} m^2',
+                                 'a spear whose annulus narrows toward the end')
         limit = stable_dt_limit(self)
         if self.dt > limit:
             raise ParameterError('dt', self.dt, f'0 < dt <= {limit:.3g} s',
@@ -555,7 +573,10 @@ def stiffest_rates(params: ValveParams) -> dict[str, float]:
         'stroke end stop contact': contact(p.end_stop_stiffness, p.end_stop_damping, m, f_valve),
         'spool stop contact': contact(p.spool_stop_stiffness, p.spool_stop_damping, p.spool_mass,
                                       p.solenoid_force),
-        'cushion damping': p.cushion_damping / m,
+        # a cushion's quasi-steady orifice is a damper dF/dv = 2 A^3 v / g_c^2, largest at the
+        # bleed, at the velocity the largest valve force drives through it
+        'cushion at its bleed': max(2.0 * a ** 1.5 * math.sqrt(f_valve) / (p.flow_gain * p.cushion_bleed_area)
+                                    for a in (p.area_a, p.area_b)) / m if p.cushion_length > 0.0 else 0.0,
         'friction near zero velocity': (p.viscous_friction + (p.coulomb_friction + p.static_friction)
                                         / p.friction_smoothing_velocity) / m,
         'coil current': 1.0 / p.coil_time_constant,

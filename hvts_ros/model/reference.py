@@ -108,12 +108,18 @@ class RefRun:
         return out
 
 
-def _sample_rows(t, st) -> np.ndarray:
+def _sample_rows(t, st, params: ValveParams) -> np.ndarray:
     cols = {'t': None, 'lift': eq.S_Y, 'velocity': eq.S_V, 'spool_position': eq.S_X,
             'p_a': eq.S_PA, 'p_b': eq.S_PB, 'p_supply': eq.S_PS, 'supply_energy': eq.S_ENERGY}
     out = np.empty((len(t), len(SAMPLE_COLUMNS)))
+    dca, dcb = eq.cushion_pressures_at(params, st[:, eq.S_Y], st[:, eq.S_V]) if len(t) else ([], [])
     for j, name in enumerate(SAMPLE_COLUMNS):
-        out[:, j] = t if name == 't' else st[:, cols[name]]
+        if name == 'p_cushion_a':
+            out[:, j] = st[:, eq.S_PA] + dca
+        elif name == 'p_cushion_b':
+            out[:, j] = st[:, eq.S_PB] + dcb
+        else:
+            out[:, j] = t if name == 't' else st[:, cols[name]]
     return out
 
 
@@ -217,7 +223,7 @@ def reference_run(params: ValveParams, commands, t_end: float = T_END, t_grid=No
     run = RefRun(params, cmds, t_end, method, rtol, segments, np.empty((0, len(SAMPLE_COLUMNS))),
                  [], [c[:3] for c in dedup], final, n_rhs[0], n_steps, cpu)
     if len(t_grid):
-        run.samples = _sample_rows(t_grid, run.state_at(t_grid))
+        run.samples = _sample_rows(t_grid, run.state_at(t_grid), params)
     run.events = _actuations(dedup, peaks, thr, lifted=eq.rest_state(params)[iy] > 0.0)
     return run
 
@@ -304,7 +310,7 @@ def compare(params: ValveParams, commands, t_end: float = T_END, ref: RefRun | N
         ref = reference_run(params, commands, t_end, t_grid=rk.samples[:, 0], method=method)
     elif len(ref.samples) != len(rk.samples) or not np.array_equal(ref.samples[:, 0], rk.samples[:, 0]):
         ref = dataclasses.replace(ref, samples=_sample_rows(rk.samples[:, 0],
-                                                            ref.state_at(rk.samples[:, 0])))
+                                                            ref.state_at(rk.samples[:, 0]), params))
     return _errors(params, rk, ref)
 
 
