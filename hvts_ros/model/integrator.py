@@ -198,9 +198,9 @@ def _switches(S, j, P, G):
 
     Spool stops (x = +-x_max) and valve seat and end stop (y = 0, y = stroke), where a
     contact force sets in; the spool centre (x = 0), where the distributor's flows and
-    flow forces change lands; the valve's reversal (v = 0), where the cushion acting
-    changes ends; the cushion entries (y = l_c, y = stroke - l_c), where the cushion's
-    smoothstep starts. G[:, j] <- the functions [m, m/s].
+    flow forces change lands; the valve's reversal (v = 0), where a cushion's check valve
+    opens or closes; the cushion entries (y = l_c, y = stroke - l_c), where a spear enters
+    its port (equations.cushion_pressures). G[:, j] <- the functions [m, m/s].
     """
     x = S[S_X, j]
     xmax = P[P_XMAX, j]
