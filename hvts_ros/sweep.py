@@ -188,15 +188,28 @@ def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = No
                 energy_balance_j=split['balance'])
 
 
+def seated_at_stroke_lift(params: ValveParams) -> float:
+    """The lift [m] at which a valve has come to rest on its end stop: the stroke plus 90 % of the
+    stop's static compression under the opening force (A_1 p_s against the closing side, the rod's
+    ambient load, the safety spring at full lift). A valve that reaches the stroke still creeping
+    through its cushion peaks short of it."""
+    p = params
+    f_open = (p.area_a * p.supply_pressure - p.area_b * p.tank_pressure - p.area_rod * p.ambient_pressure
+              - p.safety_spring_preload - p.safety_spring_stiffness * p.valve_stroke - p.external_force)
+    return p.valve_stroke + 0.9 * max(f_open, 0.0) / p.end_stop_stiffness
+
+
 def _full_lift_short(params: ValveParams, rpm: float, tmap: dict):
     """(kind, peak lift [m]) of the first valve type whose map asks for full lift at rpm and whose
-    feed-forward actuation (actuation) does not reach the stroke before its CLOSE acts; None."""
+    feed-forward actuation (actuation) does not come to rest on its end stop (seated_at_stroke_lift)
+    before its CLOSE acts; None."""
+    full = seated_at_stroke_lift(params)
     for kind in KINDS:
         lift = sum(wt * tmap[f'{kind}_lift'][i] for i, wt in map_weights(rpm, tmap['timing_map_rpm']))
         if lift > 0.0:  # a partial lift: the HOLD, not the stroke, ends the rise
             continue
         peak = actuation(params, rpm, kind, tmap)['peak_lift_hydraulic_m']
-        if peak < params.valve_stroke:
+        if peak < full:
             return kind, peak
     return None
 
@@ -207,9 +220,10 @@ def full_lift_speed_limit(params: ValveParams | None = None, tmap: dict | None =
     the OPEN and the CLOSE of the ECU's feed-forward there; else (the highest speed below rpm at
     which they all do, to `resolution` rpm (bisection; the shortfall grows with speed), the valve
     type and its peak lift at rpm). A valve still rising when its CLOSE acts closes with a delay that
-    falls off steeply with the time it had, which the closed loop does not follow: with the
-    defaults the bench meets 1 deg up to 7700 rpm (peak 8.001 mm, worst 0.75 deg) and misses it by
-    2.8 deg at 7750 (7.971 mm) and 15.7 deg at 8000."""
+    falls off steeply with the time it had, which the closed loop does not follow; so does one that
+    reaches the stroke still creeping through its cushion (seated_at_stroke_lift). With the
+    defaults the limit is 7720 rpm, where the ECU's closed loop without DDS (test_speed_limit)
+    meets the timing to 0.83 deg, and misses it by 2.19 deg at 7820 rpm."""
     p = params or ValveParams()
     tmap = tmap or DEFAULT_MAP
     short = _full_lift_short(p, rpm, tmap)
