@@ -240,6 +240,10 @@ class PlantCore:
         self.samples_published = 0
         self.batches = 0
         self.events_published = 0
+        # chamber pressures' falls below cavitation_pressure (the paper assumes none), summed over
+        # the published actuations, and the actuations that had any (ValveEvent has no field)
+        self.cavitation_excursions = 0
+        self.actuations_with_cavitation = 0
         self.commands_applied = 0
         self.missed = 0
         self.rejected_by = dict.fromkeys(REJECT_REASONS, 0)
@@ -772,6 +776,9 @@ class PlantCore:
             time_area=e['time_area'], supply_energy=e['supply_energy'],
             min_supply_pressure=self.min_ps if math.isfinite(self.min_ps) else math.nan)
         self.events_published += 1
+        n_cav = int(e.get('cavitation_count', 0))
+        self.cavitation_excursions += n_cav
+        self.actuations_with_cavitation += 1 if n_cav else 0
         self.min_ps = math.inf
         return ev
 
@@ -836,5 +843,7 @@ class PlantCore:
                   ('command_stream_takeovers', self.takeovers),
                   ('ecu_epoch', self.epoch if self.epoch is not None else 'none'),
                   ('fault', self.fault_mode), ('samples_published', self.samples_published),
-                  ('events_published', self.events_published)]
+                  ('events_published', self.events_published),
+                  ('cavitation_excursions', self.cavitation_excursions),
+                  ('actuations_with_cavitation', self.actuations_with_cavitation)]
         return self._level(), self.message(), [(k, str(v)) for k, v in values]

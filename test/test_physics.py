@@ -102,10 +102,16 @@ def test_agrees_with_scipy_radau_reference():
 
 
 def _density_table(p, pmax=40e6):
-    """ln(rho/rho0) = int dp / E(p), with eq. (3) written out independently here."""
-    pg = np.linspace(0.0, pmax, 400001)
-    e = 0.5 * p.bulk_modulus * np.log10(99.0 * np.maximum(pg, p.pressure_floor)
-                                        / p.bulk_modulus_reference_pressure + 1.0)
+    """ln(rho/rho0) = int dp / E(p) from the vapour pressure (rho0 there), with eq. (3) written out
+    independently here."""
+    pg = np.linspace(p.vapour_pressure, pmax, 400001)
+    # eq. (3) at the pressure d above the floor's knee (vapour pressure + 8 w), floored below d = w
+    # by w / (1 + u + u^2 + u^3 + u^4), u = 1 - d / w
+    w = p.cavitation_smoothing_pressure
+    d = pg - p.vapour_pressure - 8.0 * w
+    u = np.maximum(1.0 - d / w, 0.0)
+    gas = np.where(d >= w, d, w / np.polyval([1.0, 1.0, 1.0, 1.0, 1.0], u))
+    e = 0.5 * p.bulk_modulus * np.log10(99.0 * gas / p.bulk_modulus_reference_pressure + 1.0)
     return pg, cumulative_trapezoid(1.0 / e, pg, initial=0.0)
 
 

@@ -210,6 +210,22 @@ def test_partial_lift_target_is_reported_and_hold_stops_the_valve():
     assert (e.ecu_epoch, e.open_sequence, e.hold_sequence, e.close_sequence) == (EPOCH, 1, 2, 3)
 
 
+def test_cavitation_excursions_are_counted_in_the_plants_diagnostics():
+    """A HOLD at partial lift pulls chamber A below cavitation_pressure (ValveEvent has no field
+    for it: the diagnostics count it); a plain actuation does not."""
+    p = joined()
+    p.on_command(cmd(OPEN, 1e-3, 1))
+    p.on_command(cmd(CLOSE, 4.5e-3, 2))
+    run(p, 0.02)
+    assert dict(p.health()[2])['cavitation_excursions'] == '0'
+    p.on_command(cmd(OPEN, 21e-3, 3, lift=4e-3))
+    p.on_command(cmd(HOLD, 22.5e-3, 4, lift=4e-3))
+    p.on_command(cmd(CLOSE, 24.5e-3, 5))
+    (e,) = run(p, 0.04)
+    values = dict(p.health()[2])
+    assert int(values['cavitation_excursions']) >= 1 and values['actuations_with_cavitation'] == '1'
+
+
 def test_an_event_names_no_command_it_did_not_answer():
     """A late OPEN is named with the sequence it came with; an actuation ended by the driver
     watchdog names no CLOSE (0: the ECU's last CLOSE lay before this OPEN); after a takeover

@@ -79,14 +79,14 @@ U_CLOSE = -1.0
 U_HOLD = 0.0
 
 # packed parameter vector indices (derived quantities precomputed once)
-(P_PS_SET, P_PT, P_E0, P_PREF, P_PFLOOR, P_FLOWGAIN, P_W, P_DPT, P_KV, P_CS, P_GS,
+(P_PS_SET, P_PT, P_E0, P_PREF, P_PKNEE, P_FLOWGAIN, P_W, P_DPT, P_KV, P_CS, P_GS,
  P_MS, P_XMAX, P_FSOL, P_TAU, P_KSP, P_CSP, P_KSTOP, P_CSTOP,
  P_A1, P_A2, P_STROKE, P_VA0, P_VB0, P_M, P_SIGMA, P_FC0, P_FS0, P_CSTRIB, P_VEPS,
  P_KSAFE, P_FSAFE, P_KSEAT, P_CSEAT, P_KEND, P_CEND, P_LCUSH, P_GBLEED2,
  P_FEXT, P_KFF, P_FROD,
  # derived: reciprocals and products, so that the right-hand side multiplies instead of divides
- P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB, P_INV_LCUSH, P_GENTRY2, P_THR, P_CUSH_ON) = range(53)
-N_PARAMS = 53
+ P_INV_TAU, P_INV_MS, P_INV_M, P_INV_CS, P_E_SLOPE, P_HALF_E0, P_INV_VEPS, P_INV_CSTRIB, P_INV_LCUSH, P_GENTRY2, P_THR, P_CUSH_ON, P_WCAV, P_INV_WCAV, P_PCAV) = range(56)
+N_PARAMS = 56
 
 
 def pack(params: ValveParams) -> np.ndarray:
@@ -97,7 +97,7 @@ def pack(params: ValveParams) -> np.ndarray:
     v[P_PT] = p.tank_pressure
     v[P_E0] = p.bulk_modulus
     v[P_PREF] = p.bulk_modulus_reference_pressure
-    v[P_PFLOOR] = p.pressure_floor
+    v[P_PKNEE] = p.cavitation_knee
     v[P_FLOWGAIN] = p.flow_gain
     v[P_W] = p.spool_port_width
     v[P_DPT] = p.laminar_transition_pressure
@@ -148,6 +148,9 @@ def pack(params: ValveParams) -> np.ndarray:
     v[P_INV_LCUSH] = 1.0 / p.cushion_length if p.cushion_length > 0.0 else 0.0
     v[P_GENTRY2] = (p.flow_gain * p.cushion_entry_area) ** 2
     v[P_CUSH_ON] = 1.0 if p.cushion_length > 0.0 else 0.0
+    v[P_WCAV] = p.cavitation_smoothing_pressure
+    v[P_INV_WCAV] = 1.0 / p.cavitation_smoothing_pressure
+    v[P_PCAV] = p.cavitation_pressure
     v[P_THR] = p.timing_lift_threshold
     return v
 
@@ -238,15 +241,41 @@ def exp_neg(u):
 
 
 @njit(**_JIT)
-def bulk_modulus(p, p_floor, e_slope, half_e0):
-    """Eq. (3): E(p) = 1/2 E_0 log10(99 p / p_odn + 1), p smoothly floored at p_floor [Pa].
+def gas_pressure(p, p_knee, w, inv_w):
+    """The pressure p_g [Pa] at which eq. (3) is evaluated for an absolute pressure p: d = p - p_knee
+    above d = w, and below a smooth floor that never reaches zero,
 
-    e_slope = 99 / p_odn, half_e0 = E_0 / 2. The floor is a smooth maximum,
-    p_e = (p + sqrt(p^2 + 4 p_f^2)) / 2 (p_e = p_f at p = 0, p_e - p < p_f^2 / p above): a
-    hard max(p, p_f) has a kink that costs RK4 its order where a chamber drains to the floor.
+        p_g = w / P(u),   u = 1 - d / w,   P(u) = 1 + u + u^2 + u^3 + u^4
+
+    (1 / P(u) = (1 - u) / (1 - u^5) = 1 - u + O(u^5): the floor joins the line p_g = d at d = w
+    to the fourth derivative, and falls as (w / d)^4 below). w = cavitation_smoothing_pressure,
+    p_knee = vapour_pressure + 8 w (a knee nearer the vapour
+    pressure costs RK4 its order in a HOLD that drains chamber A to the floor: 7.4 per halving
+    of dt at 3 w, test_accuracy asks 10).
+
+    Eq. (3) goes to zero as its pressure does (E ~ 1720 p at low p: the isothermal mixture of
+    liquid and entrained gas, whose modulus is the gas's, proportional to its pressure). Taken at
+    the pressure above the vapour pressure, the modulus vanishes where cavities of vapour form
+    and hold the pressure: with dp/dt = E(p) Q / V, a chamber that expands approaches p_knee
+    exponentially and goes below it only as the floor's tail lets it, u^5 growing as 5 E'
+    Q t / V: after 100 of its time constants V / (E' Q) it is 2.5 w below the knee, above the
+    vapour pressure. The floor keeps E positive (RK4's stages may go below the knee) and
+    smooth, so that RK4 keeps its order. Written as d plus a bracket that vanishes above d = w,
+    a polynomial and a division without exponential or select, so that the loop over the valves
+    still vectorises (exp_neg here made the kernel 3 times slower, a select on d 2 times).
     """
-    pe = 0.5 * (p + math.sqrt(p * p + 4.0 * p_floor * p_floor))
-    return half_e0 * (ln(e_slope * pe + 1.0) * (1.0 / LN10))
+    d = p - p_knee
+    u = max(1.0 - d * inv_w, 0.0)
+    # d + (floor - w (1 - u)): the bracket is 0 above d = w (u = 0) and floor - d below
+    return d + (w / (1.0 + u * (1.0 + u * (1.0 + u * (1.0 + u)))) - w * (1.0 - u))
+
+
+@njit(**_JIT)
+def bulk_modulus(p, p_knee, w, inv_w, e_slope, half_e0):
+    """Eq. (3): E(p) = 1/2 E_0 log10(99 p_g / p_odn + 1) at the gas pressure p_g = gas_pressure(p)
+    above the vapour pressure [Pa]. e_slope = 99 / p_odn, half_e0 = E_0 / 2."""
+    pg = gas_pressure(p, p_knee, w, inv_w)
+    return half_e0 * (ln(e_slope * pg + 1.0) * (1.0 / LN10))
 
 
 @njit(**_JIT)
@@ -398,13 +427,15 @@ def rhs_range(S, P, FE, PU, D, Q, j0, j1):
         a1 = P[np.uint64(P_A1 * NB) + j]
         a2 = P[np.uint64(P_A2 * NB) + j]
         stroke = P[np.uint64(P_STROKE * NB) + j]
-        pf = P[np.uint64(P_PFLOOR * NB) + j]
+        pk = P[np.uint64(P_PKNEE * NB) + j]
+        wc = P[np.uint64(P_WCAV * NB) + j]
+        iwc = P[np.uint64(P_INV_WCAV * NB) + j]
         es = P[np.uint64(P_E_SLOPE * NB) + j]
         he = P[np.uint64(P_HALF_E0 * NB) + j]
         va = P[np.uint64(P_VA0 * NB) + j] + a1 * y
         vb = P[np.uint64(P_VB0 * NB) + j] + a2 * (stroke - y)
-        D[np.uint64(S_PA * NB) + j] = bulk_modulus(pa, pf, es, he) / va * (qa - a1 * v - qv)
-        D[np.uint64(S_PB * NB) + j] = bulk_modulus(pb, pf, es, he) / vb * (qb + a2 * v + qv)
+        D[np.uint64(S_PA * NB) + j] = bulk_modulus(pa, pk, wc, iwc, es, he) / va * (qa - a1 * v - qv)
+        D[np.uint64(S_PB * NB) + j] = bulk_modulus(pb, pk, wc, iwc, es, he) / vb * (qb + a2 * v + qv)
         D[np.uint64(S_PS * NB) + j] = (P[np.uint64(P_GS * NB) + j] * (PU[j] - ps) - qs) * P[np.uint64(P_INV_CS * NB) + j]
         D[np.uint64(S_ENERGY * NB) + j] = ps * qs
         # actuator motion (7) with the moving mass of (1): A_1 p_A - A_2 p_B - A_rod p_amb
@@ -536,7 +567,7 @@ def pack_rail(rail, oil: ValveParams) -> np.ndarray:
     v[RP_P0] = rail.accumulator_precharge
     v[RP_INV_N] = 1.0 / rail.accumulator_polytropic_index
     v[RP_WACC] = rail.accumulator_smoothing_pressure
-    v[RP_PFLOOR] = oil.pressure_floor
+    v[RP_PFLOOR] = oil.cavitation_knee  # (the rail stays near its pump pressure)
     v[RP_E_SLOPE] = 99.0 / oil.bulk_modulus_reference_pressure
     v[RP_HALF_E0] = 0.5 * oil.bulk_modulus
     return v

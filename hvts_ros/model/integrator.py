@@ -18,7 +18,8 @@ found inside the step like a command time (``_step_located``), and finished from
 there, so RK4 keeps its fourth order through impacts.
 
 Numerical guard: a step that produces a non-finite state, an absolute pressure
-below -1 MPa (far beyond any rounding of the E(p) floor) or above 20 times the
+below 0 (no oil in tension: eq. (3)'s modulus vanishes at the vapour pressure, so that
+only a failed step gets there; equations.gas_pressure) or above 20 times the
 supply set point, or a lift outside [-1 mm, 1.5 x stroke], is undone and the
 call returns with a status code (``STATUS_*``) and the state of the last good step.
 So is a stall: pressures that stop moving while their true derivative is large
@@ -32,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from .equations import (N_FLOWS, N_INTEGRATED, N_RAIL, N_STATE, NB, P_A1, P_A2, P_CUSH_ON, P_GBLEED2, P_GENTRY2,
-                        P_INV_LCUSH, P_LCUSH, P_PS_SET, P_STROKE, P_THR, P_XMAX, cushion_pressures,
+                        P_INV_LCUSH, P_LCUSH, P_PCAV, P_PS_SET, P_STROKE, P_THR, P_XMAX, cushion_pressures,
                         R_E_PUMP, R_E_RELIEF, R_P, R_Q_PUMP, RP_PSET, S_CMD, S_ENERGY, S_PA, S_PB, S_PS, S_V, S_X, S_Y,
                         rail_flows, rail_rhs, rhs_range, stage_forces)
 
@@ -62,15 +63,18 @@ SAMPLE_COLUMNS = ('t', 'lift', 'velocity', 'spool_position', 'p_a', 'p_b', 'p_su
 
 # event record fields
 (EV_T_LIFTOFF, EV_T_OPEN, EV_T_CLOSE, EV_T_SEAT, EV_PEAK_LIFT, EV_PEAK_VEL, EV_SEAT_VEL,
- EV_TIME_AREA, EV_ENERGY) = range(9)
-N_EVENT_FIELDS = 9
+ EV_TIME_AREA, EV_ENERGY, EV_CAVITATION) = range(10)
+N_EVENT_FIELDS = 10
+# cavitation_count: how often a chamber pressure fell below ValveParams.cavitation_pressure
+# during the actuation (read at the end of every step and sub-step), where the paper's
+# no-cavitation assumption fails
 EVENT_FIELDS = ('t_liftoff', 't_open', 't_close', 't_seat', 'peak_lift', 'peak_velocity',
-                'seating_velocity', 'time_area', 'supply_energy')
+                'seating_velocity', 'time_area', 'supply_energy', 'cavitation_count')
 
 # monitor slots
 (M_PHASE, M_T_LIFTOFF, M_T_OPEN, M_T_CLOSE, M_PEAK_LIFT, M_PEAK_VEL, M_TIME_AREA,
- M_E_LAST_SEAT, M_STALLED) = range(9)
-N_MONITOR = 9
+ M_E_LAST_SEAT, M_STALLED, M_CAV_BELOW, M_CAV_COUNT) = range(11)
+N_MONITOR = 11
 
 # spurious fixed point: a pressure whose step change stays below STALL_RATIO of h f(s)
 # while h f(s) exceeds STALL_PRESSURE x p_set, for STALL_STEPS grid steps in a row. For a
@@ -232,7 +236,7 @@ def _check(S, j, P):
             return STATUS_NONFINITE
     pmax = 20.0 * P[P_PS_SET, j]
     for i in (S_PA, S_PB, S_PS):
-        if S[i, j] < -1e6 or S[i, j] > pmax:
+        if S[i, j] < 0.0 or S[i, j] > pmax:
             return STATUS_PRESSURE_BOUND
     if S[S_Y, j] < -1e-3 or S[S_Y, j] > 1.5 * P[P_STROKE, j]:
         return STATUS_LIFT_BOUND
@@ -251,13 +255,21 @@ def _stall(S, S0, K1, j, h, P, mons):
 
 
 @njit(**_INLINE)
-def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
+def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev, p_low, p_cav):
     """Update valve j's event monitor mons[j] for one (sub)step; returns its new event count.
+
+    p_low: the lower chamber pressure at the step's end [Pa]; a fall below p_cav during the
+    actuation counts one cavitation excursion.
 
     Indexes mons and events (N, E, N_EVENT_FIELDS) in place: views of rows would cost more
     than the check itself.
     """
+    below = p_low < p_cav
+    if below and mons[j, M_CAV_BELOW] == 0.0:
+        mons[j, M_CAV_COUNT] += 1.0
+    mons[j, M_CAV_BELOW] = 1.0 if below else 0.0
     if mons[j, M_PHASE] == 0.0:
+        mons[j, M_CAV_COUNT] = 1.0 if below else 0.0  # (seated: counted from the lift-off)
         if y0 <= 0.0 < y1:
             f = -y0 / (y1 - y0)
             mons[j, M_PHASE] = 1.0
@@ -294,6 +306,7 @@ def _monitor(mons, j, t0, y0, v0, t1, y1, v1, energy, thr, events, n_ev):
             events[j, n_ev, EV_SEAT_VEL] = abs(v0 + f * (v1 - v0))
             events[j, n_ev, EV_TIME_AREA] = mons[j, M_TIME_AREA]
             events[j, n_ev, EV_ENERGY] = energy - mons[j, M_E_LAST_SEAT]
+            events[j, n_ev, EV_CAVITATION] = mons[j, M_CAV_COUNT]
             mons[j, M_E_LAST_SEAT] = energy
             n_ev += 1
     return n_ev
@@ -504,7 +517,8 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd,
                 results[j, R_RK4] += 1
                 _stall(S, S0, K1, j, h, P, mons)
                 n_ev = _monitor(mons, j, t_prev, S0[S_Y, j], S0[S_V, j], t_next, S[S_Y, j],
-                                S[S_V, j], S[S_ENERGY, j], thr, events, n_ev)
+                                S[S_V, j], S[S_ENERGY, j], thr, events, n_ev, min(S[S_PA, j], S[S_PB, j]),
+                                P[P_PCAV, j])
                 for i in range(N_SWITCH):
                     G0[i, j] = G1[i, j]
             else:
@@ -539,7 +553,8 @@ def advance_bank(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd,
                             if hs_max > 0.99 * dt:  # a whole grid step
                                 _stall(S, X0, K1, j, hs_max, P, mons)
                         n_ev = _monitor(mons, j, tcur, y0, v0, t1, S[S_Y, j], S[S_V, j],
-                                        S[S_ENERGY, j], thr, events, n_ev)
+                                        S[S_ENERGY, j], thr, events, n_ev, min(S[S_PA, j], S[S_PB, j]),
+                                        P[P_PCAV, j])
                         tcur = t1
                     if t_to == t_next:
                         break
@@ -813,7 +828,7 @@ def _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL):
         pa = Sf[np.uint64(S_PA * NB) + j]
         pb = Sf[np.uint64(S_PB * NB) + j]
         ps = Sf[np.uint64(S_PS * NB) + j]
-        bad = ((not finite) | (pa < -1e6) | (pa > pmax) | (pb < -1e6) | (pb > pmax) | (ps < -1e6) | (ps > pmax)
+        bad = ((not finite) | (pa < 0.0) | (pa > pmax) | (pb < 0.0) | (pb > pmax) | (ps < 0.0) | (ps > pmax)
                | (y < -1e-3) | (y > 1.5 * stroke))
         # _stall
         lim = STALL_PRESSURE * pset
@@ -930,7 +945,8 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                     mons[j, M_STALLED] = mons[j, M_STALLED] + 1.0 if FL[j] & F_STALL else 0.0
                     results[j, R_EVENTS] = _monitor(mons, j, t_prev, S0[S_Y, j], S0[S_V, j], t_next,
                                                     S[S_Y, j], S[S_V, j], S[S_ENERGY, j], P[P_THR, j],
-                                                    events, results[j, R_EVENTS])
+                                                    events, results[j, R_EVENTS], min(S[S_PA, j], S[S_PB, j]),
+                                                    P[P_PCAV, j])
             for i in range(N_SWITCH):  # (a held-out column's G0 is not read again in this call)
                 for j in range(n):
                     G0[i, j] = G1[i, j]
@@ -969,7 +985,8 @@ def advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u,
                                 _stall(S, X0, K1, j, hs_max, P, mons)
                             results[j, R_EVENTS] = _monitor(mons, j, tcur, X0[S_Y, j], X0[S_V, j], t1,
                                                             S[S_Y, j], S[S_V, j], S[S_ENERGY, j],
-                                                            P[P_THR, j], events, results[j, R_EVENTS])
+                                                            P[P_THR, j], events, results[j, R_EVENTS],
+                                                            min(S[S_PA, j], S[S_PB, j]), P[P_PCAV, j])
                     tcur = t1
                 if t_to == t_next:
                     break

@@ -123,9 +123,19 @@ class ValveParams(ParamSet):
     bulk_modulus_reference_pressure: float = _p(
         20e6, 'Pa', 1e5, 1e8, 'reference pressure p_odn of eq. (3): E(p_odn) = E_0',
         'Milecki [14] form; chosen so that E(15 MPa) = 1.5 GPa')
-    pressure_floor: float = _p(
-        1e4, 'Pa', 1.0, 1e5, 'E(p) of eq. (3) is evaluated at a smooth max(p, pressure_floor); '
-        'regularises E -> 0 at p -> 0', 'numerical regularisation (about vapour pressure)')
+    vapour_pressure: float = _p(
+        1e3, 'Pa', 0.0, 5e4, 'absolute pressure at which the oil forms vapour cavities: eq. (3)\'s '
+        'modulus is taken at the pressure above it and vanishes there, so that no chamber goes '
+        'below it (equations.gas_pressure)', 'assumed: an upper bound for a mineral hydraulic oil '
+        'at 90 degC, whose vapour pressure is far below atmospheric')
+    cavitation_smoothing_pressure: float = _p(
+        1000.0, 'Pa', 1.0, 1e4, 'width w of the smooth floor of the gas pressure p_g of eq. (3): '
+        'p_g = w / P(1 - d/w), P(u) = 1 + u + u^2 + u^3 + u^4, below d = p - vapour_pressure - 8 w '
+        '= w (equations.gas_pressure)',
+        'numerical regularisation: wide enough for RK4 to keep its order where a chamber nears '
+        'the floor (error ratio per halving of dt above 10 from 4 to 1 us, test_accuracy; 100 to '
+        '500 Pa fall short); eq. (3) at 1 bar is then 7 % below its value at p_g = p',
+        lo_open=True)
     oil_density: float = _p(
         850.0, 'kg/m^3', 600.0, 1200.0, 'oil density rho at 90 degC',
         'ISO VG 46 mineral oil at 90 degC')
@@ -340,6 +350,20 @@ class ValveParams(ParamSet):
         return math.pi / 4 * self.rod_diameter ** 2
 
     @property
+    def cavitation_knee(self) -> float:
+        """The knee of the modulus' floor, vapour_pressure + 8 cavitation_smoothing_pressure [Pa]
+        (equations.gas_pressure)."""
+        return self.vapour_pressure + 8.0 * self.cavitation_smoothing_pressure
+
+    @property
+    def cavitation_pressure(self) -> float:
+        """Absolute pressure [Pa] below which the paper's no-cavitation assumption fails: eq. (3)'s
+        modulus there is under 1 % of E_0 (the gas the oil carries and releases, and its vapour,
+        set its compressibility, not the liquid). The event record's cavitation_count counts the
+        chamber pressures' falls below it per actuation."""
+        return self.cavitation_knee + self.bulk_modulus_reference_pressure * (10.0 ** 0.02 - 1.0) / 99.0
+
+    @property
     def line_area(self) -> float:
         """Cross-section of each line from the distributor to a chamber [m^2]."""
         return math.pi / 4 * self.line_bore ** 2
@@ -527,11 +551,13 @@ def _check_range(name, value, m):
 
 
 def bulk_modulus_at(p: float, params: ValveParams) -> float:
-    """Eq. (3): E(p) = 0.5 E_0 log10(99 p / p_odn + 1), p smoothly floored at pressure_floor
-    (the smooth maximum of equations.bulk_modulus)."""
-    pf = params.pressure_floor
-    pe = 0.5 * (p + math.sqrt(p * p + 4.0 * pf * pf))
-    return 0.5 * params.bulk_modulus * math.log10(99.0 * pe / params.bulk_modulus_reference_pressure + 1.0)
+    """Eq. (3): E(p) = 0.5 E_0 log10(99 p_g / p_odn + 1) at the gas pressure p_g of an absolute
+    pressure p (equations.gas_pressure, written with libm)."""
+    w = params.cavitation_smoothing_pressure
+    d = p - params.cavitation_knee
+    u = max(1.0 - d / w, 0.0)
+    pg = d if d >= w else w / (1.0 + u + u * u + u ** 3 + u ** 4)
+    return 0.5 * params.bulk_modulus * math.log10(99.0 * pg / params.bulk_modulus_reference_pressure + 1.0)
 
 
 # RK4's stability region reaches -2.785 on the real axis and +-2.828i on the

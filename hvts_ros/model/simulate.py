@@ -73,6 +73,8 @@ def summary(run: Run) -> dict:
         'opening_at_threshold_s': (ev['t_open'] - run.open_at) if ev else math.nan,
         'closing_at_threshold_s': (ev['t_close'] - close_at) if ev else math.nan,
         'supply_energy_j': ev['supply_energy'] if ev else math.nan,
+        # falls of a chamber pressure below cavitation_pressure in the actuation (integrator)
+        'cavitation_count': int(ev['cavitation_count']) if ev else None,
         'reached_full_lift': bool(not math.isnan(t90) and t90 <= close_at),
         'dt_s': p.dt,
     }
