@@ -76,3 +76,24 @@ def test_params_file_sections_follow_rcl_matching(tmp_path):
     one = load_ros_params_yaml(f, 'plant_node', fqn='/cyl2_exhaust1/plant_node')
     assert one['valve_stroke'] == 0.007 and one['supply_pressure'] == 12e6
     assert ValveParams.from_yaml('config/engine.yaml').piston_diameter == 0.010
+
+
+def test_spool_stop_stiffness_is_the_hertz_contact_its_source_states():
+    """Hertz: a sphere of radius R on a flat, both steel (E, nu), under F: delta = (9 F^2 /
+    (16 R E*^2))^(1/3) with 1/E* = 2 (1 - nu^2) / E; the tangent stiffness dF/ddelta = 1.5 F /
+    delta. The radius, modulus and holding load its source states give its value (the
+    stated 10 mm gave 3.82e7 N/m, not the 1.8e7 stated nor the 2e7 used); and the Hunt-Crossley
+    damping is that of the stated restitution 0.3 at 1 m/s, lambda = 3 k (1 - e) / (2 v)."""
+    import re
+    p = ValveParams()
+    m = ValveParams.spec()['spool_stop_stiffness']['source']
+    r = float(re.search(r'R = ([0-9.]+) mm', m).group(1)) * 1e-3
+    e = float(re.search(r'E = ([0-9.]+) GPa', m).group(1)) * 1e9
+    f = float(re.search(r'at the ([0-9.]+) N holding load', m).group(1))
+    assert f == pytest.approx(p.solenoid_force - p.spool_spring_stiffness * p.spool_stroke)
+    e_star = e / (2.0 * (1.0 - 0.3 ** 2))
+    delta = (9.0 * f ** 2 / (16.0 * r * e_star ** 2)) ** (1.0 / 3.0)
+    assert p.spool_stop_stiffness == pytest.approx(1.5 * f / delta, rel=0.01)
+    stated = float(re.search(r'k = 1.5 F / delta = ([0-9.e+]+) N/m', m).group(1))
+    assert stated == pytest.approx(1.5 * f / delta, rel=0.01)
+    assert p.spool_stop_damping == pytest.approx(3.0 * p.spool_stop_stiffness * 0.7 / 2.0, rel=0.01)

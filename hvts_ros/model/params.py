@@ -167,7 +167,10 @@ class ValveParams(ParamSet):
         'typical proportional spool stroke', lo_open=True)
     solenoid_force: float = _p(
         80.0, 'N', 0.1, 1e4, 'solenoid force at full coil current',
-        'fast switching solenoid: spool crosses in about 0.5 ms',
+        'sized with spool_mass and coil_time_constant: the spool leaves its stop 0.14 ms after a '
+        'command and reaches the other 1.26 ms after it, 1.12 ms stop to stop at 1.7 m/s '
+        '(simulate at dt 1 us; docs/model.md); not the 0.5 ms of the fastest switching valves, '
+        'which would take a 5 g spool and a 0.1 ms coil (0.52 ms)',
         lo_open=True)
     coil_time_constant: float = _p(
         0.3e-3, 's', 1e-6, 0.05, 'first-order lag L/R of the coil current', 'fast solenoid coil',
@@ -180,8 +183,9 @@ class ValveParams(ParamSet):
     spool_stop_stiffness: float = _p(
         2e7, 'N/m', 1e3, 1e10, 'contact stiffness k of the spool stroke stops (Hunt-Crossley '
         'contact, see spool_stop_damping)', 'Hertz contact of a crowned steel spool end '
-        '(R = 10 mm, E = 210 GPa) on a flat stop, linearised at the 70 N holding load: '
-        'k = 1.5 F / delta = 1.8e7 N/m (K. L. Johnson, Contact Mechanics, 1985, ch. 4)',
+        '(R = 1.43 mm, E = 210 GPa, nu = 0.3 on both sides: E* = E / (2 (1 - nu^2)) = 115 GPa) '
+        'on a flat stop, linearised at the 70 N holding load: delta = (9 F^2 / (16 R E*^2))^(1/3) '
+        '= 5.25 um, k = 1.5 F / delta = 2.0e7 N/m (K. L. Johnson, Contact Mechanics, 1985, ch. 4)',
         lo_open=True)
     spool_stop_damping: float = _p(
         2.1e7, 'N*s/m^2', 0.0, 1e12, 'Hunt-Crossley damping factor lambda of the spool stops: '
