@@ -123,9 +123,19 @@ class ValveParams(ParamSet):
     bulk_modulus_reference_pressure: float = _p(
         20e6, 'Pa', 1e5, 1e8, 'reference pressure p_odn of eq. (3): E(p_odn) = E_0',
         'Milecki [14] form; chosen so that E(15 MPa) = 1.5 GPa')
-    pressure_floor: float = _p(
-        1e4, 'Pa', 1.0, 1e5, 'E(p) of eq. (3) is evaluated at a smooth max(p, pressure_floor); '
-        'regularises E -> 0 at p -> 0', 'numerical regularisation (about vapour pressure)')
+    vapour_pressure: float = _p(
+        1e3, 'Pa', 0.0, 5e4, 'absolute pressure at which the oil forms vapour cavities: eq. (3)\'s '
+        'modulus is taken at the pressure above it and vanishes there, so that no chamber goes '
+        'below it (equations.gas_pressure)', 'assumed: an upper bound for a mineral hydraulic oil '
+        'at 90 degC, whose vapour pressure is far below atmospheric')
+    cavitation_smoothing_pressure: float = _p(
+        1000.0, 'Pa', 1.0, 1e4, 'width w of the smooth floor of the gas pressure p_g of eq. (3): '
+        'p_g = w / P(1 - d/w), P(u) = 1 + u + u^2 + u^3 + u^4, below d = p - vapour_pressure - 8 w '
+        '= w (equations.gas_pressure)',
+        'numerical regularisation: wide enough for RK4 to keep its order where a chamber nears '
+        'the floor (error ratio per halving of dt above 10 from 4 to 1 us, test_accuracy; 100 to '
+        '500 Pa fall short); eq. (3) at 1 bar is then 7 % below its value at p_g = p',
+        lo_open=True)
     oil_density: float = _p(
         850.0, 'kg/m^3', 600.0, 1200.0, 'oil density rho at 90 degC',
         'ISO VG 46 mineral oil at 90 degC')
@@ -157,7 +167,10 @@ class ValveParams(ParamSet):
         'typical proportional spool stroke', lo_open=True)
     solenoid_force: float = _p(
         80.0, 'N', 0.1, 1e4, 'solenoid force at full coil current',
-        'fast switching solenoid: spool crosses in about 0.5 ms',
+        'sized with spool_mass and coil_time_constant: the spool leaves its stop 0.14 ms after a '
+        'command and reaches the other 1.26 ms after it, 1.12 ms stop to stop at 1.7 m/s '
+        '(simulate at dt 1 us; docs/model.md); not the 0.5 ms of the fastest switching valves, '
+        'which would take a 5 g spool and a 0.1 ms coil (0.52 ms)',
         lo_open=True)
     coil_time_constant: float = _p(
         0.3e-3, 's', 1e-6, 0.05, 'first-order lag L/R of the coil current', 'fast solenoid coil',
@@ -170,8 +183,9 @@ class ValveParams(ParamSet):
     spool_stop_stiffness: float = _p(
         2e7, 'N/m', 1e3, 1e10, 'contact stiffness k of the spool stroke stops (Hunt-Crossley '
         'contact, see spool_stop_damping)', 'Hertz contact of a crowned steel spool end '
-        '(R = 10 mm, E = 210 GPa) on a flat stop, linearised at the 70 N holding load: '
-        'k = 1.5 F / delta = 1.8e7 N/m (K. L. Johnson, Contact Mechanics, 1985, ch. 4)',
+        '(R = 1.43 mm, E = 210 GPa, nu = 0.3 on both sides: E* = E / (2 (1 - nu^2)) = 115 GPa) '
+        'on a flat stop, linearised at the 70 N holding load: delta = (9 F^2 / (16 R E*^2))^(1/3) '
+        '= 5.25 um, k = 1.5 F / delta = 2.0e7 N/m (K. L. Johnson, Contact Mechanics, 1985, ch. 4)',
         lo_open=True)
     spool_stop_damping: float = _p(
         2.1e7, 'N*s/m^2', 0.0, 1e12, 'Hunt-Crossley damping factor lambda of the spool stops: '
@@ -246,12 +260,26 @@ class ValveParams(ParamSet):
         1.75e8, 'N*s/m^2', 0.0, 1e12, 'Hunt-Crossley damping factor lambda of the stroke end '
         'stop: contact force = k d + lambda d dd/dt at penetration d', 'as the seat')
     cushion_length: float = _p(
-        0.5e-3, 'm', 0.0, 0.01, 'length of the hydraulic cushions (valve braking) before '
-        'the seat and before the stroke end', 'paper section 3.4 and conclusion 5')
-    cushion_damping: float = _p(
-        3500.0, 'N*s/m', 0.0, 1e6, 'damping of the cushions at the very end of the stroke '
-        '(rises smoothly from 0 over cushion_length)',
-        'sized for about 0.2 m/s seating velocity at 15 MPa (< 0.3 m/s required)')
+        1e-3, 'm', 0.0, 0.01, 'length l_c of the hydraulic cushions (valve braking) before the seat '
+        '(chamber A) and before the stroke end (chamber B): over it a spear on the piston enters '
+        'the chamber\'s port and throttles the oil the piston drives out '
+        '(equations.cushion_pressures); 0 = no cushion',
+        'paper section 3.4 and conclusion 5; "the last millimetre" of a cushioned actuator')
+    cushion_entry_area: float = _p(
+        1e-6, 'm^2', 1e-10, 1e-4, 'area scale A_e of a cushion spear\'s taper: the annulus A_c at '
+        'the distance d from the end follows 1/A_c^2 = (1 - d/l_c)^2 / (A_b^2 + (A_e^2 - A_b^2) '
+        'd/l_c), open at the spear\'s nose (d = l_c) and A_b at the end '
+        '(equations.cushion_pressures)', 'sized with cushion_length and cushion_bleed_area for the '
+        'lowest cushion pressure peak that seats under 0.3 m/s from 10 to 30 MPa: 27 MPa in A '
+        'and 51 MPa in B at 15 MPa supply (B carries A\'s force on the smaller A_2: 23 MPa just '
+        'to hold it), the valve at full lift 0.09 ms later than without cushions (simulate)',
+        lo_open=True)
+    cushion_bleed_area: float = _p(
+        1.4e-7, 'm^2', 1e-10, 1e-5, 'flow area A_b left open by a cushion at the very end of the '
+        'stroke (bleed and spear clearance), through which the piston creeps onto the seat or '
+        'the end stop', 'sized for a seating velocity under 0.3 m/s at 30 MPa: the quasi-steady '
+        'creep A_1 v = C_d A_b sqrt(2 dp / rho) at the 19 MPa the closing force sustains in a '
+        '10 mm cushion gives 0.26 m/s (0.14 mm^2, a 0.42 mm bleed)', lo_open=True)
     external_force: float = _p(
         0.0, 'N', -1e5, 1e5, 'constant external load F_zew of eq. (7) on the valve, positive '
         'toward the seat (cylinder gas force); the plant can override it per segment',
@@ -292,6 +320,10 @@ class ValveParams(ParamSet):
                 raise ParameterError(name, getattr(self, name),
                                      f'>= the line volume pi line_bore^2/4 line_length = '
                                      f'{self.line_volume:.3g} m^3', 'the line is part of it')
+        if self.cushion_length > 0.0 and self.cushion_entry_area < self.cushion_bleed_area:
+            raise ParameterError('cushion_entry_area', self.cushion_entry_area,
+                                 f'>= cushion_bleed_area = {self.cushion_bleed_area:g} m^2',
+                                 'a spear whose annulus narrows toward the end')
         limit = stable_dt_limit(self)
         if self.dt > limit:
             raise ParameterError('dt', self.dt, f'0 < dt <= {limit:.3g} s',
@@ -320,6 +352,20 @@ class ValveParams(ParamSet):
     def area_rod(self) -> float:
         """Rod cross-section pi d^2/4, whose outer end sees ambient_pressure [m^2]."""
         return math.pi / 4 * self.rod_diameter ** 2
+
+    @property
+    def cavitation_knee(self) -> float:
+        """The knee of the modulus' floor, vapour_pressure + 8 cavitation_smoothing_pressure [Pa]
+        (equations.gas_pressure)."""
+        return self.vapour_pressure + 8.0 * self.cavitation_smoothing_pressure
+
+    @property
+    def cavitation_pressure(self) -> float:
+        """Absolute pressure [Pa] below which the paper's no-cavitation assumption fails: eq. (3)'s
+        modulus there is under 1 % of E_0 (the gas the oil carries and releases, and its vapour,
+        set its compressibility, not the liquid). The event record's cavitation_count counts the
+        chamber pressures' falls below it per actuation."""
+        return self.cavitation_knee + self.bulk_modulus_reference_pressure * (10.0 ** 0.02 - 1.0) / 99.0
 
     @property
     def line_area(self) -> float:
@@ -509,11 +555,13 @@ def _check_range(name, value, m):
 
 
 def bulk_modulus_at(p: float, params: ValveParams) -> float:
-    """Eq. (3): E(p) = 0.5 E_0 log10(99 p / p_odn + 1), p smoothly floored at pressure_floor
-    (the smooth maximum of equations.bulk_modulus)."""
-    pf = params.pressure_floor
-    pe = 0.5 * (p + math.sqrt(p * p + 4.0 * pf * pf))
-    return 0.5 * params.bulk_modulus * math.log10(99.0 * pe / params.bulk_modulus_reference_pressure + 1.0)
+    """Eq. (3): E(p) = 0.5 E_0 log10(99 p_g / p_odn + 1) at the gas pressure p_g of an absolute
+    pressure p (equations.gas_pressure, written with libm)."""
+    w = params.cavitation_smoothing_pressure
+    d = p - params.cavitation_knee
+    u = max(1.0 - d / w, 0.0)
+    pg = d if d >= w else w / (1.0 + u + u * u + u ** 3 + u ** 4)
+    return 0.5 * params.bulk_modulus * math.log10(99.0 * pg / params.bulk_modulus_reference_pressure + 1.0)
 
 
 # RK4's stability region reaches -2.785 on the real axis and +-2.828i on the
@@ -555,7 +603,10 @@ def stiffest_rates(params: ValveParams) -> dict[str, float]:
         'stroke end stop contact': contact(p.end_stop_stiffness, p.end_stop_damping, m, f_valve),
         'spool stop contact': contact(p.spool_stop_stiffness, p.spool_stop_damping, p.spool_mass,
                                       p.solenoid_force),
-        'cushion damping': p.cushion_damping / m,
+        # a cushion's quasi-steady orifice is a damper dF/dv = 2 A^3 v / g_c^2, largest at the
+        # bleed, at the velocity the largest valve force drives through it
+        'cushion at its bleed': max(2.0 * a ** 1.5 * math.sqrt(f_valve) / (p.flow_gain * p.cushion_bleed_area)
+                                    for a in (p.area_a, p.area_b)) / m if p.cushion_length > 0.0 else 0.0,
         'friction near zero velocity': (p.viscous_friction + (p.coulomb_friction + p.static_friction)
                                         / p.friction_smoothing_velocity) / m,
         'coil current': 1.0 / p.coil_time_constant,
