@@ -640,11 +640,28 @@ class ActuationTally:
         return total, len(valve_ids) * max(0, hi - lo + 1), faults
 
 
-def _crossings(t, y, level):
-    """Times where y crosses level upward and downward (linear interpolation)."""
+def _crossings(t, y, level, v=None):
+    """Times where y crosses level upward and downward: on the cubic Hermite interpolant of y and
+    its rate v between the two samples that bracket it (Newton's method from the linear
+    estimate, kept in the bracket), or linearly without v. The samples carry the velocity: with
+    it a crossing inside the cushions' deceleration, where the lift bends within one 100 us
+    sample, is found to a small fraction of a sample (the line through the samples missed it by
+    5 % of one)."""
     above = y >= level
     i = np.nonzero(above[1:] != above[:-1])[0]
-    tc = t[i] + (level - y[i]) * (t[i + 1] - t[i]) / (y[i + 1] - y[i])
+    h = t[i + 1] - t[i]
+    y0, y1 = y[i], y[i + 1]
+    s = (level - y0) / (y1 - y0)
+    if v is not None and len(i):
+        m0, m1 = v[i] * h, v[i + 1] * h
+        for _ in range(6):
+            s2, s3 = s * s, s * s * s
+            f = ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * y1
+                 + (s3 - s2) * m1 - level)
+            d = (6 * s2 - 6 * s) * (y0 - y1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1
+            step = np.divide(f, d, out=np.zeros_like(f), where=d != 0.0)
+            s = np.clip(s - step, 0.0, 1.0)
+    tc = t[i] + s * h
     return tc[above[i + 1]], tc[~above[i + 1]]
 
 
@@ -663,7 +680,8 @@ def _from_samples(rec: Recording, ev: dict) -> dict:
     if hi - lo < 3:
         return out
     tw, yw = t[lo:hi], y[lo:hi]
-    up, down = _crossings(tw, yw, ev['timing_threshold'])
+    vw = s['velocity'][lo:hi] if 'velocity' in s else None
+    up, down = _crossings(tw, yw, ev['timing_threshold'], vw)
     if len(up):
         out['opening_time_from_samples_s'] = float(up[0])
         out['opening_angle_from_samples_deg'] = math.degrees(float(crank_angle(rec, up[0])))
@@ -676,7 +694,7 @@ def _from_samples(rec: Recording, ev: dict) -> dict:
     out['time_area_from_samples_m_s'] = float(np.sum(0.5 * (yp[1:] + yp[:-1]) * dt))
     w = np.interp(tw, rec.crank['t'], rec.crank['speed'])
     out['crank_angle_area_from_samples_m_rad'] = float(np.sum(0.5 * (yp[1:] * w[1:] + yp[:-1] * w[:-1]) * dt))
-    up90, _ = _crossings(tw, yw, 0.9 * ev['target_lift'])
+    up90, _ = _crossings(tw, yw, 0.9 * ev['target_lift'], vw)
     if len(up90):
         out['opening_duration_s'] = float(up90[0] - ev['open_command_time'])
     return out
