@@ -266,6 +266,29 @@ class ValveParams(ParamSet):
         0.5e-3, 'm', 1e-6, 0.01, 'lift at which opening and closing are timed',
         'usual valve-timing convention (0.5-1 mm)', lo_open=True)
 
+    # --- loads of a production valve (hvts figures, Fig. 13) --------------------
+    valve_spring_preload: float = _p(
+        196.0, 'N', 0.0, 1e4, 'installed force [N] of a production valve spring, the safety '
+        'spring of paper section 3.4 sized as a cam engine\'s spring (hvts figures, Fig. 13; the '
+        'plant\'s own safety spring is safety_spring_preload)', 'Toyota 1MZ-FE repair manual, '
+        'EG2-88 (inspect valve springs): installed tension 186-206 N at 33.8 mm, the mean')
+    valve_spring_rate: float = _p(
+        16.75e3, 'N/m', 0.0, 1e7, 'rate [N/m] of that valve spring (linear): force = '
+        'valve_spring_preload + rate * lift', 'the same manual: free length 45.5 mm, so 196 N '
+        'over the 11.7 mm from free to installed length, 196 / 0.0117 = 16.75e3 N/m')
+    piston_steel_density: float = _p(
+        7850.0, 'kg/m^3', 1000.0, 20000.0, 'density [kg/m^3] of the actuator piston and rod '
+        '(steel_piston_mass)', 'carbon steel, 7850 kg/m^3 (EN 10025 structural steels; '
+        'e.g. Ashby, Materials Selection in Mechanical Design, 2011)', lo_open=True)
+    piston_length: float = _p(
+        10e-3, 'm', 1e-4, 0.1, 'axial length [m] of the actuator piston (full bore D) in '
+        'steel_piston_mass', 'a guide length of one bore diameter at D 10 mm (L/D = 1)',
+        lo_open=True)
+    rod_length: float = _p(
+        62.3e-3, 'm', 0.0, 0.5, 'length [m] of the piston rod (diameter d) in steel_piston_mass',
+        'chosen so that the default 10 / 6 mm piston weighs the 20 g of piston_mass: '
+        '7850 pi/4 (0.01^2 0.01 + 0.006^2 0.0623) = 20.0 g')
+
     # ------------------------------------------------------------------------
     @classmethod
     def from_yaml(cls, path: str | Path, node: str = 'plant_node') -> 'ValveParams':
@@ -365,6 +388,14 @@ class ValveParams(ParamSet):
         The paper's flow factor c_v of eqs. (4)-(5) is flow_gain * w (per metre of spool travel).
         """
         return self.discharge_coefficient * math.sqrt(2.0 / self.oil_density)
+
+    @property
+    def steel_piston_mass(self) -> float:
+        """The piston and rod as steel cylinders [kg]: piston_steel_density pi/4 (D^2
+        piston_length + d^2 rod_length). Its volume grows as D^2 at fixed lengths (hvts
+        figures gives it to piston_mass at each diameter of Fig. 13)."""
+        return self.piston_steel_density * math.pi / 4.0 * (
+            self.piston_diameter ** 2 * self.piston_length + self.rod_diameter ** 2 * self.rod_length)
 
 
 @dataclass(frozen=True)
