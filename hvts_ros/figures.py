@@ -9,14 +9,19 @@ Every curve is one offline `simulate()` run with the paper's command profile
 * Fig. 10 pressure in a) chamber A and b) chamber B (supply pressure added);
 * Fig. 11 spool displacement at switching times 2.5 ... 4.5 ms;
 * Fig. 12 the lift at those switching times;
-* Fig. 13 lift at piston diameters 6 ... 14 mm (rod 0.6 D), p_s 15 MPa, 3.5 ms,
-  against a gas load of FIG13_GAS_LOAD = 250 N (5 bar on a 25 mm valve head), and
-  the same sweep without a load (fig13b): the paper's point, that a too-small piston
-  does not reach full lift, needs a load to push against (6 mm then peaks at 6.8 mm;
-  with no load it reaches 8 mm, since its small area needs little oil). Large pistons
-  fall short in both cases for the opposite reason: the motion is flow-limited, as
-  the spool's ports pass a fixed flow and a larger area needs more of it for the same
-  velocity (14 mm peaks near 6 mm);
+* Fig. 13 lift at piston diameters 6 ... 14 mm (rod 0.6 D), p_s 15 MPa, 3.5 ms, against
+  the loads a valve has (fig13_loads): a production valve spring as the safety spring
+  (valve_spring_preload, valve_spring_rate: 196 N installed, 330 N at full lift), the
+  cylinder pressure on the intake valve's head at the crank angle of the OPEN command (the
+  ECU's feed-forward at FIG13_RPM: the opening delay before the map's 10 deg, -17 deg, where
+  the exhaust back-pressure is still in the cylinder: 5.8 N), and
+  the piston and rod in steel at each diameter (steel_piston_mass, 20 g at 10 mm, 61 g at
+  6 mm, 312 g at 14 mm with the line oil). The same sweep with the plant's light default
+  spring (30 N, 5 kN/m) and no gas load is fig13b. The spring makes the paper's point: a
+  too-small piston does not reach full lift before the CLOSE (6 mm peaks at 7.80 mm against
+  the spring, 8 mm with the light one). Large pistons fall short with either spring for
+  the opposite reason: the motion is flow-limited, as the spool's ports pass a fixed flow
+  and a larger area needs more of it for the same velocity (14 mm peaks near 5.7 mm);
 * Fig. 14 lift at supply pressures 10 ... 20 MPa, D 10 mm, 3.5 ms.
 
 For each figure: figNN_<name>.png (with the OPEN and CLOSE command times marked),
@@ -27,27 +32,76 @@ velocity, time-area, ...).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from .analysis import json_safe
+from .ecu import DEFAULT_MAP, map_weights
+from .engine import rpm_to_rad_s
+from .model.cylinder import CylinderParams, pressure_trace
 from .model.integrator import C_LIFT, C_PA, C_PB, C_PS, C_SPOOL, C_T
 from .model.params import ValveParams
-from .model.simulate import simulate, summary
+from .model.simulate import Run, simulate, summary
+from .model.valve import Valve
 
 SWITCHING_TIMES = (2.5e-3, 3.0e-3, 3.5e-3, 4.0e-3, 4.5e-3)
 PISTON_DIAMETERS = (6e-3, 8e-3, 10e-3, 12e-3, 14e-3)
 SUPPLY_PRESSURES = (10e6, 12.5e6, 15e6, 17.5e6, 20e6)
-FIG13_GAS_LOAD = 250.0  # [N]
+FIG13_RPM = 3000.0  # [rpm] engine speed at which Fig. 13's intake valve opens
 DURATION = 0.012  # [s]
 OPEN_AT = 1e-3  # [s]
 EVERY = 10  # CSV rows: every 10th step
 
 
-def _runs(params: ValveParams):
-    """figure key -> (title, y column, unit scale, y label, [(label, Run, switching time [s])])"""
+def fig13_run(params: ValveParams, d: float, delay: float, loaded: bool = True):
+    """(Run, loads) of Fig. 13 at piston diameter d [m], rod 0.6 d, the piston and rod in steel
+    (steel_piston_mass); loaded: the production valve spring as the safety spring and the
+    cylinder pressure on the intake valve's head, the crank at FIG13_RPM placed so that the OPEN
+    command comes `delay` [s] before the map's intake opening angle (the ECU's feed-forward).
+    loads: what the valve pushes against (SI units, crank angles in deg)."""
+    p = replace(params, piston_diameter=d, rod_diameter=0.6 * d)
+    p = replace(p, piston_mass=p.steel_piston_mass)
+    if loaded:
+        p = replace(p, safety_spring_preload=p.valve_spring_preload,
+                    safety_spring_stiffness=p.valve_spring_rate)
+    p = p.validate()
+    v = Valve(p)
+    omega = rpm_to_rad_s(FIG13_RPM)
+    opening = sum(w * DEFAULT_MAP['intake_open_deg'][i]
+                  for i, w in map_weights(FIG13_RPM, DEFAULT_MAP['timing_map_rpm']))
+    theta_cmd = (opening - math.degrees(delay * omega)) % 720.0  # crank angle of the OPEN [deg]
+    gas = 0.0
+    if loaded:
+        cyl = CylinderParams()
+        trace = pressure_trace(cyl)
+        v.set_cylinder_trace(trace)
+        v.set_gas_load(cyl.head_area('intake'), cyl.port_pressure('intake'), 0.0)
+        v.set_crank(0.0, math.radians(theta_cmd) - omega * OPEN_AT, omega, 0.0)
+        p_cyl = float(np.interp(theta_cmd, np.arange(len(trace)) * 720.0 / len(trace), trace, period=720.0))
+        gas = cyl.head_area('intake') * (p_cyl - cyl.port_pressure('intake'))
+    v.command(OPEN_AT, 'open')
+    v.command(OPEN_AT + 3.5e-3, 'close')
+    a = v.advance_to(DURATION)
+    loads = {'spring_force_seat_n': p.safety_spring_preload,
+             'spring_force_full_lift_n': p.safety_spring_preload + p.safety_spring_stiffness * p.valve_stroke,
+             'gas_force_at_open_n': gas, 'open_command_deg': theta_cmd, 'piston_mass_kg': p.piston_mass,
+             'moving_mass_kg': p.moving_mass,
+             'opening_force_n': p.area_a * p.supply_pressure}
+    return Run(p, OPEN_AT, 3.5e-3, a.samples, a.events), loads
+
+
+def _loaded(loads: dict, key: str, label: str, run_loads, st: float):
+    run, what = run_loads
+    loads.setdefault(key, {})[label] = what
+    return label, run, st
+
+
+def _runs(params: ValveParams, loads: dict):
+    """figure key -> (title, y column, unit scale, y label, [(label, Run, switching time [s])]);
+    loads[key][label]: the loads of the curves that have them (fig13_run)."""
     st0 = 3.5e-3
     sims = {}
     point = (f'p_s {params.supply_pressure / 1e6:g} MPa, D {params.piston_diameter * 1e3:g} mm, '
@@ -62,15 +116,17 @@ def _runs(params: ValveParams):
                                           C_SPOOL, 1e3, 'spool position [mm]', sw)
     sims['fig12_lift_switching_time'] = ('Fig. 12 valve lift at several switching times', C_LIFT, 1e3,
                                          'lift [mm]', sw)
-    for key, load, what in (('fig13_lift_piston_diameter', FIG13_GAS_LOAD,
-                             f'gas load {FIG13_GAS_LOAD:.0f} N'),
-                            ('fig13b_lift_piston_diameter_no_load', 0.0, 'no gas load')):
-        sims[key] = (
-            f'Fig. 13 valve lift at several piston diameters (rod 0.6 D, {what})',
-            C_LIFT, 1e3, 'lift [mm]',
-            [(f'D {d * 1e3:.0f} mm', simulate(replace(params, piston_diameter=d, rod_diameter=0.6 * d,
-                                                      external_force=load), DURATION, OPEN_AT, st0), st0)
-             for d in PISTON_DIAMETERS])
+    delay = run.events[0]['t_open'] - OPEN_AT  # OPEN to the timing threshold at the operating point [s]
+    sims['fig13_lift_piston_diameter'] = (
+        f'Fig. 13 valve lift at several piston diameters (rod 0.6 D; valve spring, intake gas load '
+        f'at {FIG13_RPM:.0f} rpm, steel piston)', C_LIFT, 1e3, 'lift [mm]',
+        [_loaded(loads, 'fig13_lift_piston_diameter', f'D {d * 1e3:.0f} mm', fig13_run(params, d, delay), st0)
+         for d in PISTON_DIAMETERS])
+    sims['fig13b_lift_piston_diameter_light_spring'] = (
+        'Fig. 13b valve lift at several piston diameters (rod 0.6 D; the plant\'s light safety '
+        'spring, no gas load, steel piston)', C_LIFT, 1e3, 'lift [mm]',
+        [_loaded(loads, 'fig13b_lift_piston_diameter_light_spring', f'D {d * 1e3:.0f} mm',
+                 fig13_run(params, d, delay, loaded=False), st0) for d in PISTON_DIAMETERS])
     sims['fig14_lift_supply_pressure'] = (
         f'Fig. 14 valve lift at several supply pressures (D {params.piston_diameter * 1e3:g} mm, '
         f'switching {st0 * 1e3:g} ms)', C_LIFT, 1e3, 'lift [mm]',
@@ -90,6 +146,23 @@ def _command_markers(ax, curves, colours=None):
                    label='CLOSE command' if len(closes) == 1 else f'CLOSE command, {st * 1e3:.1f} ms')
 
 
+def _fig10_numbers(run: Run) -> dict:
+    """Fig. 10's pressures [Pa]: chamber B's peak during the opening stroke (from the timing
+    threshold to the CLOSE command: the meter-out pressure of its oil driven to tank) and at
+    rest (held at supply pressure by the CLOSE position, before the OPEN), the time [s] and
+    lift [m] of that peak, chamber A's peak and the supply's low."""
+    s = run.samples
+    t = s[:, C_T]
+    t0 = run.events[0]['t_open'] if run.events else run.open_at
+    stroke = (t >= t0) & (t <= run.open_at + run.switching_time)
+    k = int(np.nonzero(stroke)[0][np.argmax(s[stroke, C_PB])])
+    return {'peak_p_a_pa': float(s[:, C_PA].max()),
+            'peak_p_b_pa': float(s[k, C_PB]), 'peak_p_b_t_s': float(t[k]),
+            'peak_p_b_lift_m': float(s[k, C_LIFT]),
+            'rest_p_b_pa': float(s[t < run.open_at, C_PB][-1]),
+            'min_p_supply_pa': float(s[:, C_PS].min())}
+
+
 def make_figures(out, params: ValveParams | None = None) -> dict:
     import matplotlib
     matplotlib.use('Agg')
@@ -99,7 +172,8 @@ def make_figures(out, params: ValveParams | None = None) -> dict:
     params = (params or ValveParams()).validate()
     cols = {'p_a': C_PA, 'p_b': C_PB, 'p_supply': C_PS}
     numbers = {'open_at_s': OPEN_AT, 'duration_s': DURATION, 'dt_s': params.dt, 'figures': {}}
-    for key, (title, col, scale, ylabel, curves) in _runs(params).items():
+    loads = {}
+    for key, (title, col, scale, ylabel, curves) in _runs(params, loads).items():
         t = curves[0][1].samples[::EVERY, C_T]
         table = {'t': t}
         if key == 'fig10_pressures':
@@ -136,9 +210,8 @@ def make_figures(out, params: ValveParams | None = None) -> dict:
                    header=','.join(names), comments='', fmt='%.9g')
         numbers['figures'][key] = {
             'title': title, 'png': f'{key}.png', 'csv': f'{key}.csv',
-            'curves': {label: summary(run) for label, run, _ in curves} if key != 'fig10_pressures' else
-            {'peak_p_a_pa': float(curves[0][1].samples[:, C_PA].max()),
-             'peak_p_b_pa': float(curves[0][1].samples[:, C_PB].max()),
-             'min_p_supply_pa': float(curves[0][1].samples[:, C_PS].min())}}
+            'curves': ({label: dict(summary(run), **loads.get(key, {}).get(label, {}))
+                        for label, run, _ in curves} if key != 'fig10_pressures'
+                       else _fig10_numbers(curves[0][1]))}
     (out / 'figures.json').write_text(json.dumps(json_safe(numbers), indent=2))
     return numbers

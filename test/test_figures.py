@@ -1,5 +1,6 @@
 """`hvts figures`: the paper's Fig. 9-14, checked from the CSV numbers written next to the PNGs."""
 import json
+import math
 import subprocess
 import sys
 
@@ -9,7 +10,7 @@ import pytest
 from hvts_ros.figures import PISTON_DIAMETERS, SUPPLY_PRESSURES, SWITCHING_TIMES, make_figures
 
 KEYS = ('fig09_lift', 'fig10_pressures', 'fig11_spool_switching_time', 'fig12_lift_switching_time',
-        'fig13_lift_piston_diameter', 'fig13b_lift_piston_diameter_no_load',
+        'fig13_lift_piston_diameter', 'fig13b_lift_piston_diameter_light_spring',
         'fig14_lift_supply_pressure')
 
 
@@ -64,16 +65,54 @@ def test_fig12_switching_time_moves_closing_only(figs):
         assert s[lab][after].max() < 0
 
 
-def test_fig13_too_small_piston_misses_full_lift_against_a_load_only(figs):
-    """The paper's trend needs the gas load; without one 6 mm gets there. Large pistons are
-    flow-limited with or without it."""
+def test_fig13_too_small_piston_misses_full_lift_against_the_valve_spring_only(figs):
+    """The paper's trend needs the valve's real closing load, its spring; with the plant's light
+    default spring 6 mm gets there. Large pistons are flow-limited with either spring."""
     for key, small_reaches in (('fig13_lift_piston_diameter', False),
-                               ('fig13b_lift_piston_diameter_no_load', True)):
+                               ('fig13b_lift_piston_diameter_light_spring', True)):
         d = _csv(figs / f'{key}.csv')
         peaks = {D: d[f'D {D * 1e3:.0f} mm'].max() for D in PISTON_DIAMETERS}
         assert peaks[10e-3] > 0.99 * 8e-3, key
         assert (peaks[6e-3] > 0.99 * 8e-3) == small_reaches, (key, peaks)
         assert peaks[14e-3] < 0.9 * 8e-3, (key, peaks)
+
+
+def test_fig13_loads_are_the_sourced_spring_the_gas_at_the_opening_and_the_steel_piston(figs):
+    """Against hand values: the 1MZ-FE valve spring (196 N installed, 45.5 mm free, 33.8 mm
+    installed: 196 / 0.0117 N/m), a steel piston 10 mm long with a 62.3 mm rod of 0.6 D, and
+    the intake cylinder pressure at the OPEN command's crank angle (3000 rpm, the command the
+    opening delay before 10 deg): there the trace joins the exhaust pressure 1.1 bar to the
+    intake pressure 1.0 bar by a smoothstep over +-20 deg (the blowdown's remainder from 490
+    deg, exp(-213/25) of 4 bar, under 0.1 N on the head)."""
+    numbers = json.loads((figs / 'figures.json').read_text())
+    delay = numbers['figures']['fig09_lift']['curves']['lift']['opening_delay_s']
+    theta = 10.0 - math.degrees(delay * 3000 * 2 * math.pi / 60)  # [deg], about -17
+    r = (theta + 20.0) / 40.0
+    p_cyl = 1.1e5 + (1.0e5 - 1.1e5) * r * r * (3 - 2 * r)
+    gas = math.pi / 4 * 0.0275 ** 2 * (p_cyl - 1.0e5)
+    rate = 196.0 / (45.5e-3 - 33.8e-3)
+    for D in PISTON_DIAMETERS:
+        c = numbers['figures']['fig13_lift_piston_diameter']['curves'][f'D {D * 1e3:.0f} mm']
+        assert c['spring_force_seat_n'] == pytest.approx(196.0, abs=1e-9)
+        assert c['spring_force_full_lift_n'] == pytest.approx(196.0 + rate * 8e-3, rel=1e-3)
+        steel = 7850 * math.pi / 4 * (D ** 2 * 10e-3 + (0.6 * D) ** 2 * 62.3e-3)
+        assert c['piston_mass_kg'] == pytest.approx(steel, rel=1e-3)
+        assert c['gas_force_at_open_n'] == pytest.approx(gas, abs=0.1)
+        assert c['open_command_deg'] == pytest.approx(theta % 720.0, abs=0.05)
+    assert 3.0 < gas < 10.0  # the intake valve opens against about 6 N: the spring (196-330 N) sets the trend
+
+
+def test_fig10_chamber_b_peak_is_that_of_the_stroke_the_meter_out_pressure(figs):
+    """peak_p_b_pa is the largest p_B from the timing threshold to the CLOSE command, not the
+    15 MPa at rest: the oil the piston drives out of chamber B, Q = A_2 v, through the open
+    B->T land (area w x_max) at the orifice law p_B = p_T + rho / 2 (Q / (C_d w x_max))^2."""
+    numbers = json.loads((figs / 'figures.json').read_text())
+    f10 = numbers['figures']['fig10_pressures']['curves']
+    v = numbers['figures']['fig09_lift']['curves']['lift']['peak_velocity_m_s']
+    q = math.pi / 4 * (0.01 ** 2 - 0.006 ** 2) * v
+    meter_out = 1e5 + 850.0 / 2 * (q / (0.65 * 6e-3 * 0.5e-3)) ** 2
+    assert f10['peak_p_b_pa'] == pytest.approx(meter_out, rel=0.01)
+    assert f10['rest_p_b_pa'] == pytest.approx(15e6, rel=1e-3)
 
 
 def test_fig14_higher_supply_pressure_opens_faster(figs):
