@@ -12,22 +12,33 @@ per type is exact for such an engine; a shared rail couples them (docs/model.md)
 The camshaft (CamProfile) is the conventional baseline: a symmetric 3-4-5 polynomial lift
 law (rise y = h (10 u^3 - 15 u^4 + 6 u^5) over half the duration, the mirror image back;
 continuous acceleration, the standard law of cam design, e.g. Norton, Cam Design and
-Manufacturing Handbook, 2009, ch. 3), with fixed timing, as a camshaft has: by default
-the timing map's 3000 rpm angles at the timing threshold, with the hydraulic valve's
-stroke as its peak lift. Its lift is fixed in crank angle, so its time-area is
-(crank-angle area) / omega: it falls exactly as 1 / rpm (tested), while the hydraulic
-valve's lift is fixed in time and its timing follows the map.
+Manufacturing Handbook, 2009, ch. 3) with the hydraulic valve's stroke as its peak lift,
+compared in two ways:
+
+* equal terms (the `*_cam_*` columns): the lobe through the hydraulic valve's own threshold
+  crossings at that speed, measured on its lift, so that both are open above the threshold
+  over the same crank angles and only the lift's shape differs;
+* each at its own timing (`*_cam_own_timing_*`): the cam at the fixed timing a camshaft has,
+  by default the timing map's 3000 rpm angles at the threshold, while the hydraulic valve
+  follows the map. A cam's lift is fixed in crank angle, so this one's time-area is
+  (crank-angle area) / omega: it falls exactly as 1 / rpm (tested).
+
+The valves run without a cylinder gas load (they open into port pressure, as in the paper's
+figures). lift_profiles.png draws the hydraulic lift and both lobes over crank angle at up to
+PROFILE_SPEEDS of the speeds.
 
 Columns of sweep.csv (SI units; one row per speed or parameter value and valve type):
   rpm, valve, parameter, value,
   time_area_hydraulic_m_s, time_area_cam_m_s          integral of lift over time [m s]
   crank_angle_area_hydraulic_m_rad, crank_angle_area_cam_m_rad   over crank angle [m rad]
   opening_deg_hydraulic, closing_deg_hydraulic        where the lift crossed the timing threshold
-  opening_deg_cam, closing_deg_cam
+  opening_deg_cam, closing_deg_cam                    the cam through those crossings (equal terms)
   peak_lift_hydraulic_m, peak_velocity_m_s, seating_velocity_m_s   (hydraulic valve)
   peak_acceleration_hydraulic_m_s2   the largest |dv/dt| of the actuation (in the cushions)
   peak_acceleration_hydraulic_outside_cushions_m_s2   away from both ends (driven by pressure)
-  peak_acceleration_cam_m_s2
+  peak_acceleration_cam_m_s2     (equal terms) [m/s^2]
+  time_area_cam_own_timing_m_s, crank_angle_area_cam_own_timing_m_rad, opening_deg_cam_own_timing,
+  closing_deg_cam_own_timing, peak_acceleration_cam_own_timing_m_s2   the cam at its own timing
   supply_energy_j      hydraulic energy drawn per actuation [J]
   hydraulic_power_w    that energy times actuations per second (rpm / 120) [W per valve]
   energy_throttling_j, energy_friction_j, energy_cushion_j, energy_leakage_j   where it goes
@@ -59,6 +70,9 @@ COLUMNS = ('rpm', 'valve', 'parameter', 'value',
            'peak_lift_hydraulic_m', 'peak_velocity_m_s', 'seating_velocity_m_s',
            'peak_acceleration_hydraulic_m_s2', 'peak_acceleration_hydraulic_outside_cushions_m_s2',
            'peak_acceleration_cam_m_s2',
+           'time_area_cam_own_timing_m_s', 'crank_angle_area_cam_own_timing_m_rad',
+           'opening_deg_cam_own_timing', 'closing_deg_cam_own_timing',
+           'peak_acceleration_cam_own_timing_m_s2',
            'supply_energy_j', 'hydraulic_power_w',
            'energy_throttling_j', 'energy_friction_j', 'energy_cushion_j', 'energy_leakage_j',
            'energy_other_j', 'energy_balance_j')
@@ -165,27 +179,45 @@ def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = No
     mid = (y > lc) & (y < params.valve_stroke - lc)
     ev = a.events[0] if a.events else {}
     o_h, c_h = _crossings(theta, y, params.timing_lift_threshold)
-    th = np.linspace(cam.start_deg, cam.start_deg + cam.duration_deg, 4001)
-    yc = cam.lift(th)
-    o_c, c_c = _crossings(th, yc, params.timing_lift_threshold)
-    area_cam_rad = float(np.trapezoid(yc, np.radians(th)))
+    # equal terms: the cam through the hydraulic valve's own crossings at this speed
+    equal = (CamProfile.through(o_h, c_h, params.timing_lift_threshold, params.valve_stroke)
+             if math.isfinite(o_h) and math.isfinite(c_h) and c_h > o_h else None)
+    cams = {}
+    for name, lobe in (('', equal), ('_own_timing', cam)):
+        if lobe is None:
+            cams[name] = dict(o=math.nan, c=math.nan, area=math.nan, acc=math.nan, th=None, y=None)
+            continue
+        th = np.linspace(lobe.start_deg, lobe.start_deg + lobe.duration_deg, 4001)
+        yc = lobe.lift(th)
+        o_c, c_c = _crossings(th, yc, params.timing_lift_threshold)
+        cams[name] = dict(o=o_c, c=c_c, area=float(np.trapezoid(yc, np.radians(th))),
+                          acc=lobe.peak_acceleration(omega), th=th, y=yc)
     energy = float(ev.get('supply_energy', math.nan))
     # the split over the actuation's own span, from the start to its seating (as supply_energy)
     split = energy_split(params, s[t <= ev.get('t_seat', t[-1])])
     other = sum(split[k] for k in PARTS if k not in ('throttling', 'friction', 'cushion', 'leakage'))
-    return dict(rpm=rpm, valve=kind, time_area_hydraulic_m_s=area_t, time_area_cam_m_s=area_cam_rad / omega,
-                crank_angle_area_hydraulic_m_rad=area_t * omega, crank_angle_area_cam_m_rad=area_cam_rad,
-                opening_deg_hydraulic=o_h, closing_deg_hydraulic=c_h, opening_deg_cam=o_c,
-                closing_deg_cam=c_c, peak_lift_hydraulic_m=float(y.max()),
+    ce, co = cams[''], cams['_own_timing']
+    up = np.nonzero(y > 0.0)[0]
+    lifted = slice(max(up[0] - 1, 0), up[-1] + 2) if len(up) else slice(0, 0)
+    return dict(rpm=rpm, valve=kind, time_area_hydraulic_m_s=area_t, time_area_cam_m_s=ce['area'] / omega,
+                crank_angle_area_hydraulic_m_rad=area_t * omega, crank_angle_area_cam_m_rad=ce['area'],
+                opening_deg_hydraulic=o_h, closing_deg_hydraulic=c_h, opening_deg_cam=ce['o'],
+                closing_deg_cam=ce['c'], peak_lift_hydraulic_m=float(y.max()),
                 peak_velocity_m_s=float(np.abs(vel).max()),
                 seating_velocity_m_s=float(ev.get('seating_velocity', math.nan)),
                 peak_acceleration_hydraulic_m_s2=float(acc.max()),
                 peak_acceleration_hydraulic_outside_cushions_m_s2=float(acc[mid].max()) if mid.any() else math.nan,
-                peak_acceleration_cam_m_s2=cam.peak_acceleration(omega),
+                peak_acceleration_cam_m_s2=ce['acc'],
+                time_area_cam_own_timing_m_s=co['area'] / omega, crank_angle_area_cam_own_timing_m_rad=co['area'],
+                opening_deg_cam_own_timing=co['o'], closing_deg_cam_own_timing=co['c'],
+                peak_acceleration_cam_own_timing_m_s2=co['acc'],
                 supply_energy_j=energy, hydraulic_power_w=energy * rpm / 120.0,
                 energy_throttling_j=split['throttling'], energy_friction_j=split['friction'],
                 energy_cushion_j=split['cushion'], energy_leakage_j=split['leakage'], energy_other_j=other,
-                energy_balance_j=split['balance'])
+                energy_balance_j=split['balance'], threshold_m=params.timing_lift_threshold,
+                # lift profiles over crank angle (deg, m) for lift_profiles.png; not in sweep.csv
+                profiles={'hydraulic': (theta[lifted], y[lifted]),
+                          'cam': (ce['th'], ce['y']), 'cam_own_timing': (co['th'], co['y'])})
 
 
 def _full_lift_short(params: ValveParams, rpm: float, tmap: dict):
@@ -273,11 +305,56 @@ def _plots(rows, out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    fig = sweep_figure(rows)
-    path = out / 'sweep.png'
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    paths = []
+    figs = [('sweep.png', sweep_figure(rows))]
+    if not rows[0]['parameter']:
+        figs.append(('lift_profiles.png', lift_profiles_figure(rows)))
+    for name, fig in figs:
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        paths.append(out / name)
+    return paths
+
+
+PROFILE_SPEEDS = 4  # lift_profiles.png: at most this many speeds, spread over the sweep's
+
+
+def lift_profiles_figure(rows):
+    """The figure of lift_profiles.png: per speed (at most PROFILE_SPEEDS, the lowest, the
+    highest and evenly between), the hydraulic valve's lift over crank angle, the cam through
+    the same 0.5 mm crossings (equal terms) and the cam at its own fixed timing, for both valve
+    types; the timing threshold dotted."""
+    import matplotlib.pyplot as plt
+    rpms = sorted({r['rpm'] for r in rows})
+    if len(rpms) > PROFILE_SPEEDS:
+        rpms = [rpms[int(round(i))] for i in np.linspace(0, len(rpms) - 1, PROFILE_SPEEDS)]
+    fig, axes = plt.subplots(len(rpms), 1, figsize=(12, 2.9 * len(rpms) + 0.8), sharex=True,
+                             layout='constrained', squeeze=False)
+    axes = axes[:, 0]
+    for ax, rpm in zip(axes, rpms):
+        for r in (x for x in rows if x['rpm'] == rpm):
+            kind = r['valve']
+            colour = KIND_STYLE[kind]['color']
+            for key, style, what in (('hydraulic', dict(lw=2.0), 'hydraulic'),
+                                     ('cam', dict(lw=1.3, ls='--'), 'cam through the same crossings'),
+                                     ('cam_own_timing', dict(lw=1.0, ls=':'),
+                                      'cam at its own timing (the 3000 rpm map)')):
+                th, y = r['profiles'][key]
+                if th is not None:
+                    ax.plot(th, np.asarray(y) * 1e3, color=colour, label=f'{kind}, {what}', **style)
+        thr = rows[0].get('threshold_m', 0.5e-3)
+        ax.axhline(thr * 1e3, color='k', lw=0.8, ls=':')
+        ax.set_title(f'{rpm:.0f} rpm')
+        ax.set_ylabel('lift [mm]')
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel('crank angle [deg], 0 = intake TDC')
+    handles = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc='outside lower center', ncol=3, fontsize=9)
+    fig.suptitle('valve lift over crank angle: hydraulic valve and camshaft (3-4-5 lobe)')
+    return fig
 
 
 # intake drawn wide and pale under the thinner exhaust: where the two coincide both stay visible
@@ -304,13 +381,19 @@ def sweep_figure(rows):
         rs = [r for r in rows if r['valve'] == kind]
         x = [r[xkey] for r in rs]
         axes[0].plot(x, [r['time_area_hydraulic_m_s'] * 1e6 for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
-        axes[0].plot(x, [r['time_area_cam_m_s'] * 1e6 for r in rs], 's--', label=f'{kind}, cam', **st)
+        axes[0].plot(x, [r['time_area_cam_m_s'] * 1e6 for r in rs], 's--', label=f'{kind}, cam, equal crossings', **st)
+        axes[0].plot(x, [r['time_area_cam_own_timing_m_s'] * 1e6 for r in rs], 'd:',
+                     label=f'{kind}, cam at its own timing', **st)
         axes[1].plot(x, [r['peak_acceleration_hydraulic_m_s2'] for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
         axes[1].plot(x, [r['peak_acceleration_hydraulic_outside_cushions_m_s2'] for r in rs], 'o:',
                      label=f'{kind}, hydraulic outside the cushions', **st)
-        axes[1].plot(x, [r['peak_acceleration_cam_m_s2'] for r in rs], 's--', label=f'{kind}, cam', **st)
-        axes[2].plot(x, [r['time_area_hydraulic_m_s'] / r['time_area_cam_m_s'] for r in rs], 'o-',
-                     label=f'{kind}, hydraulic', **st)
+        axes[1].plot(x, [r['peak_acceleration_cam_m_s2'] for r in rs], 's--', label=f'{kind}, cam, equal crossings', **st)
+        axes[1].plot(x, [r['peak_acceleration_cam_own_timing_m_s2'] for r in rs], 'd:',
+                     label=f'{kind}, cam at its own timing', **st)
+        axes[2].plot(x, [r['time_area_hydraulic_m_s'] / r['time_area_cam_m_s'] for r in rs], 's--',
+                     label=f'{kind}, cam, equal crossings', **st)
+        axes[2].plot(x, [r['time_area_hydraulic_m_s'] / r['time_area_cam_own_timing_m_s'] for r in rs], 'd:',
+                     label=f'{kind}, cam at its own timing', **st)
         axes[3].plot(x, [r['hydraulic_power_w'] for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
         axes[4].plot(x, [r['seating_velocity_m_s'] for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
     axes[0].set_ylabel('time-area [mm s]')

@@ -14,16 +14,62 @@ from hvts_ros.sweep import COLUMNS, CamProfile, actuation, parse_vary, sweep
 pytestmark = pytest.mark.unit
 
 
-def test_cam_time_area_scales_exactly_as_one_over_rpm_and_its_angles_stay_fixed():
+def test_own_timing_cam_time_area_scales_exactly_as_one_over_rpm_and_its_angles_stay_fixed():
     p = ValveParams()
     rows = {r['rpm']: r for r in sweep(p, (1000, 3000, 7000)) if r['valve'] == 'intake'}
     for rpm, r in rows.items():
-        assert r['time_area_cam_m_s'] * rpm == pytest.approx(rows[1000]['time_area_cam_m_s'] * 1000, rel=1e-12)
-        assert r['opening_deg_cam'] == pytest.approx(10.0, abs=0.01)  # the 3000 rpm map angles
-        assert r['closing_deg_cam'] == pytest.approx(230.0, abs=0.01)
+        assert r['time_area_cam_own_timing_m_s'] * rpm == pytest.approx(
+            rows[1000]['time_area_cam_own_timing_m_s'] * 1000, rel=1e-12)
+        assert r['opening_deg_cam_own_timing'] == pytest.approx(10.0, abs=0.01)  # the 3000 rpm map angles
+        assert r['closing_deg_cam_own_timing'] == pytest.approx(230.0, abs=0.01)
         # the cam's acceleration grows as omega^2
-        assert r['peak_acceleration_cam_m_s2'] == pytest.approx(
-            rows[1000]['peak_acceleration_cam_m_s2'] * (rpm / 1000) ** 2, rel=1e-9)
+        assert r['peak_acceleration_cam_own_timing_m_s2'] == pytest.approx(
+            rows[1000]['peak_acceleration_cam_own_timing_m_s2'] * (rpm / 1000) ** 2, rel=1e-9)
+
+
+def test_equal_terms_cam_crosses_the_threshold_where_the_hydraulic_valve_does():
+    """The cam of the equal-terms columns is the 3-4-5 lobe through the hydraulic valve's own
+    0.5 mm crossings at each speed. Against the lift law solved by scipy: the rise reaches
+    r = 0.5 / 8 at u* of the rise (10 u^3 - 15 u^4 + 6 u^5 = r), so the lobe lasts
+    (c - o) / (1 - u*) and its crank-angle area is h/2 of that (the symmetric 3-4-5 lobe's mean
+    lift is h/2); its peak acceleration is (10 / sqrt(3)) h / T^2, T the rise time."""
+    from scipy.optimize import brentq
+    h, thr = 8e-3, 0.5e-3
+    u_star = brentq(lambda u: 10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5 - thr / h, 0.0, 1.0, xtol=1e-15)
+    for rpm in (1000.0, 7000.0):
+        for kind in ('intake', 'exhaust'):
+            r = actuation(ValveParams(), rpm, kind)
+            o, c = r['opening_deg_hydraulic'], r['closing_deg_hydraulic']
+            assert r['opening_deg_cam'] == pytest.approx(o, abs=0.01)
+            assert r['closing_deg_cam'] == pytest.approx(c, abs=0.01)
+            duration = math.radians(c - o) / (1.0 - u_star)
+            assert r['crank_angle_area_cam_m_rad'] == pytest.approx(h / 2 * duration, rel=1e-4)
+            omega = rpm * 2 * math.pi / 60
+            assert r['time_area_cam_m_s'] == pytest.approx(h / 2 * duration / omega, rel=1e-4)
+            t_rise = duration / 2 / omega
+            assert r['peak_acceleration_cam_m_s2'] == pytest.approx(10 / math.sqrt(3) * h / t_rise ** 2, rel=1e-6)
+
+
+def test_sweep_writes_the_lift_profiles_over_crank_angle(tmp_path):
+    """lift_profiles.png: per speed, the hydraulic lift and both cams over crank angle; the
+    panel's lines are the rows' own profiles (equal-terms cam through the hydraulic crossings)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from hvts_ros.sweep import lift_profiles_figure, write
+    rows = sweep(ValveParams(), (1000, 7000))
+    paths = write(rows, tmp_path)
+    assert (tmp_path / 'lift_profiles.png') in paths and (tmp_path / 'lift_profiles.png').stat().st_size > 10000
+    fig = lift_profiles_figure(rows)
+    assert len(fig.axes) == 2 and '7000 rpm' in fig.axes[1].get_title()
+    lines = {ln.get_label(): ln for ln in fig.axes[1].get_lines()}
+    hyd, cam = lines['intake, hydraulic'], lines['intake, cam through the same crossings']
+    r = [x for x in rows if x['rpm'] == 7000 and x['valve'] == 'intake'][0]
+    for ln in (hyd, cam):  # both cross 0.5 mm at the hydraulic valve's opening angle
+        th, y = np.asarray(ln.get_xdata()), np.asarray(ln.get_ydata())
+        i = np.argmax(y >= 0.5)
+        assert 0.0 <= th[i] - r['opening_deg_hydraulic'] < 0.45  # the first point at or above: one 10 us step is 0.42 deg
+    plt.close(fig)
 
 
 def test_hydraulic_valve_crosses_the_threshold_at_its_map_angles():
