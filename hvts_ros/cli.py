@@ -165,7 +165,7 @@ def cmd_sweep(args) -> int:
     if vary and len(rpms) != 1:
         raise ParameterError('--rpm', args.rpm, 'one speed with --vary')
     out = _out_folder('--out', args.out)
-    rows = sweep(params, rpms, vary)
+    rows = sweep(params, rpms, vary, gas_load=args.gas_load)
     for path in _written('--out', out, lambda: write(rows, out)):
         print(path)
     return 0
@@ -346,6 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='comma-separated engine speeds [rpm]; one speed with --vary')
     w.add_argument('--vary', metavar='NAME=LO:HI:N',
                    help='sweep one valve parameter at the (one) --rpm, e.g. rod_diameter=0.003:0.008:6')
+    w.add_argument('--gas-load', default='none', choices=('none', 'wiebe', 'motored'),
+                   help='cylinder pressure on the valve heads (model.cylinder); the exhaust blowdown '
+                   'starts at the exhaust valve\'s own lift-off')
     w.add_argument('--out', default='out/sweep', help='output folder')
     w.set_defaults(func=cmd_sweep)
 

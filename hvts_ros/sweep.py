@@ -23,8 +23,15 @@ compared in two ways:
   follows the map. A cam's lift is fixed in crank angle, so this one's time-area is
   (crank-angle area) / omega: it falls exactly as 1 / rpm (tested).
 
-The valves run without a cylinder gas load (they open into port pressure, as in the paper's
-figures). lift_profiles.png draws the hydraulic lift and both lobes over crank angle at up to
+By default the valves run without a cylinder gas load (they open into port pressure, as in
+the paper's figures). With gas_load ('wiebe', 'motored'; `hvts sweep --gas-load`) the
+cylinder pressure (model.cylinder) acts on the valve's head at the crank angle, and the
+trace's exhaust opening follows the exhaust valve: its blowdown starts at the valve's own
+lift-off, a fixed point found by re-running the actuation with the trace's
+exhaust_opening_deg at the last run's lift-off angle until it moves by under
+BLOWDOWN_TOLERANCE_DEG (the load delays the lift-off, the lift-off moves the load). The
+intake valve's trace has its blowdown at the map's exhaust opening angle (the intake opens
+against the 1-4 N left of it in the overlap). lift_profiles.png draws the hydraulic lift and both lobes over crank angle at up to
 PROFILE_SPEEDS of the speeds.
 
 Columns of sweep.csv (SI units; one row per speed or parameter value and valve type):
@@ -45,6 +52,10 @@ Columns of sweep.csv (SI units; one row per speed or parameter value and valve t
                        (model.energy): throttling in the spool, friction, cushions, piston leakage
   energy_other_j       contacts, tank return, external work and stored energy
   energy_balance_j     supply energy minus the parts (the quadrature's residual)
+  gas_load             none, wiebe or motored
+  blowdown_start_deg   the trace's exhaust opening: the exhaust valve's lift-off [deg] (NaN:
+                       no gas load, or an intake row)
+  gas_force_at_liftoff_n   A_head (p_cyl - p_port) at the lift-off [N] (NaN: no gas load)
 """
 from __future__ import annotations
 
@@ -57,6 +68,7 @@ import numpy as np
 
 from .ecu import DEFAULT_MAP, ValveSchedule, map_weights
 from .engine import rpm_to_rad_s
+from .model.cylinder import CylinderParams, pressure_trace
 from .model.energy import PARTS, energy_split
 from .model.integrator import C_LIFT, C_T, C_VEL
 from .model.params import ParameterError, ValveParams
@@ -75,7 +87,7 @@ COLUMNS = ('rpm', 'valve', 'parameter', 'value',
            'peak_acceleration_cam_own_timing_m_s2',
            'supply_energy_j', 'hydraulic_power_w',
            'energy_throttling_j', 'energy_friction_j', 'energy_cushion_j', 'energy_leakage_j',
-           'energy_other_j', 'energy_balance_j')
+           'energy_other_j', 'energy_balance_j', 'gas_load', 'blowdown_start_deg', 'gas_force_at_liftoff_n')
 RISE_345_AT = 0.5  # the 3-4-5 rise ends at half the duration (symmetric profile)
 
 
@@ -145,11 +157,20 @@ def _crossings(theta, y, level):
     return at(up[0]), at(down[-1])
 
 
+GAS_LOADS = ('none', 'wiebe', 'motored')
+BLOWDOWN_TOLERANCE_DEG = 0.01  # the fixed point of the blowdown start [deg]
+
+
 def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = None,
-              cam: CamProfile | None = None) -> dict:
-    """One actuation of a `kind` valve at constant rpm: the row of sweep.csv (see module)."""
+              cam: CamProfile | None = None, gas_load: str = 'none') -> dict:
+    """One actuation of a `kind` valve at constant rpm: the row of sweep.csv (see module).
+    gas_load 'wiebe' or 'motored': the cylinder pressure (model.cylinder) on the valve's head;
+    for the exhaust valve the trace's blowdown starts at the valve's own lift-off (iterated to
+    BLOWDOWN_TOLERANCE_DEG), for the intake valve at the exhaust valve's map opening angle."""
     if kind not in KINDS:
         raise ParameterError('valve', kind, ' or '.join(KINDS))
+    if gas_load not in GAS_LOADS:
+        raise ParameterError('gas_load', gas_load, ' or '.join(GAS_LOADS))
     if not (math.isfinite(rpm) and 100.0 <= rpm <= 9000.0):
         raise ParameterError('rpm', rpm, '[100, 9000] rpm')
     tmap = tmap or DEFAULT_MAP
@@ -165,10 +186,42 @@ def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = No
     exec_open = t_open - sched.d_open0
     sched.open_exec = exec_open
     exec_close = t_close - sched.close_delay(t_close)
-    v = Valve(params)
-    v.command(exec_open, 'open')
-    v.command(exec_close, 'close')
-    a = v.advance_to(t_close + 0.02)
+
+    def run(cyl: CylinderParams | None):
+        v = Valve(params)
+        if cyl is not None:  # the cylinder's angle is the crank's (phase 0): open_deg at t_open
+            v.set_cylinder_trace(pressure_trace(cyl))
+            v.set_gas_load(cyl.head_area(kind), cyl.port_pressure(kind), 0.0)
+            v.set_crank(0.0, math.radians(open_deg) - omega * t_open, omega, 0.0)
+        v.command(exec_open, 'open')
+        v.command(exec_close, 'close')
+        return v.advance_to(t_close + 0.02)
+
+    def angle(t_):
+        return open_deg + math.degrees((t_ - t_open) * omega)
+
+    blowdown, gas_force = math.nan, math.nan
+    if gas_load == 'none':
+        a = run(None)
+    else:
+        cyl = CylinderParams(combustion=gas_load)
+        evo = _map_angles(tmap, 'exhaust', rpm)[0]
+        for _ in range(8):
+            cyl = cyl.replace(exhaust_opening_deg=evo)
+            a = run(cyl)
+            if kind == 'intake' or not a.events:
+                break
+            liftoff = angle(a.events[0]['t_liftoff'])
+            done = abs(liftoff - evo) < BLOWDOWN_TOLERANCE_DEG
+            evo = liftoff
+            if done:
+                break
+        blowdown = cyl.exhaust_opening_deg
+        if a.events:
+            trace = pressure_trace(cyl)
+            at = angle(a.events[0]['t_liftoff']) % 720.0
+            p_cyl = float(np.interp(at, np.arange(len(trace)) * 720.0 / len(trace), trace, period=720.0))
+            gas_force = cyl.head_area(kind) * (p_cyl - cyl.port_pressure(kind))
     s = a.samples
     t, y, vel = s[:, C_T], s[:, C_LIFT], s[:, C_VEL]
     theta = open_deg + np.degrees((t - t_open) * omega)  # crank angle, constant speed
@@ -215,6 +268,8 @@ def actuation(params: ValveParams, rpm: float, kind: str, tmap: dict | None = No
                 energy_throttling_j=split['throttling'], energy_friction_j=split['friction'],
                 energy_cushion_j=split['cushion'], energy_leakage_j=split['leakage'], energy_other_j=other,
                 energy_balance_j=split['balance'], threshold_m=params.timing_lift_threshold,
+                gas_load=gas_load, blowdown_start_deg=blowdown if kind == 'exhaust' else math.nan,
+                gas_force_at_liftoff_n=gas_force,
                 # lift profiles over crank angle (deg, m) for lift_profiles.png; not in sweep.csv
                 profiles={'hydraulic': (theta[lifted], y[lifted]),
                           'cam': (ce['th'], ce['y']), 'cam_own_timing': (co['th'], co['y'])})
@@ -274,19 +329,22 @@ def parse_vary(text: str) -> tuple[str, np.ndarray]:
 
 
 def sweep(params: ValveParams, rpms=(1000, 2000, 3000, 4000, 5000, 6000, 7000), vary=None,
-          tmap: dict | None = None) -> list[dict]:
-    """Rows over the speeds, or (vary = (name, values)) over one parameter at rpms[0]."""
+          tmap: dict | None = None, gas_load: str = 'none') -> list[dict]:
+    """Rows over the speeds, or (vary = (name, values)) over one parameter at rpms[0]; gas_load
+    as actuation's."""
     rows = []
     if vary is None:
         for rpm in rpms:
             for kind in KINDS:
-                rows.append(dict(actuation(params, float(rpm), kind, tmap), parameter='', value=math.nan))
+                rows.append(dict(actuation(params, float(rpm), kind, tmap, gas_load=gas_load), parameter='',
+                                 value=math.nan))
         return rows
     name, values = vary
     for x in values:
         p = ValveParams.from_mapping({name: float(x)}, base=params)
         for kind in KINDS:
-            rows.append(dict(actuation(p, float(rpms[0]), kind, tmap), parameter=name, value=float(x)))
+            rows.append(dict(actuation(p, float(rpms[0]), kind, tmap, gas_load=gas_load), parameter=name,
+                             value=float(x)))
     return rows
 
 

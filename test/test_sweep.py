@@ -151,3 +151,32 @@ def test_the_sweep_figure_shows_the_rows_with_units_the_speed_and_seating_veloci
     assert got == {f'{k}, hydraulic': [r['seating_velocity_m_s'] for r in rows if r['valve'] == k]
                    for k in ('intake', 'exhaust')}
     plt.close(fig)
+
+
+def test_with_a_gas_load_the_blowdown_starts_where_the_exhaust_valve_lifts_off():
+    """--gas-load: the cylinder trace's exhaust opening is the valve's own lift-off angle (a
+    fixed point: the load moves the lift-off), so that the valve opens against the expansion
+    pressure there. Against the closed form of the motored cycle, p_int (V_BDC / V(theta))^n
+    with the slider-crank volume by hand (bore 75, stroke 73.5, rod 130 mm, r 10.5, n 1.32)."""
+    bore, stroke, rod, cr, n = 0.075, 0.0735, 0.13, 10.5, 1.32
+
+    def vol(th_deg):
+        th = math.radians(th_deg)
+        a = math.pi / 4 * bore ** 2
+        x = stroke / 2 * (1 - math.cos(th)) + rod - math.sqrt(rod ** 2 - (stroke / 2 * math.sin(th)) ** 2)
+        return a * stroke / (cr - 1) + a * x
+    for rpm in (3000.0, 7000.0):
+        r = actuation(ValveParams(), rpm, 'exhaust', gas_load='motored')
+        th, y = r['profiles']['hydraulic']
+        liftoff = th[np.argmax(np.asarray(y) > 0.0)]  # first sample off the seat
+        assert abs(r['blowdown_start_deg'] - liftoff) < 0.5  # within a 10 us step (0.42 deg at 7000)
+        p = 1.0e5 * (vol(180.0) / vol(r['blowdown_start_deg'])) ** n
+        assert r['gas_force_at_liftoff_n'] == pytest.approx(math.pi / 4 * 0.0235 ** 2 * (p - 1.1e5), rel=0.01)
+        free = actuation(ValveParams(), rpm, 'exhaust')
+        assert math.isnan(free['blowdown_start_deg'])
+        assert r['opening_deg_hydraulic'] > free['opening_deg_hydraulic']  # the load delays the opening
+        # fired: the blowdown follows the lift-off too (at 7000 rpm 33 deg before the fixed 490 deg)
+        w = actuation(ValveParams(), rpm, 'exhaust', gas_load='wiebe')
+        th, y = w['profiles']['hydraulic']
+        assert abs(w['blowdown_start_deg'] - th[np.argmax(np.asarray(y) > 0.0)]) < 0.5
+        assert w['gas_force_at_liftoff_n'] > 100.0
