@@ -340,7 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_figures)
 
     w = sub.add_parser('sweep', help='the hydraulic valve against a camshaft over engine speed, or over '
-                       'one valve parameter (sweep.csv, sweep.png; over speed also lift_profiles.png)', formatter_class=fmt)
+                       'one valve parameter (sweep.csv, sweep.png; over speed also lift_profiles.png)',
+                       formatter_class=fmt)
     add_params(w)
     w.add_argument('--rpm', default='1000,2000,3000,4000,5000,6000,7000',
                    help='comma-separated engine speeds [rpm]; one speed with --vary')

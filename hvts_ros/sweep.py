@@ -31,8 +31,8 @@ lift-off, a fixed point found by re-running the actuation with the trace's
 exhaust_opening_deg at the last run's lift-off angle until it moves by under
 BLOWDOWN_TOLERANCE_DEG (the load delays the lift-off, the lift-off moves the load). The
 intake valve's trace has its blowdown at the map's exhaust opening angle (the intake opens
-against the 1-4 N left of it in the overlap). lift_profiles.png draws the hydraulic lift and both lobes over crank angle at up to
-PROFILE_SPEEDS of the speeds.
+against the 1-4 N left of it in the overlap). lift_profiles.png draws the hydraulic lift and
+both lobes over crank angle at up to PROFILE_SPEEDS of the speeds.
 
 Columns of sweep.csv (SI units; one row per speed or parameter value and valve type):
   rpm, valve, parameter, value,
@@ -439,13 +439,15 @@ def sweep_figure(rows):
         rs = [r for r in rows if r['valve'] == kind]
         x = [r[xkey] for r in rs]
         axes[0].plot(x, [r['time_area_hydraulic_m_s'] * 1e6 for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
-        axes[0].plot(x, [r['time_area_cam_m_s'] * 1e6 for r in rs], 's--', label=f'{kind}, cam, equal crossings', **st)
+        axes[0].plot(x, [r['time_area_cam_m_s'] * 1e6 for r in rs], 's--',
+                     label=f'{kind}, cam, equal crossings', **st)
         axes[0].plot(x, [r['time_area_cam_own_timing_m_s'] * 1e6 for r in rs], 'd:',
                      label=f'{kind}, cam at its own timing', **st)
         axes[1].plot(x, [r['peak_acceleration_hydraulic_m_s2'] for r in rs], 'o-', label=f'{kind}, hydraulic', **st)
         axes[1].plot(x, [r['peak_acceleration_hydraulic_outside_cushions_m_s2'] for r in rs], 'o:',
                      label=f'{kind}, hydraulic outside the cushions', **st)
-        axes[1].plot(x, [r['peak_acceleration_cam_m_s2'] for r in rs], 's--', label=f'{kind}, cam, equal crossings', **st)
+        axes[1].plot(x, [r['peak_acceleration_cam_m_s2'] for r in rs], 's--',
+                     label=f'{kind}, cam, equal crossings', **st)
         axes[1].plot(x, [r['peak_acceleration_cam_own_timing_m_s2'] for r in rs], 'd:',
                      label=f'{kind}, cam at its own timing', **st)
         axes[2].plot(x, [r['time_area_hydraulic_m_s'] / r['time_area_cam_m_s'] for r in rs], 's--',

@@ -68,7 +68,8 @@ def test_sweep_writes_the_lift_profiles_over_crank_angle(tmp_path):
     for ln in (hyd, cam):  # both cross 0.5 mm at the hydraulic valve's opening angle
         th, y = np.asarray(ln.get_xdata()), np.asarray(ln.get_ydata())
         i = np.argmax(y >= 0.5)
-        assert 0.0 <= th[i] - r['opening_deg_hydraulic'] < 0.45  # the first point at or above: one 10 us step is 0.42 deg
+        # the first point at or above the threshold: one 10 us step is 0.42 deg at 7000 rpm
+        assert 0.0 <= th[i] - r['opening_deg_hydraulic'] < 0.45
     plt.close(fig)
 
 
