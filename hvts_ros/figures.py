@@ -118,13 +118,13 @@ def _runs(params: ValveParams, loads: dict):
                                          'lift [mm]', sw)
     delay = run.events[0]['t_open'] - OPEN_AT  # OPEN to the timing threshold at the operating point [s]
     sims['fig13_lift_piston_diameter'] = (
-        f'Fig. 13 valve lift at several piston diameters (rod 0.6 D; valve spring, intake gas load '
-        f'at {FIG13_RPM:.0f} rpm, steel piston)', C_LIFT, 1e3, 'lift [mm]',
+        f'Fig. 13 lift at several piston diameters (rod 0.6 D; valve spring, gas load at '
+        f'{FIG13_RPM:.0f} rpm, steel piston)', C_LIFT, 1e3, 'lift [mm]',
         [_loaded(loads, 'fig13_lift_piston_diameter', f'D {d * 1e3:.0f} mm', fig13_run(params, d, delay), st0)
          for d in PISTON_DIAMETERS])
     sims['fig13b_lift_piston_diameter_light_spring'] = (
-        'Fig. 13b valve lift at several piston diameters (rod 0.6 D; the plant\'s light safety '
-        'spring, no gas load, steel piston)', C_LIFT, 1e3, 'lift [mm]',
+        'Fig. 13b lift at several piston diameters (rod 0.6 D; light safety spring, no gas '
+        'load, steel piston)', C_LIFT, 1e3, 'lift [mm]',
         [_loaded(loads, 'fig13b_lift_piston_diameter_light_spring', f'D {d * 1e3:.0f} mm',
                  fig13_run(params, d, delay, loaded=False), st0) for d in PISTON_DIAMETERS])
     sims['fig14_lift_supply_pressure'] = (
