@@ -148,3 +148,22 @@ def test_command_markers_at_open_and_each_close():
     # OPEN at 1 ms, then CLOSE after each switching time (paper section 4) [ms]
     assert xs == pytest.approx([1.0] + [1.0 + st * 1e3 for st in SWITCHING_TIMES])
     assert OPEN_AT == 1e-3
+
+
+def test_fig10_b_peaks_above_its_plateau_when_the_piston_outruns_the_opening_land():
+    """Without the line oil's inertia (line_length 0) the lighter piston is at full speed while
+    the B->T land still opens: p_B peaks above its free-stroke plateau, at the orifice law of
+    the peak's own velocity and land opening, p_T + rho/2 (A_2 v / (C_d w x))^2."""
+    from hvts_ros.figures import _fig10_numbers
+    from hvts_ros.model.integrator import C_PB, C_SPOOL, C_T, C_VEL
+    from hvts_ros.model.params import ValveParams
+    from hvts_ros.model.simulate import simulate
+    run = simulate(ValveParams(line_length=0.0), 0.012)
+    n = _fig10_numbers(run)
+    s = run.samples
+    k = int(np.argmin(np.abs(s[:, C_T] - n['peak_p_b_t_s'])))
+    v, x = s[k, C_VEL], s[k, C_SPOOL]
+    q = math.pi / 4 * (0.01 ** 2 - 0.006 ** 2) * v
+    assert n['peak_p_b_pa'] == pytest.approx(1e5 + 850.0 / 2 * (q / (0.65 * 6e-3 * x)) ** 2, rel=0.01)
+    plateau = s[(s[:, C_T] > 3.4e-3) & (s[:, C_T] < 4.2e-3), C_PB].mean()
+    assert n['peak_p_b_pa'] > 1.1 * plateau and x < 0.95 * 0.5e-3
