@@ -29,7 +29,8 @@ cylinder pressure (model.cylinder) acts on the valve's head at the crank angle, 
 trace's exhaust opening follows the exhaust valve: its blowdown starts at the valve's own
 lift-off, a fixed point found by re-running the actuation with the trace's
 exhaust_opening_deg at the last run's lift-off angle until it moves by under
-BLOWDOWN_TOLERANCE_DEG (the load delays the lift-off, the lift-off moves the load). The
+BLOWDOWN_TOLERANCE_DEG (the load delays the lift-off, the lift-off moves the load; the trace
+starts its blowdown at its 0.25 deg table point at or before that angle). The
 intake valve's trace has its blowdown at the map's exhaust opening angle (the intake opens
 against the 1-4 N left of it in the overlap). lift_profiles.png draws the hydraulic lift and
 both lobes over crank angle at up to PROFILE_SPEEDS of the speeds.
