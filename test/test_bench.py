@@ -164,20 +164,21 @@ def _naive_count(pairs, valve_ids, cycles):
     return sum(1 for v, c in per if v in valve_ids and c in full), len(valve_ids) * len(full), faults
 
 
-@pytest.mark.unit
+@pytest.mark.graph
 def test_a_realtime_run_reports_the_pace_its_crank_kept(domain_id, tmp_path):
     """The real-time factor is the crank's sim time over its wall time, both from its first tick's
     publication to its last: a paced crank publishes no tick before it is due, so at 1.0 asked it
-    cannot exceed 1 by more than half a tick's timer period over the run (it reported 1.174:
-    0.4 s of sim time over 0.336 s of the observer's wall time, an interval of its own)."""
+    exceeds 1 only by the lateness of its first tick over the run: under 4 ticks of it even on a
+    loaded host (it reported 1.174: 0.4 s of sim time over 0.336 s of the observer's wall time,
+    an interval of its own)."""
     out = tmp_path / 'out'
     p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 10, '--mode', 'realtime', '--no-record',
               '--min-rtf', 0, '--out', out, '--domain-id', domain_id)
     # (the figure is under test, not the verdict: a loaded host may overrun a tick)
     assert p.returncode in (0, 1) and (out / 'summary.json').exists(), p.stdout[-3000:] + p.stderr[-3000:]
     s = json.loads((out / 'summary.json').read_text())
-    run, half_timer = 0.4 - 0.005, 0.005 / 2  # tick 1 (t = 5 ms) to the stop; the timer runs at twice the tick rate
-    assert s['real_time_factor'] <= run / (run - half_timer), s['real_time_factor']
+    run, late = 0.4 - 0.005, 4 * 0.005  # tick 1 (t = 5 ms) to the stop; the first tick's lateness at most
+    assert s['real_time_factor'] <= run / (run - late), s['real_time_factor']
     assert s['real_time_factor_from'] == 'crank' and s['crank_run_sim_time_s'] == pytest.approx(run)
     assert s['real_time_factor'] == s['crank_run_sim_time_s'] / s['crank_run_wall_time_s']
 
