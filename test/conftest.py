@@ -63,7 +63,10 @@ def pytest_collection_modifyitems(items):
     """A test without a unit or graph marker is a graph test if it asks for a domain id or
     a ROS context (it starts nodes), else a unit test."""
     for item in items:
+        graph = {'domain_id', 'ros_context'} & set(getattr(item, 'fixturenames', ()))
+        if item.get_closest_marker('unit') and graph:
+            raise pytest.UsageError(f'{item.nodeid} is marked unit but asks for {", ".join(sorted(graph))}: '
+                                    'a unit test starts no DDS (mark it graph)')
         if item.get_closest_marker('unit') or item.get_closest_marker('graph'):
             continue
-        graph = {'domain_id', 'ros_context'} & set(getattr(item, 'fixturenames', ()))
         item.add_marker(pytest.mark.graph if graph else pytest.mark.unit)
