@@ -19,8 +19,8 @@ Every curve is one offline `simulate()` run with the paper's command profile
   the piston and rod in steel at each diameter (steel_piston_mass, 20 g at 10 mm, 61 g at
   6 mm, 312 g at 14 mm with the line oil). The same sweep with the plant's light default
   spring (30 N, 5 kN/m) and no gas load is fig13b. The spring makes the paper's point: a
-  too-small piston does not reach full lift before the CLOSE (6 mm peaks at 7.80 mm against
-  the spring, 8 mm with the light one). Large pistons fall short with either spring for
+  too-small piston does not reach full lift before the CLOSE (6 mm gets to 7.9 mm 4.03 ms
+  after the OPEN against the spring, after its CLOSE at 3.5 ms; 3.06 ms with the light one). Large pistons fall short with either spring for
   the opposite reason: the motion is flow-limited, as the spool's ports pass a fixed flow
   and a larger area needs more of it for the same velocity (14 mm peaks near 5.7 mm);
 * Fig. 14 lift at supply pressures 10 ... 20 MPa, D 10 mm, 3.5 ms.
@@ -67,18 +67,25 @@ def sized_piston(params: ValveParams, d: float) -> ValveParams:
                    cushion_bleed_area=params.cushion_bleed_area * k)
 
 
+def fig13_params(params: ValveParams, d: float, loaded: bool = True) -> ValveParams:
+    """The valve of Fig. 13 at piston diameter d [m]: sized_piston, the piston and rod in steel
+    (steel_piston_mass); loaded: the production valve spring as the safety spring (without it,
+    the plant's light one). The gas load comes with the crank in fig13_run."""
+    p = sized_piston(params, d)
+    p = replace(p, piston_mass=p.steel_piston_mass)
+    if loaded:
+        p = replace(p, safety_spring_preload=p.valve_spring_preload,
+                    safety_spring_stiffness=p.valve_spring_rate)
+    return p.validate()
+
+
 def fig13_run(params: ValveParams, d: float, delay: float, loaded: bool = True):
     """(Run, loads) of Fig. 13 at piston diameter d [m], rod 0.6 d, the piston and rod in steel
     (steel_piston_mass); loaded: the production valve spring as the safety spring and the
     cylinder pressure on the intake valve's head, the crank at FIG13_RPM placed so that the OPEN
     command comes `delay` [s] before the map's intake opening angle (the ECU's feed-forward).
     loads: what the valve pushes against (SI units, crank angles in deg)."""
-    p = sized_piston(params, d)
-    p = replace(p, piston_mass=p.steel_piston_mass)
-    if loaded:
-        p = replace(p, safety_spring_preload=p.valve_spring_preload,
-                    safety_spring_stiffness=p.valve_spring_rate)
-    p = p.validate()
+    p = fig13_params(params, d, loaded)
     v = Valve(p)
     omega = rpm_to_rad_s(FIG13_RPM)
     opening = sum(w * DEFAULT_MAP['intake_open_deg'][i]

@@ -6,7 +6,7 @@ balance of the chamber written out here, scipy's Radau on the same right-hand si
 import numpy as np
 import pytest
 
-from hvts_ros.figures import FIG13_GAS_LOAD, PISTON_DIAMETERS
+from hvts_ros.figures import PISTON_DIAMETERS, fig13_params
 from hvts_ros.model.integrator import C_PA, C_PB, C_T
 from hvts_ros.model.params import ValveParams
 from hvts_ros.model.reference import scenario_commands
@@ -23,10 +23,9 @@ def _run(p, commands, t_end=0.012):
 def _cases():
     p = ValveParams()
     yield 'hold', p, scenario_commands('hold', p.dt, 0.3)
-    from hvts_ros.figures import sized_piston
     for d in PISTON_DIAMETERS[-2:]:  # the large pistons of Fig. 13 pull chamber B below 0 absolute
-        for load in (0.0, FIG13_GAS_LOAD):
-            yield f'D {d * 1e3:g} mm, {load:g} N', sized_piston(p, d).replace(external_force=load), \
+        for loaded in (False, True):
+            yield f'D {d * 1e3:g} mm, {"valve" if loaded else "light"} spring', fig13_params(p, d, loaded), \
                 [(1e-3, 'open'), (4.5e-3, 'close')]
 
 
@@ -44,8 +43,8 @@ def test_a_hold_keeps_chamber_a_above_zero_absolute():
 
 @pytest.mark.parametrize('d', PISTON_DIAMETERS[-2:])
 def test_the_large_pistons_of_fig13_keep_their_chambers_above_zero_absolute(d):
-    """Fig. 13's 12 and 14 mm pistons against its gas load reached -31 and -47 kPa."""
-    p = ValveParams().replace(piston_diameter=d, rod_diameter=0.6 * d, external_force=FIG13_GAS_LOAD)
+    """Fig. 13's 12 and 14 mm pistons against a 250 N load reached -31 and -47 kPa."""
+    p = ValveParams().replace(piston_diameter=d, rod_diameter=0.6 * d, external_force=250.0)
     s = _run(p, [(1e-3, 'open'), (4.5e-3, 'close')]).samples
     assert np.minimum(s[:, C_PA], s[:, C_PB]).min() > 0.0
 

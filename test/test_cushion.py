@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from hvts_ros.figures import FIG13_GAS_LOAD, PISTON_DIAMETERS
+from hvts_ros.figures import PISTON_DIAMETERS, fig13_params
 from hvts_ros.model.integrator import C_LIFT, C_PA, C_PB, C_T, C_VEL, SAMPLE_COLUMNS
 from hvts_ros.model.params import ValveParams
 from hvts_ros.model.simulate import simulate
@@ -21,11 +21,11 @@ def test_seating_velocity_within_0_3_m_s_from_10_to_30_mpa(ps):
     assert ev[0]['seating_velocity'] <= 0.3, ev[0]['seating_velocity']
 
 
-@pytest.mark.parametrize('load', [0.0, FIG13_GAS_LOAD])
+@pytest.mark.parametrize('loaded', [False, True])
 @pytest.mark.parametrize('d', PISTON_DIAMETERS)
-def test_seating_velocity_within_0_3_m_s_for_the_pistons_of_fig13(d, load):
-    from hvts_ros.figures import sized_piston
-    ev = simulate(sized_piston(ValveParams(), d).replace(external_force=load)).events
+def test_seating_velocity_within_0_3_m_s_for_the_pistons_of_fig13(d, loaded):
+    """Fig. 13's pistons (sized cushions, steel piston), with the light and the valve spring."""
+    ev = simulate(fig13_params(ValveParams(), d, loaded)).events
     assert len(ev) == 1
     assert ev[0]['seating_velocity'] <= 0.3, ev[0]['seating_velocity']
 

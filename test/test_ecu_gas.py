@@ -16,7 +16,7 @@ from hvts_ros.model.params import ParameterError, ValveParams
 from hvts_ros.plant import PlantCore
 from hvts_ros.rail import RailCore
 
-pytestmark = pytest.mark.unit
+# (a test that asks for a domain id or a ROS context is a graph test, the others unit: conftest)
 
 CYLINDERS = 4
 

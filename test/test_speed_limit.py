@@ -12,7 +12,7 @@ from hvts_ros.ecu import EcuCore
 from hvts_ros.model.params import ValveParams
 from hvts_ros.sweep import full_lift_speed_limit
 
-pytestmark = pytest.mark.unit
+# (a test that asks for a domain id or a ROS context is a graph test, the others unit: conftest)
 
 
 def _worst(rpm, cycles=8):
