@@ -1,0 +1,550 @@
+"""EcuCore: the ECU over plain values (no ROS), composing the timing map, the feed-forward, the
+schedule of each valve, rail tracking and the monitors. ecu_node is its ROS adapter.
+
+    core = EcuCore(cylinders=4, valves_per_cylinder=4)
+    out = core.on_crank(t, angle, speed, setpoint, cycle, acceleration=a)  # -> EcuOutput(commands, faults)
+    core.hold_event(event); faults = core.take_events_due(t, previous)   # events, by the hand-over rule
+    out = core.watchdog(now)                                              # wall-clock crank watchdog
+
+What it promises:
+- at each crank state, for each valve, the OPEN (with a HOLD for a partial lift) and CLOSE whose
+  execution time (target time predicted with engine.CrankTrack from the newest crank state, less
+  the valve's delay) lies within the lead ahead, each once per target (schedule.ValveSchedule);
+- every command carries the ECU's epoch (its start time) and a sequence per valve; an event is
+  matched to its commands by (ecu_epoch, sequence), never by time. An event of another epoch is
+  counted (events_of_other_epoch), one naming no OPEN kept is counted (events_unmatched); neither
+  is used;
+- events are held until the crank state that may use them (hold_event) and handed over by one
+  rule in every hosting (take_events_due), so that lockstep runs are reproducible;
+- the closed loop learns from plausible delays only (between 0 and 4x the feed-forward's:
+  others come from actuations cut short or begun before a plant joined);
+- run-time changes (configure) are checked in full before any is made: a ParameterError names the
+  first bad value and nothing changes;
+- the faults of monitors.FaultKind, raised and cleared in the output of the call that found them.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..engine import CYCLE, CrankTrack, RunGuard, angle_error, valve_ids
+from ..model.cylinder import CylinderParams
+from ..model.params import ParameterError, ValveParams
+from ..schema import Command, check_number
+from .feedforward import GAS_LOADS, held_supply_sensitivity, supply_sensitivity
+from .monitors import (DUPLICATE_CLEAR, MONITOR, FaultBook, FaultChange, FaultKind, check_answered, check_event,
+                       check_lead, check_lift, check_speed, near_tdc)
+from .rail_track import RAIL_LAG_TICKS, RailTrack, attach_rail
+from .schedule import Sent, ValveSchedule
+from .timing_map import (DEFAULT_MAP, LIMIT_RESOLUTION, TIMING, TOP_RPM, _map_key, full_lift_limit, map_weights,
+                         validate_timing_map)
+
+LOOP = {  # name: (default, lo, hi, unit, description)
+    'loop_gain': (0.8, 0.0, 1.0, '1', 'closed-loop gain on the delay error'),
+    'lead_time': (0.025, 1e-4, 0.1, 's', 'commands are sent this far ahead (more than the crank '
+                  'tick_period plus the latency)'),
+}
+EVENTS_HELD = 64  # events held per valve until the crank state that may use them (a valve has 1 or 2)
+CYCLE_MAX = 2**64 - 1  # [1] the largest crank cycle (CrankState.cycle, uint64); the count wraps to 0
+
+
+@dataclass(frozen=True)
+class EcuCommand:
+    """One solenoid command to send (the fields of hvts_msgs/SolenoidCommand)."""
+    valve_id: str
+    cylinder: int
+    command: Command
+    execution_time: float   # [s]
+    sequence: int           # per valve and epoch, from 1 [1]
+    ecu_epoch: int          # the sending ECU's start time [ns since the Unix epoch]
+    cycle: int              # engine cycle [1]
+    target_angle: float     # [rad]
+    target_lift: float      # [m], 0: full lift
+    stamp: float            # sim time of sending [s]
+
+
+@dataclass
+class EcuOutput:
+    commands: list
+    faults: list
+
+
+class EcuCore:
+    """The ECU's logic over plain values; see the module docstring."""
+
+    def __init__(self, cylinders: int = 4, valves_per_cylinder: int = 4, timing_map: dict | None = None,
+                 closed_loop: bool = True, loop_gain: float = 0.8, lead_time: float = 0.025,
+                 monitor: dict | None = None, epoch: int | None = None, rail_feedforward: bool = True,
+                 gas_load: str = 'none', cylinder: CylinderParams | None = None):
+        check_number('cylinders', cylinders, 1, 16, '', integer=True)
+        check_number('valves_per_cylinder', valves_per_cylinder, 2, 4, '', integer=True)
+        if gas_load not in GAS_LOADS:
+            raise ParameterError('gas_load', gas_load, ' or '.join(repr(c) for c in GAS_LOADS))
+        # the engine's cylinders as the plants have them (plant.PlantCore's gas_load, cylinder)
+        self.gas_cylinder = (None if gas_load == 'none'
+                             else (cylinder or CylinderParams()).replace(combustion=gas_load).validate())
+        self.n_cyl = cylinders
+        self.map = validate_timing_map(dict(DEFAULT_MAP, **(timing_map or {})))
+        self.closed_loop = bool(closed_loop)
+        self.rail_feedforward = bool(rail_feedforward)  # False: rail samples are ignored
+        self.rails: dict[str, RailTrack] = {}  # rail id -> its samples, for the rails feeding our valves
+        self.gain = check_number('loop_gain', loop_gain, *LOOP['loop_gain'][1:4])
+        self.lead = check_number('lead_time', lead_time, *LOOP['lead_time'][1:4])
+        self.mon = {k: d for k, (d, *_rest) in MONITOR.items()}
+        for k, v in (monitor or {}).items():
+            self.set_monitor(k, v)
+        self.epoch = time.time_ns() if epoch is None else int(epoch)
+        self.valves = {vid: ValveSchedule(vid, cylinders, self.map)
+                       for vid in valve_ids(cylinders, valves_per_cylinder)}
+        self._limit = None             # full-lift speed limit (speed_limit()), None: not yet known
+        self.crank = CrankTrack(maxlen=1)
+        self.cycle = 0
+        self.angle = 0.0  # [rad] crank angle of the newest crank state
+        self.speed = 0.0
+        self.rpm = 0.0
+        self.last_crank_t = None       # sim time of the last crank state with the signal
+        self.last_clock = -math.inf    # sim time of the last crank state accepted
+        self.last_crank_wall = None    # wall time it arrived
+        self.tick = math.inf           # shortest step seen between crank states [s]
+        self.ticks_without_signal = 0
+        self.crank_lost = False
+        self.crank_states_refused = 0
+        self.run_guard = RunGuard()    # when a crank state behind the running clock starts a new run
+        self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
+        self.events_other_epoch = 0    # events answering another ECU's commands (not used)
+        self.events_unmatched = 0      # events of this epoch naming no OPEN kept (not used)
+        self.events_held: dict[str, deque] = {vid: deque() for vid in self.valves}  # until they may be used
+        self.events_refused = 0        # events with a time that is not finite, or far after the clock
+        self.events_dropped = 0        # events held longest, dropped for newer ones (EVENTS_HELD)
+        self.book = FaultBook()
+        self.faults = self.book.active         # kind -> {valve, 'crank' or 'ecu': message}
+        self.fault_counts = self.book.counts   # kind -> times raised
+        self._last_watch = None
+        for v in self.valves.values():
+            v.set_lift_map(self.map[f'{v.kind}_lift'])
+            v.set_gas(self.gas_cylinder, self.map)
+        self._apply_map(0.0)
+
+    # configuration --------------------------------------------------------------
+    def _apply_map(self, rpm: float):
+        r = self.map['timing_map_rpm']
+        ang = {k: float(np.interp(rpm, r, self.map[k])) for k in TIMING}
+        w = map_weights(rpm, r)
+        for v in self.valves.values():
+            v.set_targets(ang[f'{v.kind}_open_deg'], ang[f'{v.kind}_close_deg'], w)
+
+    def set_timing_map(self, changes: dict):
+        """Change map entries (ParameterError if the resulting map is invalid; then nothing changes)."""
+        new = validate_timing_map(dict(self.map, **changes))
+        for v in self.valves.values():
+            v.check_lift_map(new[f'{v.kind}_lift'])
+        old, self.map = self.map, new
+        self._limit = None
+        w = map_weights(self.rpm, new['timing_map_rpm'])
+        for v in self.valves.values():
+            v.weights = w
+            lifts = f'{v.kind}_lift'
+            if new[lifts] != old[lifts] or len(new['timing_map_rpm']) != len(old['timing_map_rpm']):
+                v.set_lift_map(new[lifts])
+            v.set_gas(self.gas_cylinder, new)
+        self._apply_map(self.rpm)
+
+    def configure(self, changes: dict, apply: bool = True):
+        """Check (and with apply, make) run-time changes: timing-map entries (DEFAULT_MAP),
+        MONITOR and LOOP settings and closed_loop; other names are not the core's and are left
+        alone. ParameterError naming the first bad value, and nothing changed. What the check
+        (apply=False) accepts, the apply makes: the same checks, every one before any change."""
+        tmap = {k: list(v) if hasattr(v, '__len__') and not isinstance(v, str) else v
+                for k, v in changes.items() if k in DEFAULT_MAP}
+        if tmap:
+            new = validate_timing_map(dict(self.map, **tmap))
+            for v in self.valves.values():  # (the reach of a partial lift: the valve's own branch)
+                v.check_lift_map(new[f'{v.kind}_lift'])
+        for k, v in changes.items():
+            if k in MONITOR:
+                check_number(k, v, *MONITOR[k][1:4])
+            elif k in LOOP:
+                self.check_loop(k, v)
+            elif k == 'closed_loop' and not isinstance(v, bool):
+                raise ParameterError(k, v, 'true or false')
+        if not apply:
+            return
+        if tmap:
+            self.set_timing_map(tmap)
+        for k, v in changes.items():
+            if k in MONITOR:
+                self.set_monitor(k, v)
+            elif k in LOOP:
+                self.set_loop(k, v)
+            elif k == 'closed_loop':
+                self.closed_loop = v
+
+    def set_monitor(self, name: str, value: float):
+        _, lo, hi, unit, _ = MONITOR[name]
+        self.mon[name] = check_number(name, value, lo, hi, unit)
+
+    def set_loop(self, name: str, value: float):
+        """loop_gain or lead_time (a lead_time shorter than the crank's tick is refused)."""
+        _, lo, hi, unit, _ = LOOP[name]
+        value = check_number(name, value, lo, hi, unit)
+        if name == 'lead_time':
+            if math.isfinite(self.tick) and value < self.tick:
+                raise ParameterError(name, value, f'[{self.tick:g}, {hi}] {unit}',
+                                     'not shorter than the crank tick, or commands fall between ticks')
+            self.lead = value
+        else:
+            self.gain = value
+
+    def check_loop(self, name: str, value: float):
+        """ParameterError if set_loop(name, value) would refuse it (nothing changes)."""
+        saved = self.lead, self.gain
+        try:
+            self.set_loop(name, value)
+        finally:
+            self.lead, self.gain = saved
+
+    def set_valve_params(self, valve_id: str, params: ValveParams):
+        """The parameters of the plant of one valve: its feed-forward is computed from them."""
+        v = self.valves[valve_id]
+        v.set_params(params.validate(), self.map)
+        self._limit = None
+        v.set_gas(self.gas_cylinder, self.map)
+        v.set_targets(*(float(np.interp(self.rpm, self.map['timing_map_rpm'], self.map[f'{v.kind}_{e}_deg']))
+                        for e in ('open', 'close')), v.weights)
+
+    def speed_limit(self):
+        """The lowest full_lift_limit over the valves' parameter sets with the map in force: None
+        (every speed up to TOP_RPM fits) or (rpm, valve type, peak lift [m] at TOP_RPM)."""
+        if self._limit is None:
+            key = _map_key(self.map)
+            found = [lim for lim in {full_lift_limit(v.params, key) for v in self.valves.values()} if lim]
+            self._limit = (min(found),) if found else (None,)
+        return self._limit[0]
+
+    def prepare_speed_limit(self) -> None:
+        """Compute speed_limit() now (before the clock: it costs 0.4 s of CPU per parameter set)."""
+        self.speed_limit()
+
+    def _check_speed(self, out: list, rpm: float):
+        """speed_beyond_map raised above speed_limit(), cleared below it."""
+        check_speed(self.book, out, rpm, self.speed_limit(), LIMIT_RESOLUTION, TOP_RPM)
+
+    # faults -----------------------------------------------------------------------
+    def _raise(self, out: list, kind: FaultKind, key: str, message: str):
+        self.book.raise_fault(out, kind, key, message)
+
+    def _clear(self, out: list, kind: FaultKind, key: str):
+        self.book.clear(out, kind, key)
+
+    def _crank_lost(self, out: EcuOutput, why: str):
+        if self.crank_lost:
+            return
+        self.crank_lost = True
+        self._raise(out.faults, FaultKind.CRANK_SIGNAL_LOST, 'crank',
+                    why + '; every valve commanded CLOSE, scheduling stopped')
+        t = self.last_clock if math.isfinite(self.last_clock) else 0.0
+        for v in self.valves.values():
+            out.commands.append(self._command(v, Command.CLOSE, t, v.target_close, t))
+            v.forget_sent()
+
+    def on_crank_repeat(self, now: float | None = None) -> None:
+        """The crank state acted on last, sent again (a lockstep crank that waits, or holds t = 0
+        at its start gate): the crank is alive (now: wall time of arrival [s, monotonic]);
+        nothing else changes."""
+        self.last_crank_wall = time.monotonic() if now is None else now
+        self.run_guard.alive(self.last_crank_wall)
+
+    def watchdog(self, now: float | None = None) -> EcuOutput:
+        """Call periodically (on a steady clock): crank_signal_lost after crank_timeout_wall
+        of wall time `now` [s, monotonic] without a crank state."""
+        now = time.monotonic() if now is None else now
+        out = EcuOutput([], [])
+        last, self._last_watch = self._last_watch, now
+        if last is not None and now - last > 0.5 * self.crank_timeout():
+            return out  # this process itself was paused: no evidence about the crank
+        limit = self.crank_timeout()
+        if self.last_crank_wall is not None and now - self.last_crank_wall > limit:
+            self._crank_lost(out, f'no crank state for {now - self.last_crank_wall:.2f} s of wall time '
+                                  f'(limit {limit:g} s)')
+        return out
+
+    def crank_timeout(self) -> float:
+        """Wall time without a crank state that is a crank loss [s]: crank_timeout_wall, and at
+        least 1 s more than a lockstep crank waits on a silent plant (crank_wait)."""
+        return max(self.mon['crank_timeout_wall'], self.crank_wait + 1.0 if self.crank_wait else 0.0)
+
+    # supply rails -------------------------------------------------------------------
+    def prepare_rails(self) -> None:
+        """Run the rail feed-forward's offline sensitivities of every valve now (cached), before
+        the clock: at the first rail sample they stalled a realtime ECU for their runs."""
+        if self.rail_feedforward:
+            for v in self.valves.values():
+                supply_sensitivity(v.params)
+                if v.branch is not None:
+                    held_supply_sensitivity(v.params)
+
+    def on_rail(self, rail_id: str, valve_ids, t, p_rail):
+        """Samples of one supply rail (a RailState message): the valves it feeds, sample times
+        t [s] and rail pressures p_rail [Pa]. Rails feeding none of this ECU's valves are not
+        kept; a valve moved to another rail follows it."""
+        if not self.rail_feedforward:
+            return
+        track = attach_rail(self.rails, self.valves, rail_id, valve_ids)
+        if track is not None:
+            track.add(t, p_rail)
+
+    def _rail_predict(self, v: ValveSchedule, t: float, at: float) -> float:
+        """Rail pressure of v's rail predicted at time `at` [s] from the samples the ECU schedules
+        with at crank state t, minus the feed-forward's reference [Pa] (0 without)."""
+        track = self.rails.get(v.rail) if v.sens is not None else None
+        if track is None or not math.isfinite(self.tick):
+            return 0.0
+        p = track.predict(t - RAIL_LAG_TICKS * self.tick, at, CYCLE / self.n_cyl / max(self.speed, 1.0))
+        return p - v.sens.p_ref if math.isfinite(p) else 0.0
+
+    def _rail_at(self, v: ValveSchedule, t: float, sent: Sent | None) -> float:
+        """Rail pressure of v's rail at time t [s] minus the reference [Pa]: from the samples
+        kept, else the one predicted when the command was sent, else 0."""
+        track = self.rails.get(v.rail) if v.sens is not None else None
+        p = track.at(t) if track is not None else math.nan
+        if math.isfinite(p):
+            return p - v.sens.p_ref
+        return sent.rail_dp if sent is not None and math.isfinite(sent.rail_dp) else 0.0
+
+    # scheduling -------------------------------------------------------------------
+    def on_crank(self, t: float, angle: float, speed: float, setpoint: float, cycle: int = 0,
+                 crank_signal: bool = True, now: float | None = None, acceleration: float = 0.0) -> EcuOutput:
+        """One crank state (sim time t [s], angle [rad], speed and its set point [rad/s],
+        acceleration [rad/s^2], 0 for a crank at constant speed); now: wall time of arrival
+        [s, monotonic]. Returns the commands to send."""
+        out = EcuOutput([], [])
+        self.last_crank_wall = time.monotonic() if now is None else now
+        if not math.isfinite(t) or not (isinstance(cycle, (int, np.integer)) and 0 <= cycle <= CYCLE_MAX):
+            self.crank_states_refused += 1
+            return out
+        step = self.mon['max_crank_step']
+        if t < self.last_clock - 1e-9 or (math.isfinite(self.last_clock) and t - self.last_clock > step):
+            # not the running clock: a stray's, or a restarted crank, or a clock that ran on without
+            # this ECU (left out of a lockstep while it lagged, or its process stalled): RunGuard
+            if self.run_guard.repeat(t):
+                return out  # refused already
+            if self.run_guard.other(t, self.last_crank_wall, step) is None:
+                self.crank_states_refused += 1
+                where = (f'{self.last_clock - t:.6g} s behind the running clock' if t < self.last_clock else
+                         f'{t - self.last_clock:.6g} s after the last one (limit max_crank_step {step} s)')
+                self._raise(out.faults, FaultKind.CRANK_TIME_JUMP, 'crank',
+                            f'{self.crank_states_refused} crank states refused: t = {t:.6g} s is {where} (a '
+                            'stray, or another clock not yet confirmed)')
+                return out
+            if t < self.last_clock:  # the clock went back: a new run (the crank restarted)
+                for v in self.valves.values():
+                    v.forget_sent()
+                self.crank = CrankTrack(maxlen=1)
+                self.last_clock = -math.inf
+                self.last_crank_t = None
+        if math.isfinite(self.last_clock) and t > self.last_clock:
+            self.tick = min(self.tick, t - self.last_clock)
+        self.last_clock = max(self.last_clock, t)
+        self.run_guard.alive(self.last_crank_wall)
+        if not crank_signal:
+            self.ticks_without_signal += 1
+            if self.last_crank_t is not None and self.ticks_without_signal > self.mon['crank_timeout_ticks']:
+                self._crank_lost(out, f'{self.ticks_without_signal} clock ticks (to t = {t:.4f} s) '
+                                      f'without the crank signal since t = {self.last_crank_t:.4f} s')
+            return out
+        self.last_crank_t = t
+        self.ticks_without_signal = 0
+        if self.crank_lost:
+            self.crank_lost = False
+            self._clear(out.faults, FaultKind.CRANK_SIGNAL_LOST, 'crank')
+        self._schedule(out, t, angle, speed, acceleration, setpoint, cycle)
+        return out
+
+    def effective_lead(self, out: list) -> float:
+        return check_lead(self.book, out, self.lead, self.tick)
+
+    def _schedule(self, out: EcuOutput, t, angle, w, accel, setpoint, cycle):
+        self.cycle = cycle
+        self.angle = angle
+        self.crank.add(t, angle, w, accel, setpoint)
+        if w <= 1.0:
+            return
+        if abs(w - self.speed) > 1e-9:
+            self.speed = w
+            self.rpm = w * 60 / (2 * math.pi)
+            self._apply_map(self.rpm)
+        self._check_speed(out.faults, self.rpm)
+        lead = self.effective_lead(out.faults)
+        timeout = self.mon['event_timeout_cycles'] * CYCLE / w
+        half = 0.5 * CYCLE / w
+        for v in self.valves.values():
+            check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
+        for v in self.valves.values():
+            t_open = t + self.crank.time_to(v.target_open)
+            t_close = t + self.crank.time_to(v.target_close)
+            if v.sens is not None:  # the rail pressure at the commands' execution
+                v.dp_open = self._rail_predict(v, t, t_open - v.d_open0)
+                v.dp_close = self._rail_predict(v, t, t_close - v.d_close0)
+            exec_open = t_open - v.d_open
+            if exec_open >= t and exec_open - t <= lead and t_open > v.sent_open_for + half:
+                out.commands.append(self._command(v, Command.OPEN, exec_open, v.target_open, t, v.target_lift))
+                h = v.hold
+                v.open_hold = h.delay if h is not None else math.nan
+                v.unanswered.append((v.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
+                if h is not None:  # partial lift: the HOLD that stops the valve at its target
+                    out.commands.append(self._command(v, Command.HOLD, exec_open + h.delay, v.target_open, t,
+                                                      v.target_lift))
+                    v.keep(v.seq, Sent(Command.HOLD, exec_open + h.delay, h.delay, tuple(v.weights)))
+                v.sent_open_for = t_open
+                v.open_exec = exec_open
+            exec_close = t_close - v.close_delay(t_close)
+            if (exec_close >= t and exec_close - t <= lead and v.sent_open_for < t_close
+                    and t_close > v.sent_close_for + half and exec_close > v.sent_open_for - v.d_open):
+                out.commands.append(self._command(v, Command.CLOSE, exec_close, v.target_close, t))
+                v.sent_close_for = t_close
+
+    def _command(self, v: ValveSchedule, command, exec_time, target, now, target_lift=0.0) -> EcuCommand:
+        v.seq += 1
+        dp = v.dp_open if command == Command.OPEN else v.dp_close if command == Command.CLOSE else math.nan
+        gas = v.gas_open if command == Command.OPEN else v.gas_close if command == Command.CLOSE else 0.0
+        v.keep(v.seq, Sent(Command(command), exec_time, rail_dp=dp if v.sens is not None else math.nan, gas=gas))
+        # the engine cycle of the target angle: the next one when the target lies behind the
+        # crank (with the lead a command can be sent in the cycle before its target's)
+        cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
+        cycle &= CYCLE_MAX  # (the count wraps, as a uint64 counter does)
+        return EcuCommand(v.valve_id, v.cylinder, Command(command), exec_time, v.seq, self.epoch, cycle,
+                          target, target_lift, now)
+
+    # events -----------------------------------------------------------------------
+    def hold_event(self, e) -> bool:
+        """Hold a valve event until the crank state that may use it (take_events). Refused
+        (False, counted as events_refused) for a valve of another engine, a seating time that
+        is not finite or more than max_crank_step after the newest crank state (no plant has
+        integrated that far), so that no event is held for good; at most EVENTS_HELD per valve
+        are held (a valve has one or two waiting), the oldest dropped for a newer one."""
+        q = self.events_held.get(getattr(e, 'valve_id', None))
+        t = getattr(e, 'seating_time', math.nan)
+        if q is None or not isinstance(t, (int, float)) or not math.isfinite(t) or (
+                math.isfinite(self.last_clock) and t > self.last_clock + self.mon['max_crank_step']):
+            self.events_refused += 1
+            return False
+        if len(q) >= EVENTS_HELD:
+            q.popleft()
+            self.events_dropped += 1
+        q.append(e)
+        return True
+
+    def take_events_due(self, t: float, previous: float | None = None) -> list[FaultChange]:
+        """The hand-over rule of every hosting, at the crank state of sim time t (previous: the
+        one acted on before, None for the first): the held events that seated two clock ticks or
+        more before t go to on_event (all of them when t starts a new run, t < previous). In
+        lockstep the crank sends t only once the ECU has every event of the plants' integration
+        up to the previous tick, and an event of the integration up to t seats less than one tick
+        before t: the events used at t are then the same in every run and hosting, whatever the
+        order of their arrival (they are taken in the order of their seating times)."""
+        if not any(self.events_held.values()):
+            return []
+        tick = self.tick if math.isfinite(self.tick) else 0.0
+        new_run = previous is not None and t < previous
+        return self.take_events(math.inf if new_run else t - 2.0 * tick + 1e-12)
+
+    def take_events(self, cut: float) -> list[FaultChange]:
+        """The events held that seated at or before sim time `cut`, to on_event in the order of
+        their seating times (then valve ids); returns the fault changes."""
+        ready = []
+        for q in self.events_held.values():
+            if any(e.seating_time <= cut for e in q):
+                ready += [e for e in q if e.seating_time <= cut]
+                keep = [e for e in q if e.seating_time > cut]
+                q.clear()
+                q.extend(keep)
+        out: list[FaultChange] = []
+        for e in sorted(ready, key=lambda e: (e.seating_time, e.valve_id)):
+            out += self.on_event(e)
+        return out
+
+    def on_event(self, e) -> list[FaultChange]:
+        """One valve event (a ValveEvent, or anything with its fields); returns the fault changes.
+        Its commands are found by (ecu_epoch, sequence) among those sent (see the module
+        docstring)."""
+        out: list[FaultChange] = []
+        v = self.valves.get(e.valve_id)
+        if v is None or not (math.isfinite(e.opening_time) and math.isfinite(e.closing_time)):
+            return out
+        if e.ecu_epoch != self.epoch:
+            self.events_other_epoch += 1
+            return out
+        if e.open_sequence and e.open_sequence == v.last_answered:
+            v.clean_events = 0
+            self._raise(out, FaultKind.DUPLICATE_VALVE_EVENTS, v.valve_id,
+                        f'two events answer the OPEN of sequence {e.open_sequence}: a second plant '
+                        'simulates this valve')
+            return out
+        opened = v.sent.get(e.open_sequence)
+        if opened is None or opened.command != Command.OPEN:
+            self.events_unmatched += 1
+            return out
+        v.answered(e.open_sequence)
+        self._clear(out, FaultKind.NO_VALVE_EVENTS, v.valve_id)
+        v.last_answered = e.open_sequence
+        v.clean_events += 1
+        if v.clean_events >= DUPLICATE_CLEAR:
+            self._clear(out, FaultKind.DUPLICATE_VALVE_EVENTS, v.valve_id)
+        d_open = e.opening_time - e.open_command_time
+        d_close = e.closing_time - e.close_command_time
+        held = v.sent.get(e.hold_sequence)
+        held = held if held is not None and held.command == Command.HOLD else None
+        # as sent: at the actuation's HOLD delay, with the gas load's share it was scheduled with
+        d_open_ff = v.d_open_ff(held.hold_delay if held is not None else math.nan) + opened.gas
+        v.errors_deg.append((math.degrees(angle_error(e.opening_angle, e.target_opening_angle)),
+                             math.degrees(angle_error(e.closing_angle, e.target_closing_angle))))
+        check_event(self.book, out, self.mon, v.valve_id, v.offset, e, d_open, d_open_ff)
+        # adapt only on plausible delays: an actuation that began before a plant (re)joined,
+        # or was cut short by a forced CLOSE, says nothing about the hydraulic delay
+        closed = v.sent.get(e.close_sequence)
+        if (self.closed_loop and closed is not None and closed.command == Command.CLOSE
+                and 0.0 < d_open < 4 * d_open_ff and 0.0 < d_close < 4 * v.d_close0):
+            # residuals against the feed-forward of this actuation's own HOLD delay
+            h_used = held.hold_delay if held is not None else math.nan
+            open_for = e.close_command_time - e.open_command_time
+            if v.sens is not None:  # the delays at the reference pressure: the bias is the model's error
+                d_open -= v.supply_open(h_used) * self._rail_at(v, e.open_command_time, opened)
+                d_close -= v.supply_close(open_for, h_used) * self._rail_at(v, e.close_command_time, closed)
+            v.bias_open += self.gain * (d_open - d_open_ff - v.bias_open)
+            v.bias_close += self.gain * (d_close - v.close_delay0(open_for, h_used) - closed.gas - v.bias_close)
+            if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
+                # from the HOLD delay that produced this peak, not the newest one: at speed the
+                # next OPEN and HOLD are sent before this event arrives, and correcting the newest
+                # delay again would count the last correction twice (the loop then oscillates)
+                held_back = v.learn_hold(held.hold_delay, list(held.weights), e.target_lift, e.peak_lift,
+                                         self.gain)
+                check_lift(self.book, out, v.valve_id, e, held_back, self.mon['lift_tolerance'], v.branch)
+        return out
+
+    def near_tdc(self, v: ValveSchedule, opening: float, closing: float) -> bool:
+        """True if [TDC - margin, TDC + margin] meets the open window [opening, closing]."""
+        return near_tdc(v.offset, opening, closing, self.mon['clash_margin_deg'])
+
+    # reporting --------------------------------------------------------------------
+    def health(self) -> tuple[int, str, list[tuple[str, str]]]:
+        """(level, message, [(key, value)]) for hvts/ecu on /diagnostics."""
+        lvl = self.book.level
+        msg = '; '.join(f'{k}: {", ".join(sorted(d))}' for k, d in sorted(self.faults.items())) or 'ok'
+        worst = max((max(abs(a), abs(b)) for v in self.valves.values() for a, b in list(v.errors_deg)[-1:]),
+                    default=math.nan)
+        values = [('worst_last_timing_error_deg', f'{worst:.4f}'),
+                  ('crank_signal', 'lost' if self.crank_lost else 'ok'),
+                  ('crank_states_refused', str(self.crank_states_refused)),
+                  ('events_of_other_epoch', str(self.events_other_epoch)),
+                  ('events_unmatched', str(self.events_unmatched)),
+                  ('events_refused', str(self.events_refused)),
+                  ('events_dropped', str(self.events_dropped)),
+                  ('ecu_epoch', str(self.epoch))]
+        values += [(f'faults_raised/{k}', str(n)) for k, n in sorted(self.fault_counts.items())]
+        values += [(f'rail_pressure_pa/{rid}', f'{tr.newest[1]:.0f}') for rid, tr in sorted(self.rails.items())]
+        values += [(f'{k}/{key}', text) for k, d in sorted(self.faults.items()) for key, text in sorted(d.items())]
+        return lvl, msg, values

@@ -1,0 +1,133 @@
+"""Rail tracking: the pressure samples of one supply rail, as its RailState messages bring them.
+
+RailTrack keeps at most RAIL_KEPT samples, RAIL_THIN apart (a sample behind the newest starts a
+new run), and answers two questions: the pressure at a past time (`at`, interpolated; nan
+outside the samples kept) and the pressure predicted at a future time from the samples up to a
+given time (`predict`: the mean over the last period of the valves' draw, which leaves out the
+ripple of valves opening one after another, plus its trend against the period before,
+extrapolated as decaying with RAIL_TREND_TIME). The ECU predicts from the samples up to
+RAIL_LAG_TICKS ticks before the crank state, those every hosting has by then, so that lockstep
+runs are reproducible. Figures: docs/time.md (supply rail).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .feedforward import held_supply_sensitivity, supply_sensitivity
+
+RAIL_THIN = 1e-4       # [s] rail samples closer than this to the last one kept are dropped
+RAIL_KEPT = 4096       # rail samples kept per rail (0.41 s at RAIL_THIN)
+RAIL_LAG_TICKS = 2     # at a crank state t the ECU schedules with the rail samples up to t - 2 ticks
+# [s] the trend is extrapolated as decaying with this time constant (tuned in the core loop of
+# test_ecu_rail: worst at 7000 rpm 0.65 / 0.52 / 0.40 / 0.44 deg with 0.02 / 0.03 / 0.06 / 0.08 s)
+RAIL_TREND_TIME = 0.06
+
+
+class RailTrack:
+    """The newest pressure samples of one supply rail (at most RAIL_KEPT, RAIL_THIN apart),
+    as its RailState messages bring them, and the valves of ours it feeds."""
+
+    def __init__(self, valve_ids):
+        self.valve_ids = tuple(valve_ids)
+        self.t = np.zeros(2 * RAIL_KEPT)
+        self.p = np.zeros(2 * RAIL_KEPT)
+        self.lo = self.hi = 0   # the samples kept are [lo, hi)
+        self.added = 0          # samples taken in (the level and trend cache's key)
+        self._trend_key, self._trend = None, (math.nan, math.nan, 0.0)
+
+    def add(self, times, pressures):
+        for t, p in zip(times, pressures):
+            t, p = float(t), float(p)
+            if not (math.isfinite(t) and math.isfinite(p) and p > 0.0):
+                continue
+            if self.hi > self.lo:
+                last = self.t[self.hi - 1]
+                if t < last - 1e-9:  # the clock went back: a new run
+                    self.lo = self.hi = 0
+                elif t < last + RAIL_THIN - 1e-9:
+                    continue
+            if self.hi == len(self.t):  # keep the newest RAIL_KEPT - 1 at the front
+                n = RAIL_KEPT - 1
+                self.t[:n], self.p[:n] = self.t[self.hi - n:self.hi], self.p[self.hi - n:self.hi]
+                self.lo, self.hi = 0, n
+            elif self.hi - self.lo >= RAIL_KEPT:
+                self.lo += 1
+            self.t[self.hi], self.p[self.hi] = t, p
+            self.hi += 1
+            self.added += 1
+
+    @property
+    def newest(self) -> tuple[float, float]:
+        """(time [s], pressure [Pa]) of the newest sample; nan without one."""
+        return (self.t[self.hi - 1], self.p[self.hi - 1]) if self.hi > self.lo else (math.nan, math.nan)
+
+    def at(self, t: float) -> float:
+        """The rail pressure at time t [Pa], interpolated; nan outside the samples kept."""
+        ts = self.t[self.lo:self.hi]
+        if not len(ts) or not ts[0] <= t <= ts[-1]:
+            return math.nan
+        return float(np.interp(t, ts, self.p[self.lo:self.hi]))
+
+    def predict(self, known: float, t: float, period: float) -> float:
+        """The rail pressure at time t [s] from the samples up to time `known` [s] [Pa]: its mean
+        level and trend from the means over the last two periods of the valves' draw (period
+        [s]: the means leave out the ripple of the valves opening one after another),
+        the trend extrapolated as decaying with RAIL_TREND_TIME; nan without a sample."""
+        key = (known, period, self.added)
+        if key != self._trend_key:  # (one level and trend per crank state serves every valve)
+            self._trend_key, self._trend = key, self._level_and_trend(known, period)
+        t1, m1, slope = self._trend
+        if slope == 0.0:
+            return m1
+        h = max(t - t1, 0.0)
+        return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
+
+    def _level_and_trend(self, known: float, period: float) -> tuple[float, float, float]:
+        """(time of the newest sample up to `known` [s], mean level over the last period [Pa],
+        its slope against the period before [Pa/s]; 0 with less than two periods)."""
+        ts = self.t[self.lo:self.hi]
+        k = int(np.searchsorted(ts, known, side='right'))
+        if k == 0:
+            return math.nan, math.nan, 0.0
+        t1 = float(ts[k - 1])
+        ps = self.p[self.lo:self.lo + k]
+        a = int(np.searchsorted(ts[:k], t1 - period, side='right'))
+        m1 = float(ps[a:].mean())
+        b = int(np.searchsorted(ts[:k], t1 - 2.0 * period, side='right'))
+        if ts[0] > t1 - 2.0 * period + RAIL_THIN or a - b < 1 or RAIL_TREND_TIME <= 0.0:
+            return t1, m1, 0.0  # (less than two periods of samples: the level only)
+        return t1, m1, (m1 - float(ps[b:a].mean())) / period
+
+
+def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
+    """The RailTrack of rail_id in rails (rail id -> RailTrack) for a RailState naming the valves
+    it feeds, valve_ids; None if it feeds none of valves (valve id -> schedule.ValveSchedule),
+    and then it is not kept. A valve fed by the rail gets its supply sensitivity (its offline
+    runs now, not when a command is due); a valve it no longer feeds loses it, and a rail left
+    without valves is dropped."""
+    ours = tuple(vid for vid in valve_ids if vid in valves)
+    track = rails.get(rail_id)
+    if track is None or track.valve_ids != ours:
+        for vid in (track.valve_ids if track is not None else ()):  # valves this rail no longer feeds
+            v = valves[vid]
+            if vid not in ours and v.rail == rail_id:
+                v.rail, v.sens, v.dp_open, v.dp_close = None, None, 0.0, 0.0
+        if not ours:
+            rails.pop(rail_id, None)
+            return None
+        track = rails.setdefault(rail_id, RailTrack(ours))
+        track.valve_ids = ours
+        for vid in ours:
+            v = valves[vid]
+            if v.rail != rail_id:
+                v.rail, v.sens = rail_id, supply_sensitivity(v.params)
+                if v.branch is not None:  # (its offline runs now, not when a command is due)
+                    held_supply_sensitivity(v.params)
+        for rid in [r for r, tr in rails.items() if r != rail_id]:  # rails left without valves
+            tr = rails[rid]
+            tr.valve_ids = tuple(vid for vid in tr.valve_ids if valves[vid].rail == rid)
+            if not tr.valve_ids:
+                del rails[rid]
+    return track

@@ -1,0 +1,307 @@
+"""The schedule: one valve's timing strategy (ValveSchedule), the room to change when and how
+the ECU switches a valve. EcuCore runs it at every crank state and feeds it every event.
+
+For each valve it keeps the hydraulic delays from command to timing-threshold crossing: the
+feed-forward's (feedforward.delay_table at the valve's parameters, the plant's own once
+EcuCore.set_valve_params has them; the closing delay taken at the time from OPEN to CLOSE) plus
+a learned bias (closed loop: bias <- bias + loop_gain (measured - feed-forward), learned at the
+rail's reference pressure), with the shares of the rail pressure (sensitivity x (predicted -
+reference)) and of the cylinder's gas load (per map point, interpolated in the speed).
+EcuCore sends a command at execution_time = t_target - delay once that is less than the lead
+ahead. The delays are hydraulic (seconds), so they carry over a speed change.
+
+Partial lift: per map point a HOLD delay (feedforward.hold_delay, then learned from every
+event's peak lift along the branch's slope, spread over the map points by their
+interpolation weights and clamped to the branch); a plant whose branch ends before its
+model's caps the delays (hold_cap) once a longer HOLD peaked lower by HOLD_FALL. A target
+moved by up to HOLD_KEEP keeps its learned delay. A target beyond the branch's reach is a
+ParameterError naming {kind}_lift[i], and nothing changes.
+
+Each command sent is kept by its sequence (the last SENT_KEPT, with what it was sent with:
+Sent), for the event that answers it.
+"""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict, deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..engine import CYCLE, cylinder_offset, parse_valve_id
+from ..model.cylinder import CylinderParams
+from ..model.params import ParameterError, ValveParams
+from ..schema import Command
+from .feedforward import (HOLD_FALL, HOLD_SAME, GasDelays, HeldSensitivity, HoldBranch, HoldPoint, SupplySensitivity,
+                          delay_table, gas_load_delays, held_supply_sensitivity, hold_branch, hold_delay,
+                          supply_sensitivity)
+
+HOLD_KEEP = 0.5e-3  # [m] a lift target moved by up to this keeps its learned HOLD delay
+HISTORY = 64  # timing errors kept per valve
+SENT_KEPT = 64  # commands kept per valve for the events that answer them (about 20 cycles)
+
+
+@dataclass(frozen=True)
+class Sent:
+    """A command sent to one valve, kept by its sequence for the event that answers it."""
+    command: Command
+    execution_time: float          # [s]
+    hold_delay: float = math.nan   # HOLD: its delay after the OPEN [s]
+    weights: tuple = ()            # HOLD: the map weights it was sent with
+    rail_dp: float = math.nan      # OPEN, CLOSE: rail pressure predicted for it - the reference [Pa]
+    gas: float = 0.0               # OPEN, CLOSE: the gas load's share of the delay it was sent with [s]
+
+
+class ValveSchedule:
+    """Bookkeeping of one valve: targets, delays, HOLD delays, what has been sent."""
+
+    def __init__(self, valve_id: str, n_cyl: int, tmap: dict, params: ValveParams | None = None):
+        self.valve_id = valve_id
+        self.cylinder, self.kind, _ = parse_valve_id(valve_id)
+        self.offset = cylinder_offset(self.cylinder, n_cyl)
+        self.target_open = self.target_close = 0.0
+        self.params = params or ValveParams()
+        self.table = delay_table(params)           # feed-forward delays
+        self.bias_open = self.bias_close = 0.0     # learned: measured - feed-forward [s]
+        self.open_exec = -math.inf                 # execution time of the last OPEN sent [s]
+        self.sent_open_for = -math.inf   # target time of the last OPEN sent
+        self.sent_close_for = -math.inf
+        # (sequence, execution time) of the OPENs sent that no event has answered yet, oldest
+        # first (with the lead, the next OPEN goes out before the event of the last one is in)
+        self.unanswered: deque[tuple[int, float]] = deque(maxlen=64)
+        self.last_answered = 0         # open_sequence of the last event used (0: none)
+        self.clean_events = 0          # events in a row that answered an OPEN of their own
+        self.seq = 0
+        self.errors_deg: deque[tuple[float, float]] = deque(maxlen=HISTORY)  # (opening, closing)
+        self.target_lift = 0.0   # peak lift aimed at now [m]; 0: full lift
+        self.hold_points: list[HoldPoint] | None = None  # per map point; None: full lift
+        self.branch: HoldBranch | None = None   # of self.params, once a lift map needs it
+        self.open_hold = math.nan  # HOLD delay sent with the last OPEN [s] (nan: full lift)
+        self.hold_cap = math.inf   # the plant's own branch ends before this HOLD delay [s] (learned)
+        self.hold_seen: list[tuple[float, float]] = []  # (HOLD delay [s], peak [m]) of the last two
+        self.weights: list[tuple[int, float]] = [(0, 1.0)]
+        self.sent: OrderedDict[int, Sent] = OrderedDict()  # sequence -> the last SENT_KEPT commands
+        self.rail: str | None = None    # the supply rail feeding it (None: its own regulated supply)
+        self.sens: SupplySensitivity | None = None  # of self.params, once a rail feeds it
+        self.dp_open = self.dp_close = 0.0  # rail pressure predicted - sens.p_ref at the next OPEN, CLOSE [Pa]
+        self.gas: list[GasDelays] | None = None  # per map point, the cylinder's gas load (None: no gas load)
+
+    @property
+    def d_open0(self) -> float:
+        """Feed-forward opening delay [s]."""
+        return self.table.d_open
+
+    @property
+    def d_close0(self) -> float:
+        """Feed-forward closing delay of a valve settled at full lift [s]."""
+        return float(self.table.d_close[-1])
+
+    def d_open_ff(self, hold_delay: float = math.nan) -> float:
+        """Feed-forward opening delay of an actuation held hold_delay [s] after its OPEN
+        (nan: full lift): a valve held early crosses the threshold later."""
+        if math.isfinite(hold_delay) and self.branch is not None:
+            return self.branch.d_open_at(hold_delay)
+        return self.table.d_open
+
+    def close_delay0(self, open_for: float, hold_delay: float = math.nan) -> float:
+        """Feed-forward closing delay for a CLOSE open_for [s] after the OPEN, of an actuation
+        held hold_delay [s] after its OPEN (nan: full lift): a valve closes from its partial
+        lift sooner, and its delay follows the rebound from its peak."""
+        if math.isfinite(hold_delay) and self.branch is not None:
+            return self.branch.close_delay_at(hold_delay, open_for)
+        return float(np.interp(open_for, self.table.open_for, self.table.d_close))
+
+    def close_delay(self, t_close: float) -> float:
+        """The closing delay to schedule for a closing (threshold crossing) at t_close [s]
+        after the last OPEN sent (the delay and the CLOSE time depend on each other:
+        fixed-point steps from the settled delay, each far below a microsecond off at the
+        table's steepest)."""
+        gas = self.gas_close
+        d = self.close_delay0(math.inf, self.open_hold) + gas + self.bias_close + self.rail_close(math.inf)
+        if math.isfinite(self.open_exec):
+            for _ in range(2 if math.isnan(self.open_hold) else 3):
+                open_for = t_close - d - self.open_exec
+                d = self.close_delay0(open_for, self.open_hold) + gas + self.bias_close + self.rail_close(open_for)
+        return d
+
+    def _gas_at(self, field: int) -> float:
+        """Field `field` of GasDelays interpolated at the current speed (0: no gas load)."""
+        return sum(self.gas[i][field] * w for i, w in self.weights) if self.gas is not None else 0.0
+
+    @property
+    def gas_open(self) -> float:
+        """The gas load's share of the opening delay at the current speed [s] (0: no gas load)."""
+        return self._gas_at(0)
+
+    @property
+    def gas_close(self) -> float:
+        """The gas load's share of the closing delay at the current speed [s] (0: no gas load)."""
+        return self._gas_at(1)
+
+    def set_gas(self, cylinder: CylinderParams | None, tmap: dict):
+        """The gas load's share of the delays at each map point (gas_load_delays at the point's
+        speed, angles and HOLD delay, with this valve's parameters and cylinder phase); cylinder
+        None or a head without area: no gas load."""
+        if cylinder is None or cylinder.head_area(self.kind) == 0.0:
+            self.gas = None
+            return
+        holds = [h.delay for h in self.hold_points] if self.hold_points is not None else None
+        opens, closes = tmap[f'{self.kind}_open_deg'], tmap[f'{self.kind}_close_deg']
+        self.gas = [gas_load_delays(self.params, cylinder, self.kind, self.offset, rpm, opens[i], closes[i],
+                                    holds[i] if holds is not None else None)
+                    for i, rpm in enumerate(tmap['timing_map_rpm'])]
+
+    def rail_close(self, open_for: float) -> float:
+        """The closing delay's change with the rail pressure predicted for the next CLOSE, a CLOSE
+        open_for [s] after its OPEN [s] (0 without a rail)."""
+        return self.supply_close(open_for, self.open_hold) * self.dp_close if self.sens is not None else 0.0
+
+    def held_sens(self, hold_delay: float) -> HeldSensitivity | None:
+        return (held_supply_sensitivity(self.params)
+                if math.isfinite(hold_delay) and self.branch is not None else None)
+
+    def supply_open(self, hold_delay: float = math.nan) -> float:
+        """d(opening delay) / d(supply pressure) [s/Pa] of an actuation held hold_delay [s] after
+        its OPEN (nan: full lift), with the gas load's correction at the current speed; a valve on a
+        rail only."""
+        hs = self.held_sens(hold_delay)
+        return (hs.open_at(hold_delay) if hs is not None else self.sens.d_open) + self._gas_at(2)
+
+    def supply_close(self, open_for: float, hold_delay: float = math.nan) -> float:
+        """d(closing delay) / d(supply pressure) [s/Pa] for a CLOSE open_for [s] after the OPEN of
+        an actuation held hold_delay [s] after it (nan: full lift), with the gas load's correction at
+        the current speed; a valve on a rail only."""
+        hs = self.held_sens(hold_delay)
+        return (hs.close_at(hold_delay, open_for) if hs is not None else self.sens.close_at(open_for)) + self._gas_at(3)
+
+    @property
+    def d_open(self) -> float:
+        """OPEN command -> threshold crossing, as scheduled now (at the current HOLD delay and the
+        rail pressure predicted for the next OPEN) [s]."""
+        h = self.hold
+        rail = (self.supply_open(h.delay if h is not None else math.nan) * self.dp_open
+                if self.sens is not None else 0.0)
+        return self.d_open_ff(h.delay if h is not None else math.nan) + self.gas_open + self.bias_open + rail
+
+    @property
+    def d_close(self) -> float:
+        return self.d_close0 + self.bias_close
+
+    @property
+    def unanswered_open(self) -> float:
+        """Execution time of the oldest OPEN not answered by an event [s] (inf: none)."""
+        return self.unanswered[0][1] if self.unanswered else math.inf
+
+    def answered(self, open_sequence: int):
+        """An event for the OPEN of open_sequence answers it and every earlier one."""
+        while self.unanswered and self.unanswered[0][0] <= open_sequence:
+            self.unanswered.popleft()
+
+    def keep(self, sequence: int, sent: Sent):
+        self.sent[sequence] = sent
+        while len(self.sent) > SENT_KEPT:
+            self.sent.popitem(last=False)
+
+    def forget_sent(self):
+        self.sent_open_for = self.sent_close_for = -math.inf
+        self.unanswered.clear()
+
+    def check_lift_map(self, lifts: list[float], params: ValveParams | None = None):
+        """ParameterError naming {kind}_lift[i], its value and the reachable range if a target
+        lies beyond the branch of params (default: the valve's own)."""
+        if not any(lifts):
+            return
+        p = params or self.params
+        br = hold_branch(p)
+        for i, lift in enumerate(lifts):
+            if br is None:
+                raise ParameterError(f'{self.kind}_lift[{i}]', lift, '0 (full lift)', f'{self.valve_id} has '
+                                     'no rising branch of peak lift over the HOLD delay')
+            lo, hi = br.reach
+            if not lo <= lift <= hi:
+                raise ParameterError(f'{self.kind}_lift[{i}]', lift, f'[{lo:.5f}, {hi:.5f}] m (or 0 for full lift)',
+                                     f'the peak lifts of the monotonic branch of HOLD delays of {self.valve_id} '
+                                     'with its parameters')
+
+    def set_lift_map(self, lifts: list[float]):
+        """Per-map-point lift targets; a point whose target moved by up to HOLD_KEEP keeps
+        its learned delay (shifted along its slope, within the branch), others are found
+        offline. ParameterError (nothing changes) for a target beyond the branch's reach."""
+        if not any(lifts):
+            self.hold_points = None
+            return
+        self.check_lift_map(lifts)
+        self.branch = br = hold_branch(self.params)
+        old = self.hold_points or []
+        pts = []
+        for i, lift in enumerate(lifts):
+            p = old[i] if i < len(old) else None
+            if p is not None and abs(lift - p.lift) <= HOLD_KEEP:
+                pts.append(HoldPoint(lift, br.clamp(p.delay + (lift - p.lift) / p.slope), p.slope))
+            else:  # (a copy: the cached one stays as found)
+                pts.append(replace(hold_delay(round(lift, 7), self.params, f'{self.kind}_lift[{i}]')))
+        self.hold_points = pts
+
+    @property
+    def hold(self) -> HoldPoint | None:
+        """The HOLD delay at the current speed (None: full lift)."""
+        if self.hold_points is None:
+            return None
+        pts = [(self.hold_points[i], w) for i, w in self.weights]
+        return HoldPoint(sum(p.lift * w for p, w in pts), sum(p.delay * w for p, w in pts),
+                         sum(p.slope * w for p, w in pts))
+
+    def learn_hold(self, d_used: float, weights, target: float, peak: float, gain: float) -> bool:
+        """Correct the map points of one actuation from its peak lift, along the branch's
+        slope at the delay used and within the branch (past its end the peak falls and the
+        correction would run away). The plant's own branch may end earlier than its
+        model's: when of the last two actuations of distinct delays the longer one peaked
+        lower (by HOLD_FALL), the longer one lies past the plant's branch end, which caps
+        the delays from then on, and the next delay steps back below the shorter one by
+        their distance (it may lie past the end too). True if a clamp held a point back."""
+        pts, br = self.hold_points, self.branch
+        if pts is None or br is None or any(i >= len(pts) for i, _ in weights):
+            return False
+        seen = self.hold_seen
+        if seen and abs(d_used - seen[-1][0]) < HOLD_SAME:
+            seen[-1] = (d_used, peak)  # (an actuation in flight sent with the same delay)
+        else:
+            seen.append((d_used, peak))
+            del seen[:-2]
+        here = sum(pts[i].delay * w for i, w in weights)
+        (d1, p1), (d2, p2) = sorted(seen) if len(seen) == 2 else (seen[0], seen[0])
+        if d2 > d1 and p2 < p1 - HOLD_FALL:
+            self.hold_cap = min(self.hold_cap, d2 - HOLD_SAME)
+            e = d1 - (d2 - d1) - here
+        else:
+            lift_now = sum(pts[i].lift * w for i, w in weights)  # (the map may have moved since)
+            e = d_used + (gain * (target - peak) + lift_now - target) / br.slope_at(d_used) - here
+        norm = sum(w * w for _, w in weights)
+        clamped = False
+        for i, w in weights:
+            wanted = pts[i].delay + w * e / norm
+            pts[i].delay = min(br.clamp(wanted), max(self.hold_cap, float(br.delay[0])))
+            pts[i].slope = br.slope_at(pts[i].delay)
+            clamped |= pts[i].delay != wanted
+        return clamped
+
+    def set_targets(self, open_deg: float, close_deg: float, weights):
+        self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
+        self.target_close = (self.offset + math.radians(close_deg)) % CYCLE
+        self.weights = weights
+        h = self.hold
+        self.target_lift = h.lift if h is not None else 0.0
+
+    def set_params(self, params: ValveParams, tmap: dict):
+        """Feed-forward from the plant's parameters: nominal delays (the closed loop starts
+        over) and HOLD delays found anew."""
+        if params == self.params:
+            return
+        self.check_lift_map(tmap[f'{self.kind}_lift'], params)  # (before anything changes)
+        self.params = params
+        self.table = delay_table(params)
+        self.sens = supply_sensitivity(params) if self.rail is not None else None
+        self.bias_open = self.bias_close = 0.0
+        self.hold_points = self.branch = None
+        self.hold_cap, self.hold_seen = math.inf, []
+        self.set_lift_map(tmap[f'{self.kind}_lift'])
