@@ -20,8 +20,7 @@ from .feedforward import held_supply_sensitivity, supply_sensitivity
 RAIL_THIN = 1e-4       # [s] rail samples closer than this to the last one kept are dropped
 RAIL_KEPT = 4096       # rail samples kept per rail (0.41 s at RAIL_THIN)
 RAIL_LAG_TICKS = 2     # at a crank state t the ECU schedules with the rail samples up to t - 2 ticks
-# [s] the trend is extrapolated as decaying with this time constant (tuned in the core loop of
-# test_ecu_rail: worst at 7000 rpm 0.65 / 0.52 / 0.40 / 0.44 deg with 0.02 / 0.03 / 0.06 / 0.08 s)
+# [s] the trend is extrapolated as decaying with this time constant (its choice: docs/time.md)
 RAIL_TREND_TIME = 0.06
 
 
