@@ -28,7 +28,8 @@ Where each concern lives: timing_map (the map and its checks), feedforward (offl
 schedule (ValveSchedule: the timing strategy), rail_track (rail samples), monitors (fault kinds,
 thresholds, raise and clear), core (EcuCore composing them). Figures: docs/time.md.
 """
-from .core import CYCLE_MAX, EVENTS_HELD, LOOP, EcuCommand, EcuCore, EcuOutput
+from .core import CYCLE_MAX, LOOP, EcuCommand, EcuCore, EcuOutput
+from .events import EVENTS_HELD, EventInbox
 from .feedforward import (CLOSE_GRID, CLOSE_TAIL, GAS_ITER, GAS_LOADS, GAS_OPEN_AT, GAS_RPM_MIN, HOLD_FALL,
                           HOLD_ROWS, HOLD_SAME, HOLD_SCAN, HOLD_SCAN_END, HOLD_TOP_MARGIN, SUPPLY_STEP,
                           SWITCHING_GRID, DelayTable, GasDelays, HeldSensitivity, HoldBranch, HoldPoint,
@@ -40,7 +41,7 @@ from .schedule import HISTORY, HOLD_KEEP, SENT_KEPT, Sent, ValveSchedule
 from .timing_map import (DEFAULT_MAP, LIFT_MAX, LIFT_MIN, LIFTS, LIMIT_RESOLUTION, TIMING, TOP_RPM,
                          full_lift_limit, map_weights, validate_timing_map)
 
-__all__ = ['CYCLE_MAX', 'EVENTS_HELD', 'LOOP', 'EcuCommand', 'EcuCore', 'EcuOutput',
+__all__ = ['CYCLE_MAX', 'EVENTS_HELD', 'EventInbox', 'LOOP', 'EcuCommand', 'EcuCore', 'EcuOutput',
            'CLOSE_GRID', 'CLOSE_TAIL', 'GAS_ITER', 'GAS_LOADS', 'GAS_OPEN_AT', 'GAS_RPM_MIN', 'HOLD_FALL',
            'HOLD_ROWS', 'HOLD_SAME', 'HOLD_SCAN', 'HOLD_SCAN_END', 'HOLD_TOP_MARGIN', 'SUPPLY_STEP',
            'SWITCHING_GRID', 'DelayTable', 'GasDelays', 'HeldSensitivity', 'HoldBranch', 'HoldPoint',

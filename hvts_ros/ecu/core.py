@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +34,7 @@ from ..engine import CYCLE, CrankTrack, RunGuard, angle_error, valve_ids
 from ..model.cylinder import CylinderParams
 from ..model.params import ParameterError, ValveParams
 from ..schema import Command, check_number
+from .events import EventInbox
 from .feedforward import GAS_LOADS, held_supply_sensitivity, supply_sensitivity
 from .monitors import (DUPLICATE_CLEAR, MONITOR, FaultBook, FaultChange, FaultKind, check_answered, check_event,
                        check_lead, check_lift, check_speed, near_tdc)
@@ -48,7 +48,6 @@ LOOP = {  # name: (default, lo, hi, unit, description)
     'lead_time': (0.025, 1e-4, 0.1, 's', 'commands are sent this far ahead (more than the crank '
                   'tick_period plus the latency)'),
 }
-EVENTS_HELD = 64  # events held per valve until the crank state that may use them (a valve has 1 or 2)
 CYCLE_MAX = 2**64 - 1  # [1] the largest crank cycle (CrankState.cycle, uint64); the count wraps to 0
 
 
@@ -117,9 +116,7 @@ class EcuCore:
         self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
         self.events_other_epoch = 0    # events answering another ECU's commands (not used)
         self.events_unmatched = 0      # events of this epoch naming no OPEN kept (not used)
-        self.events_held: dict[str, deque] = {vid: deque() for vid in self.valves}  # until they may be used
-        self.events_refused = 0        # events with a time that is not finite, or far after the clock
-        self.events_dropped = 0        # events held longest, dropped for newer ones (EVENTS_HELD)
+        self.inbox = EventInbox(self.valves)  # events held until the crank state that may use them
         self.book = FaultBook()
         self.faults = self.book.active         # kind -> {valve, 'crank' or 'ecu': message}
         self.fault_counts = self.book.counts   # kind -> times raised
@@ -420,50 +417,29 @@ class EcuCore:
                           target, target_lift, now)
 
     # events -----------------------------------------------------------------------
+    events_held = property(lambda self: self.inbox.held)
+    events_refused = property(lambda self: self.inbox.refused)
+    events_dropped = property(lambda self: self.inbox.dropped)
+
     def hold_event(self, e) -> bool:
-        """Hold a valve event until the crank state that may use it (take_events). Refused
-        (False, counted as events_refused) for a valve of another engine, a seating time that
-        is not finite or more than max_crank_step after the newest crank state (no plant has
-        integrated that far), so that no event is held for good; at most EVENTS_HELD per valve
-        are held (a valve has one or two waiting), the oldest dropped for a newer one."""
-        q = self.events_held.get(getattr(e, 'valve_id', None))
-        t = getattr(e, 'seating_time', math.nan)
-        if q is None or not isinstance(t, (int, float)) or not math.isfinite(t) or (
-                math.isfinite(self.last_clock) and t > self.last_clock + self.mon['max_crank_step']):
-            self.events_refused += 1
-            return False
-        if len(q) >= EVENTS_HELD:
-            q.popleft()
-            self.events_dropped += 1
-        q.append(e)
-        return True
+        """Hold a valve event until the crank state that may use it (events.EventInbox.hold, the
+        newest crank state and max_crank_step bounding its seating time)."""
+        return self.inbox.hold(e, self.last_clock, self.mon['max_crank_step'])
 
     def take_events_due(self, t: float, previous: float | None = None) -> list[FaultChange]:
-        """The hand-over rule of every hosting, at the crank state of sim time t (previous: the
-        one acted on before, None for the first): the held events that seated two clock ticks or
-        more before t go to on_event (all of them when t starts a new run, t < previous). In
-        lockstep the crank sends t only once the ECU has every event of the plants' integration
-        up to the previous tick, and an event of the integration up to t seats less than one tick
-        before t: the events used at t are then the same in every run and hosting, whatever the
-        order of their arrival (they are taken in the order of their seating times)."""
-        if not any(self.events_held.values()):
-            return []
-        tick = self.tick if math.isfinite(self.tick) else 0.0
-        new_run = previous is not None and t < previous
-        return self.take_events(math.inf if new_run else t - 2.0 * tick + 1e-12)
+        """The hand-over rule of every hosting (events.EventInbox.due) at the crank state of sim
+        time t (previous: the one acted on before, None for the first): the events due go to
+        on_event; returns the fault changes."""
+        return self._use(self.inbox.due(t, previous, self.tick))
 
     def take_events(self, cut: float) -> list[FaultChange]:
-        """The events held that seated at or before sim time `cut`, to on_event in the order of
+        """The events held that seated at or before sim time `cut` to on_event, in the order of
         their seating times (then valve ids); returns the fault changes."""
-        ready = []
-        for q in self.events_held.values():
-            if any(e.seating_time <= cut for e in q):
-                ready += [e for e in q if e.seating_time <= cut]
-                keep = [e for e in q if e.seating_time > cut]
-                q.clear()
-                q.extend(keep)
+        return self._use(self.inbox.take(cut))
+
+    def _use(self, events) -> list[FaultChange]:
         out: list[FaultChange] = []
-        for e in sorted(ready, key=lambda e: (e.seating_time, e.valve_id)):
+        for e in events:
             out += self.on_event(e)
         return out
 
@@ -508,20 +484,10 @@ class EcuCore:
         closed = v.sent.get(e.close_sequence)
         if (self.closed_loop and closed is not None and closed.command == Command.CLOSE
                 and 0.0 < d_open < 4 * d_open_ff and 0.0 < d_close < 4 * v.d_close0):
-            # residuals against the feed-forward of this actuation's own HOLD delay
-            h_used = held.hold_delay if held is not None else math.nan
-            open_for = e.close_command_time - e.open_command_time
-            if v.sens is not None:  # the delays at the reference pressure: the bias is the model's error
-                d_open -= v.supply_open(h_used) * self._rail_at(v, e.open_command_time, opened)
-                d_close -= v.supply_close(open_for, h_used) * self._rail_at(v, e.close_command_time, closed)
-            v.bias_open += self.gain * (d_open - d_open_ff - v.bias_open)
-            v.bias_close += self.gain * (d_close - v.close_delay0(open_for, h_used) - closed.gas - v.bias_close)
-            if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
-                # from the HOLD delay that produced this peak, not the newest one: at speed the
-                # next OPEN and HOLD are sent before this event arrives, and correcting the newest
-                # delay again would count the last correction twice (the loop then oscillates)
-                held_back = v.learn_hold(held.hold_delay, list(held.weights), e.target_lift, e.peak_lift,
-                                         self.gain)
+            rail = ((self._rail_at(v, e.open_command_time, opened), self._rail_at(v, e.close_command_time, closed))
+                    if v.sens is not None else (0.0, 0.0))
+            held_back = v.learn(e, opened, closed, held, d_open_ff, self.gain, *rail)
+            if held_back is not None:
                 check_lift(self.book, out, v.valve_id, e, held_back, self.mon['lift_tolerance'], v.branch)
         return out
 

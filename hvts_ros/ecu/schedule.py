@@ -285,6 +285,30 @@ class ValveSchedule:
             clamped |= pts[i].delay != wanted
         return clamped
 
+    def learn(self, e, opened: Sent, closed: Sent, held: Sent | None, d_open_ff: float, gain: float,
+              dp_open: float = 0.0, dp_close: float = 0.0) -> bool | None:
+        """The closed loop from one event (a ValveEvent's fields) of a plausible actuation: the
+        biases move by gain x the residuals against the feed-forward of the actuation's own HOLD
+        delay (d_open_ff: its opening delay as sent), taken at the reference pressure (dp_open,
+        dp_close: the rail pressure at the OPEN's and the CLOSE's time less the reference [Pa]);
+        a partial lift corrects its HOLD delays (learn_hold). Returns learn_hold's answer, None
+        when the event was no partial lift."""
+        d_open = e.opening_time - e.open_command_time
+        d_close = e.closing_time - e.close_command_time
+        h_used = held.hold_delay if held is not None else math.nan
+        open_for = e.close_command_time - e.open_command_time
+        if self.sens is not None:  # the delays at the reference pressure: the bias is the model's error
+            d_open -= self.supply_open(h_used) * dp_open
+            d_close -= self.supply_close(open_for, h_used) * dp_close
+        self.bias_open += gain * (d_open - d_open_ff - self.bias_open)
+        self.bias_close += gain * (d_close - self.close_delay0(open_for, h_used) - closed.gas - self.bias_close)
+        if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
+            # from the HOLD delay that produced this peak, not the newest one: at speed the
+            # next OPEN and HOLD are sent before this event arrives, and correcting the newest
+            # delay again would count the last correction twice (the loop then oscillates)
+            return self.learn_hold(held.hold_delay, list(held.weights), e.target_lift, e.peak_lift, gain)
+        return None
+
     def set_targets(self, open_deg: float, close_deg: float, weights):
         self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
         self.target_close = (self.offset + math.radians(close_deg)) % CYCLE
