@@ -93,16 +93,9 @@ the stroke (the integrator's status) puts the plant in its safe state: the valve
 rest on its seat with the spool held at CLOSE, only CLOSE commands accepted from then
 on, integration going on, ERROR with the cause.
 
-Fault injection (FAULTS, for testing the ECU's monitoring):
-  none            normal valve;
-  supply_loss     the valve loses its supply: a lone valve's pump set point falls to 40 %
-                  (failing regulator); a rail-fed valve's supply line is cut off from the
-                  rail (RailValve.set_supply_line: a blocked or broken line), so its
-                  distributor drains the oil left in the line's capacitance;
-  slow_spool      the solenoid force falls to 30 % (weak coil): the spool moves late;
-  stuck_spool     the spool seizes at its last commanded stop: commands are received but
-                  have no effect;
-  nonfinite_state a NaN is written into chamber pressure p_A (trips the guard).
+Fault injection (`fault`, for testing the ECU's monitoring): FAULTS, one entry each in the fault
+registry (hvts_ros/faults.py: what it does to the valve with its own supply and on a rail, and the
+ECU fault kind expected to detect it); 'none' is a normal valve.
 
 Join: a plant that starts while the clock is already running joins it at rest on its
 seat. With a start gate (the adapter's `gate` argument: why the plant's topics are not
@@ -130,6 +123,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .engine import NEW_RUN_STATES, RESTART_SILENCE, CrankTrack, RunGuard, cylinder_offset, parse_valve_id
+from .faults import FAULT_NAMES
 from .model.cylinder import CylinderParams, pressure_trace
 from .model.equations import S_PA
 from .model.integrator import C_PS, C_T
@@ -137,7 +131,7 @@ from .model.params import ParameterError, ValveParams
 from .model.valve import IntegrationError, RailBank, Valve
 from .schema import COMMAND_U, ERROR, OK, WARN, Command, PlantStatusData, ValveEventData, check_number
 
-FAULTS = ('none', 'supply_loss', 'slow_spool', 'stuck_spool', 'nonfinite_state')
+FAULTS = FAULT_NAMES  # the fault registry's names (faults.py)
 REJECT_REASONS = ('nonfinite_time', 'unknown_valve', 'unknown_command', 'bad_target_lift', 'stale_sender',
                   'bad_sender', 'out_of_order', 'sequence_jump', 'too_far_ahead', 'valve_fault',
                   'rate_limited')

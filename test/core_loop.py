@@ -10,7 +10,10 @@ import math
 from hvts_ros.ecu import EcuCore
 from hvts_ros.crank import CrankCore
 from hvts_ros.engine import rpm_to_rad_s
+from hvts_ros.model.integrator import CR_P, CR_T
+from hvts_ros.model.params import ValveParams
 from hvts_ros.plant import PlantCore
+from hvts_ros.rail import RailCore
 
 
 class CoreEngine:
@@ -104,3 +107,19 @@ class CoreEngine:
 def deg_err(actual, target):
     from hvts_ros.engine import angle_error
     return math.degrees(angle_error(actual, target))
+
+
+class RailEngine(CoreEngine):
+    """The core loop with every plant on one RailBank (as a plant_container of the whole engine
+    hosts them) and the rail's samples reaching the ECU after each tick (the RailState batches)."""
+
+    def __init__(self, ecu, **kw):
+        self.rail = RailCore(valve_ids=list(ecu.valves))
+        bank = self.rail.bank_for(ValveParams().dt)
+        super().__init__(ecu, plants={v: PlantCore(v, bank=bank) for v in ecu.valves}, **kw)
+
+    def step(self):
+        super().step()
+        b = self.rail.take_batch()
+        if b is not None:
+            self.ecu.on_rail(b.rail_id, b.valve_ids, b.samples[:, CR_T], b.samples[:, CR_P])

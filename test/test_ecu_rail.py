@@ -8,12 +8,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from core_loop import CoreEngine, deg_err
+from core_loop import CoreEngine, RailEngine, deg_err
 
 from hvts_ros import ecu as ecu_mod
 from hvts_ros.ecu import (RAIL_KEPT, EcuCore, RailTrack, held_supply_sensitivity, hold_delay, nominal_delays,
                           supply_sensitivity)
-from hvts_ros.model.integrator import CR_P, CR_T
 from hvts_ros.model.params import ValveParams
 from hvts_ros.plant import PlantCore
 from hvts_ros.rail import RailCore
@@ -140,22 +139,6 @@ def test_valves_follow_the_rail_that_names_them():
     ecu.on_rail('left', [], [2e-4], [14.9e6])    # a rail feeding none of ours any more
     assert sorted(ecu.rails) == ['right'] and ecu.valves[a].rail is None and ecu.valves[a].sens is None
     assert dict(ecu.health()[2])['rail_pressure_pa/right'] == '14700000'
-
-
-class RailEngine(CoreEngine):
-    """The core loop with every plant on one RailBank (as a plant_container of the whole engine
-    hosts them) and the rail's samples reaching the ECU after each tick (the RailState batches)."""
-
-    def __init__(self, ecu, **kw):
-        self.rail = RailCore(valve_ids=list(ecu.valves))
-        bank = self.rail.bank_for(ValveParams().dt)
-        super().__init__(ecu, plants={v: PlantCore(v, bank=bank) for v in ecu.valves}, **kw)
-
-    def step(self):
-        super().step()
-        b = self.rail.take_batch()
-        if b is not None:
-            self.ecu.on_rail(b.rail_id, b.valve_ids, b.samples[:, CR_T], b.samples[:, CR_P])
 
 
 def _rail_run(rpm, seed, ff=True, cycles=8, phase=False):
