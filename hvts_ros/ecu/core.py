@@ -24,6 +24,7 @@ What it promises:
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -381,34 +382,14 @@ class EcuCore:
         for v in self.valves.values():
             check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
         for v in self.valves.values():
-            t_open = t + self.crank.time_to(v.target_open)
-            t_close = t + self.crank.time_to(v.target_close)
-            if v.sens is not None:  # the rail pressure at the commands' execution
-                v.dp_open = self._rail_predict(v, t, t_open - v.d_open0)
-                v.dp_close = self._rail_predict(v, t, t_close - v.d_close0)
-            exec_open = t_open - v.d_open
-            if exec_open >= t and exec_open - t <= lead and t_open > v.sent_open_for + half:
-                out.commands.append(self._command(v, Command.OPEN, exec_open, v.target_open, t, v.target_lift))
-                h = v.hold
-                v.open_hold = h.delay if h is not None else math.nan
-                v.unanswered.append((v.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
-                if h is not None:  # partial lift: the HOLD that stops the valve at its target
-                    out.commands.append(self._command(v, Command.HOLD, exec_open + h.delay, v.target_open, t,
-                                                      v.target_lift))
-                    v.keep(v.seq, Sent(Command.HOLD, exec_open + h.delay, h.delay, tuple(v.weights)))
-                v.sent_open_for = t_open
-                v.open_exec = exec_open
-            exec_close = t_close - v.close_delay(t_close)
-            if (exec_close >= t and exec_close - t <= lead and v.sent_open_for < t_close
-                    and t_close > v.sent_close_for + half and exec_close > v.sent_open_for - v.d_open):
-                out.commands.append(self._command(v, Command.CLOSE, exec_close, v.target_close, t))
-                v.sent_close_for = t_close
+            v.plan(t, self.crank, lead, half, functools.partial(self._rail_predict, v, t),
+                   functools.partial(self._send, out.commands, v, t))
+
+    def _send(self, commands: list, v: ValveSchedule, now: float, command, exec_time, target, target_lift=0.0):
+        commands.append(self._command(v, command, exec_time, target, now, target_lift))
 
     def _command(self, v: ValveSchedule, command, exec_time, target, now, target_lift=0.0) -> EcuCommand:
-        v.seq += 1
-        dp = v.dp_open if command == Command.OPEN else v.dp_close if command == Command.CLOSE else math.nan
-        gas = v.gas_open if command == Command.OPEN else v.gas_close if command == Command.CLOSE else 0.0
-        v.keep(v.seq, Sent(Command(command), exec_time, rail_dp=dp if v.sens is not None else math.nan, gas=gas))
+        v.record(command, exec_time)
         # the engine cycle of the target angle: the next one when the target lies behind the
         # crank (with the lead a command can be sent in the cycle before its target's)
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)

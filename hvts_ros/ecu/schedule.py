@@ -1,5 +1,6 @@
 """The schedule: one valve's timing strategy (ValveSchedule), the room to change when and how
-the ECU switches a valve. EcuCore runs it at every crank state and feeds it every event.
+the ECU switches a valve. EcuCore asks it at every crank state for the commands due (plan) and
+hands it every plausible event (learn).
 
 For each valve it keeps the hydraulic delays from command to timing-threshold crossing: the
 feed-forward's (feedforward.delay_table at the valve's parameters, the plant's own once
@@ -28,7 +29,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..engine import CYCLE, cylinder_offset, parse_valve_id
+from ..engine import CYCLE, CrankTrack, cylinder_offset, parse_valve_id
 from ..model.cylinder import CylinderParams
 from ..model.params import ParameterError, ValveParams
 from ..schema import Command
@@ -186,6 +187,44 @@ class ValveSchedule:
     @property
     def d_close(self) -> float:
         return self.d_close0 + self.bias_close
+
+    def plan(self, t: float, crank: CrankTrack, lead: float, half: float, rail_dp, send) -> None:
+        """The commands due at the crank state of sim time t [s]: the OPEN (with its HOLD for a
+        partial lift) and the CLOSE whose execution time, the target time predicted by crank less
+        the delay, lies within lead [s] ahead, each once per target (a target within half [s] of
+        the last one sent is that one). send(command, execution_time, target_angle, target_lift)
+        sends one (and records it: record); rail_dp(at) is the rail pressure predicted at time
+        `at` less the reference [Pa], asked for a valve on a rail only."""
+        t_open = t + crank.time_to(self.target_open)
+        t_close = t + crank.time_to(self.target_close)
+        if self.sens is not None:  # the rail pressure at the commands' execution
+            self.dp_open = rail_dp(t_open - self.d_open0)
+            self.dp_close = rail_dp(t_close - self.d_close0)
+        exec_open = t_open - self.d_open
+        if exec_open >= t and exec_open - t <= lead and t_open > self.sent_open_for + half:
+            send(Command.OPEN, exec_open, self.target_open, self.target_lift)
+            h = self.hold
+            self.open_hold = h.delay if h is not None else math.nan
+            self.unanswered.append((self.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
+            if h is not None:  # partial lift: the HOLD that stops the valve at its target
+                send(Command.HOLD, exec_open + h.delay, self.target_open, self.target_lift)
+                self.keep(self.seq, Sent(Command.HOLD, exec_open + h.delay, h.delay, tuple(self.weights)))
+            self.sent_open_for = t_open
+            self.open_exec = exec_open
+        exec_close = t_close - self.close_delay(t_close)
+        if (exec_close >= t and exec_close - t <= lead and self.sent_open_for < t_close
+                and t_close > self.sent_close_for + half and exec_close > self.sent_open_for - self.d_open):
+            send(Command.CLOSE, exec_close, self.target_close)
+            self.sent_close_for = t_close
+
+    def record(self, command, exec_time: float) -> int:
+        """A command sent: its sequence (the next), kept with what it was sent with (Sent)."""
+        self.seq += 1
+        dp = self.dp_open if command == Command.OPEN else self.dp_close if command == Command.CLOSE else math.nan
+        gas = self.gas_open if command == Command.OPEN else self.gas_close if command == Command.CLOSE else 0.0
+        self.keep(self.seq, Sent(Command(command), exec_time, rail_dp=dp if self.sens is not None else math.nan,
+                                 gas=gas))
+        return self.seq
 
     @property
     def unanswered_open(self) -> float:
