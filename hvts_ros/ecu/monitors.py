@@ -92,7 +92,7 @@ DUPLICATE_CLEAR = 4  # events in a row without a duplicate that clear duplicate_
 @dataclass(frozen=True)
 class FaultChange:
     """A fault raised (message set) or cleared (message None)."""
-    kind: str
+    kind: FaultKind
     key: str                # valve id, or 'crank'
     message: str | None
     level: int              # ERROR, WARN (raised) or OK (cleared)
