@@ -802,6 +802,7 @@ class EventStream:
         self.failure: OSError | None = None
         self._worst = {'worst_timing_error_deg': None, 'worst_seating_velocity_m_s': None,
                        'worst_lift_error_m': None}
+        self.with_cavitation = 0  # actuations with a chamber pressure below cavitation_pressure
         self._file = None
         self._writer = None
         self._empty = Recording()
@@ -820,6 +821,7 @@ class EventStream:
             self._max('worst_timing_error_deg', _row_timing_error(r))
         self._max('worst_seating_velocity_m_s', _row_seating_velocity(r))
         self._max('worst_lift_error_m', _row_lift_error(r))
+        self.with_cavitation += 1 if r.get('cavitation_count', 0) > 0 else 0
         if self.failure is not None:
             return
         try:
@@ -855,7 +857,7 @@ class EventStream:
 
     def summary(self) -> dict:
         """The event figures of summarize(): events and the worsts (None where no event had one)."""
-        return dict(events=self.rows, **self._worst)
+        return dict(events=self.rows, actuations_with_cavitation=self.with_cavitation, **self._worst)
 
 
 def summarize(rec: Recording, rows: list[dict]) -> dict:
@@ -896,6 +898,9 @@ def summarize(rec: Recording, rows: list[dict]) -> dict:
         worst_timing_error_deg=worst(late, _row_timing_error),
         worst_seating_velocity_m_s=worst(rows, _row_seating_velocity),
         worst_lift_error_m=worst(rows, _row_lift_error),
+        # where the paper's no-cavitation assumption fails: actuations with a chamber pressure
+        # below cavitation_pressure (ValveEvent cavitation_count)
+        actuations_with_cavitation=sum(1 for r in rows if r.get('cavitation_count', 0) > 0),
         real_time_factor=rtf,
         missed_deadlines_last_diagnostics=sum(missed) if missed else None,
         samples_recorded=samples_recorded, samples_expected=samples_expected, batch_gaps=gaps,

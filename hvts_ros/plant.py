@@ -789,9 +789,10 @@ class PlantCore:
             timing_threshold=self.params.timing_lift_threshold, target_lift=lift, peak_lift=e['peak_lift'],
             peak_velocity=e['peak_velocity'], seating_velocity=e['seating_velocity'],
             time_area=e['time_area'], supply_energy=e['supply_energy'],
-            min_supply_pressure=self.min_ps if math.isfinite(self.min_ps) else math.nan)
+            min_supply_pressure=self.min_ps if math.isfinite(self.min_ps) else math.nan,
+            cavitation_count=min(int(e.get('cavitation_count', 0)), 2**32 - 1))
         self.events_published += 1
-        n_cav = int(e.get('cavitation_count', 0))
+        n_cav = ev.cavitation_count
         self.cavitation_excursions += n_cav
         self.actuations_with_cavitation += 1 if n_cav else 0
         self.min_ps = math.inf

@@ -212,19 +212,26 @@ def test_partial_lift_target_is_reported_and_hold_stops_the_valve():
 
 
 def test_cavitation_excursions_are_counted_in_the_plants_diagnostics():
-    """A HOLD at partial lift pulls chamber A below cavitation_pressure (ValveEvent has no field
-    for it: the diagnostics count it); a plain actuation does not."""
+    """A HOLD at partial lift pulls chamber A below cavitation_pressure (the samples show it): the
+    event counts it (ValveEvent cavitation_count) and so do the diagnostics; a plain actuation
+    does not."""
+    from hvts_ros.model.integrator import C_PA, C_PB
     p = joined()
     p.on_command(cmd(OPEN, 1e-3, 1))
     p.on_command(cmd(CLOSE, 4.5e-3, 2))
-    run(p, 0.02)
-    assert dict(p.health()[2])['cavitation_excursions'] == '0'
+    (e,) = run(p, 0.02)
+    assert e.cavitation_count == 0 and dict(p.health()[2])['cavitation_excursions'] == '0'
+    b = p.take_batch()
+    assert np.minimum(b.samples[:, C_PA], b.samples[:, C_PB]).min() > p.params.cavitation_pressure
     p.on_command(cmd(OPEN, 21e-3, 3, lift=4e-3))
     p.on_command(cmd(HOLD, 22.5e-3, 4, lift=4e-3))
     p.on_command(cmd(CLOSE, 24.5e-3, 5))
     (e,) = run(p, 0.04)
+    b = p.take_batch()
+    assert np.minimum(b.samples[:, C_PA], b.samples[:, C_PB]).min() < p.params.cavitation_pressure
     values = dict(p.health()[2])
-    assert int(values['cavitation_excursions']) >= 1 and values['actuations_with_cavitation'] == '1'
+    assert e.cavitation_count >= 1 and int(values['cavitation_excursions']) == e.cavitation_count
+    assert values['actuations_with_cavitation'] == '1'
 
 
 def test_an_event_names_no_command_it_did_not_answer():

@@ -29,3 +29,5 @@ float64 seating_velocity       # |velocity| when the valve reached its seat [m/s
 float64 time_area              # integral of lift over time, seat to seat [m*s]
 float64 supply_energy          # hydraulic energy drawn from the supply during the actuation [J]
 float64 min_supply_pressure    # lowest supply pressure p_s seen since the previous event [Pa]
+uint32 cavitation_count        # times a chamber pressure fell below cavitation_pressure in this
+                               # actuation: where the paper's no-cavitation assumption fails [1]
