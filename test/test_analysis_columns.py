@@ -172,7 +172,8 @@ def _event(vid, cycle, rng):
                 target_opening_angle=1.0, target_closing_angle=3.0, target_lift=0.0,
                 peak_lift=8e-3 + 1e-4 * rng.standard_normal(), peak_velocity=4.0,
                 seating_velocity=0.3 + 0.1 * rng.random(), time_area=1e-5, supply_energy=2.0,
-                timing_threshold=1e-3, ecu_epoch=5, open_sequence=2 * cycle + 1)
+                timing_threshold=1e-3, ecu_epoch=5, open_sequence=2 * cycle + 1,
+                cavitation_count=int(rng.random() < 0.3))
 
 
 def test_event_stream_writes_every_event_as_it_comes_and_keeps_the_figures_of_all(tmp_path):
@@ -192,7 +193,7 @@ def test_event_stream_writes_every_event_as_it_comes_and_keeps_the_figures_of_al
     assert [(r['valve_id'], r['cycle']) for r in got] == [(e['valve_id'], str(e['cycle'])) for e in events]
     assert sorted(got, key=lambda r: (r['valve_id'], int(r['cycle']))) == [{k: str(v) for k, v in r.items()}
                                                                           for r in rows]
-    assert stream.summary() == {k: want[k] for k in ('events', 'worst_timing_error_deg',
+    assert stream.summary() == {k: want[k] for k in ('events', 'worst_timing_error_deg', 'actuations_with_cavitation',
                                                      'worst_seating_velocity_m_s', 'worst_lift_error_m')}
     assert stream.last['cyl1_intake1']['cycle'] == 39 and stream.failure is None
 
