@@ -77,6 +77,7 @@ from pathlib import Path
 
 from .analysis import (OUTPUT_FILES, ActuationTally, EventStream, Recording, analyze_bag, event_rows, json_safe,
                        msg_fields, plot, summarize, write_csv)
+from .engine import rad_s_to_rpm
 
 LOCK_NAME = '.hvts_bench.lock'
 LOG_DIR = 'logs'  # under --out: the nodes' logs (rcl's log file of the bench process, one file per node process)
@@ -397,7 +398,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
 
     def progress(g):
         c = g.obs.crank
-        rpm = c.speed * 60 / (2 * math.pi) if c else 0.0
+        rpm = rad_s_to_rpm(c.speed) if c else 0.0
         show(f'[bench] sim {g.sim_time():7.3f} s  cycle {g.cycles():4d}/{args.cycles or "-"}  '
              f'{rpm:6.0f} rpm  events {g.obs.n_events:5d}  wall {time.monotonic() - t0:6.1f} s')
 

@@ -14,14 +14,19 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .model.equations import CYCLE  # [rad] one four-stroke cycle
 from .model.params import ParameterError
-
-CYCLE = 4.0 * math.pi  # [rad] one four-stroke cycle
 FIRING_ORDER_4 = (1, 3, 4, 2)
 
 
 def rpm_to_rad_s(rpm: float) -> float:
+    """Engine speed [rpm] as crank angular speed [rad/s]."""
     return rpm * 2.0 * math.pi / 60.0
+
+
+def rad_s_to_rpm(w: float) -> float:
+    """Crank angular speed [rad/s] as engine speed [rpm]."""
+    return w * 60.0 / (2.0 * math.pi)
 
 
 def cylinder_offset(cylinder: int, n_cylinders: int) -> float:

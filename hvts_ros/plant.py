@@ -122,7 +122,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .engine import NEW_RUN_STATES, RESTART_SILENCE, CrankTrack, RunGuard, cylinder_offset, parse_valve_id
+from .engine import (CYCLE, NEW_RUN_STATES, RESTART_SILENCE, CrankTrack, RunGuard, cylinder_offset, parse_valve_id,
+                     rad_s_to_rpm)
 from .faults import FAULT_NAMES
 from .model.cylinder import CylinderParams, pressure_trace
 from .model.equations import S_PA
@@ -455,7 +456,7 @@ class PlantCore:
     def engine_cycle(self) -> float:
         """One engine cycle at the newest crank speed [s] (driver_watchdog while it stands)."""
         s = self.crank.latest
-        return 4 * math.pi / s.speed if s is not None and s.speed > 1.0 else self.settings['driver_watchdog']
+        return CYCLE / s.speed if s is not None and s.speed > 1.0 else self.settings['driver_watchdog']
 
     def _in_stream(self, epoch: int, seq: int) -> str:
         """How a command of (epoch, seq) stands to the stream followed: 'first' (none followed),
@@ -728,10 +729,10 @@ class PlantCore:
         (the ECU dead or cut off, whether or not the valve was open)."""
         if self.silent or speed <= 1.0 or self.fault_mode == 'stuck_spool':
             return
-        limit = SILENT_CYCLES * 4 * math.pi / speed
+        limit = SILENT_CYCLES * CYCLE / speed
         if t - max(self.last_heard, self.t_join) > limit:
             self.silent = (f'no command for {t - max(self.last_heard, self.t_join):.3f} s ({SILENT_CYCLES} engine '
-                           f'cycles at {speed * 60 / (2 * math.pi):.0f} rpm): ECU silent')
+                           f'cycles at {rad_s_to_rpm(speed):.0f} rpm): ECU silent')
             out.logs.append(Log(ERROR, f'{self.valve_id}: {self.silent}'))
             out.alarm = True
 

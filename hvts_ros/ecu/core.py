@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine import CYCLE, CrankTrack, RunGuard, angle_error, valve_ids
+from ..engine import CYCLE, CrankTrack, RunGuard, angle_error, rad_s_to_rpm, valve_ids
 from ..model.cylinder import CylinderParams
 from ..model.params import ParameterError, ValveParams
 from ..schema import Command, check_number
@@ -373,7 +373,7 @@ class EcuCore:
             return
         if abs(w - self.speed) > 1e-9:
             self.speed = w
-            self.rpm = w * 60 / (2 * math.pi)
+            self.rpm = rad_s_to_rpm(w)
             self._apply_map(self.rpm)
         self._check_speed(out.faults, self.rpm)
         lead = self.effective_lead(out.faults)

@@ -32,11 +32,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .equations import CYCLE  # noqa: F401 (the cycle's one definition, used here and by importers)
 from .params import ParameterError, ParamSet, _p
 
 TABLE_POINTS = 2880  # 0.25 deg per entry over the 720 deg cycle
 OVERLAP_DEG = 20.0   # the trace goes from exhaust to intake pressure over +-20 deg about 0 deg
-CYCLE = 4.0 * math.pi
 
 
 @dataclass(frozen=True)

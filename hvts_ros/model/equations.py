@@ -642,7 +642,7 @@ N_GAS = 3
 # (t - t_0)^2, as crank_node turns it within a tick; CM_ON = 0: no valve has a gas load
 CM_T0, CM_ANGLE, CM_SPEED, CM_ACCEL, CM_ON = range(5)
 N_CM = 5
-FOUR_PI = 4.0 * math.pi
+CYCLE = 4.0 * math.pi  # [rad] one four-stroke cycle: the one definition (engine, cylinder, ECU take it)
 
 
 @njit(**_JIT)
@@ -672,7 +672,7 @@ TAB[1], TAB[2]] (n + 4 values), so that the cubic reads its four points without 
 @njit(**_INLINE)
 def _catmull_rom(TABX, n, theta):
     """cylinder_pressure on the padded table TABX (pad_trace) of a trace of n points."""
-    u = theta * (n / FOUR_PI)
+    u = theta * (n / CYCLE)
     u -= n * math.floor(u / n)
     i = min(max(int(u), 0), n)  # u = n after rounding reads the wrapped points, as index 0 would
     f = u - i

@@ -52,7 +52,6 @@ extrapolate along it without differencing crank states.
 """
 from __future__ import annotations
 
-import math
 import time
 
 from rclpy.clock import Clock as RosClock, ClockType
@@ -63,7 +62,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from ..crank import GATE_WARN_AFTER, INFO, RANGES, REPEAT_AFTER, CrankCore  # noqa: F401 (REPEAT_AFTER: for its readers)
-from ..engine import rpm_to_rad_s
+from ..engine import rad_s_to_rpm, rpm_to_rad_s
 from ..schema import ECU_PROGRESS_TOPIC
 from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_REACHED_TOPIC, PLANT_STATUS_TOPIC,
                       diagnostic_name, status_entries)
@@ -336,7 +335,7 @@ class CrankNode(Node):
         ns = self.get_namespace()
         st = DiagnosticStatus(name=diagnostic_name(ns, 'hvts/crank_node'), hardware_id=diagnostic_name(ns, 'crank'),
                               level=level,
-                              message=f'{c.mode}, {c.speed * 60 / 2 / math.pi:.0f} rpm'
+                              message=f'{c.mode}, {rad_s_to_rpm(c.speed):.0f} rpm'
                               + (f'; {late} overrun tick(s) of {c.k - k0} since the last status' if late else ''))
         st.values = [KeyValue(key='sim_time', value=f'{c.t:.6f}'),
                      KeyValue(key='wall_time', value=f'{time.monotonic():.6f}'),  # CLOCK_MONOTONIC [s]
