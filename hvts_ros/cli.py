@@ -166,7 +166,12 @@ def cmd_sweep(args) -> int:
     if vary and len(rpms) != 1:
         raise ParameterError('--rpm', args.rpm, 'one speed with --vary')
     out = _out_folder('--out', args.out)
-    rows = sweep(params, rpms, vary, gas_load=args.gas_load)
+    try:
+        rows = sweep(params, rpms, vary, gas_load=args.gas_load)
+    except ParameterError as exc:  # a value of --vary (or of --params) no valve can be timed with
+        if not vary:
+            raise
+        raise ParameterError('--vary', args.vary, exc.allowed, f'at {exc.value}: {exc.reason}') from None
     for path in _written('--out', out, lambda: write(rows, out)):
         print(path)
     return 0

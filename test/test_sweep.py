@@ -181,3 +181,14 @@ def test_with_a_gas_load_the_blowdown_starts_where_the_exhaust_valve_lifts_off()
         th, y = w['profiles']['hydraulic']
         assert abs(w['blowdown_start_deg'] - th[np.argmax(np.asarray(y) > 0.0)]) < 0.5
         assert w['gas_force_at_liftoff_n'] > 100.0
+
+
+def test_a_varied_value_no_valve_can_be_timed_with_is_one_line_naming_vary(tmp_path):
+    """A rod nearly as wide as the piston (9.9 of 10 mm) leaves an annulus too small to move the
+    valve: the feed-forward has no delay to find. It ended in an IndexError traceback."""
+    p = subprocess.run([sys.executable, '-m', 'hvts_ros.cli', 'sweep', '--rpm', '3000', '--vary',
+                        'rod_diameter=0.0095:0.0099:2', '--out', str(tmp_path / 's')],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and 'Traceback' not in p.stderr, p.stderr[-2000:]
+    (line,) = p.stderr.strip().splitlines()
+    assert "'--vary'" in line and 'rod_diameter 0.0099 m' in line and 'timing_lift_threshold' in line

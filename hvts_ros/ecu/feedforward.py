@@ -49,9 +49,15 @@ def nominal_delays(params: ValveParams | None = None, switching_time: float = 4e
     from an offline run of the physics core with the CLOSE switching_time [s] after the OPEN
     (the closing delay depends on how far the valve has come when the CLOSE goes out)."""
     from ..model.simulate import simulate
-    run = simulate(params or ValveParams(), duration=switching_time + 0.012, open_at=1e-3,
-                   switching_time=switching_time)
-    e = run.events[0]
+    p = params or ValveParams()
+    run = simulate(p, duration=switching_time + 0.012, open_at=1e-3, switching_time=switching_time)
+    e = run.events[0] if run.events else None
+    if e is None or not (math.isfinite(e['t_open']) and math.isfinite(e['t_close'])):
+        raise ParameterError('valve', f'piston_diameter {p.piston_diameter:g} m, rod_diameter {p.rod_diameter:g} m, '
+                             f'supply_pressure {p.supply_pressure:g} Pa',
+                             'a valve that lifts through timing_lift_threshold after an OPEN and back after a CLOSE',
+                             f'with these parameters it does not within {switching_time + 0.012:g} s of its OPEN '
+                             f'(CLOSE {switching_time:g} s later): the ECU has no delay to time it by')
     return e['t_open'] - 1e-3, e['t_close'] - 1e-3 - switching_time
 
 

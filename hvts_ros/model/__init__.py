@@ -3,10 +3,13 @@
 numba's on-disk cache only checks the source file of each compiled function, not
 the files it calls into, so an edit of equations.py would leave a stale compiled
 integrator behind. The cache therefore lives in a folder named after a digest of
-all model sources: $HVTS_NUMBA_CACHE (default ~/.cache/hvts_ros/numba)/<digest>.
+all model sources: $HVTS_NUMBA_CACHE/<digest>; without that variable, <virtualenv>/numba-cache
+in a virtualenv (the README's .venv: `make bench` and `.venv/bin/hvts` compile once for both),
+else ~/.cache/hvts_ros/numba.
 """
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 import llvmlite.binding as _llvm
@@ -22,5 +25,7 @@ _llvm.set_option('', '-vectorize-memory-check-threshold=4096')
 
 _here = Path(__file__).resolve().parent
 _digest = hashlib.sha256(b''.join(p.read_bytes() for p in sorted(_here.glob('*.py')))).hexdigest()[:16]
-_base = os.environ.get('HVTS_NUMBA_CACHE') or os.path.join(Path.home(), '.cache', 'hvts_ros', 'numba')
+_base = os.environ.get('HVTS_NUMBA_CACHE') or (
+    os.path.join(sys.prefix, 'numba-cache') if sys.prefix != sys.base_prefix
+    else os.path.join(Path.home(), '.cache', 'hvts_ros', 'numba'))
 numba.config.CACHE_DIR = os.path.join(_base, _digest)
