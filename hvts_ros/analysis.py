@@ -50,6 +50,10 @@ ADAPTED_FROM_CYCLE = 2
 STATE_FIELDS = ('time', 'lift', 'velocity', 'spool_position', 'p_a', 'p_b', 'p_supply', 'supply_energy')
 # the fields of an event are those of hvts_msgs/ValveEvent as the bag defines it (msg_fields):
 # the columns of events.csv follow the message without a list kept by hand
+# ValveEvent fields that events.csv passes through, named with their unit (counts such as the
+# sequences and cavitation_count are [1] and keep their names)
+EVENT_COLUMN_UNITS = {'timing_threshold': 'timing_threshold_m', 'min_supply_pressure': 'min_supply_pressure_pa',
+                      'ecu_epoch': 'ecu_epoch_ns'}
 USED_EVENT_FIELDS = ('valve_id', 'cycle', 'open_command_time', 'close_command_time', 'opening_time',
                      'closing_time', 'seating_time', 'opening_angle', 'closing_angle', 'target_opening_angle',
                      'target_closing_angle', 'target_lift', 'peak_lift', 'peak_velocity', 'seating_velocity',
@@ -760,9 +764,9 @@ def event_row(rec: Recording, ev: dict) -> dict:
              time_area_m_s=ev['time_area'], supply_energy_j=ev['supply_energy'],
              open_command_time_s=ev['open_command_time'], opening_time_s=ev['opening_time'],
              closing_time_s=ev['closing_time'], seating_time_s=ev['seating_time'])
-    for k, v in ev.items():  # the message's other fields, by their names and SI units
+    for k, v in ev.items():  # the message's other fields, by their names with their SI unit
         if k not in USED_EVENT_FIELDS:
-            r.setdefault(k, v)
+            r.setdefault(EVENT_COLUMN_UNITS.get(k, k), v)
     r['rail_pressure_at_open_pa'] = rail_pressure_at(rec, ev['valve_id'], ev['open_command_time'])
     fs = _from_samples(rec, ev)
     r['opening_duration_s'] = fs.pop('opening_duration_s')

@@ -207,3 +207,16 @@ def test_event_stream_that_cannot_write_keeps_counting(tmp_path):
     stream.close()
     assert isinstance(stream.failure, FileNotFoundError) and stream.summary()['events'] == 5
     assert stream.summary()['worst_timing_error_deg'] is not None
+
+
+def test_every_events_csv_column_names_its_unit():
+    """Each column of events.csv ends in its SI unit, but the ids and counts ([1]); the ValveEvent
+    fields it passes through (timing_threshold, min_supply_pressure, ecu_epoch) had none."""
+    from hvts_ros.schema import EVENT_FIELDS
+    rng = np.random.default_rng(1)
+    events = [{**{k: 0 for k in EVENT_FIELDS}, **_event('cyl1_intake1', c, rng)} for c in range(3)]
+    (row, *_) = analysis.event_rows(analysis.Recording(events=events))
+    counts = {'valve_id', 'cycle', 'open_sequence', 'close_sequence', 'hold_sequence', 'cavitation_count'}
+    units = ('_s', '_deg', '_m', '_m_s', '_m_rad', '_pa', '_j', '_ns')
+    assert set(EVENT_FIELDS) - counts <= set(analysis.USED_EVENT_FIELDS) | set(analysis.EVENT_COLUMN_UNITS)
+    assert [k for k in row if k not in counts and not k.endswith(units)] == []
