@@ -224,7 +224,8 @@ def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, s
     from mcap.reader import make_reader
     with open(_mcap_file(bag), 'rb') as f:
         summary = make_reader(f).get_summary()
-    counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items()}
+    # (a topic whose connection was registered but whose first message had not come: 0 in both)
+    counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items() if v > 0}
     assert counts == {t: n for t, n in n_rosbags.items() if n > 0}
 
 
