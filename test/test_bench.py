@@ -15,8 +15,15 @@ from hvts_ros.bench import count_actuations, verdict
 HVTS = [sys.executable, '-m', 'hvts_ros.cli']
 
 
-def bench(*argv, timeout=300):
-    return subprocess.run([*HVTS, 'bench', *map(str, argv)], capture_output=True, text=True, timeout=timeout)
+def bench(*argv, timeout=240):
+    """hvts bench argv; a bench that does not end within timeout [s] (under pytest-timeout's 300 s,
+    so that what it printed is kept) fails the test with the tails of its stdout and stderr."""
+    try:
+        return subprocess.run([*HVTS, 'bench', *map(str, argv)], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        out, err = (x.decode(errors='replace') if isinstance(x, bytes) else (x or '') for x in (exc.stdout, exc.stderr))
+        pytest.fail(f'hvts bench {" ".join(map(str, argv))} did not end within {timeout} s\n'
+                    f'stdout: {out[-3000:]}\nstderr: {err[-5000:]}')
 
 
 def test_lockstep_run_passes_with_its_verdict_in_summary_and_an_old_folder_cleared(domain_id, tmp_path):
@@ -418,7 +425,7 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
         # the same domain in another engine namespace: runs beside it, and records only its own engine
         p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 3, '--out', tmp_path / 'd',
-                  '--domain-id', domain_id, '--namespace', '/engine_b', timeout=300)
+                  '--domain-id', domain_id, '--namespace', '/engine_b', timeout=240)
         assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
         assert f'ROS domain {domain_id}, namespace /engine_b' in p.stdout
         s = json.loads((tmp_path / 'd' / 'summary.json').read_text())
@@ -524,7 +531,7 @@ def test_a_full_disk_under_out_is_one_line_a_verdict_and_a_readable_bag(domain_i
     try:
         out = disk / 'out'
         p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 60, '--out', out, '--domain-id', domain_id,
-                  *(['--processes'] if processes else []), timeout=300)
+                  *(['--processes'] if processes else []), timeout=240)
         assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-3000:]
         assert 'Traceback' not in p.stderr, p.stderr[-3000:]
         full = [line for line in p.stderr.splitlines() if line.startswith('[harness] ERROR: recorder_node: ')]
