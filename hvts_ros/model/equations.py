@@ -328,7 +328,7 @@ def cushion_pressures(y, v, stroke, lc, lc_inv, a1, a2, g_bleed2, g_entry2, on):
     deceleration). The cavity's oil is the chamber's own at that end, about 0.04 cm^3: its
     compression mode (E / V g_c, above 1e6 1/s) is far faster than the motion and than the RK4
     step, so the cavity is taken as incompressible (its pressure quasi-steady) and the flow it
-    passes, A |v|, enters the chamber's node of eq. (8) as before. Oil entering a cushion
+    passes, A |v|, enters the chamber's node of eq. (8) like any outflow. Oil entering a cushion
     (the piston leaving the end) bypasses it through a check valve: no rise. Outside the
     cushions 0. The cushion pressure acts on the piston face: F = A_1 dp_A - A_2 dp_B.
 

@@ -295,8 +295,8 @@ class ProcessStatus:
     valve): for each crank state, one message with the entries of every plant that reported on
     it, sent once all `plants` of the process have acted on it (or when a newer crank state
     comes first); a report outside a tick (after a command heard, in lockstep) goes out at once.
-    A process of 16 plants sends one message a tick instead of 16: the lockstep crank's
-    handshake and the observers take one message per process."""
+    A process of 16 plants sends one message a tick: the lockstep crank's handshake and the
+    observers take one message per process."""
 
     def __init__(self, plants: int = 1):
         self.n = max(int(plants), 1)
