@@ -3,29 +3,14 @@ start gate, lockstep handshake, real-time pacing: see there). Publishes clock an
 engine namespace (the root by default: /clock, /crank_state; `-r __ns:=/engine_a` moves
 the engine: /engine_a/clock, /engine_a/crank_state, and every name below).
 
-Modes:
-* lockstep: the clock advances by tick_period only when every plant listed in
-  lockstep_plants (a count) has reported on plant_status that it has
-  integrated up to the current time. Deterministic; as fast as the machine allows.
-  With lockstep_ecu the ECU is waited for as well: it reports on ecu_reached
-  (rosgraph_msgs/Clock) the stamp of each crank state it has acted on, so no
-  command is computed from a crank state that the engine has already left behind
-  (while crank_signal is false there is nothing for the ECU to act on, and it is
-  not waited for). The project's ECU reports hvts_msgs/EcuProgress on ecu_progress
-  instead, with the commands it has sent and the events it has taken in per valve: the
-  clock then advances only once, besides, every plant has heard every command sent to it
-  (PlantStatus ecu_epoch and last_sequence) and the ECU has every event the plants
-  published (events_published): a lockstep run is deterministic by construction, in any
-  hosting. (A plant that joins late, restarts or follows a later stream, and an ECU that
-  restarts, are compared from the counts at that moment on.) A participant silent for lockstep_timeout seconds of wall time (killed, hung) is left
-  out of the handshake, and reported on /diagnostics (status <engine>/hvts/crank_node,
-  hvts/crank_node in the root), until it reports again;
-  the engine goes on without it instead of stalling. A tick that has waited REPEAT_AFTER
-  (0.1 s of wall time) sends its crank state again, and again every 0.1 s, with the same
-  stamp: a state lost on the way reaches its subscribers without waiting for the DDS
-  writer's heartbeat, and a participant that has it already answers with its status.
-* realtime: the clock is paced by the wall clock at real_time_factor; a tick that
-  comes late is counted as an overrun (the clock then catches up in one step).
+Modes (the rules are CrankCore's): lockstep, the clock advancing a tick once every plant
+(lockstep_plants, a count) has reported on plant_status that it has integrated up to it and,
+with lockstep_ecu, the ECU on ecu_progress (hvts_msgs/EcuProgress: every command delivered and
+every event taken in) or on ecu_reached (rosgraph_msgs/Clock: an ECU of your own); a participant
+silent for lockstep_timeout of wall time is left out, reported on /diagnostics (status
+<engine>/hvts/crank_node, hvts/crank_node in the root), until it reports again; a waiting tick
+goes out again every REPEAT_AFTER. realtime: paced by the wall clock at real_time_factor, a tick
+that comes late counted as an overrun.
 
 crank_signal = false injects a crank sensor loss: the crank states go on (they are the
 simulated truth and the plants' time base) with crank_signal false, which the ECU
@@ -44,11 +29,8 @@ ERROR when more than 10 % of the ticks of the last diagnostics period were late.
 The diagnostics go out once a second and once more when stop_after_cycles is reached,
 so that the last status holds the final count.
 
-Engine speed follows engine_speed_rpm with a ramp of speed_ramp_rpm_per_s; both can
-be set at run time. The crank angle integrates the speed with the trapezoidal rule.
-Each crank state carries its acceleration (engine.crank_speed_step over the tick): the
-ramp the next tick makes as the parameters stand, so that the plants and the ECU
-extrapolate along it without differencing crank states.
+Engine speed follows engine_speed_rpm with a ramp of speed_ramp_rpm_per_s; both can be set at
+run time.
 """
 from __future__ import annotations
 
@@ -77,6 +59,11 @@ FIFO_MIN_PERIOD = 1e-3  # [s] of wall time: the shortest pacing-timer period tha
 FIFO_MAX_CORES = 0.5    # [1] cores: a crank in SCHED_FIFO that uses more leaves it (it takes about 0.12)
 
 
+def _core_view(name: str) -> property:
+    """A read-only view of the node's CrankCore attribute `name`."""
+    return property(lambda self: getattr(self.core, name))
+
+
 class CrankNode(Node):
     def __init__(self, own_process: bool = False, **kwargs):
         """own_process: the crank is alone in its process (crank_node's main), whose threads it
@@ -91,16 +78,17 @@ class CrankNode(Node):
                                       f'(it publishes {self.resolve_topic_name(CLOCK_TOPIC)}) and cannot wait on its own '
                                       'clock')
         p = dict(
-            rpm=declare(self, 'engine_speed_rpm', 3000.0, 'engine speed set point', 0.0, 9000.0, 'rpm'),
-            ramp=declare(self, 'speed_ramp_rpm_per_s', 2000.0, 'speed ramp rate', 1.0, 1e6, 'rpm/s'),
+            rpm=declare(self, 'engine_speed_rpm', 3000.0, 'engine speed set point', *RANGES['engine_speed_rpm']),
+            ramp=declare(self, 'speed_ramp_rpm_per_s', 2000.0, 'speed ramp rate', *RANGES['speed_ramp_rpm_per_s']),
             mode=declare(self, 'mode', 'lockstep', 'lockstep or realtime'),
-            rtf=declare(self, 'real_time_factor', 1.0, 'sim seconds per wall second (realtime)', 1e-3, 100.0, '1'),
-            tick=declare(self, 'tick_period', 0.005, 'sim time between clock ticks', 1e-5, 0.01, 's'),
+            rtf=declare(self, 'real_time_factor', 1.0, 'sim seconds per wall second (realtime)',
+                        *RANGES['real_time_factor']),
+            tick=declare(self, 'tick_period', 0.005, 'sim time between clock ticks', *RANGES['tick_period']),
             n_plants=declare(self, 'lockstep_plants', 0, 'number of plants to wait for', 0, 10000),
             lockstep_ecu=declare(self, 'lockstep_ecu', True, 'lockstep also waits for the ECU (ecu_reached)'),
             lockstep_timeout=declare(self, 'lockstep_timeout', 3.0,
                                      'wall time after which a silent plant is left out of the lockstep',
-                                     0.01, 3600.0, 's'),
+                                     *RANGES['lockstep_timeout']),
             gate_subscribers=declare(self, 'start_gate_subscribers', 0,
                                      'also hold t = 0 until crank_state has this many subscriptions '
                                      '(a harness counts its plants, ECU, observer and recorder)', 0, 10000),
@@ -149,11 +137,11 @@ class CrankNode(Node):
 
     # what harnesses and tests read: the core's state and settings (read-only here; set them
     # through the parameters)
-    for _name in ('mode', 'tick', 'k', 't', 'cycle', 'angle', 'speed', 'overruns', 'dropped', 'rpm', 'ramp', 'rtf',
-                  'n_plants', 'lockstep_ecu', 'lockstep_timeout', 'gate_subscribers', 'stop_after_cycles',
-                  'crank_signal'):
-        locals()[_name] = property(lambda self, n=_name: getattr(self.core, n))
-    del _name
+    mode, tick, k, t, cycle, angle, speed, overruns, dropped = map(
+        _core_view, ('mode', 'tick', 'k', 't', 'cycle', 'angle', 'speed', 'overruns', 'dropped'))
+    rpm, ramp, rtf, n_plants, lockstep_ecu, lockstep_timeout, gate_subscribers, stop_after_cycles, crank_signal = map(
+        _core_view, ('rpm', 'ramp', 'rtf', 'n_plants', 'lockstep_ecu', 'lockstep_timeout', 'gate_subscribers',
+                     'stop_after_cycles', 'crank_signal'))
 
     def _on_set(self, params):
         """Validation only (the changes are applied in _post_set, once every callback accepted)."""
