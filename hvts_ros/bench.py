@@ -470,8 +470,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
                 overruns = int(d[2]['overruns']) if d and 'overruns' in d[2] else None
                 pace = ((float(d[2]['run_sim_time']), float(d[2]['run_wall_time']))
                         if d and 'run_wall_time' in d[2] else None)
-        if g._stop_signal is not None:  # SIGINT/SIGTERM during the drain or the close: stopped, no analysis
-            raise Interrupted(g._stop_signal)
+        g.check_interrupt()  # SIGINT/SIGTERM during the drain or the close: stopped, no analysis
     except Interrupted as exc:
         if not args.cycles and g is not None:  # a live run's end
             print(f'[bench] {exc}: live run ended at sim time {g.sim_time():.3f} s, cycle {g.cycles()}; graph '

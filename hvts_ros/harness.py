@@ -482,7 +482,8 @@ class EngineGraph:
         if self._stop_signal is None:
             self._stop_signal = signum
 
-    def _check_interrupt(self):
+    def check_interrupt(self):
+        """Interrupted if SIGINT or SIGTERM reached the graph (handle_signals), closed or not."""
         if self._stop_signal is not None:
             raise Interrupted(self._stop_signal)
 
@@ -510,7 +511,7 @@ class EngineGraph:
             if time.monotonic() >= end:
                 return
             self.executor.spin_once(timeout_sec=0.02)
-            self._check_interrupt()
+            self.check_interrupt()
 
     def _user_ecu(self, ecu):
         if callable(ecu):
@@ -690,7 +691,7 @@ class EngineGraph:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.01)
-            self._check_interrupt()
+            self.check_interrupt()
 
     def _check_recorder(self):
         """recorder_failure from an in-process recorder whose bag could not be written on, or from
@@ -731,7 +732,7 @@ class EngineGraph:
             if time.monotonic() > end:
                 raise TimeoutError(f'harness: condition not met within {timeout} s')
             self._check_processes()
-            self._check_interrupt()
+            self.check_interrupt()
             if self.exclusive_domain and time.monotonic() - self._last_domain_check > 1.0:
                 self._last_domain_check = time.monotonic()
                 self._check_domain_free()

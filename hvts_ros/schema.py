@@ -8,6 +8,7 @@ without a second list to keep in step.
 """
 from __future__ import annotations
 
+import array
 import math
 import re
 import struct
@@ -158,18 +159,18 @@ def _data_class(msg_type, name: str, entry: bool = False):
 ValveEventData = _data_class(ValveEvent, 'ValveEventData')
 PlantStatusData = _data_class(PlantStatus, 'PlantStatusData', entry=True)  # one valve's PlantStatus entry
 _STATUS_ARRAYS = {k: v for k, v in PlantStatus.get_fields_and_field_types().items() if k != 'header'}
+_ARRAY_CODE = {'sequence<double>': 'd', 'sequence<uint8>': 'B'}  # the rest of PlantStatus's numbers: uint64
 
 
 def status_message(entries) -> PlantStatus:
     """The PlantStatus of several valves' PlantStatusData (entry i of each array is entries[i]'s)."""
-    import array
     m = PlantStatus()
     for k, v in _STATUS_ARRAYS.items():
         col = [getattr(e, k) for e in entries]
         if v == 'sequence<string>':
             setattr(m, k, col)
         else:
-            setattr(m, k, array.array({'sequence<double>': 'd', 'sequence<uint8>': 'B'}.get(v, 'Q'), col))
+            setattr(m, k, array.array(_ARRAY_CODE.get(v, 'Q'), col))
     return m
 
 
