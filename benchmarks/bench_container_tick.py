@@ -20,7 +20,8 @@ TICK = 0.005
 def run(ticks: int, rpm: float) -> tuple[float, float, float]:
     """(wall, CPU, kernel) seconds per tick."""
     import rclpy
-    from hvts_msgs.msg import CrankState, SolenoidCommand
+    from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray
+    from rclpy.serialization import serialize_message
     from hvts_ros.engine import CYCLE, rpm_to_rad_s, valve_ids, wrap
     from hvts_ros.model import valve as model_valve
     from hvts_ros.nodes.common import s_to_stamp
@@ -31,7 +32,7 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
     nodes = plant_container()
     subs = nodes[0]._subscriptions
     on_crank = [s for s in subs if s.msg_type is CrankState][0].callback
-    on_command = {s.topic_name: s.callback for s in subs if s.msg_type is SolenoidCommand}
+    on_commands = {s.topic_name: s.callback for s in subs if s.msg_type is SolenoidCommandArray}
     w = rpm_to_rad_s(rpm)
     cycle = CYCLE / w
     kernel = [0.0]
@@ -47,6 +48,7 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
 
     def tick(k):
         t = k * TICK
+        by_cylinder = {}  # the commands of one cylinder and tick in one message, as the ECU sends them
         for i, vid in enumerate(ids):  # OPEN and CLOSE of each valve once a cycle, 25 ms ahead
             phase = (i // 4) * cycle / 4 + (0.0 if 'intake' in vid else cycle / 2)
             for offset, command in ((0.0, SolenoidCommand.OPEN), (0.011, SolenoidCommand.CLOSE)):
@@ -56,10 +58,12 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
                     m = SolenoidCommand(valve_id=vid, command=command, execution_time=te + 0.025,
                                         sequence=seq[vid], ecu_epoch=1)
                     m.header.stamp = s_to_stamp(t)
-                    on_command[f'/{vid}/solenoid_command'](m)
+                    by_cylinder.setdefault(vid.partition('_')[0], []).append(m)
+        for cyl, commands in by_cylinder.items():
+            on_commands[f'/{cyl}/solenoid_commands'](SolenoidCommandArray(header=commands[0].header, commands=commands))
         m = CrankState(angle=wrap(w * t), speed=w, speed_setpoint=w, cycle=int(w * t / CYCLE))
         m.header.stamp = s_to_stamp(t)
-        on_crank(m)
+        on_crank(serialize_message(m))  # (the container's crank subscription is raw)
     try:
         for k in range(40):
             tick(k)

@@ -1,5 +1,5 @@
-"""Flood benchmark: one valve's command topic flooded, in real time, and what it costs the
-cylinder's other valve.
+"""Flood benchmark: one valve's commands flooded on its cylinder's command topic, in real time,
+and what it costs the cylinder's other valve (whose plant hears the flood too).
 
     .venv/bin/python benchmarks/bench_flood.py                   # 10000 commands/s for 3 s
     .venv/bin/python benchmarks/bench_flood.py --rate 20000 --seconds 5 --mode lockstep
@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     ap.add_argument('--mode', choices=['realtime', 'lockstep'], default='realtime')
     ap.add_argument('--rpm', type=float, default=3000.0)
     args = ap.parse_args(argv)
-    from hvts_msgs.msg import SolenoidCommand
+    from hvts_msgs.msg import SolenoidCommand, SolenoidCommandArray
 
     from hvts_ros.engine import angle_error
     from hvts_ros.harness import EngineGraph
@@ -39,12 +39,15 @@ def main(argv=None) -> int:
         # ...; its EcuProgress is for a lockstep crank only); the first epoch heard is the ECU's
         progress = {vid: 0}
 
-        def count(m):
-            progress.setdefault('epoch', m.ecu_epoch)
-            if m.ecu_epoch == progress['epoch']:
-                progress[vid] = max(progress[vid], m.sequence)
-        g.observer.create_subscription(SolenoidCommand, 'cyl1_intake1/solenoid_command', count, RELIABLE)
-        pub = g.observer.create_publisher(SolenoidCommand, 'cyl1_intake1/solenoid_command', RELIABLE)
+        def count(msg):
+            for m in msg.commands:
+                if m.valve_id != vid:
+                    continue
+                progress.setdefault('epoch', m.ecu_epoch)
+                if m.ecu_epoch == progress['epoch']:
+                    progress[vid] = max(progress[vid], m.sequence)
+        g.observer.create_subscription(SolenoidCommandArray, 'cyl1/solenoid_commands', count, RELIABLE)
+        pub = g.observer.create_publisher(SolenoidCommandArray, 'cyl1/solenoid_commands', RELIABLE)
         g.run_cycles(2, timeout=180)
         g.wait_for(lambda: pub.get_subscription_count() >= 1 and 'epoch' in progress and vid in g.obs.status,
                    timeout=30)
@@ -55,9 +58,9 @@ def main(argv=None) -> int:
         t0 = time.monotonic()
         t_sim = g.sim_time()
         for i in range(n):
-            pub.publish(SolenoidCommand(valve_id=vid, command=SolenoidCommand.OPEN if i % 2 == 0 else
-                                        SolenoidCommand.CLOSE, execution_time=t_sim + 0.05 + i * 1e-6,
-                                        sequence=i + 1, ecu_epoch=epoch))
+            pub.publish(SolenoidCommandArray(commands=[SolenoidCommand(
+                valve_id=vid, command=SolenoidCommand.OPEN if i % 2 == 0 else SolenoidCommand.CLOSE,
+                execution_time=t_sim + 0.05 + i * 1e-6, sequence=i + 1, ecu_epoch=epoch)]))
             if i % 100 == 99:
                 g.spin_for(max(0.0, t0 + (i + 1) / args.rate - time.monotonic()))
         wall = time.monotonic() - t0

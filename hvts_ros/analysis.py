@@ -107,7 +107,8 @@ def _stamp(h):
 
 
 _WANTED = ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent', 'hvts_msgs/msg/CrankState',
-           'hvts_msgs/msg/SolenoidCommand', 'diagnostic_msgs/msg/DiagnosticArray', 'hvts_msgs/msg/RailState')
+           'hvts_msgs/msg/SolenoidCommandArray', 'hvts_msgs/msg/SolenoidCommand',  # (the latter: bags of per-valve topics)
+           'diagnostic_msgs/msg/DiagnosticArray', 'hvts_msgs/msg/RailState')
 RAIL_FIELDS = ('time', 'rail_pressure', 'pump_flow', 'relief_flow', 'pump_energy', 'relief_energy')
 # the sampled messages, read into columns (_Columns): msgtype -> (the field naming the source, its columns)
 _SAMPLED = {'hvts_msgs/msg/ValveState': ('valve_id', STATE_FIELDS),
@@ -230,7 +231,7 @@ def _recover_mcap(rec: Recording, files):
 
         with open(f, 'rb') as fh:
             reader = StreamReader(fh, validate_crcs=False, emit_chunks=True, record_size_limit=size)
-            at = 8
+            at, at_chunk = 8, None  # (the byte of the last chunk read: its message indexes follow it)
             try:
                 for r in reader.records:
                     if isinstance(r, Chunk):
@@ -429,15 +430,16 @@ def _take(rec: Recording, source, _keep) -> None:
             elif t == 'hvts_msgs/msg/CrankState':
                 crank.append((_stamp(m.header), float(m.angle), float(m.speed), int(m.cycle), log_ns,
                               float(m.cycle_start_time), float(m.speed_setpoint), float(m.acceleration)))
-            elif t == 'hvts_msgs/msg/SolenoidCommand':
-                sup = int(getattr(m, 'supersedes', 0))
-                if sup:  # a revision of a command recorded: the ECU re-timed it, and it is not drawn
-                    i = by_seq.pop((m.valve_id, m.ecu_epoch, sup), None)
-                    if i is not None:
-                        rec.commands[i] = None
-                        rec.revised[m.valve_id] = rec.revised.get(m.valve_id, 0) + 1
-                by_seq[(m.valve_id, m.ecu_epoch, int(m.sequence))] = len(rec.commands)
-                rec.commands.append((m.valve_id, int(m.command), m.execution_time, log_ns))
+            elif t in ('hvts_msgs/msg/SolenoidCommandArray', 'hvts_msgs/msg/SolenoidCommand'):
+                for c in (m.commands if t == 'hvts_msgs/msg/SolenoidCommandArray' else (m,)):  # each valve's
+                    sup = int(getattr(c, 'supersedes', 0))
+                    if sup:  # a revision of a command recorded: the ECU re-timed it, and it is not drawn
+                        i = by_seq.pop((c.valve_id, c.ecu_epoch, sup), None)
+                        if i is not None:
+                            rec.commands[i] = None
+                            rec.revised[c.valve_id] = rec.revised.get(c.valve_id, 0) + 1
+                    by_seq[(c.valve_id, c.ecu_epoch, int(c.sequence))] = len(rec.commands)
+                    rec.commands.append((c.valve_id, int(c.command), c.execution_time, log_ns))
             else:
                 for st in m.status:
                     rec.diagnostics[st.name] = dict({kv.key: kv.value for kv in st.values},

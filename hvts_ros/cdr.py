@@ -226,7 +226,16 @@ class RawWriter:
         self._structs: dict = {}
 
     def __call__(self, *values) -> bytes:
-        args, lengths = [_CDR_LE], []
+        return self._pack(values, None)
+
+    def body(self, values, start: int) -> bytes:
+        """The fields' bytes (no encapsulation header) for a message that begins at offset start
+        of a CDR stream (counted from the encapsulation's end): the message as an element of a
+        sequence in another (RawArrayWriter), each value aligned as it is in the whole stream."""
+        return self._pack(values, start % 8)
+
+    def _pack(self, values, start: int | None) -> bytes:
+        args, lengths = [_CDR_LE] if start is None else [], []
         for kind, v in zip(self._kinds, values, strict=True):
             if kind == 'h':
                 sec, nanosec, frame = v
@@ -239,16 +248,18 @@ class RawWriter:
                 lengths.append(len(b))
             else:
                 args.append(v)
-        key = tuple(lengths)
+        key = (tuple(lengths), start)
         s = self._structs.get(key)
         if s is None:
-            s = self._structs[key] = self._struct(key)
+            s = self._structs[key] = self._struct(*key)
         return s.pack(*args)
 
-    def _struct(self, lengths: tuple) -> struct.Struct:
-        """The Struct of the whole message for these string lengths (their NUL included by 's'
-        padding): each value aligned to its size (8 at most), counted from the encapsulation's end."""
-        fmt, off, n = ['<4s'], 0, iter(lengths)
+    def _struct(self, lengths: tuple, start: int | None) -> struct.Struct:
+        """The Struct of the message for these string lengths (their NUL included by 's'
+        padding): each value aligned to its size (8 at most), counted from the encapsulation's
+        end; start None: the whole message, with its encapsulation header, else its fields alone
+        beginning at offset start."""
+        fmt, off, n = ['<4s'] if start is None else ['<'], start or 0, iter(lengths)
 
         def put(code: str, size: int, align: int):
             nonlocal off
@@ -269,4 +280,42 @@ class RawWriter:
         return struct.Struct(''.join(fmt))
 
 
+class RawArrayWriter:
+    """The CDR bytes of a message of a std_msgs/Header and one sequence of messages that
+    RawWriter writes (SolenoidCommandArray: the header and its commands), as rclpy serializes it
+    (plain CDR, little-endian), for a raw publish.
+
+        write = RawArrayWriter(SolenoidCommandArray)                      # once
+        pub.publish(write((sec, nanosec, ''), [(header, 'cyl1_intake1', 1, ...), ...]))
+
+    Each element is given as RawWriter's values of the element type, in field order."""
+
+    def __init__(self, msg_type):
+        import importlib
+        fields = tuple(msg_type.get_fields_and_field_types().items())
+        kinds = [v for _, v in fields]
+        if len(kinds) != 2 or kinds[0] != 'std_msgs/Header' or not kinds[1].startswith('sequence<') \
+                or '/' not in kinds[1]:
+            raise TypeError(f'RawArrayWriter({msg_type.__name__}): not a header and one sequence of messages: '
+                            f'{dict(fields)}')
+        pkg, name = kinds[1].removeprefix('sequence<').removesuffix('>').split('/')
+        self.element = RawWriter(getattr(importlib.import_module(f'{pkg}.msg'), name))
+
+    def __call__(self, header, elements) -> bytes:
+        sec, nanosec, frame = header
+        b = frame.encode()
+        off = 8 + 4 + len(b) + 1                          # stamp, frame_id's length and bytes with the NUL
+        pad = -off % 4
+        parts = [_HEAD_LE(_CDR_LE, sec, nanosec, len(b) + 1), b, b'\0' * (1 + pad), _U32_LE(len(elements))]
+        off += pad + 4
+        body = self.element.body
+        for values in elements:
+            part = body(values, off)
+            parts.append(part)
+            off += len(part)
+        return b''.join(parts)
+
+
+_HEAD_LE = struct.Struct('<4siII').pack
+_U32_LE = struct.Struct('<I').pack
 _CDR_LE = b'\x00\x01\x00\x00'  # the encapsulation header of plain CDR, little-endian

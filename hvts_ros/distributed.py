@@ -232,10 +232,10 @@ def graph_missing(node, valves, recorder: bool = True, namespace: str = '/') -> 
     """What the graph of the engine in `namespace` still lacks, as node's participant sees it,
     before a crank may start:
     each valve's state topic with its plant's publisher (and the recorder's subscription),
-    each valve's command topic with the ECU's publisher and the subscription of its plant or of
-    its plant_container (and the recorder's). Empty: nothing."""
+    each cylinder's command topic with the ECU's publisher and the subscription of each of its
+    valves' plants or of a plant_container (and the recorder's). Empty: nothing."""
     from .nodes.common import TAKES_SUFFIX
-    from .schema import command_topic, engine_topic, state_topic
+    from .schema import command_topic, engine_topic, plant_namespace, state_topic
     extra, missing = int(recorder), []
     for v in valves:
         t = state_topic(v, namespace)
@@ -243,14 +243,17 @@ def graph_missing(node, valves, recorder: bool = True, namespace: str = '/') -> 
             missing.append(f'{t}: no publisher (the plant of {v})')
         elif node.count_subscribers(t) < extra:
             missing.append(f'{t}: no subscription (the recorder)')
-    for v in valves:
-        t = engine_topic(namespace, command_topic(v))
+    for t in dict.fromkeys(engine_topic(namespace, command_topic(v)) for v in valves):  # per cylinder
         if node.count_publishers(t) < 1:
             missing.append(f'{t}: no publisher (the ECU)')
-        subs = [i.node_name for i in node.get_subscriptions_info_by_topic(t)]
-        if not ('plant_node' in subs or 'plant_container' in subs):  # a lone plant, or its container
-            missing.append(f'{t}: no subscription of the plant of {v} (or its plant_container)')
-        if recorder and 'recorder_node' + TAKES_SUFFIX not in subs:  # (the recorder's readers: TakenReaders)
+        subs = node.get_subscriptions_info_by_topic(t)
+        names = {i.node_name for i in subs}
+        plants = {i.node_namespace for i in subs if i.node_name == 'plant_node'}
+        for v in valves:  # a lone plant (in its valve's namespace), or a plant_container
+            if engine_topic(namespace, command_topic(v)) == t and plant_namespace(v, namespace) not in plants \
+                    and 'plant_container' not in names:
+                missing.append(f'{t}: no subscription of the plant of {v} (or its plant_container)')
+        if recorder and 'recorder_node' + TAKES_SUFFIX not in names:  # (the recorder's readers: TakenReaders)
             missing.append(f'{t}: no subscription of the recorder')
     return missing
 

@@ -47,7 +47,8 @@ The ECU under test (ecu=):
   ROS_DOMAIN_ID (g.ecu_proc; its stderr in the log_dir as the nodes' own);
 * None: no ECU (start one yourself on g.domain_id).
 An ECU of your own talks hvts_msgs only: it reads crank_state (CrankState: angle, speed,
-stamp), sends SolenoidCommand on <valve_id>/solenoid_command and subscribes to
+stamp), sends SolenoidCommandArray on cyl<N>/solenoid_commands (each SolenoidCommand in it naming
+its valve; one message may carry one command) and subscribes to
 valve_events (ValveEvent), where the plants answer (relative names: give your node the
 engine namespace, namespace=... or -r __ns:=..., when it is not the root) (a plant joins the clock only
 once its event topic has the ECU's subscription too: without it the crank's start gate
@@ -477,7 +478,8 @@ class EngineGraph:
         return 1 + (self.count_samples or topic not in states)
 
     def _command_topics(self) -> list:
-        return sorted(engine_topic(self.namespace, command_topic(v)) for v in self.ids)
+        """The command topics of the graph's cylinders (absolute)."""
+        return sorted({engine_topic(self.namespace, command_topic(v)) for v in self.ids})
 
     def _observer(self):
         from hvts_msgs.msg import CrankState, PlantStatus, RailState, ValveEvent, ValveState

@@ -19,7 +19,8 @@ a command there was none of (e.g. a CLOSE of the driver watchdog, which no ECU s
 
 Commands are applied exactly at their execution time inside the step sequence. Bad
 commands never stop the plant; each is counted by reason (REJECT_REASONS):
-  unknown_valve    a valve_id other than this plant's (on its own command topic);
+  unknown_valve    a valve_id that names no valve of this plant's cylinder (on the cylinder's
+                   command topic; a command for another valve of it is that plant's, 'other_valve');
   nonfinite_time   execution_time NaN or inf;
   unknown_command  command not HOLD, OPEN or CLOSE;
   bad_target_lift  target_lift not finite, negative, or between 0 and LIFT_MIN;
@@ -369,14 +370,23 @@ class PlantCore:
 
     # commands ---------------------------------------------------------------------
     def on_command(self, cmd, stamp: float = math.nan, wall_ns: int | None = None) -> str | None:
-        """One SolenoidCommand (or anything with its fields), sent at sim time `stamp` [s].
-        Returns None if accepted, else one of REJECT_REASONS, 'before_join'
-        (kept for the join), 'ignored_before_join', 'duplicate' (a command replayed at the join,
-        or come late through one reader, heard again through the other), 'superseded' (came
-        late, behind a later command that has taken effect: a missed deadline) or 'stuck_spool'."""
-        if cmd.valve_id != self.valve_id:  # (on this valve's own topic)
-            return self._reject('unknown_valve')
+        """One SolenoidCommand (or anything with its fields) heard on this valve's cylinder's
+        command topic, sent at sim time `stamp` [s]. Returns None if accepted, else one of
+        REJECT_REASONS, 'other_valve' (a command for another valve of this cylinder: its plant's,
+        neither counted nor refused here), 'before_join' (kept for the join),
+        'ignored_before_join', 'duplicate' (a command replayed at the join, or come late through
+        one reader, heard again through the other), 'superseded' (came late, behind a later
+        command that has taken effect: a missed deadline) or 'stuck_spool'."""
+        if cmd.valve_id != self.valve_id:
+            return 'other_valve' if self._sibling(cmd.valve_id) else self._reject('unknown_valve')
         return self._heard(cmd, stamp, wall_ns)
+
+    def _sibling(self, valve_id) -> bool:
+        """True if valve_id names another valve of this plant's cylinder (a well-formed id)."""
+        try:
+            return parse_valve_id(valve_id)[0] == self.cylinder
+        except (ValueError, TypeError):
+            return False
 
     def _heard(self, cmd, stamp: float, wall_ns: int | None = None) -> str | None:
         """A command of this valve, through either reader: counted once (commands_received), the

@@ -43,6 +43,7 @@ JOINT_STATES_TOPIC = 'joint_states'
 # hvts_msgs/EcuProgress of the project's ECU (commands sent, events taken in): the lockstep
 # crank's delivery handshake; an ECU of your own may report on ECU_REACHED_TOPIC instead
 ECU_PROGRESS_TOPIC = 'ecu_progress'
+COMMANDS_TOPIC = 'solenoid_commands'  # SolenoidCommandArray, per cylinder (command_topic)
 PLANT_NODE = 'plant_node'            # every plant's node name, in the namespace <engine>/<valve_id>
 
 _NS_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')
@@ -60,7 +61,7 @@ def engine_namespace(ns) -> str:
 
 
 def engine_topic(ns: str, name: str) -> str:
-    """The absolute name of `name` (relative, e.g. crank_state or cyl1/solenoid_command) in
+    """The absolute name of `name` (relative, e.g. crank_state or cyl1/solenoid_commands) in
     engine namespace ns: '/' + name in the root. A plant needs it: its node namespace is
     <engine>/<valve_id>, one below the engine's, and rcl resolves a relative name against
     the node's own namespace only (ROS names have no `..`), so the plant names the engine's
@@ -73,12 +74,18 @@ def parent_namespace(ns: str) -> str:
     return ns.rstrip('/').rpartition('/')[0] or '/'
 
 
+def cylinder_name(valve_id: str) -> str:
+    """The cylinder a valve belongs to, as its id names it: cyl1_intake1 -> cyl1."""
+    return valve_id.partition('_')[0]
+
+
 def command_topic(valve_id: str) -> str:
-    """Solenoid commands of one valve, relative to the engine namespace and beside the plant's
-    other topics: cyl1_intake1/solenoid_command. One topic per valve, as each solenoid driver
-    has its own line: a flood of one valve's commands reaches its plant (and the recorder), not
-    the other plants of the engine."""
-    return f'{valve_id}/solenoid_command'
+    """The topic of a valve's solenoid commands, relative to the engine namespace: its
+    cylinder's, cyl1/solenoid_commands (SolenoidCommandArray). One message per cylinder and
+    crank state carries the commands its ECU issues together for the cylinder's valves, each
+    naming its valve: a cylinder's solenoid drivers share one line, a flood of one cylinder's
+    commands reaches its plants (and the recorder), not the other cylinders'."""
+    return f'{cylinder_name(valve_id)}/{COMMANDS_TOPIC}'
 
 
 def plant_namespace(valve_id: str, ns: str = '/') -> str:

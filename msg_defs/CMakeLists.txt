@@ -9,6 +9,7 @@ find_package(builtin_interfaces REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CrankState.msg"
   "msg/SolenoidCommand.msg"
+  "msg/SolenoidCommandArray.msg"
   "msg/ValveState.msg"
   "msg/ValveEvent.msg"
   "msg/PlantStatus.msg"

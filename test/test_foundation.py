@@ -45,7 +45,8 @@ def test_message_types_round_trip_through_rclpy(ros_context, spin_nodes):
 
 def test_units_on_every_message_field():
     """Every field has a comment with its [unit]; a comment may go on over the indented comment
-    lines that follow the field."""
+    lines that follow the field. A field of a message type (a Header, a SolenoidCommand[]) has
+    the units in that message's own fields."""
     for f in (ROOT / 'msg_defs' / 'msg').glob('*.msg'):
         lines = f.read_text().splitlines()
         for i, line in enumerate(lines):
@@ -58,7 +59,8 @@ def test_units_on_every_message_field():
                 if not (more.startswith(' ') and more.strip().startswith('#')):
                     break
                 comment += more.strip()[1:]
-            assert '[' in comment or 'Header' in s or 'string' in s or '=' in s, \
+            nested = s.split()[0].removesuffix('[]').rpartition('/')[2][:1].isupper()  # a message type
+            assert '[' in comment or nested or 'string' in s or '=' in s, \
                 f'{f.name}: no [unit] in comment: {s}'
 
 
@@ -205,3 +207,38 @@ def test_raw_writer_writes_the_bytes_rclpy_serializes():
             assert len(ours) == len(theirs) and deserialize_message(ours, cls) == m, (cls.__name__, i)
     with pytest.raises(struct.error):
         RawWriter(SolenoidCommand)((0, 0, ''), 'cyl1_intake1', 256, 0.0, 1, 1, 1, 0.0, 0.0, 0)
+
+
+@pytest.mark.unit
+def test_raw_array_writer_writes_what_rclpy_reads_back():
+    """cdr.RawArrayWriter (the ECU's raw publish of one cylinder's commands) gives a
+    SolenoidCommandArray that rclpy deserializes to the message it was written from, with the
+    length of rclpy's own serialization, for 0 to 4 commands whose strings of every length put
+    each element's 8-byte fields at every alignment; it refuses a message of another shape."""
+    import operator
+    import random
+    from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray
+    from rclpy.serialization import deserialize_message, serialize_message
+    from hvts_ros.cdr import RawArrayWriter
+    rnd = random.Random(5)
+    write = RawArrayWriter(SolenoidCommandArray)
+    fields = operator.attrgetter(*tuple(SolenoidCommand.get_fields_and_field_types())[1:])
+    for i in range(200):
+        cmds = []
+        for _ in range(rnd.randint(0, 4)):
+            c = SolenoidCommand(valve_id='v' * rnd.randint(0, 15), command=rnd.randint(0, 2),
+                                execution_time=rnd.uniform(-1e3, 1e3), sequence=rnd.randint(0, 2**64 - 1),
+                                ecu_epoch=rnd.randint(0, 2**64 - 1), cycle=rnd.randint(0, 2**64 - 1),
+                                target_angle=rnd.random(), target_lift=rnd.random(), supersedes=rnd.randint(0, 9))
+            c.header.stamp.sec, c.header.stamp.nanosec = rnd.randint(-2**31, 2**31 - 1), rnd.randint(0, 999999999)
+            c.header.frame_id = 'f' * rnd.randint(0, 5)
+            cmds.append(c)
+        m = SolenoidCommandArray(commands=cmds)
+        m.header.frame_id = 'g' * rnd.randint(0, 6)
+        m.header.stamp.sec, m.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 999999999)
+        h = m.header
+        ours = write((h.stamp.sec, h.stamp.nanosec, h.frame_id),
+                     [((c.header.stamp.sec, c.header.stamp.nanosec, c.header.frame_id), *fields(c)) for c in cmds])
+        assert len(ours) == len(serialize_message(m)) and deserialize_message(ours, SolenoidCommandArray) == m, i
+    with pytest.raises(TypeError):
+        RawArrayWriter(CrankState)

@@ -188,7 +188,7 @@ def test_the_engines_valves_are_the_state_topics_of_its_namespace_in_engine_orde
     from hvts_ros.engine import valves_in_graph
     vs = ['hvts_msgs/msg/ValveState']
     topics = [('/cyl2_exhaust1/state', vs), ('/cyl1_exhaust1/state', vs), ('/cyl1_intake1/state', vs),
-              ('/cyl1_intake1/state_x', vs), ('/cyl1_intake1/solenoid_command', ['hvts_msgs/msg/SolenoidCommand']),
+              ('/cyl1_intake1/state_x', vs), ('/cyl1/solenoid_commands', ['hvts_msgs/msg/SolenoidCommandArray']),
               ('/cyl3_intake1/state', ['std_msgs/msg/String']), ('/engine_b/cyl4_intake1/state', vs),
               ('/cyl17_intake1/state', vs), ('/cyl1_intake3/state', vs), ('/crank_state', ['hvts_msgs/msg/CrankState'])]
     assert valves_in_graph(topics) == ['cyl1_intake1', 'cyl1_exhaust1', 'cyl2_exhaust1']

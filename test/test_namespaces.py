@@ -46,7 +46,8 @@ def _check_own_events(g, rpm):
 def test_namespace_helpers_resolve_as_rcl_does():
     assert engine_namespace('/') == '/' and engine_namespace('engine_a/') == '/engine_a'
     assert engine_topic('/', 'crank_state') == '/crank_state'
-    assert engine_topic('/engine_a', command_topic('cyl1_intake1')) == '/engine_a/cyl1_intake1/solenoid_command'
+    assert engine_topic('/engine_a', command_topic('cyl1_intake1')) == '/engine_a/cyl1/solenoid_commands'
+    assert command_topic('cyl3_exhaust2') == command_topic('cyl3_intake1') == 'cyl3/solenoid_commands'
     assert state_topic('cyl1_intake1', '/engine_a') == '/engine_a/cyl1_intake1/state'
     assert plant_node_name('cyl1_intake1') == '/cyl1_intake1/plant_node'
     assert parent_namespace('/engine_a/cyl1_intake1') == '/engine_a' and parent_namespace('/cyl1_intake1') == '/'
@@ -105,7 +106,7 @@ def test_two_engines_in_two_namespaces_share_one_domain_without_cross_talk(domai
             # /diagnostics is shared: each engine's statuses carry its namespace
             assert g.obs.diagnostics[f'{g.namespace[1:]}/hvts/ecu'].hardware_id == f'{g.namespace[1:]}/ecu'
             assert g.diagnostic('hvts/ecu') is not None
-        assert {'/engine_a/crank_state', '/engine_b/crank_state', '/engine_a/cyl1_intake1/solenoid_command',
+        assert {'/engine_a/crank_state', '/engine_b/crank_state', '/engine_a/cyl1/solenoid_commands',
                 '/engine_b/cyl1_exhaust1/state', '/engine_a/clock', '/engine_b/valve_events'} <= topics
         for t in ('/crank_state', '/clock', '/valve_events', '/plant_status'):  # nothing in the root
             assert a.observer.count_publishers(t) == 0, t

@@ -60,7 +60,6 @@ def test_every_bad_command_is_refused_by_reason_and_the_plant_runs_on():
            (cmd(OPEN, 0.02, 2, vid='bogus'), 'unknown_valve'),
            (cmd(OPEN, 0.02, 2, vid='cyl1_intake9'), 'unknown_valve'),
            (cmd(OPEN, 0.02, 2, vid='cyl1_intake1 '), 'unknown_valve'),
-           (cmd(OPEN, 0.02, 2, vid='cyl1_exhaust1'), 'unknown_valve'),  # another valve's, on this one's topic
            (cmd(OPEN, math.nan, 2), 'nonfinite_time'), (cmd(OPEN, math.inf, 2), 'nonfinite_time'),
            (cmd(OPEN, -math.inf, 2), 'nonfinite_time'), (cmd(7, 0.02, 2), 'unknown_command'),
            (cmd(OPEN, 0.02, 2, lift=math.nan), 'bad_target_lift'), (cmd(OPEN, 0.02, 2, lift=-1.0), 'bad_target_lift'),
@@ -71,6 +70,11 @@ def test_every_bad_command_is_refused_by_reason_and_the_plant_runs_on():
            (cmd(OPEN, 1e6, 2), 'too_far_ahead')]
     for c, reason in bad:
         assert p.on_command(c) == reason, (c, reason)
+    # another valve's of this cylinder (on the cylinder's topic): its plant's, not refused, not counted
+    received = p.commands_received
+    for vid in ('cyl1_intake2', 'cyl1_exhaust1', 'cyl1_exhaust2'):
+        assert p.on_command(cmd(OPEN, 0.02, 2, vid=vid)) == 'other_valve'
+    assert p.commands_received == received
     expected = {}
     for _, r in bad:
         expected[r] = expected.get(r, 0) + 1
@@ -560,7 +564,7 @@ REFUSED = [('nonfinite_time', dict(t=math.nan)), ('unknown_command', dict(comman
            ('bad_target_lift', dict(lift=0.5e-3)), ('bad_sender', dict(epoch=EPOCH + 3600 * 10**9)),
            ('stale_sender', dict(epoch=EPOCH - 1)), ('out_of_order', dict(seq=1)),
            ('sequence_jump', dict(seq=2 + 65536)), ('sequence_jump', dict(seq=2**64 - 1)),
-           ('too_far_ahead', dict(t=1e6)), ('unknown_valve', dict(vid='cyl1_exhaust1'))]
+           ('too_far_ahead', dict(t=1e6)), ('unknown_valve', dict(vid='cyl2_intake1'))]
 
 
 @pytest.mark.parametrize('reason, bad', REFUSED, ids=[f'{r}-{i}' for i, (r, _) in enumerate(REFUSED)])

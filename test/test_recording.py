@@ -60,7 +60,7 @@ def test_bag_read_by_rosbags_and_mcap_with_every_message(recorded):
     assert by_rosbags['/valve_events'] == ('hvts_msgs/msg/ValveEvent', len(obs.events))
     assert len(obs.events) >= 4 * 3
     assert by_rosbags['/crank_state'][0] == 'hvts_msgs/msg/CrankState'
-    assert by_rosbags['/cyl1_intake1/solenoid_command'][0] == 'hvts_msgs/msg/SolenoidCommand'
+    assert by_rosbags['/cyl1/solenoid_commands'][0] == 'hvts_msgs/msg/SolenoidCommandArray'
 
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -105,9 +105,9 @@ def test_each_recorded_event_names_the_recorded_commands_it_answers(recorded):
     commands, events = {}, []
     with AnyReader([bag]) as r:
         for conn, _, raw in r.messages():
-            if conn.msgtype == 'hvts_msgs/msg/SolenoidCommand':
-                m = r.deserialize(raw, conn.msgtype)
-                commands[(m.valve_id, m.ecu_epoch, m.sequence)] = m
+            if conn.msgtype == 'hvts_msgs/msg/SolenoidCommandArray':
+                for m in r.deserialize(raw, conn.msgtype).commands:  # each valve's, one by one
+                    commands[(m.valve_id, m.ecu_epoch, m.sequence)] = m
             elif conn.msgtype == 'hvts_msgs/msg/ValveEvent':
                 events.append(r.deserialize(raw, conn.msgtype))
     assert len(events) == len(obs.events) >= 12

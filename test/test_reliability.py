@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 import pytest
-from hvts_msgs.msg import SolenoidCommand
+from hvts_msgs.msg import SolenoidCommand, SolenoidCommandArray
 
 from hvts_ros.harness import EngineGraph
 from hvts_ros.model.equations import S_Y
@@ -213,8 +213,8 @@ def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
 def test_bad_commands_are_rejected_counted_and_reported(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
-        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1_intake1/solenoid_command', RELIABLE)
-        g.wait_for(lambda: pub.get_subscription_count() >= 1, timeout=30)  # the plant's (its history reader takes no VOLATILE writer)
+        pub = g.observer.create_publisher(SolenoidCommandArray, '/cyl1/solenoid_commands', RELIABLE)
+        g.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=30)  # the plants' (their history readers take no VOLATILE writer)
         t = g.sim_time()
         O = SolenoidCommand.OPEN
         ep = g.ecu.core.epoch
@@ -223,14 +223,19 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
                ('bogus', O, t + 1e-3, 1000, ep), ('cyl1_intake1', 7, t + 1e-3, 1000, ep),
                ('cyl1_intake1', O, t + 1e-3, 0, ep), ('cyl1_intake1', O, t + 1e6, 1000, ep),
                ('cyl1_intake1', O, t + 1e-3, 2**64 - 1, ep), ('cyl1_intake1', O, t + 1e-3, 1000, 1)]
-        for vid, cmd, et, seq, epoch in bad:
-            pub.publish(SolenoidCommand(valve_id=vid, command=cmd, execution_time=et, sequence=seq, ecu_epoch=epoch))
+        msgs = [[SolenoidCommand(valve_id=vid, command=cmd, execution_time=et, sequence=seq, ecu_epoch=epoch)]
+                for vid, cmd, et, seq, epoch in bad]
+        msgs[-3:] = [msgs[-3] + msgs[-2] + msgs[-1]]  # (several to one message as well)
+        for commands in msgs:
+            pub.publish(SolenoidCommandArray(commands=commands))
         expected = {'nonfinite_time': 3, 'unknown_valve': 2, 'unknown_command': 1, 'out_of_order': 1,
                     'too_far_ahead': 1, 'sequence_jump': 1, 'stale_sender': 1}
         intake, exhaust = _plant(g, 'cyl1_intake1'), _plant(g, 'cyl1_exhaust1')
         g.wait_for(lambda: intake.rejected == 10, timeout=30)
         assert {k: v for k, v in intake.rejected_by.items() if v} == expected
-        assert exhaust.rejected == 0  # the other valve's plant does not hear this valve's topic
+        # the cylinder's other plant heard them all: those of a valve outside the cylinder it refuses
+        # too, those of its sibling are not its own (neither counted nor refused)
+        assert {k: v for k, v in exhaust.rejected_by.items() if v} == {'unknown_valve': 2}
         c_bad = g.cycles()
         g.run_cycles(2, timeout=120)
         g.wait_for(lambda: (g.diagnostic('hvts/plant/cyl1_intake1') or (0,))[0] == 1
@@ -244,8 +249,8 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
         # a command whose time has passed is applied at once and counted as a missed deadline (from
         # a stream of its own, a later epoch: under the ECU's next number it raced the ECU's command)
         missed = intake.missed
-        pub.publish(SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.CLOSE,
-                                    execution_time=0.0, sequence=1, ecu_epoch=ep + 1))
+        pub.publish(SolenoidCommandArray(commands=[SolenoidCommand(
+            valve_id='cyl1_intake1', command=SolenoidCommand.CLOSE, execution_time=0.0, sequence=1, ecu_epoch=ep + 1)]))
         g.wait_for(lambda: intake.missed == missed + 1, timeout=30)
 
 
@@ -572,7 +577,8 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
     stray peer with a later ecu_epoch, so it takes the valve over): every command is received
     (none vanishes in a reader history), the excess over the plant's rate limit is refused as
     rate_limited (a refused command changes no sequence, so its gap is among lost_commands),
-    and the cylinder's other valve goes on actuating on time with no missed deadline."""
+    and the cylinder's other valve, whose plant hears the flood on the cylinder's topic too,
+    goes on actuating on time with no missed deadline."""
     import time
 
     from hvts_msgs.msg import EcuProgress
@@ -587,7 +593,7 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
         # slowed by a loaded machine would then never receive it (which is no fault of the plant)
         flood_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=n_flood, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.VOLATILE)
-        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1_intake1/solenoid_command', flood_qos)
+        pub = g.observer.create_publisher(SolenoidCommandArray, '/cyl1/solenoid_commands', flood_qos)
         g.run_cycles(2, timeout=180)
         g.wait_for(lambda: pub.get_subscription_count() >= 1 and 'epoch' in progress, timeout=30)
         c_flood = g.cycles()
@@ -595,9 +601,9 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
         epoch = progress['epoch'] + 1
         t0 = time.monotonic()
         for i in range(n_flood):
-            pub.publish(SolenoidCommand(valve_id=vid, command=SolenoidCommand.OPEN if i % 2 == 0 else
-                                        SolenoidCommand.CLOSE, execution_time=t + 0.05 + i * 1e-5,
-                                        sequence=i + 1, ecu_epoch=epoch))
+            pub.publish(SolenoidCommandArray(commands=[SolenoidCommand(
+                valve_id=vid, command=SolenoidCommand.OPEN if i % 2 == 0 else SolenoidCommand.CLOSE,
+                execution_time=t + 0.05 + i * 1e-5, sequence=i + 1, ecu_epoch=epoch)]))
             if i % 100 == 99:  # 100 commands every 10 ms
                 g.spin_for(max(0.0, t0 + (i + 1) * 1e-4 - time.monotonic()))
 

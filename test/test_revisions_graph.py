@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from hvts_msgs.msg import SolenoidCommand
+from hvts_msgs.msg import SolenoidCommand, SolenoidCommandArray
 from hvts_ros.nodes.common import RELIABLE
 from hvts_ros.analysis import analyze_bag
 from hvts_ros.engine import angle_error
@@ -41,15 +41,15 @@ def test_a_speed_change_at_run_time_keeps_the_timing_through_revisions_on_the_to
         # The clock is held meanwhile (stop_after_cycles), so that the ECU sends no command of the
         # number the stranger takes (it raced the ECU's next command and came out_of_order)
         plant = next(p.plant for p in g.plants if p.plant.valve_id == 'cyl1_intake1')
-        pub = g.observer.create_publisher(SolenoidCommand, '/cyl1_intake1/solenoid_command', RELIABLE)
+        pub = g.observer.create_publisher(SolenoidCommandArray, '/cyl1/solenoid_commands', RELIABLE)
         (r,) = g.set_params(g.crank, stop_after_cycles=g.cycles())
         assert r.successful, r.reason
         ecu_valve = g.ecu.core.valves['cyl1_intake1']
         g.wait_for(lambda: pub.get_subscription_count() >= 1 and g.crank.core.done()
                    and plant.heard == (g.ecu.core.epoch, ecu_valve.seq), timeout=30)
-        pub.publish(SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.OPEN,
-                                    execution_time=g.sim_time() + 0.01, sequence=ecu_valve.seq + 1,
-                                    ecu_epoch=g.ecu.core.epoch, supersedes=2**64 - 1))
+        pub.publish(SolenoidCommandArray(commands=[SolenoidCommand(
+            valve_id='cyl1_intake1', command=SolenoidCommand.OPEN, execution_time=g.sim_time() + 0.01,
+            sequence=ecu_valve.seq + 1, ecu_epoch=g.ecu.core.epoch, supersedes=2**64 - 1)]))
         g.wait_for(lambda: plant.rejected_by['unknown_superseded'] == 1, timeout=30)
         assert plant.rejected == 1, plant.rejected_by
         (r,) = g.set_params(g.crank, stop_after_cycles=0)
@@ -62,5 +62,10 @@ def test_a_speed_change_at_run_time_keeps_the_timing_through_revisions_on_the_to
     rec, summary, _ = analyze_bag(bag)
     assert summary['commands_revised'] == {vid: n for vid, n in revised.items() if n}
     n_sent = sum(sum(1 for c in rec.commands if c[0] == vid) for vid in revised)
-    assert n_sent == len(rec.commands) and sum(summary['messages'][f'/{vid}/solenoid_command'] for vid in revised) \
-        == n_sent + sum(revised.values())  # (the stranger's, naming nothing recorded, is drawn)
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as r:  # every command of these valves in the bag, the revisions among them
+        conns = [c for c in r.connections if c.msgtype == 'hvts_msgs/msg/SolenoidCommandArray']
+        in_bag = sum(1 for c, _, raw in r.messages(connections=conns)
+                     for m in r.deserialize(raw, c.msgtype).commands if m.valve_id in revised)
+    assert n_sent == len(rec.commands) and in_bag == n_sent + sum(revised.values())  # (the stranger's,
+    # naming nothing recorded, is drawn)

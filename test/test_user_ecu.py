@@ -6,7 +6,7 @@ import math
 import time
 
 import pytest
-from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
+from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray, ValveEvent
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -32,7 +32,7 @@ class FixedTimingEcu(Node):
         super().__init__('my_ecu', **kwargs)
         qos = qos or QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.reached = self.create_publisher(Clock, 'ecu_reached', qos) if report else None
-        self.pub = self.create_publisher(SolenoidCommand, 'cyl1_intake1/solenoid_command', qos)
+        self.pub = self.create_publisher(SolenoidCommandArray, 'cyl1/solenoid_commands', qos)
         self.create_subscription(CrankState, 'crank_state', self.on_crank, qos)
         self.events = []
         self.create_subscription(ValveEvent, 'valve_events', self.events.append, qos)
@@ -50,13 +50,16 @@ class FixedTimingEcu(Node):
         if m.speed <= 0 or math.degrees(m.angle) < self.SEND_AT_DEG or self.sent_for_cycle >= m.cycle + 1:
             return
         self.sent_for_cycle = m.cycle + 1
+        out = SolenoidCommandArray()  # the cylinder's commands of this crank state, in one message
+        out.header.stamp = m.header.stamp
         for command, deg in ((SolenoidCommand.OPEN, self.OPEN_DEG), (SolenoidCommand.CLOSE, self.CLOSE_DEG)):
             self.sequence += 1
             c = SolenoidCommand(valve_id='cyl1_intake1', command=command, sequence=self.sequence,
                                 ecu_epoch=self.epoch, cycle=m.cycle + 1, target_angle=math.radians(deg),
                                 execution_time=t + (CYCLE - m.angle + math.radians(deg)) / m.speed)
             c.header.stamp = m.header.stamp
-            self.pub.publish(c)
+            out.commands.append(c)
+        self.pub.publish(out)
 
 
 # in process, one executor runs the ECU's callbacks between the crank's ticks; with plant

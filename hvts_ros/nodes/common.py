@@ -351,6 +351,12 @@ class ProcessStatus:
         if status is not None:
             self._send([status], t)
 
+    def now_all(self, statuses, t: float):
+        """The reports of several plants at once, in one message (stamped t [s])."""
+        entries = [s for s in statuses if s is not None]
+        if entries:
+            self._send(entries, t)
+
     def _flush(self):
         if self._entries:
             self._send(self._entries, self._stamp)

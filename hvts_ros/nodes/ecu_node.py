@@ -9,7 +9,8 @@ of each valve's plant node
 (<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
 until then) and <engine>/crank_node's mode and lockstep_timeout (the crank watchdog
-outlasts the crank's wait on a silent plant). Out: <valve_id>/solenoid_command, /diagnostics
+outlasts the crank's wait on a silent plant). Out: cyl<N>/solenoid_commands (SolenoidCommandArray: the
+commands of one cylinder issued at one crank state in one message, schema.command_topic), /diagnostics
 (status hvts/ecu, <engine>/hvts/ecu outside the root: every second and at once on a fault
 change), ecu_progress (hvts_msgs/EcuProgress, sent only to a crank in lockstep: after each crank
 state acted on and each event taken in, the commands sent and events taken in per valve).
@@ -27,7 +28,7 @@ import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, EcuProgress, RailState, SolenoidCommand, ValveEvent
+from hvts_msgs.msg import CrankState, EcuProgress, RailState, SolenoidCommand, SolenoidCommandArray, ValveEvent
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -39,7 +40,7 @@ from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC,
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, declare_all, declare_gas_load, declare_param,
                      result, s_to_stamp, stamp_to_s, steady_clock)
-from ..cdr import RawReader, RawWriter
+from ..cdr import RawArrayWriter, RawReader
 from ..wire import s_to_sec_nanosec
 
 
@@ -60,12 +61,13 @@ class EcuNode(Node):
         mon = declare_all(self, MONITOR)
         self.core = EcuCore(n_cyl, vpc, tmap, declare_param(self, spec['closed_loop']),
                             monitor=mon, gas_load=gas['gas_load'], cylinder=gas['cylinder'], **loop)
-        # TRANSIENT_LOCAL: a plant that starts late reads the last commands (plant_node)
-        self.pubs = {v: self.create_publisher(SolenoidCommand, command_topic(v), COMMAND_OUT_QOS)
-                     for v in self.core.valves}
+        # one topic per cylinder; TRANSIENT_LOCAL: a plant that starts late reads the last commands (plant_node)
+        self.topic_of = {v: command_topic(v) for v in self.core.valves}
+        self.pubs = {t: self.create_publisher(SolenoidCommandArray, t, COMMAND_OUT_QOS)
+                     for t in dict.fromkeys(self.topic_of.values())}
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        # a command's bytes: SolenoidCommand's fields after the header are EcuCommand's, by name
-        self._write_command = RawWriter(SolenoidCommand)
+        # a cylinder's commands as bytes: SolenoidCommand's fields after the header are EcuCommand's, by name
+        self._write_commands = RawArrayWriter(SolenoidCommandArray)
         self._command_fields = operator.attrgetter(*tuple(SolenoidCommand.get_fields_and_field_types())[1:])
         self.progress_pub = self.create_publisher(EcuProgress, ECU_PROGRESS_TOPIC, CLOCK_QOS)
         self._throttle = LogThrottle()
@@ -116,11 +118,16 @@ class EcuNode(Node):
         self.core.configure({p.name: p.value for p in params})
 
     def _emit(self, out):
-        """Publish the commands as their CDR bytes (cdr.RawWriter, a raw publish: rclpy's message
-        object and its conversion cost about 5 us more a command) and handle the fault changes."""
-        write, fields, pubs = self._write_command, self._command_fields, self.pubs
-        for c in out.commands:
-            pubs[c.valve_id].publish(write((*s_to_sec_nanosec(c.stamp), ''), *fields(c)))
+        """Publish the commands, one SolenoidCommandArray per cylinder with its valves' commands
+        in the order the core gave them, as CDR bytes (cdr.RawArrayWriter, a raw publish: rclpy's
+        message objects and their conversion cost more), and handle the fault changes."""
+        if out.commands:
+            fields, topic_of = self._command_fields, self.topic_of
+            by_topic: dict = {}
+            for c in out.commands:
+                by_topic.setdefault(topic_of[c.valve_id], []).append(((*s_to_sec_nanosec(c.stamp), ''), *fields(c)))
+            for topic, commands in by_topic.items():
+                self.pubs[topic].publish(self._write_commands(commands[0][0], commands))
         self._faults(out.faults)
 
     def _faults(self, changes):

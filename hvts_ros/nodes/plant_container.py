@@ -24,7 +24,8 @@ other -p and params-file entry reaches each plant node as it would a lone plant_
 Namespace: the container's own is the engine namespace (`-r __ns:=/engine_a` moves it with
 its engine); each plant node gets <engine>/<valve_id> by a remap of its own, which rcl
 applies before the process-wide one. The container subscribes to crank_state once for all
-its plants, and to each valve's command topic for its plant: count it as one subscriber in
+its plants, and to the command topic of each cylinder of its valves (one SolenoidCommandArray
+per cylinder and crank state, each command to its valve's plant): count it as one subscriber in
 the crank's start_gate_subscribers. It has no reader of the ECU's command history (a lone
 plant_node's, which hears each of its commands a second time): a container started while the
 engine runs may miss a command sent before its reader matched, counted in lost_commands; the
@@ -35,7 +36,7 @@ from __future__ import annotations
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from hvts_msgs.msg import CrankState, SolenoidCommand
+from hvts_msgs.msg import CrankState, SolenoidCommandArray
 
 from ..model.params import ParameterError
 from ..model.valve import BankPool
@@ -47,6 +48,26 @@ from .plant_node import COMMAND_QOS, PlantNode
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
+
+
+def commands_to(plants: list, status: ProcessStatus):
+    """The callback of one cylinder's command topic for the plants of the container on it: each
+    command to its valve's plant (PlantNode.on_command), a command for a valve the container does
+    not host to each of them (another valve of the cylinder is another process's; one of another
+    cylinder each refuses); then one PlantStatus with the entries of the plants that report now
+    (in lockstep)."""
+    by_valve = {p.valve_id: p for p in plants}
+
+    def on_commands(msg):
+        report = {}
+        for c in msg.commands:
+            p = by_valve.get(c.valve_id)
+            for q in (p,) if p is not None else plants:
+                if q.on_command(c):
+                    report[q.valve_id] = q
+        if report:
+            status.now_all([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
+    return on_commands
 
 
 def plant_container():
@@ -92,8 +113,11 @@ def plant_container():
             for p in plants:
                 p.on_crank(msg)
         boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE, raw=True)
-        for p in plants:  # each valve's own command topic, to its plant
-            boot.create_subscription(SolenoidCommand, command_topic(p.valve_id), p.on_command, COMMAND_QOS)
+        by_topic: dict = {}
+        for p in plants:
+            by_topic.setdefault(command_topic(p.valve_id), []).append(p)
+        for topic, group in by_topic.items():  # each cylinder's command topic, its commands to their plants
+            boot.create_subscription(SolenoidCommandArray, topic, commands_to(group, status), COMMAND_QOS)
     except BaseException:
         for n in nodes:
             n.destroy_node()

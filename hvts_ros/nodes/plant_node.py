@@ -8,7 +8,8 @@ params file reaches every plant. Its own topic is the relative `state`, under it
 namespace; the engine's topics are one level up, named from the engine namespace (the
 parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time base: one
 state per clock tick; a plant does not subscribe to the clock, which halves the messages
-it takes per tick) and <engine>/<valve_id>/solenoid_command (its own). Out: ValveState batches on
+it takes per tick) and <engine>/cyl<N>/solenoid_commands (its cylinder's SolenoidCommandArray: it
+takes the commands for its own valve). Out: ValveState batches on
 <engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
 on <engine>/valve_events, its entry of the process's PlantStatus on <engine>/plant_status (one
 message per process: nodes/common.ProcessStatus) after every clock tick (or
@@ -31,7 +32,7 @@ from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent, ValveState
+from hvts_msgs.msg import CrankState, SolenoidCommandArray, ValveEvent, ValveState
 from rclpy.node import Node
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -64,7 +65,7 @@ COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
 
 def history_reader(node: Node, topic: str, callback):
     """The reader of the ECU's command history on topic (COMMAND_HISTORY_QOS)."""
-    return node.create_subscription(SolenoidCommand, topic, callback, COMMAND_HISTORY_QOS,
+    return node.create_subscription(SolenoidCommandArray, topic, callback, COMMAND_HISTORY_QOS,
                                     event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
 
 
@@ -74,7 +75,7 @@ class PlantNode(Node):
         """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
         plant_container so that the valves of one process are integrated together. fanout: the
         container's subscriptions hand this node each crank state (on_crank) and the commands
-        of its valve (on_command), instead of subscriptions of its own. status: the PlantStatus
+        of its valve's cylinder (on_commands), instead of subscriptions of its own. status: the PlantStatus
         of the process's plants (ProcessStatus), shared by the plants of one process; None: this
         plant's own."""
         super().__init__('plant_node', **kwargs)
@@ -108,7 +109,7 @@ class PlantNode(Node):
         self._wants_history = not fanout  # (its reader made once a writer that keeps a history is seen)
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
-            self.create_subscription(SolenoidCommand, self._command_topic, self.on_command, COMMAND_QOS)
+            self.create_subscription(SolenoidCommandArray, self._command_topic, self.on_commands, COMMAND_QOS)
         if not fanout:
             read_crank = RawReader(CrankState)  # (a raw take: rclpy's typed one costs about 20 us more)
             self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC),
@@ -129,26 +130,40 @@ class PlantNode(Node):
         else:
             log.info(text)
 
-    def on_command(self, msg: SolenoidCommand):
-        why = self.plant.on_command(msg, stamp_to_s(msg.header.stamp))
+    def on_commands(self, msg: SolenoidCommandArray):
+        """A SolenoidCommandArray of this valve's cylinder: the commands for this valve, in order."""
+        report = False
+        for c in msg.commands:
+            report |= self.on_command(c)
+        if report:
+            self._publish_status(self.plant.status_now())
+
+    def on_command(self, c) -> bool:
+        """One command of a SolenoidCommandArray (PlantCore.on_command); True if the plant
+        reports its status for it now: in lockstep (status_period 0) the crank waits until the
+        plant has heard every command the ECU sent for the tick, and hears it from that report
+        rather than after the next crank state."""
+        why = self.plant.on_command(c, stamp_to_s(c.header.stamp))
+        if why == 'other_valve':
+            return False
         if why in REJECT_REASONS:
             now = time.monotonic()
             if now - self._warned < 1.0:  # throttled before formatting: a flood costs no log work
-                return
+                return False
             self._warned = now
-            self.get_logger().warning(f'{self.valve_id}: command rejected ({why}): valve_id {msg.valve_id!r}, '
-                                      f'command {msg.command}, execution_time {msg.execution_time!r}, sequence '
-                                      f'{msg.sequence}, ecu_epoch {msg.ecu_epoch}; {self.plant.message()}')
+            self.get_logger().warning(f'{self.valve_id}: command rejected ({why}): valve_id {c.valve_id!r}, '
+                                      f'command {c.command}, execution_time {c.execution_time!r}, sequence '
+                                      f'{c.sequence}, ecu_epoch {c.ecu_epoch}; {self.plant.message()}')
             if why == 'rate_limited':
-                return
-        if self.plant.settings['status_period'] == 0.0:
-            # lockstep: the crank waits until the plant has heard every command the ECU sent
-            # for the tick; say so now rather than after the next crank state
-            self._publish_status(self.plant.status_now())
+                return False
+        return self.plant.settings['status_period'] == 0.0
 
-    def on_history(self, msg: SolenoidCommand):
-        if self.plant.on_history(msg, stamp_to_s(msg.header.stamp)) is None and \
-                self.plant.settings['status_period'] == 0.0:
+    def on_history(self, msg: SolenoidCommandArray):
+        report = False
+        for c in msg.commands:
+            if self.plant.on_history(c, stamp_to_s(c.header.stamp)) is None:  # (another valve's: 'not_ours')
+                report = True
+        if report and self.plant.settings['status_period'] == 0.0:
             self._publish_status(self.plant.status_now())  # heard first through this reader (lockstep)
 
     def _gate(self):
