@@ -9,24 +9,35 @@ from hvts_ros.nodes.common import RELIABLE
 BASE = [Parameter('cylinders', value=1), Parameter('valves_per_cylinder', value=2)]
 
 
-def _rail_topics(node):
+def _rail_topics(ecu):
+    """The RailState topics the ECU node reads (its readers on its TakenReaders node) and none on
+    the node itself (a batch wakes no callback)."""
     from hvts_msgs.msg import RailState
-    return sorted(s.topic_name for s in node.subscriptions if s.msg_type is RailState)
+    assert not [s for s in ecu.subscriptions if s.msg_type is RailState]
+    readers = ecu.rail_readers.node.subscriptions if ecu.rail_readers is not None else []
+    return sorted(s.topic_name for s in readers if s.msg_type is RailState)
 
 
 def test_ecu_node_follows_the_rails_named(ros_context, spin_nodes):
+    """The samples of a rail named reach the core at the next crank state."""
     import rclpy
-    from hvts_msgs.msg import RailState
+    from hvts_msgs.msg import CrankState, RailState
 
     from hvts_ros.nodes.ecu_node import EcuNode
     ecu = EcuNode(context=ros_context, parameter_overrides=BASE + [Parameter('rail_ids', value=['bank_a'])])
     feeder = rclpy.create_node('feeder', context=ros_context)
     pub = feeder.create_publisher(RailState, '/bank_a/state', RELIABLE)
+    crank = feeder.create_publisher(CrankState, '/crank_state', RELIABLE)
     spin = spin_nodes(ecu, feeder)
     assert _rail_topics(ecu) == ['/bank_a/state']
-    spin(30.0, until=lambda: pub.get_subscription_count() >= 1, period=0.01)
+    spin(30.0, until=lambda: pub.get_subscription_count() >= 1 and crank.get_subscription_count() >= 1, period=0.01)
     pub.publish(RailState(rail_id='bank_a', valve_ids=['cyl1_intake1', 'cyl1_exhaust1', 'cyl2_intake1'],
                           time=[1e-4, 2e-4], rail_pressure=[14.6e6, 14.5e6]))
+    spin(0.5)
+    assert 'bank_a' not in ecu.core.rails  # (held in its reader until a crank state)
+    state = CrankState(crank_signal=True)
+    state.header.stamp.nanosec = 5_000_000
+    crank.publish(state)
     spin(10.0, until=lambda: 'bank_a' in ecu.core.rails, period=0.01)
     track = ecu.core.rails['bank_a']
     assert track.valve_ids == ('cyl1_intake1', 'cyl1_exhaust1') and track.newest == (2e-4, 14.5e6)

@@ -3,8 +3,9 @@ partial lift, monitors: see there).
 
 Names are relative, in the engine namespace (the node's own; the root by default).
 In: crank_state, valve_events, <rail_id>/state for each of rail_ids (RailState: the rail
-pressure for the feed-forward; read-only, default ['rail'], the bench's engine rail; [] none;
-named, not discovered, so that the ECU hears a rail from its first sample), the parameters
+pressure for the feed-forward, taken at each crank state from readers no executor spins;
+read-only, default ['rail'], the bench's engine rail; [] none; named, not discovered, so
+that the ECU hears a rail from its first sample), the parameters
 of each valve's plant node
 (<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
@@ -38,8 +39,8 @@ from ..model.params import ParameterError, ValveParams
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC,
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
-from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, declare_all, declare_gas_load, declare_param,
-                     result, s_to_stamp, stamp_to_s, steady_clock)
+from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, TakenReaders, declare_all, declare_gas_load,
+                     declare_param, result, s_to_stamp, stamp_to_s, steady_clock)
 from ..cdr import RawArrayWriter, RawReader
 from ..wire import s_to_sec_nanosec
 
@@ -81,9 +82,13 @@ class EcuNode(Node):
         self.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, lambda raw: self._on_event(read_event(raw)),
                                  RELIABLE, raw=True)
         rail_ids = self._rail_ids()
-        for rail_id in rail_ids:  # the rail pressure of the valves' supply, for the feed-forward
-            self.create_subscription(RailState, rail_state_topic(rail_id), lambda raw: self._on_rail(read_rail(raw)),
-                                     RELIABLE, raw=True)
+        # the rail pressure of the valves' supply, for the feed-forward: taken at each crank state (the
+        # core schedules with the samples up to two ticks before it, rail_track.RAIL_LAG_TICKS), so that
+        # a batch wakes no one
+        self._read_rail = read_rail
+        self.rail_readers = TakenReaders(self, 'ecu_node') if rail_ids else None
+        for rail_id in rail_ids:
+            self.rail_readers.add(RailState, rail_state_topic(rail_id), RELIABLE, rail_id)
         if rail_ids:
             self.core.prepare_rails()
         self.core.prepare_speed_limit()  # (speed_beyond_map: 0.4 s of CPU, before the clock)
@@ -152,6 +157,7 @@ class EcuNode(Node):
             self.core.on_crank_repeat(time.monotonic())  # sent again: acted on already
             self._progress()
             return
+        self._take_rails()
         refused = self.core.crank_states_refused
         try:
             self._faults(self.core.take_events_due(stamp_to_s(msg.header.stamp), None if self.last_stamp is None
@@ -181,8 +187,12 @@ class EcuNode(Node):
                 raise ParameterError(f'rail_ids[{i}]', r, 'a ROS name token (letters, digits, _)')
         return list(ids)
 
-    def _on_rail(self, m: RailState):
-        self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
+    def _take_rails(self):
+        """The rail batches received since the last crank state, in their order, to the core."""
+        if self.rail_readers is not None:
+            for _, _, raw in self.rail_readers.take():
+                m = self._read_rail(raw)
+                self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
 
     def _on_event(self, e: ValveEvent):
         if self.core.hold_event(e):  # (refused at the boundary: not held, not counted)
@@ -191,6 +201,8 @@ class EcuNode(Node):
 
     def destroy_node(self):
         self._destroyed = True  # (a message the executor had queued may still reach a callback)
+        if self.rail_readers is not None:
+            self.rail_readers.destroy()
         return super().destroy_node()
 
     def _progress(self):
