@@ -44,6 +44,7 @@ GATE_WARN_AFTER = 5.0  # [s] of wall time at the start gate before a WARN (then 
 # Fast DDS) or when the next sample shows the gap, which the handshake holds back.
 REPEAT_AFTER = 0.1
 LOCKSTEP_BURST = 64  # ticks at most per timer call in lockstep
+LOCKSTEP_POLL = 0.005  # [s] of wall time between lockstep timer calls (each report calls on_timer too)
 CATCH_UP = 1000      # ticks at most per timer call in real time
 EARLY = 0.25         # [1] of a tick: a real-time call this much or less before a tick's due time moves the origin
 BEHIND_LOG_PERIOD = 1.0  # [s] of wall time between WARN lines of a crank falling behind
@@ -147,9 +148,11 @@ class CrankCore:
         self._finished_reported = False
 
     def timer_period(self) -> float:
-        """Wall time between timer calls [s]: as often as possible in lockstep; once a tick in
-        real time (the pacing follows the calls' phase: on_timer)."""
-        return 0.0002 if self.mode == 'lockstep' else self.tick / self.rtf
+        """Wall time between timer calls [s]: LOCKSTEP_POLL in lockstep, where the node also calls
+        on_timer after each report it takes in (a tick goes out as soon as the last report it
+        waits for is in, the timer serves the start gate's subscriber count, the repeats and the
+        timeouts); once a tick in real time (the pacing follows the calls' phase: on_timer)."""
+        return LOCKSTEP_POLL if self.mode == 'lockstep' else self.tick / self.rtf
 
     # --- reports
     def on_status(self, vid: str, sim_time: float, ecu_epoch: int, last_sequence: int, events_published: int,

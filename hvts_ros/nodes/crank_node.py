@@ -163,13 +163,22 @@ class CrankNode(Node):
         for e in status_entries(msg):  # (one entry per plant of the reporting process)
             self.core.on_status(e.valve_id, e.sim_time, e.ecu_epoch, e.last_sequence, e.events_published,
                                 e.commands_received, now)
+        self._reported()
 
     def _on_ecu(self, msg: Clock):
         self.core.on_ecu_reached(stamp_to_s(msg.clock), time.monotonic())
+        self._reported()
 
     def _on_progress(self, msg):
         self.core.on_progress(msg.ecu_epoch, msg.valve_ids, msg.commands_sent, msg.events_received,
                               stamp_to_s(msg.header.stamp), time.monotonic())
+        self._reported()
+
+    def _reported(self):
+        """Lockstep: the next tick goes out as soon as the last report it waits for is in (the
+        timer only polls, CrankCore.timer_period)."""
+        if self.core.mode == 'lockstep':
+            self._on_timer()
 
     def _on_timer(self):
         out = self.core.on_timer(time.monotonic(), lambda: self.count_subscribers(self.crank_topic))
