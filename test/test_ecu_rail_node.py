@@ -14,8 +14,7 @@ def _rail_topics(ecu):
     the node itself (a batch wakes no callback)."""
     from hvts_msgs.msg import RailState
     assert not [s for s in ecu.subscriptions if s.msg_type is RailState]
-    readers = ecu.rail_readers.node.subscriptions if ecu.rail_readers is not None else []
-    return sorted(s.topic_name for s in readers if s.msg_type is RailState)
+    return sorted(s.topic_name for s in ecu.takes.node.subscriptions if s.msg_type is RailState)
 
 
 def test_ecu_node_follows_the_rails_named(ros_context, spin_nodes):

@@ -3,9 +3,11 @@ partial lift, monitors: see there).
 
 Names are relative, in the engine namespace (the node's own; the root by default).
 In: crank_state, valve_events, <rail_id>/state for each of rail_ids (RailState: the rail
-pressure for the feed-forward, taken at each crank state from readers no executor spins;
-read-only, default ['rail'], the bench's engine rail; [] none; named, not discovered, so
-that the ECU hears a rail from its first sample), the parameters
+pressure for the feed-forward; read-only, default ['rail'], the bench's engine rail; [] none;
+named, not discovered, so that the ECU hears a rail from its first sample), plant_status (a
+wake-up only: the events and rail batches are taken, from readers no executor spins, at each
+crank state and each plant status; the latter follows the events its process published), the
+parameters
 of each valve's plant node
 (<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
@@ -14,7 +16,8 @@ outlasts the crank's wait on a silent plant). Out: cyl<N>/solenoid_commands (Sol
 commands of one cylinder issued at one crank state in one message, schema.command_topic), /diagnostics
 (status hvts/ecu, <engine>/hvts/ecu outside the root: every second and at once on a fault
 change), ecu_progress (hvts_msgs/EcuProgress, sent only to a crank in lockstep: after each crank
-state acted on and each event taken in, the commands sent and events taken in per valve).
+state acted on and each plant status that brought events in, the commands sent and events taken
+in per valve).
 An event is held (EcuCore.hold_event) and handed to the core's closed loop by the core's own
 rule (EcuCore.take_events_due), so that it learns the same in every hosting. The crank watchdog
 and the diagnostics run on a steady clock, so that they fire when the sim time stops.
@@ -29,14 +32,15 @@ import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, EcuProgress, RailState, SolenoidCommand, SolenoidCommandArray, ValveEvent
+from hvts_msgs.msg import (CrankState, EcuProgress, PlantStatus, RailState, SolenoidCommand, SolenoidCommandArray,
+                           ValveEvent)
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..ecu import DEFAULT_MAP, EcuCore
 from ..parameters import LOOP, MONITOR, node_spec
 from ..model.params import ParameterError, ValveParams
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, VALVE_EVENTS_TOPIC,
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, TakenReaders, declare_all, declare_gas_load,
@@ -79,16 +83,20 @@ class EcuNode(Node):
         read_crank, read_event, read_rail = RawReader(CrankState), RawReader(ValveEvent), RawReader(RailState)
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, lambda raw: self._on_crank(read_crank(raw)),
                                  RELIABLE, raw=True)
-        self.create_subscription(ValveEvent, VALVE_EVENTS_TOPIC, lambda raw: self._on_event(read_event(raw)),
-                                 RELIABLE, raw=True)
+        # the valve events and the rail batches wait in readers no executor spins (a message wakes no
+        # one) until a crank state or a plant status comes (_take): the core holds an event until
+        # the crank state that may use it and schedules with the rail samples up to two ticks before
+        # it, whenever they came in; a process's plant status follows the events its plants
+        # published, so that in lockstep the ECU reports them at once
+        self._read = {None: read_event}  # reader key (None: the events; else a rail id) -> its RawReader
+        self.takes = TakenReaders(self, 'ecu_node')
+        self.takes.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE, None)
         rail_ids = self._rail_ids()
-        # the rail pressure of the valves' supply, for the feed-forward: taken at each crank state (the
-        # core schedules with the samples up to two ticks before it, rail_track.RAIL_LAG_TICKS), so that
-        # a batch wakes no one
-        self._read_rail = read_rail
-        self.rail_readers = TakenReaders(self, 'ecu_node') if rail_ids else None
         for rail_id in rail_ids:
-            self.rail_readers.add(RailState, rail_state_topic(rail_id), RELIABLE, rail_id)
+            self.takes.add(RailState, rail_state_topic(rail_id), RELIABLE, rail_id)
+            self._read[rail_id] = read_rail
+        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, lambda _raw: self._take(report=True), RELIABLE,
+                                 raw=True)
         if rail_ids:
             self.core.prepare_rails()
         self.core.prepare_speed_limit()  # (speed_beyond_map: 0.4 s of CPU, before the clock)
@@ -155,9 +163,10 @@ class EcuNode(Node):
         """A crank state (a CrankState, or its fields as cdr.RawReader reads them)."""
         if self.last_stamp is not None and msg.header.stamp == self.last_stamp:
             self.core.on_crank_repeat(time.monotonic())  # sent again: acted on already
+            self._take()
             self._progress()
             return
-        self._take_rails()
+        self._take()
         refused = self.core.crank_states_refused
         try:
             self._faults(self.core.take_events_due(stamp_to_s(msg.header.stamp), None if self.last_stamp is None
@@ -187,22 +196,23 @@ class EcuNode(Node):
                 raise ParameterError(f'rail_ids[{i}]', r, 'a ROS name token (letters, digits, _)')
         return list(ids)
 
-    def _take_rails(self):
-        """The rail batches received since the last crank state, in their order, to the core."""
-        if self.rail_readers is not None:
-            for _, _, raw in self.rail_readers.take():
-                m = self._read_rail(raw)
+    def _take(self, report: bool = False):
+        """The valve events (EcuCore.hold_event) and rail batches (EcuCore.on_rail) received since
+        the last take, in the order they came; report: an EcuProgress if an event was taken."""
+        taken = 0
+        for _, rail_id, raw in self.takes.take():
+            m = self._read[rail_id](raw)
+            if rail_id is not None:
                 self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
-
-    def _on_event(self, e: ValveEvent):
-        if self.core.hold_event(e):  # (refused at the boundary: not held, not counted)
-            self.events_in[e.valve_id] += 1
-        self._progress()
+            elif self.core.hold_event(m):  # (refused at the boundary: not held, not counted)
+                self.events_in[m.valve_id] += 1
+                taken += 1
+        if report and taken:
+            self._progress()
 
     def destroy_node(self):
         self._destroyed = True  # (a message the executor had queued may still reach a callback)
-        if self.rail_readers is not None:
-            self.rail_readers.destroy()
+        self.takes.destroy()
         return super().destroy_node()
 
     def _progress(self):
