@@ -1,7 +1,7 @@
 """The real-time CPU budget of the default engine, process by process, against the budget of
 docs/performance.md.
 
-Run: .venv/bin/python benchmarks/bench_budget.py [--seconds 60] [--rpm 3000 7000] [--gas none wiebe]
+Run: .venv/bin/python benchmarks/bench_budget.py [--seconds 60] [--rpm 3000 7000] [--gas none wiebe] [--runs 5]
 
 For each engine speed and gas-load setting it runs the default real-time bench as a user would
 (`hvts bench --mode realtime`: 16 valves on one rail, every node its own process, recorded)
@@ -10,8 +10,9 @@ from the bench's summary.json) and the run's verdict. The kernel's own cost is m
 in this process, by benchmarks/bench_engine_kernel.py's engine case (16 valves on one rail with
 the gas loads, CPU seconds per simulated second, best of --kernel-repeats). Prints one table per
 run: each row's measured value, its budget and PASS/FAIL, the bench's verdict and the host's
-CPU (llvmlite's name for it: figures differ between hosts). Exits 1 if any row or any run's
-verdict fails. Run it on an otherwise idle machine: CPU shares move with everything else.
+CPU (llvmlite's name for it: figures differ between hosts). With --runs N each setting runs N
+times in a row, and a last table gives each row's median and worst over them. Exits 1 if any
+row of any run or any run's verdict fails. Run it on an otherwise idle machine: CPU shares move with everything else.
 """
 from __future__ import annotations
 
@@ -78,12 +79,50 @@ def rows_of(summary: dict, kernel: float) -> list[tuple[str, float | None]]:
             ('all processes', summary.get('cpu_cores_total'))]
 
 
+def run_setting(rpm: float, gas: str, kernel: float, args, base: Path, host: str) -> bool:
+    """args.runs runs of one setting, each table printed, and the median and worst of each row over
+    them when there are several; True if every row of every run and every verdict passed."""
+    seen: dict = {}  # row -> its values over the runs
+    verdicts, ok_all = [], True
+    for run in range(args.runs):
+        s = run_bench(rpm, gas, args.seconds, base / f'{rpm:.0f}_{gas}_{run + 1}', args.domain_id)
+        verdicts.append(s.get('verdict'))
+        print(f'\n{rpm:.0f} rpm, gas load {gas}, {args.seconds:.0f} s recorded, run {run + 1} of {args.runs}: '
+              f'verdict {s.get("verdict")} (exit {s["exit_code"]}); missed deadlines {s.get("missed_deadlines")}, '
+              f'crank overruns {s.get("crank_overruns")}, actuations {s.get("actuations")} of '
+              f'{s.get("actuations_expected")}, worst timing error {s.get("worst_timing_error_deg")} deg; '
+              f'host_cpu {s.get("host_cpu", host)}')
+        if s.get('verdict') != 'PASS':
+            ok_all = False
+            print('  verdict reasons: ' + '; '.join(s.get('verdict_reasons') or []))
+        print(f'  {"row":38s} {"measured":>9s} {"budget":>7s}  result')
+        for row, value in rows_of(s, kernel):
+            b = budget_for(row, rpm)
+            ok = value is not None and value <= b
+            ok_all &= ok
+            seen.setdefault(row, []).append(value)
+            shown = 'n/a' if value is None else f'{value:.3f}'
+            print(f'  {row:38s} {shown:>9s} {b:7.2f}  {"PASS" if ok else "FAIL"}', flush=True)
+    if args.runs > 1:
+        print(f'\n{rpm:.0f} rpm, gas load {gas}: {args.runs} runs, verdicts {" ".join(map(str, verdicts))}')
+        print(f'  {"row":38s} {"median":>9s} {"worst":>9s} {"budget":>7s}  result')
+        for row, values in seen.items():
+            b = budget_for(row, rpm)
+            known = sorted(v for v in values if v is not None)
+            ok = len(known) == len(values) and known[-1] <= b
+            med = f'{known[len(known) // 2]:.3f}' if known else 'n/a'
+            worst = f'{known[-1]:.3f}' if known else 'n/a'
+            print(f'  {row:38s} {med:>9s} {worst:>9s} {b:7.2f}  {"PASS" if ok else "FAIL"}', flush=True)
+    return ok_all
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=' '.join(__doc__.split('\n\n')[0].split()))
     ap.add_argument('--seconds', type=float, default=60.0, help='engine time of each run [s] (default: 60)')
     ap.add_argument('--rpm', type=float, nargs='+', default=[3000.0, 7000.0], help='engine speeds (default: 3000 7000)')
     ap.add_argument('--gas', nargs='+', default=['none', 'wiebe'], choices=['none', 'wiebe', 'motored'],
                     help='gas-load settings (default: none wiebe)')
+    ap.add_argument('--runs', type=int, default=1, help='consecutive runs of each setting (default: 1)')
     ap.add_argument('--kernel-repeats', type=int, default=3, help='kernel measurement repeats, best kept (default: 3)')
     ap.add_argument('--domain-id', type=int, default=91, help='ROS domain of the runs (default: 91)')
     ap.add_argument('--out', default=None, help='folder for the runs (default: a temporary folder)')
@@ -96,21 +135,7 @@ def main() -> int:
     for rpm in args.rpm:
         kernel = kernel_cost(rpm, args.kernel_repeats)
         for gas in args.gas:
-            s = run_bench(rpm, gas, args.seconds, base / f'{rpm:.0f}_{gas}', args.domain_id)
-            print(f'\n{rpm:.0f} rpm, gas load {gas}, {args.seconds:.0f} s recorded: verdict {s.get("verdict")} '
-                  f'(exit {s["exit_code"]}); missed deadlines {s.get("missed_deadlines")}, crank overruns '
-                  f'{s.get("crank_overruns")}, actuations {s.get("actuations")} of {s.get("actuations_expected")}, '
-                  f'worst timing error {s.get("worst_timing_error_deg")} deg; host_cpu {s.get("host_cpu", host)}')
-            if s.get('verdict') != 'PASS':
-                failed = True
-                print('  verdict reasons: ' + '; '.join(s.get('verdict_reasons') or []))
-            print(f'  {"row":38s} {"measured":>9s} {"budget":>7s}  result')
-            for row, value in rows_of(s, kernel):
-                b = budget_for(row, rpm)
-                ok = value is not None and value <= b
-                failed |= not ok
-                shown = 'n/a' if value is None else f'{value:.3f}'
-                print(f'  {row:38s} {shown:>9s} {b:7.2f}  {"PASS" if ok else "FAIL"}', flush=True)
+            failed |= not run_setting(rpm, gas, kernel, args, base, host)
     print('\nbudget: ' + ('FAIL' if failed else 'PASS'))
     return 1 if failed else 0
 
