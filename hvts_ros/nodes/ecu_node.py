@@ -6,8 +6,8 @@ In: crank_state, valve_events, <rail_id>/state for each of rail_ids (RailState: 
 pressure for the feed-forward; read-only, default ['rail'], the bench's engine rail; [] none;
 named, not discovered, so that the ECU hears a rail from its first sample), plant_status (a
 wake-up only: the events and rail batches are taken, from readers no executor spins, at each
-crank state and each plant status; the latter follows the events its process published), the
-parameters
+crank state, each plant status (which follows the events its process published) and each
+watchdog call), the parameters
 of each valve's plant node
 (<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
@@ -228,6 +228,7 @@ class EcuNode(Node):
         self.progress_pub.publish(m)
 
     def _watchdog(self):
+        self._take(report=True)  # (what came after the last crank state: the clock may have stopped)
         self._emit(self.core.watchdog(time.monotonic()))
 
     def _diagnostics(self):
