@@ -226,6 +226,7 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
         msgs = [[SolenoidCommand(valve_id=vid, command=cmd, execution_time=et, sequence=seq, ecu_epoch=epoch)]
                 for vid, cmd, et, seq, epoch in bad]
         msgs[-3:] = [msgs[-3] + msgs[-2] + msgs[-1]]  # (several to one message as well)
+        msgs.insert(0, [])  # and none: an empty array changes nothing
         for commands in msgs:
             pub.publish(SolenoidCommandArray(commands=commands))
         expected = {'nonfinite_time': 3, 'unknown_valve': 2, 'unknown_command': 1, 'out_of_order': 1,
