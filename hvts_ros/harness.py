@@ -288,9 +288,9 @@ class EngineGraph:
             raise ParameterError('ecu', ecu, "'hvts', None, a callable(context) -> Node or a command "
                                  'line (list of str)')
         self.ecu, self.ecu_proc = None, None
-        # subscribers of crank_state: every plant node (a plant_container subscribes once for
-        # its plants), the ECU, the observer, the recorder
-        plant_subs = (len(self.ids) if not processes or plants_per_process == 1
+        # subscribers of crank_state: every plant node (a plant_container, and the plants in this
+        # process, subscribe once for their plants), the ECU, the observer, the recorder
+        plant_subs = (1 if not processes else len(self.ids) if plants_per_process == 1
                       else -(-len(self.ids) // plants_per_process))
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
                    'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
@@ -362,11 +362,16 @@ class EngineGraph:
                 rail = self._in_process_rail(params_file)
                 status = ProcessStatus(len(self.ids))  # the plants of this process: one PlantStatus a tick
                 self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=plant_namespace(vid, ns),
-                                         cli_args=cli, status=status,
+                                         cli_args=cli, status=status, fanout=True,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)),
                                          bank_for=lambda dt: pool if rail is None else rail.bank_for(dt))
                                for vid in self.ids]
-                for n in self.plants:
+                # composed as in a plant_container: one crank subscription, one per cylinder's commands
+                from rclpy.node import Node
+                from .nodes.plant_container import fan_out
+                self.plant_host = Node('plant_container', context=self.ctx, namespace=ns, start_parameter_services=False)
+                fan_out(self.plant_host, self.plants, status)
+                for n in (*self.plants, self.plant_host):
                     self._add(n)
                 if ecu == 'hvts':
                     self.ecu = EcuNode(context=self.ctx, namespace=ns, cli_args=cli,

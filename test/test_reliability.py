@@ -214,7 +214,7 @@ def test_bad_commands_are_rejected_counted_and_reported(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
         pub = g.observer.create_publisher(SolenoidCommandArray, '/cyl1/solenoid_commands', RELIABLE)
-        g.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=30)  # the plants' (their history readers take no VOLATILE writer)
+        g.wait_for(lambda: pub.get_subscription_count() >= 1, timeout=30)  # the plants' (no history reader in process)
         t = g.sim_time()
         O = SolenoidCommand.OPEN
         ep = g.ecu.core.epoch
@@ -470,7 +470,7 @@ def test_a_stray_crank_behind_the_running_clock_takes_no_actuation(domain_id, ro
         with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
             g.run_cycles(2, timeout=120)
             pub = stray_node.create_publisher(CrankState, '/crank_state', RELIABLE)
-            g.wait_for(lambda: pub.get_subscription_count() >= 4, timeout=30)  # 2 plants, ECU, observer
+            g.wait_for(lambda: pub.get_subscription_count() >= 3, timeout=30)  # the plants (one), ECU, observer
             c0 = g.cycles() + 1  # the first cycle begun after the first stray state
             sent = 0
             while g.cycles() < c0 + 4:

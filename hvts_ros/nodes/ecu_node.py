@@ -199,6 +199,8 @@ class EcuNode(Node):
     def _take(self, report: bool = False):
         """The valve events (EcuCore.hold_event) and rail batches (EcuCore.on_rail) received since
         the last take, in the order they came; report: an EcuProgress if an event was taken."""
+        if self._destroyed:  # (a wake-up the executor had queued: the readers are gone)
+            return
         taken = 0
         for _, rail_id, raw in self.takes.take():
             m = self._read[rail_id](raw)

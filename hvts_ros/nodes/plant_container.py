@@ -70,6 +70,24 @@ def commands_to(plants: list, status: ProcessStatus):
     return on_commands
 
 
+def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:
+    """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
+    process's own node in the engine namespace: crank_state once, each plant taking the state in
+    turn, and each cylinder's command topic once, its commands to their plants (commands_to)."""
+    read_crank = RawReader(CrankState)  # (a raw take: rclpy's typed one costs about 20 us more)
+
+    def on_crank(raw):
+        msg = read_crank(raw)
+        for p in plants:
+            p.on_crank(msg)
+    boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE, raw=True)
+    by_topic: dict = {}
+    for p in plants:
+        by_topic.setdefault(command_topic(p.valve_id), []).append(p)
+    for topic, group in by_topic.items():
+        boot.create_subscription(SolenoidCommandArray, topic, commands_to(group, status), COMMAND_QOS)
+
+
 def plant_container():
     """The container node and one PlantNode per entry of its valve_ids parameter."""
     boot = Node('plant_container')
@@ -106,18 +124,7 @@ def plant_container():
             rail.on_step = pub.publish
             boot.finish = lambda ack_timeout=1.0: pub.publish(flush=True)  # the last, partial batch
 
-        read_crank = RawReader(CrankState)  # (a raw take: rclpy's typed one costs about 20 us more)
-
-        def on_crank(raw):  # one subscription for the process: each plant takes the state in turn
-            msg = read_crank(raw)
-            for p in plants:
-                p.on_crank(msg)
-        boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE, raw=True)
-        by_topic: dict = {}
-        for p in plants:
-            by_topic.setdefault(command_topic(p.valve_id), []).append(p)
-        for topic, group in by_topic.items():  # each cylinder's command topic, its commands to their plants
-            boot.create_subscription(SolenoidCommandArray, topic, commands_to(group, status), COMMAND_QOS)
+        fan_out(boot, plants, status)
     except BaseException:
         for n in nodes:
             n.destroy_node()
