@@ -13,7 +13,9 @@ core_engine):
     print(eng.events, eng.timing_errors(from_cycle=2))
 
 In-process, every node shares one rclpy Context (its own, with its own domain id)
-and one executor (rclpy's EventsExecutor, see nodes.common.make_executor). With processes=True, crank, ECU and every plant
+and one executor (rclpy's EventsExecutor, see nodes.common.make_executor), and the plants are
+composed as a plant_container's (plant_container.fan_out: one crank_state subscription and one
+per cylinder's command topic for all of them). With processes=True, crank, ECU and every plant
 are started as `python -m hvts_ros.nodes.<node> --ros-args ...` (what `ros2 run`
 would start) and this process only observes; plants_per_process = n > 1 starts the
 plants n to a plant_container process instead (composition: one node per valve, one

@@ -1,5 +1,6 @@
 # Progress report of the project's ECU for the lockstep crank (crank_node), on ecu_progress:
-# sent when the ECU has acted on a crank state, and again after each valve event it takes in.
+# sent when the ECU has acted on a crank state, and again whenever it takes valve events in (at a
+# plant status, which follows the events its process published).
 # The crank advances only once every plant has heard every command sent to it
 # (PlantStatus ecu_epoch, last_sequence) and the ECU has every event the plants published
 # (PlantStatus events_published), so that a lockstep run is deterministic by construction.
