@@ -18,7 +18,7 @@ def _rail_topics(ecu):
 
 
 def test_ecu_node_follows_the_rails_named(ros_context, spin_nodes):
-    """The samples of a rail named reach the core at the next crank state."""
+    """The samples of a rail named reach the core (at the next crank state or watchdog call)."""
     import rclpy
     from hvts_msgs.msg import CrankState, RailState
 
@@ -32,8 +32,6 @@ def test_ecu_node_follows_the_rails_named(ros_context, spin_nodes):
     spin(30.0, until=lambda: pub.get_subscription_count() >= 1 and crank.get_subscription_count() >= 1, period=0.01)
     pub.publish(RailState(rail_id='bank_a', valve_ids=['cyl1_intake1', 'cyl1_exhaust1', 'cyl2_intake1'],
                           time=[1e-4, 2e-4], rail_pressure=[14.6e6, 14.5e6]))
-    spin(0.5)
-    assert 'bank_a' not in ecu.core.rails  # (held in its reader until a crank state)
     state = CrankState(crank_signal=True)
     state.header.stamp.nanosec = 5_000_000
     crank.publish(state)

@@ -237,24 +237,29 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
 def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
     """The lockstep handshake takes one PlantStatus per plant process and tick, an entry per
     valve (it took one message per plant: 16 a tick for the default engine); a report after a
-    command heard is one entry of its own."""
+    command array heard is one more message, with the entries of the valves it commanded."""
     from collections import defaultdict
 
-    from hvts_msgs.msg import PlantStatus
+    from hvts_msgs.msg import PlantStatus, SolenoidCommandArray
 
     from hvts_ros.nodes.common import RELIABLE
     from hvts_ros.wire import stamp_to_s, status_entries
     per_stamp = defaultdict(list)
+    arrays = []  # the valves each command array commanded
     with EngineGraph(cylinders=1, valves_per_cylinder=4, domain_id=domain_id, processes=processes,
                      plants_per_process=4) as g:
         g.observer.create_subscription(
             PlantStatus, '/plant_status',
             lambda m: per_stamp[stamp_to_s(m.header.stamp)].append(sorted(e.valve_id for e in status_entries(m))),
             RELIABLE)
+        g.observer.create_subscription(SolenoidCommandArray, '/cyl1/solenoid_commands',
+                                       lambda m: arrays.append(sorted({c.valve_id for c in m.commands})), RELIABLE)
         g.run_cycles(3, timeout=120)
     ticks = [t for t in sorted(per_stamp) if t > 0.02][:-2]  # (the first and last ticks may be cut)
-    assert len(ticks) >= 15  # 3 cycles of 40 ms in 5 ms ticks
-    for t in ticks:
-        whole = [ids for ids in per_stamp[t] if len(ids) == 4]
-        assert len(whole) == 1 and whole[0] == sorted(g.ids), (t, per_stamp[t])
-        assert all(len(ids) == 1 for ids in per_stamp[t] if len(ids) != 4), (t, per_stamp[t])
+    assert len(ticks) >= 15 and arrays  # 3 cycles of 40 ms in 5 ms ticks
+    reports = [ids for t in ticks for ids in per_stamp[t]]
+    for t in ticks:  # each tick's report of the whole process
+        assert sorted(g.ids) in per_stamp[t], (t, per_stamp[t])
+    # the others: one after each array heard, the valves it commanded
+    assert all(ids == sorted(g.ids) or ids in arrays for ids in reports), (reports, arrays)
+    assert len(reports) <= len(ticks) + len(arrays), (len(reports), len(ticks), len(arrays))

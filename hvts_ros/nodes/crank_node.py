@@ -67,6 +67,7 @@ class CrankNode(Node):
         may then raise in priority in real time (_raise_priority); never a process it shares."""
         super().__init__('crank_node', **kwargs)
         self.own_process = own_process
+        self._destroyed = False
         self._fifo = False  # the crank's threads in SCHED_FIFO (_raise_priority)
         self._busy_last = (time.monotonic(), time.process_time())
         if self.get_parameter('use_sim_time').value:
@@ -177,8 +178,12 @@ class CrankNode(Node):
     def _reported(self):
         """Lockstep: the next tick goes out as soon as the last report it waits for is in (the
         timer only polls, CrankCore.timer_period)."""
-        if self.core.mode == 'lockstep':
+        if self.core.mode == 'lockstep' and not self._destroyed:  # (a report queued before destruction)
             self._on_timer()
+
+    def destroy_node(self):
+        self._destroyed = True
+        return super().destroy_node()
 
     def _on_timer(self):
         out = self.core.on_timer(time.monotonic(), lambda: self.count_subscribers(self.crank_topic))
