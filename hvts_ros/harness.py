@@ -146,7 +146,7 @@ from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STA
                      rail_state_topic, state_topic)
 from .wire import status_entries
 from .model.params import ParameterError
-from .nodes.common import RELIABLE, TakenReaders, make_executor, steady_clock
+from .nodes.common import RELIABLE, RawInput, TakenReaders, make_executor, steady_clock
 from .procs import die_with_parent
 from .procs import stop as stop_procs
 
@@ -496,33 +496,40 @@ class EngineGraph:
         # raw takes, read by cdr.RawReader (the fields by their names, header.stamp too):
         # rclpy's typed take costs about 20 us more a message, the observer's CPU that the
         # plants need in real time
-        read_event, read_status, read_crank, read_rail = (RawReader(t) for t in (ValveEvent, PlantStatus,
-                                                                                 CrankState, RailState))
+        # (a malformed message is refused, counted and logged: RawInput)
+        read_event, read_status, read_crank, read_rail = (RawInput(n, RawReader(t), t.__name__) for t in (
+            ValveEvent, PlantStatus, CrankState, RailState))
         # the events, crank states and rail batches taken in the order they came
         # (nodes.common.TakenReaders) whenever obs is read and every OBSERVER_TAKE_PERIOD, not one
         # wake-up each (some 800 a second); a plant status (10 a second a process in real time) is
         # a callback, which takes them first (its lag counts from the newest crank state), so that
         # a wait_for sees each status
         self._taken = taken = TakenReaders(n, 'hvts_harness')
-        taken.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE, lambda raw: self._on_event(read_event(raw)))
+        taken.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE,
+                  lambda raw: (m := read_event(raw)) is not None and self._on_event(m))
 
         def on_status(raw):
             self._take_observed()
-            self._on_status(read_status(raw))
+            m = read_status(raw)
+            if m is not None:
+                self._on_status(m)
         n.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, on_status, RELIABLE, raw=True)
-        taken.add(CrankState, CRANK_STATE_TOPIC, RELIABLE, lambda raw: setattr(self._obs, 'crank', read_crank(raw)))
+        taken.add(CrankState, CRANK_STATE_TOPIC, RELIABLE,
+                  lambda raw: (m := read_crank(raw)) is not None and setattr(self._obs, 'crank', m))
         n.create_timer(OBSERVER_TAKE_PERIOD, self._take_observed, clock=steady_clock())
         from diagnostic_msgs.msg import DiagnosticArray
         n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
         # the samples are counted from the serialized batches, unless kept (keep_samples): a
         # deserialized batch costs the observer's CPU that the plants need in real time; none
         # with count_samples False (the plants' own counts are in their statuses)
+        self._peek_state = RawInput(n, peek_valve_state, 'ValveState')
         self.state_subs = [n.create_subscription(ValveState, state_topic(vid, self.namespace),
                                                  self._on_state if self.keep_samples else self._on_raw_state,
                                                  RELIABLE, raw=not self.keep_samples)
                            for vid in (self.ids if self.count_samples else ())]
         for rail_id in self.rails:
-            taken.add(RailState, rail_state_topic(rail_id), RELIABLE, lambda raw: self._on_rail(read_rail(raw)))
+            taken.add(RailState, rail_state_topic(rail_id), RELIABLE,
+                      lambda raw: (m := read_rail(raw)) is not None and self._on_rail(m))
         self._add(n)
 
     @property
@@ -660,8 +667,9 @@ class EngineGraph:
                     self._obs.max_lag[m.valve_id] = (lag, now)
 
     def _on_raw_state(self, raw: bytes):
-        vid, _, n = peek_valve_state(raw)
-        self._count_batch(vid, n)
+        head = self._peek_state(raw)
+        if head is not None:
+            self._count_batch(head[0], head[2])
 
     def _count_batch(self, vid: str, n: int):
         self._obs.batches[vid] = self._obs.batches.get(vid, 0) + 1

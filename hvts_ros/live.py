@@ -53,8 +53,11 @@ def message_definition(msgtype: str) -> str:
     return store.generate_msgdef(msgtype, ros_version=2)[0]
 
 
-def _stamp_ns(raw: bytes) -> int:
-    """header.stamp [ns] of a CDR message that begins with a std_msgs/Header."""
+def _stamp_ns(raw: bytes) -> int | None:
+    """header.stamp [ns] of a CDR message that begins with a std_msgs/Header (None for bytes too
+    short to hold one: the viewer then logs it at its arrival)."""
+    if len(raw) < 12:
+        return None
     sec, nanosec = struct.unpack_from('<iI' if raw[1] & 1 else '>iI', raw, 4)
     return sec * 1_000_000_000 + nanosec
 

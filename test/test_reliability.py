@@ -210,6 +210,31 @@ def test_bad_runtime_parameters_are_rejected_and_change_nothing(domain_id):
 
 
 @pytest.mark.graph
+def test_bytes_that_are_no_message_on_every_topic_the_nodes_read_are_refused_and_the_engine_runs_on(domain_id):
+    """Raw bytes that are not the CDR of the topic's type (empty, a bare encapsulation header, a
+    header and junk), published on every topic the crank, the ECU, the plants and the observer
+    read: each reader refuses them (a raw reader counts and logs them, rclpy's typed take drops
+    them), no callback raises, and every valve actuates in the cycles after."""
+    from hvts_msgs.msg import CrankState, EcuProgress, PlantStatus, RailState, ValveEvent
+    junk = (b'', b'\x00\x01', b'\x00\x01\x00\x00' + b'\xff' * 7, b'\x00\x01\x00\x00' + bytes(range(256)) * 3)
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, rail='process', domain_id=domain_id) as g:
+        g.run_cycles(2, timeout=120)
+        topics = [(CrankState, '/crank_state'), (SolenoidCommandArray, '/cyl1/solenoid_commands'),
+                  (ValveEvent, '/valve_events'), (RailState, f'/{next(iter(g.rails))}/state'), (PlantStatus, '/plant_status'),
+                  (EcuProgress, '/ecu_progress')]
+        pubs = [g.observer.create_publisher(cls, topic, RELIABLE) for cls, topic in topics]
+        g.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs), timeout=30)
+        for p in pubs:
+            for b in junk:
+                p.publish(b)
+        c0 = g.cycles()
+        g.run_cycles(4, timeout=120)
+        later = [e for e in g.obs.events if e.cycle == c0 + 2]  # (a whole cycle after the junk)
+    assert sorted(e.valve_id for e in later) == sorted(g.ids) and all(e.peak_lift > 7.5e-3 for e in later)
+    assert all(abs(e.opening_angle - e.target_opening_angle) < 0.0175 for e in later)  # 1 deg CA
+
+
+@pytest.mark.graph
 def test_bad_commands_are_rejected_counted_and_reported(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import array
 import heapq
 import math
+import struct
 import sys
 import time
 from operator import itemgetter
@@ -180,6 +181,36 @@ class NodeParameters:
         k = self.keys.get(ev.node)
         if k is not None and k in self.asked:
             self._got(k, [(p.name, p.value) for p in (*ev.new_parameters, *ev.changed_parameters)])
+
+
+class RawInput:
+    """The messages of one raw subscription or TakenReaders reader of a node, read by parse (a
+    cdr.RawReader, cdr.peek_valve_state, ...) into what its callback takes. A message that parse
+    refuses (ValueError or struct.error: not the CDR of its type, or cut short; a stray's or a
+    broken peer's) is refused here: counted in `refused`, logged at WARN (the topic, the count and
+    the reason) at most once a second, and None returned for it, instead of an exception that
+    would end the node's process. It changes nothing else.
+
+        read_crank = RawInput(node, RawReader(CrankState), 'crank_state')
+        m = read_crank(raw)          # None: refused
+    """
+
+    def __init__(self, node, parse, topic: str):
+        self.node, self.parse, self.topic = node, parse, topic
+        self.refused = 0
+        self._warned = -math.inf
+
+    def __call__(self, raw):
+        try:
+            return self.parse(raw)
+        except (ValueError, struct.error, IndexError, UnicodeDecodeError) as exc:
+            self.refused += 1
+            now = time.monotonic()
+            if now - self._warned >= 1.0:
+                self._warned = now
+                self.node.get_logger().warning(f'{self.topic}: {self.refused} malformed message(s) refused so far '
+                                               f'(not its type\'s CDR): {exc}')
+            return None
 
 
 class LogThrottle:

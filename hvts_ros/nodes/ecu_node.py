@@ -43,7 +43,7 @@ from ..model.params import ParameterError, ValveParams
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
-from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, TakenReaders, declare_all, declare_gas_load,
+from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, RawInput, TakenReaders, declare_all, declare_gas_load,
                      declare_param, result, s_to_stamp, stamp_to_s, steady_clock)
 from ..cdr import RawArrayWriter, RawReader
 from ..wire import s_to_sec_nanosec
@@ -79,10 +79,14 @@ class EcuNode(Node):
         self._destroyed = False
         self.events_in = dict.fromkeys(self.core.valves, 0)  # events taken in per valve
         self.last_stamp = None          # stamp of the last crank state acted on
-        # raw takes, read by cdr.RawReader: rclpy's typed take costs about 20 us more a message
-        read_crank, read_event, read_rail = RawReader(CrankState), RawReader(ValveEvent), RawReader(RailState)
-        self.create_subscription(CrankState, CRANK_STATE_TOPIC, lambda raw: self._on_crank(read_crank(raw)),
-                                 RELIABLE, raw=True)
+        # raw takes, read by cdr.RawReader (rclpy's typed take costs about 20 us more a message); a
+        # malformed one is refused, counted and logged (RawInput)
+        read_crank = RawInput(self, RawReader(CrankState), CRANK_STATE_TOPIC)
+        read_event = RawInput(self, RawReader(ValveEvent), VALVE_EVENTS_TOPIC)
+        read_rail = RawInput(self, RawReader(RailState), 'rail state')
+        self.create_subscription(CrankState, CRANK_STATE_TOPIC,
+                                 lambda raw: (m := read_crank(raw)) is not None and self._on_crank(m), RELIABLE,
+                                 raw=True)
         # the valve events and the rail batches wait in readers no executor spins (a message wakes no
         # one) until a crank state or a plant status comes (_take): the core holds an event until
         # the crank state that may use it and schedules with the rail samples up to two ticks before
@@ -204,6 +208,8 @@ class EcuNode(Node):
         taken = 0
         for _, rail_id, raw in self.takes.take():
             m = self._read[rail_id](raw)
+            if m is None:
+                continue  # (refused: RawInput)
             if rail_id is not None:
                 self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
             elif self.core.hold_event(m):  # (refused at the boundary: not held, not counted)

@@ -29,7 +29,7 @@ from ..joint_states import VALVE_STATE_LAYOUT, JointStateCore, valve_state_sampl
 from ..model.params import ParameterError
 from ..schema import CRANK_STATE_TOPIC, JOINT_STATES_TOPIC, state_topic
 from ..parameters import node_spec
-from .common import RELIABLE, LogThrottle, declare_all, s_to_stamp, stamp_to_s
+from .common import RELIABLE, LogThrottle, RawInput, declare_all, s_to_stamp, stamp_to_s
 
 if tuple(ValveState.get_fields_and_field_types())[:len(VALVE_STATE_LAYOUT)] != VALVE_STATE_LAYOUT:
     raise ImportError(f'joint_state_node reads ValveState fields {VALVE_STATE_LAYOUT} from the wire in this '
@@ -51,9 +51,9 @@ class JointStateNode(Node):
         self.pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, RELIABLE)
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, self._on_crank, RELIABLE)
         ns = self.get_namespace()
-        for vid in self.core.valve_ids:
-            self.create_subscription(ValveState, state_topic(vid, ns),  # raw: 3 of its 8 arrays are read
-                                     lambda raw, vid=vid: self._on_state(vid, raw), RELIABLE, raw=True)
+        for vid in self.core.valve_ids:  # raw: 3 of its 8 arrays are read (a malformed batch refused: RawInput)
+            read = RawInput(self, valve_state_samples, state_topic(vid, ns))
+            self.create_subscription(ValveState, state_topic(vid, ns), self._on_state(vid, read), RELIABLE, raw=True)
         self.n_published = 0
         self.msg = JointState(name=list(self.core.name))  # one message, its names set once
         self.get_logger().info(f'joint states of the crank and {len(self.core.valve_ids)} valves on '
@@ -63,8 +63,13 @@ class JointStateNode(Node):
     def _on_crank(self, m: CrankState):
         self._publish(self.core.on_crank(stamp_to_s(m.header.stamp), m.angle, m.speed))
 
-    def _on_state(self, vid: str, raw: bytes):
-        self._publish(self.core.on_valve_state(vid, *valve_state_samples(raw)))
+    def _on_state(self, vid: str, read: RawInput):
+        """The callback of vid's raw state batches."""
+        def on_state(raw):
+            samples = read(raw)
+            if samples is not None:
+                self._publish(self.core.on_valve_state(vid, *samples))
+        return on_state
 
     def _publish(self, records):
         for r in records:

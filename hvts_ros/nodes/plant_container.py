@@ -43,7 +43,7 @@ from ..model.valve import BankPool
 from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, command_topic, plant_namespace
 from ..cdr import RawReader
 from ..parameters import node_spec
-from .common import RELIABLE, ProcessStatus, declare_param
+from .common import RELIABLE, ProcessStatus, RawInput, declare_param
 from .plant_node import COMMAND_QOS, PlantNode
 from .rail import declare_rail, RailPublisher
 
@@ -74,10 +74,13 @@ def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:
     """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
     process's own node in the engine namespace: crank_state once, each plant taking the state in
     turn, and each cylinder's command topic once, its commands to their plants (commands_to)."""
-    read_crank = RawReader(CrankState)  # (a raw take: rclpy's typed one costs about 20 us more)
+    # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
+    read_crank = RawInput(boot, RawReader(CrankState), CRANK_STATE_TOPIC)
 
     def on_crank(raw):
         msg = read_crank(raw)
+        if msg is None:
+            return
         for p in plants:
             p.on_crank(msg)
     boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE, raw=True)

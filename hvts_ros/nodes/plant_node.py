@@ -45,7 +45,7 @@ from ..plant import REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
                       VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
-from .common import (RELIABLE, LogThrottle, ProcessStatus, declare_all, declare_gas_load, declare_param, doubles, result,
+from .common import (RELIABLE, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, doubles, result,
                      s_to_stamp, stamp_to_s, steady_clock)
 from ..cdr import RawReader
 
@@ -111,9 +111,11 @@ class PlantNode(Node):
         if not fanout:
             self.create_subscription(SolenoidCommandArray, self._command_topic, self.on_commands, COMMAND_QOS)
         if not fanout:
-            read_crank = RawReader(CrankState)  # (a raw take: rclpy's typed one costs about 20 us more)
+            # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
+            read_crank = RawInput(self, RawReader(CrankState), engine_topic(ns, CRANK_STATE_TOPIC))
             self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC),
-                                     lambda raw: self.on_crank(read_crank(raw)), RELIABLE, raw=True)
+                                     lambda raw: (m := read_crank(raw)) is not None and self.on_crank(m), RELIABLE,
+                                     raw=True)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         self.create_timer(1.0, self.diagnostics, clock=steady_clock())
