@@ -60,7 +60,8 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
                     m.header.stamp = s_to_stamp(t)
                     by_cylinder.setdefault(vid.partition('_')[0], []).append(m)
         for cyl, commands in by_cylinder.items():
-            on_commands[f'/{cyl}/solenoid_commands'](SolenoidCommandArray(header=commands[0].header, commands=commands))
+            on_commands[f'/{cyl}/solenoid_commands'](serialize_message(  # (raw, as the ECU sends them)
+                SolenoidCommandArray(header=commands[0].header, commands=commands)))
         m = CrankState(angle=wrap(w * t), speed=w, speed_setpoint=w, cycle=int(w * t / CYCLE))
         m.header.stamp = s_to_stamp(t)
         on_crank(serialize_message(m))  # (the container's crank subscription is raw)

@@ -1,7 +1,9 @@
 """Messages read from their CDR bytes without deserializing them (as a raw subscription delivers them):
 a ValveState's head and samples for the observers that count or plot them (joint_states, the harness, the
-recorder), and any message of primitives, strings and headers (RawReader: the ECU, the plants' crank
-subscription, the bench's observer)."""
+recorder), any message of primitives, strings and headers (RawReader: the ECU, the plants' crank
+subscription, the bench's observer) and a header with a sequence of such messages (RawArrayReader: the
+plants' command arrays); and written as those bytes for a raw publish (RawWriter, RawArrayWriter: the
+ECU's commands)."""
 from __future__ import annotations
 
 import array
@@ -136,6 +138,13 @@ class RawReader:
         return (0, min(struct.calcsize(codes[0]), a8), struct.Struct(fmt))
 
     def __call__(self, raw):
+        return self.read_at(raw, 4)[0]
+
+    def read_at(self, raw, pos: int):
+        """(the message, the offset just after it) for a message that begins at offset pos of raw,
+        a whole serialized message whose encapsulation header gives the byte order: the message as
+        an element of a sequence in another (RawArrayReader), each value aligned as it is in the
+        whole stream."""
         try:
             plan = self._plans.get(raw[1])
             if plan is None:
@@ -144,7 +153,7 @@ class RawReader:
                                      f'XCDR2): {bytes(raw[:2]).hex()}')
                 plan = self._plans[raw[1]] = self._plan(raw[1])
             u32 = _U32[raw[1] & 1]
-            pos, vals = 4, []
+            vals = []
             for kind, a, s in plan:
                 if kind == 0:
                     pos += -(pos - 4) % a
@@ -189,7 +198,59 @@ class RawReader:
             if isinstance(exc, ValueError) and str(exc).startswith(self.cls.__name__):
                 raise
             raise ValueError(f'{self.cls.__name__}: a serialized message cut short or malformed ({exc})') from None
-        return self.cls(*vals)
+        return self.cls(*vals), pos
+
+
+def _header_and_sequence(msg_type, what: str):
+    """(the sequence field's name, its element class) of a message of a std_msgs/Header and one
+    sequence of messages, else TypeError."""
+    import importlib
+    fields = tuple(msg_type.get_fields_and_field_types().items())
+    kinds = [v for _, v in fields]
+    if len(kinds) != 2 or kinds[0] != 'std_msgs/Header' or not kinds[1].startswith('sequence<') \
+            or '/' not in kinds[1]:
+        raise TypeError(f'{what}({msg_type.__name__}): not a header and one sequence of messages: {dict(fields)}')
+    pkg, name = kinds[1].removeprefix('sequence<').removesuffix('>').split('/')
+    return fields[1][0], getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+class RawArrayReader:
+    """A message of a std_msgs/Header and one sequence of messages that RawReader reads
+    (SolenoidCommandArray), read from the CDR bytes a raw subscription delivers into a plain
+    object with the fields `header` and the sequence's (a list of the elements' RawReader
+    objects), without rclpy's deserialization of every element.
+
+        read = RawArrayReader(SolenoidCommandArray)      # once
+        m = read(raw)                                    # m.header.stamp, m.commands[0].valve_id
+
+    A buffer of an encapsulation it does not know, cut short or malformed is refused (ValueError)."""
+
+    def __init__(self, msg_type):
+        name, element = _header_and_sequence(msg_type, 'RawArrayReader')
+        self.element = RawReader(element)
+        self.cls = make_dataclass(f'Raw{msg_type.__name__}', ['header', name], slots=True)
+
+    def __call__(self, raw):
+        what = self.cls.__name__
+        if len(raw) < 4 or raw[1] not in CDR_ENCAPSULATIONS:
+            raise ValueError(f'{what}: not a CDR encapsulation this reads (plain CDR or XCDR2): {bytes(raw[:2]).hex()}')
+        try:
+            sec, nsec, n = _HEAD[raw[1] & 1](raw, 4)
+            header = Header(Stamp(sec, nsec), bytes(raw[16:15 + n]).decode())
+            pos = 16 + n
+            pos += -(pos - 4) % 4
+            count = _U32[raw[1] & 1](raw, pos)[0]
+            pos += 4
+            if count > len(raw) - pos:  # (every element takes a byte at least)
+                raise ValueError(f'{count} elements in {len(raw) - pos} bytes')
+            items = []
+            read = self.element.read_at
+            for _ in range(count):
+                m, pos = read(raw, pos)
+                items.append(m)
+        except (struct.error, IndexError, ValueError) as exc:
+            raise ValueError(f'{what}: a serialized message cut short or malformed ({exc})') from None
+        return self.cls(header, items)
 
 
 _U32 = (struct.Struct('>I').unpack_from, struct.Struct('<I').unpack_from)  # by the encapsulation's low bit
@@ -291,15 +352,7 @@ class RawArrayWriter:
     Each element is given as RawWriter's values of the element type, in field order."""
 
     def __init__(self, msg_type):
-        import importlib
-        fields = tuple(msg_type.get_fields_and_field_types().items())
-        kinds = [v for _, v in fields]
-        if len(kinds) != 2 or kinds[0] != 'std_msgs/Header' or not kinds[1].startswith('sequence<') \
-                or '/' not in kinds[1]:
-            raise TypeError(f'RawArrayWriter({msg_type.__name__}): not a header and one sequence of messages: '
-                            f'{dict(fields)}')
-        pkg, name = kinds[1].removeprefix('sequence<').removesuffix('>').split('/')
-        self.element = RawWriter(getattr(importlib.import_module(f'{pkg}.msg'), name))
+        self.element = RawWriter(_header_and_sequence(msg_type, 'RawArrayWriter')[1])
 
     def __call__(self, header, elements) -> bytes:
         sec, nanosec, frame = header

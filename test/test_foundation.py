@@ -242,3 +242,46 @@ def test_raw_array_writer_writes_what_rclpy_reads_back():
         assert len(ours) == len(serialize_message(m)) and deserialize_message(ours, SolenoidCommandArray) == m, i
     with pytest.raises(TypeError):
         RawArrayWriter(CrankState)
+
+
+@pytest.mark.unit
+def test_raw_array_reader_reads_what_rclpy_serializes():
+    """cdr.RawArrayReader (the plants' raw take of a cylinder's commands) reads every field of every
+    command of a SolenoidCommandArray as rclpy serialized it, at every alignment its strings give
+    the elements; junk and a message cut anywhere are refused (ValueError)."""
+    import random
+    from hvts_msgs.msg import SolenoidCommand, SolenoidCommandArray
+    from rclpy.serialization import serialize_message
+    from hvts_ros.cdr import RawArrayReader
+    rnd = random.Random(7)
+    read = RawArrayReader(SolenoidCommandArray)
+    names = tuple(SolenoidCommand.get_fields_and_field_types())[1:]
+    for i in range(200):
+        cmds = []
+        for _ in range(rnd.randint(0, 4)):
+            c = SolenoidCommand(valve_id='v' * rnd.randint(0, 15), command=rnd.randint(0, 2),
+                                execution_time=rnd.uniform(-1e3, 1e3), sequence=rnd.randint(0, 2**64 - 1),
+                                ecu_epoch=rnd.randint(0, 2**64 - 1), cycle=rnd.randint(0, 2**64 - 1),
+                                target_angle=rnd.random(), target_lift=rnd.random(), supersedes=rnd.randint(0, 9))
+            c.header.stamp.sec, c.header.stamp.nanosec = rnd.randint(-2**31, 2**31 - 1), rnd.randint(0, 999999999)
+            c.header.frame_id = 'f' * rnd.randint(0, 5)
+            cmds.append(c)
+        m = SolenoidCommandArray(commands=cmds)
+        m.header.frame_id = 'g' * rnd.randint(0, 6)
+        m.header.stamp.sec, m.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 999999999)
+        raw = serialize_message(m)
+        got = read(raw)
+        assert (got.header.stamp.sec, got.header.stamp.nanosec, got.header.frame_id) == \
+            (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id), i
+        assert len(got.commands) == len(cmds), i
+        for g, c in zip(got.commands, cmds):
+            assert (g.header.stamp.sec, g.header.stamp.nanosec, g.header.frame_id) == \
+                (c.header.stamp.sec, c.header.stamp.nanosec, c.header.frame_id), i
+            assert all(getattr(g, k) == getattr(c, k) for k in names), i
+        if cmds:
+            for cut in range(4, len(raw) - 1, 7):
+                with pytest.raises(ValueError):
+                    read(raw[:cut])
+    for junk in (b'', b'\x00\x01', b'\x00\x01\x00\x00' + b'\xff' * 40):
+        with pytest.raises(ValueError):
+            read(junk)

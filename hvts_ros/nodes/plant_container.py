@@ -41,7 +41,7 @@ from hvts_msgs.msg import CrankState, SolenoidCommandArray
 from ..model.params import ParameterError
 from ..model.valve import BankPool
 from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, command_topic, plant_namespace
-from ..cdr import RawReader
+from ..cdr import RawArrayReader, RawReader
 from ..parameters import node_spec
 from .common import RELIABLE, ProcessStatus, RawInput, declare_param
 from .plant_node import COMMAND_QOS, PlantNode
@@ -87,8 +87,12 @@ def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:
     by_topic: dict = {}
     for p in plants:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
-    for topic, group in by_topic.items():
-        boot.create_subscription(SolenoidCommandArray, topic, commands_to(group, status), COMMAND_QOS)
+    for topic, group in by_topic.items():  # (raw, read by cdr.RawArrayReader: rclpy's typed take of each
+        # command costs more)
+        read, on_commands = RawInput(boot, RawArrayReader(SolenoidCommandArray), topic), commands_to(group, status)
+        boot.create_subscription(SolenoidCommandArray, topic,
+                                 lambda raw, read=read, on=on_commands: (m := read(raw)) is not None and on(m),
+                                 COMMAND_QOS, raw=True)
 
 
 def plant_container():

@@ -47,7 +47,7 @@ from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_
                       engine_topic, parent_namespace)
 from .common import (RELIABLE, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, doubles, result,
                      s_to_stamp, stamp_to_s, steady_clock)
-from ..cdr import RawReader
+from ..cdr import RawArrayReader, RawReader
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -109,7 +109,10 @@ class PlantNode(Node):
         self._wants_history = not fanout  # (its reader made once a writer that keeps a history is seen)
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
-            self.create_subscription(SolenoidCommandArray, self._command_topic, self.on_commands, COMMAND_QOS)
+            read = RawInput(self, RawArrayReader(SolenoidCommandArray), self._command_topic)  # (raw: as a container)
+            self.create_subscription(SolenoidCommandArray, self._command_topic,
+                                     lambda raw: (m := read(raw)) is not None and self.on_commands(m), COMMAND_QOS,
+                                     raw=True)
         if not fanout:
             # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
             read_crank = RawInput(self, RawReader(CrankState), engine_topic(ns, CRANK_STATE_TOPIC))
