@@ -506,7 +506,7 @@ class EngineGraph:
         # a wait_for sees each status
         self._taken = taken = TakenReaders(n, 'hvts_harness')
         taken.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE,
-                  lambda raw: (m := read_event(raw)) is not None and self._on_event(m))
+                  read_event.to(self._on_event))
 
         def on_status(raw):
             self._take_observed()
@@ -515,7 +515,7 @@ class EngineGraph:
                 self._on_status(m)
         n.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, on_status, RELIABLE, raw=True)
         taken.add(CrankState, CRANK_STATE_TOPIC, RELIABLE,
-                  lambda raw: (m := read_crank(raw)) is not None and setattr(self._obs, 'crank', m))
+                  read_crank.to(lambda m: setattr(self._obs, 'crank', m)))
         n.create_timer(OBSERVER_TAKE_PERIOD, self._take_observed, clock=steady_clock())
         from diagnostic_msgs.msg import DiagnosticArray
         n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
@@ -529,7 +529,7 @@ class EngineGraph:
                            for vid in (self.ids if self.count_samples else ())]
         for rail_id in self.rails:
             taken.add(RailState, rail_state_topic(rail_id), RELIABLE,
-                      lambda raw: (m := read_rail(raw)) is not None and self._on_rail(m))
+                      read_rail.to(self._on_rail))
         self._add(n)
 
     @property

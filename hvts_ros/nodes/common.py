@@ -193,6 +193,7 @@ class RawInput:
 
         read_crank = RawInput(node, RawReader(CrankState), 'crank_state')
         m = read_crank(raw)          # None: refused
+        node.create_subscription(CrankState, 'crank_state', read_crank.to(on_crank), qos, raw=True)
     """
 
     def __init__(self, node, parse, topic: str):
@@ -211,6 +212,14 @@ class RawInput:
                 self.node.get_logger().warning(f'{self.topic}: {self.refused} malformed message(s) refused so far '
                                                f'(not its type\'s CDR): {exc}')
             return None
+
+    def to(self, callback):
+        """A raw callback: callback(the message read) for each message, none for one refused."""
+        def take(raw):
+            m = self(raw)
+            if m is not None:
+                callback(m)
+        return take
 
 
 class LogThrottle:

@@ -84,9 +84,7 @@ class EcuNode(Node):
         read_crank = RawInput(self, RawReader(CrankState), CRANK_STATE_TOPIC)
         read_event = RawInput(self, RawReader(ValveEvent), VALVE_EVENTS_TOPIC)
         read_rail = RawInput(self, RawReader(RailState), 'rail state')
-        self.create_subscription(CrankState, CRANK_STATE_TOPIC,
-                                 lambda raw: (m := read_crank(raw)) is not None and self._on_crank(m), RELIABLE,
-                                 raw=True)
+        self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._on_crank), RELIABLE, raw=True)
         # the valve events and the rail batches wait in readers no executor spins (a message wakes no
         # one) until a crank state or a plant status comes (_take): the core holds an event until
         # the crank state that may use it and schedules with the rail samples up to two ticks before

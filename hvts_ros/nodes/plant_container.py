@@ -77,22 +77,17 @@ def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:
     # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
     read_crank = RawInput(boot, RawReader(CrankState), CRANK_STATE_TOPIC)
 
-    def on_crank(raw):
-        msg = read_crank(raw)
-        if msg is None:
-            return
+    def on_crank(msg):
         for p in plants:
             p.on_crank(msg)
-    boot.create_subscription(CrankState, CRANK_STATE_TOPIC, on_crank, RELIABLE, raw=True)
+    boot.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(on_crank), RELIABLE, raw=True)
     by_topic: dict = {}
     for p in plants:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
     for topic, group in by_topic.items():  # (raw, read by cdr.RawArrayReader: rclpy's typed take of each
         # command costs more)
-        read, on_commands = RawInput(boot, RawArrayReader(SolenoidCommandArray), topic), commands_to(group, status)
-        boot.create_subscription(SolenoidCommandArray, topic,
-                                 lambda raw, read=read, on=on_commands: (m := read(raw)) is not None and on(m),
-                                 COMMAND_QOS, raw=True)
+        read = RawInput(boot, RawArrayReader(SolenoidCommandArray), topic)
+        boot.create_subscription(SolenoidCommandArray, topic, read.to(commands_to(group, status)), COMMAND_QOS, raw=True)
 
 
 def plant_container():

@@ -110,15 +110,13 @@ class PlantNode(Node):
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
             read = RawInput(self, RawArrayReader(SolenoidCommandArray), self._command_topic)  # (raw: as a container)
-            self.create_subscription(SolenoidCommandArray, self._command_topic,
-                                     lambda raw: (m := read(raw)) is not None and self.on_commands(m), COMMAND_QOS,
+            self.create_subscription(SolenoidCommandArray, self._command_topic, read.to(self.on_commands), COMMAND_QOS,
                                      raw=True)
         if not fanout:
             # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
             read_crank = RawInput(self, RawReader(CrankState), engine_topic(ns, CRANK_STATE_TOPIC))
             self.create_subscription(CrankState, engine_topic(ns, CRANK_STATE_TOPIC),
-                                     lambda raw: (m := read_crank(raw)) is not None and self.on_crank(m), RELIABLE,
-                                     raw=True)
+                                     read_crank.to(self.on_crank), RELIABLE, raw=True)
         self.add_on_set_parameters_callback(self._check)
         self.add_post_set_parameters_callback(self._apply)
         self.create_timer(1.0, self.diagnostics, clock=steady_clock())
