@@ -223,11 +223,13 @@ class RawArrayReader:
         read = RawArrayReader(SolenoidCommandArray)      # once
         m = read(raw)                                    # m.header.stamp, m.commands[0].valve_id
 
-    A buffer of an encapsulation it does not know, cut short or malformed is refused (ValueError)."""
+    A buffer of an encapsulation it does not know, cut short or malformed, or with more than
+    max_count elements (None: no bound), is refused (ValueError)."""
 
-    def __init__(self, msg_type):
+    def __init__(self, msg_type, max_count: int | None = None):
         name, element = _header_and_sequence(msg_type, 'RawArrayReader')
         self.element = RawReader(element)
+        self.max_count = max_count
         self.cls = make_dataclass(f'Raw{msg_type.__name__}', ['header', name], slots=True)
 
     def __call__(self, raw):
@@ -243,6 +245,8 @@ class RawArrayReader:
             pos += 4
             if count > len(raw) - pos:  # (every element takes a byte at least)
                 raise ValueError(f'{count} elements in {len(raw) - pos} bytes')
+            if self.max_count is not None and count > self.max_count:
+                raise ValueError(f'{count} elements, more than the {self.max_count} allowed')
             items = []
             read = self.element.read_at
             for _ in range(count):

@@ -230,32 +230,51 @@ def payload_by_topic(bag) -> dict[str, tuple[int, int]]:
 
 def graph_missing(node, valves, recorder: bool = True, namespace: str = '/') -> list[str]:
     """What the graph of the engine in `namespace` still lacks, as node's participant sees it,
-    before a crank may start:
-    each valve's state topic with its plant's publisher (and the recorder's subscription),
-    each cylinder's command topic with the ECU's publisher and the subscription of each of its
-    valves' plants or of a plant_container (and the recorder's). Empty: nothing."""
+    before a crank may start (missing_in, on the endpoints of the engine's state and command
+    topics as node sees them). Empty: nothing."""
+    from .schema import command_topic, engine_topic, state_topic
+    topics = {state_topic(v, namespace) for v in valves} | {engine_topic(namespace, command_topic(v)) for v in valves}
+    endpoints = {t: ([(i.node_name, _participant(i)) for i in node.get_publishers_info_by_topic(t)],
+                     [(i.node_name, _participant(i)) for i in node.get_subscriptions_info_by_topic(t)])
+                 for t in topics}
+    return missing_in(endpoints, valves, recorder, namespace)
+
+
+def missing_in(endpoints: dict, valves, recorder: bool = True, namespace: str = '/') -> list[str]:
+    """What an engine's graph lacks before a crank may start, from its endpoints: topic ->
+    (publishers, subscriptions), each a list of (node name, participant). Each valve's state
+    topic needs its plant's publisher (and a subscription: the recorder's); each cylinder's
+    command topic needs the ECU's publisher, a subscription in the process of each of its
+    valves' plants (the participant that publishes the valve's state: a plant_node, or the
+    plant_container hosting it) and the recorder's."""
     from .nodes.common import TAKES_SUFFIX
-    from .schema import command_topic, engine_topic, plant_namespace, state_topic
-    extra, missing = int(recorder), []
+    from .schema import command_topic, engine_topic, state_topic
+    missing = []
     for v in valves:
         t = state_topic(v, namespace)
-        if node.count_publishers(t) < 1:
+        pubs, subs = endpoints.get(t, ([], []))
+        if not pubs:
             missing.append(f'{t}: no publisher (the plant of {v})')
-        elif node.count_subscribers(t) < extra:
+        elif len(subs) < int(recorder):
             missing.append(f'{t}: no subscription (the recorder)')
     for t in dict.fromkeys(engine_topic(namespace, command_topic(v)) for v in valves):  # per cylinder
-        if node.count_publishers(t) < 1:
+        pubs, subs = endpoints.get(t, ([], []))
+        if not pubs:
             missing.append(f'{t}: no publisher (the ECU)')
-        subs = node.get_subscriptions_info_by_topic(t)
-        names = {i.node_name for i in subs}
-        plants = {i.node_namespace for i in subs if i.node_name == 'plant_node'}
-        for v in valves:  # a lone plant (in its valve's namespace), or a plant_container
-            if engine_topic(namespace, command_topic(v)) == t and plant_namespace(v, namespace) not in plants \
-                    and 'plant_container' not in names:
+        readers = {p for _, p in subs}
+        for v in valves:  # the process of each valve's plant (its state's publisher) reads the topic
+            hosts = {p for _, p in endpoints.get(state_topic(v, namespace), ([], []))[0]}
+            if engine_topic(namespace, command_topic(v)) == t and hosts and not hosts & readers:
                 missing.append(f'{t}: no subscription of the plant of {v} (or its plant_container)')
-        if recorder and 'recorder_node' + TAKES_SUFFIX not in names:  # (the recorder's readers: TakenReaders)
+        if recorder and 'recorder_node' + TAKES_SUFFIX not in {n for n, _ in subs}:  # (TakenReaders)
             missing.append(f'{t}: no subscription of the recorder')
     return missing
+
+
+def _participant(info) -> tuple:
+    """The DDS participant of an endpoint (rclpy's TopicEndpointInfo): its GUID prefix, the first
+    12 bytes of the endpoint's gid, one per process (a plant_node, a plant_container)."""
+    return tuple(info.endpoint_gid[:12])
 
 
 def wait_ready(valves, recorder: bool = True, timeout: float = 60.0, domain_id: int | None = None,

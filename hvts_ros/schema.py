@@ -44,6 +44,9 @@ JOINT_STATES_TOPIC = 'joint_states'
 # crank's delivery handshake; an ECU of your own may report on ECU_REACHED_TOPIC instead
 ECU_PROGRESS_TOPIC = 'ecu_progress'
 COMMANDS_TOPIC = 'solenoid_commands'  # SolenoidCommandArray, per cylinder (command_topic)
+# commands at most in one SolenoidCommandArray that a plant reads (a larger one is refused whole:
+# it would hold the plants of its process for as long as it takes to read; the ECU sends a few)
+MAX_COMMANDS_PER_ARRAY = 64
 PLANT_NODE = 'plant_node'            # every plant's node name, in the namespace <engine>/<valve_id>
 
 _NS_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')

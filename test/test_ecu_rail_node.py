@@ -18,7 +18,8 @@ def _rail_topics(ecu):
 
 
 def test_ecu_node_follows_the_rails_named(ros_context, spin_nodes):
-    """The samples of a rail named reach the core (at the next crank state or watchdog call)."""
+    """The samples of a rail named reach the core at the next crank state (the watchdog, which
+    takes them too every 0.1 s, stopped here)."""
     import rclpy
     from hvts_msgs.msg import CrankState, RailState
 
@@ -27,11 +28,15 @@ def test_ecu_node_follows_the_rails_named(ros_context, spin_nodes):
     feeder = rclpy.create_node('feeder', context=ros_context)
     pub = feeder.create_publisher(RailState, '/bank_a/state', RELIABLE)
     crank = feeder.create_publisher(CrankState, '/crank_state', RELIABLE)
+    for t in ecu.timers:
+        t.cancel()
     spin = spin_nodes(ecu, feeder)
     assert _rail_topics(ecu) == ['/bank_a/state']
     spin(30.0, until=lambda: pub.get_subscription_count() >= 1 and crank.get_subscription_count() >= 1, period=0.01)
     pub.publish(RailState(rail_id='bank_a', valve_ids=['cyl1_intake1', 'cyl1_exhaust1', 'cyl2_intake1'],
                           time=[1e-4, 2e-4], rail_pressure=[14.6e6, 14.5e6]))
+    spin(0.3)
+    assert 'bank_a' not in ecu.core.rails  # (held in its reader until a crank state)
     state = CrankState(crank_signal=True)
     state.header.stamp.nanosec = 5_000_000
     crank.publish(state)
@@ -76,3 +81,31 @@ def test_the_ecu_of_a_graph_follows_each_rail_of_its_engine(domain_id):
         values = g.diagnostic('hvts/ecu')[2]
     for r in ('rail1', 'rail2'):
         assert 13e6 < float(values[f'rail_pressure_pa/{r}']) < 15.3e6, (r, values)
+
+
+def test_ecu_node_takes_again_while_events_a_plant_status_announced_are_on_their_way(ros_context, spin_nodes):
+    """In lockstep a plant status that announces events the ECU has not read yet (they travel on
+    another topic and may come after it) arms the ECU's retry of its take; the retry stops once
+    they are read, and a status that announces none arms nothing."""
+    import rclpy
+    from hvts_msgs.msg import PlantStatus, ValveEvent
+
+    from hvts_ros.nodes.ecu_node import EcuNode
+    ecu = EcuNode(context=ros_context, parameter_overrides=BASE)
+    feeder = rclpy.create_node('feeder', context=ros_context)
+    status = feeder.create_publisher(PlantStatus, '/plant_status', RELIABLE)
+    events = feeder.create_publisher(ValveEvent, '/valve_events', RELIABLE)
+    spin = spin_nodes(ecu, feeder)
+    assert spin(30.0, until=lambda: status.get_subscription_count() >= 1 and events.get_subscription_count() >= 1,
+                period=0.01)
+
+    def announce(n):
+        status.publish(PlantStatus(valve_id=['cyl1_intake1'], events_published=[n]))
+    announce(3)  # the first status of a valve: what it published before is no debt
+    assert spin(10.0, until=lambda: 'cyl1_intake1' in ecu._owed, period=0.01)
+    assert ecu._retry.is_canceled()
+    announce(5)  # two more than read
+    assert spin(10.0, until=lambda: not ecu._retry.is_canceled(), period=0.001)
+    for _ in range(2):
+        events.publish(ValveEvent(valve_id='cyl1_intake1'))
+    assert spin(10.0, until=lambda: ecu.events_seen['cyl1_intake1'] == 2 and ecu._retry.is_canceled(), period=0.001)

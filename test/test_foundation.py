@@ -285,3 +285,7 @@ def test_raw_array_reader_reads_what_rclpy_serializes():
     for junk in (b'', b'\x00\x01', b'\x00\x01\x00\x00' + b'\xff' * 40):
         with pytest.raises(ValueError):
             read(junk)
+    many = serialize_message(SolenoidCommandArray(commands=[SolenoidCommand(valve_id='cyl1_intake1')] * 65))
+    assert len(read(many).commands) == 65
+    with pytest.raises(ValueError, match='65 elements, more than the 64 allowed'):
+        RawArrayReader(SolenoidCommandArray, 64)(many)

@@ -415,23 +415,29 @@ TAKES_SUFFIX = '_takes'  # the node of a TakenReaders: its owner's name and this
 class TakenReaders:
     """Raw readers that no executor spins, taken in one go: for a node that needs its messages
     in order but not at once (a recorder, an observer). Their subscriptions belong to a second
-    node of the process, <name>_takes in the owner's namespace (no parameter services, no
-    /rosout, no process-wide remaps), which is never added to an executor: a message wakes no
+    node of the process, <name>_takes in the owner's namespace (<name>: the owner's node name by
+    default; no parameter services, no /rosout; topics resolved by the owner, remaps and all),
+    which is never added to an executor: a message wakes no
     one, it waits in its reader's DDS history (the QoS depth given) until take() takes every
     reader's messages, in the order they were received (their DDS reception times). One wake-up
     of the owner's timer then serves every message that came meanwhile, instead of one each: a
     reader costs its owner about half the CPU per message at the engine's rates
     (docs/performance.md)."""
 
-    def __init__(self, owner, name: str):
+    def __init__(self, owner, name: str | None = None):
         from rclpy.node import Node
-        self.node = Node(name + TAKES_SUFFIX, namespace=owner.get_namespace(), context=owner.context,
-                         use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
+        self.owner = owner
+        self.node = Node((name or owner.get_name()) + TAKES_SUFFIX, namespace=owner.get_namespace(),
+                         context=owner.context, use_global_arguments=False, start_parameter_services=False,
+                         enable_rosout=False)
         self._readers: list = []  # (subscription, key)
 
     def add(self, msg_type, topic: str, qos, key):
-        """A raw reader of topic; take() names its messages by key. Returns the subscription."""
-        sub = self.node.create_subscription(msg_type, topic, _never_called, qos, raw=True)
+        """A raw reader of topic, the name resolved as the owner resolves it (its namespace and
+        its remaps: `-r valve_events:=...` moves the owner's readers as it does its
+        subscriptions); take() names its messages by key. Returns the subscription."""
+        sub = self.node.create_subscription(msg_type, self.owner.resolve_topic_name(topic), _never_called, qos,
+                                            raw=True)
         self._readers.append((sub, key))
         return sub
 

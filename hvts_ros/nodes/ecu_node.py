@@ -50,6 +50,8 @@ from ..wire import s_to_sec_nanosec
 
 
 FAULT_DIAG_PERIOD = 0.1  # [s] of wall time: diagnostics sent at once on fault changes at most this often
+EVENT_RETRY = 0.001      # [s] of wall time between takes while events a plant status announced are on their way
+EVENT_RETRIES = 50       # takes at most after one status (then the watchdog's, every 0.1 s)
 COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -86,19 +88,24 @@ class EcuNode(Node):
         read_rail = RawInput(self, RawReader(RailState), 'rail state')
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._on_crank), RELIABLE, raw=True)
         # the valve events and the rail batches wait in readers no executor spins (a message wakes no
-        # one) until a crank state or a plant status comes (_take): the core holds an event until
-        # the crank state that may use it and schedules with the rail samples up to two ticks before
-        # it, whenever they came in; a process's plant status follows the events its plants
-        # published, so that in lockstep the ECU reports them at once
+        # one) until a crank state, a plant status or the watchdog comes (_take): the core holds an
+        # event until the crank state that may use it and schedules with the rail samples up to two
+        # ticks before it, whenever they came in. A plant status says how many events each of its
+        # valves has published (_on_status): in lockstep the ECU reports them at once, and takes
+        # again every EVENT_RETRY while some are still on their way (another topic: they may come
+        # after the status)
         self._read = {None: read_event}  # reader key (None: the events; else a rail id) -> its RawReader
-        self.takes = TakenReaders(self, 'ecu_node')
+        self.events_seen = dict.fromkeys(self.core.valves, 0)  # events read per valve, held or refused
+        self._owed: dict = {}   # valve -> (events_published of its newest status, events_seen then)
+        self.takes = TakenReaders(self)
         self.takes.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE, None)
         rail_ids = self._rail_ids()
         for rail_id in rail_ids:
             self.takes.add(RailState, rail_state_topic(rail_id), RELIABLE, rail_id)
             self._read[rail_id] = read_rail
-        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, lambda _raw: self._take(report=True), RELIABLE,
-                                 raw=True)
+        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC,
+                                 RawInput(self, RawReader(PlantStatus), PLANT_STATUS_TOPIC).to(self._on_status),
+                                 RELIABLE, raw=True)
         if rail_ids:
             self.core.prepare_rails()
         self.core.prepare_speed_limit()  # (speed_beyond_map: 0.4 s of CPU, before the clock)
@@ -114,6 +121,9 @@ class EcuNode(Node):
                                     self._crank_wait)
         self.create_timer(0.1, self._watchdog, clock=steady_clock())
         self.create_timer(1.0, self._diagnostics, clock=steady_clock())
+        self._retry = self.create_timer(EVENT_RETRY, self._retry_take, clock=steady_clock())
+        self._retry.cancel()
+        self._retries = 0
         self.get_logger().info(f'ECU of {len(self.core.valves)} valves ready (ecu_epoch {self.core.epoch}); '
                                f'waiting for {self.resolve_topic_name(CRANK_STATE_TOPIC)}')
 
@@ -210,11 +220,48 @@ class EcuNode(Node):
                 continue  # (refused: RawInput)
             if rail_id is not None:
                 self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
-            elif self.core.hold_event(m):  # (refused at the boundary: not held, not counted)
-                self.events_in[m.valve_id] += 1
-                taken += 1
+            else:
+                if m.valve_id in self.events_seen:
+                    self.events_seen[m.valve_id] += 1
+                if self.core.hold_event(m):  # (refused at the boundary: not held, not counted)
+                    self.events_in[m.valve_id] += 1
+                    taken += 1
         if report and taken:
             self._progress()
+        return taken
+
+    def _on_status(self, m):
+        """A plant status (PlantStatus read raw): take what came; in lockstep, if a valve of it has
+        published more events since its status before than have been read since, they are on
+        their way: take again every EVENT_RETRY (at most EVENT_RETRIES times, against a stray's
+        or a restarted plant's counts)."""
+        self._take(report=True)
+        if self.crank_params['mode'] != 'lockstep':
+            return
+        owed = self._owed
+        for vid, published in zip(m.valve_id, m.events_published):
+            seen = self.events_seen.get(vid)
+            if seen is None:
+                continue
+            before = owed.get(vid)
+            # the events it published since its status before, against those read since then
+            owed[vid] = (published, seen) if before is None or published < before[0] else \
+                (published, before[1] + (published - before[0]))
+        if self._missing():
+            self._retries = 0
+            self._retry.reset()
+
+    def _missing(self) -> bool:
+        """Events a plant status has announced that have not been read yet."""
+        return any(self.events_seen[v] < due for v, (_, due) in self._owed.items())
+
+    def _retry_take(self):
+        self._take(report=True)
+        self._retries += 1
+        if not self._missing() or self._retries >= EVENT_RETRIES:
+            self._retry.cancel()
+            if self._retries >= EVENT_RETRIES:  # (counted as they are now: a stray's or a lost event)
+                self._owed.clear()
 
     def destroy_node(self):
         self._destroyed = True  # (a message the executor had queued may still reach a callback)

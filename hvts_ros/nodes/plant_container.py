@@ -40,7 +40,7 @@ from hvts_msgs.msg import CrankState, SolenoidCommandArray
 
 from ..model.params import ParameterError
 from ..model.valve import BankPool
-from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, command_topic, plant_namespace
+from ..schema import CRANK_STATE_TOPIC, MAX_COMMANDS_PER_ARRAY, PLANT_STATUS_TOPIC, command_topic, plant_namespace
 from ..cdr import RawArrayReader, RawReader
 from ..parameters import node_spec
 from .common import RELIABLE, ProcessStatus, RawInput, declare_param
@@ -86,7 +86,7 @@ def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
     for topic, group in by_topic.items():  # (raw, read by cdr.RawArrayReader: rclpy's typed take of each
         # command costs more)
-        read = RawInput(boot, RawArrayReader(SolenoidCommandArray), topic)
+        read = RawInput(boot, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
         boot.create_subscription(SolenoidCommandArray, topic, read.to(commands_to(group, status)), COMMAND_QOS, raw=True)
 
 

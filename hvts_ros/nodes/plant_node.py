@@ -42,8 +42,8 @@ from ..model.params import ParameterError, ValveParams
 from ..model.valve import warm_up
 from ..parameters import node_spec
 from ..plant import REJECT_REASONS, SETTINGS, PlantCore
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, PLANT_STATUS_TOPIC, SAMPLE_COLUMN,
-                      VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, MAX_COMMANDS_PER_ARRAY, PLANT_STATUS_TOPIC,
+                      SAMPLE_COLUMN, VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
                       engine_topic, parent_namespace)
 from .common import (RELIABLE, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, doubles, result,
                      s_to_stamp, stamp_to_s, steady_clock)
@@ -109,7 +109,8 @@ class PlantNode(Node):
         self._wants_history = not fanout  # (its reader made once a writer that keeps a history is seen)
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
-            read = RawInput(self, RawArrayReader(SolenoidCommandArray), self._command_topic)  # (raw: as a container)
+            read = RawInput(self, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY),  # (raw: as a container)
+                            self._command_topic)
             self.create_subscription(SolenoidCommandArray, self._command_topic, read.to(self.on_commands), COMMAND_QOS,
                                      raw=True)
         if not fanout:
