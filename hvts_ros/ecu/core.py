@@ -9,7 +9,10 @@ schedule of each valve, rail tracking and the monitors. ecu_node is its ROS adap
 What it promises:
 - at each crank state, for each valve, the OPEN (with a HOLD for a partial lift) and CLOSE whose
   execution time (target time predicted with engine.CrankTrack from the newest crank state, less
-  the valve's delay) lies within the lead ahead, each once per target (schedule.ValveSchedule);
+  the valve's delay) lies within the lead ahead, each once per target (schedule.ValveSchedule),
+  worked out only for the valves whose next command may be due (schedule: the wakes; a crank
+  state off the course at constant speed of the one they were reckoned from, within
+  schedule.CRANK_DRIFT, or another lead, has every valve planned);
 - every command carries the ECU's epoch (its start time) and a sequence per valve; an event is
   matched to its commands by (ecu_epoch, sequence), never by time. An event of another epoch is
   counted (events_of_other_epoch), one naming no OPEN kept is counted (events_unmatched); neither
@@ -31,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine import CYCLE, CrankTrack, RunGuard, rad_s_to_rpm, valve_ids
+from ..engine import CYCLE, CrankTrack, RunGuard, angle_error, rad_s_to_rpm, valve_ids
 from ..model.cylinder import CylinderParams
 from ..model.params import ParameterError, ValveParams
 from ..parameters import CYLINDERS, LOOP, VALVES_PER_CYLINDER
@@ -43,8 +46,8 @@ from .gas_delays import GAS_LOADS
 from .partial_lift import held_supply_sensitivity
 from .monitors import (MONITOR, FaultBook, FaultChange, FaultKind, check_answered, check_lead, check_speed,
                        ecu_health, near_tdc)
-from .rail_track import RailTrack, attach_rail, rail_dp_predicted
-from .schedule import Sent, ValveSchedule
+from .rail_track import RailTrack, attach_rail, rail_dp_predicted, rail_ranges
+from .schedule import CRANK_DRIFT, Sent, ValveSchedule
 from .timing_map import (DEFAULT_MAP, LIMIT_RESOLUTION, TIMING, TOP_RPM, _map_key, full_lift_limit, map_weights,
                          validate_timing_map)
 
@@ -104,6 +107,7 @@ class EcuCore:
                        for vid in valve_ids(cylinders, valves_per_cylinder)}
         self._limit = None             # full-lift speed limit (speed_limit()), None: not yet known
         self.crank = CrankTrack(maxlen=1)
+        self._course = None  # (t, angle, speed, lead) the valves' wakes were reckoned on (_on_course)
         self.cycle = 0
         self.angle = 0.0  # [rad] crank angle of the newest crank state
         self.speed = 0.0
@@ -328,6 +332,7 @@ class EcuCore:
                 for v in self.valves.values():
                     v.forget_sent()
                 self.crank = CrankTrack(maxlen=1)
+                self._course = None
                 self.last_clock = -math.inf
                 self.last_crank_t = None
         if math.isfinite(self.last_clock) and t > self.last_clock:
@@ -368,11 +373,32 @@ class EcuCore:
         for v in self.valves.values():
             check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
         threshold = math.radians(self.revise_deg) / w
+        period = CYCLE / self.n_cyl / max(self.speed, 1.0)
+        on_course = self._on_course(t, angle, w, accel, lead)
+        ranges = rail_ranges(self.rails, t, self.tick, period) if self.rails else {}
         for v in self.valves.values():
-            v.revise(t, self.crank, threshold, half, functools.partial(self._revise, out.commands, v, t))
-            v.plan(t, self.crank, lead, half, functools.partial(rail_dp_predicted, self.rails, v, t, self.tick,
-                                                        CYCLE / self.n_cyl / max(self.speed, 1.0)),
-                   functools.partial(self._send, out.commands, v, t))
+            if not on_course:
+                v.replan()
+            elif v.sens is not None:
+                v.rail_moved(*ranges.get(v.rail, (math.nan, math.nan)))
+            if t < v.due_until:  # (revise has work only for a command not yet due)
+                v.revise(t, self.crank, threshold, half, functools.partial(self._revise, out.commands, v, t))
+            if t >= v.wake:
+                v.plan(t, self.crank, lead, half, functools.partial(rail_dp_predicted, self.rails, v, t, self.tick,
+                                                                    period),
+                       functools.partial(self._send, out.commands, v, t))
+
+    def _on_course(self, t: float, angle: float, w: float, accel: float, lead: float) -> bool:
+        """True if the crank state (t [s], angle [rad], speed w [rad/s], acceleration accel
+        [rad/s^2]) keeps, within CRANK_DRIFT, the course at constant speed of the state the
+        valves' wakes were reckoned on, with the same lead; else this state starts a new
+        course (none while the crank accelerates) and False."""
+        c = self._course
+        if (c is not None and accel == 0.0 and w == c[2] and lead == c[3]
+                and abs(angle_error(angle, c[1] + w * (t - c[0]))) <= w * CRANK_DRIFT):
+            return True
+        self._course = (t, angle, w, lead) if accel == 0.0 else None
+        return False
 
     def _send(self, commands: list, v: ValveSchedule, now: float, command, exec_time, target, target_lift=0.0,
               t_target=math.nan):

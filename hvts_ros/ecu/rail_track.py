@@ -89,14 +89,29 @@ class RailTrack:
         level and trend from the means over the last two periods of the valves' draw (period
         [s]: the means leave out the ripple of the valves opening one after another),
         the trend extrapolated as decaying with RAIL_TREND_TIME; nan without a sample."""
-        key = (known, period, self.added)
-        if key != self._trend_key:  # (one level and trend per crank state serves every valve)
-            self._trend_key, self._trend = key, self._level_and_trend(known, period)
-        t1, m1, slope = self._trend
+        t1, m1, slope = self._trend_of(known, period)
         if slope == 0.0:
             return m1
         h = max(t - t1, 0.0)
         return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
+
+    def predict_range(self, known: float, period: float) -> tuple[float, float]:
+        """The lowest and the highest pressure predict(known, t, period) gives for any t [Pa] (nan
+        without a sample): the trend's extrapolation runs from half a period to half a period plus
+        RAIL_TREND_TIME of the slope."""
+        _, m1, slope = self._trend_of(known, period)
+        if slope == 0.0:
+            return m1, m1
+        a, b = m1 + slope * (0.5 * period), m1 + slope * (0.5 * period + RAIL_TREND_TIME)
+        return (a, b) if a <= b else (b, a)
+
+    def _trend_of(self, known: float, period: float) -> tuple[float, float, float]:
+        """_level_and_trend, kept for its key (one level and trend per crank state serves every
+        valve)."""
+        key = (known, period, self.added)
+        if key != self._trend_key:
+            self._trend_key, self._trend = key, self._level_and_trend(known, period)
+        return self._trend
 
     def _level_and_trend(self, known: float, period: float) -> tuple[float, float, float]:
         """(time of the newest sample up to `known` [s], mean level over the last period [Pa],
@@ -128,6 +143,7 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
             v = valves[vid]
             if vid not in ours and v.rail == rail_id:
                 v.rail, v.sens, v.dp_open, v.dp_close = None, None, 0.0, 0.0
+                v.replan()
         if not ours:
             rails.pop(rail_id, None)
             return None
@@ -137,6 +153,7 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
             v = valves[vid]
             if v.rail != rail_id:
                 v.rail, v.sens = rail_id, supply_sensitivity(v.params)
+                v.replan()
                 if v.branch is not None:  # (its offline runs now, not when a command is due)
                     held_supply_sensitivity(v.params)
         for rid in [r for r, tr in rails.items() if r != rail_id]:  # rails left without valves
@@ -157,6 +174,15 @@ def rail_dp_predicted(rails: dict, v, t: float, tick: float, period: float, at: 
         return 0.0
     p = track.predict(t - RAIL_LAG_TICKS * tick, at, period)
     return p - v.sens.p_ref if math.isfinite(p) else 0.0
+
+
+def rail_ranges(rails: dict, t: float, tick: float, period: float) -> dict:
+    """Rail id -> (lowest, highest) pressure [Pa] rail_dp_predicted may find on that rail at crank
+    state t for any time (nan, nan: none, it gives 0)."""
+    if not math.isfinite(tick):
+        return {}
+    known = t - RAIL_LAG_TICKS * tick
+    return {rid: track.predict_range(known, period) for rid, track in rails.items()}
 
 
 def rail_dp_at(rails: dict, v, t: float, sent) -> float:

@@ -25,19 +25,43 @@ Revisions (revise): a command sent and not yet due whose target time, predicted 
 newest crank state, moved by more than the threshold (the crank's speed or acceleration changed
 after it was sent: a set point change) is sent again at the moved time, with its delay as sent,
 naming the one it supersedes; an OPEN's HOLD moves with it.
+
+Work only where a command may be due (plan, revise): each schedule keeps, for its OPEN and for
+its CLOSE, the earliest sim time at which that command may need work (wake_open, wake_close),
+reckoned when its part of plan runs at crank state t, with the execution time E and the target
+time T found then: E - lead - WAKE_MARGIN while its target awaits a command not yet missed (t <=
+E + WAKE_MARGIN); else the next chance comes with the crank past T: for the OPEN, max(T, E' -
+lead) - WAKE_MARGIN, E' the next target's execution time at the same delay; for the CLOSE
+(whose next one waits for the next OPEN), T - WAKE_MARGIN. A wake holds while the execution
+times move by less than WAKE_MARGIN, that is while
+- the crank keeps the course at constant speed of the state it was reckoned on, within
+  CRANK_DRIFT, with the same lead (EcuCore; else every valve is planned);
+- nothing the commands are timed from changes: targets, map weights, delays (parameters, lift
+  map, HOLD delays learnt, gas loads, rail attachment), the commands sent or revised (each
+  plans both parts at the next crank state: replan); a bias learnt moves the wakes earlier by
+  as much as it moves the execution times (learn);
+- on a rail, the pressures predicted stay in the band within which the delay moves by less
+  than RAIL_SHARE (rail_moved): the OPEN's delay is linear in the pressure (slope supply_open),
+  the CLOSE's solves an equation in it and moves, to first order, by its slope over 1 + the
+  slope of the delay over the OPEN -> CLOSE time, which close_delay's Newton step bounds below
+  by CLOSE_NEWTON_FLOOR: a band of RAIL_SHARE x CLOSE_NEWTON_FLOOR / the largest slope of the
+  closing tables with the gas load's correction (close_rail_slope).
+A command sent and not yet due (due_until) is what revise looks at.
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict, deque
 from dataclasses import dataclass, replace
 
+import numpy as np
 
-from ..engine import CYCLE, CrankTrack, cylinder_offset, parse_valve_id
+from ..engine import CYCLE, CrankTrack, crank_time_to, cylinder_offset, parse_valve_id
 from ..model.cylinder import CylinderParams
 from ..model.params import ParameterError, ValveParams
 from ..schema import Command
-from .feedforward import SupplySensitivity, delay_table, supply_sensitivity
+from .feedforward import SupplySensitivity, delay_table, interp, supply_sensitivity
 from .gas_delays import GasDelays, gas_load_delays
 from .partial_lift import (HOLD_FALL, HOLD_SAME, HeldSensitivity, HoldBranch, HoldPoint, held_supply_sensitivity,
                            hold_branch, hold_delay)
@@ -48,6 +72,13 @@ SENT_KEPT = 64  # commands kept per valve for the events that answer them (about
 CLOSE_SOLVED = 1e-9        # [s] the closing delay is solved once a step moves it by less
 CLOSE_NEWTON_STEPS = 8     # [1] Newton steps at most after the fixed-point ones
 CLOSE_SLOPE_STEP = 1e-6    # [s] half the OPEN -> CLOSE span of the slope of the delay in a Newton step
+CLOSE_NEWTON_FLOOR = 0.1   # [1] the least divisor of a Newton step (where the delay falls with the CLOSE time)
+# [s] a command's part of plan runs from this long before its execution time less the lead (or
+# its target time): more than its execution time moves between two plans of it (the crank's
+# drift within CRANK_DRIFT, the delays with the rail within RAIL_SHARE)
+WAKE_MARGIN = 1e-3
+CRANK_DRIFT = 1e-6  # [s] a crank state keeps the course when its angle lies within this time of it
+RAIL_SHARE = 0.5e-3  # [s] a delay may move this much with the rail pressure between two plans of its command
 
 
 @dataclass(frozen=True)
@@ -100,6 +131,52 @@ class ValveSchedule:
         self.sens: SupplySensitivity | None = None  # of self.params, once a rail feeds it
         self.dp_open = self.dp_close = 0.0  # rail pressure predicted - sens.p_ref at the next OPEN, CLOSE [Pa]
         self.gas: list[GasDelays] | None = None  # per map point, the cylinder's gas load (None: no gas load)
+        # the earliest sim times at which the OPEN's and the CLOSE's parts of plan may have work
+        # [s] (-inf: at the next crank state; see the module docstring)
+        self.wake_open = self.wake_close = -math.inf
+        # [Pa] the rail's predicted pressure less the reference within which wake_open, wake_close hold
+        self.open_dp_band = self.close_dp_band = (-math.inf, math.inf)
+        self._close_slope: tuple = (None, 0.0)  # (sensitivity it is of, close_rail_slope's table bound)
+        self.due_until = -math.inf  # [s] the latest execution time of the commands sent (revise: none after it)
+
+    @property
+    def wake(self) -> float:
+        """The earliest sim time at which plan may have work [s]."""
+        return min(self.wake_open, self.wake_close)
+
+    def replan(self) -> None:
+        """Something plan's commands depend on changed: both its parts run at the next crank state."""
+        self.wake_open = self.wake_close = -math.inf
+
+    def rail_moved(self, p_lo: float, p_hi: float) -> None:
+        """The rail pressures now predicted for this valve lie within [p_lo, p_hi] [Pa] (nan: none,
+        scheduled at the reference): each part of plan whose band (within which its delay moves by
+        less than RAIL_SHARE) they leave runs at the next crank state."""
+        if self.sens is None:
+            return
+        lo, hi = (p_lo - self.sens.p_ref, p_hi - self.sens.p_ref) if p_lo == p_lo else (0.0, 0.0)
+        if lo < self.open_dp_band[0] or hi > self.open_dp_band[1]:
+            self.wake_open = -math.inf
+        if lo < self.close_dp_band[0] or hi > self.close_dp_band[1]:
+            self.wake_close = -math.inf
+
+    def close_rail_slope(self) -> float:
+        """A bound of d(closing delay) / d(rail pressure) in close_delay's equation [s/Pa]: the
+        largest slope over the pressure of the closing tables (full lift: SupplySensitivity's
+        d_close and close_share's table; held, with a branch: HeldSensitivity's d_close) plus the
+        gas load's correction at the current speed; a valve on a rail only."""
+        sens, hs = self.sens, held_supply_sensitivity(self.params) if self.branch is not None else None
+        key, bound = self._close_slope
+        if key is None or key[0] is not sens or key[1] is not hs:
+            bound = max(abs(x) for x in sens.d_close)
+            if sens.share is not None:
+                ps = sens.share_p
+                bound = max(bound, max(abs(b - a) / (ps[i + 1] - ps[i]) for i in range(len(ps) - 1)
+                                       for a, b in zip(sens.share[i], sens.share[i + 1])))
+            if hs is not None:
+                bound = max(bound, float(np.abs(hs.d_close).max()))
+            self._close_slope = (sens, hs), bound
+        return bound + abs(self._gas_at(3))
 
     @property
     def d_open0(self) -> float:
@@ -133,10 +210,7 @@ class ValveSchedule:
         and while the last one moved d by more than CLOSE_SOLVED, Newton steps on d - D(...):
         where the valve just reaches its stroke D rises almost as fast as the CLOSE time, and the
         fixed-point steps converge slowly, 60 us off after two of them at 7700 rpm)."""
-        gas = self.gas_close
-
-        def delay(open_for):
-            return self.close_delay0(open_for, self.open_hold) + gas + self.bias_close + self.rail_close(open_for)
+        delay = self._close_equation()
         d = delay(math.inf)
         if math.isfinite(self.open_exec):
             prev = d
@@ -147,8 +221,27 @@ class ValveSchedule:
                     break
                 open_for = t_close - d - self.open_exec
                 slope = (delay(open_for + CLOSE_SLOPE_STEP) - delay(open_for - CLOSE_SLOPE_STEP)) / (2 * CLOSE_SLOPE_STEP)
-                prev, d = d, d - (d - delay(open_for)) / max(1.0 + slope, 0.1)
+                prev, d = d, d - (d - delay(open_for)) / max(1.0 + slope, CLOSE_NEWTON_FLOOR)
         return d
+
+    def _close_equation(self):
+        """D(open_for) of close_delay: close_delay0 at the last OPEN's HOLD delay, plus the gas
+        load's share, the bias and rail_close, with what does not change with open_for found once."""
+        gas, bias, hold = self.gas_close, self.bias_close, self.open_hold
+        if math.isfinite(hold) and self.branch is not None:
+            ff = functools.partial(self.branch.close_delay_at, hold)
+        else:
+            xp, fp = self.table.open_for, self.table.d_close
+
+            def ff(open_for):  # (DelayTable.close_at)
+                return interp(open_for, xp, fp)
+        if self.sens is None:
+            return lambda open_for: ff(open_for) + gas + bias + 0.0
+        dp, g3, hs = self.dp_close, self._gas_at(3), self.held_sens(hold)
+        if hs is not None:
+            return lambda open_for: ff(open_for) + gas + bias + (hs.close_at(hold, open_for) + g3) * dp
+        share, g3dp = self.sens.close_share_at(dp), g3 * dp
+        return lambda open_for: ff(open_for) + gas + bias + (share(open_for) + g3dp)
 
     def _gas_at(self, field: int) -> float:
         """Field `field` of GasDelays interpolated at the current speed (0: no gas load)."""
@@ -168,6 +261,7 @@ class ValveSchedule:
         """The gas load's share of the delays at each map point (gas_load_delays at the point's
         speed, angles and HOLD delay, with this valve's parameters and cylinder phase); cylinder
         None or a head without area: no gas load."""
+        self.replan()
         if cylinder is None or cylinder.head_area(self.kind) == 0.0:
             self.gas = None
             return
@@ -214,11 +308,15 @@ class ValveSchedule:
     @property
     def d_open(self) -> float:
         """OPEN command -> threshold crossing, as scheduled now (at the current HOLD delay and the
-        rail pressure predicted for the next OPEN) [s]."""
+        rail pressure predicted for the next OPEN when plan last looked at it) [s]."""
+        return self._open_delay()[0]
+
+    def _open_delay(self) -> tuple[float, float]:
+        """(d_open [s], its slope in the rail pressure [s/Pa], 0 without a rail)."""
         h = self.hold
-        rail = (self.supply_open(h.delay if h is not None else math.nan) * self.dp_open
-                if self.sens is not None else 0.0)
-        return self.d_open_ff(h.delay if h is not None else math.nan) + self.gas_open + self.bias_open + rail
+        s = self.supply_open(h.delay if h is not None else math.nan) if self.sens is not None else 0.0
+        rail = s * self.dp_open if self.sens is not None else 0.0
+        return self.d_open_ff(h.delay if h is not None else math.nan) + self.gas_open + self.bias_open + rail, s
 
     @property
     def d_close(self) -> float:
@@ -230,42 +328,80 @@ class ValveSchedule:
         the delay, lies within lead [s] ahead, each once per target (a target within half [s] of
         the last one sent is that one). send(command, execution_time, target_angle, target_lift)
         sends one (and records it: record); rail_dp(at) is the rail pressure predicted at time
-        `at` less the reference [Pa], asked for a valve on a rail only."""
-        t_open = t + crank.time_to(self.target_open)
-        t_close = t + crank.time_to(self.target_close)
-        if self.sens is not None:  # the rail pressure at the commands' execution
-            self.dp_open = rail_dp(t_open - self.d_open0)
-            self.dp_close = rail_dp(t_close - self.d_close0)
-        # the cheap tests first: the delays (pure, and the costly part of a tick) only for a
-        # target that has no command yet
-        exec_open = t_open - self.d_open if t_open > self.sent_open_for + half else -math.inf
-        if exec_open >= t and exec_open - t <= lead:
-            send(Command.OPEN, exec_open, self.target_open, self.target_lift, t_open)
-            h = self.hold
-            self.open_hold = h.delay if h is not None else math.nan
-            self.unanswered.append((self.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
-            if h is not None:  # partial lift: the HOLD that stops the valve at its target
-                send(Command.HOLD, exec_open + h.delay, self.target_open, self.target_lift, t_open)
-                self.keep(self.seq, replace(self.sent[self.seq], hold_delay=h.delay, weights=tuple(self.weights)))
-            self.sent_open_for = t_open
-            self.open_exec = exec_open
-        if self.sent_open_for < t_close and t_close > self.sent_close_for + half:
-            exec_close = t_close - self.close_delay(t_close)
-        else:
-            exec_close = -math.inf
-        if exec_close >= t and exec_close - t <= lead and exec_close > self.sent_open_for - self.d_open:
-            send(Command.CLOSE, exec_close, self.target_close, 0.0, t_close)
-            self.sent_close_for = t_close
+        `at` less the reference [Pa], asked for a valve on a rail only. Each command's part runs
+        only from its wake on (wake_open, wake_close: the module docstring), and then reckons it
+        anew; the commands are those of running both at every crank state."""
+        m = WAKE_MARGIN
+        opened = t >= self.wake_open
+        if opened:
+            t_open = t + crank.time_to(self.target_open)
+            if self.sens is not None:  # the rail pressure at the OPEN's execution
+                self.dp_open = rail_dp(t_open - self.d_open0)
+            awaits = t_open > self.sent_open_for + half
+            d_open, slope = self._open_delay()
+            exec_open = t_open - d_open if awaits else -math.inf
+            if exec_open >= t and exec_open - t <= lead:
+                send(Command.OPEN, exec_open, self.target_open, self.target_lift, t_open)
+                h = self.hold
+                self.open_hold = h.delay if h is not None else math.nan
+                self.unanswered.append((self.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
+                if h is not None:  # partial lift: the HOLD that stops the valve at its target
+                    send(Command.HOLD, exec_open + h.delay, self.target_open, self.target_lift, t_open)
+                    self.keep(self.seq, replace(self.sent[self.seq], hold_delay=h.delay, weights=tuple(self.weights)))
+                self.sent_open_for = t_open
+                self.open_exec = exec_open
+                awaits = False
+                self.wake_close = -math.inf  # (what the CLOSE is timed from moved)
+            if awaits and t <= exec_open + m:
+                self.wake_open = exec_open - lead - m
+            else:  # the next target's execution, once the crank is past this one
+                c = crank.latest
+                t_next = t + crank_time_to((self.target_open - c.angle) % CYCLE + CYCLE, c.speed, c.accel, c.setpoint)
+                self.wake_open = max(t_open, t_next - d_open - lead) - m
+            self.open_dp_band = self._band(self.dp_open, slope)
+        if t >= self.wake_close:
+            t_close = t + crank.time_to(self.target_close)
+            if self.sens is not None:
+                self.dp_close = rail_dp(t_close - self.d_close0)
+            # the cheap tests first: the delay (pure, and the costly part of a tick) only for a
+            # target that has no command yet
+            awaits = self.sent_open_for < t_close and t_close > self.sent_close_for + half
+            exec_close = t_close - self.close_delay(t_close) if awaits else -math.inf
+            if (exec_close >= t and exec_close - t <= lead
+                    and exec_close > self.sent_open_for - self._d_open_now(opened, t, crank, rail_dp)):
+                send(Command.CLOSE, exec_close, self.target_close, 0.0, t_close)
+                self.sent_close_for = t_close
+                awaits = False
+            self.wake_close = exec_close - lead - m if awaits and t <= exec_close + m else t_close - m
+            self.close_dp_band = self._band(self.dp_close, self.close_rail_slope() / CLOSE_NEWTON_FLOOR
+                                            if awaits and self.sens is not None else 0.0)
+
+    def _band(self, dp: float, slope: float) -> tuple[float, float]:
+        """The rail pressures less the reference [Pa] within which a delay of this slope [s/Pa] at
+        dp [Pa] moves by less than RAIL_SHARE (everything at slope 0)."""
+        if not slope:
+            return -math.inf, math.inf
+        half = RAIL_SHARE / abs(slope)
+        return dp - half, dp + half
+
+    def _d_open_now(self, opened: bool, t: float, crank: CrankTrack, rail_dp) -> float:
+        """d_open at the rail pressure predicted now for the next OPEN (opened: plan's OPEN part has
+        predicted it at this crank state already)."""
+        if not opened and self.sens is not None:
+            self.dp_open = rail_dp(t + crank.time_to(self.target_open) - self.d_open0)
+        return self.d_open
 
     def record(self, command, exec_time: float, target: float = math.nan, t_target: float = math.nan,
                cycle: int = 0, target_lift: float = 0.0) -> int:
         """A command sent: its sequence (the next), kept with what it was sent with (Sent)."""
         self.seq += 1
+        command = Command(command)
         dp = self.dp_open if command == Command.OPEN else self.dp_close if command == Command.CLOSE else math.nan
         gas = self.gas_open if command == Command.OPEN else self.gas_close if command == Command.CLOSE else 0.0
-        self.keep(self.seq, Sent(Command(command), exec_time, rail_dp=dp if self.sens is not None else math.nan,
+        self.keep(self.seq, Sent(command, exec_time, rail_dp=dp if self.sens is not None else math.nan,
                                  gas=gas, target=target, t_target=t_target, cycle=cycle, target_lift=target_lift))
-        self.newest[Command(command)] = self.seq
+        self.newest[command] = self.seq
+        self.due_until = max(self.due_until, exec_time)
         return self.seq
 
     def record_revision(self, sent: Sent) -> int:
@@ -273,6 +409,8 @@ class ValveSchedule:
         self.seq += 1
         self.keep(self.seq, sent)
         self.newest[sent.command] = self.seq
+        self.due_until = max(self.due_until, sent.execution_time)
+        self.replan()
         return self.seq
 
     def revise(self, t: float, crank: CrankTrack, threshold: float, half: float, send) -> None:
@@ -326,6 +464,8 @@ class ValveSchedule:
         self.sent_open_for = self.sent_close_for = -math.inf
         self.unanswered.clear()
         self.newest.clear()  # (a new run, or every valve closed: nothing sent before is re-timed)
+        self.due_until = -math.inf
+        self.replan()
 
     def check_lift_map(self, lifts: list[float], params: ValveParams | None = None):
         """ParameterError naming {kind}_lift[i], its value and the reachable range if a target
@@ -350,8 +490,10 @@ class ValveSchedule:
         offline. ParameterError (nothing changes) for a target beyond the branch's reach."""
         if not any(lifts):
             self.hold_points = None
+            self.replan()
             return
         self.check_lift_map(lifts)
+        self.replan()
         self.branch = br = hold_branch(self.params)
         old = self.hold_points or []
         pts = []
@@ -383,6 +525,7 @@ class ValveSchedule:
         pts, br = self.hold_points, self.branch
         if pts is None or br is None or any(i >= len(pts) for i, _ in weights):
             return False
+        self.replan()
         seen = self.hold_seen
         if seen and abs(d_used - seen[-1][0]) < HOLD_SAME:
             seen[-1] = (d_used, peak)  # (an actuation in flight sent with the same delay)
@@ -414,6 +557,7 @@ class ValveSchedule:
         dp_close: the rail pressure at the OPEN's and the CLOSE's time less the reference [Pa]);
         a partial lift corrects its HOLD delays (learn_hold). Returns learn_hold's answer, None
         when the event was no partial lift."""
+        bias_open, bias_close = self.bias_open, self.bias_close
         d_open = e.opening_time - e.open_command_time
         d_close = e.closing_time - e.close_command_time
         h_used = held.hold_delay if held is not None else math.nan
@@ -423,6 +567,10 @@ class ValveSchedule:
             d_close -= self.rail_close_share(open_for, h_used, dp_close)
         self.bias_open += gain * (d_open - d_open_ff - self.bias_open)
         self.bias_close += gain * (d_close - self.close_delay0(open_for, h_used) - closed.gas - self.bias_close)
+        # the execution times move by the biases' change, the CLOSE's (to first order) by at most
+        # its change over CLOSE_NEWTON_FLOOR (module docstring): the wakes come as much earlier
+        self.wake_open -= abs(self.bias_open - bias_open)
+        self.wake_close -= abs(self.bias_close - bias_close) / CLOSE_NEWTON_FLOOR
         if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
             # from the HOLD delay that produced this peak, not the newest one: at speed the
             # next OPEN and HOLD are sent before this event arrives, and correcting the newest
@@ -431,6 +579,7 @@ class ValveSchedule:
         return None
 
     def set_targets(self, open_deg: float, close_deg: float, weights):
+        self.replan()
         self.target_open = (self.offset + math.radians(open_deg)) % CYCLE
         self.target_close = (self.offset + math.radians(close_deg)) % CYCLE
         self.weights = weights
@@ -443,6 +592,7 @@ class ValveSchedule:
         if params == self.params:
             return
         self.check_lift_map(tmap[f'{self.kind}_lift'], params)  # (before anything changes)
+        self.replan()
         self.params = params
         self.table = delay_table(params)
         self.sens = supply_sensitivity(params) if self.rail is not None else None
