@@ -51,6 +51,7 @@ from .schedule import CRANK_DRIFT, Sent, ValveSchedule
 from .timing_map import (DEFAULT_MAP, LIMIT_RESOLUTION, TIMING, TOP_RPM, _map_key, full_lift_limit, map_weights,
                          validate_timing_map)
 
+NO_RANGE = (math.nan, math.nan)  # the rail pressures of a valve whose rail has no track (rail_ranges)
 CYCLE_MAX = 2**64 - 1  # [1] the largest crank cycle (CrankState.cycle, uint64); the count wraps to 0
 
 
@@ -107,7 +108,7 @@ class EcuCore:
                        for vid in valve_ids(cylinders, valves_per_cylinder)}
         self._limit = None             # full-lift speed limit (speed_limit()), None: not yet known
         self.crank = CrankTrack(maxlen=1)
-        self._course = None  # (t, angle, speed, lead) the valves' wakes were reckoned on (_on_course)
+        self._course = None  # (t, angle, speed, lead, threshold) the valves' wakes were reckoned on (_on_course)
         self.cycle = 0
         self.angle = 0.0  # [rad] crank angle of the newest crank state
         self.speed = 0.0
@@ -371,33 +372,39 @@ class EcuCore:
         timeout = self.mon['event_timeout_cycles'] * CYCLE / w
         half = 0.5 * CYCLE / w
         for v in self.valves.values():
-            check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
+            if v.unanswered and t - v.unanswered[0][1] > timeout:  # (check_answered's own test, first)
+                check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
         threshold = math.radians(self.revise_deg) / w
         period = CYCLE / self.n_cyl / max(self.speed, 1.0)
-        on_course = self._on_course(t, angle, w, accel, lead)
+        on_course = self._on_course(t, angle, w, accel, lead, threshold)
+        quiet = (self._course, threshold)
         ranges = rail_ranges(self.rails, t, self.tick, period) if self.rails else {}
         for v in self.valves.values():
             if not on_course:
                 v.replan()
             elif v.sens is not None:
-                v.rail_moved(*ranges.get(v.rail, (math.nan, math.nan)))
-            if t < v.due_until:  # (revise has work only for a command not yet due)
-                v.revise(t, self.crank, threshold, half, functools.partial(self._revise, out.commands, v, t))
+                lo, hi = ranges.get(v.rail, NO_RANGE)
+                if not (v.p_band[0] <= lo and hi <= v.p_band[1]):
+                    v.rail_moved(lo, hi)
+            if t < v.due_until and v.quiet != quiet:  # (revise has work only for a command not yet due)
+                v.revise(t, self.crank, threshold, half, functools.partial(self._revise, out.commands, v, t),
+                         self._course)
             if t >= v.wake:
                 v.plan(t, self.crank, lead, half, functools.partial(rail_dp_predicted, self.rails, v, t, self.tick,
                                                                     period),
                        functools.partial(self._send, out.commands, v, t))
 
-    def _on_course(self, t: float, angle: float, w: float, accel: float, lead: float) -> bool:
+    def _on_course(self, t: float, angle: float, w: float, accel: float, lead: float, threshold: float) -> bool:
         """True if the crank state (t [s], angle [rad], speed w [rad/s], acceleration accel
-        [rad/s^2]) keeps, within CRANK_DRIFT, the course at constant speed of the state the
-        valves' wakes were reckoned on, with the same lead; else this state starts a new
-        course (none while the crank accelerates) and False."""
+        [rad/s^2]) keeps the course at constant speed of the state the valves' wakes were reckoned
+        on, within CRANK_DRIFT and an eighth of the revision threshold [s] (schedule.revise), with
+        the same lead and threshold; else this state starts a new course (none while the crank
+        accelerates) and False."""
         c = self._course
-        if (c is not None and accel == 0.0 and w == c[2] and lead == c[3]
-                and abs(angle_error(angle, c[1] + w * (t - c[0]))) <= w * CRANK_DRIFT):
+        if (c is not None and accel == 0.0 and w == c[2] and lead == c[3] and threshold == c[4]
+                and abs(angle_error(angle, c[1] + w * (t - c[0]))) <= w * min(CRANK_DRIFT, 0.125 * threshold)):
             return True
-        self._course = (t, angle, w, lead) if accel == 0.0 else None
+        self._course = (t, angle, w, lead, threshold) if accel == 0.0 else None
         return False
 
     def _send(self, commands: list, v: ValveSchedule, now: float, command, exec_time, target, target_lift=0.0,

@@ -163,6 +163,43 @@ class SupplySensitivity(NamedTuple):
         return share
 
 
+def closing_equation(table: DelayTable, sens: SupplySensitivity, dp: float, gas: float, bias: float, g3dp: float):
+    """The closing delay's equation of a valve at full lift on a rail, as a function of the OPEN
+    -> CLOSE time alone [s -> s]: table.close_at(open_for) + gas + bias + (sens.close_share(open_for,
+    dp) + g3dp), the same arithmetic to the bit, in one function (close_delay asks it up to 27
+    times per CLOSE, and the calls were most of its cost)."""
+    xp, fp, sfp = table.open_for, table.d_close, sens.d_close
+    same_grid = sens.open_for == xp
+    n = len(xp) - 1
+    share = sens.close_share_at(dp)
+    g = sens.share_open_for
+    lo, hi = (g[0], g[-1]) if sens.share is not None else (math.inf, -math.inf)
+    right = bisect.bisect_right
+
+    def equation(x: float) -> float:
+        if x != x or not same_grid:
+            return interp(x, xp, fp) + gas + bias + (share(x) + g3dp)
+        j = right(xp, x) - 1
+        if j < 0:
+            d, s = fp[0], sfp[0]
+        elif j >= n:
+            d, s = fp[n], sfp[n]
+        elif xp[j] == x:
+            d, s = fp[j], sfp[j]
+        else:
+            dx, span = x - xp[j], xp[j + 1] - xp[j]
+            d = (fp[j + 1] - fp[j]) / span * dx + fp[j]
+            s = (sfp[j + 1] - sfp[j]) / span * dx + sfp[j]
+            if d != d:
+                d = interp(x, xp, fp)
+            if s != s:
+                s = interp(x, xp, sfp)
+        if lo <= x <= hi:
+            return d + gas + bias + (share(x) + g3dp)
+        return d + gas + bias + (s * dp + g3dp)
+    return equation
+
+
 def _close_runs(p: ValveParams, runs) -> list[float]:
     """For each (supply pressure [Pa], open_for [s]) of runs, one offline actuation at full lift:
     OPEN at 1 ms, CLOSE open_for after it. Returns CLOSE -> threshold down [s] (nan without an

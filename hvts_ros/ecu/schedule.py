@@ -61,7 +61,7 @@ from ..engine import CYCLE, CrankTrack, crank_time_to, cylinder_offset, parse_va
 from ..model.cylinder import CylinderParams
 from ..model.params import ParameterError, ValveParams
 from ..schema import Command
-from .feedforward import SupplySensitivity, delay_table, interp, supply_sensitivity
+from .feedforward import SupplySensitivity, closing_equation, delay_table, interp, supply_sensitivity
 from .gas_delays import GasDelays, gas_load_delays
 from .partial_lift import (HOLD_FALL, HOLD_SAME, HeldSensitivity, HoldBranch, HoldPoint, held_supply_sensitivity,
                            hold_branch, hold_delay)
@@ -76,9 +76,9 @@ CLOSE_NEWTON_FLOOR = 0.1   # [1] the least divisor of a Newton step (where the d
 # [s] a command's part of plan runs from this long before its execution time less the lead (or
 # its target time): more than its execution time moves between two plans of it (the crank's
 # drift within CRANK_DRIFT, the delays with the rail within RAIL_SHARE)
-WAKE_MARGIN = 1e-3
+WAKE_MARGIN = 0.3e-3
 CRANK_DRIFT = 1e-6  # [s] a crank state keeps the course when its angle lies within this time of it
-RAIL_SHARE = 0.5e-3  # [s] a delay may move this much with the rail pressure between two plans of its command
+RAIL_SHARE = 0.25e-3  # [s] a delay may move this much with the rail pressure between two plans of its command
 
 
 @dataclass(frozen=True)
@@ -133,20 +133,18 @@ class ValveSchedule:
         self.gas: list[GasDelays] | None = None  # per map point, the cylinder's gas load (None: no gas load)
         # the earliest sim times at which the OPEN's and the CLOSE's parts of plan may have work
         # [s] (-inf: at the next crank state; see the module docstring)
-        self.wake_open = self.wake_close = -math.inf
+        self.wake_open = self.wake_close = self.wake = -math.inf  # (wake: the earlier of the two)
         # [Pa] the rail's predicted pressure less the reference within which wake_open, wake_close hold
         self.open_dp_band = self.close_dp_band = (-math.inf, math.inf)
+        self.p_band = (math.inf, -math.inf)  # [Pa] the rail pressures within both (empty: rail_moved decides)
+        self.open_d_lo = -math.inf  # [s] d_open is not below this while wake_open holds
         self._close_slope: tuple = (None, 0.0)  # (sensitivity it is of, close_rail_slope's table bound)
         self.due_until = -math.inf  # [s] the latest execution time of the commands sent (revise: none after it)
-
-    @property
-    def wake(self) -> float:
-        """The earliest sim time at which plan may have work [s]."""
-        return min(self.wake_open, self.wake_close)
+        self.quiet = None  # (course, threshold) on which revise has nothing to do (revise)
 
     def replan(self) -> None:
         """Something plan's commands depend on changed: both its parts run at the next crank state."""
-        self.wake_open = self.wake_close = -math.inf
+        self.wake_open = self.wake_close = self.wake = -math.inf
 
     def rail_moved(self, p_lo: float, p_hi: float) -> None:
         """The rail pressures now predicted for this valve lie within [p_lo, p_hi] [Pa] (nan: none,
@@ -156,9 +154,9 @@ class ValveSchedule:
             return
         lo, hi = (p_lo - self.sens.p_ref, p_hi - self.sens.p_ref) if p_lo == p_lo else (0.0, 0.0)
         if lo < self.open_dp_band[0] or hi > self.open_dp_band[1]:
-            self.wake_open = -math.inf
+            self.wake_open = self.wake = -math.inf
         if lo < self.close_dp_band[0] or hi > self.close_dp_band[1]:
-            self.wake_close = -math.inf
+            self.wake_close = self.wake = -math.inf
 
     def close_rail_slope(self) -> float:
         """A bound of d(closing delay) / d(rail pressure) in close_delay's equation [s/Pa]: the
@@ -228,7 +226,10 @@ class ValveSchedule:
         """D(open_for) of close_delay: close_delay0 at the last OPEN's HOLD delay, plus the gas
         load's share, the bias and rail_close, with what does not change with open_for found once."""
         gas, bias, hold = self.gas_close, self.bias_close, self.open_hold
-        if math.isfinite(hold) and self.branch is not None:
+        held = math.isfinite(hold) and self.branch is not None
+        if self.sens is not None and not held:  # (the ECU's most frequent case: one function)
+            return closing_equation(self.table, self.sens, self.dp_close, gas, bias, self._gas_at(3) * self.dp_close)
+        if held:
             ff = functools.partial(self.branch.close_delay_at, hold)
         else:
             xp, fp = self.table.open_for, self.table.d_close
@@ -359,6 +360,7 @@ class ValveSchedule:
                 t_next = t + crank_time_to((self.target_open - c.angle) % CYCLE + CYCLE, c.speed, c.accel, c.setpoint)
                 self.wake_open = max(t_open, t_next - d_open - lead) - m
             self.open_dp_band = self._band(self.dp_open, slope)
+            self.open_d_lo = d_open - RAIL_SHARE if self.sens is not None else d_open
         if t >= self.wake_close:
             t_close = t + crank.time_to(self.target_close)
             if self.sens is not None:
@@ -368,13 +370,19 @@ class ValveSchedule:
             awaits = self.sent_open_for < t_close and t_close > self.sent_close_for + half
             exec_close = t_close - self.close_delay(t_close) if awaits else -math.inf
             if (exec_close >= t and exec_close - t <= lead
-                    and exec_close > self.sent_open_for - self._d_open_now(opened, t, crank, rail_dp)):
+                    and (exec_close > self.sent_open_for - self.open_d_lo
+                         or exec_close > self.sent_open_for - self._d_open_now(opened, t, crank, rail_dp))):
                 send(Command.CLOSE, exec_close, self.target_close, 0.0, t_close)
                 self.sent_close_for = t_close
                 awaits = False
             self.wake_close = exec_close - lead - m if awaits and t <= exec_close + m else t_close - m
             self.close_dp_band = self._band(self.dp_close, self.close_rail_slope() / CLOSE_NEWTON_FLOOR
                                             if awaits and self.sens is not None else 0.0)
+        self.wake = min(self.wake_open, self.wake_close)
+        if self.sens is not None:
+            p = self.sens.p_ref
+            self.p_band = (p + max(self.open_dp_band[0], self.close_dp_band[0]),
+                           p + min(self.open_dp_band[1], self.close_dp_band[1]))
 
     def _band(self, dp: float, slope: float) -> tuple[float, float]:
         """The rail pressures less the reference [Pa] within which a delay of this slope [s/Pa] at
@@ -413,13 +421,17 @@ class ValveSchedule:
         self.replan()
         return self.seq
 
-    def revise(self, t: float, crank: CrankTrack, threshold: float, half: float, send) -> None:
+    def revise(self, t: float, crank: CrankTrack, threshold: float, half: float, send, course=None) -> None:
         """Re-time the OPEN (with its HOLD) and the CLOSE sent and not yet due at the crank state of
         sim time t [s] whose target time, predicted from crank, moved by more than threshold [s]
         (and less than half [s]: the target is still the one it was sent for) since it was sent:
         send(sequence, Sent, execution_time) sends the revision of the command kept as sequence
         (and records it: record_revision), at the moved time with its delay as sent (the delays are
-        hydraulic), not before t."""
+        hydraulic), not before t. course: the crank's course (EcuCore._on_course, None: none): when
+        every command looked at moved by at most a quarter of threshold, revise has nothing to do
+        while the course and threshold stay (quiet: the course's states lie within an eighth of it
+        of each other's predictions, and a command sent on it starts within a quarter)."""
+        quiet = course is not None
         for command in (Command.OPEN, Command.CLOSE):
             seq = self.newest.get(command)
             s = self.sent.get(seq) if seq is not None else None
@@ -428,6 +440,7 @@ class ValveSchedule:
             t_new = t + crank.time_to(s.target)
             move = t_new - s.t_target
             if not threshold < abs(move) < half:
+                quiet = quiet and abs(move) <= 0.25 * threshold
                 continue
             exec_new = max(s.execution_time + move, t)
             hold_seq = self.newest.get(Command.HOLD) if command == Command.OPEN else None
@@ -444,6 +457,7 @@ class ValveSchedule:
                     self.revised += 1
             else:
                 self.sent_close_for = t_new
+        self.quiet = (course, threshold) if quiet else None
 
     @property
     def unanswered_open(self) -> float:
@@ -571,6 +585,8 @@ class ValveSchedule:
         # its change over CLOSE_NEWTON_FLOOR (module docstring): the wakes come as much earlier
         self.wake_open -= abs(self.bias_open - bias_open)
         self.wake_close -= abs(self.bias_close - bias_close) / CLOSE_NEWTON_FLOOR
+        self.wake = min(self.wake_open, self.wake_close)
+        self.open_d_lo -= abs(self.bias_open - bias_open)
         if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
             # from the HOLD delay that produced this peak, not the newest one: at speed the
             # next OPEN and HOLD are sent before this event arrives, and correcting the newest
