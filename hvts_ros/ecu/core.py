@@ -46,12 +46,12 @@ from .gas_delays import GAS_LOADS
 from .partial_lift import held_supply_sensitivity
 from .monitors import (MONITOR, FaultBook, FaultChange, FaultKind, check_answered, check_lead, check_speed,
                        ecu_health, near_tdc)
-from .rail_track import RailTrack, attach_rail, rail_dp_predicted, rail_ranges
+from .rail_track import RailTrack, attach_rail, rail_forecasts
 from .schedule import CRANK_DRIFT, Sent, ValveSchedule
 from .timing_map import (DEFAULT_MAP, LIMIT_RESOLUTION, TIMING, TOP_RPM, _map_key, full_lift_limit, map_weights,
                          validate_timing_map)
 
-NO_RANGE = (math.nan, math.nan)  # the rail pressures of a valve whose rail has no track (rail_ranges)
+NO_FORECAST = (None, math.nan, math.nan)  # a valve whose rail has no forecast (rail_track.rail_forecasts)
 CYCLE_MAX = 2**64 - 1  # [1] the largest crank cycle (CrankState.cycle, uint64); the count wraps to 0
 
 
@@ -378,20 +378,19 @@ class EcuCore:
         period = CYCLE / self.n_cyl / max(self.speed, 1.0)
         on_course = self._on_course(t, angle, w, accel, lead, threshold)
         quiet = (self._course, threshold)
-        ranges = rail_ranges(self.rails, t, self.tick, period) if self.rails else {}
+        forecasts = rail_forecasts(self.rails, t, self.tick, period) if self.rails else {}
         for v in self.valves.values():
             if not on_course:
                 v.replan()
             elif v.sens is not None:
-                lo, hi = ranges.get(v.rail, NO_RANGE)
+                _, lo, hi = forecasts.get(v.rail, NO_FORECAST)
                 if not (v.p_band[0] <= lo and hi <= v.p_band[1]):
                     v.rail_moved(lo, hi)
             if t < v.due_until and v.quiet != quiet:  # (revise has work only for a command not yet due)
                 v.revise(t, self.crank, threshold, half, functools.partial(self._revise, out.commands, v, t),
                          self._course)
             if t >= v.wake:
-                v.plan(t, self.crank, lead, half, functools.partial(rail_dp_predicted, self.rails, v, t, self.tick,
-                                                                    period),
+                v.plan(t, self.crank, lead, half, forecasts.get(v.rail, NO_FORECAST)[0],
                        functools.partial(self._send, out.commands, v, t))
 
     def _on_course(self, t: float, angle: float, w: float, accel: float, lead: float, threshold: float) -> bool:
@@ -424,8 +423,8 @@ class EcuCore:
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
         cycle &= CYCLE_MAX  # (the count wraps, as a uint64 counter does)
         v.record(command, exec_time, target, t_target, cycle, target_lift)
-        return EcuCommand(v.valve_id, v.cylinder, Command(command), exec_time, v.seq, self.epoch, cycle,
-                          target, target_lift, now)
+        return EcuCommand(v.valve_id, v.cylinder, command if command.__class__ is Command else Command(command),
+                          exec_time, v.seq, self.epoch, cycle, target, target_lift, now)
 
     # events -----------------------------------------------------------------------
     events_held = property(lambda self: self.inbox.held)

@@ -169,33 +169,44 @@ def closing_equation(table: DelayTable, sens: SupplySensitivity, dp: float, gas:
     dp) + g3dp), the same arithmetic to the bit, in one function (close_delay asks it up to 27
     times per CLOSE, and the calls were most of its cost)."""
     xp, fp, sfp = table.open_for, table.d_close, sens.d_close
-    same_grid = sens.open_for == xp
+    if sens.open_for != xp:  # (the tables of delay_table and supply_sensitivity share their grid)
+        return lambda x: interp(x, xp, fp) + gas + bias + (sens.close_share(x, dp) + g3dp)
     n = len(xp) - 1
-    share = sens.close_share_at(dp)
-    g = sens.share_open_for
-    lo, hi = (g[0], g[-1]) if sens.share is not None else (math.inf, -math.inf)
     right = bisect.bisect_right
+    if sens.share is not None:
+        g = sens.share_open_for
+        lo, hi, last = g[0], g[-1], len(g) - 1
+        p, ps = sens.p_ref + dp, sens.share_p
+        i = min(max(bisect.bisect_left(ps, p) - 1, 0), len(ps) - 2)
+        r0, r1 = sens.share[i], sens.share[i + 1]
+        num, den = p - ps[i], ps[i + 1] - ps[i]
+    else:
+        g, lo, hi = (), math.inf, -math.inf
 
     def equation(x: float) -> float:
-        if x != x or not same_grid:
-            return interp(x, xp, fp) + gas + bias + (share(x) + g3dp)
-        j = right(xp, x) - 1
-        if j < 0:
-            d, s = fp[0], sfp[0]
-        elif j >= n:
-            d, s = fp[n], sfp[n]
-        elif xp[j] == x:
-            d, s = fp[j], sfp[j]
-        else:
+        if x != x:
+            return interp(x, xp, fp) + gas + bias + (sens.close_share(x, dp) + g3dp)
+        j = right(xp, x) - 1  # (interp of table.close_at, and below of sens.close_at, on one bisection)
+        inside = 0 <= j < n and xp[j] != x
+        if inside:
             dx, span = x - xp[j], xp[j + 1] - xp[j]
             d = (fp[j + 1] - fp[j]) / span * dx + fp[j]
-            s = (sfp[j + 1] - sfp[j]) / span * dx + sfp[j]
             if d != d:
                 d = interp(x, xp, fp)
+        else:
+            d = fp[0] if j < 0 else fp[n] if j >= n else fp[j]
+        if lo <= x <= hi:  # (close_share within its table's times)
+            k = min(right(g, x), last)
+            w = (x - g[k - 1]) / (g[k] - g[k - 1])
+            c0 = r0[k - 1] + (r0[k] - r0[k - 1]) * w
+            c1 = r1[k - 1] + (r1[k] - r1[k - 1]) * w
+            return d + gas + bias + (c0 + (c1 - c0) * num / den + g3dp)
+        if inside:
+            s = (sfp[j + 1] - sfp[j]) / span * dx + sfp[j]
             if s != s:
                 s = interp(x, xp, sfp)
-        if lo <= x <= hi:
-            return d + gas + bias + (share(x) + g3dp)
+        else:
+            s = sfp[0] if j < 0 else sfp[n] if j >= n else sfp[j]
         return d + gas + bias + (s * dp + g3dp)
     return equation
 

@@ -95,15 +95,17 @@ class RailTrack:
         h = max(t - t1, 0.0)
         return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
 
-    def predict_range(self, known: float, period: float) -> tuple[float, float]:
-        """The lowest and the highest pressure predict(known, t, period) gives for any t [Pa] (nan
-        without a sample): the trend's extrapolation runs from half a period to half a period plus
-        RAIL_TREND_TIME of the slope."""
-        _, m1, slope = self._trend_of(known, period)
+    def forecast(self, known: float, period: float) -> tuple:
+        """(predict(known, ., period) as a function of the time alone [s -> Pa], the same arithmetic
+        with the level and trend found once; the lowest and the highest pressure it gives for any
+        time [Pa]: the trend's extrapolation runs from half a period to half a period plus
+        RAIL_TREND_TIME of the slope). nan without a sample."""
+        t1, m1, slope = self._trend_of(known, period)
         if slope == 0.0:
-            return m1, m1
-        a, b = m1 + slope * (0.5 * period), m1 + slope * (0.5 * period + RAIL_TREND_TIME)
-        return (a, b) if a <= b else (b, a)
+            return (lambda t: m1), m1, m1
+        half, tau, exp = 0.5 * period, RAIL_TREND_TIME, math.exp
+        a, b = m1 + slope * half, m1 + slope * (half + tau)
+        return (lambda t: m1 + slope * (half + tau * (1.0 - exp(-max(t - t1, 0.0) / tau)))), min(a, b), max(a, b)
 
     def _trend_of(self, known: float, period: float) -> tuple[float, float, float]:
         """_level_and_trend, kept for its key (one level and trend per crank state serves every
@@ -164,25 +166,25 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
     return track
 
 
-def rail_dp_predicted(rails: dict, v, t: float, tick: float, period: float, at: float) -> float:
-    """Rail pressure of valve schedule v's rail (rails: rail id -> RailTrack) predicted at time
-    `at` [s] from the samples the ECU schedules with at crank state t (those up to
-    RAIL_LAG_TICKS ticks of `tick` [s] before it; period [s]: the valves' draw between two
-    openings), minus the feed-forward's reference [Pa]; 0 without a track or a sensitivity."""
-    track = rails.get(v.rail) if v.sens is not None else None
-    if track is None or not math.isfinite(tick):
-        return 0.0
-    p = track.predict(t - RAIL_LAG_TICKS * tick, at, period)
-    return p - v.sens.p_ref if math.isfinite(p) else 0.0
-
-
-def rail_ranges(rails: dict, t: float, tick: float, period: float) -> dict:
-    """Rail id -> (lowest, highest) pressure [Pa] rail_dp_predicted may find on that rail at crank
-    state t for any time (nan, nan: none, it gives 0)."""
+def rail_forecasts(rails: dict, t: float, tick: float, period: float) -> dict:
+    """Rail id -> RailTrack.forecast of each rail (rails: rail id -> RailTrack) from the samples
+    the ECU schedules with at crank state t: those up to RAIL_LAG_TICKS ticks of `tick` [s]
+    before it (period [s]: the valves' draw between two openings); none while the tick is not
+    known."""
     if not math.isfinite(tick):
         return {}
     known = t - RAIL_LAG_TICKS * tick
-    return {rid: track.predict_range(known, period) for rid, track in rails.items()}
+    return {rid: track.forecast(known, period) for rid, track in rails.items()}
+
+
+def rail_dp(v, predict, at: float) -> float:
+    """Rail pressure of valve schedule v's rail predicted at time `at` [s] by `predict` (the
+    first of its rail's rail_forecasts; None: no forecast), minus the feed-forward's reference
+    [Pa]; 0 without a forecast or a prediction."""
+    if predict is None:
+        return 0.0
+    p = predict(at)
+    return p - v.sens.p_ref if math.isfinite(p) else 0.0
 
 
 def rail_dp_at(rails: dict, v, t: float, sent) -> float:

@@ -63,6 +63,7 @@ from ..model.params import ParameterError, ValveParams
 from ..schema import Command
 from .feedforward import SupplySensitivity, closing_equation, delay_table, interp, supply_sensitivity
 from .gas_delays import GasDelays, gas_load_delays
+from .rail_track import rail_dp
 from .partial_lift import (HOLD_FALL, HOLD_SAME, HeldSensitivity, HoldBranch, HoldPoint, held_supply_sensitivity,
                            hold_branch, hold_delay)
 
@@ -323,13 +324,13 @@ class ValveSchedule:
     def d_close(self) -> float:
         return self.d_close0 + self.bias_close
 
-    def plan(self, t: float, crank: CrankTrack, lead: float, half: float, rail_dp, send) -> None:
+    def plan(self, t: float, crank: CrankTrack, lead: float, half: float, rail_p, send) -> None:
         """The commands due at the crank state of sim time t [s]: the OPEN (with its HOLD for a
         partial lift) and the CLOSE whose execution time, the target time predicted by crank less
         the delay, lies within lead [s] ahead, each once per target (a target within half [s] of
         the last one sent is that one). send(command, execution_time, target_angle, target_lift)
-        sends one (and records it: record); rail_dp(at) is the rail pressure predicted at time
-        `at` less the reference [Pa], asked for a valve on a rail only. Each command's part runs
+        sends one (and records it: record); rail_p(at) is the rail pressure predicted at time
+        `at` [Pa] (rail_track.rail_forecasts; None: none), asked for a valve on a rail only. Each command's part runs
         only from its wake on (wake_open, wake_close: the module docstring), and then reckons it
         anew; the commands are those of running both at every crank state."""
         m = WAKE_MARGIN
@@ -337,7 +338,7 @@ class ValveSchedule:
         if opened:
             t_open = t + crank.time_to(self.target_open)
             if self.sens is not None:  # the rail pressure at the OPEN's execution
-                self.dp_open = rail_dp(t_open - self.d_open0)
+                self.dp_open = rail_dp(self, rail_p, t_open - self.d_open0)
             awaits = t_open > self.sent_open_for + half
             d_open, slope = self._open_delay()
             exec_open = t_open - d_open if awaits else -math.inf
@@ -364,14 +365,14 @@ class ValveSchedule:
         if t >= self.wake_close:
             t_close = t + crank.time_to(self.target_close)
             if self.sens is not None:
-                self.dp_close = rail_dp(t_close - self.d_close0)
+                self.dp_close = rail_dp(self, rail_p, t_close - self.d_close0)
             # the cheap tests first: the delay (pure, and the costly part of a tick) only for a
             # target that has no command yet
             awaits = self.sent_open_for < t_close and t_close > self.sent_close_for + half
             exec_close = t_close - self.close_delay(t_close) if awaits else -math.inf
             if (exec_close >= t and exec_close - t <= lead
                     and (exec_close > self.sent_open_for - self.open_d_lo
-                         or exec_close > self.sent_open_for - self._d_open_now(opened, t, crank, rail_dp))):
+                         or exec_close > self.sent_open_for - self._d_open_now(opened, t, crank, rail_p))):
                 send(Command.CLOSE, exec_close, self.target_close, 0.0, t_close)
                 self.sent_close_for = t_close
                 awaits = False
@@ -392,18 +393,18 @@ class ValveSchedule:
         half = RAIL_SHARE / abs(slope)
         return dp - half, dp + half
 
-    def _d_open_now(self, opened: bool, t: float, crank: CrankTrack, rail_dp) -> float:
+    def _d_open_now(self, opened: bool, t: float, crank: CrankTrack, rail_p) -> float:
         """d_open at the rail pressure predicted now for the next OPEN (opened: plan's OPEN part has
         predicted it at this crank state already)."""
         if not opened and self.sens is not None:
-            self.dp_open = rail_dp(t + crank.time_to(self.target_open) - self.d_open0)
+            self.dp_open = rail_dp(self, rail_p, t + crank.time_to(self.target_open) - self.d_open0)
         return self.d_open
 
     def record(self, command, exec_time: float, target: float = math.nan, t_target: float = math.nan,
                cycle: int = 0, target_lift: float = 0.0) -> int:
         """A command sent: its sequence (the next), kept with what it was sent with (Sent)."""
         self.seq += 1
-        command = Command(command)
+        command = command if command.__class__ is Command else Command(command)
         dp = self.dp_open if command == Command.OPEN else self.dp_close if command == Command.CLOSE else math.nan
         gas = self.gas_open if command == Command.OPEN else self.gas_close if command == Command.CLOSE else 0.0
         self.keep(self.seq, Sent(command, exec_time, rail_dp=dp if self.sens is not None else math.nan,
