@@ -139,29 +139,6 @@ class SupplySensitivity(NamedTuple):
         c1 = r1[j - 1] + (r1[j] - r1[j - 1]) * w
         return c0 + (c1 - c0) * (p - ps[i]) / (ps[i + 1] - ps[i])
 
-    def close_share_at(self, dp: float):
-        """close_share(., dp) as a function of open_for alone [s -> s]: the same arithmetic, to
-        the bit, with what depends on dp alone found once (close_delay asks it up to 27 times)."""
-        if self.share is None:
-            return lambda open_for: self.close_at(open_for) * dp
-        g, xp, fp = self.share_open_for, self.open_for, self.d_close
-        lo, hi, last = g[0], g[-1], len(g) - 1
-        p, ps = self.p_ref + dp, self.share_p
-        i = min(max(bisect.bisect_left(ps, p) - 1, 0), len(ps) - 2)
-        r0, r1 = self.share[i], self.share[i + 1]
-        num, den = p - ps[i], ps[i + 1] - ps[i]
-        right = bisect.bisect_right
-
-        def share(open_for: float) -> float:
-            if not lo <= open_for <= hi:
-                return interp(open_for, xp, fp) * dp
-            j = min(right(g, open_for), last)
-            w = (open_for - g[j - 1]) / (g[j] - g[j - 1])
-            c0 = r0[j - 1] + (r0[j] - r0[j - 1]) * w
-            c1 = r1[j - 1] + (r1[j] - r1[j - 1]) * w
-            return c0 + (c1 - c0) * num / den
-        return share
-
 
 def closing_equation(table: DelayTable, sens: SupplySensitivity, dp: float, gas: float, bias: float, g3dp: float):
     """The closing delay's equation of a valve at full lift on a rail, as a function of the OPEN

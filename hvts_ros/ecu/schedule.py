@@ -46,7 +46,9 @@ times move by less than WAKE_MARGIN, that is while
   slope of the delay over the OPEN -> CLOSE time, which close_delay's Newton step bounds below
   by CLOSE_NEWTON_FLOOR: a band of RAIL_SHARE x CLOSE_NEWTON_FLOOR / the largest slope of the
   closing tables with the gas load's correction (close_rail_slope).
-A command sent and not yet due (due_until) is what revise looks at.
+revise looks only at a valve with a command not yet due (due_until), and not while the crank
+keeps the course on which it found every command within a quarter of its threshold (quiet).
+The rail pressures dp_open and dp_close are those plan last predicted (the d_open property's).
 """
 from __future__ import annotations
 
@@ -130,7 +132,8 @@ class ValveSchedule:
         self.revised = 0               # commands revised (sent again, superseding one not yet due) [1]
         self.rail: str | None = None    # the supply rail feeding it (None: its own regulated supply)
         self.sens: SupplySensitivity | None = None  # of self.params, once a rail feeds it
-        self.dp_open = self.dp_close = 0.0  # rail pressure predicted - sens.p_ref at the next OPEN, CLOSE [Pa]
+        # rail pressure predicted - sens.p_ref at the next OPEN, CLOSE when plan last predicted it [Pa]
+        self.dp_open = self.dp_close = 0.0
         self.gas: list[GasDelays] | None = None  # per map point, the cylinder's gas load (None: no gas load)
         # the earliest sim times at which the OPEN's and the CLOSE's parts of plan may have work
         # [s] (-inf: at the next crank state; see the module docstring)
@@ -242,8 +245,7 @@ class ValveSchedule:
         dp, g3, hs = self.dp_close, self._gas_at(3), self.held_sens(hold)
         if hs is not None:
             return lambda open_for: ff(open_for) + gas + bias + (hs.close_at(hold, open_for) + g3) * dp
-        share, g3dp = self.sens.close_share_at(dp), g3 * dp
-        return lambda open_for: ff(open_for) + gas + bias + (share(open_for) + g3dp)
+        return lambda open_for: ff(open_for) + gas + bias + (self.sens.close_share(open_for, dp) + g3 * dp)
 
     def _gas_at(self, field: int) -> float:
         """Field `field` of GasDelays interpolated at the current speed (0: no gas load)."""
@@ -330,9 +332,10 @@ class ValveSchedule:
         the delay, lies within lead [s] ahead, each once per target (a target within half [s] of
         the last one sent is that one). send(command, execution_time, target_angle, target_lift)
         sends one (and records it: record); rail_p(at) is the rail pressure predicted at time
-        `at` [Pa] (rail_track.rail_forecasts; None: none), asked for a valve on a rail only. Each command's part runs
-        only from its wake on (wake_open, wake_close: the module docstring), and then reckons it
-        anew; the commands are those of running both at every crank state."""
+        `at` [Pa] (rail_track.rail_forecasts; None: none), asked for a valve on a rail only.
+        Each command's part runs only from its wake on (wake_open, wake_close: the module
+        docstring) and reckons it anew; the commands are those of running both at every crank
+        state."""
         m = WAKE_MARGIN
         opened = t >= self.wake_open
         if opened:
@@ -430,8 +433,9 @@ class ValveSchedule:
         (and records it: record_revision), at the moved time with its delay as sent (the delays are
         hydraulic), not before t. course: the crank's course (EcuCore._on_course, None: none): when
         every command looked at moved by at most a quarter of threshold, revise has nothing to do
-        while the course and threshold stay (quiet: the course's states lie within an eighth of it
-        of each other's predictions, and a command sent on it starts within a quarter)."""
+        while the course and threshold stay (quiet: the course's states lie within an eighth of
+        threshold of it, their predictions of a target within a quarter of each other's, so none
+        of these moves, nor that of a command sent on the course, comes to threshold)."""
         quiet = course is not None
         for command in (Command.OPEN, Command.CLOSE):
             seq = self.newest.get(command)
