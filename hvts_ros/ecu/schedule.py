@@ -364,7 +364,7 @@ class ValveSchedule:
                 t_next = t + crank_time_to((self.target_open - c.angle) % CYCLE + CYCLE, c.speed, c.accel, c.setpoint)
                 self.wake_open = max(t_open, t_next - d_open - lead) - m
             self.open_dp_band = self._band(self.dp_open, slope)
-            self.open_d_lo = d_open - RAIL_SHARE if self.sens is not None else d_open
+            self.open_d_lo = d_open - RAIL_SHARE  # (for the CLOSE's guard, below: room for the rail and rounding)
         if t >= self.wake_close:
             t_close = t + crank.time_to(self.target_close)
             if self.sens is not None:
