@@ -371,15 +371,14 @@ class EcuCore:
         lead = self.effective_lead(out.faults)
         timeout = self.mon['event_timeout_cycles'] * CYCLE / w
         half = 0.5 * CYCLE / w
-        for v in self.valves.values():
-            if v.unanswered and t - v.unanswered[0][1] > timeout:  # (check_answered's own test, first)
-                check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
         threshold = math.radians(self.revise_deg) / w
         period = CYCLE / self.n_cyl / max(self.speed, 1.0)
         on_course = self._on_course(t, angle, w, accel, lead, threshold)
         quiet = (self._course, threshold)
         forecasts = rail_forecasts(self.rails, t, self.tick, period) if self.rails else {}
         for v in self.valves.values():
+            if v.unanswered and t - v.unanswered[0][1] > timeout:  # (check_answered's own test, first)
+                check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
             if not on_course:
                 v.replan()
             elif v.sens is not None:

@@ -125,11 +125,11 @@ class RailTrack:
         t1 = float(ts[k - 1])
         ps = self.p[self.lo:self.lo + k]
         a = int(np.searchsorted(ts[:k], t1 - period, side='right'))
-        m1 = float(ps[a:].mean())
+        m1 = float(np.add.reduce(ps[a:]) / (k - a))  # (ndarray.mean's sum and division, without its wrapper)
         b = int(np.searchsorted(ts[:k], t1 - 2.0 * period, side='right'))
         if ts[0] > t1 - 2.0 * period + RAIL_THIN or a - b < 1 or RAIL_TREND_TIME <= 0.0:
             return t1, m1, 0.0  # (less than two periods of samples: the level only)
-        return t1, m1, (m1 - float(ps[b:a].mean())) / period
+        return t1, m1, (m1 - float(np.add.reduce(ps[b:a]) / (a - b))) / period
 
 
 def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
