@@ -55,7 +55,8 @@ from __future__ import annotations
 import functools
 import math
 from collections import OrderedDict, deque
-from dataclasses import dataclass, replace
+from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -84,9 +85,9 @@ CRANK_DRIFT = 1e-6  # [s] a crank state keeps the course when its angle lies wit
 RAIL_SHARE = 0.25e-3  # [s] a delay may move this much with the rail pressure between two plans of its command
 
 
-@dataclass(frozen=True)
-class Sent:
-    """A command sent to one valve, kept by its sequence for the event that answers it."""
+class Sent(NamedTuple):
+    """A command sent to one valve, kept by its sequence for the event that answers it (a
+    NamedTuple: one is made for every command sent)."""
     command: Command
     execution_time: float          # [s]
     hold_delay: float = math.nan   # HOLD: its delay after the OPEN [s]
@@ -352,7 +353,7 @@ class ValveSchedule:
                 self.unanswered.append((self.seq, exec_open))  # (bounded: a stuck valve's oldest is what counts)
                 if h is not None:  # partial lift: the HOLD that stops the valve at its target
                     send(Command.HOLD, exec_open + h.delay, self.target_open, self.target_lift, t_open)
-                    self.keep(self.seq, replace(self.sent[self.seq], hold_delay=h.delay, weights=tuple(self.weights)))
+                    self.keep(self.seq, self.sent[self.seq]._replace(hold_delay=h.delay, weights=tuple(self.weights)))
                 self.sent_open_for = t_open
                 self.open_exec = exec_open
                 awaits = False
@@ -450,7 +451,7 @@ class ValveSchedule:
             exec_new = max(s.execution_time + move, t)
             hold_seq = self.newest.get(Command.HOLD) if command == Command.OPEN else None
             held = self.sent.get(hold_seq) if hold_seq is not None and hold_seq > seq else None
-            send(seq, replace(s, execution_time=exec_new, t_target=t_new), exec_new)
+            send(seq, s._replace(execution_time=exec_new, t_target=t_new), exec_new)
             self.revised += 1
             if command == Command.OPEN:
                 self.unanswered = deque(((self.seq, exec_new) if q == seq else (q, e) for q, e in self.unanswered),
@@ -458,7 +459,7 @@ class ValveSchedule:
                 self.sent_open_for, self.open_exec = t_new, exec_new
                 if held is not None and held.execution_time > t:  # the HOLD after its OPEN moves with it
                     hold_new = max(held.execution_time + (exec_new - s.execution_time), t)
-                    send(hold_seq, replace(held, execution_time=hold_new, t_target=t_new), hold_new)
+                    send(hold_seq, held._replace(execution_time=hold_new, t_target=t_new), hold_new)
                     self.revised += 1
             else:
                 self.sent_close_for = t_new
