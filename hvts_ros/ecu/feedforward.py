@@ -173,7 +173,9 @@ def closing_equation(table: DelayTable, sens: SupplySensitivity, dp: float, gas:
         else:
             d = fp[0] if j < 0 else fp[n] if j >= n else fp[j]
         if lo <= x <= hi:  # (close_share within its table's times)
-            k = min(right(g, x), last)
+            k = right(g, x)
+            if k > last:
+                k = last
             w = (x - g[k - 1]) / (g[k] - g[k - 1])
             c0 = r0[k - 1] + (r0[k] - r0[k - 1]) * w
             c1 = r1[k - 1] + (r1[k] - r1[k - 1]) * w

@@ -414,7 +414,8 @@ class ValveSchedule:
         self.keep(self.seq, Sent(command, exec_time, rail_dp=dp if self.sens is not None else math.nan,
                                  gas=gas, target=target, t_target=t_target, cycle=cycle, target_lift=target_lift))
         self.newest[command] = self.seq
-        self.due_until = max(self.due_until, exec_time)
+        if exec_time > self.due_until:
+            self.due_until = exec_time
         return self.seq
 
     def record_revision(self, sent: Sent) -> int:
