@@ -48,7 +48,8 @@ times move by less than WAKE_MARGIN, that is while
   closing tables with the gas load's correction (close_rail_slope).
 revise looks only at a valve with a command not yet due (due_until), and not while the crank
 keeps the course on which it found every command within a quarter of its threshold (quiet).
-The rail pressures dp_open and dp_close are those plan last predicted (the d_open property's).
+The rail pressures dp_open and dp_close are those plan last predicted (the d_open property's;
+dp_close for a CLOSE whose target awaited its command).
 """
 from __future__ import annotations
 
@@ -368,11 +369,11 @@ class ValveSchedule:
             self.open_d_lo = d_open - RAIL_SHARE  # (for the CLOSE's guard, below: room for the rail and rounding)
         if t >= self.wake_close:
             t_close = t + crank.time_to(self.target_close)
-            if self.sens is not None:
-                self.dp_close = rail_dp(self, rail_p, t_close - self.d_close0)
-            # the cheap tests first: the delay (pure, and the costly part of a tick) only for a
-            # target that has no command yet
+            # the cheap tests first: the rail pressure and the delay (pure, and the costly part of
+            # a tick) only for a target that has no command yet
             awaits = self.sent_open_for < t_close and t_close > self.sent_close_for + half
+            if awaits and self.sens is not None:
+                self.dp_close = rail_dp(self, rail_p, t_close - self.d_close0)
             exec_close = t_close - self.close_delay(t_close) if awaits else -math.inf
             if (exec_close >= t and exec_close - t <= lead
                     and (exec_close > self.sent_open_for - self.open_d_lo
