@@ -9,7 +9,10 @@ schedule of each valve, rail tracking and the monitors. ecu_node is its ROS adap
 What it promises:
 - at each crank state, for each valve, the OPEN (with a HOLD for a partial lift) and CLOSE whose
   execution time (target time predicted with engine.CrankTrack from the newest crank state, less
-  the valve's delay) lies within the lead ahead, each once per target (schedule.ValveSchedule);
+  the valve's delay) lies within the lead ahead, each once per target (schedule.ValveSchedule),
+  worked out only for the valves whose next command may be due (schedule: the wakes; a crank
+  state off the course at constant speed of the one they were reckoned from, within
+  schedule.CRANK_DRIFT, or another lead, has every valve planned);
 - every command carries the ECU's epoch (its start time) and a sequence per valve; an event is
   matched to its commands by (ecu_epoch, sequence), never by time. An event of another epoch is
   counted (events_of_other_epoch), one naming no OPEN kept is counted (events_unmatched); neither
@@ -31,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine import CYCLE, CrankTrack, RunGuard, rad_s_to_rpm, valve_ids
+from ..engine import CYCLE, CrankTrack, RunGuard, angle_error, rad_s_to_rpm, valve_ids
 from ..model.cylinder import CylinderParams
 from ..model.params import ParameterError, ValveParams
 from ..parameters import CYLINDERS, LOOP, VALVES_PER_CYLINDER
@@ -43,11 +46,12 @@ from .gas_delays import GAS_LOADS
 from .partial_lift import held_supply_sensitivity
 from .monitors import (MONITOR, FaultBook, FaultChange, FaultKind, check_answered, check_lead, check_speed,
                        ecu_health, near_tdc)
-from .rail_track import RailTrack, attach_rail, rail_dp_predicted
-from .schedule import Sent, ValveSchedule
+from .rail_track import RailTrack, attach_rail, rail_forecasts
+from .schedule import CRANK_DRIFT, Sent, ValveSchedule
 from .timing_map import (DEFAULT_MAP, LIMIT_RESOLUTION, TIMING, TOP_RPM, _map_key, full_lift_limit, map_weights,
                          validate_timing_map)
 
+NO_FORECAST = (None, math.nan, math.nan)  # a valve whose rail has no forecast (rail_track.rail_forecasts)
 CYCLE_MAX = 2**64 - 1  # [1] the largest crank cycle (CrankState.cycle, uint64); the count wraps to 0
 
 
@@ -104,6 +108,7 @@ class EcuCore:
                        for vid in valve_ids(cylinders, valves_per_cylinder)}
         self._limit = None             # full-lift speed limit (speed_limit()), None: not yet known
         self.crank = CrankTrack(maxlen=1)
+        self._course = None  # (t, angle, speed, lead, threshold) the valves' wakes were reckoned on (_on_course)
         self.cycle = 0
         self.angle = 0.0  # [rad] crank angle of the newest crank state
         self.speed = 0.0
@@ -328,6 +333,7 @@ class EcuCore:
                 for v in self.valves.values():
                     v.forget_sent()
                 self.crank = CrankTrack(maxlen=1)
+                self._course = None
                 self.last_clock = -math.inf
                 self.last_crank_t = None
         if math.isfinite(self.last_clock) and t > self.last_clock:
@@ -365,14 +371,39 @@ class EcuCore:
         lead = self.effective_lead(out.faults)
         timeout = self.mon['event_timeout_cycles'] * CYCLE / w
         half = 0.5 * CYCLE / w
-        for v in self.valves.values():
-            check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
         threshold = math.radians(self.revise_deg) / w
+        period = CYCLE / self.n_cyl / max(self.speed, 1.0)
+        on_course = self._on_course(t, angle, w, accel, lead, threshold)
+        quiet = (self._course, threshold)
+        forecasts = rail_forecasts(self.rails, t, self.tick, period) if self.rails else {}
         for v in self.valves.values():
-            v.revise(t, self.crank, threshold, half, functools.partial(self._revise, out.commands, v, t))
-            v.plan(t, self.crank, lead, half, functools.partial(rail_dp_predicted, self.rails, v, t, self.tick,
-                                                        CYCLE / self.n_cyl / max(self.speed, 1.0)),
-                   functools.partial(self._send, out.commands, v, t))
+            if v.unanswered and t - v.unanswered[0][1] > timeout:  # (check_answered's own test, first)
+                check_answered(self.book, out.faults, t, v.valve_id, v.unanswered_open, timeout)
+            if not on_course:
+                v.replan()
+            elif v.sens is not None:
+                _, lo, hi = forecasts.get(v.rail, NO_FORECAST)
+                if not (v.p_band[0] <= lo and hi <= v.p_band[1]):
+                    v.rail_moved(lo, hi)
+            if t < v.due_until and v.quiet != quiet:  # (revise has work only for a command not yet due)
+                v.revise(t, self.crank, threshold, half, functools.partial(self._revise, out.commands, v, t),
+                         self._course)
+            if t >= v.wake:
+                v.plan(t, self.crank, lead, half, forecasts.get(v.rail, NO_FORECAST)[0],
+                       functools.partial(self._send, out.commands, v, t))
+
+    def _on_course(self, t: float, angle: float, w: float, accel: float, lead: float, threshold: float) -> bool:
+        """True if the crank state (t [s], angle [rad], speed w [rad/s], acceleration accel
+        [rad/s^2]) keeps the course at constant speed of the state the valves' wakes were reckoned
+        on, within CRANK_DRIFT and an eighth of the revision threshold [s] (schedule.revise), with
+        the same lead and threshold; else this state starts a new course (none while the crank
+        accelerates) and False."""
+        c = self._course
+        if (c is not None and accel == 0.0 and w == c[2] and lead == c[3] and threshold == c[4]
+                and abs(angle_error(angle, c[1] + w * (t - c[0]))) <= w * min(CRANK_DRIFT, 0.125 * threshold)):
+            return True
+        self._course = (t, angle, w, lead, threshold) if accel == 0.0 else None
+        return False
 
     def _send(self, commands: list, v: ValveSchedule, now: float, command, exec_time, target, target_lift=0.0,
               t_target=math.nan):
@@ -391,8 +422,8 @@ class EcuCore:
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
         cycle &= CYCLE_MAX  # (the count wraps, as a uint64 counter does)
         v.record(command, exec_time, target, t_target, cycle, target_lift)
-        return EcuCommand(v.valve_id, v.cylinder, Command(command), exec_time, v.seq, self.epoch, cycle,
-                          target, target_lift, now)
+        return EcuCommand(v.valve_id, v.cylinder, command if command.__class__ is Command else Command(command),
+                          exec_time, v.seq, self.epoch, cycle, target, target_lift, now)
 
     # events -----------------------------------------------------------------------
     events_held = property(lambda self: self.inbox.held)

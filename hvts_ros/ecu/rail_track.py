@@ -89,14 +89,31 @@ class RailTrack:
         level and trend from the means over the last two periods of the valves' draw (period
         [s]: the means leave out the ripple of the valves opening one after another),
         the trend extrapolated as decaying with RAIL_TREND_TIME; nan without a sample."""
-        key = (known, period, self.added)
-        if key != self._trend_key:  # (one level and trend per crank state serves every valve)
-            self._trend_key, self._trend = key, self._level_and_trend(known, period)
-        t1, m1, slope = self._trend
+        t1, m1, slope = self._trend_of(known, period)
         if slope == 0.0:
             return m1
         h = max(t - t1, 0.0)
         return m1 + slope * (0.5 * period + RAIL_TREND_TIME * (1.0 - math.exp(-h / RAIL_TREND_TIME)))
+
+    def forecast(self, known: float, period: float) -> tuple:
+        """(predict(known, ., period) as a function of the time alone [s -> Pa], the same arithmetic
+        with the level and trend found once; the lowest and the highest pressure it gives for any
+        time [Pa]: the trend's extrapolation runs from half a period to half a period plus
+        RAIL_TREND_TIME of the slope). nan without a sample."""
+        t1, m1, slope = self._trend_of(known, period)
+        if slope == 0.0:
+            return (lambda t: m1), m1, m1
+        half, tau, exp = 0.5 * period, RAIL_TREND_TIME, math.exp
+        a, b = m1 + slope * half, m1 + slope * (half + tau)
+        return (lambda t: m1 + slope * (half + tau * (1.0 - exp(-max(t - t1, 0.0) / tau)))), min(a, b), max(a, b)
+
+    def _trend_of(self, known: float, period: float) -> tuple[float, float, float]:
+        """_level_and_trend, kept for its key (one level and trend per crank state serves every
+        valve)."""
+        key = (known, period, self.added)
+        if key != self._trend_key:
+            self._trend_key, self._trend = key, self._level_and_trend(known, period)
+        return self._trend
 
     def _level_and_trend(self, known: float, period: float) -> tuple[float, float, float]:
         """(time of the newest sample up to `known` [s], mean level over the last period [Pa],
@@ -108,11 +125,11 @@ class RailTrack:
         t1 = float(ts[k - 1])
         ps = self.p[self.lo:self.lo + k]
         a = int(np.searchsorted(ts[:k], t1 - period, side='right'))
-        m1 = float(ps[a:].mean())
+        m1 = float(np.add.reduce(ps[a:]) / (k - a))  # (ndarray.mean's sum and division, without its wrapper)
         b = int(np.searchsorted(ts[:k], t1 - 2.0 * period, side='right'))
         if ts[0] > t1 - 2.0 * period + RAIL_THIN or a - b < 1 or RAIL_TREND_TIME <= 0.0:
             return t1, m1, 0.0  # (less than two periods of samples: the level only)
-        return t1, m1, (m1 - float(ps[b:a].mean())) / period
+        return t1, m1, (m1 - float(np.add.reduce(ps[b:a]) / (a - b))) / period
 
 
 def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
@@ -128,6 +145,7 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
             v = valves[vid]
             if vid not in ours and v.rail == rail_id:
                 v.rail, v.sens, v.dp_open, v.dp_close = None, None, 0.0, 0.0
+                v.replan()
         if not ours:
             rails.pop(rail_id, None)
             return None
@@ -137,6 +155,7 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
             v = valves[vid]
             if v.rail != rail_id:
                 v.rail, v.sens = rail_id, supply_sensitivity(v.params)
+                v.replan()
                 if v.branch is not None:  # (its offline runs now, not when a command is due)
                     held_supply_sensitivity(v.params)
         for rid in [r for r, tr in rails.items() if r != rail_id]:  # rails left without valves
@@ -147,15 +166,24 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
     return track
 
 
-def rail_dp_predicted(rails: dict, v, t: float, tick: float, period: float, at: float) -> float:
-    """Rail pressure of valve schedule v's rail (rails: rail id -> RailTrack) predicted at time
-    `at` [s] from the samples the ECU schedules with at crank state t (those up to
-    RAIL_LAG_TICKS ticks of `tick` [s] before it; period [s]: the valves' draw between two
-    openings), minus the feed-forward's reference [Pa]; 0 without a track or a sensitivity."""
-    track = rails.get(v.rail) if v.sens is not None else None
-    if track is None or not math.isfinite(tick):
+def rail_forecasts(rails: dict, t: float, tick: float, period: float) -> dict:
+    """Rail id -> RailTrack.forecast of each rail (rails: rail id -> RailTrack) from the samples
+    the ECU schedules with at crank state t: those up to RAIL_LAG_TICKS ticks of `tick` [s]
+    before it (period [s]: the valves' draw between two openings); none while the tick is not
+    known."""
+    if not math.isfinite(tick):
+        return {}
+    known = t - RAIL_LAG_TICKS * tick
+    return {rid: track.forecast(known, period) for rid, track in rails.items()}
+
+
+def rail_dp(v, predict, at: float) -> float:
+    """Rail pressure of valve schedule v's rail predicted at time `at` [s] by `predict` (the
+    first of its rail's rail_forecasts; None: no forecast), minus the feed-forward's reference
+    [Pa]; 0 without a forecast or a prediction."""
+    if predict is None:
         return 0.0
-    p = track.predict(t - RAIL_LAG_TICKS * tick, at, period)
+    p = predict(at)
     return p - v.sens.p_ref if math.isfinite(p) else 0.0
 
 
