@@ -1,0 +1,193 @@
+"""The hydraulic delays of one valve as the schedule uses them (ValveDelays, the base of
+schedule.ValveSchedule): from a command to the timing-threshold crossing, the feed-forward's
+(feedforward.delay_table at the valve's parameters; partial_lift's branch for a held actuation)
+plus the bias the closed loop learned, the rail pressure's share (sensitivity x (predicted -
+reference): SupplySensitivity, HeldSensitivity) and the cylinder gas load's (gas_delays, per map
+point, interpolated in the speed). The closing delay and the CLOSE time depend on each other
+(close_delay solves d = D(t_close - d - OPEN time)). The attributes it reads are ValveSchedule's
+(table, branch, sens, gas, weights, bias_open, bias_close, dp_open, dp_close, open_exec,
+open_hold, hold, params, kind, offset, hold_points)."""
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from ..model.cylinder import CylinderParams
+from .feedforward import closing_equation, interp
+from .gas_delays import gas_load_delays
+from .partial_lift import HeldSensitivity, held_supply_sensitivity
+
+CLOSE_SOLVED = 1e-9        # [s] the closing delay is solved once a step moves it by less
+CLOSE_NEWTON_STEPS = 8     # [1] Newton steps at most after the fixed-point ones
+CLOSE_SLOPE_STEP = 1e-6    # [s] half the OPEN -> CLOSE span of the slope of the delay in a Newton step
+CLOSE_NEWTON_FLOOR = 0.1   # [1] the least divisor of a Newton step (where the delay falls with the CLOSE time)
+
+
+class ValveDelays:
+    """The delays of one valve (module docstring); a base of ValveSchedule, whose state it reads."""
+
+    def close_rail_slope(self) -> float:
+        """A bound of d(closing delay) / d(rail pressure) in close_delay's equation [s/Pa]: the
+        largest slope over the pressure of the closing tables (full lift: SupplySensitivity's
+        d_close and close_share's table; held, with a branch: HeldSensitivity's d_close) plus the
+        gas load's correction at the current speed; a valve on a rail only."""
+        sens, hs = self.sens, held_supply_sensitivity(self.params) if self.branch is not None else None
+        key, bound = self._close_slope
+        if key is None or key[0] is not sens or key[1] is not hs:
+            bound = max(abs(x) for x in sens.d_close)
+            if sens.share is not None:
+                ps = sens.share_p
+                bound = max(bound, max(abs(b - a) / (ps[i + 1] - ps[i]) for i in range(len(ps) - 1)
+                                       for a, b in zip(sens.share[i], sens.share[i + 1])))
+            if hs is not None:
+                bound = max(bound, float(np.abs(hs.d_close).max()))
+            self._close_slope = (sens, hs), bound
+        return bound + abs(self._gas_at(3))
+
+    @property
+    def d_open0(self) -> float:
+        """Feed-forward opening delay [s]."""
+        return self.table.d_open
+
+    @property
+    def d_close0(self) -> float:
+        """Feed-forward closing delay of a valve settled at full lift [s]."""
+        return float(self.table.d_close[-1])
+
+    def d_open_ff(self, hold_delay: float = math.nan) -> float:
+        """Feed-forward opening delay of an actuation held hold_delay [s] after its OPEN
+        (nan: full lift): a valve held early crosses the threshold later."""
+        if math.isfinite(hold_delay) and self.branch is not None:
+            return self.branch.d_open_at(hold_delay)
+        return self.table.d_open
+
+    def close_delay0(self, open_for: float, hold_delay: float = math.nan) -> float:
+        """Feed-forward closing delay for a CLOSE open_for [s] after the OPEN, of an actuation
+        held hold_delay [s] after its OPEN (nan: full lift): a valve closes from its partial
+        lift sooner, and its delay follows the rebound from its peak."""
+        if math.isfinite(hold_delay) and self.branch is not None:
+            return self.branch.close_delay_at(hold_delay, open_for)
+        return self.table.close_at(open_for)
+
+    def close_delay(self, t_close: float) -> float:
+        """The closing delay to schedule for a closing (threshold crossing) at t_close [s]
+        after the last OPEN sent (the delay d and the CLOSE time depend on each other: d =
+        D(t_close - d - OPEN time); fixed-point steps from the settled delay, then, at full lift
+        and while the last one moved d by more than CLOSE_SOLVED, Newton steps on d - D(...):
+        where the valve just reaches its stroke D rises almost as fast as the CLOSE time, and the
+        fixed-point steps converge slowly, 60 us off after two of them at 7700 rpm)."""
+        delay = self._close_equation()
+        d = delay(math.inf)
+        if math.isfinite(self.open_exec):
+            prev = d
+            for _ in range(2 if math.isnan(self.open_hold) else 3):
+                prev, d = d, delay(t_close - d - self.open_exec)
+            for _ in range(CLOSE_NEWTON_STEPS if math.isnan(self.open_hold) else 0):
+                if abs(d - prev) < CLOSE_SOLVED:
+                    break
+                open_for = t_close - d - self.open_exec
+                slope = (delay(open_for + CLOSE_SLOPE_STEP) - delay(open_for - CLOSE_SLOPE_STEP)) / (2 * CLOSE_SLOPE_STEP)
+                prev, d = d, d - (d - delay(open_for)) / max(1.0 + slope, CLOSE_NEWTON_FLOOR)
+        return d
+
+    def _close_equation(self):
+        """D(open_for) of close_delay: close_delay0 at the last OPEN's HOLD delay, plus the gas
+        load's share, the bias and rail_close, with what does not change with open_for found once."""
+        gas, bias, hold = self.gas_close, self.bias_close, self.open_hold
+        held = math.isfinite(hold) and self.branch is not None
+        if self.sens is not None and not held:  # (the ECU's most frequent case: one function)
+            return closing_equation(self.table, self.sens, self.dp_close, gas, bias, self._gas_at(3) * self.dp_close)
+        if held:
+            ff = functools.partial(self.branch.close_delay_at, hold)
+        else:
+            xp, fp = self.table.open_for, self.table.d_close
+
+            def ff(open_for):  # (DelayTable.close_at)
+                return interp(open_for, xp, fp)
+        if self.sens is None:
+            return lambda open_for: ff(open_for) + gas + bias + 0.0
+        dp, g3, hs = self.dp_close, self._gas_at(3), self.held_sens(hold)
+        if hs is not None:
+            return lambda open_for: ff(open_for) + gas + bias + (hs.close_at(hold, open_for) + g3) * dp
+        return lambda open_for: ff(open_for) + gas + bias + (self.sens.close_share(open_for, dp) + g3 * dp)
+
+    def _gas_at(self, field: int) -> float:
+        """Field `field` of GasDelays interpolated at the current speed (0: no gas load)."""
+        return sum(self.gas[i][field] * w for i, w in self.weights) if self.gas is not None else 0.0
+
+    @property
+    def gas_open(self) -> float:
+        """The gas load's share of the opening delay at the current speed [s] (0: no gas load)."""
+        return self._gas_at(0)
+
+    @property
+    def gas_close(self) -> float:
+        """The gas load's share of the closing delay at the current speed [s] (0: no gas load)."""
+        return self._gas_at(1)
+
+    def set_gas(self, cylinder: CylinderParams | None, tmap: dict):
+        """The gas load's share of the delays at each map point (gas_load_delays at the point's
+        speed, angles and HOLD delay, with this valve's parameters and cylinder phase); cylinder
+        None or a head without area: no gas load."""
+        self.replan()
+        if cylinder is None or cylinder.head_area(self.kind) == 0.0:
+            self.gas = None
+            return
+        holds = [h.delay for h in self.hold_points] if self.hold_points is not None else None
+        opens, closes = tmap[f'{self.kind}_open_deg'], tmap[f'{self.kind}_close_deg']
+        self.gas = [gas_load_delays(self.params, cylinder, self.kind, self.offset, rpm, opens[i], closes[i],
+                                    holds[i] if holds is not None else None)
+                    for i, rpm in enumerate(tmap['timing_map_rpm'])]
+
+    def rail_close(self, open_for: float) -> float:
+        """The closing delay's change with the rail pressure predicted for the next CLOSE, a CLOSE
+        open_for [s] after its OPEN [s] (0 without a rail)."""
+        return self.rail_close_share(open_for, self.open_hold, self.dp_close) if self.sens is not None else 0.0
+
+    def rail_close_share(self, open_for: float, hold_delay: float, dp: float) -> float:
+        """The closing delay's change [s] when the supply pressure is dp [Pa] off the reference, for
+        a CLOSE open_for [s] after the OPEN of an actuation held hold_delay [s] after it (nan: full
+        lift): a held valve's slope x dp, a valve at full lift SupplySensitivity.close_share (not
+        linear where it just reaches its stroke), each with the gas load's correction x dp; a valve
+        on a rail only."""
+        hs = self.held_sens(hold_delay)
+        if hs is not None:
+            return (hs.close_at(hold_delay, open_for) + self._gas_at(3)) * dp
+        return self.sens.close_share(open_for, dp) + self._gas_at(3) * dp
+
+    def held_sens(self, hold_delay: float) -> HeldSensitivity | None:
+        return (held_supply_sensitivity(self.params)
+                if math.isfinite(hold_delay) and self.branch is not None else None)
+
+    def supply_open(self, hold_delay: float = math.nan) -> float:
+        """d(opening delay) / d(supply pressure) [s/Pa] of an actuation held hold_delay [s] after
+        its OPEN (nan: full lift), with the gas load's correction at the current speed; a valve on a
+        rail only."""
+        hs = self.held_sens(hold_delay)
+        return (hs.open_at(hold_delay) if hs is not None else self.sens.d_open) + self._gas_at(2)
+
+    def supply_close(self, open_for: float, hold_delay: float = math.nan) -> float:
+        """d(closing delay) / d(supply pressure) [s/Pa] for a CLOSE open_for [s] after the OPEN of
+        an actuation held hold_delay [s] after it (nan: full lift), with the gas load's correction at
+        the current speed; a valve on a rail only."""
+        hs = self.held_sens(hold_delay)
+        return (hs.close_at(hold_delay, open_for) if hs is not None else self.sens.close_at(open_for)) + self._gas_at(3)
+
+    @property
+    def d_open(self) -> float:
+        """OPEN command -> threshold crossing, as scheduled now (at the current HOLD delay and the
+        rail pressure predicted for the next OPEN when plan last looked at it) [s]."""
+        return self._open_delay()[0]
+
+    def _open_delay(self) -> tuple[float, float]:
+        """(d_open [s], its slope in the rail pressure [s/Pa], 0 without a rail)."""
+        h = self.hold
+        s = self.supply_open(h.delay if h is not None else math.nan) if self.sens is not None else 0.0
+        rail = s * self.dp_open if self.sens is not None else 0.0
+        return self.d_open_ff(h.delay if h is not None else math.nan) + self.gas_open + self.bias_open + rail, s
+
+    @property
+    def d_close(self) -> float:
+        return self.d_close0 + self.bias_close
