@@ -553,20 +553,39 @@ def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_b
     assert _read_bag_counts(tmp_path / 'a' / 'bag')['/crank_state'] > 10
 
 
+def _mcap_has_chunk(bag) -> bool:
+    """Whether an .mcap file in folder bag holds a whole Chunk record (the records after the
+    8-byte magic: opcode, uint64 length, content; one still being written is not whole)."""
+    for f in Path(bag).glob('*.mcap'):
+        data = f.read_bytes()
+        pos = 8
+        while pos + 9 <= len(data):
+            op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], 'little')
+            if pos + 9 + length > len(data):
+                break
+            if op == 0x06:  # Chunk
+                return True
+            pos += 9 + length
+    return False
+
+
 @pytest.mark.slow
 def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_path):
     """The bench runs to its end, says FAIL (the bag is cut), analyses what the cut bag holds,
     recovered without metadata.yaml (it died with a traceback and an unreadable bag), and counts
     the actuations and the timing from the events it observed."""
     out = tmp_path / 'a'
-    cycles = 100  # 4 s of sim time: the kill at 1 to 2 s (lockstep at 1 to 1.7 x real time), then the run goes on
+    cycles = 100  # 4 s of sim time: the kill at about 1 s, then the run goes on
     p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', str(cycles),
                           '--processes', '--out', str(out), '--domain-id', str(domain_id)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        for line in p.stdout:
-            if line.startswith('[bench] sim') and float(line.split()[2]) > 1.0:  # > 1 MiB chunk
-                break
+        # the kill once the bag holds a whole chunk (of 1 MiB: at about 1 s of sim time), whenever
+        # a loaded recorder behind the clock writes it
+        end = time.monotonic() + 240  # a guard against a hang, not a performance limit
+        while not _mcap_has_chunk(out / 'bag'):
+            assert p.poll() is None and time.monotonic() < end, 'the bench ended before its bag held a chunk'
+            time.sleep(0.05)
         rec = [k for k in _children(p.pid) if 'recorder_node' in _cmdline(k)]
         assert len(rec) == 1
         os.kill(rec[0], signal.SIGKILL)

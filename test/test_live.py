@@ -109,6 +109,13 @@ def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol(
             line = view.stdout.readline()
             assert 'ws://127.0.0.1:' in line, (line, view.stderr.read() if view.poll() is not None else '')
             url = 'ws://' + line.split('ws://')[1].split()[0]
+            # the engine runs only while this process spins it: not before the view's joint state
+            # node subscribes every valve's state (else its first ticks precede the first samples
+            # it gets, NaN by design: JointStateCore's `unheard`); the graph is read without a spin
+            end = time.monotonic() + 60.0  # a guard against a hang, not a performance limit
+            while min(g.observer.count_subscribers(state_topic(v, g.namespace)) for v in g.ids) < 2:
+                assert time.monotonic() < end and view.poll() is None, 'the view subscribed no valve state'
+                time.sleep(0.05)
             with connect(url, subprotocols=['foxglove.sdk.v1'], open_timeout=30) as ws:
                 assert ws.subprotocol == 'foxglove.sdk.v1'
                 info = json.loads(ws.recv(timeout=30))
