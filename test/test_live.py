@@ -110,8 +110,9 @@ def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol(
             assert 'ws://127.0.0.1:' in line, (line, view.stderr.read() if view.poll() is not None else '')
             url = 'ws://' + line.split('ws://')[1].split()[0]
             # the engine runs only while this process spins it: not before the view's joint state
-            # node subscribes every valve's state (else its first ticks precede the first samples
-            # it gets, NaN by design: JointStateCore's `unheard`); the graph is read without a spin
+            # node subscribes every valve's state (else its first ticks could precede the first
+            # samples it gets, NaN by design: JointStateCore's `unheard`), so that it hears the
+            # engine from its first tick on; the graph is read without a spin
             end = time.monotonic() + 60.0  # a guard against a hang, not a performance limit
             while min(g.observer.count_subscribers(state_topic(v, g.namespace)) for v in g.ids) < 2:
                 assert time.monotonic() < end and view.poll() is None, 'the view subscribed no valve state'
@@ -155,7 +156,10 @@ def test_hvts_view_serves_the_joint_states_over_the_foxglove_websocket_protocol(
         assert (op, sub) == (0x01, 7)  # messageData of our subscription
         m = deserialize_message(data[13:], JointState)
         assert list(m.name) == [CRANK_JOINT, 'cyl1_intake1', 'cyl1_exhaust1']
-        assert not any(math.isnan(x) for x in m.position)
+        # NaN only at the first tick, t = 0, before the plants' first samples (one step later):
+        # JointStateCore's `unheard`, by design
+        assert not any(math.isnan(x) for x in m.position[1:]) or ts == 0, (ts, list(m.position))
+        assert not math.isnan(m.position[0])
         assert ts == ns_of(m.header.stamp)  # log time = sim time of the tick
         assert last is None or ts > last
         last = ts
