@@ -554,8 +554,11 @@ def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_b
 
 
 def _mcap_has_chunk(bag) -> bool:
-    """Whether an .mcap file in folder bag holds a whole Chunk record (the records after the
-    8-byte magic: opcode, uint64 length, content; one still being written is not whole)."""
+    """Whether an .mcap file in folder bag holds a whole Chunk record of messages logged after
+    t = 0 (sim time: the engine's clock runs; the recorder closes a chunk at 1 MiB or once it is
+    a second old, so that one of the start, before the clock, comes first): the records after
+    the 8-byte magic are opcode, uint64 length, content; a Chunk's content starts with its
+    messages' first and last log times (uint64 each); a record still being written is not whole."""
     for f in Path(bag).glob('*.mcap'):
         data = f.read_bytes()
         pos = 8
@@ -563,7 +566,7 @@ def _mcap_has_chunk(bag) -> bool:
             op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], 'little')
             if pos + 9 + length > len(data):
                 break
-            if op == 0x06:  # Chunk
+            if op == 0x06 and int.from_bytes(data[pos + 17:pos + 25], 'little') > 0:  # Chunk
                 return True
             pos += 9 + length
     return False
@@ -580,8 +583,8 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
                           '--processes', '--out', str(out), '--domain-id', str(domain_id)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        # the kill once the bag holds a whole chunk (of 1 MiB: at about 1 s of sim time), whenever
-        # a loaded recorder behind the clock writes it
+        # the kill once the bag holds a whole chunk of the running engine, whenever a loaded
+        # recorder writes it
         end = time.monotonic() + 240  # a guard against a hang, not a performance limit
         while not _mcap_has_chunk(out / 'bag'):
             assert p.poll() is None and time.monotonic() < end, 'the bench ended before its bag held a chunk'
