@@ -614,6 +614,10 @@ def test_a_command_flood_is_counted_in_full_and_does_not_starve_the_other_valve(
         reasons = ('rejected_rate_limited', 'rejected_sequence_jump', 'rejected_stale_sender')
         g.wait_for(lambda: sum(int((g.diagnostic(f'hvts/plant/{vid}') or (0, '', {}))[2].get(k, 0))
                                for k in reasons) > n_flood // 2, timeout=30)
+        # the other valve's two whole cycles after the flood: the exhaust event of the second seats
+        # after the crank state that ended run_cycles (it came after the diagnostics on a loaded host)
+        g.wait_for(lambda: len([e for e in g.obs.events if e.valve_id == other and e.cycle > c_flood]) >= 2,
+                   timeout=60)
         st, so = g.obs.status[vid], g.obs.status[other]
         lvl, msg, kv = g.diagnostic(f'hvts/plant/{vid}')
         later = [e for e in g.obs.events if e.valve_id == other and e.cycle > c_flood]
