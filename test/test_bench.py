@@ -553,12 +553,13 @@ def test_node_processes_die_with_a_sigkilled_bench_and_the_recorder_closes_its_b
     assert _read_bag_counts(tmp_path / 'a' / 'bag')['/crank_state'] > 10
 
 
-def _mcap_has_chunk(bag) -> bool:
-    """Whether an .mcap file in folder bag holds a whole Chunk record of messages logged after
-    t = 0 (sim time: the engine's clock runs; the recorder closes a chunk at 1 MiB or once it is
-    a second old, so that one of the start, before the clock, comes first): the records after
-    the 8-byte magic are opcode, uint64 length, content; a Chunk's content starts with its
-    messages' first and last log times (uint64 each); a record still being written is not whole."""
+def _mcap_has_chunk(bag, after: float) -> bool:
+    """Whether an .mcap file in folder bag holds a whole Chunk record with messages logged after
+    `after` [s of sim time] (the recorder closes a chunk at 1 MiB or once it is a second of wall
+    time old: one of the start, before the clock or just after it, comes first): the records
+    after the 8-byte magic are opcode, uint64 length, content; a Chunk's content starts with its
+    messages' first and last log times [ns] (uint64 each); a record still being written is not
+    whole."""
     for f in Path(bag).glob('*.mcap'):
         data = f.read_bytes()
         pos = 8
@@ -566,7 +567,7 @@ def _mcap_has_chunk(bag) -> bool:
             op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], 'little')
             if pos + 9 + length > len(data):
                 break
-            if op == 0x06 and int.from_bytes(data[pos + 17:pos + 25], 'little') > 0:  # Chunk
+            if op == 0x06 and int.from_bytes(data[pos + 17:pos + 25], 'little') > after * 1e9:  # Chunk
                 return True
             pos += 9 + length
     return False
@@ -578,15 +579,15 @@ def test_a_recorder_killed_alone_does_not_take_the_bench_down(domain_id, tmp_pat
     recovered without metadata.yaml (it died with a traceback and an unreadable bag), and counts
     the actuations and the timing from the events it observed."""
     out = tmp_path / 'a'
-    cycles = 100  # 4 s of sim time: the kill at about 1 s, then the run goes on
+    cycles = 100  # 4 s of sim time: the kill at 0.5 to 1.5 s, then the run goes on
     p = subprocess.Popen([*HVTS, 'bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', str(cycles),
                           '--processes', '--out', str(out), '--domain-id', str(domain_id)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        # the kill once the bag holds a whole chunk of the running engine, whenever a loaded
-        # recorder writes it
+        # the kill once the bag holds a whole chunk of the first 0.5 s of the run (12 cycles: the
+        # valves' events in it), whenever a loaded recorder writes it
         end = time.monotonic() + 240  # a guard against a hang, not a performance limit
-        while not _mcap_has_chunk(out / 'bag'):
+        while not _mcap_has_chunk(out / 'bag', after=0.5):
             assert p.poll() is None and time.monotonic() < end, 'the bench ended before its bag held a chunk'
             time.sleep(0.05)
         rec = [k for k in _children(p.pid) if 'recorder_node' in _cmdline(k)]
