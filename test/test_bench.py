@@ -432,70 +432,37 @@ def _read_bag_counts(bag):
         return {c.topic: c.msgcount for c in r.connections}
 
 
-def _bench_started(*argv, env=None):
-    """hvts bench argv started (a Popen, its stdout and stderr piped), for _bench_ended."""
-    return subprocess.Popen([*HVTS, 'bench', *map(str, argv)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
-
-
-def _bench_ended(p, timeout):
-    """The CompletedProcess of a _bench_started bench; one that does not end within timeout [s]
-    is killed and fails the test with the tails of its stdout and stderr."""
-    try:
-        out, err = p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        out, err = p.communicate()
-        pytest.fail(f'{" ".join(p.args[3:])} did not end within {timeout} s\nstdout: {out[-3000:]}\n'
-                    f'stderr: {err[-5000:]}')
-    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
-
-
 @pytest.mark.slow
 def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(domain_id, tmp_path):
     # the first bench runs through the whole test: at a fifth of real time it takes a fifth of
-    # the CPU from the benches the test starts beside it (and from the other workers' tests)
+    # the CPU from the benches the test starts beside it (and from the other worker's tests)
     first = _start_long_bench(tmp_path / 'a', domain_id, '--real-time-factor', '0.2')
-    runs = []
     try:
-        # the benches beside the first ask nothing of one another (each its own --out, none but
-        # the last starts an engine): they run at once, and each is judged as if alone
-        (tmp_path / 'a' / '.hvts_bench.lock').unlink()
-        (tmp_path / 'tmp2').mkdir()
-        runs += [
-            # the same folder, with the lock file cleaned away meanwhile
-            _bench_started('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'a', '--domain-id', domain_id + 1),
-            # the same domain
-            _bench_started('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'b', '--domain-id', domain_id),
-            # the same domain, from another TMPDIR (the lock was a file in the temp folder)
-            _bench_started('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'b2', '--domain-id', domain_id,
-                           env=dict(os.environ, TMPDIR=str(tmp_path / 'tmp2'))),
-            # the same domain named by ROS_DOMAIN_ID
-            _bench_started('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'c',
-                           env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id))),
-            # the same domain in another engine namespace
-            _bench_started('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 3, '--out', tmp_path / 'd',
-                           '--domain-id', domain_id, '--namespace', '/engine_b')]
-        same_out, same_domain, other_tmpdir, by_env, other_ns = [_bench_ended(p, 60 if k < 4 else 240)
-                                                                 for k, p in enumerate(runs)]
         # the same folder: refused, and the first bench's bag is left alone (it was deleted), even
-        # with the lock file gone (the second bench locked a new one and ran)
-        p = same_out
+        # with the lock file cleaned away meanwhile (the second bench locked a new one and ran)
+        (tmp_path / 'a' / '.hvts_bench.lock').unlink()
+        p = bench('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'a', '--domain-id', domain_id + 1, timeout=60)
         assert p.returncode == 2 and 'in use by another hvts bench' in p.stderr, p.stderr
         assert f'pid {first.pid}' in p.stderr
         assert (tmp_path / 'a' / 'bag').is_dir()
         # the same domain: refused
-        p = same_domain
+        p = bench('--cylinders', 1, '--cycles', 3, '--out', tmp_path / 'b', '--domain-id', domain_id, timeout=60)
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
-        # from another TMPDIR as well
-        p = other_tmpdir
+        # from another TMPDIR as well (the lock was a file in the temp folder)
+        (tmp_path / 'tmp2').mkdir()
+        p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '3', '--out', str(tmp_path / 'b2'),
+                            '--domain-id', str(domain_id)], env=dict(os.environ, TMPDIR=str(tmp_path / 'tmp2')),
+                           capture_output=True, text=True, timeout=60)
         assert p.returncode == 2 and f'already runs an engine in namespace / (hvts bench pid {first.pid}' \
             in p.stderr, p.stderr
         # ROS_DOMAIN_ID is honoured as well
-        p = by_env
+        p = subprocess.run([*HVTS, 'bench', '--cylinders', '1', '--cycles', '3', '--out', str(tmp_path / 'c')],
+                           env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)), capture_output=True, text=True,
+                           timeout=60)
         assert p.returncode == 2 and f'ROS domain {domain_id} already runs an engine' in p.stderr, p.stderr
         # the same domain in another engine namespace: runs beside it, and records only its own engine
-        p = other_ns
+        p = bench('--cylinders', 1, '--valves-per-cylinder', 2, '--cycles', 3, '--out', tmp_path / 'd',
+                  '--domain-id', domain_id, '--namespace', '/engine_b', timeout=240)
         assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
         assert f'ROS domain {domain_id}, namespace /engine_b' in p.stdout
         s = json.loads((tmp_path / 'd' / 'summary.json').read_text())
@@ -505,10 +472,6 @@ def test_one_bench_per_output_folder_and_per_domain_and_sigterm_closes_the_bag(d
         assert all(t.startswith('/engine_b/') or t == '/diagnostics' for t in topics), topics
         assert first.poll() is None  # the first bench runs on
     finally:
-        for p in runs:  # (a bench of a failed test: not left running)
-            if p.poll() is None:
-                p.kill()
-                p.communicate()
         first.send_signal(signal.SIGTERM)
         code = first.wait(timeout=60)
         err = first.stderr.read()
