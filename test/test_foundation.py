@@ -209,6 +209,25 @@ def test_raw_writer_writes_the_bytes_rclpy_serializes():
         RawWriter(SolenoidCommand)((0, 0, ''), 'cyl1_intake1', 256, 0.0, 1, 1, 1, 0.0, 0.0, 0)
 
 
+def _random_command_array(rnd):
+    """A SolenoidCommandArray of 0 to 4 commands with random fields: strings of every length up to
+    15 (so every alignment after them), the extremes of the integer fields, random stamps."""
+    from hvts_msgs.msg import SolenoidCommand, SolenoidCommandArray
+    cmds = []
+    for _ in range(rnd.randint(0, 4)):
+        c = SolenoidCommand(valve_id='v' * rnd.randint(0, 15), command=rnd.randint(0, 2),
+                            execution_time=rnd.uniform(-1e3, 1e3), sequence=rnd.randint(0, 2**64 - 1),
+                            ecu_epoch=rnd.randint(0, 2**64 - 1), cycle=rnd.randint(0, 2**64 - 1),
+                            target_angle=rnd.random(), target_lift=rnd.random(), supersedes=rnd.randint(0, 9))
+        c.header.stamp.sec, c.header.stamp.nanosec = rnd.randint(-2**31, 2**31 - 1), rnd.randint(0, 999999999)
+        c.header.frame_id = 'f' * rnd.randint(0, 5)
+        cmds.append(c)
+    m = SolenoidCommandArray(commands=cmds)
+    m.header.frame_id = 'g' * rnd.randint(0, 6)
+    m.header.stamp.sec, m.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 999999999)
+    return m
+
+
 @pytest.mark.unit
 def test_raw_array_writer_writes_what_rclpy_reads_back():
     """cdr.RawArrayWriter (the ECU's raw publish of one cylinder's commands) gives a
@@ -224,18 +243,8 @@ def test_raw_array_writer_writes_what_rclpy_reads_back():
     write = RawArrayWriter(SolenoidCommandArray)
     fields = operator.attrgetter(*tuple(SolenoidCommand.get_fields_and_field_types())[1:])
     for i in range(200):
-        cmds = []
-        for _ in range(rnd.randint(0, 4)):
-            c = SolenoidCommand(valve_id='v' * rnd.randint(0, 15), command=rnd.randint(0, 2),
-                                execution_time=rnd.uniform(-1e3, 1e3), sequence=rnd.randint(0, 2**64 - 1),
-                                ecu_epoch=rnd.randint(0, 2**64 - 1), cycle=rnd.randint(0, 2**64 - 1),
-                                target_angle=rnd.random(), target_lift=rnd.random(), supersedes=rnd.randint(0, 9))
-            c.header.stamp.sec, c.header.stamp.nanosec = rnd.randint(-2**31, 2**31 - 1), rnd.randint(0, 999999999)
-            c.header.frame_id = 'f' * rnd.randint(0, 5)
-            cmds.append(c)
-        m = SolenoidCommandArray(commands=cmds)
-        m.header.frame_id = 'g' * rnd.randint(0, 6)
-        m.header.stamp.sec, m.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 999999999)
+        m = _random_command_array(rnd)
+        cmds = list(m.commands)
         h = m.header
         ours = write((h.stamp.sec, h.stamp.nanosec, h.frame_id),
                      [((c.header.stamp.sec, c.header.stamp.nanosec, c.header.frame_id), *fields(c)) for c in cmds])
@@ -257,18 +266,8 @@ def test_raw_array_reader_reads_what_rclpy_serializes():
     read = RawArrayReader(SolenoidCommandArray)
     names = tuple(SolenoidCommand.get_fields_and_field_types())[1:]
     for i in range(200):
-        cmds = []
-        for _ in range(rnd.randint(0, 4)):
-            c = SolenoidCommand(valve_id='v' * rnd.randint(0, 15), command=rnd.randint(0, 2),
-                                execution_time=rnd.uniform(-1e3, 1e3), sequence=rnd.randint(0, 2**64 - 1),
-                                ecu_epoch=rnd.randint(0, 2**64 - 1), cycle=rnd.randint(0, 2**64 - 1),
-                                target_angle=rnd.random(), target_lift=rnd.random(), supersedes=rnd.randint(0, 9))
-            c.header.stamp.sec, c.header.stamp.nanosec = rnd.randint(-2**31, 2**31 - 1), rnd.randint(0, 999999999)
-            c.header.frame_id = 'f' * rnd.randint(0, 5)
-            cmds.append(c)
-        m = SolenoidCommandArray(commands=cmds)
-        m.header.frame_id = 'g' * rnd.randint(0, 6)
-        m.header.stamp.sec, m.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 999999999)
+        m = _random_command_array(rnd)
+        cmds = list(m.commands)
         raw = serialize_message(m)
         got = read(raw)
         assert (got.header.stamp.sec, got.header.stamp.nanosec, got.header.frame_id) == \
