@@ -58,7 +58,7 @@ def subscriber(seconds: float, take: str = 'typed') -> None:
             got[1] = got[2]
     if take == 'taken':  # the recorder's and the observer's way: every 50 ms, what came meanwhile
         from hvts_ros.nodes.common import TakenReaders
-        readers = TakenReaders(node, node.get_name())
+        readers = TakenReaders(node)
         readers.add(SolenoidCommand, 'bench_message', _qos(), None)
         node.create_timer(0.05, lambda: [on_message(m) for _, _, m in readers.take()])
     else:

@@ -504,7 +504,7 @@ class EngineGraph:
         # wake-up each (some 800 a second); a plant status (10 a second a process in real time) is
         # a callback, which takes them first (its lag counts from the newest crank state), so that
         # a wait_for sees each status
-        self._taken = taken = TakenReaders(n, 'hvts_harness')
+        self._taken = taken = TakenReaders(n)
         taken.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE,
                   read_event.to(self._on_event))
 

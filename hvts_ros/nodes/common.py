@@ -386,13 +386,9 @@ class ProcessStatus:
         if len(self._ticked) >= self.n:
             self._flush()
 
-    def now(self, status, t: float):
-        """One plant's report at once (stamped t [s])."""
-        if status is not None:
-            self._send([status], t)
-
-    def now_all(self, statuses, t: float):
-        """The reports of several plants at once, in one message (stamped t [s])."""
+    def now(self, statuses, t: float):
+        """The reports of one or more plants at once, in one message (stamped t [s]; None entries
+        left out)."""
         entries = [s for s in statuses if s is not None]
         if entries:
             self._send(entries, t)
@@ -415,8 +411,8 @@ TAKES_SUFFIX = '_takes'  # the node of a TakenReaders: its owner's name and this
 class TakenReaders:
     """Raw readers that no executor spins, taken in one go: for a node that needs its messages
     in order but not at once (a recorder, an observer). Their subscriptions belong to a second
-    node of the process, <name>_takes in the owner's namespace (<name>: the owner's node name by
-    default; no parameter services, no /rosout; topics resolved by the owner, remaps and all),
+    node of the process, <owner's node name>_takes in the owner's namespace (no parameter
+    services, no /rosout; topics resolved by the owner, remaps and all),
     which is never added to an executor: a message wakes no
     one, it waits in its reader's DDS history (the QoS depth given) until take() takes every
     reader's messages, in the order they were received (their DDS reception times). One wake-up
@@ -424,10 +420,10 @@ class TakenReaders:
     reader costs its owner about half the CPU per message at the engine's rates
     (docs/performance.md)."""
 
-    def __init__(self, owner, name: str | None = None):
+    def __init__(self, owner):
         from rclpy.node import Node
         self.owner = owner
-        self.node = Node((name or owner.get_name()) + TAKES_SUFFIX, namespace=owner.get_namespace(),
+        self.node = Node(owner.get_name() + TAKES_SUFFIX, namespace=owner.get_namespace(),
                          context=owner.context, use_global_arguments=False, start_parameter_services=False,
                          enable_rosout=False)
         self._readers: list = []  # (subscription, key)

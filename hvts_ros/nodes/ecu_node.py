@@ -84,8 +84,8 @@ class EcuNode(Node):
         # raw takes, read by cdr.RawReader (rclpy's typed take costs about 20 us more a message); a
         # malformed one is refused, counted and logged (RawInput)
         read_crank = RawInput(self, RawReader(CrankState), CRANK_STATE_TOPIC)
-        read_event = RawInput(self, RawReader(ValveEvent), VALVE_EVENTS_TOPIC)
-        read_rail = RawInput(self, RawReader(RailState), 'rail state')
+        self._read_event = RawInput(self, RawReader(ValveEvent), VALVE_EVENTS_TOPIC)
+        self._read_rail = RawInput(self, RawReader(RailState), 'rail state')
         self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._on_crank), RELIABLE, raw=True)
         # the valve events and the rail batches wait in readers no executor spins (a message wakes no
         # one) until a crank state, a plant status or the watchdog comes (_take): the core holds an
@@ -94,15 +94,13 @@ class EcuNode(Node):
         # valves has published (_on_status): in lockstep the ECU reports them at once, and takes
         # again every EVENT_RETRY while some are still on their way (another topic: they may come
         # after the status)
-        self._read = {None: read_event}  # reader key (None: the events; else a rail id) -> its RawReader
         self.events_seen = dict.fromkeys(self.core.valves, 0)  # events read per valve, held or refused
         self._owed: dict = {}   # valve -> (events_published of its newest status, events_seen then)
         self.takes = TakenReaders(self)
-        self.takes.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE, None)
+        self.takes.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE, None)  # (key None: the events; a rail's, its id)
         rail_ids = self._rail_ids()
         for rail_id in rail_ids:
             self.takes.add(RailState, rail_state_topic(rail_id), RELIABLE, rail_id)
-            self._read[rail_id] = read_rail
         self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC,
                                  RawInput(self, RawReader(PlantStatus), PLANT_STATUS_TOPIC).to(self._on_status),
                                  RELIABLE, raw=True)
@@ -215,7 +213,7 @@ class EcuNode(Node):
             return
         taken = 0
         for _, rail_id, raw in self.takes.take():
-            m = self._read[rail_id](raw)
+            m = (self._read_event if rail_id is None else self._read_rail)(raw)
             if m is None:
                 continue  # (refused: RawInput)
             if rail_id is not None:
@@ -228,7 +226,6 @@ class EcuNode(Node):
                     taken += 1
         if report and taken:
             self._progress()
-        return taken
 
     def _on_status(self, m):
         """A plant status (PlantStatus read raw): take what came; in lockstep, if a valve of it has

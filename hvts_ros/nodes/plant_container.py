@@ -44,30 +44,10 @@ from ..schema import CRANK_STATE_TOPIC, MAX_COMMANDS_PER_ARRAY, PLANT_STATUS_TOP
 from ..cdr import RawArrayReader, RawReader
 from ..parameters import node_spec
 from .common import RELIABLE, ProcessStatus, RawInput, declare_param
-from .plant_node import COMMAND_QOS, PlantNode
+from .plant_node import COMMAND_QOS, PlantNode, commands_to
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
-
-
-def commands_to(plants: list, status: ProcessStatus):
-    """The callback of one cylinder's command topic for the plants of the container on it: each
-    command to its valve's plant (PlantNode.on_command), a command for a valve the container does
-    not host to each of them (another valve of the cylinder is another process's; one of another
-    cylinder each refuses); then one PlantStatus with the entries of the plants that report now
-    (in lockstep)."""
-    by_valve = {p.valve_id: p for p in plants}
-
-    def on_commands(msg):
-        report = {}
-        for c in msg.commands:
-            p = by_valve.get(c.valve_id)
-            for q in (p,) if p is not None else plants:
-                if q.on_command(c):
-                    report[q.valve_id] = q
-        if report:
-            status.now_all([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
-    return on_commands
 
 
 def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:

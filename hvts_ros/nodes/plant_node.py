@@ -69,13 +69,35 @@ def history_reader(node: Node, topic: str, callback):
                                     event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
 
 
+def commands_to(plants: list, status: ProcessStatus):
+    """The callback of one cylinder's command topic for the plants of one process on it (a lone
+    plant_node: itself; a plant_container: those of its valves in the cylinder): each command to
+    its valve's plant (PlantNode.on_command), a command for a valve the process does not host to
+    each of them (another valve of the cylinder is another process's; one of another cylinder
+    each refuses); then one PlantStatus with the entries of the plants that report now (in
+    lockstep)."""
+    by_valve = {p.valve_id: p for p in plants}
+
+    def on_commands(msg):
+        report = {}
+        for c in msg.commands:
+            p = by_valve.get(c.valve_id)
+            for q in (p,) if p is not None else plants:
+                if q.on_command(c):
+                    report[q.valve_id] = q
+        if report:
+            status.now([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
+    return on_commands
+
+
+
 class PlantNode(Node):
     def __init__(self, valve_id: str | None = None, bank_for=None, fanout: bool = False,
                  status: ProcessStatus | None = None, **kwargs):
         """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
         plant_container so that the valves of one process are integrated together. fanout: the
         container's subscriptions hand this node each crank state (on_crank) and the commands
-        of its valve's cylinder (on_commands), instead of subscriptions of its own. status: the PlantStatus
+        of its valve's cylinder (commands_to), instead of subscriptions of its own. status: the PlantStatus
         of the process's plants (ProcessStatus), shared by the plants of one process; None: this
         plant's own."""
         super().__init__('plant_node', **kwargs)
@@ -111,8 +133,8 @@ class PlantNode(Node):
         if not fanout:
             read = RawInput(self, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY),  # (raw: as a container)
                             self._command_topic)
-            self.create_subscription(SolenoidCommandArray, self._command_topic, read.to(self.on_commands), COMMAND_QOS,
-                                     raw=True)
+            self.create_subscription(SolenoidCommandArray, self._command_topic, read.to(commands_to([self], self.status)),
+                                     COMMAND_QOS, raw=True)
         if not fanout:
             # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
             read_crank = RawInput(self, RawReader(CrankState), engine_topic(ns, CRANK_STATE_TOPIC))
@@ -133,14 +155,6 @@ class PlantNode(Node):
             log.warning(text)
         else:
             log.info(text)
-
-    def on_commands(self, msg: SolenoidCommandArray):
-        """A SolenoidCommandArray of this valve's cylinder: the commands for this valve, in order."""
-        report = False
-        for c in msg.commands:
-            report |= self.on_command(c)
-        if report:
-            self._publish_status(self.plant.status_now())
 
     def on_command(self, c) -> bool:
         """One command of a SolenoidCommandArray (PlantCore.on_command); True if the plant
@@ -209,7 +223,7 @@ class PlantNode(Node):
             self.diagnostics()
 
     def _publish_status(self, s):
-        self.status.now(s, self.plant.valve.t)
+        self.status.now([s], self.plant.valve.t)
 
     def _publish_batch(self, b):
         m = ValveState(valve_id=self.valve_id, first_sample=b.first_sample, sample_period=b.sample_period)

@@ -242,7 +242,7 @@ class RecorderNode(Node):
         self._good_bytes = 0  # the length of the file's whole records: a failed write is cut back to it
         self.dropped = 0     # messages heard after that
         # the readers: taken every TAKE_PERIOD, not one callback per message (TakenReaders)
-        self._takes = TakenReaders(self, self.get_name())
+        self._takes = TakenReaders(self)
         self._discover()
         self.take_timer = self.create_timer(TAKE_PERIOD, self._take_all,
                                             clock=RosClock(clock_type=ClockType.STEADY_TIME))
