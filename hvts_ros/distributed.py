@@ -257,14 +257,17 @@ def missing_in(endpoints: dict, valves, recorder: bool = True, namespace: str = 
             missing.append(f'{t}: no publisher (the plant of {v})')
         elif len(subs) < int(recorder):
             missing.append(f'{t}: no subscription (the recorder)')
-    for t in dict.fromkeys(engine_topic(namespace, command_topic(v)) for v in valves):  # per cylinder
+    by_topic: dict = {}  # each cylinder's command topic -> its valves
+    for v in valves:
+        by_topic.setdefault(engine_topic(namespace, command_topic(v)), []).append(v)
+    for t, its_valves in by_topic.items():
         pubs, subs = endpoints.get(t, ([], []))
         if not pubs:
             missing.append(f'{t}: no publisher (the ECU)')
         readers = {p for _, p in subs}
-        for v in valves:  # the process of each valve's plant (its state's publisher) reads the topic
+        for v in its_valves:  # the process of each valve's plant (its state's publisher) reads the topic
             hosts = {p for _, p in endpoints.get(state_topic(v, namespace), ([], []))[0]}
-            if engine_topic(namespace, command_topic(v)) == t and hosts and not hosts & readers:
+            if hosts and not hosts & readers:
                 missing.append(f'{t}: no subscription of the plant of {v} (or its plant_container)')
         if recorder and 'recorder_node' + TAKES_SUFFIX not in {n for n, _ in subs}:  # (TakenReaders)
             missing.append(f'{t}: no subscription of the recorder')
