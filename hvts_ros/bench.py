@@ -157,6 +157,9 @@ def verdict(summary: dict, rows: list[dict], limits: dict) -> tuple[bool, list[s
     elif summary.get('recorder_lost') is not None:
         reasons.append(f'recorder_node exited with {summary["recorder_lost"]} during the run (the bag is cut; '
                        'actuations and timing counted from the events the bench observed)')
+    if summary.get('killed_at_stop'):
+        reasons.append(f'{", ".join(summary["killed_at_stop"])} did not stop within 10 s of SIGINT and was '
+                       'killed (what it had not flushed, its last samples and status, is lost)')
     return not reasons, reasons
 
 
@@ -611,6 +614,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
         actuations=actuations, actuations_expected=expected, actuation_faults=faults,
         actuations_counted_from=counted_from, node_log_warnings=_log_warnings(out / LOG_DIR),
         recorder_lost=g.recorder_lost, recorder_failure=g.recorder_failure, bag_error=bag_error,
+        killed_at_stop=list(g.killed_at_stop),
         stray_crank_publishers=g.stray_cranks, ecu_faults_raised=ecu_raised,
         # commands the ECU re-timed before they acted (a speed change): per valve, and in all
         # (an ECU of the user's says none: the bag's commands, if recorded)

@@ -9,7 +9,14 @@
      16-valve engine, recorded; none since. A reliable sample that is lost is repaired only when a
      later one shows the gap or at the writer's heartbeat (3 s). Linux caps the size at
      net.core.rmem_max / wmem_max (4194304 on the machine measured; 212992 is a common default,
-     which caps the buffers at about 416 KiB). -->
+     which caps the buffers at about 416 KiB).
+     Every writer's heartbeat every 0.25 s instead of Fast DDS's 3 s: a reliable reader
+     acknowledges (and asks for what it lost) at its writer's heartbeat, so a stopping plant
+     process, which waits for its last samples to be acknowledged (nodes.common.wait_acked),
+     waited up to 3 s per publisher, and a lost sample waited 3 s for its repair. What the heartbeats cost, on the idle 16-valve engine
+     (`hvts bench --mode realtime --cycles 6 --real-time-factor 0.01`, two runs each): 0.061 and
+     0.088 cores in all processes with 3 s, 0.079 and 0.088 with 0.25 s, 0.078 and 0.086 with
+     0.1 s: within the runs' spread. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>
@@ -30,5 +37,10 @@
         <listenSocketBufferSize>4194304</listenSocketBufferSize>
       </rtps>
     </participant>
+    <data_writer profile_name="hvts_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>250000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>

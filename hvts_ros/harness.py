@@ -263,6 +263,7 @@ class EngineGraph:
         self.count_samples = count_samples or keep_samples
         self._last_process_check = 0.0
         self.recorder_lost = None  # exit code of a recorder process that died during the run
+        self.killed_at_stop: list[str] = []  # node processes SIGKILLed at the close: no stop on SIGINT
         self.recorder_failure = None  # why the recorder stopped writing its bag (a full disk), if it said
         self.exclusive_domain = exclusive_domain
         self._stop_signal = None
@@ -856,6 +857,15 @@ class EngineGraph:
                 signal.signal(sig, h)
             self._old_handlers = {}
 
+    def _stop(self, procs):
+        """SIGINT procs, SIGKILL those that do not exit within 10 s (named in killed_at_stop and
+        logged at ERROR: what they had not flushed is lost)."""
+        for p in stop_procs(procs):
+            name = p.hvts_exe + (f' {p.hvts_ns}' if getattr(p, 'hvts_ns', None) else '')
+            self.killed_at_stop.append(name)
+            print(f'[harness] ERROR: {name} (pid {p.pid}) did not stop within 10 s of SIGINT: killed',
+                  file=sys.stderr, flush=True)
+
     def _close(self):
         if getattr(self, 'crank', None) is not None:
             self.crank.stop()
@@ -863,11 +873,11 @@ class EngineGraph:
         # longer than its crank timeout reports a false crank_signal_lost and commands every
         # valve CLOSE into the bag; then the plants (each publishes its last partial batch and
         # waits up to 1 s for the recorder's and the observer's acknowledgement), then the rest
-        stop_procs([p for p in self.procs if p.hvts_exe in ('crank_node', 'ecu_node', 'ecu_command')])
-        stop_procs([p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')])
-        stop_procs([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
+        self._stop([p for p in self.procs if p.hvts_exe in ('crank_node', 'ecu_node', 'ecu_command')])
+        self._stop([p for p in self.procs if p.hvts_exe in ('plant_node', 'plant_container')])
+        self._stop([p for p in self.procs if p.hvts_exe not in ('crank_node', 'recorder_node')])
         for n in getattr(self, 'plants', []):
-            n.finish(0.0)  # the executor spins below; no need to wait for acknowledgements
+            n.finish()  # (the executor spins below: no wait for acknowledgements)
         if getattr(self, 'rail_publisher', None) is not None:
             self.rail_publisher.publish(flush=True)
         if self.nodes:
@@ -879,8 +889,8 @@ class EngineGraph:
                 pass
         if self.recorder_proc is not None:
             time.sleep(0.3)
-            stop_procs([self.recorder_proc])
-        stop_procs(self.procs)
+            self._stop([self.recorder_proc])
+        self._stop(self.procs)
         if self.recorder is not None:
             self.recorder.close()
         self._check_recorder()  # (a bag that failed at its last chunk or at its close)

@@ -70,8 +70,11 @@ def _threads() -> list[int]:
         return [0]
 
 
-def stop(procs, timeout=10.0):
-    """SIGINT each process group, then SIGKILL what has not exited within timeout [s]."""
+def stop(procs, timeout=10.0) -> list:
+    """SIGINT each process group, then SIGKILL what has not exited within timeout [s]. Returns
+    the processes that had to be killed (a node that does not stop on SIGINT is a defect: what it
+    had not flushed is lost)."""
+    killed = []
     for p in procs:
         if p.poll() is None:
             try:
@@ -82,8 +85,10 @@ def stop(procs, timeout=10.0):
         try:
             p.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
+            killed.append(p)
             try:
                 os.killpg(p.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
             p.wait(timeout=5)
+    return killed

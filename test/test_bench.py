@@ -244,6 +244,7 @@ def test_verdict_thresholds():
                          (dict(worst_timing_error_deg=None), 'timing error'),
                          (dict(real_time_factor=0.9), 'real-time factor'),
                          (dict(recorder_lost=-9), 'recorder_node'),
+                         (dict(killed_at_stop=['plant_container']), 'did not stop within 10 s of SIGINT'),
                          (dict(plant_lag_s=3.4, plants_behind=['cyl1_intake1 3.400 s']), 'behind the clock'),
                          # behind during the run, caught up by the end (the real-time soak: 4.8 s)
                          (dict(plant_lag_max_s=4.8, plants_fell_behind=['cyl1_intake1 4.800 s at t = 545.000 s']),

@@ -36,7 +36,7 @@ def _lift_trace(domain_id):
                      keep_samples=True) as g:
         g.run_cycles(3, timeout=180)
         for p in g.plants:
-            p.finish(0.0)
+            p.finish()
         g.spin_for(0.3)
         return {k: list(v) for k, v in g.obs.lift.items()}
 

@@ -378,6 +378,31 @@ def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
 
 
 @pytest.mark.graph
+@pytest.mark.slow
+def test_a_plant_container_flushes_every_plant_and_exits_on_sigint_by_itself(domain_id):
+    """Eight plants in one plant_container, batches every 15 ms of sim time, a crank that stops
+    between two batch times: on SIGINT every plant publishes its last samples and status, and the
+    process waits once for all of them to be acknowledged, then exits 0. (It waited up to 1 s per
+    publisher and plant, three publishers a plant, for acknowledgements that come at the writers'
+    heartbeat, and was SIGKILLed 10 s after the SIGINT.)"""
+    g = EngineGraph(cylinders=2, valves_per_cylinder=4, rpm=3000, processes=True, plants_per_process=8,
+                    domain_id=domain_id, plant_params={'publish_period': 0.015},
+                    crank_params={'stop_after_cycles': 1})
+    try:
+        g.run_cycles(1, timeout=120)
+        g.spin_for(0.5)
+        t_end = g.sim_time()
+    finally:
+        g.close()
+    (container,) = [p for p in g.procs if p.hvts_exe == 'plant_container']
+    assert g.killed_at_stop == [] and container.returncode == 0, (g.killed_at_stop, container.returncode)
+    assert abs(t_end / 0.015 - round(t_end / 0.015)) > 0.1, t_end  # the stop is between batch times
+    period = ValveParams().dt * 10  # sample_decimation 10
+    assert len(g.ids) == 8 and all(g.obs.samples[v] == int(round(t_end / period)) for v in g.ids), \
+        (dict(g.obs.samples), t_end)
+
+
+@pytest.mark.graph
 def test_ecu_watchdog_runs_on_a_steady_clock_while_sim_time_stops(ros_context, spin_nodes):
     """use_sim_time true and no /clock: the ECU's crank watchdog still fires (a timer on ROS
     time would wait for the clock it watches)."""

@@ -240,6 +240,22 @@ class LogThrottle:
         return True
 
 
+FINAL_ACK_TIMEOUT = 1.0  # how long a stopping process waits for its last messages' acknowledgement [s]
+
+
+def wait_acked(publishers, timeout: float) -> bool:
+    """Wait until every reliable reader of each publisher has acknowledged what it published, for
+    at most timeout [s] in all (one deadline, not one per publisher). A reader acknowledges at its
+    writer's heartbeat (hvts_ros/fastdds_profiles.xml: every 0.25 s). Returns whether all were."""
+    from rclpy.duration import Duration
+    end = time.monotonic() + timeout
+    ok = True
+    for pub in publishers:
+        left = end - time.monotonic()
+        ok = pub.wait_for_all_acked(Duration(nanoseconds=max(int(left * 1e9), 0))) and ok
+    return ok
+
+
 def make_executor(context=None):
     """rclpy's EventsExecutor (C++, rclpy.experimental): per message it costs a fraction of
     the SingleThreadedExecutor, which rebuilds its wait set from every publisher,
@@ -286,8 +302,9 @@ def run_node(factory, args=None):
     SIGINT and SIGTERM end the spin loop between two callbacks (a handler of our own
     instead of rclpy's, which shuts the context down at once): each node that has a
     finish() method is then asked to flush what it holds (a plant publishes the samples
-    of its last, partial batch and waits up to 1 s for them to be acknowledged) while
-    the context is still up, and only then are the nodes destroyed.
+    of its last, partial batch and its final status) while the context is still up; the
+    process waits up to FINAL_ACK_TIMEOUT in all for the publishers each finish() returns
+    to be acknowledged (wait_acked), and only then are the nodes destroyed.
 
     A ParameterError raised while the nodes are made (bad YAML or --ros-args value) ends
     the process with exit code 2 and one line naming the parameter, the value and the
@@ -332,9 +349,8 @@ def run_node(factory, args=None):
         _run_node_loop.append(True)
         while rclpy.ok() and not stop and not _ending:
             executor.spin_once(timeout_sec=0.1)
-        for node in nodes:
-            if hasattr(node, 'finish') and rclpy.ok():
-                node.finish()
+        finals = [node.finish() for node in nodes if hasattr(node, 'finish') and rclpy.ok()]
+        wait_acked([pub for pubs in finals if pubs for pub in pubs], FINAL_ACK_TIMEOUT)
         if _ending:
             code = _ending[0]
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -104,7 +104,10 @@ def plant_container():
             rail.valve_ids = list(ids)
             pub = RailPublisher(boot, rail)
             rail.on_step = pub.publish
-            boot.finish = lambda ack_timeout=1.0: pub.publish(flush=True)  # the last, partial batch
+            def finish():  # the last, partial batch
+                pub.publish(flush=True)
+                return [pub.pub]
+            boot.finish = finish
 
         fan_out(boot, plants, status)
     except BaseException:

@@ -256,18 +256,16 @@ class PlantNode(Node):
         arr.header.stamp = s_to_stamp(self.plant.valve.t)
         self.diag_pub.publish(arr)
 
-    def finish(self, ack_timeout: float = 1.0):
+    def finish(self) -> list:
         """Publish the samples not yet published (call before shutdown), then the plant's final
-        status (its counts with that last batch: what a bench reports), and wait up to
-        ack_timeout [s] for their acknowledgement."""
+        status (its counts with that last batch: what a bench reports). Returns the publishers
+        whose acknowledgement run_node waits for (nodes.common.wait_acked: once for every node of
+        the process, not a wait per plant)."""
         b = self.plant.take_batch()
         if b is not None:
             self._publish_batch(b)
         self._publish_status(self.plant.status_now())
-        if ack_timeout > 0.0:
-            from rclpy.duration import Duration
-            for pub in (self.state_pub, self.event_pub, self.status.pub):
-                pub.wait_for_all_acked(Duration(seconds=ack_timeout))
+        return [self.state_pub, self.event_pub, self.status.pub]
 
 
 def main(args=None):
