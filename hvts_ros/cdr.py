@@ -271,7 +271,8 @@ class RawWriter:
         write = RawWriter(SolenoidCommand)                                 # once
         pub.publish(write((sec, nanosec, ''), 'cyl1_intake1', 1, ...))     # the fields in order
 
-    A header is given as (stamp sec [s], stamp nanosec [ns], frame_id). The layout comes from the
+    A header is given as (stamp sec [s], stamp nanosec [ns], frame_id), a builtin_interfaces/Time
+    (rosgraph_msgs/Clock's clock) as (sec [s], nanosec [ns]). The layout comes from the
     message's own field list; a field of another type is refused when the writer is made
     (TypeError), a value out of its type's range when written (struct.error). One struct.Struct
     per set of string lengths, made at its first use."""
@@ -282,6 +283,8 @@ class RawWriter:
         for k, v in self.fields:
             if v == 'std_msgs/Header':
                 self._kinds.append('h')
+            elif v == 'builtin_interfaces/Time':
+                self._kinds.append('t')
             elif v == 'string':
                 self._kinds.append('s')
             elif v in _CDR_PRIMITIVE:
@@ -307,6 +310,8 @@ class RawWriter:
                 b = frame.encode()
                 args += (sec, nanosec, len(b) + 1, b)
                 lengths.append(len(b))
+            elif kind == 't':
+                args += v
             elif kind == 's':
                 b = v.encode()
                 args += (len(b) + 1, b)
@@ -333,7 +338,9 @@ class RawWriter:
             off += pad + size
 
         for kind in self._kinds:
-            if kind in ('h', 's'):
+            if kind == 't':
+                put('iI', 8, 4)
+            elif kind in ('h', 's'):
                 if kind == 'h':
                     put('iI', 8, 4)
                 length = next(n)

@@ -37,7 +37,10 @@ from dataclasses import dataclass, field
 from .engine import CYCLE, crank_speed_step, rpm_to_rad_s
 from .parameters import CRANK, MODES  # noqa: F401 (CRANK: crank_node's parameters, CrankCore's arguments)
 
-GATE_WARN_AFTER = 5.0  # [s] of wall time at the start gate before a WARN (then every 5 s)
+# [s] of wall time at the start gate before a WARN (then as often): a harness starts the crank with
+# the other nodes, and the default real-time engine's start-up (a plant_container of 16 plants, the
+# recorder's discovery) held an idle 2-core host's crank 4.4 s at the gate
+GATE_WARN_AFTER = 10.0
 # [s] of wall time a lockstep tick waits before its crank state goes out again (the same stamp;
 # the plants and the ECU answer a repeat with their status and act on the state once). A reliable
 # sample lost on the way is otherwise repaired only at the writer's next heartbeat (seconds in

@@ -54,17 +54,18 @@ def test_a_set_point_change_ramps_at_the_ramp_rate_and_the_angle_integrates_it()
 def test_the_start_gate_holds_t0_repeats_it_and_says_what_it_waits_for():
     core = CrankCore(tick=TICK, n_plants=2, gate_subscribers=4, now=0.0)
     subs = [1]
-    outs = [core.on_timer(i * 0.05, lambda: subs[0]) for i in range(1, 200)]  # 10 s
+    held = 2.5 * GATE_WARN_AFTER  # [s]: two WARNs
+    outs = [core.on_timer(i * 0.05, lambda: subs[0]) for i in range(1, round(held / 0.05))]
     assert not any(o.ticks for o in outs) and core.k == 0
     repeats = sum(o.repeat for o in outs)
-    assert 10.0 / REPEAT_AFTER / 2 <= repeats <= 10.0 / REPEAT_AFTER + 1
+    assert held / REPEAT_AFTER / 2 <= repeats <= held / REPEAT_AFTER + 1
     warns = [text for o in outs for level, text in o.logs if level == WARN]
-    assert len(warns) == int(10.0 / GATE_WARN_AFTER - 1e-9)
+    assert len(warns) == 2
     assert '2 of 2 plant(s)' in warns[0] and 'the ECU' in warns[0] and '3 of 4 crank_state' in warns[0]
-    _ready(core, 10.0)
-    assert not core.on_timer(10.05, lambda: subs[0]).ticks  # the subscriptions are still missing
+    _ready(core, held)
+    assert not core.on_timer(held + 0.05, lambda: subs[0]).ticks  # the subscriptions are still missing
     subs[0] = 4
-    o = core.on_timer(10.1, lambda: subs[0])
+    o = core.on_timer(held + 0.1, lambda: subs[0])
     assert [t.t for t in o.ticks] == [TICK] and any('start gate open' in text for _, text in o.logs)
 
 

@@ -205,6 +205,12 @@ def test_raw_writer_writes_the_bytes_rclpy_serializes():
                 values.append(x)
             ours, theirs = write(*values), serialize_message(m)
             assert len(ours) == len(theirs) and deserialize_message(ours, cls) == m, (cls.__name__, i)
+    from rosgraph_msgs.msg import Clock  # a builtin_interfaces/Time field (the crank's clock)
+    write = RawWriter(Clock)
+    for sec, nanosec in ((0, 0), (-2**31, 999999999), (2**31 - 1, 1), (rnd.randint(0, 2**31 - 1), 123456789)):
+        m = Clock()
+        m.clock.sec, m.clock.nanosec = sec, nanosec
+        assert write((sec, nanosec)) == serialize_message(m), (sec, nanosec)
     with pytest.raises(struct.error):
         RawWriter(SolenoidCommand)((0, 0, ''), 'cyl1_intake1', 256, 0.0, 1, 1, 1, 0.0, 0.0, 0)
 

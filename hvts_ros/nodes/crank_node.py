@@ -47,7 +47,8 @@ from ..crank import GATE_WARN_AFTER, INFO, REPEAT_AFTER, CrankCore  # noqa: F401
 from ..engine import rad_s_to_rpm
 from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_PROGRESS_TOPIC, ECU_REACHED_TOPIC,
                       PLANT_STATUS_TOPIC, diagnostic_name)
-from ..wire import status_entries
+from ..cdr import RawWriter
+from ..wire import s_to_sec_nanosec, status_entries
 from ..parameters import CRANK
 from .common import CLOCK_QOS, RELIABLE, declare_all, on_set_check, result, s_to_stamp, stamp_to_s
 
@@ -82,6 +83,7 @@ class CrankNode(Node):
                  stop_after_cycles=v['stop_after_cycles'], crank_signal=v['crank_signal'])
         self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
         self.state_pub = self.create_publisher(CrankState, CRANK_STATE_TOPIC, RELIABLE)
+        self._write_clock, self._write_state = RawWriter(Clock), RawWriter(CrankState)
         self.crank_topic = self.state_pub.topic_name  # resolved: <engine namespace>/crank_state
         self.core = CrankCore(**p, now=time.monotonic(), topic=self.crank_topic)
         self.add_on_set_parameters_callback(self._on_set)
@@ -206,11 +208,12 @@ class CrankNode(Node):
         self.published_wall = time.monotonic()
         if self.run_start is None and s.t > 0:
             self.run_start = (self.published_wall, s.t)
-        stamp = s_to_stamp(s.t)
-        m = CrankState(angle=s.angle, speed=s.speed, speed_setpoint=s.speed_setpoint, acceleration=s.acceleration,
-                       cycle=s.cycle, cycle_start_time=s.cycle_start, crank_signal=s.crank_signal)
-        m.header.stamp = stamp
-        self._sent = (Clock(clock=stamp), m)
+        stamp = s_to_sec_nanosec(s.t)
+        # as CDR bytes (cdr.RawWriter, a raw publish: rclpy's message objects and their conversion
+        # cost more); the fields of CrankState after its header in its field order
+        self._sent = (self._write_clock(stamp),
+                      self._write_state((*stamp, ''), s.angle, s.speed, s.speed_setpoint, s.acceleration, s.cycle,
+                                        s.cycle_start, s.crank_signal))
         self._send()
 
     def _send(self):

@@ -86,7 +86,6 @@ class EcuNode(Node):
         read_crank = RawInput(self, RawReader(CrankState), CRANK_STATE_TOPIC)
         self._read_event = RawInput(self, RawReader(ValveEvent), VALVE_EVENTS_TOPIC)
         self._read_rail = RawInput(self, RawReader(RailState), 'rail state')
-        self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._on_crank), RELIABLE, raw=True)
         # the valve events and the rail batches wait in readers no executor spins (a message wakes no
         # one) until a crank state, a plant status or the watchdog comes (_take): the core holds an
         # event until the crank state that may use it and schedules with the rail samples up to two
@@ -122,6 +121,9 @@ class EcuNode(Node):
         self._retry = self.create_timer(EVENT_RETRY, self._retry_take, clock=steady_clock())
         self._retry.cancel()
         self._retries = 0
+        # the crank states last, once the rest is ready: a crank's start gate counts this subscription
+        # among those it waits for, so the clock starts only after the preparation above
+        self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._on_crank), RELIABLE, raw=True)
         self.get_logger().info(f'ECU of {len(self.core.valves)} valves ready (ecu_epoch {self.core.epoch}); '
                                f'waiting for {self.resolve_topic_name(CRANK_STATE_TOPIC)}')
 
