@@ -333,9 +333,6 @@ class EngineGraph:
             if processes:
                 if ecu == 'hvts':
                     self._spawn('ecu_node', ecu_p, params_file)
-                # the crank with the others: its start gate waits for the observer's crank_state
-                # reader (_observe_crank), made below once the graph is there
-                self._spawn('crank_node', crank_p, params_file)
                 if plants_per_process == 1:
                     for vid in self.ids:
                         self._spawn_plant(vid)
@@ -355,7 +352,7 @@ class EngineGraph:
                               timeout=60.0)
                 if joint_states:
                     self._spawn('joint_state_node', js_p, params_file)
-                self._observe_crank()
+                self._spawn('crank_node', crank_p, params_file)
                 self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=60.0)
             else:
                 from .nodes.crank_node import CrankNode
@@ -397,7 +394,6 @@ class EngineGraph:
                     self.joint_states = JointStateNode(context=self.ctx, namespace=self.namespace, cli_args=cli,
                                                        parameter_overrides=_params(js_p))
                     self._add(self.joint_states)
-                self._observe_crank()
                 self.crank = CrankNode(context=self.ctx, namespace=ns, cli_args=cli,
                                        parameter_overrides=_params(crank_p))
                 self._add(self.crank)
@@ -519,7 +515,8 @@ class EngineGraph:
             if m is not None:
                 self._on_status(m)
         n.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, on_status, RELIABLE, raw=True)
-        self._read_crank = read_crank  # (its reader comes last: _observe_crank)
+        taken.add(CrankState, CRANK_STATE_TOPIC, RELIABLE,
+                  read_crank.to(lambda m: setattr(self._obs, 'crank', m)))
         n.create_timer(OBSERVER_TAKE_PERIOD, self._take_observed, clock=steady_clock())
         from diagnostic_msgs.msg import DiagnosticArray
         n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
@@ -535,15 +532,6 @@ class EngineGraph:
             taken.add(RailState, rail_state_topic(rail_id), RELIABLE,
                       read_rail.to(self._on_rail))
         self._add(n)
-
-    def _observe_crank(self):
-        """The observer's crank_state reader, made once everything else of the graph is there: the
-        crank's start gate counts it among the subscribers it waits for, so a crank process started
-        with the other nodes (its start-up overlapping theirs) holds t = 0 until the recorder reads
-        every recorded topic and the observer has seen every plant."""
-        from hvts_msgs.msg import CrankState
-        self._taken.add(CrankState, CRANK_STATE_TOPIC, RELIABLE,
-                        self._read_crank.to(lambda m: setattr(self._obs, 'crank', m)))
 
     @property
     def obs(self) -> Observed:
