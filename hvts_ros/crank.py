@@ -37,9 +37,9 @@ from dataclasses import dataclass, field
 from .engine import CYCLE, crank_speed_step, rpm_to_rad_s
 from .parameters import CRANK, MODES  # noqa: F401 (CRANK: crank_node's parameters, CrankCore's arguments)
 
-# [s] of wall time at the start gate before a WARN (then as often): a harness starts the crank with
-# the other nodes, and the default real-time engine's start-up (a plant_container of 16 plants, the
-# recorder's discovery) held an idle 2-core host's crank 4.4 s at the gate
+# [s] of wall time at the start gate before a WARN (then as often): a crank started with the other
+# nodes waits there for their start-up (a plant_container of 16 plants and the recorder's discovery:
+# 4.4 s on an idle 2-core host)
 GATE_WARN_AFTER = 10.0
 # [s] of wall time a lockstep tick waits before its crank state goes out again (the same stamp;
 # the plants and the ECU answer a repeat with their status and act on the state once). A reliable
