@@ -356,15 +356,12 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readab
         [e for e in rec.events if e['valve_id'] == vid and e['opening_time'] > t_join], after)) == 0.0
 
 
-@pytest.mark.graph
-@pytest.mark.slow
-def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
-    """One process per node, batches every 15 ms of sim time, and a crank that stops between
-    two batch times: on SIGINT each plant publishes the samples it still holds before its
-    context goes down, so the observer has every sample up to the last clock time (rclpy's
-    own SIGINT handler shut the context down first, and the last batch was lost)."""
-    g = EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, processes=True, domain_id=domain_id,
-                    plant_params={'publish_period': 0.015}, crank_params={'stop_after_cycles': 1})
+def _stopped_between_batches(domain_id, **hosting):
+    """An engine of node processes, batches every 15 ms of sim time, a crank that stops after one
+    cycle, between two batch times (asserted), closed by SIGINT: (the graph, the last clock time
+    [s], the samples each plant should have published by then)."""
+    g = EngineGraph(rpm=3000, processes=True, domain_id=domain_id, plant_params={'publish_period': 0.015},
+                    crank_params={'stop_after_cycles': 1}, **hosting)
     try:
         g.run_cycles(1, timeout=120)
         g.spin_for(0.5)
@@ -372,34 +369,31 @@ def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
     finally:
         g.close()
     assert abs(t_end / 0.015 - round(t_end / 0.015)) > 0.1, t_end  # the stop is between batch times
-    period = ValveParams().dt * 10  # sample_decimation 10
+    return g, t_end, int(round(t_end / (ValveParams().dt * 10)))  # (sample_decimation 10)
+
+
+@pytest.mark.graph
+@pytest.mark.slow
+def test_plant_processes_flush_their_last_partial_batch_on_sigint(domain_id):
+    """One process per node: on SIGINT each plant publishes the samples it still holds before its
+    context goes down, so the observer has every sample up to the last clock time (rclpy's
+    own SIGINT handler shut the context down first, and the last batch was lost)."""
+    g, t_end, n = _stopped_between_batches(domain_id, cylinders=1, valves_per_cylinder=2)
     for vid in ('cyl1_intake1', 'cyl1_exhaust1'):
-        assert g.obs.samples[vid] == int(round(t_end / period)), (vid, g.obs.samples[vid], t_end)
+        assert g.obs.samples[vid] == n, (vid, g.obs.samples[vid], t_end)
 
 
 @pytest.mark.graph
 @pytest.mark.slow
 def test_a_plant_container_flushes_every_plant_and_exits_on_sigint_by_itself(domain_id):
-    """Eight plants in one plant_container, batches every 15 ms of sim time, a crank that stops
-    between two batch times: on SIGINT every plant publishes its last samples and status, and the
-    process waits once for all of them to be acknowledged, then exits 0. (It waited up to 1 s per
-    publisher and plant, three publishers a plant, for acknowledgements that come at the writers'
-    heartbeat, and was SIGKILLed 10 s after the SIGINT.)"""
-    g = EngineGraph(cylinders=2, valves_per_cylinder=4, rpm=3000, processes=True, plants_per_process=8,
-                    domain_id=domain_id, plant_params={'publish_period': 0.015},
-                    crank_params={'stop_after_cycles': 1})
-    try:
-        g.run_cycles(1, timeout=120)
-        g.spin_for(0.5)
-        t_end = g.sim_time()
-    finally:
-        g.close()
+    """Eight plants in one plant_container: on SIGINT every plant publishes its last samples and
+    status, and the process waits once for all of them to be acknowledged, then exits 0. (It
+    waited up to 1 s per publisher and plant, three publishers a plant, for acknowledgements that
+    come at the writers' heartbeat, and was SIGKILLed 10 s after the SIGINT.)"""
+    g, t_end, n = _stopped_between_batches(domain_id, cylinders=2, valves_per_cylinder=4, plants_per_process=8)
     (container,) = [p for p in g.procs if p.hvts_exe == 'plant_container']
     assert g.killed_at_stop == [] and container.returncode == 0, (g.killed_at_stop, container.returncode)
-    assert abs(t_end / 0.015 - round(t_end / 0.015)) > 0.1, t_end  # the stop is between batch times
-    period = ValveParams().dt * 10  # sample_decimation 10
-    assert len(g.ids) == 8 and all(g.obs.samples[v] == int(round(t_end / period)) for v in g.ids), \
-        (dict(g.obs.samples), t_end)
+    assert len(g.ids) == 8 and all(g.obs.samples[v] == n for v in g.ids), (dict(g.obs.samples), t_end)
 
 
 @pytest.mark.graph
