@@ -72,6 +72,7 @@ from .engine import CYCLE_DEG, MAX_RPM, rpm_to_rad_s
 from .model.cylinder import CylinderParams, pressure_trace
 from .model.energy import PARTS, energy_split
 from .model.integrator import C_LIFT, C_T, C_VEL
+from .model.offline_cache import offline_table
 from .model.params import ParameterError, ValveParams
 from .model.valve import Valve
 
@@ -304,6 +305,7 @@ def _full_lift_short(params: ValveParams, rpm: float, tmap: dict):
     return None
 
 
+@offline_table
 def full_lift_speed_limit(params: ValveParams | None = None, tmap: dict | None = None, rpm: float = MAX_RPM,
                           resolution: float = 10.0):
     """None if every valve type that the timing map opens fully at `rpm` reaches its stroke between

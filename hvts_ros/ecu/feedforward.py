@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..model.equations import NB
+from ..model.offline_cache import offline_table
 from ..model.params import ParameterError, ValveParams
 
 
@@ -85,6 +86,7 @@ class DelayTable(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
+@offline_table
 def delay_table(params: ValveParams | None = None) -> DelayTable:
     """The feed-forward delays from offline runs of the physics core: a valve
     closed before it has settled at full lift closes with another delay (at 7000 rpm the
@@ -223,6 +225,7 @@ def supply_close_table(p: ValveParams) -> tuple[tuple, tuple, tuple]:
 
 
 @functools.lru_cache(maxsize=64)
+@offline_table
 def supply_sensitivity(params: ValveParams | None = None) -> SupplySensitivity:
     """Central differences of the feed-forward delays over the supply pressure: the paper's
     actuation (nominal_delays, over SWITCHING_GRID) run offline at supply_pressure

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..engine import rpm_to_rad_s
 from ..model.cylinder import CylinderParams, pressure_trace
+from ..model.offline_cache import offline_table
 from ..model.params import ParameterError, ValveParams
 from .feedforward import CLOSE_TAIL, SUPPLY_STEP, delay_table, supply_sensitivity
 from .partial_lift import held_supply_sensitivity, hold_branch
@@ -66,6 +67,7 @@ def _gas_run(p: ValveParams, close_at: float, hold_delay: float | None, load) ->
 
 
 @functools.lru_cache(maxsize=512)
+@offline_table
 def gas_load_delays(params: ValveParams, cylinder: CylinderParams, kind: str, phase: float, rpm: float,
                     open_deg: float, close_deg: float, hold_delay: float | None = None) -> GasDelays:
     """The delays of one valve at one timing-map point with its cylinder's gas load, from offline

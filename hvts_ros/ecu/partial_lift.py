@@ -22,6 +22,7 @@ import numpy as np
 
 from ..model.equations import NB
 from ..model.integrator import M_PEAK_LIFT, M_T_OPEN
+from ..model.offline_cache import offline_table
 from ..model.params import ParameterError, ValveParams
 from .feedforward import CLOSE_TAIL, SUPPLY_STEP
 from .timing_map import LIFT_MIN
@@ -118,6 +119,7 @@ def _peak(p: ValveParams, d: float) -> float:
 
 
 @functools.lru_cache(maxsize=64)
+@offline_table
 def hold_branch(params: ValveParams | None = None) -> HoldBranch | None:
     """Peak lift over the HOLD delay on its first rising branch: a coarse scan (HOLD_SCAN steps
     from lift-off to the first fall of the peak), the branch end refined by golden section,
@@ -188,6 +190,7 @@ class HeldSensitivity(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
+@offline_table
 def held_supply_sensitivity(params: ValveParams | None = None) -> HeldSensitivity | None:
     """supply_sensitivity for held actuations: the branch's table runs (HOLD_ROWS x CLOSE_GRID)
     at supply_pressure p0 (1 +- SUPPLY_STEP), at the same HOLD delays (a held valve closes from

@@ -25,7 +25,8 @@ _llvm.set_option('', '-vectorize-memory-check-threshold=4096')
 
 _here = Path(__file__).resolve().parent
 _digest = hashlib.sha256(b''.join(p.read_bytes() for p in sorted(_here.glob('*.py')))).hexdigest()[:16]
-_base = os.environ.get('HVTS_NUMBA_CACHE') or (
+# the base folder of the kernels' cache, and of the offline tables' (offline_cache)
+CACHE_BASE = os.environ.get('HVTS_NUMBA_CACHE') or (
     os.path.join(sys.prefix, 'numba-cache') if sys.prefix != sys.base_prefix
     else os.path.join(Path.home(), '.cache', 'hvts_ros', 'numba'))
-numba.config.CACHE_DIR = os.path.join(_base, _digest)
+numba.config.CACHE_DIR = os.path.join(CACHE_BASE, _digest)

@@ -21,6 +21,7 @@ import numpy as np
 from .equations import N_CM, N_GAS, N_PARAMS, N_STATE, NB, U_CLOSE, U_OPEN, pack, pad_trace, rest_state
 from .integrator import (C_LIFT, C_PA, C_PB, N_EVENT_FIELDS, N_MONITOR, N_RESULT, N_SAMPLE_COLS, R_SAMPLES,
                          R_STATUS, Bank, Call, advance_bank, new_monitor)
+from .offline_cache import offline_table
 
 if TYPE_CHECKING:
     from .params import ValveParams
@@ -57,6 +58,7 @@ def _profile(params: 'ValveParams', t_open: float) -> tuple[int, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=256)
+@offline_table
 def accuracy_estimate(params: 'ValveParams') -> tuple[float, float]:
     """(lift error [m], worst chamber pressure error [fraction of p_s]) of RK4 at params.dt,
     estimated by step doubling (Richardson: 16/15 of the difference to a dt/2 run, RK4 being
