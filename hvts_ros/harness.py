@@ -352,6 +352,12 @@ class EngineGraph:
                               timeout=60.0)
                 if joint_states:
                     self._spawn('joint_state_node', js_p, params_file)
+                # the crank last, once every plant is up: the ECU commands at the first t = 0 it hears
+                # (a lockstep run's first intake command, a CLOSE 9 ms ahead, goes out then), and the
+                # lockstep handshake excuses a plant the commands sent before its first report
+                # (CrankCore._delivery_base, for a plant that joins a running engine); a crank started
+                # with the others let such a command reach a plant whose readers were still matching
+                # after the tick it was due in (a lockstep lift off in its last bits)
                 self._spawn('crank_node', crank_p, params_file)
                 self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=60.0)
             else:
