@@ -16,7 +16,9 @@ the current one goes out again, and the lines to log. It promises:
 * Lockstep: the next tick goes out once every participant has reached the current one (a plant
   by its PlantStatus sim_time, the ECU by ecu_reached or EcuProgress) and, with the project's
   ECU, once every command the ECU sent has reached its plant and every event the plants
-  published has reached the ECU (_undelivered: deterministic by construction). A participant
+  published has reached the ECU (_undelivered: deterministic by construction; a plant that joins
+  a running engine need not hear the commands sent before its first report, one that joins at the
+  start gate every command of the run: _delivery_base). A participant
   silent for lockstep_timeout of wall time is left out (WARN) until it reports again (INFO); a
   tick that waits REPEAT_AFTER goes out again with the same stamp. Up to LOCKSTEP_BURST ticks
   per timer call when everyone keeps up.
@@ -102,7 +104,9 @@ class CrankCore:
         self.plant_time: dict[str, float] = {}  # participant ('ecu' or a valve) -> sim time reached [s]
         self.plant_wall: dict[str, float] = {}  # participant -> wall time of its last report [s]
         self.plant_seen: dict[str, tuple] = {}  # valve -> (ecu_epoch, last_sequence, events, commands received)
-        self.ecu_progress = None  # (ecu_epoch, {valve: commands sent}, {valve: events taken in})
+        # (ecu_epoch, {valve: commands sent}, {valve: events taken in}, {valve: commands sent
+        # before the run} or None: not reported)
+        self.ecu_progress = None
         self.delivery_base: dict[str, tuple[int, int]] = {}  # valve -> (commands sent, event offset) at its join
         self.dropped: set[str] = set()
         self.gate_open = False
@@ -172,10 +176,14 @@ class CrankCore:
         """An ECU of your own reports the stamp of the crank state it has acted on."""
         self._reached('ecu', t, now)
 
-    def on_progress(self, ecu_epoch: int, valve_ids, commands_sent, events_received, t: float, now: float):
-        """The project's ECU: the crank state acted on (t), commands sent and events taken in per valve."""
+    def on_progress(self, ecu_epoch: int, valve_ids, commands_sent, events_received, t: float, now: float,
+                    commands_before_run=()):
+        """The project's ECU: the crank state acted on (t), commands sent and events taken in per valve,
+        and the commands it had sent before the current run (empty: not reported)."""
         epoch = self.ecu_progress[0] if self.ecu_progress else None
-        self.ecu_progress = (ecu_epoch, dict(zip(valve_ids, commands_sent)), dict(zip(valve_ids, events_received)))
+        before = dict(zip(valve_ids, commands_before_run)) if len(commands_before_run) == len(valve_ids) else None
+        self.ecu_progress = (ecu_epoch, dict(zip(valve_ids, commands_sent)), dict(zip(valve_ids, events_received)),
+                             before)
         if ecu_epoch != epoch or 'ecu' in self.dropped:  # a new ECU: count from here
             for vid in self.plant_seen:
                 self._delivery_base(vid)
@@ -183,10 +191,13 @@ class CrankCore:
 
     def _delivery_base(self, vid):
         """What a plant that joins the handshake (or an ECU that does) need not wait for: the
-        commands sent before, and the difference of the event counts (each process counts
-        from its own start)."""
-        sent, got = (self.ecu_progress[1], self.ecu_progress[2]) if self.ecu_progress else ({}, {})
-        self.delivery_base[vid] = (sent.get(vid, 0), self.plant_seen[vid][2] - got.get(vid, 0))
+        commands sent before it (a plant that joins a running engine never hears those; one that
+        joins at the start gate, k = 0, hears every command of the run: only those the ECU sent
+        before the run, if it reports them), and the difference of the event counts (each process
+        counts from its own start)."""
+        _, sent, got, before = self.ecu_progress if self.ecu_progress else (None, {}, {}, None)
+        excused = before.get(vid, 0) if self.k == 0 and before is not None else sent.get(vid, 0)
+        self.delivery_base[vid] = (excused, self.plant_seen[vid][2] - got.get(vid, 0))
 
     def _reached(self, who, t, now):
         self.plant_time[who] = t
@@ -206,7 +217,7 @@ class CrankCore:
         the plants have published."""
         if self.ecu_progress is None or not self.waiting_for_ecu() or 'ecu' in self.dropped:
             return []
-        epoch, sent, got = self.ecu_progress
+        epoch, sent, got, _ = self.ecu_progress
         out = []
         for vid, (p_epoch, p_seq, p_events, _) in self.plant_seen.items():
             if vid in self.dropped:

@@ -25,12 +25,12 @@ exception inside the with-block) stops every node and process it started.
 joint_states=True adds a joint_state_node (sensor_msgs/JointState of the crank and every
 valve on joint_states, for Foxglove and PlotJuggler; the node is g.joint_states in process).
 
-record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank is
-started last and its start gate (start_gate_subscribers) holds t = 0 until the
-recorder, the observer, the ECU and every plant subscribe to crank_state, and
-the harness first waits until the recorder has subscribed to every plant's state
-topic, the event topic and the command topics: nothing is published before the
-recorder is listening. On close the crank, ECU and plants stop first and the
+record=PATH adds a recorder_node writing a rosbag2 MCAP bag at PATH. The crank
+starts with the other nodes and its start gate (start_gate_subscribers) holds t = 0
+until the recorder, the observer, the ECU and every plant subscribe to crank_state;
+the observer's crank_state reader is made last, once the recorder has subscribed to
+every plant's state topic, the event topic and the command topics and the observer
+has heard every plant: nothing is published before the recorder is listening. On close the crank, ECU and plants stop first and the
 recorder last, after a drain, so the bag holds everything they published.
 
 Transport: node processes are started with Fast DDS's UDP transport only
@@ -301,7 +301,9 @@ class EngineGraph:
                    'lockstep_ecu': bool(ecu == 'hvts' if ecu_reports is None else ecu_reports)}
         crank_p.update(crank_params or {})
         # the ECU follows the rails' pressure (RailState) for its feed-forward
-        ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder, 'rail_ids': list(self.rails)}
+        ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder, 'rail_ids': list(self.rails),
+                 # no command before its plants listen: each cylinder's plant processes and the recorder
+                 'start_gate_subscribers': self._command_readers(processes, plants_per_process) + bool(record)}
         # and the plants' gas load (its cylinder.<name> too) for its feed-forward
         ecu_p.update({} if gas_load is None else {'gas_load': gas_load})
         ecu_p.update({k: v for k, v in (plant_params or {}).items() if k.startswith('cylinder.')})
@@ -333,6 +335,9 @@ class EngineGraph:
             if processes:
                 if ecu == 'hvts':
                     self._spawn('ecu_node', ecu_p, params_file)
+                # the crank with the others: its start gate waits for the observer's crank_state
+                # reader (_observe_crank), made below once the graph is there
+                self._spawn('crank_node', crank_p, params_file)
                 if plants_per_process == 1:
                     for vid in self.ids:
                         self._spawn_plant(vid)
@@ -352,13 +357,7 @@ class EngineGraph:
                               timeout=60.0)
                 if joint_states:
                     self._spawn('joint_state_node', js_p, params_file)
-                # the crank last, once every plant is up: the ECU commands at the first t = 0 it hears
-                # (a lockstep run's first intake command, a CLOSE 9 ms ahead, goes out then), and the
-                # lockstep handshake excuses a plant the commands sent before its first report
-                # (CrankCore._delivery_base, for a plant that joins a running engine); a crank started
-                # with the others let such a command reach a plant whose readers were still matching
-                # after the tick it was due in (a lockstep lift off in its last bits)
-                self._spawn('crank_node', crank_p, params_file)
+                self._observe_crank()
                 self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=60.0)
             else:
                 from .nodes.crank_node import CrankNode
@@ -400,6 +399,7 @@ class EngineGraph:
                     self.joint_states = JointStateNode(context=self.ctx, namespace=self.namespace, cli_args=cli,
                                                        parameter_overrides=_params(js_p))
                     self._add(self.joint_states)
+                self._observe_crank()
                 self.crank = CrankNode(context=self.ctx, namespace=ns, cli_args=cli,
                                        parameter_overrides=_params(crank_p))
                 self._add(self.crank)
@@ -521,8 +521,7 @@ class EngineGraph:
             if m is not None:
                 self._on_status(m)
         n.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, on_status, RELIABLE, raw=True)
-        taken.add(CrankState, CRANK_STATE_TOPIC, RELIABLE,
-                  read_crank.to(lambda m: setattr(self._obs, 'crank', m)))
+        self._read_crank = read_crank  # (its reader comes last: _observe_crank)
         n.create_timer(OBSERVER_TAKE_PERIOD, self._take_observed, clock=steady_clock())
         from diagnostic_msgs.msg import DiagnosticArray
         n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, 100)
@@ -538,6 +537,25 @@ class EngineGraph:
             taken.add(RailState, rail_state_topic(rail_id), RELIABLE,
                       read_rail.to(self._on_rail))
         self._add(n)
+
+    def _command_readers(self, processes: bool, plants_per_process: int) -> int:
+        """The fewest subscriptions the plants make on one cylinder's command topic: one per plant
+        process with a valve of the cylinder (a plant_container, and this process's plants, subscribe
+        once for theirs; a lone plant_node once more for the ECU's command history)."""
+        ppp = plants_per_process if processes else len(self.ids)
+        hosts: dict = {}
+        for i, vid in enumerate(self.ids):
+            hosts.setdefault(command_topic(vid), set()).add(i // ppp)
+        return min((len(h) for h in hosts.values()), default=0)
+
+    def _observe_crank(self):
+        """The observer's crank_state reader, made once everything else of the graph is there: the
+        crank's start gate counts it among the subscribers it waits for, so a crank process started
+        with the other nodes (its start-up overlapping theirs) holds t = 0 until the recorder reads
+        every recorded topic and the observer has seen every plant."""
+        from hvts_msgs.msg import CrankState
+        self._taken.add(CrankState, CRANK_STATE_TOPIC, RELIABLE,
+                        self._read_crank.to(lambda m: setattr(self._obs, 'crank', m)))
 
     @property
     def obs(self) -> Observed:

@@ -231,6 +231,9 @@ ECU = table(
     Param('closed_loop', True, 'correct the delays from the valve events'),
     Param('rail_ids', [DEFAULT_RAIL_ID], 'supply rails whose RailState on <rail_id>/state gives the feed-forward '
           'the rail pressure; [] none', read_only=True, kind='str[]'),
+    Param('start_gate_subscribers', 0, 'act on no crank state until every command topic has this many '
+          'subscriptions (a harness counts the plant processes of each cylinder and the recorder), so that '
+          'no command goes out before its plants listen; 0: do not wait', '', 0, 1000, read_only=True),
     nodes=('ecu_node',))
 
 # --- the other nodes ---------------------------------------------------------------------------

@@ -95,6 +95,35 @@ def test_lockstep_waits_until_every_command_and_event_has_been_delivered():
     assert [t.t for t in core.on_timer(0.005).ticks] == [TICK]
 
 
+def test_at_the_start_gate_a_plant_must_hear_every_command_of_the_run_sent_before_its_first_report():
+    """The ECU commands at the first t = 0 it hears, maybe before a plant whose readers are still
+    matching has reported: that plant joins at t = 0 and must hear those commands before the first
+    tick (not so the commands of an earlier run, commands_before_run); a plant that joins a running
+    engine need not hear those sent before its first report."""
+    core = CrankCore(tick=TICK, n_plants=1, now=0.0)
+    core.on_progress(7, ['a'], [1], [0], 0.0, 0.0, [0])  # a fresh ECU: 1 command of this run sent
+    core.on_status('a', 0.0, 0, 0, 0, 0, 0.0)            # the plant's first report: it heard none
+    assert not core.on_timer(0.001).ticks and not core.on_timer(0.2).ticks
+    core.on_status('a', 0.0, 7, 1, 0, 1, 0.25)           # heard it (through the command history)
+    assert [t.t for t in core.on_timer(0.26).ticks] == [TICK]
+    # an ECU of an earlier run (5 commands before it), nothing sent in this one: nothing to wait for
+    core = CrankCore(tick=TICK, n_plants=1, now=0.0)
+    core.on_progress(7, ['a'], [5], [0], 0.0, 0.0, [5])
+    core.on_status('a', 0.0, 0, 0, 0, 0, 0.0)
+    assert [t.t for t in core.on_timer(0.001).ticks] == [TICK]
+    # a plant that joins the running engine (k > 0) need not hear the 6 sent before its report
+    core.on_progress(7, ['a'], [6], [0], TICK, 0.002, [5])
+    core.on_status('a', TICK, 0, 0, 0, 0, 0.002)
+    core.plant_seen.pop('a')  # (as a restarted plant, new to the handshake)
+    core.on_status('a', TICK, 0, 0, 0, 0, 0.003)
+    assert [t.t for t in core.on_timer(0.004).ticks] == [2 * TICK]
+    # an ECU that does not report commands_before_run: the commands before the first report excused
+    core = CrankCore(tick=TICK, n_plants=1, now=0.0)
+    core.on_progress(7, ['a'], [1], [0], 0.0, 0.0)
+    core.on_status('a', 0.0, 0, 0, 0, 0, 0.0)
+    assert [t.t for t in core.on_timer(0.001).ticks] == [TICK]
+
+
 def test_a_silent_participant_is_left_out_after_the_timeout_and_taken_back_when_it_reports():
     core = CrankCore(tick=TICK, n_plants=2, lockstep_timeout=1.0, now=0.0)
     _ready(core)

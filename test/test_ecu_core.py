@@ -432,8 +432,13 @@ def test_a_crank_restarted_at_zero_is_a_new_run():
     for p in eng.plants.values():
         p.valve.reset()
     n = len(eng.events)
+    sent = {vid: v.seq for vid, v in eng.ecu.valves.items()}
+    assert set(eng.ecu.sent_before_run.values()) == {0} and min(sent.values()) > 0
     eng.run_cycles(2)
     assert len(eng.events) >= n + 2
+    # the commands sent before the new run (EcuProgress commands_before_run: a plant that joins at
+    # the new run's t = 0 need not hear them)
+    assert eng.ecu.sent_before_run == sent
 
 
 def test_each_command_carries_the_epoch_and_a_per_valve_sequence():

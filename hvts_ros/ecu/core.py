@@ -121,6 +121,9 @@ class EcuCore:
         self.crank_lost = False
         self.crank_states_refused = 0
         self.run_guard = RunGuard()    # when a crank state behind the running clock starts a new run
+        # per valve: the commands sent before the current run (the clock's start as this ECU
+        # heard it: its first crank state, or one that took the clock back); EcuProgress carries it
+        self.sent_before_run = dict.fromkeys(self.valves, 0)
         self.crank_wait = 0.0          # how long a lockstep crank waits on a silent plant [s] (0: unknown)
         self.events_other_epoch = 0    # events answering another ECU's commands (not used)
         self.events_unmatched = 0      # events of this epoch naming no OPEN kept (not used)
@@ -332,6 +335,7 @@ class EcuCore:
             if t < self.last_clock:  # the clock went back: a new run (the crank restarted)
                 for v in self.valves.values():
                     v.forget_sent()
+                self.sent_before_run = {vid: v.seq for vid, v in self.valves.items()}
                 self.crank = CrankTrack(maxlen=1)
                 self._course = None
                 self.last_clock = -math.inf

@@ -174,7 +174,7 @@ class CrankNode(Node):
 
     def _on_progress(self, msg):
         self.core.on_progress(msg.ecu_epoch, msg.valve_ids, msg.commands_sent, msg.events_received,
-                              stamp_to_s(msg.header.stamp), time.monotonic())
+                              stamp_to_s(msg.header.stamp), time.monotonic(), msg.commands_before_run)
         self._reported()
 
     def _reported(self):

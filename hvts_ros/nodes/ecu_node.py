@@ -27,6 +27,7 @@ parameter takes effect when set.
 """
 from __future__ import annotations
 
+import math
 import operator
 import time
 
@@ -72,6 +73,8 @@ class EcuNode(Node):
         self.topic_of = {v: command_topic(v) for v in self.core.valves}
         self.pubs = {t: self.create_publisher(SolenoidCommandArray, t, COMMAND_OUT_QOS)
                      for t in dict.fromkeys(self.topic_of.values())}
+        self.gate = declare_param(self, spec['start_gate_subscribers'])  # (0: open from the start)
+        self._gate_logged = -math.inf
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         # a cylinder's commands as bytes: SolenoidCommand's fields after the header are EcuCommand's, by name
         self._write_commands = RawArrayWriter(SolenoidCommandArray)
@@ -171,8 +174,29 @@ class EcuNode(Node):
         if changes and self._throttle.due('diagnostics', FAULT_DIAG_PERIOD):
             self._diagnostics()
 
+    def _gate_missing(self) -> str | None:
+        """What the start gate (start_gate_subscribers) still waits for, None once it is open: every
+        command topic with that many subscriptions, so that no command goes out before its plants
+        listen (a lockstep crank holds t = 0 until the ECU acts on it; one in real time goes on)."""
+        if not self.gate:
+            return None
+        short = {t: n for t, n in ((t, p.get_subscription_count()) for t, p in self.pubs.items()) if n < self.gate}
+        if not short:
+            self.gate = 0
+            self.get_logger().info('start gate open: every command topic has its subscribers')
+            return None
+        return ', '.join(f'{self.resolve_topic_name(t)} {n} of {self.gate}' for t, n in short.items())
+
     def _on_crank(self, msg):
         """A crank state (a CrankState, or its fields as cdr.RawReader reads them)."""
+        missing = self._gate_missing() if self.gate else None
+        if missing:
+            self.core.on_crank_repeat(time.monotonic())  # the crank is alive; nothing acted on, nothing sent
+            if time.monotonic() - self._gate_logged > 2.0:
+                self._gate_logged = time.monotonic()
+                self.get_logger().info(f'waiting to act on the crank until the command topics have their '
+                                       f'subscribers: {missing}')
+            return
         if self.last_stamp is not None and msg.header.stamp == self.last_stamp:
             self.core.on_crank_repeat(time.monotonic())  # sent again: acted on already
             self._take()
@@ -275,7 +299,8 @@ class EcuNode(Node):
             return  # only a lockstep crank uses it (a recorder listens to everything)
         m = EcuProgress(ecu_epoch=self.core.epoch, valve_ids=list(self.core.valves),
                         commands_sent=[v.seq for v in self.core.valves.values()],
-                        events_received=list(self.events_in.values()))
+                        events_received=list(self.events_in.values()),
+                        commands_before_run=[self.core.sent_before_run[v] for v in self.core.valves])
         m.header.stamp = Time(sec=self.last_stamp.sec, nanosec=self.last_stamp.nanosec)
         self.progress_pub.publish(m)
 
