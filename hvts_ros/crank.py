@@ -263,7 +263,7 @@ class CrankCore:
         if n < self.n_plants:
             missing.append(f'{self.n_plants - n} of {self.n_plants} plant(s) on plant_status')
         if self.waiting_for_ecu() and 'ecu' not in self.plant_time:
-            missing.append('the ECU on ecu_reached')
+            missing.append('the ECU on ecu_progress or ecu_reached')
         if self.gate_subscribers:
             subs = subscribers()
             if subs < self.gate_subscribers:
@@ -298,6 +298,7 @@ class CrankCore:
                 return out
         if not self.gate_open:
             self.gate_open = True
+            self.tick_wall = now  # t = 0's wait for what was sent to the plants starts here, not at the hold's
             subs = f', {subscribers()} {self.topic} subscriptions' if self.gate_subscribers else ''
             out.logs.append((INFO, f'start gate open: {len(self.plant_time) - ("ecu" in self.plant_time)} '
                                    f'plant(s){subs}; clock running'))

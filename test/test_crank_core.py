@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from hvts_ros.crank import GATE_WARN_AFTER, REPEAT_AFTER, WARN, INFO, CrankCore
+from hvts_ros.crank import GATE_WARN_AFTER, LOCKSTEP_POLL, REPEAT_AFTER, WARN, INFO, CrankCore
 
 pytestmark = pytest.mark.unit
 
@@ -122,6 +122,22 @@ def test_at_the_start_gate_a_plant_must_hear_every_command_of_the_run_sent_befor
     core.on_progress(7, ['a'], [1], [0], 0.0, 0.0)
     core.on_status('a', 0.0, 0, 0, 0, 0, 0.0)
     assert [t.t for t in core.on_timer(0.001).ticks] == [TICK]
+
+
+def test_a_long_start_gate_hold_does_not_count_against_the_first_ticks_wait():
+    """lockstep_timeout counts from the gate's opening: a plant that reports after a hold longer
+    than it, and has not yet heard a command of the run, is waited for, not left out."""
+    core = CrankCore(tick=TICK, n_plants=1, lockstep_timeout=3.0, now=0.0)
+    now = 0.0
+    while now < 3.5:  # the gate held: no plant yet
+        now += LOCKSTEP_POLL
+        assert not core.on_timer(now).ticks
+    core.on_progress(7, ['a'], [1], [0], 0.0, now, [0])
+    core.on_status('a', 0.0, 0, 0, 0, 0, now)
+    o = core.on_timer(now + 0.001)
+    assert not o.ticks and not core.dropped, o.logs
+    core.on_status('a', 0.0, 7, 1, 0, 1, now + 0.05)  # heard it 50 ms later
+    assert [t.t for t in core.on_timer(now + 0.051).ticks] == [TICK] and not core.dropped
 
 
 def test_a_silent_participant_is_left_out_after_the_timeout_and_taken_back_when_it_reports():
