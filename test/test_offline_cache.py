@@ -1,6 +1,7 @@
 """The offline tables kept on disk (hvts_ros.model.offline_cache): a result read back is the one
 computed, bit for bit; each argument value and each version of the code has its own entry; a
 damaged entry or a folder that cannot be written costs a computation, never a wrong value."""
+import os
 import pickle
 import shutil
 from dataclasses import replace
@@ -72,7 +73,31 @@ def test_a_damaged_entry_is_computed_again_and_rewritten(cache):
     (entry,) = cache.rglob('*.pkl')
     entry.write_bytes(b'not a pickle')
     assert table(p)[1] == good[1] and len(calls) == 2
-    assert pickle.loads(entry.read_bytes())[1] == good[1]
+    assert pickle.loads(entry.read_bytes()[32:])[1] == good[1]
+
+
+def test_a_flipped_bit_is_found_and_the_table_computed_again(cache):
+    table, calls = _counted()
+    p = ValveParams()
+    good = table(p)
+    (entry,) = cache.rglob('*.pkl')
+    data = bytearray(entry.read_bytes())
+    data[-12] ^= 1  # inside the pickled floats: still a well-formed pickle
+    entry.write_bytes(bytes(data))
+    again = table(p)
+    assert len(calls) == 2 and again[0].tobytes() == good[0].tobytes() and again[1] == good[1]
+    assert entry.read_bytes()[32:] == pickle.dumps(good, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def test_table_files_take_their_mode_from_the_umask(cache):
+    old = os.umask(0o022)
+    try:
+        _counted()[0](ValveParams())
+    finally:
+        os.umask(old)
+    (entry,) = cache.rglob('*.pkl')
+    assert entry.stat().st_mode & 0o777 == 0o644
+    assert not list(cache.rglob('*.tmp'))
 
 
 def test_an_unwritable_folder_computes_each_time(tmp_path, monkeypatch):

@@ -11,10 +11,13 @@ digest covers every source file of the hvts_ros package, the numpy, numba and ll
 host CPU (its name and features: the compiled kernels' rounding may differ between CPUs), and
 the key is a digest of the arguments' exact values (floats by their bits, mappings in sorted
 order, dataclasses field by field). A result read back is the one computed, bit for bit
-(pickle keeps floats exact; tested). An exception is not kept. A file that cannot be read is
-computed again and written anew; a folder that cannot be written leaves the function as it
-is (computed each time), which is all a cache may cost. Writes go to a temporary file and are
-renamed into place, so that processes computing the same table at once each read a whole one.
+(pickle keeps floats exact; tested); each file carries the SHA-256 of its pickle, so that a
+damaged one (a bit flipped, a cut write) is computed again and written anew, like one that
+cannot be read. An exception is not kept. A folder that cannot be written leaves the function
+as it is (computed each time), which is all a cache may cost. Writes go to a file of the
+writer's own (its mode as the umask gives, like the kernels' files) renamed into place, so that
+processes computing the same table at once each read a whole one. Old folders (other code) are
+left in place, as numba leaves its own: a few hundred kB each.
 
 HVTS_TABLE_CACHE=off computes every table afresh (in-process caches only).
 """
@@ -26,7 +29,7 @@ import hashlib
 import math
 import os
 import pickle
-import tempfile
+import secrets
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent.parent  # hvts_ros (the ECU's and sweep's functions too)
@@ -84,20 +87,24 @@ def offline_table(fn):
             return fn(*args, **kwargs)
         path = folder / fn.__qualname__ / f'{table_key(fn, args, kwargs)}.pkl'
         try:
-            with open(path, 'rb') as f:
-                return pickle.load(f)
+            data = path.read_bytes()
+            if hashlib.sha256(data[32:]).digest() == data[:32]:  # (a damaged file is computed anew)
+                return pickle.loads(data[32:])
         except Exception:  # (none yet, or unreadable: computed and written anew)
             pass
         value = fn(*args, **kwargs)
+        payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix='.', suffix='.tmp')
+            # a name of this writer's own, opened as a new file (its mode as the umask says, like
+            # the kernels' cache), renamed into place once whole
+            tmp = path.with_name(f'.{path.stem}.{os.getpid()}.{secrets.token_hex(4)}.tmp')
             try:
-                with os.fdopen(fd, 'wb') as f:
-                    pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+                with open(tmp, 'xb') as f:
+                    f.write(hashlib.sha256(payload).digest() + payload)
                 os.replace(tmp, path)
             except BaseException:
-                os.unlink(tmp)
+                tmp.unlink(missing_ok=True)
                 raise
         except OSError:
             pass  # a folder that cannot be written: computed each time
