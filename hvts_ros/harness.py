@@ -139,7 +139,7 @@ from rclpy.parameter import Parameter
 from .analysis import ActuationTally
 from .core_engine import run_core, timing_errors  # noqa: F401 (run_core: the engine without DDS)
 from .dds import default_domain_id  # noqa: F401 (the harness's readers take it from here too)
-from .engine import valve_ids
+from .engine import parse_valve_id, valve_ids
 from .cdr import peek_valve_state
 from .schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_NODE, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
                      command_topic, diagnostic_name, engine_namespace, engine_topic, plant_namespace,
@@ -303,7 +303,8 @@ class EngineGraph:
         # the ECU follows the rails' pressure (RailState) for its feed-forward
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder, 'rail_ids': list(self.rails),
                  # no command before its plants listen: each cylinder's plant processes and the recorder
-                 'start_gate_subscribers': self._command_readers(processes, plants_per_process) + bool(record)}
+                 'start_gate_subscribers': [n + bool(record) for n in self._command_readers(processes,
+                                                                                            plants_per_process)]}
         # and the plants' gas load (its cylinder.<name> too) for its feed-forward
         ecu_p.update({} if gas_load is None else {'gas_load': gas_load})
         ecu_p.update({k: v for k, v in (plant_params or {}).items() if k.startswith('cylinder.')})
@@ -538,15 +539,16 @@ class EngineGraph:
                       read_rail.to(self._on_rail))
         self._add(n)
 
-    def _command_readers(self, processes: bool, plants_per_process: int) -> int:
-        """The fewest subscriptions the plants make on one cylinder's command topic: one per plant
-        process with a valve of the cylinder (a plant_container, and this process's plants, subscribe
-        once for theirs; a lone plant_node once more for the ECU's command history)."""
+    def _command_readers(self, processes: bool, plants_per_process: int) -> list[int]:
+        """Per cylinder (cyl1 first), the subscriptions its plants make on its command topic at
+        least: one per plant process with a valve of it (a plant_container, and this process's
+        plants, subscribe once for theirs; a lone plant_node once more, later, for the ECU's
+        command history)."""
         ppp = plants_per_process if processes else len(self.ids)
         hosts: dict = {}
         for i, vid in enumerate(self.ids):
-            hosts.setdefault(command_topic(vid), set()).add(i // ppp)
-        return min((len(h) for h in hosts.values()), default=0)
+            hosts.setdefault(parse_valve_id(vid)[0], set()).add(i // ppp)
+        return [len(hosts.get(c, ())) for c in range(1, max(hosts, default=0) + 1)]
 
     def _observe_crank(self):
         """The observer's crank_state reader, made once everything else of the graph is there: the

@@ -63,7 +63,7 @@ class Param:
 
     @property
     def type(self) -> str:
-        """'bool', 'int', 'float', 'str', 'float[]' or 'str[]'."""
+        """'bool', 'int', 'float', 'str', 'float[]', 'int[]' or 'str[]'."""
         if self.kind:
             return self.kind
         d = self.default
@@ -84,6 +84,8 @@ class Param:
             return ' or '.join(repr(c) for c in self.choices)
         if t == 'bool':
             return 'true or false'
+        if t == 'int[]':  # (each entry in [lo, hi])
+            return f'a list of integers in [{self.lo}, {self.hi}]' if self.lo is not None else 'a list of integers'
         if self.lo is not None:
             return (f"{'an integer' if t == 'int' else 'a number'} in {'(' if self.lo_open else '['}{self.lo}, "
                     f"{self.hi}]" + (f' {self.unit}' if self.unit else ''))
@@ -119,9 +121,11 @@ class Param:
             if not isinstance(value, str):
                 raise ParameterError(name, value, self.allowed())
             return value
-        elem = str if t == 'str[]' else (int, float)
+        elem = str if t == 'str[]' else int if t == 'int[]' else (int, float)
         if isinstance(value, (str, bytes)) or not hasattr(value, '__len__') or \
                 not all(isinstance(v, elem) and not isinstance(v, bool) for v in value):
+            raise ParameterError(name, value, self.allowed())
+        if t == 'int[]' and self.lo is not None and not all(self.lo <= v <= self.hi for v in value):
             raise ParameterError(name, value, self.allowed())
         return value
 
@@ -231,9 +235,10 @@ ECU = table(
     Param('closed_loop', True, 'correct the delays from the valve events'),
     Param('rail_ids', [DEFAULT_RAIL_ID], 'supply rails whose RailState on <rail_id>/state gives the feed-forward '
           'the rail pressure; [] none', read_only=True, kind='str[]'),
-    Param('start_gate_subscribers', 0, 'act on no crank state until every command topic has this many '
-          'subscriptions (a harness counts the plant processes of each cylinder and the recorder), so that '
-          'no command goes out before its plants listen; 0: do not wait', '', 0, 1000, read_only=True),
+    Param('start_gate_subscribers', [], 'per cylinder (cyl1, cyl2, ...): act on no crank state until its '
+          'command topic has this many subscriptions (a harness counts the cylinder\'s plant processes and the '
+          'recorder), so that no command goes out before its plants listen; [] do not wait', '', 0, 1000,
+          read_only=True, kind='int[]'),
     nodes=('ecu_node',))
 
 # --- the other nodes ---------------------------------------------------------------------------

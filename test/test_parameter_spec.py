@@ -193,3 +193,28 @@ def test_the_cores_take_their_tables_from_the_spec():
     for node in NODES:
         assert not set(ROS_BUILTIN) & set(node_spec(node))
         assert all(node in p.nodes for p in node_spec(node).values()), node
+
+
+def test_an_integer_list_parameter_checks_each_entry():
+    p = node_spec('ecu_node')['start_gate_subscribers']
+    assert p.type == 'int[]' and p.check([2, 3]) == [2, 3] and p.check([]) == []
+    for bad in ([1.5], [-1], [1001], 'abc', [True], 3):
+        with pytest.raises(ParameterError, match="'start_gate_subscribers'.*list of integers in \\[0, 1000\\]"):
+            p.check(bad)
+
+
+@pytest.mark.parametrize('processes,per_process,cylinders,vpc,counts', [
+    (False, 1, 4, 4, [1, 1, 1, 1]),   # in process: one subscription per cylinder for its plants
+    (True, 1, 1, 4, [4]),             # a plant_node per valve
+    (True, 16, 4, 4, [1, 1, 1, 1]),   # one plant_container
+    (True, 5, 4, 4, [1, 2, 2, 2]),    # containers of 5: cyl2..4 span two of them
+    (True, 3, 2, 2, [1, 2])])
+def test_the_ecu_start_gate_counts_each_cylinders_plant_processes(processes, per_process, cylinders, vpc, counts):
+    """The harness's start_gate_subscribers for the ECU (before the recorder's one more): per
+    cylinder, the plant processes with a valve of it, in the order the harness groups them."""
+    from types import SimpleNamespace
+
+    from hvts_ros.engine import valve_ids
+    from hvts_ros.harness import EngineGraph
+    g = SimpleNamespace(ids=list(valve_ids(cylinders, vpc)))
+    assert EngineGraph._command_readers(g, processes, per_process) == counts

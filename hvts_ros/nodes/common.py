@@ -88,7 +88,8 @@ def declare_param(node, p, name: str | None = None):
     name = name or p.name
     if isinstance(p.default, list) and not p.default:
         d = ParameterDescriptor(description=p.described(), read_only=p.read_only)
-        kind = Parameter.Type.STRING_ARRAY if p.type == 'str[]' else Parameter.Type.DOUBLE_ARRAY
+        kind = {'str[]': Parameter.Type.STRING_ARRAY, 'int[]': Parameter.Type.INTEGER_ARRAY}.get(
+            p.type, Parameter.Type.DOUBLE_ARRAY)
         value = node.declare_parameter(name, kind, d).value
         value = list(value) if value is not None else []
     else:

@@ -73,7 +73,7 @@ class EcuNode(Node):
         self.topic_of = {v: command_topic(v) for v in self.core.valves}
         self.pubs = {t: self.create_publisher(SolenoidCommandArray, t, COMMAND_OUT_QOS)
                      for t in dict.fromkeys(self.topic_of.values())}
-        self.gate = declare_param(self, spec['start_gate_subscribers'])  # (0: open from the start)
+        self.gate = self._gate_counts(declare_param(self, spec['start_gate_subscribers']))  # ({}: open)
         self._gate_logged = -math.inf
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         # a cylinder's commands as bytes: SolenoidCommand's fields after the header are EcuCommand's, by name
@@ -174,18 +174,25 @@ class EcuNode(Node):
         if changes and self._throttle.due('diagnostics', FAULT_DIAG_PERIOD):
             self._diagnostics()
 
+    def _gate_counts(self, counts: list) -> dict:
+        """start_gate_subscribers (one count per cylinder, or []) as command topic -> count."""
+        topics = list(self.pubs)  # (one per cylinder, cyl1 first)
+        if counts and len(counts) != len(topics):
+            raise ParameterError('start_gate_subscribers', list(counts),
+                                 f'[] or {len(topics)} integers in [0, 1000], one per cylinder (cyl1, cyl2, ...)')
+        return {t: n for t, n in zip(topics, counts) if n}
+
     def _gate_missing(self) -> str | None:
-        """What the start gate (start_gate_subscribers) still waits for, None once it is open: every
-        command topic with that many subscriptions, so that no command goes out before its plants
-        listen (a lockstep crank holds t = 0 until the ECU acts on it; one in real time goes on)."""
-        if not self.gate:
-            return None
-        short = {t: n for t, n in ((t, p.get_subscription_count()) for t, p in self.pubs.items()) if n < self.gate}
+        """What the start gate (start_gate_subscribers) still waits for, None once it is open: each
+        cylinder's command topic with its count of subscriptions, so that no command goes out before
+        its plants listen (a lockstep crank holds t = 0 until the ECU acts on it; one in real time
+        goes on)."""
+        short = {t: (n, want) for t, want in self.gate.items() if (n := self.pubs[t].get_subscription_count()) < want}
         if not short:
-            self.gate = 0
+            self.gate = {}
             self.get_logger().info('start gate open: every command topic has its subscribers')
             return None
-        return ', '.join(f'{self.resolve_topic_name(t)} {n} of {self.gate}' for t, n in short.items())
+        return ', '.join(f'{self.resolve_topic_name(t)} {n} of {want}' for t, (n, want) in short.items())
 
     def _on_crank(self, msg):
         """A crank state (a CrankState, or its fields as cdr.RawReader reads them)."""
