@@ -88,6 +88,9 @@ def declare_param(node, p, name: str | None = None):
     name = name or p.name
     if isinstance(p.default, list) and not p.default:
         d = ParameterDescriptor(description=p.described(), read_only=p.read_only)
+        if p.type == 'int[]' and p.lo is not None:  # (the range of each entry: p.check)
+            from rcl_interfaces.msg import IntegerRange
+            d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=0)]
         kind = {'str[]': Parameter.Type.STRING_ARRAY, 'int[]': Parameter.Type.INTEGER_ARRAY}.get(
             p.type, Parameter.Type.DOUBLE_ARRAY)
         value = node.declare_parameter(name, kind, d).value
