@@ -293,8 +293,8 @@ class EngineGraph:
         self.ecu, self.ecu_proc = None, None
         # subscribers of crank_state: every plant node (a plant_container, and the plants in this
         # process, subscribe once for their plants), the ECU, the observer, the recorder
-        plant_subs = (1 if not processes else len(self.ids) if plants_per_process == 1
-                      else -(-len(self.ids) // plants_per_process))
+        groups = self._plant_groups(processes, plants_per_process)
+        plant_subs = len(groups)
         crank_p = {'engine_speed_rpm': float(rpm), 'mode': mode, 'tick_period': float(tick_period),
                    'lockstep_plants': len(self.ids), 'real_time_factor': float(real_time_factor),
                    'start_gate_subscribers': plant_subs + 1 + (ecu is not None) + bool(record) + bool(joint_states),
@@ -303,8 +303,7 @@ class EngineGraph:
         # the ECU follows the rails' pressure (RailState) for its feed-forward
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder, 'rail_ids': list(self.rails),
                  # no command before its plants listen: each cylinder's plant processes and the recorder
-                 'start_gate_subscribers': [n + bool(record) for n in self._command_readers(processes,
-                                                                                            plants_per_process)]}
+                 'start_gate_subscribers': [n + bool(record) for n in self._command_readers(groups)]}
         # and the plants' gas load (its cylinder.<name> too) for its feed-forward
         ecu_p.update({} if gas_load is None else {'gas_load': gas_load})
         ecu_p.update({k: v for k, v in (plant_params or {}).items() if k.startswith('cylinder.')})
@@ -343,8 +342,7 @@ class EngineGraph:
                     for vid in self.ids:
                         self._spawn_plant(vid)
                 else:  # composition: plant_container processes of plants_per_process valves each
-                    for i in range(0, len(self.ids), plants_per_process):
-                        group = self.ids[i:i + plants_per_process]
+                    for group in groups:
                         p = self._spawn('plant_container', dict(plant_p, valve_ids=group,
                                                                 **self._rail_node_params(group)), params_file)
                         p.hvts_valves = group
@@ -445,8 +443,7 @@ class EngineGraph:
                                  f'for {len(self.ids)} valves', f'one rail integrates at most {NB} valves')
         if rail == 'engine' or not processes:
             return {'rail': list(self.ids)}
-        return {f'rail{i // plants_per_process + 1}': self.ids[i:i + plants_per_process]
-                for i in range(0, len(self.ids), plants_per_process)}
+        return {f'rail{k + 1}': group for k, group in enumerate(self._plant_groups(processes, plants_per_process))}
 
     def _rail_node_params(self, group) -> dict:
         """rail_id and rail.<name> parameters of the plant_container hosting `group`."""
@@ -539,15 +536,21 @@ class EngineGraph:
                       read_rail.to(self._on_rail))
         self._add(n)
 
-    def _command_readers(self, processes: bool, plants_per_process: int) -> list[int]:
+    def _plant_groups(self, processes: bool, plants_per_process: int) -> list[list[str]]:
+        """The valves of each plant process, in the order they start: every valve in this process
+        (processes False), else plants_per_process to a process (1: a lone plant_node each)."""
+        n = plants_per_process if processes else len(self.ids)
+        return [self.ids[i:i + n] for i in range(0, len(self.ids), n)]
+
+    def _command_readers(self, groups: list[list[str]]) -> list[int]:
         """Per cylinder (cyl1 first), the subscriptions its plants make on its command topic at
-        least: one per plant process with a valve of it (a plant_container, and this process's
-        plants, subscribe once for theirs; a lone plant_node once more, later, for the ECU's
-        command history)."""
-        ppp = plants_per_process if processes else len(self.ids)
+        least: one per plant process (groups: _plant_groups) with a valve of it (a plant_container,
+        and this process's plants, subscribe once for theirs; a lone plant_node once more, later,
+        for the ECU's command history)."""
         hosts: dict = {}
-        for i, vid in enumerate(self.ids):
-            hosts.setdefault(parse_valve_id(vid)[0], set()).add(i // ppp)
+        for k, group in enumerate(groups):
+            for vid in group:
+                hosts.setdefault(parse_valve_id(vid)[0], set()).add(k)
         return [len(hosts.get(c, ())) for c in range(1, max(hosts, default=0) + 1)]
 
     def _observe_crank(self):

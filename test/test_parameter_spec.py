@@ -217,4 +217,4 @@ def test_the_ecu_start_gate_counts_each_cylinders_plant_processes(processes, per
     from hvts_ros.engine import valve_ids
     from hvts_ros.harness import EngineGraph
     g = SimpleNamespace(ids=list(valve_ids(cylinders, vpc)))
-    assert EngineGraph._command_readers(g, processes, per_process) == counts
+    assert EngineGraph._command_readers(g, EngineGraph._plant_groups(g, processes, per_process)) == counts
