@@ -73,7 +73,7 @@ class EcuNode(Node):
         self.topic_of = {v: command_topic(v) for v in self.core.valves}
         self.pubs = {t: self.create_publisher(SolenoidCommandArray, t, COMMAND_OUT_QOS)
                      for t in dict.fromkeys(self.topic_of.values())}
-        self.gate = self._gate_counts(declare_param(self, spec['start_gate_subscribers']))  # ({}: open)
+        self.gate = self._gate_counts(spec['start_gate_subscribers'])  # topic -> count ({}: open)
         self._gate_logged = -math.inf
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         # a cylinder's commands as bytes: SolenoidCommand's fields after the header are EcuCommand's, by name
@@ -174,12 +174,14 @@ class EcuNode(Node):
         if changes and self._throttle.due('diagnostics', FAULT_DIAG_PERIOD):
             self._diagnostics()
 
-    def _gate_counts(self, counts: list) -> dict:
-        """start_gate_subscribers (one count per cylinder, or []) as command topic -> count."""
+    def _gate_counts(self, p) -> dict:
+        """start_gate_subscribers (Param p: one count per cylinder, or []), declared, as command
+        topic -> count."""
+        counts = declare_param(self, p)
         topics = list(self.pubs)  # (one per cylinder, cyl1 first)
         if counts and len(counts) != len(topics):
-            raise ParameterError('start_gate_subscribers', list(counts),
-                                 f'[] or {len(topics)} integers in [0, 1000], one per cylinder (cyl1, cyl2, ...)')
+            raise ParameterError(p.name, list(counts), f'[] or {len(topics)} integers in [{p.lo}, {p.hi}], one '
+                                 'per cylinder (cyl1, cyl2, ...)')
         return {t: n for t, n in zip(topics, counts) if n}
 
     def _gate_missing(self) -> str | None:
