@@ -252,10 +252,15 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
             PlantStatus, '/plant_status',
             lambda m: per_stamp[stamp_to_s(m.header.stamp)].append(sorted(e.valve_id for e in status_entries(m))),
             RELIABLE)
-        g.observer.create_subscription(SolenoidCommandArray, '/cyl1/solenoid_commands',
-                                       lambda m: arrays.append(sorted({c.valve_id for c in m.commands})), RELIABLE)
+        commands = g.observer.create_subscription(SolenoidCommandArray, '/cyl1/solenoid_commands',
+                                                  lambda m: arrays.append(sorted({c.valve_id for c in m.commands})),
+                                                  RELIABLE)
+        # the clock runs from the graph's start: the ticks counted are those after this reader hears
+        # the ECU (from then on it hears every array)
+        g.wait_for(lambda: commands.get_publisher_count() >= 1, timeout=30)
+        t_heard = g.sim_time() + 0.02
         g.run_cycles(3, timeout=120)
-    ticks = [t for t in sorted(per_stamp) if t > 0.02][:-2]  # (the first and last ticks may be cut)
+    ticks = [t for t in sorted(per_stamp) if t > t_heard][:-2]  # (the first and last ticks may be cut)
     assert len(ticks) >= 15 and arrays  # 3 cycles of 40 ms in 5 ms ticks
     reports = [ids for t in ticks for ids in per_stamp[t]]
     for t in ticks:  # each tick's report of the whole process
