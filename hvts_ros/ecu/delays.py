@@ -16,7 +16,7 @@ import numpy as np
 
 from ..model.cylinder import CylinderParams
 from .feedforward import closing_equation, interp
-from .gas_delays import gas_load_delays
+from .gas_delays import GasDelays, gas_load_delays
 from .partial_lift import HeldSensitivity, held_supply_sensitivity
 
 CLOSE_SOLVED = 1e-9        # [s] the closing delay is solved once a step moves it by less
@@ -113,9 +113,20 @@ class ValveDelays:
             return lambda open_for: ff(open_for) + gas + bias + (hs.close_at(hold, open_for) + g3) * dp
         return lambda open_for: ff(open_for) + gas + bias + (self.sens.close_share(open_for, dp) + g3 * dp)
 
+    _gas_now: tuple = (None, None, ())  # (gas, weights, GasDelays' fields at those weights) of _gas_at
+
     def _gas_at(self, field: int) -> float:
-        """Field `field` of GasDelays interpolated at the current speed (0: no gas load)."""
-        return sum(self.gas[i][field] * w for i, w in self.weights) if self.gas is not None else 0.0
+        """Field `field` of GasDelays interpolated at the current speed (0: no gas load); the four
+        fields found once per gas table and map weights (both are replaced, never changed in place,
+        when they change), not at each of the ten-odd asks of a command."""
+        gas = self.gas
+        if gas is None:
+            return 0.0
+        now = self._gas_now
+        if now[0] is not gas or now[1] is not self.weights:
+            w = self.weights
+            now = self._gas_now = (gas, w, tuple(sum(gas[i][f] * x for i, x in w) for f in range(len(GasDelays._fields))))
+        return now[2][field]
 
     @property
     def gas_open(self) -> float:
