@@ -97,7 +97,8 @@ class RawReader:
 
     def _plan(self, enc: int) -> list:
         """Steps over the buffer for one encapsulation: (0, alignment, Struct) a run of fixed-size
-        values, (1, 0, None) a string, (2, 0, None) a sequence of strings, (3, element size,
+        values, (1, 0, None) a string, (2, 0, [last]) a sequence of strings (last: its bytes and
+        strings as last read, or None), (3, element size,
         (typecode, swap)) a sequence of numbers, (4, 0, None) a header."""
         order, a8 = CDR_ENCAPSULATIONS[enc]
         steps: list = []
@@ -119,7 +120,7 @@ class RawReader:
             elif v == 'string':
                 steps.append((1, 0, None))
             elif v == 'sequence<string>':
-                steps.append((2, 0, None))
+                steps.append((2, 0, [None]))  # (its bytes and strings as last read: read_at)
             else:
                 c = _CDR_PRIMITIVE[v.removeprefix('sequence<').removesuffix('>')]
                 steps.append((3, min(struct.calcsize(c), a8), (c, order != _NATIVE_ORDER)))
@@ -170,6 +171,13 @@ class RawReader:
                     vals.append(bytes(raw[pos + 4:pos + 3 + n]).decode())
                     pos += 4 + n
                 elif kind == 2:
+                    # (a sequence of strings is most often the one before, a rail's valve ids: the
+                    # same bytes from an aligned start read as the same strings)
+                    last, start = s[0], pos
+                    if last is not None and raw[pos:pos + len(last[0])] == last[0]:
+                        vals.append(list(last[1]))
+                        pos += len(last[0])
+                        continue
                     count = u32(raw, pos)[0]
                     pos += 4
                     items = []
@@ -178,6 +186,9 @@ class RawReader:
                         n = u32(raw, pos)[0]
                         items.append(bytes(raw[pos + 4:pos + 3 + n]).decode())
                         pos += 4 + n
+                    if pos > len(raw):
+                        raise ValueError('cut short')
+                    s[0] = (bytes(raw[start:pos]), tuple(items))
                     vals.append(items)
                 else:
                     count = u32(raw, pos)[0]

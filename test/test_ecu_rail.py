@@ -82,6 +82,69 @@ def test_rail_track_is_bounded_thinned_and_reads_the_level_under_the_ripple():
     assert tr.hi - tr.lo == 1
 
 
+def test_rail_track_keeps_the_samples_its_rule_keeps_in_batches_of_every_kind():
+    """RailTrack.add against its rule, applied sample by sample here: a sample not finite or not
+    positive is dropped, one closer than RAIL_THIN after the last kept is dropped, one behind it
+    starts a new run. Random batches, clean ones (taken in at once) and ones with a nan, an
+    inf, a zero or negative pressure, a step back, a time too close or a repeated one."""
+    rnd = random.Random(7)
+    thin = ecu_mod.RAIL_THIN
+    for trial in range(200):
+        tr, kept, t = RailTrack(('cyl1_intake1',)), [], 1.0
+        for _ in range(rnd.randint(1, 6)):
+            n = rnd.randint(1, 12)
+            ts = [t + thin * (i + 1) * rnd.choice((1.0, 1.0, 1.5)) for i in range(n)]
+            ps = [rnd.uniform(1e7, 2e7) for _ in range(n)]
+            j = rnd.randrange(n)
+            fault = rnd.choice(('none', 'none', 'nan_t', 'inf_t', '-inf_t', 'nan_p', 'inf_p', 'zero_p', 'neg_p',
+                                'back', 'close', 'same'))
+            if fault.endswith('_t'):
+                ts[j] = {'nan_t': math.nan, 'inf_t': math.inf, '-inf_t': -math.inf}[fault]
+            elif fault.endswith('_p'):
+                ps[j] = {'nan_p': math.nan, 'inf_p': math.inf, 'zero_p': 0.0, 'neg_p': -1.0}[fault]
+            elif fault == 'back':
+                ts[j] -= 0.5
+            elif fault == 'close' and j:
+                ts[j] = ts[j - 1] + 0.5 * thin
+            elif fault == 'same' and j:
+                ts[j] = ts[j - 1]
+            tr.add(np.array(ts), np.array(ps))
+            for a, b in zip(ts, ps):  # the rule
+                if not (math.isfinite(a) and math.isfinite(b) and b > 0.0):
+                    continue
+                if kept and a < kept[-1][0] - 1e-9:
+                    kept = []
+                elif kept and a < kept[-1][0] + thin - 1e-9:
+                    continue
+                kept.append((a, b))
+            t = max([a for a in ts if math.isfinite(a)] + [t])
+        assert list(zip(tr.t[tr.lo:tr.hi], tr.p[tr.lo:tr.hi])) == kept, trial
+
+
+def test_the_rails_the_ecu_keeps_are_those_each_batch_names():
+    """EcuCore.on_rail (which attaches a rail's valves only when its batch names others than the
+    last) against rail_track.attach_rail at every batch: random batches of two rails naming
+    random sets of the valves (the same set again, one moved to the other rail and back, none,
+    a stranger): the same rails, tracks, valve rails and sensitivities, and samples."""
+    from hvts_ros.ecu.rail_track import attach_rail
+    rnd = random.Random(3)
+    ours = list(EcuCore(1, 4).valves)
+    sets = [ours, ours, ours[:2], ours[2:], [ours[0], 'cyl9_intake1'], [], ours[1:]]
+    for trial in range(20):
+        a, b = EcuCore(1, 4), EcuCore(1, 4)
+        t = 0.0
+        for _ in range(40):
+            rail, ids = rnd.choice(('left', 'right')), list(rnd.choice(sets + [sets[0]] * 4))
+            t += 1e-3
+            a.on_rail(rail, ids, [t], [1.5e7])
+            track = attach_rail(b.rails, b.valves, rail, ids)
+            if track is not None:
+                track.add([t], [1.5e7])
+            assert {r: (tr.valve_ids, list(tr.t[tr.lo:tr.hi])) for r, tr in a.rails.items()} == \
+                   {r: (tr.valve_ids, list(tr.t[tr.lo:tr.hi])) for r, tr in b.rails.items()}, trial
+            assert [(v.rail, v.sens) for v in a.valves.values()] == [(v.rail, v.sens) for v in b.valves.values()]
+
+
 def _supplied_at(p_supply, ff, cycles=6, rpm=5000):
     """A cylinder whose plants' supply holds p_supply, which the ECU reads as a rail's pressure
     (a stiff rail): (ECU, events)."""

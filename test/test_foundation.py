@@ -145,6 +145,35 @@ def test_raw_reader_reads_every_field_as_rclpy_deserializes_it(frame_id):
             RawReader(type(m))(raw[:len(raw) // 2])
 
 
+@pytest.mark.unit
+def test_one_raw_reader_reads_each_message_of_a_stream_as_rclpy_does():
+    """One RawReader over a stream of rail batches (it keeps the string sequence it read last and
+    reuses it when the next message's bytes there are the same): the same ids, ids changed in
+    one letter (same length), in number, the same again, a rail id of another length before them
+    (another alignment), then one cut short inside the ids and one not CDR: each read as rclpy
+    deserializes it, the last two refused, and the list handed out is the reader's copy."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from hvts_msgs.msg import RailState
+    from hvts_ros.cdr import RawReader
+    read = RawReader(RailState)
+    ids = ['cyl1_intake1', 'cyl1_intake2', 'cyl2_exhaust1']
+    stream = [('rail', ids), ('rail', ids), ('rail', ['cyl1_intake1', 'cyl1_intakeX', 'cyl2_exhaust1']),
+              ('rail', ids[:2]), ('rail', ids[:2]), ('rail_b', ids[:2]), ('r', ids), ('rail', ids)]
+    for rail_id, vids in stream:
+        m = _sample_rail()
+        m.rail_id, m.valve_ids = rail_id, vids
+        raw = serialize_message(m)
+        got = read(raw)
+        assert (got.rail_id, list(got.valve_ids)) == (rail_id, list(deserialize_message(raw, RailState).valve_ids))
+        got.valve_ids.append('mine')  # (the reader's own copy: the next read is not changed by it)
+    head = raw.index(b'cyl2_exhaust1')
+    with pytest.raises(ValueError, match='cut short'):
+        read(raw[:head + 4])
+    with pytest.raises(ValueError, match='not a CDR'):
+        read(b'\x00\x05' + raw[2:])
+    assert list(read(raw).valve_ids) == ids
+
+
 def _sample_rail():
     from hvts_msgs.msg import RailState
     return RailState(rail_id='rail', valve_ids=['cyl1_intake1', 'c'], first_sample=7, sample_period=1e-4,

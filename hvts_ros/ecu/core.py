@@ -97,6 +97,7 @@ class EcuCore:
         self.closed_loop = bool(closed_loop)
         self.rail_feedforward = bool(rail_feedforward)  # False: rail samples are ignored
         self.rails: dict[str, RailTrack] = {}  # rail id -> its samples, for the rails feeding our valves
+        self._rails_seen: dict = {}  # rail id -> (valve ids its last batch named, its track, the track's ids)
         self.gain = LOOP['loop_gain'].check(loop_gain)
         self.lead = LOOP['lead_time'].check(lead_time)
         self.revise_deg = LOOP['revise_threshold_deg'].check(revise_threshold_deg)
@@ -303,7 +304,15 @@ class EcuCore:
         kept; a valve moved to another rail follows it."""
         if not self.rail_feedforward:
             return
-        track = attach_rail(self.rails, self.valves, rail_id, valve_ids)
+        # (a rail's batches name the same valves each time: attach_rail only when they, or what
+        # attach_rail made of them, changed; it gives a track valve ids of its own, a new tuple)
+        seen = self._rails_seen.get(rail_id)
+        if seen is not None and seen[1] is self.rails.get(rail_id) \
+                and (seen[1] is None or seen[2] is seen[1].valve_ids) and seen[0] == valve_ids:
+            track = seen[1]
+        else:
+            track = attach_rail(self.rails, self.valves, rail_id, valve_ids)
+            self._rails_seen[rail_id] = (list(valve_ids), track, track.valve_ids if track is not None else None)
         if track is not None:
             track.add(t, p_rail)
 

@@ -45,8 +45,11 @@ class RailTrack:
         n = len(t)
         if n and n == len(p) and self.hi + n <= len(self.t):  # a batch every sample of which is kept: at once
             floor = self.t[self.hi - 1] + RAIL_THIN - 1e-9 if self.hi > self.lo else -math.inf
-            if (t[0] >= floor and np.isfinite(t).all() and np.isfinite(p).all() and (p > 0.0).all()
-                    and (t[1:] >= t[:-1] + RAIL_THIN - 1e-9).all()):
+            # (finite times, each RAIL_THIN after the one before: rising, so finite if the ends
+            # are; pressures finite and positive: within (0, inf) at both extremes; a nan fails
+            # every comparison)
+            if (floor <= t[0] and -math.inf < t[0] and t[-1] < math.inf and (t[1:] >= t[:-1] + RAIL_THIN - 1e-9).all()
+                    and p.min() > 0.0 and p.max() < math.inf):
                 self.t[self.hi:self.hi + n], self.p[self.hi:self.hi + n] = t, p
                 self.hi += n
                 self.lo = max(self.lo, self.hi - RAIL_KEPT)
