@@ -31,6 +31,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,9 +56,9 @@ NO_FORECAST = (None, math.nan, math.nan)  # a valve whose rail has no forecast (
 CYCLE_MAX = 2**64 - 1  # [1] the largest crank cycle (CrankState.cycle, uint64); the count wraps to 0
 
 
-@dataclass(frozen=True)
-class EcuCommand:
-    """One solenoid command to send (the fields of hvts_msgs/SolenoidCommand)."""
+class EcuCommand(NamedTuple):
+    """One solenoid command to send (the fields of hvts_msgs/SolenoidCommand). A NamedTuple: made
+    for every command sent, a quarter of a frozen dataclass's cost."""
     valve_id: str
     cylinder: int
     command: Command

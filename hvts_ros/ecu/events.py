@@ -56,7 +56,7 @@ class EventInbox:
         times (then valve ids), taken out of the inbox."""
         ready = []
         for q in self.held.values():
-            if any(e.seating_time <= cut for e in q):
+            if q and any(e.seating_time <= cut for e in q):  # (most valves hold none: no generator for them)
                 ready += [e for e in q if e.seating_time <= cut]
                 keep = [e for e in q if e.seating_time > cut]
                 q.clear()
