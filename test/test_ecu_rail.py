@@ -320,6 +320,26 @@ def test_the_closing_table_gives_the_delays_at_another_supply_pressure_where_the
     assert s.close_share(12e-3, dp) == s.close_at(12e-3) * dp  # (outside the table: the slope)
 
 
+def test_rail_track_at_is_numpys_interp_to_the_bit():
+    """RailTrack.at gives np.interp's float over the samples kept: on each sample, between two,
+    at the ends, just inside them, and nan outside (random thinned rails, after the track has
+    moved its window)."""
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 50, 3 * RAIL_KEPT):
+        tr = RailTrack(('cyl1_intake1',))
+        t = np.cumsum(rng.uniform(1.0, 3.0, n)) * ecu_mod.RAIL_THIN
+        p = rng.uniform(1e7, 2e7, n)
+        for i in range(0, n, 97):
+            tr.add(t[i:i + 97], p[i:i + 97])
+        ts, ps = tr.t[tr.lo:tr.hi], tr.p[tr.lo:tr.hi]
+        xs = list(ts) + [float(np.nextafter(ts[0], math.inf)), float(np.nextafter(ts[-1], -math.inf))]
+        xs += [float(x) for x in rng.uniform(ts[0], ts[-1], 300)] + [float(0.5 * (a + b)) for a, b in zip(ts, ts[1:])][:200]
+        for x in (x for x in xs if ts[0] <= x <= ts[-1]):
+            assert tr.at(x) == float(np.interp(x, ts, ps)), (n, x)
+        assert math.isnan(tr.at(float(ts[0]) - 1e-9)) and math.isnan(tr.at(float(ts[-1]) + 1e-9))
+    assert math.isnan(RailTrack(('cyl1_intake1',)).at(0.0))
+
+
 def test_interp_is_numpys_to_the_bit():
     """feedforward.interp, the ECU's scalar interpolation of its delay tables, gives np.interp's
     float for points inside, on, between and outside the table's abscissae (random tables, the

@@ -81,11 +81,20 @@ class RailTrack:
         return (self.t[self.hi - 1], self.p[self.hi - 1]) if self.hi > self.lo else (math.nan, math.nan)
 
     def at(self, t: float) -> float:
-        """The rail pressure at time t [Pa], interpolated; nan outside the samples kept."""
-        ts = self.t[self.lo:self.hi]
-        if not len(ts) or not ts[0] <= t <= ts[-1]:
+        """The rail pressure at time t [Pa], interpolated; nan outside the samples kept. np.interp's
+        float to the bit (its interval, its arithmetic: slope times the distance from the left end
+        plus the left value) without its conversions (the closed loop asks it twice per event)."""
+        lo, hi, ts = self.lo, self.hi, self.t
+        if hi <= lo or not ts[lo] <= t <= ts[hi - 1]:
             return math.nan
-        return float(np.interp(t, ts, self.p[self.lo:self.hi]))
+        j = lo + int(ts[lo:hi].searchsorted(t, 'right')) - 1  # ts[j] <= t < ts[j + 1] (hi - 1: the last)
+        ps = self.p
+        if j >= hi - 1 or ts[j] == t:
+            return float(ps[j])
+        x0, f0, f1 = float(ts[j]), float(ps[j]), float(ps[j + 1])
+        slope = (f1 - f0) / (float(ts[j + 1]) - x0)
+        y = slope * (t - x0) + f0
+        return y if y == y else float(np.interp(t, ts[lo:hi], ps[lo:hi]))  # (numpy's own fallback)
 
     def predict(self, known: float, t: float, period: float) -> float:
         """The rail pressure at time t [s] from the samples up to time `known` [s] [Pa]: its mean
