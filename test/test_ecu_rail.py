@@ -143,6 +143,14 @@ def test_the_rails_the_ecu_keeps_are_those_each_batch_names():
             assert {r: (tr.valve_ids, list(tr.t[tr.lo:tr.hi])) for r, tr in a.rails.items()} == \
                    {r: (tr.valve_ids, list(tr.t[tr.lo:tr.hi])) for r, tr in b.rails.items()}, trial
             assert [(v.rail, v.sens) for v in a.valves.values()] == [(v.rail, v.sens) for v in b.valves.values()]
+    # valve ids given once as an iterator, as an array, as a tuple: as a list
+    for given in (lambda ids: iter(ids), np.array, tuple):
+        a = EcuCore(1, 4)
+        a.on_rail('left', given(ours[:2]), [1e-3], [1.5e7])
+        a.on_rail('left', given(ours[:2]), [2e-3], [1.5e7])
+        assert a.rails['left'].valve_ids == tuple(ours[:2]) and a.rails['left'].hi - a.rails['left'].lo == 2
+        a.on_rail('left', given([]), [3e-3], [1.5e7])
+        assert not a.rails and a.valves[ours[0]].rail is None
 
 
 def _supplied_at(p_supply, ff, cycles=6, rpm=5000):
@@ -304,6 +312,33 @@ def test_the_closing_delay_is_solved_for_its_close_time_where_it_is_steep():
         assert abs(d - (v.close_delay0(open_for) + v.rail_close(open_for))) < 1e-9, t_close
 
 
+@pytest.mark.parametrize('gas_load', ['none', 'wiebe'])
+def test_the_closing_delay_is_solved_to_a_nanosecond_over_close_times_and_rail_pressures(gas_load):
+    """close_delay's fixed-point and secant steps solve d = D(t_close - d - OPEN time) to a
+    nanosecond for every valve kind, CLOSE times from 2.5 ms (before the valve reaches its
+    stroke) to 14 ms after the OPEN and rail pressures 2 MPa below to 1 MPa above the
+    reference, with and without the gas loads (the equation close_delay builds, asked again at
+    its answer): g(d) = d - D(...) within a nanosecond of 0, or, where D jumps (the edge of the
+    closing table over the supply pressure) and g steps over 0, g changing sign within 2 ns of
+    the answer."""
+    ecu = EcuCore(1, 2, gas_load=gas_load)
+    ecu.on_crank(0.0, 0.0, 7000 * math.pi / 30, 7000 * math.pi / 30)  # (the map weights at 7000 rpm)
+    worst = 0.0
+    for v in ecu.valves.values():
+        v.rail, v.sens = 'rail', supply_sensitivity(v.params)
+        v.open_exec, v.open_hold = 0.0, math.nan
+        for dp in (-2e6, -0.6e6, 0.0, 0.3e6, 1e6):
+            v.dp_close = dp
+            equation = v._close_equation()
+            for t_close in np.arange(2.5e-3, 14e-3, 0.037e-3):
+                d = v.close_delay(t_close)
+                g = abs(d - equation(t_close - d))
+                jump = (d - 2e-9) - equation(t_close - d + 2e-9) < 0.0 < (d + 2e-9) - equation(t_close - d - 2e-9)
+                if not jump:
+                    worst = max(worst, g)
+    assert worst < 1e-9, worst
+
+
 def test_the_closing_table_gives_the_delays_at_another_supply_pressure_where_the_slope_does_not():
     """Where the valve just reaches its stroke the closing delay at p0 - 3 % (between the
     table's pressures) differs from the slope's prediction by up to 40 us; the table is within
@@ -338,6 +373,8 @@ def test_rail_track_at_is_numpys_interp_to_the_bit():
             assert tr.at(x) == float(np.interp(x, ts, ps)), (n, x)
         assert math.isnan(tr.at(float(ts[0]) - 1e-9)) and math.isnan(tr.at(float(ts[-1]) + 1e-9))
     assert math.isnan(RailTrack(('cyl1_intake1',)).at(0.0))
+    x = np.float32(0.5 * (ts[0] + ts[1]))  # (another float type: in float64, as np.interp)
+    assert tr.at(x) == float(np.interp(float(x), ts, ps)) and type(tr.at(x)) is float
 
 
 def test_interp_is_numpys_to_the_bit():

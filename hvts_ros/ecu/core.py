@@ -307,13 +307,14 @@ class EcuCore:
             return
         # (a rail's batches name the same valves each time: attach_rail only when they, or what
         # attach_rail made of them, changed; it gives a track valve ids of its own, a new tuple)
+        ids = valve_ids if type(valve_ids) is list else list(valve_ids)  # (an iterator once, an array's items)
         seen = self._rails_seen.get(rail_id)
         if seen is not None and seen[1] is self.rails.get(rail_id) \
-                and (seen[1] is None or seen[2] is seen[1].valve_ids) and seen[0] == valve_ids:
+                and (seen[1] is None or seen[2] is seen[1].valve_ids) and seen[0] == ids:
             track = seen[1]
         else:
-            track = attach_rail(self.rails, self.valves, rail_id, valve_ids)
-            self._rails_seen[rail_id] = (list(valve_ids), track, track.valve_ids if track is not None else None)
+            track = attach_rail(self.rails, self.valves, rail_id, ids)
+            self._rails_seen[rail_id] = (list(ids), track, track.valve_ids if track is not None else None)
         if track is not None:
             track.add(t, p_rail)
 

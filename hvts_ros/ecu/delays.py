@@ -20,9 +20,8 @@ from .gas_delays import GasDelays, gas_load_delays
 from .partial_lift import HeldSensitivity, held_supply_sensitivity
 
 CLOSE_SOLVED = 1e-9        # [s] the closing delay is solved once a step moves it by less
-CLOSE_NEWTON_STEPS = 8     # [1] Newton steps at most after the fixed-point ones
-CLOSE_SLOPE_STEP = 1e-6    # [s] half the OPEN -> CLOSE span of the slope of the delay in a Newton step
-CLOSE_NEWTON_FLOOR = 0.1   # [1] the least divisor of a Newton step (where the delay falls with the CLOSE time)
+CLOSE_SECANT_STEPS = 40    # [1] steps at most after the fixed-point ones (a bracket halved 40 times: 1e-12 of it)
+CLOSE_SLOPE_FLOOR = 0.1    # [1] the least divisor of a secant step (where the delay falls with the CLOSE time)
 
 
 class ValveDelays:
@@ -74,22 +73,52 @@ class ValveDelays:
     def close_delay(self, t_close: float) -> float:
         """The closing delay to schedule for a closing (threshold crossing) at t_close [s]
         after the last OPEN sent (the delay d and the CLOSE time depend on each other: d =
-        D(t_close - d - OPEN time); fixed-point steps from the settled delay, then, at full lift
-        and while the last one moved d by more than CLOSE_SOLVED, Newton steps on d - D(...):
-        where the valve just reaches its stroke D rises almost as fast as the CLOSE time, and the
-        fixed-point steps converge slowly, 60 us off after two of them at 7700 rpm)."""
+        D(t_close - d - OPEN time)): fixed-point steps from the settled delay (two at full lift,
+        three held), then, at full lift while g(d) = d - D(t_close - d - OPEN time) is
+        CLOSE_SOLVED or more from 0, secant steps through g's last two points (D is piecewise
+        linear: a secant within one piece is exact), the slope held at CLOSE_SLOPE_FLOOR or more
+        (where the delay falls with the CLOSE time), kept inside the bracket of the points
+        with g < 0 and g > 0 seen (its middle else), until a step or the bracket is narrower
+        than CLOSE_SOLVED: where the valve just reaches its stroke D rises almost as fast as the
+        CLOSE time, and the fixed-point steps converge slowly, 60 us off after two of them at
+        7700 rpm; where D jumps (the edge of the closing table over the supply pressure) g may
+        step over 0, and the answer is the jump's time."""
         delay = self._close_equation()
         d = delay(math.inf)
-        if math.isfinite(self.open_exec):
-            prev = d
-            for _ in range(2 if math.isnan(self.open_hold) else 3):
-                prev, d = d, delay(t_close - d - self.open_exec)
-            for _ in range(CLOSE_NEWTON_STEPS if math.isnan(self.open_hold) else 0):
-                if abs(d - prev) < CLOSE_SOLVED:
-                    break
-                open_for = t_close - d - self.open_exec
-                slope = (delay(open_for + CLOSE_SLOPE_STEP) - delay(open_for - CLOSE_SLOPE_STEP)) / (2 * CLOSE_SLOPE_STEP)
-                prev, d = d, d - (d - delay(open_for)) / max(1.0 + slope, CLOSE_NEWTON_FLOOR)
+        if not math.isfinite(self.open_exec):
+            return d
+        span = t_close - self.open_exec
+        if not math.isnan(self.open_hold):
+            for _ in range(3):
+                d = delay(span - d)
+            return d
+        x0, x1 = d, delay(span - d)
+        d = delay(span - x1)
+        g0, g1 = x0 - x1, x1 - d
+        lo, hi = -math.inf, math.inf  # g < 0 at lo, > 0 at hi
+        for x, g in ((x0, g0), (x1, g1)):
+            if g < 0.0:
+                lo = max(lo, x)
+            elif g > 0.0:
+                hi = min(hi, x)
+        for _ in range(CLOSE_SECANT_STEPS):
+            if abs(g1) < CLOSE_SOLVED:
+                break
+            slope = (g1 - g0) / (x1 - x0) if x1 != x0 else 1.0
+            x = x1 - g1 / max(slope, CLOSE_SLOPE_FLOOR)
+            if not lo < x < hi and lo > -math.inf and hi < math.inf:
+                x = 0.5 * (lo + hi)
+            x0, g0 = x1, g1
+            x1 = x
+            d = delay(span - x1)
+            g1 = x1 - d
+            if g1 < 0.0:
+                lo = max(lo, x1)
+            elif g1 > 0.0:
+                hi = min(hi, x1)
+            if abs(x1 - x0) < CLOSE_SOLVED or hi - lo < CLOSE_SOLVED:
+                d = x1
+                break
         return d
 
     def _close_equation(self):

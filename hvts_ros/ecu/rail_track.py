@@ -84,7 +84,7 @@ class RailTrack:
         """The rail pressure at time t [Pa], interpolated; nan outside the samples kept. np.interp's
         float to the bit (its interval, its arithmetic: slope times the distance from the left end
         plus the left value) without its conversions (the closed loop asks it twice per event)."""
-        lo, hi, ts = self.lo, self.hi, self.t
+        lo, hi, ts, t = self.lo, self.hi, self.t, float(t)  # (in float64 whatever t's type, as np.interp)
         if hi <= lo or not ts[lo] <= t <= ts[hi - 1]:
             return math.nan
         j = lo + int(ts[lo:hi].searchsorted(t, 'right')) - 1  # ts[j] <= t < ts[j + 1] (hi - 1: the last)

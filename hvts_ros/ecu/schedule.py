@@ -43,8 +43,8 @@ times move by less than WAKE_MARGIN, that is while
 - on a rail, the pressures predicted stay in the band within which the delay moves by less
   than RAIL_SHARE (rail_moved): the OPEN's delay is linear in the pressure (slope supply_open),
   the CLOSE's solves an equation in it and moves, to first order, by its slope over 1 + the
-  slope of the delay over the OPEN -> CLOSE time, which close_delay's Newton step bounds below
-  by CLOSE_NEWTON_FLOOR: a band of RAIL_SHARE x CLOSE_NEWTON_FLOOR / the largest slope of the
+  slope of the delay over the OPEN -> CLOSE time, which close_delay's secant step bounds below
+  by CLOSE_SLOPE_FLOOR: a band of RAIL_SHARE x CLOSE_SLOPE_FLOOR / the largest slope of the
   closing tables with the gas load's correction (close_rail_slope).
 revise looks only at a valve with a command not yet due (due_until), and not while the crank
 keeps the course on which it found every command within a quarter of its threshold (quiet).
@@ -61,7 +61,7 @@ from typing import NamedTuple
 from ..engine import CYCLE, CrankTrack, crank_time_to, cylinder_offset, parse_valve_id
 from ..model.params import ParameterError, ValveParams
 from ..schema import Command
-from .delays import CLOSE_NEWTON_FLOOR, ValveDelays
+from .delays import CLOSE_SLOPE_FLOOR, ValveDelays
 from .feedforward import SupplySensitivity, delay_table, supply_sensitivity
 from .gas_delays import GasDelays
 from .rail_track import rail_dp
@@ -210,7 +210,7 @@ class ValveSchedule(ValveDelays):
                 self.sent_close_for = t_close
                 awaits = False
             self.wake_close = exec_close - lead - m if awaits and t <= exec_close + m else t_close - m
-            self.close_dp_band = self._band(self.dp_close, self.close_rail_slope() / CLOSE_NEWTON_FLOOR
+            self.close_dp_band = self._band(self.dp_close, self.close_rail_slope() / CLOSE_SLOPE_FLOOR
                                             if awaits and self.sens is not None else 0.0)
         self.wake = min(self.wake_open, self.wake_close)
         if self.sens is not None:
@@ -418,9 +418,9 @@ class ValveSchedule(ValveDelays):
         self.bias_open += gain * (d_open - d_open_ff - self.bias_open)
         self.bias_close += gain * (d_close - self.close_delay0(open_for, h_used) - closed.gas - self.bias_close)
         # the execution times move by the biases' change, the CLOSE's (to first order) by at most
-        # its change over CLOSE_NEWTON_FLOOR (module docstring): the wakes come as much earlier
+        # its change over CLOSE_SLOPE_FLOOR (module docstring): the wakes come as much earlier
         self.wake_open -= abs(self.bias_open - bias_open)
-        self.wake_close -= abs(self.bias_close - bias_close) / CLOSE_NEWTON_FLOOR
+        self.wake_close -= abs(self.bias_close - bias_close) / CLOSE_SLOPE_FLOOR
         self.wake = min(self.wake_open, self.wake_close)
         self.open_d_lo -= abs(self.bias_open - bias_open)
         if held is not None and e.target_lift > 0.0 and math.isfinite(e.peak_lift):
