@@ -12,7 +12,8 @@ and prints the instructions from the replay's first call to its last (callgrind'
 requests through a small C library built with gcc against valgrind/callgrind.h; a first replay
 into another EcuCore warms every process-wide cache beforehand). A checkout whose ECU sends other
 commands for the same calls says so (its command count differs). Each replay takes some minutes
-(the interpreter's start-up under valgrind); nothing is asserted.
+(the interpreter's start-up under valgrind; 19 min for two trees on a fresh virtualenv, whose
+offline tables an old tree computes under valgrind); nothing is asserted.
 Needs valgrind (callgrind_annotate not needed) and gcc with valgrind's headers.
 """
 from __future__ import annotations
