@@ -161,6 +161,9 @@ OBSERVER_LOOK_PERIOD = 0.002  # [s] of wall time: a read of obs takes the reader
 # [s] of wall time between the checks of wait_for for node processes that ended (a poll of each
 # process: once per message taken in, it cost the observer more than the message)
 PROCESS_CHECK_PERIOD = 0.05
+# [s] of wall time a graph of node processes may take to come up: on a fresh virtualenv each
+# process compiles the numba kernels it uses before its first message, several processes at once
+STARTUP_TIMEOUT = 240.0
 
 
 class Interrupted(Exception):
@@ -350,14 +353,20 @@ class EngineGraph:
                     self.recorder_proc = self._spawn('recorder_node', rec_p, params_file,
                                                      niceness=OBSERVER_NICENESS if mode == 'realtime' else 0)
                     self.wait_for(lambda: all(self.observer.count_subscribers(t) >= self._readers(t)
-                                              for t in self.recorded_topics), timeout=60.0)
+                                              for t in self.recorded_topics), timeout=STARTUP_TIMEOUT,
+                                  what=lambda: 'the recorder reads no ' + ', '.join(
+                                      sorted(t for t in self.recorded_topics
+                                             if self.observer.count_subscribers(t) < self._readers(t))))
                 # the observer must see every plant before the clock starts
                 self.wait_for(lambda: all(s.get_publisher_count() > 0 for s in self.state_subs),
-                              timeout=60.0)
+                              timeout=STARTUP_TIMEOUT, what=lambda: 'no plant publishes ' + ', '.join(
+                                  s.topic_name for s in self.state_subs if not s.get_publisher_count()))
                 if joint_states:
                     self._spawn('joint_state_node', js_p, params_file)
                 self._observe_crank()
-                self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=60.0)
+                self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=STARTUP_TIMEOUT,
+                              what=lambda: 'no plant status from ' + ', '.join(
+                                  v for v in self.ids if v not in self.obs.status))
             else:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
@@ -643,7 +652,8 @@ class EngineGraph:
         # until it publishes on a command topic (as this graph's participant sees it; an ECU of
         # your own may command some of the valves only)
         topics = self._command_topics()
-        self.wait_for(lambda: any(self.observer.count_publishers(t) > 0 for t in topics), timeout=60.0)
+        self.wait_for(lambda: any(self.observer.count_publishers(t) > 0 for t in topics), timeout=STARTUP_TIMEOUT,
+                      what='your ECU publishes on no command topic ' + ', '.join(topics))
 
     def timing_errors(self, from_cycle=2, valve=None):
         """(valve, cycle, opening error, closing error) [deg CA] of every observed event from
@@ -832,12 +842,15 @@ class EngineGraph:
                 raise RuntimeError(f'node process {p.hvts_ns or p.hvts_exe} exited with '
                                    f'{p.returncode}: {self.log_tail(p)}')
 
-    def wait_for(self, pred, timeout=60.0, progress=None):
+    def wait_for(self, pred, timeout=60.0, progress=None, what=None):
+        """Spin until pred() holds; TimeoutError after timeout [s] of wall time, naming what
+        (a str, or a callable giving one: what is still missing) if given."""
         end = time.monotonic() + timeout
         last = 0.0
         while not pred():
             if time.monotonic() > end:
-                raise TimeoutError(f'harness: condition not met within {timeout} s')
+                missing = (what() if callable(what) else what) or 'condition not met'
+                raise TimeoutError(f'harness: {missing} within {timeout} s')
             if time.monotonic() - self._last_process_check > PROCESS_CHECK_PERIOD:
                 self._last_process_check = time.monotonic()
                 self._check_processes()

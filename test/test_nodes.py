@@ -67,6 +67,11 @@ def test_run_time_speed_change_followed_and_invalid_rejected(domain_id):
         rpm = g.obs.crank.speed * 60 / (2 * math.pi)
         assert abs(rpm - 5000.0) < 1.0
         assert g.crank.get_parameter('engine_speed_rpm').value == 5000.0
+        # a wait that does not come true says what it still misses
+        with pytest.raises(TimeoutError, match=r'harness: no event of cyl9 within 0.2 s'):
+            g.wait_for(lambda: False, timeout=0.2, what=lambda: 'no event of cyl9')
+        with pytest.raises(TimeoutError, match=r'harness: condition not met within 0.2 s'):
+            g.wait_for(lambda: False, timeout=0.2)
 
 
 @pytest.mark.graph
