@@ -12,6 +12,8 @@ import sys
 from dataclasses import make_dataclass
 from typing import NamedTuple
 
+import numpy as np
+
 from hvts_msgs.msg import ValveState
 
 # the leading fields of ValveState that valve_state_head() walks on the wire
@@ -283,14 +285,16 @@ class RawWriter:
         pub.publish(write((sec, nanosec, ''), 'cyl1_intake1', 1, ...))     # the fields in order
 
     A header is given as (stamp sec [s], stamp nanosec [ns], frame_id), a builtin_interfaces/Time
-    (rosgraph_msgs/Clock's clock) as (sec [s], nanosec [ns]). The layout comes from the
-    message's own field list; a field of another type is refused when the writer is made
-    (TypeError), a value out of its type's range when written (struct.error). One struct.Struct
-    per set of string lengths, made at its first use."""
+    (rosgraph_msgs/Clock's clock) as (sec [s], nanosec [ns]), a float64[] as anything numpy
+    reads as a row of floats (its bytes copied as they are: a state batch's columns), a
+    string[] as a sequence of str. The layout comes from the message's own field list; a field
+    of another type is refused when the writer is made (TypeError), a value out of its type's
+    range when written (struct.error). One struct.Struct per set of string and sequence
+    lengths, made at its first use."""
 
     def __init__(self, msg_type):
         self.fields = tuple(msg_type.get_fields_and_field_types().items())
-        self._kinds = []  # per field: 'h' a header, 's' a string, else its struct typecode
+        self._kinds = []  # per field: 'h' a header, 's' a string, 'D' a float64[], 'S' a string[], else its struct typecode
         for k, v in self.fields:
             if v == 'std_msgs/Header':
                 self._kinds.append('h')
@@ -298,6 +302,10 @@ class RawWriter:
                 self._kinds.append('t')
             elif v == 'string':
                 self._kinds.append('s')
+            elif v == 'sequence<double>':
+                self._kinds.append('D')
+            elif v == 'sequence<string>':
+                self._kinds.append('S')
             elif v in _CDR_PRIMITIVE:
                 self._kinds.append(_CDR_PRIMITIVE[v])
             else:
@@ -327,11 +335,23 @@ class RawWriter:
                 b = v.encode()
                 args += (len(b) + 1, b)
                 lengths.append(len(b))
+            elif kind == 'D':
+                b = np.ascontiguousarray(v, dtype='<f8').tobytes()
+                args += (len(b) // 8, b) if b else (0,)
+                lengths.append(len(b) // 8)
+            elif kind == 'S':
+                bs = [x.encode() for x in v]
+                args.append(len(bs))
+                for b in bs:
+                    args += (len(b) + 1, b)
+                lengths.append(tuple(len(b) for b in bs))
             else:
                 args.append(v)
         key = (tuple(lengths), start)
         s = self._structs.get(key)
         if s is None:
+            if len(self._structs) >= 256:  # (lengths seen once, e.g. a last batch cut short: not kept for ever)
+                self._structs.clear()
             s = self._structs[key] = self._struct(*key)
         return s.pack(*args)
 
@@ -357,6 +377,17 @@ class RawWriter:
                 length = next(n)
                 put('I', 4, 4)
                 put(f'{length + 1}s', length + 1, 1)
+            elif kind == 'D':  # the count, then the values from an 8-aligned offset (if any: as Fast CDR)
+                count = next(n)
+                put('I', 4, 4)
+                if count:
+                    put(f'{8 * count}s', 8 * count, 8)
+            elif kind == 'S':
+                lengths_s = next(n)
+                put('I', 4, 4)
+                for length in lengths_s:
+                    put('I', 4, 4)
+                    put(f'{length + 1}s', length + 1, 1)
             else:
                 size = struct.calcsize(kind)
                 put(kind, size, min(size, 8))

@@ -244,6 +244,54 @@ def test_raw_writer_writes_the_bytes_rclpy_serializes():
         RawWriter(SolenoidCommand)((0, 0, ''), 'cyl1_intake1', 256, 0.0, 1, 1, 1, 0.0, 0.0, 0)
 
 
+
+@pytest.mark.unit
+def test_raw_writer_writes_the_sequences_of_state_and_rail_batches_as_rclpy_serializes_them():
+    """cdr.RawWriter's float64[] and string[] (the plants' state batches, a rail's batches): the
+    bytes of rclpy's own serialization for sequences of every length from 0 (so every
+    alignment after a string and around an empty sequence) and strings of every length: read
+    back by rclpy and by cdr.RawReader as what was written, and rclpy's own bytes read by
+    cdr.RawReader as the same."""
+    import random
+    import numpy as np
+    from hvts_msgs.msg import RailState, ValveState
+    from rclpy.serialization import deserialize_message, serialize_message
+    from hvts_ros.cdr import RawReader, RawWriter
+    rnd = random.Random(5)
+    for cls in (ValveState, RailState):
+        write, read = RawWriter(cls), RawReader(cls)
+        for i in range(60):
+            m = cls()
+            m.header.frame_id = 'f' * rnd.randint(0, 3)
+            m.header.stamp.sec, m.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 999999999)
+            values = [(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id)]
+            for k, v in list(m.get_fields_and_field_types().items())[1:]:
+                if v == 'sequence<double>':
+                    x = np.array([rnd.uniform(-1e7, 1e7) for _ in range(rnd.choice([0, 1, 2, 3, 50]))])
+                    if x.size and rnd.random() < 0.3:
+                        x[0] = np.nan
+                    setattr(m, k, x.tolist())
+                    values.append(x[::-1][::-1] if rnd.random() < 0.5 else x.tolist())
+                    continue
+                x = (['v' * rnd.randint(0, 13) for _ in range(rnd.randint(0, 4))] if v == 'sequence<string>'
+                     else 'v' * rnd.randint(0, 13) if v == 'string' else rnd.uniform(-1.0, 1.0) if v == 'double'
+                     else rnd.choice([0, 2**64 - 1, rnd.randint(0, 2**40)]))
+                setattr(m, k, x)
+                values.append(x)
+            # (rclpy leaves its padding unset, and its buffer may run on past the message's end:
+            # the bytes are compared as rclpy and RawReader read them)
+            ours, theirs = write(*values), serialize_message(m)
+            assert len(ours) <= len(theirs), (cls.__name__, i)
+            back, r, r_theirs = deserialize_message(ours, cls), read(ours), read(theirs)
+            assert back.header == m.header and (r.header.stamp.sec, r.header.stamp.nanosec, r.header.frame_id) \
+                == values[0], (cls.__name__, i)
+            for (k, v), x in zip(list(m.get_fields_and_field_types().items())[1:], values[1:]):
+                for got in (getattr(back, k), getattr(r, k), getattr(r_theirs, k)):
+                    if v == 'sequence<double>':
+                        np.testing.assert_array_equal(np.asarray(got), np.asarray(x, dtype=float))
+                    else:
+                        assert (list(got) if v == 'sequence<string>' else got) == x, (cls.__name__, i, k)
+
 def _random_command_array(rnd):
     """A SolenoidCommandArray of 0 to 4 commands with random fields: strings of every length up to
     15 (so every alignment after them), the extremes of the integer fields, random stamps."""

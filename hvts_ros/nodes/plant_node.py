@@ -42,12 +42,18 @@ from ..model.params import ParameterError, ValveParams
 from ..model.valve import warm_up
 from ..parameters import node_spec
 from ..plant import REJECT_REASONS, SETTINGS, PlantCore
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, MAX_COMMANDS_PER_ARRAY, PLANT_STATUS_TOPIC,
-                      SAMPLE_COLUMN, VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN, command_topic, diagnostic_name,
-                      engine_topic, parent_namespace)
-from .common import (RELIABLE, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, doubles, result,
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, EVENT_FIELDS, MAX_COMMANDS_PER_ARRAY,
+                      PLANT_STATUS_TOPIC, SAMPLE_COLUMN, SAMPLE_FIELDS, VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN,
+                      command_topic, diagnostic_name, engine_topic, parent_namespace)
+from .common import (RELIABLE, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, result,
                      s_to_stamp, stamp_to_s, steady_clock)
-from ..cdr import RawArrayReader, RawReader
+from ..cdr import VALVE_STATE_HEAD, RawArrayReader, RawReader, RawWriter
+from ..wire import s_to_sec_nanosec
+
+# a state batch's fields: its head (valve, first sample, period), then its sample columns
+if tuple(ValveState.get_fields_and_field_types()) != VALVE_STATE_HEAD + SAMPLE_FIELDS:
+    raise ImportError(f'plant_node: ValveState is no longer {VALVE_STATE_HEAD + SAMPLE_FIELDS}: mend _publish_batch')
+STATE_COLUMNS = tuple(SAMPLE_COLUMN[k] for k in SAMPLE_FIELDS)
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -125,6 +131,10 @@ class PlantNode(Node):
         self._throttle = LogThrottle()
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
         self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
+        # an event as its CDR bytes (cdr.RawWriter, a raw publish: rclpy's message object and its
+        # conversion cost more); its fields after the header are ValveEventData's, by name
+        self._write_event = RawWriter(ValveEvent)
+        self._write_state = RawWriter(ValveState)  # a batch's head, then its columns in SAMPLE_FIELDS' order
         self.status = (status or ProcessStatus(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.command_history = None
@@ -215,9 +225,8 @@ class PlantNode(Node):
         if tick.batch is not None:
             self._publish_batch(tick.batch)
         for e in tick.events:
-            m = ValveEvent(**{k: getattr(e, k) for k in e.__slots__})
-            m.header.stamp = s_to_stamp(e.seating_time)
-            self.event_pub.publish(m)
+            self.event_pub.publish(self._write_event((*s_to_sec_nanosec(e.seating_time), ''),
+                                                     *[getattr(e, k) for k in EVENT_FIELDS]))
         self.status.tick(self.valve_id, stamp_to_s(msg.header.stamp), tick.status)
         if tick.alarm:
             self.diagnostics()
@@ -226,12 +235,10 @@ class PlantNode(Node):
         self.status.now([s], self.plant.valve.t)
 
     def _publish_batch(self, b):
-        m = ValveState(valve_id=self.valve_id, first_sample=b.first_sample, sample_period=b.sample_period)
-        m.header.stamp = s_to_stamp(b.stamp)
+        """A state batch as its CDR bytes (cdr.RawWriter, a raw publish)."""
         cols = np.ascontiguousarray(b.samples.T)
-        for name, c in SAMPLE_COLUMN.items():
-            setattr(m, name, doubles(cols[c]))
-        self.state_pub.publish(m)
+        self.state_pub.publish(self._write_state((*s_to_sec_nanosec(b.stamp), ''), self.valve_id, b.first_sample,
+                                                 b.sample_period, *[cols[c] for c in STATE_COLUMNS]))
 
     def _changes(self, params) -> dict:
         return {p.name: p.value for p in params if p.name in SETTINGS or p.name == 'fault'
