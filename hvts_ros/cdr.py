@@ -2,8 +2,8 @@
 a ValveState's head and samples for the observers that count or plot them (joint_states, the harness, the
 recorder), any message of primitives, strings and headers (RawReader: the ECU, the plants' crank
 subscription, the bench's observer) and a header with a sequence of such messages (RawArrayReader: the
-plants' command arrays); and written as those bytes for a raw publish (RawWriter, RawArrayWriter: the
-ECU's commands)."""
+plants' command arrays); and written as those bytes for a raw publish (RawWriter: the crank's clock and
+crank states, the plants' events, state batches and rail batches; RawArrayWriter: the ECU's commands)."""
 from __future__ import annotations
 
 import array
