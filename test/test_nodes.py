@@ -34,10 +34,14 @@ def test_end_to_end_valves_open_close_and_ecu_hits_targets(domain_id):
 def _lift_trace(domain_id):
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=4000, domain_id=domain_id,
                      keep_samples=True) as g:
-        g.run_cycles(3, timeout=180)
+        g.run_cycles(4, timeout=180)  # (0.12 s of sim time at least: 1200 samples a valve)
         for p in g.plants:
             p.finish()
-        g.spin_for(0.3)
+        # every sample each plant published, however long the host takes to bring them
+        g.wait_for(lambda: all(len(g.obs.lift.get(p.valve_id, ())) >= p.plant.samples_published for p in g.plants),
+                   timeout=30, what=lambda: 'samples missing: ' + ', '.join(
+                       f'{p.valve_id} {len(g.obs.lift.get(p.valve_id, ()))} of {p.plant.samples_published}'
+                       for p in g.plants))
         return {k: list(v) for k, v in g.obs.lift.items()}
 
 
