@@ -98,7 +98,6 @@ class EcuCore:
         self.closed_loop = bool(closed_loop)
         self.rail_feedforward = bool(rail_feedforward)  # False: rail samples are ignored
         self.rails: dict[str, RailTrack] = {}  # rail id -> its samples, for the rails feeding our valves
-        self._rails_seen: dict = {}  # rail id -> (valve ids its last batch named, its track, the track's ids)
         self.gain = LOOP['loop_gain'].check(loop_gain)
         self.lead = LOOP['lead_time'].check(lead_time)
         self.revise_deg = LOOP['revise_threshold_deg'].check(revise_threshold_deg)
@@ -305,16 +304,7 @@ class EcuCore:
         kept; a valve moved to another rail follows it."""
         if not self.rail_feedforward:
             return
-        # (a rail's batches name the same valves each time: attach_rail only when they, or what
-        # attach_rail made of them, changed; it gives a track valve ids of its own, a new tuple)
-        ids = valve_ids if type(valve_ids) is list else list(valve_ids)  # (an iterator once, an array's items)
-        seen = self._rails_seen.get(rail_id)
-        if seen is not None and seen[1] is self.rails.get(rail_id) \
-                and (seen[1] is None or seen[2] is seen[1].valve_ids) and seen[0] == ids:
-            track = seen[1]
-        else:
-            track = attach_rail(self.rails, self.valves, rail_id, ids)
-            self._rails_seen[rail_id] = (list(ids), track, track.valve_ids if track is not None else None)
+        track = attach_rail(self.rails, self.valves, rail_id, valve_ids)
         if track is not None:
             track.add(t, p_rail)
 

@@ -31,6 +31,7 @@ class RailTrack:
 
     def __init__(self, valve_ids):
         self.valve_ids = tuple(valve_ids)
+        self.named = None  # (the valve ids the last batch named, valve_ids then) of attach_rail
         self.t = np.zeros(2 * RAIL_KEPT)
         self.p = np.zeros(2 * RAIL_KEPT)
         self.lo = self.hi = 0   # the samples kept are [lo, hi)
@@ -149,9 +150,15 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
     it feeds, valve_ids; None if it feeds none of valves (valve id -> schedule.ValveSchedule),
     and then it is not kept. A valve fed by the rail gets its supply sensitivity (its offline
     runs now, not when a command is due); a valve it no longer feeds loses it, and a rail left
-    without valves is dropped."""
-    ours = tuple(vid for vid in valve_ids if vid in valves)
+    without valves is dropped. A rail's batches name the same valves each time: a track whose
+    batch before named them, and whose valves nothing changed since (another rail's attach
+    gives it a new tuple), is returned at once."""
+    named = valve_ids if type(valve_ids) is list else list(valve_ids)  # (an iterator once, an array's items)
     track = rails.get(rail_id)
+    if track is not None and track.named is not None and track.named[1] is track.valve_ids \
+            and track.named[0] == named:
+        return track
+    ours = tuple(vid for vid in named if vid in valves)
     if track is None or track.valve_ids != ours:
         for vid in (track.valve_ids if track is not None else ()):  # valves this rail no longer feeds
             v = valves[vid]
@@ -175,6 +182,7 @@ def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
             tr.valve_ids = tuple(vid for vid in tr.valve_ids if valves[vid].rail == rid)
             if not tr.valve_ids:
                 del rails[rid]
+    track.named = (list(named), track.valve_ids)
     return track
 
 
