@@ -352,21 +352,16 @@ class EngineGraph:
                 if record:
                     self.recorder_proc = self._spawn('recorder_node', rec_p, params_file,
                                                      niceness=OBSERVER_NICENESS if mode == 'realtime' else 0)
-                    self.wait_for(lambda: all(self.observer.count_subscribers(t) >= self._readers(t)
-                                              for t in self.recorded_topics), timeout=STARTUP_TIMEOUT,
-                                  what=lambda: 'the recorder reads no ' + ', '.join(
-                                      sorted(t for t in self.recorded_topics
-                                             if self.observer.count_subscribers(t) < self._readers(t))))
+                    self._wait_all(lambda: sorted(t for t in self.recorded_topics
+                                                  if self.observer.count_subscribers(t) < self._readers(t)),
+                                   'the recorder reads no')
                 # the observer must see every plant before the clock starts
-                self.wait_for(lambda: all(s.get_publisher_count() > 0 for s in self.state_subs),
-                              timeout=STARTUP_TIMEOUT, what=lambda: 'no plant publishes ' + ', '.join(
-                                  s.topic_name for s in self.state_subs if not s.get_publisher_count()))
+                self._wait_all(lambda: [s.topic_name for s in self.state_subs if not s.get_publisher_count()],
+                               'no plant publishes')
                 if joint_states:
                     self._spawn('joint_state_node', js_p, params_file)
                 self._observe_crank()
-                self.wait_for(lambda: len(self.obs.status) == len(self.ids), timeout=STARTUP_TIMEOUT,
-                              what=lambda: 'no plant status from ' + ', '.join(
-                                  v for v in self.ids if v not in self.obs.status))
+                self._wait_all(lambda: [v for v in self.ids if v not in self.obs.status], 'no plant status from')
             else:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
@@ -841,6 +836,10 @@ class EngineGraph:
                     continue
                 raise RuntimeError(f'node process {p.hvts_ns or p.hvts_exe} exited with '
                                    f'{p.returncode}: {self.log_tail(p)}')
+
+    def _wait_all(self, missing, what: str, timeout: float = STARTUP_TIMEOUT):
+        """wait_for until missing() (the names still missing) is empty; the TimeoutError names them."""
+        self.wait_for(lambda: not missing(), timeout, what=lambda: f'{what} {", ".join(missing())}')
 
     def wait_for(self, pred, timeout=60.0, progress=None, what=None):
         """Spin until pred() holds; TimeoutError after timeout [s] of wall time, naming what

@@ -1,7 +1,6 @@
 """Shared ROS plumbing: QoS profiles, time conversion, declared parameters, a clean main()."""
 from __future__ import annotations
 
-import array
 import heapq
 import math
 import struct
@@ -9,9 +8,11 @@ import sys
 import time
 from operator import itemgetter
 
+import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..cdr import RawWriter
 from ..model.params import ParameterError, prefixed
 from ..parameters import check_number
 from ..wire import s_to_sec_nanosec, stamp_to_s  # noqa: F401 (stamp_to_s: for the nodes)
@@ -23,12 +24,30 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 
 
 
-def doubles(row) -> array.array:
-    """A contiguous float64 row as array.array('d') (the generated setters' fast path for a
-    float64[] field; a list is checked element by element)."""
-    a = array.array('d')
-    a.frombytes(row.tobytes())
-    return a
+class BatchWriter:
+    """A batch message (a std_msgs/Header, head fields, float64[] sample columns: ValveState,
+    RailState) as its CDR bytes for a raw publish (cdr.RawWriter: rclpy's message object and its
+    conversion cost more), from the stamp [s], the samples (rows, columns) and the head fields'
+    values in message order.
+
+        write = BatchWriter(ValveState, ('valve_id', 'first_sample', 'sample_period'), SAMPLE_COLUMN)
+        pub.publish(write(stamp, samples, 'cyl1_intake1', 0, 1e-4))
+
+    columns: each float64[] field's column of the samples; head: every other field after the
+    header (TypeError when the writer is made if they are not)."""
+
+    def __init__(self, msg_type, head: tuple, columns: dict):
+        fields = tuple(msg_type.get_fields_and_field_types())[1:]
+        if tuple(k for k in fields if k not in columns) != tuple(head) or not set(columns) <= set(fields):
+            raise TypeError(f'BatchWriter({msg_type.__name__}): fields {fields} are not the head {tuple(head)} '
+                            f'and the columns {tuple(columns)}')
+        self._write = RawWriter(msg_type)
+        # per field: its column, or None for the next head value
+        self._plan = tuple(columns.get(k) for k in fields)
+
+    def __call__(self, stamp: float, samples, *head) -> bytes:
+        cols, values = np.ascontiguousarray(samples.T), iter(head)
+        return self._write((*s_to_sec_nanosec(stamp), ''), *[next(values) if c is None else cols[c] for c in self._plan])
 
 
 def s_to_stamp(t: float, msg_type=None):

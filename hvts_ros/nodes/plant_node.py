@@ -30,7 +30,6 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, SolenoidCommandArray, ValveEvent, ValveState
 from rclpy.node import Node
@@ -43,17 +42,12 @@ from ..model.valve import warm_up
 from ..parameters import node_spec
 from ..plant import REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, EVENT_FIELDS, MAX_COMMANDS_PER_ARRAY,
-                      PLANT_STATUS_TOPIC, SAMPLE_COLUMN, SAMPLE_FIELDS, VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN,
+                      PLANT_STATUS_TOPIC, SAMPLE_COLUMN, VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN,
                       command_topic, diagnostic_name, engine_topic, parent_namespace)
-from .common import (RELIABLE, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, result,
+from .common import (RELIABLE, BatchWriter, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, result,
                      s_to_stamp, stamp_to_s, steady_clock)
-from ..cdr import VALVE_STATE_HEAD, RawArrayReader, RawReader, RawWriter
+from ..cdr import RawArrayReader, RawReader, RawWriter
 from ..wire import s_to_sec_nanosec
-
-# a state batch's fields: its head (valve, first sample, period), then its sample columns
-if tuple(ValveState.get_fields_and_field_types()) != VALVE_STATE_HEAD + SAMPLE_FIELDS:
-    raise ImportError(f'plant_node: ValveState is no longer {VALVE_STATE_HEAD + SAMPLE_FIELDS}: mend _publish_batch')
-STATE_COLUMNS = tuple(SAMPLE_COLUMN[k] for k in SAMPLE_FIELDS)
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -134,7 +128,7 @@ class PlantNode(Node):
         # an event as its CDR bytes (cdr.RawWriter, a raw publish: rclpy's message object and its
         # conversion cost more); its fields after the header are ValveEventData's, by name
         self._write_event = RawWriter(ValveEvent)
-        self._write_state = RawWriter(ValveState)  # a batch's head, then its columns in SAMPLE_FIELDS' order
+        self._write_state = BatchWriter(ValveState, ('valve_id', 'first_sample', 'sample_period'), SAMPLE_COLUMN)
         self.status = (status or ProcessStatus(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.command_history = None
@@ -236,9 +230,7 @@ class PlantNode(Node):
 
     def _publish_batch(self, b):
         """A state batch as its CDR bytes (cdr.RawWriter, a raw publish)."""
-        cols = np.ascontiguousarray(b.samples.T)
-        self.state_pub.publish(self._write_state((*s_to_sec_nanosec(b.stamp), ''), self.valve_id, b.first_sample,
-                                                 b.sample_period, *[cols[c] for c in STATE_COLUMNS]))
+        self.state_pub.publish(self._write_state(b.stamp, b.samples, self.valve_id, b.first_sample, b.sample_period))
 
     def _changes(self, params) -> dict:
         return {p.name: p.value for p in params if p.name in SETTINGS or p.name == 'fault'

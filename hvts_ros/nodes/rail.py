@@ -2,16 +2,13 @@
 (used by plant_container and by the harness's in-process plants)."""
 from __future__ import annotations
 
-import numpy as np
 from hvts_msgs.msg import RailState
 
 from ..model.params import RailParams, prefixed
-from ..rail import RAIL_COLUMN, RailBatch, RailCore
+from ..rail import RAIL_COLUMN, RailCore
 from ..schema import rail_state_topic
 from ..parameters import node_spec
-from .common import RELIABLE, declare_model, declare_param
-from ..cdr import RawWriter
-from ..wire import s_to_sec_nanosec
+from .common import RELIABLE, BatchWriter, declare_model, declare_param
 
 
 def declare_rail(node, sample_decimation: int) -> RailCore | None:
@@ -35,19 +32,11 @@ class RailPublisher:
     def __init__(self, node, core: RailCore):
         self.core = core
         self.pub = node.create_publisher(RailState, rail_state_topic(core.rail_id), RELIABLE)
-        # the batch as its CDR bytes (cdr.RawWriter, a raw publish): RailBatch's field, or its
-        # samples' column, for each field after the header
-        self._write = RawWriter(RailState)
-        self._fields = tuple((k, RAIL_COLUMN.get(k)) for k in tuple(RailState.get_fields_and_field_types())[1:])
-        missing = [k for k, c in self._fields if c is None and k not in RailBatch.__dataclass_fields__]
-        if missing:
-            raise TypeError(f'RailPublisher: RailState fields {missing} are neither RailBatch fields nor rail columns')
+        self._write = BatchWriter(RailState, ('rail_id', 'valve_ids', 'first_sample', 'sample_period'), RAIL_COLUMN)
 
     def publish(self, flush: bool = False) -> None:
         """The rail's batch, if one is due (RailCore.take_batch); flush: what is pending (at shut-down)."""
         b = self.core.take_batch(flush)
         if b is None:
             return
-        cols = np.ascontiguousarray(b.samples.T)
-        self.pub.publish(self._write((*s_to_sec_nanosec(b.stamp), ''),
-                                     *[getattr(b, k) if c is None else cols[c] for k, c in self._fields]))
+        self.pub.publish(self._write(b.stamp, b.samples, b.rail_id, b.valve_ids, b.first_sample, b.sample_period))
