@@ -485,7 +485,7 @@ def _run(args, out, bag, EngineGraph, Interrupted, DomainBusy) -> int:
             # to the crank's stop (stop_after_cycles, counted from its start): at a high real-time
             # factor the observer's first crank state past t = 0 may be of a later cycle already, and
             # --cycles more from there would never come
-            g.run_cycles(args.cycles - g.cycles(), timeout=3600.0, progress=progress)
+            g.run_to_cycle(args.cycles, timeout=3600.0, progress=progress)
             wall = time.monotonic() - t_start
             cpu1 = {k: _cpu_seconds(pid) for k, pid in _processes(g).items()}
             # cores per process over the run (CPU seconds per wall second)

@@ -878,8 +878,16 @@ class EngineGraph:
         return 0 if self.obs.crank is None else self.obs.crank.cycle
 
     def run_cycles(self, n, timeout=600.0, progress=None):
-        target = self.cycles() + n
-        self.wait_for(lambda: self.cycles() >= target, timeout, progress)
+        """Spin until n more engine cycles have begun (counted from the cycle heard now)."""
+        self.run_to_cycle(self.cycles() + n, timeout, progress)
+
+    def run_to_cycle(self, cycle, timeout=600.0, progress=None):
+        """Spin until the crank states heard are of engine cycle `cycle` or later (a crank with
+        stop_after_cycles = N stops on cycle N). One target, not a count from a cycle read
+        earlier: reading the cycle takes in the crank states heard meanwhile (obs), so that
+        `run_cycles(N - cycles())` could count from a later cycle than the one subtracted and
+        wait for one past the crank's stop."""
+        self.wait_for(lambda: self.cycles() >= cycle, timeout, progress)
         if self.exclusive_domain:  # once more at the end: a run shorter than discovery is checked too
             self._check_domain_free()
 

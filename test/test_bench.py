@@ -122,11 +122,11 @@ def test_a_speed_set_at_run_time_beyond_the_map_fails_the_bench_naming_the_fault
     from hvts_ros import cli, harness
 
     class SpeedChanged(harness.EngineGraph):
-        def run_cycles(self, n, *args, **kwargs):
+        def run_to_cycle(self, cycle, *args, **kwargs):
             (r,) = self.set_params(self.crank, speed_ramp_rpm_per_s=1e5)
             (r2,) = self.set_params(self.crank, engine_speed_rpm=8000.0)
             assert r.successful and r2.successful
-            return super().run_cycles(n, *args, **kwargs)
+            return super().run_to_cycle(cycle, *args, **kwargs)
     monkeypatch.setattr(harness, 'EngineGraph', SpeedChanged)
     out = tmp_path / 'out'
     rc = cli.main(['bench', '--cylinders', '1', '--valves-per-cylinder', '2', '--cycles', '12', '--no-record',
