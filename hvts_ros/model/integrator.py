@@ -123,13 +123,19 @@ def _cushion_samples(samples, j, row, S, P):
 
 
 @njit(**_INLINE)
-def _feed(FEED, j, tau):
-    """The supply lines' upstream pressures PU of FEED = (PU, p0, slope): as they are (p0 = 0),
-    or valve j's line fed at p0 + slope tau, tau [s] into the step (a rail's pressure over a
-    step, linear: _step_rail_located)."""
-    PU, p0, slope = FEED
-    if p0 > 0.0:
-        PU[j] = p0 + slope * tau
+def _feed(FEED, j, t):
+    """The supply lines' upstream pressures PU of FEED = (PU, t0, H, p0, d0, p1, d1) at time t
+    [s]: as they are (H = 0: each line's set point), or valve j's line fed by a rail whose
+    pressure over the grid step [t0, t0 + H] is the cubic Hermite interpolant of its values p0,
+    p1 [Pa] and rates d0, d1 [Pa/s] at the step's ends (a valve stepped alone inside a coupled
+    step: _rail_steps)."""
+    PU, t0, H, p0, d0, p1, d1 = FEED
+    if H > 0.0:
+        u = (t - t0) / H
+        u2 = u * u
+        u3 = u2 * u
+        PU[j] = ((2.0 * u3 - 3.0 * u2 + 1.0) * p0 + (u3 - 2.0 * u2 + u) * (H * d0)
+                 + (3.0 * u2 - 2.0 * u3) * p1 + (u3 - u2) * (H * d1))
     return PU
 
 
@@ -146,22 +152,22 @@ def _rk4_col(S, j, t, h, P, LD, FEED, K1, K2, K3, K4, T, Q):
     jj = np.uint64(j)
     FO = LD[4]  # the stage's forces (stage_forces)
     stage_forces(LD, t, j, j + 1)
-    rhs_range(S, P, FO, _feed(FEED, j, 0.0), K1, Q, j, j + 1)
+    rhs_range(S, P, FO, _feed(FEED, j, t), K1, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K1[r]
     T[np.uint64(S_CMD * NB) + jj] = S[np.uint64(S_CMD * NB) + jj]
     stage_forces(LD, t + hh, j, j + 1)  # the two middle stages share their time
-    rhs_range(T, P, FO, _feed(FEED, j, hh), K2, Q, j, j + 1)
+    rhs_range(T, P, FO, _feed(FEED, j, t + hh), K2, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + hh * K2[r]
-    rhs_range(T, P, FO, _feed(FEED, j, hh), K3, Q, j, j + 1)
+    rhs_range(T, P, FO, _feed(FEED, j, t + hh), K3, Q, j, j + 1)
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
         T[r] = S[r] + h * K3[r]
     stage_forces(LD, t + h, j, j + 1)
-    rhs_range(T, P, FO, _feed(FEED, j, h), K4, Q, j, j + 1)
+    rhs_range(T, P, FO, _feed(FEED, j, t + h), K4, Q, j, j + 1)
     h6 = h / 6.0
     for i in range(N_INTEGRATED):
         r = np.uint64(i * NB) + jj
@@ -392,7 +398,7 @@ def _hermite_root(g0, d0, g1, d1, h):
 
 
 @njit(**_INLINE)
-def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0, G1, tried):
+def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0, G1):
     """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
     X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
@@ -406,21 +412,15 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
     state alone. G0[:, j] holds the switching functions at the start on entry and at the
     new state on return.
 
-    tried: the full step is taken already (the coupled step of a rail, _step_rail_located):
-    X0[:, j] holds its start, S[:, j] its end, G1[:, j] the switching functions there and K1..K4
-    its stages; the length is returned without the valve's column stepped to it (the caller
-    steps the coupled system to it), and G0[:, j] is left as it was.
-
     The first trial inside the step is the root of the cubic Hermite interpolant of the
     crossing function over the full step (its values at both ends, its rates from the first
     and the last stage): a crossing within the step is found in one or two trials fewer than
     by Newton's method from the step's end.
     """
-    if not tried:
-        for i in range(N_STATE):
-            X0[i, j] = S[i, j]
-        _rk4_col(Sf, j, t, h, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
-        _switches(S, j, P, G1)
+    for i in range(N_STATE):
+        X0[i, j] = S[i, j]
+    _rk4_col(Sf, j, t, h, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
+    _switches(S, j, P, G1)
     first = -1
     f_first = 2.0
     for i in range(N_SWITCH):
@@ -497,8 +497,6 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
                 if kept == 1:
                     gb *= 0.5
                 kept = 1
-    if tried:  # the caller steps the coupled system to b itself
-        return b
     if hc != b:
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
@@ -507,6 +505,53 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
     for i in range(N_SWITCH):
         G0[i, j] = G1[i, j]
     return b
+
+
+@njit(**_INLINE)
+def _step_alone(S, Sf, j, t_prev, t_next, dt, P, Pf, LD, FEED, K1, K1f, K2f, K3f, K4f, Tf, Qf, X0, G0, G1,
+                ic, n_cmd, cmd_t, cmd_u, mons, events, n_ev, results):
+    """Valve j alone from its state at t_prev (in S, G0 its switching functions) to the grid
+    point t_next: split at each of its commands inside the step (applied at their times) and at
+    each contact onset (_step_located, up to MAX_LOCATIONS, then stepped through), its monitor
+    updated on every sub-step, its line fed by FEED (_feed). Returns its event count."""
+    thr = P[P_THR, j]
+    tcur = t_prev
+    n_loc = 0
+    while True:
+        if ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next:
+            t_to = cmd_t[j, ic[j]]
+        else:
+            t_to = t_next
+        while tcur < t_to:
+            hs_max = t_to - tcur
+            y0 = S[S_Y, j]
+            v0 = S[S_V, j]
+            if n_loc < MAX_LOCATIONS:
+                hs = _step_located(S, Sf, j, tcur, hs_max, P, Pf, LD, FEED, K1f, K2f, K3f, K4f, Tf, Qf,
+                                   X0, G0, G1)
+            else:
+                for i in range(N_STATE):
+                    X0[i, j] = S[i, j]
+                _rk4_col(Sf, j, tcur, hs_max, Pf, LD, FEED, K1f, K2f, K3f, K4f, Tf, Qf)
+                _switches(S, j, P, G0)
+                hs = hs_max
+            results[j, R_RK4] += 1
+            if hs < hs_max:
+                t1 = tcur + hs
+                n_loc += 1
+            else:
+                t1 = t_to
+                if hs_max > 0.99 * dt:  # a whole grid step
+                    _stall(S, X0, K1, j, hs_max, P, mons)
+            n_ev = _monitor(mons, j, tcur, y0, v0, t1, S[S_Y, j], S[S_V, j],
+                            S[S_ENERGY, j], thr, events, n_ev, min(S[S_PA, j], S[S_PB, j]),
+                            P[P_PCAV, j])
+            tcur = t1
+        if t_to == t_next:
+            break
+        S[S_CMD, j] = cmd_u[j, ic[j]]
+        ic[j] += 1
+    return n_ev
 
 
 @njit(**_JIT)
@@ -537,7 +582,7 @@ def _bank_steps(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, 
     Tf = T.reshape(T.size)
     Qf = Q.reshape(Q.size)
     PU = P[P_PS_SET]  # every supply line fed at its own set point p_set
-    FEED = (PU, 0.0, 0.0)
+    FEED = (PU, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     LD = (FE, GL, TAB, CR, FO, GS)
     GS[GS_TC, 0] = np.nan  # no forces kept (stage_forces_at)
     t_start = k0 * dt
@@ -583,42 +628,8 @@ def _bank_steps(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, 
             else:
                 for i in range(N_STATE):
                     S[i, j] = S0[i, j]
-                tcur = t_prev
-                n_loc = 0
-                while True:
-                    if ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next:
-                        t_to = cmd_t[j, ic[j]]
-                    else:
-                        t_to = t_next
-                    while tcur < t_to:
-                        hs_max = t_to - tcur
-                        y0 = S[S_Y, j]
-                        v0 = S[S_V, j]
-                        if n_loc < MAX_LOCATIONS:
-                            hs = _step_located(S, Sf, j, tcur, hs_max, P, Pf, LD, FEED, K1f, K2f, K3f, K4f, Tf, Qf,
-                                               X0, G0, G1, False)
-                        else:
-                            for i in range(N_STATE):
-                                X0[i, j] = S[i, j]
-                            _rk4_col(Sf, j, tcur, hs_max, Pf, LD, FEED, K1f, K2f, K3f, K4f, Tf, Qf)
-                            _switches(S, j, P, G0)
-                            hs = hs_max
-                        results[j, R_RK4] += 1
-                        if hs < hs_max:
-                            t1 = tcur + hs
-                            n_loc += 1
-                        else:
-                            t1 = t_to
-                            if hs_max > 0.99 * dt:  # a whole grid step
-                                _stall(S, X0, K1, j, hs_max, P, mons)
-                        n_ev = _monitor(mons, j, tcur, y0, v0, t1, S[S_Y, j], S[S_V, j],
-                                        S[S_ENERGY, j], thr, events, n_ev, min(S[S_PA, j], S[S_PB, j]),
-                                        P[P_PCAV, j])
-                        tcur = t1
-                    if t_to == t_next:
-                        break
-                    S[S_CMD, j] = cmd_u[j, ic[j]]
-                    ic[j] += 1
+                n_ev = _step_alone(S, Sf, j, t_prev, t_next, dt, P, Pf, LD, FEED, K1, K1f, K2f, K3f, K4f, Tf, Qf,
+                                   X0, G0, G1, ic, n_cmd, cmd_t, cmd_u, mons, events, n_ev, results)
             results[j, R_EVENTS] = n_ev
             status = _check(S, j, P)
             if status == STATUS_OK and mons[j, M_STALLED] >= STALL_STEPS:
@@ -723,101 +734,6 @@ def _copy_rail_state(S_to, R_to, S_from, R_from, n):
         R_to[i] = R_from[i]
 
 
-@njit(**_INLINE)
-def _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR):
-    """The coupled step of length h again from the start held in X0 (valves) and XR (rail)."""
-    _copy_rail_state(S, R, X0, XR, n)
-    _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-    _hold_out(S, X0, R, XR, n, A)
-
-
-@njit(**_INLINE)
-def _rail_step_kept(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR):
-    """The coupled step of length h from the state in S and R, its start kept in X0 and XR."""
-    _copy_rail_state(X0, XR, S, R, n)
-    _rk4_rail(Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT)
-    _hold_out(S, X0, R, XR, n, A)
-
-
-@njit(**_KERNEL)
-def _step_rail_located(S, Sf, n, R, RP, t, h, P, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT,
-                       X0, XR, G0, G1, PUL, stepped):
-    """One coupled RK4 (sub)step of at most h that stops at the first contact onset of any
-    valve fed by the rail (_step_located for the coupled system). Returns the length stepped;
-    X0/XR <- the start, G0 <- the switching functions at the new state.
-
-    The crossing is located on the valve that crosses first alone (_step_located), its line fed
-    along the rail pressure of the full coupled step taken linearly over the step (the rail
-    moves by about 1e-5 of itself in a step: the crossing time moves by far less than
-    SWITCH_TOL), then the coupled system steps to that length; should the coupled step land
-    short of the crossing, regula falsi on the coupled step length finishes the location.
-    One valve's work per iteration instead of the bank's. stepped: S and R hold the coupled
-    step of length h already (the grid step that found the crossing), from the start in X0 and
-    XR.
-    """
-    if not stepped:
-        _rail_step_kept(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
-    first_j = -1
-    first = -1
-    f_first = 2.0
-    for j in range(n):
-        if A[j] == 0.0:
-            continue
-        _switches(S, j, P, G1)
-        for i in range(N_SWITCH):
-            if (G1[i, j] > 0.0) != (G0[i, j] > 0.0):
-                den = G0[i, j] - G1[i, j]
-                f = G0[i, j] / den if den != 0.0 else 0.5
-                if f < f_first:
-                    f_first = f
-                    first = i
-                    first_j = j
-    if first < 0:
-        for j in range(n):
-            for i in range(N_SWITCH):
-                G0[i, j] = G1[i, j]
-        return h
-    gs = G0[first, first_j] > 0.0  # the start's side of the crossing function
-    # the crossing valve alone, its line fed along the step's rail pressure; the coupled step
-    # is its full trial (its column of S, G1 and K1..K4)
-    slope = (R[R_P] - XR[R_P]) / h
-    b = _step_located(S, Sf, first_j, t, h, P, Pf, LD, (PUL, XR[R_P], slope), K1, K2, K3, K4, T, Q,
-                      X0, G0, G1, True)
-    # the coupled system to that length (X0 still holds the start)
-    _rail_step_from(S, Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
-    _switches(S, first_j, P, G1)
-    if (G1[first, first_j] > 0.0) == gs and b < h:
-        # short of the crossing: regula falsi on the coupled step over [b, h]
-        a = b
-        ga = G1[first, first_j]
-        _rail_step_from(S, Sf, n, R, RP, t, h, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
-        _switches(S, first_j, P, G1)
-        b = h
-        gb = G1[first, first_j]
-        hc = b
-        for _ in range(60):
-            if b - a <= SWITCH_TOL:
-                break
-            den = ga - gb
-            hc = a + (b - a) * (ga / den if den != 0.0 else 0.5)
-            if not (a < hc < b):
-                hc = 0.5 * (a + b)
-            _rail_step_from(S, Sf, n, R, RP, t, hc, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
-            _switches(S, first_j, P, G1)
-            if (G1[first, first_j] > 0.0) != gs:
-                b = hc
-                gb = G1[first, first_j]
-            else:
-                a = hc
-                ga = G1[first, first_j]
-        if hc != b:
-            _rail_step_from(S, Sf, n, R, RP, t, b, Pf, LD, PU, A, K1, K2, K3, K4, T, Q, RK, RT, X0, XR)
-    for j in range(n):
-        if A[j] != 0.0:
-            _switches(S, j, P, G0)
-    return b
-
-
 # flags of _grid_checks, per valve
 F_SIDES = 1   # a switching function changed sides: the step must be split
 F_BAD = 2     # the guard's bounds (_check) failed: the scalar check names the status
@@ -905,16 +821,6 @@ def _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL):
     return changed
 
 
-@njit(**_INLINE)
-def _next_command(A, ic, n_cmd, cmd_t, n):
-    """The execution time of the next command of any valve in the step (A[j] != 0) [s]; inf if none."""
-    t = np.inf
-    for j in range(n):
-        if A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t:
-            t = cmd_t[j, ic[j]]
-    return t
-
-
 @njit(**_JIT)
 def _advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, decim, samples,
                   mons, events, results, rail_samples):
@@ -923,7 +829,7 @@ def _advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u
     W = (np.zeros((N_STATE, N)), np.zeros((N_STATE, N)), np.zeros((N_STATE, N)), np.zeros((N_STATE, N)),
          np.zeros((N_STATE, N)), np.empty((N_FLOWS, N)), np.empty((N_STATE, N)), np.empty((N_STATE, N)),
          np.empty((N_SWITCH, N)), np.empty((N_SWITCH, N)), np.empty((4, N_RAIL)), np.empty(N_RAIL),
-         np.empty(N_RAIL), np.empty(N_RAIL), np.empty(N), np.empty(N), np.empty(N), np.zeros(N),
+         np.empty(N_RAIL), np.empty(N), np.empty(N), np.empty(N), np.zeros(N),
          np.zeros(N, np.int64), np.zeros(N, np.int64), np.empty((N_GS, N)))
     return _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, decim, samples,
                        mons, events, results, rail_samples, W)
@@ -934,8 +840,8 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
                 mons, events, results, rail_samples, W):
     """advance_rail's steps, on the work arrays W it allocated."""
     N = NB
-    # PUL: a located valve's own line pressure (_step_rail_located)
-    K1, K2, K3, K4, T, Q, S0, X0, G0, G1, RK, RT, R0, XR, PU, PUL, FO, A, ic, FL, GS = W
+    # PUL: the line pressure of a valve stepped alone (_step_alone, fed along the rail's step)
+    K1, K2, K3, K4, T, Q, S0, X0, G0, G1, RK, RT, R0, PU, PUL, FO, A, ic, FL, GS = W
     LD = (FE, GL, TAB, CR, FO, GS)
     GS[GS_TC, 0] = np.nan  # no forces kept (stage_forces_at)
     Sf = S.reshape(S.size)
@@ -963,7 +869,6 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
     S0f = S0.reshape(S0.size)
     G0f = G0.reshape(G0.size)
     G1f = G1.reshape(G1.size)
-    t_due = _next_command(A, ic, n_cmd, cmd_t, n)
     ns = 0
     done = 0
     for step in range(n_steps):
@@ -972,73 +877,32 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
         t_next = k * dt
         h = t_next - t_prev
         _copy_rail_state(S0, R0, S, R, n)
-        # a command inside the step splits it: no trial step; else the grid step, split if it
-        # crossed an onset (and then reused as the first located step's trial)
-        split = t_due < t_next
-        stepped = not split
-        if stepped:
-            _rk4_rail(Sf, n, R, RP, t_prev, h, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
-            _hold_out(S, S0, R, R0, n, A)
-            split = _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL) > 0
-        quiet = not split  # the grid step stands: FL holds every valve's checks of it
-        if quiet:
-            for j in range(n):
-                if A[j] != 0.0:
-                    results[j, R_RK4] += 1
-                    mons[j, M_STALLED] = mons[j, M_STALLED] + 1.0 if FL[j] & F_STALL else 0.0
-                    results[j, R_EVENTS] = _monitor(mons, j, t_prev, S0[S_Y, j], S0[S_V, j], t_next,
-                                                    S[S_Y, j], S[S_V, j], S[S_ENERGY, j], P[P_THR, j],
-                                                    events, results[j, R_EVENTS], min(S[S_PA, j], S[S_PB, j]),
-                                                    P[P_PCAV, j])
-            # the new state's switching functions are the next step's start: the two arrays
-            # change roles (a held-out column's G0 is not read again)
-            G0, G1 = G1, G0
-            G0f, G1f = G1f, G0f
-        else:
-            if stepped:  # the grid step is the first located step's trial, from its start
-                _copy_rail_state(X0, XR, S0, R0, n)
-            tcur = t_prev
-            n_loc = 0
-            while True:
-                t_to = t_next
-                for j in range(n):
-                    if A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_to:
-                        t_to = cmd_t[j, ic[j]]
-                while tcur < t_to:
-                    hs_max = t_to - tcur
-                    if n_loc < MAX_LOCATIONS:
-                        hs = _step_rail_located(S, Sf, n, R, RP, tcur, hs_max, P, Pf, LD, PU, A, K1f, K2f, K3f, K4f,
-                                                Tf, Qf, RK, RT, X0, XR, G0, G1, PUL, stepped)
-                        stepped = False
-                    else:
-                        _rail_step_kept(S, Sf, n, R, RP, tcur, hs_max, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf,
-                                        RK, RT, X0, XR)
-                        for j in range(n):
-                            if A[j] != 0.0:
-                                _switches(S, j, P, G0)
-                        hs = hs_max
-                    if hs < hs_max:
-                        t1 = tcur + hs
-                        n_loc += 1
-                    else:
-                        t1 = t_to
-                    for j in range(n):
-                        if A[j] != 0.0:
-                            results[j, R_RK4] += 1
-                            if hs >= hs_max and hs_max > 0.99 * dt:
-                                _stall(S, X0, K1, j, hs_max, P, mons)
-                            results[j, R_EVENTS] = _monitor(mons, j, tcur, X0[S_Y, j], X0[S_V, j], t1,
-                                                            S[S_Y, j], S[S_V, j], S[S_ENERGY, j],
-                                                            P[P_THR, j], events, results[j, R_EVENTS],
-                                                            min(S[S_PA, j], S[S_PB, j]), P[P_PCAV, j])
-                    tcur = t1
-                if t_to == t_next:
-                    break
-                for j in range(n):
-                    while A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_to:
-                        S[S_CMD, j] = cmd_u[j, ic[j]]
-                        ic[j] += 1
-                t_due = _next_command(A, ic, n_cmd, cmd_t, n)
+        # the coupled grid step: the rail's step stands; a valve with a command inside it or
+        # whose step crossed a contact onset is stepped again alone, from the step's start, its
+        # line fed along the rail's pressure over the step
+        _rk4_rail(Sf, n, R, RP, t_prev, h, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
+        _hold_out(S, S0, R, R0, n, A)
+        _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL)
+        feed = (PUL, t_prev, h, R0[R_P], RK[0, R_P], R[R_P], RK[3, R_P])
+        for j in range(n):
+            if A[j] == 0.0:
+                continue
+            if FL[j] & F_SIDES or (ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next):
+                for i in range(N_STATE):
+                    S[i, j] = S0[i, j]
+                results[j, R_EVENTS] = _step_alone(S, Sf, j, t_prev, t_next, dt, P, Pf, LD, feed, K1, K1f, K2f,
+                                                   K3f, K4f, Tf, Qf, X0, G0, G1, ic, n_cmd, cmd_t, cmd_u, mons,
+                                                   events, results[j, R_EVENTS], results)
+                FL[j] |= F_BAD  # (its checks are of the trial: _check reads the state)
+            else:
+                results[j, R_RK4] += 1
+                mons[j, M_STALLED] = mons[j, M_STALLED] + 1.0 if FL[j] & F_STALL else 0.0
+                results[j, R_EVENTS] = _monitor(mons, j, t_prev, S0[S_Y, j], S0[S_V, j], t_next,
+                                                S[S_Y, j], S[S_V, j], S[S_ENERGY, j], P[P_THR, j],
+                                                events, results[j, R_EVENTS], min(S[S_PA, j], S[S_PB, j]),
+                                                P[P_PCAV, j])
+                for i in range(N_SWITCH):
+                    G0[i, j] = G1[i, j]
         p = R[R_P]
         if not (math.isfinite(p) and 0.0 < p < p_max and math.isfinite(R[R_Q_PUMP])
                 and math.isfinite(R[R_E_PUMP]) and math.isfinite(R[R_E_RELIEF])):
@@ -1051,7 +915,7 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
         for j in range(n):
             if A[j] == 0.0:
                 continue
-            status = _check(S, j, P) if not quiet or FL[j] & F_BAD else STATUS_OK
+            status = _check(S, j, P) if FL[j] & F_BAD else STATUS_OK
             if status == STATUS_OK and mons[j, M_STALLED] >= STALL_STEPS:
                 status = STATUS_SPURIOUS_REST
             if status != STATUS_OK:
@@ -1059,7 +923,6 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
                     S[i, j] = S0[i, j]
                 results[j, R_STATUS] = status
                 A[j] = 0.0
-                t_due = _next_command(A, ic, n_cmd, cmd_t, n)
                 continue
             results[j, R_DONE] += 1
             nsj = results[j, R_SAMPLES]
@@ -1157,10 +1020,23 @@ def advance_rail(bank: Bank, rail: Rail, call: Call) -> tuple[int, int]:
     """advance_bank for valves fed by one supply rail: the valves and the rail are one coupled
     ODE, stepped together. Returns (grid steps the rail made, rail samples written).
 
-    Each grid step is one coupled RK4 step (_rk4_rail). A step with a solenoid command of any
-    valve inside, or whose coupled step crossed a contact onset of any valve, is split at every
-    valve's commands and at the earliest onset of any valve (_step_rail_located; the grid step
-    already taken is its first trial): a split in one valve is a split of the coupled ODE. The
+    Each grid step is one coupled RK4 step (_rk4_rail), and the rail's step stands. A valve with
+    a solenoid command inside the step, or whose step crossed a contact onset, is stepped again
+    alone from the step's start, split at its commands and onsets as in advance_bank
+    (_step_alone), its supply line fed along the rail's pressure over the step: the cubic
+    Hermite interpolant of the rail pressure at the step's ends and of its rates at the first
+    and the last stage, within O(dt^4) of the coupled solution's. Its flows at the split stages
+    differ from those the rail's step took by the unsplit step's error in the valve's supply
+    pressure, which moves the rail by about G_s dp_s dt / C_r. Against splitting the whole
+    coupled system at every onset of any valve (which cost every valve its RK4 steps again:
+    some 26 000 coupled steps a simulated second for 16 valves at 3000 rpm), the 16-valve
+    engine of benchmarks/bench_engine_kernel.py (3000 rpm, gas loads, 0.4 s) differs by at
+    most 1.2e-9 of the rail pressure, 0.006 um of lift, 4.3e-4 % of p_s in a chamber and
+    0.002 us in an event time, against RK4's own error at the default dt of 0.03 to 0.12 um
+    and 0.01 to 0.03 % (docs/performance.md); the coupled reference (test_rail.py) holds at
+    fourth order. A
+    valve's splits follow from its own state and commands and from the rail's step, so the
+    results do not depend on the chunking of the calls or the order of the members. The
     rail's samples go to rail.samples at every grid point k with k % decim == 0, the valves'
     samples and events as in advance_bank.
 
