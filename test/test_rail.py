@@ -147,11 +147,20 @@ def test_a_rail_too_stiff_for_the_step_is_refused():
     assert exc.value.name == 'accumulator_volume' and 'stable' in str(exc.value)
 
 
-def test_rail_members_are_chunk_and_order_independent():
+def _on_grid(dt):
+    """Commands on grid points: at the 5 ms ticks' boundaries (the calls' starts when chunked)
+    and between them."""
+    return [[(150 * dt, 'open'), (500 * dt, 'close')], [(500 * dt, 'open'), (850 * dt, 'close')],
+            [(1000 * dt, 'open'), (1130 * dt, 'close')]]
+
+
+@pytest.mark.parametrize('commands', [lambda dt: _commands(3), _on_grid], ids=['random', 'on grid points'])
+def test_rail_members_are_chunk_and_order_independent(commands):
     """Five-millisecond ticks through the members in any order give, to the bit, the samples
-    of one call: the rail's time is one, whichever member steps it."""
+    of one call: the rail's time is one, whichever member steps it. A command on a grid point
+    acts from that point on, whether a call starts there or not."""
     dt = ValveParams().dt
-    cmds = _commands(3)
+    cmds = commands(dt)
     _, (whole, ev_whole, rail_whole) = _run(dt, cmds)
     bank = RailBank(RAIL, dt)
     members = [bank.member(ValveParams()) for _ in cmds]

@@ -735,7 +735,7 @@ def _copy_rail_state(S_to, R_to, S_from, R_from, n):
 
 
 # flags of _grid_checks, per valve
-F_SIDES = 1   # a switching function changed sides: the step must be split
+F_SIDES = 1   # a switching function changed sides: the valve is stepped again alone, split at the onset
 F_BAD = 2     # the guard's bounds (_check) failed: the scalar check names the status
 F_STALL = 4   # a pressure stood still against a large h f(s) (_stall)
 
@@ -746,10 +746,9 @@ def _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL):
     that LLVM vectorises (flat (rows x NB) views, as rhs_range): the switching functions of the
     new state into G1 (_switches), and in FL[j] the flags F_SIDES (a side changed against G0:
     _sides_changed), F_BAD (_check would not return STATUS_OK) and F_STALL (_stall's test), 0
-    for a column held out (A[j] = 0). Returns the number of valves whose sides changed. The
+    for a column held out (A[j] = 0). The
     same comparisons, on the same values, as the scalar functions they stand for, so that the
     step's path and result do not change."""
-    changed = 0
     for jj in range(n):
         j = np.uint64(jj)
         x = Sf[np.uint64(S_X * NB) + j]
@@ -817,8 +816,6 @@ def _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL):
         on = A[j] != 0.0
         flags = (F_SIDES if sides else 0) + (F_BAD if bad else 0) + (F_STALL if stall else 0)
         FL[j] = flags if on else 0
-        changed += 1 if (sides and on) else 0
-    return changed
 
 
 @njit(**_JIT)
@@ -852,7 +849,6 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
     K4f = K4.reshape(K4.size)
     Tf = T.reshape(T.size)
     Qf = Q.reshape(Q.size)
-    t_start = k0 * dt
     p_max = 20.0 * RP[RP_PSET]
     for j in range(n):
         idle = results[j, R_STATUS] == STATUS_IDLE
@@ -862,9 +858,6 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
             results[j, R_STATUS] = STATUS_IDLE
             continue
         A[j] = 1.0
-        while ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_start:
-            S[S_CMD, j] = cmd_u[j, ic[j]]
-            ic[j] += 1
         _switches(S, j, P, G0)
     S0f = S0.reshape(S0.size)
     G0f = G0.reshape(G0.size)
@@ -876,12 +869,24 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
         t_prev = (k - 1) * dt
         t_next = k * dt
         h = t_next - t_prev
+        for j in range(n):  # the commands due at the step's start, before the coupled step feeds the rail
+            while A[j] != 0.0 and ic[j] < n_cmd[j] and cmd_t[j, ic[j]] <= t_prev:
+                S[S_CMD, j] = cmd_u[j, ic[j]]
+                ic[j] += 1
         _copy_rail_state(S0, R0, S, R, n)
         # the coupled grid step: the rail's step stands; a valve with a command inside it or
         # whose step crossed a contact onset is stepped again alone, from the step's start, its
         # line fed along the rail's pressure over the step
         _rk4_rail(Sf, n, R, RP, t_prev, h, Pf, LD, PU, A, K1f, K2f, K3f, K4f, Tf, Qf, RK, RT)
         _hold_out(S, S0, R, R0, n, A)
+        p = R[R_P]
+        if not (math.isfinite(p) and 0.0 < p < p_max and math.isfinite(R[R_Q_PUMP])
+                and math.isfinite(R[R_E_PUMP]) and math.isfinite(R[R_E_RELIEF])):
+            _copy_rail_state(S, R, S0, R0, n)  # (before any valve's monitor or commands move on)
+            for j in range(n):
+                if A[j] != 0.0:
+                    results[j, R_STATUS] = STATUS_RAIL_BOUND
+            break
         _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL)
         feed = (PUL, t_prev, h, R0[R_P], RK[0, R_P], R[R_P], RK[3, R_P])
         for j in range(n):
@@ -903,14 +908,6 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
                                                 P[P_PCAV, j])
                 for i in range(N_SWITCH):
                     G0[i, j] = G1[i, j]
-        p = R[R_P]
-        if not (math.isfinite(p) and 0.0 < p < p_max and math.isfinite(R[R_Q_PUMP])
-                and math.isfinite(R[R_E_PUMP]) and math.isfinite(R[R_E_RELIEF])):
-            _copy_rail_state(S, R, S0, R0, n)
-            for j in range(n):
-                if A[j] != 0.0:
-                    results[j, R_STATUS] = STATUS_RAIL_BOUND
-            break
         done += 1
         for j in range(n):
             if A[j] == 0.0:
@@ -1033,15 +1030,18 @@ def advance_rail(bank: Bank, rail: Rail, call: Call) -> tuple[int, int]:
     engine of benchmarks/bench_engine_kernel.py (3000 rpm, gas loads, 0.4 s) differs by at
     most 1.2e-9 of the rail pressure, 0.006 um of lift, 4.3e-4 % of p_s in a chamber and
     0.002 us in an event time, against RK4's own error at the default dt of 0.03 to 0.12 um
-    and 0.01 to 0.03 % (docs/performance.md); the coupled reference (test_rail.py) holds at
-    fourth order. A
+    and 0.01 to 0.03 % (docs/performance.md); the coupled reference (test_rail.py) converges
+    at orders 3.6 to 3.8. The rail takes a split valve's line flow from its unsplit trial, the
+    valve its own from the split steps: the oil the two count in that step differs by G_s times
+    the difference of the two supply pressures over it (test_rail.py's oil balance holds to
+    0.1 % of the oil moved). A
     valve's splits follow from its own state and commands and from the rail's step, so the
     results do not depend on the chunking of the calls or the order of the members. The
     rail's samples go to rail.samples at every grid point k with k % decim == 0, the valves'
     samples and events as in advance_bank.
 
-    A valve whose guard trips is held at its last good state and out of the rail's flow sum
-    (its results give the status); the others go on. A rail pressure outside (0, 20 x pump set
+    A valve whose guard trips is held at its last good state and, from the next step on, out of
+    the rail's flow sum (its results give the status); the others go on. A rail pressure outside (0, 20 x pump set
     pressure) or non-finite stops every valve at the last good step with STATUS_RAIL_BOUND.
     Columns whose status the caller set to STATUS_IDLE are held out from the start.
     """
