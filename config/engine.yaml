@@ -64,4 +64,4 @@
 /**/recorder_node:
   ros__parameters:
     log_time: sim                  # sim | system: clock of the bag's log times
-    compression: zstd              # zstd | none: MCAP chunk compression
+    compression: zstd_fast         # zstd_fast | zstd | none: MCAP chunk compression

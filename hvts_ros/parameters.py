@@ -263,7 +263,9 @@ def recorder_params() -> dict[str, Param]:
               'can lose at most)', 's', 0.001, 60.0),
         Param('log_time', 'sim', "clock of the bag's log times: sim (the newest crank state stamp of the engine) "
               'or system', choices=('sim', 'system'), read_only=True),
-        Param('compression', 'zstd', 'MCAP chunk compression', choices=('zstd', 'none'), read_only=True),
+        Param('compression', 'zstd_fast', 'MCAP chunk compression: zstd_fast (zstd at level -5, as rosbag2\'s MCAP '
+              'preset zstd_fast), zstd (level 3, the MCAP writers\' default: a third smaller, six times the CPU), none',
+              choices=('zstd_fast', 'zstd', 'none'), read_only=True),
         nodes=('recorder_node',))
 
 

@@ -270,6 +270,15 @@ def test_bag_replays_as_jazzy_with_qos_zstd_chunks_and_sim_log_times(recorded):
     assert summary.chunk_indexes and all(c.compression == 'zstd' for c in summary.chunk_indexes)
     assert sum(c.compressed_size for c in summary.chunk_indexes) < \
         0.7 * sum(c.uncompressed_size for c in summary.chunk_indexes)
+    # the default compression, zstd_fast, is zstd's fast level (-5), not its default (3)
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    from rosbags.rosbag2.storage_mcap import zstd
+    with open(_mcap_file(bag), 'rb') as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(zstd.decompress(c.data) for c in chunks)
+    at_3 = sum(len(zstd.compress(zstd.decompress(c.data), level=3)) for c in chunks)
+    assert at_3 < 0.9 * sum(len(c.data) for c in chunks)
     from rosbags.highlevel import AnyReader
     tick = 5e-3
     with AnyReader([bag]) as r:

@@ -40,7 +40,10 @@ bag's custom data says which one (`hvts.log_time_clock` = sim | system).
 The bag: metadata.yaml with `ros_distro: jazzy`, each topic's offered QoS profiles
 (those of its publishers when the topic was discovered, as `ros2 bag record` stores
 them, so that `ros2 bag play` offers the same), and MCAP chunks compressed with
-zstd (`compression` = zstd, the default, or none; read-only). A chunk is closed when
+zstd (`compression`, read-only: zstd_fast, the default, zstd at level ZSTD_FAST_LEVEL (-5), as
+rosbag2's MCAP storage preset of that name; zstd, level 3, the default of the MCAP writers,
+about a third smaller and six times the CPU: 3.7 against 0.63 ns a byte on the engine's chunks,
+which hold about 11 MB a second at 3000 rpm; or none). A chunk is closed when
 it holds 1 MiB of messages or is `chunk_period` seconds of wall time old, and flushed to
 the file at once: a recorder killed by SIGKILL leaves a file without summary and
 without metadata.yaml, of which `hvts analyze` recovers every complete chunk, so at
@@ -66,6 +69,7 @@ topics) and one when it closes the bag.
 from __future__ import annotations
 
 import errno
+import functools
 import importlib
 import os
 import re
@@ -92,6 +96,7 @@ TAKE_PERIOD = 0.05  # [s] of wall time between two takes of every reader's messa
 _MESSAGE_HEAD = struct.Struct('<BQHIQQ')
 _OP_MESSAGE = 0x05
 _CHUNK_BYTES = 2**20  # [B] a chunk is closed beyond this, as McapWriter.write closes it
+ZSTD_FAST_LEVEL = -5  # zstd level of compression = zstd_fast (the MCAP library's CompressionLevel::Fastest)
 
 
 def write_message(writer, conn, t: int, data) -> int:
@@ -216,7 +221,7 @@ class RecorderNode(Node):
         pin_mmap_threshold()  # (the chunk buffers given back, see the module docstring)
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        if self.compression == 'zstd':
+        if self.compression != 'none':
             self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         try:
             self.writer.open()
@@ -224,6 +229,9 @@ class RecorderNode(Node):
             raise RecorderError(f"parameter 'bag_path' = '{path}' is invalid: allowed a folder that can "
                                 f'be created ({exc.strerror})') from None
         storage = self.writer.storage
+        if self.compression == 'zstd_fast':  # (rosbags compresses each chunk with zstd's default level)
+            from rosbags.rosbag2.storage_mcap import zstd
+            storage.compressor = functools.partial(zstd.compress, level=ZSTD_FAST_LEVEL)
         self._storage, self._chunks_flushed, self._chunk_opened = storage, 0, time.monotonic()
         close = storage.close
         # rosbags names itself as the distro; the bag is Jazzy's (in the file's metadata record too)
