@@ -161,6 +161,11 @@ OBSERVER_LOOK_PERIOD = 0.002  # [s] of wall time: a read of obs takes the reader
 # [s] of wall time between the checks of wait_for for node processes that ended (a poll of each
 # process: once per message taken in, it cost the observer more than the message)
 PROCESS_CHECK_PERIOD = 0.05
+# [s] of wall time wait_for waits for a callback before it looks at its condition again: every
+# callback (each message of a lockstep run) and the observer's take timer (OBSERVER_TAKE_PERIOD)
+# wake it at once; a real-time run's waits otherwise woke it 100 times a second, each with a take
+# of every reader of the observer
+WAIT_SPIN_TIMEOUT = 0.05
 # [s] of wall time a graph of node processes may take to come up: on a fresh virtualenv each
 # process compiles the numba kernels it uses before its first message, several processes at once
 STARTUP_TIMEOUT = 240.0
@@ -857,7 +862,7 @@ class EngineGraph:
             if self.exclusive_domain and time.monotonic() - self._last_domain_check > 1.0:
                 self._last_domain_check = time.monotonic()
                 self._check_domain_free()
-            self.executor.spin_once(timeout_sec=0.01)
+            self.executor.spin_once(timeout_sec=WAIT_SPIN_TIMEOUT)
             if progress and time.monotonic() - last > 1.0:
                 last = time.monotonic()
                 progress(self)
