@@ -69,6 +69,8 @@ def test_the_documented_venv_flow_runs_and_records_the_speed_set_at_run_time(dom
             if p.poll() is None:
                 p.kill()
                 p.wait()
+    # no plant missed the ECU's first commands (the lockstep crank would leave it out for 3 s)
+    assert 'left out of the lockstep' not in (tmp_path / 'crank_node.log').read_text()
     set_, describe, info = out.values()
     assert set_.strip() == 'Set parameter successful'
     assert 'engine speed set point [rpm]' in describe and 'Max value: 9000.0' in describe, describe
