@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy
 
 from hvts_msgs.msg import CrankState, SolenoidCommandArray
 
@@ -44,7 +45,7 @@ from ..schema import CRANK_STATE_TOPIC, MAX_COMMANDS_PER_ARRAY, PLANT_STATUS_TOP
 from ..cdr import RawArrayReader, RawReader
 from ..parameters import node_spec
 from .common import RELIABLE, ProcessStatus, RawInput, declare_param
-from .plant_node import COMMAND_QOS, PlantNode, commands_to
+from .plant_node import COMMAND_QOS, PlantNode, commands_to, history_reader, history_to
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
@@ -53,17 +54,32 @@ RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the
 def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:
     """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
     process's own node in the engine namespace: crank_state once, each plant taking the state in
-    turn, and each cylinder's command topic once, its commands to their plants (commands_to)."""
+    turn, and each cylinder's command topic once, its commands to their plants (commands_to).
+
+    And, as a lone plant_node has, a reader of each cylinder's command history (history_reader),
+    made while a plant waits to join or joins, once the topic has a writer that keeps a history
+    (the ECU's): a command the ECU sent before the live reader matched (at the first crank state
+    of a run started by hand, or of a container that restarts) comes in through it, instead of
+    never reaching its plant (the lockstep crank then waited 3 s for that plant and left it out)."""
     # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
     read_crank = RawInput(boot, RawReader(CrankState), CRANK_STATE_TOPIC)
-
-    def on_crank(msg):
-        for p in plants:
-            p.on_crank(msg)
-    boot.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(on_crank), RELIABLE, raw=True)
     by_topic: dict = {}
     for p in plants:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
+    history: dict = {}  # command topic -> its history reader
+
+    def watch_history():
+        for topic, group in by_topic.items():
+            if topic not in history and any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in
+                                            boot.get_publishers_info_by_topic(boot.resolve_topic_name(topic))):
+                history[topic] = history_reader(boot, topic, history_to(group, status))
+
+    def on_crank(msg):
+        if len(history) < len(by_topic) and not all(p.plant.joined for p in plants):
+            watch_history()
+        for p in plants:
+            p.on_crank(msg)
+    boot.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(on_crank), RELIABLE, raw=True)
     for topic, group in by_topic.items():  # (raw, read by cdr.RawArrayReader: rclpy's typed take of each
         # command costs more)
         read = RawInput(boot, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)

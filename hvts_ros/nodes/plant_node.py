@@ -91,6 +91,24 @@ def commands_to(plants: list, status: ProcessStatus):
 
 
 
+def history_to(plants: list, status: ProcessStatus):
+    """The callback of a history reader of one cylinder's command topic (history_reader) for
+    the plants of one process on it: each command to its valve's plant (PlantNode.on_history;
+    another valve's is no plant's here), then one PlantStatus with the entries of the plants
+    that took one after their join (in lockstep), as commands_to."""
+    by_valve = {p.valve_id: p for p in plants}
+
+    def on_history(msg):
+        report = {}
+        for c in msg.commands:
+            p = by_valve.get(c.valve_id)
+            if p is not None and p.on_history_command(c):
+                report[p.valve_id] = p
+        if report:
+            status.now([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
+    return on_history
+
+
 class PlantNode(Node):
     def __init__(self, valve_id: str | None = None, bank_for=None, fanout: bool = False,
                  status: ProcessStatus | None = None, **kwargs):
@@ -183,10 +201,15 @@ class PlantNode(Node):
     def on_history(self, msg: SolenoidCommandArray):
         report = False
         for c in msg.commands:
-            if self.plant.on_history(c, stamp_to_s(c.header.stamp)) is None:  # (another valve's: 'not_ours')
-                report = True
-        if report and self.plant.settings['status_period'] == 0.0:
+            report |= self.on_history_command(c)
+        if report:
             self._publish_status(self.plant.status_now())  # heard first through this reader (lockstep)
+
+    def on_history_command(self, c) -> bool:
+        """One command of the ECU's command history (PlantCore.on_history); True if the plant
+        took it after its join and reports its status for it now (in lockstep, as on_command)."""
+        return (self.plant.on_history(c, stamp_to_s(c.header.stamp)) is None  # (another valve's: 'not_ours')
+                and self.plant.settings['status_period'] == 0.0)
 
     def _gate(self):
         n = self.gate
