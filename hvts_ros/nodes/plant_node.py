@@ -184,7 +184,7 @@ class PlantNode(Node):
         plant has heard every command the ECU sent for the tick, and hears it from that report
         rather than after the next crank state."""
         why = self.plant.on_command(c, stamp_to_s(c.header.stamp))
-        if why == 'other_valve':
+        if why in ('other_valve', 'duplicate'):  # (a duplicate: reported when its first copy came, via the history)
             return False
         if why in REJECT_REASONS:
             now = time.monotonic()
