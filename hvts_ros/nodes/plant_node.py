@@ -64,8 +64,11 @@ COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
 
 
 def history_reader(node: Node, topic: str, callback):
-    """The reader of the ECU's command history on topic (COMMAND_HISTORY_QOS)."""
-    return node.create_subscription(SolenoidCommandArray, topic, callback, COMMAND_HISTORY_QOS,
+    """The reader of the ECU's command history on topic (COMMAND_HISTORY_QOS), raw and read by
+    cdr.RawArrayReader as the live reader: bytes that are not a SolenoidCommandArray are refused
+    (RawInput), not an exception that would end the process."""
+    read = RawInput(node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
+    return node.create_subscription(SolenoidCommandArray, topic, read.to(callback), COMMAND_HISTORY_QOS, raw=True,
                                     event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
 
 
@@ -198,7 +201,7 @@ class PlantNode(Node):
                 return False
         return self.plant.settings['status_period'] == 0.0
 
-    def on_history(self, msg: SolenoidCommandArray):
+    def on_history(self, msg):
         report = False
         for c in msg.commands:
             report |= self.on_history_command(c)
