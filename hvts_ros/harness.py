@@ -554,8 +554,8 @@ class EngineGraph:
     def _command_readers(self, groups: list[list[str]]) -> list[int]:
         """Per cylinder (cyl1 first), the subscriptions its plants make on its command topic at
         least: one per plant process (groups: _plant_groups) with a valve of it (a plant_container,
-        and this process's plants, subscribe once for theirs; a lone plant_node once more, later,
-        for the ECU's command history)."""
+        and this process's plants, subscribe once for theirs; each once more, later, for the ECU's
+        command history)."""
         hosts: dict = {}
         for k, group in enumerate(groups):
             for vid in group:

@@ -26,10 +26,9 @@ its engine); each plant node gets <engine>/<valve_id> by a remap of its own, whi
 applies before the process-wide one. The container subscribes to crank_state once for all
 its plants, and to the command topic of each cylinder of its valves (one SolenoidCommandArray
 per cylinder and crank state, each command to its valve's plant): count it as one subscriber in
-the crank's start_gate_subscribers. It has no reader of the ECU's command history (a lone
-plant_node's, which hears each of its commands a second time): a container started while the
-engine runs may miss a command sent before its reader matched, counted in lost_commands; the
-plants' join waits for the live stream.
+the crank's start_gate_subscribers. Like a lone plant_node it also reads each cylinder's
+command history (fan_out), which hears each command a second time: a command sent before its
+live reader matched still reaches its plant; the plants' join waits for the live stream.
 """
 from __future__ import annotations
 
