@@ -303,3 +303,44 @@ def test_garbage_from_a_command_writer_that_keeps_a_history_is_refused_by_the_co
         log = g.log_tail(container, 20000)
     assert 'malformed message(s) refused' in log, log[-2000:]
     assert sorted(after) == sorted(g.ids) and all(after[v] >= before.get(v, 0) + 3 for v in g.ids), (before, after)
+
+
+def test_the_containers_command_history_readers_go_once_the_plants_joined_and_come_for_a_new_writer(domain_id):
+    """The container reads each cylinder's command history only while it can bring a command the
+    live reader missed (CommandHistory): a TRANSIENT_LOCAL reader on the command topic while the
+    plants join, none HISTORY_KEPT_FOR after (it would hear every command twice), one again once a
+    new writer that keeps a history appears (an ECU that restarts), gone again after; the valves
+    actuate throughout."""
+    import time
+
+    from hvts_msgs.msg import SolenoidCommandArray
+
+    from hvts_ros.nodes.plant_node import COMMAND_HISTORY_QOS, HISTORY_KEPT_FOR
+    topic = '/cyl1/solenoid_commands'
+
+    def history_readers(g):
+        return [i.node_name for i in g.observer.get_subscriptions_info_by_topic(topic)
+                if i.qos_profile.durability.name == 'TRANSIENT_LOCAL']
+
+    def settle(g, want, timeout=10.0):
+        end = time.monotonic() + timeout
+        while history_readers(g) != want and time.monotonic() < end:
+            time.sleep(0.1)
+        return history_readers(g)
+
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, processes=True,
+                     plants_per_process=2) as g:
+        g.run_cycles(1, timeout=120)
+        assert settle(g, [], 3 * HISTORY_KEPT_FOR + 5.0) == []
+        writer = g.observer.create_publisher(SolenoidCommandArray, topic, COMMAND_HISTORY_QOS)
+        deadline = time.monotonic() + 20.0
+        seen = []
+        while not seen and time.monotonic() < deadline:
+            g.run_cycles(1, timeout=120)  # (the container looks at each crank state)
+            seen = history_readers(g)
+        assert seen == ['plant_container_takes'], seen
+        assert settle(g, [], 3 * HISTORY_KEPT_FOR + 5.0) == []
+        before = len(g.obs.events)
+        g.run_cycles(2, timeout=120)
+        assert len(g.obs.events) >= before + 2 * len(g.ids)
+        g.observer.destroy_publisher(writer)

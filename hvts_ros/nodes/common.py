@@ -476,6 +476,11 @@ class TakenReaders:
         self._readers.append((sub, key))
         return sub
 
+    def remove(self, sub) -> None:
+        """Destroy the reader sub (add's subscription); what it held and was not taken is dropped."""
+        self._readers = [(s, k) for s, k in self._readers if s is not sub]
+        self.node.destroy_subscription(sub)
+
     def take(self) -> list:
         """(reception time [ns, system clock], key, CDR bytes) of every message the readers hold,
         in the order of their reception, one reader's in the order it gives them."""

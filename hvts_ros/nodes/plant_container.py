@@ -27,14 +27,13 @@ applies before the process-wide one. The container subscribes to crank_state onc
 its plants, and to the command topic of each cylinder of its valves (one SolenoidCommandArray
 per cylinder and crank state, each command to its valve's plant): count it as one subscriber in
 the crank's start_gate_subscribers. Like a lone plant_node it also reads each cylinder's
-command history (fan_out), which hears each command a second time: a command sent before its
+command history while its plants join (fan_out, CommandHistory): a command sent before its
 live reader matched still reaches its plant; the plants' join waits for the live stream.
 """
 from __future__ import annotations
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy
 
 from hvts_msgs.msg import CrankState, SolenoidCommandArray
 
@@ -44,45 +43,49 @@ from ..schema import CRANK_STATE_TOPIC, MAX_COMMANDS_PER_ARRAY, PLANT_STATUS_TOP
 from ..cdr import RawArrayReader, RawReader
 from ..parameters import node_spec
 from .common import RELIABLE, ProcessStatus, RawInput, declare_param
-from .plant_node import COMMAND_QOS, PlantNode, commands_to, history_reader, history_to
+from .plant_node import COMMAND_QOS, CommandHistory, PlantNode, commands_to
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
 
 
-def fan_out(boot: Node, plants: list, status: ProcessStatus) -> None:
+def fan_out(boot: Node, plants: list, status: ProcessStatus) -> CommandHistory:
     """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
     process's own node in the engine namespace: crank_state once, each plant taking the state in
     turn, and each cylinder's command topic once, its commands to their plants (commands_to).
 
-    And, as a lone plant_node has, a reader of each cylinder's command history (history_reader),
-    made while a plant waits to join or joins, once the topic has a writer that keeps a history
-    (the ECU's): a command the ECU sent before the live reader matched (at the first crank state
-    of a run started by hand, or of a container that restarts) comes in through it, instead of
-    never reaching its plant (the lockstep crank then waited 3 s for that plant and left it out)."""
+    And, as a lone plant_node has, the readers of each cylinder's command history (CommandHistory),
+    made while a plant waits to join and when a live reader matches a new writer, once the topic
+    has a writer that keeps a history (the ECU's): a command the ECU sent before the live reader
+    matched (at the first crank state of a run started by hand, or of a container that restarts)
+    comes in through it, instead of never reaching its plant (the lockstep crank then waited 3 s
+    for that plant and left it out); destroyed once it brings nothing new. boot's destroy_node
+    destroys them first. Returns the CommandHistory."""
     # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
     read_crank = RawInput(boot, RawReader(CrankState), CRANK_STATE_TOPIC)
     by_topic: dict = {}
     for p in plants:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
-    history: dict = {}  # command topic -> its history reader
-
-    def watch_history():
-        for topic, group in by_topic.items():
-            if topic not in history and any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in
-                                            boot.get_publishers_info_by_topic(boot.resolve_topic_name(topic))):
-                history[topic] = history_reader(boot, topic, history_to(group, status))
-
-    def on_crank(msg):
-        if len(history) < len(by_topic) and not all(p.plant.joined for p in plants):
-            watch_history()
-        for p in plants:
-            p.on_crank(msg)
-    boot.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(on_crank), RELIABLE, raw=True)
+    live = {}
     for topic, group in by_topic.items():  # (raw, read by cdr.RawArrayReader: rclpy's typed take of each
         # command costs more)
         read = RawInput(boot, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
-        boot.create_subscription(SolenoidCommandArray, topic, read.to(commands_to(group, status)), COMMAND_QOS, raw=True)
+        live[topic] = boot.create_subscription(SolenoidCommandArray, topic, read.to(commands_to(group, status)),
+                                               COMMAND_QOS, raw=True)
+    history = CommandHistory(boot, live, by_topic, status)
+
+    def on_crank(msg):
+        history.on_crank()
+        for p in plants:
+            p.on_crank(msg)
+    boot.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(on_crank), RELIABLE, raw=True)
+    destroy = boot.destroy_node
+
+    def destroy_node():
+        history.destroy()
+        return destroy()
+    boot.destroy_node = destroy_node
+    return history
 
 
 def plant_container():

@@ -33,7 +33,6 @@ from dataclasses import replace
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import CrankState, SolenoidCommandArray, ValveEvent, ValveState
 from rclpy.node import Node
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..engine import parse_valve_id
@@ -44,7 +43,7 @@ from ..plant import REJECT_REASONS, SETTINGS, PlantCore
 from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, EVENT_FIELDS, MAX_COMMANDS_PER_ARRAY,
                       PLANT_STATUS_TOPIC, SAMPLE_COLUMN, VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN,
                       command_topic, diagnostic_name, engine_topic, parent_namespace)
-from .common import (RELIABLE, BatchWriter, LogThrottle, ProcessStatus, RawInput, declare_all, declare_gas_load, declare_param, result,
+from .common import (RELIABLE, BatchWriter, LogThrottle, ProcessStatus, RawInput, TakenReaders, declare_all, declare_gas_load, declare_param, result,
                      s_to_stamp, stamp_to_s, steady_clock)
 from ..cdr import RawArrayReader, RawReader, RawWriter
 from ..wire import s_to_sec_nanosec
@@ -63,13 +62,97 @@ COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def history_reader(node: Node, topic: str, callback):
-    """The reader of the ECU's command history on topic (COMMAND_HISTORY_QOS), raw and read by
-    cdr.RawArrayReader as the live reader: bytes that are not a SolenoidCommandArray are refused
-    (RawInput), not an exception that would end the process."""
-    read = RawInput(node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
-    return node.create_subscription(SolenoidCommandArray, topic, read.to(callback), COMMAND_HISTORY_QOS, raw=True,
-                                    event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda _e: None))
+HISTORY_TAKE_PERIOD = 0.01  # [s] of wall time between two takes of the history readers (and at each crank state)
+HISTORY_KEPT_FOR = 1.0      # [s] of wall time a history reader stays once it brings nothing the live reader does not
+
+
+class CommandHistory:
+    """The readers of the ECU's command history (COMMAND_HISTORY_QOS) for the plants of one
+    process: one per cylinder command topic, beside its live reader (COMMAND_QOS).
+
+    A topic gets a history reader once it has a writer that keeps a history (the ECU's) while
+    a plant on it waits to join, and again when its live reader matches a new writer (an ECU
+    that starts or restarts): a command sent before the live reader matched its writer still
+    reaches its plant (PlantNode.on_history_command; the copy the live reader brings as well is
+    a duplicate). The readers are raw readers that no executor spins (TakenReaders), taken at
+    each crank state (on_crank) and every HISTORY_TAKE_PERIOD of wall time while one exists,
+    and read by cdr.RawArrayReader through RawInput, as the live reader: bytes that are no
+    SolenoidCommandArray are refused and logged. A reader is destroyed once, for
+    HISTORY_KEPT_FOR, every plant on its topic has joined and the live reader has matched as
+    many writers as it: from then on it would hear every live command a second time, a DDS
+    delivery and a parse of each command array for nothing. (The readers are on their own
+    node because a subscription the EventsExecutor spins cannot be destroyed while it runs:
+    with the QoS event handler it holds, that ended the executor with InvalidHandle.)
+
+    live: topic -> its live subscription; groups: topic -> the plants (PlantNode) on it;
+    status: their ProcessStatus."""
+
+    def __init__(self, node: Node, live: dict, groups: dict, status: ProcessStatus):
+        self.node, self.live, self.groups = node, live, groups
+        self.callbacks = {t: history_to(g, status) for t, g in groups.items()}
+        self.takes = TakenReaders(node)
+        self.readers: dict = {}   # topic -> (subscription, RawInput)
+        self.keeping: dict = {}   # topic -> writers that keep a history, as last counted
+        self._matched = {t: 0 for t in groups}  # topic -> writers its live reader matched, last seen
+        self._quiet: dict = {}    # topic -> monotonic time since which its history reader brings nothing new
+        self.timer = node.create_timer(HISTORY_TAKE_PERIOD, self.take, clock=steady_clock())
+        self.timer.cancel()
+
+    def on_crank(self) -> None:
+        """At each crank state, before the plants take it: make, take and retire the readers."""
+        now = time.monotonic()
+        for topic, group in self.groups.items():
+            n = self.live[topic].get_publisher_count()
+            new_writer, self._matched[topic] = n > self._matched[topic], n
+            waiting = not all(p.plant.joined for p in group)
+            if waiting or (new_writer and topic not in self.readers):
+                self.keeping[topic] = sum(
+                    1 for i in self.node.get_publishers_info_by_topic(self.node.resolve_topic_name(topic))
+                    if i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
+            reader = self.readers.get(topic)
+            if reader is None:
+                if (waiting or new_writer) and self.keeping.get(topic):
+                    # (made only once such a writer is there: a TRANSIENT_LOCAL reader beside a writer
+                    # that keeps none, e.g. an ECU of your own with default QoS, is harmless, but that
+                    # writer's rclpy logs 'incompatible QoS ... DURABILITY' for it)
+                    parse = RawInput(self.node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
+                    self.readers[topic] = (self.takes.add(SolenoidCommandArray, topic, COMMAND_HISTORY_QOS, topic),
+                                           parse)
+                    self.timer.reset()
+            elif waiting or new_writer or n < reader[0].get_publisher_count():
+                self._quiet.pop(topic, None)
+            else:
+                self._quiet.setdefault(topic, now)
+        if self.readers:
+            self.take()
+
+    def unmatched(self, topic: str) -> int:
+        """Writers of topic that keep a history and its history reader has not matched yet."""
+        reader = self.readers.get(topic)
+        return self.keeping.get(topic, 0) - (reader[0].get_publisher_count() if reader else 0)
+
+    def take(self) -> None:
+        """Every command array the history readers hold, to their plants; then the readers that
+        have brought nothing new for HISTORY_KEPT_FOR are destroyed."""
+        for _, topic, raw in self.takes.take():
+            reader = self.readers.get(topic)
+            m = reader[1](raw) if reader is not None else None
+            if m is not None:
+                self.callbacks[topic](m)
+        now = time.monotonic()
+        for topic in [t for t, since in self._quiet.items() if now - since >= HISTORY_KEPT_FOR]:
+            self._retire(topic)
+        if not self.readers:
+            self.timer.cancel()
+
+    def _retire(self, topic: str) -> None:
+        sub, _ = self.readers.pop(topic)
+        self._quiet.pop(topic, None)
+        self.takes.remove(sub)
+
+    def destroy(self) -> None:
+        self.readers.clear()
+        self.takes.destroy()
 
 
 def commands_to(plants: list, status: ProcessStatus):
@@ -95,7 +178,7 @@ def commands_to(plants: list, status: ProcessStatus):
 
 
 def history_to(plants: list, status: ProcessStatus):
-    """The callback of a history reader of one cylinder's command topic (history_reader) for
+    """The callback of a history reader of one cylinder's command topic (CommandHistory) for
     the plants of one process on it: each command to its valve's plant (PlantNode.on_history;
     another valve's is no plant's here), then one PlantStatus with the entries of the plants
     that took one after their join (in lockstep), as commands_to."""
@@ -152,14 +235,14 @@ class PlantNode(Node):
         self._write_state = BatchWriter(ValveState, ('valve_id', 'first_sample', 'sample_period'), SAMPLE_COLUMN)
         self.status = (status or ProcessStatus(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self.command_history = None
-        self._wants_history = not fanout  # (its reader made once a writer that keeps a history is seen)
+        self.history = None  # a lone plant's reader of the command history (a container has its own: fan_out)
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
             read = RawInput(self, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY),  # (raw: as a container)
                             self._command_topic)
-            self.create_subscription(SolenoidCommandArray, self._command_topic, read.to(commands_to([self], self.status)),
-                                     COMMAND_QOS, raw=True)
+            live = self.create_subscription(SolenoidCommandArray, self._command_topic,
+                                            read.to(commands_to([self], self.status)), COMMAND_QOS, raw=True)
+            self.history = CommandHistory(self, {self._command_topic: live}, {self._command_topic: [self]}, self.status)
         if not fanout:
             # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
             read_crank = RawInput(self, RawReader(CrankState), engine_topic(ns, CRANK_STATE_TOPIC))
@@ -201,13 +284,6 @@ class PlantNode(Node):
                 return False
         return self.plant.settings['status_period'] == 0.0
 
-    def on_history(self, msg):
-        report = False
-        for c in msg.commands:
-            report |= self.on_history_command(c)
-        if report:
-            self._publish_status(self.plant.status_now())  # heard first through this reader (lockstep)
-
     def on_history_command(self, c) -> bool:
         """One command of the ECU's command history (PlantCore.on_history); True if the plant
         took it after its join and reports its status for it now (in lockstep, as on_command)."""
@@ -220,24 +296,16 @@ class PlantNode(Node):
         s, e = self.state_pub.get_subscription_count(), self.event_pub.get_subscription_count()
         if not (s >= n and e >= ne):
             return f'state topic {s} of {n} subscriptions, event topic {e} of {ne}'
-        if self._wants_history:
+        if self.history is not None and self.history.unmatched(self._command_topic) > 0:
             # every command writer that keeps a history (the ECU's) matched by the history reader,
             # so that the commands sent before this plant's readers matched are in before the join
-            keeping = sum(1 for i in self.get_publishers_info_by_topic(self._command_topic)
-                          if i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
-            if keeping and self.command_history is None:
-                # made only once such a writer is there: a TRANSIENT_LOCAL reader beside a writer that
-                # keeps none (an ECU of your own with default QoS) is harmless, but that writer's
-                # rclpy logs 'incompatible QoS ... DURABILITY' for it. (Kept after the join, when the
-                # core ignores it: destroying a subscription whose QoS event handler the
-                # EventsExecutor holds ends the executor with InvalidHandle.)
-                self.command_history = history_reader(self, self._command_topic, self.on_history)
-            if keeping and self.command_history.get_publisher_count() < keeping:
-                return f'the command history of {keeping} writer(s) not yet matched'
+            return f'the command history of {self.history.keeping[self._command_topic]} writer(s) not yet matched'
         return None
 
     def on_crank(self, msg):
         """A crank state (a CrankState, or its fields as cdr.RawReader reads them)."""
+        if self.history is not None:
+            self.history.on_crank()
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                    self._gate() if not self.plant.joined else None, msg.acceleration)
         for log in tick.logs:
@@ -280,6 +348,11 @@ class PlantNode(Node):
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = s_to_stamp(self.plant.valve.t)
         self.diag_pub.publish(arr)
+
+    def destroy_node(self):
+        if self.history is not None:
+            self.history.destroy()
+        return super().destroy_node()
 
     def finish(self) -> list:
         """Publish the samples not yet published (call before shutdown), then the plant's final
