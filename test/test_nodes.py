@@ -322,10 +322,10 @@ def test_the_containers_command_history_readers_go_once_the_plants_joined_and_co
         return [i.node_name for i in g.observer.get_subscriptions_info_by_topic(topic)
                 if i.qos_profile.durability.name == 'TRANSIENT_LOCAL']
 
-    def settle(g, want, timeout=10.0):
+    def settle(g, want, timeout=10.0):  # (the engine runs meanwhile: the container looks at each crank state)
         end = time.monotonic() + timeout
         while history_readers(g) != want and time.monotonic() < end:
-            time.sleep(0.1)
+            g.run_cycles(1, timeout=120)
         return history_readers(g)
 
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, processes=True,
@@ -333,14 +333,11 @@ def test_the_containers_command_history_readers_go_once_the_plants_joined_and_co
         g.run_cycles(1, timeout=120)
         assert settle(g, [], 3 * HISTORY_KEPT_FOR + 5.0) == []
         writer = g.observer.create_publisher(SolenoidCommandArray, topic, COMMAND_HISTORY_QOS)
-        deadline = time.monotonic() + 20.0
-        seen = []
-        while not seen and time.monotonic() < deadline:
-            g.run_cycles(1, timeout=120)  # (the container looks at each crank state)
-            seen = history_readers(g)
-        assert seen == ['plant_container_takes'], seen
+        assert settle(g, ['plant_container_takes'], 20.0) == ['plant_container_takes']
         assert settle(g, [], 3 * HISTORY_KEPT_FOR + 5.0) == []
-        before = len(g.obs.events)
-        g.run_cycles(2, timeout=120)
-        assert len(g.obs.events) >= before + 2 * len(g.ids)
+        from collections import Counter
+        before = Counter(e.valve_id for e in g.obs.events)
+        g.run_cycles(4, timeout=120)
+        after = Counter(e.valve_id for e in g.obs.events)
         g.observer.destroy_publisher(writer)
+    assert sorted(after) == sorted(g.ids) and all(after[v] >= before.get(v, 0) + 3 for v in g.ids), (before, after)
