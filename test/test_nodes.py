@@ -305,12 +305,15 @@ def test_garbage_from_a_command_writer_that_keeps_a_history_is_refused_by_the_co
     assert sorted(after) == sorted(g.ids) and all(after[v] >= before.get(v, 0) + 3 for v in g.ids), (before, after)
 
 
-def test_the_containers_command_history_readers_go_once_the_plants_joined_and_come_for_a_new_writer(domain_id):
-    """The container reads each cylinder's command history only while it can bring a command the
-    live reader missed (CommandHistory): a TRANSIENT_LOCAL reader on the command topic while the
-    plants join, none HISTORY_KEPT_FOR after (it would hear every command twice), one again once a
-    new writer that keeps a history appears (an ECU that restarts), gone again after; the valves
-    actuate throughout."""
+@pytest.mark.parametrize('plants_per_process', [2, 1])
+def test_the_command_history_readers_go_once_the_plants_joined_and_come_for_a_new_writer(domain_id,
+                                                                                       plants_per_process):
+    """A plant process (a container of both valves of cyl1, or a lone plant_node each) reads each
+    cylinder's command history only while it can bring a command the live reader missed
+    (CommandHistory): a TRANSIENT_LOCAL reader on the command topic while the plants join, none
+    HISTORY_KEPT_FOR after (it would hear every command twice), one again once a new writer that
+    keeps a history appears (an ECU that restarts), gone again after; the valves actuate
+    throughout."""
     import time
 
     from hvts_msgs.msg import SolenoidCommandArray
@@ -319,8 +322,8 @@ def test_the_containers_command_history_readers_go_once_the_plants_joined_and_co
     topic = '/cyl1/solenoid_commands'
 
     def history_readers(g):
-        return [i.node_name for i in g.observer.get_subscriptions_info_by_topic(topic)
-                if i.qos_profile.durability.name == 'TRANSIENT_LOCAL']
+        return sorted(i.node_name for i in g.observer.get_subscriptions_info_by_topic(topic)
+                      if i.qos_profile.durability.name == 'TRANSIENT_LOCAL')
 
     def settle(g, want, timeout=10.0):  # (the engine runs meanwhile: the container looks at each crank state)
         end = time.monotonic() + timeout
@@ -328,12 +331,13 @@ def test_the_containers_command_history_readers_go_once_the_plants_joined_and_co
             g.run_cycles(1, timeout=120)
         return history_readers(g)
 
+    readers = ['plant_container_takes'] if plants_per_process == 2 else ['plant_node_takes'] * 2
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, processes=True,
-                     plants_per_process=2) as g:
+                     plants_per_process=plants_per_process) as g:
         g.run_cycles(1, timeout=120)
         assert settle(g, [], 3 * HISTORY_KEPT_FOR + 5.0) == []
         writer = g.observer.create_publisher(SolenoidCommandArray, topic, COMMAND_HISTORY_QOS)
-        assert settle(g, ['plant_container_takes'], 20.0) == ['plant_container_takes']
+        assert settle(g, readers, 20.0) == readers
         assert settle(g, [], 3 * HISTORY_KEPT_FOR + 5.0) == []
         from collections import Counter
         before = Counter(e.valve_id for e in g.obs.events)
