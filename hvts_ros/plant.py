@@ -159,6 +159,7 @@ RECENT_STAMPS = 8          # [1] send stamps of the newest commands taken, for t
 ABANDONED_KEPT = 8         # [1] command streams left for their silence, refused from then on
 NOTES_KEPT = 16            # [1] log lines of commands kept for the next tick
 BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
+SUPPLY_FOLD = 64           # [1] sample blocks (ticks) kept for the next event's min_supply_pressure, then folded
 SEEN_KEPT = 128             # [1] commands remembered per stream, so that a copy through the other reader is
                             #     known (2.6 s of one valve's commands at 3000 rpm, 1.1 s at 7000)
 SEEN_STREAMS = 8            # [1] command streams (ecu_epoch) remembered so
@@ -284,7 +285,8 @@ class PlantCore:
         self.last_seq = -1
         self.joined = False
         self.t_join = 0.0
-        self.min_ps = math.inf
+        self.min_ps = math.inf       # lowest supply pressure since the last event, but _since_event's [Pa]
+        self._since_event: list = []  # sample blocks since the last event, not yet in min_ps (_lowest_supply)
         self.commands_in_force: deque[InForce] = deque(maxlen=64)
         self.driver = (0.0, Command.CLOSE)  # (execution time, command) of the newest command in force
         self.fault = ''            # the safe state's cause ('' while healthy)
@@ -687,7 +689,9 @@ class PlantCore:
             adv = self.valve.advance_to(t)  # from the safe state up to the clock
         if len(adv.samples):
             self.pending.append(adv.samples)
-            self.min_ps = min(self.min_ps, float(adv.samples[:, C_PS].min()))
+            self._since_event.append(adv.samples)
+            if len(self._since_event) >= SUPPLY_FOLD:
+                self._lowest_supply()
         out.events = [self._event(e) for e in adv.events]
         if self.valve.t >= self.next_publish - 1e-12:
             out.batch = self.take_batch()
@@ -825,6 +829,7 @@ class PlantCore:
         c = self.in_force(Command.CLOSE, t_end, after=o)
         h = self.in_force(Command.HOLD, t_end, after=o) if o is not None else None
         lift = o.target_lift if o is not None and o.target_lift > 0 else self.params.valve_stroke
+        lowest = self._lowest_supply()
         ev = ValveEventData(
             valve_id=self.valve_id, cycle=int(o.cycle) if o else 0,
             ecu_epoch=(o or c).ecu_epoch if (o or c) else 0,
@@ -840,7 +845,7 @@ class PlantCore:
             timing_threshold=self.params.timing_lift_threshold, target_lift=lift, peak_lift=e['peak_lift'],
             peak_velocity=e['peak_velocity'], seating_velocity=e['seating_velocity'],
             time_area=e['time_area'], supply_energy=e['supply_energy'],
-            min_supply_pressure=self.min_ps if math.isfinite(self.min_ps) else math.nan,
+            min_supply_pressure=lowest if math.isfinite(lowest) else math.nan,
             cavitation_count=min(int(e.get('cavitation_count', 0)), 2**32 - 1))
         self.events_published += 1
         n_cav = ev.cavitation_count
@@ -848,6 +853,15 @@ class PlantCore:
         self.actuations_with_cavitation += 1 if n_cav else 0
         self.min_ps = math.inf
         return ev
+
+    def _lowest_supply(self) -> float:
+        """The lowest supply pressure [Pa] of the samples since the last event (min_ps, with the
+        sample blocks kept since folded into it): one reduction an event (or SUPPLY_FOLD ticks),
+        not one a tick."""
+        if self._since_event:
+            self.min_ps = min(self.min_ps, float(np.concatenate(self._since_event)[:, C_PS].min()))
+            self._since_event.clear()
+        return self.min_ps
 
     def _status_data(self, t: float, force: bool = False) -> PlantStatusData | None:
         period = self.settings['status_period']

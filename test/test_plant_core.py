@@ -176,6 +176,35 @@ def test_commands_are_applied_at_their_execution_times_between_ticks():
     assert e.min_supply_pressure < ValveParams().supply_pressure
 
 
+def test_an_events_min_supply_pressure_is_the_lowest_sample_since_the_last_event_and_memory_stays_bounded():
+    """min_supply_pressure: the lowest p_s of every sample since the previous event (the sample
+    blocks are kept until an event, folded every SUPPLY_FOLD ticks: bounded for a valve that never
+    actuates); the second event counts only the samples after the first."""
+    from hvts_ros.model.integrator import C_PS
+    from hvts_ros.plant import SUPPLY_FOLD
+    p = joined()
+    t_open = [0.5, 1.5]  # 100 and 300 ticks in: more than SUPPLY_FOLD blocks before each
+    blocks, events, t = [], [], 0.0
+    while t < 2.0 - 1e-12:
+        for i, t_o in enumerate(t_open):  # each pair sent 20 ms ahead
+            if abs(t - (t_o - 0.02)) < 1e-9:
+                assert p.on_command(cmd(OPEN, t_o, 2 * i + 1), t) is None
+                assert p.on_command(cmd(CLOSE, t_o + 4e-3, 2 * i + 2), t) is None
+        t = round(t + 0.005, 9)
+        tick = p.on_crank(t, (W * t) % (4 * math.pi), W, W)
+        assert len(p._since_event) < SUPPLY_FOLD
+        if tick.batch is not None:
+            blocks.append(tick.batch.samples)
+        for e in tick.events:
+            events.append((e, sum(len(b) for b in blocks) + sum(len(b) for b in p.pending)))
+    last = p.take_batch()
+    every = np.concatenate(blocks + ([last.samples] if last is not None else []))
+    (e1, n1), (e2, n2) = events
+    assert e1.min_supply_pressure == every[:n1, C_PS].min()
+    assert e2.min_supply_pressure == every[n1:n2, C_PS].min()
+    assert e2.min_supply_pressure < ValveParams().supply_pressure
+
+
 def test_a_command_whose_time_has_passed_is_applied_at_once_as_a_missed_deadline():
     p = joined()
     run(p, 0.01)
@@ -555,7 +584,7 @@ def stream_state(p):
     """Everything of the plant a command can change, but the counts of commands received and
     refused (and the valve's commands queued)."""
     import copy
-    skip = ('commands_received', 'rejected_by', 'valve', 'crank', 'pending', 'params')
+    skip = ('commands_received', 'rejected_by', 'valve', 'crank', 'pending', '_since_event', 'params')
     state = {k: copy.deepcopy(v) for k, v in vars(p).items() if k not in skip}
     return state, (list(p.valve._cmd_t), list(p.valve._cmd_u), p.valve.t)
 

@@ -677,22 +677,23 @@ class RailBank(_MemberBlock):
         self._rail_samples.append(rail_samples[:ns].copy())
         k0 = self.k
         self.k = k0 + done  # a rail guard stops every member at the last good step
+        results = self.results[:n].tolist()  # (Python ints: a numpy row's items cost more to read)
         for m in self.members:
-            r = self.results[m.column]
+            r = results[m.column]
             if r[R_STATUS] == STATUS_IDLE:
                 continue
-            a = int(r[R_APPLIED])
+            a = r[R_APPLIED]
             del m._cmd_t[:a]
             del m._cmd_u[:a]
             if not m._shares:
                 m._shares_from = k0
+            n_ev = r[R_EVENTS]
             m._shares.append(Advance(self._member_samples(m, samples, r[R_SAMPLES], k0, decim),
-                                     [dict(zip(EVENT_FIELDS, map(float, e)))
-                                      for e in events[m.column, :r[R_EVENTS]]],
-                                     int(r[R_RK4]), a, int(r[R_STATUS])))
+                                     [dict(zip(EVENT_FIELDS, map(float, e))) for e in events[m.column, :n_ev]]
+                                     if n_ev else [], r[R_RK4], a, r[R_STATUS]))
             if r[R_STATUS] != STATUS_OK:
                 m.held = True
-                m._held_at = k0 + int(r[R_DONE])
+                m._held_at = k0 + r[R_DONE]
         if self.after_step is not None:
             self.after_step()
 
