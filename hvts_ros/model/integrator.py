@@ -398,7 +398,7 @@ def _hermite_root(g0, d0, g1, d1, h):
 
 
 @njit(**_INLINE)
-def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0, G1):
+def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0, G1, known):
     """One RK4 (sub)step of at most h on valve j that stops at the first contact onset inside.
 
     X0[:, j] <- the start. Returns the length actually stepped. If the full step changes
@@ -415,12 +415,24 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
     The first trial inside the step is the root of the cubic Hermite interpolant of the
     crossing function over the full step (its values at both ends, its rates from the first
     and the last stage): a crossing within the step is found in one or two trials fewer than
-    by Newton's method from the step's end.
+    by Newton's method from the step's end. Each trial aims SWITCH_TOL / 2 past the root it
+    estimates, so that a converged estimate lands on the far side at once and the search ends
+    there.
+
+    known: the full step's trial has been made by the caller (a grid step of the bank that
+    changed a side: its switching functions in G1[:, j], its stages' rates in column j of K1
+    and K4), S[:, j] holds the start: the trial is not made again. (In a bank with each valve
+    its own supply that trial is this one to the bit; on a rail it is the coupled step's, whose
+    line pressures differ from the feed's by the interpolant's error: it only brackets the
+    crossing and seeds the first estimate, every trial inside is made here.)
     """
     for i in range(N_STATE):
         X0[i, j] = S[i, j]
-    _rk4_col(Sf, j, t, h, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
-    _switches(S, j, P, G1)
+    at = -1.0  # the step length S[:, j] holds (-1: the start)
+    if not known:
+        _rk4_col(Sf, j, t, h, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
+        _switches(S, j, P, G1)
+        at = h
     first = -1
     f_first = 2.0
     for i in range(N_SWITCH):
@@ -431,6 +443,9 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
                 f_first = f
                 first = i
     if first < 0:
+        if at != h:  # (known: not met, the caller saw a side change by the same comparisons)
+            _rk4_col(Sf, j, t, h, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
+            _switches(S, j, P, G1)
         for i in range(N_SWITCH):
             G0[i, j] = G1[i, j]
         return h
@@ -447,22 +462,19 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
     hn = _hermite_root(ga, _switch_rate(K1, j, first), gb, dc, h)
     if hn < 0.0:
         hn = hc - gc / dc if dc != 0.0 else -1.0
-    close = False
     for it in range(60):
         if b - a <= SWITCH_TOL:
             break
         # Newton from the last trial where it stays inside the bracket: the end state's rate
         # is d g / d(step length) to the order of the step, so it converges quadratically (a
-        # spool stop in 3 to 4 trials, where regula falsi took 10); once its correction is
-        # below the tolerance, the next trial lands just past the root it names and ends the
-        # search. Else regula falsi (Illinois) on the bracket. The first trial: the Hermite root.
+        # spool stop in 3 to 4 trials, where regula falsi took 10). The search ends when the
+        # last trial lies past the root Newton names from it, within the tolerance. Else
+        # regula falsi (Illinois) on the bracket. The first estimate: the Hermite root.
         if it > 0:
             hn = hc - gc / dc if dc != 0.0 else -1.0
-        close = dc != 0.0 and abs(hn - hc) < 0.5 * SWITCH_TOL
-        if close:
-            hn += 0.5 * SWITCH_TOL
-            if hn >= b:  # b is past the root and within the tolerance of it
-                break
+        if hc == b and dc != 0.0 and a < hn and b - hn < SWITCH_TOL:
+            break  # b is past the root and within the tolerance of it
+        hn += 0.5 * SWITCH_TOL  # aimed just past the root
         newton = a < hn < b
         if newton:
             hc = hn
@@ -475,6 +487,7 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
             S[i, j] = X0[i, j]
         _rk4_col(Sf, j, t, hc, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
         _switches(S, j, P, G1)
+        at = hc
         gc = G1[first, j]
         dc = _switch_rate(K4, j, first)
         if (gc > 0.0) == (gb > 0.0):
@@ -482,8 +495,6 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
             gb = gc
             if newton:
                 kept = 0
-                if close:  # past the root Newton named, within the tolerance of it
-                    break
             else:
                 if kept == -1:
                     ga *= 0.5
@@ -497,7 +508,7 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
                 if kept == 1:
                     gb *= 0.5
                 kept = 1
-    if hc != b:
+    if at != b:
         for i in range(N_STATE):
             S[i, j] = X0[i, j]
         _rk4_col(Sf, j, t, b, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
@@ -509,11 +520,12 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
 
 @njit(**_INLINE)
 def _step_alone(S, Sf, j, t_prev, t_next, dt, P, Pf, LD, FEED, K1, K1f, K2f, K3f, K4f, Tf, Qf, X0, G0, G1,
-                ic, n_cmd, cmd_t, cmd_u, mons, events, n_ev, results):
+                ic, n_cmd, cmd_t, cmd_u, mons, events, n_ev, results, known):
     """Valve j alone from its state at t_prev (in S, G0 its switching functions) to the grid
     point t_next: split at each of its commands inside the step (applied at their times) and at
     each contact onset (_step_located, up to MAX_LOCATIONS, then stepped through), its monitor
-    updated on every sub-step, its line fed by FEED (_feed). Returns its event count."""
+    updated on every sub-step, its line fed by FEED (_feed). known: the grid step's trial is in
+    G1[:, j], K1f and K4f (_step_located; no command inside the step). Returns its event count."""
     thr = P[P_THR, j]
     tcur = t_prev
     n_loc = 0
@@ -528,7 +540,8 @@ def _step_alone(S, Sf, j, t_prev, t_next, dt, P, Pf, LD, FEED, K1, K1f, K2f, K3f
             v0 = S[S_V, j]
             if n_loc < MAX_LOCATIONS:
                 hs = _step_located(S, Sf, j, tcur, hs_max, P, Pf, LD, FEED, K1f, K2f, K3f, K4f, Tf, Qf,
-                                   X0, G0, G1)
+                                   X0, G0, G1, known)
+                known = False
             else:
                 for i in range(N_STATE):
                     X0[i, j] = S[i, j]
@@ -614,9 +627,10 @@ def _bank_steps(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, 
             thr = P[P_THR, j]
             n_ev = results[j, R_EVENTS]
             alone = ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next
+            known = False  # (the bank's step is the valve's own trial to the bit: _step_located)
             if not alone:
                 _switches(S, j, P, G1)
-                alone = _sides_changed(G0, G1, j)
+                alone = known = _sides_changed(G0, G1, j)
             if not alone:
                 results[j, R_RK4] += 1
                 _stall(S, S0, K1, j, h, P, mons)
@@ -629,7 +643,7 @@ def _bank_steps(S, n, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, 
                 for i in range(N_STATE):
                     S[i, j] = S0[i, j]
                 n_ev = _step_alone(S, Sf, j, t_prev, t_next, dt, P, Pf, LD, FEED, K1, K1f, K2f, K3f, K4f, Tf, Qf,
-                                   X0, G0, G1, ic, n_cmd, cmd_t, cmd_u, mons, events, n_ev, results)
+                                   X0, G0, G1, ic, n_cmd, cmd_t, cmd_u, mons, events, n_ev, results, known)
             results[j, R_EVENTS] = n_ev
             status = _check(S, j, P)
             if status == STATUS_OK and mons[j, M_STALLED] >= STALL_STEPS:
@@ -892,12 +906,13 @@ def _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, 
         for j in range(n):
             if A[j] == 0.0:
                 continue
-            if FL[j] & F_SIDES or (ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next):
+            command = ic[j] < n_cmd[j] and cmd_t[j, ic[j]] < t_next
+            if FL[j] & F_SIDES or command:
                 for i in range(N_STATE):
                     S[i, j] = S0[i, j]
                 results[j, R_EVENTS] = _step_alone(S, Sf, j, t_prev, t_next, dt, P, Pf, LD, feed, K1, K1f, K2f,
                                                    K3f, K4f, Tf, Qf, X0, G0, G1, ic, n_cmd, cmd_t, cmd_u, mons,
-                                                   events, results[j, R_EVENTS], results)
+                                                   events, results[j, R_EVENTS], results, not command)
                 FL[j] |= F_BAD  # (its checks are of the trial: _check reads the state)
             else:
                 results[j, R_RK4] += 1
