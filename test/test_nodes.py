@@ -249,11 +249,12 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
     command array heard is one more message, with the entries of the valves it commanded."""
     from collections import defaultdict
 
-    from hvts_msgs.msg import PlantStatus, SolenoidCommandArray
+    from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommandArray
 
     from hvts_ros.nodes.common import RELIABLE
     from hvts_ros.wire import stamp_to_s, status_entries
     per_stamp = defaultdict(list)
+    sent = defaultdict(int)  # crank states heard per stamp (a tick that waited 0.1 s goes out again)
     arrays = []  # the valves each command array commanded
     with EngineGraph(cylinders=1, valves_per_cylinder=4, domain_id=domain_id, processes=processes,
                      plants_per_process=4) as g:
@@ -261,6 +262,9 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
             PlantStatus, '/plant_status',
             lambda m: per_stamp[stamp_to_s(m.header.stamp)].append(sorted(e.valve_id for e in status_entries(m))),
             RELIABLE)
+        g.observer.create_subscription(CrankState, '/crank_state',
+                                       lambda m: sent.__setitem__(stamp_to_s(m.header.stamp),
+                                                                  sent[stamp_to_s(m.header.stamp)] + 1), RELIABLE)
         commands = g.observer.create_subscription(SolenoidCommandArray, '/cyl1/solenoid_commands',
                                                   lambda m: arrays.append(sorted({c.valve_id for c in m.commands})),
                                                   RELIABLE)
@@ -268,15 +272,20 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
         # the ECU (from then on it hears every array)
         g.wait_for(lambda: commands.get_publisher_count() >= 1, timeout=30)
         t_heard = g.sim_time() + 0.02
-        g.run_cycles(3, timeout=120)
+        # 22 ticks past it, 2.75 cycles of 40 ms (run_cycles(3) counts from the cycle heard now:
+        # a reader that matched late in a cycle got 11 ticks past t_heard)
+        g.wait_for(lambda: g.sim_time() >= t_heard + 0.11, timeout=120)
     ticks = [t for t in sorted(per_stamp) if t > t_heard][:-2]  # (the first and last ticks may be cut)
-    assert len(ticks) >= 15 and arrays  # 3 cycles of 40 ms in 5 ms ticks
+    assert len(ticks) >= 15 and arrays  # of the 22 ticks in 5 ms
     reports = [ids for t in ticks for ids in per_stamp[t]]
     for t in ticks:  # each tick's report of the whole process
         assert sorted(g.ids) in per_stamp[t], (t, per_stamp[t])
-    # the others: one after each array heard, the valves it commanded
+    # the others: one after each array heard, the valves it commanded, and one for each crank
+    # state sent again (the plants answer a repeat with their status: a loaded host holds a tick
+    # back for REPEAT_AFTER now and then)
     assert all(ids == sorted(g.ids) or ids in arrays for ids in reports), (reports, arrays)
-    assert len(reports) <= len(ticks) + len(arrays), (len(reports), len(ticks), len(arrays))
+    repeats = sum(sent[t] - 1 for t in ticks if sent[t] > 1)
+    assert len(reports) <= len(ticks) + len(arrays) + repeats, (len(reports), len(ticks), len(arrays), repeats)
 
 @pytest.mark.graph
 @pytest.mark.slow
