@@ -41,30 +41,16 @@ from numba import njit
 import bench_engine_kernel
 import hvts_ros.model.integrator as integrator
 import hvts_ros.model.valve as valve
-from hvts_ros.model.equations import GS_TC, N_FLOWS, N_GS, N_RAIL, N_STATE, NB
-from hvts_ros.model.integrator import (N_SWITCH, _copy_rail_state, _grid_checks, _hold_out, _rk4_all, _rk4_rail,
-                                       _switches)
+from hvts_ros.model.equations import GS_TC
+from hvts_ros.model.integrator import (_copy_rail_state, _grid_checks, _hold_out, _rk4_all, _rk4_rail, _switches,
+                                       rail_work)
 
 
 @njit(cache=False)
 def _parts(level, S, n, R, RP, P, FE, GL, TAB, CR, steps, dt):
     """steps grid steps from S, R: level 0 _rk4_all, 1 _rk4_rail, 2 with the copies, 3 with the
-    checks (the work arrays as _advance_rail allocates them)."""
-    N = NB
-    K1, K2, K3, K4, T = (np.zeros((N_STATE, N)), np.zeros((N_STATE, N)), np.zeros((N_STATE, N)),
-                         np.zeros((N_STATE, N)), np.zeros((N_STATE, N)))
-    Q = np.empty((N_FLOWS, N))
-    S0 = np.empty((N_STATE, N))
-    G0 = np.zeros((N_SWITCH, N))
-    G1 = np.empty((N_SWITCH, N))
-    RK = np.empty((4, N_RAIL))
-    RT = np.empty(N_RAIL)
-    R0 = np.empty(N_RAIL)
-    PU = np.empty(N)
-    FO = np.empty(N)
-    A = np.zeros(N)
-    FL = np.zeros(N, np.int64)
-    GS = np.empty((N_GS, N))
+    checks (on the work arrays of _advance_rail: integrator.rail_work)."""
+    K1, K2, K3, K4, T, Q, S0, X0, G0, G1, RK, RT, R0, PU, PUL, FO, A, ic, FL, GS = rail_work()
     LD = (FE, GL, TAB, CR, FO, GS)
     GS[GS_TC, 0] = np.nan
     for j in range(n):

@@ -833,17 +833,23 @@ def _grid_checks(Sf, S0f, Pf, K1f, G0f, G1f, A, n, h, FL):
 
 
 @njit(**_JIT)
+def rail_work():
+    """The work arrays of _rail_steps (W: K1, K2, K3, K4, T, Q, S0, X0, G0, G1, RK, RT, R0, PU, PUL,
+    FO, A, ic, FL, GS)."""
+    N = NB
+    return (np.zeros((N_STATE, N)), np.zeros((N_STATE, N)), np.zeros((N_STATE, N)), np.zeros((N_STATE, N)),
+            np.zeros((N_STATE, N)), np.empty((N_FLOWS, N)), np.empty((N_STATE, N)), np.empty((N_STATE, N)),
+            np.empty((N_SWITCH, N)), np.empty((N_SWITCH, N)), np.empty((4, N_RAIL)), np.empty(N_RAIL),
+            np.empty(N_RAIL), np.empty(N), np.empty(N), np.empty(N), np.zeros(N),
+            np.zeros(N, np.int64), np.zeros(N, np.int64), np.empty((N_GS, N)))
+
+
+@njit(**_JIT)
 def _advance_rail(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, decim, samples,
                   mons, events, results, rail_samples):
     """The compiled entry of advance_rail (its arrays unpacked): allocates the work arrays."""
-    N = NB
-    W = (np.zeros((N_STATE, N)), np.zeros((N_STATE, N)), np.zeros((N_STATE, N)), np.zeros((N_STATE, N)),
-         np.zeros((N_STATE, N)), np.empty((N_FLOWS, N)), np.empty((N_STATE, N)), np.empty((N_STATE, N)),
-         np.empty((N_SWITCH, N)), np.empty((N_SWITCH, N)), np.empty((4, N_RAIL)), np.empty(N_RAIL),
-         np.empty(N_RAIL), np.empty(N), np.empty(N), np.empty(N), np.zeros(N),
-         np.zeros(N, np.int64), np.zeros(N, np.int64), np.empty((N_GS, N)))
     return _rail_steps(S, n, R, RP, k0, n_steps, dt, P, FE, GL, TAB, CR, cmd_t, cmd_u, n_cmd, decim, samples,
-                       mons, events, results, rail_samples, W)
+                       mons, events, results, rail_samples, rail_work())
 
 
 @njit(**_KERNEL)
