@@ -35,15 +35,15 @@ from __future__ import annotations
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from hvts_msgs.msg import CrankState, SolenoidCommandArray
+from hvts_msgs.msg import CrankState
 
 from ..model.params import ParameterError
 from ..model.valve import BankPool
-from ..schema import CRANK_STATE_TOPIC, MAX_COMMANDS_PER_ARRAY, PLANT_STATUS_TOPIC, command_topic, plant_namespace
-from ..cdr import RawArrayReader, RawReader
+from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, command_topic, plant_namespace
+from ..cdr import RawReader
 from ..parameters import node_spec
 from .common import RELIABLE, ProcessStatus, RawInput, declare_param
-from .plant_node import COMMAND_QOS, CommandHistory, PlantNode, commands_to
+from .plant_node import CommandHistory, PlantNode, live_commands
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
@@ -52,7 +52,7 @@ RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the
 def fan_out(boot: Node, plants: list, status: ProcessStatus) -> CommandHistory:
     """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
     process's own node in the engine namespace: crank_state once, each plant taking the state in
-    turn, and each cylinder's command topic once, its commands to their plants (commands_to).
+    turn, and each cylinder's command topic once, its commands to their plants (live_commands).
 
     And, as a lone plant_node has, the readers of each cylinder's command history (CommandHistory),
     made while a plant waits to join and when a live reader matches a new writer, once the topic
@@ -66,12 +66,7 @@ def fan_out(boot: Node, plants: list, status: ProcessStatus) -> CommandHistory:
     by_topic: dict = {}
     for p in plants:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
-    live = {}
-    for topic, group in by_topic.items():  # (raw, read by cdr.RawArrayReader: rclpy's typed take of each
-        # command costs more)
-        read = RawInput(boot, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
-        live[topic] = boot.create_subscription(SolenoidCommandArray, topic, read.to(commands_to(group, status)),
-                                               COMMAND_QOS, raw=True)
+    live = {topic: live_commands(boot, topic, group, status) for topic, group in by_topic.items()}
     history = CommandHistory(boot, live, by_topic, status)
 
     def on_crank(msg):

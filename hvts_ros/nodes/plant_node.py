@@ -115,9 +115,8 @@ class CommandHistory:
                     # (made only once such a writer is there: a TRANSIENT_LOCAL reader beside a writer
                     # that keeps none, e.g. an ECU of your own with default QoS, is harmless, but that
                     # writer's rclpy logs 'incompatible QoS ... DURABILITY' for it)
-                    parse = RawInput(self.node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
                     self.readers[topic] = (self.takes.add(SolenoidCommandArray, topic, COMMAND_HISTORY_QOS, topic),
-                                           parse)
+                                           command_input(self.node, topic))
                     self.timer.reset()
             elif waiting or new_writer or n < reader[0].get_publisher_count():
                 self._quiet.pop(topic, None)
@@ -153,6 +152,21 @@ class CommandHistory:
     def destroy(self) -> None:
         self.readers.clear()
         self.takes.destroy()
+
+
+def command_input(node: Node, topic: str) -> RawInput:
+    """The parse of topic's command arrays as CDR bytes (cdr.RawArrayReader, at most
+    MAX_COMMANDS_PER_ARRAY commands: rclpy's typed take of each command costs more); bytes that
+    are no SolenoidCommandArray are refused and logged (RawInput). The live reader's and the
+    history reader's."""
+    return RawInput(node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
+
+
+def live_commands(node: Node, topic: str, plants: list, status: ProcessStatus):
+    """The live reader (COMMAND_QOS, raw: command_input) of one cylinder's command topic for the
+    plants of one process on it (commands_to)."""
+    return node.create_subscription(SolenoidCommandArray, topic, command_input(node, topic).to(commands_to(plants, status)),
+                                    COMMAND_QOS, raw=True)
 
 
 def commands_to(plants: list, status: ProcessStatus):
@@ -238,10 +252,7 @@ class PlantNode(Node):
         self.history = None  # a lone plant's reader of the command history (a container has its own: fan_out)
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
-            read = RawInput(self, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY),  # (raw: as a container)
-                            self._command_topic)
-            live = self.create_subscription(SolenoidCommandArray, self._command_topic,
-                                            read.to(commands_to([self], self.status)), COMMAND_QOS, raw=True)
+            live = live_commands(self, self._command_topic, [self], self.status)
             self.history = CommandHistory(self, {self._command_topic: live}, {self._command_topic: [self]}, self.status)
         if not fanout:
             # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
