@@ -247,14 +247,14 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
     """The lockstep handshake takes one PlantStatus per plant process and tick, an entry per
     valve (it took one message per plant: 16 a tick for the default engine); a report after a
     command array heard is one more message, with the entries of the valves it commanded."""
-    from collections import defaultdict
+    from collections import Counter, defaultdict
 
     from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommandArray
 
     from hvts_ros.nodes.common import RELIABLE
     from hvts_ros.wire import stamp_to_s, status_entries
     per_stamp = defaultdict(list)
-    sent = defaultdict(int)  # crank states heard per stamp (a tick that waited 0.1 s goes out again)
+    sent = Counter()  # crank states heard per stamp (a tick that waited 0.1 s goes out again)
     arrays = []  # the valves each command array commanded
     with EngineGraph(cylinders=1, valves_per_cylinder=4, domain_id=domain_id, processes=processes,
                      plants_per_process=4) as g:
@@ -262,9 +262,8 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
             PlantStatus, '/plant_status',
             lambda m: per_stamp[stamp_to_s(m.header.stamp)].append(sorted(e.valve_id for e in status_entries(m))),
             RELIABLE)
-        g.observer.create_subscription(CrankState, '/crank_state',
-                                       lambda m: sent.__setitem__(stamp_to_s(m.header.stamp),
-                                                                  sent[stamp_to_s(m.header.stamp)] + 1), RELIABLE)
+        g.observer.create_subscription(CrankState, '/crank_state', lambda m: sent.update([stamp_to_s(m.header.stamp)]),
+                                       RELIABLE)
         commands = g.observer.create_subscription(SolenoidCommandArray, '/cyl1/solenoid_commands',
                                                   lambda m: arrays.append(sorted({c.valve_id for c in m.commands})),
                                                   RELIABLE)
