@@ -218,7 +218,7 @@ SWITCH_NAMES = ('spool open stop', 'spool close stop', 'valve seat', 'valve end 
                 'spool centre', 'valve reversal', 'seat cushion entry', 'end cushion entry',
                 'friction band, opening side', 'friction band, closing side',
                 'end stop separating', 'seat separating')
-SWITCH_TOL = 1e-13  # [s] a located onset is bracketed to this width of time
+SWITCH_TOL = 1e-5  # a located onset is bracketed to this fraction of the step it lies in (docs/model.md)
 MAX_LOCATIONS = 16  # onsets located per grid step; more (a chatter) are stepped through
 
 
@@ -408,14 +408,14 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
     and the step ends just past it: every RK4 step then sees a smooth right-hand side, as at a solenoid
     command, and RK4 keeps its fourth order (onsets otherwise inject first- or
     second-order errors wherever a step happens to land). Landing past the crossing (by
-    at most SWITCH_TOL) puts the state on its new side, so the sides are read from the
+    at most tol = SWITCH_TOL h) puts the state on its new side, so the sides are read from the
     state alone. G0[:, j] holds the switching functions at the start on entry and at the
     new state on return.
 
     The first trial inside the step is the root of the cubic Hermite interpolant of the
     crossing function over the full step (its values at both ends, its rates from the first
     and the last stage): a crossing within the step is found in one or two trials fewer than
-    by Newton's method from the step's end. Each trial aims SWITCH_TOL / 2 past the root it
+    by Newton's method from the step's end. Each trial aims tol / 2 past the root it
     estimates, so that a converged estimate lands on the far side at once and the search ends
     there.
 
@@ -428,6 +428,7 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
     """
     for i in range(N_STATE):
         X0[i, j] = S[i, j]
+    tol = SWITCH_TOL * h
     at = -1.0  # the step length S[:, j] holds (-1: the start)
     if not known:
         _rk4_col(Sf, j, t, h, Pf, LD, FEED, K1, K2, K3, K4, T, Q)
@@ -463,7 +464,7 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
     if hn < 0.0:
         hn = hc - gc / dc if dc != 0.0 else -1.0
     for it in range(60):
-        if b - a <= SWITCH_TOL:
+        if b - a <= tol:
             break
         # Newton from the last trial where it stays inside the bracket: the end state's rate
         # is d g / d(step length) to the order of the step, so it converges quadratically (a
@@ -472,9 +473,9 @@ def _step_located(S, Sf, j, t, h, P, Pf, LD, FEED, K1, K2, K3, K4, T, Q, X0, G0,
         # regula falsi (Illinois) on the bracket. The first estimate: the Hermite root.
         if it > 0:
             hn = hc - gc / dc if dc != 0.0 else -1.0
-        if hc == b and dc != 0.0 and a < hn and b - hn < SWITCH_TOL:
+        if hc == b and dc != 0.0 and a < hn and b - hn < tol:
             break  # b is past the root and within the tolerance of it
-        hn += 0.5 * SWITCH_TOL  # aimed just past the root
+        hn += 0.5 * tol  # aimed just past the root
         newton = a < hn < b
         if newton:
             hc = hn
