@@ -292,21 +292,28 @@ def test_garbage_from_a_command_writer_that_keeps_a_history_is_refused_by_the_co
     """A writer of a cylinder's command topic that keeps a history (TRANSIENT_LOCAL, as the ECU's:
     the container's live reader and its reader of the command history both match it) and sends
     bytes that are no SolenoidCommandArray: the plant_container refuses them (logged) and runs on,
-    every valve actuating after them."""
+    every valve actuating after them. (The garbage reaches the container once its readers have
+    discovered the new writer: in lockstep that may take more cycles than the few milliseconds of
+    wall time four cycles of two valves last, so the cycles run until the refusal is logged.)"""
+    import time
+    from collections import Counter
+
     from hvts_msgs.msg import SolenoidCommandArray
 
     from hvts_ros.nodes.plant_node import COMMAND_HISTORY_QOS
     with EngineGraph(cylinders=1, valves_per_cylinder=2, domain_id=domain_id, processes=True,
                      plants_per_process=2) as g:
         g.run_cycles(1, timeout=120)
+        (container,) = [p for p in g.procs if p.hvts_exe == 'plant_container']
         hostile = g.observer.create_publisher(SolenoidCommandArray, '/cyl1/solenoid_commands', COMMAND_HISTORY_QOS)
         for junk in (b'\x00\x01\x00\x00garbage', b'\x00\x01\x00\x00' + b'\xff' * 64):
             hostile.publish(junk)
-        from collections import Counter
+        end = time.monotonic() + 30.0
+        while 'malformed message(s) refused' not in g.log_tail(container, 20000) and time.monotonic() < end:
+            g.run_cycles(1, timeout=120)
         before = Counter(e.valve_id for e in g.obs.events)
         g.run_cycles(4, timeout=120)
         after = Counter(e.valve_id for e in g.obs.events)
-        (container,) = [p for p in g.procs if p.hvts_exe == 'plant_container']
         assert container.poll() is None
         log = g.log_tail(container, 20000)
     assert 'malformed message(s) refused' in log, log[-2000:]
