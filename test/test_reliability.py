@@ -154,6 +154,33 @@ def test_bad_cli_arguments_exit_2(argv, word):
     assert p.returncode == 2 and word in p.stderr and 'Traceback' not in p.stderr, p.stderr
 
 
+def test_what_the_executor_had_queued_for_a_destroyed_ecu_comes_to_nothing(ros_context):
+    """A plant status, a crank state or a timer event that the executor had taken before the ECU
+    node was destroyed still reaches its callback: it does nothing (the readers, publishers and
+    timers it would use are gone) instead of ending the spin with InvalidHandle, as a plant
+    status announcing events not yet read did (its retry timer reset)."""
+    from hvts_msgs.msg import CrankState, PlantStatus
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from hvts_ros.nodes.ecu_node import EcuNode
+    ecu = EcuNode(context=ros_context, parameter_overrides=[Parameter('cylinders', value=1),
+                                                           Parameter('valves_per_cylinder', value=2)])
+    on_status = [s.callback for s in ecu.subscriptions if s.msg_type is PlantStatus][0]
+    on_crank = [s.callback for s in ecu.subscriptions if s.msg_type is CrankState][0]
+    timers = [t.callback for t in ecu.timers]
+    assert ecu.crank_params['mode'] == 'lockstep' and len(timers) >= 3
+    status = serialize_message(PlantStatus(valve_id=['cyl1_intake1'], events_published=[3]))
+    crank = CrankState(angle=0.1, speed=314.0, speed_setpoint=314.0, crank_signal=True)
+    crank.header.stamp.nanosec = 5_000_000
+    ecu.destroy_node()
+    on_status(status)
+    on_crank(serialize_message(crank))
+    for callback in timers:
+        callback()
+    assert ecu.core.last_clock == -math.inf  # (the crank state was not acted on)
+
+
 def _destroy(g, node):
     """A node of the graph stopped and destroyed, as a process that dies: its timers cancelled and
     the executor spun past any timer event of theirs already queued (one taken after the node's

@@ -175,17 +175,18 @@ def result(reason):
 class NodeParameters:
     """Follow some parameters of other nodes: read them once each node's parameter service is
     up (asked on a steady 0.5 s timer), then every change on /parameter_events.
-    on_values(key, {name: value}) is called with the names among `names` that it got."""
+    on_values(key, {name: value}) is called with the names among `names` that it got. guard(f):
+    the callback the executor calls for f (the owner's: doing nothing once it is destroyed)."""
 
-    def __init__(self, node, keys: dict, names: list, on_values):
+    def __init__(self, node, keys: dict, names: list, on_values, guard=lambda f: f):
         from rcl_interfaces.msg import ParameterEvent
         from rcl_interfaces.srv import GetParameters
         self.node, self.keys, self.names, self.on_values = node, keys, list(names), on_values
         self.clients = {k: node.create_client(GetParameters, f'{fqn}/get_parameters') for fqn, k in keys.items()}
         self.asked: dict = {}
         self.request = GetParameters.Request(names=self.names)
-        node.create_subscription(ParameterEvent, '/parameter_events', self._on_event, 100)
-        self.timer = node.create_timer(0.5, self._ask, clock=steady_clock())
+        node.create_subscription(ParameterEvent, '/parameter_events', guard(self._on_event), 100)
+        self.timer = node.create_timer(0.5, guard(self._ask), clock=steady_clock())
 
     def _ask(self):
         for k, client in self.clients.items():

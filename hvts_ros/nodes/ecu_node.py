@@ -103,8 +103,8 @@ class EcuNode(Node):
         rail_ids = self._rail_ids()
         for rail_id in rail_ids:
             self.takes.add(RailState, rail_state_topic(rail_id), RELIABLE, rail_id)
-        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC,
-                                 RawInput(self, RawReader(PlantStatus), PLANT_STATUS_TOPIC).to(self._on_status),
+        read_status = RawInput(self, RawReader(PlantStatus), PLANT_STATUS_TOPIC)
+        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, read_status.to(self._alive(self._on_status)),
                                  RELIABLE, raw=True)
         if rail_ids:
             self.core.prepare_rails()
@@ -114,19 +114,20 @@ class EcuNode(Node):
         # the plants' parameters, for the feed-forward
         ns = self.get_namespace()
         self.plants = NodeParameters(self, {plant_node_name(v, ns): v for v in self.core.valves},
-                                     list(ValveParams.spec()), self._plant_params)
+                                     list(ValveParams.spec()), self._plant_params, self._alive)
         # how long the crank waits on a silent plant in lockstep (the crank watchdog outlasts it)
         self.crank_params = {'mode': 'lockstep', 'lockstep_timeout': 0.0}
         self.crank = NodeParameters(self, {engine_topic(ns, 'crank_node'): 'crank'}, list(self.crank_params),
-                                    self._crank_wait)
-        self.create_timer(0.1, self._watchdog, clock=steady_clock())
-        self.create_timer(1.0, self._diagnostics, clock=steady_clock())
-        self._retry = self.create_timer(EVENT_RETRY, self._retry_take, clock=steady_clock())
+                                    self._crank_wait, self._alive)
+        self.create_timer(0.1, self._alive(self._watchdog), clock=steady_clock())
+        self.create_timer(1.0, self._alive(self._diagnostics), clock=steady_clock())
+        self._retry = self.create_timer(EVENT_RETRY, self._alive(self._retry_take), clock=steady_clock())
         self._retry.cancel()
         self._retries = 0
         # the crank states last, once the rest is ready: a crank's start gate counts this subscription
         # among those it waits for, so the clock starts only after the preparation above
-        self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._on_crank), RELIABLE, raw=True)
+        self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._alive(self._on_crank)), RELIABLE,
+                                 raw=True)
         self.get_logger().info(f'ECU of {len(self.core.valves)} valves ready (ecu_epoch {self.core.epoch}); '
                                f'waiting for {self.resolve_topic_name(CRANK_STATE_TOPIC)}')
 
@@ -244,8 +245,6 @@ class EcuNode(Node):
     def _take(self, report: bool = False):
         """The valve events (EcuCore.hold_event) and rail batches (EcuCore.on_rail) received since
         the last take, in the order they came; report: an EcuProgress if an event was taken."""
-        if self._destroyed:  # (a wake-up the executor had queued: the readers are gone)
-            return
         taken = 0
         for _, rail_id, raw in self.takes.take():
             m = (self._read_event if rail_id is None else self._read_rail)(raw)
@@ -295,8 +294,17 @@ class EcuNode(Node):
             if self._retries >= EVENT_RETRIES:  # (counted as they are now: a stray's or a lost event)
                 self._owed.clear()
 
+    def _alive(self, callback):
+        """callback, doing nothing once the node is destroyed: a message or a timer event the
+        executor had queued may still come, and the readers, publishers and timers it would use
+        are gone (a plant status then reset a destroyed timer: InvalidHandle)."""
+        def call(*args):
+            if not self._destroyed:
+                callback(*args)
+        return call
+
     def destroy_node(self):
-        self._destroyed = True  # (a message the executor had queued may still reach a callback)
+        self._destroyed = True  # (what the executor had queued comes to nothing: _alive)
         self.takes.destroy()
         return super().destroy_node()
 
