@@ -181,6 +181,22 @@ def test_what_the_executor_had_queued_for_a_destroyed_ecu_comes_to_nothing(ros_c
     assert ecu.core.last_clock == -math.inf  # (the crank state was not acted on)
 
 
+def test_what_the_executor_had_queued_for_a_destroyed_crank_comes_to_nothing(ros_context):
+    """The crank node's pacing and diagnostics timers and its subscriptions, called after
+    destroy_node (events the executor had queued): nothing happens, no InvalidHandle."""
+    from hvts_ros.nodes.crank_node import CrankNode
+    crank = CrankNode(context=ros_context)
+    subs, timers = list(crank.subscriptions), [t.callback for t in crank.timers]
+    k = crank.core.k
+    assert len(timers) >= 2 and subs
+    crank.destroy_node()
+    for callback in timers:
+        callback()
+    for sub in subs:
+        sub.callback(sub.msg_type())
+    assert crank.core.k == k  # (no tick went out)
+
+
 def _destroy(g, node):
     """A node of the graph stopped and destroyed, as a process that dies: its timers cancelled and
     the executor spun past any timer event of theirs already queued (one taken after the node's

@@ -172,6 +172,16 @@ def result(reason):
     return SetParametersResult(successful=reason is None, reason=reason or '')
 
 
+def unless_destroyed(node, callback):
+    """callback, doing nothing once node is destroyed (node._destroyed, set by its destroy_node): a
+    message or a timer event the executor had queued may still come, and the readers, publishers
+    and timers it would use are gone (InvalidHandle out of the spin)."""
+    def call(*args):
+        if not node._destroyed:
+            callback(*args)
+    return call
+
+
 class NodeParameters:
     """Follow some parameters of other nodes: read them once each node's parameter service is
     up (asked on a steady 0.5 s timer), then every change on /parameter_events.

@@ -50,7 +50,7 @@ from ..schema import (CLOCK_TOPIC, CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ECU_PRO
 from ..cdr import RawWriter
 from ..wire import s_to_sec_nanosec, status_entries
 from ..parameters import CRANK
-from .common import CLOCK_QOS, RELIABLE, declare_all, on_set_check, result, s_to_stamp, stamp_to_s
+from .common import CLOCK_QOS, RELIABLE, declare_all, on_set_check, result, s_to_stamp, stamp_to_s, unless_destroyed
 
 CRANK_RT_PRIORITY = 10  # SCHED_FIFO priority of the crank's threads in real time (1..99)
 FIFO_MIN_PERIOD = 1e-3  # [s] of wall time: the shortest pacing-timer period that runs in SCHED_FIFO
@@ -98,8 +98,9 @@ class CrankNode(Node):
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
         self.finished = False
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        self.timer = self.create_timer(self.core.timer_period(), self._on_timer, clock=steady)
-        self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=steady)
+        # (a timer event the executor had queued before destroy_node comes to nothing)
+        self.timer = self.create_timer(self.core.timer_period(), unless_destroyed(self, self._on_timer), clock=steady)
+        self.diag_timer = self.create_timer(1.0, unless_destroyed(self, self._diagnostics), clock=steady)
         if self.mode == 'realtime' and own_process:
             self._raise_priority()
         self._publish(self.core.state())

@@ -45,7 +45,7 @@ from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC, 
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, RawInput, TakenReaders, declare_all, declare_gas_load,
-                     declare_param, result, s_to_stamp, stamp_to_s, steady_clock)
+                     declare_param, result, s_to_stamp, stamp_to_s, steady_clock, unless_destroyed)
 from ..cdr import RawArrayWriter, RawReader
 from ..wire import s_to_sec_nanosec
 
@@ -295,13 +295,9 @@ class EcuNode(Node):
                 self._owed.clear()
 
     def _alive(self, callback):
-        """callback, doing nothing once the node is destroyed: a message or a timer event the
-        executor had queued may still come, and the readers, publishers and timers it would use
-        are gone (a plant status then reset a destroyed timer: InvalidHandle)."""
-        def call(*args):
-            if not self._destroyed:
-                callback(*args)
-        return call
+        """callback, doing nothing once this node is destroyed (common.unless_destroyed: a plant
+        status the executor had queued reset a destroyed timer)."""
+        return unless_destroyed(self, callback)
 
     def destroy_node(self):
         self._destroyed = True  # (what the executor had queued comes to nothing: _alive)
