@@ -89,16 +89,17 @@ class CrankNode(Node):
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, self._on_status, RELIABLE)
+        # (what the executor had queued before destroy_node comes to nothing: unless_destroyed)
+        self.create_subscription(PlantStatus, PLANT_STATUS_TOPIC, unless_destroyed(self, self._on_status), RELIABLE)
         if self.mode == 'lockstep':  # the ECU's handshake (in real time nothing waits for it)
-            self.create_subscription(Clock, ECU_REACHED_TOPIC, self._on_ecu, CLOCK_QOS)
-            self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, self._on_progress, CLOCK_QOS)
+            self.create_subscription(Clock, ECU_REACHED_TOPIC, unless_destroyed(self, self._on_ecu), CLOCK_QOS)
+            self.create_subscription(EcuProgress, ECU_PROGRESS_TOPIC, unless_destroyed(self, self._on_progress),
+                                     CLOCK_QOS)
         self.run_start = None  # (wall [s, CLOCK_MONOTONIC], sim time [s]) of the first tick's publication
         self.published_wall = time.monotonic()  # wall time the newest tick was published at
         self._diag_last = (0, 0)  # (k, overruns) at the last diagnostics
         self.finished = False
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        # (a timer event the executor had queued before destroy_node comes to nothing)
         self.timer = self.create_timer(self.core.timer_period(), unless_destroyed(self, self._on_timer), clock=steady)
         self.diag_timer = self.create_timer(1.0, unless_destroyed(self, self._diagnostics), clock=steady)
         if self.mode == 'realtime' and own_process:
@@ -181,7 +182,7 @@ class CrankNode(Node):
     def _reported(self):
         """Lockstep: the next tick goes out as soon as the last report it waits for is in (the
         timer only polls, CrankCore.timer_period)."""
-        if self.core.mode == 'lockstep' and not self._destroyed:  # (a report queued before destruction)
+        if self.core.mode == 'lockstep':
             self._on_timer()
 
     def destroy_node(self):

@@ -307,7 +307,7 @@ class EcuNode(Node):
     def _progress(self):
         """EcuProgress for the lockstep crank: the crank state acted on, the commands sent and the
         events taken in per valve."""
-        if self.last_stamp is None or self._destroyed or self.crank_params['mode'] != 'lockstep' \
+        if self.last_stamp is None or self.crank_params['mode'] != 'lockstep' \
                 or not self.progress_pub.get_subscription_count():
             return  # only a lockstep crank uses it (a recorder listens to everything)
         m = EcuProgress(ecu_epoch=self.core.epoch, valve_ids=list(self.core.valves),
