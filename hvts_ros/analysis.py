@@ -4,7 +4,7 @@ The bag is read with rosbags' AnyReader, which takes the message definitions fro
 the bag itself, so no ROS install and no hvts_msgs build is needed to analyse one.
 
 Two sources are combined and cross-checked:
-* the plants' own ValveEvent messages (valve_events): commanded and actual
+* the plants' own valve events (ValveEvent, in the ValveEventArray messages of valve_events):
   crank angles, peak lift, seating velocity, time-area, supply energy;
 * the recorded lift samples (<valve>/state) and crank states (crank_state; topics are
   found by type, under any engine namespace), from which every actuation is measured
@@ -106,7 +106,8 @@ def _stamp(h):
     return h.stamp.sec + h.stamp.nanosec * 1e-9
 
 
-_WANTED = ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEvent', 'hvts_msgs/msg/CrankState',
+_WANTED = ('hvts_msgs/msg/ValveState', 'hvts_msgs/msg/ValveEventArray', 'hvts_msgs/msg/ValveEvent',
+           'hvts_msgs/msg/CrankState',
            'hvts_msgs/msg/SolenoidCommandArray', 'hvts_msgs/msg/SolenoidCommand',  # (the latter: bags of per-valve topics)
            'diagnostic_msgs/msg/DiagnosticArray', 'hvts_msgs/msg/RailState')
 RAIL_FIELDS = ('time', 'rail_pressure', 'pump_flow', 'relief_flow', 'pump_energy', 'relief_energy')
@@ -425,8 +426,9 @@ def _take(rec: Recording, source, _keep) -> None:
                 if cols is None:
                     cols = sampled[key] = _Columns(topic, fields)
                 cols.add(m)
-            elif t == 'hvts_msgs/msg/ValveEvent':
-                rec.events.append(msg_fields(m))
+            elif t in ('hvts_msgs/msg/ValveEventArray', 'hvts_msgs/msg/ValveEvent'):
+                # (the latter: bags of a plant that sent each event on its own)
+                rec.events += [msg_fields(e) for e in (m.events if t == 'hvts_msgs/msg/ValveEventArray' else (m,))]
             elif t == 'hvts_msgs/msg/CrankState':
                 crank.append((_stamp(m.header), float(m.angle), float(m.speed), int(m.cycle), log_ns,
                               float(m.cycle_start_time), float(m.speed_setpoint), float(m.acceleration)))

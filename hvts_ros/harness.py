@@ -51,7 +51,8 @@ The ECU under test (ecu=):
 An ECU of your own talks hvts_msgs only: it reads crank_state (CrankState: angle, speed,
 stamp), sends SolenoidCommandArray on cyl<N>/solenoid_commands (each SolenoidCommand in it naming
 its valve; one message may carry one command) and subscribes to
-valve_events (ValveEvent), where the plants answer (relative names: give your node the
+valve_events (ValveEventArray: a plant process's events of one crank state, each a ValveEvent
+naming its valve), where the plants answer (relative names: give your node the
 engine namespace, namespace=... or -r __ns:=..., when it is not the root) (a plant joins the clock only
 once its event topic has the ECU's subscription too: without it the crank's start gate
 holds t = 0 and says so at WARN). The start
@@ -370,13 +371,13 @@ class EngineGraph:
             else:
                 from .nodes.crank_node import CrankNode
                 from .nodes.ecu_node import EcuNode
-                from .nodes.common import ProcessStatus
+                from .nodes.common import PlantReports
                 from .nodes.plant_node import PlantNode
                 from .model.valve import BankPool
                 cli = self._ros_args(params_file) or None
                 pool = BankPool()  # the valves of this process integrated together, as in plant_container
                 rail = self._in_process_rail(params_file)
-                status = ProcessStatus(len(self.ids))  # the plants of this process: one PlantStatus a tick
+                status = PlantReports(len(self.ids))  # the plants of this process: one PlantStatus a tick
                 self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=plant_namespace(vid, ns),
                                          cli_args=cli, status=status, fanout=True,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)),
@@ -503,24 +504,25 @@ class EngineGraph:
         return sorted({engine_topic(self.namespace, command_topic(v)) for v in self.ids})
 
     def _observer(self):
-        from hvts_msgs.msg import CrankState, PlantStatus, RailState, ValveEvent, ValveState
-        from .cdr import RawReader
+        from hvts_msgs.msg import CrankState, PlantStatus, RailState, ValveEventArray, ValveState
+        from .cdr import RawArrayReader, RawReader
+        from .schema import MAX_EVENTS_PER_ARRAY
         # in the engine namespace: the relative names are this engine's
         n = self.observer = rclpy.create_node('hvts_harness', namespace=self.namespace, context=self.ctx)
         # raw takes, read by cdr.RawReader (the fields by their names, header.stamp too):
         # rclpy's typed take costs about 20 us more a message, the observer's CPU that the
         # plants need in real time
         # (a malformed message is refused, counted and logged: RawInput)
-        read_event, read_status, read_crank, read_rail = (RawInput(n, RawReader(t), t.__name__) for t in (
-            ValveEvent, PlantStatus, CrankState, RailState))
+        read_status, read_crank, read_rail = (RawInput(n, RawReader(t), t.__name__) for t in (
+            PlantStatus, CrankState, RailState))
+        read_events = RawInput(n, RawArrayReader(ValveEventArray, MAX_EVENTS_PER_ARRAY), 'ValveEventArray')
         # the events, crank states and rail batches taken in the order they came
         # (nodes.common.TakenReaders) whenever obs is read and every OBSERVER_TAKE_PERIOD, not one
         # wake-up each (some 800 a second); a plant status (10 a second a process in real time) is
         # a callback, which takes them first (its lag counts from the newest crank state), so that
         # a wait_for sees each status
         self._taken = taken = TakenReaders(n)
-        taken.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE,
-                  read_event.to(self._on_event))
+        taken.add(ValveEventArray, VALVE_EVENTS_TOPIC, RELIABLE, read_events.to(self._on_events))
 
         def on_status(raw):
             self._take_observed()
@@ -672,6 +674,10 @@ class EngineGraph:
         fut = client.set_parameters(_params(values))
         self.wait_for(fut.done, timeout=timeout)
         return list(fut.result().results)
+
+    def _on_events(self, m):
+        for e in m.events:
+            self._on_event(e)
 
     def _on_event(self, m):
         self._obs.n_events += 1

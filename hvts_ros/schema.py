@@ -31,7 +31,7 @@ from .model.params import ParameterError
 CLOCK_TOPIC = 'clock'                # rosgraph_msgs/Clock of the engine (/clock in the root)
 CRANK_STATE_TOPIC = 'crank_state'
 ECU_REACHED_TOPIC = 'ecu_reached'
-VALVE_EVENTS_TOPIC = 'valve_events'
+VALVE_EVENTS_TOPIC = 'valve_events'  # ValveEventArray, one per plant process and crank state with events
 PLANT_STATUS_TOPIC = 'plant_status'
 VALVE_STATE_TOPIC = 'state'          # relative to a plant's own namespace <engine>/<valve_id>
 # absolute: the diagnostic aggregators' convention; each status names its engine (diagnostic_name)
@@ -47,6 +47,9 @@ COMMANDS_TOPIC = 'solenoid_commands'  # SolenoidCommandArray, per cylinder (comm
 # commands at most in one SolenoidCommandArray that a plant reads (a larger one is refused whole:
 # it would hold the plants of its process for as long as it takes to read; the ECU sends a few)
 MAX_COMMANDS_PER_ARRAY = 64
+# events at most in one ValveEventArray: a writer sends more in several, a reader refuses a larger
+# array whole (the plants of one process seat a few valves a tick)
+MAX_EVENTS_PER_ARRAY = 256
 PLANT_NODE = 'plant_node'            # every plant's node name, in the namespace <engine>/<valve_id>
 
 _NS_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')

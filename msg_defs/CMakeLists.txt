@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SolenoidCommandArray.msg"
   "msg/ValveState.msg"
   "msg/ValveEvent.msg"
+  "msg/ValveEventArray.msg"
   "msg/PlantStatus.msg"
   "msg/EcuProgress.msg"
   "msg/RailState.msg"

@@ -424,7 +424,8 @@ def test_two_benches_started_at_once_on_one_out_one_runs_the_other_is_refused_be
         assert ran_out.strip().splitlines()[-1] == 'verdict: PASS', ran_out[-3000:]
         s = json.loads((out / 'summary.json').read_text())
         assert s['domain_id'] == domain_id + procs.index(ran) and s['actuations'] == s['actuations_expected'] == 2
-        assert _read_bag_counts(out / 'bag')['/valve_events'] == s['events']
+        from hvts_ros.analysis import read_bag
+        assert len(read_bag(out / 'bag').events) == s['events']  # (the events of every ValveEventArray)
 
 
 def _read_bag_counts(bag):

@@ -88,13 +88,13 @@ def test_ecu_node_takes_again_while_events_a_plant_status_announced_are_on_their
     another topic and may come after it) arms the ECU's retry of its take; the retry stops once
     they are read, and a status that announces none arms nothing."""
     import rclpy
-    from hvts_msgs.msg import PlantStatus, ValveEvent
+    from hvts_msgs.msg import PlantStatus, ValveEvent, ValveEventArray
 
     from hvts_ros.nodes.ecu_node import EcuNode
     ecu = EcuNode(context=ros_context, parameter_overrides=BASE)
     feeder = rclpy.create_node('feeder', context=ros_context)
     status = feeder.create_publisher(PlantStatus, '/plant_status', RELIABLE)
-    events = feeder.create_publisher(ValveEvent, '/valve_events', RELIABLE)
+    events = feeder.create_publisher(ValveEventArray, '/valve_events', RELIABLE)
     spin = spin_nodes(ecu, feeder)
     assert spin(30.0, until=lambda: status.get_subscription_count() >= 1 and events.get_subscription_count() >= 1,
                 period=0.01)
@@ -106,6 +106,56 @@ def test_ecu_node_takes_again_while_events_a_plant_status_announced_are_on_their
     assert ecu._retry.is_canceled()
     announce(5)  # two more than read
     assert spin(10.0, until=lambda: not ecu._retry.is_canceled(), period=0.001)
-    for _ in range(2):
-        events.publish(ValveEvent(valve_id='cyl1_intake1'))
+    events.publish(ValveEventArray(events=[ValveEvent(valve_id='cyl1_intake1')]))
+    events.publish(ValveEventArray(events=[ValveEvent(valve_id='cyl1_intake1')]))
     assert spin(10.0, until=lambda: ecu.events_seen['cyl1_intake1'] == 2 and ecu._retry.is_canceled(), period=0.001)
+
+
+def test_a_plant_process_events_reach_the_ecu_in_arrays_and_an_array_too_long_is_refused_whole(ros_context,
+                                                                                               spin_nodes):
+    """nodes.common.PlantReports sends the events of a tick in arrays of at most
+    MAX_EVENTS_PER_ARRAY (two valves' 300 each: 256, 256, 88), each event's fields as given and stamped with
+    its seating time, then the PlantStatus; the ECU reads every event of every array. An array of
+    more events than that, from another writer, is refused whole (counted, logged): the ECU
+    reads none of its events."""
+    import math
+    import random
+
+    import rclpy
+    from hvts_msgs.msg import PlantStatus, ValveEvent, ValveEventArray
+
+    from hvts_ros.nodes.common import PlantReports
+    from hvts_ros.nodes.ecu_node import EcuNode
+    from hvts_ros.schema import EVENT_FIELDS, MAX_EVENTS_PER_ARRAY, PlantStatusData, ValveEventData
+    from hvts_ros.wire import s_to_sec_nanosec, stamp_to_s
+    ecu = EcuNode(context=ros_context, parameter_overrides=BASE)
+    plants = rclpy.create_node('plants', context=ros_context)
+    reports = PlantReports(2).bind(plants, '/plant_status', '/valve_events')
+    heard, statuses = [], []
+    plants.create_subscription(ValveEventArray, '/valve_events', heard.append, RELIABLE)
+    plants.create_subscription(PlantStatus, '/plant_status', statuses.append, RELIABLE)
+    stray = plants.create_publisher(ValveEventArray, '/valve_events', RELIABLE)
+    spin = spin_nodes(ecu, plants)
+    assert spin(30.0, until=lambda: reports.events_pub.get_subscription_count() >= 2
+                and reports.pub.get_subscription_count() >= 2, period=0.01)
+    rnd = random.Random(4)
+    valves = list(ecu.core.valves)  # (the ECU's two)
+    sent = {v: [ValveEventData(valve_id=v, cycle=k, open_sequence=2 * k + 1, seating_time=0.995 + k * 1e-6,
+                               peak_lift=rnd.random(), opening_angle=math.nan) for k in range(300)] for v in valves}
+    for v in valves:
+        reports.tick(v, 1.0, PlantStatusData(valve_id=v, sim_time=1.0), sent[v])
+    assert spin(10.0, until=lambda: all(ecu.events_seen[v] == 300 for v in valves) and len(heard) == 3
+                and statuses, period=0.01)
+    n = MAX_EVENTS_PER_ARRAY
+    assert [len(m.events) for m in heard] == [n, n, 600 - 2 * n]
+    assert all(stamp_to_s(m.header.stamp) == 1.0 for m in heard)
+    got = [e for m in heard for e in m.events]
+    for e, want in zip(got, [e for v in valves for e in sent[v]]):
+        assert (e.header.stamp.sec, e.header.stamp.nanosec) == s_to_sec_nanosec(want.seating_time)
+        assert all(getattr(e, k) == getattr(want, k) or math.isnan(getattr(want, k)) for k in EVENT_FIELDS), e
+    assert len(statuses) == 1 and sorted(statuses[0].valve_id) == sorted(valves)
+    seen = dict(ecu.events_seen)
+    refused = ecu._read_events.refused
+    stray.publish(ValveEventArray(events=[ValveEvent(valve_id='cyl1_intake1')] * (MAX_EVENTS_PER_ARRAY + 1)))
+    assert spin(10.0, until=lambda: ecu._read_events.refused == refused + 1, period=0.01)
+    assert ecu.events_seen == seen

@@ -311,27 +311,50 @@ def _random_command_array(rnd):
     return m
 
 
+def _random_event_array(rnd):
+    """A ValveEventArray of 0 to 4 events with random fields (strings of every length up to 15,
+    the extremes of the integer fields, random stamps and floats)."""
+    from hvts_msgs.msg import ValveEvent, ValveEventArray
+    events = []
+    for _ in range(rnd.randint(0, 4)):
+        e = ValveEvent()
+        for k, v in list(e.get_fields_and_field_types().items())[1:]:
+            setattr(e, k, 'v' * rnd.randint(0, 15) if v == 'string' else rnd.uniform(-1e3, 1e3) if v == 'double'
+                    else rnd.choice([0, 2**32 - 1 if v == 'uint32' else 2**64 - 1, rnd.randint(0, 255)]))
+        e.header.stamp.sec, e.header.stamp.nanosec = rnd.randint(-2**31, 2**31 - 1), rnd.randint(0, 999999999)
+        events.append(e)
+    m = ValveEventArray(events=events)
+    m.header.stamp.sec, m.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 999999999)
+    return m
+
+
 @pytest.mark.unit
 def test_raw_array_writer_writes_what_rclpy_reads_back():
-    """cdr.RawArrayWriter (the ECU's raw publish of one cylinder's commands) gives a
-    SolenoidCommandArray that rclpy deserializes to the message it was written from, with the
-    length of rclpy's own serialization, for 0 to 4 commands whose strings of every length put
-    each element's 8-byte fields at every alignment; it refuses a message of another shape."""
+    """cdr.RawArrayWriter (the ECU's raw publish of one cylinder's commands, the plants' of their
+    events) gives a SolenoidCommandArray (a ValveEventArray) that rclpy deserializes to the
+    message it was written from, with the length of rclpy's own serialization, for 0 to 4
+    elements whose strings of every length put each element's 8-byte fields at every alignment;
+    it refuses a message of another shape."""
     import operator
     import random
-    from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray
+    from hvts_msgs.msg import CrankState, SolenoidCommandArray, ValveEventArray
     from rclpy.serialization import deserialize_message, serialize_message
     from hvts_ros.cdr import RawArrayWriter
     rnd = random.Random(5)
-    write = RawArrayWriter(SolenoidCommandArray)
-    fields = operator.attrgetter(*tuple(SolenoidCommand.get_fields_and_field_types())[1:])
-    for i in range(200):
-        m = _random_command_array(rnd)
-        cmds = list(m.commands)
-        h = m.header
-        ours = write((h.stamp.sec, h.stamp.nanosec, h.frame_id),
-                     [((c.header.stamp.sec, c.header.stamp.nanosec, c.header.frame_id), *fields(c)) for c in cmds])
-        assert len(ours) == len(serialize_message(m)) and deserialize_message(ours, SolenoidCommandArray) == m, i
+    for cls, random_array, name in ((SolenoidCommandArray, _random_command_array, 'commands'),
+                                    (ValveEventArray, _random_event_array, 'events')):
+        write = RawArrayWriter(cls)
+        fields = None
+        for i in range(200):
+            m = random_array(rnd)
+            items = list(getattr(m, name))
+            if fields is None and items:
+                fields = operator.attrgetter(*tuple(items[0].get_fields_and_field_types())[1:])
+            h = m.header
+            ours = write((h.stamp.sec, h.stamp.nanosec, h.frame_id),
+                         [((c.header.stamp.sec, c.header.stamp.nanosec, c.header.frame_id), *fields(c))
+                          for c in items])
+            assert len(ours) == len(serialize_message(m)) and deserialize_message(ours, cls) == m, (cls.__name__, i)
     with pytest.raises(TypeError):
         RawArrayWriter(CrankState)
 

@@ -246,10 +246,13 @@ def test_node_processes_share_the_harness_session_rank_by_priority_and_get_large
 def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
     """The lockstep handshake takes one PlantStatus per plant process and tick, an entry per
     valve (it took one message per plant: 16 a tick for the default engine); a report after a
-    command array heard is one more message, with the entries of the valves it commanded."""
+    command array heard is one more message, with the entries of the valves it commanded. The
+    events of a tick go out in one ValveEventArray (the two intake valves, and the two exhaust
+    valves, of the cylinder seat in the same tick), stamped with the tick, each event with its
+    seating time in that tick, and none lost: the observer has each of them once."""
     from collections import Counter, defaultdict
 
-    from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommandArray
+    from hvts_msgs.msg import CrankState, PlantStatus, SolenoidCommandArray, ValveEventArray
 
     from hvts_ros.nodes.common import RELIABLE
     from hvts_ros.wire import stamp_to_s, status_entries
@@ -267,6 +270,11 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
         commands = g.observer.create_subscription(SolenoidCommandArray, '/cyl1/solenoid_commands',
                                                   lambda m: arrays.append(sorted({c.valve_id for c in m.commands})),
                                                   RELIABLE)
+        event_arrays = []  # (stamp, [(valve, seating time, open_sequence)])
+        g.observer.create_subscription(
+            ValveEventArray, '/valve_events',
+            lambda m: event_arrays.append((stamp_to_s(m.header.stamp), [
+                (e.valve_id, stamp_to_s(e.header.stamp), e.open_sequence) for e in m.events])), RELIABLE)
         # the clock runs from the graph's start: the ticks counted are those after this reader hears
         # the ECU (from then on it hears every array)
         g.wait_for(lambda: commands.get_publisher_count() >= 1, timeout=30)
@@ -285,6 +293,13 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
     assert all(ids == sorted(g.ids) or ids in arrays for ids in reports), (reports, arrays)
     repeats = sum(sent[t] - 1 for t in ticks if sent[t] > 1)
     assert len(reports) <= len(ticks) + len(arrays) + repeats, (len(reports), len(ticks), len(arrays), repeats)
+    stamps = [t for t, _ in event_arrays]
+    assert len(set(stamps)) == len(stamps) and all(events for _, events in event_arrays), event_arrays
+    tick = 0.005
+    assert all(t - tick - 1e-9 <= seated <= t + 1e-9 for t, events in event_arrays for _, seated, _ in events)
+    heard = Counter((v, seq) for _, events in event_arrays for v, _, seq in events)
+    assert max(len(events) for _, events in event_arrays) >= 2 and set(heard.values()) == {1}
+    assert set(heard) <= {(e.valve_id, e.open_sequence) for e in g.obs.events}, (heard, g.obs.events)
 
 @pytest.mark.graph
 @pytest.mark.slow

@@ -57,7 +57,9 @@ def test_bag_read_by_rosbags_and_mcap_with_every_message(recorded):
         # the bag, and at least as many as the plant's last status reports
         assert by_rosbags[f'/{vid}/state'] == ('hvts_msgs/msg/ValveState', obs.batches[vid])
         assert obs.batches[vid] >= st.batches_published > 0
-    assert by_rosbags['/valve_events'] == ('hvts_msgs/msg/ValveEvent', len(obs.events))
+    # one ValveEventArray per crank state with events (the four valves' of one process)
+    assert by_rosbags['/valve_events'][0] == 'hvts_msgs/msg/ValveEventArray'
+    assert 0 < by_rosbags['/valve_events'][1] < len(obs.events)
     assert len(obs.events) >= 4 * 3
     assert by_rosbags['/crank_state'][0] == 'hvts_msgs/msg/CrankState'
     assert by_rosbags['/cyl1/solenoid_commands'][0] == 'hvts_msgs/msg/SolenoidCommandArray'
@@ -76,7 +78,7 @@ def test_bag_read_by_rosbags_and_mcap_with_every_message(recorded):
     assert all(enc == 'ros2msg' for _, enc in schemas.values())
     vs = decoded[f'/{vids[0]}/state']
     assert vs.valve_id == vids[0] and len(vs.lift) == len(vs.time) > 0
-    ev = decoded['/valve_events']
+    ev = decoded['/valve_events'].events[0]
     assert ev.peak_lift > 7e-3 and ev.target_lift == pytest.approx(8e-3)
 
 
@@ -95,7 +97,7 @@ def test_samples_contiguous_and_counted(recorded):
 
 
 def test_each_recorded_event_names_the_recorded_commands_it_answers(recorded):
-    """The bag's ValveEvents against its SolenoidCommands: each event's (ecu_epoch,
+    """The bag's ValveEvents (every one of its ValveEventArrays) against its SolenoidCommands: each event's (ecu_epoch,
     open_sequence) is an OPEN recorded for its valve, executed at the event's
     open_command_time (lockstep: none late), and its close_sequence a later CLOSE, at its
     close_command_time. The crank states carry their acceleration (0: 3000 rpm from the
@@ -108,8 +110,8 @@ def test_each_recorded_event_names_the_recorded_commands_it_answers(recorded):
             if conn.msgtype == 'hvts_msgs/msg/SolenoidCommandArray':
                 for m in r.deserialize(raw, conn.msgtype).commands:  # each valve's, one by one
                     commands[(m.valve_id, m.ecu_epoch, m.sequence)] = m
-            elif conn.msgtype == 'hvts_msgs/msg/ValveEvent':
-                events.append(r.deserialize(raw, conn.msgtype))
+            elif conn.msgtype == 'hvts_msgs/msg/ValveEventArray':
+                events += r.deserialize(raw, conn.msgtype).events
     assert len(events) == len(obs.events) >= 12
     assert len({epoch for _, epoch, _ in commands}) == 1
     for e in events:
@@ -241,7 +243,9 @@ def test_recorder_interrupted_mid_run_leaves_readable_bag(domain_id, tmp_path, s
         n_rosbags = {c.topic: c.msgcount for c in r.connections}
         states = [r.deserialize(raw, c.msgtype) for c, _, raw in
                   r.messages(connections=[c for c in r.connections if c.topic.endswith('/state')])]
-    assert n_rosbags['/valve_events'] >= 2
+        events = [e for c, _, raw in r.messages(connections=[c for c in r.connections if c.topic == '/valve_events'])
+                  for e in r.deserialize(raw, c.msgtype).events]
+    assert len(events) >= 2
     assert sum(len(s.time) for s in states) >= 2 * 0.05 / SAMPLE_PERIOD  # 2 valves, 50 ms of samples
     from mcap.reader import make_reader
     with open(_mcap_file(bag), 'rb') as f:

@@ -258,12 +258,12 @@ def test_bytes_that_are_no_message_on_every_topic_the_nodes_read_are_refused_and
     header and junk), published on every topic the crank, the ECU, the plants and the observer
     read: each reader refuses them (a raw reader counts and logs them, rclpy's typed take drops
     them), no callback raises, and every valve actuates in the cycles after."""
-    from hvts_msgs.msg import CrankState, EcuProgress, PlantStatus, RailState, ValveEvent
+    from hvts_msgs.msg import CrankState, EcuProgress, PlantStatus, RailState, ValveEventArray
     junk = (b'', b'\x00\x01', b'\x00\x01\x00\x00' + b'\xff' * 7, b'\x00\x01\x00\x00' + bytes(range(256)) * 3)
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rail='process', domain_id=domain_id) as g:
         g.run_cycles(2, timeout=120)
         topics = [(CrankState, '/crank_state'), (SolenoidCommandArray, '/cyl1/solenoid_commands'),
-                  (ValveEvent, '/valve_events'), (RailState, f'/{next(iter(g.rails))}/state'), (PlantStatus, '/plant_status'),
+                  (ValveEventArray, '/valve_events'), (RailState, f'/{next(iter(g.rails))}/state'), (PlantStatus, '/plant_status'),
                   (EcuProgress, '/ecu_progress')]
         pubs = [g.observer.create_publisher(cls, topic, RELIABLE) for cls, topic in topics]
         g.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs), timeout=30)

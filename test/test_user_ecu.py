@@ -6,7 +6,7 @@ import math
 import time
 
 import pytest
-from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray, ValveEvent
+from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray, ValveEventArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -34,8 +34,8 @@ class FixedTimingEcu(Node):
         self.reached = self.create_publisher(Clock, 'ecu_reached', qos) if report else None
         self.pub = self.create_publisher(SolenoidCommandArray, 'cyl1/solenoid_commands', qos)
         self.create_subscription(CrankState, 'crank_state', self.on_crank, qos)
-        self.events = []
-        self.create_subscription(ValveEvent, 'valve_events', self.events.append, qos)
+        self.events = []  # every ValveEvent (a plant process sends those of one crank state in one array)
+        self.create_subscription(ValveEventArray, 'valve_events', lambda m: self.events.extend(m.events), qos)
         self.epoch = time.time_ns()  # identifies this command stream [ns]
         self.sequence = 0
         self.sent_for_cycle = -1

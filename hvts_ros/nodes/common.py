@@ -6,15 +6,16 @@ import math
 import struct
 import sys
 import time
-from operator import itemgetter
+from operator import attrgetter, itemgetter
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..cdr import RawWriter
+from ..cdr import RawArrayWriter, RawWriter
 from ..model.params import ParameterError, prefixed
 from ..parameters import check_number
+from ..schema import EVENT_FIELDS, MAX_EVENTS_PER_ARRAY
 from ..wire import s_to_sec_nanosec, stamp_to_s  # noqa: F401 (stamp_to_s: for the nodes)
 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -402,39 +403,58 @@ def run_node(factory, args=None):
     return code
 
 
-class ProcessStatus:
-    """The PlantStatus of the plants of one process (hvts_msgs/PlantStatus holds one entry per
-    valve): for each crank state, one message with the entries of every plant that reported on
-    it, sent once all `plants` of the process have acted on it (or when a newer crank state
-    comes first); a report outside a tick (after a command heard, in lockstep) goes out at once.
-    A process of 16 plants sends one message a tick: the lockstep crank's handshake and the
-    observers take one message per process."""
+_event_fields = attrgetter(*EVENT_FIELDS)  # a ValveEventData's values in ValveEvent's order
+
+
+class PlantReports:
+    """What the plants of one process report on each crank state: their valve events, in one
+    hvts_msgs/ValveEventArray (at most MAX_EVENTS_PER_ARRAY a message; none without events), then
+    their statuses, in one PlantStatus (one entry per valve that reports), sent once all `plants`
+    of the process have acted on it (or when a newer crank state comes first); a status report
+    outside a tick (after a command heard, in lockstep) goes out at once. A process of 16 plants
+    sends two messages a tick at most: the lockstep crank's handshake, the ECU and the observers
+    take one message per process instead of one per event (930 events a second at 7000 rpm).
+    The events go first: a status counts them (events_published), and the lockstep ECU waits
+    for the events it announces."""
 
     def __init__(self, plants: int = 1):
         self.n = max(int(plants), 1)
-        self.pub = None
+        self.pub = None         # PlantStatus
+        self.events_pub = None  # ValveEventArray
         self._stamp = None      # sim time of the crank state being reported [s]
         self._ticked: set = set()
         self._entries: list = []
+        self._events: list = []
 
-    def bind(self, node, topic: str):
-        """Publish through node on topic (the first binding holds)."""
+    def bind(self, node, status_topic: str, events_topic: str):
+        """Publish through node on status_topic and events_topic (the first binding holds)."""
         if self.pub is None:
-            from hvts_msgs.msg import PlantStatus
-            self.pub = node.create_publisher(PlantStatus, topic, RELIABLE)
+            from hvts_msgs.msg import PlantStatus, ValveEventArray
+            self.pub = node.create_publisher(PlantStatus, status_topic, RELIABLE)
+            self.events_pub = node.create_publisher(ValveEventArray, events_topic, RELIABLE)
+            # the events as CDR bytes (cdr.RawArrayWriter, a raw publish: rclpy's message objects
+            # and their conversion cost more); an event's fields after its header are ValveEventData's
+            self._write_events = RawArrayWriter(ValveEventArray)
         return self
 
-    def tick(self, valve_id: str, t: float, status):
+    @property
+    def publishers(self) -> list:
+        return [self.events_pub, self.pub]
+
+    def tick(self, valve_id: str, t: float, status, events=()):
         """A plant has acted on the crank state of sim time t [s]; status: its PlantStatusData
-        for it, or None (nothing to report: not joined, or not due)."""
+        for it, or None (nothing to report: not joined, or not due); events: its ValveEventData
+        of the integration to t, in the order they came."""
         if self._stamp is not None and t != self._stamp:
-            self._flush()
+            self.flush()
         self._stamp = t
         self._ticked.add(valve_id)
         if status is not None:
             self._entries.append(status)
+        if events:
+            self._events += events
         if len(self._ticked) >= self.n:
-            self._flush()
+            self.flush()
 
     def now(self, statuses, t: float):
         """The reports of one or more plants at once, in one message (stamped t [s]; None entries
@@ -443,10 +463,16 @@ class ProcessStatus:
         if entries:
             self._send(entries, t)
 
-    def _flush(self):
+    def flush(self):
+        """Send what the plants have reported on the crank state of the ticks so far."""
+        if self._events:
+            head = (*s_to_sec_nanosec(self._stamp), '')
+            events = [((*s_to_sec_nanosec(e.seating_time), ''), *_event_fields(e)) for e in self._events]
+            for i in range(0, len(events), MAX_EVENTS_PER_ARRAY):
+                self.events_pub.publish(self._write_events(head, events[i:i + MAX_EVENTS_PER_ARRAY]))
         if self._entries:
             self._send(self._entries, self._stamp)
-        self._stamp, self._ticked, self._entries = None, set(), []
+        self._stamp, self._ticked, self._entries, self._events = None, set(), [], []
 
     def _send(self, entries, t):
         from ..wire import status_message

@@ -2,13 +2,12 @@
 partial lift, monitors: see there).
 
 Names are relative, in the engine namespace (the node's own; the root by default).
-In: crank_state, valve_events, <rail_id>/state for each of rail_ids (RailState: the rail
-pressure for the feed-forward; read-only, default ['rail'], the bench's engine rail; [] none;
-named, not discovered, so that the ECU hears a rail from its first sample), plant_status (a
-wake-up only: the events and rail batches are taken, from readers no executor spins, at each
-crank state, each plant status (which follows the events its process published) and each
-watchdog call), the parameters
-of each valve's plant node
+In: crank_state, valve_events (ValveEventArray: each event held on its own), <rail_id>/state
+for each of rail_ids (RailState: the rail pressure for the feed-forward; read-only, default
+['rail'], the bench's engine rail; [] none; named, not discovered, so that the ECU hears a rail
+from its first sample), plant_status (a wake-up only: the events and rail batches are taken,
+from readers no executor spins, at each crank state, each plant status (which follows the
+events its process published) and each watchdog call), the parameters of each valve's plant node
 (<engine>/<valve_id>/plant_node, read once its parameter service is up and followed on
 /parameter_events: the feed-forward uses the plant's own ValveParams; the defaults
 until then) and <engine>/crank_node's mode and lockstep_timeout (the crank watchdog
@@ -34,19 +33,20 @@ import time
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hvts_msgs.msg import (CrankState, EcuProgress, PlantStatus, RailState, SolenoidCommand, SolenoidCommandArray,
-                           ValveEvent)
+                           ValveEventArray)
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..ecu import DEFAULT_MAP, EcuCore
 from ..parameters import LOOP, MONITOR, node_spec
 from ..model.params import ParameterError, ValveParams
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
-                      command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, MAX_EVENTS_PER_ARRAY, PLANT_STATUS_TOPIC,
+                      VALVE_EVENTS_TOPIC, command_topic, diagnostic_name, engine_topic, plant_node_name,
+                      rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, RawInput, TakenReaders, declare_all, declare_gas_load,
                      declare_param, result, s_to_stamp, stamp_to_s, steady_clock, unless_destroyed)
-from ..cdr import RawArrayWriter, RawReader
+from ..cdr import RawArrayReader, RawArrayWriter, RawReader
 from ..wire import s_to_sec_nanosec
 
 
@@ -84,10 +84,10 @@ class EcuNode(Node):
         self._destroyed = False
         self.events_in = dict.fromkeys(self.core.valves, 0)  # events taken in per valve
         self.last_stamp = None          # stamp of the last crank state acted on
-        # raw takes, read by cdr.RawReader (rclpy's typed take costs about 20 us more a message); a
-        # malformed one is refused, counted and logged (RawInput)
+        # raw takes, read by cdr.RawReader and RawArrayReader (rclpy's typed take costs about 20 us
+        # more a message); a malformed one is refused, counted and logged (RawInput)
         read_crank = RawInput(self, RawReader(CrankState), CRANK_STATE_TOPIC)
-        self._read_event = RawInput(self, RawReader(ValveEvent), VALVE_EVENTS_TOPIC)
+        self._read_events = RawInput(self, RawArrayReader(ValveEventArray, MAX_EVENTS_PER_ARRAY), VALVE_EVENTS_TOPIC)
         self._read_rail = RawInput(self, RawReader(RailState), 'rail state')
         # the valve events and the rail batches wait in readers no executor spins (a message wakes no
         # one) until a crank state, a plant status or the watchdog comes (_take): the core holds an
@@ -99,7 +99,7 @@ class EcuNode(Node):
         self.events_seen = dict.fromkeys(self.core.valves, 0)  # events read per valve, held or refused
         self._owed: dict = {}   # valve -> (events_published of its newest status, events_seen then)
         self.takes = TakenReaders(self)
-        self.takes.add(ValveEvent, VALVE_EVENTS_TOPIC, RELIABLE, None)  # (key None: the events; a rail's, its id)
+        self.takes.add(ValveEventArray, VALVE_EVENTS_TOPIC, RELIABLE, None)  # (key None: the events; a rail's, its id)
         rail_ids = self._rail_ids()
         for rail_id in rail_ids:
             self.takes.add(RailState, rail_state_topic(rail_id), RELIABLE, rail_id)
@@ -247,16 +247,17 @@ class EcuNode(Node):
         the last take, in the order they came; report: an EcuProgress if an event was taken."""
         taken = 0
         for _, rail_id, raw in self.takes.take():
-            m = (self._read_event if rail_id is None else self._read_rail)(raw)
+            m = (self._read_events if rail_id is None else self._read_rail)(raw)
             if m is None:
                 continue  # (refused: RawInput)
             if rail_id is not None:
                 self.core.on_rail(m.rail_id, m.valve_ids, m.time, m.rail_pressure)
-            else:
-                if m.valve_id in self.events_seen:
-                    self.events_seen[m.valve_id] += 1
-                if self.core.hold_event(m):  # (refused at the boundary: not held, not counted)
-                    self.events_in[m.valve_id] += 1
+                continue
+            for e in m.events:
+                if e.valve_id in self.events_seen:
+                    self.events_seen[e.valve_id] += 1
+                if self.core.hold_event(e):  # (refused at the boundary: not held, not counted)
+                    self.events_in[e.valve_id] += 1
                     taken += 1
         if report and taken:
             self._progress()

@@ -39,17 +39,17 @@ from hvts_msgs.msg import CrankState
 
 from ..model.params import ParameterError
 from ..model.valve import BankPool
-from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, command_topic, plant_namespace
+from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC, command_topic, plant_namespace
 from ..cdr import RawReader
 from ..parameters import node_spec
-from .common import RELIABLE, ProcessStatus, RawInput, declare_param
+from .common import RELIABLE, PlantReports, RawInput, declare_param
 from .plant_node import CommandHistory, PlantNode, live_commands
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
 
 
-def fan_out(boot: Node, plants: list, status: ProcessStatus) -> CommandHistory:
+def fan_out(boot: Node, plants: list, status: PlantReports) -> CommandHistory:
     """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
     process's own node in the engine namespace: crank_state once, each plant taking the state in
     turn, and each cylinder's command topic once, its commands to their plants (live_commands).
@@ -106,7 +106,8 @@ def plant_container():
 
     try:
         ns = boot.get_namespace()  # the engine's
-        status = ProcessStatus(len(ids)).bind(boot, PLANT_STATUS_TOPIC)  # one PlantStatus a tick for all
+        # one ValveEventArray and one PlantStatus a tick for all
+        status = PlantReports(len(ids)).bind(boot, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC)
         for vid in ids:
             # a node's own __ns remap beats the process-wide one, which moved the container
             nodes.append(PlantNode(valve_id=vid, namespace=plant_namespace(vid, ns), bank_for=bank_for,

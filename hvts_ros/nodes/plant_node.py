@@ -10,10 +10,11 @@ parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time b
 state per clock tick; a plant does not subscribe to the clock, which halves the messages
 it takes per tick) and <engine>/cyl<N>/solenoid_commands (its cylinder's SolenoidCommandArray: it
 takes the commands for its own valve). Out: ValveState batches on
-<engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation
-on <engine>/valve_events, its entry of the process's PlantStatus on <engine>/plant_status (one
-message per process: nodes/common.ProcessStatus) after every clock tick (or
-every status_period of sim time, when the crank runs in real time: the events carry their own message),
+<engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation in
+the process's ValveEventArray on <engine>/valve_events (one message per process and clock tick
+with events), its entry of the process's PlantStatus on <engine>/plant_status (one message per
+process: nodes/common.PlantReports) after every clock tick (or every status_period of sim time,
+when the crank runs in real time: the events carry their own message),
 health on /diagnostics (status hvts/plant/<valve_id>, prefixed with the engine namespace
 outside the root; every second of wall time, on a steady clock, and at once on an ERROR).
 
@@ -31,7 +32,7 @@ import time
 from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from hvts_msgs.msg import CrankState, SolenoidCommandArray, ValveEvent, ValveState
+from hvts_msgs.msg import CrankState, SolenoidCommandArray, ValveState
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -40,13 +41,12 @@ from ..model.params import ParameterError, ValveParams
 from ..model.valve import warm_up
 from ..parameters import node_spec
 from ..plant import REJECT_REASONS, SETTINGS, PlantCore
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, EVENT_FIELDS, MAX_COMMANDS_PER_ARRAY,
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, ERROR, MAX_COMMANDS_PER_ARRAY,
                       PLANT_STATUS_TOPIC, SAMPLE_COLUMN, VALVE_EVENTS_TOPIC, VALVE_STATE_TOPIC, WARN,
                       command_topic, diagnostic_name, engine_topic, parent_namespace)
-from .common import (RELIABLE, BatchWriter, LogThrottle, ProcessStatus, RawInput, TakenReaders, declare_all, declare_gas_load, declare_param, result,
+from .common import (RELIABLE, BatchWriter, LogThrottle, PlantReports, RawInput, TakenReaders, declare_all, declare_gas_load, declare_param, result,
                      s_to_stamp, stamp_to_s, steady_clock)
-from ..cdr import RawArrayReader, RawReader, RawWriter
-from ..wire import s_to_sec_nanosec
+from ..cdr import RawArrayReader, RawReader
 
 # solenoid commands: a reader history far deeper than any ECU's burst, so that a flood is
 # taken in and its excess refused (rate_limited) and counted, instead of overwritten unseen
@@ -85,9 +85,9 @@ class CommandHistory:
     with the QoS event handler it holds, that ended the executor with InvalidHandle.)
 
     live: topic -> its live subscription; groups: topic -> the plants (PlantNode) on it;
-    status: their ProcessStatus."""
+    status: their PlantReports."""
 
-    def __init__(self, node: Node, live: dict, groups: dict, status: ProcessStatus):
+    def __init__(self, node: Node, live: dict, groups: dict, status: PlantReports):
         self.node, self.live, self.groups = node, live, groups
         self.callbacks = {t: history_to(g, status) for t, g in groups.items()}
         self.takes = TakenReaders(node)
@@ -162,14 +162,14 @@ def command_input(node: Node, topic: str) -> RawInput:
     return RawInput(node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
 
 
-def live_commands(node: Node, topic: str, plants: list, status: ProcessStatus):
+def live_commands(node: Node, topic: str, plants: list, status: PlantReports):
     """The live reader (COMMAND_QOS, raw: command_input) of one cylinder's command topic for the
     plants of one process on it (commands_to)."""
     return node.create_subscription(SolenoidCommandArray, topic, command_input(node, topic).to(commands_to(plants, status)),
                                     COMMAND_QOS, raw=True)
 
 
-def commands_to(plants: list, status: ProcessStatus):
+def commands_to(plants: list, status: PlantReports):
     """The callback of one cylinder's command topic for the plants of one process on it (a lone
     plant_node: itself; a plant_container: those of its valves in the cylinder): each command to
     its valve's plant (PlantNode.on_command), a command for a valve the process does not host to
@@ -191,7 +191,7 @@ def commands_to(plants: list, status: ProcessStatus):
 
 
 
-def history_to(plants: list, status: ProcessStatus):
+def history_to(plants: list, status: PlantReports):
     """The callback of a history reader of one cylinder's command topic (CommandHistory) for
     the plants of one process on it: each command to its valve's plant (PlantNode.on_history;
     another valve's is no plant's here), then one PlantStatus with the entries of the plants
@@ -211,12 +211,12 @@ def history_to(plants: list, status: ProcessStatus):
 
 class PlantNode(Node):
     def __init__(self, valve_id: str | None = None, bank_for=None, fanout: bool = False,
-                 status: ProcessStatus | None = None, **kwargs):
+                 status: PlantReports | None = None, **kwargs):
         """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
         plant_container so that the valves of one process are integrated together. fanout: the
         container's subscriptions hand this node each crank state (on_crank) and the commands
         of its valve's cylinder (commands_to), instead of subscriptions of its own. status: the PlantStatus
-        of the process's plants (ProcessStatus), shared by the plants of one process; None: this
+        of the process's plants (PlantReports), shared by the plants of one process; None: this
         plant's own."""
         super().__init__('plant_node', **kwargs)
         spec = node_spec('plant_node')
@@ -242,12 +242,10 @@ class PlantNode(Node):
         self._warned = 0.0  # monotonic time of the last rejection WARN [s]
         self._throttle = LogThrottle()
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
-        self.event_pub = self.create_publisher(ValveEvent, engine_topic(ns, VALVE_EVENTS_TOPIC), RELIABLE)
-        # an event as its CDR bytes (cdr.RawWriter, a raw publish: rclpy's message object and its
-        # conversion cost more); its fields after the header are ValveEventData's, by name
-        self._write_event = RawWriter(ValveEvent)
         self._write_state = BatchWriter(ValveState, ('valve_id', 'first_sample', 'sample_period'), SAMPLE_COLUMN)
-        self.status = (status or ProcessStatus(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC))
+        # the process's events and statuses (a container's are bound to its own node already)
+        self.status = (status or PlantReports(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC),
+                                                       engine_topic(ns, VALVE_EVENTS_TOPIC))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.history = None  # a lone plant's reader of the command history (a container has its own: fan_out)
         self._command_topic = engine_topic(ns, command_topic(vid))
@@ -304,7 +302,7 @@ class PlantNode(Node):
     def _gate(self):
         n = self.gate
         ne = max(self.event_gate, n + 1 if n else 0)
-        s, e = self.state_pub.get_subscription_count(), self.event_pub.get_subscription_count()
+        s, e = self.state_pub.get_subscription_count(), self.status.events_pub.get_subscription_count()
         if not (s >= n and e >= ne):
             return f'state topic {s} of {n} subscriptions, event topic {e} of {ne}'
         if self.history is not None and self.history.unmatched(self._command_topic) > 0:
@@ -323,10 +321,7 @@ class PlantNode(Node):
             self._log(log.level, log.text, log.throttle)
         if tick.batch is not None:
             self._publish_batch(tick.batch)
-        for e in tick.events:
-            self.event_pub.publish(self._write_event((*s_to_sec_nanosec(e.seating_time), ''),
-                                                     *[getattr(e, k) for k in EVENT_FIELDS]))
-        self.status.tick(self.valve_id, stamp_to_s(msg.header.stamp), tick.status)
+        self.status.tick(self.valve_id, stamp_to_s(msg.header.stamp), tick.status, tick.events)
         if tick.alarm:
             self.diagnostics()
 
@@ -373,8 +368,9 @@ class PlantNode(Node):
         b = self.plant.take_batch()
         if b is not None:
             self._publish_batch(b)
+        self.status.flush()  # (the events of a tick not every plant of the process acted on)
         self._publish_status(self.plant.status_now())
-        return [self.state_pub, self.event_pub, self.status.pub]
+        return [self.state_pub, *self.status.publishers]
 
 
 def main(args=None):

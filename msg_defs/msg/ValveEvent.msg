@@ -1,5 +1,6 @@
-# One actuation of one valve (open, then seated again), published by its plant
-# when the valve has come back to its seat. Times are sim times; angles are
+# One actuation of one valve (open, then seated again), reported by its plant
+# when the valve has come back to its seat, in its process's ValveEventArray on
+# valve_events (the events of one crank state in one message). Times are sim times; angles are
 # crank angles within the 720 deg cycle, measured at the timing lift threshold.
 # The commands it answers are named by (ecu_epoch, sequence) as SolenoidCommand
 # carries them: an ECU correlates by those, never by the float times.
