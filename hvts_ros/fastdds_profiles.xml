@@ -1,9 +1,15 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- Fast DDS profile of the hvts_ros processes (hvts_ros/dds.py sets FASTRTPS_DEFAULT_PROFILES_FILE
-     to this file unless it is set already): UDPv4 instead of the built-in transports (with
-     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST a participant still maps Fast DDS shared-memory
-     ports, /dev/shm/fastrtps_port* in /proc/<pid>/maps), and socket buffers of 4 MiB instead of
-     the system's 208 KiB. With those, the sockets of a process that
+     to this file unless it is set already): UDPv4 instead of the built-in transports, and socket
+     buffers of 4 MiB instead of the system's 208 KiB. With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+     (the Makefile's and the tests' setting) rmw_fastrtps sets a participant's transports itself,
+     shared memory beside UDPv4 on loopback, and the data between the processes of one host goes
+     through shared memory: a 7000 rpm real-time run of the 16-valve engine received 22 UDP
+     datagrams a second on the host (/proc/net/snmp) against some 3000 messages delivered, and
+     benchmarks/bench_message.py (2 subscribers, 1000 messages a second for 5 s) 602-652
+     datagrams for 10000 deliveries, with FASTDDS_BUILTIN_TRANSPORTS=UDPv4 or without (2026-12-25).
+     The transport below then carries discovery; it carries everything with another range
+     (SUBNET, ROS's default, between hosts). With those, the sockets of a process that
      the scheduler held back for a few tens of milliseconds (a recorder, the crank) overflowed:
      736 to 878 datagrams dropped (RcvbufErrors in /proc/net/snmp) per 30 s real-time run of the
      16-valve engine, recorded; none since. A reliable sample that is lost is repaired only when a
@@ -14,7 +20,8 @@
      acknowledges (and asks for what it lost) at its writer's heartbeat, so a stopping plant
      process, which waits for its last samples to be acknowledged (nodes.common.wait_acked),
      waited up to 3 s per publisher, and a lost sample waited 3 s for its repair. What the heartbeats cost, on the idle 16-valve engine
-     (`hvts bench --mode realtime --cycles 6 --real-time-factor 0.01`, two runs each): 0.061 and
+     (hvts bench in real time, 6 cycles at a real-time factor of 0.01, two runs each; an XML
+     comment holds no double hyphen): 0.061 and
      0.088 cores in all processes with 3 s, 0.079 and 0.088 with 0.25 s, 0.078 and 0.086 with
      0.1 s: within the runs' spread. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

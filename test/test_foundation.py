@@ -394,3 +394,19 @@ def test_raw_array_reader_reads_what_rclpy_serializes():
     assert len(read(many).commands) == 65
     with pytest.raises(ValueError, match='65 elements, more than the 64 allowed'):
         RawArrayReader(SolenoidCommandArray, 64)(many)
+
+
+@pytest.mark.unit
+def test_the_fast_dds_profile_is_well_formed_xml_with_its_buffers_and_heartbeat():
+    """hvts_ros/fastdds_profiles.xml parses as XML by a strict parser (Fast DDS's tinyxml2 lets
+    a comment with a double hyphen pass; other tools that read a profile do not), and holds the
+    4 MiB socket buffers and the 0.25 s writer heartbeat its comment speaks of."""
+    import xml.etree.ElementTree as ET
+    from hvts_ros.dds import PROFILES
+    ns = {'d': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ET.parse(PROFILES).getroot()
+    t = root.find('.//d:transport_descriptor', ns)
+    assert t.find('d:type', ns).text == 'UDPv4'
+    assert t.find('d:sendBufferSize', ns).text == t.find('d:receiveBufferSize', ns).text == '4194304'
+    hb = root.find('.//d:data_writer/d:times/d:heartbeatPeriod', ns)
+    assert (hb.find('d:sec', ns).text, hb.find('d:nanosec', ns).text) == ('0', '250000000')
