@@ -377,9 +377,9 @@ class EngineGraph:
                 cli = self._ros_args(params_file) or None
                 pool = BankPool()  # the valves of this process integrated together, as in plant_container
                 rail = self._in_process_rail(params_file)
-                status = PlantReports(len(self.ids))  # the plants of this process: one PlantStatus a tick
+                reports = PlantReports(len(self.ids))  # this process's plants: one event array and status a tick
                 self.plants = [PlantNode(valve_id=vid, context=self.ctx, namespace=plant_namespace(vid, ns),
-                                         cli_args=cli, status=status, fanout=True,
+                                         cli_args=cli, reports=reports, fanout=True,
                                          parameter_overrides=_params(dict(plant_p, valve_id=vid)),
                                          bank_for=lambda dt: pool if rail is None else rail.bank_for(dt))
                                for vid in self.ids]
@@ -387,7 +387,7 @@ class EngineGraph:
                 from rclpy.node import Node
                 from .nodes.plant_container import fan_out
                 self.plant_host = Node('plant_container', context=self.ctx, namespace=ns, start_parameter_services=False)
-                fan_out(self.plant_host, self.plants, status)
+                fan_out(self.plant_host, self.plants, reports)
                 for n in (*self.plants, self.plant_host):
                     self._add(n)
                 if ecu == 'hvts':

@@ -412,8 +412,9 @@ class PlantReports:
     their statuses, in one PlantStatus (one entry per valve that reports), sent once all `plants`
     of the process have acted on it (or when a newer crank state comes first); a status report
     outside a tick (after a command heard, in lockstep) goes out at once. A process of 16 plants
-    sends two messages a tick at most: the lockstep crank's handshake, the ECU and the observers
-    take one message per process instead of one per event (930 events a second at 7000 rpm).
+    sends an event array (none without events; another per MAX_EVENTS_PER_ARRAY more) and a
+    status a tick: the lockstep crank's handshake, the ECU and the observers take one message per
+    process instead of one per plant or event (930 events a second at 7000 rpm).
     The events go first: a status counts them (events_published), and the lockstep ECU waits
     for the events it announces."""
 

@@ -49,7 +49,7 @@ from .rail import declare_rail, RailPublisher
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
 
 
-def fan_out(boot: Node, plants: list, status: PlantReports) -> CommandHistory:
+def fan_out(boot: Node, plants: list, reports: PlantReports) -> CommandHistory:
     """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
     process's own node in the engine namespace: crank_state once, each plant taking the state in
     turn, and each cylinder's command topic once, its commands to their plants (live_commands).
@@ -66,8 +66,8 @@ def fan_out(boot: Node, plants: list, status: PlantReports) -> CommandHistory:
     by_topic: dict = {}
     for p in plants:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
-    live = {topic: live_commands(boot, topic, group, status) for topic, group in by_topic.items()}
-    history = CommandHistory(boot, live, by_topic, status)
+    live = {topic: live_commands(boot, topic, group, reports) for topic, group in by_topic.items()}
+    history = CommandHistory(boot, live, by_topic, reports)
 
     def on_crank(msg):
         history.on_crank()
@@ -107,11 +107,11 @@ def plant_container():
     try:
         ns = boot.get_namespace()  # the engine's
         # one ValveEventArray and one PlantStatus a tick for all
-        status = PlantReports(len(ids)).bind(boot, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC)
+        reports = PlantReports(len(ids)).bind(boot, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC)
         for vid in ids:
             # a node's own __ns remap beats the process-wide one, which moved the container
             nodes.append(PlantNode(valve_id=vid, namespace=plant_namespace(vid, ns), bank_for=bank_for,
-                                   fanout=True, status=status, parameter_overrides=[Parameter('valve_id', value=vid)],
+                                   fanout=True, reports=reports, parameter_overrides=[Parameter('valve_id', value=vid)],
                                    cli_args=['--ros-args', '-r', f'__ns:={plant_namespace(vid, ns)}']))
         plants = nodes[1:]
         if rail is not None:  # its samples go out after each step of the rail that completes a batch
@@ -123,7 +123,7 @@ def plant_container():
                 return [pub.pub]
             boot.finish = finish
 
-        fan_out(boot, plants, status)
+        fan_out(boot, plants, reports)
     except BaseException:
         for n in nodes:
             n.destroy_node()

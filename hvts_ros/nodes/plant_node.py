@@ -85,11 +85,11 @@ class CommandHistory:
     with the QoS event handler it holds, that ended the executor with InvalidHandle.)
 
     live: topic -> its live subscription; groups: topic -> the plants (PlantNode) on it;
-    status: their PlantReports."""
+    reports: their PlantReports."""
 
-    def __init__(self, node: Node, live: dict, groups: dict, status: PlantReports):
+    def __init__(self, node: Node, live: dict, groups: dict, reports: PlantReports):
         self.node, self.live, self.groups = node, live, groups
-        self.callbacks = {t: history_to(g, status) for t, g in groups.items()}
+        self.callbacks = {t: history_to(g, reports) for t, g in groups.items()}
         self.takes = TakenReaders(node)
         self.readers: dict = {}   # topic -> (subscription, RawInput)
         self.keeping: dict = {}   # topic -> writers that keep a history, as last counted
@@ -162,14 +162,14 @@ def command_input(node: Node, topic: str) -> RawInput:
     return RawInput(node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
 
 
-def live_commands(node: Node, topic: str, plants: list, status: PlantReports):
+def live_commands(node: Node, topic: str, plants: list, reports: PlantReports):
     """The live reader (COMMAND_QOS, raw: command_input) of one cylinder's command topic for the
     plants of one process on it (commands_to)."""
-    return node.create_subscription(SolenoidCommandArray, topic, command_input(node, topic).to(commands_to(plants, status)),
+    return node.create_subscription(SolenoidCommandArray, topic, command_input(node, topic).to(commands_to(plants, reports)),
                                     COMMAND_QOS, raw=True)
 
 
-def commands_to(plants: list, status: PlantReports):
+def commands_to(plants: list, reports: PlantReports):
     """The callback of one cylinder's command topic for the plants of one process on it (a lone
     plant_node: itself; a plant_container: those of its valves in the cylinder): each command to
     its valve's plant (PlantNode.on_command), a command for a valve the process does not host to
@@ -186,12 +186,12 @@ def commands_to(plants: list, status: PlantReports):
                 if q.on_command(c):
                     report[q.valve_id] = q
         if report:
-            status.now([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
+            reports.now([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
     return on_commands
 
 
 
-def history_to(plants: list, status: PlantReports):
+def history_to(plants: list, reports: PlantReports):
     """The callback of a history reader of one cylinder's command topic (CommandHistory) for
     the plants of one process on it: each command to its valve's plant (PlantNode.on_history;
     another valve's is no plant's here), then one PlantStatus with the entries of the plants
@@ -205,19 +205,19 @@ def history_to(plants: list, status: PlantReports):
             if p is not None and p.on_history_command(c):
                 report[p.valve_id] = p
         if report:
-            status.now([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
+            reports.now([q.plant.status_now() for q in report.values()], plants[0].plant.valve.t)
     return on_history
 
 
 class PlantNode(Node):
     def __init__(self, valve_id: str | None = None, bank_for=None, fanout: bool = False,
-                 status: PlantReports | None = None, **kwargs):
+                 reports: PlantReports | None = None, **kwargs):
         """bank_for: dt -> an object with member() (model.valve.BankPool or SharedBank), given by
         plant_container so that the valves of one process are integrated together. fanout: the
         container's subscriptions hand this node each crank state (on_crank) and the commands
-        of its valve's cylinder (commands_to), instead of subscriptions of its own. status: the PlantStatus
-        of the process's plants (PlantReports), shared by the plants of one process; None: this
-        plant's own."""
+        of its valve's cylinder (commands_to), instead of subscriptions of its own. reports: the valve
+        events and PlantStatus of the process's plants (PlantReports), shared by the plants of one
+        process; None: this plant's own."""
         super().__init__('plant_node', **kwargs)
         spec = node_spec('plant_node')
         vid = declare_param(self, replace(spec['valve_id'], default=valve_id or spec['valve_id'].default))
@@ -244,14 +244,14 @@ class PlantNode(Node):
         self.state_pub = self.create_publisher(ValveState, VALVE_STATE_TOPIC, RELIABLE)
         self._write_state = BatchWriter(ValveState, ('valve_id', 'first_sample', 'sample_period'), SAMPLE_COLUMN)
         # the process's events and statuses (a container's are bound to its own node already)
-        self.status = (status or PlantReports(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC),
+        self.reports = (reports or PlantReports(1)).bind(self, engine_topic(ns, PLANT_STATUS_TOPIC),
                                                        engine_topic(ns, VALVE_EVENTS_TOPIC))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.history = None  # a lone plant's reader of the command history (a container has its own: fan_out)
         self._command_topic = engine_topic(ns, command_topic(vid))
         if not fanout:
-            live = live_commands(self, self._command_topic, [self], self.status)
-            self.history = CommandHistory(self, {self._command_topic: live}, {self._command_topic: [self]}, self.status)
+            live = live_commands(self, self._command_topic, [self], self.reports)
+            self.history = CommandHistory(self, {self._command_topic: live}, {self._command_topic: [self]}, self.reports)
         if not fanout:
             # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
             read_crank = RawInput(self, RawReader(CrankState), engine_topic(ns, CRANK_STATE_TOPIC))
@@ -302,7 +302,7 @@ class PlantNode(Node):
     def _gate(self):
         n = self.gate
         ne = max(self.event_gate, n + 1 if n else 0)
-        s, e = self.state_pub.get_subscription_count(), self.status.events_pub.get_subscription_count()
+        s, e = self.state_pub.get_subscription_count(), self.reports.events_pub.get_subscription_count()
         if not (s >= n and e >= ne):
             return f'state topic {s} of {n} subscriptions, event topic {e} of {ne}'
         if self.history is not None and self.history.unmatched(self._command_topic) > 0:
@@ -321,12 +321,12 @@ class PlantNode(Node):
             self._log(log.level, log.text, log.throttle)
         if tick.batch is not None:
             self._publish_batch(tick.batch)
-        self.status.tick(self.valve_id, stamp_to_s(msg.header.stamp), tick.status, tick.events)
+        self.reports.tick(self.valve_id, stamp_to_s(msg.header.stamp), tick.status, tick.events)
         if tick.alarm:
             self.diagnostics()
 
     def _publish_status(self, s):
-        self.status.now([s], self.plant.valve.t)
+        self.reports.now([s], self.plant.valve.t)
 
     def _publish_batch(self, b):
         """A state batch as its CDR bytes (cdr.RawWriter, a raw publish)."""
@@ -368,9 +368,9 @@ class PlantNode(Node):
         b = self.plant.take_batch()
         if b is not None:
             self._publish_batch(b)
-        self.status.flush()  # (the events of a tick not every plant of the process acted on)
+        self.reports.flush()  # (the events of a tick not every plant of the process acted on)
         self._publish_status(self.plant.status_now())
-        return [self.state_pub, *self.status.publishers]
+        return [self.state_pub, *self.reports.publishers]
 
 
 def main(args=None):
