@@ -20,6 +20,7 @@ import argparse
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -110,7 +111,7 @@ def run_setting(rpm: float, gas: str, kernel: float, args, base: Path, host: str
             b = budget_for(row, rpm)
             known = sorted(v for v in values if v is not None)
             ok = len(known) == len(values) and known[-1] <= b
-            med = f'{known[len(known) // 2]:.3f}' if known else 'n/a'
+            med = f'{statistics.median(known):.3f}' if known else 'n/a'  # (of an even count: the middle two's mean)
             worst = f'{known[-1]:.3f}' if known else 'n/a'
             print(f'  {row:38s} {med:>9s} {worst:>9s} {b:7.2f}  {"PASS" if ok else "FAIL"}', flush=True)
     return ok_all
