@@ -500,6 +500,14 @@ def _finish(rec: Recording, path: Path, namespace, _keep) -> Recording:
                             f'({why}): left out, the other {rec.counts[topic] - k} read')
     for _topic, why in rec.invalid:
         rec.problems.append(f"bag '{path}': {why}: left out")
+    if rec.samples:  # (events of a valve whose samples the bag lacks: a stray's, or another engine's)
+        strays = [e for e in rec.events if e.get('valve_id') not in rec.samples]
+        if strays:
+            ids = sorted({repr(e.get('valve_id')) for e in strays})
+            rec.events = [e for e in rec.events if e.get('valve_id') in rec.samples]
+            rec.problems.append(f"bag '{path}': {len(strays)} valve events name valves with no samples in the "
+                                f"bag ({', '.join(ids[:5])}{', ...' if len(ids) > 5 else ''}): left out, the other "
+                                f'{len(rec.events)} read')
     return rec
 
 

@@ -46,10 +46,11 @@ def _stamp(store, t):
                     stamp=_message(store, 'builtin_interfaces/msg/Time', sec=int(t), nanosec=int(round(t % 1 * 1e9))))
 
 
-def write_bag(path, hvts=True, bad_events=0, cycles=6, chunks_per_cycle=2):
+def write_bag(path, hvts=True, bad_events=0, cycles=6, chunks_per_cycle=2, stray_valves=()):
     """A 1-valve bag of `cycles` engine cycles at 3000 rpm (crank states every 5 ms, a state batch
     every 5 ms, one valve event per cycle), a chunk closed every half cycle; bad_events payloads
-    on /valve_events that are no ValveEvent; hvts=False: only a std_msgs topic."""
+    on /valve_events that are no ValveEvent; stray_valves: a plausible event of each of these valve
+    ids too, which have no samples in the bag; hvts=False: only a std_msgs topic."""
     store = get_typestore(Stores.ROS2_JAZZY)
     for t in (CS, VS, VE):
         register_type(store, t)
@@ -89,6 +90,10 @@ def write_bag(path, hvts=True, bad_events=0, cycles=6, chunks_per_cycle=2):
                 opening_angle=1.0, closing_angle=2.0, target_opening_angle=1.001, target_closing_angle=2.002,
                 timing_threshold=5e-4, target_lift=8e-3, peak_lift=8e-3, peak_velocity=2.0, seating_velocity=0.1,
                 time_area=1e-5, supply_energy=10.0, min_supply_pressure=14e6), VE))
+            for vid in stray_valves:
+                w.write(events, ns + 2, store.serialize_cdr(_message(
+                    store, VE, header=_stamp(store, t), valve_id=vid, cycle=cyc, peak_lift=0.5, target_lift=8e-3,
+                    opening_time=t - 0.009, closing_time=t - 0.002, seating_time=t - 0.001), VE))
         if k < bad_events:
             w.write(events, ns + 1, b'\x00\x01\x00\x00' + b'\xff' * 7)  # a CDR header, then no ValveEvent
         if k % per_chunk == per_chunk - 1:
@@ -219,3 +224,15 @@ def test_analyze_prints_figures_or_quiet_one_line_or_json_only_as_bench_does(goo
     assert p.returncode == 0 and json.loads(line) == json.loads((tmp_path / 'a' / 'summary.json').read_text())
     p = analyze('--quiet', '--json')
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and '--json' in p.stderr, p.stderr
+
+
+def test_events_of_valves_without_samples_in_the_bag_are_left_out_and_named(tmp_path):
+    """Events on valve_events naming valves of which the bag holds no sample (a stray's: 'bogus',
+    '', a cylinder the engine has not) are not the engine's: they are left out of the events and
+    the figures (a peak lift of 0.5 m would be the worst lift error), and rec.problems names them."""
+    write_bag(tmp_path / 'strays', cycles=3, stray_valves=('bogus', '', 'cyl9_intake1'))
+    rec = read_bag(tmp_path / 'strays')
+    assert len(rec.events) == 3 and {e['valve_id'] for e in rec.events} == {'cyl1_intake1'}
+    (line,) = [p for p in rec.problems if 'no samples' in p]
+    assert "9 valve events name valves with no samples in the bag ('', 'bogus', 'cyl9_intake1')" in line, line
+    assert 'left out, the other 3 read' in line, line
