@@ -258,7 +258,7 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
     from hvts_ros.wire import stamp_to_s, status_entries
     per_stamp = defaultdict(list)
     sent = Counter()  # crank states heard per stamp (a tick that waited 0.1 s goes out again)
-    arrays = []  # the valves each command array commanded
+    arrays = []  # (stamp, the valves it commanded) of each command array heard
     with EngineGraph(cylinders=1, valves_per_cylinder=4, domain_id=domain_id, processes=processes,
                      plants_per_process=4) as g:
         g.observer.create_subscription(
@@ -268,17 +268,20 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
         g.observer.create_subscription(CrankState, '/crank_state', lambda m: sent.update([stamp_to_s(m.header.stamp)]),
                                        RELIABLE)
         commands = g.observer.create_subscription(SolenoidCommandArray, '/cyl1/solenoid_commands',
-                                                  lambda m: arrays.append(sorted({c.valve_id for c in m.commands})),
+                                                  lambda m: arrays.append((stamp_to_s(m.header.stamp),
+                                                                           sorted({c.valve_id for c in m.commands}))),
                                                   RELIABLE)
         event_arrays = []  # (stamp, [(valve, seating time, open_sequence)])
         g.observer.create_subscription(
             ValveEventArray, '/valve_events',
             lambda m: event_arrays.append((stamp_to_s(m.header.stamp), [
                 (e.valve_id, stamp_to_s(e.header.stamp), e.open_sequence) for e in m.events])), RELIABLE)
-        # the clock runs from the graph's start: the ticks counted are those after this reader hears
-        # the ECU (from then on it hears every array)
-        g.wait_for(lambda: commands.get_publisher_count() >= 1, timeout=30)
-        t_heard = g.sim_time() + 0.02
+        # the clock runs from the graph's start: the ticks counted are those after the first array
+        # this reader hears (the ECU's writer sends it every array written after it matched the
+        # reader, reliably and in order; that the reader sees the writer does not say the writer
+        # has matched it yet: on a loaded host arrays came in the window and not to this reader)
+        g.wait_for(lambda: commands.get_publisher_count() >= 1 and arrays, timeout=30)
+        t_heard = arrays[0][0]
         # 22 ticks past it, 2.75 cycles of 40 ms (run_cycles(3) counts from the cycle heard now:
         # a reader that matched late in a cycle got 11 ticks past t_heard)
         g.wait_for(lambda: g.sim_time() >= t_heard + 0.11, timeout=120)
@@ -290,7 +293,7 @@ def test_the_plants_of_one_process_send_one_status_a_tick(domain_id, processes):
     # the others: one after each array heard, the valves it commanded, and one for each crank
     # state sent again (the plants answer a repeat with their status: a loaded host holds a tick
     # back for REPEAT_AFTER now and then)
-    assert all(ids == sorted(g.ids) or ids in arrays for ids in reports), (reports, arrays)
+    assert all(ids == sorted(g.ids) or ids in [a for _, a in arrays] for ids in reports), (reports, arrays)
     repeats = sum(sent[t] - 1 for t in ticks if sent[t] > 1)
     assert len(reports) <= len(ticks) + len(arrays) + repeats, (len(reports), len(ticks), len(arrays), repeats)
     stamps = [t for t, _ in event_arrays]
