@@ -393,8 +393,14 @@ def test_killed_plant_restarts_rejoins_within_one_cycle_and_the_bag_stays_readab
     assert summary['plant_restarts'] == 1 and summary['batch_gaps'] == 0, summary
     t = rec.samples[vid]['time']
     jumps = t[1:][(t[1:] - t[:-1]) > 1.5e-4]
-    # one hole, the dead span; the new run starts one clock tick (5 ms) before its first status
-    assert len(jumps) == 1 and -5.1e-3 < jumps[0] - t_join <= 0.0, (jumps, t_join)
+    # one hole, the dead span. The new run starts on the clock's tick grid one tick (5 ms) before
+    # its first status (test_join_of_a_running_clock_waits_for_the_streams_and_starts_one_tick_back);
+    # here: by whole ticks before the first status the observer heard, one when it heard the first
+    # (more when the observer's reader matched the new process's status writer after its first
+    # statuses: the join waits for the readers of its samples and events, not of its statuses)
+    assert len(jumps) == 1, (jumps, t_join)
+    back = (t_join - (jumps[0] - (t[1] - t[0]))) / 0.005
+    assert back > 1 - 1e-6 and abs(back - round(back)) < 0.02, (jumps, t_join, back)
     assert max(abs(e['opening_time'] - a.opening_time) for e, a in zip(
         [e for e in rec.events if e['valve_id'] == vid and e['opening_time'] > t_join], after)) == 0.0
 
