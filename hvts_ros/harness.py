@@ -505,8 +505,8 @@ class EngineGraph:
 
     def _observer(self):
         from hvts_msgs.msg import CrankState, PlantStatus, RailState, ValveEventArray, ValveState
-        from .cdr import RawArrayReader, RawReader
-        from .schema import MAX_EVENTS_PER_ARRAY
+        from .cdr import RawReader
+        from .nodes.common import event_input
         # in the engine namespace: the relative names are this engine's
         n = self.observer = rclpy.create_node('hvts_harness', namespace=self.namespace, context=self.ctx)
         # raw takes, read by cdr.RawReader (the fields by their names, header.stamp too):
@@ -515,7 +515,7 @@ class EngineGraph:
         # (a malformed message is refused, counted and logged: RawInput)
         read_status, read_crank, read_rail = (RawInput(n, RawReader(t), t.__name__) for t in (
             PlantStatus, CrankState, RailState))
-        read_events = RawInput(n, RawArrayReader(ValveEventArray, MAX_EVENTS_PER_ARRAY), 'ValveEventArray')
+        read_events = event_input(n, 'ValveEventArray')
         # the events, crank states and rail batches taken in the order they came
         # (nodes.common.TakenReaders) whenever obs is read and every OBSERVER_TAKE_PERIOD, not one
         # wake-up each (some 800 a second); a plant status (10 a second a process in real time) is

@@ -406,6 +406,15 @@ def run_node(factory, args=None):
 _event_fields = attrgetter(*EVENT_FIELDS)  # a ValveEventData's values in ValveEvent's order
 
 
+def event_input(node, topic: str) -> RawInput:
+    """The parse of topic's valve event arrays as CDR bytes (cdr.RawArrayReader, at most
+    MAX_EVENTS_PER_ARRAY events, as PlantReports sends them); bytes that are no ValveEventArray
+    are refused and logged (RawInput). The ECU's and the bench observer's."""
+    from hvts_msgs.msg import ValveEventArray
+    from ..cdr import RawArrayReader
+    return RawInput(node, RawArrayReader(ValveEventArray, MAX_EVENTS_PER_ARRAY), topic)
+
+
 class PlantReports:
     """What the plants of one process report on each crank state: their valve events, in one
     hvts_msgs/ValveEventArray (at most MAX_EVENTS_PER_ARRAY a message; none without events), then

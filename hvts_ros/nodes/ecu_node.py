@@ -40,13 +40,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..ecu import DEFAULT_MAP, EcuCore
 from ..parameters import LOOP, MONITOR, node_spec
 from ..model.params import ParameterError, ValveParams
-from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, MAX_EVENTS_PER_ARRAY, PLANT_STATUS_TOPIC,
-                      VALVE_EVENTS_TOPIC, command_topic, diagnostic_name, engine_topic, plant_node_name,
-                      rail_state_topic)
+from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC,
+                      command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, RawInput, TakenReaders, declare_all, declare_gas_load,
-                     declare_param, result, s_to_stamp, stamp_to_s, steady_clock, unless_destroyed)
-from ..cdr import RawArrayReader, RawArrayWriter, RawReader
+                     declare_param, event_input, result, s_to_stamp, stamp_to_s, steady_clock, unless_destroyed)
+from ..cdr import RawArrayWriter, RawReader
 from ..wire import s_to_sec_nanosec
 
 
@@ -87,7 +86,7 @@ class EcuNode(Node):
         # raw takes, read by cdr.RawReader and RawArrayReader (rclpy's typed take costs about 20 us
         # more a message); a malformed one is refused, counted and logged (RawInput)
         read_crank = RawInput(self, RawReader(CrankState), CRANK_STATE_TOPIC)
-        self._read_events = RawInput(self, RawArrayReader(ValveEventArray, MAX_EVENTS_PER_ARRAY), VALVE_EVENTS_TOPIC)
+        self._read_events = event_input(self, VALVE_EVENTS_TOPIC)
         self._read_rail = RawInput(self, RawReader(RailState), 'rail state')
         # the valve events and the rail batches wait in readers no executor spins (a message wakes no
         # one) until a crank state, a plant status or the watchdog comes (_take): the core holds an
