@@ -4,6 +4,7 @@ pressure, and the lockstep core loop of 16 valves on one rail at 7000 and 3000 r
 import math
 import random
 import statistics
+from array import array
 from dataclasses import replace
 
 import numpy as np
@@ -394,3 +395,27 @@ def test_interp_is_numpys_to_the_bit():
             want = float(np.interp(x, np.array(xp), np.array(fp)))
             assert interp(x, xp, fp) == want, (x, xp)
     assert math.isnan(interp(math.nan, *tables[0]))
+
+
+def test_rail_track_means_sum_in_numpys_order_to_the_bit():
+    """rail_track._pairwise_sum, the sum of the rail means, gives np.add.reduce's float on
+    random slices of every length up to three of its blocks (short runs, the eight partial sums,
+    the halving), and the level RailTrack.predict reads is ndarray.mean over the samples of the
+    last period."""
+    from hvts_ros.ecu.rail_track import _pairwise_sum
+    rng = np.random.default_rng(11)
+    for n in list(range(1, 140)) + [int(x) for x in rng.integers(140, 400, 60)]:
+        a = rng.normal(1.45e7, 3e5, n + 7) * rng.choice((1.0, 1e-3, 1e3), n + 7)
+        lo = int(rng.integers(0, 8))
+        assert _pairwise_sum(array('d', a), lo, n) == float(np.add.reduce(a[lo:lo + n])), n
+    tr = RailTrack(('cyl1_intake1',))
+    t = np.cumsum(rng.uniform(1.0, 1.5, 900)) * ecu_mod.RAIL_THIN
+    p = rng.uniform(1.4e7, 1.5e7, 900)
+    tr.add(array('d', t), array('d', p))  # (array('d'): taken in as it is)
+    assert list(tr.t[tr.lo:tr.hi]) == list(t)
+    period = 7e-3
+    for known in rng.uniform(t[0], t[-1], 50):
+        k = int(np.searchsorted(t, known, side='right'))
+        t1 = t[k - 1]
+        a = int(np.searchsorted(t, t1 - period, side='right'))
+        assert tr._level_and_trend(float(known), period)[1] == float(p[a:k].mean()), known

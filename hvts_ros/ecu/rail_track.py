@@ -8,10 +8,19 @@ ripple of valves opening one after another, plus its trend against the period be
 extrapolated as decaying with RAIL_TREND_TIME). The ECU predicts from the samples up to
 RAIL_LAG_TICKS ticks before the crank state, those every hosting has by then, so that lockstep
 runs are reproducible. Figures: docs/time.md (supply rail).
+
+Plain floats in array.array, bisect and Python arithmetic, no NumPy: the ECU works on a rail
+once a crank state, right after a sleep of a tick, when a few NumPy calls on short arrays cost
+ten times what they cost in a loop (their code and data are out of the caches; a batch of 50
+samples taken in cost 78 us of CPU after a 4 ms sleep against 13 us in a loop, docs/performance.md).
+The results are NumPy's to the bit: `at` is np.interp's arithmetic, the means sum in NumPy's
+pairwise order (_pairwise_sum).
 """
 from __future__ import annotations
 
 import math
+from array import array
+from bisect import bisect_right
 
 import numpy as np
 
@@ -32,8 +41,8 @@ class RailTrack:
     def __init__(self, valve_ids):
         self.valve_ids = tuple(valve_ids)
         self.named = None  # (the valve ids the last batch named, valve_ids then) of attach_rail
-        self.t = np.zeros(2 * RAIL_KEPT)
-        self.p = np.zeros(2 * RAIL_KEPT)
+        self.t = array('d', bytes(16 * RAIL_KEPT))  # (2 RAIL_KEPT zeros)
+        self.p = array('d', bytes(16 * RAIL_KEPT))
         self.lo = self.hi = 0   # the samples kept are [lo, hi)
         self.added = 0          # samples taken in (the level and trend cache's key)
         self._trend_key, self._trend = None, (math.nan, math.nan, 0.0)
@@ -41,21 +50,16 @@ class RailTrack:
     def add(self, times, pressures):
         """Take in samples (times [s], pressures [Pa]): those not finite, not positive or closer
         than RAIL_THIN to the last one kept are dropped; a time behind it starts a new run."""
-        t = np.asarray(times, dtype=float)
-        p = np.asarray(pressures, dtype=float)
+        t = times if type(times) is array and times.typecode == 'd' else array('d', map(float, times))
+        p = pressures if type(pressures) is array and pressures.typecode == 'd' else array('d', map(float, pressures))
         n = len(t)
-        if n and n == len(p) and self.hi + n <= len(self.t):  # a batch every sample of which is kept: at once
-            floor = self.t[self.hi - 1] + RAIL_THIN - 1e-9 if self.hi > self.lo else -math.inf
-            # (finite times, each RAIL_THIN after the one before: rising, so finite if the ends
-            # are; pressures finite and positive: within (0, inf) at both extremes; a nan fails
-            # every comparison)
-            if (floor <= t[0] and -math.inf < t[0] and t[-1] < math.inf and (t[1:] >= t[:-1] + RAIL_THIN - 1e-9).all()
-                    and p.min() > 0.0 and p.max() < math.inf):
-                self.t[self.hi:self.hi + n], self.p[self.hi:self.hi + n] = t, p
-                self.hi += n
-                self.lo = max(self.lo, self.hi - RAIL_KEPT)
-                self.added += n
-                return
+        if n and n == len(p) and self.hi + n <= len(self.t) and _all_kept(t, p, self.t[self.hi - 1]
+                                                                          if self.hi > self.lo else -math.inf):
+            self.t[self.hi:self.hi + n], self.p[self.hi:self.hi + n] = t, p  # a batch kept whole: at once
+            self.hi += n
+            self.lo = max(self.lo, self.hi - RAIL_KEPT)
+            self.added += n
+            return
         for t, p in zip(times, pressures):  # sample by sample
             t, p = float(t), float(p)
             if not (math.isfinite(t) and math.isfinite(p) and p > 0.0):
@@ -88,12 +92,12 @@ class RailTrack:
         lo, hi, ts, t = self.lo, self.hi, self.t, float(t)  # (in float64 whatever t's type, as np.interp)
         if hi <= lo or not ts[lo] <= t <= ts[hi - 1]:
             return math.nan
-        j = lo + int(ts[lo:hi].searchsorted(t, 'right')) - 1  # ts[j] <= t < ts[j + 1] (hi - 1: the last)
+        j = bisect_right(ts, t, lo, hi) - 1  # ts[j] <= t < ts[j + 1] (hi - 1: the last)
         ps = self.p
         if j >= hi - 1 or ts[j] == t:
-            return float(ps[j])
-        x0, f0, f1 = float(ts[j]), float(ps[j]), float(ps[j + 1])
-        slope = (f1 - f0) / (float(ts[j + 1]) - x0)
+            return ps[j]
+        x0, f0, f1 = ts[j], ps[j], ps[j + 1]
+        slope = (f1 - f0) / (ts[j + 1] - x0)
         y = slope * (t - x0) + f0
         return y if y == y else float(np.interp(t, ts[lo:hi], ps[lo:hi]))  # (numpy's own fallback)
 
@@ -131,18 +135,64 @@ class RailTrack:
     def _level_and_trend(self, known: float, period: float) -> tuple[float, float, float]:
         """(time of the newest sample up to `known` [s], mean level over the last period [Pa],
         its slope against the period before [Pa/s]; 0 with less than two periods)."""
-        ts = self.t[self.lo:self.hi]
-        k = int(np.searchsorted(ts, known, side='right'))
-        if k == 0:
+        ts, ps, lo = self.t, self.p, self.lo
+        k = bisect_right(ts, known, lo, self.hi)  # (indices into the buffers, from lo)
+        if k == lo:
             return math.nan, math.nan, 0.0
-        t1 = float(ts[k - 1])
-        ps = self.p[self.lo:self.lo + k]
-        a = int(np.searchsorted(ts[:k], t1 - period, side='right'))
-        m1 = float(np.add.reduce(ps[a:]) / (k - a))  # (ndarray.mean's sum and division, without its wrapper)
-        b = int(np.searchsorted(ts[:k], t1 - 2.0 * period, side='right'))
-        if ts[0] > t1 - 2.0 * period + RAIL_THIN or a - b < 1 or RAIL_TREND_TIME <= 0.0:
+        t1 = ts[k - 1]
+        a = bisect_right(ts, t1 - period, lo, k)
+        m1 = _pairwise_sum(ps, a, k - a) / (k - a)  # (ndarray.mean's sum and division)
+        b = bisect_right(ts, t1 - 2.0 * period, lo, k)
+        if ts[lo] > t1 - 2.0 * period + RAIL_THIN or a - b < 1 or RAIL_TREND_TIME <= 0.0:
             return t1, m1, 0.0  # (less than two periods of samples: the level only)
-        return t1, m1, (m1 - float(np.add.reduce(ps[b:a]) / (a - b))) / period
+        return t1, m1, (m1 - _pairwise_sum(ps, b, a - b) / (a - b)) / period
+
+
+def _all_kept(t, p, last: float) -> bool:
+    """Every sample of the batch (times t [s], pressures p [Pa], as many, at least one) is kept
+    after the newest sample at time `last` (-inf: none): finite times each RAIL_THIN after the one
+    before (rising, so finite if the ends are), pressures within (0, inf) (a nan fails every
+    comparison)."""
+    if not (-math.inf < t[0] and t[-1] < math.inf):
+        return False
+    for x in t:
+        if not x >= last + RAIL_THIN - 1e-9:
+            return False
+        last = x
+    for y in p:
+        if not 0.0 < y < math.inf:
+            return False
+    return True
+
+
+def _pairwise_sum(a, lo: int, n: int) -> float:
+    """The sum of a[lo:lo + n] (n >= 1) in NumPy's pairwise order (np.add.reduce of a float64
+    array, to the bit: blocks of up to 128 summed in eight interleaved partial sums, longer runs
+    halved at a multiple of 8)."""
+    if n < 8:
+        s = -0.0
+        for i in range(lo, lo + n):
+            s += a[i]
+        return s
+    if n <= 128:
+        r0, r1, r2, r3, r4, r5, r6, r7 = a[lo:lo + 8]
+        end = lo + n - n % 8
+        for j in range(lo + 8, end, 8):
+            r0 += a[j]
+            r1 += a[j + 1]
+            r2 += a[j + 2]
+            r3 += a[j + 3]
+            r4 += a[j + 4]
+            r5 += a[j + 5]
+            r6 += a[j + 6]
+            r7 += a[j + 7]
+        s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        for i in range(end, lo + n):
+            s += a[i]
+        return s
+    half = n // 2
+    half -= half % 8
+    return _pairwise_sum(a, lo, half) + _pairwise_sum(a, lo + half, n - half)
 
 
 def attach_rail(rails: dict, valves: dict, rail_id: str, valve_ids):
