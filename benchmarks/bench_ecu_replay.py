@@ -1,7 +1,7 @@
 """The ECU's logic counted in instructions: what a shared host's load does not move.
 
 Run: .venv/bin/python benchmarks/bench_ecu_replay.py [--rpm 7000] [--gas-load wiebe] [--cycles 40]
-         [--tree OTHER_CHECKOUT ...]
+         [--tree OTHER_CHECKOUT ...] [--wake MS [--repeats N]]
 
 Captures the calls ecu_node makes of EcuCore (on_crank, take_events_due, on_rail, hold_event,
 with their arguments) over --cycles of the 16-valve engine on one rail
@@ -15,6 +15,12 @@ commands for the same calls says so (its command count differs). Each replay tak
 (the interpreter's start-up under valgrind; 19 min for two trees on a fresh virtualenv, whose
 offline tables an old tree computes under valgrind); nothing is asserted.
 Needs valgrind (callgrind_annotate not needed) and gcc with valgrind's headers.
+
+With --wake MS, no valgrind: the same calls replayed in a process of each tree by turns (--repeats
+rounds), sleeping MS milliseconds after each on_crank, as ecu_node sleeps between two crank
+states, and each call timed in thread CPU time: the CPU s per simulated s of each kind of call
+as a node pays it, its code and data out of the caches after each sleep (on this virtual machine
+a halted vCPU wakes with cold caches: docs/performance.md, "Waking up"). --wake 0 replays hot.
 """
 from __future__ import annotations
 
@@ -26,8 +32,12 @@ import re
 import subprocess
 import sys
 import tempfile
+import time
 import types
+from array import array
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 CALLS = ('on_crank', 'take_events_due', 'on_rail', 'hold_event')
@@ -38,10 +48,13 @@ void hvts_count_stop(void) { CALLGRIND_DUMP_STATS; CALLGRIND_STOP_INSTRUMENTATIO
 
 
 def _plain(x):
-    """A call's argument as the replay gets it: a sequence as a list, an event as a namespace
-    of its fields (picklable, the fields EcuCore reads by name)."""
+    """A call's argument as the replay gets it: a float64 array as array('d') (as cdr.RawReader
+    gives it), another sequence as a list, an event as a namespace of its fields (picklable,
+    the fields EcuCore reads by name)."""
     if isinstance(x, (str, int, float, tuple)) or x is None:
         return x
+    if getattr(x, 'dtype', None) == np.float64:
+        return array('d', x)
     if hasattr(x, '__len__'):
         return list(x)
     return types.SimpleNamespace(**{k: getattr(x, k) for k in dir(x)
@@ -66,13 +79,33 @@ def capture(rpm: float, gas_load: str, cycles: int, out: Path) -> int:
     return len(log)
 
 
-def replay(calls_file: str, control: str | None) -> None:
+def replay(calls_file: str, control: str | None, wake: float | None = None) -> None:
     """Replay calls_file into a fresh EcuCore of the hvts_ros on sys.path (a warm-up replay into
-    another first), counted by callgrind between the control library's start and stop."""
+    another first), counted by callgrind between the control library's start and stop; with
+    wake [s], each call timed in thread CPU time, sleeping `wake` after each on_crank."""
     import ctypes
     from hvts_ros.ecu import EcuCore
     d = pickle.loads(Path(calls_file).read_bytes())
     lib = ctypes.CDLL(control) if control else None
+    if wake is not None:
+        ecu = EcuCore(4, 4, epoch=1, gas_load=d['gas_load'])
+        ecu.prepare_rails()
+        ecu.prepare_speed_limit()
+        cost, commands, clock, sleep = dict.fromkeys(CALLS, 0.0), 0, time.thread_time, time.sleep
+        for name, a, k in d['calls']:
+            f = getattr(ecu, name)
+            t0 = clock()
+            r = f(*a, **k)
+            cost[name] += clock() - t0
+            if name == 'on_crank':
+                commands += len(r.commands)
+                if wake > 0.0:
+                    sleep(wake)
+        ts = [a[0] for name, a, k in d['calls'] if name == 'on_crank']
+        sim = ts[-1] - ts[0]
+        print('WOKEN ' + ' '.join(f'{k} {v / sim:.5f}' for k, v in cost.items())
+              + f' all {sum(cost.values()) / sim:.5f} commands {commands}')
+        return
     for counted in (False, True):
         ecu = EcuCore(4, 4, epoch=1, gas_load=d['gas_load'])
         ecu.prepare_rails()
@@ -106,6 +139,17 @@ def count(tree: Path, calls_file: Path, control: Path, work: Path) -> tuple[int,
     return int(m.group(1)), line
 
 
+def woken(tree: Path, calls_file: Path, wake_ms: float) -> str:
+    """The line of tree's ECU replaying calls_file timed, sleeping wake_ms after each crank state."""
+    env = dict(os.environ, PYTHONHASHSEED='0', PYTHONPATH=str(tree))
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), '--replay', str(calls_file), '--wake',
+                        str(wake_ms)], cwd=tree, env=env, capture_output=True, text=True)
+    line = next((x for x in p.stdout.splitlines() if x.startswith('WOKEN')), None)
+    if p.returncode or line is None:
+        raise SystemExit(f'{tree}: the replay failed (exit {p.returncode}):\n{p.stderr[-2000:]}')
+    return line.removeprefix('WOKEN ')
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--rpm', type=float, default=7000.0, help='engine speed [rpm] (default: 7000)')
@@ -114,11 +158,14 @@ def main(argv=None) -> int:
     ap.add_argument('--cycles', type=int, default=40, help='engine cycles captured (default: 40)')
     ap.add_argument('--tree', action='append', default=[], type=Path,
                     help='another checkout to count with the same calls (repeatable)')
+    ap.add_argument('--wake', type=float, help='replay timed in thread CPU, sleeping this long after each '
+                    'crank state [ms] (no valgrind; 0: hot)')
+    ap.add_argument('--repeats', type=int, default=3, help='with --wake: rounds of the trees by turns (default: 3)')
     ap.add_argument('--replay', help=argparse.SUPPRESS)
     ap.add_argument('--control', help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.replay:
-        replay(a.replay, a.control)
+        replay(a.replay, a.control, None if a.wake is None else a.wake * 1e-3)
         return 0
     with tempfile.TemporaryDirectory(prefix='hvts_ecu_replay_') as tmp:
         work = Path(tmp)
@@ -129,6 +176,11 @@ def main(argv=None) -> int:
         n = capture(a.rpm, a.gas_load, a.cycles, calls_file)
         print(f'{n} ECU calls captured: {a.cycles} cycles at {a.rpm:.0f} rpm, gas load {a.gas_load}, 16 valves, '
               'one rail')
+        if a.wake is not None:
+            for r in range(a.repeats):
+                for tree in [ROOT] + [t.resolve() for t in a.tree]:
+                    print(f'round {r + 1} {tree}: {woken(tree, calls_file, a.wake)} CPU s per sim s', flush=True)
+            return 0
         for tree in [ROOT] + [t.resolve() for t in a.tree]:
             ir, line = count(tree, calls_file, control, work)
             print(f'{tree}: {ir / 1e6:.1f} M instructions ({line.removeprefix("REPLAYED ")})', flush=True)
