@@ -78,11 +78,13 @@ class RailCore:
         bank kept (every grid point that a valve's or the rail's decimation keeps)."""
         if self.bank is None:
             return None
+        step = self.bank.rail_rows_step
         rows = self.bank.take_rail_samples()
         if len(rows):
             self.min_pressure = min(self.min_pressure, float(rows[:, CR_P].min()))
-            k = np.round(rows[:, CR_T] / self.bank.dt).astype(np.int64)
-            rows = rows[k % self.sample_decimation == 0]
+            if step % self.sample_decimation:  # (rows finer than the batches': a valve samples faster)
+                k = np.round(rows[:, CR_T] / self.bank.dt).astype(np.int64)
+                rows = rows[k % self.sample_decimation == 0]
         if len(rows):
             if rows[0, CR_T] <= self._last_t:  # the clock went back: a new run
                 out = self._batch()

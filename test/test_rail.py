@@ -276,3 +276,29 @@ def test_rail_publish_period_out_of_range_is_refused():
     for bad in (-0.01, 2.0, float('nan'), 'x'):
         with pytest.raises(ParameterError, match='publish_period'):
             RailCore(publish_period=bad)
+
+
+@pytest.mark.parametrize('decimations', [(10,), (10, 20), (5,), (10, 3), (4, 6)])
+def test_rail_batches_hold_every_tenth_grid_point_whatever_the_valves_sample(decimations):
+    """The rail's batches hold every sample_decimation-th grid point, once each, whatever the
+    members' own decimations (the kernel keeps the rows of their common divisor and the rail's:
+    thinned where that is finer), with a member joining midway; min_pressure is the lowest of
+    every row the kernel kept."""
+    from hvts_ros.rail import RailCore
+    core = RailCore(valve_ids=['cyl1_intake1', 'cyl1_intake2'])
+    dt = ValveParams().dt
+    bank = core.bank_for(dt)
+    ms = [bank.member(ValveParams(), decimations[0])]
+    ms[0].command(1e-3, 'open')
+    rows, kept = [], []
+    for k in range(1, 9):
+        if k == 4 and len(decimations) > 1:
+            ms.append(bank.member(ValveParams(), decimations[1], t0=ms[0].t))
+        for m in ms:
+            m.advance_to(k * 5e-3)
+        b = core.take_batch()
+        rows.append(b.samples)
+    t = np.concatenate(rows)[:, CR_T]
+    k = np.round(t / dt).astype(np.int64)
+    assert np.array_equal(k, np.arange(10, 4001, 10)), decimations
+    assert core.min_pressure <= np.concatenate(rows)[:, CR_P].min()

@@ -594,6 +594,7 @@ class RailBank(_MemberBlock):
         self.k = 0
         self._stepped = False
         self._rail_samples: list[np.ndarray] = []
+        self.rail_rows_step = 0  # the grid points between the rows waiting (the kernel's decimation; 0: none)
         self.after_step = None  # called after every kernel call (e.g. to publish the rail samples)
         self.rail_decimation = 1  # the rail samples wanted: every n-th grid point [1]
 
@@ -646,8 +647,11 @@ class RailBank(_MemberBlock):
         return float(self.R[R_P])
 
     def take_rail_samples(self) -> np.ndarray:
-        """The rail samples of every step since the last call ((rows, N_RAIL_COLS))."""
-        out = np.concatenate(self._rail_samples) if self._rail_samples else np.empty((0, N_RAIL_COLS))
+        """The rail samples of every step since the last call ((rows, N_RAIL_COLS)), every
+        rail_rows_step-th grid point (or a divisor of it, as members joined and left) until the
+        next call."""
+        rows = self._rail_samples
+        out = (rows[0] if len(rows) == 1 else np.concatenate(rows)) if rows else np.empty((0, N_RAIL_COLS))
         self._rail_samples = []
         return out
 
@@ -675,6 +679,7 @@ class RailBank(_MemberBlock):
         self.kernel_calls += 1
         self._stepped = True
         self._rail_samples.append(rail_samples[:ns].copy())
+        self.rail_rows_step = math.gcd(self.rail_rows_step, decim) if len(self._rail_samples) > 1 else decim
         k0 = self.k
         self.k = k0 + done  # a rail guard stops every member at the last good step
         results = self.results[:n].tolist()  # (Python ints: a numpy row's items cost more to read)
