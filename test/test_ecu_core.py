@@ -606,3 +606,42 @@ def test_an_event_reaches_the_closed_loop_two_ticks_after_its_seating_or_at_a_ne
     assert core.hold_event(dataclasses.replace(ev, seating_time=1.0))
     core.take_events_due(0.005, 1.0 + 1.5 * tick)  # the clock went back: a new run takes them all
     assert seen[-1] == (1.0, 'cyl1_intake1') and not any(core.events_held.values())
+
+
+def test_the_event_inbox_hands_over_what_its_rule_says_under_floods_and_drops():
+    """EventInbox against its rule applied by a plain list here: random events of three valves
+    (seating times out of the order they came, repeats, floods that overrun EVENTS_HELD) and
+    random cuts; each take gives the events held that seated by the cut, ordered by seating
+    time, valve id, then arrival, the oldest of a valve dropped past EVENTS_HELD. A flood of one
+    valve while nothing is taken leaves the heap bounded."""
+    import random
+    from types import SimpleNamespace
+    from hvts_ros.ecu.events import EVENTS_HELD, EventInbox
+    rnd = random.Random(3)
+    vids = ['cyl1_intake1', 'cyl1_exhaust1', 'cyl2_intake1']
+    for trial in range(40):
+        box, ref, n, dropped = EventInbox(vids), [], 0, 0
+        for _ in range(rnd.randint(1, 30)):
+            for _ in range(rnd.choice((0, 1, 3, 10, 150))):
+                vid = rnd.choice(vids)
+                e = SimpleNamespace(valve_id=vid, seating_time=round(rnd.uniform(0.0, 1.0), 2))
+                assert box.hold(e, math.inf, 1.0)
+                n += 1
+                ref.append((n, e))
+                mine = [x for x in ref if x[1].valve_id == vid]
+                if len(mine) > EVENTS_HELD:
+                    ref.remove(mine[0])
+                    dropped += 1
+            cut = rnd.choice((rnd.uniform(0.0, 1.0), math.inf, -1.0))
+            want = sorted((x for x in ref if x[1].seating_time <= cut),
+                          key=lambda x: (x[1].seating_time, x[1].valve_id, x[0]))
+            ref = [x for x in ref if x[1].seating_time > cut]
+            assert box.take(cut) == [e for _, e in want], trial
+            assert box.dropped == dropped
+            assert {v: list(q) for v, q in box.held.items()} == \
+                {v: [e for _, e in ref if e.valve_id == v] for v in vids}, trial
+    box = EventInbox(vids)
+    for k in range(20000):
+        box.hold(SimpleNamespace(valve_id='cyl1_intake1', seating_time=1.0 - k * 1e-5), math.inf, 1.0)
+    assert len(box._heap) <= 2 * EVENTS_HELD + 64 and box.dropped == 20000 - EVENTS_HELD
+    assert [e.seating_time for e in box.take(math.inf)] == sorted(1.0 - k * 1e-5 for k in range(20000 - EVENTS_HELD, 20000))

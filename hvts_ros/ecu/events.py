@@ -18,14 +18,20 @@ from collections import deque
 EVENTS_HELD = 64  # events held per valve until the crank state that may use them (a valve has 1 or 2)
 
 
+_DROPPED = object()  # the event of a heap entry dropped for a newer one of its valve
+
+
 class EventInbox:
-    """The valve events held (one heap over every valve, by seating time, then valve id, then
-    arrival: a crank state takes what is due without a look at the valves that hold nothing
-    due), with the counts of those refused and dropped."""
+    """The valve events held, with the counts of those refused and dropped: one heap over every
+    valve, by seating time, then valve id, then arrival (a crank state takes what is due
+    without a look at the valves that hold nothing due), and per valve its entries in the order
+    they came (the oldest is the one dropped: an entry dropped stays in the heap, marked, until
+    it is due or the heap is rebuilt)."""
 
     def __init__(self, valve_ids):
-        self._count: dict[str, int] = dict.fromkeys(valve_ids, 0)  # events held per valve
-        self._heap: list = []   # (seating time [s], valve id, arrival number, event)
+        self._queues: dict[str, deque] = {vid: deque() for vid in valve_ids}  # per valve, as they came
+        self._heap: list = []   # [seating time [s], valve id, arrival number, event or _DROPPED]
+        self._live = 0          # entries of the heap not dropped
         self._arrivals = 0
         self.refused = 0   # events with a time that is not finite, or far after the clock
         self.dropped = 0   # events held longest, dropped for newer ones (EVENTS_HELD)
@@ -33,10 +39,7 @@ class EventInbox:
     @property
     def held(self) -> dict[str, deque]:
         """valve id -> the events it holds, in the order they came."""
-        out = {vid: [] for vid in self._count}
-        for _, vid, n, e in self._heap:
-            out[vid].append((n, e))
-        return {vid: deque(e for _, e in sorted(q, key=lambda x: x[0])) for vid, q in out.items()}
+        return {vid: deque(entry[3] for entry in q) for vid, q in self._queues.items()}
 
     def hold(self, e, last_clock: float, max_step: float) -> bool:
         """Hold a valve event. Refused (False, counted as refused) for a valve not held here, a
@@ -44,29 +47,30 @@ class EventInbox:
         crank state's time (no plant has integrated that far), so that no event is held for good;
         at most EVENTS_HELD per valve are held, the oldest dropped for a newer one."""
         vid = getattr(e, 'valve_id', None)
-        held = self._count.get(vid) if isinstance(vid, str) else None
+        q = self._queues.get(vid) if isinstance(vid, str) else None
         t = getattr(e, 'seating_time', math.nan)
-        if held is None or not isinstance(t, (int, float)) or not math.isfinite(t) or (
+        if q is None or not isinstance(t, (int, float)) or not math.isfinite(t) or (
                 math.isfinite(last_clock) and t > last_clock + max_step):
             self.refused += 1
             return False
-        if held >= EVENTS_HELD:  # (rare: a clock that stopped; the oldest of the valve out)
-            h = self._heap
-            oldest = min((i for i, x in enumerate(h) if x[1] == vid), key=lambda i: h[i][2])
-            h[oldest] = h[-1]
-            h.pop()
-            heapq.heapify(h)
+        if len(q) >= EVENTS_HELD:
+            q.popleft()[3] = _DROPPED
+            self._live -= 1
             self.dropped += 1
-            held -= 1
-        self._count[vid] = held + 1
+            if len(self._heap) > 2 * self._live + 64:  # (the dropped ones out, the heap bounded)
+                self._heap = [x for x in self._heap if x[3] is not _DROPPED]
+                heapq.heapify(self._heap)
         self._arrivals += 1
-        heapq.heappush(self._heap, (t, vid, self._arrivals, e))
+        entry = [t, vid, self._arrivals, e]
+        q.append(entry)
+        heapq.heappush(self._heap, entry)
+        self._live += 1
         return True
 
     def due(self, t: float, previous: float | None, tick: float) -> list:
         """The events handed over at the crank state of sim time t by the rule of the module
         docstring (tick: the crank's [s], inf while not known), taken out of the inbox."""
-        if not self._heap:
+        if not self._live:
             return []
         tick = tick if math.isfinite(tick) else 0.0
         new_run = previous is not None and t < previous
@@ -75,9 +79,17 @@ class EventInbox:
     def take(self, cut: float) -> list:
         """The events held that seated at or before sim time `cut`, in the order of their seating
         times (then valve ids, then their arrival), taken out of the inbox."""
-        h, count, ready = self._heap, self._count, []
+        h, ready = self._heap, []
         while h and h[0][0] <= cut:
-            _, vid, _, e = heapq.heappop(h)
-            count[vid] -= 1
+            entry = heapq.heappop(h)
+            e = entry[3]
+            if e is _DROPPED:
+                continue
+            q = self._queues[entry[1]]
+            if q[0] is entry:  # (a valve's events seat in the order they came, but for a stray's)
+                q.popleft()
+            else:
+                q.remove(entry)
+            self._live -= 1
             ready.append(e)
         return ready
