@@ -419,3 +419,38 @@ def test_rail_track_means_sum_in_numpys_order_to_the_bit():
         t1 = t[k - 1]
         a = int(np.searchsorted(t, t1 - period, side='right'))
         assert tr._level_and_trend(float(known), period)[1] == float(p[a:k].mean()), known
+
+
+def test_rail_batches_stamped_out_of_the_clocks_reach_are_refused_and_change_nothing():
+    """A hostile peer's RailState batches beside the rail's own (7000 rpm, one rail, every third
+    tick): one sample 1e6 s after the clock, one 10 s before it, and a copy of the rail's own last
+    samples with one more 1 s after. Each is refused whole and counted (rail_batches_refused, in
+    the hvts/ecu values), and the ECU sends the same commands as without them: kept, the first
+    two would end the track's run and its history each time (the worst timing error from cycle 10
+    went from 0.04 to 0.95 deg)."""
+    from hvts_ros.core_engine import RailEngine
+
+    def run(hostile):
+        ecu = EcuCore(4, 4, epoch=1)
+        ecu.prepare_rails()
+        eng = RailEngine(ecu, rpm=7000.0)
+        step, injected = eng.step, [0]
+
+        def hostile_step():
+            step()
+            injected[0] += 1
+            k = injected[0]
+            if hostile and k % 3 == 0:
+                tr = ecu.rails['rail']
+                ts, ps = list(tr.t[tr.hi - 5:tr.hi]), list(tr.p[tr.hi - 5:tr.hi])
+                ecu.on_rail('rail', list(ecu.valves), *([[eng.t + 1e6], [1.45e7]], [[eng.t - 10.0], [1.45e7]],
+                                                         [ts + [eng.t + 1.0], ps + [1.45e7]])[k // 3 % 3])
+        eng.step = hostile_step
+        eng.run_cycles(12)
+        return ecu, [(c.valve_id, int(c.command), c.execution_time, c.sequence) for c in eng.commands], injected[0]
+
+    clean, want, _ = run(False)
+    ecu, got, ticks = run(True)
+    assert clean.rail_batches_refused == 0 and ecu.rail_batches_refused == ticks // 3 > 10
+    assert got == want
+    assert dict(ecu.health()[2])['rail_batches_refused'] == str(ticks // 3)

@@ -29,8 +29,10 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 import time
 from dataclasses import dataclass
+from itertools import repeat
 from typing import NamedTuple
 
 import numpy as np
@@ -121,6 +123,7 @@ class EcuCore:
         self.ticks_without_signal = 0
         self.crank_lost = False
         self.crank_states_refused = 0
+        self.rail_batches_refused = 0  # rail batches stamped out of the running clock's reach (on_rail)
         self.run_guard = RunGuard()    # when a crank state behind the running clock starts a new run
         # per valve: the commands sent before the current run (the clock's start as this ECU
         # heard it: its first crank state, or one that took the clock back); EcuProgress carries it
@@ -301,9 +304,20 @@ class EcuCore:
     def on_rail(self, rail_id: str, valve_ids, t, p_rail):
         """Samples of one supply rail (a RailState message): the valves it feeds, sample times
         t [s] and rail pressures p_rail [Pa]. Rails feeding none of this ECU's valves are not
-        kept; a valve moved to another rail follows it."""
+        kept; a valve moved to another rail follows it. A batch with a sample stamped more than
+        max_crank_step after or before the newest crank state is refused whole and counted
+        (rail_batches_refused), as it changes nothing: no plant integrates that far ahead, and a
+        plant that far behind joins the clock afresh (a stray's, or a new run the ECU has not
+        followed yet; kept, it would end the track's run and its history)."""
         if not self.rail_feedforward:
             return
+        clock = self.last_clock
+        if math.isfinite(clock) and len(t):
+            step = self.mon['max_crank_step']
+            hi, lo = clock + step, clock - step
+            if any(map(operator.lt, repeat(hi), t)) or any(map(operator.gt, repeat(lo), t)):  # (nan: RailTrack's)
+                self.rail_batches_refused += 1
+                return
         track = attach_rail(self.rails, self.valves, rail_id, valve_ids)
         if track is not None:
             track.add(t, p_rail)

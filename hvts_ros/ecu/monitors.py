@@ -224,6 +224,7 @@ def ecu_health(core) -> tuple[int, str, list[tuple[str, str]]]:
               ('events_unmatched', str(core.events_unmatched)),
               ('events_refused', str(core.events_refused)),
               ('events_dropped', str(core.events_dropped)),
+              ('rail_batches_refused', str(core.rail_batches_refused)),
               ('commands_revised', str(sum(v.revised for v in core.valves.values()))),
               ('ecu_epoch', str(core.epoch))]
     values += [(f'faults_raised/{k}', str(n)) for k, n in sorted(core.fault_counts.items())]
