@@ -3,9 +3,13 @@ in-process and hot: its real nodes (rclpy, no subscribers) fed crank states and 
 of the firing order by direct calls, tick after tick, as fast as they go.
 
 Run: .venv/bin/python benchmarks/bench_container_tick.py [--ticks 800] [--rpm 3000] [--repeats 3]
+         [--wake MS]
 Prints the wall and CPU time per 5 ms tick (best of the repeats), the kernel's share, and the
 budget it leaves in real time (a tick must take less than 5 ms of wall time, with the ECU,
-the crank and the observer beside it on a 2-core machine). Nothing is asserted.
+the crank and the observer beside it on a 2-core machine). --wake MS sleeps that long after
+each tick, as the container sleeps between two crank states in real time: the wall time is then
+that of the ticks alone, their code and data out of the caches after each sleep
+(docs/performance.md, "Waking up"). Nothing is asserted.
 """
 from __future__ import annotations
 
@@ -17,8 +21,8 @@ import time
 TICK = 0.005
 
 
-def run(ticks: int, rpm: float) -> tuple[float, float, float]:
-    """(wall, CPU, kernel) seconds per tick."""
+def run(ticks: int, rpm: float, wake: float = 0.0) -> tuple[float, float, float]:
+    """(wall, CPU, kernel) seconds per tick, sleeping `wake` [s] after each."""
     import rclpy
     from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray
     from rclpy.serialization import serialize_message
@@ -69,10 +73,14 @@ def run(ticks: int, rpm: float) -> tuple[float, float, float]:
         for k in range(40):
             tick(k)
         kernel[0] = 0.0
-        t0, c0 = time.perf_counter(), time.process_time()
+        busy, clock, c0 = 0.0, time.perf_counter, time.process_time()
         for k in range(40, 40 + ticks):
+            t0 = clock()
             tick(k)
-        return (time.perf_counter() - t0) / ticks, (time.process_time() - c0) / ticks, kernel[0] / ticks
+            busy += clock() - t0
+            if wake > 0.0:
+                time.sleep(wake)
+        return busy / ticks, (time.process_time() - c0) / ticks, kernel[0] / ticks
     finally:
         for n in nodes:
             n.destroy_node()
@@ -85,21 +93,24 @@ def main():
     ap.add_argument('--ticks', type=int, default=800, help='ticks timed (default: 800)')
     ap.add_argument('--rpm', type=float, default=3000.0, help='engine speed [rpm] (default: 3000)')
     ap.add_argument('--repeats', type=int, default=3, help='runs, each in a process of its own; the best kept')
+    ap.add_argument('--wake', type=float, default=0.0, help='sleep after each tick [ms] (default: 0)')
     args = ap.parse_args()
     if os.environ.get('HVTS_BENCH_CHILD'):
-        wall, cpu, kern = run(args.ticks, args.rpm)
+        wall, cpu, kern = run(args.ticks, args.rpm, args.wake * 1e-3)
         print(f'{wall} {cpu} {kern}')
         return
     import subprocess
     import sys
     best = None
     for _ in range(args.repeats):
-        out = subprocess.run([sys.executable, __file__, '--ticks', str(args.ticks), '--rpm', str(args.rpm)],
+        out = subprocess.run([sys.executable, __file__, '--ticks', str(args.ticks), '--rpm', str(args.rpm),
+                              '--wake', str(args.wake)],
                              env=dict(os.environ, HVTS_BENCH_CHILD='1'), capture_output=True, text=True, check=True)
         row = tuple(float(x) for x in out.stdout.split()[-3:])
         best = row if best is None or row[0] < best[0] else best
     wall, cpu, kern = best
-    print(f'{args.rpm:.0f} rpm, 16 valves on one rail, one plant_container, {args.ticks} ticks of {TICK * 1e3:g} ms')
+    print(f'{args.rpm:.0f} rpm, 16 valves on one rail, one plant_container, {args.ticks} ticks of {TICK * 1e3:g} ms'
+          + (f', {args.wake:g} ms of sleep after each' if args.wake > 0.0 else ''))
     print(f'wall per tick {wall * 1e3:.2f} ms ({wall / TICK:.0%} of the tick), CPU {cpu * 1e3:.2f} ms, '
           f'kernel {kern * 1e3:.2f} ms ({kern / wall:.0%} of the wall time)')
 
