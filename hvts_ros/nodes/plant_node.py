@@ -28,6 +28,7 @@ alone), so that a recorder and an observer miss none of its messages.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 
@@ -64,6 +65,7 @@ COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
 
 HISTORY_TAKE_PERIOD = 0.01  # [s] of wall time between two takes of the history readers (and at each crank state)
 HISTORY_KEPT_FOR = 1.0      # [s] of wall time a history reader stays once it brings nothing the live reader does not
+HISTORY_LOOK_PERIOD = 0.05  # [s] of wall time between two looks at the writers once every plant has joined
 
 
 class CommandHistory:
@@ -72,8 +74,9 @@ class CommandHistory:
 
     A topic gets a history reader once it has a writer that keeps a history (the ECU's) while
     a plant on it waits to join, and again when its live reader matches a new writer (an ECU
-    that starts or restarts): a command sent before the live reader matched its writer still
-    reaches its plant (PlantNode.on_history_command; the copy the live reader brings as well is
+    that starts or restarts; looked for at each crank state while a plant waits to join, every
+    HISTORY_LOOK_PERIOD once all have): a command sent before the live reader matched its
+    writer still reaches its plant (PlantNode.on_history_command; the copy the live reader brings as well is
     a duplicate). The readers are raw readers that no executor spins (TakenReaders), taken at
     each crank state (on_crank) and every HISTORY_TAKE_PERIOD of wall time while one exists,
     and read by cdr.RawArrayReader through RawInput, as the live reader: bytes that are no
@@ -95,16 +98,29 @@ class CommandHistory:
         self.keeping: dict = {}   # topic -> writers that keep a history, as last counted
         self._matched = {t: 0 for t in groups}  # topic -> writers its live reader matched, last seen
         self._quiet: dict = {}    # topic -> monotonic time since which its history reader brings nothing new
+        self._next_look, self._waiting = -math.inf, True  # (when to look again; a plant waited at the last look)
         self.timer = node.create_timer(HISTORY_TAKE_PERIOD, self.take, clock=steady_clock())
         self.timer.cancel()
 
     def on_crank(self) -> None:
-        """At each crank state, before the plants take it: make, take and retire the readers."""
+        """At each crank state, before the plants take it: take the readers; make and retire them
+        at each crank state while a plant waits to join, else every HISTORY_LOOK_PERIOD of wall
+        time (the writers' counts are calls into rcl, four a crank state for a container; an
+        ECU that restarts meanwhile keeps its last 64 arrays for the reader made after it)."""
         now = time.monotonic()
+        if self._waiting or now >= self._next_look:
+            self._next_look = now + HISTORY_LOOK_PERIOD
+            self._look(now)
+        if self.readers:
+            self.take()
+
+    def _look(self, now: float) -> None:
+        self._waiting = False
         for topic, group in self.groups.items():
             n = self.live[topic].get_publisher_count()
             new_writer, self._matched[topic] = n > self._matched[topic], n
             waiting = not all(p.plant.joined for p in group)
+            self._waiting = self._waiting or waiting
             if waiting or (new_writer and topic not in self.readers):
                 self.keeping[topic] = sum(
                     1 for i in self.node.get_publishers_info_by_topic(self.node.resolve_topic_name(topic))
@@ -122,8 +138,6 @@ class CommandHistory:
                 self._quiet.pop(topic, None)
             else:
                 self._quiet.setdefault(topic, now)
-        if self.readers:
-            self.take()
 
     def unmatched(self, topic: str) -> int:
         """Writers of topic that keep a history and its history reader has not matched yet."""
