@@ -11,7 +11,7 @@ runs are reproducible. Figures: docs/time.md (supply rail).
 
 Plain floats in array.array, bisect and Python arithmetic, no NumPy: the ECU works on a rail
 once a crank state, right after a sleep of a tick, when a few NumPy calls on short arrays cost
-ten times what they cost in a loop (their code and data are out of the caches; a batch of 50
+several times what they cost in a loop (their code and data are out of the caches; a batch of 50
 samples taken in cost 78 us of CPU after a 4 ms sleep against 13 us in a loop, docs/performance.md).
 The results are NumPy's to the bit: `at` is np.interp's arithmetic, the means sum in NumPy's
 pairwise order (_pairwise_sum).
@@ -21,8 +21,6 @@ from __future__ import annotations
 import math
 from array import array
 from bisect import bisect_right
-
-import numpy as np
 
 from .feedforward import supply_sensitivity
 from .partial_lift import held_supply_sensitivity
@@ -52,9 +50,8 @@ class RailTrack:
         than RAIL_THIN to the last one kept are dropped; a time behind it starts a new run."""
         t = times if type(times) is array and times.typecode == 'd' else array('d', map(float, times))
         p = pressures if type(pressures) is array and pressures.typecode == 'd' else array('d', map(float, pressures))
-        n = len(t)
-        if n and n == len(p) and self.hi + n <= len(self.t) and _all_kept(t, p, self.t[self.hi - 1]
-                                                                          if self.hi > self.lo else -math.inf):
+        n, last = len(t), self.t[self.hi - 1] if self.hi > self.lo else -math.inf
+        if n and n == len(p) and self.hi + n <= len(self.t) and _all_kept(t, p, last):
             self.t[self.hi:self.hi + n], self.p[self.hi:self.hi + n] = t, p  # a batch kept whole: at once
             self.hi += n
             self.lo = max(self.lo, self.hi - RAIL_KEPT)
@@ -98,8 +95,7 @@ class RailTrack:
             return ps[j]
         x0, f0, f1 = ts[j], ps[j], ps[j + 1]
         slope = (f1 - f0) / (ts[j + 1] - x0)
-        y = slope * (t - x0) + f0
-        return y if y == y else float(np.interp(t, ts[lo:hi], ps[lo:hi]))  # (numpy's own fallback)
+        return slope * (t - x0) + f0  # (finite: the samples kept are finite, RAIL_THIN apart)
 
     def predict(self, known: float, t: float, period: float) -> float:
         """The rail pressure at time t [s] from the samples up to time `known` [s] [Pa]: its mean
