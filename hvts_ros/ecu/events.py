@@ -31,7 +31,6 @@ class EventInbox:
     def __init__(self, valve_ids):
         self._queues: dict[str, deque] = {vid: deque() for vid in valve_ids}  # per valve, as they came
         self._heap: list = []   # [seating time [s], valve id, arrival number, event or _DROPPED]
-        self._live = 0          # entries of the heap not dropped
         self._arrivals = 0
         self.refused = 0   # events with a time that is not finite, or far after the clock
         self.dropped = 0   # events held longest, dropped for newer ones (EVENTS_HELD)
@@ -55,22 +54,20 @@ class EventInbox:
             return False
         if len(q) >= EVENTS_HELD:
             q.popleft()[3] = _DROPPED
-            self._live -= 1
             self.dropped += 1
-            if len(self._heap) > 2 * self._live + 64:  # (the dropped ones out, the heap bounded)
+            if len(self._heap) > 2 * sum(map(len, self._queues.values())) + 64:  # (the dropped out: bounded)
                 self._heap = [x for x in self._heap if x[3] is not _DROPPED]
                 heapq.heapify(self._heap)
         self._arrivals += 1
         entry = [t, vid, self._arrivals, e]
         q.append(entry)
         heapq.heappush(self._heap, entry)
-        self._live += 1
         return True
 
     def due(self, t: float, previous: float | None, tick: float) -> list:
         """The events handed over at the crank state of sim time t by the rule of the module
         docstring (tick: the crank's [s], inf while not known), taken out of the inbox."""
-        if not self._live:
+        if not self._heap:
             return []
         tick = tick if math.isfinite(tick) else 0.0
         new_run = previous is not None and t < previous
@@ -90,6 +87,5 @@ class EventInbox:
                 q.popleft()
             else:
                 q.remove(entry)
-            self._live -= 1
             ready.append(e)
         return ready
