@@ -79,18 +79,24 @@ def capture(rpm: float, gas_load: str, cycles: int, out: Path) -> int:
     return len(log)
 
 
+def _fresh_ecu(gas_load: str):
+    """An EcuCore of the hvts_ros on sys.path as a replay starts it: its offline tables ready."""
+    from hvts_ros.ecu import EcuCore
+    ecu = EcuCore(4, 4, epoch=1, gas_load=gas_load)
+    ecu.prepare_rails()
+    ecu.prepare_speed_limit()
+    return ecu
+
+
 def replay(calls_file: str, control: str | None, wake: float | None = None) -> None:
     """Replay calls_file into a fresh EcuCore of the hvts_ros on sys.path (a warm-up replay into
     another first), counted by callgrind between the control library's start and stop; with
     wake [s], each call timed in thread CPU time, sleeping `wake` after each on_crank."""
     import ctypes
-    from hvts_ros.ecu import EcuCore
     d = pickle.loads(Path(calls_file).read_bytes())
     lib = ctypes.CDLL(control) if control else None
     if wake is not None:
-        ecu = EcuCore(4, 4, epoch=1, gas_load=d['gas_load'])
-        ecu.prepare_rails()
-        ecu.prepare_speed_limit()
+        ecu = _fresh_ecu(d['gas_load'])
         cost, commands, clock, sleep = dict.fromkeys(CALLS, 0.0), 0, time.thread_time, time.sleep
         for name, a, k in d['calls']:
             f = getattr(ecu, name)
@@ -107,9 +113,7 @@ def replay(calls_file: str, control: str | None, wake: float | None = None) -> N
               + f' all {sum(cost.values()) / sim:.5f} commands {commands}')
         return
     for counted in (False, True):
-        ecu = EcuCore(4, 4, epoch=1, gas_load=d['gas_load'])
-        ecu.prepare_rails()
-        ecu.prepare_speed_limit()
+        ecu = _fresh_ecu(d['gas_load'])
         calls = [(getattr(ecu, name), a, k, name == 'on_crank') for name, a, k in d['calls']]
         commands = 0
         if counted and lib:
