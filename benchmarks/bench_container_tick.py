@@ -1,6 +1,7 @@
 """The wall time of one clock tick of a plant_container hosting the 16-valve engine on one rail,
 in-process and hot: its real nodes (rclpy, no subscribers) fed crank states and the commands
-of the firing order by direct calls, tick after tick, as fast as they go.
+of the firing order by direct calls, tick after tick, as fast as they go (the messages' bytes
+made before the timing: what is timed is the container's).
 
 Run: .venv/bin/python benchmarks/bench_container_tick.py [--ticks 800] [--rpm 3000] [--repeats 3]
          [--wake MS]
@@ -50,7 +51,8 @@ def run(ticks: int, rpm: float, wake: float = 0.0) -> tuple[float, float, float]
     model_valve.advance_rail = timed
     seq = {}
 
-    def tick(k):
+    def messages(k):
+        """The raw command arrays and the raw crank state of tick k (made before the timing)."""
         t = k * TICK
         by_cylinder = {}  # the commands of one cylinder and tick in one message, as the ECU sends them
         for i, vid in enumerate(ids):  # OPEN and CLOSE of each valve once a cycle, 25 ms ahead
@@ -63,24 +65,30 @@ def run(ticks: int, rpm: float, wake: float = 0.0) -> tuple[float, float, float]
                                         sequence=seq[vid], ecu_epoch=1)
                     m.header.stamp = s_to_stamp(t)
                     by_cylinder.setdefault(vid.partition('_')[0], []).append(m)
-        for cyl, commands in by_cylinder.items():
-            on_commands[f'/{cyl}/solenoid_commands'](serialize_message(  # (raw, as the ECU sends them)
-                SolenoidCommandArray(header=commands[0].header, commands=commands)))
+        arrays = [(on_commands[f'/{cyl}/solenoid_commands'], serialize_message(  # (raw, as the ECU sends them)
+            SolenoidCommandArray(header=commands[0].header, commands=commands))) for cyl, commands in by_cylinder.items()]
         m = CrankState(angle=wrap(w * t), speed=w, speed_setpoint=w, cycle=int(w * t / CYCLE))
         m.header.stamp = s_to_stamp(t)
-        on_crank(serialize_message(m))  # (the container's crank subscription is raw)
+        return arrays, serialize_message(m)  # (the container's crank subscription is raw)
+
+    def tick(arrays, crank):
+        for callback, raw in arrays:
+            callback(raw)
+        on_crank(crank)
     try:
         for k in range(40):
-            tick(k)
+            tick(*messages(k))
+        made = [messages(k) for k in range(40, 40 + ticks)]
         kernel[0] = 0.0
         busy, clock, c0 = 0.0, time.perf_counter, time.process_time()
-        for k in range(40, 40 + ticks):
+        for k in range(ticks):
             t0 = clock()
-            tick(k)
+            tick(*made[k])
             busy += clock() - t0
             if wake > 0.0:
                 time.sleep(wake)
-        return busy / ticks, (time.process_time() - c0) / ticks, kernel[0] / ticks
+        cpu = time.process_time() - c0
+        return busy / ticks, cpu / ticks, kernel[0] / ticks
     finally:
         for n in nodes:
             n.destroy_node()
@@ -112,7 +120,7 @@ def main():
     print(f'{args.rpm:.0f} rpm, 16 valves on one rail, one plant_container, {args.ticks} ticks of {TICK * 1e3:g} ms'
           + (f', {args.wake:g} ms of sleep after each' if args.wake > 0.0 else ''))
     print(f'wall per tick {wall * 1e3:.2f} ms ({wall / TICK:.0%} of the tick), CPU {cpu * 1e3:.2f} ms, '
-          f'kernel {kern * 1e3:.2f} ms ({kern / wall:.0%} of the wall time)')
+          f'kernel {kern * 1e3:.2f} ms ({kern / wall:.0%} of the wall time), the rest {(wall - kern) * 1e3:.3f} ms')
 
 
 if __name__ == '__main__':
