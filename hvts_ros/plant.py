@@ -159,6 +159,7 @@ RECENT_STAMPS = 8          # [1] send stamps of the newest commands taken, for t
 ABANDONED_KEPT = 8         # [1] command streams left for their silence, refused from then on
 NOTES_KEPT = 16            # [1] log lines of commands kept for the next tick
 BEFORE_JOIN_KEPT = 64       # [1] commands of this valve kept before the join for its replay
+IN_FORCE_KEPT = 64         # [1] accepted commands kept per command (OPEN, CLOSE, HOLD) for the events
 SUPPLY_FOLD = 64           # [1] sample blocks (ticks) kept for the next event's min_supply_pressure, then folded
 SEEN_KEPT = 128             # [1] commands remembered per stream, so that a copy through the other reader is
                             #     known (2.6 s of one valve's commands at 3000 rpm, 1.1 s at 7000)
@@ -287,7 +288,8 @@ class PlantCore:
         self.t_join = 0.0
         self.min_ps = math.inf       # lowest supply pressure since the last event, but _since_event's [Pa]
         self._since_event: list = []  # sample blocks since the last event, not yet in min_ps (_lowest_supply)
-        self.commands_in_force: deque[InForce] = deque(maxlen=64)
+        # the commands accepted, per command (an event looks up its OPEN, CLOSE and HOLD each in its own)
+        self.commands_in_force: dict[int, deque[InForce]] = {c: deque(maxlen=IN_FORCE_KEPT) for c in Command}
         self.driver = (0.0, Command.CLOSE)  # (execution time, command) of the newest command in force
         self.fault = ''            # the safe state's cause ('' while healthy)
         self.watchdog_fault = ''   # the driver watchdog's last fallback ('' once a command came)
@@ -472,7 +474,8 @@ class PlantCore:
             return self._reject('valve_fault')
         if how in ('late', 'again'):
             # its time passed and a later command has taken effect since: applying it would undo that one
-            if t < self.valve.t and any(t < c.execution_time <= self.valve.t for c in self.commands_in_force):
+            if t < self.valve.t and any(t < c.execution_time <= self.valve.t
+                                        for kept in self.commands_in_force.values() for c in kept):
                 self.missed += 1
                 return 'superseded'
         return self._apply(cmd, t, epoch, old)
@@ -483,10 +486,8 @@ class PlantCore:
         same command, before this one), superseded_applied (it has taken effect already)."""
         if sup >= seq:
             return 'unknown_superseded'
-        for c in reversed(self.commands_in_force):
+        for c in reversed(self.commands_in_force[cmd.command]):  # (one of another command: unknown as well)
             if c.ecu_epoch == epoch and c.sequence == sup:
-                if c.command != cmd.command:
-                    return 'unknown_superseded'
                 return c if self.valve.queued(c.execution_time, COMMAND_U[c.command]) else 'superseded_applied'
         return 'unknown_superseded'
 
@@ -582,11 +583,12 @@ class PlantCore:
             return 'stuck_spool'
         if old is not None:
             self.valve.withdraw(old.execution_time, COMMAND_U[old.command])
-            self.commands_in_force.remove(old)
+            self.commands_in_force[old.command].remove(old)
             self.commands_revised += 1
             self.commands_applied -= 1  # (it will not take effect)
             if self.driver == (old.execution_time, old.command):
-                newest = max(self.commands_in_force, key=lambda c: c.execution_time, default=None)
+                newest = max((c for kept in self.commands_in_force.values() for c in kept),
+                             key=lambda c: c.execution_time, default=None)
                 self.driver = ((newest.execution_time, Command(newest.command)) if newest is not None
                                else (self.t_join, Command.CLOSE))
         if t < self.valve.t:
@@ -598,7 +600,7 @@ class PlantCore:
             self.driver = (t, Command(cmd.command))
         # the time the command took effect (later than asked when it came late): events give it
         # as their command time, so that the ECU learns the hydraulic delay, not the lateness
-        self.commands_in_force.append(InForce(t, cmd.command, cmd.target_angle, cmd.cycle, cmd.target_lift,
+        self.commands_in_force[cmd.command].append(InForce(t, cmd.command, cmd.target_angle, cmd.cycle, cmd.target_lift,
                                               int(cmd.sequence), epoch))
         return None
 
@@ -712,7 +714,8 @@ class PlantCore:
         self.t_join = self.valve.t
         self.next_publish = self.valve.t + self.settings['publish_period']
         self.next_status = self.valve.t
-        self.commands_in_force.clear()
+        for kept in self.commands_in_force.values():
+            kept.clear()
         self.driver = (0.0, Command.CLOSE)
         self.epoch, self.last_seq = None, -1
         self._prev = self._unconfirmed = None
@@ -815,8 +818,8 @@ class PlantCore:
         epoch and not before it), or None. Commands arrive up to lead_time ahead: at 7000 rpm
         the next cycle's OPEN is heard before the current actuation has seated, so the newest
         one heard is not the one that moved the valve."""
-        for c in reversed(self.commands_in_force):
-            if c.command == command and c.execution_time <= t + 1e-12:
+        for c in reversed(self.commands_in_force[command]):
+            if c.execution_time <= t + 1e-12:
                 if after is not None and (c.ecu_epoch != after.ecu_epoch
                                           or c.execution_time < after.execution_time):
                     return None

@@ -51,7 +51,7 @@ def test_the_cores_keep_no_more_per_tick_after_the_warm_up():
     for p in plants.values():
         # the last 512 crank states, the last 64 commands in force, the ticks of one publish period
         per_batch = round(p.settings['publish_period'] / eng.tick)
-        assert len(p.crank.states) <= 512 and len(p.commands_in_force) <= 64 and len(p.pending) <= per_batch
+        assert len(p.crank.states) <= 512 and all(len(kept) <= 64 for kept in p.commands_in_force.values()) and len(p.pending) <= per_batch
 
 
 _MAPPED = """

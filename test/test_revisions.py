@@ -232,7 +232,7 @@ def test_a_flood_of_refused_revisions_costs_the_stream_nothing_and_holds_no_memo
         sup = (99 + i, 3, 2**64 - 1 - i, 4)[i % 4]
         assert p.on_command(rev(OPEN, 0.021, 4, sup), 0.015) in ('unknown_superseded', 'superseded_applied')
     assert stream_state(p) == before and p.rejected == 100000
-    assert len(p.commands_in_force) <= 64 and p._tokens <= COMMAND_BURST
+    assert all(len(kept) <= 64 for kept in p.commands_in_force.values()) and p._tokens <= COMMAND_BURST
     assert p.on_command(rev(CLOSE, 0.0302, 4, 2), 0.015) is None
     assert p.commands_revised == 1
 
