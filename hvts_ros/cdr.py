@@ -310,6 +310,15 @@ class RawWriter:
                 self._kinds.append(_CDR_PRIMITIVE[v])
             else:
                 raise TypeError(f'RawWriter({msg_type.__name__}): field {k} of type {v} is not written to CDR here')
+        # the fields as steps (kind, first, end): each run of primitives one step 'p', whose values
+        # go to the Struct as they are (a command's eight numbers, an event's twenty-odd)
+        self._steps: list = []
+        for i, kind in enumerate(self._kinds):
+            if kind in _VARIABLE_KINDS or not self._steps or self._steps[-1][0] != 'p':
+                self._steps.append(['p' if kind not in _VARIABLE_KINDS else kind, i, i + 1])
+            else:
+                self._steps[-1][2] = i + 1
+        self._steps = [tuple(step) for step in self._steps]
         self._structs: dict = {}
 
     def __call__(self, *values) -> bytes:
@@ -323,7 +332,13 @@ class RawWriter:
 
     def _pack(self, values, start: int | None) -> bytes:
         args, lengths = [_CDR_LE] if start is None else [], []
-        for kind, v in zip(self._kinds, values, strict=True):
+        if len(values) != len(self._kinds):
+            raise ValueError(f'{len(values)} values for the {len(self._kinds)} fields of the message')
+        for kind, i, end in self._steps:
+            if kind == 'p':
+                args += values[i:end]
+                continue
+            v = values[i]
             if kind == 'h':
                 sec, nanosec, frame = v
                 b = frame.encode()
@@ -345,8 +360,6 @@ class RawWriter:
                 for b in bs:
                     args += (len(b) + 1, b)
                 lengths.append(tuple(len(b) for b in bs))
-            else:
-                args.append(v)
         key = (tuple(lengths), start)
         s = self._structs.get(key)
         if s is None:
@@ -422,6 +435,7 @@ class RawArrayWriter:
         return b''.join(parts)
 
 
+_VARIABLE_KINDS = frozenset('htsDS')  # RawWriter's kinds of field that are not one primitive value
 _HEAD_LE = struct.Struct('<4siII').pack
 _U32_LE = struct.Struct('<I').pack
 _CDR_LE = b'\x00\x01\x00\x00'  # the encapsulation header of plain CDR, little-endian

@@ -211,7 +211,8 @@ def test_raw_writer_writes_the_bytes_rclpy_serializes():
     """cdr.RawWriter (the ECU's raw publish of its commands) gives the CDR bytes of rclpy's own
     serialization (but the padding, which rclpy leaves as it finds it and RawWriter zeroes), for
     strings of every length (so every alignment after them), frame ids, stamps and the extremes
-    of the integer fields; a value out of its field's range is refused."""
+    of the integer fields; a value out of its field's range is refused, and so are one value too
+    few or too many."""
     import random
     import struct
     from hvts_msgs.msg import CrankState, SolenoidCommand, ValveEvent
@@ -242,6 +243,11 @@ def test_raw_writer_writes_the_bytes_rclpy_serializes():
         assert write((sec, nanosec)) == serialize_message(m), (sec, nanosec)
     with pytest.raises(struct.error):
         RawWriter(SolenoidCommand)((0, 0, ''), 'cyl1_intake1', 256, 0.0, 1, 1, 1, 0.0, 0.0, 0)
+    full = [(0, 0, ''), 'cyl1_intake1', 1, 0.0, 1, 1, 1, 0.0, 0.0, 0]
+    assert RawWriter(SolenoidCommand)(*full)
+    for values in (full[:-1], full + [0]):  # a value too few or too many: refused, not written shifted
+        with pytest.raises(ValueError):
+            RawWriter(SolenoidCommand)(*values)
 
 
 

@@ -152,8 +152,11 @@ class EcuNode(Node):
         if out.commands:
             fields, topic_of = self._command_fields, self.topic_of
             by_topic: dict = {}
+            stamp, head = None, None  # (the commands of one call share their stamp: converted once)
             for c in out.commands:
-                by_topic.setdefault(topic_of[c.valve_id], []).append(((*s_to_sec_nanosec(c.stamp), ''), *fields(c)))
+                if c.stamp != stamp:
+                    stamp, head = c.stamp, (*s_to_sec_nanosec(c.stamp), '')
+                by_topic.setdefault(topic_of[c.valve_id], []).append((head, *fields(c)))
             for topic, commands in by_topic.items():
                 self.pubs[topic].publish(self._write_commands(commands[0][0], commands))
         self._faults(out.faults)
