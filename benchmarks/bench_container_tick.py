@@ -37,7 +37,10 @@ def run(ticks: int, rpm: float, wake: float = 0.0) -> tuple[float, float, float]
     nodes = plant_container()
     subs = nodes[0]._subscriptions
     on_crank = [s for s in subs if s.msg_type is CrankState][0].callback
-    on_commands = {s.topic_name: s.callback for s in subs if s.msg_type is SolenoidCommandArray}
+    # each cylinder's arrays to its plants as the container's live readers hand them over (LiveCommands:
+    # taken at each crank state, status_period > 0), through the same callbacks
+    live = nodes[1].live
+    on_commands = {live.takes.owner.resolve_topic_name(t): cb for t, cb in live.callbacks.items()}
     w = rpm_to_rad_s(rpm)
     cycle = CYCLE / w
     kernel = [0.0]

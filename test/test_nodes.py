@@ -378,3 +378,64 @@ def test_the_command_history_readers_go_once_the_plants_joined_and_come_for_a_ne
         after = Counter(e.valve_id for e in g.obs.events)
         g.observer.destroy_publisher(writer)
     assert sorted(after) == sorted(g.ids) and all(after[v] >= before.get(v, 0) + 3 for v in g.ids), (before, after)
+
+
+@pytest.mark.graph
+def test_a_plant_takes_its_commands_at_each_crank_state_in_real_time_and_each_as_it_comes_in_lockstep(
+        ros_context, spin_nodes):
+    """A plant that reports every status_period (real time) takes its cylinder's command arrays at
+    each crank state, from a reader no executor spins (LiveCommands); set to report after every
+    tick (status_period 0, the lockstep's) at run time, it takes each as it comes, and no command
+    is lost or counted twice across the change (the reader it had retires once the callback's
+    subscription has matched the writer)."""
+    import time
+
+    from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from hvts_ros.nodes.common import RELIABLE, s_to_stamp
+    from hvts_ros.nodes.plant_node import COMMAND_QOS, PlantNode
+    plant = PlantNode(valve_id='cyl1_intake1', namespace='/cyl1_intake1', context=ros_context,
+                      parameter_overrides=[Parameter('status_period', value=0.1)])
+    ecu = Node('test_ecu', context=ros_context)
+    commands = ecu.create_publisher(SolenoidCommandArray, '/cyl1/solenoid_commands', COMMAND_QOS)
+    crank = ecu.create_publisher(CrankState, '/crank_state', RELIABLE)
+    spin = spin_nodes(plant, ecu)
+    live = plant.live
+    assert set(live.taken) == {'/cyl1/solenoid_commands'} and not live.prompt
+    assert spin(10.0, lambda: commands.get_subscription_count() >= 1 and crank.get_subscription_count() >= 1)
+    epoch = time.time_ns() - 10**9
+    sent = iter(range(1, 100))
+
+    def send_command():
+        c = SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.OPEN, execution_time=0.5,
+                            sequence=next(sent), ecu_epoch=epoch)
+        c.header.stamp = s_to_stamp(0.0)
+        commands.publish(SolenoidCommandArray(header=c.header, commands=[c]))
+
+    ticks = iter(range(1, 100))
+
+    def send_crank_state():
+        m = CrankState(speed=314.0, speed_setpoint=314.0)
+        m.header.stamp = s_to_stamp(0.005 * next(ticks))
+        crank.publish(m)
+
+    received = lambda: plant.plant.commands_received  # noqa: E731
+    send_command()
+    spin(0.5)
+    assert received() == 0  # (waits in its reader for the crank state)
+    send_crank_state()
+    assert spin(5.0, lambda: received() == 1)
+    plant.set_parameters([Parameter('status_period', value=0.0)])
+    assert '/cyl1/solenoid_commands' in live.prompt
+    assert spin(10.0, lambda: live.prompt['/cyl1/solenoid_commands'].get_publisher_count() >= 1)
+    send_command()
+    assert spin(5.0, lambda: received() == 2)  # (by the callback, before any crank state)
+    send_crank_state()  # (its copy in the reader beside it: a duplicate; that reader then retires)
+    assert spin(5.0, lambda: not live.taken)
+    send_command()
+    send_crank_state()
+    assert spin(5.0, lambda: received() == 3)
+    spin(0.5)
+    assert received() == 3 and plant.plant.rejected == 0

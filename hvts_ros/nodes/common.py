@@ -497,7 +497,7 @@ TAKES_SUFFIX = '_takes'  # the node of a TakenReaders: its owner's name and this
 class TakenReaders:
     """Raw readers that no executor spins, taken in one go: for a node that needs its messages
     in order but not at once (a recorder, an observer). Their subscriptions belong to a second
-    node of the process, <owner's node name>_takes in the owner's namespace (no parameter
+    node of the process, <owner's node name><suffix> (default _takes) in the owner's namespace (no parameter
     services, no /rosout; topics resolved by the owner, remaps and all),
     which is never added to an executor: a message wakes no
     one, it waits in its reader's DDS history (the QoS depth given) until take() takes every
@@ -506,10 +506,10 @@ class TakenReaders:
     reader costs its owner about half the CPU per message at the engine's rates
     (docs/performance.md)."""
 
-    def __init__(self, owner):
+    def __init__(self, owner, suffix: str = TAKES_SUFFIX):
         from rclpy.node import Node
         self.owner = owner
-        self.node = Node(owner.get_name() + TAKES_SUFFIX, namespace=owner.get_namespace(),
+        self.node = Node(owner.get_name() + suffix, namespace=owner.get_namespace(),
                          context=owner.context, use_global_arguments=False, start_parameter_services=False,
                          enable_rosout=False)
         self._readers: list = []  # (subscription, key)

@@ -43,7 +43,7 @@ from ..schema import CRANK_STATE_TOPIC, PLANT_STATUS_TOPIC, VALVE_EVENTS_TOPIC, 
 from ..cdr import RawReader
 from ..parameters import node_spec
 from .common import RELIABLE, PlantReports, RawInput, declare_param
-from .plant_node import CommandHistory, PlantNode, live_commands
+from .plant_node import CommandHistory, LiveCommands, PlantNode
 from .rail import declare_rail, RailPublisher
 
 RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the default dt)
@@ -52,7 +52,8 @@ RAIL_SAMPLE_DECIMATION = 10  # rail samples every 10th grid point (100 us at the
 def fan_out(boot: Node, plants: list, reports: PlantReports) -> CommandHistory:
     """The subscriptions of one process's plants (PlantNode(fanout=True)), made on boot, the
     process's own node in the engine namespace: crank_state once, each plant taking the state in
-    turn, and each cylinder's command topic once, its commands to their plants (live_commands).
+    turn, and each cylinder's command topic once, its commands to their plants (LiveCommands: in
+    real time taken at each crank state, in lockstep a callback each).
 
     And, as a lone plant_node has, the readers of each cylinder's command history (CommandHistory),
     made while a plant waits to join and when a live reader matches a new writer, once the topic
@@ -66,10 +67,14 @@ def fan_out(boot: Node, plants: list, reports: PlantReports) -> CommandHistory:
     by_topic: dict = {}
     for p in plants:
         by_topic.setdefault(command_topic(p.valve_id), []).append(p)
-    live = {topic: live_commands(boot, topic, group, reports) for topic, group in by_topic.items()}
+    live = LiveCommands(boot, by_topic, reports)
+    for topic, group in by_topic.items():
+        for p in group:
+            p.live, p.live_topic = live, topic  # (PlantNode._apply: a status_period set at run time)
     history = CommandHistory(boot, live, by_topic, reports)
 
     def on_crank(msg):
+        live.take()
         history.on_crank()
         for p in plants:
             p.on_crank(msg)
@@ -78,6 +83,7 @@ def fan_out(boot: Node, plants: list, reports: PlantReports) -> CommandHistory:
 
     def destroy_node():
         history.destroy()
+        live.destroy()
         return destroy()
     boot.destroy_node = destroy_node
     return history

@@ -9,7 +9,8 @@ namespace; the engine's topics are one level up, named from the engine namespace
 parent of the node's: schema.engine_topic). In: <engine>/crank_state (the time base: one
 state per clock tick; a plant does not subscribe to the clock, which halves the messages
 it takes per tick) and <engine>/cyl<N>/solenoid_commands (its cylinder's SolenoidCommandArray: it
-takes the commands for its own valve). Out: ValveState batches on
+takes the commands for its own valve, at each crank state while it reports every status_period,
+each as it comes while it reports after every tick: LiveCommands). Out: ValveState batches on
 <engine>/<valve_id>/state every publish_period of sim time, one ValveEvent per actuation in
 the process's ValveEventArray on <engine>/valve_events (one message per process and clock tick
 with events), its entry of the process's PlantStatus on <engine>/plant_status (one message per
@@ -66,6 +67,7 @@ COMMAND_HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
 HISTORY_TAKE_PERIOD = 0.01  # [s] of wall time between two takes of the history readers (and at each crank state)
 HISTORY_KEPT_FOR = 1.0      # [s] of wall time a history reader stays once it brings nothing the live reader does not
 HISTORY_LOOK_PERIOD = 0.05  # [s] of wall time between two looks at the writers once every plant has joined
+LIVE_SUFFIX = '_commands'   # LiveCommands' readers are on the node <plant_node or plant_container>_commands
 
 
 class CommandHistory:
@@ -87,8 +89,8 @@ class CommandHistory:
     node because a subscription the EventsExecutor spins cannot be destroyed while it runs:
     with the QoS event handler it holds, that ended the executor with InvalidHandle.)
 
-    live: topic -> its live subscription; groups: topic -> the plants (PlantNode) on it;
-    reports: their PlantReports."""
+    live: the topics' LiveCommands; groups: topic -> the plants (PlantNode) on it; reports:
+    their PlantReports."""
 
     def __init__(self, node: Node, live: dict, groups: dict, reports: PlantReports):
         self.node, self.live, self.groups = node, live, groups
@@ -117,7 +119,7 @@ class CommandHistory:
     def _look(self, now: float) -> None:
         self._waiting = False
         for topic, group in self.groups.items():
-            n = self.live[topic].get_publisher_count()
+            n = self.live.publisher_count(topic)
             new_writer, self._matched[topic] = n > self._matched[topic], n
             waiting = not all(p.plant.joined for p in group)
             self._waiting = self._waiting or waiting
@@ -176,11 +178,63 @@ def command_input(node: Node, topic: str) -> RawInput:
     return RawInput(node, RawArrayReader(SolenoidCommandArray, MAX_COMMANDS_PER_ARRAY), topic)
 
 
-def live_commands(node: Node, topic: str, plants: list, reports: PlantReports):
-    """The live reader (COMMAND_QOS, raw: command_input) of one cylinder's command topic for the
-    plants of one process on it (commands_to)."""
-    return node.create_subscription(SolenoidCommandArray, topic, command_input(node, topic).to(commands_to(plants, reports)),
-                                    COMMAND_QOS, raw=True)
+class LiveCommands:
+    """The live readers (COMMAND_QOS, raw: command_input) of the cylinder command topics of one
+    process's plants, each array to the plants on its topic (commands_to).
+
+    While every plant on a topic reports only every status_period (> 0: a crank in real time),
+    the topic's reader is one that no executor spins (TakenReaders), taken at each crank state
+    before the plants act on it (take): the arrays that came before the crank state reach the
+    plants, in the order they came, before the integration to it, as a callback each would have
+    brought them, without a wake-up and an executor round per array (736 a second at 7000 rpm).
+    While a plant on it reports after every tick (status_period 0: the lockstep, whose crank waits
+    for the report of the commands a plant has heard, PlantNode.on_command), a subscription's
+    callback takes each array as it comes. A topic whose plant comes to report after every tick
+    (status_period set at run time: follow) gets its subscription then, and its taken reader goes
+    once the subscription has matched as many writers (a copy both bring meanwhile is a
+    duplicate: PlantCore._heard); a subscription stays once made (one the executor spins,
+    destroyed, can end the spin: CommandHistory's note), so a topic goes back to its taken
+    reader only with a new process.
+
+    groups: topic -> the plants (PlantNode) on it; reports: their PlantReports."""
+
+    def __init__(self, node: Node, groups: dict, reports: PlantReports):
+        self.node, self.groups = node, groups
+        self.callbacks = {t: command_input(node, t).to(commands_to(g, reports)) for t, g in groups.items()}
+        self.takes = TakenReaders(node, LIVE_SUFFIX)  # (<node>_takes is CommandHistory's)
+        self.taken: dict = {}   # topic -> its reader in takes
+        self.prompt: dict = {}  # topic -> its subscription with a callback
+        for topic in groups:
+            self.follow(topic)
+
+    def follow(self, topic: str) -> None:
+        """The reader of topic that its plants' status_period asks for (the class docstring)."""
+        if any(p.plant.settings['status_period'] == 0.0 for p in self.groups[topic]):
+            if topic not in self.prompt:
+                self.prompt[topic] = self.node.create_subscription(
+                    SolenoidCommandArray, topic, self.callbacks[topic], COMMAND_QOS, raw=True)
+        elif topic not in self.prompt and topic not in self.taken:
+            self.taken[topic] = self.takes.add(SolenoidCommandArray, topic, COMMAND_QOS, topic)
+
+    def publisher_count(self, topic: str) -> int:
+        """The writers topic's live readers have matched."""
+        return max(sub.get_publisher_count() for sub in (self.prompt.get(topic), self.taken.get(topic)) if sub)
+
+    def take(self) -> None:
+        """The arrays the taken readers hold, to their plants in the order they came (at each crank
+        state, before the plants act on it, and before the process stops); a taken reader beside a
+        subscription that has matched as many writers is retired."""
+        if not self.taken:
+            return
+        for _, topic, raw in self.takes.take():
+            self.callbacks[topic](raw)
+        for topic in [t for t, sub in self.taken.items()
+                      if t in self.prompt and self.prompt[t].get_publisher_count() >= sub.get_publisher_count()]:
+            self.takes.remove(self.taken.pop(topic))
+
+    def destroy(self) -> None:
+        self.taken.clear()
+        self.takes.destroy()
 
 
 def commands_to(plants: list, reports: PlantReports):
@@ -262,10 +316,12 @@ class PlantNode(Node):
                                                        engine_topic(ns, VALVE_EVENTS_TOPIC))
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.history = None  # a lone plant's reader of the command history (a container has its own: fan_out)
+        self.live = None     # a lone plant's live command reader (LiveCommands; a container's: fan_out)
         self._command_topic = engine_topic(ns, command_topic(vid))
+        self.live_topic = self._command_topic  # (its topic among the live readers' topics)
         if not fanout:
-            live = live_commands(self, self._command_topic, [self], self.reports)
-            self.history = CommandHistory(self, {self._command_topic: live}, {self._command_topic: [self]}, self.reports)
+            self.live = LiveCommands(self, {self._command_topic: [self]}, self.reports)
+            self.history = CommandHistory(self, self.live, {self._command_topic: [self]}, self.reports)
         if not fanout:
             # (a raw take: rclpy's typed one costs about 20 us more; a malformed one refused: RawInput)
             read_crank = RawInput(self, RawReader(CrankState), engine_topic(ns, CRANK_STATE_TOPIC))
@@ -327,7 +383,8 @@ class PlantNode(Node):
 
     def on_crank(self, msg):
         """A crank state (a CrankState, or its fields as cdr.RawReader reads them)."""
-        if self.history is not None:
+        if self.history is not None:  # (a lone plant's readers; a container's take for all: fan_out)
+            self.live.take()
             self.history.on_crank()
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                    self._gate() if not self.plant.joined else None, msg.acceleration)
@@ -359,6 +416,8 @@ class PlantNode(Node):
 
     def _apply(self, params):
         self.plant.configure(self._changes(params))
+        if self.live is not None and any(p.name == 'status_period' for p in params):
+            self.live.follow(self.live_topic)  # (a plant that reports after every tick takes each command as it comes)
 
     def diagnostics(self):
         lvl, msg, values = self.plant.health()
@@ -372,6 +431,7 @@ class PlantNode(Node):
     def destroy_node(self):
         if self.history is not None:
             self.history.destroy()
+            self.live.destroy()
         return super().destroy_node()
 
     def finish(self) -> list:
@@ -379,6 +439,8 @@ class PlantNode(Node):
         status (its counts with that last batch: what a bench reports). Returns the publishers
         whose acknowledgement run_node waits for (nodes.common.wait_acked: once for every node of
         the process, not a wait per plant)."""
+        if self.live is not None:  # (what came after the last crank state, counted in the final status)
+            self.live.take()
         b = self.plant.take_batch()
         if b is not None:
             self._publish_batch(b)
