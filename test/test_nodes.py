@@ -384,7 +384,8 @@ def test_the_command_history_readers_go_once_the_plants_joined_and_come_for_a_ne
 def test_a_plant_takes_its_commands_at_each_crank_state_in_real_time_and_each_as_it_comes_in_lockstep(
         ros_context, spin_nodes):
     """A plant that reports every status_period (real time) takes its cylinder's command arrays at
-    each crank state, from a reader no executor spins (LiveCommands); set to report after every
+    each crank state, from a reader no executor spins (LiveCommands), and every LIVE_TAKE_PERIOD
+    while the clock stands; set to report after every
     tick (status_period 0, the lockstep's) at run time, it takes each as it comes, and no command
     is lost or counted twice across the change (the reader it had retires once the callback's
     subscription has matched the writer)."""
@@ -422,20 +423,21 @@ def test_a_plant_takes_its_commands_at_each_crank_state_in_real_time_and_each_as
         crank.publish(m)
 
     received = lambda: plant.plant.commands_received  # noqa: E731
-    send_command()
-    spin(0.5)
-    assert received() == 0  # (waits in its reader for the crank state)
     send_crank_state()
+    assert spin(5.0, lambda: plant.plant.crank.states)
+    send_command()
+    send_crank_state()  # (the command is taken at the crank state that comes after it)
     assert spin(5.0, lambda: received() == 1)
+    send_command()  # (with the clock standing: taken within LIVE_TAKE_PERIOD all the same)
+    assert spin(5.0, lambda: received() == 2)
     plant.set_parameters([Parameter('status_period', value=0.0)])
     assert '/cyl1/solenoid_commands' in live.prompt
     assert spin(10.0, lambda: live.prompt['/cyl1/solenoid_commands'].get_publisher_count() >= 1)
     send_command()
-    assert spin(5.0, lambda: received() == 2)  # (by the callback, before any crank state)
-    send_crank_state()  # (its copy in the reader beside it: a duplicate; that reader then retires)
+    assert spin(5.0, lambda: received() == 3)  # (by the callback; its copy in the reader beside it a duplicate)
+    send_crank_state()  # (that reader retires at a crank state once the callback has matched the writer)
     assert spin(5.0, lambda: not live.taken)
     send_command()
-    send_crank_state()
-    assert spin(5.0, lambda: received() == 3)
+    assert spin(5.0, lambda: received() == 4)
     spin(0.5)
-    assert received() == 3 and plant.plant.rejected == 0
+    assert received() == 4 and plant.plant.rejected == 0

@@ -68,6 +68,7 @@ HISTORY_TAKE_PERIOD = 0.01  # [s] of wall time between two takes of the history 
 HISTORY_KEPT_FOR = 1.0      # [s] of wall time a history reader stays once it brings nothing the live reader does not
 HISTORY_LOOK_PERIOD = 0.05  # [s] of wall time between two looks at the writers once every plant has joined
 LIVE_SUFFIX = '_commands'   # LiveCommands' readers are on the node <plant_node or plant_container>_commands
+LIVE_TAKE_PERIOD = 0.05     # [s] of wall time: LiveCommands' readers taken at least this often (the clock may stand)
 
 
 class CommandHistory:
@@ -189,7 +190,9 @@ class LiveCommands:
     brought them, without a wake-up and an executor round per array (736 a second at 7000 rpm).
     While a plant on it reports after every tick (status_period 0: the lockstep, whose crank waits
     for the report of the commands a plant has heard, PlantNode.on_command), a subscription's
-    callback takes each array as it comes. A topic whose plant comes to report after every tick
+    callback takes each array as it comes. The taken readers are also taken every
+    LIVE_TAKE_PERIOD of wall time that brought no crank state (a clock that stands: what comes
+    meanwhile is counted, and refused or kept, as a callback would have). A topic whose plant comes to report after every tick
     (status_period set at run time: follow) gets its subscription then, and its taken reader goes
     once the subscription has matched as many writers (a copy both bring meanwhile is a
     duplicate: PlantCore._heard); a subscription stays once made (one the executor spins,
@@ -204,8 +207,16 @@ class LiveCommands:
         self.takes = TakenReaders(node, LIVE_SUFFIX)  # (<node>_takes is CommandHistory's)
         self.taken: dict = {}   # topic -> its reader in takes
         self.prompt: dict = {}  # topic -> its subscription with a callback
+        self._taken_at = time.monotonic()
+        self.timer = node.create_timer(LIVE_TAKE_PERIOD, self._stood, clock=steady_clock())  # (while any is taken)
         for topic in groups:
             self.follow(topic)
+        if not self.taken:
+            self.timer.cancel()
+
+    def _stood(self) -> None:
+        if time.monotonic() - self._taken_at >= LIVE_TAKE_PERIOD:
+            self.take()
 
     def follow(self, topic: str) -> None:
         """The reader of topic that its plants' status_period asks for (the class docstring)."""
@@ -222,8 +233,10 @@ class LiveCommands:
 
     def take(self) -> None:
         """The arrays the taken readers hold, to their plants in the order they came (at each crank
-        state, before the plants act on it, and before the process stops); a taken reader beside a
-        subscription that has matched as many writers is retired."""
+        state, before the plants act on it, every LIVE_TAKE_PERIOD without one, and before the
+        process stops); a taken reader beside a subscription that has matched as many writers is
+        retired."""
+        self._taken_at = time.monotonic()
         if not self.taken:
             return
         for _, topic, raw in self.takes.take():
@@ -231,6 +244,8 @@ class LiveCommands:
         for topic in [t for t, sub in self.taken.items()
                       if t in self.prompt and self.prompt[t].get_publisher_count() >= sub.get_publisher_count()]:
             self.takes.remove(self.taken.pop(topic))
+            if not self.taken:
+                self.timer.cancel()
 
     def destroy(self) -> None:
         self.taken.clear()
