@@ -387,8 +387,8 @@ def test_a_plant_takes_its_commands_at_each_crank_state_in_real_time_and_each_as
     each crank state, from a reader no executor spins (LiveCommands), and every LIVE_TAKE_PERIOD
     while the clock stands; set to report after every
     tick (status_period 0, the lockstep's) at run time, it takes each as it comes, and no command
-    is lost or counted twice across the change (the reader it had retires once the callback's
-    subscription has matched the writer)."""
+    is lost or counted twice across the change, a refused one neither (the reader it had goes
+    LIVE_OVERLAP after the callback's subscription has brought an array)."""
     import time
 
     from hvts_msgs.msg import CrankState, SolenoidCommand, SolenoidCommandArray
@@ -409,8 +409,8 @@ def test_a_plant_takes_its_commands_at_each_crank_state_in_real_time_and_each_as
     epoch = time.time_ns() - 10**9
     sent = iter(range(1, 100))
 
-    def send_command():
-        c = SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.OPEN, execution_time=0.5,
+    def send_command(execution_time=0.5):
+        c = SolenoidCommand(valve_id='cyl1_intake1', command=SolenoidCommand.OPEN, execution_time=execution_time,
                             sequence=next(sent), ecu_epoch=epoch)
         c.header.stamp = s_to_stamp(0.0)
         commands.publish(SolenoidCommandArray(header=c.header, commands=[c]))
@@ -434,10 +434,13 @@ def test_a_plant_takes_its_commands_at_each_crank_state_in_real_time_and_each_as
     assert '/cyl1/solenoid_commands' in live.prompt
     assert spin(10.0, lambda: live.prompt['/cyl1/solenoid_commands'].get_publisher_count() >= 1)
     send_command()
-    assert spin(5.0, lambda: received() == 3)  # (by the callback; its copy in the reader beside it a duplicate)
-    send_crank_state()  # (that reader retires at a crank state once the callback has matched the writer)
-    assert spin(5.0, lambda: not live.taken)
-    send_command()
+    assert spin(5.0, lambda: received() == 3)  # (by the callback; its copy in the reader beside it not again)
+    send_command(execution_time=math.nan)  # (a refused command through both readers: counted once)
+    send_crank_state()
     assert spin(5.0, lambda: received() == 4)
+    assert spin(5.0, lambda: not live.taken)  # (that reader goes LIVE_OVERLAP after the callback brought one)
+    assert received() == 4 and plant.plant.rejected == 1
+    send_command()
+    assert spin(5.0, lambda: received() == 5)
     spin(0.5)
-    assert received() == 4 and plant.plant.rejected == 0
+    assert received() == 5 and plant.plant.rejected == 1

@@ -29,6 +29,7 @@ alone), so that a recorder and an observer miss none of its messages.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import replace
@@ -69,6 +70,8 @@ HISTORY_KEPT_FOR = 1.0      # [s] of wall time a history reader stays once it br
 HISTORY_LOOK_PERIOD = 0.05  # [s] of wall time between two looks at the writers once every plant has joined
 LIVE_SUFFIX = '_commands'   # LiveCommands' readers are on the node <plant_node or plant_container>_commands
 LIVE_TAKE_PERIOD = 0.05     # [s] of wall time: LiveCommands' readers taken at least this often (the clock may stand)
+LIVE_OVERLAP = 1.0          # [s] of wall time a taken reader stays beside the subscription that replaces it, at least
+LIVE_KEPT = 4096            # [1] arrays handed over, kept meanwhile to know the other reader's copy of each
 
 
 class CommandHistory:
@@ -192,12 +195,16 @@ class LiveCommands:
     for the report of the commands a plant has heard, PlantNode.on_command), a subscription's
     callback takes each array as it comes. The taken readers are also taken every
     LIVE_TAKE_PERIOD of wall time that brought no crank state (a clock that stands: what comes
-    meanwhile is counted, and refused or kept, as a callback would have). A topic whose plant comes to report after every tick
-    (status_period set at run time: follow) gets its subscription then, and its taken reader goes
-    once the subscription has matched as many writers (a copy both bring meanwhile is a
-    duplicate: PlantCore._heard); a subscription stays once made (one the executor spins,
-    destroyed, can end the spin: CommandHistory's note), so a topic goes back to its taken
-    reader only with a new process.
+    meanwhile is counted, and refused or kept, as a callback would have).
+
+    A topic whose plant comes to report after every tick (status_period set at run time: follow)
+    gets its subscription then, beside its taken reader: an array one of them has brought (the
+    same bytes) is not handed over again when the other brings it, so that nothing is counted
+    twice, refused or not; the taken reader goes once the subscription has brought an array and
+    LIVE_OVERLAP has passed (a writer matches a new reader some time after the reader matched it:
+    until then its arrays reach the taken reader alone, so that none is lost). A subscription
+    stays once made (one the executor spins, destroyed, can end the spin: CommandHistory's note),
+    so a topic goes back to a taken reader only with a new process.
 
     groups: topic -> the plants (PlantNode) on it; reports: their PlantReports."""
 
@@ -207,6 +214,7 @@ class LiveCommands:
         self.takes = TakenReaders(node, LIVE_SUFFIX)  # (<node>_takes is CommandHistory's)
         self.taken: dict = {}   # topic -> its reader in takes
         self.prompt: dict = {}  # topic -> its subscription with a callback
+        self._both: dict = {}   # topic -> [since (monotonic), the subscription has brought one, bytes handed over]
         self._taken_at = time.monotonic()
         self.timer = node.create_timer(LIVE_TAKE_PERIOD, self._stood, clock=steady_clock())  # (while any is taken)
         for topic in groups:
@@ -222,10 +230,31 @@ class LiveCommands:
         """The reader of topic that its plants' status_period asks for (the class docstring)."""
         if any(p.plant.settings['status_period'] == 0.0 for p in self.groups[topic]):
             if topic not in self.prompt:
+                callback = self.callbacks[topic]
+                if topic in self.taken:  # (beside the taken reader until it goes: take)
+                    self._both[topic] = [time.monotonic(), False, set()]
+                    callback = functools.partial(self._prompt_beside, topic)
                 self.prompt[topic] = self.node.create_subscription(
-                    SolenoidCommandArray, topic, self.callbacks[topic], COMMAND_QOS, raw=True)
+                    SolenoidCommandArray, topic, callback, COMMAND_QOS, raw=True)
         elif topic not in self.prompt and topic not in self.taken:
             self.taken[topic] = self.takes.add(SolenoidCommandArray, topic, COMMAND_QOS, topic)
+
+    def _hand_over(self, topic: str, raw) -> None:
+        """raw to topic's plants, unless the other of its two readers has brought it already."""
+        both = self._both.get(topic)
+        if both is not None:
+            if raw in both[2]:
+                return
+            if len(both[2]) >= LIVE_KEPT:  # (bounded: a writer that never matches the subscription)
+                both[2].clear()
+            both[2].add(raw)
+        self.callbacks[topic](raw)
+
+    def _prompt_beside(self, topic: str, raw) -> None:
+        both = self._both.get(topic)
+        if both is not None:
+            both[1] = True
+        self._hand_over(topic, raw)
 
     def publisher_count(self, topic: str) -> int:
         """The writers topic's live readers have matched."""
@@ -234,15 +263,16 @@ class LiveCommands:
     def take(self) -> None:
         """The arrays the taken readers hold, to their plants in the order they came (at each crank
         state, before the plants act on it, every LIVE_TAKE_PERIOD without one, and before the
-        process stops); a taken reader beside a subscription that has matched as many writers is
-        retired."""
+        process stops); a taken reader beside a subscription goes once that has brought an array
+        and LIVE_OVERLAP has passed."""
         self._taken_at = time.monotonic()
         if not self.taken:
             return
         for _, topic, raw in self.takes.take():
-            self.callbacks[topic](raw)
-        for topic in [t for t, sub in self.taken.items()
-                      if t in self.prompt and self.prompt[t].get_publisher_count() >= sub.get_publisher_count()]:
+            self._hand_over(topic, raw)
+        now = time.monotonic()
+        for topic in [t for t, (since, heard, _) in self._both.items() if heard and now - since >= LIVE_OVERLAP]:
+            del self._both[topic]
             self.takes.remove(self.taken.pop(topic))
             if not self.taken:
                 self.timer.cancel()
