@@ -440,9 +440,10 @@ class EcuCore:
         # crank (with the lead a command can be sent in the cycle before its target's)
         cycle = self.cycle + (1 if self.angle + (target - self.angle) % CYCLE >= CYCLE else 0)
         cycle &= CYCLE_MAX  # (the count wraps, as a uint64 counter does)
-        v.record(command, exec_time, target, t_target, cycle, target_lift)
-        return EcuCommand(v.valve_id, v.cylinder, command if command.__class__ is Command else Command(command),
-                          exec_time, v.seq, self.epoch, cycle, target, target_lift, now)
+        command = command if command.__class__ is Command else Command(command)
+        return EcuCommand(v.valve_id, v.cylinder, command, exec_time, v.record(command, exec_time, target, t_target,
+                                                                           cycle, target_lift),
+                          self.epoch, cycle, target, target_lift, now)
 
     # events -----------------------------------------------------------------------
     events_held = property(lambda self: self.inbox.held)

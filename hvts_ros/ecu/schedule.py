@@ -67,6 +67,7 @@ from .gas_delays import GasDelays
 from .rail_track import rail_dp
 from .partial_lift import HOLD_FALL, HOLD_SAME, HoldBranch, HoldPoint, hold_branch, hold_delay
 
+OPEN, CLOSE = Command.OPEN, Command.CLOSE
 HOLD_KEEP = 0.5e-3  # [m] a lift target moved by up to this keeps its learned HOLD delay
 HISTORY = 64  # timing errors kept per valve
 SENT_KEPT = 64  # commands kept per valve for the events that answer them (about 20 cycles)
@@ -236,16 +237,23 @@ class ValveSchedule(ValveDelays):
     def record(self, command, exec_time: float, target: float = math.nan, t_target: float = math.nan,
                cycle: int = 0, target_lift: float = 0.0) -> int:
         """A command sent: its sequence (the next), kept with what it was sent with (Sent)."""
-        self.seq += 1
+        self.seq = seq = self.seq + 1
         command = command if command.__class__ is Command else Command(command)
-        dp = self.dp_open if command == Command.OPEN else self.dp_close if command == Command.CLOSE else math.nan
-        gas = self.gas_open if command == Command.OPEN else self.gas_close if command == Command.CLOSE else 0.0
-        self.keep(self.seq, Sent(command, exec_time, rail_dp=dp if self.sens is not None else math.nan,
-                                 gas=gas, target=target, t_target=t_target, cycle=cycle, target_lift=target_lift))
-        self.newest[command] = self.seq
+        if command is OPEN:
+            dp, gas = self.dp_open, self._gas_at(0)
+        elif command is CLOSE:
+            dp, gas = self.dp_close, self._gas_at(1)
+        else:
+            dp, gas = math.nan, 0.0
+        sent = self.sent
+        sent[seq] = Sent(command, exec_time, math.nan, (), dp if self.sens is not None else math.nan, gas, target,
+                         t_target, cycle, target_lift)  # (Sent's fields in order: positional costs less)
+        if len(sent) > SENT_KEPT:  # (keep's bound, one command at a time)
+            sent.popitem(last=False)
+        self.newest[command] = seq
         if exec_time > self.due_until:
             self.due_until = exec_time
-        return self.seq
+        return seq
 
     def record_revision(self, sent: Sent) -> int:
         """A revision sent: its sequence (the next), kept with what it was sent with."""
