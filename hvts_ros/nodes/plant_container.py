@@ -74,7 +74,6 @@ def fan_out(boot: Node, plants: list, reports: PlantReports) -> CommandHistory:
     history = CommandHistory(boot, live, by_topic, reports)
 
     def on_crank(msg):
-        live.take()
         history.on_crank()
         for p in plants:
             p.on_crank(msg)
@@ -83,7 +82,6 @@ def fan_out(boot: Node, plants: list, reports: PlantReports) -> CommandHistory:
 
     def destroy_node():
         history.destroy()
-        live.destroy()
         return destroy()
     boot.destroy_node = destroy_node
     return history

@@ -93,8 +93,8 @@ class CommandHistory:
     node because a subscription the EventsExecutor spins cannot be destroyed while it runs:
     with the QoS event handler it holds, that ended the executor with InvalidHandle.)
 
-    live: the topics' LiveCommands; groups: topic -> the plants (PlantNode) on it; reports:
-    their PlantReports."""
+    live: the topics' LiveCommands (taken at each crank state and destroyed with these);
+    groups: topic -> the plants (PlantNode) on it; reports: their PlantReports."""
 
     def __init__(self, node: Node, live: dict, groups: dict, reports: PlantReports):
         self.node, self.live, self.groups = node, live, groups
@@ -109,10 +109,12 @@ class CommandHistory:
         self.timer.cancel()
 
     def on_crank(self) -> None:
-        """At each crank state, before the plants take it: take the readers; make and retire them
+        """At each crank state, before the plants take it: take the live readers (LiveCommands.take),
+        then the history readers; make and retire these
         at each crank state while a plant waits to join, else every HISTORY_LOOK_PERIOD of wall
         time (the writers' counts are calls into rcl, four a crank state for a container; an
         ECU that restarts meanwhile keeps its last 64 arrays for the reader made after it)."""
+        self.live.take()
         now = time.monotonic()
         if self._waiting or now >= self._next_look:
             self._next_look = now + HISTORY_LOOK_PERIOD
@@ -172,6 +174,7 @@ class CommandHistory:
     def destroy(self) -> None:
         self.readers.clear()
         self.takes.destroy()
+        self.live.destroy()
 
 
 def command_input(node: Node, topic: str) -> RawInput:
@@ -429,7 +432,6 @@ class PlantNode(Node):
     def on_crank(self, msg):
         """A crank state (a CrankState, or its fields as cdr.RawReader reads them)."""
         if self.history is not None:  # (a lone plant's readers; a container's take for all: fan_out)
-            self.live.take()
             self.history.on_crank()
         tick = self.plant.on_crank(stamp_to_s(msg.header.stamp), msg.angle, msg.speed, msg.speed_setpoint,
                                    self._gate() if not self.plant.joined else None, msg.acceleration)
@@ -476,7 +478,6 @@ class PlantNode(Node):
     def destroy_node(self):
         if self.history is not None:
             self.history.destroy()
-            self.live.destroy()
         return super().destroy_node()
 
     def finish(self) -> list:
