@@ -245,11 +245,8 @@ class ValveSchedule(ValveDelays):
             dp, gas = self.dp_close, self._gas_at(1)
         else:
             dp, gas = math.nan, 0.0
-        sent = self.sent
-        sent[seq] = Sent(command, exec_time, math.nan, (), dp if self.sens is not None else math.nan, gas, target,
-                         t_target, cycle, target_lift)  # (Sent's fields in order: positional costs less)
-        if len(sent) > SENT_KEPT:  # (keep's bound, one command at a time)
-            sent.popitem(last=False)
+        self.keep(seq, Sent(command, exec_time, math.nan, (), dp if self.sens is not None else math.nan, gas, target,
+                            t_target, cycle, target_lift))  # (Sent's fields in order: positional costs less)
         self.newest[command] = seq
         if exec_time > self.due_until:
             self.due_until = exec_time
