@@ -25,6 +25,7 @@ def main(argv=None) -> int:
     ap.add_argument('--plants-per-process', type=int, default=2, help='2: a plant_container, 1: a plant_node each')
     ap.add_argument('--domain-id', type=int, default=88, help='ROS domain of the run (default: 88)')
     args = ap.parse_args(argv)
+    from hvts_ros.engine import angle_error
     from hvts_ros.harness import EngineGraph
     cmd = [sys.executable, '-m', 'hvts_ros.nodes.ecu_node', '--ros-args', '-p', 'cylinders:=1',
            '-p', 'valves_per_cylinder:=2']
@@ -57,8 +58,8 @@ def main(argv=None) -> int:
         s = status.get(vid)
         print(f'{vid}: actuated in {n} of the last 20 cycles; last status: '
               f'{s.message if s is not None else "none"}')
-    worst = max((abs(math.degrees((e.opening_angle - e.target_opening_angle + math.pi) % (2 * math.pi) - math.pi))
-                 for e in late), default=math.nan)
+    worst = max((abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) for e in late),
+                default=math.nan)
     print(f'worst opening error there: {worst:.3f} deg')
     return 0 if ok else 1
 
