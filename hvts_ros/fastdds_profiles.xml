@@ -23,7 +23,12 @@
      (hvts bench in real time, 6 cycles at a real-time factor of 0.01, two runs each; an XML
      comment holds no double hyphen): 0.061 and
      0.088 cores in all processes with 3 s, 0.079 and 0.088 with 0.25 s, 0.078 and 0.086 with
-     0.1 s: within the runs' spread. -->
+     0.1 s: within the runs' spread.
+     Every participant announces itself every second instead of every 3 s (leaseAnnouncement): a
+     process that starts while the others run (an ECU in the place of a killed one) is found at
+     one of their announcements, 2.4 s after it subscribed in three of four tries with 3 s, 0.6 to
+     1.0 s with 1 s, for 283 datagrams a second sent on the host against 100 (docs/reliability.md,
+     "A dead or silent ECU"). -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>
@@ -40,6 +45,11 @@
           <transport_id>hvts_udp</transport_id>
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>
+          <discovery_config>
+            <leaseAnnouncement><sec>1</sec><nanosec>0</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
         <sendSocketBufferSize>4194304</sendSocketBufferSize>
         <listenSocketBufferSize>4194304</listenSocketBufferSize>
       </rtps>
