@@ -257,6 +257,22 @@ class RawInput:
         return take
 
 
+def take_newest(sub, read, first):
+    """(the newest message, how many came before it): of `first` (the one sub's callback got,
+    read) and those sub's reader holds beside it, taken now and read by read (a RawInput: one
+    refused is skipped). For a node that acts on the newest state only, as an ECU on its first
+    crank state: crank states that piled up while its process started are past, and commands
+    timed from them would come late. The executor finds nothing left of those taken here (no
+    callback for them)."""
+    newest, before = first, 0
+    with sub.handle:
+        while (m := sub.handle.take_message(sub.msg_type, True)) is not None:
+            r = read(m[0])
+            if r is not None:
+                newest, before = r, before + 1
+    return newest, before
+
+
 class LogThrottle:
     """Throttling of log lines before they reach rclpy's logger, which looks up its caller's
     source line (inspect, realpath) on every call, throttled or not: about 1 ms each, the

@@ -44,7 +44,8 @@ from ..schema import (CRANK_STATE_TOPIC, DIAGNOSTICS_TOPIC, PLANT_STATUS_TOPIC, 
                       command_topic, diagnostic_name, engine_topic, plant_node_name, rail_state_topic)
 from ..schema import ECU_PROGRESS_TOPIC
 from .common import (CLOCK_QOS, RELIABLE, LogThrottle, NodeParameters, RawInput, TakenReaders, declare_all, declare_gas_load,
-                     declare_param, event_input, result, s_to_stamp, stamp_to_s, steady_clock, unless_destroyed)
+                     declare_param, event_input, result, s_to_stamp, stamp_to_s, steady_clock, take_newest,
+                     unless_destroyed)
 from ..cdr import RawArrayWriter, RawReader
 from ..wire import s_to_sec_nanosec
 
@@ -54,6 +55,9 @@ EVENT_RETRY = 0.001      # [s] of wall time between takes while events a plant s
 EVENT_RETRIES = 50       # takes at most after one status (then the watchdog's, every 0.1 s)
 COMMAND_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+CATCH_UP_GAP = 0.5e-3  # [s] of wall time after the crank state before: the first one acted on comes on its own
 
 
 class EcuNode(Node):
@@ -125,8 +129,9 @@ class EcuNode(Node):
         self._retries = 0
         # the crank states last, once the rest is ready: a crank's start gate counts this subscription
         # among those it waits for, so the clock starts only after the preparation above
-        self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._alive(self._on_crank)), RELIABLE,
-                                 raw=True)
+        self.read_crank, self.crank_states_passed_over, self._crank_heard = read_crank, 0, -math.inf
+        self.crank_sub = self.create_subscription(CrankState, CRANK_STATE_TOPIC, read_crank.to(self._alive(self._on_crank)),
+                                                  RELIABLE, raw=True)
         self.get_logger().info(f'ECU of {len(self.core.valves)} valves ready (ecu_epoch {self.core.epoch}); '
                                f'waiting for {self.resolve_topic_name(CRANK_STATE_TOPIC)}')
 
@@ -200,7 +205,21 @@ class EcuNode(Node):
         return ', '.join(f'{self.resolve_topic_name(t)} {n} of {want}' for t, (n, want) in short.items())
 
     def _on_crank(self, msg):
-        """A crank state (a CrankState, or its fields as cdr.RawReader reads them)."""
+        """A crank state (a CrankState, or its fields as cdr.RawReader reads them). The first one
+        acted on is one that came on its own: the first this process heard, or one that came
+        CATCH_UP_GAP or more after the one before with no other waiting behind it (take_newest).
+        An ECU that starts while the engine runs (one in the place of another) finds the states
+        that came while its process started piled up, then hears them in a burst: those are past,
+        and commands timed from them would reach the plants late. They are passed over (counted,
+        logged with the first one acted on)."""
+        if self.last_stamp is None:  # (none acted on yet: a state of a backlog is passed over)
+            msg, before = take_newest(self.crank_sub, self.read_crank, msg)
+            now, last = time.monotonic(), self._crank_heard
+            self._crank_heard = now
+            if before or now - last < CATCH_UP_GAP:
+                self.crank_states_passed_over += 1 + before
+                self.core.on_crank_repeat(now)  # (the crank is alive)
+                return
         missing = self._gate_missing() if self.gate else None
         if missing:
             self.core.on_crank_repeat(time.monotonic())  # the crank is alive; nothing acted on, nothing sent
@@ -214,6 +233,9 @@ class EcuNode(Node):
             self._take()
             self._progress()
             return
+        if self.last_stamp is None and self.crank_states_passed_over:
+            self.get_logger().info(f'the first crank state acted on, t = {stamp_to_s(msg.header.stamp):.6g} s, came on '
+                                   f'its own: {self.crank_states_passed_over} heard in a burst before it passed over')
         self._take()
         refused = self.core.crank_states_refused
         try:
