@@ -1,15 +1,19 @@
 """An ECU process killed (SIGKILL) and another started in its place while the engine runs in real
-time: do the valves actuate in every cycle again?
+time: how long until the new one commands the valves, and do they then actuate in every cycle?
 
 Run: .venv/bin/python benchmarks/bench_ecu_restart.py [--plants-per-process 2] [--domain-id 88]
+         [--cycles 20]
 
 One cylinder of two valves in real time at 3000 rpm (hvts_ros.harness.EngineGraph, node
 processes, the ECU a command line of its own: `ecu=`); after 30 cycles the ECU is killed, 1 s of
-wall time later a second one is started with the same arguments, and the engine runs 40 cycles
-more. Prints the ECU epochs heard, how many of the last 20 cycles each valve actuated in (the
-new ECU's epoch), the worst opening error there and the plants' last statuses. Exit code 0 when
-every valve actuated in each of the last 20 cycles, else 1. Not a test: docs/reliability.md ("A
-dead or silent ECU") keeps what it gave."""
+wall time later a second one is started with the same arguments. The takeover: from that start
+to the first event answering the new ECU's commands (its ecu_epoch), in wall time and engine
+cycles (a Python process's start-up, rclpy's and the ECU's imports and tables, discovery and the
+25 ms lead; the plants meanwhile fall back to CLOSE and report "ECU silent"). Then --cycles more:
+prints how many of them each valve actuated in under the new epoch, the worst opening error
+there and the plants' last statuses. Exit code 0 when the new ECU took over within 30 s and
+every valve actuated in each of those cycles, else 1. Not a test (test_reliability.py has one
+like it): docs/reliability.md ("A dead or silent ECU") keeps what it gave."""
 from __future__ import annotations
 
 import argparse
@@ -18,12 +22,14 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--plants-per-process', type=int, default=2, help='2: a plant_container, 1: a plant_node each')
     ap.add_argument('--domain-id', type=int, default=88, help='ROS domain of the run (default: 88)')
+    ap.add_argument('--cycles', type=int, default=20, help='engine cycles counted after the takeover (default: 20)')
     args = ap.parse_args(argv)
     from hvts_ros.engine import angle_error
     from hvts_ros.harness import EngineGraph
@@ -32,6 +38,8 @@ def main(argv=None) -> int:
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, mode='realtime', processes=True,
                      plants_per_process=args.plants_per_process, ecu=cmd, domain_id=args.domain_id) as g:
         g.run_cycles(30, timeout=60)
+        missed = [lambda: sum(m.missed_deadlines for m in g.obs.status.values())]
+        missed.append(missed[0]())  # (the plants' missed deadlines: before the kill, at the takeover, at the end)
         first = g.ecu_proc
         g.procs.remove(first)  # (killed on purpose: not a node process that died)
         first.send_signal(signal.SIGKILL)
@@ -39,24 +47,39 @@ def main(argv=None) -> int:
         g.spin_for(1.0)
         env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id))
         env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')  # (as the harness starts its node processes)
-        second = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # (its start gate as the graph's own ECU has it: no command before its plants' readers match)
+        second = subprocess.Popen(cmd + ['-p', f'start_gate_subscribers:={g.ecu_start_gate}'], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        started, cycle0 = time.monotonic(), g.cycles()
         try:
-            g.run_cycles(40, timeout=60)
-            end = g.cycles()
+            epoch0 = max(e.ecu_epoch for e in g.obs.events)
+            try:
+                g.wait_for(lambda: any(e.ecu_epoch > epoch0 for e in g.obs.events[-8:]), timeout=30,
+                           what='an event answering the new ECU')
+            except TimeoutError as e:
+                print(f'FAIL: {e}')
+                return 1
+            took, took_cycles = time.monotonic() - started, g.cycles() - cycle0
+            missed.append(missed[0]())
+            start = g.cycles() + 1
+            g.run_to_cycle(start + args.cycles + 1, timeout=60)  # (+1: the last cycle's events are in)
             events = list(g.obs.events)
             status = dict(g.obs.status)
+            missed.append(missed[0]())
         finally:
             second.terminate()
             second.wait()
-    epochs = sorted({e.ecu_epoch for e in events})
-    late = [e for e in events if e.cycle >= end - 20 and epochs and e.ecu_epoch == epochs[-1]]
-    print(f'ECU epochs heard: {len(epochs)}; cycles to {end}')
+    late = [e for e in events if start <= e.cycle < start + args.cycles and e.ecu_epoch > epoch0]
+    print(f'takeover: {took:.2f} s of wall time ({took_cycles} engine cycles) from the new ECU\'s start to the '
+          'first event answering it')
+    print(f'the plants\' missed deadlines: {missed[1]} before the kill, {missed[2]} at the takeover, {missed[3]} '
+          'at the end')
     ok = True
     for vid in g.ids:
         n = len({e.cycle for e in late if e.valve_id == vid})
-        ok = ok and n == 20
+        ok = ok and n == args.cycles
         s = status.get(vid)
-        print(f'{vid}: actuated in {n} of the last 20 cycles; last status: '
+        print(f'{vid}: actuated in {n} of the {args.cycles} cycles after it; last status: '
               f'{s.message if s is not None else "none"}')
     worst = max((abs(math.degrees(angle_error(e.opening_angle, e.target_opening_angle))) for e in late),
                 default=math.nan)

@@ -48,6 +48,10 @@ The ECU under test (ecu=):
 * a command line (list of str): your ECU as a process, started with the graph's
   ROS_DOMAIN_ID (g.ecu_proc; its stderr in the log_dir as the nodes' own);
 * None: no ECU (start one yourself on g.domain_id).
+An hvts ecu_node started in the place of another while the engine runs takes
+`-p start_gate_subscribers:=<g.ecu_start_gate>` (the gate the graph gives its own: per cylinder,
+the readers its plants and the recorder make on its command topic), so that it sends nothing
+before those readers hear it (docs/reliability.md, "A dead or silent ECU").
 An ECU of your own talks hvts_msgs only: it reads crank_state (CrankState: angle, speed,
 stamp), sends SolenoidCommandArray on cyl<N>/solenoid_commands (each SolenoidCommand in it naming
 its valve; one message may carry one command) and subscribes to
@@ -310,9 +314,11 @@ class EngineGraph:
                    'lockstep_ecu': bool(ecu == 'hvts' if ecu_reports is None else ecu_reports)}
         crank_p.update(crank_params or {})
         # the ECU follows the rails' pressure (RailState) for its feed-forward
+        # no command before its plants listen: each cylinder's plant processes and the recorder (the
+        # start gate to give an ECU started in the place of another as well: ecu_start_gate)
+        self.ecu_start_gate = [n + bool(record) for n in self._command_readers(groups)]
         ecu_p = {'cylinders': cylinders, 'valves_per_cylinder': valves_per_cylinder, 'rail_ids': list(self.rails),
-                 # no command before its plants listen: each cylinder's plant processes and the recorder
-                 'start_gate_subscribers': [n + bool(record) for n in self._command_readers(groups)]}
+                 'start_gate_subscribers': self.ecu_start_gate}
         # and the plants' gas load (its cylinder.<name> too) for its feed-forward
         ecu_p.update({} if gas_load is None else {'gas_load': gas_load})
         ecu_p.update({k: v for k, v in (plant_params or {}).items() if k.startswith('cylinder.')})

@@ -524,6 +524,42 @@ def test_a_dead_ecu_leaves_no_valve_open_and_a_restarted_ecu_takes_over(domain_i
 
 
 @pytest.mark.graph
+def test_an_ecu_process_killed_in_real_time_is_replaced_and_takes_over(domain_id):
+    """Real time, node processes, the ECU a command line of its own: SIGKILL it and start the same
+    command again. The new ECU (a later epoch) commands both valves, and each actuates in every
+    one of 5 cycles after its first event (benchmarks/bench_ecu_restart.py measures the takeover:
+    a Python process's start-up, about 2 s)."""
+    import os
+    import signal
+    cmd = [sys.executable, '-m', 'hvts_ros.nodes.ecu_node', '--ros-args', '-p', 'cylinders:=1',
+           '-p', 'valves_per_cylinder:=2']
+    with EngineGraph(cylinders=1, valves_per_cylinder=2, mode='realtime', processes=True, plants_per_process=2,
+                     ecu=cmd, domain_id=domain_id) as g:
+        g.run_cycles(5, timeout=120)
+        first = g.ecu_proc
+        g.procs.remove(first)  # (killed on purpose: not a node process that died)
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+        epoch0 = max(e.ecu_epoch for e in g.obs.events)
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+        env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+        # (its start gate as the graph's own ECU has it: no command before its plants' readers match)
+        second = subprocess.Popen(cmd + ['-p', f'start_gate_subscribers:={g.ecu_start_gate}'], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            g.wait_for(lambda: any(e.ecu_epoch > epoch0 for e in g.obs.events[-8:]), timeout=60,
+                       what='an event answering the new ECU')
+            start = g.cycles() + 1
+            g.run_to_cycle(start + 6, timeout=60)  # (one cycle more: the last one's events are in)
+            new = [e for e in g.obs.events if e.ecu_epoch > epoch0 and start <= e.cycle < start + 5]
+        finally:
+            second.terminate()
+            second.wait()
+    for vid in g.ids:
+        assert sorted({e.cycle for e in new if e.valve_id == vid}) == list(range(start, start + 5)), vid
+
+
+@pytest.mark.graph
 def test_a_crank_state_stamped_far_ahead_is_refused_by_plants_and_ecu(domain_id):
     """A stray CrankState stamped 1e6 s ahead (it made a plant allocate 1.46 TiB and die):
     refused and counted by every plant and the ECU; the engine runs on, on time."""
