@@ -5,8 +5,8 @@ Run: .venv/bin/python benchmarks/bench_ecu_restart.py [--plants-per-process 2] [
          [--cycles 20]
 
 One cylinder of two valves in real time at 3000 rpm (hvts_ros.harness.EngineGraph, node
-processes, the ECU a command line of its own: `ecu=`); after 30 cycles the ECU is killed, 1 s of
-wall time later a second one is started with the same arguments. The takeover: from that start
+processes); after 30 cycles the ECU is killed (kill_ecu), 1 s of wall time later it is started
+again (restart_ecu: the same parameters, the graph's start gate among them). The takeover: from that start
 to the first event answering the new ECU's commands (its ecu_epoch), in wall time and engine
 cycles (a Python process's start-up, rclpy's and the ECU's imports and tables, discovery and the
 25 ms lead; the plants meanwhile fall back to CLOSE and report "ECU silent"). Then --cycles more:
@@ -18,10 +18,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import signal
-import subprocess
-import sys
 import time
 
 
@@ -33,42 +29,29 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from hvts_ros.engine import angle_error
     from hvts_ros.harness import EngineGraph
-    cmd = [sys.executable, '-m', 'hvts_ros.nodes.ecu_node', '--ros-args', '-p', 'cylinders:=1',
-           '-p', 'valves_per_cylinder:=2']
     with EngineGraph(cylinders=1, valves_per_cylinder=2, rpm=3000, mode='realtime', processes=True,
-                     plants_per_process=args.plants_per_process, ecu=cmd, domain_id=args.domain_id) as g:
+                     plants_per_process=args.plants_per_process, domain_id=args.domain_id) as g:
         g.run_cycles(30, timeout=60)
         missed = [lambda: sum(m.missed_deadlines for m in g.obs.status.values())]
         missed.append(missed[0]())  # (the plants' missed deadlines: before the kill, at the takeover, at the end)
-        first = g.ecu_proc
-        g.procs.remove(first)  # (killed on purpose: not a node process that died)
-        first.send_signal(signal.SIGKILL)
-        first.wait()
+        g.kill_ecu()
         g.spin_for(1.0)
-        env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id))
-        env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')  # (as the harness starts its node processes)
-        # (its start gate as the graph's own ECU has it: no command before its plants' readers match)
-        second = subprocess.Popen(cmd + ['-p', f'start_gate_subscribers:={g.ecu_start_gate}'], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        epoch0 = max(e.ecu_epoch for e in g.obs.events)
+        g.restart_ecu()
         started, cycle0 = time.monotonic(), g.cycles()
         try:
-            epoch0 = max(e.ecu_epoch for e in g.obs.events)
-            try:
-                g.wait_for(lambda: any(e.ecu_epoch > epoch0 for e in g.obs.events[-8:]), timeout=30,
-                           what='an event answering the new ECU')
-            except TimeoutError as e:
-                print(f'FAIL: {e}')
-                return 1
-            took, took_cycles = time.monotonic() - started, g.cycles() - cycle0
-            missed.append(missed[0]())
-            start = g.cycles() + 1
-            g.run_to_cycle(start + args.cycles + 1, timeout=60)  # (+1: the last cycle's events are in)
-            events = list(g.obs.events)
-            status = dict(g.obs.status)
-            missed.append(missed[0]())
-        finally:
-            second.terminate()
-            second.wait()
+            g.wait_for(lambda: any(e.ecu_epoch > epoch0 for e in g.obs.events[-8:]), timeout=30,
+                       what='an event answering the new ECU')
+        except TimeoutError as e:
+            print(f'FAIL: {e}')
+            return 1
+        took, took_cycles = time.monotonic() - started, g.cycles() - cycle0
+        missed.append(missed[0]())
+        start = g.cycles() + 1
+        g.run_to_cycle(start + args.cycles + 1, timeout=60)  # (+1: the last cycle's events are in)
+        events = list(g.obs.events)
+        status = dict(g.obs.status)
+        missed.append(missed[0]())
     late = [e for e in events if start <= e.cycle < start + args.cycles and e.ecu_epoch > epoch0]
     print(f'takeover: {took:.2f} s of wall time ({took_cycles} engine cycles) from the new ECU\'s start to the '
           'first event answering it')

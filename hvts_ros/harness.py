@@ -48,7 +48,8 @@ The ECU under test (ecu=):
 * a command line (list of str): your ECU as a process, started with the graph's
   ROS_DOMAIN_ID (g.ecu_proc; its stderr in the log_dir as the nodes' own);
 * None: no ECU (start one yourself on g.domain_id).
-An hvts ecu_node started in the place of another while the engine runs takes
+g.kill_ecu() and g.restart_ecu() crash the ECU process and start it again while the engine
+runs. An hvts ecu_node started in the place of another takes
 `-p start_gate_subscribers:=<g.ecu_start_gate>` (the gate the graph gives its own: per cylinder,
 the readers its plants and the recorder make on its command topic), so that it sends nothing
 before those readers hear it (docs/reliability.md, "A dead or silent ECU").
@@ -347,6 +348,7 @@ class EngineGraph:
                 self._check_domain_free(wait=2.0, starting=True)  # (discovery of a multi-process engine: 0.4-1.5 s)
             if ecu is not None and ecu != 'hvts':
                 self._user_ecu(ecu)
+            self._ecu_p = ecu_p  # (restart_ecu)
             if processes:
                 if ecu == 'hvts':
                     self._spawn('ecu_node', ecu_p, params_file)
@@ -646,22 +648,28 @@ class EngineGraph:
             self.ecu = ecu(self.ctx)
             self._add(self.ecu)
             return
-        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
-        env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
-        self.log_dir = self.log_dir or tempfile.mkdtemp(prefix='hvts_logs_')
-        log = open(os.path.join(self.log_dir, f'ecu_command.{len(self.procs)}.log'), 'wb')
-        p = subprocess.Popen(list(ecu), env=env, process_group=0, stdout=subprocess.DEVNULL, stderr=log,
-                             preexec_fn=die_with_parent(os.getpid()))
-        log.close()
-        p.hvts_log, p.hvts_exe, p.hvts_ns, p.hvts_valves, p.hvts_ended = log.name, 'ecu_command', None, [], False
-        self.procs.append(p)
-        self.ecu_proc = p
+        self._start_ecu_command(ecu)
         # commands published before the plants matched the ECU's writer would be lost: wait
         # until it publishes on a command topic (as this graph's participant sees it; an ECU of
         # your own may command some of the valves only)
         topics = self._command_topics()
         self.wait_for(lambda: any(self.observer.count_publishers(t) > 0 for t in topics), timeout=STARTUP_TIMEOUT,
                       what='your ECU publishes on no command topic ' + ', '.join(topics))
+
+    def _start_ecu_command(self, cmd):
+        """Start the ECU command line cmd as a node process (g.ecu_proc) of this graph."""
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id))
+        env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+        self.log_dir = self.log_dir or tempfile.mkdtemp(prefix='hvts_logs_')
+        log = open(os.path.join(self.log_dir, f'ecu_command.{len(self.procs)}.log'), 'wb')
+        p = subprocess.Popen(list(cmd), env=env, process_group=0, stdout=subprocess.DEVNULL, stderr=log,
+                             preexec_fn=die_with_parent(os.getpid()))
+        log.close()
+        p.hvts_log, p.hvts_exe, p.hvts_ns, p.hvts_valves, p.hvts_ended = log.name, 'ecu_command', None, [], False
+        p.hvts_cmd = list(cmd)
+        self.procs.append(p)
+        self.ecu_proc = p
+        return p
 
     def timing_errors(self, from_cycle=2, valve=None):
         """(valve, cycle, opening error, closing error) [deg CA] of every observed event from
@@ -761,6 +769,33 @@ class EngineGraph:
         if self.plants_per_process != 1:
             raise ValueError(f'restart_plant needs plants_per_process = 1 (now {self.plants_per_process})')
         return self._spawn_plant(vid)
+
+    def ecu_process(self):
+        """The live OS process of the ECU (processes=True with the hvts ECU, or ecu= a command line)."""
+        live = [p for p in self.procs if p.hvts_exe in ('ecu_node', 'ecu_command') and not p.hvts_ended]
+        if not live:
+            raise KeyError('no running ECU process')
+        return live[-1]
+
+    def kill_ecu(self):
+        """SIGKILL the ECU process (a crash: nothing sent after it, no clean-up)."""
+        return self.interrupt(self.ecu_process(), signal.SIGKILL)
+
+    def restart_ecu(self):
+        """Start the ECU process again while the engine runs (after kill_ecu): the hvts ecu_node
+        with the graph's parameters, its start gate (ecu_start_gate) among them, or the ecu= command
+        line as given (an hvts ecu_node in it takes `-p start_gate_subscribers:=<ecu_start_gate>`).
+        It takes the valves over with a later ecu_epoch once its process is up and its plants hear
+        it (benchmarks/bench_ecu_restart.py measures how long; docs/reliability.md)."""
+        old = [p for p in self.procs if p.hvts_exe in ('ecu_node', 'ecu_command')]
+        if not old:
+            raise ValueError('restart_ecu needs an ECU process (processes=True with the hvts ECU, or ecu= a command '
+                             'line)')
+        if any(not p.hvts_ended for p in old):
+            raise ValueError('the ECU process still runs: kill_ecu (or interrupt) it first')
+        if old[-1].hvts_exe == 'ecu_command':
+            return self._start_ecu_command(old[-1].hvts_cmd)
+        return self._spawn('ecu_node', self._ecu_p, self.params_file)
 
     def _spawn_plant(self, vid):
         return self._spawn('plant_node', dict(self.plant_p, valve_id=vid), self.params_file, vid=vid)

@@ -525,36 +525,32 @@ def test_a_dead_ecu_leaves_no_valve_open_and_a_restarted_ecu_takes_over(domain_i
 
 @pytest.mark.graph
 def test_an_ecu_process_killed_in_real_time_is_replaced_and_takes_over(domain_id):
-    """Real time, node processes, the ECU a command line of its own: SIGKILL it and start the same
-    command again. The new ECU (a later epoch) commands both valves, and each actuates in every
-    one of 5 cycles after its first event (benchmarks/bench_ecu_restart.py measures the takeover:
-    a Python process's start-up, about 2 s)."""
-    import os
-    import signal
+    """Real time, node processes, the ECU a command line of its own (an hvts ecu_node with the
+    graph's start gate): SIGKILL it and start the same command again (kill_ecu, restart_ecu). The
+    new ECU (a later epoch) commands both valves, and each actuates in every one of 5 cycles after
+    its first event (benchmarks/bench_ecu_restart.py measures the takeover: about 1.3-2.3 s)."""
+    # (the gate: cyl1's command topic read by its one plant_container, no recorder)
     cmd = [sys.executable, '-m', 'hvts_ros.nodes.ecu_node', '--ros-args', '-p', 'cylinders:=1',
-           '-p', 'valves_per_cylinder:=2']
+           '-p', 'valves_per_cylinder:=2', '-p', 'start_gate_subscribers:=[1]']
     with EngineGraph(cylinders=1, valves_per_cylinder=2, mode='realtime', processes=True, plants_per_process=2,
                      ecu=cmd, domain_id=domain_id) as g:
+        assert g.ecu_start_gate == [1]
         g.run_cycles(5, timeout=120)
-        first = g.ecu_proc
-        g.procs.remove(first)  # (killed on purpose: not a node process that died)
-        first.send_signal(signal.SIGKILL)
-        first.wait()
+        first = g.ecu_process()
+        g.kill_ecu()
+        assert first.returncode == -9
+        with pytest.raises(KeyError):
+            g.ecu_process()
         epoch0 = max(e.ecu_epoch for e in g.obs.events)
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
-        env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
-        # (its start gate as the graph's own ECU has it: no command before its plants' readers match)
-        second = subprocess.Popen(cmd + ['-p', f'start_gate_subscribers:={g.ecu_start_gate}'], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            g.wait_for(lambda: any(e.ecu_epoch > epoch0 for e in g.obs.events[-8:]), timeout=60,
-                       what='an event answering the new ECU')
-            start = g.cycles() + 1
-            g.run_to_cycle(start + 6, timeout=60)  # (one cycle more: the last one's events are in)
-            new = [e for e in g.obs.events if e.ecu_epoch > epoch0 and start <= e.cycle < start + 5]
-        finally:
-            second.terminate()
-            second.wait()
+        second = g.restart_ecu()
+        assert second is g.ecu_process() and second.args == cmd
+        with pytest.raises(ValueError, match='still runs'):
+            g.restart_ecu()
+        g.wait_for(lambda: any(e.ecu_epoch > epoch0 for e in g.obs.events[-8:]), timeout=60,
+                   what='an event answering the new ECU')
+        start = g.cycles() + 1
+        g.run_to_cycle(start + 6, timeout=60)  # (one cycle more: the last one's events are in)
+        new = [e for e in g.obs.events if e.ecu_epoch > epoch0 and start <= e.cycle < start + 5]
     for vid in g.ids:
         assert sorted({e.cycle for e in new if e.valve_id == vid}) == list(range(start, start + 5)), vid
 
