@@ -10,7 +10,9 @@ from the bench's summary.json) and the run's verdict. The kernel's own cost is m
 in this process, by benchmarks/bench_engine_kernel.py's engine case (16 valves on one rail with
 the gas loads, CPU seconds per simulated second, best of --kernel-repeats). Prints one table per
 run: each row's measured value, its budget and PASS/FAIL, the bench's verdict and the host's
-CPU (llvmlite's name for it: figures differ between hosts). With --runs N each setting runs N
+CPU (llvmlite's name for it: figures differ between hosts); the kernel is measured again after a
+speed's runs, and a change of more than SITTING (15 %) is said: the host's speed moved meanwhile
+(a virtual machine's neighbours), and its runs are not of one sitting. With --runs N each setting runs N
 times in a row, and a last table gives each row's median and worst over them. Exits 1 if any
 row of any run or any run's verdict fails. Run it on an otherwise idle machine: CPU shares move with everything else.
 """
@@ -44,6 +46,9 @@ def budget_for(row: str, rpm: float) -> float:
     b3, b7 = next((b3, b7) for name, b3, b7 in BUDGET if name == row)
     f = min(max((rpm - 3000.0) / 4000.0, 0.0), 1.0)
     return b3 + f * (b7 - b3)
+
+
+SITTING = 0.15  # the kernel's cost before and after a speed's runs within this share: one sitting of the host
 
 
 def kernel_cost(rpm: float, repeats: int) -> float:
@@ -137,6 +142,10 @@ def main() -> int:
         kernel = kernel_cost(rpm, args.kernel_repeats)
         for gas in args.gas:
             failed |= not run_setting(rpm, gas, kernel, args, base, host)
+        after = kernel_cost(rpm, args.kernel_repeats)
+        print(f'\nkernel at {rpm:.0f} rpm before the runs {kernel:.3f}, after them {after:.3f} CPU s per simulated s'
+              + (f': the host\'s speed changed by {after / kernel - 1:+.0%} meanwhile, these runs are not of one '
+                 'sitting' if abs(after / kernel - 1) > SITTING else ''), flush=True)
     print('\nbudget: ' + ('FAIL' if failed else 'PASS'))
     return 1 if failed else 0
 
