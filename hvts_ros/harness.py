@@ -49,10 +49,10 @@ The ECU under test (ecu=):
   ROS_DOMAIN_ID (g.ecu_proc; its stderr in the log_dir as the nodes' own);
 * None: no ECU (start one yourself on g.domain_id).
 g.kill_ecu() and g.restart_ecu() crash the ECU process and start it again while the engine
-runs. An hvts ecu_node started in the place of another takes
-`-p start_gate_subscribers:=<g.ecu_start_gate>` (the gate the graph gives its own: per cylinder,
-the readers its plants and the recorder make on its command topic), so that it sends nothing
-before those readers hear it (docs/reliability.md, "A dead or silent ECU").
+runs. An hvts ecu_node started in the place of another takes the start gate the graph gives its own
+(g.ecu_start_gate: per cylinder, one reader per plant process with a valve of it, one more
+when recorded), `-p start_gate_subscribers:=[...]`, so that it sends nothing before those
+readers hear it (docs/reliability.md, "A dead or silent ECU"); restart_ecu gives it to the hvts ECU.
 An ECU of your own talks hvts_msgs only: it reads crank_state (CrankState: angle, speed,
 stamp), sends SolenoidCommandArray on cyl<N>/solenoid_commands (each SolenoidCommand in it naming
 its valve; one message may carry one command) and subscribes to
@@ -772,7 +772,8 @@ class EngineGraph:
 
     def ecu_process(self):
         """The live OS process of the ECU (processes=True with the hvts ECU, or ecu= a command line)."""
-        live = [p for p in self.procs if p.hvts_exe in ('ecu_node', 'ecu_command') and not p.hvts_ended]
+        live = [p for p in self.procs if p.hvts_exe in ('ecu_node', 'ecu_command') and not p.hvts_ended
+                and p.poll() is None and not getattr(self, '_closed', False)]
         if not live:
             raise KeyError('no running ECU process')
         return live[-1]
@@ -787,12 +788,16 @@ class EngineGraph:
         line as given (an hvts ecu_node in it takes `-p start_gate_subscribers:=<ecu_start_gate>`).
         It takes the valves over with a later ecu_epoch once its process is up and its plants hear
         it (benchmarks/bench_ecu_restart.py measures how long; docs/reliability.md)."""
+        if getattr(self, '_closed', False):
+            raise ValueError('restart_ecu on a closed graph')
         old = [p for p in self.procs if p.hvts_exe in ('ecu_node', 'ecu_command')]
         if not old:
             raise ValueError('restart_ecu needs an ECU process (processes=True with the hvts ECU, or ecu= a command '
                              'line)')
-        if any(not p.hvts_ended for p in old):
+        if any(p.poll() is None for p in old):
             raise ValueError('the ECU process still runs: kill_ecu (or interrupt) it first')
+        for p in old:
+            p.hvts_ended = True  # (one that died on its own: replaced on purpose now)
         if old[-1].hvts_exe == 'ecu_command':
             return self._start_ecu_command(old[-1].hvts_cmd)
         return self._spawn('ecu_node', self._ecu_p, self.params_file)

@@ -553,6 +553,11 @@ def test_an_ecu_process_killed_in_real_time_is_replaced_and_takes_over(domain_id
         new = [e for e in g.obs.events if e.ecu_epoch > epoch0 and start <= e.cycle < start + 5]
     for vid in g.ids:
         assert sorted({e.cycle for e in new if e.valve_id == vid}) == list(range(start, start + 5)), vid
+    assert second.returncode is not None  # (stopped with the graph)
+    with pytest.raises(KeyError):
+        g.ecu_process()
+    with pytest.raises(ValueError, match='closed graph'):
+        g.restart_ecu()
 
 
 @pytest.mark.graph

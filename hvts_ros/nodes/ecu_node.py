@@ -206,12 +206,14 @@ class EcuNode(Node):
 
     def _on_crank(self, msg):
         """A crank state (a CrankState, or its fields as cdr.RawReader reads them). The first one
-        acted on is one that came on its own: the first this process heard, or one that came
-        CATCH_UP_GAP or more after the one before with no other waiting behind it (take_newest).
-        An ECU that starts while the engine runs (one in the place of another) finds the states
-        that came while its process started piled up, then hears them in a burst: those are past,
-        and commands timed from them would reach the plants late. They are passed over (counted,
-        logged with the first one acted on)."""
+        acted on is one that came on its own: none waiting behind it in the reader (take_newest),
+        and CATCH_UP_GAP or more after the one before (the first this process hears needs only the
+        former; the start gate, if set, holds them all until it opens). An ECU that starts while the
+        engine runs (one in the place of another) finds the states that came while its process
+        started piled up, then hears them in a burst: those are past, and commands timed from them
+        would reach the plants late. They are passed over (counted, logged with the first one
+        acted on). (A stream of states steadily less than CATCH_UP_GAP apart would hold the first
+        act off: a tick of 0.5 ms of wall time, beyond what an ECU in Python keeps up with.)"""
         if self.last_stamp is None:  # (none acted on yet: a state of a backlog is passed over)
             msg, before = take_newest(self.crank_sub, self.read_crank, msg)
             now, last = time.monotonic(), self._crank_heard
