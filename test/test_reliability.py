@@ -549,10 +549,17 @@ def test_an_ecu_process_killed_in_real_time_is_replaced_and_takes_over(domain_id
         g.wait_for(lambda: any(e.ecu_epoch > epoch0 for e in g.obs.events[-8:]), timeout=60,
                    what='an event answering the new ECU')
         start = g.cycles() + 1
-        g.run_to_cycle(start + 6, timeout=60)  # (one cycle more: the last one's events are in)
-        new = [e for e in g.obs.events if e.ecu_epoch > epoch0 and start <= e.cycle < start + 5]
-    for vid in g.ids:
-        assert sorted({e.cycle for e in new if e.valve_id == vid}) == list(range(start, start + 5)), vid
+        want = set(range(start, start + 5))
+
+        def missing():  # (each valve's cycles of the five with no event of the new ECU yet; the plants
+            # may lag the crank on a loaded machine: the events are waited for, not the crank)
+            got = {vid: set() for vid in g.ids}
+            for e in g.obs.events:
+                if e.ecu_epoch > epoch0 and e.cycle in want:
+                    got[e.valve_id].add(e.cycle)
+            return {vid: sorted(want - c) for vid, c in got.items() if want - c}
+        g.wait_for(lambda: not missing(), timeout=60, what=lambda: f'events of cycles {missing()} (statuses: '
+                   + '; '.join(f'{v}: {m.message}' for v, m in g.obs.status.items()) + ')')
     assert second.returncode is not None  # (stopped with the graph)
     with pytest.raises(KeyError):
         g.ecu_process()
