@@ -251,6 +251,7 @@ class EngineGraph:
                  recorder_params=None, max_events=None, ecu='hvts', ecu_reports=None, joint_states=False,
                  exclusive_domain=False, namespace='/', rail='none', rail_params=None, gas_load=None,
                  event_sink=None, log_dir=None, console_logs=None, count_samples=True):
+        self._closed = False
         self.ids = _valve_ids(cylinders, valves_per_cylinder)
         self.namespace = ns = engine_namespace(namespace)
         self.rails = self._rails(rail, rail_params, processes, plants_per_process, params_file)
@@ -773,7 +774,7 @@ class EngineGraph:
     def ecu_process(self):
         """The live OS process of the ECU (processes=True with the hvts ECU, or ecu= a command line)."""
         live = [p for p in self.procs if p.hvts_exe in ('ecu_node', 'ecu_command') and not p.hvts_ended
-                and p.poll() is None and not getattr(self, '_closed', False)]
+                and p.poll() is None and not self._closed]
         if not live:
             raise KeyError('no running ECU process')
         return live[-1]
@@ -788,7 +789,7 @@ class EngineGraph:
         line as given (an hvts ecu_node in it takes `-p start_gate_subscribers:=<ecu_start_gate>`).
         It takes the valves over with a later ecu_epoch once its process is up and its plants hear
         it (benchmarks/bench_ecu_restart.py measures how long; docs/reliability.md)."""
-        if getattr(self, '_closed', False):
+        if self._closed:
             raise ValueError('restart_ecu on a closed graph')
         old = [p for p in self.procs if p.hvts_exe in ('ecu_node', 'ecu_command')]
         if not old:
@@ -953,7 +954,7 @@ class EngineGraph:
         return node.set_parameters(_params(values))
 
     def close(self):
-        if getattr(self, '_closed', False):
+        if self._closed:
             return
         self._closed = True
         try:
